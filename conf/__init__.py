@@ -1,0 +1,1 @@
+"""Hydra configs of mvmocap, shipped as package data (``conf/<stage>/<plugin>.yaml``)."""

@@ -1,0 +1,32 @@
+# mvmocap run configuration: one config group per stage, one YAML per plugin.
+# Swap a plugin:  mvmocap run segmentation=connected_components
+# Sweep:          mvmocap run -m segmentation.k=0.1,1,10
+# Switch a stage off (the pipeline stops before it):  pose=none
+defaults:
+  - dataset: synthetic_handshake
+  - silhouette: given
+  - reconstruction: visual_hull
+  - blobs: skin_color
+  - segmentation: graph_cut
+  - pose: particle_filter
+  - _self_
+
+seed: 0
+
+# frames of the sequence to process, as a Python slice
+frames:
+  start: 0
+  stop: null
+  step: 1
+
+output:
+  progress: true      # progress bar on stderr
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

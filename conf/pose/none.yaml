@@ -1,0 +1,2 @@
+# switches the pose stage off: the pipeline stops before it
+name: none

@@ -1,0 +1,2 @@
+# switches the segmentation stage off: the pipeline stops before it
+name: none

@@ -1,0 +1,2 @@
+# switches the silhouette stage off: the pipeline stops before it
+name: none

@@ -1,0 +1,302 @@
+"""Command line: ``mvmocap run|plugins|generate ...`` (see ``mvmocap --help``)."""
+
+from __future__ import annotations
+
+import inspect
+import itertools
+import sys
+from collections.abc import Callable, Sequence
+from importlib import resources
+from pathlib import Path
+
+from framework.errors import ConfigError, MvmocapError
+from framework.registry import NONE, STAGES, default_registry
+
+HELP = """\
+mvmocap: markerless motion capture of interacting people from calibrated cameras.
+
+usage: mvmocap COMMAND [ARGS]
+
+commands:
+  run [OVERRIDES]      run the pipeline (Hydra overrides; -m for a sweep)
+  plugins              list every stage and its registered plugins with parameters
+  generate dataset=NAME out=DIR [OVERRIDES]
+                       write a dataset (e.g. the synthetic studio) in the on-disk format
+{extra}
+examples:
+  mvmocap run                                          # synthetic handshake, default plugins
+  mvmocap run dataset=synthetic_kick segmentation=connected_components
+  mvmocap run segmentation.k=5 frames.stop=4 pose=none
+  mvmocap run dataset=folder dataset.path=/data/take1
+  mvmocap run -m segmentation.k=0.1,1,10 hydra/launcher=joblib
+  mvmocap run segmentation.name=my_plugin +segmentation.alpha=2   # entry-point plugin, no YAML
+  mvmocap generate dataset=synthetic_handshake out=/tmp/handshake
+
+Every run writes config.yaml, frames.csv and metrics.json into its Hydra run directory
+(outputs/DATE/TIME, or multirun/DATE/TIME/N for sweeps).
+"""
+
+EXTRA_COMMANDS: dict[str, tuple[str, str]] = {}
+"""name -> ("module:function", help line) for commands provided by other modules."""
+
+
+def conf_dir() -> Path:
+    """The shipped Hydra config directory (works from any working directory)."""
+    return Path(str(resources.files("conf")))
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def _split_flags(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Separate Hydra's own flags (-m, --cfg job, ...) from config overrides."""
+    flags, overrides = [], []
+    it = iter(argv)
+    with_value = {"--cfg", "-c", "--package", "-p", "--config-dir", "-cd", "--config-name",
+                  "-cn", "--config-path", "-cp", "--info", "-i"}
+    for a in it:
+        if a.startswith("-"):
+            flags.append(a)
+            if a in with_value:
+                nxt = next(it, None)
+                if nxt is not None:
+                    flags.append(nxt)
+        else:
+            overrides.append(a)
+    return flags, overrides
+
+
+def _yaml_exists(stage: str, option: str) -> bool:
+    return (conf_dir() / stage / f"{option}.yaml").is_file()
+
+
+def normalise_overrides(overrides: Sequence[str]) -> list[str]:
+    """Rewrite ``STAGE.name=X`` so that it selects plugin X cleanly.
+
+    With a YAML for X it becomes ``STAGE=X`` (X's defaults apply); without one (a plugin
+    from an entry point) the stage's default YAML is dropped (``~STAGE``) and
+    ``+STAGE.name=X`` added, so the default plugin's parameters do not leak into X.
+    """
+    groups = {o.split("=", 1)[0].lstrip("+~") for o in overrides if "=" in o}
+    out = []
+    for o in overrides:
+        key, _, value = o.partition("=")
+        stage, _, leaf = key.partition(".")
+        if leaf == "name" and stage in STAGES and "," not in value and stage not in groups:
+            if _yaml_exists(stage, value) or value == NONE:
+                out.append(f"{stage}={value}")
+            else:
+                out += [f"~{stage}", f"+{stage}.name={value}"]
+        else:
+            out.append(o)
+    return out
+
+
+def _check_group_choices(overrides: Sequence[str]) -> None:
+    """``STAGE=X`` must name a YAML in conf/STAGE/ (else list what exists)."""
+    registry = None
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key.startswith(("+", "~")) or "." in key or "/" in key or key not in STAGES:
+            continue
+        for option in value.split(","):
+            option = option.strip()
+            if _yaml_exists(key, option):
+                continue
+            registry = registry or default_registry()
+            known = sorted(p.stem for p in (conf_dir() / key).glob("*.yaml"))
+            if option in registry.names(key):
+                raise ConfigError(
+                    f"{key} plugin {option!r} has no YAML in conf/{key}/; "
+                    f"select it with {key}.name={option}"
+                )
+            registry.get(key, option)  # raises with the registered names
+            raise ConfigError(f"unknown {key} config {option!r}; available: {', '.join(known)}")
+
+
+def _sweep_combinations(overrides: Sequence[str], limit: int = 32) -> list[list[str]]:
+    """Expand simple comma sweeps (``a.b=1,2``) into concrete override lists."""
+    choices = []
+    for o in overrides:
+        key, eq, value = o.partition("=")
+        if eq and "," in value and not value.strip().startswith(("[", "{", "range(")):
+            choices.append([f"{key}={v}" for v in value.split(",")])
+        else:
+            choices.append([o])
+    return [list(c) for c in itertools.islice(itertools.product(*choices), limit)]
+
+
+def compose(overrides: Sequence[str]):
+    """Compose the config with Hydra's compose API (no run directory)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base=None):
+        return hydra_compose(config_name="config", overrides=list(overrides))
+
+
+def validate(overrides: Sequence[str], multirun: bool = False) -> None:
+    """Fail with one line (ConfigError) on unknown plugins or parameters."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    _check_group_choices(overrides)
+    registry = default_registry()
+    combos = _sweep_combinations(overrides) if multirun else [list(overrides)]
+    for combo in combos:
+        try:
+            cfg = compose(combo)
+        except (HydraException, OmegaConfBaseException) as exc:
+            raise ConfigError(_explain_compose_error(combo, exc)) from None
+        check_config(cfg, registry)
+
+
+def check_config(cfg, registry=None) -> None:
+    """Check every configured stage's name and parameters against the registry."""
+    registry = registry or default_registry()
+    for stage in STAGES:
+        scfg = cfg.get(stage)
+        if scfg is None or scfg.get("name", NONE) == NONE:
+            if stage == "dataset":
+                raise ConfigError("no dataset configured; choose one, e.g. dataset=folder")
+            break
+        registry.check(stage, scfg)
+
+
+def _explain_compose_error(overrides: Sequence[str], exc: Exception) -> str:
+    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    for o in overrides:
+        key = o.partition("=")[0]
+        stage, _, param = key.partition(".")
+        if stage in STAGES and param and "." not in param and f"'{key}'" in str(exc):
+            try:
+                cfg = compose([x for x in overrides if x != o])
+                spec = default_registry().get(stage, str(cfg[stage]["name"]))
+            except Exception:
+                break
+            accepted = ", ".join(spec.parameters()) or "(no parameters)"
+            return (
+                f"{stage} plugin {spec.name!r} has no parameter {param!r}; it accepts: "
+                f"{accepted} (a new key needs a leading '+': +{key}=...)"
+            )
+    return f"bad override: {msg}"
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def cmd_run(argv: Sequence[str]) -> int:
+    import hydra
+
+    flags, overrides = _split_flags(argv)
+    if any(f in ("-h", "--help", "--hydra-help") for f in flags):
+        sys.argv = ["mvmocap run", *flags]
+    overrides = normalise_overrides(overrides)
+    multirun = "-m" in flags or "--multirun" in flags
+    if not any(f in ("-h", "--help", "--hydra-help", "--cfg", "-c", "--info", "-i")
+               for f in flags):
+        validate(overrides, multirun=multirun)
+
+    @hydra.main(config_path=str(conf_dir()), config_name="config", version_base=None)
+    def _task(cfg) -> float:
+        from hydra.core.hydra_config import HydraConfig
+
+        from framework.pipeline import run_pipeline
+
+        out_dir = Path(HydraConfig.get().runtime.output_dir)
+        try:
+            summary = run_pipeline(cfg, out_dir, progress=bool(cfg.output.progress))
+        except MvmocapError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            sys.exit(2)
+        shown = {k: v for k, v in summary.metrics.items() if not k.startswith("time_ms.")}
+        shown.update({k: v for k, v in summary.metrics.items() if k.count(".") == 1
+                      and k.startswith("time_ms.")})
+        print(f"run directory: {out_dir}")
+        for k in sorted(shown):
+            print(f"  {k:40s} {shown[k]:10.4g}")
+        return float(summary.metrics.get("frames", 0))
+
+    sys.argv = ["mvmocap", *flags, *overrides]
+    _task()
+    return 0
+
+
+def cmd_plugins(argv: Sequence[str]) -> int:
+    registry = default_registry()
+    for stage in STAGES:
+        print(f"{stage}:")
+        names = registry.names(stage)
+        if not names:
+            print("    (none registered)")
+        for name in names:
+            spec = registry.get(stage, name)
+            yaml = "" if _yaml_exists(stage, name) else "   [no YAML: select with "\
+                f"{stage}.name={name}]"
+            print(f"  {name:22s} {spec.summary}{yaml}")
+            params = spec.parameters()
+            if params:
+                shown = ", ".join(
+                    p if d is inspect.Parameter.empty else f"{p}={d!r}" for p, d in params.items()
+                )
+                print(f"  {'':22s}   params: {shown}")
+    return 0
+
+
+def cmd_generate(argv: Sequence[str]) -> int:
+    from framework.dataset_io import write_dataset
+
+    out = [a.partition("=")[2] for a in argv if a.startswith("out=")]
+    if not out or not out[0]:
+        raise ConfigError("generate needs out=DIR, e.g. mvmocap generate "
+                          "dataset=synthetic_handshake out=/tmp/handshake")
+    overrides = normalise_overrides([a for a in argv if not a.startswith("out=")])
+    _check_group_choices(overrides)
+    cfg = compose(overrides)
+    registry = default_registry()
+    dataset = registry.build("dataset", cfg.dataset, seed=int(cfg.seed))
+    path = write_dataset(dataset, Path(out[0]), progress=bool(cfg.output.progress))
+    print(f"wrote {len(dataset)} frames x {len(dataset.rig)} views to {path}")
+    return 0
+
+
+COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
+    "run": cmd_run,
+    "plugins": cmd_plugins,
+    "generate": cmd_generate,
+}
+
+
+def _resolve(target: str) -> Callable[[Sequence[str]], int]:
+    import importlib
+
+    mod, _, fn = target.partition(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra = "".join(f"  {n:20s} {h}\n" for n, (_, h) in EXTRA_COMMANDS.items())
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(HELP.format(extra=extra))
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name in COMMANDS:
+        fn = COMMANDS[name]
+    elif name in EXTRA_COMMANDS:
+        fn = _resolve(EXTRA_COMMANDS[name][0])
+    else:
+        print(f"error: unknown command {name!r}; commands: "
+              f"{', '.join([*COMMANDS, *EXTRA_COMMANDS])} (see mvmocap --help)", file=sys.stderr)
+        return 2
+    try:
+        return int(fn(rest) or 0)
+    except MvmocapError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

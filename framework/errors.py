@@ -1,0 +1,16 @@
+"""User-facing errors: one line that says what is wrong and how to fix it.
+
+The CLI prints ``error: <message>`` for these and exits with status 2, no traceback.
+"""
+
+
+class MvmocapError(Exception):
+    """Base class of errors caused by the user's input, not by a bug."""
+
+
+class ConfigError(MvmocapError):
+    """Bad configuration: unknown plugin, unknown parameter, bad value."""
+
+
+class DataError(MvmocapError):
+    """Bad input data: missing file, inconsistent sizes, unreadable image."""

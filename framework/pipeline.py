@@ -1,0 +1,174 @@
+"""The pipeline runner: one sequence, frame by frame, through the configured stages.
+
+Writes into ``out_dir``: ``config.yaml`` (resolved), ``frames.csv`` (one row per frame:
+per-stage ms and every metric), ``metrics.json`` (medians of per-stage ms as
+``time_ms.<stage>`` and means of each metric, NaNs skipped) and whatever the stages
+write in ``finish``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from framework.data import FrameResult
+from framework.errors import ConfigError
+from framework.projection import project_person_masks
+from framework.registry import NONE, STAGES, Registry, _plain, default_registry
+from framework.stages import RESULT_FIELDS, STAGE_BASES, Dataset, Stage
+
+
+@dataclass
+class RunSummary:
+    """What a run produced: per-frame rows, the summary metrics and the results."""
+
+    rows: list[dict[str, float]] = field(default_factory=list)
+    metrics: dict[str, float] = field(default_factory=dict)
+    results: list[FrameResult] = field(default_factory=list)
+    out_dir: Path | None = None
+
+
+def frame_indices(n: int, frames: Mapping[str, Any] | None) -> range:
+    """Apply the config's ``frames`` slice ({start, stop, step}) to ``n`` frames."""
+    frames = frames or {}
+    start, stop, step = frames.get("start", 0), frames.get("stop"), frames.get("step", 1)
+    if step is not None and int(step) <= 0:
+        raise ConfigError(f"frames.step must be a positive integer, got {step}")
+    return range(n)[slice(start, stop, step)]
+
+
+def build_stages(
+    cfg: Mapping[str, Any], registry: Registry
+) -> tuple[Dataset, list[tuple[str, Stage]]]:
+    """Build the dataset and the configured per-frame stages, in order.
+
+    A stage set to ``none`` ends the pipeline: the stages after it are not built.
+    """
+    seed = int(cfg.get("seed", 0))
+    if "dataset" not in cfg or cfg["dataset"].get("name", NONE) == NONE:
+        raise ConfigError("no dataset configured; choose one, e.g. dataset=synthetic_handshake")
+    dataset = registry.build("dataset", cfg["dataset"], seed=seed)
+    if not isinstance(dataset, Dataset):
+        raise ConfigError(f"dataset plugin {cfg['dataset']['name']!r} did not return a Dataset")
+    stages: list[tuple[str, Stage]] = []
+    for stage in STAGES[1:]:
+        scfg = cfg.get(stage)
+        if scfg is None or scfg.get("name", NONE) == NONE:
+            break
+        obj = registry.build(stage, scfg, seed=seed)
+        if not isinstance(obj, STAGE_BASES[stage]):
+            raise ConfigError(
+                f"{stage} plugin {scfg['name']!r} returned {type(obj).__name__}, "
+                f"not a {STAGE_BASES[stage].__name__}"
+            )
+        stages.append((stage, obj))
+    return dataset, stages
+
+
+def run_pipeline(
+    cfg: Mapping[str, Any],
+    out_dir: str | Path | None = None,
+    registry: Registry | None = None,
+    progress: bool = True,
+    keep_results: bool = False,
+) -> RunSummary:
+    """Run one sequence through the configured stages.
+
+    Args:
+        cfg: the composed config (``seed``, ``frames``, one entry per stage).
+        out_dir: where to write config/frames/metrics/artefacts; None writes nothing.
+        registry: defaults to the process-wide registry.
+        progress: show a progress bar.
+        keep_results: keep every ``FrameResult`` in the summary (memory grows with length).
+    """
+    cfg = _plain(cfg)
+    registry = registry or default_registry()
+    dataset, stages = build_stages(cfg, registry)
+    seed = int(cfg.get("seed", 0))
+    info = dataset.info(seed=seed)
+    for _, obj in stages:
+        obj.prepare(dataset.rig, info)
+        obj.reset()
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_config(cfg, out / "config.yaml")
+    names = [s for s, _ in stages]
+    summary = RunSummary(out_dir=out)
+    indices = frame_indices(len(dataset), cfg.get("frames"))
+    bar = tqdm(indices, desc=f"{dataset.name}", unit="frame", disable=not progress)
+    for i in bar:
+        t0 = time.perf_counter()
+        frame = dataset[i]
+        result = FrameResult(frame=frame)
+        result.times_ms["dataset"] = (time.perf_counter() - t0) * 1e3
+        for stage, obj in stages:
+            obj.timings = {}
+            t0 = time.perf_counter()
+            setattr(result, RESULT_FIELDS[stage], obj(result))
+            result.times_ms[stage] = (time.perf_counter() - t0) * 1e3
+            for step, ms in obj.timings.items():
+                result.times_ms[f"{stage}.{step}"] = float(ms)
+            if stage == "segmentation":
+                t0 = time.perf_counter()
+                result.masks = project_person_masks(
+                    dataset.rig, result.volume, result.segmentation, result.silhouettes
+                )
+                result.times_ms["projection"] = (time.perf_counter() - t0) * 1e3
+        result.metrics = registry.evaluate(result)
+        row = {"frame": float(frame.index)}
+        row.update({f"time_ms.{k}": v for k, v in result.times_ms.items()})
+        row.update(result.metrics)
+        summary.rows.append(row)
+        if keep_results:
+            summary.results.append(result)
+        bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names))
+    for _, obj in stages:
+        if out is not None:
+            obj.finish(out)
+    summary.metrics = summarise(summary.rows)
+    if out is not None:
+        write_rows(summary.rows, out / "frames.csv")
+        (out / "metrics.json").write_text(json.dumps(summary.metrics, indent=2, sort_keys=True))
+    return summary
+
+
+def summarise(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Medians of ``time_ms.*`` and NaN-skipping means of every other column."""
+    keys = sorted({k for r in rows for k in r if k != "frame"})
+    out: dict[str, float] = {"frames": float(len(rows))}
+    for k in keys:
+        vals = np.array([r.get(k, math.nan) for r in rows], dtype=np.float64)
+        vals = vals[np.isfinite(vals)]
+        if vals.size == 0:
+            out[k] = math.nan
+        elif k.startswith("time_ms."):
+            out[k] = float(np.median(vals))
+        else:
+            out[k] = float(np.mean(vals))
+    return out
+
+
+def write_rows(rows: list[dict[str, float]], path: Path) -> None:
+    """Write per-frame rows as CSV (columns: union of keys, ``frame`` first)."""
+    keys = ["frame"] + sorted({k for r in rows for k in r if k != "frame"})
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys, restval="")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def _write_config(cfg: Mapping[str, Any], path: Path) -> None:
+    from omegaconf import OmegaConf
+
+    path.write_text(OmegaConf.to_yaml(OmegaConf.create(dict(cfg))))

@@ -1,0 +1,192 @@
+"""Stage registry on pluggy: ``(stage, name) -> factory`` with a one-line summary.
+
+Built-in plugins are the modules of the ``plugins`` package that implement
+``mvmocap_register``; installed distributions add theirs through the entry-point group
+``mvmocap``. ``Registry.build(stage, cfg)`` checks the name and the parameters and
+returns the stage object.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import pluggy
+
+from framework import hookspecs
+from framework.errors import ConfigError
+
+STAGES: tuple[str, ...] = (
+    "dataset",
+    "silhouette",
+    "reconstruction",
+    "blobs",
+    "segmentation",
+    "pose",
+)
+"""Stages in pipeline order."""
+
+NONE = "none"
+"""The name that switches a stage off (the pipeline stops before it)."""
+
+INJECTED = ("seed", "registry")
+"""Factory parameters the registry fills in itself when the config does not set them."""
+
+hookimpl = pluggy.HookimplMarker("mvmocap")
+
+
+@dataclass(frozen=True)
+class PluginSpec:
+    stage: str
+    name: str
+    factory: Callable[..., Any]
+    summary: str
+    source: str
+
+    def parameters(self) -> dict[str, Any]:
+        """{parameter: default} of the factory (``inspect.Parameter.empty`` if required)."""
+        out = {}
+        for p in inspect.signature(self.factory).parameters.values():
+            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) or p.name in INJECTED:
+                continue
+            out[p.name] = p.default
+        return out
+
+    def accepts_any(self) -> bool:
+        return any(
+            p.kind is p.VAR_KEYWORD for p in inspect.signature(self.factory).parameters.values()
+        )
+
+
+class Registry:
+    """All stage implementations known to this process."""
+
+    def __init__(self, builtins: bool = True, entry_points: bool = True) -> None:
+        self._specs: dict[tuple[str, str], PluginSpec] = {}
+        self.pm = pluggy.PluginManager("mvmocap")
+        self.pm.add_hookspecs(hookspecs)
+        if builtins:
+            import plugins
+
+            for mod in pkgutil.walk_packages(plugins.__path__, "plugins."):
+                module = importlib.import_module(mod.name)
+                if hasattr(module, "mvmocap_register") or hasattr(module, "mvmocap_evaluate"):
+                    self.register_plugin(module, name=mod.name)
+        if entry_points:
+            self.pm.load_setuptools_entrypoints("mvmocap")
+        # historic: plugins registered later (tests, notebooks) are called on registration
+        self.pm.hook.mvmocap_register.call_historic(kwargs={"registry": self})
+
+    def register_plugin(self, plugin: object, name: str | None = None) -> None:
+        """Register a module or object implementing the hooks (also after start-up)."""
+        self.pm.register(plugin, name=name)
+
+    def add(
+        self, stage: str, name: str, factory: Callable[..., Any], summary: str = ""
+    ) -> None:
+        """Register ``factory`` as implementation ``name`` of ``stage``."""
+        if stage not in STAGES:
+            raise ConfigError(f"unknown stage {stage!r}; stages are: {', '.join(STAGES)}")
+        if name == NONE:
+            raise ConfigError(f"{stage}: the name {NONE!r} is reserved (it disables a stage)")
+        key = (stage, name)
+        if key in self._specs and self._specs[key].factory is not factory:
+            raise ConfigError(
+                f"{stage} plugin {name!r} is registered twice "
+                f"({self._specs[key].source} and {factory.__module__})"
+            )
+        source = getattr(factory, "__module__", "?")
+        self._specs[key] = PluginSpec(stage, name, factory, summary.strip(), source)
+
+    def names(self, stage: str) -> list[str]:
+        return sorted(n for (s, n) in self._specs if s == stage)
+
+    def get(self, stage: str, name: str) -> PluginSpec:
+        if stage not in STAGES:
+            raise ConfigError(f"unknown stage {stage!r}; stages are: {', '.join(STAGES)}")
+        try:
+            return self._specs[(stage, name)]
+        except KeyError:
+            known = ", ".join(self.names(stage)) or "(none registered)"
+            raise ConfigError(
+                f"unknown {stage} plugin {name!r}; registered {stage} plugins: {known}"
+            ) from None
+
+    def specs(self) -> list[PluginSpec]:
+        order = sorted(self._specs, key=lambda k: (STAGES.index(k[0]), k[1]))
+        return [self._specs[k] for k in order]
+
+    def check(self, stage: str, cfg: Mapping[str, Any]) -> PluginSpec:
+        """Validate a stage config (``name`` + parameters); return the plugin spec."""
+        if "name" not in cfg:
+            raise ConfigError(f"{stage}: the config has no 'name'; set {stage}.name=NAME")
+        spec = self.get(stage, str(cfg["name"]))
+        params = spec.parameters()
+        if not spec.accepts_any():
+            for key in cfg:
+                if key != "name" and key not in params and key not in INJECTED:
+                    accepted = ", ".join(params) or "(no parameters)"
+                    raise ConfigError(
+                        f"{stage} plugin {spec.name!r} has no parameter {key!r}; "
+                        f"it accepts: {accepted}"
+                    )
+        missing = [
+            p for p, d in params.items() if d is inspect.Parameter.empty and p not in cfg
+        ]
+        if missing:
+            raise ConfigError(
+                f"{stage} plugin {spec.name!r} needs parameter(s) {', '.join(missing)}; "
+                f"add +{stage}.{missing[0]}=VALUE"
+            )
+        return spec
+
+    def build(self, stage: str, cfg: Mapping[str, Any], seed: int = 0) -> Any:
+        """Build the stage object described by ``cfg`` ({"name": ..., params...})."""
+        cfg = _plain(cfg)
+        spec = self.check(stage, cfg)
+        kwargs = {k: v for k, v in cfg.items() if k != "name"}
+        sig = inspect.signature(spec.factory).parameters
+        if "seed" in sig and "seed" not in kwargs:
+            kwargs["seed"] = seed
+        if "registry" in sig:
+            kwargs["registry"] = self
+        try:
+            obj = spec.factory(**kwargs)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{stage} plugin {spec.name!r}: {exc}") from exc
+        return obj
+
+    def evaluate(self, result) -> dict[str, float]:
+        """Merge the metrics of every ``mvmocap_evaluate`` implementation."""
+        out: dict[str, float] = {}
+        for answer in self.pm.hook.mvmocap_evaluate(result=result):
+            if answer:
+                out.update({k: float(v) for k, v in answer.items()})
+        return out
+
+
+def _plain(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """OmegaConf node or mapping -> plain dict (resolved)."""
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(cfg, DictConfig):
+            return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    except ImportError:  # pragma: no cover
+        pass
+    return dict(cfg)
+
+
+_default: Registry | None = None
+
+
+def default_registry() -> Registry:
+    """The process-wide registry with built-ins and entry points (built on first use)."""
+    global _default
+    if _default is None:
+        _default = Registry()
+    return _default

@@ -1,0 +1,1 @@
+"""Built-in mvmocap plugins: one module per algorithm, grouped by stage."""
