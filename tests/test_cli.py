@@ -1,0 +1,69 @@
+"""CLI: exit codes, one-line messages, a third-party plugin selected by entry point."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PLUGIN_SRC = ROOT / "tests" / "third_party_plugin" / "mvmocap_plane_split"
+
+
+def install_third_party(site: Path) -> Path:
+    """Make the example plugin an installed distribution in ``site`` (a sys.path entry):
+    its package plus a ``.dist-info`` with the entry point, as pip would write."""
+    shutil.copytree(PLUGIN_SRC, site / "mvmocap_plane_split", dirs_exist_ok=True)
+    info = site / "mvmocap_plane_split-0.1.0.dist-info"
+    info.mkdir(exist_ok=True)
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: mvmocap-plane-split\nVersion: 0.1.0\n")
+    (info / "entry_points.txt").write_text("[mvmocap]\nplane_split = mvmocap_plane_split\n")
+    return site
+
+
+def mvmocap(*args: str, cwd: Path | None = None, env: dict | None = None):
+    full = dict(os.environ)
+    full.update(env or {})
+    return subprocess.run([sys.executable, "-m", "framework.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, env=full, timeout=600)
+
+
+def test_help_and_unknown_command():
+    r = mvmocap("--help")
+    assert r.returncode == 0 and "mvmocap run" in r.stdout and "plugins" in r.stdout
+    r = mvmocap("frobnicate")
+    assert r.returncode == 2 and "unknown command 'frobnicate'" in r.stderr
+
+
+def test_plugins_lists_every_stage():
+    r = mvmocap("plugins")
+    assert r.returncode == 0, r.stderr
+    for stage in ("dataset", "silhouette", "reconstruction", "blobs", "segmentation", "pose"):
+        assert f"{stage}:" in r.stdout
+
+
+@pytest.mark.parametrize("override, expect", [
+    ("segmentation=nope", "unknown segmentation plugin 'nope'; registered segmentation plugins:"),
+    ("segmentation.name=nope", "unknown segmentation plugin 'nope'"),
+    ("segmentation.kk=1", "segmentation plugin 'graph_cut' has no parameter 'kk'; it accepts:"),
+    ("+segmentation.kk=1", "segmentation plugin 'graph_cut' has no parameter 'kk'; it accepts:"),
+])
+def test_config_errors_exit_2_with_one_line(override, expect, tmp_path):
+    r = mvmocap("run", override, cwd=tmp_path)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_missing_dataset_path(tmp_path):
+    missing = tmp_path / "no_such_dataset"
+    r = mvmocap("run", "dataset=folder", f"dataset.path={missing}", cwd=tmp_path)
+    assert r.returncode == 2
+    assert str(missing) in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
