@@ -22,6 +22,8 @@ commands:
   plugins              list every stage and its registered plugins with parameters
   generate dataset=NAME out=DIR [OVERRIDES]
                        write a dataset (e.g. the synthetic studio) in the on-disk format
+  aggregate SWEEP_DIR [--metric KEY] [--param KEY]
+                       collect a sweep's runs into aggregate.csv and metric-vs-parameter PNGs
 {extra}
 examples:
   mvmocap run                                          # synthetic handshake, default plugins
@@ -31,6 +33,7 @@ examples:
   mvmocap run -m segmentation.k=0.1,1,10 hydra/launcher=joblib
   mvmocap run segmentation.name=my_plugin +segmentation.alpha=2   # entry-point plugin, no YAML
   mvmocap generate dataset=synthetic_handshake out=/tmp/handshake
+  mvmocap aggregate multirun/2026-12-12/10-00-00 --metric segmentation.voxel_accuracy
 
 Every run writes config.yaml, frames.csv and metrics.json into its Hydra run directory
 (outputs/DATE/TIME, or multirun/DATE/TIME/N for sweeps).
@@ -266,6 +269,7 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
     "run": cmd_run,
     "plugins": cmd_plugins,
     "generate": cmd_generate,
+    "aggregate": lambda argv: _resolve("framework.aggregate:main")(argv),
 }
 
 
