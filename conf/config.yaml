@@ -21,6 +21,7 @@ frames:
 
 output:
   progress: true      # progress bar on stderr
+  artefacts: true     # frames/<index>.npz per frame (voxels, labels, blobs, poses) for `mvmocap render`
 
 hydra:
   run:

@@ -80,6 +80,7 @@ def run_pipeline(
     registry: Registry | None = None,
     progress: bool = True,
     keep_results: bool = False,
+    save_artefacts: bool | None = None,
 ) -> RunSummary:
     """Run one sequence through the configured stages.
 
@@ -89,9 +90,13 @@ def run_pipeline(
         registry: defaults to the process-wide registry.
         progress: show a progress bar.
         keep_results: keep every ``FrameResult`` in the summary (memory grows with length).
+        save_artefacts: write ``frames/<index>.npz`` per frame (voxels, labels, blobs,
+            poses) for ``mvmocap render``; default: the config's ``output.artefacts``.
     """
     cfg = _plain(cfg)
     registry = registry or default_registry()
+    if save_artefacts is None:
+        save_artefacts = bool((cfg.get("output") or {}).get("artefacts", False))
     dataset, stages = build_stages(cfg, registry)
     seed = int(cfg.get("seed", 0))
     info = dataset.info(seed=seed)
@@ -125,6 +130,8 @@ def run_pipeline(
                 )
                 result.times_ms["projection"] = (time.perf_counter() - t0) * 1e3
         result.metrics = registry.evaluate(result)
+        if out is not None and save_artefacts:
+            save_frame_artefacts(result, out / "frames")
         row = {"frame": float(frame.index)}
         row.update({f"time_ms.{k}": v for k, v in result.times_ms.items()})
         row.update(result.metrics)
@@ -140,6 +147,49 @@ def run_pipeline(
         write_rows(summary.rows, out / "frames.csv")
         (out / "metrics.json").write_text(json.dumps(summary.metrics, indent=2, sort_keys=True))
     return summary
+
+
+def save_frame_artefacts(result: FrameResult, folder: Path) -> Path:
+    """Write one frame's outputs as ``folder/<index:06d>.npz`` (read by ``load_frame_artefacts``).
+
+    Arrays: ``voxel_indices`` [M,3], ``voxel_origin`` [3], ``voxel_size``, ``voxel_shape``,
+    ``labels`` [M], ``secondary`` [M], ``blob_positions`` [B,3], ``blob_parts`` [B],
+    ``blob_persons`` [B,2] (0 = none), ``pose_persons`` [P], ``pose_params`` [P,33],
+    ``pose_joints`` [P,15,3]. Missing stages give empty arrays.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, np.ndarray] = {"index": np.array(result.frame.index)}
+    vol = result.volume
+    if vol is not None:
+        arrays.update(voxel_indices=vol.indices, voxel_origin=vol.origin,
+                      voxel_size=np.array(vol.voxel_size), voxel_shape=np.array(vol.shape))
+    seg = result.segmentation
+    if seg is not None:
+        arrays["labels"] = seg.labels
+        if seg.secondary is not None:
+            arrays["secondary"] = seg.secondary
+    if result.blobs is not None:
+        b3 = result.blobs.blobs3d
+        arrays["blob_positions"] = np.array([b.position for b in b3]).reshape(-1, 3)
+        arrays["blob_parts"] = np.array([b.part for b in b3], dtype="U16")
+        persons = np.zeros((len(b3), 2), dtype=np.int16)
+        for i, b in enumerate(b3):
+            ids = sorted(b.persons)[:2]
+            persons[i, : len(ids)] = ids
+        arrays["blob_persons"] = persons
+    if result.poses:
+        arrays["pose_persons"] = np.array([p.person for p in result.poses])
+        arrays["pose_params"] = np.stack([p.params for p in result.poses])
+        arrays["pose_joints"] = np.stack([p.joints for p in result.poses])
+    path = folder / f"{result.frame.index:06d}.npz"
+    np.savez_compressed(path, **arrays)
+    return path
+
+
+def load_frame_artefacts(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a file written by ``save_frame_artefacts`` into a dict of arrays."""
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
 
 
 def summarise(rows: list[dict[str, float]]) -> dict[str, float]:

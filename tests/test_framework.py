@@ -18,7 +18,7 @@ from framework.data import (
     VoxelVolume,
 )
 from framework.errors import ConfigError
-from framework.pipeline import frame_indices, run_pipeline, summarise
+from framework.pipeline import frame_indices, load_frame_artefacts, run_pipeline, summarise
 from framework.registry import Registry, hookimpl
 from framework.stages import (
     BlobStage,
@@ -192,7 +192,7 @@ def test_late_registration_is_historic(registry):
 
 def test_runner_writes_files_times_and_metrics(registry, tmp_path):
     summary = run_pipeline(base_cfg(), tmp_path, registry=registry, progress=False,
-                           keep_results=True)
+                           keep_results=True, save_artefacts=True)
     hull = registry.test_plugins.hull
     assert hull.prepared == 1 and hull.resets == 1
     assert len(summary.rows) == 5
@@ -217,6 +217,10 @@ def test_runner_writes_files_times_and_metrics(registry, tmp_path):
     assert m.any() and not (m & ~res.silhouettes).any()
     assert (m.sum() / res.silhouettes.sum()) > 0.5
     assert res.poses is None  # pose stage is 'none'
+    art = load_frame_artefacts(tmp_path / "frames" / "000002.npz")
+    np.testing.assert_array_equal(art["voxel_indices"], res.volume.indices)
+    np.testing.assert_array_equal(art["labels"], res.segmentation.labels)
+    assert art["blob_positions"].shape == (0, 3) and "pose_params" not in art
 
 
 def test_runner_frames_slice_and_stop_at_none(registry, tmp_path):
