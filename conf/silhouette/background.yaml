@@ -1,0 +1,17 @@
+name: background
+method: auto
+learn_frames: 30
+learning_rate: 0.0
+history: 100
+var_threshold: 16.0
+knn_dist2: 400.0
+median_window: 15
+chroma_threshold: 14.0
+brightness_threshold: 25.0
+shadow_min: 0.4
+bright_max: 1.25
+blur_px: 0
+open_px: 1
+close_px: 2
+fill_holes_area: 400
+min_area: 150

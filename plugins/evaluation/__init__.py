@@ -1,0 +1,1 @@
+"""Metrics: one module per topic implementing ``mvmocap_evaluate``."""

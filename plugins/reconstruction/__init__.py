@@ -1,0 +1,1 @@
+"""Reconstruction plugins: shape from silhouettes as a voxel volume."""

@@ -1,0 +1,295 @@
+"""Visual hull by visual-cone intersection in a voxel grid, with a precomputed pixel LUT.
+
+``prepare`` projects every voxel centre into every camera once (lens distortion
+included, via ``Camera.project``) and stores the flat pixel index ``v * W + u`` per view
+as int32 (-1 where the centre falls outside the image or behind the camera). Carving a
+frame is then, view by view, a gather of the silhouette at the still-alive voxels and a
+compaction: after the first view only the voxels inside its silhouette cone are looked
+at, so the cost is dominated by one full 64^3 gather.
+
+With ``test="center"`` (default) a voxel is tested by its centre only, which can miss
+parts thinner than a voxel (an arm seen edge-on). Two conservative options:
+``dilate_px > 0`` dilates each silhouette by that many pixels before the test, so a voxel
+also survives when its centre is within ``dilate_px`` pixels of the mask (a voxel of
+size s at depth d has a footprint radius of about ``f * s / (2 d)`` pixels); and
+``test="corners"`` keeps a voxel in a view when any of its 8 corners projects into the
+mask with a positive bilinear value, which is Open3D's ``carve_silhouette`` rule (a
+second LUT over the corner lattice; slower, ~1 ms per view at 64^3); it is the mode to
+compare with ``open3d_carve``. All masks empty -> an empty volume.
+
+The grid helpers here (``grid_geometry``, ``check_silhouettes``) are shared with the
+other reconstruction plugins so that every implementation uses the same grid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from framework.data import FrameResult, VoxelVolume
+from framework.errors import ConfigError, DataError
+from framework.geometry import CameraRig
+from framework.registry import hookimpl
+from framework.stages import ReconstructionStage, SequenceInfo
+
+OUTSIDE_MODES = ("keep", "reject")
+TESTS = ("center", "corners")
+
+
+def grid_shape(resolution: int | Sequence[int]) -> tuple[int, int, int]:
+    """Resolution config (int or [X,Y,Z]) -> (X, Y, Z); ConfigError when invalid."""
+    if isinstance(resolution, (int, np.integer)):
+        shape = (int(resolution),) * 3
+    else:
+        try:
+            shape = tuple(int(r) for r in resolution)
+        except TypeError:
+            shape = ()
+    if len(shape) != 3 or min(shape) < 1:
+        raise ConfigError(
+            f"reconstruction.resolution must be a positive int or [X,Y,Z], got {resolution!r}"
+        )
+    return shape  # type: ignore[return-value]
+
+
+def grid_geometry(
+    bounds: np.ndarray | Sequence[Sequence[float]], resolution: int | Sequence[int]
+) -> tuple[np.ndarray, float, tuple[int, int, int]]:
+    """The voxel grid covering ``bounds``: (origin [3] m, voxel_size m, shape (X,Y,Z)).
+
+    Voxels are cubes; the edge is the smallest that lets ``shape`` cover the bounds on
+    every axis (so a 64^3 grid over a 3 x 3 x 2.2 m volume has 3/64 m voxels and reaches
+    3 m high). The grid is centred on the bounds in x and y and starts at the bounds'
+    minimum z (the floor), so no voxels are wasted below the floor.
+    """
+    b = np.asarray(bounds, dtype=np.float64)
+    if b.shape != (2, 3) or not np.all(np.isfinite(b)) or np.any(b[1] <= b[0]):
+        raise ConfigError(f"reconstruction.bounds must be [[xmin,ymin,zmin],[xmax,ymax,zmax]], "
+                          f"got {np.asarray(bounds).tolist()}")
+    shape = grid_shape(resolution)
+    extent = b[1] - b[0]
+    size = float(np.max(extent / np.asarray(shape)))
+    span = size * np.asarray(shape)
+    origin = b[0] + (extent - span) / 2
+    origin[2] = b[0, 2]
+    return origin, size, shape
+
+
+def check_silhouettes(rig: CameraRig, silhouettes: np.ndarray | None) -> np.ndarray:
+    """Validate [N,H,W] silhouettes against the rig; DataError naming the camera if not."""
+    if silhouettes is None:
+        raise DataError("reconstruction needs silhouettes; configure a silhouette stage, "
+                        "e.g. silhouette=given")
+    sil = np.asarray(silhouettes)
+    if sil.ndim != 3:
+        raise DataError(f"silhouettes must be [N,H,W], got shape {sil.shape}")
+    if sil.shape[0] != len(rig):
+        raise DataError(
+            f"got {sil.shape[0]} silhouettes for {len(rig)} cameras ({', '.join(rig.names)}); "
+            "every camera needs one mask per frame"
+        )
+    for cam in rig:
+        if (cam.height, cam.width) != sil.shape[1:]:
+            raise DataError(
+                f"camera {cam.name!r}: silhouette is {sil.shape[2]}x{sil.shape[1]} but the "
+                f"calibration says {cam.width}x{cam.height}; fix the calibration image size"
+            )
+    return sil
+
+
+def valid_view_mask(result: FrameResult, n: int) -> np.ndarray:
+    """[N] bool of views that vote (``frame.valid_views``, all True when absent)."""
+    vv = result.frame.valid_views
+    if vv is None:
+        return np.ones(n, dtype=bool)
+    vv = np.asarray(vv, dtype=bool).ravel()
+    if vv.size != n:
+        raise DataError(f"frame.valid_views has {vv.size} entries for {n} cameras")
+    return vv
+
+
+def required_views(min_views: int | None, n_valid: int) -> int:
+    """Number of valid views that must accept a voxel (clamped to 1..n_valid)."""
+    if min_views is None:
+        return n_valid
+    return max(1, min(int(min_views), n_valid))
+
+
+def pixel_lut(rig: CameraRig, points: np.ndarray, rounding: str = "nearest") -> np.ndarray:
+    """[N,M] int32 flat pixel index ``row * W + col`` of each point [M,3] in each camera
+    (lens distortion applied), -1 outside the image or behind the camera.
+
+    ``rounding="nearest"``: the pixel containing the point. ``"floor"``: the top-left
+    pixel of the 2x2 bilinear neighbourhood, inside when 0 <= u <= W-1 and 0 <= v <= H-1
+    (Open3D's ``Image.FloatValueAt`` convention).
+    """
+    lut = np.empty((len(rig), len(points)), dtype=np.int32)
+    for v, cam in enumerate(rig):
+        uv = cam.project(points)
+        px = np.full(len(points), -1, dtype=np.int64)
+        if rounding == "nearest":
+            inside = cam.in_image(uv)
+            u = np.floor(uv[inside, 0] + 0.5).astype(np.int64)
+            w = np.floor(uv[inside, 1] + 0.5).astype(np.int64)
+        else:
+            with np.errstate(invalid="ignore"):
+                inside = ((uv[:, 0] >= 0) & (uv[:, 0] <= cam.width - 1)
+                          & (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height - 1))
+            u = np.minimum(np.floor(uv[inside, 0]).astype(np.int64), cam.width - 2)
+            w = np.minimum(np.floor(uv[inside, 1]).astype(np.int64), cam.height - 2)
+        px[inside] = w * cam.width + u
+        lut[v] = px
+    return lut
+
+
+class VisualHull(ReconstructionStage):
+    """Shape from silhouettes by LUT gather (see the module docstring).
+
+    Args:
+        resolution: voxels per axis, int or [X,Y,Z] (default 64^3, as in the paper).
+        bounds: [[xmin,ymin,zmin],[xmax,ymax,zmax]] metres; None = the dataset's volume.
+        outside: "keep" (a camera does not reject voxels projecting outside its image)
+            or "reject" (it does).
+        min_views: a voxel survives if at least this many valid views accept it, i.e.
+            at most ``N_valid - min_views`` reject it; None = all valid views must accept.
+            Views with ``frame.valid_views == False`` never vote.
+        dilate_px: dilate each silhouette by this many pixels before the test (0 = off).
+        test: "center" (voxel centre in the mask) or "corners" (any corner in the mask).
+    """
+
+    def __init__(
+        self,
+        resolution: int | list[int] = 64,
+        bounds: list[list[float]] | None = None,
+        outside: str = "keep",
+        min_views: int | None = None,
+        dilate_px: int = 0,
+        test: str = "center",
+    ) -> None:
+        super().__init__()
+        if outside not in OUTSIDE_MODES:
+            raise ConfigError(f"reconstruction.outside must be one of {OUTSIDE_MODES}, "
+                              f"got {outside!r}")
+        if min_views is not None and int(min_views) < 1:
+            raise ConfigError(f"reconstruction.min_views must be >= 1 or null, got {min_views}")
+        if test not in TESTS:
+            raise ConfigError(f"reconstruction.test must be one of {TESTS}, got {test!r}")
+        if int(dilate_px) < 0:
+            raise ConfigError(f"reconstruction.dilate_px must be >= 0, got {dilate_px}")
+        self.shape = grid_shape(resolution)
+        self.bounds = None if bounds is None else np.asarray(bounds, dtype=np.float64)
+        self.outside = outside
+        self.min_views = None if min_views is None else int(min_views)
+        self.dilate_px = int(dilate_px)
+        self.test = test
+
+    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+        super().prepare(rig, info)
+        bounds = self.bounds if self.bounds is not None else info.bounds
+        self.origin, self.voxel_size, self.shape = grid_geometry(bounds, self.shape)
+        # [V,3] int32 voxel indices in C order, so a flat voxel id indexes them directly
+        self.ijk = np.indices(self.shape, dtype=np.int32).reshape(3, -1).T.copy()
+        self.lut = pixel_lut(rig, self.origin + (self.ijk + 0.5) * self.voxel_size)
+        if self.test == "corners":
+            X, Y, Z = self.shape
+            lattice = np.indices((X + 1, Y + 1, Z + 1)).reshape(3, -1).T
+            self.clut = pixel_lut(rig, self.origin + lattice * self.voxel_size, "floor")
+            i, j, k = self.ijk.T.astype(np.int64)
+            self._cbase = (i * (Y + 1) + j) * (Z + 1) + k  # corner (i,j,k) of each voxel
+            d = np.indices((2, 2, 2)).reshape(3, -1)
+            self._coffs = (d[0] * (Y + 1) + d[1]) * (Z + 1) + d[2]  # [8] to the others
+        # per-view flat mask buffer with one sentinel at the end: LUT index -1 reads it,
+        # so "outside the image" costs nothing in the hot loop
+        hw = (rig[0].height * rig[0].width) if len(rig) else 0
+        self._flat = np.zeros((len(rig), hw + 1), dtype=bool)
+        self._flat[:, -1] = self.outside == "keep"
+        self._kernel = (
+            cv2.getStructuringElement(
+                cv2.MORPH_ELLIPSE, (2 * self.dilate_px + 1, 2 * self.dilate_px + 1)
+            )
+            if self.dilate_px
+            else None
+        )
+
+    def empty(self) -> VoxelVolume:
+        return VoxelVolume(self.origin, self.voxel_size, self.shape, np.zeros((0, 3), np.int32))
+
+    def carve(self, silhouettes: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Flat ids (int64 [M], ascending) of the voxels that survive.
+
+        Args:
+            silhouettes: [N,H,W] bool, already validated.
+            valid: [N] bool, views that vote.
+        """
+        views = np.flatnonzero(valid)
+        need = required_views(self.min_views, len(views))
+        allowed = len(views) - need  # rejections a voxel may take
+        if len(views) == 0:
+            return np.zeros(0, dtype=np.int64)
+        hw = self._flat.shape[1] - 1
+        for v in views:
+            m = silhouettes[v]
+            if self._kernel is not None:
+                m = cv2.dilate(m.view(np.uint8), self._kernel).view(bool)
+            if self.test == "corners":
+                # bilinear lookup > 0 <=> any of the 2x2 pixels right/below is set
+                m = cv2.dilate(m.view(np.uint8), np.ones((2, 2), np.uint8),
+                               anchor=(0, 0)).view(bool)
+            self._flat[v, :hw] = m.reshape(-1)
+        area = np.array([np.count_nonzero(self._flat[v, :hw]) for v in views])
+        if not area.any():
+            return np.zeros(0, dtype=np.int64)  # nothing seen anywhere: nothing there
+        # views with the smallest masks first: they reject the most voxels early
+        views = views[np.argsort(area, kind="stable")]
+        alive: np.ndarray | None = None
+        rejects: np.ndarray | None = None
+        for v in views:
+            ok = self._accept(v, alive)
+            if allowed == 0:
+                alive = np.flatnonzero(ok) if alive is None else alive[ok]
+            else:
+                if alive is None:
+                    alive = np.arange(ok.size, dtype=np.int64)
+                    rejects = np.zeros(ok.size, dtype=np.uint8)
+                rejects = rejects + ~ok  # type: ignore[operator]
+                keep = rejects <= allowed
+                alive, rejects = alive[keep], rejects[keep]
+            if alive.size == 0:
+                break
+        return alive  # type: ignore[return-value]
+
+    def _accept(self, v: int, alive: np.ndarray | None) -> np.ndarray:
+        """bool per voxel (all when ``alive`` is None, else the ``alive`` ids): view v
+        accepts it."""
+        flat = self._flat[v]
+        if self.test == "center":
+            return flat.take(self.lut[v] if alive is None else self.lut[v].take(alive))
+        if alive is None:  # dense: OR the 8 corner shifts of the lattice
+            c = flat.take(self.clut[v]).reshape(tuple(n + 1 for n in self.shape))
+            ok = np.zeros(self.shape, dtype=bool)
+            for di in (0, 1):
+                for dj in (0, 1):
+                    for dk in (0, 1):
+                        ok |= c[di : di + self.shape[0], dj : dj + self.shape[1],
+                                dk : dk + self.shape[2]]
+            return ok.reshape(-1)
+        ids = self._cbase.take(alive)[:, None] + self._coffs
+        return flat.take(self.clut[v].take(ids)).any(axis=1)
+
+    def __call__(self, result: FrameResult) -> VoxelVolume:
+        sil = check_silhouettes(self.rig, result.silhouettes).astype(bool, copy=False)
+        valid = valid_view_mask(result, len(self.rig))
+        alive = self.carve(sil, valid)
+        return VoxelVolume(self.origin, self.voxel_size, self.shape, self.ijk[alive])
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add(
+        "reconstruction",
+        "visual_hull",
+        VisualHull,
+        "visual hull: voxel-centre LUT per camera, carved by gather + AND (64^3 default)",
+    )

@@ -1,0 +1,1 @@
+"""Silhouette plugins: foreground masks per view."""

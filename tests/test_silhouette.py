@@ -1,0 +1,124 @@
+"""Silhouette plugins on synthetic images: textured background, an object, noise, shadow."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from framework.data import FrameResult, MultiViewFrame
+from framework.errors import DataError
+from framework.geometry import Camera, CameraRig
+from framework.registry import default_registry
+from framework.stages import SequenceInfo
+from plugins.evaluation.cues_hull import silhouette_iou
+
+W, H, N = 160, 120, 2
+
+
+def make_rig() -> CameraRig:
+    K = np.array([[120.0, 0, 79.5], [0, 120.0, 59.5], [0, 0, 1]])
+    return CameraRig([Camera(f"cam{i}", K, np.zeros(5), np.eye(3), [0, 0, 3.0], W, H)
+                      for i in range(N)])
+
+
+def textured_background(rng: np.random.Generator) -> np.ndarray:
+    """[N,H,W,3] uint8: smooth colour noise plus stripes."""
+    noise = rng.uniform(40, 200, size=(N, H // 8, W // 8, 3)).astype(np.float32)
+    bg = np.stack([cv2.resize(n, (W, H), interpolation=cv2.INTER_CUBIC) for n in noise])
+    stripes = 25 * np.sin(np.arange(W) / 3.0)[None, None, :, None]
+    return np.clip(bg + stripes, 0, 255).astype(np.uint8)
+
+
+def object_mask(cx: float, cy: float) -> np.ndarray:
+    """[H,W] bool: an ellipse 'torso' with a rectangular 'arm'."""
+    m = np.zeros((H, W), np.uint8)
+    cv2.ellipse(m, (int(cx), int(cy)), (14, 28), 0, 0, 360, 1, -1)
+    cv2.rectangle(m, (int(cx), int(cy) - 20), (int(cx) + 30, int(cy) - 14), 1, -1)
+    return m.astype(bool)
+
+
+def compose(bg: np.ndarray, masks: np.ndarray, rng, shadow: np.ndarray | None = None):
+    """Images [N,H,W,3]: background, darker shadow region, object pixels, noise."""
+    img = bg.astype(np.float32)
+    if shadow is not None:
+        img[:, shadow] *= 0.6  # same chroma, 40 % darker
+    tex = rng.uniform(-20, 20, size=img.shape).astype(np.float32)
+    color = np.array([200.0, 60.0, 50.0]) + tex  # a red shirt with texture
+    img = np.where(masks[..., None], color, img)
+    img += rng.normal(0, 4.0, size=img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def build(rig, background=None, **params):
+    stage = default_registry().build("silhouette", {"name": "background", **params})
+    stage.prepare(rig, SequenceInfo("synthetic_test", 1, 30.0, np.zeros((2, 3)),
+                                    background=background))
+    stage.reset()
+    return stage
+
+
+def call(stage, images: np.ndarray, silhouettes=None) -> np.ndarray:
+    return stage(FrameResult(frame=MultiViewFrame(0, 0.0, images, silhouettes=silhouettes)))
+
+
+CLEAN = dict(min_area=30, fill_holes_area=60)
+
+
+def test_clean_plate_iou_and_shadow_suppressed():
+    rng = np.random.default_rng(0)
+    rig = make_rig()
+    bg = textured_background(rng)
+    truth = np.stack([object_mask(60, 60), object_mask(90, 55)])
+    shadow = np.zeros((H, W), bool)
+    shadow[85:115, 20:140] = True  # a cast shadow on the floor, away from the object
+    images = compose(bg, truth, rng, shadow)
+    plate = np.clip(bg.astype(np.float32) + rng.normal(0, 4.0, bg.shape), 0, 255).astype(np.uint8)
+    sil = call(build(rig, background=plate, **CLEAN), images)  # method=auto -> plate
+    assert sil.shape == (N, H, W) and sil.dtype == bool
+    assert silhouette_iou(sil, truth) >= 0.9
+    assert sil[:, shadow].mean() < 0.02
+    # a plain colour difference would have marked the shadow as foreground
+    diff = np.abs(images.astype(int) - plate.astype(int)).sum(-1) > 60
+    assert diff[:, shadow].mean() > 0.5
+
+
+@pytest.mark.parametrize("method", ["mog2", "knn", "median"])
+def test_learned_background_moving_object(method):
+    rng = np.random.default_rng(1)
+    rig = make_rig()
+    bg = textured_background(rng)
+    stage = build(rig, method=method, learn_frames=20, median_window=20, **CLEAN)
+    ious = []
+    for t in range(26):
+        x = 25 + 4.5 * t  # the object crosses the image
+        truth = np.stack([object_mask(x, 60), object_mask(W - x, 62)])
+        sil = call(stage, compose(bg, truth, rng))
+        if t >= 20:
+            ious.append(silhouette_iou(sil, truth))
+    assert np.mean(ious) >= 0.8, ious
+
+
+def test_plate_required_and_bad_input():
+    rig = make_rig()
+    with pytest.raises(DataError, match="no clean background plates"):
+        build(rig, method="plate")
+    stage = build(rig, method="mog2")
+    with pytest.raises(DataError, match="expected \\[2,H,W,3\\]"):
+        call(stage, np.zeros((3, H, W, 3), np.uint8))
+    with pytest.raises(DataError, match="camera 'cam0'"):
+        call(stage, np.zeros((N, H + 1, W, 3), np.uint8))
+
+
+def test_given_silhouettes():
+    rig = make_rig()
+    given = default_registry().build("silhouette", {"name": "given"})
+    given.prepare(rig, SequenceInfo("folder_take", 1, 30.0, np.zeros((2, 3))))
+    masks = np.stack([object_mask(60, 60), object_mask(80, 60)])
+    out = call(given, np.zeros((N, H, W, 3), np.uint8), silhouettes=masks.astype(np.uint8))
+    assert out.dtype == bool and np.array_equal(out, masks)
+    with pytest.raises(DataError, match="dataset folder_take provides no silhouettes; "
+                                        "use silhouette=background"):
+        call(given, np.zeros((N, H, W, 3), np.uint8))
+    with pytest.raises(DataError, match="camera 'cam0'"):
+        call(given, np.zeros((N, H, W, 3), np.uint8), silhouettes=np.zeros((N, H, W - 1), bool))
