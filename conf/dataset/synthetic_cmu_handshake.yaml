@@ -1,0 +1,17 @@
+# Synthetic studio rendering real motion: CMU subjects 18 and 19, trial 01 (walk, shake
+# hands), 120 Hz. Subject 19 is translated +0.25 m along the approach axis, as the CMU
+# data README prescribes (the loader applies it). Stride 4 -> 76 frames at 30 fps.
+# Ground-truth joints are the fitted skeleton's evaluation joints (the rendered body).
+name: synthetic_cmu_handshake
+stride: 4
+start: 0
+stop: null
+num_cameras: 8
+radius: 4.0          # metres from the volume axis
+camera_height: 2.0   # metres above the floor
+width: 640
+height: 480
+focal: 650.0         # pixels
+distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # k1 k2 p1 p2 k3 (OpenCV)
+noise_std: 2.0       # Gaussian sensor noise, grey levels (seeded per frame)
+textured_background: true

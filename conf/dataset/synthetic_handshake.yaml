@@ -1,0 +1,14 @@
+# Synthetic studio, paper sequence 1: A shakes B's hand.
+name: synthetic_handshake
+num_frames: 16
+heights: [1.75, 1.65]     # metres, one per person
+fps: 10.0
+num_cameras: 8
+radius: 4.0          # metres from the volume axis
+camera_height: 2.0   # metres above the floor
+width: 640
+height: 480
+focal: 650.0         # pixels
+distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # k1 k2 p1 p2 k3 (OpenCV)
+noise_std: 2.0       # Gaussian sensor noise, grey levels (seeded per frame)
+textured_background: true

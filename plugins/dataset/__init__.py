@@ -1,0 +1,1 @@
+"""Dataset plugins: the synthetic studio and on-disk folders."""

@@ -1,0 +1,229 @@
+"""Dataset plugins: the synthetic studio, rendered on demand with full ground truth.
+
+People are capsule bodies of ``framework.skeleton.Skeleton`` (skin face and hands, green
+shoes, per-person clothing; palette in ``plugins.dataset.studio_render``), seen by a
+calibrated ring of cameras (default 8 x 640x480, radius 4 m, height 2 m) and rendered by
+Open3D ray casting. Every frame carries ``GroundTruth``: label maps, the 15 evaluation
+joints, the 5 blob centres, the skeleton params, the geometric ``touching`` flag (some
+pair of bodies within 1 cm) and ``label_points`` (person id of any 3D point).
+
+Sequences (``motions.py``): ``synthetic_handshake`` (16 frames), ``synthetic_shoulder_touch``
+(12), ``synthetic_kick`` (20), ``synthetic_three`` (3 people, 24), and
+``synthetic_cmu_handshake`` (real CMU 18/19 motion; subject 19 translated +0.25 m along
+the approach axis as the data README prescribes -- the loader applies it; ground-truth
+joints are the *fitted skeleton's* evaluation joints, i.e. exactly the rendered body).
+
+Determinism: background plates are seeded by (seed, camera), sensor noise by
+(seed, frame index): the same config and seed give byte-identical images.
+``background()`` returns the noise-free clean plates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from framework.data import GroundTruth, MultiViewFrame
+from framework.registry import hookimpl
+from framework.skeleton import Skeleton
+from framework.stages import Dataset
+from plugins.dataset import motions
+from plugins.dataset.studio_render import Bodies, StudioRenderer, ring_rig
+
+TOUCH_TOLERANCE = 0.01
+"""Bodies closer than this (metres) count as touching."""
+
+
+class SyntheticStudio(Dataset):
+    """A rendered multi-view sequence of capsule people with ground truth.
+
+    Args:
+        name: dataset name.
+        skeletons: one body model per person (person id = index + 1).
+        params: [F,P,33] skeleton parameters per frame.
+        fps: frames per second.
+        seed: noise / texture seed.
+        noise_std: Gaussian sensor noise std (grey levels, 0 = none).
+        textured_background: seeded grey texture (else a flat grey).
+        num_cameras, radius, camera_height, width, height, focal, distortion: camera ring
+            (see ``studio_render.ring_rig``).
+        joints: optional [F,P,15,3] ground-truth joints replacing the skeleton's.
+        frame_numbers: optional [F] original frame numbers (``MultiViewFrame.index``).
+    """
+
+    def __init__(self, name: str, skeletons: Sequence[Skeleton], params: np.ndarray,
+                 fps: float, seed: int = 0, noise_std: float = 2.0,
+                 textured_background: bool = True, num_cameras: int = 8,
+                 radius: float = 4.0, camera_height: float = 2.0, width: int = 640,
+                 height: int = 480, focal: float = 650.0,
+                 distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+                 joints: np.ndarray | None = None,
+                 frame_numbers: np.ndarray | None = None) -> None:
+        self.name = name
+        self.skeletons = list(skeletons)
+        self.params = np.asarray(params, dtype=np.float64)
+        self.fps = float(fps)
+        self.num_persons = len(self.skeletons)
+        self.seed = int(seed)
+        if self.params.ndim != 3 or self.params.shape[1:] != (self.num_persons, 33):
+            raise ValueError(f"params must be [F,{self.num_persons},33], got {self.params.shape}")
+        if len(list(distortion)) not in (4, 5):
+            raise ValueError("distortion needs 4 or 5 values (k1, k2, p1, p2[, k3])")
+        self.rig = ring_rig(num_cameras, radius, camera_height, width, height, focal,
+                            list(distortion))
+        self.renderer = StudioRenderer(self.rig, seed, noise_std, textured_background)
+        self._joints = None if joints is None else np.asarray(joints, dtype=np.float64)
+        self._frames = (np.arange(len(self.params)) if frame_numbers is None
+                        else np.asarray(frame_numbers, dtype=np.int64))
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        for f in range(len(self.params)):
+            b = self.bodies(f).bounds()
+            lo, hi = np.minimum(lo, b[0]), np.maximum(hi, b[1])
+        margin = 0.08
+        self._bounds = np.stack([lo - margin, hi + margin])
+        self._bounds[0, 2] = 0.0
+
+    def __len__(self) -> int:
+        return len(self.params)
+
+    def bodies(self, i: int) -> Bodies:
+        """Capsules of every person in frame ``i``."""
+        return Bodies.from_skeletons(self.skeletons, self.params[i])
+
+    def bounds(self) -> np.ndarray:
+        """[2,3] box holding every body of every frame plus 8 cm (floor at z = 0)."""
+        return self._bounds.copy()
+
+    def background(self) -> np.ndarray:
+        """[N,H,W,3] uint8 noise-free clean plates (the texture without people)."""
+        return self.renderer.plates.copy()
+
+    def eval_joints(self, i: int) -> np.ndarray:
+        """[P,15,3] ground-truth joints of frame ``i``, metres."""
+        if self._joints is not None:
+            return self._joints[i]
+        pairs = zip(self.skeletons, self.params[i], strict=True)
+        return np.stack([sk.eval_joints(p) for sk, p in pairs])
+
+    def touching(self, i: int) -> bool:
+        """Geometric contact flag of frame ``i`` (capsules within ``TOUCH_TOLERANCE``)."""
+        return self.bodies(i).touching(TOUCH_TOLERANCE)
+
+    def __getitem__(self, i: int) -> MultiViewFrame:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        bodies = self.bodies(i)
+        images, labels = self.renderer.render(bodies, int(self._frames[i]))
+        pairs = zip(self.skeletons, self.params[i], strict=True)
+        blobs = np.stack([sk.blob_points(p) for sk, p in pairs])
+        gt = GroundTruth(label_maps=labels, joints=self.eval_joints(i), blobs=blobs,
+                         params=self.params[i].copy(),
+                         touching=bodies.touching(TOUCH_TOLERANCE),
+                         label_points=bodies.label_points)
+        return MultiViewFrame(index=int(self._frames[i]), time=float(i / self.fps),
+                              images=images, silhouettes=labels > 0, gt=gt)
+
+
+def _scripted(sequence: str, name: str, num_frames: int, heights: Sequence[float],
+              fps: float, seed: int, **rig) -> SyntheticStudio:
+    if int(num_frames) < 4:
+        raise ValueError(f"num_frames must be >= 4, got {num_frames}")
+    sks = [Skeleton(height=float(h)) for h in heights]
+    need = 3 if sequence == "three" else 2
+    if len(sks) != need:
+        raise ValueError(f"heights needs {need} values (one per person), got {len(sks)}")
+    params = motions.SEQUENCES[sequence](sks, int(num_frames))
+    return SyntheticStudio(name, sks, params, fps, seed, **rig)
+
+
+def synthetic_handshake(num_frames: int = 16, heights: Sequence[float] = (1.75, 1.65),
+                        fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
+                        camera_height: float = 2.0, width: int = 640, height: int = 480,
+                        focal: float = 650.0,
+                        distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+                        noise_std: float = 2.0, textured_background: bool = True,
+                        seed: int = 0) -> SyntheticStudio:
+    """A shakes B's hand (paper sequence 1)."""
+    return _scripted("handshake", "synthetic_handshake", num_frames, heights, fps, seed,
+                     **_rig(locals()))
+
+
+def synthetic_shoulder_touch(num_frames: int = 12, heights: Sequence[float] = (1.75, 1.65),
+                             fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
+                             camera_height: float = 2.0, width: int = 640, height: int = 480,
+                             focal: float = 650.0,
+                             distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+                             noise_std: float = 2.0, textured_background: bool = True,
+                             seed: int = 0) -> SyntheticStudio:
+    """A touches B's left shoulder with the right hand (paper sequence 2)."""
+    return _scripted("shoulder_touch", "synthetic_shoulder_touch", num_frames, heights, fps,
+                     seed, **_rig(locals()))
+
+
+def synthetic_kick(num_frames: int = 20, heights: Sequence[float] = (1.75, 1.65),
+                   fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
+                   camera_height: float = 2.0, width: int = 640, height: int = 480,
+                   focal: float = 650.0,
+                   distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+                   noise_std: float = 2.0, textured_background: bool = True,
+                   seed: int = 0) -> SyntheticStudio:
+    """A kicks B's left thigh with the right foot (paper sequence 3)."""
+    return _scripted("kick", "synthetic_kick", num_frames, heights, fps, seed,
+                     **_rig(locals()))
+
+
+def synthetic_three(num_frames: int = 24, heights: Sequence[float] = (1.75, 1.65, 1.70),
+                    fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
+                    camera_height: float = 2.0, width: int = 640, height: int = 480,
+                    focal: float = 650.0,
+                    distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+                    noise_std: float = 2.0, textured_background: bool = True,
+                    seed: int = 0) -> SyntheticStudio:
+    """Three people: A shakes B's hand while C walks past behind them."""
+    return _scripted("three", "synthetic_three", num_frames, heights, fps, seed,
+                     **_rig(locals()))
+
+
+def synthetic_cmu_handshake(stride: int = 4, start: int = 0, stop: int | None = None,
+                            num_cameras: int = 8, radius: float = 4.0,
+                            camera_height: float = 2.0, width: int = 640, height: int = 480,
+                            focal: float = 650.0,
+                            distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+                            noise_std: float = 2.0, textured_background: bool = True,
+                            seed: int = 0) -> SyntheticStudio:
+    """Real motion: CMU subjects 18 and 19 walk up and shake hands (stride 4: 76 frames).
+
+    Subject 19 is translated +0.25 m along the approach axis, as the CMU data README
+    prescribes (``load_cmu_handshake`` applies it). Ground-truth joints are the fitted
+    skeleton's evaluation joints (what is rendered), not the raw CMU joints.
+    """
+    from plugins.dataset.cmu_motion import load_cmu_handshake
+
+    seq = load_cmu_handshake(stride=int(stride), start=int(start),
+                             stop=None if stop is None else int(stop))
+    return SyntheticStudio("synthetic_cmu_handshake", seq.skeletons, seq.params, seq.fps,
+                           seed, frame_numbers=seq.frames, **_rig(locals()))
+
+
+_RIG_KEYS = ("num_cameras", "radius", "camera_height", "width", "height", "focal",
+             "distortion", "noise_std", "textured_background")
+
+
+def _rig(kwargs: dict) -> dict:
+    return {k: kwargs[k] for k in _RIG_KEYS}
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("dataset", "synthetic_handshake", synthetic_handshake,
+                 "synthetic studio: A shakes B's hand (16 frames, ground truth)")
+    registry.add("dataset", "synthetic_shoulder_touch", synthetic_shoulder_touch,
+                 "synthetic studio: A touches B's left shoulder (12 frames, ground truth)")
+    registry.add("dataset", "synthetic_kick", synthetic_kick,
+                 "synthetic studio: A kicks B's left thigh (20 frames, ground truth)")
+    registry.add("dataset", "synthetic_three", synthetic_three,
+                 "synthetic studio: 3 people, a handshake while C walks by (ground truth)")
+    registry.add("dataset", "synthetic_cmu_handshake", synthetic_cmu_handshake,
+                 "synthetic studio rendering real CMU 18/19 handshake motion (ground truth)")
