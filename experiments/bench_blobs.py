@@ -1,0 +1,63 @@
+"""Benchmark of the blobs stage on the synthetic studio (given silhouettes -> visual hull
+-> blobs): ms per frame for 2D detection and 3D fusion (+ identity), and the blob metrics.
+
+    python experiments/bench_blobs.py            # the three paper sequences, 8 x 640x480
+    python experiments/bench_blobs.py --frames 6 --plugin example_based
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from framework.pipeline import run_pipeline
+
+SEQUENCES = ("synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick")
+
+
+def bench_blobs(dataset_name: str, frames: int, plugin: str = "skin_color",
+                **dataset_overrides) -> dict[str, float]:
+    """Run the chain on the first ``frames`` frames (0 = all) of ``dataset_name``.
+
+    Returns medians of ``detect_ms``, ``fuse_ms`` (fusion + identity), ``blobs_ms`` (the
+    whole stage) and means of ``error_mm``, ``identity_accuracy`` (non-merged blobs),
+    ``part_accuracy``, ``recall``, plus ``merged_frames`` (frames with a merged blob).
+    """
+    cfg = {
+        "seed": 0,
+        "frames": {"start": 0, "stop": frames or None, "step": 1},
+        "dataset": {"name": dataset_name, **dataset_overrides},
+        "silhouette": {"name": "given"},
+        "reconstruction": {"name": "visual_hull"},
+        "blobs": {"name": plugin},
+        "segmentation": {"name": "none"},
+    }
+    s = run_pipeline(cfg, out_dir=None, progress=False, keep_results=True)
+    t = {k: np.array([r.times_ms.get(k, np.nan) for r in s.results])
+         for k in ("blobs", "blobs.detect", "blobs.fuse", "blobs.identity")}
+    m = s.metrics
+    return {
+        "detect_ms": float(np.median(t["blobs.detect"])),
+        "fuse_ms": float(np.median(t["blobs.fuse"] + t["blobs.identity"])),
+        "blobs_ms": float(np.median(t["blobs"])),
+        "error_mm": m.get("blobs.error_mm", float("nan")),
+        "identity_accuracy": m.get("blobs.identity_accuracy", float("nan")),
+        "part_accuracy": m.get("blobs.part_accuracy", float("nan")),
+        "recall": m.get("blobs.recall", float("nan")),
+        "merged_frames": float(sum(any(b.merged for b in r.blobs.blobs3d) for r in s.results)),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=0, help="frames per sequence (0 = all)")
+    ap.add_argument("--plugin", default="skin_color")
+    args = ap.parse_args()
+    for name in SEQUENCES:
+        out = bench_blobs(name, args.frames, args.plugin)
+        print(f"{name:26s} " + " ".join(f"{k}={v:.3f}" for k, v in out.items()), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,199 @@
+"""Example-based colour blobs: an HS-histogram colour model learned from examples.
+
+The paper's answer to complex backgrounds: instead of fixed thresholds, each colour class
+(skin, shoe) is a 2D hue-saturation histogram fitted in ``prepare`` from example pixels,
+and a pixel belongs to class k when the posterior
+
+    p(k | h, s) = H_k(h, s) / (sum_j H_j(h, s) + H_neg(h, s) + other_weight / bins)
+
+exceeds ``threshold`` (H_k normalised to sum 1 and smoothed by a Gaussian of ``smooth``
+bins, hue wrapping; the uniform term is "any other colour"). Pixels darker than
+``min_value`` (V) have no reliable hue and are never blobs. Back-projection is a table
+lookup per pixel, inside the silhouette's bounding box. 2D blobs, fusion, parts and
+identities as in ``plugins.blobs.fusion``.
+
+Where the examples come from (all are combined):
+
+- ``examples``: a list of ``{image: PATH, mask: PATH, kind: skin|shoe}``; the pixels of
+  ``image`` where ``mask`` is non-zero are examples of ``kind`` (images read with OpenCV,
+  paths relative to the working directory). A ``kind: negative`` entry adds pixels that
+  must not be skin or shoe (e.g. a crop of a wooden floor).
+- ``samples``: ``{skin: [[R,G,B], ...], shoe: [...]}`` colour samples, each expanded to
+  shaded copies (brightness x0.45..x1.1), used when no example files are configured or
+  to complete them. The defaults are the synthetic studio palette
+  (``plugins.dataset.studio_render``).
+- ``negative_samples``: [[R,G,B], ...] colours known to be neither (clothing, background),
+  expanded the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from framework.errors import ConfigError, DataError
+from framework.geometry import CameraRig
+from framework.registry import hookimpl
+from framework.stages import SequenceInfo
+from plugins.blobs.fusion import KINDS, ColorBlobStage
+
+SHADES = np.linspace(0.45, 1.1, 14)
+
+DEFAULT_SAMPLES: dict[str, list[list[int]]] = {
+    "skin": [[220, 170, 130]],
+    "shoe": [[40, 170, 60]],
+}
+DEFAULT_NEGATIVES: list[list[int]] = [
+    [40, 70, 160], [75, 78, 88], [90, 60, 160], [30, 40, 90], [60, 100, 140], [50, 50, 55],
+    [165, 163, 158],
+]
+
+
+def _shaded(rgb: Sequence[Sequence[float]]) -> np.ndarray:
+    """[K,3] RGB samples -> [K*len(SHADES),3] uint8 under brightness changes."""
+    a = np.asarray(rgb, dtype=np.float64).reshape(-1, 3)
+    return np.clip(a[:, None, :] * SHADES[None, :, None], 0, 255).reshape(-1, 3).astype(np.uint8)
+
+
+def _read(path: str, flags: int) -> np.ndarray:
+    if not Path(path).is_file():
+        raise DataError(f"blobs.examples: no such file {path!r}; fix the path in the config")
+    img = cv2.imread(path, flags)
+    if img is None:
+        raise DataError(f"blobs.examples: cannot read image {path!r}")
+    return img
+
+
+class ExampleBasedBlobs(ColorBlobStage):
+    """Learned HS-histogram colour classes + multi-view fusion + identity tracking.
+
+    Args:
+        examples: list of {image, mask, kind} example files (see module doc).
+        samples: {kind: [[R,G,B], ...]} example colours per class.
+        negative_samples: [[R,G,B], ...] colours that are neither class.
+        hist_bins: [hue bins, saturation bins].
+        smooth: Gaussian smoothing of the histograms, in bins.
+        threshold: minimum posterior of a class pixel (0..1).
+        other_weight: weight of the uniform "other colour" density.
+        min_value: minimum V (0..255) of a class pixel.
+        min_area ... face_offset_min: as in ``skin_color`` (``plugins.blobs.fusion``).
+    """
+
+    def __init__(
+        self,
+        examples: Sequence[Mapping[str, str]] = (),
+        samples: Mapping[str, Sequence[Sequence[float]]] | None = None,
+        negative_samples: Sequence[Sequence[float]] | None = None,
+        hist_bins: Sequence[int] = (30, 32),
+        smooth: float = 1.0,
+        threshold: float = 0.5,
+        other_weight: float = 1.0,
+        min_value: int = 40,
+        min_area: float = 3.0e-5,
+        max_area: float = 0.05,
+        morph_close: int = 1,
+        max_ray_dist: float = 0.05,
+        max_reproj_px: float = 6.0,
+        min_views: int = 3,
+        hull_margin: int = 1,
+        max_jump: float = 0.35,
+        merge_gate: float = 0.2,
+        reacquire_gate: float = 0.6,
+        birth_radius: float = 0.8,
+        anchor_weight: float = 0.5,
+        color_weight: float = 0.1,
+        face_offset_min: float = 0.03,
+    ) -> None:
+        super().__init__(min_area, max_area, morph_close, max_ray_dist, max_reproj_px,
+                         min_views, hull_margin, max_jump, merge_gate, reacquire_gate,
+                         birth_radius, anchor_weight, color_weight, face_offset_min)
+        bins = [int(b) for b in hist_bins]
+        if len(bins) != 2 or min(bins) < 2 or bins[0] > 180 or bins[1] > 256:
+            raise ConfigError(f"blobs.hist_bins must be [2..180, 2..256], got {list(hist_bins)}")
+        if not 0 < threshold < 1:
+            raise ConfigError(f"blobs.threshold must be in (0, 1), got {threshold}")
+        self.examples = [dict(e) for e in examples]
+        for e in self.examples:
+            if not {"image", "mask", "kind"} <= set(e) or e["kind"] not in (*KINDS, "negative"):
+                raise ConfigError(f"blobs.examples entries need image, mask and kind in "
+                                  f"{(*KINDS, 'negative')}, got {e}")
+        self.samples = {k: list(v) for k, v in (DEFAULT_SAMPLES if samples is None
+                                                 else samples).items()}
+        unknown = set(self.samples) - set(KINDS)
+        if unknown:
+            raise ConfigError(f"blobs.samples: unknown kinds {sorted(unknown)}; use {KINDS}")
+        self.negatives = DEFAULT_NEGATIVES if negative_samples is None else list(negative_samples)
+        self.bins = bins
+        self.smooth = float(smooth)
+        self.threshold = float(threshold)
+        self.other_weight = float(other_weight)
+        self.min_value = int(min_value)
+        self.fit()  # from samples now, so the stage works before ``prepare`` too
+
+    def _pixels(self) -> dict[str, np.ndarray]:
+        """{kind or "negative": [M,3] uint8 RGB example pixels}."""
+        px: dict[str, list[np.ndarray]] = {k: [] for k in (*KINDS, "negative")}
+        for k, rgb in self.samples.items():
+            if len(rgb):
+                px[k].append(_shaded(rgb))
+        if len(self.negatives):
+            px["negative"].append(_shaded(self.negatives))
+        for e in self.examples:
+            img = cv2.cvtColor(_read(e["image"], cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            mask = _read(e["mask"], cv2.IMREAD_GRAYSCALE)
+            if mask.shape != img.shape[:2]:
+                raise DataError(f"blobs.examples: mask {e['mask']!r} is {mask.shape}, image "
+                                f"{e['image']!r} is {img.shape[:2]}")
+            px[e["kind"]].append(img[mask > 0])
+        return {k: np.concatenate(v) if v else np.zeros((0, 3), np.uint8) for k, v in px.items()}
+
+    def _hist(self, rgb: np.ndarray) -> np.ndarray:
+        """[hb,sb] smoothed HS density of RGB pixels [M,3] (sums to 1; zeros if none)."""
+        hb, sb = self.bins
+        if len(rgb) == 0:
+            return np.zeros((hb, sb))
+        hsv = cv2.cvtColor(rgb.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
+        h = (hsv[:, 0].astype(np.int64) * hb) // 180
+        s = (hsv[:, 1].astype(np.int64) * sb) // 256
+        hist = np.bincount(h * sb + s, minlength=hb * sb).reshape(hb, sb).astype(np.float64)
+        if self.smooth > 0:
+            hist = ndimage.gaussian_filter(hist, self.smooth, mode=("wrap", "nearest"))
+        return hist / hist.sum()
+
+    def fit(self) -> None:
+        """Fit the class histograms and the per-bin lookup tables from the examples."""
+        px = self._pixels()
+        if not any(len(px[k]) for k in KINDS):
+            raise ConfigError("blobs: example_based has no skin or shoe examples; set "
+                              "blobs.samples or blobs.examples")
+        hists = {k: self._hist(px[k]) for k in KINDS}
+        denom = sum(hists.values()) + self._hist(px["negative"]) + (
+            self.other_weight / (self.bins[0] * self.bins[1]))
+        # bin -> 255 where the class wins: [hb*sb] uint8 tables
+        self.tables = {k: ((hists[k] / denom) > self.threshold).astype(np.uint8).ravel() * 255
+                       for k in KINDS if len(px[k])}
+
+    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+        super().prepare(rig, info)
+        self.fit()
+
+    def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+        """{kind: [h,w] uint8 mask} by back-projection of the class tables."""
+        hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
+        hb, sb = self.bins
+        # per-channel uint8 LUTs turn H and S into bin numbers without int64 arithmetic
+        hbin = (np.arange(256) * hb // 180).clip(0, hb - 1).astype(np.int32)
+        sbin = (np.arange(256) * sb // 256).astype(np.int32)
+        idx = hbin[hsv[..., 0]] * sb + sbin[hsv[..., 1]]
+        bright = hsv[..., 2] >= self.min_value
+        return {k: np.where(bright, t[idx], 0).astype(np.uint8) for k, t in self.tables.items()}
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("blobs", "example_based", ExampleBasedBlobs,
+                 "colour model learned from examples (HS histograms) + 3D fusion + ids")

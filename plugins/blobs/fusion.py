@@ -1,0 +1,784 @@
+"""Shared machinery of the colour-blob plugins (no hooks here).
+
+Three pieces, used by ``skin_color`` and ``example_based`` alike:
+
+``detect_components``
+    connected components of a per-kind colour mask -> ``Blob2D`` (centroid, area, mean
+    colour, bbox), with area limits.
+
+``MultiViewFuser`` (2D -> 3D, per kind)
+    1. every pair of blobs of the same kind in two different views gives a candidate:
+       the midpoint of the shortest segment between their back-projected rays
+       (``Camera.ray`` geometry on undistorted points), kept when the rays pass within
+       ``max_ray_dist`` metres and the midpoint lies in or next to the visual hull
+       (``hull_margin`` voxels around an occupied voxel);
+    2. each candidate is projected into every view; a view is consistent when a blob of
+       the kind lies within ``max_reproj_px`` pixels;
+    3. greedily, the candidate with the most consistent *unused* 2D blobs is
+       triangulated by linear DLT (normalised, undistorted coordinates) from those
+       views; the worst view is dropped while its reprojection error exceeds
+       ``max_reproj_px`` (outlier rejection), views that agree with the final point are
+       added, and its 2D blobs are marked used. A 3D blob needs ``min_views`` views.
+
+``IdentityTracker`` (3D blobs -> part + person ids)
+    *First frame*: the people are apart, so the occupied voxels are split into
+    connected components (``scipy.ndimage.label``, 26-connectivity); the
+    ``num_persons`` largest are ordered by centroid x, then y, and become persons 1..P
+    (if fewer components than people exist, the voxels are split by a deterministic
+    k-means in x/y). Each blob takes the person of its nearest occupied voxel. Per
+    person the shoe blobs are feet, the highest skin blob is the face and the other skin
+    blobs are hands.
+
+    *Right vs left* (documented rule): the person's facing direction ``f`` is the
+    horizontal offset of the face blob from the centroid of the person's voxels at face
+    height (the face is skin on the front of the head); if that offset is shorter than
+    ``face_offset_min`` metres (a head that is skin all round, or a coarse hull), the
+    person is taken to face the centroid of the other people (interacting people face
+    each other); a lone person with no face offset faces +y. The person's right is
+    ``f x z_up``; of two hands (feet) the one further along the right axis is the right
+    one, a single hand (foot) goes by the sign.
+
+    *Later frames*: tracks (person, part) keep their last position and colour. Blobs of
+    a kind are matched to tracks of that kind by the Hungarian method on
+    ``distance to the track + anchor_weight * horizontal distance to the person's anchor
+    (mean of its face and feet tracks) + color_weight * colour difference``, gated at
+    ``max_jump`` metres from the track. The anchor term is what restores identities
+    when two merged hands separate: both tracks sit at the merged position, and each
+    hand goes to the body it is nearer to. A track left unmatched whose last position
+    is within ``merge_gate`` of a blob taken by another person joins that blob (a merged
+    blob carries both identities, and both people's part labels apply: ``part`` is the
+    common part, or the part of the lowest person id when they differ). Remaining tracks
+    may re-acquire a free blob within ``reacquire_gate``; a free blob next to a person
+    that lacks a part of its kind starts that track (same part rule as the first frame);
+    a track seen nowhere is output at its last position with ``observed=False``. Per
+    person there is at most one output blob per part.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+from scipy.optimize import linear_sum_assignment
+
+from framework.data import PARTS, Blob2D, Blob3D, BlobDetections, FrameResult, VoxelVolume
+from framework.errors import ConfigError, DataError
+from framework.geometry import CameraRig
+from framework.stages import BlobStage, SequenceInfo
+
+KINDS: tuple[str, ...] = ("skin", "shoe")
+PART_KIND: dict[str, str] = {
+    "face": "skin",
+    "right_hand": "skin",
+    "left_hand": "skin",
+    "right_foot": "shoe",
+    "left_foot": "shoe",
+}
+UP = np.array([0.0, 0.0, 1.0])
+
+
+# ----------------------------------------------------------------------------- 2D blobs
+
+
+def detect_components(
+    mask: np.ndarray,
+    rgb: np.ndarray,
+    view: int,
+    kind: str,
+    min_area: float,
+    max_area: float,
+    offset: tuple[int, int] = (0, 0),
+) -> list[Blob2D]:
+    """Connected components (8-connected) of ``mask`` as ``Blob2D``.
+
+    Args:
+        mask: [h,w] uint8 (non-zero = colour class), usually a crop of the image.
+        rgb: [h,w,3] uint8 RGB of the same crop (for the mean colour).
+        view, kind: stored in each blob.
+        min_area, max_area: area limits, pixels.
+        offset: (x0, y0) of the crop in the full image, added to centroid and bbox.
+    """
+    # label only the bounding box of the mask pixels (the hands, face or feet)
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw == 0 or bh == 0:
+        return []
+    mask = mask[by : by + bh, bx : bx + bw]
+    rgb = rgb[by : by + bh, bx : bx + bw]
+    offset = (offset[0] + bx, offset[1] + by)
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return []
+    areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+    keep = np.nonzero((areas >= min_area) & (areas <= max_area))[0] + 1
+    if keep.size == 0:
+        return []
+    # mean colour of every component from the mask pixels only (few, so cheap)
+    lab = labels.ravel()
+    sel = lab > 0
+    lab_sel = lab[sel]
+    px = rgb.reshape(-1, 3)[sel].astype(np.float64)
+    counts = np.bincount(lab_sel, minlength=n).astype(np.float64)
+    sums = np.stack([np.bincount(lab_sel, px[:, c], minlength=n) for c in range(3)], axis=1)
+    x0, y0 = offset
+    out = []
+    for k in keep:
+        x, y, w, h = (int(v) for v in stats[k, :4])
+        out.append(
+            Blob2D(
+                view=view,
+                kind=kind,
+                center=np.array([cents[k, 0] + x0, cents[k, 1] + y0]),
+                area=float(stats[k, cv2.CC_STAT_AREA]),
+                color=sums[k] / max(counts[k], 1.0),
+                bbox=(x + x0, y + y0, w, h),
+            )
+        )
+    return out
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def triangulate_dlt(xn: np.ndarray, Rt: np.ndarray) -> np.ndarray:
+    """Linear (DLT) triangulation from normalised image coordinates.
+
+    Args:
+        xn: [k,2] undistorted normalised coordinates (x/z, y/z) in k >= 2 views.
+        Rt: [k,3,4] world-to-camera matrices [R | t] of those views.
+
+    Returns:
+        [3] world point, metres.
+    """
+    A = np.concatenate(
+        [xn[:, 0:1] * Rt[:, 2] - Rt[:, 0], xn[:, 1:2] * Rt[:, 2] - Rt[:, 1]], axis=0
+    )
+    _, _, vt = np.linalg.svd(A)
+    X = vt[-1]
+    return X[:3] / X[3]
+
+
+@functools.lru_cache(maxsize=8)
+def _offsets(margin: int) -> np.ndarray:
+    """[(2m+1)^3, 3] integer offsets of a voxel neighbourhood."""
+    r = np.arange(-margin, margin + 1)
+    return np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def near_hull(points: np.ndarray, volume: VoxelVolume | None, dense: np.ndarray | None,
+              margin: int) -> np.ndarray:
+    """bool [Q]: points [Q,3] (m) lie in an occupied voxel or within ``margin`` voxels of
+    one. Without a volume every point passes."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if volume is None or dense is None:
+        return np.ones(len(points), dtype=bool)
+    idx = np.floor((points - volume.origin) / volume.voxel_size).astype(np.int64)
+    nb = idx[:, None, :] + _offsets(margin)[None]
+    shape = np.asarray(volume.shape)
+    inside = np.all((nb >= 0) & (nb < shape), axis=2)
+    nb = np.clip(nb, 0, shape - 1)
+    occ = dense[nb[..., 0], nb[..., 1], nb[..., 2]] & inside
+    return occ.any(axis=1)
+
+
+@dataclass
+class _Views:
+    """Per-kind 2D blobs of one frame, padded to [N,B] arrays."""
+
+    xn: np.ndarray  # [N,B,2] normalised undistorted centroids (NaN padding)
+    count: np.ndarray  # [N] blobs per view
+    blobs: list[list[Blob2D]]
+
+
+class MultiViewFuser:
+    """Match 2D blobs of one kind across views and triangulate them (see module doc).
+
+    Args:
+        max_ray_dist: max distance between two back-projected rays of a match, metres.
+        max_reproj_px: max reprojection error of a view that supports a 3D blob, pixels.
+        min_views: views a 3D blob needs.
+        hull_margin: a 3D blob must lie within this many voxels of an occupied voxel.
+    """
+
+    def __init__(self, max_ray_dist: float = 0.05, max_reproj_px: float = 6.0,
+                 min_views: int = 2, hull_margin: int = 1) -> None:
+        if max_ray_dist <= 0 or max_reproj_px <= 0:
+            raise ConfigError("blobs: max_ray_dist and max_reproj_px must be positive")
+        if min_views < 2:
+            raise ConfigError(f"blobs.min_views must be >= 2 to triangulate, got {min_views}")
+        if hull_margin < 0:
+            raise ConfigError(f"blobs.hull_margin must be >= 0 voxels, got {hull_margin}")
+        self.max_ray_dist = float(max_ray_dist)
+        self.max_reproj_px = float(max_reproj_px)
+        self.min_views = int(min_views)
+        self.hull_margin = int(hull_margin)
+
+    def prepare(self, rig: CameraRig) -> None:
+        self.rig = rig
+        self.R = np.stack([c.R for c in rig])  # [N,3,3]
+        self.t = np.stack([c.t for c in rig])  # [N,3]
+        self.Rt = np.concatenate([self.R, self.t[:, :, None]], axis=2)  # [N,3,4]
+        self.centers = np.stack([c.center for c in rig])
+        self.focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in rig])  # px per unit
+
+    # -- per frame
+
+    def _views(self, per_view: list[list[Blob2D]]) -> _Views:
+        n = len(self.rig)
+        count = np.array([len(b) for b in per_view], dtype=np.int64)
+        bmax = max(int(count.max(initial=0)), 1)
+        xn = np.full((n, bmax, 2), np.nan)
+        for v, blobs in enumerate(per_view):
+            if blobs:
+                cam = self.rig[v]
+                pts = np.array([b.center for b in blobs], dtype=np.float64).reshape(-1, 1, 2)
+                xn[v, : len(blobs)] = cv2.undistortPoints(pts, cam.K, cam.dist).reshape(-1, 2)
+        return _Views(xn, count, per_view)
+
+    def _project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points [C,3] -> normalised coords [N,C,2] and depth [N,C]."""
+        pc = np.einsum("nij,cj->nci", self.R, X) + self.t[:, None, :]
+        z = pc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = pc[..., :2] / z[..., None]
+        return xy, z
+
+    def _nearest(self, X: np.ndarray, vw: _Views, thr: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest blob per view of each point [C,3]: index [C,N] (-1 = none within
+        ``thr`` pixels) and error [C,N] in pixels."""
+        xy, z = self._project(X)  # [N,C,2]
+        d = np.linalg.norm(xy[:, :, None, :] - vw.xn[:, None, :, :], axis=3)  # [N,C,B]
+        d = np.where(np.isnan(d), np.inf, d) * self.focal[:, None, None]
+        j = np.argmin(d, axis=2)  # [N,C]
+        err = np.take_along_axis(d, j[..., None], axis=2)[..., 0]
+        ok = (err <= thr) & (z > 1e-6)
+        return np.where(ok, j, -1).T, err.T
+
+    def _candidates(self, vw: _Views, volume, dense) -> np.ndarray:
+        """Ray-pair midpoints [C,3] that pass the ray-distance and hull tests."""
+        views = np.repeat(np.arange(len(vw.count)), vw.count)
+        if views.size < 2:
+            return np.zeros((0, 3))
+        xn = np.concatenate([vw.xn[v, : c] for v, c in enumerate(vw.count)], axis=0)
+        d_cam = np.concatenate([xn, np.ones((len(xn), 1))], axis=1)
+        d = np.einsum("bji,bj->bi", self.R[views], d_cam)  # R^T d_cam
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        o = self.centers[views]
+        i, j = np.triu_indices(len(views), k=1)
+        keep = views[i] != views[j]
+        i, j = i[keep], j[keep]
+        d1, d2, w0 = d[i], d[j], o[i] - o[j]
+        b = (d1 * d2).sum(1)
+        dd = (d1 * w0).sum(1)
+        e = (d2 * w0).sum(1)
+        den = 1.0 - b * b
+        ok = den > 1e-9
+        den = np.where(ok, den, 1.0)
+        s = (b * e - dd) / den
+        t = (e - b * dd) / den
+        p1 = o[i] + s[:, None] * d1
+        p2 = o[j] + t[:, None] * d2
+        gap = np.linalg.norm(p1 - p2, axis=1)
+        ok &= (s > 0) & (t > 0) & (gap <= self.max_ray_dist)
+        mid = 0.5 * (p1 + p2)[ok]
+        return mid[near_hull(mid, volume, dense, self.hull_margin)]
+
+    def _refine(self, views: np.ndarray, blob: np.ndarray, vw: _Views, thr: float):
+        """DLT from (views, blob) pairs, dropping the worst view while its error exceeds
+        ``thr`` px. Returns (X, views, blob, errors_px) or None when too few views remain."""
+        while len(views) >= self.min_views:
+            X = triangulate_dlt(vw.xn[views, blob], self.Rt[views])
+            xy, z = self._project(X[None])
+            err = np.linalg.norm(xy[views, 0] - vw.xn[views, blob], axis=1) * self.focal[views]
+            err = np.where(z[views, 0] > 0, err, np.inf)
+            worst = int(np.argmax(err))
+            if err[worst] <= thr:
+                return X, views, blob, err
+            views, blob = np.delete(views, worst), np.delete(blob, worst)
+        return None
+
+    def fuse(self, per_view: list[list[Blob2D]], kind: str, volume: VoxelVolume | None,
+             dense: np.ndarray | None) -> list[Blob3D]:
+        """3D blobs of one kind (``part="unknown"``, no persons yet)."""
+        vw = self._views(per_view)
+        cand = self._candidates(vw, volume, dense)
+        if len(cand) == 0:
+            return []
+        n = len(self.rig)
+        used = np.zeros((n, vw.xn.shape[1] + 1), dtype=bool)  # last column: "no blob"
+        vidx = np.arange(n)[None, :]
+        out: list[Blob3D] = []
+        # strict pass first: a 2D blob that merges two blobs of one view agrees with
+        # both only roughly, so the well-separated evidence claims its blobs first
+        for thr in (0.5 * self.max_reproj_px, self.max_reproj_px):
+            if int(vw.count.sum()) - int(used[:, :-1].sum()) < self.min_views:
+                break
+            near, err_c = self._nearest(cand, vw, thr)  # [C,N]
+            # many ray pairs describe the same blob: keep one candidate per set of
+            # agreeing 2D blobs, the one with the smallest error
+            mean_all = np.where(near >= 0, err_c, 0).sum(1) / np.maximum((near >= 0).sum(1), 1)
+            order = np.argsort(mean_all, kind="stable")
+            _, first = np.unique(near[order], axis=0, return_index=True)
+            keep = np.sort(order[first])
+            near, err_c = near[keep], err_c[keep]
+            alive = np.ones(len(keep), dtype=bool)
+            while True:
+                cons = (near >= 0) & ~used[vidx, near]
+                support = np.where(alive, cons.sum(1), 0)
+                # most views first; among equals the one that agrees best
+                mean_err = (np.where(cons, err_c, 0).sum(1) / np.maximum(support, 1)) / thr
+                c = int(np.argmax(support - 0.5 * mean_err))
+                if support[c] < self.min_views:
+                    break
+                alive[c] = False
+                views = np.nonzero(cons[c])[0]
+                fit = self._refine(views, near[c, views], vw, thr)
+                if fit is None:
+                    continue
+                # add views that agree with the refined point (they may not have agreed
+                # with the rough ray midpoint), then refit once
+                j2 = self._nearest(fit[0][None], vw, thr)[0][0]
+                extra = np.nonzero((j2 >= 0) & ~used[np.arange(n), j2])[0]
+                if len(extra) > len(fit[1]):
+                    fit2 = self._refine(extra, j2[extra], vw, thr)
+                    if fit2 is not None and len(fit2[1]) >= len(fit[1]):
+                        fit = fit2
+                X, views, blob, err = fit
+                if not near_hull(X[None], volume, dense, self.hull_margin)[0]:
+                    continue
+                used[views, blob] = True
+                out.append(self._blob3d(X, views, blob, err, vw, kind))
+        return out
+
+    @staticmethod
+    def _blob3d(X: np.ndarray, views: np.ndarray, blob: np.ndarray, err: np.ndarray,
+                vw: _Views, kind: str) -> Blob3D:
+        src = [vw.blobs[v][b] for v, b in zip(views, blob, strict=True)]
+        w = np.array([s.area for s in src])
+        color = (np.array([s.color for s in src]) * w[:, None]).sum(0) / max(w.sum(), 1e-9)
+        return Blob3D(position=X, part="unknown", persons=set(), kind=kind,
+                      views=tuple(int(v) for v in views), error_px=float(err.mean()),
+                      observed=True, color=color)
+
+
+# ----------------------------------------------------------------------------- identity
+
+
+@dataclass
+class _Track:
+    position: np.ndarray
+    color: np.ndarray
+    kind: str
+    observed: bool = True
+
+
+def _kmeans_split(xy: np.ndarray, k: int, iters: int = 20) -> np.ndarray:
+    """Deterministic k-means labels 0..k-1 of points [M,2] (initialised on x quantiles)."""
+    order = np.argsort(xy[:, 0], kind="stable")
+    groups = np.array_split(order, k)
+    cent = np.stack([xy[g].mean(0) if len(g) else xy.mean(0) for g in groups])
+    lab = np.zeros(len(xy), dtype=np.int64)
+    for _ in range(iters):
+        lab = np.argmin(((xy[:, None] - cent[None]) ** 2).sum(2), axis=1)
+        new = np.stack([xy[lab == i].mean(0) if np.any(lab == i) else cent[i] for i in range(k)])
+        if np.allclose(new, cent):
+            break
+        cent = new
+    return lab
+
+
+class IdentityTracker:
+    """Part and person labels for fused 3D blobs, tracked over a sequence (module doc).
+
+    Args:
+        num_persons: P, person ids 1..P.
+        max_jump: gate of frame-to-frame matching, metres.
+        merge_gate: an unmatched track this close to another person's blob joins it, m.
+        reacquire_gate: gate for a lost track to pick up a free blob, metres.
+        birth_radius: a free blob within this horizontal distance of a person's anchor
+            may start a missing part of that person, metres.
+        anchor_weight: weight of the horizontal distance to the person's anchor.
+        color_weight: metres of cost per unit of RGB distance / 255.
+        face_offset_min: shortest face offset that defines the facing direction, m.
+        min_component_voxels: voxel components smaller than this are ignored at start.
+    """
+
+    def __init__(self, num_persons: int, max_jump: float = 0.35, merge_gate: float = 0.2,
+                 reacquire_gate: float = 0.6, birth_radius: float = 0.8,
+                 anchor_weight: float = 0.5, color_weight: float = 0.1,
+                 face_offset_min: float = 0.03, min_component_voxels: int = 20) -> None:
+        if num_persons < 1:
+            raise DataError(f"blobs: the sequence must have >= 1 person, got {num_persons}")
+        self.P = int(num_persons)
+        self.max_jump = float(max_jump)
+        self.merge_gate = float(merge_gate)
+        self.reacquire_gate = float(reacquire_gate)
+        self.birth_radius = float(birth_radius)
+        self.anchor_weight = float(anchor_weight)
+        self.color_weight = float(color_weight)
+        self.face_offset_min = float(face_offset_min)
+        self.min_component_voxels = int(min_component_voxels)
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracks: dict[tuple[int, str], _Track] = {}
+        self.facing: dict[int, np.ndarray] = {}
+        self.centroid: dict[int, np.ndarray] = {}
+
+    # -- helpers
+
+    def _anchor(self, p: int) -> np.ndarray | None:
+        """[2] horizontal anchor of person p: mean of its face/feet tracks (else all)."""
+        keys = [k for k in self.tracks if k[0] == p]
+        body = [k for k in keys if k[1] in ("face", "right_foot", "left_foot")]
+        keys = body or keys
+        if not keys:
+            return self.centroid[p][:2] if p in self.centroid else None
+        return np.mean([self.tracks[k].position[:2] for k in keys], axis=0)
+
+    def _person_voxels(self, volume: VoxelVolume | None, blobs: list[Blob3D]
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """First frame: (voxel person labels [M] 1..P or 0, centres [M,3])."""
+        if volume is None or len(volume) == 0:
+            pts = np.array([b.position for b in blobs]).reshape(-1, 3)
+            if len(pts) == 0:
+                return np.zeros(0, np.int64), pts
+            lab = _kmeans_split(pts[:, :2], min(self.P, len(pts)))
+            return self._order(lab, pts), pts
+        centers = volume.centers
+        lab3, n = ndimage.label(volume.dense(), structure=np.ones((3, 3, 3), dtype=bool))
+        lab = lab3[tuple(volume.indices.T)]
+        sizes = np.bincount(lab, minlength=n + 1)[1:]
+        big = np.argsort(-sizes, kind="stable")[: self.P]
+        big = big[sizes[big] >= self.min_component_voxels]
+        if len(big) >= self.P:
+            sel = np.full(n + 1, -1, dtype=np.int64)
+            sel[big + 1] = np.arange(len(big))
+            lab = sel[lab]
+        else:  # people touch already: split the voxels deterministically
+            lab = _kmeans_split(centers[:, :2], self.P)
+        return self._order(lab, centers), centers
+
+    def _order(self, lab: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """Relabel groups 0..k-1 (-1 = none) as persons 1..k ordered by centroid x, then y."""
+        ids = [i for i in np.unique(lab) if i >= 0]
+        cents = {i: pts[lab == i].mean(0) for i in ids}
+        order = sorted(ids, key=lambda i: (round(float(cents[i][0]), 3), float(cents[i][1])))
+        out = np.zeros(len(lab), dtype=np.int64)
+        for rank, i in enumerate(order):
+            out[lab == i] = rank + 1
+        return out
+
+    def _facing(self, p: int, face: np.ndarray | None, lab: np.ndarray,
+                pts: np.ndarray) -> np.ndarray:
+        """Horizontal unit facing direction of person p (see module doc for the rule)."""
+        mine = pts[lab == p]
+        if face is not None and len(mine):
+            head = mine[np.abs(mine[:, 2] - face[2]) < 0.12]
+            if len(head):
+                off = face[:2] - head[:, :2].mean(0)
+                if np.linalg.norm(off) >= self.face_offset_min:
+                    return off / np.linalg.norm(off)
+        others = [self.centroid[q][:2] for q in self.centroid if q != p]
+        if others and p in self.centroid:
+            d = np.mean(others, axis=0) - self.centroid[p][:2]
+            if np.linalg.norm(d) > 1e-6:
+                return d / np.linalg.norm(d)
+        return np.array([0.0, 1.0])
+
+    def _side_parts(self, p: int, blobs: list[Blob3D], kind: str,
+                    free: list[str]) -> dict[int, str]:
+        """Right/left part for hand or foot blobs of person p -> {blob index: part}."""
+        right_axis = np.cross(np.append(self.facing.get(p, np.array([0.0, 1.0])), 0.0), UP)[:2]
+        anchor = self._anchor(p)  # the voxel centroid until the person has tracks
+        base = anchor if anchor is not None else np.zeros(2)
+        names = ("right_hand", "left_hand") if kind == "skin" else ("right_foot", "left_foot")
+        proj = [float((b.position[:2] - base) @ right_axis) for b in blobs]
+        order = np.argsort(proj)[::-1]
+        out: dict[int, str] = {}
+        avail = [n for n in names if n in free]
+        if len(order) >= 2 and len(avail) == 2:
+            out[int(order[0])] = names[0]
+            out[int(order[1])] = names[1]
+        else:
+            for i in order:
+                want = names[0] if proj[i] >= 0 else names[1]
+                if want in avail:
+                    out[int(i)] = want
+                    avail.remove(want)
+                elif avail:
+                    out[int(i)] = avail.pop(0)
+        return out
+
+    def _set(self, key: tuple[int, str], blob: Blob3D) -> None:
+        self.tracks[key] = _Track(blob.position.copy(), np.asarray(blob.color, float).copy(),
+                                  blob.kind, True)
+
+    # -- first frame
+
+    def _init(self, blobs: list[Blob3D], volume: VoxelVolume | None) -> dict[int, list]:
+        owners: dict[int, list[tuple[int, str]]] = {}
+        if not blobs:
+            return owners
+        lab, pts = self._person_voxels(volume, blobs)
+        if len(pts) == 0 or not np.any(lab > 0):
+            return owners
+        self.centroid = {int(p): pts[lab == p].mean(0) for p in np.unique(lab) if p > 0}
+        good = lab > 0
+        gpts, glab = pts[good], lab[good]
+        q = np.array([b.position for b in blobs])
+        nearest = np.argmin(((q[:, None] - gpts[None]) ** 2).sum(2), axis=1)
+        who = glab[nearest]
+        for p in sorted(self.centroid):
+            mine = [i for i in range(len(blobs)) if who[i] == p]
+            skin = sorted((i for i in mine if blobs[i].kind == "skin"),
+                          key=lambda i: -blobs[i].position[2])
+            shoe = [i for i in mine if blobs[i].kind == "shoe"]
+            face = skin[0] if skin else None
+            self.facing[p] = self._facing(
+                p, blobs[face].position if face is not None else None, lab, pts)
+            if face is not None:
+                owners.setdefault(face, []).append((p, "face"))
+            # more than two hands/feet: keep the best supported ones
+            for kind, group in (("skin", skin[1:]), ("shoe", shoe)):
+                group = sorted(group, key=lambda i: (-len(blobs[i].views), blobs[i].error_px))
+                group = group[:2]
+                free = ["right_hand", "left_hand"] if kind == "skin" else [
+                    "right_foot", "left_foot"]
+                for gi, part in self._side_parts(p, [blobs[i] for i in group], kind,
+                                                 free).items():
+                    owners.setdefault(group[gi], []).append((p, part))
+        for i, keys in owners.items():
+            for key in keys:
+                self._set(key, blobs[i])
+        return owners
+
+    # -- later frames
+
+    def _match(self, blobs: list[Blob3D]) -> dict[int, list[tuple[int, str]]]:
+        owners: dict[int, list[tuple[int, str]]] = {}
+        anchors = {p: self._anchor(p) for p in range(1, self.P + 1)}
+        for kind in KINDS:
+            bi = [i for i, b in enumerate(blobs) if b.kind == kind]
+            keys = [k for k, t in self.tracks.items() if t.kind == kind]
+            if not bi and not keys:
+                continue
+            B = np.array([blobs[i].position for i in bi]).reshape(-1, 3)
+            Bc = np.array([blobs[i].color for i in bi]).reshape(-1, 3)
+            T = np.array([self.tracks[k].position for k in keys]).reshape(-1, 3)
+            Tc = np.array([self.tracks[k].color for k in keys]).reshape(-1, 3)
+            dist = np.linalg.norm(T[:, None] - B[None], axis=2)  # [T,B]
+            anc = np.zeros_like(dist)
+            for r, k in enumerate(keys):
+                a = anchors[k[0]]
+                if a is not None:
+                    anc[r] = np.linalg.norm(B[:, :2] - a, axis=1)
+            col = np.linalg.norm(Tc[:, None] - Bc[None], axis=2) / 255.0
+            cost = dist + self.anchor_weight * anc + self.color_weight * col
+            taken: dict[int, list[tuple[int, str]]] = {}
+            free_t = set(range(len(keys)))
+            free_b = set(range(len(bi)))
+            if len(keys) and len(bi):
+                rows, cols = linear_sum_assignment(np.where(dist <= self.max_jump, cost, 1e6))
+                for r, c in zip(rows, cols, strict=True):
+                    if dist[r, c] <= self.max_jump:
+                        taken.setdefault(c, []).append(keys[r])
+                        free_t.discard(r)
+                        free_b.discard(c)
+            # merges: an unmatched track right next to a blob another person holds
+            for r in sorted(free_t):
+                if not len(bi):
+                    break
+                c = int(np.argmin(dist[r]))
+                holders = {k[0] for k in taken.get(c, [])}
+                if dist[r, c] <= self.merge_gate and holders and keys[r][0] not in holders:
+                    taken[c].append(keys[r])
+                    free_t.discard(r)
+            # re-acquisition of lost tracks by free blobs
+            rt, rb = sorted(free_t), sorted(free_b)
+            if rt and rb:
+                sub = cost[np.ix_(rt, rb)]
+                gate = dist[np.ix_(rt, rb)] <= self.reacquire_gate
+                rows, cols = linear_sum_assignment(np.where(gate, sub, 1e6))
+                for r, c in zip(rows, cols, strict=True):
+                    if gate[r, c]:
+                        taken.setdefault(rb[c], []).append(keys[rt[r]])
+                        free_b.discard(rb[c])
+            # births: free blobs next to a person missing a part of this kind
+            for c in sorted(free_b, key=lambda c: -len(blobs[bi[c]].views)):
+                b = blobs[bi[c]]
+                best = None
+                for p in range(1, self.P + 1):
+                    a = anchors[p]
+                    if a is None:
+                        continue
+                    d = float(np.linalg.norm(b.position[:2] - a))
+                    missing = [n for n, kd in PART_KIND.items()
+                               if kd == kind and (p, n) not in self.tracks]
+                    if missing and d <= self.birth_radius and (best is None or d < best[0]):
+                        best = (d, p, missing)
+                if best is None:
+                    continue
+                _, p, missing = best
+                part = self._birth_part(p, b, kind, missing)
+                if part is not None:
+                    taken.setdefault(c, []).append((p, part))
+                    self.tracks[(p, part)] = _Track(b.position.copy(), b.color, kind)
+            for c, ks in taken.items():
+                owners[bi[c]] = ks
+        return owners
+
+    def _birth_part(self, p: int, b: Blob3D, kind: str, missing: list[str]) -> str | None:
+        if kind == "skin" and "face" in missing:
+            others = [t.position[2] for k, t in self.tracks.items()
+                      if k[0] == p and t.kind == "skin"]
+            if not others or b.position[2] > max(others):
+                return "face"
+        sides = [m for m in missing if m != "face"]
+        if not sides:
+            return None
+        return self._side_parts(p, [b], kind, sides).get(0)
+
+    # -- public
+
+    def update(self, blobs: list[Blob3D], volume: VoxelVolume | None) -> list[Blob3D]:
+        """Label this frame's fused blobs; returns one ``Blob3D`` per output blob
+        (merged blobs once, with all their persons; unseen tracks with observed=False)."""
+        owners = self._match(blobs) if self.tracks else self._init(blobs, volume)
+        out: list[Blob3D] = []
+        seen: set[tuple[int, str]] = set()
+        for i in sorted(owners):
+            keys = sorted(set(owners[i]))
+            b = blobs[i]
+            for k in keys:
+                self._set(k, b)
+                seen.add(k)
+            parts = {k[1] for k in keys}
+            part = keys[0][1] if len(parts) > 1 else next(iter(parts))
+            out.append(Blob3D(b.position, part, {k[0] for k in keys}, b.kind, b.views,
+                              b.error_px, True, b.color))
+        for k in sorted(self.tracks):
+            if k not in seen:
+                t = self.tracks[k]
+                t.observed = False
+                out.append(Blob3D(t.position.copy(), k[1], {k[0]}, t.kind, (), float("nan"),
+                                  False, t.color.copy()))
+        return out
+
+
+# ----------------------------------------------------------------------------- stage base
+
+
+class ColorBlobStage(BlobStage):
+    """Base of the colour-blob plugins: per-view colour classification inside the
+    silhouette's bounding box, connected components, multi-view fusion and identity.
+
+    Subclasses implement ``classify(rgb) -> {kind: uint8 mask}`` on an RGB crop.
+    Area limits are fractions of the image area (so one config fits any resolution);
+    components below 2 pixels are always dropped.
+    """
+
+    def __init__(self, min_area: float, max_area: float, morph_close: int,
+                 max_ray_dist: float, max_reproj_px: float, min_views: int, hull_margin: int,
+                 max_jump: float, merge_gate: float, reacquire_gate: float,
+                 birth_radius: float, anchor_weight: float, color_weight: float,
+                 face_offset_min: float) -> None:
+        super().__init__()
+        if not 0 <= min_area < max_area:
+            raise ConfigError(f"blobs: need 0 <= min_area < max_area, got {min_area}, {max_area}")
+        if morph_close < 0:
+            raise ConfigError(f"blobs.morph_close must be >= 0 pixels, got {morph_close}")
+        self.min_area, self.max_area = float(min_area), float(max_area)
+        self.morph_close = int(morph_close)
+        self.fuser = MultiViewFuser(max_ray_dist, max_reproj_px, min_views, hull_margin)
+        self._tracker_args = dict(max_jump=max_jump, merge_gate=merge_gate,
+                                  reacquire_gate=reacquire_gate, birth_radius=birth_radius,
+                                  anchor_weight=anchor_weight, color_weight=color_weight,
+                                  face_offset_min=face_offset_min)
+        self._kernel = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                  (2 * morph_close + 1, 2 * morph_close + 1))
+                        if morph_close > 0 else None)
+
+    def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:  # pragma: no cover
+        """{kind: [h,w] uint8 mask (255 = class)} for an RGB crop [h,w,3] uint8."""
+        raise NotImplementedError
+
+    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+        super().prepare(rig, info)
+        self.fuser.prepare(rig)
+        self.tracker = IdentityTracker(info.num_persons, **self._tracker_args)
+
+    def reset(self) -> None:
+        if hasattr(self, "tracker"):
+            self.tracker.reset()
+
+    def detect(self, images: np.ndarray, silhouettes: np.ndarray | None,
+               valid: np.ndarray | None = None) -> list[list[Blob2D]]:
+        """2D blobs per view. images [N,H,W,3] uint8 RGB, silhouettes [N,H,W] bool."""
+        n, h, w = images.shape[:3]
+        lo = max(2.0, self.min_area * h * w)
+        hi = self.max_area * h * w
+        out: list[list[Blob2D]] = []
+        for v in range(n):
+            if valid is not None and not valid[v]:
+                out.append([])
+                continue
+            if silhouettes is not None:
+                sil = silhouettes[v].view(np.uint8)
+                x, y, bw, bh = cv2.boundingRect(sil)
+                if bw == 0 or bh == 0:
+                    out.append([])
+                    continue
+                sil_roi = sil[y : y + bh, x : x + bw]
+            else:
+                x, y, bw, bh, sil_roi = 0, 0, w, h, None
+            rgb = images[v, y : y + bh, x : x + bw]
+            blobs: list[Blob2D] = []
+            for kind, mask in self.classify(rgb).items():
+                if sil_roi is not None:
+                    mask = cv2.bitwise_and(mask, mask, mask=sil_roi)
+                if self._kernel is not None:
+                    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
+                blobs += detect_components(mask, rgb, v, kind, lo, hi, (x, y))
+            out.append(blobs)
+        return out
+
+    def __call__(self, result: FrameResult) -> BlobDetections:
+        frame = result.frame
+        if frame.images.ndim != 4 or frame.images.shape[3] != 3:
+            raise DataError(f"blobs: images must be [N,H,W,3] RGB, got {frame.images.shape}")
+        if frame.num_views != len(self.rig):
+            raise DataError(f"blobs: {frame.num_views} images for {len(self.rig)} cameras")
+        sil = result.silhouettes if result.silhouettes is not None else frame.silhouettes
+        if sil is not None and sil.dtype != bool:
+            sil = sil.astype(bool)
+        t0 = time.perf_counter()
+        blobs2d = self.detect(frame.images, sil, frame.valid_views)
+        t1 = time.perf_counter()
+        volume = result.volume
+        dense = volume.dense() if volume is not None and len(volume) else None
+        if dense is None:
+            volume = None
+        fused: list[Blob3D] = []
+        for kind in KINDS:
+            per_view = [[b for b in bl if b.kind == kind] for bl in blobs2d]
+            fused += self.fuser.fuse(per_view, kind, volume, dense)
+        t2 = time.perf_counter()
+        blobs3d = self.tracker.update(fused, volume)
+        t3 = time.perf_counter()
+        self.timings = {"detect": (t1 - t0) * 1e3, "fuse": (t2 - t1) * 1e3,
+                        "identity": (t3 - t2) * 1e3}
+        return BlobDetections(blobs2d=blobs2d, blobs3d=blobs3d)
+
+
+def check_parts() -> None:
+    """Sanity check that PART_KIND covers ``framework.data.PARTS`` (import-time)."""
+    if set(PART_KIND) != set(PARTS):  # pragma: no cover
+        raise RuntimeError("plugins.blobs.fusion.PART_KIND is out of sync with PARTS")
+
+
+check_parts()

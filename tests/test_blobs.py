@@ -1,0 +1,307 @@
+"""Colour blobs: 2D detection, multi-view triangulation, identity tracking.
+
+The scenes are tiny sphere-people ray-cast in the test (numpy): a clothing-coloured body
+of spheres, a skin head, skin hands at the end of sphere arms, green shoes, on a grey
+textured background, seen by a ring of cameras.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from framework.data import PARTS, Blob2D, FrameResult, MultiViewFrame, VoxelVolume
+from framework.registry import default_registry
+from framework.stages import SequenceInfo
+from plugins.blobs.fusion import MultiViewFuser, triangulate_dlt
+from tests.conftest import ring_cameras
+
+SKIN = (220, 170, 130)
+SHOE = (40, 170, 60)
+SHIRTS = ((40, 70, 160), (90, 60, 160))
+LIGHT = np.array([0.4, 0.3, 1.0]) / np.linalg.norm([0.4, 0.3, 1.0])
+BOUNDS = np.array([[-1.5, -1.5, 0.0], [1.5, 1.5, 2.2]])
+
+
+def person(base, facing, right_hand=None, shirt=SHIRTS[0]):
+    """Spheres (centre, radius, rgb) of one person and its 5 true blob centres [5,3]."""
+    base = np.array([base[0], base[1], 0.0])
+    f = np.array([facing[0], facing[1], 0.0]) / np.linalg.norm(facing)
+    r = np.cross(f, [0, 0, 1.0])
+    head = base + [0, 0, 1.62]
+    rh = base + 0.3 * r + 0.1 * f + [0, 0, 1.0] if right_hand is None else np.asarray(right_hand)
+    lh = base - 0.3 * r + 0.1 * f + [0, 0, 1.0]
+    rf = base + 0.12 * r + 0.08 * f + [0, 0, 0.06]
+    lf = base - 0.12 * r + 0.08 * f + [0, 0, 0.06]
+    sph = [(head, 0.1, SKIN), (rh, 0.05, SKIN), (lh, 0.05, SKIN), (rf, 0.06, SHOE),
+           (lf, 0.06, SHOE)]
+    for z, rad in ((1.0, 0.18), (1.28, 0.17), (1.46, 0.07)):
+        sph.append((base + [0, 0, z], rad, shirt))
+    for side in (1, -1):
+        sph += [(base + side * 0.11 * r + [0, 0, z], 0.08, (75, 78, 88)) for z in (0.2, 0.45, 0.7)]
+        shoulder = base + side * 0.2 * r + [0, 0, 1.36]
+        hand = rh if side == 1 else lh
+        for a in np.linspace(0.0, 0.8, 5):
+            sph.append((shoulder + a * (hand - shoulder), 0.045, shirt))
+    return sph, np.stack([head, rh, lh, rf, lf])
+
+
+def render(rig, spheres, seed=0):
+    """Ray-cast spheres: images [N,H,W,3] uint8, silhouettes [N,H,W] bool."""
+    C = np.array([s[0] for s in spheres])
+    Rad = np.array([s[1] for s in spheres])
+    A = np.array([s[2] for s in spheres], dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    imgs, sils = [], []
+    for cam in rig:
+        u, v = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+        o, d = cam.ray(np.stack([u.ravel(), v.ravel()], 1).astype(float))
+        oc = o[None, :] - C  # [S,3]
+        b = d @ oc.T  # [M,S]
+        c = (oc * oc).sum(1) - Rad**2
+        disc = b * b - c[None]
+        t = np.where(disc > 0, -b - np.sqrt(np.maximum(disc, 0)), np.inf)
+        t = np.where(t > 0, t, np.inf)
+        k = np.argmin(t, axis=1)
+        tk = t[np.arange(len(t)), k]
+        hit = np.isfinite(tk)
+        p = o + d * np.where(hit, tk, 0)[:, None]
+        n = (p - C[k]) / Rad[k][:, None]
+        shade = 0.5 + 0.5 * np.clip(n @ LIGHT, 0, None)
+        bg = np.array([165, 163, 158.0]) + rng.normal(0, 6, (len(d), 1))
+        img = np.where(hit[:, None], A[k] * shade[:, None], bg)
+        imgs.append(np.clip(img, 0, 255).astype(np.uint8).reshape(cam.height, cam.width, 3))
+        sils.append(hit.reshape(cam.height, cam.width))
+    return np.stack(imgs), np.stack(sils)
+
+
+def volume_of(spheres, voxel=0.04):
+    """Occupied voxels of the sphere union (a stand-in for the visual hull)."""
+    shape = tuple(int(s) for s in np.ceil((BOUNDS[1] - BOUNDS[0]) / voxel))
+    idx = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
+    cen = BOUNDS[0] + (idx + 0.5) * voxel
+    occ = np.zeros(len(idx), bool)
+    for c, r, _ in spheres:
+        occ |= ((cen - c) ** 2).sum(1) <= (r + 0.5 * voxel) ** 2
+    return VoxelVolume(BOUNDS[0], voxel, shape, idx[occ])
+
+
+def build_stage(rig, num_persons=2, name="skin_color", **params):
+    stage = default_registry().build("blobs", {"name": name, **params})
+    stage.prepare(rig, SequenceInfo("test", num_persons, 30.0, BOUNDS))
+    stage.reset()
+    return stage
+
+
+def run_frame(stage, rig, spheres, index=0):
+    imgs, sils = render(rig, spheres, seed=index)
+    res = FrameResult(MultiViewFrame(index, index / 30, imgs, sils))
+    res.silhouettes = sils
+    res.volume = volume_of(spheres)
+    return stage(res)
+
+
+def lookup(blobs3d, p, part):
+    hits = [b for b in blobs3d if p in b.persons and b.part == part]
+    assert len(hits) <= 1, f"person {p} has {len(hits)} blobs for {part}"
+    return hits[0] if hits else None
+
+
+# ----------------------------------------------------------------------------- fusion
+
+
+def _fuser_input(rig, pts, noise, rng):
+    per_view = []
+    for v, cam in enumerate(rig):
+        uv = cam.project(pts) + rng.normal(0, noise, (len(pts), 2))
+        per_view.append([Blob2D(v, "skin", uv[i], 50.0, np.array(SKIN, float))
+                         for i in range(len(pts))])
+    return per_view
+
+
+def test_triangulation_recovers_points_under_noise():
+    rig = ring_cameras(n=8, size=(640, 480), focal=500.0, dist=(-0.1, 0.01, 0, 0, 0))
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([-0.8, -0.8, 0.1], [0.8, 0.8, 1.8], (20, 3))
+    errs = []
+    for X in pts:
+        xn = []
+        for cam in rig:
+            uv = cam.project(X[None]) + rng.normal(0, 0.5, (1, 2))
+            und = cv2_undistort(cam, uv)
+            xn.append(und)
+        Rt = np.stack([np.concatenate([c.R, c.t[:, None]], 1) for c in rig])
+        errs.append(np.linalg.norm(triangulate_dlt(np.concatenate(xn), Rt) - X))
+    assert np.median(errs) < 0.003 and max(errs) < 0.01
+    # the fuser finds all of them from unlabelled blobs, including the cross-view matching
+    fuser = MultiViewFuser(max_reproj_px=3.0)
+    fuser.prepare(rig)
+    spread = np.array([[-0.6, -0.4, 1.6], [0.5, 0.3, 1.0], [0.0, 0.6, 0.3], [-0.2, -0.5, 0.9]])
+    out = fuser.fuse(_fuser_input(rig, spread, 0.5, rng), "skin", None, None)
+    assert len(out) == len(spread)
+    got = np.array([b.position for b in out])
+    d = np.linalg.norm(got[:, None] - spread[None], axis=2).min(0)
+    assert d.max() < 0.01
+    assert all(len(b.views) == 8 for b in out)
+
+
+def cv2_undistort(cam, uv):
+    import cv2
+
+    return cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist).reshape(-1, 2)
+
+
+def test_missing_view_and_outlier_view():
+    rig = ring_cameras(n=6, size=(640, 480), focal=500.0)
+    rng = np.random.default_rng(2)
+    X = np.array([[0.1, -0.2, 1.1], [-0.4, 0.3, 1.5]])
+    per_view = _fuser_input(rig, X, 0.3, rng)
+    per_view[1] = per_view[1][1:]  # blob 0 missing in view 1
+    per_view[2][0].center = per_view[2][0].center + [25.0, -18.0]  # wrong match in view 2
+    fuser = MultiViewFuser(max_reproj_px=4.0)
+    fuser.prepare(rig)
+    out = fuser.fuse(per_view, "skin", None, None)
+    assert len(out) == 2
+    b0 = min(out, key=lambda b: np.linalg.norm(b.position - X[0]))
+    assert np.linalg.norm(b0.position - X[0]) < 0.005
+    assert 1 not in b0.views and 2 not in b0.views and len(b0.views) == 4
+    assert b0.error_px < 1.5
+    # the hull test: a volume far from the blobs rejects them
+    far = VoxelVolume(BOUNDS[0], 0.05, (60, 60, 44), np.array([[0, 0, 0]]))
+    assert fuser.fuse(per_view, "skin", far, far.dense()) == []
+
+
+# ----------------------------------------------------------------------------- 2D detection
+
+
+def test_detection_finds_skin_and_shoe_discs():
+    rig = ring_cameras(n=4, size=(160, 120), focal=150.0)
+    spheres = [(np.array([0.0, 0.0, 1.2]), 0.12, SKIN), (np.array([0.3, -0.3, 0.7]), 0.1, SHOE),
+               (np.array([-0.3, 0.3, 0.8]), 0.15, SHIRTS[0])]
+    imgs, sils = render(rig, spheres)
+    for name in ("skin_color", "example_based"):
+        stage = build_stage(rig, name=name)
+        per_view = stage.detect(imgs, sils)
+        for v, cam in enumerate(rig):
+            for (c, _, col) in spheres[:2]:
+                kind = "skin" if col == SKIN else "shoe"
+                found = [b for b in per_view[v] if b.kind == kind]
+                uv = cam.project(c[None])[0]
+                d = min(np.linalg.norm(b.center - uv) for b in found)
+                assert d < 1.5, (name, v, kind, d)
+            assert len(per_view[v]) <= 2 or name == "example_based"
+            assert sum(b.kind == "shoe" for b in per_view[v]) <= 1
+        shoe = next(b for b in per_view[0] if b.kind == "shoe")
+        assert np.linalg.norm(shoe.color - np.array(SHOE) * 0.8) < 60
+
+
+# ----------------------------------------------------------------------------- identity
+
+
+_RENDERS: dict = {}
+
+
+def handshake_frame(rig, alpha, index):
+    """Rendered handshake frame (cached: both plugins see the same images)."""
+    key = (len(rig), alpha, index)
+    if key not in _RENDERS:
+        spheres, gt = handshake_scene(alpha)
+        imgs, sils = render(rig, spheres, seed=index)
+        _RENDERS[key] = (imgs, sils, volume_of(spheres), gt)
+    return _RENDERS[key]
+
+
+def handshake_scene(alpha):
+    """Two people facing each other; right hands move to a common point at alpha = 1."""
+    meet = np.array([0.0, 0.0, 1.1])
+    rh1 = np.array([-0.5, -0.3, 1.0]) + [0.1, 0, 0]
+    rh2 = np.array([0.5, 0.3, 1.0]) + [-0.1, 0, 0]
+    s1, g1 = person((-0.5, 0.0), (1, 0), rh1 + alpha * (meet - rh1), SHIRTS[0])
+    s2, g2 = person((0.5, 0.0), (-1, 0), rh2 + alpha * (meet - rh2), SHIRTS[1])
+    return s1 + s2, np.stack([g1, g2])
+
+
+@pytest.mark.parametrize("name", ["skin_color", "example_based"])
+def test_identity_through_merge_and_separation(name):
+    rig = ring_cameras(n=6, size=(160, 120), focal=150.0)
+    stage = build_stage(rig, name=name, max_reproj_px=2.5, min_views=2)  # 6 cameras
+    alphas = [0.0, 0.25, 0.5, 0.75, 1.0, 1.0, 0.75, 0.5, 0.25, 0.0]
+    merged_seen = 0
+    for i, a in enumerate(alphas):
+        imgs, sils, vol, gt = handshake_frame(rig, a, i)
+        res = FrameResult(MultiViewFrame(i, i / 30, imgs, sils))
+        res.silhouettes, res.volume = sils, vol
+        det = stage(res)
+        for p in (1, 2):
+            for k, part in enumerate(PARTS):
+                b = lookup(det.blobs3d, p, part)
+                assert b is not None and b.observed, (i, p, part)
+                # hands about to touch merge in some views: coarser there (1 px = 2 cm)
+                tol = 0.07 if part == "right_hand" and 0 < a < 1 else 0.03
+                assert np.linalg.norm(b.position - gt[p - 1, k]) < tol, (i, p, part)
+        rh = lookup(det.blobs3d, 1, "right_hand")
+        if a == 1.0:
+            assert rh.persons == {1, 2}
+            assert lookup(det.blobs3d, 2, "right_hand") is rh
+            merged_seen += 1
+        else:
+            assert rh.persons == {1}
+    assert merged_seen == 2
+    # reset forgets the tracks: the next frame is a first frame again
+    stage.reset()
+    assert stage.tracker.tracks == {}
+
+
+def test_unseen_blob_keeps_last_position():
+    rig = ring_cameras(n=6, size=(160, 120), focal=150.0)
+    stage = build_stage(rig, num_persons=1, min_views=2)
+    spheres, gt = person((0.0, 0.0), (0, 1))
+    det = run_frame(stage, rig, spheres, 0)
+    lh = lookup(det.blobs3d, 1, "left_hand")
+    assert lh is not None and np.linalg.norm(lh.position - gt[2]) < 0.05
+    # facing +y: the right hand is on the +x side
+    assert lookup(det.blobs3d, 1, "right_hand").position[0] > 0
+    # the left hand turns clothing-coloured (e.g. a glove): seen nowhere
+    hidden = [(c, r, SHIRTS[0] if np.allclose(c, gt[2]) else col) for c, r, col in spheres]
+    det = run_frame(stage, rig, hidden, 1)
+    lh2 = lookup(det.blobs3d, 1, "left_hand")
+    assert lh2 is not None and not lh2.observed
+    np.testing.assert_allclose(lh2.position, lh.position)
+    assert sum(b.observed for b in det.blobs3d) == 4
+
+
+# ----------------------------------------------------------------------------- studio
+
+
+def test_handshake_studio_identity():
+    """Full chain on the studio handshake (6 cameras, 320x240): ids persist through the
+    contact, and the hands that fuse into one 3D blob carry both ids."""
+    reg = default_registry()
+    if "synthetic_handshake" not in reg.names("dataset"):
+        pytest.skip("synthetic studio not available")
+    from framework.pipeline import run_pipeline
+
+    cfg = {
+        "seed": 0,
+        "dataset": {"name": "synthetic_handshake", "num_cameras": 6, "width": 320,
+                    "height": 240, "focal": 325.0},
+        "silhouette": {"name": "given"},
+        "reconstruction": {"name": "visual_hull"},
+        "blobs": {"name": "skin_color", "max_reproj_px": 3.0, "min_views": 2},
+        "segmentation": {"name": "none"},
+    }
+    summary = run_pipeline(cfg, out_dir=None, progress=False, keep_results=True)
+    merged = 0
+    for res in summary.results:
+        for p in (1, 2):
+            for part in PARTS:  # every person keeps one blob per part, always
+                assert lookup(res.blobs.blobs3d, p, part) is not None
+        for b in res.blobs.blobs3d:
+            if b.observed and b.merged:
+                merged += 1
+                assert b.persons == {1, 2} and b.part == "right_hand"
+    assert merged >= 1
+    m = summary.metrics
+    assert m["blobs.identity_accuracy"] >= 0.98
+    assert m["blobs.part_accuracy"] >= 0.98
+    assert m["blobs.error_mm"] < 30.0
