@@ -338,7 +338,8 @@ class Skeleton:
             [_JI["head"], _JI["right_wrist"], _JI["left_wrist"], _JI["right_ankle"],
              _JI["left_ankle"]])
         self._blob_loc = np.array([
-            np.array([0.045, 0.0, -0.01]) * h * scale["head"],  # face: front of the head
+            # face: centroid of the skin cap in front of the head (0.4 head radii forward)
+            np.array([0.022, 0.0, -0.005]) * h * scale["head"],
             0.45 * hand_r, 0.45 * hand_l,  # palm centre
             foot_c, foot_c,  # shoe centre
         ])

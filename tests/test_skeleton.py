@@ -234,7 +234,7 @@ def test_blobs_capsules_and_samples(sk: Skeleton):
     p = sk.forward(x)
     blobs = sk.blob_points(x)
     face, rh, lh, rf, lf = blobs
-    assert face[0] > p[J["head"], 0] + 0.05 and abs(face[2] - p[J["head"], 2]) < 0.05
+    assert face[0] > p[J["head"], 0] + 0.03 and abs(face[2] - p[J["head"], 2]) < 0.05
     assert p[J["right_hand"], 2] < rh[2] < p[J["right_wrist"], 2] and rh[1] < 0 < lh[1]
     assert 0 < rf[2] < p[J["right_ankle"], 2] and rf[0] > p[J["right_ankle"], 0]
     assert lf[1] > 0 > rf[1]

@@ -108,13 +108,18 @@ def test_palette_colours_rendered(handshake):
     cr = lambda rgb: 128 + 0.713 * (rgb[0] - (0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2]))  # noqa: E731
     assert all(cr(SKIN_RGB) - cr(c) > 20 for c in CLOTHING_RGB)
     assert all(np.abs(np.subtract(SHOE_RGB, c)).sum() > 100 for c in CLOTHING_RGB)
-    # the face blob projects onto skin-coloured pixels (hue of SKIN_RGB under shading)
-    img, cam = fr.images[0].astype(float), handshake.rig[0]
-    u, v = np.rint(cam.project(fr.gt.blobs[:, 0])).astype(int).T
-    px = img[v, u]
-    ratio = px / px.sum(axis=1, keepdims=True)
-    np.testing.assert_allclose(ratio, np.tile(np.divide(SKIN_RGB, sum(SKIN_RGB)), (2, 1)),
-                               atol=0.03)
+    # the face blob projects onto skin-coloured pixels (hue of SKIN_RGB under shading) in
+    # the view that looks at the face; from behind, the head shows hair
+    for p in range(2):
+        face, head = fr.gt.blobs[p, 0], fr.gt.joints[p, 0]
+        facing = [(c.center - face) @ (face - head) for c in handshake.rig]
+        k = int(np.argmax(facing))
+        u, v = np.rint(handshake.rig[k].project(face[None])[0]).astype(int)
+        px = fr.images[k][v, u].astype(float)
+        np.testing.assert_allclose(px / px.sum(), np.divide(SKIN_RGB, sum(SKIN_RGB)), atol=0.03)
+        k = int(np.argmin(facing))
+        u, v = np.rint(handshake.rig[k].project(head[None])[0]).astype(int)
+        assert fr.images[k][v, u].astype(float).max() < 80  # hair
 
 
 def test_three_persons():

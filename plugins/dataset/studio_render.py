@@ -5,7 +5,10 @@ Z up, floor z = 0; cameras follow OpenCV (``framework.geometry.Camera``).
 
 Palette (module constants, the blob detector derives its thresholds from them):
 
-- ``SKIN_RGB`` (220, 170, 130): face (whole head) and hands; YCrCb Cr ~ 156.
+- ``SKIN_RGB`` (220, 170, 130): face and hands; YCrCb Cr ~ 156. The face is the front
+  of the head (surface normal n with n . forward >= ``FACE_COS``); the rest of the head
+  is ``HAIR_RGB``, near black, so the face blob sits in front of the head centre as on
+  a real person and its offset tells which way the person faces.
 - ``SHOE_RGB`` (40, 170, 60): saturated green shoes, Cr ~ 71, hue ~ 128 deg.
 - ``CLOTHING_RGB``: blues, purple and greys (Cr <= 135, none red / orange / brown /
   pink, none green); person p (0-based) wears shirt ``CLOTHING_RGB[2p % 6]`` (torso,
@@ -39,6 +42,8 @@ CLOTHING_RGB: tuple[tuple[int, int, int], ...] = (
     (50, 50, 55),     # charcoal    (trousers of person 3)
 )
 BACKGROUND_RGB: tuple[int, int, int] = (165, 163, 158)
+HAIR_RGB: tuple[int, int, int] = (35, 32, 35)
+FACE_COS = -0.2
 AMBIENT, DIFFUSE = 0.5, 0.5
 LIGHT_DIR = np.array([0.4, 0.3, 1.0]) / np.linalg.norm([0.4, 0.3, 1.0])
 
@@ -162,6 +167,8 @@ class Bodies:
         radius: [C] metres.
         person: [C] person id 1..P.
         albedo: [C,3] float32 colour 0..255.
+        facing: [C,3] unit forward direction of the head for head capsules (hair behind
+            the face), zeros for every other capsule.
     """
 
     a: np.ndarray
@@ -169,20 +176,26 @@ class Bodies:
     radius: np.ndarray
     person: np.ndarray
     albedo: np.ndarray
+    facing: np.ndarray | None = None
 
     @classmethod
     def from_skeletons(cls, skeletons: Sequence, params: np.ndarray) -> Bodies:
         """Capsules of person p+1 from ``skeletons[p].capsules(params[p])``."""
-        a, b, r, per, alb = [], [], [], [], []
+        a, b, r, per, alb, fac = [], [], [], [], [], []
         for p, (sk, prm) in enumerate(zip(skeletons, params, strict=True)):
-            pa, pb, pr, names = sk.capsules(np.asarray(prm, float))
+            prm = np.asarray(prm, float)
+            pa, pb, pr, names = sk.capsules(prm)
             a.append(pa)
             b.append(pb)
             r.append(pr)
             per.append(np.full(len(pr), p + 1, np.int32))
             alb.append(person_colors(p, names))
+            rot, _ = sk.forward_frames(prm)
+            f = np.zeros((len(pr), 3))
+            f[names.index("head")] = rot[sk.joint_index("head"), :, 0]  # local x = forward
+            fac.append(f)
         return cls(np.concatenate(a), np.concatenate(b), np.concatenate(r),
-                   np.concatenate(per), np.concatenate(alb))
+                   np.concatenate(per), np.concatenate(alb), np.concatenate(fac))
 
     def label_points(self, points: np.ndarray) -> np.ndarray:
         """Person id [M] uint8 of world points [M,3] (0 outside every body).
@@ -362,7 +375,12 @@ class StudioRenderer:
         n = p - (a + s[:, None] * ab)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         shade = (AMBIENT + DIFFUSE * np.clip(n @ LIGHT_DIR, 0.0, None)).astype(np.float32)
-        colors = bodies.albedo[cap] * shade[:, None]
+        albedo = bodies.albedo[cap]
+        if bodies.facing is not None:
+            fwd = bodies.facing[cap]
+            hair = (np.abs(fwd).sum(1) > 0) & (np.einsum("ij,ij->i", n, fwd) < FACE_COS)
+            albedo = np.where(hair[:, None], np.float32(HAIR_RGB), albedo)
+        colors = albedo * shade[:, None]
         labels_hit = bodies.person[cap].astype(np.uint8)
 
         # scatter: candidate pixels -> rays -> hits
