@@ -39,7 +39,15 @@ Every run writes config.yaml, frames.csv and metrics.json into its Hydra run dir
 (outputs/DATE/TIME, or multirun/DATE/TIME/N for sweeps).
 """
 
-EXTRA_COMMANDS: dict[str, tuple[str, str]] = {}
+EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
+    "convert-calibration": (
+        "framework.cli_tools:convert_calibration_main",
+        "IN OUT [--force]  convert a calibration (toml / EasyMocap intri+extri.yml / json)"),
+    "show-rig": (
+        "framework.cli_tools:show_rig_main",
+        "CALIB_OR_DATASET [--bounds x0 y0 z0 x1 y1 z1] [--frame N] [--out rig.png]\n"
+        f"{'':23s}plot cameras and capture volume; outline the volume in every view"),
+}
 """name -> ("module:function", help line) for commands provided by other modules."""
 
 
@@ -282,7 +290,7 @@ def _resolve(target: str) -> Callable[[Sequence[str]], int]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    extra = "".join(f"  {n:20s} {h}\n" for n, (_, h) in EXTRA_COMMANDS.items())
+    extra = "".join(f"  {n} {h}\n" for n, (_, h) in EXTRA_COMMANDS.items())
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(HELP.format(extra=extra))
         return 0 if argv else 2

@@ -1,7 +1,11 @@
-# A sequence on disk in mvmocap's format (calibration.toml + images/<camera>/NNNNNN.png);
-# write one with: mvmocap generate dataset=synthetic_handshake out=DIR
+# A sequence on disk in mvmocap's format (calibration + images/<camera>/NNNNNN.png or
+# videos/<camera>.mp4); write one with: mvmocap generate dataset=synthetic_handshake out=DIR
 name: folder
 path: ???            # dataset folder, e.g. dataset.path=/data/take1
 num_persons: null    # default: dataset.toml, then gt/joints.npz, else 2
-bounds: null         # [[xmin,ymin,zmin],[xmax,ymax,zmax]] metres; default: dataset.toml
-fps: null            # default: dataset.toml, else 30
+bounds: null         # [[xmin,ymin,zmin],[xmax,ymax,zmax]] metres, or auto; default: dataset.toml, else auto (common field of view)
+fps: null            # default: dataset.toml, then the videos' rate, else 30
+calibration: null    # calibration file/folder relative to path; default: calibration.toml, intri/extri.yml, calibration.json
+start: 0             # first frame of the take (image position / video frame number)
+stop: null
+stride: 1

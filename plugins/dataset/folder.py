@@ -1,6 +1,11 @@
 """Dataset plugin ``folder``: a sequence in mvmocap's on-disk format (see
 ``framework.dataset_io``), with its ground truth when present.
 
+Frames come from ``images/<camera>/NNNNNN.png`` or, for real footage, from
+``videos/<camera>.mp4|avi|...`` (decoded lazily, see ``framework.video``). The calibration
+is ``calibration.toml`` or any format ``framework.calibration.read_calibration`` reads
+(EasyMocap intri/extri.yml, JSON), found in the folder or given by ``calibration=``.
+
 Ground truth read from disk: label maps (gt/labels), joints, blobs, params and touching
 flags (gt/joints.npz). ``GroundTruth.label_points`` is *not* available from disk (it needs
 the body model), so per-voxel ground truth is None for folder datasets.
@@ -12,64 +17,82 @@ from pathlib import Path
 
 import numpy as np
 
+from framework.calibration import auto_bounds, read_calibration
 from framework.data import GroundTruth, MultiViewFrame
-from framework.dataset_io import read_calibration_toml, read_png, read_toml
+from framework.dataset_io import FRAME_FMT, read_png, read_toml
 from framework.errors import DataError
 from framework.registry import hookimpl
 from framework.stages import Dataset
+from framework.video import open_camera_videos
 
 
 class FolderDataset(Dataset):
-    """A calibrated multi-view sequence stored as PNG folders.
+    """A calibrated multi-view sequence stored as PNG folders or one video per camera.
 
     Args:
-        path: dataset folder (holds calibration.toml and images/<camera>/).
+        path: dataset folder (holds the calibration and images/<camera>/ or videos/).
         num_persons: number of people; default from dataset.toml, then gt/joints.npz,
             else 2.
         bounds: [[xmin, ymin, zmin], [xmax, ymax, zmax]] capture volume, metres; default
-            from dataset.toml, else the base class default.
-        fps: frames per second; default from dataset.toml, else 30.
+            from dataset.toml, else ``"auto"`` behaviour: the cameras' common field of view
+            (``framework.calibration.auto_bounds``). ``"auto"`` forces the latter.
+        fps: frames per second; default from dataset.toml, else the videos', else 30.
+        calibration: calibration file or folder (relative to ``path``); default: the
+            first of calibration.toml, intri.yml + extri.yml, calibration.json in ``path``.
+        start, stop, stride: which frames of the take to use (positions in the sorted
+            image list / frame numbers of the videos), before the run's ``frames`` slice.
     """
 
     def __init__(
         self,
         path: str,
         num_persons: int | None = None,
-        bounds: list | None = None,
+        bounds: list | str | None = None,
         fps: float | None = None,
+        calibration: str | None = None,
+        start: int = 0,
+        stop: int | None = None,
+        stride: int = 1,
     ) -> None:
         root = Path(str(path)).expanduser()
         if not root.is_dir():
             raise DataError(f"dataset path {root} does not exist; set dataset.path=DIR")
+        if int(stride) < 1 or int(start) < 0:
+            raise DataError(f"dataset: need start >= 0 and stride >= 1, got start={start}, "
+                            f"stride={stride}")
         self.root = root
-        self.rig = read_calibration_toml(root / "calibration.toml")
+        cal = root if calibration is None else root / Path(str(calibration)).expanduser()
+        self.rig = read_calibration(cal)
         meta = read_toml(root / "dataset.toml") if (root / "dataset.toml").is_file() else {}
         self.name = str(meta.get("name", root.name))
-        self.fps = float(fps if fps is not None else meta.get("fps", 30.0))
 
-        # frames: the same PNG names in every camera folder
-        names = None
-        for cam in self.rig:
-            d = root / "images" / cam.name
-            if not d.is_dir():
-                raise DataError(f"{d}: camera folder missing (calibration.toml names "
-                                f"camera {cam.name!r})")
-            files = sorted(p.name for p in d.glob("*.png"))
-            if names is None:
-                names, first = files, cam.name
-            elif len(files) != len(names):
-                raise DataError(f"{d}: {len(files)} frames, but images/{first} has "
-                                f"{len(names)}; every camera needs the same frames")
-            elif files != names:
-                raise DataError(f"{d}: frame file names differ from images/{first}")
-        self._files = names or []
-        if not self._files:
-            raise DataError(f"{root / 'images'}: no PNG frames")
-        self._indices = [int(Path(f).stem) if Path(f).stem.isdigit() else i
-                         for i, f in enumerate(self._files)]
-        # image size against the calibration (first frame of every camera)
-        for cam in self.rig:
-            self._check_size(root / "images" / cam.name / self._files[0], cam, color=True)
+        self._videos = None
+        if not (root / "images").is_dir() and (root / "videos").is_dir():
+            # real footage: one video per camera, frame numbers = file frame numbers
+            self._videos = open_camera_videos(root / "videos", self.rig.names, int(start),
+                                              stop, int(stride),
+                                              sizes=[c.size for c in self.rig])
+            n = len(self._videos[0])
+            self._indices = [self._videos[0].frame_number(i) for i in range(n)]
+            self._positions = list(self._indices)
+            self._files = [FRAME_FMT.format(k) for k in self._indices]  # masks / labels
+            self._num_all = self._videos[0].num_file_frames
+            default_fps = self._videos[0].fps
+        else:
+            files = self._image_files(root)
+            self._num_all = len(files)
+            self._positions = list(range(len(files)))[int(start):stop:int(stride)]
+            if not self._positions:
+                raise DataError(f"{root / 'images'}: no frames in start={start} stop={stop} "
+                                f"stride={stride} ({len(files)} frames)")
+            self._files = [files[p] for p in self._positions]
+            self._indices = [int(Path(f).stem) if Path(f).stem.isdigit() else p
+                             for p, f in zip(self._positions, self._files, strict=True)]
+            # image size against the calibration (first frame of every camera)
+            for cam in self.rig:
+                self._check_size(root / "images" / cam.name / self._files[0], cam, color=True)
+            default_fps = 30.0
+        self.fps = float(fps if fps is not None else meta.get("fps", default_fps))
 
         self._has_masks = (root / "masks").is_dir()
         self._has_labels = (root / "gt" / "labels").is_dir()
@@ -82,9 +105,9 @@ class FolderDataset(Dataset):
             except (OSError, ValueError) as exc:
                 raise DataError(f"{jpath}: unreadable ({exc})") from None
             for k in ("joints", "blobs", "params", "touching"):
-                if k in self._gt and len(self._gt[k]) != len(self._files):
-                    raise DataError(f"{jpath}: {k} has {len(self._gt[k])} frames, the images "
-                                    f"{len(self._files)}")
+                if k in self._gt and len(self._gt[k]) != self._num_all:
+                    raise DataError(f"{jpath}: {k} has {len(self._gt[k])} frames, the "
+                                    f"sequence {self._num_all}")
 
         if num_persons is not None:
             self.num_persons = int(num_persons)
@@ -94,13 +117,36 @@ class FolderDataset(Dataset):
             self.num_persons = int(self._gt["joints"].shape[1])
         else:
             self.num_persons = 2
-        b = bounds if bounds is not None else meta.get("bounds")
-        self._bounds = None
-        if b is not None:
+        b = bounds if bounds is not None else meta.get("bounds", "auto")
+        if isinstance(b, str):
+            if b != "auto":
+                raise DataError(f"{root}: bounds must be [[x,y,z],[x,y,z]] or 'auto', got {b!r}")
+            self._bounds = auto_bounds(self.rig)
+        else:
             arr = np.asarray(b, dtype=np.float64)
             if arr.shape != (2, 3) or not np.all(np.isfinite(arr)):
                 raise DataError(f"{root}: bounds must be finite [[x,y,z],[x,y,z]], got {b}")
             self._bounds = arr
+
+    def _image_files(self, root: Path) -> list[str]:
+        """The PNG names shared by every images/<camera>/ folder (sorted)."""
+        names = None
+        for cam in self.rig:
+            d = root / "images" / cam.name
+            if not d.is_dir():
+                raise DataError(f"{d}: camera folder missing (the calibration names "
+                                f"camera {cam.name!r})")
+            files = sorted(p.name for p in d.glob("*.png"))
+            if names is None:
+                names, first = files, cam.name
+            elif len(files) != len(names):
+                raise DataError(f"{d}: {len(files)} frames, but images/{first} has "
+                                f"{len(names)}; every camera needs the same frames")
+            elif files != names:
+                raise DataError(f"{d}: frame file names differ from images/{first}")
+        if not names:
+            raise DataError(f"{root / 'images'}: no PNG frames")
+        return names
 
     def _check_size(self, path: Path, cam, color: bool) -> np.ndarray:
         img = read_png(path, color=color)
@@ -113,7 +159,7 @@ class FolderDataset(Dataset):
         return len(self._files)
 
     def bounds(self) -> np.ndarray:
-        return self._bounds.copy() if self._bounds is not None else super().bounds()
+        return self._bounds.copy()
 
     def background(self) -> np.ndarray | None:
         d = self.root / "background"
@@ -125,14 +171,18 @@ class FolderDataset(Dataset):
         if not 0 <= i < len(self):
             raise IndexError(i)
         f = self._files[i]
-        images = np.stack(
-            [self._check_size(self.root / "images" / c.name / f, c, True) for c in self.rig]
-        )
+        if self._videos is not None:
+            images = np.stack([r[i] for r in self._videos])
+        else:
+            images = np.stack(
+                [self._check_size(self.root / "images" / c.name / f, c, True) for c in self.rig]
+            )
         sil = None
         if self._has_masks:
             sil = np.stack([self._check_size(self.root / "masks" / c.name / f, c, False) > 127
                             for c in self.rig])
         gt = None
+        pos = self._positions[i]
         if self._has_labels or self._gt:
             gt = GroundTruth()
             if self._has_labels:
@@ -142,15 +192,16 @@ class FolderDataset(Dataset):
                 ).astype(np.uint8)
             for k in ("joints", "blobs", "params"):
                 if k in self._gt:
-                    setattr(gt, k, self._gt[k][i])
+                    setattr(gt, k, self._gt[k][pos])
             if "touching" in self._gt:
-                gt.touching = bool(self._gt["touching"][i])
+                gt.touching = bool(self._gt["touching"][pos])
         idx = self._indices[i]
-        time = float(self._gt["times"][i]) if "times" in self._gt else idx / self.fps
+        time = float(self._gt["times"][pos]) if "times" in self._gt else idx / self.fps
         return MultiViewFrame(index=idx, time=time, images=images, silhouettes=sil, gt=gt)
 
 
 @hookimpl
 def mvmocap_register(registry) -> None:
     registry.add("dataset", "folder", FolderDataset,
-                 "multi-view PNG folders + calibration.toml (anipose style), GT when present")
+                 "multi-view PNG folders or videos + calibration (toml / EasyMocap / JSON), "
+                 "GT when present")
