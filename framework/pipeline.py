@@ -3,7 +3,8 @@
 Writes into ``out_dir``: ``config.yaml`` (resolved), ``frames.csv`` (one row per frame:
 per-stage ms and every metric), ``metrics.json`` (medians of per-stage ms as
 ``time_ms.<stage>`` and means of each metric, NaNs skipped) and whatever the stages
-write in ``finish``.
+write in ``finish``. Before the metrics, the ground truth's person ids are renumbered
+into the estimate's ids, fixed once per sequence (``framework.evaluation``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from tqdm import tqdm
 
 from framework.data import FrameResult
 from framework.errors import ConfigError
+from framework.evaluation import match_persons, relabel_ground_truth
 from framework.projection import project_person_masks
 from framework.registry import NONE, STAGES, Registry, _plain, default_registry
 from framework.stages import RESULT_FIELDS, STAGE_BASES, Dataset, Stage
@@ -110,6 +112,7 @@ def run_pipeline(
     names = [s for s, _ in stages]
     summary = RunSummary(out_dir=out)
     indices = frame_indices(len(dataset), cfg.get("frames"))
+    perm = None  # estimated -> ground-truth person ids, fixed on the first frame that tells
     bar = tqdm(indices, desc=f"{dataset.name}", unit="frame", disable=not progress)
     for i in bar:
         t0 = time.perf_counter()
@@ -129,7 +132,14 @@ def run_pipeline(
                     dataset.rig, result.volume, result.segmentation, result.silhouettes
                 )
                 result.times_ms["projection"] = (time.perf_counter() - t0) * 1e3
+        if perm is None:
+            perm = match_persons(result, info.num_persons)
+        if perm is not None and result.frame.gt is not None:
+            result.frame.gt = relabel_ground_truth(result.frame.gt, perm)
+            result.extra["person_map"] = {int(e): int(g) for e, g in enumerate(perm) if e}
         result.metrics = registry.evaluate(result)
+        if perm is not None:
+            result.metrics["eval.ids_permuted"] = float(np.any(perm != np.arange(len(perm))))
         if out is not None and save_artefacts:
             save_frame_artefacts(result, out / "frames")
         row = {"frame": float(frame.index)}
