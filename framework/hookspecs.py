@@ -46,7 +46,8 @@ def mvmocap_register(registry: Registry) -> None:
 def mvmocap_evaluate(result: FrameResult) -> dict[str, float] | None:
     """Compute metrics for one processed frame.
 
-    ``result.frame.gt`` holds the frame's ground truth when the dataset has it; return
+    ``result.frame.gt`` holds the frame's ground truth when the dataset has it, with its
+    person ids already renumbered into the estimate's ids (``framework.evaluation``); return
     ``None`` or an empty dict when what a metric needs is missing. Keys are flat,
     ``"<stage>.<metric>"`` (for example ``"segmentation.voxel_accuracy"``); a metric that
     does not apply to this frame (a touching-only metric on a frame without contact)
