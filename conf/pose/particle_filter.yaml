@@ -1,0 +1,34 @@
+name: particle_filter
+likelihood: voxel          # voxel (3D distance field) | silhouette (mask DTs, the paper)
+particles:                 # particles per level
+  torso: 150
+  arms: 100
+  legs: 100
+rounds:                    # annealing rounds per level and frame
+  torso: 3
+  arms: 3
+  legs: 3
+init_rounds: 8             # rounds per level on an initialisation frame
+init_noise: 4.0            # noise multiplier on an initialisation frame
+wide_fraction: 0.2         # share of particles with init_noise-times noise in the first round (recovery)
+noise:                     # random-walk std per frame: metres / radians
+  translation: 0.03
+  root: 0.05
+  torso: 0.05
+  head: 0.08
+  arms: 0.2
+  legs: 0.15
+anneal_decay: 0.6          # noise factor from one round to the next
+survival: 0.4              # target ESS / N of each annealing round
+resampler: systematic      # systematic | stratified | residual | multinomial (filterpy) | systematic_np
+points_per_bone: 4
+blob_sigma: 0.05           # metres
+blob_weight: 1.0
+blob_cap: 3.0              # blob cost quadratic up to blob_cap sigmas, linear beyond (robust)
+outside_penalty: 1.0       # silhouette: reward -outside_penalty for a point outside the mask
+silhouette_scale: 3.0      # silhouette cost factor (puts it on the voxel cost's scale)
+lost_threshold: 1.0        # torso shape cost above which a person is re-initialised
+heights: null              # [P] statures in metres; null (or null entries) = estimate from voxels
+field_margin: 3            # empty voxels around a person's box in the distance field
+face_target: head         # face blob marks: head (centre; the studio paints the whole head skin) | face
+head_refine: true          # Hough-circle head centre from the masks around the face blob, fused over views

@@ -1,0 +1,14 @@
+name: voxel_fit
+distance: field            # field (signed distance field, trilinear) | kdtree (Open3D nearest voxel)
+points_per_bone: 4
+depth_fraction: 0.5        # required depth of bone points inside the voxels, capsule radii
+blob_sigma: 0.05           # metres
+blob_weight: 1.0
+prior_weight: 0.05         # pull toward the previous frame's pose
+loss: soft_l1              # scipy least_squares robust loss
+f_scale: 2.0
+max_nfev: 20
+heights: null              # [P] statures in metres; null = estimate from voxels
+field_margin: 3
+face_target: head         # face blob marks: head (centre; the studio paints the whole head skin) | face
+head_refine: true          # Hough-circle head centre from the masks around the face blob, fused over views

@@ -1,0 +1,1 @@
+"""Pose stage: one skeleton per person (particle filter, voxel fit)."""

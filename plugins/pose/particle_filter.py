@@ -1,0 +1,420 @@
+"""Hierarchical annealed particle filter per person (Egashira et al.'s pose estimator).
+
+Per person and frame:
+
+1. cues: the person's voxel signed distance field (``likelihood: voxel``) or the normalised
+   distance transforms of the person's masks in every view (``likelihood: silhouette``,
+   the paper's cue), and the person's observed 3D blobs;
+2. torso level: root translation and rotation, the 4 torso DOFs and the 3 neck DOFs,
+   scored on the torso/girdle/neck/head bones and the face blob;
+3. arms, then legs: each limb (5 DOFs) from the shoulder / hip just found, scored on its
+   own bones and pulled toward its hand / foot blob (a right/left blob pair is swapped
+   first when the swapped labels fit the predicted limb ends better). The two arms (and
+   the two legs) share one batch of forward kinematics but keep separate weights and are
+   resampled independently, which is the same as filtering them one after the other.
+
+Each level runs a few annealing rounds: perturb (per-DOF Gaussian random walk, the std per
+level from ``noise``, shrinking by ``anneal_decay`` per round), clamp to the joint limits,
+score every particle at once, zero the weight of particles whose limb capsules hit the torso
+(or the other leg), pick the annealing exponent so that a fraction ``survival`` of the
+particles survives, and resample with filterpy (``resampler``). The estimate is the best
+particle seen; particle 0 always carries the current best (elitism), so a level never makes
+its estimate worse.
+
+Costs (lower is better). ``voxel``: mean over bone points of ``max(sdf, -cap) / voxel``,
+``cap`` = the capsule radius for limb bones (so a limb is not pulled into the torso mass)
+and unbounded for the torso and head (pulled onto the medial axis). ``silhouette``:
+``-silhouette_scale`` times the mean over points and views of the normalised DT inside the
+mask, ``-outside_penalty`` outside it. Blob terms: ``blob_weight * huber(d / blob_sigma,
+blob_cap)`` (quadratic up to ``blob_cap`` sigmas, linear beyond: a wrong blob pulls with a
+bounded force, a fast limb is still guided) for the face (torso level) and the hand/foot
+blob (limb level) when observed.
+
+Head refinement (``head_refine``, the paper's Hough step): circles of the projected head
+size are searched with ``cv2.HoughCircles`` in each view's person mask around the projected
+face blob and the circle centres are triangulated; that head centre then anchors the torso
+level instead of the face blob (which is biased: it is the centroid of the visible skin).
+
+Prediction: the previous frame's estimate, its root moved by the horizontal motion of the
+centroid of the person's trunk voxels (45-80 % of the height), so that walking people are
+not lost at low frame rates.
+
+Initialisation (first frame, or when a person was lost or had no voxels): upright rest pose
+at the torso voxels' centroid with the feet on the floor, yaw from the face blob relative to
+the head voxels and the left/right hand and foot blobs; then ``init_rounds`` rounds with
+``init_noise`` times the noise, run twice through the whole hierarchy (facing the estimated
+direction and the opposite one: the trunk alone is nearly symmetric); the lower total cost
+wins. A person is re-initialised when the torso's shape cost exceeds ``lost_threshold``.
+
+Person heights: ``heights`` ([P] metres, entries may be null) or, by default, estimated on
+the person's first frame as the top of their voxels.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from framework.data import PARTS, FrameResult, PersonPose
+from framework.errors import ConfigError
+from framework.registry import hookimpl
+from framework.skeleton import DOF_GROUPS, Skeleton
+from framework.stages import PoseStage
+from plugins.pose.common import (
+    FACE_TARGETS,
+    HEAD,
+    LIMB_CAPSULES,
+    LIMB_PART,
+    RESAMPLERS,
+    TORSO_CAPSULES,
+    BodyModel,
+    PersonCues,
+    add_refined_head,
+    annealing_weights,
+    capsule_indices,
+    estimate_height,
+    huber,
+    initial_params,
+    person_cues,
+    resample,
+    resolve_sides,
+    torso_centroid,
+    write_sequence,
+)
+
+LEVELS = ("torso", "arms", "legs")
+_TORSO_CAPS = capsule_indices(("torso",))  # the collision partner of every limb
+NOISE_KEYS = ("translation", "root", "torso", "head", "arms", "legs")
+
+
+@dataclass
+class _Group:
+    """One independently weighted set of DOFs inside a level."""
+
+    name: str
+    dofs: np.ndarray
+    std: np.ndarray
+    caps: np.ndarray
+    cap_depth: np.ndarray  # [K] per bone point, metres (inf = unbounded)
+    part: int
+    limb: str | None
+
+
+@dataclass
+class _PersonState:
+    sk: Skeleton
+    body: BodyModel
+    groups: dict[str, list[_Group]]
+    params: np.ndarray | None = None
+    centroid: np.ndarray | None = None  # last frame's trunk voxel centroid [2]
+    history: list[np.ndarray] = field(default_factory=list)
+
+
+class ParticleFilterPose(PoseStage):
+    """Hierarchical annealed particle filter; see the module docstring.
+
+    Args:
+        likelihood: ``voxel`` (3D distance field) or ``silhouette`` (mask DTs, the paper).
+        particles: particles per level {torso, arms, legs}.
+        rounds: annealing rounds per level and frame {torso, arms, legs}.
+        init_rounds: rounds per level on an initialisation frame.
+        init_noise: noise multiplier on an initialisation frame.
+        wide_fraction: share of particles whose first-round noise is ``init_noise`` times
+            larger on every frame (lets a level recover from a lost limb).
+        noise: random-walk std per DOF group {translation (m), root, torso, head, arms,
+            legs (rad)}.
+        anneal_decay: noise factor from one round to the next.
+        survival: target effective sample size / N of each annealing round.
+        resampler: systematic | stratified | residual | multinomial (filterpy) or
+            systematic_np (vectorised systematic).
+        points_per_bone: bone sample points per capsule.
+        blob_sigma, blob_weight, blob_cap: blob term scale (m), weight, and the distance
+            (in sigmas) where the term turns from quadratic to linear.
+        outside_penalty: silhouette reward of a point outside the mask (negated).
+        silhouette_scale: factor of the silhouette cost (so it is on the voxel cost's scale).
+        lost_threshold: torso shape cost above which the person is re-initialised.
+        heights: person statures [P] in metres (null entries or null = estimate).
+        field_margin: empty voxels around a person's box in the distance field.
+        face_target: ``head`` (face blob = head centre, the synthetic studio's whole-skin
+            head) or ``face`` (the face point in front of the head, real faces).
+        head_refine: refine the head centre by Hough circles in the person's masks around
+            the face blob, fused over the views (it then replaces the face blob term).
+        seed: run seed (injected); ``reset()`` reseeds.
+    """
+
+    def __init__(
+        self,
+        likelihood: str = "voxel",
+        particles: dict | None = None,
+        rounds: dict | None = None,
+        init_rounds: int = 8,
+        init_noise: float = 4.0,
+        wide_fraction: float = 0.2,
+        noise: dict | None = None,
+        anneal_decay: float = 0.6,
+        survival: float = 0.4,
+        resampler: str = "systematic",
+        points_per_bone: int = 4,
+        blob_sigma: float = 0.05,
+        blob_weight: float = 1.0,
+        blob_cap: float = 3.0,
+        outside_penalty: float = 1.0,
+        silhouette_scale: float = 3.0,
+        lost_threshold: float = 1.0,
+        heights: list | None = None,
+        field_margin: int = 3,
+        face_target: str = "head",
+        head_refine: bool = True,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        if likelihood not in ("voxel", "silhouette"):
+            raise ConfigError(f"pose.likelihood must be voxel or silhouette, got {likelihood!r}")
+        if resampler not in RESAMPLERS and resampler != "systematic_np":
+            raise ConfigError(f"pose.resampler {resampler!r} unknown; use one of "
+                              f"{', '.join(list(RESAMPLERS) + ['systematic_np'])}")
+        self.likelihood = likelihood
+        self.particles = _level_dict("particles", particles, {"torso": 150, "arms": 100,
+                                                              "legs": 100}, int)
+        self.rounds = _level_dict("rounds", rounds, {"torso": 3, "arms": 3, "legs": 3}, int)
+        defaults = {"translation": 0.03, "root": 0.05, "torso": 0.05, "head": 0.08,
+                    "arms": 0.2, "legs": 0.15}
+        self.noise = dict(defaults)
+        for k, v in (noise or {}).items():
+            if k not in NOISE_KEYS:
+                raise ConfigError(f"pose.noise has no key {k!r}; keys: {', '.join(NOISE_KEYS)}")
+            self.noise[k] = float(v)
+        self.init_rounds = int(init_rounds)
+        self.init_noise = float(init_noise)
+        self.wide_fraction = float(wide_fraction)
+        if not 0.0 <= self.wide_fraction < 1.0:
+            raise ConfigError(f"pose.wide_fraction must be in [0, 1), got {wide_fraction}")
+        self.anneal_decay = float(anneal_decay)
+        self.survival = float(survival)
+        self.resampler = resampler
+        self.points_per_bone = int(points_per_bone)
+        self.blob_sigma = float(blob_sigma)
+        self.blob_weight = float(blob_weight)
+        self.blob_cap = float(blob_cap)
+        self.outside_penalty = float(outside_penalty)
+        self.silhouette_scale = float(silhouette_scale)
+        self.lost_threshold = float(lost_threshold)
+        self.heights = None if heights is None else list(heights)
+        self.field_margin = int(field_margin)
+        if face_target not in FACE_TARGETS:
+            raise ConfigError(f"pose.face_target must be one of {FACE_TARGETS}, "
+                              f"got {face_target!r}")
+        self.face_target = face_target
+        self.head_refine = bool(head_refine)
+        self.seed = int(seed)
+        self.reset()
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+        self.states: dict[int, _PersonState] = {}
+        self.frames: list[int] = []
+
+    def __call__(self, result: FrameResult) -> list[PersonPose]:
+        self.timings = {k: 0.0 for k in ("cues",) + LEVELS}
+        persons = range(1, int(self.info.num_persons) + 1)
+        out = []
+        for p in persons:
+            t0 = time.perf_counter()
+            cues = person_cues(result, p, self.likelihood == "voxel",
+                               self.likelihood == "silhouette", self.field_margin)
+            st = self._state(p, cues)
+            if self.head_refine and st is not None:
+                add_refined_head(cues, self.rig, result, st.sk)
+            self.timings["cues"] += (time.perf_counter() - t0) * 1e3
+            out.append(self._track(p, cues))
+        self.frames.append(int(result.frame.index))
+        return out
+
+    def finish(self, out_dir: Path) -> None:
+        write_sequence(Path(out_dir), {p: s.sk for p, s in self.states.items()},
+                       {p: s.history for p, s in self.states.items()}, self.frames,
+                       float(getattr(self.info, "fps", 30.0) or 30.0), "particle_filter")
+
+    # ------------------------------------------------------------------ per person
+    def _state(self, p: int, cues: PersonCues) -> _PersonState | None:
+        if p in self.states:
+            return self.states[p]
+        h = None
+        if self.heights is not None and p - 1 < len(self.heights):
+            h = self.heights[p - 1]
+        if h is None:
+            if cues.empty:
+                return None
+            h = estimate_height(cues)
+        sk = Skeleton(height=float(h))
+        body = BodyModel(sk, self.points_per_bone, self.face_target)
+        st = _PersonState(sk, body, self._groups(sk))
+        st.history = [np.full(33, np.nan) for _ in self.frames]  # frames before it appeared
+        self.states[p] = st
+        return st
+
+    def _groups(self, sk: Skeleton) -> dict[str, list[_Group]]:
+        nz = self.noise
+        n = self.points_per_bone
+        torso_dofs = np.arange(0, 13)
+        std = np.concatenate([np.full(3, nz["translation"]), np.full(3, nz["root"]),
+                              np.full(4, nz["torso"]), np.full(3, nz["head"])])
+        caps = capsule_indices(TORSO_CAPSULES)
+        groups = {"torso": [_Group("torso", torso_dofs, std, caps,
+                                   np.full(len(caps) * n, np.inf), 0, None)]}
+        for level, limbs in (("arms", ("right_arm", "left_arm")),
+                             ("legs", ("right_leg", "left_leg"))):
+            groups[level] = []
+            for limb in limbs:
+                caps = capsule_indices(LIMB_CAPSULES[limb])
+                dofs = DOF_GROUPS[limb]
+                groups[level].append(_Group(
+                    limb, dofs, np.full(len(dofs), nz[level]), caps,
+                    np.repeat(sk.radii[caps], n), PARTS.index(LIMB_PART[limb]), limb))
+        return groups
+
+    def _track(self, p: int, cues: PersonCues) -> PersonPose:
+        st = self._state(p, cues)
+        if st is None or cues.empty:
+            params = st.params if st is not None and st.params is not None else \
+                np.full(33, np.nan)
+            if st is not None:
+                st.history.append(params.copy())
+            joints = st.sk.eval_joints(params) if st is not None and \
+                np.all(np.isfinite(params)) else np.full((15, 3), np.nan)
+            return PersonPose(p, params.copy(), joints, float("nan"))
+        use_face = self.face_target == "face"
+        centroid = torso_centroid(cues, st.sk.height)
+        lost = st.params is None
+        if not lost:  # prediction: the root follows the trunk voxels' horizontal motion
+            base = st.params.copy()
+            base[:2] += centroid - st.centroid
+            est, total, shape = self._levels(st, cues, base, False)
+            lost = shape > self.lost_threshold  # the torso lies outside the person
+        st.centroid = centroid
+        if lost:
+            # (re-)initialise; the trunk is nearly symmetric front to back, so both facing
+            # directions run through the whole hierarchy and the better one is kept
+            base = initial_params(st.sk, cues, use_face)
+            flipped = base.copy()
+            flipped[3] += np.pi
+            est, total, _ = min((self._levels(st, cues, b, True) for b in (base, flipped)),
+                                key=lambda r: r[1])
+        st.params = est
+        st.history.append(est.copy())
+        return PersonPose(p, est.copy(), st.sk.eval_joints(est), -total)
+
+    def _levels(self, st: _PersonState, cues: PersonCues, base: np.ndarray, init: bool
+                ) -> tuple[np.ndarray, float, float]:
+        """Torso, arms, legs in turn from ``base`` [33]: params, total cost, torso shape cost."""
+        total, torso_shape = 0.0, float("nan")
+        for level in LEVELS:
+            t0 = time.perf_counter()
+            if level == "arms" and not init:
+                # label the hand/foot blobs by the limbs they fit best (not when
+                # initialising: the labels are what tells front from back)
+                cues = replace(cues, blobs=resolve_sides(cues.blobs, st.body.evaluate(base)[2][0]))
+            base, cost, shape = self._search(st, cues, base, st.groups[level], level, init)
+            total += float(np.sum(cost))
+            if level == "torso":
+                torso_shape = shape
+            self.timings[level] += (time.perf_counter() - t0) * 1e3
+        return base, total, torso_shape
+
+    # ------------------------------------------------------------------ search
+    def _search(self, st: _PersonState, cues: PersonCues, base: np.ndarray,
+                groups: list[_Group], level: str, init: bool
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Annealed search of one level. Returns params [33], best cost per group [G] and
+        the best shape cost of the first group."""
+        rng = self.rng
+        n = self.particles[level]
+        rounds = self.init_rounds if init else self.rounds[level]
+        scale0 = self.init_noise if init else 1.0
+        lo, hi = st.sk.lower, st.sk.upper
+        P = np.repeat(base[None], n, axis=0)
+        n_wide = int(self.wide_fraction * (n - 1))
+        best = [base[g.dofs].copy() for g in groups]
+        best_cost = np.full(len(groups), np.inf)
+        best_shape = np.full(len(groups), np.inf)
+        for r in range(rounds):
+            s = scale0 * self.anneal_decay ** r
+            for g, b in zip(groups, best, strict=True):
+                step = rng.standard_normal((n - 1, len(g.dofs))) * (g.std * s)
+                if r == 0 and not init and n_wide:  # a few broad guesses: recovery
+                    step[:n_wide] *= self.init_noise
+                P[1:, g.dofs] += step
+                P[0, g.dofs] = b
+            np.clip(P, lo, hi, out=P)
+            costs, shapes = self._costs(st, cues, P, groups)
+            for gi, g in enumerate(groups):
+                c = costs[gi]
+                k = int(np.argmin(c))
+                if c[k] < best_cost[gi]:
+                    best_cost[gi], best_shape[gi] = c[k], shapes[gi][k]
+                    best[gi] = P[k, g.dofs].copy()
+                if r + 1 < rounds:
+                    idx = resample(annealing_weights(c, self.survival), self.resampler, rng)
+                    P[:, g.dofs] = P[idx][:, g.dofs]
+        est = base.copy()
+        for g, b in zip(groups, best, strict=True):
+            est[g.dofs] = b
+        return est, best_cost, float(best_shape[0])
+
+    def _costs(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
+               groups: list[_Group]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Total and shape cost [n] per group for particles P [n,33]."""
+        caps = np.unique(np.concatenate([g.caps for g in groups] + [_TORSO_CAPS]))
+        a, b, blob = st.body.evaluate(P, caps, np.array([g.part for g in groups] + [HEAD]))
+        pts = [st.body.bone_points(a, b, g.caps) for g in groups]
+        allpts = np.concatenate(pts, axis=1)
+        if self.likelihood == "voxel":
+            d = cues.field(allpts)
+            depth_cap = np.concatenate([g.cap_depth for g in groups])
+            per_point = np.maximum(d, -depth_cap) / cues.field.voxel_size
+        else:
+            per_point = -self.silhouette_scale * cues.silhouette.score(
+                self.rig, allpts, self.outside_penalty)
+        costs, shapes = [], []
+        start = 0
+        for g, q in zip(groups, pts, strict=True):
+            shape = per_point[:, start:start + q.shape[1]].mean(axis=1)
+            start += q.shape[1]
+            cost = shape.copy()
+            k, part = g.part, PARTS[g.part]
+            if g.limb is None and "head" in cues.blobs:  # refined head replaces the face
+                k, part = HEAD, "head"
+            if part in cues.blobs:
+                d = np.linalg.norm(blob[:, k] - cues.blobs[part], axis=1)
+                cost += self.blob_weight * huber(d / self.blob_sigma, self.blob_cap)
+            if g.limb is not None:
+                cost[st.body.limb_collisions(a, b, g.limb)] = np.inf
+            costs.append(cost)
+            shapes.append(shape)
+        return costs, shapes
+
+
+def _level_dict(name: str, given: dict | int | None, default: dict, cast) -> dict:
+    """Per-level setting: a dict {torso, arms, legs} (missing keys default) or one number."""
+    out = dict(default)
+    if given is None:
+        return out
+    if isinstance(given, (int, float)):
+        return {k: cast(given) for k in out}
+    for k, v in dict(given).items():
+        if k not in out:
+            raise ConfigError(f"pose.{name} has no level {k!r}; levels: {', '.join(LEVELS)}")
+        out[k] = cast(v)
+        if out[k] <= 0:
+            raise ConfigError(f"pose.{name}.{k} must be positive, got {v}")
+    return out
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("pose", "particle_filter", ParticleFilterPose,
+                 "hierarchical annealed particle filter, voxel or silhouette DT (the paper)")

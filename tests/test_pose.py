@@ -1,0 +1,253 @@
+"""Pose stage: likelihoods, constraints, tracking, BVH export, determinism, metrics.
+
+Scenes are built here: capsule skeletons voxelised on a grid (plugins.pose.common), masks
+by projecting the voxels into a small camera ring, blobs from ``Skeleton.blob_points``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT, ring_cameras
+
+from framework.bvh import bvh_joint_name, read_bvh
+from framework.data import BlobDetections, FrameResult, GroundTruth, MultiViewFrame, PersonPose
+from framework.projection import project_person_masks
+from framework.registry import default_registry
+from framework.skeleton import JOINT_NAMES, N_DOF, Skeleton
+from framework.stages import SequenceInfo
+from plugins.evaluation.pose import mvmocap_evaluate
+from plugins.pose.common import (
+    BodyModel,
+    person_cues,
+    refine_head,
+    skeleton_blobs,
+    voxelize_skeletons,
+)
+from plugins.pose.particle_filter import ParticleFilterPose
+from plugins.pose.voxel_fit import VoxelFitPose
+
+BOUNDS = np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
+VOXEL = 0.035
+SK = Skeleton(height=1.75)
+
+
+def _pose(f: int) -> np.ndarray:
+    """A moving pose: walking forward, right arm raising, left arm out, right leg lifting."""
+    p = SK.rest_params((0.05 + 0.02 * f, -0.1), 0.6)
+    d = SK.dof_index
+    p[d("right_shoulder_flexion")] = 0.3 + 0.12 * f
+    p[d("right_elbow_flexion")] = 0.6
+    p[d("left_shoulder_abduction")] = 0.4 + 0.04 * f
+    p[d("right_hip_flexion")] = 0.08 * f
+    p[d("right_knee_flexion")] = 0.12 * f
+    p[d("lumbar_flexion")] = 0.03 * f
+    return p
+
+
+def _result(rig, params: np.ndarray, index: int = 0, masks: bool = True) -> FrameResult:
+    vol, seg = voxelize_skeletons([SK], [params], VOXEL, BOUNDS)
+    n = len(rig)
+    frame = MultiViewFrame(index, index / 10.0,
+                           np.zeros((n, rig[0].height, rig[0].width, 3), np.uint8),
+                           gt=GroundTruth(joints=SK.eval_joints(params)[None], touching=False))
+    r = FrameResult(frame=frame, volume=vol, segmentation=seg,
+                    blobs=BlobDetections([[] for _ in range(n)], skeleton_blobs([SK], [params])))
+    if masks:
+        r.masks = project_person_masks(rig, vol, seg)
+    return r
+
+
+@pytest.fixture(scope="module")
+def cams():
+    return ring_cameras(6, radius=3.0, height=1.5, size=(200, 160), focal=190.0)
+
+
+@pytest.fixture(scope="module")
+def clip(cams):
+    return [_result(cams, _pose(f), f) for f in range(6)]
+
+
+def _info(n: int = 1) -> SequenceInfo:
+    return SequenceInfo("test", n, 10.0, BOUNDS)
+
+
+def _stage(cls, cams, **kw):
+    st = cls(heights=[SK.height], face_target="face", **kw)
+    st.prepare(cams, _info())
+    st.reset()
+    return st
+
+
+def _mpjpe(poses: list[PersonPose], params: np.ndarray) -> float:
+    return float(np.linalg.norm(poses[0].joints - SK.eval_joints(params), axis=1).mean() * 1e3)
+
+
+def test_body_model_matches_skeleton():
+    body = BodyModel(SK, n_per_bone=3)
+    rng = np.random.default_rng(1)
+    lo = np.where(np.isfinite(SK.lower), SK.lower, -1.0)
+    hi = np.where(np.isfinite(SK.upper), SK.upper, 1.0)
+    P = rng.uniform(lo, hi, size=(5, N_DOF))
+    a, b, blobs = body.evaluate(P)
+    allcaps = np.arange(a.shape[1])
+    np.testing.assert_allclose(body.bone_points(a, b, allcaps), SK.sample_bone_points(P, 3),
+                               atol=1e-9)
+    np.testing.assert_allclose(blobs[:, :5], SK.blob_points(P), atol=1e-9)
+    np.testing.assert_allclose(blobs[:, 5], SK.forward(P)[:, SK.joint_index("head")], atol=1e-9)
+    head = BodyModel(SK, 3, face_target="head").evaluate(P)[2][:, 0]
+    np.testing.assert_allclose(head, SK.forward(P)[:, SK.joint_index("head")], atol=1e-9)
+
+
+@pytest.mark.parametrize("likelihood", ["voxel", "silhouette"])
+def test_likelihood_is_best_at_ground_truth(cams, clip, likelihood):
+    r = clip[2]
+    gt = _pose(2)
+    pf = _stage(ParticleFilterPose, cams, likelihood=likelihood, blob_weight=0.0)
+    cues = person_cues(r, 1, likelihood == "voxel", likelihood == "silhouette")
+    st = pf._state(1, cues)
+    d = SK.dof_index
+    perturbed = []
+    for name, delta in (("root_x", 0.06), ("root_y", -0.06), ("root_z", -0.06),
+                        ("root_yaw", 0.35), ("lumbar_flexion", 0.3),
+                        ("right_shoulder_flexion", 0.5), ("right_elbow_flexion", 0.7),
+                        ("left_shoulder_abduction", -0.35), ("right_hip_flexion", 0.4),
+                        ("left_knee_flexion", 0.6)):
+        q = gt.copy()
+        q[d(name)] += delta
+        perturbed.append(q)
+    P = np.stack([gt] + perturbed)
+    total = np.zeros(len(P))
+    for level in ("torso", "arms", "legs"):
+        _, shapes = pf._costs(st, cues, P, st.groups[level])
+        for s in shapes:
+            total += s
+    assert np.all(total[0] < total[1:]), total
+
+
+def test_joint_limits_and_collisions_rejected(cams, clip):
+    d = SK.dof_index
+    bent_back = SK.rest_params()
+    bent_back[d("right_elbow_flexion")] = -0.5  # an elbow does not bend backwards
+    assert not SK.within_limits(bent_back)
+    assert SK.clamp(bent_back)[d("right_elbow_flexion")] == 0.0
+    through = SK.rest_params()  # forearm folded across the belly
+    through[d("right_shoulder_rotation")] = 1.5
+    through[d("right_elbow_flexion")] = 2.0
+    through[d("right_shoulder_flexion")] = 0.5
+    ok = SK.rest_params()
+    body = BodyModel(SK)
+    a, b, _ = body.evaluate(np.stack([ok, through]))
+    assert list(body.limb_collisions(a, b, "right_arm")) == [False, True]
+    assert list(body.limb_collisions(a, b, "left_arm")) == [False, False]
+    assert list(SK.self_collisions(np.stack([ok, through]))) == [False, True]
+    # the filter gives the colliding particle zero weight (infinite cost)
+    pf = _stage(ParticleFilterPose, cams)
+    cues = person_cues(clip[0], 1, True, False)
+    st = pf._state(1, cues)
+    costs, _ = pf._costs(st, cues, np.stack([ok, through]), st.groups["arms"])
+    assert np.isfinite(costs[0][0]) and np.isinf(costs[0][1])
+    assert np.isfinite(costs[1]).all()  # the left arm is fine in both
+
+
+@pytest.mark.parametrize("likelihood", ["voxel", "silhouette"])
+def test_particle_filter_tracks_clip(cams, clip, likelihood):
+    pf = _stage(ParticleFilterPose, cams, likelihood=likelihood, seed=3,
+                particles={"torso": 120, "arms": 80, "legs": 80})
+    errs = [_mpjpe(pf(r), _pose(f)) for f, r in enumerate(clip)]
+    assert max(errs) < 60.0, errs
+    assert set(pf.timings) == {"cues", "torso", "arms", "legs"}
+
+
+def test_voxel_fit_tracks_clip(cams, clip):
+    vf = _stage(VoxelFitPose, cams, max_nfev=15)
+    errs = [_mpjpe(vf(r), _pose(f)) for f, r in enumerate(clip)]
+    assert np.mean(errs) < 60.0, errs
+
+
+def test_height_estimated_from_voxels(cams, clip):
+    pf = ParticleFilterPose(particles=40, rounds=1, init_rounds=1)
+    pf.prepare(cams, _info())
+    pf.reset()
+    pf(clip[0])
+    assert abs(pf.states[1].sk.height - SK.height) < 2 * VOXEL
+
+
+def test_bvh_and_json_round_trip(cams, clip, tmp_path):
+    pf = _stage(ParticleFilterPose, cams, particles=60, rounds=2, init_rounds=3)
+    est = [pf(r)[0].params for r in clip[:4]]
+    pf.finish(tmp_path)
+    motion = read_bvh(tmp_path / "pose_person1.bvh")
+    pos = motion.positions()
+    ours = SK.forward(np.stack(est))
+    cols = [motion.index(bvh_joint_name(n)) for n in JOINT_NAMES]
+    assert np.abs(pos[:, cols] - ours).max() < 1e-3
+    doc = json.loads((tmp_path / "poses.json").read_text())
+    assert [f["frame"] for f in doc["frames"]] == [0, 1, 2, 3]
+    np.testing.assert_allclose(doc["frames"][2]["persons"]["1"]["params"], est[2], atol=1e-5)
+    assert np.array(doc["frames"][2]["persons"]["1"]["joints"]).shape == (15, 3)
+
+
+def test_deterministic_with_seed(cams, clip):
+    def run(seed):
+        pf = _stage(ParticleFilterPose, cams, particles=50, rounds=2, init_rounds=3, seed=seed)
+        out = [pf(r)[0].params for r in clip[:3]]
+        pf.reset()
+        again = pf(clip[0])[0].params
+        return np.stack(out), again
+
+    a, a0 = run(5)
+    b, _ = run(5)
+    c, _ = run(6)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a0, a[0])  # reset() reseeds
+    assert not np.array_equal(a, c)
+
+
+def test_pose_metrics():
+    joints = SK.eval_joints(_pose(0))
+    gt = GroundTruth(joints=np.stack([joints, joints + 1.0]), touching=True)
+    r = FrameResult(frame=MultiViewFrame(0, 0.0, np.zeros((1, 2, 2, 3), np.uint8), gt=gt))
+    off = joints.copy()
+    off[:5, 0] += 0.06  # 5 joints 60 mm off, the rest exact
+    r.poses = [PersonPose(1, _pose(0), off), PersonPose(2, _pose(0), joints + 1.0)]
+    m = mvmocap_evaluate(r)
+    assert m["pose.mpjpe_mm"] == pytest.approx((5 * 60.0 / 15) / 2)
+    assert m["pose.mpjpe_mm_touching"] == pytest.approx(m["pose.mpjpe_mm"])
+    assert np.isnan(m["pose.mpjpe_mm_not_touching"])
+    assert m["pose.pck50"] == pytest.approx(25 / 30)
+    assert m["pose.pck100"] == 1.0
+    r.poses = None
+    assert mvmocap_evaluate(r) is None
+
+
+@pytest.mark.parametrize("name", ["particle_filter", "voxel_fit"])
+def test_yaml_matches_factory_defaults(name):
+    cfg = yaml.safe_load((ROOT / "conf" / "pose" / f"{name}.yaml").read_text())
+    spec = default_registry().get("pose", name)
+    params = spec.parameters()
+    assert cfg.pop("name") == name
+    assert set(cfg) == set(params)
+    built = default_registry().build("pose", {"name": name, **cfg})
+    defaults = spec.factory()
+    for key in cfg:
+        assert getattr(built, key) == getattr(defaults, key), key
+
+
+def test_hough_head_refinement_finds_head_centre():
+    """The face blob sits ~4 cm in front of the head; the fused Hough circles recover the
+    head centre within 15 mm."""
+    cams = ring_cameras(6, radius=3.0, height=1.5, size=(320, 240), focal=300.0)
+    for yaw in (0.3, 2.5):
+        p = SK.rest_params((0.1, -0.1), yaw)
+        vol, seg = voxelize_skeletons([SK], [p], 0.02, BOUNDS)
+        masks = project_person_masks(cams, vol, seg)[1]
+        head = SK.forward(p)[SK.joint_index("head")]
+        face = SK.blob_points(p)[0]
+        found = refine_head(cams, masks, face, float(SK.radii[4]))
+        assert found is not None
+        assert np.linalg.norm(found - head) < 0.015
+        assert np.linalg.norm(face - head) > 0.03
