@@ -84,6 +84,7 @@ class VoxelVolume:
         self.indices = np.asarray(self.indices, dtype=np.int32).reshape(-1, 3)
         self.shape = tuple(int(s) for s in self.shape)
         self._kdtree = None
+        self._nns = None
 
     def __len__(self) -> int:
         return int(self.indices.shape[0])
@@ -125,7 +126,8 @@ class VoxelVolume:
         return self._kdtree
 
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest occupied voxel of each query point [Q,3] via Open3D's tensor NN search.
+        """Nearest occupied voxel of each query point [Q,3] via Open3D's tensor NN search
+        (the search index is built on the first call, then reused).
 
         Returns:
             indices [Q] into the occupied voxels and distances [Q], metres.
@@ -135,9 +137,10 @@ class VoxelVolume:
         q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(self) == 0:
             return np.full(len(q), -1, dtype=np.int64), np.full(len(q), np.inf)
-        nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.centers))
-        nns.knn_index()
-        idx, d2 = nns.knn_search(o3d.core.Tensor(q), 1)
+        if self._nns is None:
+            self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.centers))
+            self._nns.knn_index()
+        idx, d2 = self._nns.knn_search(o3d.core.Tensor(q), 1)
         return idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0])
 
 
