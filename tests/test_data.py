@@ -16,7 +16,7 @@ def test_voxel_volume_round_trips_and_open3d():
     assert len(vg.get_voxels()) == len(vol)
     np.testing.assert_allclose(vg.voxel_size, 0.05)
     # KD-tree and tensor NN search agree on the nearest occupied voxel
-    q = np.array([[-0.9, 0.62, 0.1], [0.0, 0.0, 1.0]])
+    q = np.array([[-0.913, 0.634, 0.117], [0.0, 0.0, 1.0]])
     idx, d = vol.nearest(q)
     brute = np.linalg.norm(vol.centers[None] - q[:, None], axis=2)
     np.testing.assert_array_equal(idx, brute.argmin(1))
