@@ -1,0 +1,8 @@
+name: graph_cut
+k: 0.05
+eps: 0.02
+neighbourhood: 6
+max_sweeps: 5
+use_unobserved: true
+merged_radius: 0.0
+graph: pairs

@@ -1,0 +1,3 @@
+name: nearest_blob
+eps: 0.02
+use_unobserved: true

@@ -1,0 +1,1 @@
+"""Segmentation stage: person label per occupied voxel (graph cut, baselines)."""

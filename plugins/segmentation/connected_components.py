@@ -1,0 +1,109 @@
+"""Baseline: connected components of the occupied voxels, each given to the person whose
+blobs it holds. It is right while people are apart and fails on contact, by design:
+a component holding the blobs of several people (they touch) is split voxel by voxel by
+the blob data term restricted to those people (argmin_p g_p, as in nearest_blob), with
+no smoothing.
+
+Rules: each blob goes to the component of its nearest occupied voxel (Open3D NN search);
+a component holding no blob goes, whole, to the person of the blob nearest to any of its
+voxels (a merged blob counts for its lowest id). No voxels -> empty Segmentation; a
+person without blobs gets no voxels; no blobs at all -> every voxel to person 1.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial.distance import cdist
+
+from framework.data import FrameResult, Segmentation
+from framework.errors import ConfigError
+from framework.registry import hookimpl
+from framework.stages import SegmentationStage
+from plugins.segmentation.common import (
+    active_columns,
+    blob_arrays,
+    empty_segmentation,
+    inverse_distance_term,
+    person_ids,
+    require_blobs,
+    require_volume,
+)
+
+
+class ConnectedComponents(SegmentationStage):
+    """Connected components labelled by the blobs they contain.
+
+    Args:
+        connectivity: 6, 18 or 26 voxel neighbours that connect a component.
+        eps: distance floor of the data term used to split multi-person components, m.
+        use_unobserved: also use blobs not seen this frame.
+    """
+
+    def __init__(
+        self, connectivity: int = 26, eps: float = 0.02, use_unobserved: bool = True
+    ) -> None:
+        super().__init__()
+        rank = {6: 1, 18: 2, 26: 3}
+        if connectivity not in rank:
+            raise ConfigError(f"connected_components: connectivity must be 6, 18 or 26, "
+                              f"got {connectivity!r}")
+        if not eps > 0:
+            raise ConfigError(f"connected_components: eps must be > 0 metres, got {eps}")
+        self.structure = ndimage.generate_binary_structure(3, rank[connectivity])
+        self.eps = float(eps)
+        self.use_unobserved = bool(use_unobserved)
+        self.info = None
+
+    def __call__(self, result: FrameResult) -> Segmentation:
+        volume = require_volume(result, "connected_components")
+        blobs = require_blobs(result, "connected_components")
+        persons = person_ids(blobs, getattr(self.info, "num_persons", None))
+        if len(volume) == 0:
+            return empty_segmentation(persons)
+        pos, member = blob_arrays(blobs, persons, self.use_unobserved)
+        if len(active_columns(member)) == 0:
+            return Segmentation(np.ones(len(volume), dtype=np.int16), persons or (1,))
+        t0 = time.perf_counter()
+        # components on the occupied bounding box (cheaper than the full grid)
+        idx = volume.indices.astype(np.int64)
+        local = idx - idx.min(axis=0)
+        occ = np.zeros(tuple(local.max(axis=0) + 1), dtype=bool)
+        occ[tuple(local.T)] = True
+        comp_grid, ncomp = ndimage.label(occ, structure=self.structure)
+        comp = comp_grid[tuple(local.T)] - 1  # [M] in 0..ncomp-1
+        t1 = time.perf_counter()
+
+        centers = volume.centers
+        nearest_voxel, _ = volume.nearest(pos)
+        present = np.zeros((ncomp, len(persons)), dtype=bool)  # persons held by each comp
+        np.logical_or.at(present, comp[nearest_voxel], member)
+        held = present[comp]  # [M,P]
+        n_held = held.sum(axis=1)
+
+        unary = inverse_distance_term(centers, pos, member, self.eps)
+        lab = np.argmin(np.where(held, unary, np.inf), axis=1)  # 1 or several persons
+        empty = n_held == 0
+        if empty.any():
+            # blob-less component: all of it to the person of the blob nearest to it
+            d = cdist(centers[empty], pos)
+            near_blob = np.argmin(d, axis=1)
+            dmin = d[np.arange(len(d)), near_blob]
+            c = comp[empty]
+            order = np.lexsort((dmin, c))
+            first = order[np.r_[True, c[order][1:] != c[order][:-1]]]
+            owner = np.argmax(member[near_blob[first]], axis=1)  # lowest id of the blob
+            comp_owner = np.zeros(ncomp, dtype=np.int64)
+            comp_owner[c[first]] = owner
+            lab[empty] = comp_owner[c]
+        t2 = time.perf_counter()
+        self.timings = {"label": (t1 - t0) * 1e3, "assign": (t2 - t1) * 1e3}
+        return Segmentation(np.asarray(persons, dtype=np.int16)[lab], persons)
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("segmentation", "connected_components", ConnectedComponents,
+                 "connected components of voxels, by the blobs they hold (fails on contact)")

@@ -1,0 +1,114 @@
+"""The paper's segmentation: minimise E(X) = k*G(X) + H(X) over the occupied voxels.
+
+G is the blob data term (``g_p(v)``: sum of inverse distances, metres, from voxel v to
+the blobs of every *other* person, floored at ``eps``; a merged blob belongs to all its
+owners and pulls toward none of them); H counts the 6- or 26-neighbour voxel pairs with
+different labels (Potts; 26-neighbour pairs weighted 1/distance in voxel units). Two
+people: one exact min cut; three or more: alpha-expansion. The graph is built with
+PyMaxflow's grid functions over the occupied voxels' bounding box; empty cells carry no
+edges and no cost.
+
+Edge cases: no voxels -> empty Segmentation; a person without blobs gets no voxels; no
+blobs at all -> every voxel to person 1 (energy 0).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from framework.data import FrameResult, Segmentation
+from framework.errors import ConfigError
+from framework.registry import hookimpl
+from framework.stages import SegmentationStage
+from plugins.segmentation.common import (
+    VoxelGrid,
+    active_columns,
+    blob_arrays,
+    check_builder,
+    check_neighbourhood,
+    empty_segmentation,
+    inverse_distance_term,
+    minimise_potts,
+    person_ids,
+    potts_energy,
+    require_blobs,
+    require_volume,
+    secondary_near_merged,
+)
+
+
+class GraphCut(SegmentationStage):
+    """Blob-driven Potts graph cut (Egashira et al.).
+
+    Args:
+        k: weight of the data term against the smoothness term (> 0).
+        eps: distance floor of the inverse-distance data term, metres (> 0).
+        neighbourhood: 6 or 26 voxel neighbours in the smoothness term.
+        max_sweeps: alpha-expansion sweeps for three or more people.
+        use_unobserved: also use blobs not seen this frame (position from last frame).
+        merged_radius: voxels within this distance (metres) of a merged blob also get the
+            blob's other person as ``secondary`` label (0 disables).
+        graph: ``grid`` (PyMaxflow grid functions over the bounding box) or ``pairs``
+            (one vectorised add_edges over the occupied pairs); same cut.
+    """
+
+    def __init__(
+        self,
+        k: float = 0.05,
+        eps: float = 0.02,
+        neighbourhood: int = 6,
+        max_sweeps: int = 5,
+        use_unobserved: bool = True,
+        merged_radius: float = 0.0,
+        graph: str = "pairs",
+    ) -> None:
+        super().__init__()
+        if not k > 0:
+            raise ConfigError(f"graph_cut: k must be > 0, got {k}")
+        if not eps > 0:
+            raise ConfigError(f"graph_cut: eps must be > 0 metres, got {eps}")
+        if int(max_sweeps) < 1:
+            raise ConfigError(f"graph_cut: max_sweeps must be >= 1, got {max_sweeps}")
+        self.k = float(k)
+        self.eps = float(eps)
+        self.neighbourhood = check_neighbourhood(neighbourhood)
+        self.max_sweeps = int(max_sweeps)
+        self.use_unobserved = bool(use_unobserved)
+        self.merged_radius = float(merged_radius)
+        self.graph = check_builder(graph)
+        self.info = None
+
+    def __call__(self, result: FrameResult) -> Segmentation:
+        volume = require_volume(result, "graph_cut")
+        blobs = require_blobs(result, "graph_cut")
+        persons = person_ids(blobs, getattr(self.info, "num_persons", None))
+        if len(volume) == 0:
+            return empty_segmentation(persons)
+        t0 = time.perf_counter()
+        centers = volume.centers
+        pos, member = blob_arrays(blobs, persons, self.use_unobserved)
+        cols = active_columns(member)
+        if len(cols) == 0:  # no blobs: nothing to tell people apart
+            return Segmentation(np.full(len(volume), 1, dtype=np.int16), persons or (1,),
+                                None, 0.0)
+        unary = inverse_distance_term(centers, pos, member, self.eps)
+        t1 = time.perf_counter()
+        grid = VoxelGrid.build(volume.indices, self.neighbourhood)
+        t2 = time.perf_counter()
+        lab = minimise_potts(grid, unary, self.k, cols, self.max_sweeps, self.graph)
+        t3 = time.perf_counter()
+        energy = potts_energy(grid, unary, lab, self.k)
+        labels = np.asarray(persons, dtype=np.int16)[lab]
+        secondary = secondary_near_merged(centers, labels, blobs, self.merged_radius)
+        t4 = time.perf_counter()
+        self.timings = {"data": (t1 - t0) * 1e3, "grid": (t2 - t1) * 1e3,
+                        "cut": (t3 - t2) * 1e3, "energy": (t4 - t3) * 1e3}
+        return Segmentation(labels, persons, secondary, energy)
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("segmentation", "graph_cut", GraphCut,
+                 "blob data term + Potts smoothing, min cut / alpha-expansion (the paper)")

@@ -1,0 +1,142 @@
+"""The paper's temporal variant: the data term comes from the previous frame's
+segmentation instead of the blobs.
+
+``g_p(v) = sum over the other persons q of 1 / max(d_q(v), eps)``, with d_q(v) the
+distance (metres, Open3D KD-tree) from voxel v to the nearest voxel labelled q in the
+previous frame; the same Potts smoothing and min cut / alpha-expansion as graph_cut.
+The first frame (and the first non-empty frame after a reset) is segmented by another
+plugin built from config through the registry (``init``, default graph_cut). Errors
+accumulate from frame to frame (drift): nothing pulls a wrong label back.
+
+Edge cases: no voxels -> empty Segmentation and the previous reference is kept; a person
+with no voxels in the previous frame gets none from then on.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from framework.data import FrameResult, Segmentation
+from framework.errors import ConfigError
+from framework.geometry import CameraRig
+from framework.registry import hookimpl
+from framework.stages import SegmentationStage, SequenceInfo
+from plugins.segmentation.common import (
+    VoxelGrid,
+    check_builder,
+    check_neighbourhood,
+    empty_segmentation,
+    minimise_potts,
+    nearest_distance,
+    potts_energy,
+    require_volume,
+)
+
+DEFAULT_INIT: dict[str, Any] = {"name": "graph_cut"}
+
+
+class Temporal(SegmentationStage):
+    """Graph cut whose data term is the distance to the previous frame's labels.
+
+    Args:
+        k: weight of the data term against the smoothness term (> 0).
+        eps: distance floor of the inverse-distance data term, metres (> 0).
+        neighbourhood: 6 or 26 voxel neighbours in the smoothness term.
+        max_sweeps: alpha-expansion sweeps for three or more people.
+        graph: ``pairs`` or ``grid`` flow-graph construction (see graph_cut).
+        init: config of the segmentation plugin for the first frame
+            (None = ``{name: graph_cut}`` with its defaults).
+        registry: injected by the registry, used to build ``init``.
+    """
+
+    def __init__(
+        self,
+        k: float = 0.05,
+        eps: float = 0.02,
+        neighbourhood: int = 6,
+        max_sweeps: int = 5,
+        graph: str = "pairs",
+        init: Mapping[str, Any] | None = None,
+        registry=None,
+    ) -> None:
+        super().__init__()
+        if not k > 0:
+            raise ConfigError(f"temporal: k must be > 0, got {k}")
+        if not eps > 0:
+            raise ConfigError(f"temporal: eps must be > 0 metres, got {eps}")
+        init = dict(DEFAULT_INIT if init is None else init)
+        if init.get("name") in (None, "temporal", "none"):
+            raise ConfigError("temporal: init must name another segmentation plugin, "
+                              "e.g. init={name: graph_cut}")
+        if registry is None:
+            from framework.registry import default_registry
+
+            registry = default_registry()
+        self.k = float(k)
+        self.eps = float(eps)
+        self.neighbourhood = check_neighbourhood(neighbourhood)
+        self.max_sweeps = int(max_sweeps)
+        self.graph = check_builder(graph)
+        self.init_stage = registry.build("segmentation", init)
+        self.info = None
+        self.reset()
+
+    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+        super().prepare(rig, info)
+        self.init_stage.prepare(rig, info)
+
+    def reset(self) -> None:
+        self.init_stage.reset()
+        self._prev_centers: np.ndarray | None = None  # [M',3] previous voxel centres
+        self._prev_labels: np.ndarray | None = None  # [M'] previous person ids
+        self._persons: tuple[int, ...] = ()
+        self.frames_since_init = 0
+
+    def __call__(self, result: FrameResult) -> Segmentation:
+        volume = require_volume(result, "temporal")
+        n_info = getattr(self.info, "num_persons", None)
+        if len(volume) == 0:
+            persons = self._persons or tuple(range(1, (n_info or 0) + 1))
+            return empty_segmentation(persons)
+        if self._prev_centers is None or not np.isin(self._prev_labels, self._persons).any():
+            self.init_stage.timings = {}
+            seg = self.init_stage(result)
+            self.timings = {f"init.{k}": v for k, v in self.init_stage.timings.items()}
+            self._remember(volume.centers, seg)
+            self.frames_since_init = 0
+            return seg
+        t0 = time.perf_counter()
+        centers = volume.centers
+        persons = self._persons
+        # distance to each person's previous voxels (inf for a person who had none)
+        dist = np.stack(
+            [nearest_distance(self._prev_centers[self._prev_labels == p], centers)
+             for p in persons], axis=1)  # [M,P]
+        inv = 1.0 / np.maximum(dist, self.eps)
+        unary = inv.sum(axis=1, keepdims=True) - inv  # sum over the *other* persons
+        cols = np.flatnonzero(np.isfinite(dist).all(axis=0))
+        t1 = time.perf_counter()
+        grid = VoxelGrid.build(volume.indices, self.neighbourhood)
+        lab = minimise_potts(grid, unary, self.k, cols, self.max_sweeps, self.graph)
+        energy = potts_energy(grid, unary, lab, self.k)
+        t2 = time.perf_counter()
+        seg = Segmentation(np.asarray(persons, dtype=np.int16)[lab], persons, None, energy)
+        self._remember(centers, seg)
+        self.frames_since_init += 1
+        self.timings = {"data": (t1 - t0) * 1e3, "cut": (t2 - t1) * 1e3}
+        return seg
+
+    def _remember(self, centers: np.ndarray, seg: Segmentation) -> None:
+        self._prev_centers = centers
+        self._prev_labels = seg.labels.copy()
+        self._persons = tuple(seg.persons)
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("segmentation", "temporal", Temporal,
+                 "graph cut with the previous frame's labels as data term (drifts)")
