@@ -181,7 +181,7 @@ def test_outside_reject_and_dilate(rig):
     c, r = SPHERE
     sil = render(rig, lambda o, d: sphere_hit(o, d, c, r))
     wide = [[-3.0, -3.0, 0.0], [3.0, 3.0, 3.0]]  # reaches behind and beside the cameras
-    keep = run(build("visual_hull", rig, resolution=32, bounds=wide), sil)
+    keep = run(build("visual_hull", rig, resolution=32, bounds=wide, outside="keep"), sil)
     reject = run(build("visual_hull", rig, resolution=32, bounds=wide, outside="reject"), sil)
     assert len(reject) < len(keep)
     assert np.all(np.all(rig.project(reject.centers) == rig.project(reject.centers), axis=2))

@@ -1,4 +1,4 @@
 name: open3d_carve
 resolution: 64
 bounds: null
-outside: keep
+outside: reject

@@ -74,7 +74,7 @@ class Open3DCarve(ReconstructionStage):
         self,
         resolution: int | list[int] = 64,
         bounds: list[list[float]] | None = None,
-        outside: str = "keep",
+        outside: str = "reject",
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:

@@ -150,8 +150,10 @@ class VisualHull(ReconstructionStage):
     Args:
         resolution: voxels per axis, int or [X,Y,Z] (default 64^3, as in the paper).
         bounds: [[xmin,ymin,zmin],[xmax,ymax,zmax]] metres; None = the dataset's volume.
-        outside: "keep" (a camera does not reject voxels projecting outside its image)
-            or "reject" (it does).
+        outside: "reject" (default: a camera rejects voxels projecting outside its image,
+            the classical hull; right when every camera sees the whole volume) or "keep"
+            (it does not; for rigs whose cameras each see part of the volume, together
+            with ``min_views``).
         min_views: a voxel survives if at least this many valid views accept it, i.e.
             at most ``N_valid - min_views`` reject it; None = all valid views must accept.
             Views with ``frame.valid_views == False`` never vote.
@@ -163,7 +165,7 @@ class VisualHull(ReconstructionStage):
         self,
         resolution: int | list[int] = 64,
         bounds: list[list[float]] | None = None,
-        outside: str = "keep",
+        outside: str = "reject",
         min_views: int | None = None,
         dilate_px: int = 0,
         test: str = "center",
