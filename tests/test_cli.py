@@ -67,3 +67,48 @@ def test_missing_dataset_path(tmp_path):
     assert r.returncode == 2
     assert str(missing) in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+TINY = ["dataset.num_frames=4", "dataset.num_cameras=4", "dataset.width=160",
+        "dataset.height=120", "dataset.focal=162", "output.progress=false"]
+
+
+def test_third_party_plugin_selected_by_entry_point(tmp_path):
+    """The example distribution, found through its entry point, runs in the pipeline."""
+    import json
+
+    site = install_third_party(tmp_path / "site")
+    env = {"PYTHONPATH": os.pathsep.join([str(site), str(ROOT)])}
+    r = mvmocap("plugins", env=env)
+    assert "plane_split" in r.stdout and "no YAML" in r.stdout
+    run = tmp_path / "run"
+    r = mvmocap("run", "segmentation.name=plane_split", "+segmentation.offset=0.0", "pose=none",
+                f"hydra.run.dir={run}", *TINY, cwd=tmp_path, env=env)
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["frames"] == 4
+    assert metrics["segmentation.voxel_accuracy"] > 0.9  # people apart or barely touching
+    assert "plane_split" in (run / "config.yaml").read_text()
+    r = mvmocap("run", "segmentation.name=plane_split", "+segmentation.alpha=1", "pose=none",
+                *TINY, cwd=tmp_path, env=env)
+    assert r.returncode == 2
+    assert "'plane_split' has no parameter 'alpha'; it accepts: offset" in r.stderr
+
+
+def test_every_config_composes_and_matches_its_plugin():
+    """Each YAML of each group composes and names a registered plugin with its parameters."""
+    from framework.cli import check_config, compose, conf_dir
+    from framework.registry import STAGES, default_registry
+
+    reg = default_registry()
+    for stage in STAGES:
+        for yaml in sorted((conf_dir() / stage).glob("*.yaml")):
+            overrides = [f"{stage}={yaml.stem}"]
+            if yaml.stem == "folder":
+                overrides.append("dataset.path=/nonexistent")
+            cfg = compose(overrides)
+            assert cfg[stage]["name"] == yaml.stem
+            check_config(cfg, reg)
+            if yaml.stem != "none":
+                params = reg.get(stage, yaml.stem).parameters()
+                assert set(cfg[stage]) - {"name"} <= set(params), yaml
