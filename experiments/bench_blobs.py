@@ -1,8 +1,9 @@
 """Benchmark of the blobs stage on the synthetic studio (given silhouettes -> visual hull
 -> blobs): ms per frame for 2D detection and 3D fusion (+ identity), and the blob metrics.
 
-    python experiments/bench_blobs.py            # the three paper sequences, 8 x 640x480
+    python experiments/bench_blobs.py            # the paper sequences + CMU handshake, 8 x 640x480
     python experiments/bench_blobs.py --frames 6 --plugin example_based
+    python experiments/bench_blobs.py --sequences synthetic_cmu_handshake
 """
 
 from __future__ import annotations
@@ -13,16 +14,18 @@ import numpy as np
 
 from framework.pipeline import run_pipeline
 
-SEQUENCES = ("synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick")
+SEQUENCES = ("synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick",
+             "synthetic_cmu_handshake")
 
 
 def bench_blobs(dataset_name: str, frames: int, plugin: str = "skin_color",
                 **dataset_overrides) -> dict[str, float]:
     """Run the chain on the first ``frames`` frames (0 = all) of ``dataset_name``.
 
-    Returns medians of ``detect_ms``, ``fuse_ms`` (fusion + identity), ``blobs_ms`` (the
-    whole stage) and means of ``error_mm``, ``identity_accuracy`` (non-merged blobs),
-    ``part_accuracy``, ``recall``, plus ``merged_frames`` (frames with a merged blob).
+    Returns medians of ``detect_ms``, ``fuse_ms`` (fusion), ``identity_ms`` (tracking),
+    ``blobs_ms`` (the whole stage) and means of ``error_mm``, ``identity_accuracy``
+    (non-merged blobs), ``part_accuracy``, ``recall``, plus ``merged_frames`` (frames
+    with a merged blob).
     """
     cfg = {
         "seed": 0,
@@ -39,7 +42,8 @@ def bench_blobs(dataset_name: str, frames: int, plugin: str = "skin_color",
     m = s.metrics
     return {
         "detect_ms": float(np.median(t["blobs.detect"])),
-        "fuse_ms": float(np.median(t["blobs.fuse"] + t["blobs.identity"])),
+        "fuse_ms": float(np.median(t["blobs.fuse"])),
+        "identity_ms": float(np.median(t["blobs.identity"])),
         "blobs_ms": float(np.median(t["blobs"])),
         "error_mm": m.get("blobs.error_mm", float("nan")),
         "identity_accuracy": m.get("blobs.identity_accuracy", float("nan")),
@@ -53,8 +57,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=0, help="frames per sequence (0 = all)")
     ap.add_argument("--plugin", default="skin_color")
+    ap.add_argument("--sequences", nargs="+", default=list(SEQUENCES))
     args = ap.parse_args()
-    for name in SEQUENCES:
+    for name in args.sequences:
         out = bench_blobs(name, args.frames, args.plugin)
         print(f"{name:26s} " + " ".join(f"{k}={v:.3f}" for k, v in out.items()), flush=True)
 

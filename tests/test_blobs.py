@@ -305,3 +305,119 @@ def test_handshake_studio_identity():
     assert m["blobs.identity_accuracy"] >= 0.98
     assert m["blobs.part_accuracy"] >= 0.98
     assert m["blobs.error_mm"] < 30.0
+
+
+# ----------------------------------------------------------------------------- tracker
+
+WALK = 1.4 / 30.0  # walking speed at 30 fps, metres per frame
+
+
+def walker_scene(x1, x2, lateral):
+    """Two box-people facing each other along x (person 1 at x1 facing +x, person 2 at
+    x2 facing -x), right hands reaching towards x = (x1 + x2) / 2 at +-``lateral`` in y.
+
+    Returns (voxel volume, fused-blob list [Blob3D] (no persons), truth {(person, part):
+    [3] position})."""
+    from framework.data import Blob3D
+
+    vs, origin = 0.04, np.array([-1.6, -0.8, 0.0])
+    shape = (80, 40, 46)
+    grid = np.zeros(shape, dtype=bool)
+    ix = lambda x: int(np.floor((x - origin[0]) / vs))  # noqa: E731
+    iy = lambda y: int(np.floor((y - origin[1]) / vs))  # noqa: E731
+    iz = lambda z: int(np.floor((z - origin[2]) / vs))  # noqa: E731
+    truth = {}
+    mid = 0.5 * (x1 + x2)
+    for p, x, f in ((1, x1, 1.0), (2, x2, -1.0)):
+        r = -f  # right axis y component: facing +x -> right is -y
+        grid[ix(x - 0.14):ix(x + 0.14) + 1, iy(-0.2):iy(0.2) + 1, 0:iz(1.7) + 1] = True
+        hand = np.array([x + f * min(0.45, abs(mid - x) - 0.01), r * lateral, 1.0])
+        lo, hi = sorted((x + f * 0.14, hand[0]))
+        y0 = hand[1]
+        grid[ix(lo):ix(hi) + 1, iy(min(y0, 0.0) - 0.04):iy(max(y0, 0.0) + 0.04) + 1,
+             iz(0.96):iz(1.04) + 1] = True
+        truth[(p, "face")] = np.array([x + f * 0.12, 0.0, 1.6])
+        truth[(p, "right_hand")] = hand
+        truth[(p, "left_hand")] = np.array([x + f * 0.1, -r * 0.25, 0.9])
+        truth[(p, "right_foot")] = np.array([x + f * 0.05, r * 0.1, 0.05])
+        truth[(p, "left_foot")] = np.array([x + f * 0.05, -r * 0.1, 0.05])
+    vol = VoxelVolume.from_dense(grid, origin, vs)
+    skin, shoe = np.array(SKIN, float), np.array(SHOE, float)
+    blobs = [Blob3D(pos.copy(), "unknown", set(), "shoe" if "foot" in part else "skin",
+                    (0, 1, 2), 1.0, True, shoe if "foot" in part else skin)
+             for (_, part), pos in sorted(truth.items())]
+    return vol, blobs, truth
+
+
+def _owner(blob, truth):
+    """(person, part) of the true blob nearest to an output blob."""
+    return min(truth, key=lambda k: np.linalg.norm(truth[k] - blob.position))
+
+
+def test_tracker_walk_towards_touch_and_part():
+    """Two people walk towards each other at 1.4 m/s (30 fps), shake hands (one voxel
+    component, hands 3.6 cm apart) and step back: every observed blob keeps its person
+    and part, the clasped hands come out as one merged blob."""
+    from plugins.blobs.fusion import IdentityTracker
+
+    tracker = IdentityTracker(2)
+    xs = [-0.9 + WALK * i for i in range(12)]  # person 1 walks in, person 2 mirrors
+    xs += [xs[-1]] * 4 + xs[::-1]
+    merged = 0
+    for i, x in enumerate(xs):
+        lateral = 0.015 if i in range(11, 17) else 0.15
+        vol, blobs, truth = walker_scene(x, -x, lateral)
+        out = tracker.update(blobs, vol)
+        for b in out:
+            assert b.observed, (i, b.part)
+            if b.merged:
+                merged += 1
+                assert b.part == "right_hand" and b.persons == {1, 2}
+                continue
+            assert (next(iter(b.persons)), b.part) == _owner(b, truth), (i, b.part)
+    assert merged >= 4
+
+
+def test_tracker_components_restore_swapped_ids():
+    """People apart, each in its own voxel component: even when the right-hand tracks
+    were swapped (as a contact can leave them), the next frame gives each hand back to
+    the person whose body it is attached to."""
+    from plugins.blobs.fusion import IdentityTracker
+
+    tracker = IdentityTracker(2)
+    vol, blobs, truth = walker_scene(-0.7, 0.7, 0.15)
+    tracker.update(blobs, vol)
+    t = tracker.tracks
+    t[(1, "right_hand")], t[(2, "right_hand")] = t[(2, "right_hand")], t[(1, "right_hand")]
+    vol, blobs, truth = walker_scene(-0.7 + WALK, 0.7 - WALK, 0.15)
+    out = tracker.update(blobs, vol)
+    for b in out:
+        assert b.observed and not b.merged
+        assert (next(iter(b.persons)), b.part) == _owner(b, truth), b.part
+
+
+def test_tracker_hidden_foot_ignores_duplicate_ghost():
+    """A foot at rest hidden for a frame does not jump to a ghost 0.15 m away that sits
+    next to the other foot (a triangulation of merged 2D blobs, closer to a matched
+    shoe blob than two shoes can be)."""
+    from dataclasses import replace
+
+    from plugins.blobs.fusion import IdentityTracker
+
+    tracker = IdentityTracker(1)
+    vol, blobs, truth = walker_scene(-0.5, 2.0, 0.15)  # person 2 is outside the grid
+    keep = [b for b in blobs if np.linalg.norm(b.position[:2] - [-0.5, 0.0]) < 0.6]
+    assert len(keep) == 5
+    tracker.update(keep, vol)
+    tracker.update(keep, vol)
+    rf, lf = truth[(1, "right_foot")], truth[(1, "left_foot")]
+    frame = [b for b in keep if not np.allclose(b.position, rf)]
+    shoe = next(b for b in keep if np.allclose(b.position, lf))
+    ghost = lf + [0.06, -0.06, 0.0]
+    assert 0.14 < np.linalg.norm(ghost - rf) < 0.2
+    frame.append(replace(shoe, position=ghost))
+    out = tracker.update(frame, vol)
+    foot = next(b for b in out if b.part == "right_foot")
+    assert not foot.observed
+    np.testing.assert_allclose(foot.position, rf, atol=0.01)
+    assert sum(b.observed for b in out) == 4

@@ -23,3 +23,7 @@ birth_radius: 0.8
 anchor_weight: 0.5
 color_weight: 0.1
 face_offset_min: 0.03
+min_jump: 0.12
+speed_gate: 1.0
+component_gate: 0.6
+resolve_dist: 0.045

@@ -80,7 +80,7 @@ class ExampleBasedBlobs(ColorBlobStage):
         threshold: minimum posterior of a class pixel (0..1).
         other_weight: weight of the uniform "other colour" density.
         min_value: minimum V (0..255) of a class pixel.
-        min_area ... face_offset_min: as in ``skin_color`` (``plugins.blobs.fusion``).
+        min_area ... resolve_dist: as in ``skin_color`` (``plugins.blobs.fusion``).
     """
 
     def __init__(
@@ -107,10 +107,15 @@ class ExampleBasedBlobs(ColorBlobStage):
         anchor_weight: float = 0.5,
         color_weight: float = 0.1,
         face_offset_min: float = 0.03,
+        min_jump: float = 0.12,
+        speed_gate: float = 1.0,
+        component_gate: float = 0.6,
+        resolve_dist: float = 0.045,
     ) -> None:
         super().__init__(min_area, max_area, morph_close, max_ray_dist, max_reproj_px,
                          min_views, hull_margin, max_jump, merge_gate, reacquire_gate,
-                         birth_radius, anchor_weight, color_weight, face_offset_min)
+                         birth_radius, anchor_weight, color_weight, face_offset_min,
+                         min_jump, speed_gate, component_gate, resolve_dist)
         bins = [int(b) for b in hist_bins]
         if len(bins) != 2 or min(bins) < 2 or bins[0] > 180 or bins[1] > 256:
             raise ConfigError(f"blobs.hist_bins must be [2..180, 2..256], got {list(hist_bins)}")

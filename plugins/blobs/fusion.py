@@ -38,27 +38,53 @@ Three pieces, used by ``skin_color`` and ``example_based`` alike:
     ``f x z_up``; of two hands (feet) the one further along the right axis is the right
     one, a single hand (foot) goes by the sign.
 
-    *Later frames*: tracks (person, part) keep their last position and colour. Blobs of
-    a kind are matched to tracks of that kind by the Hungarian method on
-    ``distance to the track + anchor_weight * horizontal distance to the person's anchor
-    (mean of its face and feet tracks) + color_weight * colour difference``, gated at
-    ``max_jump`` metres from the track. The anchor term is what restores identities
-    when two merged hands separate: both tracks sit at the merged position, and each
-    hand goes to the body it is nearer to. A track left unmatched whose last position
-    is within ``merge_gate`` of a blob taken by another person joins that blob (a merged
-    blob carries both identities, and both people's part labels apply: ``part`` is the
-    common part, or the part of the lowest person id when they differ). Remaining tracks
-    may re-acquire a free blob within ``reacquire_gate``; a free blob next to a person
-    that lacks a part of its kind starts that track (same part rule as the first frame);
-    a track seen nowhere is output at its last position with ``observed=False``. Per
-    person there is at most one output blob per part.
+    *Later frames*: tracks (person, part) keep their position, a constant-velocity
+    estimate (per-frame displacement, smoothed; damped and coasted while unseen) and
+    colour. Each frame:
+
+    1. *Voxel components as identity* (the people apart): the occupied voxels are split
+       into 26-connected components; when the ``num_persons`` largest are all
+       body-sized (each >= 20% of the largest), every track votes for the component its
+       prediction lies in (the face counts double), the best assignment of components
+       to people must beat every other one and each component centroid must lie within
+       ``component_gate`` of its person's anchor. Then a blob inside person X's
+       component can only be X's. This is what restores identities as soon as two
+       people separate after a handshake or a touch, whatever the tracks did while
+       they were one blob of voxels.
+    2. Blobs of a kind are matched to tracks of that kind by the Hungarian method on
+       ``distance to the prediction + anchor_weight * horizontal distance to the part's
+       body anchor + color_weight * colour difference``. The body anchor is the mean of
+       the person's face and feet tracks, shifted along the person's right axis for the
+       hands (+-0.2 m, the shoulders) and feet (+-0.1 m): when two clasped hands part,
+       each goes to the body side it hangs from. The gate is adaptive:
+       ``min(max_jump, min_jump + speed_gate * speed)`` around the prediction (a part at
+       rest cannot take a ghost 0.15 m away, a moving one is followed).
+    3. A track left unmatched whose prediction is within ``min(merge_gate, its gate)``
+       of a blob taken by another person joins that blob (only where the people touch,
+       i.e. not inside a person's own component; a merged blob carries both identities,
+       and both people's part labels apply: ``part`` is the common part, or the part of
+       the lowest person id when they differ).
+    4. A free blob closer than ``resolve_dist`` (hands; x2 for shoes) to a matched
+       blob of its kind is a duplicate (a triangulation of merged 2D blobs) and starts
+       nothing. Remaining tracks may re-acquire a free blob within twice their gate, or
+       within ``reacquire_gate`` inside their own person's component; a free blob next
+       to a person that lacks a part of its kind starts that track (same part rule as
+       the first frame; never for a person whose component it is not in).
+    5. Two output blobs of one kind of different people closer than ``resolve_dist``
+       (x2 for shoes) cannot be two parts: they become one merged blob (the one seen
+       in more views), so no identity rides on an arbitrary pick between them.
+    6. Facing directions are re-estimated from each observed face blob (offset from the
+       voxels at face height within 0.2 m, smoothed). A track seen nowhere is output at
+       its coasted position with ``observed=False``. Per person there is at most one
+       output blob per part.
 """
 
 from __future__ import annotations
 
 import functools
+import itertools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -367,13 +393,32 @@ class MultiViewFuser:
 
 # ----------------------------------------------------------------------------- identity
 
+# where a part's track is expected to sit relative to its person, along the person's right
+# axis (metres): hands hang from the shoulders, feet below the hips
+SIDE_OFFSET: dict[str, float] = {"face": 0.0, "right_hand": 0.2, "left_hand": -0.2,
+                                 "right_foot": 0.1, "left_foot": -0.1}
+VEL_SMOOTH = 0.6  # weight of the newest per-frame displacement in a track's velocity
+VEL_DECAY = 0.5  # velocity damping per frame a track is not seen
+REACQUIRE_SCALE = 2.0  # gate of a left-over track for free blobs, in units of its gate
+FACING_SMOOTH = 0.3  # weight of a new face-offset measurement in a person's facing
+# closest centres of two distinct blobs, in units of resolve_dist: clasped hands touch
+# palm to palm (~4 cm), two shoes side by side are a shoe width apart (~9 cm)
+KIND_SCALE = {"skin": 1.0, "shoe": 2.0}
+MIN_PERSON_SHARE = 0.2  # a person's component has >= this share of the largest one's voxels
+
 
 @dataclass
 class _Track:
-    position: np.ndarray
-    color: np.ndarray
+    position: np.ndarray  # [3] last estimate (coasted with the velocity while unseen), m
+    color: np.ndarray  # [3] RGB
     kind: str
     observed: bool = True
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [3] m per frame
+    missed: int = 0  # frames since last seen
+
+    def predict(self) -> np.ndarray:
+        """[3] constant-velocity prediction for this frame."""
+        return self.position + self.velocity
 
 
 def _kmeans_split(xy: np.ndarray, k: int, iters: int = 20) -> np.ndarray:
@@ -396,23 +441,36 @@ class IdentityTracker:
 
     Args:
         num_persons: P, person ids 1..P.
-        max_jump: gate of frame-to-frame matching, metres.
+        max_jump: upper bound of the frame-to-frame gate around a track's prediction, m.
         merge_gate: an unmatched track this close to another person's blob joins it, m.
-        reacquire_gate: gate for a lost track to pick up a free blob, metres.
+        reacquire_gate: upper bound of the gate for a lost track to pick up a free blob, m.
         birth_radius: a free blob within this horizontal distance of a person's anchor
             may start a missing part of that person, metres.
-        anchor_weight: weight of the horizontal distance to the person's anchor.
+        anchor_weight: weight of the horizontal distance to the part's body anchor.
         color_weight: metres of cost per unit of RGB distance / 255.
         face_offset_min: shortest face offset that defines the facing direction, m.
-        min_component_voxels: voxel components smaller than this are ignored at start.
+        min_jump: gate of a track at rest, metres; the gate grows with the track's speed.
+        speed_gate: metres of gate per metre-per-frame of track speed.
+        component_gate: a voxel component is given to the person whose anchor is within
+            this horizontal distance of its centroid, metres.
+        resolve_dist: two blobs of one kind of different people closer than this are
+            output as one merged blob, metres (0 = off).
+        min_component_voxels: voxel components smaller than this are ignored.
     """
 
     def __init__(self, num_persons: int, max_jump: float = 0.35, merge_gate: float = 0.2,
                  reacquire_gate: float = 0.6, birth_radius: float = 0.8,
                  anchor_weight: float = 0.5, color_weight: float = 0.1,
-                 face_offset_min: float = 0.03, min_component_voxels: int = 20) -> None:
+                 face_offset_min: float = 0.03, min_jump: float = 0.12,
+                 speed_gate: float = 1.0, component_gate: float = 0.6,
+                 resolve_dist: float = 0.045, min_component_voxels: int = 20) -> None:
         if num_persons < 1:
             raise DataError(f"blobs: the sequence must have >= 1 person, got {num_persons}")
+        if not 0 < min_jump <= max_jump:
+            raise ConfigError(f"blobs: need 0 < min_jump <= max_jump, got {min_jump}, "
+                              f"{max_jump}")
+        if speed_gate < 0 or component_gate < 0:
+            raise ConfigError("blobs: speed_gate and component_gate must be >= 0")
         self.P = int(num_persons)
         self.max_jump = float(max_jump)
         self.merge_gate = float(merge_gate)
@@ -421,6 +479,10 @@ class IdentityTracker:
         self.anchor_weight = float(anchor_weight)
         self.color_weight = float(color_weight)
         self.face_offset_min = float(face_offset_min)
+        self.min_jump = float(min_jump)
+        self.speed_gate = float(speed_gate)
+        self.component_gate = float(component_gate)
+        self.resolve_dist = float(resolve_dist)
         self.min_component_voxels = int(min_component_voxels)
         self.reset()
 
@@ -438,7 +500,150 @@ class IdentityTracker:
         keys = body or keys
         if not keys:
             return self.centroid[p][:2] if p in self.centroid else None
-        return np.mean([self.tracks[k].position[:2] for k in keys], axis=0)
+        return np.mean([self.tracks[k].predict()[:2] for k in keys], axis=0)
+
+    def _right(self, p: int) -> np.ndarray:
+        """[2] horizontal unit right axis of person p (facing x up)."""
+        f = self.facing.get(p, np.array([0.0, 1.0]))
+        return np.array([f[1], -f[0]])  # (f x z_up) in the floor plane
+
+    def _part_anchor(self, p: int, part: str, anchor: np.ndarray | None) -> np.ndarray | None:
+        """[2] where part of person p is expected horizontally: its side of the body."""
+        if anchor is None:
+            return None
+        return anchor + SIDE_OFFSET.get(part, 0.0) * self._right(p)
+
+    def _gate(self, t: _Track) -> float:
+        """Matching gate of a track: tight at rest, wider when it moves (m)."""
+        return min(self.max_jump, self.min_jump + self.speed_gate * float(
+            np.linalg.norm(t.velocity)))
+
+    def _components(self, volume: VoxelVolume | None, dense: np.ndarray | None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Connected components (26-connected) of the occupied voxels.
+
+        Returns (label grid int32 (0 = empty) of the occupied bounding box, the box's
+        min corner [3] (voxel index), big component ids [K] (largest first, >=
+        ``min_component_voxels``), their centroids [K,3], their sizes [K]) or None."""
+        if volume is None or dense is None or len(volume) == 0:
+            return None
+        lo = volume.indices.min(0)
+        hi = volume.indices.max(0) + 1
+        # label the occupied box only (the people fill a small part of the grid)
+        lab3, n = ndimage.label(dense[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]],
+                                structure=np.ones((3, 3, 3), dtype=bool))
+        if n == 0:
+            return None
+        lab = lab3[tuple((volume.indices - lo).T)]
+        sizes = np.bincount(lab, minlength=n + 1)
+        sizes[0] = 0
+        big = np.argsort(-sizes, kind="stable")
+        big = big[sizes[big] >= self.min_component_voxels]
+        if len(big) == 0:
+            return None
+        c = volume.centers
+        cent = np.stack([np.bincount(lab, c[:, i], minlength=n + 1) for i in range(3)], 1)
+        cent = cent[big] / sizes[big, None]
+        return lab3, lo, big, cent, sizes[big]
+
+    @staticmethod
+    def _point_components(q: np.ndarray, volume: VoxelVolume, lab3: np.ndarray,
+                          lo: np.ndarray, margin: int = 1) -> np.ndarray:
+        """[Q] voxel component id of each point of q [Q,3] (most common non-empty label
+        in the voxel neighbourhood of the point; 0 = none). ``lab3`` is the label box
+        whose min corner is voxel ``lo``."""
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+        if len(q) == 0:
+            return np.zeros(0, dtype=np.int64)
+        idx = np.floor((q - volume.origin) / volume.voxel_size).astype(np.int64) - lo
+        nb = idx[:, None, :] + _offsets(margin)[None]
+        shape = np.asarray(lab3.shape)
+        inside = np.all((nb >= 0) & (nb < shape), axis=2)
+        nb = np.clip(nb, 0, shape - 1)
+        lab = np.where(inside, lab3[nb[..., 0], nb[..., 1], nb[..., 2]], 0)  # [B,K]
+        # most common non-zero label per row: count equal labels pairwise ([Q,K,K], K=27)
+        same = (lab[:, :, None] == lab[:, None, :]) & (lab[:, :, None] > 0)
+        cnt = same.sum(2)
+        best = np.argmax(cnt, axis=1)
+        return np.where(cnt.max(1) > 0, lab[np.arange(len(q)), best], 0).astype(np.int64)
+
+    def _blob_persons(self, blobs: list[Blob3D], volume: VoxelVolume | None,
+                      dense: np.ndarray | None) -> np.ndarray:
+        """[B] person that owns each blob by the voxel components (0 = unknown).
+
+        Only when the people are apart (P body-sized components), the tracks vote
+        unambiguously for which person is in which component and each component is
+        within ``component_gate`` of its person's anchor: a blob inside a person's
+        component belongs to that person, whatever the tracks say."""
+        none = np.zeros(len(blobs), dtype=np.int64)
+        if self.P < 2 or not blobs:
+            return none
+        comps = self._components(volume, dense)
+        if comps is None:
+            return none
+        lab3, lo, big, cent, sizes = comps
+        # the P largest must each be body-sized: a small fragment next to one merged
+        # body is clutter, not a second person
+        if len(big) < self.P:
+            return none
+        if sizes[self.P - 1] < MIN_PERSON_SHARE * sizes[0]:
+            return none
+        big, cent = big[: self.P], cent[: self.P]
+        # votes: each track whose prediction lies in a component votes for its person
+        # there (the face, never merged with another person's, counts double); the
+        # people take the components by the best total, which must beat every other
+        # assignment and agree with the anchors within component_gate
+        keys = sorted(self.tracks)
+        pred = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
+        where = self._point_components(pred, volume, lab3, lo)
+        votes = np.zeros((self.P, self.P))
+        for k, c in zip(keys, where, strict=True):
+            hit = np.nonzero(big == c)[0]
+            if len(hit) and 1 <= k[0] <= self.P:
+                votes[hit[0], k[0] - 1] += 2.0 if k[1] == "face" else 1.0
+        rows, cols = linear_sum_assignment(votes, maximize=True)
+        best = votes[rows, cols].sum()
+        if best <= 0:
+            return none
+        # the runner-up assignment: any other permutation (P is small)
+        for perm in itertools.permutations(range(self.P)):
+            if list(perm) != list(cols) and votes[rows, list(perm)].sum() >= best:
+                return none
+        anchors = [self._anchor(p) for p in range(1, self.P + 1)]
+        for r, c in zip(rows, cols, strict=True):
+            a = anchors[c]
+            if a is not None and np.linalg.norm(cent[r, :2] - a) > self.component_gate:
+                return none
+        comp_person = np.zeros(int(lab3.max()) + 1, dtype=np.int64)
+        comp_person[big[rows]] = cols + 1
+        for r, c in zip(rows, cols, strict=True):
+            self.centroid[int(c) + 1] = cent[r]
+        return comp_person[self._point_components(
+            np.array([b.position for b in blobs]), volume, lab3, lo)]
+
+    def _update_facing(self, blobs: list[Blob3D], owners: dict[int, list],
+                       volume: VoxelVolume | None) -> None:
+        """Re-estimate each person's facing from the offset of its observed face blob
+        from the voxels of its head (smoothed; kept when the offset is too short)."""
+        if volume is None or len(volume) == 0:
+            return
+        centers = volume.centers
+        for i, keys in owners.items():
+            if len(keys) != 1 or keys[0][1] != "face":
+                continue
+            p, face = keys[0][0], blobs[i].position
+            near = (np.abs(centers[:, 2] - face[2]) < 0.12) & (
+                np.linalg.norm(centers[:, :2] - face[:2], axis=1) < 0.2)
+            if not near.any():
+                continue
+            off = face[:2] - centers[near, :2].mean(0)
+            n = float(np.linalg.norm(off))
+            if n < self.face_offset_min:
+                continue
+            old = self.facing.get(p)
+            new = off / n if old is None else (1 - FACING_SMOOTH) * old + FACING_SMOOTH * off / n
+            if np.linalg.norm(new) > 1e-6:
+                self.facing[p] = new / np.linalg.norm(new)
 
     def _person_voxels(self, volume: VoxelVolume | None, blobs: list[Blob3D]
                        ) -> tuple[np.ndarray, np.ndarray]:
@@ -493,7 +698,7 @@ class IdentityTracker:
     def _side_parts(self, p: int, blobs: list[Blob3D], kind: str,
                     free: list[str]) -> dict[int, str]:
         """Right/left part for hand or foot blobs of person p -> {blob index: part}."""
-        right_axis = np.cross(np.append(self.facing.get(p, np.array([0.0, 1.0])), 0.0), UP)[:2]
+        right_axis = self._right(p)
         anchor = self._anchor(p)  # the voxel centroid until the person has tracks
         base = anchor if anchor is not None else np.zeros(2)
         names = ("right_hand", "left_hand") if kind == "skin" else ("right_foot", "left_foot")
@@ -515,8 +720,27 @@ class IdentityTracker:
         return out
 
     def _set(self, key: tuple[int, str], blob: Blob3D) -> None:
-        self.tracks[key] = _Track(blob.position.copy(), np.asarray(blob.color, float).copy(),
-                                  blob.kind, True)
+        """Track ``key`` observed at ``blob``: new position, velocity from the per-frame
+        displacement since it was last seen."""
+        t = self.tracks.get(key)
+        pos = np.asarray(blob.position, dtype=np.float64).copy()
+        color = np.asarray(blob.color, float).copy()
+        if t is None:
+            self.tracks[key] = _Track(pos, color, blob.kind, True)
+            return
+        if t.missed:  # re-acquired: the jump from the coasted guess is no velocity
+            vel = np.zeros(3)
+        else:
+            vel = VEL_SMOOTH * (pos - t.position) + (1.0 - VEL_SMOOTH) * t.velocity
+        self.tracks[key] = _Track(pos, color, blob.kind, True, vel, 0)
+
+    def _coast(self, key: tuple[int, str]) -> None:
+        """Track ``key`` unseen this frame: move it along its damped velocity."""
+        t = self.tracks[key]
+        t.position = t.predict()
+        t.velocity = t.velocity * VEL_DECAY
+        t.missed += 1
+        t.observed = False
 
     # -- first frame
 
@@ -552,14 +776,13 @@ class IdentityTracker:
                 for gi, part in self._side_parts(p, [blobs[i] for i in group], kind,
                                                  free).items():
                     owners.setdefault(group[gi], []).append((p, part))
-        for i, keys in owners.items():
-            for key in keys:
-                self._set(key, blobs[i])
         return owners
 
     # -- later frames
 
-    def _match(self, blobs: list[Blob3D]) -> dict[int, list[tuple[int, str]]]:
+    def _match(self, blobs: list[Blob3D], who: np.ndarray) -> dict[int, list[tuple[int, str]]]:
+        """Owners {blob index: [(person, part)]} of this frame's blobs; ``who`` [B] is the
+        person each blob's voxel component belongs to (0 = unknown)."""
         owners: dict[int, list[tuple[int, str]]] = {}
         anchors = {p: self._anchor(p) for p in range(1, self.P + 1)}
         for kind in KINDS:
@@ -569,43 +792,64 @@ class IdentityTracker:
                 continue
             B = np.array([blobs[i].position for i in bi]).reshape(-1, 3)
             Bc = np.array([blobs[i].color for i in bi]).reshape(-1, 3)
-            T = np.array([self.tracks[k].position for k in keys]).reshape(-1, 3)
+            T = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
             Tc = np.array([self.tracks[k].color for k in keys]).reshape(-1, 3)
+            gate = np.array([self._gate(self.tracks[k]) for k in keys]).reshape(-1, 1)
+            bwho = who[bi] if len(bi) else np.zeros(0, dtype=np.int64)
+            tp = np.array([k[0] for k in keys], dtype=np.int64).reshape(-1, 1)
+            # a blob inside another person's voxel component is never this track's
+            allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
+            own = bwho[None, :] == tp  # the blob lies in this track's person
             dist = np.linalg.norm(T[:, None] - B[None], axis=2)  # [T,B]
             anc = np.zeros_like(dist)
             for r, k in enumerate(keys):
-                a = anchors[k[0]]
+                a = self._part_anchor(k[0], k[1], anchors[k[0]])
                 if a is not None:
                     anc[r] = np.linalg.norm(B[:, :2] - a, axis=1)
             col = np.linalg.norm(Tc[:, None] - Bc[None], axis=2) / 255.0
             cost = dist + self.anchor_weight * anc + self.color_weight * col
+            ok = allowed & (dist <= gate)
             taken: dict[int, list[tuple[int, str]]] = {}
             free_t = set(range(len(keys)))
             free_b = set(range(len(bi)))
             if len(keys) and len(bi):
-                rows, cols = linear_sum_assignment(np.where(dist <= self.max_jump, cost, 1e6))
+                rows, cols = linear_sum_assignment(np.where(ok, cost, 1e6))
                 for r, c in zip(rows, cols, strict=True):
-                    if dist[r, c] <= self.max_jump:
+                    if ok[r, c]:
                         taken.setdefault(c, []).append(keys[r])
                         free_t.discard(r)
                         free_b.discard(c)
-            # merges: an unmatched track right next to a blob another person holds
+            # merges: an unmatched track right next to a blob another person holds (only
+            # where the people touch: the blob's component is nobody's alone)
             for r in sorted(free_t):
                 if not len(bi):
                     break
                 c = int(np.argmin(dist[r]))
                 holders = {k[0] for k in taken.get(c, [])}
-                if dist[r, c] <= self.merge_gate and holders and keys[r][0] not in holders:
+                if (dist[r, c] <= min(self.merge_gate, gate[r, 0]) and holders
+                        and keys[r][0] not in holders and bwho[c] == 0):
                     taken[c].append(keys[r])
                     free_t.discard(r)
-            # re-acquisition of lost tracks by free blobs
+            # a free blob closer to a matched blob of its kind than two such parts can be
+            # is a duplicate of it (a ghost of merged 2D blobs): it starts nothing
+            sep = self.resolve_dist * KIND_SCALE[kind]
+            held = sorted(taken)
+            if held and free_b:
+                fb = sorted(free_b)
+                dd = np.linalg.norm(B[fb][:, None] - B[held][None], axis=2)
+                free_b -= {fb[i] for i in np.nonzero((dd < sep).any(1))[0]}
+            # re-acquisition by free blobs of tracks left over: twice the track's gate (a
+            # part at rest stays near where it was hidden, a fast one may outrun its
+            # prediction); inside the person's own voxel component, reacquire_gate
             rt, rb = sorted(free_t), sorted(free_b)
             if rt and rb:
-                sub = cost[np.ix_(rt, rb)]
-                gate = dist[np.ix_(rt, rb)] <= self.reacquire_gate
-                rows, cols = linear_sum_assignment(np.where(gate, sub, 1e6))
+                g = np.minimum(self.reacquire_gate, REACQUIRE_SCALE * gate)
+                g = np.where(own, self.reacquire_gate, g)
+                okr = (allowed & (dist <= g))[np.ix_(rt, rb)]
+                sub = cost[np.ix_(rt, rb)] - np.where(own, 1.0, 0.0)[np.ix_(rt, rb)]
+                rows, cols = linear_sum_assignment(np.where(okr, sub, 1e6))
                 for r, c in zip(rows, cols, strict=True):
-                    if gate[r, c]:
+                    if okr[r, c]:
                         taken.setdefault(rb[c], []).append(keys[rt[r]])
                         free_b.discard(rb[c])
             # births: free blobs next to a person missing a part of this kind
@@ -614,7 +858,7 @@ class IdentityTracker:
                 best = None
                 for p in range(1, self.P + 1):
                     a = anchors[p]
-                    if a is None:
+                    if a is None or (bwho[c] != 0 and bwho[c] != p):
                         continue
                     d = float(np.linalg.norm(b.position[:2] - a))
                     missing = [n for n, kd in PART_KIND.items()
@@ -643,12 +887,50 @@ class IdentityTracker:
             return None
         return self._side_parts(p, [b], kind, sides).get(0)
 
+    def _fuse_unresolved(self, blobs: list[Blob3D], owners: dict[int, list]
+                         ) -> dict[int, list]:
+        """Two blobs of one kind held by different people closer than
+        ``resolve_dist`` are one blob seen twice (two clasped hands, or a ghost of the
+        pair): the one with more views carries both people (a merged blob), so neither
+        identity rides on an arbitrary choice between them (the other blob is dropped).
+        Returns the new owners."""
+        if self.resolve_dist <= 0 or len(owners) < 2:
+            return owners
+        idx = sorted(owners)
+        P = np.array([blobs[i].position for i in idx])
+        d = np.linalg.norm(P[:, None] - P[None], axis=2)
+        out = {i: list(owners[i]) for i in idx}
+        for a, b in zip(*np.nonzero(np.triu(d < self.resolve_dist * KIND_SCALE["shoe"], k=1)),
+                        strict=True):
+            i, j = idx[a], idx[b]
+            if i not in out or j not in out or blobs[i].kind != blobs[j].kind:
+                continue
+            if d[a, b] >= self.resolve_dist * KIND_SCALE[blobs[i].kind]:
+                continue
+            pi, pj = {k[0] for k in out[i]}, {k[0] for k in out[j]}
+            if pi & pj:
+                continue
+            keep, drop = (i, j) if (len(blobs[i].views), -blobs[i].error_px) >= (
+                len(blobs[j].views), -blobs[j].error_px) else (j, i)
+            out[keep] += out.pop(drop)
+        return out
+
     # -- public
 
-    def update(self, blobs: list[Blob3D], volume: VoxelVolume | None) -> list[Blob3D]:
+    def update(self, blobs: list[Blob3D], volume: VoxelVolume | None,
+               dense: np.ndarray | None = None) -> list[Blob3D]:
         """Label this frame's fused blobs; returns one ``Blob3D`` per output blob
-        (merged blobs once, with all their persons; unseen tracks with observed=False)."""
-        owners = self._match(blobs) if self.tracks else self._init(blobs, volume)
+        (merged blobs once, with all their persons; unseen tracks with observed=False,
+        at their coasted position). ``dense`` is ``volume.dense()`` if already at hand."""
+        if volume is not None and len(volume) == 0:
+            volume = None
+        if self.tracks:
+            if volume is not None and dense is None:
+                dense = volume.dense()
+            owners = self._match(blobs, self._blob_persons(blobs, volume, dense))
+        else:
+            owners = self._init(blobs, volume)
+        owners = self._fuse_unresolved(blobs, owners)
         out: list[Blob3D] = []
         seen: set[tuple[int, str]] = set()
         for i in sorted(owners):
@@ -661,10 +943,11 @@ class IdentityTracker:
             part = keys[0][1] if len(parts) > 1 else next(iter(parts))
             out.append(Blob3D(b.position, part, {k[0] for k in keys}, b.kind, b.views,
                               b.error_px, True, b.color))
+        self._update_facing(blobs, owners, volume)
         for k in sorted(self.tracks):
             if k not in seen:
+                self._coast(k)
                 t = self.tracks[k]
-                t.observed = False
                 out.append(Blob3D(t.position.copy(), k[1], {k[0]}, t.kind, (), float("nan"),
                                   False, t.color.copy()))
         return out
@@ -686,7 +969,8 @@ class ColorBlobStage(BlobStage):
                  max_ray_dist: float, max_reproj_px: float, min_views: int, hull_margin: int,
                  max_jump: float, merge_gate: float, reacquire_gate: float,
                  birth_radius: float, anchor_weight: float, color_weight: float,
-                 face_offset_min: float) -> None:
+                 face_offset_min: float, min_jump: float = 0.12, speed_gate: float = 1.0,
+                 component_gate: float = 0.6, resolve_dist: float = 0.045) -> None:
         super().__init__()
         if not 0 <= min_area < max_area:
             raise ConfigError(f"blobs: need 0 <= min_area < max_area, got {min_area}, {max_area}")
@@ -698,7 +982,9 @@ class ColorBlobStage(BlobStage):
         self._tracker_args = dict(max_jump=max_jump, merge_gate=merge_gate,
                                   reacquire_gate=reacquire_gate, birth_radius=birth_radius,
                                   anchor_weight=anchor_weight, color_weight=color_weight,
-                                  face_offset_min=face_offset_min)
+                                  face_offset_min=face_offset_min, min_jump=min_jump,
+                                  speed_gate=speed_gate, component_gate=component_gate,
+                                  resolve_dist=resolve_dist)
         self._kernel = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                   (2 * morph_close + 1, 2 * morph_close + 1))
                         if morph_close > 0 else None)
@@ -768,7 +1054,7 @@ class ColorBlobStage(BlobStage):
             per_view = [[b for b in bl if b.kind == kind] for bl in blobs2d]
             fused += self.fuser.fuse(per_view, kind, volume, dense)
         t2 = time.perf_counter()
-        blobs3d = self.tracker.update(fused, volume)
+        blobs3d = self.tracker.update(fused, volume, dense)
         t3 = time.perf_counter()
         self.timings = {"detect": (t1 - t0) * 1e3, "fuse": (t2 - t1) * 1e3,
                         "identity": (t3 - t2) * 1e3}

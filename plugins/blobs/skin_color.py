@@ -52,7 +52,8 @@ class SkinColorBlobs(ColorBlobStage):
         max_ray_dist, max_reproj_px, min_views, hull_margin: fusion, see
             ``plugins.blobs.fusion.MultiViewFuser``.
         max_jump, merge_gate, reacquire_gate, birth_radius, anchor_weight, color_weight,
-            face_offset_min: identity tracking, see ``plugins.blobs.fusion.IdentityTracker``.
+            face_offset_min, min_jump, speed_gate, component_gate, resolve_dist: identity
+            tracking, see ``plugins.blobs.fusion.IdentityTracker``.
     """
 
     def __init__(
@@ -76,10 +77,15 @@ class SkinColorBlobs(ColorBlobStage):
         anchor_weight: float = 0.5,
         color_weight: float = 0.1,
         face_offset_min: float = 0.03,
+        min_jump: float = 0.12,
+        speed_gate: float = 1.0,
+        component_gate: float = 0.6,
+        resolve_dist: float = 0.045,
     ) -> None:
         super().__init__(min_area, max_area, morph_close, max_ray_dist, max_reproj_px,
                          min_views, hull_margin, max_jump, merge_gate, reacquire_gate,
-                         birth_radius, anchor_weight, color_weight, face_offset_min)
+                         birth_radius, anchor_weight, color_weight, face_offset_min,
+                         min_jump, speed_gate, component_gate, resolve_dist)
         if color_space not in SPACES:
             raise ConfigError(f"blobs.color_space must be one of {sorted(SPACES)}, "
                               f"got {color_space!r}")
