@@ -1,4 +1,5 @@
-"""Contact sheet: one touching frame of synthetic_handshake, all 8 views tiled (4 x 2).
+"""Contact sheet: one touching frame of synthetic_handshake, all 8 views tiled (4 x 2),
+at half resolution.
 
 Run: python experiments/contact_sheet.py  -> experiments/results/contact_sheet_handshake.png
 """
@@ -19,6 +20,8 @@ def main() -> None:
     images = ds[frame].images
     rows = [np.concatenate(list(images[r * 4:(r + 1) * 4]), axis=1) for r in range(2)]
     sheet = np.concatenate(rows, axis=0)
+    # half size keeps the committed PNG small (the noise texture does not compress)
+    sheet = cv2.resize(sheet, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
     out = Path(__file__).parent / "results" / "contact_sheet_handshake.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))

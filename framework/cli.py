@@ -40,6 +40,10 @@ Every run writes config.yaml, frames.csv and metrics.json into its Hydra run dir
 """
 
 EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
+    "render": (
+        "framework.render:main",
+        "RUN_DIR [--camera N|all] [--video] [--ply] [--gt]\n"
+        f"{'':23s}overlay PNGs, MP4 per camera and PLY voxels/skeletons of a run"),
     "convert-calibration": (
         "framework.cli_tools:convert_calibration_main",
         "IN OUT [--force]  convert a calibration (toml / EasyMocap intri+extri.yml / json)"),
@@ -148,15 +152,19 @@ def compose(overrides: Sequence[str]):
         return hydra_compose(config_name="config", overrides=list(overrides))
 
 
-def validate(overrides: Sequence[str], multirun: bool = False) -> None:
-    """Fail with one line (ConfigError) on unknown plugins or parameters."""
+def validate(overrides: Sequence[str]) -> None:
+    """Fail with one line (ConfigError) on unknown plugins or parameters.
+
+    Comma sweeps are expanded (a config may switch multirun on itself, e.g. an
+    ``+experiment``), and ``hydra.*`` overrides are left to Hydra.
+    """
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     _check_group_choices(overrides)
     registry = default_registry()
-    combos = _sweep_combinations(overrides) if multirun else [list(overrides)]
-    for combo in combos:
+    plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra.")]
+    for combo in _sweep_combinations(plain):
         try:
             cfg = compose(combo)
         except (HydraException, OmegaConfBaseException) as exc:
@@ -205,10 +213,9 @@ def cmd_run(argv: Sequence[str]) -> int:
     if any(f in ("-h", "--help", "--hydra-help") for f in flags):
         sys.argv = ["mvmocap run", *flags]
     overrides = normalise_overrides(overrides)
-    multirun = "-m" in flags or "--multirun" in flags
     if not any(f in ("-h", "--help", "--hydra-help", "--cfg", "-c", "--info", "-i")
                for f in flags):
-        validate(overrides, multirun=multirun)
+        validate(overrides)
 
     @hydra.main(config_path=str(conf_dir()), config_name="config", version_base=None)
     def _task(cfg) -> float:
