@@ -37,24 +37,31 @@ def project_person_masks(
     if len(volume) == 0 or n == 0:
         return masks
     centers = volume.centers
+    member = {p: segmentation.members(p) for p in segmentation.persons}
     for v, cam in enumerate(rig):
         uv = cam.project(centers)
-        depth = cam.to_camera(centers)[:, 2]
-        ok = cam.in_image(uv) & (depth > 0)
+        ok = cam.in_image(uv)  # False behind the camera too (NaN pixels)
         if not ok.any():
             continue
         # footprint radius of one voxel at the nearest depth, so no holes appear
+        depth = cam.to_camera(centers[ok])[:, 2]
         f = 0.5 * (cam.K[0, 0] + cam.K[1, 1])
-        radius = int(np.ceil(0.5 * f * volume.voxel_size / max(depth[ok].min(), 1e-3)))
+        radius = int(np.ceil(0.5 * f * volume.voxel_size / max(depth.min(), 1e-3)))
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
         px = np.rint(uv[ok]).astype(np.int64)
+        # draw, dilate and clip inside the voxels' bounding box only: a person covers a
+        # small part of the image
+        x0, y0 = np.maximum(px.min(axis=0) - radius, 0)
+        x1 = min(int(px[:, 0].max()) + radius + 1, cam.width)
+        y1 = min(int(px[:, 1].max()) + radius + 1, cam.height)
+        local = px - (x0, y0)
+        sil = None if silhouettes is None else silhouettes[v, y0:y1, x0:x1]
         for p in segmentation.persons:
-            sel = segmentation.members(p)[ok]
-            img = np.zeros((cam.height, cam.width), dtype=np.uint8)
-            img[px[sel, 1], px[sel, 0]] = 1
-            img = cv2.dilate(img, kernel)
-            masks[p][v] = img.astype(bool)
-    if silhouettes is not None:
-        for p in masks:
-            masks[p] &= silhouettes
+            sel = member[p][ok]
+            if not sel.any():
+                continue
+            img = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+            img[local[sel, 1], local[sel, 0]] = 1
+            m = cv2.dilate(img, kernel).astype(bool)
+            masks[p][v, y0:y1, x0:x1] = m if sil is None else m & sil
     return masks
