@@ -262,3 +262,10 @@ def test_studio_frame_open3d_agreement_and_completeness():
     assert scores["reconstruction.completeness"] >= 0.85
     dilated = hull_scores(hull("visual_hull", dilate_px=1), frame.gt.label_points)
     assert dilated["reconstruction.completeness"] >= 0.99
+    # the 2x2 bilinear test contains the centre test and keeps nearly every body voxel,
+    # with less excess than a one-pixel dilation
+    bilinear = hull("visual_hull", test="bilinear")
+    assert set(map(tuple, center.indices)) <= set(map(tuple, bilinear.indices))
+    bil = hull_scores(bilinear, frame.gt.label_points)
+    assert bil["reconstruction.completeness"] >= 0.99
+    assert bil["reconstruction.excess"] < dilated["reconstruction.excess"]

@@ -15,7 +15,10 @@ size s at depth d has a footprint radius of about ``f * s / (2 d)`` pixels); and
 ``test="corners"`` keeps a voxel in a view when any of its 8 corners projects into the
 mask with a positive bilinear value, which is Open3D's ``carve_silhouette`` rule (a
 second LUT over the corner lattice; slower, ~1 ms per view at 64^3); it is the mode to
-compare with ``open3d_carve``. All masks empty -> an empty volume.
+compare with ``open3d_carve``. ``test="bilinear"`` sits between the two: the centre is
+kept when any of the 2x2 pixels around its sub-pixel projection is set (a positive
+bilinear mask value), which undoes the half-pixel rounding loss of the centre test at
+the same cost (one gather per voxel and view). All masks empty -> an empty volume.
 
 The grid helpers here (``grid_geometry``, ``check_silhouettes``) are shared with the
 other reconstruction plugins so that every implementation uses the same grid.
@@ -35,7 +38,7 @@ from framework.registry import hookimpl
 from framework.stages import ReconstructionStage, SequenceInfo
 
 OUTSIDE_MODES = ("keep", "reject")
-TESTS = ("center", "corners")
+TESTS = ("center", "bilinear", "corners")
 
 
 def grid_shape(resolution: int | Sequence[int]) -> tuple[int, int, int]:
@@ -158,7 +161,9 @@ class VisualHull(ReconstructionStage):
             at most ``N_valid - min_views`` reject it; None = all valid views must accept.
             Views with ``frame.valid_views == False`` never vote.
         dilate_px: dilate each silhouette by this many pixels before the test (0 = off).
-        test: "center" (voxel centre in the mask) or "corners" (any corner in the mask).
+        test: "center" (voxel centre in the mask), "bilinear" (any of the 2x2 pixels
+            around the centre's projection in the mask) or "corners" (any corner in the
+            mask, Open3D's rule).
     """
 
     def __init__(
@@ -193,7 +198,8 @@ class VisualHull(ReconstructionStage):
         self.origin, self.voxel_size, self.shape = grid_geometry(bounds, self.shape)
         # [V,3] int32 voxel indices in C order, so a flat voxel id indexes them directly
         self.ijk = np.indices(self.shape, dtype=np.int32).reshape(3, -1).T.copy()
-        self.lut = pixel_lut(rig, self.origin + (self.ijk + 0.5) * self.voxel_size)
+        self.lut = pixel_lut(rig, self.origin + (self.ijk + 0.5) * self.voxel_size,
+                             "floor" if self.test == "bilinear" else "nearest")
         if self.test == "corners":
             X, Y, Z = self.shape
             lattice = np.indices((X + 1, Y + 1, Z + 1)).reshape(3, -1).T
@@ -235,7 +241,7 @@ class VisualHull(ReconstructionStage):
             m = silhouettes[v]
             if self._kernel is not None:
                 m = cv2.dilate(m.view(np.uint8), self._kernel).view(bool)
-            if self.test == "corners":
+            if self.test in ("corners", "bilinear"):
                 # bilinear lookup > 0 <=> any of the 2x2 pixels right/below is set
                 m = cv2.dilate(m.view(np.uint8), np.ones((2, 2), np.uint8),
                                anchor=(0, 0)).view(bool)
@@ -266,7 +272,7 @@ class VisualHull(ReconstructionStage):
         """bool per voxel (all when ``alive`` is None, else the ``alive`` ids): view v
         accepts it."""
         flat = self._flat[v]
-        if self.test == "center":
+        if self.test in ("center", "bilinear"):
             return flat.take(self.lut[v] if alive is None else self.lut[v].take(alive))
         if alive is None:  # dense: OR the 8 corner shifts of the lattice
             c = flat.take(self.clut[v]).reshape(tuple(n + 1 for n in self.shape))
