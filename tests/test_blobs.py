@@ -421,3 +421,98 @@ def test_tracker_hidden_foot_ignores_duplicate_ghost():
     assert not foot.observed
     np.testing.assert_allclose(foot.position, rf, atol=0.01)
     assert sum(b.observed for b in out) == 4
+
+
+# ----------------------------------------------------------------- fast paths = reference
+
+
+def test_hull_mask_matches_near_hull():
+    """The per-frame dilated look-up table answers exactly like the 27-neighbour test,
+    also for points off the grid, at the grid border and for an empty volume."""
+    from plugins.blobs.fusion import HullMask, near_hull
+
+    rng = np.random.default_rng(3)
+    grid = np.zeros((12, 10, 14), dtype=bool)
+    grid[rng.integers(0, 12, 40), rng.integers(0, 10, 40), rng.integers(0, 14, 40)] = True
+    grid[0, 0, 0] = grid[11, 9, 13] = True  # occupied grid corners
+    vol = VoxelVolume.from_dense(grid, np.array([-0.3, 0.2, 0.0]), 0.05)
+    lo, hi = vol.origin - 0.2, vol.origin + np.array(grid.shape) * 0.05 + 0.2
+    pts = rng.uniform(lo, hi, size=(3000, 3))
+    for margin in (0, 1, 2):
+        hull = HullMask(vol, margin)
+        ref = near_hull(pts, vol, vol.dense(), margin)
+        assert ref.any() and not ref.all()
+        assert np.array_equal(hull(pts), ref)
+        assert [hull.contains(p) for p in pts[:300]] == list(ref[:300])
+    empty = VoxelVolume(vol.origin, 0.05, grid.shape, np.zeros((0, 3)))
+    assert not HullMask(empty, 1)(pts).any()
+    assert not HullMask(empty, 1).contains(pts[0])
+
+
+def test_row_keys_dedup_matches_unique_rows():
+    """One integer key per row keeps the same first occurrences as np.unique(axis=0)."""
+    from plugins.blobs.fusion import _row_keys
+
+    rng = np.random.default_rng(4)
+    near = rng.integers(-1, 3, size=(500, 8))
+    _, ref = np.unique(near, axis=0, return_index=True)
+    _, got = np.unique(_row_keys(near, 3), return_index=True)
+    assert len(ref) < 500
+    assert np.array_equal(np.sort(ref), np.sort(got))
+
+
+def _reference_detect(stage, images, sils):
+    """The plain detector: classify, mask, close and label the whole silhouette box."""
+    import cv2
+
+    n, h, w = images.shape[:3]
+    lo, hi = max(2.0, stage.min_area * h * w), stage.max_area * h * w
+    out = []
+    for v in range(n):
+        x, y, bw, bh = cv2.boundingRect(sils[v].view(np.uint8))
+        rgb = np.ascontiguousarray(images[v, y:y + bh, x:x + bw])
+        blobs = []
+        for kind, mask in stage.classify(rgb).items():
+            mask = cv2.bitwise_and(mask, mask, mask=sils[v, y:y + bh, x:x + bw].view(np.uint8))
+            if stage._kernel is not None:
+                mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, stage._kernel)
+            k, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+            for c in range(1, k):
+                area = stats[c, cv2.CC_STAT_AREA]
+                if lo <= area <= hi:
+                    sx, sy, sw, sh = (int(s) for s in stats[c, :4])
+                    blobs.append((kind, cents[c] + (x, y), float(area),
+                                  rgb[lab == c].astype(float).mean(0), (sx + x, sy + y, sw, sh)))
+        out.append(blobs)
+    return out
+
+
+@pytest.mark.parametrize("morph_close", [0, 1, 2])
+def test_detect_matches_whole_box_reference(morph_close):
+    """Detection on the masks' own boxes (closing, labelling, colours) gives the blobs of
+    the plain whole-silhouette-box computation: ragged discs with one-pixel gaps (the
+    closing joins them), blobs on the image border, specks below the area limit."""
+    rig = ring_cameras(n=2, size=(96, 72))
+    stage = build_stage(rig, morph_close=morph_close, min_area=2e-4)
+    rng = np.random.default_rng(5)
+    images = np.full((2, 72, 96, 3), 120, dtype=np.uint8)
+    images += rng.integers(0, 6, images.shape, dtype=np.uint8)
+    sils = np.zeros((2, 72, 96), dtype=bool)
+    sils[:, 4:72, 0:90] = True
+    yy, xx = np.mgrid[:72, :96]
+    for v, (cx, cy) in enumerate(((30, 20), (5, 60))):
+        disc = (xx - cx) ** 2 + (yy - cy) ** 2 < 36
+        disc &= (xx + yy) % 5 != 0  # one-pixel gaps for the closing
+        images[v][disc] = SKIN
+        images[v][(xx - cx - 30) ** 2 + (yy - cy) ** 2 < 20] = SHOE
+        images[v][(xx - 80) ** 2 + (yy - 70) ** 2 < 16] = SKIN  # on the border
+        images[v][50, 60] = SKIN  # a speck
+    got = stage.detect(images, sils)
+    ref = _reference_detect(stage, images, sils)
+    assert sum(len(b) for b in got) >= 4
+    for g, r in zip(got, ref, strict=True):
+        assert len(g) == len(r)
+        for b, (kind, center, area, color, bbox) in zip(g, r, strict=True):
+            assert (b.kind, b.area, b.bbox) == (kind, area, bbox)
+            np.testing.assert_allclose(b.center, center, atol=1e-9)
+            np.testing.assert_allclose(b.color, color, atol=1e-9)

@@ -83,6 +83,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -135,31 +136,40 @@ def detect_components(
     mask = mask[by : by + bh, bx : bx + bw]
     rgb = rgb[by : by + bh, bx : bx + bw]
     offset = (offset[0] + bx, offset[1] + by)
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    pix = cv2.findNonZero(mask)  # (x, y) of the mask pixels in raster order
+    if pix is None:
+        return []
+    pix = pix.reshape(-1, 2)  # [P,1,2] or [P,2] depending on the OpenCV version
+    # 16-bit labels are faster to write; there are at most as many components as pixels
+    ltype = cv2.CV_16U if len(pix) < 65535 else cv2.CV_32S
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8,
+                                                               ltype=ltype)
     if n <= 1:
         return []
     areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
     keep = np.nonzero((areas >= min_area) & (areas <= max_area))[0] + 1
     if keep.size == 0:
         return []
-    # mean colour of every component from the mask pixels only (few, so cheap)
-    lab = labels.ravel()
-    sel = lab > 0
-    lab_sel = lab[sel]
-    px = rgb.reshape(-1, 3)[sel].astype(np.float64)
+    # mean colour of every component from the mask pixels only (few, so cheap); the
+    # pixels are gathered by index (raster order) so the non-contiguous crop is never copied
+    xs, ys = pix[:, 0], pix[:, 1]
+    lab_sel = labels[ys, xs].astype(np.intp)
+    px = rgb[ys, xs].astype(np.float64)
     counts = np.bincount(lab_sel, minlength=n).astype(np.float64)
     sums = np.stack([np.bincount(lab_sel, px[:, c], minlength=n) for c in range(3)], axis=1)
+    colors = sums / np.maximum(counts, 1.0)[:, None]
     x0, y0 = offset
+    rows = stats.tolist()  # plain ints: cheaper per blob than numpy scalars
     out = []
-    for k in keep:
-        x, y, w, h = (int(v) for v in stats[k, :4])
+    for k in keep.tolist():
+        x, y, w, h, area = rows[k]
         out.append(
             Blob2D(
                 view=view,
                 kind=kind,
                 center=np.array([cents[k, 0] + x0, cents[k, 1] + y0]),
-                area=float(stats[k, cv2.CC_STAT_AREA]),
-                color=sums[k] / max(counts[k], 1.0),
+                area=float(area),
+                color=colors[k],
                 bbox=(x + x0, y + y0, w, h),
             )
         )
@@ -167,6 +177,14 @@ def detect_components(
 
 
 # ----------------------------------------------------------------------------- geometry
+
+
+def _norm(x: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
+    """Euclidean norm along ``axis``: the arithmetic of ``np.linalg.norm(x, axis=axis)``
+    (same bits) without its argument handling, which dominates on the small arrays of
+    the per-blob loops."""
+    return np.sqrt(np.add.reduce(x * x, axis=axis, keepdims=keepdims))
+
 
 
 def triangulate_dlt(xn: np.ndarray, Rt: np.ndarray) -> np.ndarray:
@@ -208,6 +226,90 @@ def near_hull(points: np.ndarray, volume: VoxelVolume | None, dense: np.ndarray 
     nb = np.clip(nb, 0, shape - 1)
     occ = dense[nb[..., 0], nb[..., 1], nb[..., 2]] & inside
     return occ.any(axis=1)
+
+
+class HullMask:
+    """``near_hull`` as one table look-up per point: the occupied voxels dilated by a
+    (2m+1)^3 cube, stored over the occupied bounding box grown by ``margin`` voxels
+    (every point that passes lies in it). Built once per frame, shared by the candidate
+    test and the test of each triangulated blob.
+
+    Args:
+        volume: the frame's voxels (may be empty: then no point passes).
+        margin: m, voxels.
+    """
+
+    def __init__(self, volume: VoxelVolume, margin: int) -> None:
+        self.origin = volume.origin
+        self.voxel_size = float(volume.voxel_size)
+        idx = volume.indices.astype(np.int64)
+        if len(idx) == 0:
+            self.lo = np.zeros(3, dtype=np.int64)
+            self.grid = np.zeros((0, 0, 0), dtype=bool)
+            self._shape = self.grid.shape
+            self._origin = [float(v) for v in self.origin]
+            return
+        self.lo = idx.min(0) - margin
+        grid = np.zeros(idx.max(0) + margin + 1 - self.lo, dtype=bool)
+        grid[tuple((idx - self.lo).T)] = True
+        # dilation by the cube = one 1D dilation per axis (OR of shifted copies)
+        for axis in range(3):
+            src = grid.copy()
+            for s in range(1, margin + 1):
+                a = [slice(None)] * 3
+                b = [slice(None)] * 3
+                a[axis], b[axis] = slice(s, None), slice(None, -s)
+                grid[tuple(a)] |= src[tuple(b)]
+                grid[tuple(b)] |= src[tuple(a)]
+        self.grid = grid
+        self._shape = grid.shape
+        self._origin = [float(v) for v in self.origin]
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """bool [Q]: points [Q,3] (m) within ``margin`` voxels of an occupied voxel."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        idx = np.floor((points - self.origin) / self.voxel_size).astype(np.int64) - self.lo
+        inside = np.all((idx >= 0) & (idx < np.asarray(self.grid.shape)), axis=1)
+        out = np.zeros(len(points), dtype=bool)
+        out[inside] = self.grid[tuple(idx[inside].T)]
+        return out
+
+    def contains(self, point: np.ndarray) -> bool:
+        """``self(point[None])[0]`` for one point [3] in plain Python (no array set-up):
+        the same float operations, so the same answer."""
+        i = [math.floor((float(p) - o) / self.voxel_size) - int(lo)
+             for p, o, lo in zip(point, self._origin, self.lo, strict=True)]
+        if any(v < 0 or v >= n for v, n in zip(i, self._shape, strict=True)):
+            return False
+        return bool(self.grid[i[0], i[1], i[2]])
+
+
+def hull_mask(volume: VoxelVolume | None, dense: np.ndarray | None, margin: int
+              ) -> HullMask | None:
+    """``HullMask`` of ``volume`` (None, i.e. every point passes, when volume or dense is
+    None, as in ``near_hull``)."""
+    if volume is None or dense is None:
+        return None
+    return HullMask(volume, margin)
+
+
+def _near(points: np.ndarray, hull: HullMask | None) -> np.ndarray:
+    """bool [Q]: ``hull(points)``, all True without a hull."""
+    if hull is None:
+        return np.ones(len(points), dtype=bool)
+    return hull(points)
+
+
+def _row_keys(near: np.ndarray, bmax: int) -> np.ndarray:
+    """One integer per row of ``near`` [C,N] (values -1..bmax-1), equal iff the rows are:
+    ``np.unique`` on these is much faster than ``np.unique(near, axis=0)`` and gives the
+    same first occurrences. Falls back to the rows themselves when the key would
+    overflow int64."""
+    base = bmax + 1
+    if near.shape[1] * math.log2(base) >= 62:  # pragma: no cover - e.g. 8 views, > 200 blobs
+        return np.unique(near, axis=0, return_inverse=True)[1].ravel()
+    weights = base ** np.arange(near.shape[1], dtype=np.int64)
+    return (near.astype(np.int64) + 1) @ weights
 
 
 @dataclass
@@ -276,15 +378,19 @@ class MultiViewFuser:
                  ) -> tuple[np.ndarray, np.ndarray]:
         """Nearest blob per view of each point [C,3]: index [C,N] (-1 = none within
         ``thr`` pixels) and error [C,N] in pixels."""
-        xy, z = self._project(X)  # [N,C,2]
-        d = np.linalg.norm(xy[:, :, None, :] - vw.xn[:, None, :, :], axis=3)  # [N,C,B]
+        return self._nearest_proj(*self._project(X), vw, thr)
+
+    def _nearest_proj(self, xy: np.ndarray, z: np.ndarray, vw: _Views, thr: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """``_nearest`` of points already projected: ``xy, z = self._project(X)``."""
+        d = _norm(xy[:, :, None, :] - vw.xn[:, None, :, :], axis=3)  # [N,C,B]
         d = np.where(np.isnan(d), np.inf, d) * self.focal[:, None, None]
         j = np.argmin(d, axis=2)  # [N,C]
-        err = np.take_along_axis(d, j[..., None], axis=2)[..., 0]
+        err = d.min(axis=2)  # = d at j (d has no NaN)
         ok = (err <= thr) & (z > 1e-6)
         return np.where(ok, j, -1).T, err.T
 
-    def _candidates(self, vw: _Views, volume, dense) -> np.ndarray:
+    def _candidates(self, vw: _Views, hull: HullMask | None) -> np.ndarray:
         """Ray-pair midpoints [C,3] that pass the ray-distance and hull tests."""
         views = np.repeat(np.arange(len(vw.count)), vw.count)
         if views.size < 2:
@@ -292,7 +398,7 @@ class MultiViewFuser:
         xn = np.concatenate([vw.xn[v, : c] for v, c in enumerate(vw.count)], axis=0)
         d_cam = np.concatenate([xn, np.ones((len(xn), 1))], axis=1)
         d = np.einsum("bji,bj->bi", self.R[views], d_cam)  # R^T d_cam
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d /= _norm(d, axis=1, keepdims=True)
         o = self.centers[views]
         i, j = np.triu_indices(len(views), k=1)
         keep = views[i] != views[j]
@@ -308,30 +414,36 @@ class MultiViewFuser:
         t = (e - b * dd) / den
         p1 = o[i] + s[:, None] * d1
         p2 = o[j] + t[:, None] * d2
-        gap = np.linalg.norm(p1 - p2, axis=1)
+        gap = _norm(p1 - p2, axis=1)
         ok &= (s > 0) & (t > 0) & (gap <= self.max_ray_dist)
         mid = 0.5 * (p1 + p2)[ok]
-        return mid[near_hull(mid, volume, dense, self.hull_margin)]
+        return mid[_near(mid, hull)]
 
     def _refine(self, views: np.ndarray, blob: np.ndarray, vw: _Views, thr: float):
         """DLT from (views, blob) pairs, dropping the worst view while its error exceeds
-        ``thr`` px. Returns (X, views, blob, errors_px) or None when too few views remain."""
+        ``thr`` px. Returns (X, views, blob, errors_px, (xy, z)) or None when too few views
+        remain; (xy, z) is ``_project(X[None])`` into all views (reused by the caller)."""
         while len(views) >= self.min_views:
             X = triangulate_dlt(vw.xn[views, blob], self.Rt[views])
             xy, z = self._project(X[None])
-            err = np.linalg.norm(xy[views, 0] - vw.xn[views, blob], axis=1) * self.focal[views]
+            err = _norm(xy[views, 0] - vw.xn[views, blob], axis=1) * self.focal[views]
             err = np.where(z[views, 0] > 0, err, np.inf)
             worst = int(np.argmax(err))
             if err[worst] <= thr:
-                return X, views, blob, err
+                return X, views, blob, err, (xy, z)
             views, blob = np.delete(views, worst), np.delete(blob, worst)
         return None
 
     def fuse(self, per_view: list[list[Blob2D]], kind: str, volume: VoxelVolume | None,
-             dense: np.ndarray | None) -> list[Blob3D]:
-        """3D blobs of one kind (``part="unknown"``, no persons yet)."""
+             dense: np.ndarray | None, hull: HullMask | None = None) -> list[Blob3D]:
+        """3D blobs of one kind (``part="unknown"``, no persons yet).
+
+        ``dense`` is ``volume.dense()`` (None: no hull test); ``hull`` is
+        ``hull_mask(volume, dense, hull_margin)`` if already at hand (one per frame)."""
+        if hull is None:
+            hull = hull_mask(volume, dense, self.hull_margin)
         vw = self._views(per_view)
-        cand = self._candidates(vw, volume, dense)
+        cand = self._candidates(vw, hull)
         if len(cand) == 0:
             return []
         n = len(self.rig)
@@ -348,7 +460,7 @@ class MultiViewFuser:
             # agreeing 2D blobs, the one with the smallest error
             mean_all = np.where(near >= 0, err_c, 0).sum(1) / np.maximum((near >= 0).sum(1), 1)
             order = np.argsort(mean_all, kind="stable")
-            _, first = np.unique(near[order], axis=0, return_index=True)
+            _, first = np.unique(_row_keys(near[order], vw.xn.shape[1]), return_index=True)
             keep = np.sort(order[first])
             near, err_c = near[keep], err_c[keep]
             alive = np.ones(len(keep), dtype=bool)
@@ -367,14 +479,14 @@ class MultiViewFuser:
                     continue
                 # add views that agree with the refined point (they may not have agreed
                 # with the rough ray midpoint), then refit once
-                j2 = self._nearest(fit[0][None], vw, thr)[0][0]
+                j2 = self._nearest_proj(*fit[4], vw, thr)[0][0]
                 extra = np.nonzero((j2 >= 0) & ~used[np.arange(n), j2])[0]
                 if len(extra) > len(fit[1]):
                     fit2 = self._refine(extra, j2[extra], vw, thr)
                     if fit2 is not None and len(fit2[1]) >= len(fit[1]):
                         fit = fit2
-                X, views, blob, err = fit
-                if not near_hull(X[None], volume, dense, self.hull_margin)[0]:
+                X, views, blob, err, _ = fit
+                if hull is not None and not hull.contains(X):
                     continue
                 used[views, blob] = True
                 out.append(self._blob3d(X, views, blob, err, vw, kind))
@@ -488,10 +600,18 @@ class IdentityTracker:
 
     def reset(self) -> None:
         self.tracks: dict[tuple[int, str], _Track] = {}
+        self._centers_of: VoxelVolume | None = None  # volume of the cached voxel centres
+        self._frame_centers = np.zeros((0, 3))
         self.facing: dict[int, np.ndarray] = {}
         self.centroid: dict[int, np.ndarray] = {}
 
     # -- helpers
+
+    def _centers(self, volume: VoxelVolume) -> np.ndarray:
+        """[M,3] ``volume.centers``, computed once per volume (i.e. per frame)."""
+        if self._centers_of is not volume:
+            self._centers_of, self._frame_centers = volume, volume.centers
+        return self._frame_centers
 
     def _anchor(self, p: int) -> np.ndarray | None:
         """[2] horizontal anchor of person p: mean of its face/feet tracks (else all)."""
@@ -541,7 +661,7 @@ class IdentityTracker:
         big = big[sizes[big] >= self.min_component_voxels]
         if len(big) == 0:
             return None
-        c = volume.centers
+        c = self._centers(volume)
         cent = np.stack([np.bincount(lab, c[:, i], minlength=n + 1) for i in range(3)], 1)
         cent = cent[big] / sizes[big, None]
         return lab3, lo, big, cent, sizes[big]
@@ -627,13 +747,13 @@ class IdentityTracker:
         from the voxels of its head (smoothed; kept when the offset is too short)."""
         if volume is None or len(volume) == 0:
             return
-        centers = volume.centers
+        centers = self._centers(volume)
         for i, keys in owners.items():
             if len(keys) != 1 or keys[0][1] != "face":
                 continue
             p, face = keys[0][0], blobs[i].position
             near = (np.abs(centers[:, 2] - face[2]) < 0.12) & (
-                np.linalg.norm(centers[:, :2] - face[:2], axis=1) < 0.2)
+                _norm(centers[:, :2] - face[:2], axis=1) < 0.2)
             if not near.any():
                 continue
             off = face[:2] - centers[near, :2].mean(0)
@@ -800,13 +920,13 @@ class IdentityTracker:
             # a blob inside another person's voxel component is never this track's
             allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
             own = bwho[None, :] == tp  # the blob lies in this track's person
-            dist = np.linalg.norm(T[:, None] - B[None], axis=2)  # [T,B]
+            dist = _norm(T[:, None] - B[None], axis=2)  # [T,B]
             anc = np.zeros_like(dist)
             for r, k in enumerate(keys):
                 a = self._part_anchor(k[0], k[1], anchors[k[0]])
                 if a is not None:
-                    anc[r] = np.linalg.norm(B[:, :2] - a, axis=1)
-            col = np.linalg.norm(Tc[:, None] - Bc[None], axis=2) / 255.0
+                    anc[r] = _norm(B[:, :2] - a, axis=1)
+            col = _norm(Tc[:, None] - Bc[None], axis=2) / 255.0
             cost = dist + self.anchor_weight * anc + self.color_weight * col
             ok = allowed & (dist <= gate)
             taken: dict[int, list[tuple[int, str]]] = {}
@@ -836,7 +956,7 @@ class IdentityTracker:
             held = sorted(taken)
             if held and free_b:
                 fb = sorted(free_b)
-                dd = np.linalg.norm(B[fb][:, None] - B[held][None], axis=2)
+                dd = _norm(B[fb][:, None] - B[held][None], axis=2)
                 free_b -= {fb[i] for i in np.nonzero((dd < sep).any(1))[0]}
             # re-acquisition by free blobs of tracks left over: twice the track's gate (a
             # part at rest stays near where it was hidden, a fast one may outrun its
@@ -898,7 +1018,7 @@ class IdentityTracker:
             return owners
         idx = sorted(owners)
         P = np.array([blobs[i].position for i in idx])
-        d = np.linalg.norm(P[:, None] - P[None], axis=2)
+        d = _norm(P[:, None] - P[None], axis=2)
         out = {i: list(owners[i]) for i in idx}
         for a, b in zip(*np.nonzero(np.triu(d < self.resolve_dist * KIND_SCALE["shoe"], k=1)),
                         strict=True):
@@ -1027,9 +1147,21 @@ class ColorBlobStage(BlobStage):
             for kind, mask in self.classify(rgb).items():
                 if sil_roi is not None:
                     mask = cv2.bitwise_and(mask, mask, mask=sil_roi)
+                # closing never adds pixels outside the mask's bounding box, and inside
+                # it only sees pixels within twice the kernel radius: close that region
+                # only (2r, not r: the erosion takes pixels beyond the array as set, so
+                # the region's edge must lie where the dilation is empty)
+                mx, my, mw, mh = cv2.boundingRect(mask)
+                if mw == 0 or mh == 0:
+                    continue
+                r = 2 * self.morph_close
+                x0, y0 = max(mx - r, 0), max(my - r, 0)
+                x1, y1 = min(mx + mw + r, bw), min(my + mh + r, bh)
+                sub = mask[y0:y1, x0:x1]
                 if self._kernel is not None:
-                    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
-                blobs += detect_components(mask, rgb, v, kind, lo, hi, (x, y))
+                    sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, self._kernel)
+                blobs += detect_components(sub, rgb[y0:y1, x0:x1], v, kind, lo, hi,
+                                           (x + x0, y + y0))
             out.append(blobs)
         return out
 
@@ -1049,10 +1181,11 @@ class ColorBlobStage(BlobStage):
         dense = volume.dense() if volume is not None and len(volume) else None
         if dense is None:
             volume = None
+        hull = hull_mask(volume, dense, self.fuser.hull_margin)  # shared by both kinds
         fused: list[Blob3D] = []
         for kind in KINDS:
             per_view = [[b for b in bl if b.kind == kind] for bl in blobs2d]
-            fused += self.fuser.fuse(per_view, kind, volume, dense)
+            fused += self.fuser.fuse(per_view, kind, volume, dense, hull)
         t2 = time.perf_counter()
         blobs3d = self.tracker.update(fused, volume, dense)
         t3 = time.perf_counter()

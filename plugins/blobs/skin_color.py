@@ -102,7 +102,8 @@ class SkinColorBlobs(ColorBlobStage):
 
     def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """{kind: [h,w] uint8 mask} of an RGB crop [h,w,3] uint8."""
-        img = cv2.cvtColor(np.ascontiguousarray(rgb), SPACES[self.color_space])
+        # OpenCV reads the strided crop directly (rows need not be contiguous): no copy
+        img = cv2.cvtColor(rgb, SPACES[self.color_space])
         return {k: self._in_range(img, lo, hi) for k, (lo, hi) in self.ranges.items()}
 
 
