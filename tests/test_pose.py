@@ -251,3 +251,109 @@ def test_hough_head_refinement_finds_head_centre():
         assert found is not None
         assert np.linalg.norm(found - head) < 0.015
         assert np.linalg.norm(face - head) > 0.03
+
+
+def _level_batch(rng: np.random.Generator, dofs: np.ndarray, n: int = 40) -> np.ndarray:
+    """[n,33] particles that share one random pose except for ``dofs`` (as in one level)."""
+    lo = np.where(np.isfinite(SK.lower), SK.lower, -1.0)
+    hi = np.where(np.isfinite(SK.upper), SK.upper, 1.0)
+    P = np.repeat(rng.uniform(lo, hi)[None], n, axis=0)
+    P[:, dofs] = rng.uniform(lo[dofs], hi[dofs], size=(n, len(dofs)))
+    return P
+
+
+def test_fast_frames_and_subsets_match_skeleton():
+    """The fast FK path (only the frames a level needs) equals Skeleton.forward_frames and
+    the subset evaluation equals the full one on the requested capsules/blob points."""
+    from plugins.pose.common import HEAD, LIMB_CAPSULES, TORSO_CAPSULES, capsule_indices
+
+    body = BodyModel(SK, n_per_bone=4, face_target="head")
+    rng = np.random.default_rng(7)
+    for dofs, caps, parts in ((np.arange(0, 13), TORSO_CAPSULES, [0, HEAD]),
+                              (np.arange(13, 23), LIMB_CAPSULES["right_arm"]
+                               + LIMB_CAPSULES["left_arm"] + ("torso",), [1, 2]),
+                              (np.arange(23, 33), LIMB_CAPSULES["right_leg"]
+                               + LIMB_CAPSULES["left_leg"] + ("torso",), [3, 4])):
+        P = _level_batch(rng, dofs)
+        rot, pos = SK.forward_frames(P)
+        rots, poss = body.frames(P, np.arange(len(JOINT_NAMES)))
+        np.testing.assert_allclose(np.stack(rots).transpose(3, 0, 1, 2), rot, atol=1e-9)
+        np.testing.assert_allclose(np.stack(poss).transpose(2, 0, 1), pos, atol=1e-9)
+        np.testing.assert_allclose(SK.forward(P), np.stack(poss).transpose(2, 0, 1), atol=1e-9)
+        ci, pa = np.unique(capsule_indices(caps)), np.array(parts)
+        a, b, blob = body.evaluate(P, ci, pa)
+        np.testing.assert_allclose(body.bone_points(a, b, ci),
+                                   SK.sample_bone_points(P, 4).reshape(len(P), -1, 4, 3)[:, ci]
+                                   .reshape(len(P), -1, 3), atol=1e-9)
+        np.testing.assert_allclose(blob[:, pa], body.evaluate(P)[2][:, pa], atol=1e-9)
+        assert np.isnan(a[:, np.setdiff1d(np.arange(a.shape[1]), ci)]).all()  # not computed
+
+
+def test_batched_collisions_match_per_limb():
+    body = BodyModel(SK)
+    rng = np.random.default_rng(3)
+    for limbs, dofs in ((("right_arm", "left_arm"), np.arange(13, 23)),
+                        (("right_leg", "left_leg"), np.arange(23, 33))):
+        a, b, _ = body.evaluate(_level_batch(rng, dofs, n=300))
+        hits = body.collisions(a, b, limbs)
+        for limb, hit in zip(limbs, hits, strict=True):
+            np.testing.assert_array_equal(hit, body.limb_collisions(a, b, limb))
+        assert any(h.any() for h in hits) and not all(h.all() for h in hits)
+
+
+def test_vectorised_systematic_resampler_equals_filterpy():
+    """resample(..., "systematic") draws the same indices as filterpy's loop with the same
+    seed, and leaves numpy's global random state alone."""
+    from filterpy.monte_carlo import systematic_resample
+
+    from plugins.pose.common import resample
+
+    state = np.random.get_state()
+    for t in range(200):
+        g = np.random.default_rng(t)
+        w = g.random(50 + t) ** 3
+        w[g.random(len(w)) < 0.3] = 0.0  # dead particles (broken constraints)
+        got = resample(w, "systematic", np.random.default_rng(t))
+        np.testing.assert_array_equal(np.random.get_state()[1], state[1])
+        assert np.random.get_state()[2] == state[2]
+        np.random.seed(int(np.random.default_rng(t).integers(2**32 - 1)))
+        want = np.minimum(systematic_resample(w / w.sum()), len(w) - 1)
+        np.random.set_state(state)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_distance_field_trilinear_lookup():
+    """The one-gather trilinear lookup interpolates the grid exactly (a linear field is
+    reproduced) and adds the distance to the box outside it."""
+    from plugins.pose.common import DistanceField
+
+    ax = [np.arange(n) for n in (6, 7, 8)]
+    gx, gy, gz = np.meshgrid(*ax, indexing="ij")
+    vs, origin = 0.05, np.array([0.1, -0.2, 0.3])
+    sdf = (0.3 * gx - 0.2 * gy + 0.1 * gz).astype(np.float32)
+    fld = DistanceField(origin, vs, sdf)
+    rng = np.random.default_rng(0)
+    g = rng.uniform(0, 5, size=(30, 3))
+    np.testing.assert_allclose(fld(origin + g * vs), g @ [0.3, -0.2, 0.1], atol=1e-5)
+    outside = origin + np.array([[-2.0, 0.0, 0.0]]) * vs  # 2 cells before the box
+    np.testing.assert_allclose(fld(outside), [sdf[0, 0, 0] + 2 * vs], atol=1e-6)
+
+
+def test_fused_limb_levels_track_clip(cams, clip):
+    """fuse_limbs: arms and legs searched in one batch still track the clip, keep the
+    per-level timings, and are deterministic; unequal limb settings fall back."""
+    kw = dict(seed=3, particles={"torso": 120, "arms": 80, "legs": 80}, fuse_limbs=True)
+    runs = []
+    for _ in range(2):
+        pf = _stage(ParticleFilterPose, cams, **kw)
+        runs.append([pf(r)[0].params for r in clip])
+        assert set(pf.timings) == {"cues", "torso", "arms", "legs"}
+        assert pf.timings["arms"] == pf.timings["legs"]  # the fused batch, split evenly
+    np.testing.assert_array_equal(np.stack(runs[0]), np.stack(runs[1]))
+    errs = [_mpjpe([PersonPose(1, p, SK.eval_joints(p), 0.0)], _pose(f))
+            for f, p in enumerate(runs[0])]
+    assert max(errs) < 60.0, errs
+    pf = _stage(ParticleFilterPose, cams, seed=3, fuse_limbs=True,
+                particles={"torso": 60, "arms": 40, "legs": 30})
+    pf(clip[0])
+    assert pf.timings["arms"] != pf.timings["legs"]  # sequential levels

@@ -32,3 +32,4 @@ heights: null              # [P] statures in metres; null (or null entries) = es
 field_margin: 3            # empty voxels around a person's box in the distance field
 face_target: head         # face blob marks: head (centre; the studio paints the whole head skin) | face
 head_refine: true          # Hough-circle head centre from the masks around the face blob, fused over views
+fuse_limbs: false          # arms and legs in one batch (independent given the torso; equal particles/rounds)

@@ -13,8 +13,16 @@ Cues of one person (:class:`PersonCues`):
 Body points (:class:`BodyModel`): capsule end points and blob points of a
 :class:`~framework.skeleton.Skeleton` are rigidly attached to joint frames; the frames and
 local offsets are recovered once from the public ``capsules``/``blob_points`` API, so that a
-batch of poses needs one ``forward_frames`` call and a few gathers (the same points as
+batch of poses needs one forward-kinematics pass and a few gathers (the same points as
 ``Skeleton.sample_bone_points``, cheaper when several levels need different subsets).
+
+Speed (the particle filter's hot path, bound by numpy's per-call overhead on ~100
+particles, so fewer calls is what counts): :meth:`BodyModel.frames` is
+``Skeleton.forward_frames``' arithmetic restricted to the frames a level needs, reusing the
+frames a level does not move from its previous round; :meth:`BodyModel.collisions` tests
+the pairs of several limbs in one call; :meth:`DistanceField.__call__` gathers the 8 cell
+corners at once; the ``systematic`` resampler is filterpy's algorithm vectorised. Each of
+these gives bit-identical results to the straightforward version (tests/test_pose.py).
 """
 
 from __future__ import annotations
@@ -31,7 +39,13 @@ from framework.bvh import write_bvh
 from framework.data import PARTS, Blob3D, Segmentation, VoxelVolume
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
-from framework.skeleton import CAPSULE_NAMES, Skeleton, capsule_distance
+from framework.skeleton import (  # _JOINT_DOFS: the joint axes, for the fast FK
+    _JOINT_DOFS,
+    CAPSULE_NAMES,
+    JOINT_PARENTS,
+    Skeleton,
+    capsule_distance,
+)
 
 # --------------------------------------------------------------------------- body groups
 TORSO_CAPSULES = ("torso", "pelvis_girdle", "shoulder_girdle", "neck", "head")
@@ -119,6 +133,22 @@ class BodyModel:
         self.radii = sk.radii.copy()
         self.t = (np.arange(self.n_per_bone) + 0.5) / self.n_per_bone
         self.tolerance = 0.01 * sk.height / 1.70
+        # kinematic tables of the fast forward kinematics (:meth:`frames`)
+        self._offset_axes = [np.flatnonzero(o) for o in sk.offsets]
+        self._dof_sign = np.zeros(len(sk.lower) - 3)
+        for dofs in _JOINT_DOFS:
+            for idx, _, sign in dofs:
+                self._dof_sign[idx - 3] = sign
+        self._closures: dict[bytes, tuple[int, ...]] = {}
+        # chain DOFs per joint: [J,33] True for the root translation and every rotation
+        # DOF of the joint and its ancestors (what its frame depends on)
+        self._chain = np.zeros((len(JOINT_PARENTS), len(sk.lower)), dtype=bool)
+        for j, par in enumerate(JOINT_PARENTS):
+            self._chain[j] = self._chain[par] if par >= 0 else np.arange(len(sk.lower)) < 3
+            self._chain[j, [idx for idx, _, _ in _JOINT_DOFS[j]]] = True
+        self._fixed_key: tuple | None = None
+        self._fixed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._pair_cache: dict[tuple[str, ...], tuple] = {}
 
     def evaluate(self, params: np.ndarray, capsules: np.ndarray | None = None,
                  parts: np.ndarray | None = None
@@ -129,10 +159,12 @@ class BodyModel:
 
         With ``capsules`` / ``parts`` (index arrays) only those capsules and blob points are
         computed (the others are NaN): a level needs a few of them, and the gathers cost
-        as much as the forward kinematics.
+        as much as the forward kinematics. Only the joint frames those points hang on (and
+        their ancestors) are computed (:meth:`frames`): the torso level skips the limbs,
+        the arm level the legs and the head, the leg level the arms and the head.
         """
-        rot, pos = self.sk.forward_frames(np.atleast_2d(params))
-        nb, n = self._nb, rot.shape[0]
+        params = np.atleast_2d(np.asarray(params, dtype=float))
+        nb, n = self._nb, params.shape[0]
         if capsules is None and parts is None:
             sel = np.arange(len(self._frames))
         else:
@@ -140,10 +172,87 @@ class BodyModel:
             prt = np.arange(6) if parts is None else np.asarray(parts)
             sel = np.concatenate([caps, nb + caps, 2 * nb + prt])
         fr = self._frames[sel]
-        pts = pos[:, fr] + np.einsum("pkab,kb->pka", rot[:, fr], self._locs[sel])
+        rots, poss = self.frames(params, fr)
+        # [P,K,3,3] / [P,K,3] in the layout of Skeleton.forward_frames' gather, so that the
+        # einsum below (Skeleton._points') gives bit-identical points
+        rot = np.ascontiguousarray(np.stack([rots[j] for j in fr]).transpose(3, 0, 1, 2))
+        pos = np.stack([poss[j] for j in fr]).transpose(2, 0, 1)
+        pts = pos + np.einsum("pkab,kb->pka", rot, self._locs[sel])
         out = np.full((n, len(self._frames), 3), np.nan)
         out[:, sel] = pts
         return out[:, :nb], out[:, nb:2 * nb], out[:, 2 * nb:]
+
+    def frames(self, params: np.ndarray, joints: np.ndarray
+               ) -> tuple[list[np.ndarray | None], list[np.ndarray | None]]:
+        """Rotations (per joint [3,3,P]) and positions (per joint [3,P]) of the joint frames
+        ``joints`` and their ancestors for params [P,33]; None for the frames not needed.
+
+        The fast body-point path: ``Skeleton.forward_frames``' arithmetic (batch axis last,
+        each elementary rotation applied to two columns in place, so the results are
+        bit-identical) restricted to the frames a level needs; the forward kinematics is
+        bound by the per-joint numpy call overhead, so skipping joints is what saves time.
+        Frames whose chain DOFs (their own and their ancestors') are equal over the batch,
+        e.g. the torso chain while the arms are sampled, are reused from the previous call
+        when those DOFs and the batch size are unchanged (the rounds of a level).
+        """
+        n = params.shape[0]
+        need = self._closure(joints)
+        moving = np.any(params != params[:1], axis=0)  # [33] DOFs the batch varies
+        still = (~np.any(self._chain & moving, axis=1)).tolist()  # [J] frame is shared
+        fixed = [j for j in need if still[j]]
+        mask = self._chain[fixed].any(axis=0)
+        key = (n, tuple(fixed), np.where(mask, params[0], 0.0).tobytes())
+        if key != self._fixed_key:
+            self._fixed_key, self._fixed = key, {}
+        ang = params[:, 3:].T  # [30, P]
+        cos = np.cos(ang)
+        sin = np.sin(ang) * self._dof_sign[:, None]
+        rots: list[np.ndarray | None] = [None] * len(JOINT_PARENTS)
+        poss: list[np.ndarray | None] = [None] * len(JOINT_PARENTS)
+        tmp, tmp2 = np.empty((3, n)), np.empty((3, n))
+        for j in need:
+            if j in self._fixed:
+                rots[j], poss[j] = self._fixed[j]
+                continue
+            par, dofs = JOINT_PARENTS[j], _JOINT_DOFS[j]
+            if par < 0:
+                rot = np.zeros((3, 3, n))
+                rot[0, 0] = rot[1, 1] = rot[2, 2] = 1.0
+                poss[j] = params[:, :3].T.copy()  # a copy: params change between calls
+            else:
+                parent_rot = rots[par]
+                pj = poss[par].copy()
+                for k in self._offset_axes[j]:  # p_j = p_parent + R_parent @ offset_j
+                    np.multiply(parent_rot[:, k], self.sk.offsets[j, k], out=tmp)
+                    pj += tmp
+                poss[j] = pj
+                rot = parent_rot.copy() if dofs else parent_rot  # shared, never mutated
+            for idx, axis, _ in dofs:
+                # R <- R @ R_axis(t): only columns a, b change (in place)
+                c, s = cos[idx - 3], sin[idx - 3]
+                col_a, col_b = rot[:, (axis + 1) % 3], rot[:, (axis + 2) % 3]
+                np.multiply(col_a, s, out=tmp)
+                col_a *= c
+                np.multiply(col_b, s, out=tmp2)
+                col_a += tmp2
+                col_b *= c
+                col_b -= tmp
+            rots[j] = rot
+            if still[j]:
+                self._fixed[j] = (rot, poss[j])
+        return rots, poss
+
+    def _closure(self, joints: np.ndarray) -> tuple[int, ...]:
+        """The distinct ``joints`` and all their ancestors, parents first; cached."""
+        key = np.asarray(joints).tobytes()
+        if key not in self._closures:
+            need: set[int] = set()
+            for j in np.asarray(joints).tolist():
+                while j >= 0 and j not in need:
+                    need.add(j)
+                    j = JOINT_PARENTS[j]
+            self._closures[key] = tuple(sorted(need))  # parents have lower indices
+        return self._closures[key]
 
     def bone_points(self, a: np.ndarray, b: np.ndarray, capsules: np.ndarray) -> np.ndarray:
         """Points [P, len(capsules)*n, 3] along the given capsules (sample_bone_points order)."""
@@ -169,6 +278,27 @@ class BodyModel:
     def limb_collisions(self, a: np.ndarray, b: np.ndarray, limb: str) -> np.ndarray:
         """bool [P]: the limb's capsules intersect the torso (or the other leg)."""
         return np.any(self.limb_penetration(a, b, limb) > 0, axis=1)
+
+    def collisions(self, a: np.ndarray, b: np.ndarray, limbs: tuple[str, ...]
+                   ) -> list[np.ndarray]:
+        """``limb_collisions`` of several limbs: bool [P] per limb.
+
+        One ``capsule_distance`` call over the union of the limbs' pairs (the leg-leg
+        pairs, shared by both legs, only once): the same per-pair values, fewer calls.
+        """
+        if limbs not in self._pair_cache:
+            pairs = list(dict.fromkeys(pr for limb in limbs for pr in LIMB_COLLISIONS[limb]))
+            ia = np.array([_CI[x] for x, _, _ in pairs])
+            ib = np.array([_CI[y] for _, _, y in pairs])
+            skip = np.array([f for _, f, _ in pairs])[None, :, None]
+            clear = self.radii[ia] + self.radii[ib] - self.tolerance
+            cols = [np.array([pairs.index(pr) for pr in LIMB_COLLISIONS[limb]])
+                    for limb in limbs]
+            self._pair_cache[limbs] = (ia, ib, skip, clear, cols)
+        ia, ib, skip, clear, cols = self._pair_cache[limbs]
+        a0 = a[:, ia] + skip * (b[:, ia] - a[:, ia])
+        hit = clear - capsule_distance(a0, b[:, ia], a[:, ib], b[:, ib]) > 0  # [P, pairs]
+        return [np.any(hit[:, c], axis=1) for c in cols]
 
 
 def capsule_indices(names: tuple[str, ...]) -> np.ndarray:
@@ -218,12 +348,14 @@ class DistanceField:
         f = (gc - i0).astype(np.float32)
         sx, sy = shape[1] * shape[2], shape[2]
         base = i0[..., 0] * sx + i0[..., 1] * sy + i0[..., 2]
-        flat = self.sdf.ravel()
+        # the 8 cell corners in one gather: [..., 8] in (x, y, z) = 000, 001, 010, ... order
+        v = self.sdf.ravel()[base[..., None] + np.array([0, 1, sy, sy + 1, sx, sx + 1,
+                                                         sx + sy, sx + sy + 1])]
         fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
-        c00 = flat[base] * (1 - fz) + flat[base + 1] * fz
-        c01 = flat[base + sy] * (1 - fz) + flat[base + sy + 1] * fz
-        c10 = flat[base + sx] * (1 - fz) + flat[base + sx + 1] * fz
-        c11 = flat[base + sx + sy] * (1 - fz) + flat[base + sx + sy + 1] * fz
+        c00 = v[..., 0] * (1 - fz) + v[..., 1] * fz
+        c01 = v[..., 2] * (1 - fz) + v[..., 3] * fz
+        c10 = v[..., 4] * (1 - fz) + v[..., 5] * fz
+        c11 = v[..., 6] * (1 - fz) + v[..., 7] * fz
         c0 = c00 * (1 - fy) + c01 * fy
         c1 = c10 * (1 - fy) + c11 * fy
         return c0 * (1 - fx) + c1 * fx + beyond
@@ -500,6 +632,14 @@ def resample(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.n
     if method == "systematic_np":
         pos = (rng.random() + np.arange(n)) / n
         return np.minimum(np.searchsorted(np.cumsum(w), pos, side="right"), n - 1)
+    if method == "systematic":
+        # filterpy's systematic_resample, vectorised: the same offset (the first double of
+        # a legacy RandomState seeded like np.random.seed) and the same rule ("first j
+        # with position < cumsum[j]" = searchsorted right), so the same indices, without
+        # the Python loop and the get/set of the global state (most of the call's time)
+        _LEGACY.seed(int(rng.integers(2**32 - 1)))
+        pos = (_LEGACY.random_sample() + np.arange(n)) / n
+        return np.minimum(np.searchsorted(np.cumsum(w), pos, side="right"), n - 1)
     fn = RESAMPLERS[method]
     state = np.random.get_state()
     np.random.seed(int(rng.integers(2**32 - 1)))
@@ -510,6 +650,7 @@ def resample(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.n
     return np.minimum(np.asarray(idx, dtype=np.int64), n - 1)
 
 
+_LEGACY = np.random.RandomState(0)  # private stream for the systematic offset
 RESAMPLERS = {"systematic": "systematic_resample", "stratified": "stratified_resample",
               "residual": "residual_resample", "multinomial": "multinomial_resample"}
 

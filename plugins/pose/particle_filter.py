@@ -12,6 +12,11 @@ Per person and frame:
    first when the swapped labels fit the predicted limb ends better). The two arms (and
    the two legs) share one batch of forward kinematics but keep separate weights and are
    resampled independently, which is the same as filtering them one after the other.
+   Given the torso the arms do not interact with the legs either, so with ``fuse_limbs``
+   (and equal particle counts and rounds for arms and legs) all four limbs share one batch:
+   half the forward-kinematics and likelihood calls, their time split evenly between
+   ``arms`` and ``legs`` in ``timings``. Off by default: it reorders the random draws, so
+   the estimates differ from the sequential levels' (by the usual seed-to-seed spread).
 
 Each level runs a few annealing rounds: perturb (per-DOF Gaussian random walk, the std per
 level from ``noise``, shrinking by ``anneal_decay`` per round), clamp to the joint limits,
@@ -142,6 +147,9 @@ class ParticleFilterPose(PoseStage):
             head) or ``face`` (the face point in front of the head, real faces).
         head_refine: refine the head centre by Hough circles in the person's masks around
             the face blob, fused over the views (it then replaces the face blob term).
+        fuse_limbs: search the arm and leg levels in one batch (independent given the
+            torso; needs equal ``particles`` and ``rounds`` for arms and legs, else the
+            levels run one after the other).
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -168,6 +176,7 @@ class ParticleFilterPose(PoseStage):
         field_margin: int = 3,
         face_target: str = "head",
         head_refine: bool = True,
+        fuse_limbs: bool = False,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -209,6 +218,7 @@ class ParticleFilterPose(PoseStage):
                               f"got {face_target!r}")
         self.face_target = face_target
         self.head_refine = bool(head_refine)
+        self.fuse_limbs = bool(fuse_limbs)
         self.seed = int(seed)
         self.reset()
 
@@ -312,25 +322,32 @@ class ParticleFilterPose(PoseStage):
                 ) -> tuple[np.ndarray, float, float]:
         """Torso, arms, legs in turn from ``base`` [33]: params, total cost, torso shape cost."""
         total, torso_shape = 0.0, float("nan")
-        for level in LEVELS:
+        fuse = self.fuse_limbs and self.particles["arms"] == self.particles["legs"] and \
+            self.rounds["arms"] == self.rounds["legs"]
+        steps = (("torso",), ("arms", "legs")) if fuse else (("torso",), ("arms",), ("legs",))
+        for levels in steps:
             t0 = time.perf_counter()
-            if level == "arms" and not init:
+            if levels[0] == "arms" and not init:
                 # label the hand/foot blobs by the limbs they fit best (not when
                 # initialising: the labels are what tells front from back)
                 cues = replace(cues, blobs=resolve_sides(cues.blobs, st.body.evaluate(base)[2][0]))
-            base, cost, shape = self._search(st, cues, base, st.groups[level], level, init)
+            groups = [g for level in levels for g in st.groups[level]]
+            base, cost, shape = self._search(st, cues, base, groups, levels[0], init)
             total += float(np.sum(cost))
-            if level == "torso":
+            if levels[0] == "torso":
                 torso_shape = shape
-            self.timings[level] += (time.perf_counter() - t0) * 1e3
+            ms = (time.perf_counter() - t0) * 1e3
+            for level in levels:  # a fused batch: its time split evenly
+                self.timings[level] += ms / len(levels)
         return base, total, torso_shape
 
     # ------------------------------------------------------------------ search
     def _search(self, st: _PersonState, cues: PersonCues, base: np.ndarray,
                 groups: list[_Group], level: str, init: bool
                 ) -> tuple[np.ndarray, np.ndarray, float]:
-        """Annealed search of one level. Returns params [33], best cost per group [G] and
-        the best shape cost of the first group."""
+        """Annealed search of one level (or of the fused limb levels: ``level`` names the
+        one whose particle count and rounds apply). Returns params [33], best cost per
+        group [G] and the best shape cost of the first group."""
         rng = self.rng
         n = self.particles[level]
         rounds = self.init_rounds if init else self.rounds[level]
@@ -359,7 +376,7 @@ class ParticleFilterPose(PoseStage):
                     best[gi] = P[k, g.dofs].copy()
                 if r + 1 < rounds:
                     idx = resample(annealing_weights(c, self.survival), self.resampler, rng)
-                    P[:, g.dofs] = P[idx][:, g.dofs]
+                    P[:, g.dofs] = P[np.ix_(idx, g.dofs)]
         est = base.copy()
         for g, b in zip(groups, best, strict=True):
             est[g.dofs] = b
@@ -369,7 +386,10 @@ class ParticleFilterPose(PoseStage):
                groups: list[_Group]) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Total and shape cost [n] per group for particles P [n,33]."""
         caps = np.unique(np.concatenate([g.caps for g in groups] + [_TORSO_CAPS]))
-        a, b, blob = st.body.evaluate(P, caps, np.array([g.part for g in groups] + [HEAD]))
+        # the head centre is the torso level's target only: the limb levels skip the
+        # neck and head frames
+        parts = [g.part for g in groups] + ([HEAD] if groups[0].limb is None else [])
+        a, b, blob = st.body.evaluate(P, caps, np.array(parts))
         pts = [st.body.bone_points(a, b, g.caps) for g in groups]
         allpts = np.concatenate(pts, axis=1)
         if self.likelihood == "voxel":
@@ -379,6 +399,8 @@ class ParticleFilterPose(PoseStage):
         else:
             per_point = -self.silhouette_scale * cues.silhouette.score(
                 self.rig, allpts, self.outside_penalty)
+        limbs = tuple(g.limb for g in groups if g.limb is not None)
+        hits = dict(zip(limbs, st.body.collisions(a, b, limbs), strict=True)) if limbs else {}
         costs, shapes = [], []
         start = 0
         for g, q in zip(groups, pts, strict=True):
@@ -392,7 +414,7 @@ class ParticleFilterPose(PoseStage):
                 d = np.linalg.norm(blob[:, k] - cues.blobs[part], axis=1)
                 cost += self.blob_weight * huber(d / self.blob_sigma, self.blob_cap)
             if g.limb is not None:
-                cost[st.body.limb_collisions(a, b, g.limb)] = np.inf
+                cost[hits[g.limb]] = np.inf
             costs.append(cost)
             shapes.append(shape)
         return costs, shapes
