@@ -69,6 +69,7 @@ __all__ = [
     "DOF_NAMES",
     "EVAL_INDEX",
     "EVAL_JOINTS",
+    "JOINT_DOFS",
     "JOINT_NAMES",
     "JOINT_PARENTS",
     "N_DOF",
@@ -150,7 +151,8 @@ _JOINTS: tuple[tuple[str, int, tuple[float, float, float], tuple[str, str, str],
 
 JOINT_NAMES: tuple[str, ...] = tuple(j[0] for j in _JOINTS)
 JOINT_PARENTS: tuple[int, ...] = tuple(j[1] for j in _JOINTS)
-_JOINT_DOFS: tuple[tuple[tuple[int, int, int], ...], ...] = tuple(j[4] for j in _JOINTS)
+JOINT_DOFS: tuple[tuple[tuple[int, int, int], ...], ...] = tuple(j[4] for j in _JOINTS)
+"""Per joint, its elementary rotations in order: (DOF index, axis 0/1/2 = x/y/z, sign)."""
 _JI = {n: i for i, n in enumerate(JOINT_NAMES)}
 
 EVAL_JOINTS: tuple[str, ...] = (
@@ -289,7 +291,7 @@ class Skeleton:
         self._offset_axes = [np.flatnonzero(o) for o in self.offsets]
         # Sign of each rotation DOF about its joint axis (mirrored left/right limbs).
         self._dof_sign = np.zeros(N_DOF - 3)
-        for dofs in _JOINT_DOFS:
+        for dofs in JOINT_DOFS:
             for idx, _, sign in dofs:
                 self._dof_sign[idx - 3] = sign
 
@@ -377,7 +379,7 @@ class Skeleton:
         pos = np.empty((len(JOINT_NAMES), 3, n))
         rots: list[np.ndarray] = []
         tmp, tmp2 = np.empty((3, n)), np.empty((3, n))
-        for j, (par, dofs) in enumerate(zip(JOINT_PARENTS, _JOINT_DOFS, strict=True)):
+        for j, (par, dofs) in enumerate(zip(JOINT_PARENTS, JOINT_DOFS, strict=True)):
             if par < 0:
                 rot = np.zeros((3, 3, n))
                 rot[0, 0] = rot[1, 1] = rot[2, 2] = 1.0

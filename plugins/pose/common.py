@@ -39,9 +39,9 @@ from framework.bvh import write_bvh
 from framework.data import PARTS, Blob3D, Segmentation, VoxelVolume
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
-from framework.skeleton import (  # _JOINT_DOFS: the joint axes, for the fast FK
-    _JOINT_DOFS,
+from framework.skeleton import (
     CAPSULE_NAMES,
+    JOINT_DOFS,
     JOINT_PARENTS,
     Skeleton,
     capsule_distance,
@@ -136,7 +136,7 @@ class BodyModel:
         # kinematic tables of the fast forward kinematics (:meth:`frames`)
         self._offset_axes = [np.flatnonzero(o) for o in sk.offsets]
         self._dof_sign = np.zeros(len(sk.lower) - 3)
-        for dofs in _JOINT_DOFS:
+        for dofs in JOINT_DOFS:
             for idx, _, sign in dofs:
                 self._dof_sign[idx - 3] = sign
         self._closures: dict[bytes, tuple[int, ...]] = {}
@@ -145,7 +145,7 @@ class BodyModel:
         self._chain = np.zeros((len(JOINT_PARENTS), len(sk.lower)), dtype=bool)
         for j, par in enumerate(JOINT_PARENTS):
             self._chain[j] = self._chain[par] if par >= 0 else np.arange(len(sk.lower)) < 3
-            self._chain[j, [idx for idx, _, _ in _JOINT_DOFS[j]]] = True
+            self._chain[j, [idx for idx, _, _ in JOINT_DOFS[j]]] = True
         self._fixed_key: tuple | None = None
         self._fixed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._pair_cache: dict[tuple[str, ...], tuple] = {}
@@ -214,7 +214,7 @@ class BodyModel:
             if j in self._fixed:
                 rots[j], poss[j] = self._fixed[j]
                 continue
-            par, dofs = JOINT_PARENTS[j], _JOINT_DOFS[j]
+            par, dofs = JOINT_PARENTS[j], JOINT_DOFS[j]
             if par < 0:
                 rot = np.zeros((3, 3, n))
                 rot[0, 0] = rot[1, 1] = rot[2, 2] = 1.0
