@@ -77,6 +77,10 @@ class Camera:
 
         Points behind the camera get NaN pixels, so they never count as visible.
         """
+        return self.project_with_depth(points)[0]
+
+    def project_with_depth(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``project`` plus the camera-frame depth z [M] (metres) of each point."""
         pc = self.to_camera(points)
         z = pc[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -92,7 +96,7 @@ class Camera:
         K = self.K
         uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1)
         uv[z <= 1e-9] = np.nan
-        return uv
+        return uv, z
 
     def in_image(self, pixels: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """bool [M]: pixels [M,2] lie inside the image (NaN -> False)."""

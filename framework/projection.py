@@ -7,11 +7,18 @@ solid; the result is clipped to the silhouette. A voxel carrying two labels
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
 from framework.data import Segmentation, VoxelVolume
 from framework.geometry import CameraRig
+
+
+@lru_cache(maxsize=64)
+def _disc(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
 def project_person_masks(
@@ -39,15 +46,14 @@ def project_person_masks(
     centers = volume.centers
     member = {p: segmentation.members(p) for p in segmentation.persons}
     for v, cam in enumerate(rig):
-        uv = cam.project(centers)
+        uv, depth = cam.project_with_depth(centers)
         ok = cam.in_image(uv)  # False behind the camera too (NaN pixels)
         if not ok.any():
             continue
         # footprint radius of one voxel at the nearest depth, so no holes appear
-        depth = cam.to_camera(centers[ok])[:, 2]
         f = 0.5 * (cam.K[0, 0] + cam.K[1, 1])
-        radius = int(np.ceil(0.5 * f * volume.voxel_size / max(depth.min(), 1e-3)))
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        radius = int(np.ceil(0.5 * f * volume.voxel_size / max(depth[ok].min(), 1e-3)))
+        kernel = _disc(radius)
         px = np.rint(uv[ok]).astype(np.int64)
         # draw, dilate and clip inside the voxels' bounding box only: a person covers a
         # small part of the image
