@@ -357,3 +357,45 @@ def test_fused_limb_levels_track_clip(cams, clip):
                 particles={"torso": 60, "arms": 40, "legs": 30})
     pf(clip[0])
     assert pf.timings["arms"] != pf.timings["legs"]  # sequential levels
+
+
+def test_exact_edt_and_surface_equal_scipy():
+    """The OpenCV-slice EDT and the shifted-AND surface equal scipy's EDT and erosion bit
+    for bit (random blobs, odd shapes, an empty slice along the short axis, a box whose
+    shortest axis is not the first)."""
+    from scipy import ndimage
+
+    from plugins.pose.common import exact_edt, surface_voxels
+
+    rng = np.random.default_rng(3)
+    for shape in ((9, 5, 12), (13, 17, 4), (6, 6, 6), (20, 3, 7)):
+        occ = ndimage.binary_opening(rng.random(shape) < 0.55)
+        occ[:, 0] = False  # an empty slice
+        occ[shape[0] // 2, shape[1] // 2, shape[2] // 2] = True  # never empty
+        surf = surface_voxels(occ)
+        np.testing.assert_array_equal(surf, occ & ~ndimage.binary_erosion(occ, border_value=0))
+        d = exact_edt(surf)
+        ref = ndimage.distance_transform_edt(~surf)
+        assert d.flags.c_contiguous and d.dtype == np.float64
+        np.testing.assert_array_equal(d, ref)
+
+
+def test_distance_field_equals_scipy_formula():
+    """DistanceField.from_indices gives the same float32 SDF as the two-line scipy version
+    (one EDT to the surface voxels, -d - 0.5 inside, d - 0.5 outside, times the voxel)."""
+    from scipy import ndimage
+
+    from plugins.pose.common import DistanceField
+
+    sk = Skeleton(1.75)
+    vol, seg = voxelize_skeletons([sk], [sk.rest_params((0.0, 0.0), 0.4)], 0.04,
+                                  np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]]))
+    idx = vol.indices[seg.members(1)]
+    fld = DistanceField.from_indices(idx, vol, margin=3)
+    lo = idx.min(axis=0) - 3
+    occ = np.zeros(fld.sdf.shape, dtype=bool)
+    occ[tuple((idx - lo).T)] = True
+    d = ndimage.distance_transform_edt(~(occ & ~ndimage.binary_erosion(occ, border_value=0)))
+    ref = (np.where(occ, -d - 0.5, d - 0.5) * vol.voxel_size).astype(np.float32)
+    assert fld.sdf.flags.c_contiguous
+    np.testing.assert_array_equal(fld.sdf, ref)

@@ -2,9 +2,9 @@
 export, and a capsule voxeliser for test scenes.
 
 Cues of one person (:class:`PersonCues`):
-    * a signed distance field of the person's own voxels (:class:`DistanceField`,
-      ``scipy.ndimage.distance_transform_edt`` on their bounding box + margin; negative
-      inside, metres, trilinear lookup);
+    * a signed distance field of the person's own voxels (:class:`DistanceField`, an exact
+      EDT on their bounding box + margin (:func:`exact_edt`, equal to
+      ``scipy.ndimage.distance_transform_edt``); negative inside, metres, trilinear lookup);
     * per view, the distance transform of the person's mask on the mask's bounding box,
       normalised by its maximum (:class:`SilhouetteField`, the paper's cue);
     * the person's observed 3D blobs by part (a merged blob, carrying two ids, counts for
@@ -33,7 +33,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from framework.bvh import write_bvh
 from framework.data import PARTS, Blob3D, Segmentation, VoxelVolume
@@ -306,6 +305,53 @@ def capsule_indices(names: tuple[str, ...]) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- cues
+def surface_voxels(occ: np.ndarray) -> np.ndarray:
+    """bool [X,Y,Z]: occupied cells with an empty (or out-of-box) 6-neighbour.
+
+    The same set as ``occ & ~ndimage.binary_erosion(occ, border_value=0)``, by six shifted
+    ANDs (a quarter of the erosion's time).
+    """
+    inner = occ.copy()
+    for ax in range(3):
+        a = np.moveaxis(inner, ax, 0)  # a view: the ANDs write into ``inner``
+        o = np.moveaxis(occ, ax, 0)
+        a[1:] &= o[:-1]
+        a[:-1] &= o[1:]
+        a[0] = a[-1] = False
+    return occ & ~inner
+
+
+def exact_edt(features: np.ndarray) -> np.ndarray:
+    """Euclidean distance [X,Y,Z] float64 (cells) of every cell to the nearest True cell.
+
+    Equal, bit for bit, to ``ndimage.distance_transform_edt(~features)`` (tests/test_pose.py)
+    at about half its time: OpenCV's exact 2D transform (``DIST_MASK_PRECISE``) per slice
+    across the shortest axis, whose squared distances (integers, recovered exactly by
+    rounding the float32 result squared) are then minimised along that axis,
+    ``D(i) = min_k g(i +- k) + k^2``, one shift per step (the axis is short: ~20 cells).
+    The square root of the exact integer is taken in float64, as scipy does.
+    ``features`` must hold at least one True cell.
+    """
+    ax = int(np.argmin(features.shape))
+    f = np.moveaxis(features, ax, 0)
+    src = np.ascontiguousarray(~f).view(np.uint8)  # nonzero = not a feature
+    n = f.shape[0]
+    g = np.full(f.shape, np.inf, dtype=np.float32)
+    for i in np.flatnonzero(f.reshape(n, -1).any(axis=1)).tolist():
+        d = cv2.distanceTransform(src[i], cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        np.rint(d * d, out=g[i])  # exact while d^2 < ~1e6 (person boxes: < 1e4)
+    out = g.copy()
+    tmp = np.empty_like(g)
+    for k in range(1, n):
+        k2 = np.float32(k * k)
+        t = np.add(g[:-k], k2, out=tmp[k:])
+        np.minimum(out[k:], t, out=out[k:])
+        t = np.add(g[k:], k2, out=tmp[:-k])
+        np.minimum(out[:-k], t, out=out[:-k])
+    # the root in float64 (as scipy); C order, what DistanceField's flat gather expects
+    return np.ascontiguousarray(np.moveaxis(np.sqrt(out, dtype=np.float64), 0, ax))
+
+
 @dataclass
 class DistanceField:
     """Signed distance to a voxel set on a box around it, metres (negative inside).
@@ -332,11 +378,15 @@ class DistanceField:
         # (outside and inside): outside, the nearest occupied voxel is a surface voxel;
         # inside, the nearest empty cell lies one step beyond the nearest surface voxel.
         # The surface between an occupied and an empty centre is at half a voxel.
-        interior = ndimage.binary_erosion(occ, border_value=0)
-        d = ndimage.distance_transform_edt(~(occ & ~interior))
-        sdf = np.where(occ, -d - 0.5, d - 0.5) * volume.voxel_size
+        d = exact_edt(surface_voxels(occ))
+        # in place, the same values as np.where(occ, -d - 0.5, d - 0.5) * voxel_size
+        # (-d - 0.5 == -(d + 0.5) exactly) without its temporaries
+        np.add(d, 0.5, out=d, where=occ)
+        np.subtract(d, 0.5, out=d, where=~occ)
+        np.negative(d, out=d, where=occ)
+        d *= volume.voxel_size
         origin = volume.origin + (lo + 0.5) * volume.voxel_size
-        return cls(origin, float(volume.voxel_size), sdf.astype(np.float32))
+        return cls(origin, float(volume.voxel_size), d.astype(np.float32))
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Trilinear SDF at points [...,3] (outside the box: + distance to the box)."""
@@ -528,9 +578,9 @@ def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: fl
     guess = np.asarray(guess, dtype=float)
     origins, dirs = [], []
     for cam, mask in zip(rig, masks, strict=True):
-        uv = cam.project(guess[None])[0]
-        depth = cam.to_camera(guess[None])[0, 2]
-        if not np.all(np.isfinite(uv)) or depth <= 0:
+        uvs, depths = cam.project_with_depth(guess[None])  # one camera transform, not two
+        uv, depth = uvs[0], float(depths[0])
+        if not (depth > 0 and np.isfinite(uv[0]) and np.isfinite(uv[1])):
             continue
         r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
         w = int(np.ceil(2.5 * r))
