@@ -33,7 +33,7 @@ STAGES: tuple[str, ...] = (
 NONE = "none"
 """The name that switches a stage off (the pipeline stops before it)."""
 
-INJECTED = ("seed", "registry")
+INJECTED = frozenset({"seed", "registry"})
 """Factory parameters the registry fills in itself when the config does not set them."""
 
 hookimpl = pluggy.HookimplMarker("mvmocap")
@@ -48,18 +48,37 @@ class PluginSpec:
     source: str
 
     def parameters(self) -> dict[str, Any]:
-        """{parameter: default} of the factory (``inspect.Parameter.empty`` if required)."""
-        out = {}
-        for p in inspect.signature(self.factory).parameters.values():
-            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) or p.name in INJECTED:
-                continue
-            out[p.name] = p.default
-        return out
+        """{parameter: default} of the factory (``inspect.Parameter.empty`` if required).
+
+        A class whose ``__init__`` forwards ``**kwargs`` to its base classes also takes the
+        bases' parameters, so shared parameters are declared once, in the base.
+        """
+        return _factory_parameters(self.factory)[0]
 
     def accepts_any(self) -> bool:
-        return any(
-            p.kind is p.VAR_KEYWORD for p in inspect.signature(self.factory).parameters.values()
-        )
+        """True when the factory takes arbitrary keywords (no validation possible)."""
+        return _factory_parameters(self.factory)[1]
+
+
+def _factory_parameters(factory: Callable[..., Any]) -> tuple[dict[str, Any], bool]:
+    """(parameters with defaults, open) of a factory; ``open`` = takes any keyword."""
+    chain = [factory]
+    if inspect.isclass(factory):
+        chain = [c.__dict__["__init__"] for c in factory.__mro__
+                 if "__init__" in c.__dict__ and c is not object]
+    params: dict[str, Any] = {}
+    if not chain:  # a class without any __init__ of its own takes nothing
+        return params, False
+    for fn in chain:
+        open_kwargs = False
+        for p in inspect.signature(fn).parameters.values():
+            if p.kind is p.VAR_KEYWORD:
+                open_kwargs = True
+            elif p.kind is not p.VAR_POSITIONAL and p.name not in INJECTED | {"self"}:
+                params.setdefault(p.name, p.default)
+        if not open_kwargs:
+            return params, False
+    return params, True
 
 
 class Registry:

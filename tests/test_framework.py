@@ -257,3 +257,30 @@ def test_entry_point_discovery(tmp_path, monkeypatch):
     assert "plane_split" in reg.names("segmentation")
     assert reg.get("segmentation", "plane_split").parameters() == {"offset": 0.0}
     sys.modules.pop("mvmocap_plane_split", None)
+
+
+def test_parameters_forwarded_to_a_base_class_are_validated():
+    """A plugin that forwards **kwargs to its base takes (and checks) the base's params."""
+
+    class Base(SegmentationStage):
+        def __init__(self, *, eps: float = 0.02, k: float = 1.0) -> None:
+            super().__init__()
+            self.eps, self.k = eps, k
+
+        def __call__(self, result):
+            return Segmentation(np.ones(len(result.volume), np.int16), (1,))
+
+    class Child(Base):
+        def __init__(self, mode: str = "a", **common) -> None:
+            super().__init__(**common)
+            self.mode = mode
+
+    reg = Registry(builtins=False, entry_points=False)
+    reg.add("segmentation", "child", Child, "inherits eps and k")
+    spec = reg.get("segmentation", "child")
+    assert spec.parameters() == {"mode": "a", "eps": 0.02, "k": 1.0}
+    assert not spec.accepts_any()
+    obj = reg.build("segmentation", {"name": "child", "k": 3.0, "mode": "b"})
+    assert (obj.k, obj.eps, obj.mode) == (3.0, 0.02, "b")
+    with pytest.raises(ConfigError, match=r"no parameter 'kk'; it accepts: mode, eps, k"):
+        reg.build("segmentation", {"name": "child", "kk": 3.0})

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -93,29 +94,10 @@ class ExampleBasedBlobs(ColorBlobStage):
         threshold: float = 0.5,
         other_weight: float = 1.0,
         min_value: int = 40,
-        min_area: float = 3.0e-5,
-        max_area: float = 0.05,
-        morph_close: int = 1,
-        max_ray_dist: float = 0.05,
-        max_reproj_px: float = 6.0,
-        min_views: int = 3,
-        hull_margin: int = 1,
-        max_jump: float = 0.35,
-        merge_gate: float = 0.2,
-        reacquire_gate: float = 0.6,
-        birth_radius: float = 0.8,
-        anchor_weight: float = 0.5,
-        color_weight: float = 0.1,
-        face_offset_min: float = 0.03,
-        min_jump: float = 0.12,
-        speed_gate: float = 1.0,
-        component_gate: float = 0.6,
-        resolve_dist: float = 0.045,
+        **common: Any,
     ) -> None:
-        super().__init__(min_area, max_area, morph_close, max_ray_dist, max_reproj_px,
-                         min_views, hull_margin, max_jump, merge_gate, reacquire_gate,
-                         birth_radius, anchor_weight, color_weight, face_offset_min,
-                         min_jump, speed_gate, component_gate, resolve_dist)
+        # detection, fusion and tracking parameters: ColorBlobStage (plugins/blobs/fusion.py)
+        super().__init__(**common)
         bins = [int(b) for b in hist_bins]
         if len(bins) != 2 or min(bins) < 2 or bins[0] > 180 or bins[1] > 256:
             raise ConfigError(f"blobs.hist_bins must be [2..180, 2..256], got {list(hist_bins)}")

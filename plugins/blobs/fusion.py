@@ -1085,11 +1085,13 @@ class ColorBlobStage(BlobStage):
     components below 2 pixels are always dropped.
     """
 
-    def __init__(self, min_area: float, max_area: float, morph_close: int,
-                 max_ray_dist: float, max_reproj_px: float, min_views: int, hull_margin: int,
-                 max_jump: float, merge_gate: float, reacquire_gate: float,
-                 birth_radius: float, anchor_weight: float, color_weight: float,
-                 face_offset_min: float, min_jump: float = 0.12, speed_gate: float = 1.0,
+    def __init__(self, *, min_area: float = 3.0e-5, max_area: float = 0.05,
+                 morph_close: int = 1, max_ray_dist: float = 0.05, max_reproj_px: float = 6.0,
+                 min_views: int = 3, hull_margin: int = 1, max_jump: float = 0.35,
+                 merge_gate: float = 0.2, reacquire_gate: float = 0.6,
+                 birth_radius: float = 0.8, anchor_weight: float = 0.5,
+                 color_weight: float = 0.1, face_offset_min: float = 0.03,
+                 min_jump: float = 0.12, speed_gate: float = 1.0,
                  component_gate: float = 0.6, resolve_dist: float = 0.045) -> None:
         super().__init__()
         if not 0 <= min_area < max_area:
