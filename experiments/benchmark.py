@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -39,7 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from framework.cli import compose
-from framework.data import FrameResult, MultiViewFrame
+from framework.data import FrameResult
+from framework.experiment_tools import CachedFrames, machine
 from framework.pipeline import run_pipeline
 from framework.registry import Registry, default_registry
 from framework.stages import Dataset
@@ -55,44 +55,8 @@ OPTIONS = {"passes": 2}
 _CACHE: dict[str, Dataset] = {}
 
 
-class CachedFrames(Dataset):
-    """Frames ``positions`` of ``base``, rendered once (so timing excludes the studio)."""
-
-    def __init__(self, base: Dataset, positions: list[int]) -> None:
-        self.base, self.rig, self.name = base, base.rig, base.name
-        self.fps, self.num_persons = base.fps, base.num_persons
-        t0 = time.perf_counter()
-        self.frames: list[MultiViewFrame] = [base[i] for i in positions]
-        self.render_ms = (time.perf_counter() - t0) * 1e3 / max(1, len(positions))
-
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def __getitem__(self, i: int) -> MultiViewFrame:
-        return self.frames[i]
-
-    def bounds(self):
-        return self.base.bounds()
-
-    def background(self):
-        return self.base.background()
-
-
 def _cached(key: str) -> Dataset:
     return _CACHE[key]
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
-    return f"{model}, {os.cpu_count()} logical cores, load average {load:.1f} at start"
 
 
 def cache(registry: Registry, key: str, overrides: list[str], positions: list[int]) -> float:

@@ -38,9 +38,9 @@ import numpy as np
 
 from framework.cli import compose
 from framework.data import MultiViewFrame
+from framework.experiment_tools import CachedFrames
 from framework.pipeline import frame_indices, load_frame_artefacts, run_pipeline
 from framework.registry import Registry, default_registry
-from framework.stages import Dataset
 
 SEQUENCES = ["synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick",
              "synthetic_cmu_handshake"]
@@ -66,27 +66,6 @@ METRICS = ["segmentation.voxel_accuracy", "segmentation.voxel_accuracy_touching"
            "pose.mpjpe_mm_not_touching", "pose.pck100", "segmentation.voxel_accuracy_best_perm"]
 
 _CACHE: dict[str, CachedFrames] = {}
-
-
-class CachedFrames(Dataset):
-    """A dataset whose frames were rendered once: positions ``keep`` of ``base``."""
-
-    def __init__(self, base: Dataset, positions: list[int]) -> None:
-        self.base, self.rig, self.name = base, base.rig, base.name
-        self.fps, self.num_persons = base.fps, base.num_persons
-        self.frames: list[MultiViewFrame] = [base[i] for i in positions]
-
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def __getitem__(self, i: int) -> MultiViewFrame:
-        return self.frames[i]
-
-    def bounds(self):
-        return self.base.bounds()
-
-    def background(self):
-        return self.base.background()
 
 
 def cached(key: str) -> CachedFrames:

@@ -28,13 +28,13 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from framework.cli import compose
+from framework.experiment_tools import machine
 from framework.pipeline import run_pipeline
 
 SEQUENCES = ["synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick"]
@@ -70,18 +70,6 @@ def medians(rows: list[dict[str, float]]) -> dict[str, float]:
         vals = [v for v in vals if math.isfinite(v)]
         out[label] = float(np.median(vals)) if vals else math.nan
     return out
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores"
 
 
 def main(argv: list[str] | None = None) -> int:
