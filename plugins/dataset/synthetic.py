@@ -20,6 +20,7 @@ Determinism: background plates are seeded by (seed, camera), sensor noise by
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 
 import numpy as np
@@ -138,61 +139,60 @@ def _scripted(sequence: str, name: str, num_frames: int, heights: Sequence[float
     return SyntheticStudio(name, sks, params, fps, seed, **rig)
 
 
-def synthetic_handshake(num_frames: int = 16, heights: Sequence[float] = (1.75, 1.65),
-                        fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
-                        camera_height: float = 2.0, width: int = 640, height: int = 480,
-                        focal: float = 650.0,
-                        distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
-                        noise_std: float = 2.0, textured_background: bool = True,
-                        seed: int = 0) -> SyntheticStudio:
-    """A shakes B's hand (paper sequence 1)."""
-    return _scripted("handshake", "synthetic_handshake", num_frames, heights, fps, seed,
-                     **_rig(locals()))
+def _studio_rig(num_cameras: int = 8, radius: float = 4.0, camera_height: float = 2.0,
+                width: int = 640, height: int = 480, focal: float = 650.0,
+                distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+                noise_std: float = 2.0, textured_background: bool = True,
+                seed: int = 0) -> dict:
+    """The camera-ring and image parameters every studio sequence shares (one place).
+
+    ``seed`` (injected by the registry) is part of the shared signature; the factories
+    take it out before calling this, so the returned dict holds the rig keys only.
+    """
+    return {k: v for k, v in locals().items() if k != "seed"}
 
 
-def synthetic_shoulder_touch(num_frames: int = 12, heights: Sequence[float] = (1.75, 1.65),
-                             fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
-                             camera_height: float = 2.0, width: int = 640, height: int = 480,
-                             focal: float = 650.0,
-                             distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
-                             noise_std: float = 2.0, textured_background: bool = True,
-                             seed: int = 0) -> SyntheticStudio:
-    """A touches B's left shoulder with the right hand (paper sequence 2)."""
-    return _scripted("shoulder_touch", "synthetic_shoulder_touch", num_frames, heights, fps,
-                     seed, **_rig(locals()))
+def _with_rig(factory):
+    """Give ``factory(..., **rig)`` the explicit signature of its own parameters plus
+    ``_studio_rig``'s, so the registry lists and validates every parameter."""
+    own = [p for p in inspect.signature(factory).parameters.values()
+           if p.kind is not p.VAR_KEYWORD]
+    rig = list(inspect.signature(_studio_rig).parameters.values())
+    factory.__signature__ = inspect.Signature(
+        own + rig, return_annotation=SyntheticStudio)
+    return factory
 
 
-def synthetic_kick(num_frames: int = 20, heights: Sequence[float] = (1.75, 1.65),
-                   fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
-                   camera_height: float = 2.0, width: int = 640, height: int = 480,
-                   focal: float = 650.0,
-                   distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
-                   noise_std: float = 2.0, textured_background: bool = True,
-                   seed: int = 0) -> SyntheticStudio:
-    """A kicks B's left thigh with the right foot (paper sequence 3)."""
-    return _scripted("kick", "synthetic_kick", num_frames, heights, fps, seed,
-                     **_rig(locals()))
+def _scripted_factory(sequence: str, num_frames: int, heights: tuple[float, ...], doc: str):
+    """Factory of the scripted sequence ``sequence`` (see ``motions.SEQUENCES``)."""
+    name = f"synthetic_{sequence}"
+
+    def factory(num_frames: int = num_frames, heights: Sequence[float] = heights,
+                fps: float = 10.0, **rig) -> SyntheticStudio:
+        seed = int(rig.pop("seed", 0))
+        return _scripted(sequence, name, num_frames, heights, fps, seed,
+                         **_studio_rig(**rig))
+
+    factory.__name__ = factory.__qualname__ = name
+    factory.__doc__ = doc
+    return _with_rig(factory)
 
 
-def synthetic_three(num_frames: int = 24, heights: Sequence[float] = (1.75, 1.65, 1.70),
-                    fps: float = 10.0, num_cameras: int = 8, radius: float = 4.0,
-                    camera_height: float = 2.0, width: int = 640, height: int = 480,
-                    focal: float = 650.0,
-                    distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
-                    noise_std: float = 2.0, textured_background: bool = True,
-                    seed: int = 0) -> SyntheticStudio:
-    """Three people: A shakes B's hand while C walks past behind them."""
-    return _scripted("three", "synthetic_three", num_frames, heights, fps, seed,
-                     **_rig(locals()))
+synthetic_handshake = _scripted_factory(
+    "handshake", 16, (1.75, 1.65), "A shakes B's hand (paper sequence 1).")
+synthetic_shoulder_touch = _scripted_factory(
+    "shoulder_touch", 12, (1.75, 1.65),
+    "A touches B's left shoulder with the right hand (paper sequence 2).")
+synthetic_kick = _scripted_factory(
+    "kick", 20, (1.75, 1.65), "A kicks B's left thigh with the right foot (paper sequence 3).")
+synthetic_three = _scripted_factory(
+    "three", 24, (1.75, 1.65, 1.70),
+    "Three people: A shakes B's hand while C walks past behind them.")
 
 
+@_with_rig
 def synthetic_cmu_handshake(stride: int = 4, start: int = 0, stop: int | None = None,
-                            num_cameras: int = 8, radius: float = 4.0,
-                            camera_height: float = 2.0, width: int = 640, height: int = 480,
-                            focal: float = 650.0,
-                            distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
-                            noise_std: float = 2.0, textured_background: bool = True,
-                            seed: int = 0) -> SyntheticStudio:
+                            **rig) -> SyntheticStudio:
     """Real motion: CMU subjects 18 and 19 walk up and shake hands (stride 4: 76 frames).
 
     Subject 19 is translated +0.25 m along the approach axis, as the CMU data README
@@ -201,18 +201,11 @@ def synthetic_cmu_handshake(stride: int = 4, start: int = 0, stop: int | None = 
     """
     from plugins.dataset.cmu_motion import load_cmu_handshake
 
+    seed = int(rig.pop("seed", 0))
     seq = load_cmu_handshake(stride=int(stride), start=int(start),
                              stop=None if stop is None else int(stop))
     return SyntheticStudio("synthetic_cmu_handshake", seq.skeletons, seq.params, seq.fps,
-                           seed, frame_numbers=seq.frames, **_rig(locals()))
-
-
-_RIG_KEYS = ("num_cameras", "radius", "camera_height", "width", "height", "focal",
-             "distortion", "noise_std", "textured_background")
-
-
-def _rig(kwargs: dict) -> dict:
-    return {k: kwargs[k] for k in _RIG_KEYS}
+                           seed, frame_numbers=seq.frames, **_studio_rig(**rig))
 
 
 @hookimpl
