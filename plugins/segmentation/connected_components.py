@@ -23,13 +23,8 @@ from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.stages import SegmentationStage
 from plugins.segmentation.common import (
-    active_columns,
-    blob_arrays,
-    empty_segmentation,
+    blob_inputs,
     inverse_distance_term,
-    person_ids,
-    require_blobs,
-    require_volume,
 )
 
 
@@ -58,14 +53,11 @@ class ConnectedComponents(SegmentationStage):
         self.info = None
 
     def __call__(self, result: FrameResult) -> Segmentation:
-        volume = require_volume(result, "connected_components")
-        blobs = require_blobs(result, "connected_components")
-        persons = person_ids(blobs, getattr(self.info, "num_persons", None))
-        if len(volume) == 0:
-            return empty_segmentation(persons)
-        pos, member = blob_arrays(blobs, persons, self.use_unobserved)
-        if len(active_columns(member)) == 0:
-            return Segmentation(np.ones(len(volume), dtype=np.int16), persons or (1,))
+        x = blob_inputs(result, "connected_components",
+                        getattr(self.info, "num_persons", None), self.use_unobserved)
+        if isinstance(x, Segmentation):
+            return x
+        volume, persons, pos, member = x.volume, x.persons, x.pos, x.member
         t0 = time.perf_counter()
         # components on the occupied bounding box (cheaper than the full grid)
         idx = volume.indices.astype(np.int64)

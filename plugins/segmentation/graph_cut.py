@@ -24,17 +24,12 @@ from framework.registry import hookimpl
 from framework.stages import SegmentationStage
 from plugins.segmentation.common import (
     VoxelGrid,
-    active_columns,
-    blob_arrays,
+    blob_inputs,
     check_builder,
     check_neighbourhood,
-    empty_segmentation,
     inverse_distance_term,
     minimise_potts,
-    person_ids,
     potts_energy,
-    require_blobs,
-    require_volume,
     secondary_near_merged,
 )
 
@@ -81,18 +76,14 @@ class GraphCut(SegmentationStage):
         self.info = None
 
     def __call__(self, result: FrameResult) -> Segmentation:
-        volume = require_volume(result, "graph_cut")
-        blobs = require_blobs(result, "graph_cut")
-        persons = person_ids(blobs, getattr(self.info, "num_persons", None))
-        if len(volume) == 0:
-            return empty_segmentation(persons)
         t0 = time.perf_counter()
+        # no blobs: all voxels to person 1, which has E = 0 (no data term, no boundary)
+        x = blob_inputs(result, "graph_cut", getattr(self.info, "num_persons", None),
+                        self.use_unobserved, no_blob_energy=0.0)
+        if isinstance(x, Segmentation):
+            return x
+        volume, persons, pos, member, cols = x.volume, x.persons, x.pos, x.member, x.cols
         centers = volume.centers
-        pos, member = blob_arrays(blobs, persons, self.use_unobserved)
-        cols = active_columns(member)
-        if len(cols) == 0:  # no blobs: nothing to tell people apart
-            return Segmentation(np.full(len(volume), 1, dtype=np.int16), persons or (1,),
-                                None, 0.0)
         unary = inverse_distance_term(centers, pos, member, self.eps)
         t1 = time.perf_counter()
         grid = VoxelGrid.build(volume.indices, self.neighbourhood)
@@ -101,7 +92,7 @@ class GraphCut(SegmentationStage):
         t3 = time.perf_counter()
         energy = potts_energy(grid, unary, lab, self.k)
         labels = np.asarray(persons, dtype=np.int16)[lab]
-        secondary = secondary_near_merged(centers, labels, blobs, self.merged_radius)
+        secondary = secondary_near_merged(centers, labels, result.blobs, self.merged_radius)
         t4 = time.perf_counter()
         self.timings = {"data": (t1 - t0) * 1e3, "grid": (t2 - t1) * 1e3,
                         "cut": (t3 - t2) * 1e3, "energy": (t4 - t3) * 1e3}

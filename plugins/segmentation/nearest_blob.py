@@ -16,13 +16,8 @@ from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.stages import SegmentationStage
 from plugins.segmentation.common import (
-    active_columns,
-    blob_arrays,
-    empty_segmentation,
+    blob_inputs,
     inverse_distance_term,
-    person_ids,
-    require_blobs,
-    require_volume,
 )
 
 
@@ -43,18 +38,13 @@ class NearestBlob(SegmentationStage):
         self.info = None
 
     def __call__(self, result: FrameResult) -> Segmentation:
-        volume = require_volume(result, "nearest_blob")
-        blobs = require_blobs(result, "nearest_blob")
-        persons = person_ids(blobs, getattr(self.info, "num_persons", None))
-        if len(volume) == 0:
-            return empty_segmentation(persons)
-        pos, member = blob_arrays(blobs, persons, self.use_unobserved)
-        cols = active_columns(member)
-        if len(cols) == 0:
-            return Segmentation(np.ones(len(volume), dtype=np.int16), persons or (1,))
-        unary = inverse_distance_term(volume.centers, pos, member, self.eps)
-        lab = cols[np.argmin(unary[:, cols], axis=1)]
-        return Segmentation(np.asarray(persons, dtype=np.int16)[lab], persons)
+        x = blob_inputs(result, "nearest_blob", getattr(self.info, "num_persons", None),
+                        self.use_unobserved)
+        if isinstance(x, Segmentation):
+            return x
+        unary = inverse_distance_term(x.volume.centers, x.pos, x.member, self.eps)
+        lab = x.cols[np.argmin(unary[:, x.cols], axis=1)]
+        return Segmentation(np.asarray(x.persons, dtype=np.int16)[lab], x.persons)
 
 
 @hookimpl
