@@ -60,25 +60,29 @@ class PluginSpec:
         return _factory_parameters(self.factory)[1]
 
 
-def _factory_parameters(factory: Callable[..., Any]) -> tuple[dict[str, Any], bool]:
-    """(parameters with defaults, open) of a factory; ``open`` = takes any keyword."""
+def _factory_parameters(factory: Callable[..., Any]) -> tuple[dict[str, Any], bool, set[str]]:
+    """(parameters with defaults, open, injected) of a factory: ``open`` = takes any
+    keyword; ``injected`` = which of ``INJECTED`` it (or a base it forwards to) takes."""
     chain = [factory]
     if inspect.isclass(factory):
         chain = [c.__dict__["__init__"] for c in factory.__mro__
                  if "__init__" in c.__dict__ and c is not object]
     params: dict[str, Any] = {}
+    injected: set[str] = set()
     if not chain:  # a class without any __init__ of its own takes nothing
-        return params, False
+        return params, False, injected
     for fn in chain:
         open_kwargs = False
         for p in inspect.signature(fn).parameters.values():
             if p.kind is p.VAR_KEYWORD:
                 open_kwargs = True
-            elif p.kind is not p.VAR_POSITIONAL and p.name not in INJECTED | {"self"}:
+            elif p.name in INJECTED:
+                injected.add(p.name)
+            elif p.kind is not p.VAR_POSITIONAL and p.name != "self":
                 params.setdefault(p.name, p.default)
         if not open_kwargs:
-            return params, False
-    return params, True
+            return params, False, injected
+    return params, True, injected
 
 
 class Registry:
@@ -168,10 +172,10 @@ class Registry:
         cfg = _plain(cfg)
         spec = self.check(stage, cfg)
         kwargs = {k: v for k, v in cfg.items() if k != "name"}
-        sig = inspect.signature(spec.factory).parameters
-        if "seed" in sig and "seed" not in kwargs:
+        injected = _factory_parameters(spec.factory)[2]
+        if "seed" in injected and "seed" not in kwargs:
             kwargs["seed"] = seed
-        if "registry" in sig:
+        if "registry" in injected:
             kwargs["registry"] = self
         try:
             obj = spec.factory(**kwargs)

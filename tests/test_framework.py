@@ -263,9 +263,9 @@ def test_parameters_forwarded_to_a_base_class_are_validated():
     """A plugin that forwards **kwargs to its base takes (and checks) the base's params."""
 
     class Base(SegmentationStage):
-        def __init__(self, *, eps: float = 0.02, k: float = 1.0) -> None:
+        def __init__(self, *, eps: float = 0.02, k: float = 1.0, seed: int = 0) -> None:
             super().__init__()
-            self.eps, self.k = eps, k
+            self.eps, self.k, self.seed = eps, k, seed
 
         def __call__(self, result):
             return Segmentation(np.ones(len(result.volume), np.int16), (1,))
@@ -280,7 +280,8 @@ def test_parameters_forwarded_to_a_base_class_are_validated():
     spec = reg.get("segmentation", "child")
     assert spec.parameters() == {"mode": "a", "eps": 0.02, "k": 1.0}
     assert not spec.accepts_any()
-    obj = reg.build("segmentation", {"name": "child", "k": 3.0, "mode": "b"})
+    obj = reg.build("segmentation", {"name": "child", "k": 3.0, "mode": "b"}, seed=5)
     assert (obj.k, obj.eps, obj.mode) == (3.0, 0.02, "b")
+    assert obj.seed == 5  # the run seed reaches a base that declares it
     with pytest.raises(ConfigError, match=r"no parameter 'kk'; it accepts: mode, eps, k"):
         reg.build("segmentation", {"name": "child", "kk": 3.0})

@@ -45,6 +45,7 @@ from framework.skeleton import (
     Skeleton,
     capsule_distance,
 )
+from framework.stages import PoseStage
 
 # --------------------------------------------------------------------------- body groups
 TORSO_CAPSULES = ("torso", "pelvis_girdle", "shoulder_girdle", "neck", "head")
@@ -97,6 +98,31 @@ def _attachment(sk: Skeleton, points_fn) -> tuple[np.ndarray, np.ndarray]:
 
 
 FACE_TARGETS = ("face", "head")
+
+
+class PersonPoseStage(PoseStage):
+    """Base of the pose plugins: the cue parameters every estimator takes (declared once;
+    a plugin forwards them with ``**cues``).
+
+    Args:
+        heights: [P] statures in metres; None (or None entries) = estimate from the voxels.
+        field_margin: empty voxels around a person's box in the distance field.
+        face_target: what the face blob marks: "head" (the head centre) or "face".
+        head_refine: refine the head centre by a Hough-circle search around the face blob.
+        seed: run seed (injected); ``reset()`` reseeds.
+    """
+
+    def __init__(self, *, heights: list | None = None, field_margin: int = 3,
+                 face_target: str = "head", head_refine: bool = True, seed: int = 0) -> None:
+        super().__init__()
+        if face_target not in FACE_TARGETS:
+            raise ConfigError(f"pose.face_target must be one of {FACE_TARGETS}, "
+                              f"got {face_target!r}")
+        self.heights = None if heights is None else list(heights)
+        self.field_margin = int(field_margin)
+        self.face_target = face_target
+        self.head_refine = bool(head_refine)
+        self.seed = int(seed)
 
 
 class BodyModel:

@@ -60,6 +60,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -67,9 +68,7 @@ from framework.data import PARTS, FrameResult, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS, Skeleton
-from framework.stages import PoseStage
 from plugins.pose.common import (
-    FACE_TARGETS,
     HEAD,
     LIMB_CAPSULES,
     LIMB_PART,
@@ -77,6 +76,7 @@ from plugins.pose.common import (
     TORSO_CAPSULES,
     BodyModel,
     PersonCues,
+    PersonPoseStage,
     add_refined_head,
     annealing_weights,
     capsule_indices,
@@ -118,7 +118,7 @@ class _PersonState:
     history: list[np.ndarray] = field(default_factory=list)
 
 
-class ParticleFilterPose(PoseStage):
+class ParticleFilterPose(PersonPoseStage):
     """Hierarchical annealed particle filter; see the module docstring.
 
     Args:
@@ -172,14 +172,10 @@ class ParticleFilterPose(PoseStage):
         outside_penalty: float = 1.0,
         silhouette_scale: float = 3.0,
         lost_threshold: float = 1.0,
-        heights: list | None = None,
-        field_margin: int = 3,
-        face_target: str = "head",
-        head_refine: bool = True,
         fuse_limbs: bool = False,
-        seed: int = 0,
+        **cues: Any,
     ) -> None:
-        super().__init__()
+        super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
         if likelihood not in ("voxel", "silhouette"):
             raise ConfigError(f"pose.likelihood must be voxel or silhouette, got {likelihood!r}")
         if resampler not in RESAMPLERS and resampler != "systematic_np":
@@ -211,15 +207,7 @@ class ParticleFilterPose(PoseStage):
         self.outside_penalty = float(outside_penalty)
         self.silhouette_scale = float(silhouette_scale)
         self.lost_threshold = float(lost_threshold)
-        self.heights = None if heights is None else list(heights)
-        self.field_margin = int(field_margin)
-        if face_target not in FACE_TARGETS:
-            raise ConfigError(f"pose.face_target must be one of {FACE_TARGETS}, "
-                              f"got {face_target!r}")
-        self.face_target = face_target
-        self.head_refine = bool(head_refine)
         self.fuse_limbs = bool(fuse_limbs)
-        self.seed = int(seed)
         self.reset()
 
     # ------------------------------------------------------------------ protocol

@@ -25,6 +25,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -33,15 +34,14 @@ from framework.data import PARTS, FrameResult, PersonPose, VoxelVolume
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS, N_DOF, Skeleton
-from framework.stages import PoseStage
 from plugins.pose.common import (
-    FACE_TARGETS,
     HEAD,
     LIMB_CAPSULES,
     LIMB_PART,
     TORSO_CAPSULES,
     BodyModel,
     PersonCues,
+    PersonPoseStage,
     add_refined_head,
     capsule_indices,
     estimate_height,
@@ -53,7 +53,7 @@ from plugins.pose.common import (
 )
 
 
-class VoxelFitPose(PoseStage):
+class VoxelFitPose(PersonPoseStage):
     """Bounded least-squares fit of the skeleton to the person's voxels and blobs.
 
     Args:
@@ -77,10 +77,8 @@ class VoxelFitPose(PoseStage):
     def __init__(self, distance: str = "field", points_per_bone: int = 4,
                  depth_fraction: float = 0.5, blob_sigma: float = 0.05,
                  blob_weight: float = 1.0, prior_weight: float = 0.05, loss: str = "soft_l1",
-                 f_scale: float = 2.0, max_nfev: int = 20, heights: list | None = None,
-                 field_margin: int = 3, face_target: str = "head", head_refine: bool = True,
-                 seed: int = 0) -> None:
-        super().__init__()
+                 f_scale: float = 2.0, max_nfev: int = 20, **cues: Any) -> None:
+        super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
         if distance not in ("field", "kdtree"):
             raise ConfigError(f"pose.distance must be field or kdtree, got {distance!r}")
         if loss not in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
@@ -94,14 +92,6 @@ class VoxelFitPose(PoseStage):
         self.loss = loss
         self.f_scale = float(f_scale)
         self.max_nfev = int(max_nfev)
-        self.heights = None if heights is None else list(heights)
-        self.field_margin = int(field_margin)
-        if face_target not in FACE_TARGETS:
-            raise ConfigError(f"pose.face_target must be one of {FACE_TARGETS}, "
-                              f"got {face_target!r}")
-        self.face_target = face_target
-        self.head_refine = bool(head_refine)
-        self.seed = int(seed)
         self.reset()
 
     def reset(self) -> None:
