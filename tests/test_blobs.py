@@ -423,6 +423,37 @@ def test_tracker_hidden_foot_ignores_duplicate_ghost():
     assert sum(b.observed for b in out) == 4
 
 
+def test_tracker_reacquires_far_hand_inside_own_component():
+    """A hand hidden for a few frames while it drops from a reach to the knee (0.6 m from
+    where its track coasted) is picked up again as soon as it is seen, because it lies in
+    its own person's voxel component next to that person's body (people apart)."""
+    from dataclasses import replace
+
+    from plugins.blobs.fusion import IdentityTracker
+
+    tracker = IdentityTracker(2)
+    for i in range(2):
+        vol, blobs, truth = walker_scene(-0.7 + WALK * i, 0.7, 0.15)
+        tracker.update(blobs, vol)
+    reach = truth[(1, "right_hand")]
+    x1 = -0.7 + WALK
+    for _ in range(3):  # the hand is hidden: every other blob is seen
+        vol, blobs, truth = walker_scene(x1, 0.7, 0.15)
+        hidden = [b for b in blobs if not np.allclose(b.position, truth[(1, "right_hand")])]
+        out = tracker.update(hidden, vol)
+        assert not next(b for b in out if b.part == "right_hand" and 1 in b.persons).observed
+    vol, blobs, truth = walker_scene(x1, 0.7, 0.15)
+    knee = np.array([x1 + 0.02, -0.22, 0.5])
+    assert np.linalg.norm(knee - reach) > tracker.reacquire_gate
+    blobs = [replace(b, position=knee) if np.allclose(b.position, truth[(1, "right_hand")])
+             else b for b in blobs]
+    out = tracker.update(blobs, vol)
+    hand = next(b for b in out if b.part == "right_hand" and 1 in b.persons)
+    assert hand.observed and hand.persons == {1}
+    np.testing.assert_allclose(hand.position, knee)
+    assert all(b.observed for b in out)
+
+
 # ----------------------------------------------------------------- fast paths = reference
 
 

@@ -182,12 +182,14 @@ def test_bvh_and_json_round_trip(cams, clip, tmp_path):
     pf.finish(tmp_path)
     motion = read_bvh(tmp_path / "pose_person1.bvh")
     pos = motion.positions()
-    ours = SK.forward(np.stack(est))
+    sk = pf.states[1].sk  # the person's (calibrated) skeleton
+    ours = sk.forward(np.stack(est))
     cols = [motion.index(bvh_joint_name(n)) for n in JOINT_NAMES]
     assert np.abs(pos[:, cols] - ours).max() < 1e-3
     doc = json.loads((tmp_path / "poses.json").read_text())
     assert [f["frame"] for f in doc["frames"]] == [0, 1, 2, 3]
     np.testing.assert_allclose(doc["frames"][2]["persons"]["1"]["params"], est[2], atol=1e-5)
+    assert doc["segment_scale"]["1"] == pytest.approx(sk.segment_scale)
     assert np.array(doc["frames"][2]["persons"]["1"]["joints"]).shape == (15, 3)
 
 
@@ -399,3 +401,63 @@ def test_distance_field_equals_scipy_formula():
     ref = (np.where(occ, -d - 0.5, d - 0.5) * vol.voxel_size).astype(np.float32)
     assert fld.sdf.flags.c_contiguous
     np.testing.assert_array_equal(fld.sdf, ref)
+
+
+def test_limb_ik_puts_the_limb_end_on_the_target():
+    """For targets a random pose really reaches, one of the IK swivels reproduces the
+    hand/foot point exactly; every solution keeps the other DOFs and the joint limits."""
+    from framework.skeleton import DOF_GROUPS, PARTS, Skeleton
+    from plugins.pose.common import LIMB_PART, limb_ik
+
+    sk = Skeleton(height=1.72)
+    rng = np.random.default_rng(3)
+    for limb in ("right_arm", "left_arm", "right_leg", "left_leg"):
+        k = PARTS.index(LIMB_PART[limb])
+        for _ in range(20):
+            p = sk.rest_params((0.2, -0.3), float(rng.uniform(-3, 3)))
+            p[3:] = np.clip(p[3:] + rng.uniform(-0.5, 0.5, 30), sk.lower[3:], sk.upper[3:])
+            target = sk.blob_points(p)[k]
+            base = p.copy()
+            base[DOF_GROUPS[limb][:4]] = 0.0  # root and middle joint forgotten
+            sol = limb_ik(sk, base, limb, target, np.linspace(-np.pi, np.pi, 90, endpoint=False))
+            err = np.linalg.norm(sk.blob_points(sol)[:, k] - target, axis=1)
+            assert err.min() < 1e-6, (limb, err.min())
+            other = np.setdiff1d(np.arange(33), DOF_GROUPS[limb][:4])
+            np.testing.assert_array_equal(sol[:, other], np.repeat(base[None], 90, 0)[:, other])
+            assert np.all(sk.within_limits(sol))
+        # out of reach: the limb points straight at the target
+        root = sk.forward(base)[Skeleton.joint_index(limb.replace("arm", "shoulder")
+                                                     .replace("leg", "hip"))]
+        sol = limb_ik(sk, base, limb, root + [0, 0, -3.0], np.zeros(1))
+        end = sk.blob_points(sol)[0, k]
+        down = (root - end) / np.linalg.norm(root - end)
+        assert down[2] > np.cos(np.deg2rad(3.0)) and root[2] - end[2] > 0.5
+
+
+def test_body_calibration_recovers_proportions():
+    """A person with a short spine and long shins, voxelised: fitting the proportions from
+    the textbook skeleton (at the true pose) moves every fitted scale toward the truth and
+    halves the joint error that the textbook proportions cause."""
+    from plugins.pose.body_calibration import SEGMENTS, calibrate_skeleton
+    from plugins.pose.common import person_cues
+
+    truth = {"spine": 0.88, "thigh": 1.06, "shin": 1.12, "forearm": 0.9,
+             "shoulder_width": 1.08}
+    sk_true = Skeleton(height=1.75, segment_scale=truth)
+    params = _pose(2)
+    params[2] = sk_true.rest_pelvis_height + 0.02  # the longer legs reach the floor
+    vol, seg = voxelize_skeletons([sk_true], [params], 0.02, BOUNDS)
+    frame = MultiViewFrame(0, 0.0, np.zeros((1, 4, 4, 3), np.uint8))
+    res = FrameResult(frame=frame, volume=vol, segmentation=seg,
+                      blobs=BlobDetections([[]], skeleton_blobs([sk_true], [params])))
+    cues = person_cues(res, 1, True, False)
+    textbook = Skeleton(height=1.75)
+    sk, fitted = calibrate_skeleton(textbook, params, cues, face_target="face", prior_sigma=1.0)
+    before = np.abs(np.log([truth.get(n, 1.0) for n in SEGMENTS]))
+    after = np.abs(np.log([sk.segment_scale[n] / truth.get(n, 1.0) for n in SEGMENTS]))
+    assert np.all(after < np.maximum(before, 0.04)), dict(zip(SEGMENTS, after, strict=True))
+    assert after.sum() < 0.6 * before.sum()
+    err0 = np.linalg.norm(textbook.eval_joints(params) - sk_true.eval_joints(params), axis=1)
+    err1 = np.linalg.norm(sk.eval_joints(fitted) - sk_true.eval_joints(params), axis=1)
+    assert err1.mean() < 0.5 * err0.mean(), (err0.mean(), err1.mean())
+    assert np.all(sk.within_limits(fitted))

@@ -965,7 +965,11 @@ class IdentityTracker:
             if rt and rb:
                 g = np.minimum(self.reacquire_gate, REACQUIRE_SCALE * gate)
                 g = np.where(own, self.reacquire_gate, g)
-                okr = (allowed & (dist <= g))[np.ix_(rt, rb)]
+                # inside the person's own component the blob is certainly this person's,
+                # and a part that was hidden (or moved fast) may be anywhere on the body:
+                # near the part's body anchor is enough, wherever the track coasted to
+                okr = ((allowed & (dist <= g)) | (own & (anc <= self.birth_radius)))[
+                    np.ix_(rt, rb)]
                 sub = cost[np.ix_(rt, rb)] - np.where(own, 1.0, 0.0)[np.ix_(rt, rb)]
                 rows, cols = linear_sum_assignment(np.where(okr, sub, 1e6))
                 for r, c in zip(rows, cols, strict=True):

@@ -52,7 +52,17 @@ direction and the opposite one: the trunk alone is nearly symmetric); the lower 
 wins. A person is re-initialised when the torso's shape cost exceeds ``lost_threshold``.
 
 Person heights: ``heights`` ([P] metres, entries may be null) or, by default, estimated on
-the person's first frame as the top of their voxels.
+the person's first frame as the top of their voxels. Proportions (``calibrate``, on by
+default): after the initialisation on the person's first frame, the spine, thigh, shin,
+upper-arm, forearm and shoulder-width scales are fitted together with the pose
+(``plugins.pose.body_calibration``), the skeleton is rebuilt with them and the levels run
+once more; the person keeps that skeleton for the sequence (and its BVH export).
+
+Limb proposals (``ik_fraction``): in the first round of every frame a share of each limb's
+particles is drawn by inverse kinematics (``limb_ik``): the hand or foot on its observed
+blob, the elbow or knee swivel uniformly at random. These are proposals, scored like every
+other particle; they let a limb that lost its way (a fast move while the hand was hidden)
+come back in one frame.
 """
 
 from __future__ import annotations
@@ -68,6 +78,7 @@ from framework.data import PARTS, FrameResult, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS, Skeleton
+from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.common import (
     HEAD,
     LIMB_CAPSULES,
@@ -83,6 +94,7 @@ from plugins.pose.common import (
     estimate_height,
     huber,
     initial_params,
+    limb_ik,
     person_cues,
     resample,
     resolve_sides,
@@ -115,6 +127,7 @@ class _PersonState:
     groups: dict[str, list[_Group]]
     params: np.ndarray | None = None
     centroid: np.ndarray | None = None  # last frame's trunk voxel centroid [2]
+    calibrated: bool = False  # proportions fitted (body_calibration)
     history: list[np.ndarray] = field(default_factory=list)
 
 
@@ -147,9 +160,14 @@ class ParticleFilterPose(PersonPoseStage):
             head) or ``face`` (the face point in front of the head, real faces).
         head_refine: refine the head centre by Hough circles in the person's masks around
             the face blob, fused over the views (it then replaces the face blob term).
+        calibrate, calibrate_prior: fit the person's segment proportions on their first
+            frame, and the std of that fit's log-scale prior.
         fuse_limbs: search the arm and leg levels in one batch (independent given the
             torso; needs equal ``particles`` and ``rounds`` for arms and legs, else the
             levels run one after the other).
+        ik_fraction: share of each limb's particles that the first round of a frame draws
+            by inverse kinematics: the hand/foot on its observed blob, the elbow/knee
+            swivel at random (``limb_ik``); 0 = off.
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -173,6 +191,7 @@ class ParticleFilterPose(PersonPoseStage):
         silhouette_scale: float = 3.0,
         lost_threshold: float = 1.0,
         fuse_limbs: bool = False,
+        ik_fraction: float = 0.2,
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -208,6 +227,9 @@ class ParticleFilterPose(PersonPoseStage):
         self.silhouette_scale = float(silhouette_scale)
         self.lost_threshold = float(lost_threshold)
         self.fuse_limbs = bool(fuse_limbs)
+        self.ik_fraction = float(ik_fraction)
+        if not 0.0 <= self.ik_fraction < 1.0:
+            raise ConfigError(f"pose.ik_fraction must be in [0, 1), got {ik_fraction}")
         self.reset()
 
     # ------------------------------------------------------------------ protocol
@@ -222,7 +244,9 @@ class ParticleFilterPose(PersonPoseStage):
         out = []
         for p in persons:
             t0 = time.perf_counter()
-            cues = person_cues(result, p, self.likelihood == "voxel",
+            # calibration (on the person's first frame) needs the field
+            first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
+            cues = person_cues(result, p, self.likelihood == "voxel" or first,
                                self.likelihood == "silhouette", self.field_margin)
             st = self._state(p, cues)
             if self.head_refine and st is not None:
@@ -302,6 +326,16 @@ class ParticleFilterPose(PersonPoseStage):
             flipped[3] += np.pi
             est, total, _ = min((self._levels(st, cues, b, True) for b in (base, flipped)),
                                 key=lambda r: r[1])
+            if self.calibrate and not st.calibrated:
+                # the person's proportions from this first view of them, then the levels
+                # once more with the calibrated skeleton
+                sk, est = calibrate_skeleton(st.sk, est, cues, self.face_target,
+                                             self.points_per_bone, self.blob_sigma,
+                                             self.calibrate_prior)
+                st.sk, st.calibrated = sk, cues.field is not None
+                st.body = BodyModel(sk, self.points_per_bone, self.face_target)
+                st.groups = self._groups(sk)
+                est, total, _ = self._levels(st, cues, est, False)
         st.params = est
         st.history.append(est.copy())
         return PersonPose(p, est.copy(), st.sk.eval_joints(est), -total)
@@ -343,6 +377,7 @@ class ParticleFilterPose(PersonPoseStage):
         lo, hi = st.sk.lower, st.sk.upper
         P = np.repeat(base[None], n, axis=0)
         n_wide = int(self.wide_fraction * (n - 1))
+        n_ik = min(int(round(self.ik_fraction * n)), n - 1 - n_wide)
         best = [base[g.dofs].copy() for g in groups]
         best_cost = np.full(len(groups), np.inf)
         best_shape = np.full(len(groups), np.inf)
@@ -354,6 +389,15 @@ class ParticleFilterPose(PersonPoseStage):
                     step[:n_wide] *= self.init_noise
                 P[1:, g.dofs] += step
                 P[0, g.dofs] = b
+            if r == 0 and n_ik:
+                # proposals that put the limb's end on its observed blob, the elbow/knee
+                # swivel drawn at random: a limb that lost its way (a fast move, a hidden
+                # hand) is found again in one frame instead of crawling back
+                for g in groups:
+                    if g.limb is not None and PARTS[g.part] in cues.blobs:
+                        sw = rng.uniform(-np.pi, np.pi, n_ik)
+                        P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
+                                                        cues.blobs[PARTS[g.part]], sw)[:, g.dofs]
             np.clip(P, lo, hi, out=P)
             costs, shapes = self._costs(st, cues, P, groups)
             for gi, g in enumerate(groups):

@@ -17,7 +17,7 @@ frame (or after a person had no voxels): the particle filter's initialisation (u
 the torso centroid, yaw from the blobs); both facing directions are fitted and the lower
 cost kept. Prediction as in the particle filter (the root follows the horizontal motion of
 the trunk voxels' centroid). Heights as in the particle filter (``heights`` or the top of
-the voxels).
+the voxels); proportions calibrated on the person's first frame as there (``calibrate``).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from framework.data import PARTS, FrameResult, PersonPose, VoxelVolume
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS, N_DOF, Skeleton
+from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.common import (
     HEAD,
     LIMB_CAPSULES,
@@ -71,6 +72,8 @@ class VoxelFitPose(PersonPoseStage):
             head) or ``face`` (the face point in front of the head, real faces).
         head_refine: Hough-refined head centre (as in the particle filter) instead of the
             face blob, from the person's second frame on (needs the skeleton's size).
+        calibrate, calibrate_prior: fit the person's segment proportions on their first
+            frame (``plugins.pose.body_calibration``) and the std of its log-scale prior.
         seed: unused (the fit is deterministic); accepted for the common interface.
     """
 
@@ -96,6 +99,7 @@ class VoxelFitPose(PersonPoseStage):
 
     def reset(self) -> None:
         self.skeletons: dict[int, Skeleton] = {}
+        self.calibrated: dict[int, bool] = {}
         self.bodies: dict[int, BodyModel] = {}
         self.params: dict[int, np.ndarray | None] = {}
         self.centroids: dict[int, np.ndarray] = {}
@@ -107,7 +111,10 @@ class VoxelFitPose(PersonPoseStage):
         out = []
         for p in range(1, int(self.info.num_persons) + 1):
             t0 = time.perf_counter()
-            cues = person_cues(result, p, self.distance == "field", False, self.field_margin)
+            # calibration (on the person's first frame) needs the field
+            first = self.calibrate and not self.calibrated.get(p, False)
+            cues = person_cues(result, p, self.distance == "field" or first, False,
+                               self.field_margin)
             if self.head_refine and p in self.skeletons:
                 add_refined_head(cues, self.rig, result, self.skeletons[p])
             t1 = time.perf_counter()
@@ -154,6 +161,14 @@ class VoxelFitPose(PersonPoseStage):
             flipped[3] += np.pi
             fits = [self._fit(p, cues, dist_fn, vs, x, x, True) for x in (x0, flipped)]
             x, cost = min(fits, key=lambda f: f[1])
+            if self.calibrate and p not in self.calibrated:
+                # the person's proportions from this first view of them, then the fit once
+                # more with the calibrated skeleton
+                sk, x = calibrate_skeleton(sk, x, cues, self.face_target, self.points_per_bone,
+                                           self.blob_sigma, self.calibrate_prior)
+                self.skeletons[p], self.calibrated[p] = sk, cues.field is not None
+                self.bodies[p] = BodyModel(sk, self.points_per_bone, self.face_target)
+                x, cost = self._fit(p, cues, dist_fn, vs, x, x)
         else:
             x, cost = self._fit(p, cues, dist_fn, vs, prev, prev)
         self.params[p] = x
