@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from framework.data import Blob3D, BlobDetections, FrameResult, Segmentation, VoxelVolume
 from framework.projection import project_person_masks
@@ -206,7 +207,16 @@ def main() -> None:
     ap.add_argument("--sweep-counts", nargs="+", type=int, default=[50, 100, 200, 500, 1000])
     ap.add_argument("--sweep-seeds", type=int, default=2)
     ap.add_argument("--plot-only", action="store_true", help="redraw the sweep PNG from the CSV")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a pose parameter of every estimator (YAML value), e.g. "
+                         "--set ik_fraction=0 --set calibrate=false")
     args = ap.parse_args()
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            ap.error(f"--set needs KEY=VALUE, got {item!r}")
+        for cfg in ESTIMATORS.values():
+            cfg[key] = yaml.safe_load(value)
     if args.plot_only:
         with open(RESULTS / "pose_particles.csv") as fh:
             plot_sweep(list(csv.DictReader(fh)), args.sweep_sequence)

@@ -434,14 +434,18 @@ class Skeleton:
         """World points [P, K, 3] of local offsets [K, 3] attached to joint frames [K]."""
         return pos[:, frames] + np.einsum("pkab,kb->pka", rot[:, frames], local)
 
-    def blob_points(self, params: np.ndarray) -> np.ndarray:
+    def blob_points(self, params: np.ndarray,
+                    frames: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Colour-blob centres [P, 5, 3] (or [5, 3]) in ``PARTS`` order, metres.
 
         Face: in front of the head centre (face surface); hands: palm centre beyond the
-        wrist; feet: centre of the shoe (foot capsule midpoint).
+        wrist; feet: centre of the shoe (foot capsule midpoint). ``frames``: the
+        ``forward_frames(params)`` of [P, 33] params if already at hand.
         """
         params = np.asarray(params, dtype=float)
-        rot, pos = self.forward_frames(np.atleast_2d(params))
+        rot, pos = frames if frames is not None else self.forward_frames(np.atleast_2d(params))
+        if rot.ndim == 3:  # forward_frames of a single [33] pose
+            rot, pos = rot[None], pos[None]
         out = self._points(rot, pos, self._blob_frames, self._blob_loc)
         return out[0] if params.ndim == 1 else out
 

@@ -122,7 +122,7 @@ def test_likelihood_is_best_at_ground_truth(cams, clip, likelihood):
     P = np.stack([gt] + perturbed)
     total = np.zeros(len(P))
     for level in ("torso", "arms", "legs"):
-        _, shapes = pf._costs(st, cues, P, st.groups[level])
+        _, shapes, _ = pf._costs(st, cues, P, st.groups[level])
         for s in shapes:
             total += s
     assert np.all(total[0] < total[1:]), total
@@ -148,7 +148,7 @@ def test_joint_limits_and_collisions_rejected(cams, clip):
     pf = _stage(ParticleFilterPose, cams)
     cues = person_cues(clip[0], 1, True, False)
     st = pf._state(1, cues)
-    costs, _ = pf._costs(st, cues, np.stack([ok, through]), st.groups["arms"])
+    costs, _, _ = pf._costs(st, cues, np.stack([ok, through]), st.groups["arms"])
     assert np.isfinite(costs[0][0]) and np.isinf(costs[0][1])
     assert np.isfinite(costs[1]).all()  # the left arm is fine in both
 
@@ -461,3 +461,27 @@ def test_body_calibration_recovers_proportions():
     err1 = np.linalg.norm(sk.eval_joints(fitted) - sk_true.eval_joints(params), axis=1)
     assert err1.mean() < 0.5 * err0.mean(), (err0.mean(), err1.mean())
     assert np.all(sk.within_limits(fitted))
+
+
+def test_ik_proposals_recover_a_jumped_arm(cams):
+    """The right hand jumps 0.65 m in one frame (arm raised to the front): with the IK
+    proposals onto the hand blob the filter follows it at once; the random walk alone
+    is left far behind."""
+    from framework.skeleton import EVAL_JOINTS
+
+    d = SK.dof_index
+    a = _pose(0)
+    b = a.copy()
+    b[d("right_shoulder_flexion")], b[d("right_elbow_flexion")] = 1.6, 0.1
+    ra, rb = _result(cams, a, 0), _result(cams, b, 1)
+    wrist = EVAL_JOINTS.index("right_wrist")
+    err = {}
+    for ik in (0.2, 0.0):
+        e = []
+        for seed in (0, 1):
+            pf = _stage(ParticleFilterPose, cams, ik_fraction=ik, calibrate=False, seed=seed)
+            pf(ra)
+            pf(ra)
+            e.append(np.linalg.norm(pf(rb)[0].joints[wrist] - SK.eval_joints(b)[wrist]))
+        err[ik] = float(np.mean(e))
+    assert err[0.2] < 0.04 and err[0.0] > 0.1, err

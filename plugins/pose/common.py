@@ -721,7 +721,8 @@ def _axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
 
 
 def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
-            swivel: np.ndarray) -> np.ndarray:
+            swivel: np.ndarray, frames: tuple[np.ndarray, np.ndarray] | None = None
+            ) -> np.ndarray:
     """Poses [K,33] that put the limb's part point (hand or shoe blob point) on ``target``.
 
     Everything but the limb's root (shoulder / hip, 3 DOFs) and middle (elbow / knee)
@@ -731,10 +732,11 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     plane about the root-target line (the elbow or knee swivel), is ``swivel`` [K] rad
     (0 = the plane of the minimal rotation from the current limb). Angles are clamped to
     the joint limits, so an unreachable target gives the nearest reachable pose.
+    ``frames``: ``sk.forward_frames(base)`` if already at hand (one per level).
     """
-    root, mid, end = (Skeleton.joint_index(j) for j in LIMB_JOINTS[limb])
-    rot, pos = sk.forward_frames(base)
-    part = sk.blob_points(base)[PARTS.index(LIMB_PART[limb])]
+    root, mid, _ = (Skeleton.joint_index(j) for j in LIMB_JOINTS[limb])
+    rot, pos = frames if frames is not None else sk.forward_frames(base)
+    part = sk.blob_points(base, (rot, pos))[PARTS.index(LIMB_PART[limb])]
     # the link vectors: root -> mid in the root's (rotated) frame, mid -> part point in
     # the mid joint's (rotated) frame; both fixed while the end joint's DOFs are
     a = sk.offsets[mid]

@@ -58,11 +58,13 @@ upper-arm, forearm and shoulder-width scales are fitted together with the pose
 (``plugins.pose.body_calibration``), the skeleton is rebuilt with them and the levels run
 once more; the person keeps that skeleton for the sequence (and its BVH export).
 
-Limb proposals (``ik_fraction``): in the first round of every frame a share of each limb's
-particles is drawn by inverse kinematics (``limb_ik``): the hand or foot on its observed
-blob, the elbow or knee swivel uniformly at random. These are proposals, scored like every
-other particle; they let a limb that lost its way (a fast move while the hand was hidden)
-come back in one frame.
+Limb proposals (``ik_fraction``, ``ik_gate``): when a limb's predicted end (the level's
+base pose, scored as particle 0 of the first round) is ``ik_gate`` or more off its
+observed blob, the second round draws a share of that limb's particles by inverse
+kinematics (``limb_ik``): the hand or foot on the blob, the elbow or knee swivel uniformly
+at random. These are proposals, scored like every other particle; they let a limb that
+lost its way (a fast move while the hand was hidden) come back in one frame, and cost
+nothing while the limb follows its blob.
 """
 
 from __future__ import annotations
@@ -165,9 +167,11 @@ class ParticleFilterPose(PersonPoseStage):
         fuse_limbs: search the arm and leg levels in one batch (independent given the
             torso; needs equal ``particles`` and ``rounds`` for arms and legs, else the
             levels run one after the other).
-        ik_fraction: share of each limb's particles that the first round of a frame draws
-            by inverse kinematics: the hand/foot on its observed blob, the elbow/knee
-            swivel at random (``limb_ik``); 0 = off.
+        ik_fraction: share of a limb's particles that the second round of a level draws by
+            inverse kinematics when the limb's predicted end is ``ik_gate`` metres or more
+            off its observed blob: the hand/foot on the blob, the elbow/knee swivel at
+            random (``limb_ik``); 0 = off.
+        ik_gate: that distance, metres.
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -192,6 +196,7 @@ class ParticleFilterPose(PersonPoseStage):
         lost_threshold: float = 1.0,
         fuse_limbs: bool = False,
         ik_fraction: float = 0.2,
+        ik_gate: float = 0.1,
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -228,6 +233,7 @@ class ParticleFilterPose(PersonPoseStage):
         self.lost_threshold = float(lost_threshold)
         self.fuse_limbs = bool(fuse_limbs)
         self.ik_fraction = float(ik_fraction)
+        self.ik_gate = float(ik_gate)
         if not 0.0 <= self.ik_fraction < 1.0:
             raise ConfigError(f"pose.ik_fraction must be in [0, 1), got {ik_fraction}")
         self.reset()
@@ -381,6 +387,7 @@ class ParticleFilterPose(PersonPoseStage):
         best = [base[g.dofs].copy() for g in groups]
         best_cost = np.full(len(groups), np.inf)
         best_shape = np.full(len(groups), np.inf)
+        far: list[int] = []  # groups whose base limb end is ik_gate or more off its blob
         for r in range(rounds):
             s = scale0 * self.anneal_decay ** r
             for g, b in zip(groups, best, strict=True):
@@ -389,17 +396,23 @@ class ParticleFilterPose(PersonPoseStage):
                     step[:n_wide] *= self.init_noise
                 P[1:, g.dofs] += step
                 P[0, g.dofs] = b
-            if r == 0 and n_ik:
+            if r == 1 and far:
                 # proposals that put the limb's end on its observed blob, the elbow/knee
-                # swivel drawn at random: a limb that lost its way (a fast move, a hidden
-                # hand) is found again in one frame instead of crawling back
-                for g in groups:
-                    if g.limb is not None and PARTS[g.part] in cues.blobs:
-                        sw = rng.uniform(-np.pi, np.pi, n_ik)
-                        P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
-                                                        cues.blobs[PARTS[g.part]], sw)[:, g.dofs]
+                # swivel drawn at random, for the limbs whose predicted end missed its
+                # blob: a limb that lost its way (a fast move, a hidden hand) is found
+                # again in one frame instead of crawling back
+                frames = st.sk.forward_frames(base)  # the level's base pose, all limbs
+                for gi in far:
+                    g = groups[gi]
+                    sw = rng.uniform(-np.pi, np.pi, n_ik)
+                    P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
+                                                    cues.blobs[PARTS[g.part]], sw,
+                                                    frames)[:, g.dofs]
             np.clip(P, lo, hi, out=P)
-            costs, shapes = self._costs(st, cues, P, groups)
+            costs, shapes, gaps = self._costs(st, cues, P, groups)
+            if r == 0 and n_ik:  # particle 0 is the base pose
+                far = [gi for gi, g in enumerate(groups) if g.limb is not None
+                       and gaps[gi] is not None and gaps[gi][0] > self.ik_gate]
             for gi, g in enumerate(groups):
                 c = costs[gi]
                 k = int(np.argmin(c))
@@ -415,8 +428,10 @@ class ParticleFilterPose(PersonPoseStage):
         return est, best_cost, float(best_shape[0])
 
     def _costs(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
-               groups: list[_Group]) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Total and shape cost [n] per group for particles P [n,33]."""
+               groups: list[_Group]
+               ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
+        """Total and shape cost [n] per group for particles P [n,33], and the distance [n]
+        of each group's blob point to its observed blob (None: not observed), metres."""
         caps = np.unique(np.concatenate([g.caps for g in groups] + [_TORSO_CAPS]))
         # the head centre is the torso level's target only: the limb levels skip the
         # neck and head frames
@@ -433,7 +448,7 @@ class ParticleFilterPose(PersonPoseStage):
                 self.rig, allpts, self.outside_penalty)
         limbs = tuple(g.limb for g in groups if g.limb is not None)
         hits = dict(zip(limbs, st.body.collisions(a, b, limbs), strict=True)) if limbs else {}
-        costs, shapes = [], []
+        costs, shapes, gaps = [], [], []
         start = 0
         for g, q in zip(groups, pts, strict=True):
             shape = per_point[:, start:start + q.shape[1]].mean(axis=1)
@@ -442,6 +457,7 @@ class ParticleFilterPose(PersonPoseStage):
             k, part = g.part, PARTS[g.part]
             if g.limb is None and "head" in cues.blobs:  # refined head replaces the face
                 k, part = HEAD, "head"
+            d = None
             if part in cues.blobs:
                 d = np.linalg.norm(blob[:, k] - cues.blobs[part], axis=1)
                 cost += self.blob_weight * huber(d / self.blob_sigma, self.blob_cap)
@@ -449,7 +465,8 @@ class ParticleFilterPose(PersonPoseStage):
                 cost[hits[g.limb]] = np.inf
             costs.append(cost)
             shapes.append(shape)
-        return costs, shapes
+            gaps.append(d)
+        return costs, shapes, gaps
 
 
 def _level_dict(name: str, given: dict | int | None, default: dict, cast) -> dict:
