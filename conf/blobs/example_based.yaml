@@ -9,6 +9,7 @@ smooth: 1.0
 threshold: 0.5
 other_weight: 1.0
 min_value: 40
+threads: 2                 # views detected in parallel by this many threads (1 = one after the other)
 min_area: 3.0e-05
 max_area: 0.05
 morph_close: 1

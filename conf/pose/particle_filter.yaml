@@ -33,7 +33,7 @@ field_margin: 3            # empty voxels around a person's box in the distance 
 face_target: head         # face blob marks: head (centre; the studio paints the whole head skin) | face
 head_refine: true          # Hough-circle head centre from the masks around the face blob, fused over views
 fuse_limbs: false          # arms and legs in one batch (independent given the torso; equal particles/rounds)
-ik_fraction: 0.2          # share of a limb's particles drawn by IK onto its blob (random elbow/knee swivel) when it is off by ik_gate; 0 = off
-ik_gate: 0.1              # metres: a predicted hand/foot this far from its blob gets IK proposals
+ik_fraction: 0.2          # share of a limb's particles drawn by IK onto its blob (random elbow/knee swivel); 0 = off
+ik_gate: 0.0              # metres: only a hand/foot predicted this far off its blob gets IK proposals (0 = every limb, every frame)
 calibrate: true            # fit the person's segment proportions to their voxels on their first frame
 calibrate_prior: 0.1       # std of the log-scale prior of that fit (small = textbook proportions)

@@ -81,7 +81,7 @@ class ExampleBasedBlobs(ColorBlobStage):
         threshold: minimum posterior of a class pixel (0..1).
         other_weight: weight of the uniform "other colour" density.
         min_value: minimum V (0..255) of a class pixel.
-        min_area ... resolve_dist: as in ``skin_color`` (``plugins.blobs.fusion``).
+        threads, min_area ... resolve_dist: as in ``skin_color`` (``plugins.blobs.fusion``).
     """
 
     def __init__(

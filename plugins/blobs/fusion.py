@@ -85,6 +85,7 @@ import functools
 import itertools
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -1089,7 +1090,7 @@ class ColorBlobStage(BlobStage):
     components below 2 pixels are always dropped.
     """
 
-    def __init__(self, *, min_area: float = 3.0e-5, max_area: float = 0.05,
+    def __init__(self, *, threads: int = 2, min_area: float = 3.0e-5, max_area: float = 0.05,
                  morph_close: int = 1, max_ray_dist: float = 0.05, max_reproj_px: float = 6.0,
                  min_views: int = 3, hull_margin: int = 1, max_jump: float = 0.35,
                  merge_gate: float = 0.2, reacquire_gate: float = 0.6,
@@ -1102,6 +1103,10 @@ class ColorBlobStage(BlobStage):
             raise ConfigError(f"blobs: need 0 <= min_area < max_area, got {min_area}, {max_area}")
         if morph_close < 0:
             raise ConfigError(f"blobs.morph_close must be >= 0 pixels, got {morph_close}")
+        if threads < 1:
+            raise ConfigError(f"blobs.threads must be >= 1, got {threads}")
+        self.threads = int(threads)
+        self._pool: ThreadPoolExecutor | None = None
         self.min_area, self.max_area = float(min_area), float(max_area)
         self.morph_close = int(morph_close)
         self.fuser = MultiViewFuser(max_ray_dist, max_reproj_px, min_views, hull_margin)
@@ -1130,46 +1135,62 @@ class ColorBlobStage(BlobStage):
 
     def detect(self, images: np.ndarray, silhouettes: np.ndarray | None,
                valid: np.ndarray | None = None) -> list[list[Blob2D]]:
-        """2D blobs per view. images [N,H,W,3] uint8 RGB, silhouettes [N,H,W] bool."""
-        n, h, w = images.shape[:3]
+        """2D blobs per view. images [N,H,W,3] uint8 RGB, silhouettes [N,H,W] bool.
+
+        With ``threads`` > 1 the views are split over a thread pool: the OpenCV calls,
+        most of the work, release the GIL, so the views run in parallel; the result is the
+        same as one after the other."""
+        n = images.shape[0]
+        views = [v for v in range(n) if valid is None or valid[v]]
+        if self.threads > 1 and len(views) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="blobs")
+            # one task per thread (every threads-th view): fewer hand-overs than one per view
+            chunks = [views[i::self.threads] for i in range(self.threads)]
+            found = {}
+            for vs, blobs in zip(chunks, self._pool.map(
+                    lambda vs: [self._detect_view(images, silhouettes, v) for v in vs],
+                    chunks), strict=True):
+                found.update(zip(vs, blobs, strict=True))
+        else:
+            found = {v: self._detect_view(images, silhouettes, v) for v in views}
+        return [found.get(v, []) for v in range(n)]
+
+    def _detect_view(self, images: np.ndarray, silhouettes: np.ndarray | None, v: int
+                     ) -> list[Blob2D]:
+        """2D blobs of view v (``detect``)."""
+        h, w = images.shape[1:3]
         lo = max(2.0, self.min_area * h * w)
         hi = self.max_area * h * w
-        out: list[list[Blob2D]] = []
-        for v in range(n):
-            if valid is not None and not valid[v]:
-                out.append([])
+        if silhouettes is not None:
+            sil = silhouettes[v].view(np.uint8)
+            x, y, bw, bh = cv2.boundingRect(sil)
+            if bw == 0 or bh == 0:
+                return []
+            sil_roi = sil[y : y + bh, x : x + bw]
+        else:
+            x, y, bw, bh, sil_roi = 0, 0, w, h, None
+        rgb = images[v, y : y + bh, x : x + bw]
+        blobs: list[Blob2D] = []
+        for kind, mask in self.classify(rgb).items():
+            if sil_roi is not None:
+                mask = cv2.bitwise_and(mask, mask, mask=sil_roi)
+            # closing never adds pixels outside the mask's bounding box, and inside
+            # it only sees pixels within twice the kernel radius: close that region
+            # only (2r, not r: the erosion takes pixels beyond the array as set, so
+            # the region's edge must lie where the dilation is empty)
+            mx, my, mw, mh = cv2.boundingRect(mask)
+            if mw == 0 or mh == 0:
                 continue
-            if silhouettes is not None:
-                sil = silhouettes[v].view(np.uint8)
-                x, y, bw, bh = cv2.boundingRect(sil)
-                if bw == 0 or bh == 0:
-                    out.append([])
-                    continue
-                sil_roi = sil[y : y + bh, x : x + bw]
-            else:
-                x, y, bw, bh, sil_roi = 0, 0, w, h, None
-            rgb = images[v, y : y + bh, x : x + bw]
-            blobs: list[Blob2D] = []
-            for kind, mask in self.classify(rgb).items():
-                if sil_roi is not None:
-                    mask = cv2.bitwise_and(mask, mask, mask=sil_roi)
-                # closing never adds pixels outside the mask's bounding box, and inside
-                # it only sees pixels within twice the kernel radius: close that region
-                # only (2r, not r: the erosion takes pixels beyond the array as set, so
-                # the region's edge must lie where the dilation is empty)
-                mx, my, mw, mh = cv2.boundingRect(mask)
-                if mw == 0 or mh == 0:
-                    continue
-                r = 2 * self.morph_close
-                x0, y0 = max(mx - r, 0), max(my - r, 0)
-                x1, y1 = min(mx + mw + r, bw), min(my + mh + r, bh)
-                sub = mask[y0:y1, x0:x1]
-                if self._kernel is not None:
-                    sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, self._kernel)
-                blobs += detect_components(sub, rgb[y0:y1, x0:x1], v, kind, lo, hi,
-                                           (x + x0, y + y0))
-            out.append(blobs)
-        return out
+            r = 2 * self.morph_close
+            x0, y0 = max(mx - r, 0), max(my - r, 0)
+            x1, y1 = min(mx + mw + r, bw), min(my + mh + r, bh)
+            sub = mask[y0:y1, x0:x1]
+            if self._kernel is not None:
+                sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, self._kernel)
+            blobs += detect_components(sub, rgb[y0:y1, x0:x1], v, kind, lo, hi,
+                                       (x + x0, y + y0))
+        return blobs
 
     def __call__(self, result: FrameResult) -> BlobDetections:
         frame = result.frame

@@ -48,6 +48,7 @@ class SkinColorBlobs(ColorBlobStage):
         color_space: "hsv" or "ycrcb" (the space of the thresholds).
         skin_lower, skin_upper: [3] inclusive bounds of skin pixels in ``color_space``.
         shoe_lower, shoe_upper: [3] inclusive bounds of shoe pixels.
+        threads: views detected in parallel by this many threads (1 = serially).
         min_area, max_area: blob area limits, fractions of the image area.
         morph_close: radius (pixels) of the closing applied to each mask (0 = off).
         max_ray_dist, max_reproj_px, min_views, hull_margin: fusion, see

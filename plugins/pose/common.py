@@ -400,6 +400,15 @@ class DistanceField:
     voxel_size: float
     sdf: np.ndarray
 
+    def __post_init__(self) -> None:
+        # look-up tables of __call__, once per field instead of once per call
+        shape = np.array(self.sdf.shape)
+        sx, sy = int(shape[1] * shape[2]), int(shape[2])
+        self._flat = self.sdf.ravel()
+        self._hi = shape - 1.000001
+        self._strides = np.array([sx, sy, 1], dtype=np.int64)
+        self._corners = np.array([0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1])
+
     @classmethod
     def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,
                      margin: int = 3) -> DistanceField:
@@ -424,17 +433,14 @@ class DistanceField:
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Trilinear SDF at points [...,3] (outside the box: + distance to the box)."""
-        shape = np.array(self.sdf.shape)
         g = (points - self.origin) / self.voxel_size
-        gc = np.clip(g, 0.0, shape - 1.000001)
+        gc = np.clip(g, 0.0, self._hi)
         beyond = np.linalg.norm(g - gc, axis=-1) * self.voxel_size
         i0 = np.floor(gc).astype(np.int64)
         f = (gc - i0).astype(np.float32)
-        sx, sy = shape[1] * shape[2], shape[2]
-        base = i0[..., 0] * sx + i0[..., 1] * sy + i0[..., 2]
+        base = i0 @ self._strides  # exact in int64, the same as the per-axis products
         # the 8 cell corners in one gather: [..., 8] in (x, y, z) = 000, 001, 010, ... order
-        v = self.sdf.ravel()[base[..., None] + np.array([0, 1, sy, sy + 1, sx, sx + 1,
-                                                         sx + sy, sx + sy + 1])]
+        v = self._flat[base[..., None] + self._corners]
         fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
         c00 = v[..., 0] * (1 - fz) + v[..., 1] * fz
         c01 = v[..., 2] * (1 - fz) + v[..., 3] * fz

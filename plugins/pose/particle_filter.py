@@ -58,13 +58,13 @@ upper-arm, forearm and shoulder-width scales are fitted together with the pose
 (``plugins.pose.body_calibration``), the skeleton is rebuilt with them and the levels run
 once more; the person keeps that skeleton for the sequence (and its BVH export).
 
-Limb proposals (``ik_fraction``, ``ik_gate``): when a limb's predicted end (the level's
-base pose, scored as particle 0 of the first round) is ``ik_gate`` or more off its
-observed blob, the second round draws a share of that limb's particles by inverse
-kinematics (``limb_ik``): the hand or foot on the blob, the elbow or knee swivel uniformly
-at random. These are proposals, scored like every other particle; they let a limb that
-lost its way (a fast move while the hand was hidden) come back in one frame, and cost
-nothing while the limb follows its blob.
+Limb proposals (``ik_fraction``, ``ik_gate``): in the first round of every frame a share of
+each limb's particles is drawn by inverse kinematics (``limb_ik``): the hand or foot on its
+observed blob, the elbow or knee swivel uniformly at random (one forward kinematics of the
+torso serves all four limbs). These are proposals, scored like every other particle; they
+let a limb that lost its way (a fast move while the hand was hidden) come back in one frame
+and pin the limb end to its blob. With ``ik_gate`` > 0 only a limb whose predicted end
+(particle 0 of the first round) is that far off its blob gets them, in the second round.
 """
 
 from __future__ import annotations
@@ -167,11 +167,11 @@ class ParticleFilterPose(PersonPoseStage):
         fuse_limbs: search the arm and leg levels in one batch (independent given the
             torso; needs equal ``particles`` and ``rounds`` for arms and legs, else the
             levels run one after the other).
-        ik_fraction: share of a limb's particles that the second round of a level draws by
-            inverse kinematics when the limb's predicted end is ``ik_gate`` metres or more
-            off its observed blob: the hand/foot on the blob, the elbow/knee swivel at
-            random (``limb_ik``); 0 = off.
-        ik_gate: that distance, metres.
+        ik_fraction: share of a limb's particles drawn by inverse kinematics: the hand/foot
+            on its observed blob, the elbow/knee swivel at random (``limb_ik``); 0 = off.
+        ik_gate: 0 (default): every limb with an observed blob gets these proposals in the
+            first round of every frame; > 0: only a limb whose predicted end is this many
+            metres or more off its blob, in the second round (cheaper, less accurate).
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -196,7 +196,7 @@ class ParticleFilterPose(PersonPoseStage):
         lost_threshold: float = 1.0,
         fuse_limbs: bool = False,
         ik_fraction: float = 0.2,
-        ik_gate: float = 0.1,
+        ik_gate: float = 0.0,
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -350,6 +350,7 @@ class ParticleFilterPose(PersonPoseStage):
                 ) -> tuple[np.ndarray, float, float]:
         """Torso, arms, legs in turn from ``base`` [33]: params, total cost, torso shape cost."""
         total, torso_shape = 0.0, float("nan")
+        frames = None
         fuse = self.fuse_limbs and self.particles["arms"] == self.particles["legs"] and \
             self.rounds["arms"] == self.rounds["legs"]
         steps = (("torso",), ("arms", "legs")) if fuse else (("torso",), ("arms",), ("legs",))
@@ -360,7 +361,11 @@ class ParticleFilterPose(PersonPoseStage):
                 # initialising: the labels are what tells front from back)
                 cues = replace(cues, blobs=resolve_sides(cues.blobs, st.body.evaluate(base)[2][0]))
             groups = [g for level in levels for g in st.groups[level]]
-            base, cost, shape = self._search(st, cues, base, groups, levels[0], init)
+            if levels[0] == "arms" and self.ik_fraction > 0 and self.ik_gate <= 0:
+                # the limbs hang from the torso just found, which the limb levels keep:
+                # one forward kinematics of it serves the IK of all four limbs
+                frames = st.sk.forward_frames(base)
+            base, cost, shape = self._search(st, cues, base, groups, levels[0], init, frames)
             total += float(np.sum(cost))
             if levels[0] == "torso":
                 torso_shape = shape
@@ -371,11 +376,13 @@ class ParticleFilterPose(PersonPoseStage):
 
     # ------------------------------------------------------------------ search
     def _search(self, st: _PersonState, cues: PersonCues, base: np.ndarray,
-                groups: list[_Group], level: str, init: bool
+                groups: list[_Group], level: str, init: bool,
+                frames: tuple[np.ndarray, np.ndarray] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, float]:
         """Annealed search of one level (or of the fused limb levels: ``level`` names the
         one whose particle count and rounds apply). Returns params [33], best cost per
-        group [G] and the best shape cost of the first group."""
+        group [G] and the best shape cost of the first group. ``frames``: the joint frames
+        of ``base`` (``Skeleton.forward_frames``) for the IK proposals, if at hand."""
         rng = self.rng
         n = self.particles[level]
         rounds = self.init_rounds if init else self.rounds[level]
@@ -387,7 +394,13 @@ class ParticleFilterPose(PersonPoseStage):
         best = [base[g.dofs].copy() for g in groups]
         best_cost = np.full(len(groups), np.inf)
         best_shape = np.full(len(groups), np.inf)
-        far: list[int] = []  # groups whose base limb end is ik_gate or more off its blob
+        # the groups that get IK proposals: with ik_gate 0 every limb with an observed blob,
+        # from the first round; else those whose base limb end (particle 0 of the first
+        # round) is ik_gate or more off its blob, from the second round
+        always = n_ik > 0 and self.ik_gate <= 0
+        far: list[int] = [gi for gi, g in enumerate(groups) if g.limb is not None
+                          and PARTS[g.part] in cues.blobs] if always else []
+        ik_round = 0 if always else 1
         for r in range(rounds):
             s = scale0 * self.anneal_decay ** r
             for g, b in zip(groups, best, strict=True):
@@ -396,12 +409,12 @@ class ParticleFilterPose(PersonPoseStage):
                     step[:n_wide] *= self.init_noise
                 P[1:, g.dofs] += step
                 P[0, g.dofs] = b
-            if r == 1 and far:
+            if r == ik_round and far:
                 # proposals that put the limb's end on its observed blob, the elbow/knee
-                # swivel drawn at random, for the limbs whose predicted end missed its
-                # blob: a limb that lost its way (a fast move, a hidden hand) is found
-                # again in one frame instead of crawling back
-                frames = st.sk.forward_frames(base)  # the level's base pose, all limbs
+                # swivel drawn at random: a limb that lost its way (a fast move, a hidden
+                # hand) is found again in one frame instead of crawling back
+                if frames is None:
+                    frames = st.sk.forward_frames(base)
                 for gi in far:
                     g = groups[gi]
                     sw = rng.uniform(-np.pi, np.pi, n_ik)
@@ -410,7 +423,7 @@ class ParticleFilterPose(PersonPoseStage):
                                                     frames)[:, g.dofs]
             np.clip(P, lo, hi, out=P)
             costs, shapes, gaps = self._costs(st, cues, P, groups)
-            if r == 0 and n_ik:  # particle 0 is the base pose
+            if r == 0 and n_ik and not always:  # particle 0 is the base pose
                 far = [gi for gi, g in enumerate(groups) if g.limb is not None
                        and gaps[gi] is not None and gaps[gi][0] > self.ik_gate]
             for gi, g in enumerate(groups):
