@@ -99,15 +99,15 @@ def main(argv: list[str] | None = None) -> None:
     ms_vhc, vols_c = time_stage(vhc, results, args.repeats)
     o3 = stage("reconstruction", {"name": "open3d_carve", "resolution": res}, ds)
     ms_o3, vols_o3 = time_stage(o3, results, 1)
-    print(f"visual_hull {res}^3 (center)  {ms_vh:8.2f} ms   ({np.mean([len(v) for v in vols]):.0f}"
-          " voxels)")
+    print(f"visual_hull {res}^3 (default) {ms_vh:8.2f} ms   ({np.mean([len(v) for v in vols]):.0f}"
+          f" voxels; test {vh.test})")
     print(f"visual_hull {res}^3 (corners) {ms_vhc:8.2f} ms")
     print(f"open3d_carve {res}^3          {ms_o3:8.2f} ms   (last frame sub-steps: "
           + ", ".join(f"{k} {v:.1f}" for k, v in o3.timings.items()) + ")")
     print(f"ratio open3d_carve / visual_hull: {ms_o3 / ms_vh:.0f}x")
     print("IoU open3d_carve vs visual_hull corners: "
           f"{np.mean([iou(a, b) for a, b in zip(vols_o3, vols_c, strict=True)]):.3f}, "
-          f"vs center: {np.mean([iou(a, b) for a, b in zip(vols_o3, vols, strict=True)]):.3f}")
+          f"vs default: {np.mean([iou(a, b) for a, b in zip(vols_o3, vols, strict=True)]):.3f}")
 
     # ------------------------------------------------------------- blob timings
     print("\n== blobs ==")
@@ -147,19 +147,21 @@ def main(argv: list[str] | None = None) -> None:
             print(f"   {n:4d}   {ms:7.2f}")
 
     print(f"\n== completeness / excess, ground-truth masks, visual_hull {res}^3 ==")
-    print(f" {'sequence':26s} completeness  excess   (dilate_px=1: completeness  excess)")
+    variants = (("bilinear (default)", {"test": "bilinear"}), ("center", {"test": "center"}),
+                ("center, dilate_px=1", {"test": "center", "dilate_px": 1}))
+    print(f" {'sequence':26s} " + "  ".join(f"{v:>26s}" for v, _ in variants))
+    print(f" {'':26s} " + "  ".join(f"{'completeness  excess':>26s}" for _ in variants))
     for name in SEQUENCES:
         dn, fr = (ds, frames) if name == ds.name else load(name, args.frames)
         rows = []
-        for dil in (0, 1):
-            obj = stage("reconstruction",
-                        {"name": "visual_hull", "resolution": res, "dilate_px": dil}, dn)
+        for _, params in variants:
+            obj = stage("reconstruction", {"name": "visual_hull", "resolution": res, **params},
+                        dn)
             sc = [hull_scores(obj(FrameResult(frame=f, silhouettes=f.silhouettes)),
                               f.gt.label_points) for f in fr]
             rows.append((np.nanmean([s["reconstruction.completeness"] for s in sc]),
                          np.nanmean([s["reconstruction.excess"] for s in sc])))
-        print(f" {name:26s} {rows[0][0]:12.4f} {rows[0][1]:7.3f}   "
-              f"{rows[1][0]:22.4f} {rows[1][1]:7.3f}")
+        print(f" {name:26s} " + "  ".join(f"{c:18.4f} {e:7.3f}" for c, e in rows))
 
 
 if __name__ == "__main__":

@@ -211,11 +211,14 @@ def test_completeness_metric_and_yaml_defaults(rig):
     def label(p):
         return (np.linalg.norm(p - c, axis=1) < r).astype(np.int16)
 
-    vol = run(build("visual_hull", rig, resolution=32), sil)
+    vol = run(build("visual_hull", rig, resolution=32, test="center"), sil)
     scores = hull_scores(vol, label)
     # centre test: only pixel rounding at the rim loses body voxels (1 px ~ 0.6 voxel here)
     assert scores["reconstruction.completeness"] > 0.95
     assert 0.0 < scores["reconstruction.excess"] < 0.6
+    # the default 2x2 (bilinear) test keeps them
+    default = hull_scores(run(build("visual_hull", rig, resolution=32), sil), label)
+    assert default["reconstruction.completeness"] >= 0.99
     # a one-pixel dilation makes the hull contain every body voxel
     dil = hull_scores(run(build("visual_hull", rig, resolution=32, dilate_px=1), sil), label)
     assert dil["reconstruction.completeness"] == 1.0
@@ -254,7 +257,7 @@ def test_studio_frame_open3d_agreement_and_completeness():
 
     ref = hull("open3d_carve")
     assert iou(ref, hull("visual_hull", test="corners")) >= 0.95
-    center = hull("visual_hull")
+    center = hull("visual_hull", test="center")
     assert len(center) > 100
     scores = hull_scores(center, frame.gt.label_points)
     # the centre test loses only rim voxels within one pixel of the mask (1 px ~ 0.5 voxel
@@ -264,7 +267,7 @@ def test_studio_frame_open3d_agreement_and_completeness():
     assert dilated["reconstruction.completeness"] >= 0.99
     # the 2x2 bilinear test contains the centre test and keeps nearly every body voxel,
     # with less excess than a one-pixel dilation
-    bilinear = hull("visual_hull", test="bilinear")
+    bilinear = hull("visual_hull")  # the default test
     assert set(map(tuple, center.indices)) <= set(map(tuple, bilinear.indices))
     bil = hull_scores(bilinear, frame.gt.label_points)
     assert bil["reconstruction.completeness"] >= 0.99

@@ -4,4 +4,4 @@ bounds: null
 outside: reject
 min_views: null
 dilate_px: 0
-test: center        # center | bilinear (2x2 pixels around the centre) | corners (Open3D rule)
+test: bilinear      # bilinear (any of the 2x2 pixels around the centre: completeness ~1) | center | corners (Open3D rule)

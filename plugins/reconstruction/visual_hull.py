@@ -7,18 +7,21 @@ frame is then, view by view, a gather of the silhouette at the still-alive voxel
 compaction: after the first view only the voxels inside its silhouette cone are looked
 at, so the cost is dominated by one full 64^3 gather.
 
-With ``test="center"`` (default) a voxel is tested by its centre only, which can miss
-parts thinner than a voxel (an arm seen edge-on). Two conservative options:
+With ``test="center"`` a voxel is tested by its centre only. That loses the rim: a voxel
+whose centre lies inside the body but within half a pixel of a silhouette edge rounds to
+a pixel outside it (completeness 0.986-0.989 on the studio sequences with ground-truth
+masks), and it can miss parts thinner than a voxel (an arm seen edge-on). The default,
+``test="bilinear"``, keeps the centre when any of the 2x2 pixels around its sub-pixel
+projection is set (a positive bilinear mask value): completeness 0.9998-1.0 at the same
+cost (one gather per voxel and view), for about twice the excess volume. Two more
+conservative options:
 ``dilate_px > 0`` dilates each silhouette by that many pixels before the test, so a voxel
 also survives when its centre is within ``dilate_px`` pixels of the mask (a voxel of
 size s at depth d has a footprint radius of about ``f * s / (2 d)`` pixels); and
 ``test="corners"`` keeps a voxel in a view when any of its 8 corners projects into the
 mask with a positive bilinear value, which is Open3D's ``carve_silhouette`` rule (a
 second LUT over the corner lattice; slower, ~1 ms per view at 64^3); it is the mode to
-compare with ``open3d_carve``. ``test="bilinear"`` sits between the two: the centre is
-kept when any of the 2x2 pixels around its sub-pixel projection is set (a positive
-bilinear mask value), which undoes the half-pixel rounding loss of the centre test at
-the same cost (one gather per voxel and view). All masks empty -> an empty volume.
+compare with ``open3d_carve``. All masks empty -> an empty volume.
 
 The grid helpers here (``grid_geometry``, ``check_silhouettes``) are shared with the
 other reconstruction plugins so that every implementation uses the same grid.
@@ -161,9 +164,9 @@ class VisualHull(ReconstructionStage):
             at most ``N_valid - min_views`` reject it; None = all valid views must accept.
             Views with ``frame.valid_views == False`` never vote.
         dilate_px: dilate each silhouette by this many pixels before the test (0 = off).
-        test: "center" (voxel centre in the mask), "bilinear" (any of the 2x2 pixels
-            around the centre's projection in the mask) or "corners" (any corner in the
-            mask, Open3D's rule).
+        test: "bilinear" (default: any of the 2x2 pixels around the centre's projection
+            in the mask), "center" (the pixel of the voxel centre) or "corners" (any
+            corner in the mask, Open3D's rule).
     """
 
     def __init__(
@@ -173,7 +176,7 @@ class VisualHull(ReconstructionStage):
         outside: str = "reject",
         min_views: int | None = None,
         dilate_px: int = 0,
-        test: str = "center",
+        test: str = "bilinear",
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:
