@@ -25,12 +25,14 @@ from __future__ import annotations
 import argparse
 import csv
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from framework.data import Blob3D, BlobDetections, FrameResult, Segmentation, VoxelVolume
+from framework.evaluation import match_persons, relabel_ground_truth
 from framework.projection import project_person_masks
 from framework.registry import default_registry
 from framework.skeleton import EVAL_JOINTS, PARTS
@@ -87,6 +89,7 @@ def load(seq: str, modes: list[str], max_frames: int | None):
 
     out: dict[str, list[FrameResult]] = {m: [] for m in modes}
     n = len(ds) if max_frames is None else min(len(ds), max_frames)
+    perm = None  # estimated -> true person ids, fixed on the first frame that tells
     for i in range(n):
         frame = ds[i]
         if "full" in modes:
@@ -95,6 +98,13 @@ def load(seq: str, modes: list[str], max_frames: int | None):
                 setattr(r, RESULT_FIELDS[stage], obj(r))
             r.masks = project_person_masks(ds.rig, r.volume, r.segmentation, r.silhouettes)
             r.silhouettes = None
+            # the pipeline's id alignment (framework.pipeline): the pipeline's person 1
+            # need not be the studio's person 1; the oracle shares the frame, so the
+            # relabelled truth goes into a copy
+            if perm is None:
+                perm = match_persons(r, info.num_persons)
+            if perm is not None and frame.gt is not None:
+                r.frame = replace(frame, gt=relabel_ground_truth(frame.gt, perm))
             out["full"].append(r)
         if "oracle" in modes:
             out["oracle"].append(oracle_result(frame, ds))

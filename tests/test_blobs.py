@@ -423,6 +423,25 @@ def test_tracker_hidden_foot_ignores_duplicate_ghost():
     assert sum(b.observed for b in out) == 4
 
 
+def test_tracker_first_frame_ignores_midpoint_ghost_of_two_feet():
+    """Two feet side by side merge into one 2D blob in some views; that blob pair
+    triangulates half-way between the feet, seen in as many views and with a smaller
+    error than the real feet. On the first frame it must not take a foot's place."""
+    from dataclasses import replace
+
+    from plugins.blobs.fusion import IdentityTracker
+
+    vol, blobs, truth = walker_scene(-0.7, 0.7, 0.15)
+    rf, lf = truth[(1, "right_foot")], truth[(1, "left_foot")]
+    shoe = next(b for b in blobs if np.allclose(b.position, rf))
+    blobs = [replace(b, error_px=2.0) if b.kind == "shoe" else b for b in blobs]
+    blobs.append(replace(shoe, position=0.5 * (rf + lf), error_px=0.3, views=(4, 5, 6)))
+    out = IdentityTracker(2).update(blobs, vol)
+    feet = {b.part: b.position for b in out if b.persons == {1} and b.kind == "shoe"}
+    np.testing.assert_allclose(feet["right_foot"], rf)
+    np.testing.assert_allclose(feet["left_foot"], lf)
+
+
 def test_tracker_reacquires_far_hand_inside_own_component():
     """A hand hidden for a few frames while it drops from a reach to the knee (0.6 m from
     where its track coasted) is picked up again as soon as it is seen, because it lies in

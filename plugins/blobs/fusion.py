@@ -888,8 +888,16 @@ class IdentityTracker:
                 p, blobs[face].position if face is not None else None, lab, pts)
             if face is not None:
                 owners.setdefault(face, []).append((p, "face"))
-            # more than two hands/feet: keep the best supported ones
+            # more than two hands/feet: a blob at the midpoint of two others is the
+            # triangulation of their merged 2D blobs (two feet side by side seen as one
+            # blob in some views), not a part; of the rest keep the best supported ones
             for kind, group in (("skin", skin[1:]), ("shoe", shoe)):
+                if len(group) > 2:
+                    sep = self.resolve_dist * KIND_SCALE[kind]
+                    group = [c for c in group if not any(
+                        np.linalg.norm(blobs[c].position - 0.5 * (blobs[a].position
+                                                                  + blobs[b].position)) < sep
+                        for a, b in itertools.combinations([g for g in group if g != c], 2))]
                 group = sorted(group, key=lambda i: (-len(blobs[i].views), blobs[i].error_px))
                 group = group[:2]
                 free = ["right_hand", "left_hand"] if kind == "skin" else [
