@@ -195,6 +195,20 @@ def test_detection_finds_skin_and_shoe_discs():
         assert np.linalg.norm(shoe.color - np.array(SHOE) * 0.8) < 60
 
 
+def test_detect_in_threads_equals_serial():
+    """Views detected by a thread pool give the same blobs, in the same order, as one view
+    after the other."""
+    rig = ring_cameras(n=6, size=(160, 120), focal=150.0)
+    spheres = person((-0.4, 0.0), (1.0, 0.0))[0] + person((0.4, 0.1), (-1.0, 0.0))[0]
+    imgs, sils = render(rig, spheres)
+    key = [[(b.kind, tuple(b.center), b.area, b.bbox) for b in v]
+           for v in build_stage(rig, threads=1).detect(imgs, sils)]
+    assert sum(map(len, key)) > 10
+    for threads in (2, 3):
+        got = build_stage(rig, threads=threads).detect(imgs, sils)
+        assert [[(b.kind, tuple(b.center), b.area, b.bbox) for b in v] for v in got] == key
+
+
 # ----------------------------------------------------------------------------- identity
 
 

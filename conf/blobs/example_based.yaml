@@ -9,7 +9,7 @@ smooth: 1.0
 threshold: 0.5
 other_weight: 1.0
 min_value: 40
-threads: 2                 # views detected in parallel by this many threads (1 = one after the other)
+threads: 1                 # views detected in parallel by this many threads (1 = one after the other; 2 gave no gain on 2 cores)
 min_area: 3.0e-05
 max_area: 0.05
 morph_close: 1

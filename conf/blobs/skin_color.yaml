@@ -6,7 +6,7 @@ skin_lower: [5, 60, 50]
 skin_upper: [22, 165, 255]
 shoe_lower: [50, 110, 40]
 shoe_upper: [80, 255, 255]
-threads: 2                 # views detected in parallel by this many threads (1 = one after the other)
+threads: 1                 # views detected in parallel by this many threads (1 = one after the other; 2 gave no gain on 2 cores)
 min_area: 3.0e-05
 max_area: 0.05
 morph_close: 1

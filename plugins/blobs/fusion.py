@@ -1098,7 +1098,7 @@ class ColorBlobStage(BlobStage):
     components below 2 pixels are always dropped.
     """
 
-    def __init__(self, *, threads: int = 2, min_area: float = 3.0e-5, max_area: float = 0.05,
+    def __init__(self, *, threads: int = 1, min_area: float = 3.0e-5, max_area: float = 0.05,
                  morph_close: int = 1, max_ray_dist: float = 0.05, max_reproj_px: float = 6.0,
                  min_views: int = 3, hull_margin: int = 1, max_jump: float = 0.35,
                  merge_gate: float = 0.2, reacquire_gate: float = 0.6,
@@ -1146,8 +1146,10 @@ class ColorBlobStage(BlobStage):
         """2D blobs per view. images [N,H,W,3] uint8 RGB, silhouettes [N,H,W] bool.
 
         With ``threads`` > 1 the views are split over a thread pool: the OpenCV calls,
-        most of the work, release the GIL, so the views run in parallel; the result is the
-        same as one after the other."""
+        most of the work, release the GIL, so the views can run in parallel; the result is
+        the same as one after the other. On the 2-core test machine 2 threads gave no gain
+        (12.3-13.3 ms per frame for the stage serially, 13.7-13.9 with 2 threads, in the
+        pipeline after the studio renderer), so the default is 1."""
         n = images.shape[0]
         views = [v for v in range(n) if valid is None or valid[v]]
         if self.threads > 1 and len(views) > 1:

@@ -356,15 +356,17 @@ class ParticleFilterPose(PersonPoseStage):
         steps = (("torso",), ("arms", "legs")) if fuse else (("torso",), ("arms",), ("legs",))
         for levels in steps:
             t0 = time.perf_counter()
-            if levels[0] == "arms" and not init:
-                # label the hand/foot blobs by the limbs they fit best (not when
-                # initialising: the labels are what tells front from back)
-                cues = replace(cues, blobs=resolve_sides(cues.blobs, st.body.evaluate(base)[2][0]))
-            groups = [g for level in levels for g in st.groups[level]]
-            if levels[0] == "arms" and self.ik_fraction > 0 and self.ik_gate <= 0:
+            if levels[0] == "arms":
                 # the limbs hang from the torso just found, which the limb levels keep:
-                # one forward kinematics of it serves the IK of all four limbs
+                # one forward kinematics of it serves the side labels below and the IK
+                # proposals of all four limbs
                 frames = st.sk.forward_frames(base)
+                if not init:
+                    # label the hand/foot blobs by the limbs they fit best (not when
+                    # initialising: the labels are what tells front from back)
+                    cues = replace(cues, blobs=resolve_sides(
+                        cues.blobs, st.sk.blob_points(base, frames)))
+            groups = [g for level in levels for g in st.groups[level]]
             base, cost, shape = self._search(st, cues, base, groups, levels[0], init, frames)
             total += float(np.sum(cost))
             if levels[0] == "torso":
