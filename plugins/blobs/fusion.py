@@ -384,12 +384,23 @@ class MultiViewFuser:
     def _nearest_proj(self, xy: np.ndarray, z: np.ndarray, vw: _Views, thr: float
                       ) -> tuple[np.ndarray, np.ndarray]:
         """``_nearest`` of points already projected: ``xy, z = self._project(X)``."""
+        return self._threshold(*self._closest(xy, z, vw), thr)
+
+    def _closest(self, xy: np.ndarray, z: np.ndarray, vw: _Views
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest blob per view of projected points, before any threshold: index [N,C],
+        error [N,C] in pixels, in front of the camera [N,C]."""
         d = _norm(xy[:, :, None, :] - vw.xn[:, None, :, :], axis=3)  # [N,C,B]
         d = np.where(np.isnan(d), np.inf, d) * self.focal[:, None, None]
         j = np.argmin(d, axis=2)  # [N,C]
         err = d.min(axis=2)  # = d at j (d has no NaN)
-        ok = (err <= thr) & (z > 1e-6)
-        return np.where(ok, j, -1).T, err.T
+        return j, err, z > 1e-6
+
+    @staticmethod
+    def _threshold(j: np.ndarray, err: np.ndarray, front: np.ndarray, thr: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """``_closest`` -> (index [C,N], -1 beyond ``thr`` px or behind; error [C,N])."""
+        return np.where((err <= thr) & front, j, -1).T, err.T
 
     def _candidates(self, vw: _Views, hull: HullMask | None) -> np.ndarray:
         """Ray-pair midpoints [C,3] that pass the ray-distance and hull tests."""
@@ -453,10 +464,13 @@ class MultiViewFuser:
         out: list[Blob3D] = []
         # strict pass first: a 2D blob that merges two blobs of one view agrees with
         # both only roughly, so the well-separated evidence claims its blobs first
+        closest = None  # the candidates' nearest blobs: the same in both passes
         for thr in (0.5 * self.max_reproj_px, self.max_reproj_px):
             if int(vw.count.sum()) - int(used[:, :-1].sum()) < self.min_views:
                 break
-            near, err_c = self._nearest(cand, vw, thr)  # [C,N]
+            if closest is None:
+                closest = self._closest(*self._project(cand), vw)
+            near, err_c = self._threshold(*closest, thr)  # [C,N]
             # many ray pairs describe the same blob: keep one candidate per set of
             # agreeing 2D blobs, the one with the smallest error
             mean_all = np.where(near >= 0, err_c, 0).sum(1) / np.maximum((near >= 0).sum(1), 1)
