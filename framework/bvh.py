@@ -36,6 +36,7 @@ __all__ = [
     "BVHMotion",
     "Y_UP_FROM_Z_UP",
     "bvh_joint_name",
+    "axis_rotation",
     "euler_to_matrix",
     "matrix_to_euler_zyx",
     "read_bvh",
@@ -50,7 +51,7 @@ _AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
 
 
 # ----------------------------------------------------------------------------- rotations
-def _axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
+def axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
     """Rotation matrices [..., 3, 3] about coordinate axis 0/1/2 by ``angle`` [...] radians."""
     c, s = np.cos(angle), np.sin(angle)
     out = np.zeros(np.shape(angle) + (3, 3))
@@ -71,7 +72,7 @@ def euler_to_matrix(angles_deg: np.ndarray, order: str) -> np.ndarray:
     angles = np.deg2rad(np.asarray(angles_deg, dtype=float))
     out = np.broadcast_to(np.eye(3), angles.shape[:-1] + (3, 3)).copy()
     for k, ax in enumerate(order):
-        out = out @ _axis_rotation(_AXIS_INDEX[ax], angles[..., k])
+        out = out @ axis_rotation(_AXIS_INDEX[ax], angles[..., k])
     return out
 
 
@@ -146,7 +147,7 @@ class BVHMotion:
             if ch.lower().endswith("position"):
                 trans[:, axis] += values
             else:  # intrinsic: post-multiply in declared order
-                rot = rot @ _axis_rotation(axis, np.deg2rad(values))
+                rot = rot @ axis_rotation(axis, np.deg2rad(values))
         return trans, rot
 
     def _forward(self) -> tuple[np.ndarray, np.ndarray]:

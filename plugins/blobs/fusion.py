@@ -375,15 +375,10 @@ class MultiViewFuser:
             xy = pc[..., :2] / z[..., None]
         return xy, z
 
-    def _nearest(self, X: np.ndarray, vw: _Views, thr: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest blob per view of each point [C,3]: index [C,N] (-1 = none within
-        ``thr`` pixels) and error [C,N] in pixels."""
-        return self._nearest_proj(*self._project(X), vw, thr)
-
     def _nearest_proj(self, xy: np.ndarray, z: np.ndarray, vw: _Views, thr: float
                       ) -> tuple[np.ndarray, np.ndarray]:
-        """``_nearest`` of points already projected: ``xy, z = self._project(X)``."""
+        """Nearest blob per view of points projected by ``_project``: index [C,N] (-1 =
+        none within ``thr`` pixels, or behind the camera) and error [C,N] in pixels."""
         return self._threshold(*self._closest(xy, z, vw), thr)
 
     def _closest(self, xy: np.ndarray, z: np.ndarray, vw: _Views

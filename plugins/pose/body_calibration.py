@@ -32,22 +32,13 @@ from scipy.optimize import least_squares
 
 from framework.data import PARTS
 from framework.skeleton import N_DOF, Skeleton
-from plugins.pose.common import PersonCues
+from plugins.pose.common import PersonCues, point_segment_distance
 
 #: the proportions fitted (``Skeleton.segment_scale`` keys)
 SEGMENTS: tuple[str, ...] = ("spine", "thigh", "shin", "upper_arm", "forearm",
                              "shoulder_width")
 LIMB_PARTS = ("right_hand", "left_hand", "right_foot", "left_foot")
 MAX_VOXELS = 600  # voxel centres in the "filled" term (a fixed stride subsample)
-
-
-def _segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance [K,M,B] from points q [M,3] to segments a, b [K,B,3]."""
-    ab = b - a  # [K,B,3]
-    den = np.maximum((ab * ab).sum(-1), 1e-12)  # [K,B]
-    aq = q[None, :, None, :] - a[:, None]  # [K,M,B,3]
-    t = np.clip((aq * ab[:, None]).sum(-1) / den[:, None], 0.0, 1.0)  # [K,M,B]
-    return np.linalg.norm(aq - t[..., None] * ab[:, None], axis=-1)
 
 
 class _Problem:
@@ -85,7 +76,7 @@ class _Problem:
         pts = a[:, :, None] + self.t[None, None, :, None] * (b - a)[:, :, None]  # [K,B,n,3]
         depth = np.repeat(0.5 * radii, len(self.t))
         inside = np.maximum(self.cues.field(pts.reshape(len(X), -1, 3)) + depth, 0.0) / self.vs
-        d = (_segment_distance(self.voxels, a, b) - radii[None, None]).min(-1)  # [K,M]
+        d = (point_segment_distance(self.voxels, a, b) - radii[None, None]).min(-1)  # [K,M]
         filled = np.maximum(d, 0.0) / self.vs * self.w_fill
         res = [inside, filled]
         if self.targets or self.face is not None:

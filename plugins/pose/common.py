@@ -34,7 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from framework.bvh import write_bvh
+from framework.bvh import axis_rotation, write_bvh
 from framework.data import PARTS, Blob3D, Segmentation, VoxelVolume
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
@@ -716,16 +716,6 @@ LIMB_JOINTS = {
 }
 
 
-def _axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
-    """[K,3,3] right-handed rotations by ``angle`` [K] (rad) about coordinate ``axis``."""
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.zeros((len(angle), 3, 3))
-    a, b = (axis + 1) % 3, (axis + 2) % 3
-    R[:, axis, axis] = 1.0
-    R[:, a, a], R[:, a, b], R[:, b, a], R[:, b, b] = c, -s, s, c
-    return R
-
-
 def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
             swivel: np.ndarray, frames: tuple[np.ndarray, np.ndarray] | None = None
             ) -> np.ndarray:
@@ -766,7 +756,7 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     cands = [((c + np.pi) % (2 * np.pi)) - np.pi for c in cands]
     flex = min(cands, key=lambda c: abs(np.clip(c, lo, hi) - c))
     flex = float(np.clip(flex, lo, hi))
-    w = a + _axis_rotation(m_axis, np.array([m_sign * flex]))[0] @ q  # root -> part point
+    w = a + axis_rotation(m_axis, m_sign * flex) @ q  # root -> part point
     # the minimal rotation taking w onto the target direction, then the swivel about it
     u, v = w / np.linalg.norm(w), t_loc / max(d, 1e-9)
     axis = np.cross(u, v)
@@ -939,6 +929,15 @@ def _dof_names() -> tuple[str, ...]:
 
 
 # --------------------------------------------------------------------------- test scenes
+def point_segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance [..., M, B] from points q [M,3] to segments a, b [..., B,3] (metres)."""
+    ab = b - a  # [..., B, 3]
+    den = np.maximum((ab * ab).sum(-1), 1e-12)  # [..., B]
+    aq = q[:, None, :] - a[..., None, :, :]  # [..., M, B, 3]
+    t = np.clip((aq * ab[..., None, :, :]).sum(-1) / den[..., None, :], 0.0, 1.0)
+    return np.linalg.norm(aq - t[..., None] * ab[..., None, :, :], axis=-1)
+
+
 def voxelize_skeletons(skeletons: list[Skeleton], params: list[np.ndarray],
                        voxel_size: float, bounds: np.ndarray
                        ) -> tuple[VoxelVolume, Segmentation]:
@@ -960,10 +959,7 @@ def voxelize_skeletons(skeletons: list[Skeleton], params: list[np.ndarray],
         ix = np.stack(np.meshgrid(*[np.arange(lo[k], hi[k]) for k in range(3)],
                                   indexing="ij"), -1).reshape(-1, 3)
         pts = bounds[0] + (ix + 0.5) * voxel_size
-        ab = b - a
-        t = np.clip(np.einsum("mbi,bi->mb", pts[:, None] - a, ab) /
-                    np.maximum(np.einsum("bi,bi->b", ab, ab), 1e-12), 0.0, 1.0)
-        d = np.linalg.norm(pts[:, None] - (a + t[..., None] * ab), axis=-1) - r  # [M,B]
+        d = point_segment_distance(pts, a, b) - r  # [M,B]
         depth = d.min(axis=1)
         cur = best[tuple(ix.T)]
         take = (depth <= 0) & (depth < cur)

@@ -338,7 +338,7 @@ class ParticleFilterPose(PersonPoseStage):
                 sk, est = calibrate_skeleton(st.sk, est, cues, self.face_target,
                                              self.points_per_bone, self.blob_sigma,
                                              self.calibrate_prior)
-                st.sk, st.calibrated = sk, cues.field is not None
+                st.sk, st.calibrated = sk, True
                 st.body = BodyModel(sk, self.points_per_bone, self.face_target)
                 st.groups = self._groups(sk)
                 est, total, _ = self._levels(st, cues, est, False)

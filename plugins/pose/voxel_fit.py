@@ -99,7 +99,7 @@ class VoxelFitPose(PersonPoseStage):
 
     def reset(self) -> None:
         self.skeletons: dict[int, Skeleton] = {}
-        self.calibrated: dict[int, bool] = {}
+        self.calibrated: set[int] = set()  # persons whose proportions are fitted
         self.bodies: dict[int, BodyModel] = {}
         self.params: dict[int, np.ndarray | None] = {}
         self.centroids: dict[int, np.ndarray] = {}
@@ -112,7 +112,7 @@ class VoxelFitPose(PersonPoseStage):
         for p in range(1, int(self.info.num_persons) + 1):
             t0 = time.perf_counter()
             # calibration (on the person's first frame) needs the field
-            first = self.calibrate and not self.calibrated.get(p, False)
+            first = self.calibrate and p not in self.calibrated
             cues = person_cues(result, p, self.distance == "field" or first, False,
                                self.field_margin)
             if self.head_refine and p in self.skeletons:
@@ -166,7 +166,8 @@ class VoxelFitPose(PersonPoseStage):
                 # more with the calibrated skeleton
                 sk, x = calibrate_skeleton(sk, x, cues, self.face_target, self.points_per_bone,
                                            self.blob_sigma, self.calibrate_prior)
-                self.skeletons[p], self.calibrated[p] = sk, cues.field is not None
+                self.skeletons[p] = sk
+                self.calibrated.add(p)
                 self.bodies[p] = BodyModel(sk, self.points_per_bone, self.face_target)
                 x, cost = self._fit(p, cues, dist_fn, vs, x, x)
         else:
