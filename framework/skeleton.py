@@ -77,6 +77,7 @@ __all__ = [
     "SEGMENTS",
     "Skeleton",
     "capsule_distance",
+    "rotate_joint",
 ]
 
 DOF_NAMES: tuple[str, ...] = (
@@ -214,6 +215,27 @@ _COLLISION_PAIRS = tuple(
        ("right_foot", 0.0, "left_foot"), ("right_foot", 0.0, "left_shin"),
        ("right_shin", 0.0, "left_foot")]
 )
+
+
+def rotate_joint(rot: np.ndarray, dofs: tuple[tuple[int, int, int], ...], cos: np.ndarray,
+                 sin: np.ndarray, tmp: np.ndarray, tmp2: np.ndarray) -> None:
+    """Apply a joint's elementary rotations in place: ``R <- R @ R_axis(t)`` per DOF.
+
+    ``rot`` [3,3,P] (batch axis last), ``dofs`` the joint's ``JOINT_DOFS`` entry, ``cos``
+    and ``sin`` [30,P] of the rotation DOFs (``sin`` already times the DOF sign), ``tmp``
+    and ``tmp2`` [3,P] scratch. Only columns a, b of R change, without temporaries; the
+    forward kinematics of ``Skeleton`` and of ``plugins.pose.common.BodyModel`` share it,
+    so both give the same bits.
+    """
+    for idx, axis, _ in dofs:
+        c, s = cos[idx - 3], sin[idx - 3]
+        col_a, col_b = rot[:, (axis + 1) % 3], rot[:, (axis + 2) % 3]
+        np.multiply(col_a, s, out=tmp)
+        col_a *= c
+        np.multiply(col_b, s, out=tmp2)
+        col_a += tmp2
+        col_b *= c
+        col_b -= tmp
 
 
 def capsule_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray,
@@ -392,16 +414,7 @@ class Skeleton:
                     np.multiply(parent_rot[:, k], self.offsets[j, k], out=tmp)
                     pj += tmp
                 rot = parent_rot.copy() if dofs else parent_rot  # shared, never mutated
-            for idx, axis, _ in dofs:
-                # R <- R @ R_axis(t): only columns a, b change (in place, no temporaries)
-                c, s = cos[idx - 3], sin[idx - 3]
-                col_a, col_b = rot[:, (axis + 1) % 3], rot[:, (axis + 2) % 3]
-                np.multiply(col_a, s, out=tmp)
-                col_a *= c
-                np.multiply(col_b, s, out=tmp2)
-                col_a += tmp2
-                col_b *= c
-                col_b -= tmp
+            rotate_joint(rot, dofs, cos, sin, tmp, tmp2)
             rots.append(rot)
         return rots, pos
 

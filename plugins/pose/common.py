@@ -44,6 +44,7 @@ from framework.skeleton import (
     JOINT_PARENTS,
     Skeleton,
     capsule_distance,
+    rotate_joint,
 )
 from framework.stages import PoseStage
 
@@ -260,16 +261,7 @@ class BodyModel:
                     pj += tmp
                 poss[j] = pj
                 rot = parent_rot.copy() if dofs else parent_rot  # shared, never mutated
-            for idx, axis, _ in dofs:
-                # R <- R @ R_axis(t): only columns a, b change (in place)
-                c, s = cos[idx - 3], sin[idx - 3]
-                col_a, col_b = rot[:, (axis + 1) % 3], rot[:, (axis + 2) % 3]
-                np.multiply(col_a, s, out=tmp)
-                col_a *= c
-                np.multiply(col_b, s, out=tmp2)
-                col_a += tmp2
-                col_b *= c
-                col_b -= tmp
+            rotate_joint(rot, dofs, cos, sin, tmp, tmp2)
             rots[j] = rot
             if still[j]:
                 self._fixed[j] = (rot, poss[j])
