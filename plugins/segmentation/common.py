@@ -26,6 +26,7 @@ from scipy.spatial.distance import cdist
 
 from framework.data import BlobDetections, FrameResult, Segmentation, VoxelVolume
 from framework.errors import ConfigError, DataError
+from framework.stages import SegmentationStage
 
 # --------------------------------------------------------------------------- inputs
 
@@ -454,3 +455,36 @@ def nearest_distance(reference: np.ndarray, queries: np.ndarray) -> np.ndarray:
     nns.knn_index()
     _, d2 = nns.knn_search(o3d.core.Tensor(q), 1)
     return np.sqrt(d2.numpy()[:, 0])
+
+
+# --------------------------------------------------------------------------- base class
+class PottsStage(SegmentationStage):
+    """Base of the Potts-energy segmenters (graph_cut, temporal): the parameters of the
+    energy and its minimisation, declared once (a plugin forwards them with ``**potts``).
+
+    Args:
+        k: weight of the data term against the smoothness term (> 0).
+        eps: distance floor of the inverse-distance data term, metres (> 0).
+        neighbourhood: 6 or 26 voxel neighbours in the smoothness term.
+        max_sweeps: alpha-expansion sweeps for three or more people.
+        graph: ``pairs`` (one vectorised add_edges over the occupied pairs) or ``grid``
+            (PyMaxflow grid functions over the bounding box); same cut.
+    """
+
+    #: plugin name in error messages
+    plugin = "segmentation"
+
+    def __init__(self, *, k: float = 0.05, eps: float = 0.02, neighbourhood: int = 6,
+                 max_sweeps: int = 5, graph: str = "pairs") -> None:
+        super().__init__()
+        if not k > 0:
+            raise ConfigError(f"{self.plugin}: k must be > 0, got {k}")
+        if not eps > 0:
+            raise ConfigError(f"{self.plugin}: eps must be > 0 metres, got {eps}")
+        if int(max_sweeps) < 1:
+            raise ConfigError(f"{self.plugin}: max_sweeps must be >= 1, got {max_sweeps}")
+        self.k = float(k)
+        self.eps = float(eps)
+        self.neighbourhood = check_neighbourhood(neighbourhood)
+        self.max_sweeps = int(max_sweeps)
+        self.graph = check_builder(graph)

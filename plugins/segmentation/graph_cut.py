@@ -15,18 +15,16 @@ blobs at all -> every voxel to person 1 (energy 0).
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
 from framework.data import FrameResult, Segmentation
-from framework.errors import ConfigError
 from framework.registry import hookimpl
-from framework.stages import SegmentationStage
 from plugins.segmentation.common import (
+    PottsStage,
     VoxelGrid,
     blob_inputs,
-    check_builder,
-    check_neighbourhood,
     inverse_distance_term,
     minimise_potts,
     potts_energy,
@@ -34,45 +32,24 @@ from plugins.segmentation.common import (
 )
 
 
-class GraphCut(SegmentationStage):
+class GraphCut(PottsStage):
     """Blob-driven Potts graph cut (Egashira et al.).
 
     Args:
-        k: weight of the data term against the smoothness term (> 0).
-        eps: distance floor of the inverse-distance data term, metres (> 0).
-        neighbourhood: 6 or 26 voxel neighbours in the smoothness term.
-        max_sweeps: alpha-expansion sweeps for three or more people.
         use_unobserved: also use blobs not seen this frame (position from last frame).
         merged_radius: voxels within this distance (metres) of a merged blob also get the
             blob's other person as ``secondary`` label (0 disables).
-        graph: ``grid`` (PyMaxflow grid functions over the bounding box) or ``pairs``
-            (one vectorised add_edges over the occupied pairs); same cut.
+        k, eps, neighbourhood, max_sweeps, graph: the energy and its minimisation, see
+            ``plugins.segmentation.common.PottsStage``.
     """
 
-    def __init__(
-        self,
-        k: float = 0.05,
-        eps: float = 0.02,
-        neighbourhood: int = 6,
-        max_sweeps: int = 5,
-        use_unobserved: bool = True,
-        merged_radius: float = 0.0,
-        graph: str = "pairs",
-    ) -> None:
-        super().__init__()
-        if not k > 0:
-            raise ConfigError(f"graph_cut: k must be > 0, got {k}")
-        if not eps > 0:
-            raise ConfigError(f"graph_cut: eps must be > 0 metres, got {eps}")
-        if int(max_sweeps) < 1:
-            raise ConfigError(f"graph_cut: max_sweeps must be >= 1, got {max_sweeps}")
-        self.k = float(k)
-        self.eps = float(eps)
-        self.neighbourhood = check_neighbourhood(neighbourhood)
-        self.max_sweeps = int(max_sweeps)
+    plugin = "graph_cut"
+
+    def __init__(self, use_unobserved: bool = True, merged_radius: float = 0.0,
+                 **potts: Any) -> None:
+        super().__init__(**potts)  # k, eps, neighbourhood, max_sweeps, graph
         self.use_unobserved = bool(use_unobserved)
         self.merged_radius = float(merged_radius)
-        self.graph = check_builder(graph)
         self.info = None
 
     def __call__(self, result: FrameResult) -> Segmentation:

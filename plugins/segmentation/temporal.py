@@ -24,11 +24,10 @@ from framework.data import FrameResult, Segmentation
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
-from framework.stages import SegmentationStage, SequenceInfo
+from framework.stages import SequenceInfo
 from plugins.segmentation.common import (
+    PottsStage,
     VoxelGrid,
-    check_builder,
-    check_neighbourhood,
     empty_segmentation,
     minimise_potts,
     nearest_distance,
@@ -39,35 +38,22 @@ from plugins.segmentation.common import (
 DEFAULT_INIT: dict[str, Any] = {"name": "graph_cut"}
 
 
-class Temporal(SegmentationStage):
+class Temporal(PottsStage):
     """Graph cut whose data term is the distance to the previous frame's labels.
 
     Args:
-        k: weight of the data term against the smoothness term (> 0).
-        eps: distance floor of the inverse-distance data term, metres (> 0).
-        neighbourhood: 6 or 26 voxel neighbours in the smoothness term.
-        max_sweeps: alpha-expansion sweeps for three or more people.
-        graph: ``pairs`` or ``grid`` flow-graph construction (see graph_cut).
         init: config of the segmentation plugin for the first frame
             (None = ``{name: graph_cut}`` with its defaults).
         registry: injected by the registry, used to build ``init``.
+        k, eps, neighbourhood, max_sweeps, graph: the energy and its minimisation, see
+            ``plugins.segmentation.common.PottsStage``.
     """
 
-    def __init__(
-        self,
-        k: float = 0.05,
-        eps: float = 0.02,
-        neighbourhood: int = 6,
-        max_sweeps: int = 5,
-        graph: str = "pairs",
-        init: Mapping[str, Any] | None = None,
-        registry=None,
-    ) -> None:
-        super().__init__()
-        if not k > 0:
-            raise ConfigError(f"temporal: k must be > 0, got {k}")
-        if not eps > 0:
-            raise ConfigError(f"temporal: eps must be > 0 metres, got {eps}")
+    plugin = "temporal"
+
+    def __init__(self, init: Mapping[str, Any] | None = None, registry=None,
+                 **potts: Any) -> None:
+        super().__init__(**potts)  # k, eps, neighbourhood, max_sweeps, graph
         init = dict(DEFAULT_INIT if init is None else init)
         if init.get("name") in (None, "temporal", "none"):
             raise ConfigError("temporal: init must name another segmentation plugin, "
@@ -76,11 +62,6 @@ class Temporal(SegmentationStage):
             from framework.registry import default_registry
 
             registry = default_registry()
-        self.k = float(k)
-        self.eps = float(eps)
-        self.neighbourhood = check_neighbourhood(neighbourhood)
-        self.max_sweeps = int(max_sweeps)
-        self.graph = check_builder(graph)
         self.init_stage = registry.build("segmentation", init)
         self.info = None
         self.reset()
