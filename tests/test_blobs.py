@@ -526,7 +526,9 @@ def test_row_keys_dedup_matches_unique_rows():
 
 
 def _reference_detect(stage, images, sils):
-    """The plain detector: classify, mask, close and label the whole silhouette box."""
+    """The plain detector: classify, mask, close and label the whole silhouette box of
+    each view (beyond the box, OpenCV's border rule); blobs ordered by box top, box left,
+    centroid y, x."""
     import cv2
 
     n, h, w = images.shape[:3]
@@ -537,6 +539,7 @@ def _reference_detect(stage, images, sils):
         rgb = np.ascontiguousarray(images[v, y:y + bh, x:x + bw])
         blobs = []
         for kind, mask in stage.classify(rgb).items():
+            found = []
             mask = cv2.bitwise_and(mask, mask, mask=sils[v, y:y + bh, x:x + bw].view(np.uint8))
             if stage._kernel is not None:
                 mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, stage._kernel)
@@ -545,17 +548,19 @@ def _reference_detect(stage, images, sils):
                 area = stats[c, cv2.CC_STAT_AREA]
                 if lo <= area <= hi:
                     sx, sy, sw, sh = (int(s) for s in stats[c, :4])
-                    blobs.append((kind, cents[c] + (x, y), float(area),
+                    found.append((kind, cents[c] + (x, y), float(area),
                                   rgb[lab == c].astype(float).mean(0), (sx + x, sy + y, sw, sh)))
+            blobs += sorted(found, key=lambda b: (b[4][1], b[4][0], b[1][1], b[1][0]))
         out.append(blobs)
     return out
 
 
 @pytest.mark.parametrize("morph_close", [0, 1, 2])
 def test_detect_matches_whole_box_reference(morph_close):
-    """Detection on the masks' own boxes (closing, labelling, colours) gives the blobs of
-    the plain whole-silhouette-box computation: ragged discs with one-pixel gaps (the
-    closing joins them), blobs on the image border, specks below the area limit."""
+    """Detection on one canvas of all the views, cut to the masks' non-empty rows and
+    columns (closing, labelling, colours), gives the blobs of the plain per-view
+    computation on the whole silhouette box: ragged discs with one-pixel gaps (the
+    closing joins them), blobs on the box border, specks below the area limit."""
     rig = ring_cameras(n=2, size=(96, 72))
     stage = build_stage(rig, morph_close=morph_close, min_area=2e-4)
     rng = np.random.default_rng(5)
@@ -570,6 +575,8 @@ def test_detect_matches_whole_box_reference(morph_close):
         images[v][disc] = SKIN
         images[v][(xx - cx - 30) ** 2 + (yy - cy) ** 2 < 20] = SHOE
         images[v][(xx - 80) ** 2 + (yy - 70) ** 2 < 16] = SKIN  # on the border
+        ragged = ((xx - 88) ** 2 + (yy - 38) ** 2 < 20) & ((xx + 2 * yy) % 4 != 0)
+        images[v][ragged] = SKIN  # cut by the silhouette box's right edge (x = 90)
         images[v][50, 60] = SKIN  # a speck
     got = stage.detect(images, sils)
     ref = _reference_detect(stage, images, sils)

@@ -2,9 +2,10 @@
 
 Three pieces, used by ``skin_color`` and ``example_based`` alike:
 
-``detect_components``
-    connected components of a per-kind colour mask -> ``Blob2D`` (centroid, area, mean
-    colour, bbox), with area limits.
+``label_sparse``
+    closing and connected components of a per-kind colour mask, on its non-empty rows
+    and columns only -> centroids, areas, mean colours, boxes, with area limits
+    (``ColorBlobStage`` runs it once per kind on a canvas of all the views).
 
 ``MultiViewFuser`` (2D -> 3D, per kind)
     1. every pair of blobs of the same kind in two different views gives a candidate:
@@ -99,6 +100,7 @@ from framework.geometry import CameraRig
 from framework.stages import BlobStage, SequenceInfo
 
 KINDS: tuple[str, ...] = ("skin", "shoe")
+FAR = 1.0e6  # normalised image coordinate of a missing blob (no real blob is near it)
 PART_KIND: dict[str, str] = {
     "face": "skin",
     "right_hand": "skin",
@@ -112,69 +114,119 @@ UP = np.array([0.0, 0.0, 1.0])
 # ----------------------------------------------------------------------------- 2D blobs
 
 
-def detect_components(
+def _near_rows(ind: np.ndarray, r: int) -> np.ndarray:
+    """Indices of the entries of a 1D indicator ``ind`` within ``r`` of a non-zero one."""
+    if r == 0:
+        return np.flatnonzero(ind)
+    return np.flatnonzero(np.convolve(ind > 0, np.ones(2 * r + 1), mode="same") > 0.5)
+
+
+def label_sparse(
     mask: np.ndarray,
-    rgb: np.ndarray,
-    view: int,
-    kind: str,
+    images: np.ndarray,
+    kernel: np.ndarray | None,
+    radius: int,
     min_area: float,
     max_area: float,
-    offset: tuple[int, int] = (0, 0),
-) -> list[Blob2D]:
-    """Connected components (8-connected) of ``mask`` as ``Blob2D``.
+    offset: np.ndarray | None = None,
+    bounds: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Closing and 8-connected components of a sparse mask, on its non-empty part only.
+
+    The rows and columns further than ``2 * radius + 1`` (1 without closing) from every
+    mask pixel are dropped before the closing and the labelling: a closed pixel lies
+    within ``radius`` of a mask pixel and its closing sees only pixels within
+    ``2 * radius``, and every dropped run keeps an empty line on each side, so the result
+    is the closing and labelling of the whole mask, and a component never spans a
+    dropped row or column (its offset is one shift).
 
     Args:
-        mask: [h,w] uint8 (non-zero = colour class), usually a crop of the image.
-        rgb: [h,w,3] uint8 RGB of the same crop (for the mean colour).
-        view, kind: stored in each blob.
+        mask: [H,W] uint8 (non-zero = colour class).
+        images: the RGB pixels under the mask, for the mean colours: [H,W,3] uint8
+            aligned with the mask, or, with ``offset``, [N,H',W',3] uint8 of which mask
+            pixel (r, c) shows ``images[view, r + dy, c + dx]``.
+        kernel: structuring element of the closing (None = no closing).
+        radius: the kernel's radius, pixels.
         min_area, max_area: area limits, pixels.
-        offset: (x0, y0) of the crop in the full image, added to centroid and bbox.
+        offset: [H,3] int (dx, dy, view) per mask row (a canvas of several views); the
+            centroids and boxes are returned in the coordinates of those images.
+        bounds: [H,2] int, columns [lo, hi) of each row that belong to an image (rows
+            with lo == hi belong to none). Outside them the closing works as OpenCV's
+            does beyond an image's border: the dilation ignores those pixels and the
+            erosion takes them as set; the result there is empty. None = the mask is
+            one image.
+
+    Returns:
+        centroids [K,2] (x, y), areas [K], mean colours [K,3], boxes [K,4] int
+        (x, y, w, h), and the view of each blob [K] (0 without ``offset``). Centroids
+        and colours are exact sums of integers divided once, and the order is by view,
+        box top, box left, centroid y, x: neither depends on how the mask was cut.
     """
-    # label only the bounding box of the mask pixels (the hands, face or feet)
-    bx, by, bw, bh = cv2.boundingRect(mask)
-    if bw == 0 or bh == 0:
-        return []
-    mask = mask[by : by + bh, bx : bx + bw]
-    rgb = rgb[by : by + bh, bx : bx + bw]
-    offset = (offset[0] + bx, offset[1] + by)
-    pix = cv2.findNonZero(mask)  # (x, y) of the mask pixels in raster order
+    empty = (np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4), np.int64),
+             np.zeros(0, np.int64))
+    # the closing of a pixel sees 2r around it; one more empty line keeps apart the
+    # components on the two sides of a dropped run
+    reach = 2 * radius + 1 if kernel is not None else 1
+    pix = cv2.findNonZero(mask)
     if pix is None:
-        return []
+        return empty
     pix = pix.reshape(-1, 2)  # [P,1,2] or [P,2] depending on the OpenCV version
+    # the kept rows and columns, and the mask on them, from the (few) mask pixels
+    ri = _near_rows(np.bincount(pix[:, 1], minlength=mask.shape[0]), reach)
+    ci = _near_rows(np.bincount(pix[:, 0], minlength=mask.shape[1]), reach)
+    rpos = np.zeros(mask.shape[0], dtype=np.intp)
+    cpos = np.zeros(mask.shape[1], dtype=np.intp)
+    rpos[ri] = np.arange(len(ri))
+    cpos[ci] = np.arange(len(ci))
+    sub = np.zeros((len(ri), len(ci)), dtype=np.uint8)
+    sub[rpos[pix[:, 1]], cpos[pix[:, 0]]] = 255
+    if kernel is not None and bounds is None:
+        sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, kernel)
+    elif kernel is not None:
+        b = bounds[ri]
+        inside = ((ci >= b[:, :1]) & (ci < b[:, 1:])).view(np.uint8)  # [R',C'] 0/1
+        outside = cv2.compare(inside, 0, cv2.CMP_EQ)  # 255 outside every image
+        sub = cv2.subtract(cv2.erode(cv2.bitwise_or(cv2.dilate(sub, kernel), outside),
+                                     kernel), outside)
+    if kernel is not None:
+        pix = cv2.findNonZero(sub).reshape(-1, 2)  # closing only adds pixels
+    else:
+        pix = np.stack([cpos[pix[:, 0]], rpos[pix[:, 1]]], 1)
     # 16-bit labels are faster to write; there are at most as many components as pixels
     ltype = cv2.CV_16U if len(pix) < 65535 else cv2.CV_32S
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8,
-                                                               ltype=ltype)
-    if n <= 1:
-        return []
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(sub, connectivity=8, ltype=ltype)
     areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
     keep = np.nonzero((areas >= min_area) & (areas <= max_area))[0] + 1
     if keep.size == 0:
-        return []
-    # mean colour of every component from the mask pixels only (few, so cheap); the
-    # pixels are gathered by index (raster order) so the non-contiguous crop is never copied
+        return empty
+    # centroid and mean colour of every component from its pixels only (few, so cheap)
     xs, ys = pix[:, 0], pix[:, 1]
-    lab_sel = labels[ys, xs].astype(np.intp)
-    px = rgb[ys, xs].astype(np.float64)
-    counts = np.bincount(lab_sel, minlength=n).astype(np.float64)
-    sums = np.stack([np.bincount(lab_sel, px[:, c], minlength=n) for c in range(3)], axis=1)
-    colors = sums / np.maximum(counts, 1.0)[:, None]
-    x0, y0 = offset
-    rows = stats.tolist()  # plain ints: cheaper per blob than numpy scalars
-    out = []
-    for k in keep.tolist():
-        x, y, w, h, area = rows[k]
-        out.append(
-            Blob2D(
-                view=view,
-                kind=kind,
-                center=np.array([cents[k, 0] + x0, cents[k, 1] + y0]),
-                area=float(area),
-                color=colors[k],
-                bbox=(x + x0, y + y0, w, h),
-            )
-        )
-    return out
+    lab = labels[ys, xs].astype(np.intp)
+    row, col = ri[ys], ci[xs]  # mask coordinates
+    if images.ndim == 3:
+        flat = row * images.shape[1] + col
+    else:
+        off = offset[row]
+        h, w = images.shape[1:3]
+        flat = (off[:, 2] * h + row + off[:, 1]) * w + col + off[:, 0]
+    px = np.take(images.reshape(-1, 3), flat, axis=0)
+    count = np.bincount(lab, minlength=n)[keep]
+    box = stats[keep, :4].astype(np.int64)
+    box[:, 0] = ci[box[:, 0]]  # back to mask coordinates: one shift per component
+    box[:, 1] = ri[box[:, 1]]
+    sums = np.stack([np.bincount(lab, col, minlength=n),
+                     np.bincount(lab, row, minlength=n)], 1)[keep]
+    view = np.zeros(len(keep), dtype=np.int64)
+    if offset is not None:
+        shift = offset[box[:, 1]]
+        view = shift[:, 2]
+        box[:, :2] += shift[:, :2]
+        sums += count[:, None] * shift[:, :2]  # exact: integers
+    cent = sums / count[:, None]
+    colors = np.stack([np.bincount(lab, px[:, c], minlength=n) for c in range(3)], 1)
+    colors = colors[keep] / count[:, None]
+    order = np.lexsort((cent[:, 0], cent[:, 1], box[:, 0], box[:, 1], view))
+    return cent[order], areas[keep - 1][order], colors[order], box[order], view[order]
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -198,12 +250,26 @@ def triangulate_dlt(xn: np.ndarray, Rt: np.ndarray) -> np.ndarray:
     Returns:
         [3] world point, metres.
     """
-    A = np.concatenate(
-        [xn[:, 0:1] * Rt[:, 2] - Rt[:, 0], xn[:, 1:2] * Rt[:, 2] - Rt[:, 1]], axis=0
-    )
+    return triangulate_rows(dlt_rows(xn, Rt).reshape(-1, 4))
+
+
+def dlt_rows(xn: np.ndarray, Rt: np.ndarray) -> np.ndarray:
+    """[...,2,4] the two DLT equations (rows of A in A X = 0) of each observation: xn
+    [...,2] normalised coordinates seen by cameras Rt [...,3,4]."""
+    return xn[..., :, None] * Rt[..., 2:3, :] - Rt[..., :2, :]
+
+
+def triangulate_rows(A: np.ndarray) -> np.ndarray:
+    """[3] least-squares point of the homogeneous system A [2k,4] X = 0 (``dlt_rows``)."""
     _, _, vt = np.linalg.svd(A)
     X = vt[-1]
     return X[:3] / X[3]
+
+
+@functools.lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(n, k=1)``: the index pairs i < j of n items."""
+    return np.triu_indices(n, k=1)
 
 
 @functools.lru_cache(maxsize=8)
@@ -238,21 +304,28 @@ class HullMask:
     Args:
         volume: the frame's voxels (may be empty: then no point passes).
         margin: m, voxels.
+        dense: ``volume.dense()`` if at hand (its box is copied instead of scattering
+            the voxels).
     """
 
-    def __init__(self, volume: VoxelVolume, margin: int) -> None:
+    def __init__(self, volume: VoxelVolume, margin: int, dense: np.ndarray | None = None
+                 ) -> None:
         self.origin = volume.origin
         self.voxel_size = float(volume.voxel_size)
-        idx = volume.indices.astype(np.int64)
-        if len(idx) == 0:
+        if len(volume) == 0:
             self.lo = np.zeros(3, dtype=np.int64)
             self.grid = np.zeros((0, 0, 0), dtype=bool)
             self._shape = self.grid.shape
             self._origin = [float(v) for v in self.origin]
             return
-        self.lo = idx.min(0) - margin
-        grid = np.zeros(idx.max(0) + margin + 1 - self.lo, dtype=bool)
-        grid[tuple((idx - self.lo).T)] = True
+        lo, hi = volume.box()
+        self.lo = lo - margin
+        grid = np.zeros(hi + margin - self.lo, dtype=bool)
+        if dense is not None:
+            grid[margin:-margin or None, margin:-margin or None, margin:-margin or None] = \
+                dense[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        else:
+            grid[tuple((volume.indices - self.lo).T)] = True
         # dilation by the cube = one 1D dilation per axis (OR of shifted copies)
         for axis in range(3):
             src = grid.copy()
@@ -291,7 +364,7 @@ def hull_mask(volume: VoxelVolume | None, dense: np.ndarray | None, margin: int
     None, as in ``near_hull``)."""
     if volume is None or dense is None:
         return None
-    return HullMask(volume, margin)
+    return HullMask(volume, margin, dense)
 
 
 def _near(points: np.ndarray, hull: HullMask | None) -> np.ndarray:
@@ -319,7 +392,10 @@ class _Views:
 
     xn: np.ndarray  # [N,B,2] normalised undistorted centroids (NaN padding)
     count: np.ndarray  # [N] blobs per view
-    blobs: list[list[Blob2D]]
+    area: np.ndarray  # [N,B] pixels (0 padding)
+    color: np.ndarray  # [N,B,3] mean RGB
+    rows: np.ndarray  # [N,B,2,4] DLT equations of each blob (``dlt_rows``)
+    far: np.ndarray  # [2,N,B] x and y of xn, padding far away (FAR) instead of NaN
 
 
 class MultiViewFuser:
@@ -350,6 +426,7 @@ class MultiViewFuser:
         self.R = np.stack([c.R for c in rig])  # [N,3,3]
         self.t = np.stack([c.t for c in rig])  # [N,3]
         self.Rt = np.concatenate([self.R, self.t[:, :, None]], axis=2)  # [N,3,4]
+        self.RT = np.ascontiguousarray(self.R.transpose(0, 2, 1))  # [N,3,3] R^T per view
         self.centers = np.stack([c.center for c in rig])
         self.focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in rig])  # px per unit
 
@@ -360,16 +437,21 @@ class MultiViewFuser:
         count = np.array([len(b) for b in per_view], dtype=np.int64)
         bmax = max(int(count.max(initial=0)), 1)
         xn = np.full((n, bmax, 2), np.nan)
+        area = np.zeros((n, bmax))
+        color = np.zeros((n, bmax, 3))
         for v, blobs in enumerate(per_view):
             if blobs:
                 cam = self.rig[v]
                 pts = np.array([b.center for b in blobs], dtype=np.float64).reshape(-1, 1, 2)
                 xn[v, : len(blobs)] = cv2.undistortPoints(pts, cam.K, cam.dist).reshape(-1, 2)
-        return _Views(xn, count, per_view)
+                area[v, : len(blobs)] = [b.area for b in blobs]
+                color[v, : len(blobs)] = [b.color for b in blobs]
+        far = np.where(np.isnan(xn), FAR, xn).transpose(2, 0, 1).copy()
+        return _Views(xn, count, area, color, dlt_rows(xn, self.Rt[:, None]), far)
 
     def _project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points [C,3] -> normalised coords [N,C,2] and depth [N,C]."""
-        pc = np.einsum("nij,cj->nci", self.R, X) + self.t[:, None, :]
+        pc = X @ self.RT + self.t[:, None, :]
         z = pc[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = pc[..., :2] / z[..., None]
@@ -385,10 +467,12 @@ class MultiViewFuser:
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest blob per view of projected points, before any threshold: index [N,C],
         error [N,C] in pixels, in front of the camera [N,C]."""
-        d = _norm(xy[:, :, None, :] - vw.xn[:, None, :, :], axis=3)  # [N,C,B]
-        d = np.where(np.isnan(d), np.inf, d) * self.focal[:, None, None]
-        j = np.argmin(d, axis=2)  # [N,C]
-        err = d.min(axis=2)  # = d at j (d has no NaN)
+        # x and y apart: [N,C,B] arrays broadcast much faster than [N,C,B,2] ones
+        dx = xy[:, :, 0, None] - vw.far[0][:, None, :]
+        dy = xy[:, :, 1, None] - vw.far[1][:, None, :]
+        d2 = dx * dx + dy * dy  # padding: ~FAR^2, never within a threshold
+        j = np.argmin(d2, axis=2)  # [N,C]
+        err = np.sqrt(d2.min(axis=2)) * self.focal[:, None]
         return j, err, z > 1e-6
 
     @staticmethod
@@ -407,7 +491,7 @@ class MultiViewFuser:
         d = np.einsum("bji,bj->bi", self.R[views], d_cam)  # R^T d_cam
         d /= _norm(d, axis=1, keepdims=True)
         o = self.centers[views]
-        i, j = np.triu_indices(len(views), k=1)
+        i, j = _pairs(len(views))
         keep = views[i] != views[j]
         i, j = i[keep], j[keep]
         d1, d2, w0 = d[i], d[j], o[i] - o[j]
@@ -431,7 +515,7 @@ class MultiViewFuser:
         ``thr`` px. Returns (X, views, blob, errors_px, (xy, z)) or None when too few views
         remain; (xy, z) is ``_project(X[None])`` into all views (reused by the caller)."""
         while len(views) >= self.min_views:
-            X = triangulate_dlt(vw.xn[views, blob], self.Rt[views])
+            X = triangulate_rows(vw.rows[views, blob].reshape(-1, 4))
             xy, z = self._project(X[None])
             err = _norm(xy[views, 0] - vw.xn[views, blob], axis=1) * self.focal[views]
             err = np.where(z[views, 0] > 0, err, np.inf)
@@ -473,17 +557,18 @@ class MultiViewFuser:
             _, first = np.unique(_row_keys(near[order], vw.xn.shape[1]), return_index=True)
             keep = np.sort(order[first])
             near, err_c = near[keep], err_c[keep]
-            alive = np.ones(len(keep), dtype=bool)
+            # consistent = agreeing and unused; a picked candidate's row is cleared
+            cons = (near >= 0) & ~used[vidx, near]
+            err_z = np.where(near >= 0, err_c, 0.0)
             while True:
-                cons = (near >= 0) & ~used[vidx, near]
-                support = np.where(alive, cons.sum(1), 0)
+                support = cons.sum(1)
                 # most views first; among equals the one that agrees best
-                mean_err = (np.where(cons, err_c, 0).sum(1) / np.maximum(support, 1)) / thr
+                mean_err = ((cons * err_z).sum(1) / np.maximum(support, 1)) / thr
                 c = int(np.argmax(support - 0.5 * mean_err))
                 if support[c] < self.min_views:
                     break
-                alive[c] = False
                 views = np.nonzero(cons[c])[0]
+                cons[c] = False
                 fit = self._refine(views, near[c, views], vw, thr)
                 if fit is None:
                     continue
@@ -499,17 +584,17 @@ class MultiViewFuser:
                 if hull is not None and not hull.contains(X):
                     continue
                 used[views, blob] = True
+                cons[:, views] &= near[:, views] != blob
                 out.append(self._blob3d(X, views, blob, err, vw, kind))
         return out
 
     @staticmethod
     def _blob3d(X: np.ndarray, views: np.ndarray, blob: np.ndarray, err: np.ndarray,
                 vw: _Views, kind: str) -> Blob3D:
-        src = [vw.blobs[v][b] for v, b in zip(views, blob, strict=True)]
-        w = np.array([s.area for s in src])
-        color = (np.array([s.color for s in src]) * w[:, None]).sum(0) / max(w.sum(), 1e-9)
+        w = vw.area[views, blob]
+        color = w @ vw.color[views, blob] / max(float(w.sum()), 1e-9)
         return Blob3D(position=X, part="unknown", persons=set(), kind=kind,
-                      views=tuple(int(v) for v in views), error_px=float(err.mean()),
+                      views=tuple(views.tolist()), error_px=float(err.mean()),
                       observed=True, color=color)
 
 
@@ -657,8 +742,7 @@ class IdentityTracker:
         ``min_component_voxels``), their centroids [K,3], their sizes [K]) or None."""
         if volume is None or dense is None or len(volume) == 0:
             return None
-        lo = volume.indices.min(0)
-        hi = volume.indices.max(0) + 1
+        lo, hi = volume.box()
         # label the occupied box only (the people fill a small part of the grid)
         lab3, n = ndimage.label(dense[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]],
                                 structure=np.ones((3, 3, 3), dtype=bool))
@@ -1154,62 +1238,70 @@ class ColorBlobStage(BlobStage):
                valid: np.ndarray | None = None) -> list[list[Blob2D]]:
         """2D blobs per view. images [N,H,W,3] uint8 RGB, silhouettes [N,H,W] bool.
 
-        With ``threads`` > 1 the views are split over a thread pool: the OpenCV calls,
-        most of the work, release the GIL, so the views can run in parallel; the result is
-        the same as one after the other. On the 2-core test machine 2 threads gave no gain
-        (12.3-13.3 ms per frame for the stage serially, 13.7-13.9 with 2 threads, in the
-        pipeline after the studio renderer), so the default is 1."""
+        Per view the blobs are the skin ones, then the shoe ones, each in the order of
+        ``label_sparse``. With ``threads`` > 1 the views are split over a thread pool (the
+        OpenCV calls release the GIL); the result is the same as with one thread. On the
+        2-core test machine 2 threads gave no gain, so the default is 1."""
         n = images.shape[0]
         views = [v for v in range(n) if valid is None or valid[v]]
         if self.threads > 1 and len(views) > 1:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="blobs")
-            # one task per thread (every threads-th view): fewer hand-overs than one per view
-            chunks = [views[i::self.threads] for i in range(self.threads)]
-            found = {}
-            for vs, blobs in zip(chunks, self._pool.map(
-                    lambda vs: [self._detect_view(images, silhouettes, v) for v in vs],
-                    chunks), strict=True):
-                found.update(zip(vs, blobs, strict=True))
+            found: dict[int, list[Blob2D]] = {}
+            for part in self._pool.map(lambda vs: self._detect_views(images, silhouettes, vs),
+                                       [views[i::self.threads] for i in range(self.threads)]):
+                found.update(part)
         else:
-            found = {v: self._detect_view(images, silhouettes, v) for v in views}
+            found = self._detect_views(images, silhouettes, views)
         return [found.get(v, []) for v in range(n)]
 
-    def _detect_view(self, images: np.ndarray, silhouettes: np.ndarray | None, v: int
-                     ) -> list[Blob2D]:
-        """2D blobs of view v (``detect``)."""
+    def _detect_views(self, images: np.ndarray, silhouettes: np.ndarray | None,
+                      views: list[int]) -> dict[int, list[Blob2D]]:
+        """{view: 2D blobs} of some views (``detect``).
+
+        The silhouette boxes of all the views are stacked into one canvas, apart by
+        ``2 * morph_close + 1`` empty pixels, so that classification, closing and
+        labelling are one call each per frame instead of one per view (the per-call cost
+        of 16 small masks dominated). Each box is closed as an image of its own
+        (``label_sparse`` ``bounds``): the blobs are those of one view after the other."""
         h, w = images.shape[1:3]
         lo = max(2.0, self.min_area * h * w)
         hi = self.max_area * h * w
-        if silhouettes is not None:
-            sil = silhouettes[v].view(np.uint8)
-            x, y, bw, bh = cv2.boundingRect(sil)
-            if bw == 0 or bh == 0:
-                return []
-            sil_roi = sil[y : y + bh, x : x + bw]
-        else:
-            x, y, bw, bh, sil_roi = 0, 0, w, h, None
-        rgb = images[v, y : y + bh, x : x + bw]
-        blobs: list[Blob2D] = []
-        for kind, mask in self.classify(rgb).items():
-            if sil_roi is not None:
-                mask = cv2.bitwise_and(mask, mask, mask=sil_roi)
-            # closing never adds pixels outside the mask's bounding box, and inside
-            # it only sees pixels within twice the kernel radius: close that region
-            # only (2r, not r: the erosion takes pixels beyond the array as set, so
-            # the region's edge must lie where the dilation is empty)
-            mx, my, mw, mh = cv2.boundingRect(mask)
-            if mw == 0 or mh == 0:
+        out: dict[int, list[Blob2D]] = {v: [] for v in views}
+        boxes = []  # (view, x, y, w, h) of each non-empty silhouette box
+        for v in views:
+            if silhouettes is None:
+                boxes.append((v, 0, 0, w, h))
                 continue
-            r = 2 * self.morph_close
-            x0, y0 = max(mx - r, 0), max(my - r, 0)
-            x1, y1 = min(mx + mw + r, bw), min(my + mh + r, bh)
-            sub = mask[y0:y1, x0:x1]
-            if self._kernel is not None:
-                sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, self._kernel)
-            blobs += detect_components(sub, rgb[y0:y1, x0:x1], v, kind, lo, hi,
-                                       (x + x0, y + y0))
-        return blobs
+            x, y, bw, bh = cv2.boundingRect(silhouettes[v].view(np.uint8))
+            if bw > 0 and bh > 0:
+                boxes.append((v, x, y, bw, bh))
+        if not boxes:
+            return out
+        gap = 2 * self.morph_close + 1
+        tops = np.cumsum([gap] + [b[4] + gap for b in boxes[:-1]]).tolist()
+        rgb = np.zeros((tops[-1] + boxes[-1][4] + gap, max(b[3] for b in boxes) + 2 * gap, 3),
+                       dtype=np.uint8)
+        inside = np.zeros(rgb.shape[:2], dtype=np.uint8)
+        # per canvas row: canvas -> image (dx, dy, view), and the columns of its box
+        offset = np.zeros((len(rgb), 3), dtype=np.int64)
+        bounds = np.zeros((len(rgb), 2), dtype=np.int64)
+        for (v, x, y, bw, bh), t in zip(boxes, tops, strict=True):
+            rgb[t:t + bh, gap:gap + bw] = images[v, y:y + bh, x:x + bw]
+            inside[t:t + bh, gap:gap + bw] = (1 if silhouettes is None
+                                              else silhouettes[v, y:y + bh, x:x + bw])
+            offset[t - gap:t + bh + gap] = (x - gap, y - t, v)
+            bounds[t:t + bh] = (gap, gap + bw)
+        for kind, mask in self.classify(rgb).items():
+            mask = cv2.bitwise_and(mask, mask, mask=inside)
+            cent, area, color, box, view = label_sparse(mask, rgb, self._kernel,
+                                                        self.morph_close, lo, hi, offset,
+                                                        bounds)
+            for v, c, a, col, bb in zip(view.tolist(), cent, area.tolist(), color,
+                                        box.tolist(), strict=True):
+                out[v].append(Blob2D(view=v, kind=kind, center=c, area=a, color=col,
+                                     bbox=tuple(bb)))
+        return out
 
     def __call__(self, result: FrameResult) -> BlobDetections:
         frame = result.frame

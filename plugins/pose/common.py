@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from framework.bvh import axis_rotation, write_bvh
-from framework.data import PARTS, Blob3D, Segmentation, VoxelVolume
+from framework.data import PARTS, Blob3D, Segmentation, VoxelVolume, index_box
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.skeleton import (
@@ -405,8 +405,8 @@ class DistanceField:
     def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,
                      margin: int = 3) -> DistanceField:
         """Field of the voxels ``indices`` [M,3] of ``volume``; ``margin`` empty cells around."""
-        lo = indices.min(axis=0) - margin
-        hi = indices.max(axis=0) + margin + 1
+        lo, hi = index_box(indices)
+        lo, hi = lo - margin, hi + margin
         occ = np.zeros(tuple(hi - lo), dtype=bool)
         occ[tuple((indices - lo).T)] = True
         # One EDT to the surface voxels (occupied with an empty 6-neighbour) instead of two
