@@ -129,7 +129,7 @@ def label_sparse(
     min_area: float,
     max_area: float,
     offset: np.ndarray | None = None,
-    bounds: np.ndarray | None = None,
+    regions: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Closing and 8-connected components of a sparse mask, on its non-empty part only.
 
@@ -150,11 +150,10 @@ def label_sparse(
         min_area, max_area: area limits, pixels.
         offset: [H,3] int (dx, dy, view) per mask row (a canvas of several views); the
             centroids and boxes are returned in the coordinates of those images.
-        bounds: [H,2] int, columns [lo, hi) of each row that belong to an image (rows
-            with lo == hi belong to none). Outside them the closing works as OpenCV's
-            does beyond an image's border: the dilation ignores those pixels and the
-            erosion takes them as set; the result there is empty. None = the mask is
-            one image.
+        regions: [B,4] int (x, y, w, h), disjoint boxes of the mask that are images of
+            their own: outside them the closing works as OpenCV's does beyond an image's
+            border (the dilation ignores those pixels, the erosion takes them as set) and
+            the result there is empty. None = the mask is one image.
 
     Returns:
         centroids [K,2] (x, y), areas [K], mean colours [K,3], boxes [K,4] int
@@ -180,12 +179,14 @@ def label_sparse(
     cpos[ci] = np.arange(len(ci))
     sub = np.zeros((len(ri), len(ci)), dtype=np.uint8)
     sub[rpos[pix[:, 1]], cpos[pix[:, 0]]] = 255
-    if kernel is not None and bounds is None:
+    if kernel is not None and regions is None:
         sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, kernel)
     elif kernel is not None:
-        b = bounds[ri]
-        inside = ((ci >= b[:, :1]) & (ci < b[:, 1:])).view(np.uint8)  # [R',C'] 0/1
-        outside = cv2.compare(inside, 0, cv2.CMP_EQ)  # 255 outside every image
+        outside = np.full(sub.shape, 255, dtype=np.uint8)  # 255 outside every region
+        r0, r1 = np.searchsorted(ri, [regions[:, 1], regions[:, 1] + regions[:, 3]])
+        c0, c1 = np.searchsorted(ci, [regions[:, 0], regions[:, 0] + regions[:, 2]])
+        for a, b, c, d in zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist(), strict=True):
+            outside[a:b, c:d] = 0
         sub = cv2.subtract(cv2.erode(cv2.bitwise_or(cv2.dilate(sub, kernel), outside),
                                      kernel), outside)
     if kernel is not None:
@@ -846,11 +847,11 @@ class IdentityTracker:
             if len(keys) != 1 or keys[0][1] != "face":
                 continue
             p, face = keys[0][0], blobs[i].position
-            near = (np.abs(centers[:, 2] - face[2]) < 0.12) & (
-                _norm(centers[:, :2] - face[:2], axis=1) < 0.2)
-            if not near.any():
+            band = centers[np.abs(centers[:, 2] - face[2]) < 0.12, :2]  # face height
+            band = band[_norm(band - face[:2], axis=1) < 0.2]
+            if not len(band):
                 continue
-            off = face[:2] - centers[near, :2].mean(0)
+            off = face[:2] - band.mean(0)
             n = float(np.linalg.norm(off))
             if n < self.face_offset_min:
                 continue
@@ -1263,7 +1264,7 @@ class ColorBlobStage(BlobStage):
         ``2 * morph_close + 1`` empty pixels, so that classification, closing and
         labelling are one call each per frame instead of one per view (the per-call cost
         of 16 small masks dominated). Each box is closed as an image of its own
-        (``label_sparse`` ``bounds``): the blobs are those of one view after the other."""
+        (``label_sparse`` ``regions``): the blobs are those of one view after the other."""
         h, w = images.shape[1:3]
         lo = max(2.0, self.min_area * h * w)
         hi = self.max_area * h * w
@@ -1283,20 +1284,19 @@ class ColorBlobStage(BlobStage):
         rgb = np.zeros((tops[-1] + boxes[-1][4] + gap, max(b[3] for b in boxes) + 2 * gap, 3),
                        dtype=np.uint8)
         inside = np.zeros(rgb.shape[:2], dtype=np.uint8)
-        # per canvas row: canvas -> image (dx, dy, view), and the columns of its box
+        # per canvas row: canvas -> image (dx, dy, view); the boxes on the canvas
         offset = np.zeros((len(rgb), 3), dtype=np.int64)
-        bounds = np.zeros((len(rgb), 2), dtype=np.int64)
+        regions = np.array([(gap, t, b[3], b[4]) for b, t in zip(boxes, tops, strict=True)])
         for (v, x, y, bw, bh), t in zip(boxes, tops, strict=True):
             rgb[t:t + bh, gap:gap + bw] = images[v, y:y + bh, x:x + bw]
             inside[t:t + bh, gap:gap + bw] = (1 if silhouettes is None
                                               else silhouettes[v, y:y + bh, x:x + bw])
             offset[t - gap:t + bh + gap] = (x - gap, y - t, v)
-            bounds[t:t + bh] = (gap, gap + bw)
         for kind, mask in self.classify(rgb).items():
             mask = cv2.bitwise_and(mask, mask, mask=inside)
             cent, area, color, box, view = label_sparse(mask, rgb, self._kernel,
                                                         self.morph_close, lo, hi, offset,
-                                                        bounds)
+                                                        regions)
             for v, c, a, col, bb in zip(view.tolist(), cent, area.tolist(), color,
                                         box.tolist(), strict=True):
                 out[v].append(Blob2D(view=v, kind=kind, center=c, area=a, color=col,
