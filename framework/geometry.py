@@ -81,22 +81,7 @@ class Camera:
 
     def project_with_depth(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``project`` plus the camera-frame depth z [M] (metres) of each point."""
-        pc = self.to_camera(points)
-        z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = pc[:, 0] / z
-            y = pc[:, 1] / z
-        if self.has_distortion:
-            k1, k2, p1, p2, k3 = self.dist
-            r2 = x * x + y * y
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-            yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-            x, y = xd, yd
-        K = self.K
-        uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1)
-        uv[z <= 1e-9] = np.nan
-        return uv, z
+        return camera_pixels(self.to_camera(points), self.K, self.dist)
 
     def in_image(self, pixels: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """bool [M]: pixels [M,2] lie inside the image (NaN -> False)."""
@@ -128,6 +113,34 @@ class Camera:
     def projection_matrix(self) -> np.ndarray:
         """[3,4] P = K [R | t] (no distortion)."""
         return self.K @ np.concatenate([self.R, self.t[:, None]], axis=1)
+
+
+def camera_pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points -> distorted pixels and depth, over any leading camera axes.
+
+    Args:
+        pc: [..., M, 3] camera-frame points, metres.
+        K: [..., 3, 3] intrinsics; dist: [..., 5] OpenCV (k1, k2, p1, p2, k3).
+
+    Returns:
+        pixels [..., M, 2] (NaN behind the camera) and depth z [..., M], metres.
+    """
+    z = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = pc[..., 0] / z
+        y = pc[..., 1] / z
+    if np.any(dist != 0):
+        k1, k2, p1, p2, k3 = (dist[..., i, None] for i in range(5))
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = xd, yd
+    uv = np.stack([K[..., 0, 0, None] * x + K[..., 0, 1, None] * y + K[..., 0, 2, None],
+                   K[..., 1, 1, None] * y + K[..., 1, 2, None]], axis=-1)
+    uv[z <= 1e-9] = np.nan
+    return uv, z
 
 
 @dataclass
@@ -162,6 +175,18 @@ class CameraRig:
     def project(self, points: np.ndarray) -> np.ndarray:
         """World points [M,3] -> pixels [N,M,2] in every view (NaN behind a camera)."""
         return np.stack([c.project(points) for c in self.cameras])
+
+    def project_with_depth(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points [M,3] -> pixels [N,M,2] (NaN behind a camera) and depths [N,M] in
+        every view, in one batch over the cameras (few points: no per-camera calls); the
+        same arithmetic as ``Camera.project_with_depth``."""
+        if not self.cameras:
+            return np.zeros((0, len(points), 2)), np.zeros((0, len(points)))
+        R = np.stack([c.R for c in self.cameras])
+        t = np.stack([c.t for c in self.cameras])
+        pc = np.asarray(points, dtype=np.float64)[None] @ R.transpose(0, 2, 1) + t[:, None]
+        return camera_pixels(pc, np.stack([c.K for c in self.cameras]),
+                             np.stack([c.dist for c in self.cameras]))
 
     def subset(self, indices: Sequence[int]) -> CameraRig:
         return CameraRig([self.cameras[i] for i in indices])

@@ -217,6 +217,17 @@ _COLLISION_PAIRS = tuple(
 )
 
 
+def frame_points(rot: np.ndarray, pos: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """World points ``pos + rot @ local`` of local offsets attached to joint frames.
+
+    ``rot`` [..., 3, 3], ``pos`` [..., 3], ``local`` [..., 3] (broadcast), metres. Written
+    out per column instead of an einsum (whose tiny inner loops are 3-4 times slower);
+    ``Skeleton`` and ``plugins.pose.common.BodyModel`` share it, so both give the same bits.
+    """
+    return pos + (rot[..., 0] * local[..., 0, None] + rot[..., 1] * local[..., 1, None]
+                  + rot[..., 2] * local[..., 2, None])
+
+
 def rotate_joint(rot: np.ndarray, dofs: tuple[tuple[int, int, int], ...], cos: np.ndarray,
                  sin: np.ndarray, tmp: np.ndarray, tmp2: np.ndarray) -> None:
     """Apply a joint's elementary rotations in place: ``R <- R @ R_axis(t)`` per DOF.
@@ -445,7 +456,7 @@ class Skeleton:
     def _points(self, rot: np.ndarray, pos: np.ndarray, frames: np.ndarray,
                 local: np.ndarray) -> np.ndarray:
         """World points [P, K, 3] of local offsets [K, 3] attached to joint frames [K]."""
-        return pos[:, frames] + np.einsum("pkab,kb->pka", rot[:, frames], local)
+        return frame_points(rot[:, frames], pos[:, frames], local)
 
     def blob_points(self, params: np.ndarray,
                     frames: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:

@@ -28,6 +28,7 @@ these gives bit-identical results to the straightforward version (tests/test_pos
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,6 +45,7 @@ from framework.skeleton import (
     JOINT_PARENTS,
     Skeleton,
     capsule_distance,
+    frame_points,
     rotate_joint,
 )
 from framework.stages import PoseStage
@@ -207,11 +209,11 @@ class BodyModel:
             sel = np.concatenate([caps, nb + caps, 2 * nb + prt])
         fr = self._frames[sel]
         rots, poss = self.frames(params, fr)
-        # [P,K,3,3] / [P,K,3] in the layout of Skeleton.forward_frames' gather, so that the
-        # einsum below (Skeleton._points') gives bit-identical points
-        rot = np.ascontiguousarray(np.stack([rots[j] for j in fr]).transpose(3, 0, 1, 2))
-        pos = np.stack([poss[j] for j in fr]).transpose(2, 0, 1)
-        pts = pos + np.einsum("pkab,kb->pka", rot, self._locs[sel])
+        # batch axis last ([K,3,3,P], [K,3,P]): contiguous columns for frame_points, the
+        # arithmetic of Skeleton._points (so bit-identical points)
+        rot = np.stack([rots[j] for j in fr])
+        pos = np.stack([poss[j] for j in fr])
+        pts = frame_points(np.moveaxis(rot, 3, 0), np.moveaxis(pos, 2, 0), self._locs[sel])
         out = np.full((n, len(self._frames), 3), np.nan)
         out[:, sel] = pts
         return out[:, :nb], out[:, nb:2 * nb], out[:, 2 * nb:]
@@ -427,7 +429,11 @@ class DistanceField:
         """Trilinear SDF at points [...,3] (outside the box: + distance to the box)."""
         g = (points - self.origin) / self.voxel_size
         gc = np.clip(g, 0.0, self._hi)
-        beyond = np.linalg.norm(g - gc, axis=-1) * self.voxel_size
+        out = g - gc  # 0 inside the box
+        # the same sum as np.linalg.norm's add.reduce over the axis of 3, without its slow
+        # short inner loop: left to right, so the same bits
+        ox, oy, oz = out[..., 0], out[..., 1], out[..., 2]
+        beyond = np.sqrt(ox * ox + oy * oy + oz * oz) * self.voxel_size
         i0 = np.floor(gc).astype(np.int64)
         f = (gc - i0).astype(np.float32)
         base = i0 @ self._strides  # exact in int64, the same as the per-axis products
@@ -609,14 +615,14 @@ def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: fl
     """
     guess = np.asarray(guess, dtype=float)
     origins, dirs = [], []
-    for cam, mask in zip(rig, masks, strict=True):
-        uvs, depths = cam.project_with_depth(guess[None])  # one camera transform, not two
-        uv, depth = uvs[0], float(depths[0])
-        if not (depth > 0 and np.isfinite(uv[0]) and np.isfinite(uv[1])):
+    uvs, depths = rig.project_with_depth(guess[None])  # every view in one batch
+    for cam, mask, (u, v), depth in zip(rig, masks, uvs[:, 0].tolist(), depths[:, 0].tolist(),
+                                        strict=True):
+        if not (depth > 0 and math.isfinite(u) and math.isfinite(v)):
             continue
         r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
         w = int(np.ceil(2.5 * r))
-        x0, y0 = int(round(uv[0])) - w, int(round(uv[1])) - w
+        x0, y0 = int(round(u)) - w, int(round(v)) - w
         xc, yc = max(x0, 0), max(y0, 0)
         crop = mask[yc:y0 + 2 * w + 1, xc:x0 + 2 * w + 1]
         if crop.size == 0 or not crop.any():
@@ -627,11 +633,11 @@ def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: fl
                                    minRadius=int(0.7 * r), maxRadius=int(np.ceil(1.4 * r)))
         if circles is None:
             continue
-        c = circles[0, :, :2] + np.array([xc, yc])
-        k = int(np.argmin(np.linalg.norm(c - uv, axis=1)))
-        if np.linalg.norm(c[k] - uv) > r:
+        c = (circles[0, :, :2] + np.array([xc, yc])).tolist()
+        gap, k = min((math.hypot(cu - u, cv - v), i) for i, (cu, cv) in enumerate(c))
+        if gap > r:
             continue
-        o, d = cam.ray(c[k][None])
+        o, d = cam.ray(np.array(c[k])[None])
         origins.append(o)
         dirs.append(d[0])
     if len(dirs) < min_views:
