@@ -176,6 +176,7 @@ class BodyModel:
             for idx, _, sign in dofs:
                 self._dof_sign[idx - 3] = sign
         self._closures: dict[bytes, tuple[int, ...]] = {}
+        self._dof_rows: dict[tuple[int, ...], np.ndarray] = {}
         # chain DOFs per joint: [J,33] True for the root translation and every rotation
         # DOF of the joint and its ancestors (what its frame depends on)
         self._chain = np.zeros((len(JOINT_PARENTS), len(sk.lower)), dtype=bool)
@@ -240,9 +241,17 @@ class BodyModel:
         key = (n, tuple(fixed), np.where(mask, params[0], 0.0).tobytes())
         if key != self._fixed_key:
             self._fixed_key, self._fixed = key, {}
-        ang = params[:, 3:].T  # [30, P]
-        cos = np.cos(ang)
-        sin = np.sin(ang) * self._dof_sign[:, None]
+        # cos/sin of the DOFs of the frames to compute only (a limb level: a few of 30)
+        todo = tuple(j for j in need if j not in self._fixed)
+        if todo not in self._dof_rows:
+            self._dof_rows[todo] = np.array(
+                sorted(idx - 3 for j in todo for idx, _, _ in JOINT_DOFS[j]), dtype=np.intp)
+        rows = self._dof_rows[todo]
+        cos = np.empty((len(self._dof_sign), n))
+        sin = np.empty((len(self._dof_sign), n))
+        ang = params[:, 3 + rows].T  # [R, P]
+        cos[rows] = np.cos(ang)
+        sin[rows] = np.sin(ang) * self._dof_sign[rows, None]
         rots: list[np.ndarray | None] = [None] * len(JOINT_PARENTS)
         poss: list[np.ndarray | None] = [None] * len(JOINT_PARENTS)
         tmp, tmp2 = np.empty((3, n)), np.empty((3, n))
