@@ -195,14 +195,25 @@ def label_sparse(
         pix = np.stack([cpos[pix[:, 0]], rpos[pix[:, 1]]], 1)
     # 16-bit labels are faster to write; there are at most as many components as pixels
     ltype = cv2.CV_16U if len(pix) < 65535 else cv2.CV_32S
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(sub, connectivity=8, ltype=ltype)
-    areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
-    keep = np.nonzero((areas >= min_area) & (areas <= max_area))[0] + 1
+    # labels only: the statistics come from the (few) pixels, faster than OpenCV's
+    n, labels = cv2.connectedComponents(sub, connectivity=8, ltype=ltype)
+    xs, ys = pix[:, 0], pix[:, 1]
+    lab = labels[ys, xs]
+    area = np.bincount(lab, minlength=n)  # [n]; 0 for the background (never in pix)
+    keep = np.nonzero((area >= max(min_area, 1)) & (area <= max_area))[0]
     if keep.size == 0:
         return empty
-    # centroid and mean colour of every component from its pixels only (few, so cheap)
-    xs, ys = pix[:, 0], pix[:, 1]
-    lab = labels[ys, xs].astype(np.intp)
+    # boxes: pixels grouped by label (a stable radix sort keeps the raster order within
+    # a label, so a group starts on its top row and ends on its bottom row)
+    order = np.argsort(lab, kind="stable")
+    start = np.concatenate([[0], np.cumsum(area[1:-1])])  # groups of labels 1..n-1
+    gx, gy = xs[order], ys[order]
+    box = np.stack([np.minimum.reduceat(gx, start), gy[start],
+                    np.maximum.reduceat(gx, start), gy[start + area[1:] - 1]], 1)
+    box = box[keep - 1].astype(np.int64)
+    box[:, 2:] += 1 - box[:, :2]  # (x, y, w, h)
+    lab = lab.astype(np.intp)
+    # centroid and mean colour of every component from its pixels only
     row, col = ri[ys], ci[xs]  # mask coordinates
     if images.ndim == 3:
         flat = row * images.shape[1] + col
@@ -211,8 +222,7 @@ def label_sparse(
         h, w = images.shape[1:3]
         flat = (off[:, 2] * h + row + off[:, 1]) * w + col + off[:, 0]
     px = np.take(images.reshape(-1, 3), flat, axis=0)
-    count = np.bincount(lab, minlength=n)[keep]
-    box = stats[keep, :4].astype(np.int64)
+    count = area[keep]
     box[:, 0] = ci[box[:, 0]]  # back to mask coordinates: one shift per component
     box[:, 1] = ri[box[:, 1]]
     sums = np.stack([np.bincount(lab, col, minlength=n),
@@ -227,7 +237,8 @@ def label_sparse(
     colors = np.stack([np.bincount(lab, px[:, c], minlength=n) for c in range(3)], 1)
     colors = colors[keep] / count[:, None]
     order = np.lexsort((cent[:, 0], cent[:, 1], box[:, 0], box[:, 1], view))
-    return cent[order], areas[keep - 1][order], colors[order], box[order], view[order]
+    return (cent[order], count[order].astype(np.float64), colors[order], box[order],
+            view[order])
 
 
 # ----------------------------------------------------------------------------- geometry
