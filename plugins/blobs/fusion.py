@@ -469,12 +469,6 @@ class MultiViewFuser:
             xy = pc[..., :2] / z[..., None]
         return xy, z
 
-    def _nearest_proj(self, xy: np.ndarray, z: np.ndarray, vw: _Views, thr: float
-                      ) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest blob per view of points projected by ``_project``: index [C,N] (-1 =
-        none within ``thr`` pixels, or behind the camera) and error [C,N] in pixels."""
-        return self._threshold(*self._closest(xy, z, vw), thr)
-
     def _closest(self, xy: np.ndarray, z: np.ndarray, vw: _Views
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest blob per view of projected points, before any threshold: index [N,C],
@@ -524,16 +518,23 @@ class MultiViewFuser:
 
     def _refine(self, views: np.ndarray, blob: np.ndarray, vw: _Views, thr: float):
         """DLT from (views, blob) pairs, dropping the worst view while its error exceeds
-        ``thr`` px. Returns (X, views, blob, errors_px, (xy, z)) or None when too few views
-        remain; (xy, z) is ``_project(X[None])`` into all views (reused by the caller)."""
+        ``thr`` px. Returns (X, views, blob, errors_px, near) or None when too few views
+        remain; near [N] is the nearest blob to X's projection in every view within
+        ``thr`` px (-1: none, or behind the camera), from the same projection (the
+        arithmetic of ``_closest`` / ``_threshold``)."""
         while len(views) >= self.min_views:
             X = triangulate_rows(vw.rows[views, blob].reshape(-1, 4))
             xy, z = self._project(X[None])
-            err = _norm(xy[views, 0] - vw.xn[views, blob], axis=1) * self.focal[views]
-            err = np.where(z[views, 0] > 0, err, np.inf)
+            xy, z = xy[:, 0], z[:, 0]
+            dx = xy[:, 0, None] - vw.far[0]
+            dy = xy[:, 1, None] - vw.far[1]
+            d2 = dx * dx + dy * dy  # [N,B] to every blob of every view
+            err = np.sqrt(d2[views, blob]) * self.focal[views]
+            err = np.where(z[views] > 0, err, np.inf)
             worst = int(np.argmax(err))
             if err[worst] <= thr:
-                return X, views, blob, err, (xy, z)
+                ok = (np.sqrt(d2.min(axis=1)) * self.focal <= thr) & (z > 1e-6)
+                return X, views, blob, err, np.where(ok, np.argmin(d2, axis=1), -1)
             views, blob = np.delete(views, worst), np.delete(blob, worst)
         return None
 
@@ -551,7 +552,8 @@ class MultiViewFuser:
             return []
         n = len(self.rig)
         used = np.zeros((n, vw.xn.shape[1] + 1), dtype=bool)  # last column: "no blob"
-        vidx = np.arange(n)[None, :]
+        vrange = np.arange(n)
+        vidx = vrange[None, :]
         out: list[Blob3D] = []
         # strict pass first: a 2D blob that merges two blobs of one view agrees with
         # both only roughly, so the well-separated evidence claims its blobs first
@@ -586,8 +588,8 @@ class MultiViewFuser:
                     continue
                 # add views that agree with the refined point (they may not have agreed
                 # with the rough ray midpoint), then refit once
-                j2 = self._nearest_proj(*fit[4], vw, thr)[0][0]
-                extra = np.nonzero((j2 >= 0) & ~used[np.arange(n), j2])[0]
+                j2 = fit[4]
+                extra = np.nonzero((j2 >= 0) & ~used[vrange, j2])[0]
                 if len(extra) > len(fit[1]):
                     fit2 = self._refine(extra, j2[extra], vw, thr)
                     if fit2 is not None and len(fit2[1]) >= len(fit[1]):
@@ -606,7 +608,7 @@ class MultiViewFuser:
         w = vw.area[views, blob]
         color = w @ vw.color[views, blob] / max(float(w.sum()), 1e-9)
         return Blob3D(position=X, part="unknown", persons=set(), kind=kind,
-                      views=tuple(views.tolist()), error_px=float(err.mean()),
+                      views=tuple(views.tolist()), error_px=float(err.sum() / len(err)),
                       observed=True, color=color)
 
 
