@@ -169,16 +169,20 @@ def label_sparse(
     pix = cv2.findNonZero(mask)
     if pix is None:
         return empty
-    pix = pix.reshape(-1, 2)  # [P,1,2] or [P,2] depending on the OpenCV version
+    # [P,1,2] or [P,2] depending on the OpenCV version; contiguous x and y rows: index
+    # arrays with a stride are slow
+    xs, ys = pix.reshape(-1, 2).T.copy()
     # the kept rows and columns, and the mask on them, from the (few) mask pixels
-    ri = _near_rows(np.bincount(pix[:, 1], minlength=mask.shape[0]), reach)
-    ci = _near_rows(np.bincount(pix[:, 0], minlength=mask.shape[1]), reach)
+    ri = _near_rows(np.bincount(ys, minlength=mask.shape[0]), reach)
+    ci = _near_rows(np.bincount(xs, minlength=mask.shape[1]), reach)
     rpos = np.zeros(mask.shape[0], dtype=np.intp)
     cpos = np.zeros(mask.shape[1], dtype=np.intp)
     rpos[ri] = np.arange(len(ri))
     cpos[ci] = np.arange(len(ci))
-    sub = np.zeros((len(ri), len(ci)), dtype=np.uint8)
-    sub[rpos[pix[:, 1]], cpos[pix[:, 0]]] = 255
+    width = len(ci)
+    sub = np.zeros(len(ri) * width, dtype=np.uint8)
+    sub[rpos[ys] * width + cpos[xs]] = 255
+    sub = sub.reshape(len(ri), width)
     if kernel is not None and regions is None:
         sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, kernel)
     elif kernel is not None:
@@ -189,16 +193,15 @@ def label_sparse(
             outside[a:b, c:d] = 0
         sub = cv2.subtract(cv2.erode(cv2.bitwise_or(cv2.dilate(sub, kernel), outside),
                                      kernel), outside)
-    if kernel is not None:
-        pix = cv2.findNonZero(sub).reshape(-1, 2)  # closing only adds pixels
+    if kernel is not None:  # closing only adds pixels
+        xs, ys = cv2.findNonZero(sub).reshape(-1, 2).T.copy()
     else:
-        pix = np.stack([cpos[pix[:, 0]], rpos[pix[:, 1]]], 1)
+        xs, ys = cpos[xs], rpos[ys]
     # 16-bit labels are faster to write; there are at most as many components as pixels
-    ltype = cv2.CV_16U if len(pix) < 65535 else cv2.CV_32S
+    ltype = cv2.CV_16U if len(xs) < 65535 else cv2.CV_32S
     # labels only: the statistics come from the (few) pixels, faster than OpenCV's
     n, labels = cv2.connectedComponents(sub, connectivity=8, ltype=ltype)
-    xs, ys = pix[:, 0], pix[:, 1]
-    lab = labels[ys, xs]
+    lab = np.take(labels.ravel(), ys * width + xs)
     area = np.bincount(lab, minlength=n)  # [n]; 0 for the background (never in pix)
     keep = np.nonzero((area >= max(min_area, 1)) & (area <= max_area))[0]
     if keep.size == 0:
