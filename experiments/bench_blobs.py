@@ -3,7 +3,10 @@
 
     python experiments/bench_blobs.py            # the paper sequences + CMU handshake, 8 x 640x480
     python experiments/bench_blobs.py --frames 6 --plugin example_based
-    python experiments/bench_blobs.py --sequences synthetic_cmu_handshake
+    python experiments/bench_blobs.py --sequences synthetic_cmu_handshake --repeats 1
+
+Times: median over the frames of one run; of ``--repeats`` runs the best and the median
+run are printed.
 """
 
 from __future__ import annotations
@@ -58,10 +61,25 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=0, help="frames per sequence (0 = all)")
     ap.add_argument("--plugin", default="skin_color")
     ap.add_argument("--sequences", nargs="+", default=list(SEQUENCES))
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="runs per sequence: times are per-frame medians, the best run and "
+                         "the median run are printed (the shared VM's speed drifts by "
+                         "+-20%% between runs); the metrics must agree across runs")
     args = ap.parse_args()
+    if args.repeats < 1:
+        raise SystemExit("--repeats must be >= 1")
+    times = ("detect_ms", "fuse_ms", "identity_ms", "blobs_ms")
     for name in args.sequences:
-        out = bench_blobs(name, args.frames, args.plugin)
-        print(f"{name:26s} " + " ".join(f"{k}={v:.3f}" for k, v in out.items()), flush=True)
+        runs = [bench_blobs(name, args.frames, args.plugin) for _ in range(args.repeats)]
+        for r in runs[1:]:  # seeded and deterministic: only the times may differ
+            if any(r[k] != runs[0][k] for k in r if k not in times):
+                raise SystemExit(f"{name}: the metrics differ between runs (not reproducible)")
+        best = {k: min(r[k] for r in runs) for k in times}
+        mid = {k: float(np.median([r[k] for r in runs])) for k in times}
+        print(f"{name:26s} " + " ".join(f"{k}={best[k]:.2f}" for k in times)
+              + " (median run: " + " ".join(f"{mid[k]:.2f}" for k in times) + ") "
+              + " ".join(f"{k}={v:.3f}" for k, v in runs[0].items() if k not in times),
+              flush=True)
 
 
 if __name__ == "__main__":

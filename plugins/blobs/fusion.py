@@ -332,6 +332,7 @@ class HullMask:
             self.grid = np.zeros((0, 0, 0), dtype=bool)
             self._shape = self.grid.shape
             self._origin = [float(v) for v in self.origin]
+            self._table()
             return
         lo, hi = volume.box()
         self.lo = lo - margin
@@ -353,15 +354,23 @@ class HullMask:
         self.grid = grid
         self._shape = grid.shape
         self._origin = [float(v) for v in self.origin]
+        self._table()
+
+    def _table(self) -> None:
+        # the grid with a layer of empty cells around it, flat: a point outside the grid
+        # is clipped onto that layer, so a look-up needs no inside test
+        padded = np.pad(self.grid, 1)
+        self._flat = padded.ravel()
+        self._top = np.array(padded.shape) - 1
+        self._strides = np.array([padded.shape[1] * padded.shape[2], padded.shape[2], 1])
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """bool [Q]: points [Q,3] (m) within ``margin`` voxels of an occupied voxel."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        idx = np.floor((points - self.origin) / self.voxel_size).astype(np.int64) - self.lo
-        inside = np.all((idx >= 0) & (idx < np.asarray(self.grid.shape)), axis=1)
-        out = np.zeros(len(points), dtype=bool)
-        out[inside] = self.grid[tuple(idx[inside].T)]
-        return out
+        idx = np.floor((points - self.origin) / self.voxel_size).astype(np.int64) - (
+            self.lo - 1)
+        np.clip(idx, 0, self._top, out=idx)
+        return self._flat[idx @ self._strides]
 
     def contains(self, point: np.ndarray) -> bool:
         """``self(point[None])[0]`` for one point [3] in plain Python (no array set-up):
@@ -443,6 +452,8 @@ class MultiViewFuser:
         self.Rt = np.concatenate([self.R, self.t[:, :, None]], axis=2)  # [N,3,4]
         self.RT = np.ascontiguousarray(self.R.transpose(0, 2, 1))  # [N,3,3] R^T per view
         self.centers = np.stack([c.center for c in rig])
+        # squared distances between camera centres [N,N], m^2
+        self.center_gap2 = ((self.centers[:, None] - self.centers[None]) ** 2).sum(2)
         self.focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in rig])  # px per unit
 
     # -- per frame
@@ -503,20 +514,23 @@ class MultiViewFuser:
         i, j = _pairs(len(views))
         keep = views[i] != views[j]
         i, j = i[keep], j[keep]
-        d1, d2, w0 = d[i], d[j], o[i] - o[j]
-        b = (d1 * d2).sum(1)
-        dd = (d1 * w0).sum(1)
-        e = (d2 * w0).sum(1)
+        # the dot products of every pair from two small tables (rays . rays, rays . camera
+        # centres) instead of [pairs, 3] arithmetic; w0 = o_i - o_j
+        dots, reach = d @ d.T, d @ o.T
+        b = dots[i, j]  # d_i . d_j
+        dd = reach[i, i] - reach[i, j]  # d_i . w0
+        e = reach[j, i] - reach[j, j]  # d_j . w0
         den = 1.0 - b * b
         ok = den > 1e-9
         den = np.where(ok, den, 1.0)
         s = (b * e - dd) / den
         t = (e - b * dd) / den
-        p1 = o[i] + s[:, None] * d1
-        p2 = o[j] + t[:, None] * d2
-        gap = _norm(p1 - p2, axis=1)
-        ok &= (s > 0) & (t > 0) & (gap <= self.max_ray_dist)
-        mid = 0.5 * (p1 + p2)[ok]
+        # |w0 + s d_i - t d_j|^2 of unit rays, for every pair; the points only for the kept
+        gap2 = self.center_gap2[views[i], views[j]] + s * s + t * t + 2.0 * (
+            s * dd - t * e - s * t * b)
+        ok &= (s > 0) & (t > 0) & (gap2 <= self.max_ray_dist ** 2)
+        i, j, s, t = i[ok], j[ok], s[ok, None], t[ok, None]
+        mid = 0.5 * ((o[i] + s * d[i]) + (o[j] + t * d[j]))
         return mid[_near(mid, hull)]
 
     def _refine(self, views: np.ndarray, blob: np.ndarray, vw: _Views, thr: float):
