@@ -13,7 +13,7 @@ import pytest
 from framework.data import PARTS, Blob2D, FrameResult, MultiViewFrame, VoxelVolume
 from framework.registry import default_registry
 from framework.stages import SequenceInfo
-from plugins.blobs.fusion import MultiViewFuser, triangulate_dlt
+from plugins.blobs.fusion import MultiViewFuser, column_parts, triangulate_dlt
 from tests.conftest import ring_cameras
 
 SKIN = (220, 170, 130)
@@ -525,6 +525,18 @@ def test_row_keys_dedup_matches_unique_rows():
     assert np.array_equal(np.sort(ref), np.sort(got))
 
 
+def test_column_parts_cut_wide_empty_bands_only():
+    occ = np.zeros(40, dtype=bool)
+    occ[[0, 5, 6, 20, 39]] = True  # empty runs: 1-4 (4), 7-19 (13), 21-38 (18)
+    assert column_parts(occ, 3) == [(0, 10), (17, 24), (36, 40)]  # 3 empty columns kept
+    assert column_parts(occ, 9) == [(0, 40)]  # no run of 19 or more
+    parts = column_parts(occ, 2)
+    covered = np.zeros(40, dtype=bool)
+    for a, b in parts:
+        covered[a:b] = True
+    assert covered[occ].all() and all(b > a for a, b in parts)
+
+
 def _reference_detect(stage, images, sils):
     """The plain detector: classify, mask, close and label the whole silhouette box of
     each view (beyond the box, OpenCV's border rule); blobs ordered by box top, box left,
@@ -557,10 +569,11 @@ def _reference_detect(stage, images, sils):
 
 @pytest.mark.parametrize("morph_close", [0, 1, 2])
 def test_detect_matches_whole_box_reference(morph_close):
-    """Detection on one canvas of all the views, cut to the masks' non-empty rows and
-    columns (closing, labelling, colours), gives the blobs of the plain per-view
-    computation on the whole silhouette box: ragged discs with one-pixel gaps (the
-    closing joins them), blobs on the box border, specks below the area limit."""
+    """Detection on one canvas of all the views (silhouette boxes cut at wide empty
+    bands), cut to the masks' non-empty rows and columns (closing, labelling, colours),
+    gives the blobs of the plain per-view computation on the whole silhouette box: ragged
+    discs with one-pixel gaps (the closing joins them), blobs on the box border and
+    beside a cut, specks below the area limit."""
     rig = ring_cameras(n=2, size=(96, 72))
     stage = build_stage(rig, morph_close=morph_close, min_area=2e-4)
     rng = np.random.default_rng(5)
@@ -578,6 +591,9 @@ def test_detect_matches_whole_box_reference(morph_close):
         ragged = ((xx - 88) ** 2 + (yy - 38) ** 2 < 20) & ((xx + 2 * yy) % 4 != 0)
         images[v][ragged] = SKIN  # cut by the silhouette box's right edge (x = 90)
         images[v][50, 60] = SKIN  # a speck
+        ragged = ((xx - 41) ** 2 + (yy - 50) ** 2 < 16) & ((xx + yy) % 3 != 0)
+        images[v][ragged] = SKIN  # beside the empty band below
+    sils[0, :, 44:56] = False  # an empty band (two people apart): the box is cut there
     got = stage.detect(images, sils)
     ref = _reference_detect(stage, images, sils)
     assert sum(len(b) for b in got) >= 4

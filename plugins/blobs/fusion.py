@@ -144,12 +144,13 @@ def label_sparse(
         mask: [H,W] uint8 (non-zero = colour class).
         images: the RGB pixels under the mask, for the mean colours: [H,W,3] uint8
             aligned with the mask, or, with ``offset``, [N,H',W',3] uint8 of which mask
-            pixel (r, c) shows ``images[view, r + dy, c + dx]``.
+            pixel (r, c) shows ``images[view, r + dy, c + dx]`` (``offset`` of column c).
         kernel: structuring element of the closing (None = no closing).
         radius: the kernel's radius, pixels.
         min_area, max_area: area limits, pixels.
-        offset: [H,3] int (dx, dy, view) per mask row (a canvas of several views); the
-            centroids and boxes are returned in the coordinates of those images.
+        offset: [W,3] int (dx, dy, view) per mask column (a canvas of several views side
+            by side); the centroids and boxes are returned in the coordinates of those
+            images.
         regions: [B,4] int (x, y, w, h), disjoint boxes of the mask that are images of
             their own: outside them the closing works as OpenCV's does beyond an image's
             border (the dilation ignores those pixels, the erosion takes them as set) and
@@ -221,7 +222,7 @@ def label_sparse(
     if images.ndim == 3:
         flat = row * images.shape[1] + col
     else:
-        off = offset[row]
+        off = offset[col]
         h, w = images.shape[1:3]
         flat = (off[:, 2] * h + row + off[:, 1]) * w + col + off[:, 0]
     px = np.take(images.reshape(-1, 3), flat, axis=0)
@@ -232,7 +233,7 @@ def label_sparse(
                      np.bincount(lab, row, minlength=n)], 1)[keep]
     view = np.zeros(len(keep), dtype=np.int64)
     if offset is not None:
-        shift = offset[box[:, 1]]
+        shift = offset[box[:, 0]]
         view = shift[:, 2]
         box[:, :2] += shift[:, :2]
         sums += count[:, None] * shift[:, :2]  # exact: integers
@@ -242,6 +243,22 @@ def label_sparse(
     order = np.lexsort((cent[:, 0], cent[:, 1], box[:, 0], box[:, 1], view))
     return (cent[order], count[order].astype(np.float64), colors[order], box[order],
             view[order])
+
+
+def column_parts(occupied: np.ndarray, margin: int) -> list[tuple[int, int]]:
+    """Column ranges [a, b) that cover every occupied column of a box, cut inside the runs
+    of at least ``2 * margin + 1`` empty columns so that each part keeps ``margin`` empty
+    columns on a cut side: a closing of radius r and ``margin >= 2r + 1`` then sees,
+    near the pixels of a part, what it saw in the whole box."""
+    empty = np.diff(np.concatenate([[0], (~occupied).view(np.int8), [0]]))
+    parts, a = [], 0
+    for s, e in zip(np.flatnonzero(empty == 1).tolist(), np.flatnonzero(empty == -1).tolist(),
+                    strict=True):
+        if e - s >= 2 * margin + 1 and s > 0 and e < len(occupied):
+            parts.append((a, s + margin))
+            a = e - margin
+    parts.append((a, len(occupied)))
+    return parts
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -1293,35 +1310,39 @@ class ColorBlobStage(BlobStage):
         The silhouette boxes of all the views are stacked into one canvas, apart by
         ``2 * morph_close + 1`` empty pixels, so that classification, closing and
         labelling are one call each per frame instead of one per view (the per-call cost
-        of 16 small masks dominated). Each box is closed as an image of its own
+        of 16 small masks dominated). A box is cut where the silhouette leaves a wide
+        band of empty columns (two people apart; ``column_parts``), so that the canvas
+        holds less empty background. Each box is closed as an image of its own
         (``label_sparse`` ``regions``): the blobs are those of one view after the other."""
         h, w = images.shape[1:3]
         lo = max(2.0, self.min_area * h * w)
         hi = self.max_area * h * w
         out: dict[int, list[Blob2D]] = {v: [] for v in views}
-        boxes = []  # (view, x, y, w, h) of each non-empty silhouette box
+        gap = 2 * self.morph_close + 1
+        boxes = []  # (view, x, y, w, h): the parts of each non-empty silhouette box
         for v in views:
             if silhouettes is None:
                 boxes.append((v, 0, 0, w, h))
                 continue
             x, y, bw, bh = cv2.boundingRect(silhouettes[v].view(np.uint8))
             if bw > 0 and bh > 0:
-                boxes.append((v, x, y, bw, bh))
+                cols = silhouettes[v, y:y + bh, x:x + bw].any(axis=0)
+                boxes += [(v, x + a, y, b - a, bh) for a, b in column_parts(cols, gap)]
         if not boxes:
             return out
-        gap = 2 * self.morph_close + 1
-        tops = np.cumsum([gap] + [b[4] + gap for b in boxes[:-1]]).tolist()
-        rgb = np.zeros((tops[-1] + boxes[-1][4] + gap, max(b[3] for b in boxes) + 2 * gap, 3),
+        # side by side (the parts are about as high as a person; their widths vary)
+        lefts = np.cumsum([gap] + [b[3] + gap for b in boxes[:-1]]).tolist()
+        rgb = np.zeros((max(b[4] for b in boxes) + 2 * gap, lefts[-1] + boxes[-1][3] + gap, 3),
                        dtype=np.uint8)
         inside = np.zeros(rgb.shape[:2], dtype=np.uint8)
-        # per canvas row: canvas -> image (dx, dy, view); the boxes on the canvas
-        offset = np.zeros((len(rgb), 3), dtype=np.int64)
-        regions = np.array([(gap, t, b[3], b[4]) for b, t in zip(boxes, tops, strict=True)])
-        for (v, x, y, bw, bh), t in zip(boxes, tops, strict=True):
-            rgb[t:t + bh, gap:gap + bw] = images[v, y:y + bh, x:x + bw]
-            inside[t:t + bh, gap:gap + bw] = (1 if silhouettes is None
+        # per canvas column: canvas -> image (dx, dy, view); the boxes on the canvas
+        offset = np.zeros((rgb.shape[1], 3), dtype=np.int64)
+        regions = np.array([(t, gap, b[3], b[4]) for b, t in zip(boxes, lefts, strict=True)])
+        for (v, x, y, bw, bh), t in zip(boxes, lefts, strict=True):
+            rgb[gap:gap + bh, t:t + bw] = images[v, y:y + bh, x:x + bw]
+            inside[gap:gap + bh, t:t + bw] = (1 if silhouettes is None
                                               else silhouettes[v, y:y + bh, x:x + bw])
-            offset[t - gap:t + bh + gap] = (x - gap, y - t, v)
+            offset[t - gap:t + bw + gap] = (x - t, y - gap, v)
         for kind, mask in self.classify(rgb).items():
             mask = cv2.bitwise_and(mask, mask, mask=inside)
             cent, area, color, box, view = label_sparse(mask, rgb, self._kernel,
