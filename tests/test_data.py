@@ -1,6 +1,7 @@
 """VoxelVolume: index/centre conversion, Open3D VoxelGrid and nearest-neighbour access."""
 
 import numpy as np
+import pytest
 
 from framework.data import Blob3D, Segmentation, VoxelVolume
 
@@ -34,3 +35,17 @@ def test_empty_volume_and_members():
     assert seg.members(1).tolist() == [True, True, True]
     assert seg.members(2).tolist() == [False, True, True]
     assert Blob3D(np.zeros(3), "right_hand", {1, 2}).merged
+
+
+def test_index_box_and_cached_volume_box():
+    from framework.data import index_box
+
+    rng = np.random.default_rng(3)
+    idx = rng.integers(0, 50, size=(200, 3)).astype(np.int32)
+    lo, hi = index_box(idx)
+    np.testing.assert_array_equal(lo, idx.min(0))
+    np.testing.assert_array_equal(hi, idx.max(0) + 1)
+    vol = VoxelVolume(np.zeros(3), 0.05, (50, 50, 50), idx)
+    assert vol.box() is vol.box()  # computed once
+    with pytest.raises(ValueError, match="empty"):
+        index_box(np.zeros((0, 3), dtype=np.int32))

@@ -42,3 +42,21 @@ def test_camera_rejects_bad_values():
     # Rodrigues rotation accepted
     c = Camera("c", K, np.zeros(4), np.array([0, 0, np.pi / 2]), [0, 0, 0], 10, 10)
     np.testing.assert_allclose(c.R @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+
+
+@pytest.mark.parametrize("dist", [(0, 0, 0, 0, 0), (-0.21, 0.05, 0.001, -0.002, 0.01)])
+def test_rig_projection_in_one_batch_equals_each_camera(dist):
+    """CameraRig.project_with_depth (all cameras in one batch) gives each camera's own
+    projection bit for bit, NaN behind a camera included."""
+    from framework.geometry import CameraRig
+
+    rig = CameraRig(list(ring_cameras(n=4, size=(640, 480), focal=500.0, dist=dist)))
+    rng = np.random.default_rng(1)
+    pts = np.vstack([rng.uniform([-1, -1, 0], [1, 1, 2], size=(20, 3)), [[10.0, 0, 1.5]]])
+    uv, z = rig.project_with_depth(pts)
+    assert uv.shape == (4, 21, 2) and z.shape == (4, 21)
+    for v, cam in enumerate(rig):
+        ref_uv, ref_z = cam.project_with_depth(pts)
+        np.testing.assert_array_equal(uv[v], ref_uv)
+        np.testing.assert_array_equal(z[v], ref_z)
+    assert np.isnan(uv[:, -1]).any()  # behind at least one camera
