@@ -214,7 +214,7 @@ class BodyModel:
         # arithmetic of Skeleton._points (so bit-identical points)
         rot = np.stack([rots[j] for j in fr])
         pos = np.stack([poss[j] for j in fr])
-        pts = frame_points(np.moveaxis(rot, 3, 0), np.moveaxis(pos, 2, 0), self._locs[sel])
+        pts = frame_points(rot.transpose(3, 0, 1, 2), pos.transpose(2, 0, 1), self._locs[sel])
         out = np.full((n, len(self._frames), 3), np.nan)
         out[:, sel] = pts
         return out[:, :nb], out[:, nb:2 * nb], out[:, 2 * nb:]
@@ -411,6 +411,12 @@ class DistanceField:
         self._hi = shape - 1.000001
         self._strides = np.array([sx, sy, 1], dtype=np.int64)
         self._corners = np.array([0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1])
+        # the 8 corner values of every cell side by side ([cells, 8], by shifted copies):
+        # a look-up gathers one contiguous row per point instead of 8 scattered values
+        n = self._flat.size
+        self._stack = np.zeros((n, 8), dtype=self._flat.dtype)
+        for k, c in enumerate(self._corners.tolist()):
+            self._stack[: n - c, k] = self._flat[c:]
 
     @classmethod
     def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,
@@ -447,7 +453,7 @@ class DistanceField:
         f = (gc - i0).astype(np.float32)
         base = i0 @ self._strides  # exact in int64, the same as the per-axis products
         # the 8 cell corners in one gather: [..., 8] in (x, y, z) = 000, 001, 010, ... order
-        v = self._flat[base[..., None] + self._corners]
+        v = np.take(self._stack, base, axis=0)
         fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
         c00 = v[..., 0] * (1 - fz) + v[..., 1] * fz
         c01 = v[..., 2] * (1 - fz) + v[..., 3] * fz
