@@ -1307,13 +1307,15 @@ class ColorBlobStage(BlobStage):
                       views: list[int]) -> dict[int, list[Blob2D]]:
         """{view: 2D blobs} of some views (``detect``).
 
-        The silhouette boxes of all the views are stacked into one canvas, apart by
+        The silhouette boxes of all the views are put on one canvas, apart by
         ``2 * morph_close + 1`` empty pixels, so that classification, closing and
         labelling are one call each per frame instead of one per view (the per-call cost
         of 16 small masks dominated). A box is cut where the silhouette leaves a wide
         band of empty columns (two people apart; ``column_parts``), so that the canvas
-        holds less empty background. Each box is closed as an image of its own
-        (``label_sparse`` ``regions``): the blobs are those of one view after the other."""
+        holds less empty background; the parts lie side by side. Each part is closed as
+        an image of its own (``label_sparse`` ``regions``; the margins ``column_parts``
+        keeps make that the closing of the whole box): the blobs are those of one view
+        after the other, each on its whole silhouette box."""
         h, w = images.shape[1:3]
         lo = max(2.0, self.min_area * h * w)
         hi = self.max_area * h * w
