@@ -115,9 +115,8 @@ UP = np.array([0.0, 0.0, 1.0])
 
 
 def _near_rows(ind: np.ndarray, r: int) -> np.ndarray:
-    """Indices of the entries of a 1D indicator ``ind`` within ``r`` of a non-zero one."""
-    if r == 0:
-        return np.flatnonzero(ind)
+    """Indices of the entries of a 1D indicator ``ind`` within ``r`` >= 1 of a non-zero
+    one."""
     return np.flatnonzero(np.convolve(ind > 0, np.ones(2 * r + 1), mode="same") > 0.5)
 
 
@@ -500,14 +499,19 @@ class MultiViewFuser:
             xy = pc[..., :2] / z[..., None]
         return xy, z
 
-    def _closest(self, xy: np.ndarray, z: np.ndarray, vw: _Views
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest blob per view of projected points, before any threshold: index [N,C],
-        error [N,C] in pixels, in front of the camera [N,C]."""
+    @staticmethod
+    def _sq_dists(xy: np.ndarray, vw: _Views) -> np.ndarray:
+        """[N,C,B] squared normalised distance of projected points xy [N,C,2] to every blob
+        of every view (padding: ~FAR^2, never within a threshold)."""
         # x and y apart: [N,C,B] arrays broadcast much faster than [N,C,B,2] ones
         dx = xy[:, :, 0, None] - vw.far[0][:, None, :]
         dy = xy[:, :, 1, None] - vw.far[1][:, None, :]
-        d2 = dx * dx + dy * dy  # padding: ~FAR^2, never within a threshold
+        return dx * dx + dy * dy
+
+    def _closest(self, d2: np.ndarray, z: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest blob per view from ``_sq_dists`` d2 [N,C,B] and depths z [N,C], before
+        any threshold: index [N,C], error [N,C] in pixels, in front of the camera [N,C]."""
         j = np.argmin(d2, axis=2)  # [N,C]
         err = np.sqrt(d2.min(axis=2)) * self.focal[:, None]
         return j, err, z > 1e-6
@@ -554,21 +558,17 @@ class MultiViewFuser:
         """DLT from (views, blob) pairs, dropping the worst view while its error exceeds
         ``thr`` px. Returns (X, views, blob, errors_px, near) or None when too few views
         remain; near [N] is the nearest blob to X's projection in every view within
-        ``thr`` px (-1: none, or behind the camera), from the same projection (the
-        arithmetic of ``_closest`` / ``_threshold``)."""
+        ``thr`` px (-1: none, or behind the camera), from the same projection and
+        distance table (``_closest`` / ``_threshold``)."""
         while len(views) >= self.min_views:
             X = triangulate_rows(vw.rows[views, blob].reshape(-1, 4))
             xy, z = self._project(X[None])
-            xy, z = xy[:, 0], z[:, 0]
-            dx = xy[:, 0, None] - vw.far[0]
-            dy = xy[:, 1, None] - vw.far[1]
-            d2 = dx * dx + dy * dy  # [N,B] to every blob of every view
-            err = np.sqrt(d2[views, blob]) * self.focal[views]
-            err = np.where(z[views] > 0, err, np.inf)
+            d2 = self._sq_dists(xy, vw)  # [N,1,B] to every blob of every view
+            err = np.sqrt(d2[views, 0, blob]) * self.focal[views]
+            err = np.where(z[views, 0] > 0, err, np.inf)
             worst = int(np.argmax(err))
             if err[worst] <= thr:
-                ok = (np.sqrt(d2.min(axis=1)) * self.focal <= thr) & (z > 1e-6)
-                return X, views, blob, err, np.where(ok, np.argmin(d2, axis=1), -1)
+                return X, views, blob, err, self._threshold(*self._closest(d2, z), thr)[0][0]
             views, blob = np.delete(views, worst), np.delete(blob, worst)
         return None
 
@@ -596,7 +596,8 @@ class MultiViewFuser:
             if int(vw.count.sum()) - int(used[:, :-1].sum()) < self.min_views:
                 break
             if closest is None:
-                closest = self._closest(*self._project(cand), vw)
+                xy, z = self._project(cand)
+                closest = self._closest(self._sq_dists(xy, vw), z)
             near, err_c = self._threshold(*closest, thr)  # [C,N]
             # many ray pairs describe the same blob: keep one candidate per set of
             # agreeing 2D blobs, the one with the smallest error

@@ -407,16 +407,16 @@ class DistanceField:
         # look-up tables of __call__, once per field instead of once per call
         shape = np.array(self.sdf.shape)
         sx, sy = int(shape[1] * shape[2]), int(shape[2])
-        self._flat = self.sdf.ravel()
         self._hi = shape - 1.000001
         self._strides = np.array([sx, sy, 1], dtype=np.int64)
-        self._corners = np.array([0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1])
-        # the 8 corner values of every cell side by side ([cells, 8], by shifted copies):
-        # a look-up gathers one contiguous row per point instead of 8 scattered values
-        n = self._flat.size
-        self._stack = np.zeros((n, 8), dtype=self._flat.dtype)
-        for k, c in enumerate(self._corners.tolist()):
-            self._stack[: n - c, k] = self._flat[c:]
+        # the 8 corner values of every cell side by side ([cells, 8], by shifted copies of
+        # the flat field, in (x, y, z) = 000, 001, 010, ... order): a look-up gathers one
+        # contiguous row per point instead of 8 scattered values
+        flat = self.sdf.ravel()
+        n = flat.size
+        self._stack = np.zeros((n, 8), dtype=flat.dtype)
+        for k, c in enumerate((0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1)):
+            self._stack[: n - c, k] = flat[c:]
 
     @classmethod
     def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,
@@ -452,8 +452,7 @@ class DistanceField:
         i0 = np.floor(gc).astype(np.int64)
         f = (gc - i0).astype(np.float32)
         base = i0 @ self._strides  # exact in int64, the same as the per-axis products
-        # the 8 cell corners in one gather: [..., 8] in (x, y, z) = 000, 001, 010, ... order
-        v = np.take(self._stack, base, axis=0)
+        v = np.take(self._stack, base, axis=0)  # [..., 8] the cell's corners
         fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
         c00 = v[..., 0] * (1 - fz) + v[..., 1] * fz
         c01 = v[..., 2] * (1 - fz) + v[..., 3] * fz
