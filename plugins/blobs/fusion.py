@@ -23,7 +23,7 @@ Three pieces, used by ``skin_color`` and ``example_based`` alike:
 
 ``IdentityTracker`` (3D blobs -> part + person ids)
     *First frame*: the people are apart, so the occupied voxels are split into
-    connected components (``scipy.ndimage.label``, 26-connectivity); the
+    connected components (``VoxelVolume.components``, 26-connectivity); the
     ``num_persons`` largest are ordered by centroid x, then y, and become persons 1..P
     (if fewer components than people exist, the voxels are split by a deterministic
     k-means in x/y). Each blob takes the person of its nearest occupied voxel. Per
@@ -91,7 +91,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 
 from framework.data import PARTS, Blob2D, Blob3D, BlobDetections, FrameResult, VoxelVolume
@@ -791,13 +790,10 @@ class IdentityTracker:
         ``min_component_voxels``), their centroids [K,3], their sizes [K]) or None."""
         if volume is None or dense is None or len(volume) == 0:
             return None
-        lo, hi = volume.box()
-        # label the occupied box only (the people fill a small part of the grid)
-        lab3, n = ndimage.label(dense[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]],
-                                structure=np.ones((3, 3, 3), dtype=bool))
+        comp = volume.components(26, dense)  # shared with later stages of the frame
+        lab3, lo, lab, n = comp.grid, comp.lo, comp.labels, comp.count
         if n == 0:
             return None
-        lab = lab3[tuple((volume.indices - lo).T)]
         sizes = np.bincount(lab, minlength=n + 1)
         sizes[0] = 0
         big = np.argsort(-sizes, kind="stable")
@@ -918,8 +914,8 @@ class IdentityTracker:
             lab = _kmeans_split(pts[:, :2], min(self.P, len(pts)))
             return self._order(lab, pts), pts
         centers = volume.centers
-        lab3, n = ndimage.label(volume.dense(), structure=np.ones((3, 3, 3), dtype=bool))
-        lab = lab3[tuple(volume.indices.T)]
+        comp = volume.components(26)
+        lab, n = comp.labels, comp.count
         sizes = np.bincount(lab, minlength=n + 1)[1:]
         big = np.argsort(-sizes, kind="stable")[: self.P]
         big = big[sizes[big] >= self.min_component_voxels]

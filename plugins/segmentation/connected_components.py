@@ -15,10 +15,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial.distance import cdist
 
-from framework.data import FrameResult, Segmentation
+from framework.data import CONNECTIVITY, FrameResult, Segmentation
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.stages import SegmentationStage
@@ -41,13 +40,12 @@ class ConnectedComponents(SegmentationStage):
         self, connectivity: int = 26, eps: float = 0.02, use_unobserved: bool = True
     ) -> None:
         super().__init__()
-        rank = {6: 1, 18: 2, 26: 3}
-        if connectivity not in rank:
+        if connectivity not in CONNECTIVITY:
             raise ConfigError(f"connected_components: connectivity must be 6, 18 or 26, "
                               f"got {connectivity!r}")
         if not eps > 0:
             raise ConfigError(f"connected_components: eps must be > 0 metres, got {eps}")
-        self.structure = ndimage.generate_binary_structure(3, rank[connectivity])
+        self.connectivity = int(connectivity)
         self.eps = float(eps)
         self.use_unobserved = bool(use_unobserved)
         self.info = None
@@ -59,13 +57,9 @@ class ConnectedComponents(SegmentationStage):
             return x
         volume, persons, pos, member = x.volume, x.persons, x.pos, x.member
         t0 = time.perf_counter()
-        # components on the occupied bounding box (cheaper than the full grid)
-        idx = volume.indices.astype(np.int64)
-        local = idx - idx.min(axis=0)
-        occ = np.zeros(tuple(local.max(axis=0) + 1), dtype=bool)
-        occ[tuple(local.T)] = True
-        comp_grid, ncomp = ndimage.label(occ, structure=self.structure)
-        comp = comp_grid[tuple(local.T)] - 1  # [M] in 0..ncomp-1
+        # on the occupied box, shared with the blob stage's labelling of this volume
+        comps = volume.components(self.connectivity)
+        comp, ncomp = comps.labels.astype(np.int64) - 1, comps.count  # [M] in 0..ncomp-1
         t1 = time.perf_counter()
 
         centers = volume.centers
