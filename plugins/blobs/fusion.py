@@ -248,14 +248,31 @@ def column_parts(occupied: np.ndarray, margin: int) -> list[tuple[int, int]]:
     of at least ``2 * margin + 1`` empty columns so that each part keeps ``margin`` empty
     columns on a cut side: a closing of radius r and ``margin >= 2r + 1`` then sees,
     near the pixels of a part, what it saw in the whole box."""
-    empty = np.diff(np.concatenate([[0], (~occupied).view(np.int8), [0]]))
-    parts, a = [], 0
-    for s, e in zip(np.flatnonzero(empty == 1).tolist(), np.flatnonzero(empty == -1).tolist(),
-                    strict=True):
-        if e - s >= 2 * margin + 1 and s > 0 and e < len(occupied):
-            parts.append((a, s + margin))
-            a = e - margin
-    parts.append((a, len(occupied)))
+    return column_parts_many([occupied], margin)[0]
+
+
+def column_parts_many(occupied: list[np.ndarray], margin: int) -> list[list[tuple[int, int]]]:
+    """``column_parts`` of several boxes (bool [w_i] each) in one pass over all of them."""
+    lens = np.array([len(o) for o in occupied], dtype=np.int64)
+    # the boxes one after the other, each after one occupied separator column: an empty
+    # run never spans two boxes
+    first = np.cumsum(lens + 1) - lens  # where each box starts
+    cat = np.ones(int(first[-1] + lens[-1]) + 1 if len(lens) else 1, dtype=np.int8)
+    for o, a in zip(occupied, first.tolist(), strict=True):
+        cat[a:a + len(o)] = o
+    edge = np.diff(np.concatenate([[1], cat, [1]]) == 0).nonzero()[0]  # run starts, ends
+    s, e = edge[0::2], edge[1::2]
+    box = np.searchsorted(first, s, side="right") - 1
+    # runs at a box's edge are never cut (nothing lies beyond them)
+    cut = (e - s >= 2 * margin + 1) & (s > first[box]) & (e < first[box] + lens[box])
+    parts: list[list[tuple[int, int]]] = [[] for _ in occupied]
+    start = [0] * len(occupied)
+    for b, a, z in zip(box[cut].tolist(), (s[cut] - first[box[cut]]).tolist(),
+                       (e[cut] - first[box[cut]]).tolist(), strict=True):
+        parts[b].append((start[b], a + margin))
+        start[b] = z - margin
+    for b, n in enumerate(lens.tolist()):
+        parts[b].append((start[b], n))
     return parts
 
 
@@ -1319,14 +1336,17 @@ class ColorBlobStage(BlobStage):
         out: dict[int, list[Blob2D]] = {v: [] for v in views}
         gap = 2 * self.morph_close + 1
         boxes = []  # (view, x, y, w, h): the parts of each non-empty silhouette box
-        for v in views:
-            if silhouettes is None:
-                boxes.append((v, 0, 0, w, h))
-                continue
-            x, y, bw, bh = cv2.boundingRect(silhouettes[v].view(np.uint8))
-            if bw > 0 and bh > 0:
-                cols = silhouettes[v, y:y + bh, x:x + bw].any(axis=0)
-                boxes += [(v, x + a, y, b - a, bh) for a, b in column_parts(cols, gap)]
+        if silhouettes is None:
+            boxes = [(v, 0, 0, w, h) for v in views]
+        else:
+            whole, cols = [], []
+            for v in views:
+                x, y, bw, bh = cv2.boundingRect(silhouettes[v].view(np.uint8))
+                if bw > 0 and bh > 0:
+                    whole.append((v, x, y, bw, bh))
+                    cols.append(silhouettes[v, y:y + bh, x:x + bw].any(axis=0))
+            for (v, x, y, _, bh), parts in zip(whole, column_parts_many(cols, gap), strict=True):
+                boxes += [(v, x + a, y, b - a, bh) for a, b in parts]
         if not boxes:
             return out
         # side by side (the parts are about as high as a person; their widths vary)
