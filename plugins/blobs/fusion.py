@@ -491,21 +491,34 @@ class MultiViewFuser:
     # -- per frame
 
     def _views(self, per_view: list[list[Blob2D]]) -> _Views:
+        blobs = [b for bl in per_view for b in bl]
+        return self._views_flat(np.array([b.center for b in blobs], dtype=np.float64),
+                                np.array([b.area for b in blobs], dtype=np.float64),
+                                np.array([b.color for b in blobs], dtype=np.float64),
+                                np.array([b.view for b in blobs], dtype=np.int64))
+
+    def _views_flat(self, center: np.ndarray, area: np.ndarray, color: np.ndarray,
+                    view: np.ndarray) -> _Views:
+        """``_Views`` of K blobs given as arrays in view order: centres [K,2] px, areas
+        [K], colours [K,3], views [K] (non-decreasing)."""
         n = len(self.rig)
-        count = np.array([len(b) for b in per_view], dtype=np.int64)
+        count = np.bincount(view, minlength=n).astype(np.int64)
         bmax = max(int(count.max(initial=0)), 1)
+        first = np.cumsum(count) - count
+        rank = np.arange(len(view)) - first[view]  # index of each blob within its view
         xn = np.full((n, bmax, 2), np.nan)
-        area = np.zeros((n, bmax))
-        color = np.zeros((n, bmax, 3))
-        for v, blobs in enumerate(per_view):
-            if blobs:
-                cam = self.rig[v]
-                pts = np.array([b.center for b in blobs], dtype=np.float64).reshape(-1, 1, 2)
-                xn[v, : len(blobs)] = cv2.undistortPoints(pts, cam.K, cam.dist).reshape(-1, 2)
-                area[v, : len(blobs)] = [b.area for b in blobs]
-                color[v, : len(blobs)] = [b.color for b in blobs]
+        pts = center.reshape(-1, 1, 2)
+        for v in np.flatnonzero(count).tolist():
+            cam = self.rig[v]
+            a = int(first[v])
+            xn[v, : count[v]] = cv2.undistortPoints(pts[a:a + count[v]], cam.K,
+                                                    cam.dist).reshape(-1, 2)
+        area_p = np.zeros((n, bmax))
+        area_p[view, rank] = area
+        color_p = np.zeros((n, bmax, 3))
+        color_p[view, rank] = color.reshape(-1, 3)
         far = np.where(np.isnan(xn), FAR, xn).transpose(2, 0, 1).copy()
-        return _Views(xn, count, area, color, dlt_rows(xn, self.Rt[:, None]), far)
+        return _Views(xn, count, area_p, color_p, dlt_rows(xn, self.Rt[:, None]), far)
 
     def _project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points [C,3] -> normalised coords [N,C,2] and depth [N,C]."""
@@ -588,15 +601,17 @@ class MultiViewFuser:
             views, blob = np.delete(views, worst), np.delete(blob, worst)
         return None
 
-    def fuse(self, per_view: list[list[Blob2D]], kind: str, volume: VoxelVolume | None,
-             dense: np.ndarray | None, hull: HullMask | None = None) -> list[Blob3D]:
-        """3D blobs of one kind (``part="unknown"``, no persons yet).
+    def fuse(self, per_view: list[list[Blob2D]] | None, kind: str,
+             volume: VoxelVolume | None, dense: np.ndarray | None,
+             hull: HullMask | None = None, views: _Views | None = None) -> list[Blob3D]:
+        """3D blobs of one kind (``part="unknown"``, no persons yet) from the 2D blobs of
+        that kind per view (or ``views``, the same as ``_views_flat`` arrays).
 
         ``dense`` is ``volume.dense()`` (None: no hull test); ``hull`` is
         ``hull_mask(volume, dense, hull_margin)`` if already at hand (one per frame)."""
         if hull is None:
             hull = hull_mask(volume, dense, self.hull_margin)
-        vw = self._views(per_view)
+        vw = views if views is not None else self._views(per_view)
         cand = self._candidates(vw, hull)
         if len(cand) == 0:
             return []
@@ -1391,9 +1406,15 @@ class ColorBlobStage(BlobStage):
             volume = None
         hull = hull_mask(volume, dense, self.fuser.hull_margin)  # shared by both kinds
         fused: list[Blob3D] = []
+        flat = [b for bl in blobs2d for b in bl]  # in view order
+        center = np.array([b.center for b in flat], dtype=np.float64).reshape(-1, 2)
+        area = np.array([b.area for b in flat], dtype=np.float64)
+        color = np.array([b.color for b in flat], dtype=np.float64).reshape(-1, 3)
+        view = np.array([b.view for b in flat], dtype=np.int64)
         for kind in KINDS:
-            per_view = [[b for b in bl if b.kind == kind] for bl in blobs2d]
-            fused += self.fuser.fuse(per_view, kind, volume, dense, hull)
+            k = np.array([b.kind == kind for b in flat], dtype=bool)
+            vw = self.fuser._views_flat(center[k], area[k], color[k], view[k])
+            fused += self.fuser.fuse(None, kind, volume, dense, hull, vw)
         t2 = time.perf_counter()
         blobs3d = self.tracker.update(fused, volume, dense)
         t3 = time.perf_counter()
