@@ -124,7 +124,8 @@ def main(argv: list[str] | None = None) -> None:
         print("(experiments/bench_blobs.py not found)")
     else:
         for k, v in bench_blobs(args.dataset, args.frames).items():
-            print(f"{k:26s} {v:8.2f} ms")
+            unit = "ms" if k.endswith("_ms") else "mm" if k.endswith("_mm") else ""
+            print(f"{k:26s} {v:8.3f} {unit}" if not unit else f"{k:26s} {v:8.2f} {unit}")
 
     if not args.no_growth:
         print("\n== visual_hull growth: resolution (8 cameras) ==")

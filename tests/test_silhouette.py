@@ -122,3 +122,69 @@ def test_given_silhouettes():
         call(given, np.zeros((N, H, W, 3), np.uint8))
     with pytest.raises(DataError, match="camera 'cam0'"):
         call(given, np.zeros((N, H, W, 3), np.uint8), silhouettes=np.zeros((N, H, W - 1), bool))
+
+
+def _clean_reference(mask, open_px, close_px, fill_holes_area, min_area):
+    """The clean-up on the whole image: background components (4-connected) off the
+    border below the hole area are filled, foreground components (8-connected) below
+    the minimum area dropped."""
+    from plugins.silhouette.background import _disc
+
+    m = mask.astype(np.uint8)
+    if open_px > 0:
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
+    if close_px > 0:
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(close_px))
+    h, w = m.shape
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(1 - m, connectivity=4)
+    x0, y0, bw, bh, area = stats.T
+    hole = (area < fill_holes_area) & ~((x0 == 0) | (y0 == 0) | (x0 + bw == w) | (y0 + bh == h))
+    hole[0] = False
+    m[hole[lab]] = 1
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_area
+    keep[0] = False
+    return keep[lab]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_clean_mask_on_the_box_equals_whole_image(seed):
+    """Holes, specks, a C whose inside opens at the foreground box's edge (not a hole),
+    a ring at the image border (its inside is a hole) and noise: the clean-up inside the
+    foreground's box gives the whole-image result."""
+    from plugins.silhouette.background import clean_mask
+
+    rng = np.random.default_rng(seed)
+    m = np.zeros((H, W), np.uint8)
+    cv2.circle(m, (40, 60), 22, 1, -1)
+    cv2.circle(m, (40, 60), 5, 0, -1)  # a hole
+    cv2.rectangle(m, (90, 20), (130, 60), 1, -1)
+    cv2.rectangle(m, (96, 26), (130, 54), 0, -1)  # the C's inside reaches the box edge
+    cv2.circle(m, (8, 100), 12, 1, 4)  # a ring cut by the image border
+    m[rng.random((H, W)) < 0.02] ^= 1  # specks and pinholes
+    for params in ((1, 2, 400, 150), (0, 0, 400, 150), (1, 0, 30, 10), (0, 1, 0, 0)):
+        got = clean_mask(m.astype(bool), *params)
+        np.testing.assert_array_equal(got, _clean_reference(m, *params), err_msg=str(params))
+    assert not clean_mask(np.zeros((H, W), bool), 1, 2, 400, 150).any()
+
+
+def test_plate_test_matches_the_direct_formula():
+    """I.B / |I|^2 form of the chroma test = the direct distortions (float64), except
+    within rounding of a threshold."""
+    from plugins.silhouette.background import PlateTest
+
+    rng = np.random.default_rng(4)
+    bg = rng.integers(0, 256, (H, W, 3)).astype(np.uint8)
+    img = np.clip(bg * rng.uniform(0.3, 1.4, (H, W, 1)) + rng.normal(0, 12, (H, W, 3)),
+                  0, 255).astype(np.uint8)
+    th = dict(chroma_threshold=14.0, brightness_threshold=25.0, shadow_min=0.4, bright_max=1.25)
+    got = PlateTest(bg)(img, **th)
+    i, b = img.astype(np.float64), bg.astype(np.float64) + 1.0
+    a = (i * b).sum(-1) / (b * b).sum(-1)
+    chroma = np.linalg.norm(i - a[..., None] * b, axis=-1)
+    bright = np.abs(a - 1.0) * np.linalg.norm(b, axis=-1)
+    ref = (chroma > 14.0) | (((a < 0.4) | (a > 1.25)) & (bright > 25.0))
+    near = (np.abs(chroma - 14.0) < 1e-2) | (np.abs(bright - 25.0) < 1e-2) | \
+        (np.abs(a - 0.4) < 1e-5) | (np.abs(a - 1.25) < 1e-5)
+    assert 0.2 < ref.mean() < 0.9
+    np.testing.assert_array_equal(got[~near], ref[~near])

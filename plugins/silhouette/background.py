@@ -44,6 +44,21 @@ def _disc(r: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
+def _set_components(m: np.ndarray, lab: np.ndarray, stats: np.ndarray, ids: np.ndarray,
+                    value: int) -> None:
+    """m[lab in ids] = value, in place: per component inside its box when there are few
+    (the usual case: a hole or a speck), else one look-up over the whole image."""
+    if len(ids) > 64:
+        hit = np.zeros(len(stats), dtype=bool)
+        hit[ids] = True
+        m[np.take(hit, lab)] = value
+        return
+    for c in ids.tolist():
+        x, y, w, h = (int(v) for v in stats[c, :4])
+        box = m[y:y + h, x:x + w]
+        box[lab[y:y + h, x:x + w] == c] = value
+
+
 def clean_mask(
     mask: np.ndarray, open_px: int, close_px: int, fill_holes_area: int, min_area: int
 ) -> np.ndarray:
@@ -53,20 +68,49 @@ def clean_mask(
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
     if close_px > 0:
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(close_px))
-    h, w = m.shape
-    if fill_holes_area > 0:
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(1 - m, connectivity=4)
+    # the components only inside the foreground's box: every pixel beyond it is
+    # background joined to the image border, so a background component of the box that
+    # touches the box's edge touches the image's border, and the others are the holes
+    x, y, w, h = cv2.boundingRect(m)
+    box = m[y:y + h, x:x + w]  # a view: the clean-up below writes into m
+    if fill_holes_area > 0 and box.size:
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(1 - box, connectivity=4)
         x0, y0, bw, bh, area = stats.T
         border = (x0 == 0) | (y0 == 0) | (x0 + bw == w) | (y0 + bh == h)
         hole = (area < fill_holes_area) & ~border
         hole[0] = False  # label 0 is the foreground itself here
-        m[hole[lab] & (m == 0)] = 1
-    if min_area > 0:
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-        keep = stats[:, cv2.CC_STAT_AREA] >= min_area
-        keep[0] = False
-        m = keep[lab].astype(np.uint8)
+        _set_components(box, lab, stats, np.flatnonzero(hole), 1)
+    if min_area > 0 and box.size:
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(box, connectivity=8)
+        small = stats[:, cv2.CC_STAT_AREA] < min_area
+        small[0] = False
+        _set_components(box, lab, stats, np.flatnonzero(small), 0)
     return m.astype(bool)
+
+
+class PlateTest:
+    """The chroma-aware test against one background image [H,W,3] (uint8 or float
+    0..255), with the background's terms computed once (see the module docstring)."""
+
+    def __init__(self, background: np.ndarray) -> None:
+        self.b = np.asarray(background).astype(np.float32) + 1.0  # +1: no division by zero
+        self.bb = np.einsum("...c,...c->...", self.b, self.b)  # [H,W] |B|^2
+        self.norm_b = np.sqrt(self.bb)
+
+    def __call__(self, image: np.ndarray, chroma_threshold: float,
+                 brightness_threshold: float, shadow_min: float, bright_max: float
+                 ) -> np.ndarray:
+        """[H,W] bool foreground of an RGB image [H,W,3]."""
+        i = np.asarray(image).astype(np.float32)
+        ones = np.ones((1, 3), dtype=np.float32)
+        ib = cv2.transform(cv2.multiply(i, self.b), ones)  # I.B; OpenCV sums the channels
+        ii = cv2.transform(cv2.multiply(i, i), ones)  # |I|^2
+        bb = self.bb
+        # chromaticity distortion c = |I - a B| with a = I.B / B.B: c^2 = |I|^2 - (I.B)^2/B.B
+        chroma = (ii - ib * ib / bb) > chroma_threshold ** 2
+        # brightness outside [shadow_min, bright_max] B and |a - 1| |B| > threshold
+        out_of_range = (ib < shadow_min * bb) | (ib > bright_max * bb)
+        return chroma | (out_of_range & (np.abs(ib - bb) > brightness_threshold * self.norm_b))
 
 
 def chroma_foreground(
@@ -79,14 +123,8 @@ def chroma_foreground(
 ) -> np.ndarray:
     """[H,W] bool foreground of an RGB image [H,W,3] against a background [H,W,3]
     (both uint8 or float 0..255); see the module docstring for the test."""
-    i = image.astype(np.float32)
-    b = background.astype(np.float32) + 1.0  # +1: no division by zero on black
-    bb = np.einsum("...c,...c->...", b, b)
-    a = np.einsum("...c,...c->...", i, b) / bb
-    chroma = np.linalg.norm(i - a[..., None] * b, axis=-1)
-    bright_diff = np.abs(a - 1.0) * np.sqrt(bb)
-    out_of_range = (a < shadow_min) | (a > bright_max)
-    return (chroma > chroma_threshold) | (out_of_range & (bright_diff > brightness_threshold))
+    return PlateTest(background)(image, chroma_threshold, brightness_threshold, shadow_min,
+                                 bright_max)
 
 
 class BackgroundSubtraction(SilhouetteStage):
@@ -166,6 +204,7 @@ class BackgroundSubtraction(SilhouetteStage):
             bg = np.asarray(info.background)
             self._check(bg, "background plates")
             self.plate = np.stack([self._blur(p) for p in bg])
+            self._tests = [PlateTest(p) for p in self.plate]
         self.active = method
         self.reset()
 
@@ -214,10 +253,10 @@ class BackgroundSubtraction(SilhouetteStage):
             if self.active == "median" and self.frames_seen < self.median_window:
                 self._buffer.append(np.stack(blurred))
                 self.plate = np.median(np.stack(self._buffer), axis=0).astype(np.uint8)
+                self._tests = [PlateTest(p) for p in self.plate]
                 if len(self._buffer) == self.median_window:
                     self._buffer = []  # the model is frozen from now on
-            raw = [chroma_foreground(img, self.plate[v], **self.test)
-                   for v, img in enumerate(blurred)]
+            raw = [test(img, **self.test) for test, img in zip(self._tests, blurred, strict=True)]
         self.frames_seen += 1
         return np.stack([clean_mask(m, **self.clean) for m in raw])
 
