@@ -1365,7 +1365,9 @@ class ColorBlobStage(BlobStage):
             return out
         # side by side (the parts are about as high as a person; their widths vary)
         lefts = np.cumsum([gap] + [b[3] + gap for b in boxes[:-1]]).tolist()
-        rgb = np.zeros((max(b[4] for b in boxes) + 2 * gap, lefts[-1] + boxes[-1][3] + gap, 3),
+        # uninitialised: only the parts are read (the masks are cleared beyond the
+        # silhouettes, and the closing keeps nothing outside the parts)
+        rgb = np.empty((max(b[4] for b in boxes) + 2 * gap, lefts[-1] + boxes[-1][3] + gap, 3),
                        dtype=np.uint8)
         inside = np.zeros(rgb.shape[:2], dtype=np.uint8)
         # per canvas column: canvas -> image (dx, dy, view); the boxes on the canvas
