@@ -603,3 +603,25 @@ def test_detect_matches_whole_box_reference(morph_close):
             assert (b.kind, b.area, b.bbox) == (kind, area, bbox)
             np.testing.assert_allclose(b.center, center, atol=1e-9)
             np.testing.assert_allclose(b.color, color, atol=1e-9)
+
+
+def test_example_based_classify_equals_the_bin_tables():
+    """The (H, S)-byte-pair table gives, pixel for pixel, the class tables' verdict on
+    the hue and saturation bins of each bright enough pixel."""
+    import cv2
+
+    rig = ring_cameras(n=2, size=(96, 72))
+    stage = build_stage(rig, name="example_based")
+    rng = np.random.default_rng(2)
+    rgb = rng.integers(0, 256, (61, 83, 3), dtype=np.uint8)
+    shade = rng.uniform(0.3, 1.15, (61, 83, 1))
+    rgb[::3] = np.clip(np.array(SKIN) * shade[::3], 0, 255).astype(np.uint8)  # shaded palette
+    rgb[1::3] = np.clip(np.array(SHOE) * shade[1::3], 0, 255).astype(np.uint8)
+    got = stage.classify(rgb[:, 3:])  # a strided crop, as the detector passes
+    hsv = cv2.cvtColor(np.ascontiguousarray(rgb[:, 3:]), cv2.COLOR_RGB2HSV).astype(np.int64)
+    hb, sb = stage.bins
+    idx = np.minimum(hsv[..., 0] * hb // 180, hb - 1) * sb + hsv[..., 1] * sb // 256
+    for k, table in stage.tables.items():
+        ref = np.where(hsv[..., 2] >= stage.min_value, table[idx], 0)
+        np.testing.assert_array_equal(got[k], ref)
+    assert sum(int((m > 0).sum()) for m in got.values()) > 20

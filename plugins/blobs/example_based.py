@@ -163,6 +163,18 @@ class ExampleBasedBlobs(ColorBlobStage):
         # bin -> 255 where the class wins: [hb*sb] uint8 tables
         self.tables = {k: ((hists[k] / denom) > self.threshold).astype(np.uint8).ravel() * 255
                        for k in KINDS if len(px[k])}
+        # the same per (H, S) byte pair: [65536] uint8 class bits (bit i: i-th table's
+        # class) at index H + 256 S, and per class a 256-entry table bits -> 0/255
+        hb, sb = self.bins
+        v = np.arange(256)
+        hbin = np.minimum(v * hb // 180, hb - 1)
+        sbin = v * sb // 256
+        flat = (hbin[None, :] * sb + sbin[:, None]).ravel()  # [S,H] order: index H + 256 S
+        self._code = np.zeros(65536, dtype=np.uint8)
+        self._bit_luts = {}
+        for i, (k, t) in enumerate(self.tables.items()):
+            self._code |= np.where(t[flat] > 0, 1 << i, 0).astype(np.uint8)
+            self._bit_luts[k] = np.where(v & (1 << i), 255, 0).astype(np.uint8)
 
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
@@ -171,13 +183,14 @@ class ExampleBasedBlobs(ColorBlobStage):
     def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """{kind: [h,w] uint8 mask} by back-projection of the class tables."""
         hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
-        hb, sb = self.bins
-        # per-channel uint8 LUTs turn H and S into bin numbers without int64 arithmetic
-        hbin = (np.arange(256) * hb // 180).clip(0, hb - 1).astype(np.int32)
-        sbin = (np.arange(256) * sb // 256).astype(np.int32)
-        idx = hbin[hsv[..., 0]] * sb + sbin[hsv[..., 1]]
-        bright = hsv[..., 2] >= self.min_value
-        return {k: np.where(bright, t[idx], 0).astype(np.uint8) for k, t in self.tables.items()}
+        h, w = hsv.shape[:2]
+        # each pixel's H and S bytes read as one little-endian uint16 H + 256 S: the
+        # index of its (H bin, S bin) class bits, with no per-channel arithmetic
+        hs = np.ndarray((h, w), dtype="<u2", buffer=hsv, strides=(hsv.strides[0], 3))
+        code = np.take(self._code, hs)
+        bright = cv2.compare(cv2.extractChannel(hsv, 2), self.min_value, cv2.CMP_GE)
+        code = cv2.bitwise_and(code, bright)  # dark pixels have no reliable hue
+        return {k: cv2.LUT(code, lut) for k, lut in self._bit_luts.items()}
 
 
 @hookimpl
