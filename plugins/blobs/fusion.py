@@ -818,8 +818,8 @@ class IdentityTracker:
 
     def _gate(self, t: _Track) -> float:
         """Matching gate of a track: tight at rest, wider when it moves (m)."""
-        return min(self.max_jump, self.min_jump + self.speed_gate * float(
-            np.linalg.norm(t.velocity)))
+        v = t.velocity  # |v| as np.linalg.norm computes it, without its overhead
+        return min(self.max_jump, self.min_jump + self.speed_gate * math.sqrt(float(v @ v)))
 
     def _components(self, volume: VoxelVolume | None, dense: np.ndarray | None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
@@ -1108,11 +1108,12 @@ class IdentityTracker:
             allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
             own = bwho[None, :] == tp  # the blob lies in this track's person
             dist = _norm(T[:, None] - B[None], axis=2)  # [T,B]
-            anc = np.zeros_like(dist)
-            for r, k in enumerate(keys):
-                a = self._part_anchor(k[0], k[1], anchors[k[0]])
-                if a is not None:
-                    anc[r] = _norm(B[:, :2] - a, axis=1)
+            anc = np.zeros_like(dist)  # horizontal distance to each track's part anchor
+            pa = [self._part_anchor(k[0], k[1], anchors[k[0]]) for k in keys]
+            rows_a = [r for r, a in enumerate(pa) if a is not None]
+            if rows_a:
+                A = np.array([pa[r] for r in rows_a])  # [T',2]
+                anc[rows_a] = _norm(B[None, :, :2] - A[:, None, :], axis=2)
             col = _norm(Tc[:, None] - Bc[None], axis=2) / 255.0
             cost = dist + self.anchor_weight * anc + self.color_weight * col
             ok = allowed & (dist <= gate)
