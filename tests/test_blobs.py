@@ -537,36 +537,6 @@ def test_column_parts_cut_wide_empty_bands_only():
     assert covered[occ].all() and all(b > a for a, b in parts)
 
 
-def _reference_detect(stage, images, sils):
-    """The plain detector: classify, mask, close and label the whole silhouette box of
-    each view (beyond the box, OpenCV's border rule); blobs ordered by box top, box left,
-    centroid y, x."""
-    import cv2
-
-    n, h, w = images.shape[:3]
-    lo, hi = max(2.0, stage.min_area * h * w), stage.max_area * h * w
-    out = []
-    for v in range(n):
-        x, y, bw, bh = cv2.boundingRect(sils[v].view(np.uint8))
-        rgb = np.ascontiguousarray(images[v, y:y + bh, x:x + bw])
-        blobs = []
-        for kind, mask in stage.classify(rgb).items():
-            found = []
-            mask = cv2.bitwise_and(mask, mask, mask=sils[v, y:y + bh, x:x + bw].view(np.uint8))
-            if stage._kernel is not None:
-                mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, stage._kernel)
-            k, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-            for c in range(1, k):
-                area = stats[c, cv2.CC_STAT_AREA]
-                if lo <= area <= hi:
-                    sx, sy, sw, sh = (int(s) for s in stats[c, :4])
-                    found.append((kind, cents[c] + (x, y), float(area),
-                                  rgb[lab == c].astype(float).mean(0), (sx + x, sy + y, sw, sh)))
-            blobs += sorted(found, key=lambda b: (b[4][1], b[4][0], b[1][1], b[1][0]))
-        out.append(blobs)
-    return out
-
-
 @pytest.mark.parametrize("morph_close", [0, 1, 2])
 def test_detect_matches_whole_box_reference(morph_close):
     """Detection on one canvas of all the views (silhouette boxes cut at wide empty
@@ -595,14 +565,14 @@ def test_detect_matches_whole_box_reference(morph_close):
         images[v][ragged] = SKIN  # beside the empty band below
     sils[0, :, 44:56] = False  # an empty band (two people apart): the box is cut there
     got = stage.detect(images, sils)
-    ref = _reference_detect(stage, images, sils)
+    ref = stage.detect_plain(images, sils)
     assert sum(len(b) for b in got) >= 4
     for g, r in zip(got, ref, strict=True):
         assert len(g) == len(r)
-        for b, (kind, center, area, color, bbox) in zip(g, r, strict=True):
-            assert (b.kind, b.area, b.bbox) == (kind, area, bbox)
-            np.testing.assert_allclose(b.center, center, atol=1e-9)
-            np.testing.assert_allclose(b.color, color, atol=1e-9)
+        for b, c in zip(g, r, strict=True):
+            assert (b.view, b.kind, b.area, b.bbox) == (c.view, c.kind, c.area, c.bbox)
+            np.testing.assert_allclose(b.center, c.center, atol=1e-9)
+            np.testing.assert_allclose(b.color, c.color, atol=1e-9)
 
 
 def test_example_based_classify_equals_the_bin_tables():

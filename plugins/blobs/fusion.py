@@ -1341,6 +1341,48 @@ class ColorBlobStage(BlobStage):
             found = self._detect_views(images, silhouettes, views)
         return [found.get(v, []) for v in range(n)]
 
+    def detect_plain(self, images: np.ndarray, silhouettes: np.ndarray | None
+                     ) -> list[list[Blob2D]]:
+        """``detect`` written plainly: per view, classify, mask, close and label the whole
+        silhouette box (OpenCV's border rule at its edges) with OpenCV's statistics.
+        The same blobs, in the same order (centroids and colours to rounding); the
+        reference of the tests and the same-process speed peer of
+        ``experiments/bench_blobs.py``."""
+        n, h, w = images.shape[:3]
+        lo, hi = max(2.0, self.min_area * h * w), self.max_area * h * w
+        out: list[list[Blob2D]] = []
+        for v in range(n):
+            if silhouettes is None:
+                x, y, bw, bh = 0, 0, w, h
+            else:
+                x, y, bw, bh = cv2.boundingRect(silhouettes[v].view(np.uint8))
+            blobs: list[Blob2D] = []
+            if bw == 0 or bh == 0:
+                out.append(blobs)
+                continue
+            rgb = np.ascontiguousarray(images[v, y:y + bh, x:x + bw])
+            inside = (np.ones((bh, bw), np.uint8) if silhouettes is None
+                      else silhouettes[v, y:y + bh, x:x + bw].view(np.uint8))
+            for kind, mask in self.classify(rgb).items():
+                mask = cv2.bitwise_and(mask, mask, mask=inside)
+                if self._kernel is not None:
+                    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
+                k, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+                area = stats[:, cv2.CC_STAT_AREA]
+                keep = [c for c in range(1, k) if lo <= area[c] <= hi]
+                flat = lab.ravel()
+                sums = np.stack([np.bincount(flat, rgb[..., c].ravel(), minlength=k)
+                                 for c in range(3)], 1)
+                found = [Blob2D(view=v, kind=kind, center=cents[c] + (x, y),
+                                area=float(area[c]), color=sums[c] / area[c],
+                                bbox=(int(stats[c, 0]) + x, int(stats[c, 1]) + y,
+                                      int(stats[c, 2]), int(stats[c, 3])))
+                         for c in keep]
+                blobs += sorted(found, key=lambda b: (b.bbox[1], b.bbox[0], b.center[1],
+                                                      b.center[0]))
+            out.append(blobs)
+        return out
+
     def _detect_views(self, images: np.ndarray, silhouettes: np.ndarray | None,
                       views: list[int]) -> dict[int, list[Blob2D]]:
         """{view: 2D blobs} of some views (``detect``).
