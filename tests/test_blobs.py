@@ -321,6 +321,30 @@ def test_handshake_studio_identity():
     assert m["blobs.error_mm"] < 30.0
 
 
+@pytest.mark.parametrize("name", ["skin_color", "example_based"])
+def test_detect_equals_plain_detector_on_studio_frames(name):
+    """On studio frames (apart, and with the hands clasped) the one-canvas detector finds
+    exactly the blobs of the plain per-view detector, for both colour plugins."""
+    reg = default_registry()
+    if "synthetic_handshake" not in reg.names("dataset"):
+        pytest.skip("synthetic studio not available")
+    ds = reg.build("dataset", {"name": "synthetic_handshake", "num_cameras": 4})
+    stage = reg.build("blobs", {"name": name})
+    stage.prepare(ds.rig, ds.info())
+    found = 0
+    for i in (0, 8):  # apart; touching
+        frame = ds[i]
+        got = stage.detect(frame.images, frame.silhouettes)
+        ref = stage.detect_plain(frame.images, frame.silhouettes)
+        for g, r in zip(got, ref, strict=True):
+            assert [(b.kind, b.area, b.bbox) for b in g] == [(b.kind, b.area, b.bbox) for b in r]
+            for b, c in zip(g, r, strict=True):
+                np.testing.assert_allclose(b.center, c.center, atol=1e-9)
+                np.testing.assert_allclose(b.color, c.color, atol=1e-9)
+            found += len(g)
+    assert found >= 4 * 2 * 5  # about 5 blobs per person, view and frame
+
+
 # ----------------------------------------------------------------------------- tracker
 
 WALK = 1.4 / 30.0  # walking speed at 30 fps, metres per frame
