@@ -149,8 +149,7 @@ class VoxelVolume:
         """Connected components of the occupied voxels (``label_grid`` on the occupied
         box; computed once per connectivity, so the stages of a frame share them).
         ``dense`` is ``self.dense()`` if at hand. Raises ValueError when empty."""
-        cache = self.__dict__.setdefault("_components", {})  # also on volumes unpickled
-        comp = cache.get(connectivity)
+        comp = self._components.get(connectivity)
         if comp is None:
             lo, hi = self.box()
             if dense is not None:
@@ -163,7 +162,7 @@ class VoxelVolume:
             flat = ((self.indices[:, 0] - lo[0]) * size[1] + (self.indices[:, 1] - lo[1])) \
                 * size[2] + (self.indices[:, 2] - lo[2])
             comp = Components(grid, lo, np.take(grid.ravel(), flat), n)
-            cache[connectivity] = comp
+            self._components[connectivity] = comp
         return comp
 
     @property

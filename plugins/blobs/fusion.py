@@ -590,22 +590,13 @@ class MultiViewFuser:
         distance table (``_closest`` / ``_threshold``)."""
         while len(views) >= self.min_views:
             X = triangulate_rows(vw.rows[views, blob].reshape(-1, 4))
-            # ``_project`` / ``_sq_dists`` / ``_closest`` / ``_threshold`` of one point,
-            # the same arithmetic on [N] and [N,B] arrays (fewer, smaller temporaries)
-            pc = X @ self.RT + self.t  # [N,3]
-            z = pc[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                xy = pc[:, :2] / z[:, None]
-            dx = xy[:, 0, None] - vw.far[0]
-            dy = xy[:, 1, None] - vw.far[1]
-            d2 = dx * dx + dy * dy  # [N,B] to every blob of every view
-            err = np.sqrt(d2[views, blob]) * self.focal[views]
-            err = np.where(z[views] > 0, err, np.inf)
+            xy, z = self._project(X[None])
+            d2 = self._sq_dists(xy, vw)  # [N,1,B] to every blob of every view
+            err = np.sqrt(d2[views, 0, blob]) * self.focal[views]
+            err = np.where(z[views, 0] > 0, err, np.inf)
             worst = int(np.argmax(err))
             if err[worst] <= thr:
-                near_err = np.sqrt(d2.min(axis=1)) * self.focal
-                near = np.where((near_err <= thr) & (z > 1e-6), np.argmin(d2, axis=1), -1)
-                return X, views, blob, err, near
+                return X, views, blob, err, self._threshold(*self._closest(d2, z), thr)[0][0]
             views, blob = np.delete(views, worst), np.delete(blob, worst)
         return None
 

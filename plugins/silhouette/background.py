@@ -113,20 +113,6 @@ class PlateTest:
         return chroma | (out_of_range & (np.abs(ib - bb) > brightness_threshold * self.norm_b))
 
 
-def chroma_foreground(
-    image: np.ndarray,
-    background: np.ndarray,
-    chroma_threshold: float,
-    brightness_threshold: float,
-    shadow_min: float,
-    bright_max: float,
-) -> np.ndarray:
-    """[H,W] bool foreground of an RGB image [H,W,3] against a background [H,W,3]
-    (both uint8 or float 0..255); see the module docstring for the test."""
-    return PlateTest(background)(image, chroma_threshold, brightness_threshold, shadow_min,
-                                 bright_max)
-
-
 class BackgroundSubtraction(SilhouetteStage):
     """Foreground masks by background subtraction (see the module docstring).
 
