@@ -1,13 +1,14 @@
 # mvmocap run configuration: one config group per stage, one YAML per plugin.
 # Swap a plugin:  mvmocap run segmentation=connected_components
 # Sweep:          mvmocap run -m segmentation.k=0.1,1,10
-# Switch a stage off (the pipeline stops before it):  pose=none
+# Switch a stage off:  pose=none  (a stage that needs its output must be switched off too)
 defaults:
   - dataset: synthetic_handshake
   - silhouette: given
   - reconstruction: visual_hull
   - blobs: skin_color
   - segmentation: graph_cut
+  - projection: visible
   - pose: particle_filter
   - _self_
 

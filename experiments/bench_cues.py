@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from framework.data import FrameResult  # noqa: E402
 from framework.registry import default_registry  # noqa: E402
+from framework.stages import FrameResult  # noqa: E402
 
 SEQUENCES = ("synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick")
 

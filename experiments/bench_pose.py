@@ -31,12 +31,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from framework.data import Blob3D, BlobDetections, FrameResult, Segmentation, VoxelVolume
+from framework.data import Blob3D, BlobDetections, Segmentation, VoxelVolume
 from framework.evaluation import match_persons, relabel_ground_truth
-from framework.projection import project_person_masks
 from framework.registry import default_registry
 from framework.skeleton import EVAL_JOINTS, PARTS
+from framework.stages import FrameResult
 from plugins.evaluation.pose import mvmocap_evaluate
+from plugins.projection.amodal import project_person_masks
 from plugins.reconstruction.visual_hull import grid_geometry
 
 SEQUENCES = ("synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick",

@@ -38,11 +38,10 @@ from pathlib import Path
 import numpy as np
 
 from framework.cli import compose
-from framework.data import FrameResult
 from framework.experiment_tools import CachedFrames, machine
 from framework.pipeline import run_pipeline
 from framework.registry import Registry, default_registry
-from framework.stages import Dataset
+from framework.stages import Dataset, FrameResult
 
 RESULTS = Path(__file__).resolve().parent / "results"
 STAGES = ["silhouette", "reconstruction", "blobs", "segmentation", "projection", "pose"]

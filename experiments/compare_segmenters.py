@@ -34,9 +34,9 @@ import numpy as np
 
 from framework.data import PARTS, Blob3D, BlobDetections
 from framework.pipeline import run_pipeline
-from framework.projection import project_person_masks
 from framework.registry import default_registry
 from plugins.evaluation.segmentation import mvmocap_evaluate
+from plugins.projection.amodal import project_person_masks
 
 SEQUENCES = ["synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick",
              "synthetic_cmu_handshake", "synthetic_three"]

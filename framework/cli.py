@@ -10,7 +10,8 @@ from importlib import resources
 from pathlib import Path
 
 from framework.errors import ConfigError, MvmocapError
-from framework.registry import NONE, STAGES, default_registry
+from framework.registry import NONE, default_registry
+from framework.stages import STAGES
 
 HELP = """\
 mvmocap: markerless motion capture of interacting people from calibrated cameras.
@@ -56,8 +57,13 @@ EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def conf_dir() -> Path:
-    """The shipped Hydra config directory (works from any working directory)."""
-    return Path(str(resources.files("conf")))
+    """The Hydra config directory: ``conf/`` beside ``framework/`` in a checkout (also an
+    editable install), else the copy a wheel ships as the data package
+    ``framework.conf``; works from any working directory."""
+    checkout = Path(__file__).resolve().parent.parent / "conf"
+    if (checkout / "config.yaml").is_file():
+        return checkout
+    return Path(str(resources.files("framework") / "conf"))
 
 
 # --------------------------------------------------------------------------- overrides

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -324,35 +323,3 @@ class PersonPose:
     params: np.ndarray
     joints: np.ndarray
     score: float = float("nan")
-
-
-@dataclass
-class FrameResult:
-    """Everything known about one frame, filled stage by stage.
-
-    A stage reads the fields of earlier stages and never writes another stage's field;
-    the runner stores each stage's output in its field and its wall time in ``times_ms``.
-
-    Attributes:
-        frame: the input.
-        silhouettes: [N,H,W] bool (silhouette stage).
-        volume: occupied voxels (reconstruction stage).
-        blobs: 2D and 3D blobs (blobs stage).
-        segmentation: voxel labels (segmentation stage).
-        masks: {person: [N,H,W] bool} per-person masks (framework projection step).
-        poses: one pose per person (pose stage).
-        times_ms: wall time per stage, milliseconds; sub-steps as "stage.step".
-        metrics: per-frame metrics, flat {"stage.metric": float}.
-        extra: free-form per-stage diagnostics keyed by stage name.
-    """
-
-    frame: MultiViewFrame
-    silhouettes: np.ndarray | None = None
-    volume: VoxelVolume | None = None
-    blobs: BlobDetections | None = None
-    segmentation: Segmentation | None = None
-    masks: dict[int, np.ndarray] | None = None
-    poses: list[PersonPose] | None = None
-    times_ms: dict[str, float] = field(default_factory=dict)
-    metrics: dict[str, float] = field(default_factory=dict)
-    extra: dict[str, Any] = field(default_factory=dict)

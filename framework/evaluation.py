@@ -18,7 +18,8 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from framework.data import FrameResult, GroundTruth
+from framework.data import GroundTruth
+from framework.stages import FrameResult
 
 
 def match_persons(result: FrameResult, num_persons: int) -> np.ndarray | None:

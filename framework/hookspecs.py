@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 import pluggy
 
 if TYPE_CHECKING:
-    from framework.data import FrameResult
     from framework.registry import Registry
+    from framework.stages import FrameResult
 
 hookspec = pluggy.HookspecMarker("mvmocap")
 

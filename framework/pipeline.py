@@ -21,12 +21,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from framework.data import FrameResult
 from framework.errors import ConfigError
 from framework.evaluation import match_persons, relabel_ground_truth
-from framework.projection import project_person_masks
-from framework.registry import NONE, STAGES, Registry, _plain, default_registry
-from framework.stages import RESULT_FIELDS, STAGE_BASES, Dataset, Stage
+from framework.registry import NONE, Registry, _plain, default_registry
+from framework.stages import STAGE_TABLE, Dataset, FrameResult, Stage, StageSpec
 
 
 @dataclass
@@ -50,10 +48,12 @@ def frame_indices(n: int, frames: Mapping[str, Any] | None) -> range:
 
 def build_stages(
     cfg: Mapping[str, Any], registry: Registry
-) -> tuple[Dataset, list[tuple[str, Stage]]]:
-    """Build the dataset and the configured per-frame stages, in order.
+) -> tuple[Dataset, list[tuple[StageSpec, Stage]]]:
+    """Build the dataset and the enabled per-frame stages, in ``STAGE_TABLE`` order.
 
-    A stage set to ``none`` ends the pipeline: the stages after it are not built.
+    A stage set to ``none`` is skipped. Every built stage's ``requires`` must be filled
+    by an enabled earlier stage; otherwise one ``ConfigError`` line names the missing
+    stage, how to switch it on, and which stages to switch off instead.
     """
     seed = int(cfg.get("seed", 0))
     if "dataset" not in cfg or cfg["dataset"].get("name", NONE) == NONE:
@@ -61,19 +61,53 @@ def build_stages(
     dataset = registry.build("dataset", cfg["dataset"], seed=seed)
     if not isinstance(dataset, Dataset):
         raise ConfigError(f"dataset plugin {cfg['dataset']['name']!r} did not return a Dataset")
-    stages: list[tuple[str, Stage]] = []
-    for stage in STAGES[1:]:
-        scfg = cfg.get(stage)
+    stages: list[tuple[StageSpec, Stage]] = []
+    for spec in STAGE_TABLE[1:]:
+        scfg = cfg.get(spec.name)
         if scfg is None or scfg.get("name", NONE) == NONE:
-            break
-        obj = registry.build(stage, scfg, seed=seed)
-        if not isinstance(obj, STAGE_BASES[stage]):
+            continue
+        obj = registry.build(spec.name, scfg, seed=seed)
+        if not isinstance(obj, spec.base):
             raise ConfigError(
-                f"{stage} plugin {scfg['name']!r} returned {type(obj).__name__}, "
-                f"not a {STAGE_BASES[stage].__name__}"
+                f"{spec.name} plugin {scfg['name']!r} returned {type(obj).__name__}, "
+                f"not a {spec.base.__name__}"
             )
-        stages.append((stage, obj))
+        stages.append((spec, obj))
+    check_requirements(stages, cfg)
     return dataset, stages
+
+
+def check_requirements(stages: list[tuple[StageSpec, Stage]], cfg: Mapping[str, Any]) -> None:
+    """Raise ``ConfigError`` when a stage requires a field no enabled earlier stage fills.
+
+    The message names the first such stage and the missing stage, suggests switching
+    that one on, or switching off every enabled stage that depends on it (directly or
+    through another stage).
+    """
+    filled = {STAGE_TABLE[0].field}
+    broken: list[str] = []
+    first: tuple[StageSpec, Stage, str] | None = None
+    for spec, obj in stages:
+        missing = [f for f in obj.requires if f not in filled]
+        if missing:
+            if first is None:
+                first = (spec, obj, missing[0])
+            broken.append(spec.name)
+        else:
+            filled.add(spec.field)
+    if first is None:
+        return
+    spec, _, need = first
+    producer = next(s for s in STAGE_TABLE if s.field == need)
+    name = cfg[spec.name]["name"]
+    state = "is off" if cfg.get(producer.name, {}).get("name", NONE) == NONE \
+        else "cannot run"
+    off = " ".join(f"{b}=none" for b in broken)
+    raise ConfigError(
+        f"{spec.name} plugin {name!r} needs {need} from the {producer.name} stage, which "
+        f"{state}; switch it on (e.g. {producer.name}={producer.example}) or switch off "
+        f"what needs it ({off})"
+    )
 
 
 def run_pipeline(
@@ -109,7 +143,7 @@ def run_pipeline(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         _write_config(cfg, out / "config.yaml")
-    names = [s for s, _ in stages]
+    names = [s.name for s, _ in stages]
     summary = RunSummary(out_dir=out)
     indices = frame_indices(len(dataset), cfg.get("frames"))
     perm = None  # estimated -> ground-truth person ids, fixed on the first frame that tells
@@ -119,19 +153,13 @@ def run_pipeline(
         frame = dataset[i]
         result = FrameResult(frame=frame)
         result.times_ms["dataset"] = (time.perf_counter() - t0) * 1e3
-        for stage, obj in stages:
+        for spec, obj in stages:
             obj.timings = {}
             t0 = time.perf_counter()
-            setattr(result, RESULT_FIELDS[stage], obj(result))
-            result.times_ms[stage] = (time.perf_counter() - t0) * 1e3
+            setattr(result, spec.field, obj(result))
+            result.times_ms[spec.name] = (time.perf_counter() - t0) * 1e3
             for step, ms in obj.timings.items():
-                result.times_ms[f"{stage}.{step}"] = float(ms)
-            if stage == "segmentation":
-                t0 = time.perf_counter()
-                result.masks = project_person_masks(
-                    dataset.rig, result.volume, result.segmentation, result.silhouettes
-                )
-                result.times_ms["projection"] = (time.perf_counter() - t0) * 1e3
+                result.times_ms[f"{spec.name}.{step}"] = float(ms)
         if perm is None:
             perm = match_persons(result, info.num_persons)
         if perm is not None and result.frame.gt is not None:

@@ -19,16 +19,7 @@ import pluggy
 
 from framework import hookspecs
 from framework.errors import ConfigError
-
-STAGES: tuple[str, ...] = (
-    "dataset",
-    "silhouette",
-    "reconstruction",
-    "blobs",
-    "segmentation",
-    "pose",
-)
-"""Stages in pipeline order."""
+from framework.stages import STAGES
 
 NONE = "none"
 """The name that switches a stage off (the pipeline stops before it)."""

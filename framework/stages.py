@@ -1,30 +1,35 @@
-"""Stage base classes: what a plugin of each stage takes and returns.
+"""The stage table and the stage contracts: which stages exist, in which order, what
+each one reads and returns.
 
-Every per-frame stage has the same protocol::
+``STAGE_TABLE`` is the one declaration of the stages. The registry's stage names, the
+runner's loop, the config check and the fields of ``FrameResult`` are all derived from
+it. Every per-frame stage has the same protocol::
 
     stage.prepare(rig, info)   # once per sequence: lookup tables, colour models
     stage.reset()              # clear temporal state for a new sequence
     out = stage(result)        # one frame: read earlier fields of ``result``, return output
     stage.finish(out_dir)      # after the last frame: write sequence artefacts (optional)
 
-The runner stores ``out`` in the stage's field of ``FrameResult`` (``silhouettes``,
-``volume``, ``blobs``, ``segmentation``, ``poses``). A stage may put sub-step timings in
-``self.timings`` ({"step": ms}); the runner records them as ``"<stage>.<step>"``.
+The runner stores ``out`` in the stage's field of ``FrameResult``. A stage declares the
+``FrameResult`` fields it reads in ``requires`` (a class attribute, or an instance
+attribute set in ``__init__`` when it depends on the parameters); the pipeline checks,
+when it is built, that an enabled earlier stage fills each of them, so ``__call__`` may
+rely on them being set. A stage may put sub-step timings in ``self.timings``
+({"step": ms}); the runner records them as ``"<stage>.<step>"``.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from framework.data import (
     BlobDetections,
-    FrameResult,
     MultiViewFrame,
     PersonPose,
     Segmentation,
@@ -95,9 +100,16 @@ class Dataset(ABC):
 
 
 class Stage(ABC):
-    """Common protocol of the per-frame stages."""
+    """Common protocol of the per-frame stages.
+
+    Attributes:
+        stage: the stage's name in ``STAGE_TABLE``.
+        requires: ``FrameResult`` fields this plugin reads (checked when the pipeline is
+            built); a plugin overrides its base's default where it needs more or less.
+    """
 
     stage: ClassVar[str] = ""
+    requires: tuple[str, ...] = ()
 
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}
@@ -131,55 +143,128 @@ class ReconstructionStage(Stage):
     """Shape from silhouettes. Reads ``result.silhouettes``; returns a ``VoxelVolume``."""
 
     stage = "reconstruction"
+    requires = ("silhouettes",)
 
     @abstractmethod
     def __call__(self, result: FrameResult) -> VoxelVolume: ...
 
 
 class BlobStage(Stage):
-    """Colour blobs: reads images, silhouettes and the volume; returns ``BlobDetections``
-    whose 3D blobs carry part names and person ids."""
+    """Blobs of faces, hands and feet: reads the images (and what ``requires`` names);
+    returns ``BlobDetections`` whose 3D blobs carry part names and person ids."""
 
     stage = "blobs"
+    requires = ("silhouettes", "volume")
 
     @abstractmethod
     def __call__(self, result: FrameResult) -> BlobDetections: ...
 
 
 class SegmentationStage(Stage):
-    """Person label per occupied voxel: reads ``result.volume`` and ``result.blobs``;
-    returns a ``Segmentation`` aligned with ``result.volume.indices``."""
+    """Person label per occupied voxel: reads ``result.volume`` (and ``result.blobs``
+    where the plugin requires them); returns a ``Segmentation`` aligned with
+    ``result.volume.indices``."""
 
     stage = "segmentation"
+    requires = ("volume",)
 
     @abstractmethod
     def __call__(self, result: FrameResult) -> Segmentation: ...
 
 
+class ProjectionStage(Stage):
+    """Per-person masks in every view: reads ``result.volume`` and
+    ``result.segmentation`` (and ``result.silhouettes`` when set, to clip to); returns
+    {person id: [N,H,W] bool}, one entry per id of ``segmentation.persons``."""
+
+    stage = "projection"
+    requires = ("volume", "segmentation")
+
+    @abstractmethod
+    def __call__(self, result: FrameResult) -> dict[int, np.ndarray]: ...
+
+
 class PoseStage(Stage):
-    """One skeleton per person: reads masks, volume, segmentation and blobs; returns a
-    list of ``PersonPose`` (one per person id)."""
+    """One skeleton per person: reads what ``requires`` names (volume, segmentation,
+    blobs, masks); returns a list of ``PersonPose`` (one per person id)."""
 
     stage = "pose"
+    requires = ("volume", "segmentation")
 
     @abstractmethod
     def __call__(self, result: FrameResult) -> list[PersonPose]: ...
 
 
-STAGE_BASES: dict[str, type] = {
-    "dataset": Dataset,
-    "silhouette": SilhouetteStage,
-    "reconstruction": ReconstructionStage,
-    "blobs": BlobStage,
-    "segmentation": SegmentationStage,
-    "pose": PoseStage,
-}
+@dataclass(frozen=True)
+class StageSpec:
+    """One row of ``STAGE_TABLE``.
 
-RESULT_FIELDS: dict[str, str] = {
-    "silhouette": "silhouettes",
-    "reconstruction": "volume",
-    "blobs": "blobs",
-    "segmentation": "segmentation",
-    "pose": "poses",
-}
-"""Field of ``FrameResult`` that stores each per-frame stage's output."""
+    Attributes:
+        name: the stage's name (config group, registry key, ``time_ms.<name>``).
+        base: the class every plugin of the stage derives from.
+        field: the ``FrameResult`` field the stage's output is stored in.
+        type: the output's type (the field's annotation).
+        doc: one line on what the field holds.
+        example: a plugin to name in messages that ask to switch the stage on.
+    """
+
+    name: str
+    base: type
+    field: str
+    type: Any
+    doc: str
+    example: str
+
+
+STAGE_TABLE: tuple[StageSpec, ...] = (
+    StageSpec("dataset", Dataset, "frame", MultiViewFrame,
+              "the input: images, optional silhouettes and ground truth", "synthetic_handshake"),
+    StageSpec("silhouette", SilhouetteStage, "silhouettes", np.ndarray,
+              "[N,H,W] bool foreground masks", "given"),
+    StageSpec("reconstruction", ReconstructionStage, "volume", VoxelVolume,
+              "occupied voxels of the visual hull", "visual_hull"),
+    StageSpec("blobs", BlobStage, "blobs", BlobDetections,
+              "2D blobs per view and the fused 3D blobs with part and person ids",
+              "skin_color"),
+    StageSpec("segmentation", SegmentationStage, "segmentation", Segmentation,
+              "person label per occupied voxel", "graph_cut"),
+    StageSpec("projection", ProjectionStage, "masks", dict[int, np.ndarray],
+              "{person: [N,H,W] bool} per-person masks", "visible"),
+    StageSpec("pose", PoseStage, "poses", list[PersonPose],
+              "one skeleton state per person", "particle_filter"),
+)
+"""The stages in pipeline order; the first row is the data source."""
+
+STAGES: tuple[str, ...] = tuple(s.name for s in STAGE_TABLE)
+"""Stage names in pipeline order."""
+
+STAGE_SPECS: dict[str, StageSpec] = {s.name: s for s in STAGE_TABLE}
+"""Stage name -> its row of ``STAGE_TABLE``."""
+
+PRODUCERS: dict[str, str] = {s.field: s.name for s in STAGE_TABLE}
+"""``FrameResult`` field -> the stage that fills it."""
+
+
+def _frame_result_doc() -> str:
+    rows = "\n".join(f"        {s.field}: {s.doc} ({s.name} stage)." for s in STAGE_TABLE)
+    return (
+        "Everything known about one frame, filled stage by stage.\n\n"
+        "    A stage reads the fields of earlier stages and never writes another stage's\n"
+        "    field; the runner stores each stage's output in its field (``STAGE_TABLE``) and\n"
+        "    its wall time in ``times_ms``.\n\n"
+        "    Attributes:\n" + rows + "\n"
+        "        times_ms: wall time per stage, milliseconds; sub-steps as \"stage.step\".\n"
+        "        metrics: per-frame metrics, flat {\"stage.metric\": float}.\n"
+        "        extra: free-form per-stage diagnostics keyed by stage name.\n"
+    )
+
+
+FrameResult = make_dataclass(
+    "FrameResult",
+    [(STAGE_TABLE[0].field, STAGE_TABLE[0].type)]
+    + [(s.field, s.type | None, field(default=None)) for s in STAGE_TABLE[1:]]
+    + [("times_ms", dict[str, float], field(default_factory=dict)),
+       ("metrics", dict[str, float], field(default_factory=dict)),
+       ("extra", dict[str, Any], field(default_factory=dict))],
+    namespace={"__doc__": _frame_result_doc(), "__module__": __name__},
+)

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from framework.data import PARTS, Blob2D, FrameResult, MultiViewFrame, VoxelVolume
+from framework.data import PARTS, Blob2D, MultiViewFrame, VoxelVolume
 from framework.registry import default_registry
-from framework.stages import SequenceInfo
+from framework.stages import FrameResult, SequenceInfo
 from plugins.blobs.fusion import MultiViewFuser, column_parts, triangulate_dlt
 from tests.conftest import ring_cameras
 

@@ -98,7 +98,8 @@ def test_third_party_plugin_selected_by_entry_point(tmp_path):
 def test_every_config_composes_and_matches_its_plugin():
     """Each YAML of each group composes and names a registered plugin with its parameters."""
     from framework.cli import check_config, compose, conf_dir
-    from framework.registry import STAGES, default_registry
+    from framework.registry import default_registry
+    from framework.stages import STAGES
 
     reg = default_registry()
     for stage in STAGES:

@@ -2,8 +2,9 @@
 
 import numpy as np
 
-from framework.data import FrameResult, GroundTruth, MultiViewFrame, Segmentation, VoxelVolume
+from framework.data import GroundTruth, MultiViewFrame, Segmentation, VoxelVolume
 from framework.evaluation import match_persons, relabel_ground_truth
+from framework.stages import FrameResult
 
 
 def two_boxes_result(swap: bool) -> FrameResult:

@@ -9,24 +9,19 @@ import sys
 import numpy as np
 import pytest
 
-from framework.data import (
-    BlobDetections,
-    FrameResult,
-    GroundTruth,
-    MultiViewFrame,
-    Segmentation,
-    VoxelVolume,
-)
+from framework.data import BlobDetections, GroundTruth, MultiViewFrame, Segmentation, VoxelVolume
 from framework.errors import ConfigError
 from framework.pipeline import frame_indices, load_frame_artefacts, run_pipeline, summarise
 from framework.registry import Registry, hookimpl
 from framework.stages import (
     BlobStage,
     Dataset,
+    FrameResult,
     ReconstructionStage,
     SegmentationStage,
     SilhouetteStage,
 )
+from plugins.projection.amodal import Amodal
 from tests.conftest import ring_cameras
 
 
@@ -131,6 +126,7 @@ class SpherePlugins:
         registry.add("reconstruction", "point_hull", make_hull, "centre-projection hull")
         registry.add("blobs", "no_blobs", NoBlobs, "finds nothing")
         registry.add("segmentation", "all_one", AllOne, "everything is person 1")
+        registry.add("projection", "amodal", Amodal, "the built-in amodal projection")
 
     @hookimpl
     def mvmocap_evaluate(self, result: FrameResult):
@@ -160,6 +156,7 @@ def base_cfg(**stages):
         "reconstruction": {"name": "point_hull", "resolution": 24},
         "blobs": {"name": "no_blobs"},
         "segmentation": {"name": "all_one"},
+        "projection": {"name": "amodal"},
         "pose": {"name": "none"},
     }
     cfg.update(stages)
@@ -226,6 +223,9 @@ def test_runner_writes_files_times_and_metrics(registry, tmp_path):
 def test_runner_frames_slice_and_stop_at_none(registry, tmp_path):
     cfg = base_cfg(frames={"start": 1, "stop": None, "step": 2},
                    segmentation={"name": "none"}, reconstruction={"name": "point_hull"})
+    with pytest.raises(ConfigError, match="projection plugin 'amodal' needs segmentation"):
+        run_pipeline(cfg, None, registry=registry, progress=False)
+    cfg["projection"] = {"name": "none"}
     summary = run_pipeline(cfg, None, registry=registry, progress=False, keep_results=True)
     assert [r["frame"] for r in summary.rows] == [1.0, 3.0]
     assert summary.results[0].volume is not None

@@ -14,11 +14,10 @@ import yaml
 from conftest import ROOT, ring_cameras
 
 from framework.bvh import bvh_joint_name, read_bvh
-from framework.data import BlobDetections, FrameResult, GroundTruth, MultiViewFrame, PersonPose
-from framework.projection import project_person_masks
+from framework.data import BlobDetections, GroundTruth, MultiViewFrame, PersonPose
 from framework.registry import default_registry
 from framework.skeleton import JOINT_NAMES, N_DOF, Skeleton
-from framework.stages import SequenceInfo
+from framework.stages import FrameResult, SequenceInfo
 from plugins.evaluation.pose import mvmocap_evaluate
 from plugins.pose.common import (
     BodyModel,
@@ -29,6 +28,7 @@ from plugins.pose.common import (
 )
 from plugins.pose.particle_filter import ParticleFilterPose
 from plugins.pose.voxel_fit import VoxelFitPose
+from plugins.projection.amodal import project_person_masks
 
 BOUNDS = np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
 VOXEL = 0.035

@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from framework.data import FrameResult, GroundTruth, MultiViewFrame, VoxelVolume
+from framework.data import GroundTruth, MultiViewFrame, VoxelVolume
 from framework.errors import DataError
 from framework.geometry import Camera, CameraRig
 from framework.registry import default_registry
-from framework.stages import SequenceInfo
+from framework.stages import FrameResult, SequenceInfo
 from plugins.evaluation.cues_hull import hull_scores
 
 W, H, F = 160, 120, 130.0

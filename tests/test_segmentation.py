@@ -11,7 +11,6 @@ import pytest
 from framework.data import (
     Blob3D,
     BlobDetections,
-    FrameResult,
     GroundTruth,
     MultiViewFrame,
     Segmentation,
@@ -19,7 +18,7 @@ from framework.data import (
 )
 from framework.errors import ConfigError, DataError
 from framework.registry import default_registry
-from framework.stages import SequenceInfo
+from framework.stages import FrameResult, SequenceInfo
 from plugins.evaluation.segmentation import mvmocap_evaluate
 from plugins.segmentation.common import neighbour_offsets
 from plugins.segmentation.connected_components import ConnectedComponents

@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from framework.data import FrameResult, MultiViewFrame
+from framework.data import MultiViewFrame
 from framework.errors import DataError
 from framework.geometry import Camera, CameraRig
 from framework.registry import default_registry
-from framework.stages import SequenceInfo
+from framework.stages import FrameResult, SequenceInfo
 from plugins.evaluation.cues_hull import silhouette_iou
 
 W, H, N = 160, 120, 2

@@ -1,2 +1,2 @@
-# switches the blobs stage off: the pipeline stops before it
+# switches the blobs stage off (stages that need its output must be off too)
 name: none

@@ -1,2 +1,2 @@
-# switches the reconstruction stage off: the pipeline stops before it
+# switches the reconstruction stage off (stages that need its output must be off too)
 name: none

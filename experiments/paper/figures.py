@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from framework.cli import compose
-from framework.data import FrameResult
 from framework.pipeline import run_pipeline
 from framework.registry import default_registry
 from framework.render import BONES, draw_skeleton, person_rgb, splat_voxels, voxel_colors
+from framework.stages import FrameResult
 
 SEQUENCES = ["synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick"]
 RESULTS = Path(__file__).resolve().parents[1] / "results"

@@ -93,10 +93,10 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from framework.data import PARTS, Blob2D, Blob3D, BlobDetections, FrameResult, VoxelVolume
+from framework.data import PARTS, Blob2D, Blob3D, BlobDetections, VoxelVolume
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
-from framework.stages import BlobStage, SequenceInfo
+from framework.stages import BlobStage, FrameResult, SequenceInfo
 
 KINDS: tuple[str, ...] = ("skin", "shoe")
 FAR = 1.0e6  # normalised image coordinate of a missing blob (no real blob is near it)

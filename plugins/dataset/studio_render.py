@@ -81,18 +81,20 @@ def ring_rig(
     focal: float = 650.0,
     distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
     target: Sequence[float] = (0.0, 0.0, 0.9),
+    azimuth: float = 0.0,
 ) -> CameraRig:
     """A ring of ``num_cameras`` cameras around ``target`` looking at it.
 
-    Camera k sits at azimuth (k + 0.5) * 360 / N degrees (so none looks exactly along the
-    people's approach axis X), ``radius`` metres from the target's vertical axis and
+    Camera k sits at azimuth (k + 0.5) * 360 / N degrees plus ``azimuth`` radians (so by
+    default none looks exactly along the people's approach axis X), ``radius`` metres
+    from the target's vertical axis and
     ``camera_height`` metres above the floor. Principal point at the image centre,
     square pixels of focal length ``focal`` pixels, distortion (k1, k2, p1, p2, k3).
     """
     target = np.asarray(target, dtype=np.float64)
     cams = []
     for k in range(int(num_cameras)):
-        az = 2 * np.pi * (k + 0.5) / num_cameras
+        az = 2 * np.pi * (k + 0.5) / num_cameras + azimuth
         c = np.array([target[0] + radius * np.cos(az), target[1] + radius * np.sin(az),
                       camera_height])
         z = target - c

@@ -49,6 +49,9 @@ class SyntheticStudio(Dataset):
         textured_background: seeded grey texture (else a flat grey).
         num_cameras, radius, camera_height, width, height, focal, distortion: camera ring
             (see ``studio_render.ring_rig``).
+        occluding_view: turn the ring and centre it on the people so that cameras 0 and
+            N/2 (N even) lie on the line through persons 1 and 2 (their mean positions
+            over the sequence): in those views one person hides the other.
         joints: optional [F,P,15,3] ground-truth joints replacing the skeleton's.
         frame_numbers: optional [F] original frame numbers (``MultiViewFrame.index``).
     """
@@ -60,7 +63,8 @@ class SyntheticStudio(Dataset):
                  height: int = 480, focal: float = 650.0,
                  distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
                  joints: np.ndarray | None = None,
-                 frame_numbers: np.ndarray | None = None) -> None:
+                 frame_numbers: np.ndarray | None = None,
+                 occluding_view: bool = False) -> None:
         self.name = name
         self.skeletons = list(skeletons)
         self.params = np.asarray(params, dtype=np.float64)
@@ -71,8 +75,11 @@ class SyntheticStudio(Dataset):
             raise ValueError(f"params must be [F,{self.num_persons},33], got {self.params.shape}")
         if len(list(distortion)) not in (4, 5):
             raise ValueError("distortion needs 4 or 5 values (k1, k2, p1, p2[, k3])")
+        ring = {}
+        if occluding_view:
+            ring = occluding_ring(self.params, int(num_cameras))
         self.rig = ring_rig(num_cameras, radius, camera_height, width, height, focal,
-                            list(distortion))
+                            list(distortion), **ring)
         self.renderer = StudioRenderer(self.rig, seed, noise_std, textured_background)
         self._joints = None if joints is None else np.asarray(joints, dtype=np.float64)
         self._frames = (np.arange(len(self.params)) if frame_numbers is None
@@ -127,6 +134,19 @@ class SyntheticStudio(Dataset):
                               images=images, silhouettes=labels > 0, gt=gt)
 
 
+def occluding_ring(params: np.ndarray, num_cameras: int) -> dict:
+    """``ring_rig`` keywords (target, azimuth) that put camera 0 on the line through the
+    mean floor positions of persons 1 and 2 of params [F,P,33] (root x, y first), on
+    person 1's side, looking at their midpoint."""
+    if params.shape[1] < 2:
+        raise ValueError("occluding_view needs at least two people")
+    a, b = params[:, 0, :2].mean(axis=0), params[:, 1, :2].mean(axis=0)
+    d = a - b
+    mid = 0.5 * (a + b)
+    return {"target": (float(mid[0]), float(mid[1]), 0.9),
+            "azimuth": float(np.arctan2(d[1], d[0]) - np.pi / num_cameras)}
+
+
 def _scripted(sequence: str, name: str, num_frames: int, heights: Sequence[float],
               fps: float, seed: int, **rig) -> SyntheticStudio:
     if int(num_frames) < 4:
@@ -143,7 +163,7 @@ def _studio_rig(num_cameras: int = 8, radius: float = 4.0, camera_height: float 
                 width: int = 640, height: int = 480, focal: float = 650.0,
                 distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
                 noise_std: float = 2.0, textured_background: bool = True,
-                seed: int = 0) -> dict:
+                occluding_view: bool = False, seed: int = 0) -> dict:
     """The camera-ring and image parameters every studio sequence shares (one place).
 
     ``seed`` (injected by the registry) is part of the shared signature; the factories

@@ -23,8 +23,9 @@ import math
 
 import numpy as np
 
-from framework.data import PARTS, FrameResult
+from framework.data import PARTS
 from framework.registry import hookimpl
+from framework.stages import FrameResult
 
 KIND_PARTS = {"skin": (0, 1, 2), "shoe": (3, 4)}
 RECALL_RADIUS = 0.1

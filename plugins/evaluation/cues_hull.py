@@ -16,8 +16,9 @@ import math
 
 import numpy as np
 
-from framework.data import FrameResult, VoxelVolume
+from framework.data import VoxelVolume
 from framework.registry import hookimpl
+from framework.stages import FrameResult
 
 _GRID_CACHE: dict[tuple, np.ndarray] = {}
 

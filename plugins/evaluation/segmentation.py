@@ -11,6 +11,8 @@ Keys (NaN where not applicable):
     segmentation.mask_iou: per-person 2D IoU of ``result.masks[p]`` against
         ``gt.label_maps == p``, mean over views and persons (pairs with an empty union
         are skipped).
+    segmentation.mask_iou_min_view: the lowest per-view mean of those IoUs over the
+        views of the frame, so a view where people occlude each other shows.
     segmentation.energy: the Segmentation's energy (NaN for methods minimising none).
 """
 
@@ -21,8 +23,8 @@ import math
 
 import numpy as np
 
-from framework.data import FrameResult
 from framework.registry import hookimpl
+from framework.stages import FrameResult
 
 NAN = math.nan
 
@@ -63,11 +65,12 @@ def voxel_metrics(
     return acc, best_acc, float(np.mean(ious)) if ious else NAN
 
 
-def mask_iou(masks: dict[int, np.ndarray], label_maps: np.ndarray) -> float:
-    """Mean over views and persons of the IoU of masks[p] [N,H,W] and label_maps == p."""
+def mask_ious(masks: dict[int, np.ndarray], label_maps: np.ndarray) -> np.ndarray:
+    """[N,P] IoU of masks[p] [N,H,W] and label_maps == p per view and person (NaN where
+    the union is empty), persons in ascending id order."""
     persons = sorted(set(masks) | {int(p) for p in np.unique(label_maps) if p > 0})
-    ious = []
-    for p in persons:
+    out = np.full((label_maps.shape[0], len(persons)), NAN)
+    for j, p in enumerate(persons):
         pred = masks.get(p)
         true = label_maps == p
         if pred is None:
@@ -75,8 +78,23 @@ def mask_iou(masks: dict[int, np.ndarray], label_maps: np.ndarray) -> float:
         inter = np.count_nonzero(pred & true, axis=(1, 2))
         union = np.count_nonzero(pred | true, axis=(1, 2))
         ok = union > 0
-        ious.extend((inter[ok] / union[ok]).tolist())
-    return float(np.mean(ious)) if ious else NAN
+        out[ok, j] = inter[ok] / union[ok]
+    return out
+
+
+def mask_iou(masks: dict[int, np.ndarray], label_maps: np.ndarray) -> float:
+    """Mean over views and persons of the IoU of masks[p] [N,H,W] and label_maps == p."""
+    ious = mask_ious(masks, label_maps)
+    return float(np.nanmean(ious)) if np.isfinite(ious).any() else NAN
+
+
+def mask_iou_min_view(masks: dict[int, np.ndarray], label_maps: np.ndarray) -> float:
+    """The lowest over views of the per-view mean IoU over persons (``mask_ious``)."""
+    ious = mask_ious(masks, label_maps)
+    seen = np.isfinite(ious).any(axis=1)
+    if not seen.any():
+        return NAN
+    return float(np.min(np.nanmean(ious[seen], axis=1)))
 
 
 @hookimpl
@@ -90,6 +108,7 @@ def mvmocap_evaluate(result: FrameResult) -> dict[str, float] | None:
         "segmentation.voxel_accuracy_best_perm": NAN,
         "segmentation.voxel_iou": NAN,
         "segmentation.mask_iou": NAN,
+        "segmentation.mask_iou_min_view": NAN,
         "segmentation.energy": float(seg.energy),
     }
     gt = result.frame.gt
@@ -106,5 +125,7 @@ def mvmocap_evaluate(result: FrameResult) -> dict[str, float] | None:
             if gt.touching is True:
                 out["segmentation.voxel_accuracy_touching"] = acc
     if gt.label_maps is not None and result.masks is not None:
-        out["segmentation.mask_iou"] = mask_iou(result.masks, np.asarray(gt.label_maps))
+        lm = np.asarray(gt.label_maps)
+        out["segmentation.mask_iou"] = mask_iou(result.masks, lm)
+        out["segmentation.mask_iou_min_view"] = mask_iou_min_view(result.masks, lm)
     return out

@@ -76,10 +76,11 @@ from typing import Any
 
 import numpy as np
 
-from framework.data import PARTS, FrameResult, PersonPose
+from framework.data import PARTS, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS, Skeleton
+from framework.stages import FrameResult
 from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.common import (
     HEAD,

@@ -30,10 +30,11 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from framework.data import PARTS, FrameResult, PersonPose, VoxelVolume
+from framework.data import PARTS, PersonPose, VoxelVolume
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS, N_DOF, Skeleton
+from framework.stages import FrameResult
 from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.common import (
     HEAD,

@@ -23,11 +23,11 @@ import time
 import cv2
 import numpy as np
 
-from framework.data import FrameResult, VoxelVolume
+from framework.data import VoxelVolume
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
-from framework.stages import ReconstructionStage, SequenceInfo
+from framework.stages import FrameResult, ReconstructionStage, SequenceInfo
 from plugins.reconstruction.visual_hull import (
     OUTSIDE_MODES,
     check_silhouettes,

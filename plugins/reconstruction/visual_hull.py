@@ -34,11 +34,11 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from framework.data import FrameResult, VoxelVolume
+from framework.data import VoxelVolume
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
-from framework.stages import ReconstructionStage, SequenceInfo
+from framework.stages import FrameResult, ReconstructionStage, SequenceInfo
 
 OUTSIDE_MODES = ("keep", "reject")
 TESTS = ("center", "bilinear", "corners")

@@ -24,9 +24,9 @@ import maxflow
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from framework.data import BlobDetections, FrameResult, Segmentation, VoxelVolume
+from framework.data import BlobDetections, Segmentation, VoxelVolume
 from framework.errors import ConfigError, DataError
-from framework.stages import SegmentationStage
+from framework.stages import FrameResult, SegmentationStage
 
 # --------------------------------------------------------------------------- inputs
 

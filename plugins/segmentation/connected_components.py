@@ -17,10 +17,10 @@ import time
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from framework.data import CONNECTIVITY, FrameResult, Segmentation
+from framework.data import CONNECTIVITY, Segmentation
 from framework.errors import ConfigError
 from framework.registry import hookimpl
-from framework.stages import SegmentationStage
+from framework.stages import FrameResult, SegmentationStage
 from plugins.segmentation.common import (
     blob_inputs,
     inverse_distance_term,

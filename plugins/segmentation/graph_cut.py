@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from framework.data import FrameResult, Segmentation
+from framework.data import Segmentation
 from framework.registry import hookimpl
+from framework.stages import FrameResult
 from plugins.segmentation.common import (
     PottsStage,
     VoxelGrid,

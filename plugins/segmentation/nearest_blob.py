@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from framework.data import FrameResult, Segmentation
+from framework.data import Segmentation
 from framework.errors import ConfigError
 from framework.registry import hookimpl
-from framework.stages import SegmentationStage
+from framework.stages import FrameResult, SegmentationStage
 from plugins.segmentation.common import (
     blob_inputs,
     inverse_distance_term,

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from framework.data import FrameResult, Segmentation
+from framework.data import Segmentation
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
-from framework.stages import SequenceInfo
+from framework.stages import FrameResult, SequenceInfo
 from plugins.segmentation.common import (
     PottsStage,
     VoxelGrid,

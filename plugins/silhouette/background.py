@@ -31,11 +31,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from framework.data import FrameResult
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
-from framework.stages import SequenceInfo, SilhouetteStage
+from framework.stages import FrameResult, SequenceInfo, SilhouetteStage
 
 METHODS = ("auto", "plate", "mog2", "knn", "median")
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from framework.data import FrameResult
 from framework.errors import DataError
 from framework.registry import hookimpl
-from framework.stages import SilhouetteStage
+from framework.stages import FrameResult, SilhouetteStage
 
 
 class GivenSilhouettes(SilhouetteStage):

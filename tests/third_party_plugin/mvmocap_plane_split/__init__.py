@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from framework.data import FrameResult, Segmentation
+from framework.data import Segmentation
 from framework.registry import hookimpl
-from framework.stages import SegmentationStage
+from framework.stages import FrameResult, SegmentationStage
 
 
 class PlaneSplit(SegmentationStage):

@@ -1,8 +1,9 @@
-"""Per-person masks: each person's voxels projected back into every view.
+"""Amodal per-person masks: each person's whole projection, occlusion ignored.
 
-A voxel is drawn as a disc the size of its projected footprint, so the masks are
-solid; the result is clipped to the silhouette. A voxel carrying two labels
-(``Segmentation.secondary``) is drawn into both people's masks.
+Each person's voxels are drawn into every view as discs the size of a voxel's projected
+footprint (so the masks are solid) and clipped to the silhouette. Where one person
+stands in front of the other, both masks claim the pixels (``visible`` resolves that).
+A voxel carrying two labels (``Segmentation.secondary``) is drawn into both masks.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import numpy as np
 
 from framework.data import Segmentation, VoxelVolume
 from framework.geometry import CameraRig
+from framework.registry import hookimpl
+from framework.stages import FrameResult, ProjectionStage
 
 
 @lru_cache(maxsize=64)
@@ -71,3 +74,17 @@ def project_person_masks(
             m = cv2.dilate(img, kernel).astype(bool)
             masks[p][v, y0:y1, x0:x1] = m if sil is None else m & sil
     return masks
+
+
+class Amodal(ProjectionStage):
+    """Each person's full projection, clipped to the silhouette (``project_person_masks``)."""
+
+    def __call__(self, result: FrameResult) -> dict[int, np.ndarray]:
+        return project_person_masks(self.rig, result.volume, result.segmentation,
+                                    result.silhouettes)
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("projection", "amodal", Amodal,
+                 "each person's full projection clipped to the silhouette (occlusion ignored)")

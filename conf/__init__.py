@@ -1,1 +1,0 @@
-"""Hydra configs of mvmocap, shipped as package data (``conf/<stage>/<plugin>.yaml``)."""

@@ -1,0 +1,2 @@
+# Each person's full projection clipped to the silhouette; overlapping where people occlude.
+name: amodal

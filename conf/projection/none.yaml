@@ -1,0 +1,2 @@
+# switches the projection stage off (stages that need its output must be off too)
+name: none

@@ -1,0 +1,1 @@
+"""Projection stage: per-person masks in every view from the labelled voxels."""

@@ -1,0 +1,372 @@
+"""Occlusion-aware per-person masks: each silhouette pixel goes to the person whose voxel
+its camera ray meets first.
+
+Per frame, the exposed faces of the occupied voxels become a triangle mesh (two
+triangles per face, each tagged with its voxel) and every silhouette pixel's ray is cast
+into it with Open3D's ``RaycastingScene``, so visibility is exact per pixel, not per
+splatted disc. A pixel takes the labels of the first voxel its ray hits: the primary
+label, and the secondary one too for a voxel that belongs to both people, so the masks
+of one view overlap only on such dual-labelled voxels. A silhouette pixel whose ray
+misses every voxel (the hull's outline is a voxel staircase) takes the labels of the
+nearest hit pixel within ``fill_px`` pixels, or stays unassigned beyond that.
+Without silhouettes, every pixel of the volume's projected box is cast and the masks
+are the hits.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from framework.data import Segmentation, VoxelVolume
+from framework.errors import ConfigError
+from framework.geometry import Camera, CameraRig
+from framework.registry import hookimpl
+from framework.stages import FrameResult, ProjectionStage, SequenceInfo
+
+# (axis, side) of the six faces of a voxel; each face's four corners as offsets on the
+# voxel-corner lattice, in order around the face
+_FACES: tuple[tuple[int, int, np.ndarray], ...] = tuple(
+    (axis, side, np.array(corners, dtype=np.int64))
+    for axis, side, corners in (
+        (0, 1, [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)]),
+        (0, 0, [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)]),
+        (1, 1, [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)]),
+        (1, 0, [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)]),
+        (2, 1, [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)]),
+        (2, 0, [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)]),
+    )
+)
+
+
+def surface_mesh(volume: VoxelVolume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exposed faces of the occupied voxels as triangles.
+
+    Returns:
+        vertices [V,3] float32 world positions (metres) of the voxel-corner lattice over
+        the occupied box, triangles [T,3] uint32 into them, and voxel [T] int64: the row
+        of ``volume.indices`` each triangle belongs to. Empty volume: empty arrays.
+    """
+    if len(volume) == 0:
+        return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32),
+                np.zeros(0, np.int64))
+    lo, hi = volume.box()
+    size = hi - lo
+    local = (volume.indices - lo).astype(np.int64)
+    # row of each occupied voxel on a grid padded by one empty voxel on every side
+    rows = np.full(tuple(size + 2), -1, dtype=np.int64)
+    rows[local[:, 0] + 1, local[:, 1] + 1, local[:, 2] + 1] = np.arange(len(local))
+    occ = rows >= 0
+    inner = occ[1:-1, 1:-1, 1:-1]
+    lattice = size + 1  # corners per axis
+    tris, owner = [], []
+    for axis, side, corners in _FACES:
+        sl = [slice(1, -1)] * 3
+        sl[axis] = slice(2, None) if side else slice(0, -2)
+        exposed = inner & ~occ[tuple(sl)]
+        ijk = np.argwhere(exposed)
+        if len(ijk) == 0:
+            continue
+        quad = ijk[:, None, :] + corners[None]  # [F,4,3] lattice corners
+        vid = (quad[..., 0] * lattice[1] + quad[..., 1]) * lattice[2] + quad[..., 2]
+        tris += [vid[:, [0, 1, 2]], vid[:, [0, 2, 3]]]
+        row = rows[ijk[:, 0] + 1, ijk[:, 1] + 1, ijk[:, 2] + 1]
+        owner += [row, row]
+    grid = np.stack(np.meshgrid(*[np.arange(n) for n in lattice], indexing="ij"), -1)
+    vertices = (volume.origin + (grid.reshape(-1, 3) + lo) * volume.voxel_size)
+    return (vertices.astype(np.float32), np.concatenate(tris).astype(np.uint32),
+            np.concatenate(owner))
+
+
+def _person_boxes(cam: Camera, centers: np.ndarray, member: dict[int, np.ndarray],
+                  pad: int) -> dict[int, tuple[int, int, int, int]]:
+    """{person: (x0, y0, x1, y1)} pixel box (exclusive end, clipped to the image) of each
+    person's voxel centres [M,3] in ``cam``, grown by ``pad`` pixels; persons with no
+    voxel in view are left out."""
+    uv, depth = cam.project_with_depth(centers)
+    ok = cam.in_image(uv)
+    out = {}
+    for p, m in member.items():
+        sel = ok & m
+        if not sel.any():
+            continue
+        q = uv[sel]
+        x0, y0 = np.floor(q.min(axis=0)).astype(int) - pad
+        x1, y1 = np.ceil(q.max(axis=0)).astype(int) + pad + 1
+        out[p] = (max(x0, 0), max(y0, 0), min(x1, cam.width), min(y1, cam.height))
+    return out
+
+
+class Visible(ProjectionStage):
+    """Per-pixel visibility by ray casting into the voxel surface (module docstring).
+
+    A silhouette pixel that lies in the projected box of one person only is that
+    person's without a ray: only pixels where two people's boxes overlap can be
+    occluded, so only those are cast.
+
+    Args:
+        fill_px: a silhouette pixel whose ray misses the voxels takes the labels of the
+            nearest hit pixel up to this many pixels away; 0 = hits only.
+        refine: relabel the pixels along the boundary between two people in a view by a
+            binary graph cut on colour (each person's colour histogram in that view,
+            learned from their pixels away from the boundary) with a contrast-sensitive
+            smoothness term: the voxel staircase and the hull's excess misplace that
+            boundary by up to a voxel's footprint.
+        band_px: the boundary band that ``refine`` may relabel, pixels on either side.
+        colour_weight: weight of the colour term (negative log-likelihood, nats).
+        prior_weight: cost of giving a pixel another label than its ray's.
+        smooth: weight of the contrast-sensitive Potts term between 4-neighbours.
+        bins: colour histogram bins per RGB channel.
+    """
+
+    def __init__(self, fill_px: float = 8.0, refine: bool = True, band_px: int = 6,
+                 colour_weight: float = 1.0, prior_weight: float = 1.0,
+                 smooth: float = 4.0, bins: int = 16) -> None:
+        super().__init__()
+        if fill_px < 0:
+            raise ConfigError(f"projection.fill_px must be >= 0 pixels, got {fill_px}")
+        if band_px < 1:
+            raise ConfigError(f"projection.band_px must be >= 1 pixel, got {band_px}")
+        if not 2 <= bins <= 64:
+            raise ConfigError(f"projection.bins must be in 2..64, got {bins}")
+        self.fill_px = float(fill_px)
+        self.refine = bool(refine)
+        self.band_px = int(band_px)
+        self.colour_weight = float(colour_weight)
+        self.prior_weight = float(prior_weight)
+        self.smooth = float(smooth)
+        self.bins = int(bins)
+
+    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+        super().prepare(rig, info)
+        self._normalised: dict[int, np.ndarray] = {}
+
+    def _directions(self, v: int, px: np.ndarray) -> np.ndarray:
+        """Unit world ray directions [K,3] float32 of pixels px [K,2] (x, y) of view v."""
+        cam = self.rig[v]
+        if cam.has_distortion:
+            table = self._normalised.get(v)
+            if table is None:  # undistorted normalised coordinates of every pixel, once
+                grid = np.stack(np.meshgrid(np.arange(cam.width), np.arange(cam.height)),
+                                -1).reshape(-1, 1, 2).astype(np.float64)
+                und = cv2.undistortPoints(grid, cam.K, cam.dist)
+                table = und.reshape(cam.height, cam.width, 2).astype(np.float32)
+                self._normalised[v] = table
+            xy = table[px[:, 1], px[:, 0]]
+        else:
+            K = cam.K
+            xy = np.empty((len(px), 2), np.float32)
+            xy[:, 1] = (px[:, 1] - K[1, 2]) / K[1, 1]
+            xy[:, 0] = (px[:, 0] - K[0, 2] - K[0, 1] * xy[:, 1]) / K[0, 0]
+        R = cam.R.astype(np.float32)
+        d = xy[:, :1] * R[0] + xy[:, 1:] * R[1] + R[2]  # R^T (x, y, 1)
+        return d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+
+    def __call__(self, result: FrameResult) -> dict[int, np.ndarray]:
+        return self.masks(result.volume, result.segmentation, result.silhouettes,
+                          result.frame.images)
+
+    def masks(self, volume: VoxelVolume, segmentation: Segmentation,
+              silhouettes: np.ndarray | None = None,
+              images: np.ndarray | None = None) -> dict[int, np.ndarray]:
+        """{person: [N,H,W] bool} visible masks (module docstring).
+
+        Args:
+            volume, segmentation: the labelled voxels.
+            silhouettes: optional [N,H,W] bool, the pixels to label.
+            images: optional [N,H,W,3] uint8, for ``refine`` (skipped without them).
+        """
+        rig = self.rig
+        n = len(rig)
+        shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
+        persons = tuple(segmentation.persons)
+        out = {p: np.zeros(shape, dtype=bool) for p in persons}
+        if len(volume) == 0 or n == 0 or not persons:
+            return out
+        centers = volume.centers
+        member = {p: segmentation.members(p) for p in persons}
+        # per view: the crop of all persons' boxes, each pixel's label, the pixels to cast
+        views = []
+        for v, cam in enumerate(rig):
+            boxes = _person_boxes(cam, centers, member, 2)
+            if not boxes:
+                continue
+            b = np.array(list(boxes.values()))
+            x0, y0 = b[:, :2].min(axis=0)
+            x1, y1 = b[:, 2:].max(axis=0)
+            cover = np.zeros((y1 - y0, x1 - x0), dtype=np.int32)  # boxes covering a pixel
+            lab = np.zeros((y1 - y0, x1 - x0), dtype=np.int16)
+            for p, (a0, c0, a1, c1) in boxes.items():
+                cover[c0 - y0:c1 - y0, a0 - x0:a1 - x0] += 1
+                lab[c0 - y0:c1 - y0, a0 - x0:a1 - x0] = p
+            inside = (np.ones_like(cover, dtype=bool) if silhouettes is None
+                      else silhouettes[v, y0:y1, x0:x1])
+            lab[~inside | (cover != 1)] = 0
+            yy, xx = np.nonzero(inside & (cover > 1))
+            views.append((v, (x0, y0, x1, y1), lab, np.stack([xx, yy], 1)))
+        rays = [np.zeros((0, 6), np.float32)]
+        for v, (x0, y0, _, _), _, px in views:
+            r = np.empty((len(px), 6), np.float32)
+            r[:, :3] = rig[v].center.astype(np.float32)
+            r[:, 3:] = self._directions(v, px + (x0, y0))
+            rays.append(r)
+        rays = np.concatenate(rays)
+        primary = second = None
+        if len(rays):
+            import open3d as o3d
+
+            vertices, triangles, owner = surface_mesh(volume)
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
+            prim = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy()
+            got = prim != np.iinfo(np.uint32).max  # Open3D's INVALID_ID
+            row = np.where(got, owner[np.where(got, prim, 0).astype(np.int64)], 0)
+            primary = np.where(got, segmentation.labels[row], 0)
+            if segmentation.secondary is not None:
+                second = np.where(got, segmentation.secondary[row], 0)
+        start = 0
+        done = []  # (view, box, crops) after the rays and the fill
+        for v, (x0, y0, x1, y1), lab, px in views:
+            k = len(px)
+            crops = {p: (lab == p).astype(np.uint8) for p in persons}
+            if k:
+                hit = primary[start:start + k]
+                sec = None if second is None else second[start:start + k]
+                start += k
+                for p in persons:
+                    sel = hit == p
+                    if sec is not None:
+                        sel |= sec == p
+                    crops[p][px[sel, 1], px[sel, 0]] = 1
+            if silhouettes is not None and self.fill_px > 0:
+                taken = np.zeros(crops[persons[0]].shape, dtype=bool)
+                for m in crops.values():
+                    taken |= m.astype(bool)
+                yy, xx = np.nonzero(silhouettes[v, y0:y1, x0:x1] & ~taken)
+                self._fill(crops, np.stack([xx, yy], 1), persons)
+            done.append((v, (x0, y0, x1, y1), crops, k > 0))
+        if self.refine and images is not None and silhouettes is not None and len(persons) > 1:
+            self._refine_all(done, images, persons)
+        for v, (x0, y0, x1, y1), crops, _ in done:
+            for p in persons:
+                out[p][v, y0:y1, x0:x1] = crops[p].astype(bool)
+        return out
+
+    def _codes(self, rgb: np.ndarray) -> np.ndarray:
+        """Colour histogram bin of each pixel of rgb [...,3] uint8 (``bins`` per channel)."""
+        q = (rgb.astype(np.int64) * self.bins) >> 8
+        return (q[..., 0] * self.bins + q[..., 1]) * self.bins + q[..., 2]
+
+    def _refine_all(self, done: list, images: np.ndarray, persons: tuple[int, ...]) -> None:
+        """Per-person colour histograms from the pixels of all views that one person
+        holds away from every other person's pixels, then ``_refine`` in every view
+        where two people's pixels meet (a person mostly hidden in one view is seen in
+        others, so its colours come from there)."""
+        nb = self.bins ** 3
+        hist = {p: np.ones(nb) for p in persons}
+        near = {}
+        for v, (x0, y0, x1, y1), crops, _ in done:
+            single = self._single(crops, persons)
+            dist = {p: cv2.distanceTransform((~single[p]).astype(np.uint8), cv2.DIST_L2, 3)
+                    for p in persons}
+            near[v] = (single, dist)
+            codes = self._codes(images[v, y0:y1, x0:x1])
+            for p in persons:
+                sure = single[p].copy()
+                for q in persons:
+                    if q != p:
+                        sure &= dist[q] > self.band_px
+                hist[p] += np.bincount(codes[sure], minlength=nb)
+        nll = {p: -np.log(h / h.sum()) for p, h in hist.items()}
+        for v, (x0, y0, x1, y1), crops, cast in done:
+            if cast:
+                single, dist = near[v]
+                self._refine(crops, single, dist, images[v, y0:y1, x0:x1], nll, persons)
+
+    @staticmethod
+    def _single(crops: dict[int, np.ndarray], persons: tuple[int, ...]
+                ) -> dict[int, np.ndarray]:
+        """{person: bool crop}: the pixels held by that person only."""
+        count = sum(crops[p].astype(np.int32) for p in persons)
+        return {p: crops[p].astype(bool) & (count == 1) for p in persons}
+
+    def _fill(self, crops: dict[int, np.ndarray], miss: np.ndarray,
+              persons: tuple[int, ...]) -> None:
+        """Give the missed silhouette pixels miss [K,2] (x, y, crop coordinates) the
+        person(s) of the nearest hit pixel within ``fill_px`` (ties: all of them)."""
+        if len(miss) == 0:
+            return
+        dist = np.stack([
+            cv2.distanceTransform((1 - crops[p]).astype(np.uint8), cv2.DIST_L2, 3)
+            [miss[:, 1], miss[:, 0]] for p in persons
+        ])  # [P,K] pixels to each person's hits
+        best = dist.min(axis=0)
+        ok = best <= self.fill_px
+        for i, p in enumerate(persons):
+            sel = ok & (dist[i] <= best)
+            crops[p][miss[sel, 1], miss[sel, 0]] = 1
+
+    def _refine(self, crops: dict[int, np.ndarray], single: dict[int, np.ndarray],
+                dist: dict[int, np.ndarray], rgb: np.ndarray, nll: dict[int, np.ndarray],
+                persons: tuple[int, ...]) -> None:
+        """Relabel, in one view crop, the band along the boundary of the two persons with
+        the most pixels there, and the pixels both claim, by a binary graph cut on the
+        colour term ``nll`` ({person: [bins^3] negative log-likelihood}), the prior of
+        the current labels and a contrast-sensitive Potts term (class docstring)."""
+        import maxflow
+
+        ranked = sorted(persons, key=lambda p: -int(np.count_nonzero(single[p])))
+        a, b = ranked[:2]
+        ma, mb = single[a], single[b]
+        if not ma.any() or not mb.any():
+            return
+        dual = crops[a].astype(bool) & crops[b].astype(bool)
+        band = ((ma | mb) & (dist[a] <= self.band_px) & (dist[b] <= self.band_px)) | dual
+        if not band.any():
+            return
+        ys, xs = np.nonzero(band)
+        pad = self.band_px + 1
+        r0, r1 = max(ys.min() - pad, 0), ys.max() + pad + 1
+        c0, c1 = max(xs.min() - pad, 0), xs.max() + pad + 1
+        sub = (slice(r0, r1), slice(c0, c1))
+        img = rgb[sub].astype(np.float32)
+        codes = self._codes(rgb[sub])
+        bsub, asub, bbsub = band[sub], ma[sub], mb[sub]
+        keep = bsub | asub | bbsub  # pixels of the two people; the rest takes no part
+        big = 1e6
+        cost_a = self.colour_weight * nll[a][codes] + self.prior_weight * bbsub
+        cost_b = self.colour_weight * nll[b][codes] + self.prior_weight * asub
+        cost_a[~bsub & bbsub] = big  # outside the band the labels are fixed
+        cost_b[~bsub & asub] = big
+        cost_a[~keep] = 0.0
+        cost_b[~keep] = 0.0
+        diff2 = []
+        for dy, dx in ((0, 1), (1, 0)):
+            d = np.zeros(bsub.shape, np.float32)
+            h, w = img.shape[0] - dy, img.shape[1] - dx
+            dd = img[dy:, dx:] - img[:h, :w]
+            d[:h, :w] = np.einsum("ijk,ijk->ij", dd, dd)
+            diff2.append(d)
+        beta = 1.0 / (2.0 * max(float(np.mean([x[keep].mean() for x in diff2])), 1e-6))
+        g = maxflow.Graph[float]()
+        ids = g.add_grid_nodes(bsub.shape)
+        for (dy, dx), d in zip(((0, 1), (1, 0)), diff2, strict=True):
+            structure = np.zeros((3, 3))
+            structure[1 + dy, 1 + dx] = 1
+            g.add_grid_edges(ids, weights=self.smooth * np.exp(-beta * d) * keep,
+                             structure=structure, symmetric=True)
+        # add_grid_tedges(ids, source caps, sink caps): a node on the sink side is cut
+        # from the source and pays its source capacity, so sink side = label a
+        g.add_grid_tedges(ids, cost_a, cost_b)
+        g.maxflow()
+        sink = g.get_grid_segments(ids)
+        to_a, to_b = sink & bsub, ~sink & bsub
+        ca, cb = crops[a][sub], crops[b][sub]
+        ca[to_a], ca[to_b] = 1, 0
+        cb[to_a], cb[to_b] = 0, 1
+
+
+@hookimpl
+def mvmocap_register(registry) -> None:
+    registry.add("projection", "visible", Visible,
+                 "occlusion-aware masks: each pixel to the person its ray meets first")

@@ -1,0 +1,110 @@
+"""Projection plugins: occlusion-aware (visible) and amodal per-person masks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from framework.data import Segmentation, VoxelVolume
+from framework.stages import SequenceInfo
+from plugins.evaluation.segmentation import mask_iou, mask_iou_min_view
+from plugins.projection.amodal import project_person_masks
+from plugins.projection.visible import Visible, surface_mesh
+from tests.conftest import ring_cameras
+
+SPHERES = ((np.array([0.0, 0.0, 1.0]), 0.35), (np.array([0.9, 0.2, 1.0]), 0.3))
+COLOURS = ((200, 40, 40), (40, 200, 60))
+
+
+def _ray_cast_labels(rig) -> np.ndarray:
+    """[N,H,W] uint8: the sphere each pixel's ray meets first (0 = none), exactly."""
+    out = []
+    for cam in rig:
+        u, v = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+        o, d = cam.ray(np.stack([u.ravel(), v.ravel()], 1).astype(float))
+        best = np.full(len(d), np.inf)
+        lab = np.zeros(len(d), np.uint8)
+        for k, (c, r) in enumerate(SPHERES, start=1):
+            oc = o - c
+            b = d @ oc
+            disc = b * b - (oc @ oc - r * r)
+            t = np.where(disc >= 0, -b - np.sqrt(np.maximum(disc, 0)), np.inf)
+            closer = t < best
+            best[closer], lab[closer] = t[closer], k
+        out.append(lab.reshape(cam.height, cam.width))
+    return np.stack(out)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Six cameras on a ring; camera 0 (on +x) and camera 3 (on -x) see one sphere hide
+    part of the other."""
+    rig = ring_cameras(n=6, size=(320, 240), focal=300.0)
+    size = 0.02
+    origin = np.array([-0.5, -0.5, 0.5])
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in (80, 50, 50)], indexing="ij"),
+                   -1).reshape(-1, 3)
+    centers = origin + (idx + 0.5) * size
+    labels = np.zeros(len(idx), np.int16)
+    for k, (c, r) in enumerate(SPHERES, start=1):
+        labels[np.linalg.norm(centers - c, axis=1) <= r] = k
+    keep = labels > 0
+    volume = VoxelVolume(origin, size, (80, 50, 50), idx[keep])
+    seg = Segmentation(labels=labels[keep], persons=(1, 2))
+    truth = _ray_cast_labels(rig)
+    images = np.zeros(truth.shape + (3,), np.uint8)
+    for k, col in enumerate(COLOURS, start=1):
+        images[truth == k] = col
+    return rig, volume, seg, truth, images
+
+
+def test_surface_mesh_is_the_exposed_faces():
+    vol = VoxelVolume(np.zeros(3), 1.0, (3, 3, 3), np.array([[0, 0, 0], [1, 0, 0]]))
+    vertices, triangles, owner = surface_mesh(vol)
+    assert len(triangles) == 2 * 10  # two touching cubes: 12 faces minus the 2 shared
+    assert set(owner.tolist()) == {0, 1}
+    used = vertices[np.unique(triangles)]
+    assert np.allclose(used.min(0), 0) and np.allclose(used.max(0), [2, 1, 1])
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_visible_masks_are_disjoint_and_match_a_ray_cast(scene, refine):
+    rig, volume, seg, truth, images = scene
+    stage = Visible(refine=refine)
+    stage.prepare(rig, SequenceInfo("spheres", 2, 10.0, np.zeros((2, 3))))
+    masks = stage.masks(volume, seg, truth > 0, images)
+    assert not np.any(masks[1] & masks[2])
+    for v in range(len(rig)):
+        for p in (1, 2):
+            t = truth[v] == p
+            inter = np.count_nonzero(masks[p][v] & t)
+            union = np.count_nonzero(masks[p][v] | t)
+            assert inter / union > 0.9, (v, p, inter / union)
+    assert mask_iou(masks, truth) > 0.97
+    # the same scene without occlusion handling: the hidden sphere claims the front one
+    amodal = project_person_masks(rig, volume, seg, truth > 0)
+    overlap = [np.count_nonzero(amodal[1][v] & amodal[2][v]) for v in (0, 3)]
+    assert min(overlap) > 100
+    assert mask_iou_min_view(masks, truth) > mask_iou_min_view(amodal, truth) + 0.1
+
+
+def test_visible_keeps_dual_labels_for_both_people(scene):
+    rig, volume, seg, truth, images = scene
+    both = Segmentation(labels=seg.labels, persons=(1, 2),
+                        secondary=np.where(seg.labels == 1, 2, 0).astype(np.int16))
+    stage = Visible(refine=False)
+    stage.prepare(rig, SequenceInfo("spheres", 2, 10.0, np.zeros((2, 3))))
+    masks = stage.masks(volume, both, truth > 0)
+    # sphere 1's visible pixels belong to both people; sphere 2's to person 2 only
+    assert np.array_equal(masks[1] & masks[2], masks[1])
+    assert np.count_nonzero(masks[2] & ~masks[1]) > 0
+
+
+def test_mask_iou_min_view_is_the_worst_view():
+    truth = np.zeros((2, 4, 4), np.uint8)
+    truth[:, :2] = 1
+    good = truth == 1
+    pred = {1: good.copy()}
+    pred[1][1, 0] = False  # view 1 loses half of its pixels
+    assert mask_iou_min_view(pred, truth) == pytest.approx(0.5)
+    assert mask_iou(pred, truth) == pytest.approx(0.75)

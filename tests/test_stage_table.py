@@ -1,0 +1,70 @@
+"""The stage table drives the registry, the runner and FrameResult; requirements are
+checked when the pipeline is built."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from framework.cli import compose
+from framework.errors import ConfigError
+from framework.pipeline import build_stages, run_pipeline
+from framework.registry import default_registry
+from framework.stages import PRODUCERS, STAGE_TABLE, STAGES, FrameResult
+
+
+def test_table_is_the_one_list_of_stages():
+    assert STAGES == tuple(s.name for s in STAGE_TABLE)
+    assert STAGES[0] == "dataset" and "projection" in STAGES
+    fields = [f.name for f in dataclasses.fields(FrameResult)]
+    assert fields[: len(STAGE_TABLE)] == [s.field for s in STAGE_TABLE]
+    assert PRODUCERS["masks"] == "projection"
+    reg = default_registry()
+    for spec in STAGE_TABLE:
+        assert reg.names(spec.name), f"no plugin registered for {spec.name}"
+        for name in reg.names(spec.name):
+            factory = reg.get(spec.name, name).factory
+            if isinstance(factory, type):
+                assert issubclass(factory, spec.base), (spec.name, name)
+    with pytest.raises(ConfigError, match="unknown stage"):
+        reg.add("colour_grading", "x", object)
+
+
+def test_runner_fills_every_enabled_stage_field():
+    cfg = dict(compose(["dataset.num_frames=4", "frames.stop=1", "pose=none",
+                        "output.progress=false", "reconstruction.resolution=32"]))
+    summary = run_pipeline(cfg, progress=False, keep_results=True)
+    r = summary.results[0]
+    for spec in STAGE_TABLE:
+        if spec.name != "pose":
+            assert getattr(r, spec.field) is not None, spec.field
+            assert f"time_ms.{spec.name}" in summary.rows[0] or spec.name == "dataset"
+    assert r.poses is None
+    assert set(r.masks) == set(r.segmentation.persons)
+
+
+@pytest.mark.parametrize("overrides, needs, switch_on", [
+    (["blobs=none"], "needs blobs from the blobs stage", "blobs=skin_color"),
+    (["segmentation=none"], "needs segmentation from the segmentation stage",
+     "segmentation=graph_cut"),
+    (["projection=none", "pose.likelihood=silhouette"],
+     "needs masks from the projection stage", "projection=visible"),
+])
+def test_missing_requirement_is_one_line(overrides, needs, switch_on):
+    cfg = dict(compose(["dataset.num_frames=4"] + overrides))
+    with pytest.raises(ConfigError) as err:
+        build_stages(cfg, default_registry())
+    msg = str(err.value)
+    assert "\n" not in msg and needs in msg and switch_on in msg
+    assert "=none" in msg.split("switch off")[-1]
+
+
+def test_stages_after_a_disabled_one_run_when_they_do_not_need_it():
+    # connected components needs only the volume: no blobs stage required
+    cfg = dict(compose(["dataset.num_frames=4", "frames.stop=1", "blobs=none",
+                        "segmentation=connected_components", "pose=none",
+                        "reconstruction.resolution=32", "output.progress=false"]))
+    summary = run_pipeline(cfg, progress=False, keep_results=True)
+    r = summary.results[0]
+    assert r.blobs is None and r.segmentation is not None and r.masks is not None
