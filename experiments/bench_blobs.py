@@ -7,10 +7,11 @@
 
 Times: median over the frames of one run; of ``--repeats`` runs the best and the median
 run are printed. The VM's speed drifts by 20-40 % between minutes, so each run also times,
-in the same process and on the same frames, the stage's canvas detector against its plain
-per-view detector (``ColorBlobStage.detect_plain``: classify, close and label each whole
-silhouette box with OpenCV's statistics), interleaved; ``peer_ratio`` = plain / canvas
-does not drift with the machine, and ``plain_ms`` shows how fast the machine is running.
+in the same process and on the same frames, the stage's canvas detector against the plain
+per-view detector (``plugins.blobs.reference.detect_plain``: classify, close and label
+each whole silhouette box with OpenCV's statistics), interleaved; ``peer_ratio`` = plain
+/ canvas does not drift with the machine, and ``plain_ms`` shows how fast the machine is
+running.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 
 from framework.pipeline import run_pipeline
 from framework.registry import default_registry
+from plugins.blobs.reference import detect_plain
 
 SEQUENCES = ("synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick",
              "synthetic_cmu_handshake")
@@ -74,7 +76,7 @@ def detect_peer(dataset_name: str, plugin: str, results: list, rounds: int = 3,
     stage.prepare(ds.rig, ds.info())
     inputs = [(r.frame.images, r.silhouettes) for r in results]
     for images, sil in inputs:
-        for a, b in zip(stage.detect(images, sil), stage.detect_plain(images, sil),
+        for a, b in zip(stage.detect(images, sil), detect_plain(stage, images, sil),
                         strict=True):
             if [(x.kind, x.area, x.bbox) for x in a] != [(x.kind, x.area, x.bbox) for x in b] \
                     or not all(np.allclose(x.center, y.center, atol=1e-9)
@@ -84,10 +86,12 @@ def detect_peer(dataset_name: str, plugin: str, results: list, rounds: int = 3,
     for k in range(rounds):
         order = ("canvas", "plain") if k % 2 == 0 else ("plain", "canvas")
         for name in order:
-            fn = stage.detect if name == "canvas" else stage.detect_plain
             for images, sil in inputs:
                 t0 = time.perf_counter()
-                fn(images, sil)
+                if name == "canvas":
+                    stage.detect(images, sil)
+                else:
+                    detect_plain(stage, images, sil)
                 ms[name].append((time.perf_counter() - t0) * 1e3)
     canvas, plain = float(np.median(ms["canvas"])), float(np.median(ms["plain"]))
     return {"canvas_ms": canvas, "plain_ms": plain, "peer_ratio": plain / canvas}

@@ -10,7 +10,7 @@ from importlib import resources
 from pathlib import Path
 
 from framework.errors import ConfigError, MvmocapError
-from framework.registry import NONE, STAGES, default_registry
+from framework.registry import NONE, STAGES, default_registry, nested_defaults
 
 HELP = """\
 mvmocap: markerless motion capture of interacting people from calibrated cameras.
@@ -82,7 +82,15 @@ def _split_flags(argv: Sequence[str]) -> tuple[list[str], list[str]]:
 
 
 def _yaml_exists(stage: str, option: str) -> bool:
-    return (conf_dir() / stage / f"{option}.yaml").is_file()
+    """``conf/STAGE/OPTION.yaml`` selects a plugin (``_NAME.yaml`` files are shared
+    parts that plugin YAMLs include, not plugins)."""
+    return not option.startswith("_") and (conf_dir() / stage / f"{option}.yaml").is_file()
+
+
+def group_options(stage: str) -> list[str]:
+    """The selectable YAMLs of a stage's config group (without the ``_NAME`` parts)."""
+    return sorted(p.stem for p in (conf_dir() / stage).glob("*.yaml")
+                  if not p.stem.startswith("_"))
 
 
 def normalise_overrides(overrides: Sequence[str]) -> list[str]:
@@ -119,7 +127,7 @@ def _check_group_choices(overrides: Sequence[str]) -> None:
             if _yaml_exists(key, option):
                 continue
             registry = registry or default_registry()
-            known = sorted(p.stem for p in (conf_dir() / key).glob("*.yaml"))
+            known = group_options(key)
             if option in registry.names(key):
                 raise ConfigError(
                     f"{key} plugin {option!r} has no YAML in conf/{key}/; "
@@ -189,21 +197,50 @@ def _explain_compose_error(overrides: Sequence[str], exc: Exception) -> str:
     for o in overrides:
         key = o.partition("=")[0]
         stage, _, param = key.partition(".")
-        if stage in STAGES and param and "." not in param and f"'{key}'" in str(exc):
+        if stage in STAGES and param and param.count(".") <= 1 and f"'{key}'" in str(exc):
             try:
                 cfg = compose([x for x in overrides if x != o])
                 spec = default_registry().get(stage, str(cfg[stage]["name"]))
             except Exception:
                 break
+            group, _, sub = param.partition(".")
+            keys = spec.nested().get(group)
+            if sub and keys is not None:  # a key of a nested sub-config
+                return (
+                    f"{stage} plugin {spec.name!r} has no parameter {param!r}; "
+                    f"{stage}.{group} accepts: {', '.join(keys)} "
+                    f"(a new key needs a leading '+': +{key}=...)"
+                )
+            if sub and group in spec.parameters():
+                break
             accepted = ", ".join(spec.parameters()) or "(no parameters)"
             return (
-                f"{stage} plugin {spec.name!r} has no parameter {param!r}; it accepts: "
+                f"{stage} plugin {spec.name!r} has no parameter {group!r}; it accepts: "
                 f"{accepted} (a new key needs a leading '+': +{key}=...)"
             )
     return f"bad override: {msg}"
 
 
 # --------------------------------------------------------------------------- commands
+
+
+def _help_template_override() -> str:
+    """Override of Hydra's help page whose config groups are ``group_options`` (Hydra
+    lists every YAML of a group, also the ``_NAME`` parts that are not plugins)."""
+    from omegaconf import OmegaConf
+
+    def template(header: str, footer: str) -> str:
+        groups = sorted(p.name for p in conf_dir().iterdir()
+                        if p.is_dir() and not p.name.startswith(("_", ".")))
+        listed = "\n".join(f"{g}: {', '.join(group_options(g))}" for g in groups
+                            if group_options(g))
+        return (f"{header}\n== Configuration groups ==\nCompose your configuration from "
+                f"those groups (group=option)\n\n{listed}\n\n\n== Config ==\nOverride "
+                f"anything in the config (foo.bar=value)\n\n$CONFIG\n\n{footer}")
+
+    if not OmegaConf.has_resolver("mvmocap_help"):
+        OmegaConf.register_new_resolver("mvmocap_help", template)
+    return "hydra.help.template='${mvmocap_help:${hydra.help.header},${hydra.help.footer}}'"
 
 
 def cmd_run(argv: Sequence[str]) -> int:
@@ -213,6 +250,8 @@ def cmd_run(argv: Sequence[str]) -> int:
     if any(f in ("-h", "--help", "--hydra-help") for f in flags):
         sys.argv = ["mvmocap run", *flags]
     overrides = normalise_overrides(overrides)
+    if any(f in ("-h", "--help") for f in flags):
+        overrides.append(_help_template_override())
     if not any(f in ("-h", "--help", "--hydra-help", "--cfg", "-c", "--info", "-i")
                for f in flags):
         validate(overrides)
@@ -256,11 +295,20 @@ def cmd_plugins(argv: Sequence[str]) -> int:
             print(f"  {name:22s} {spec.summary}{yaml}")
             params = spec.parameters()
             if params:
-                shown = ", ".join(
-                    p if d is inspect.Parameter.empty else f"{p}={d!r}" for p, d in params.items()
-                )
-                print(f"  {'':22s}   params: {shown}")
+                print(f"  {'':22s}   params: {_shown_parameters(params)}")
     return 0
+
+
+def _shown_parameters(params: dict) -> str:
+    """``p=default, ...``; a nested sub-config as its keys, ``p.key=default``."""
+    shown = []
+    for p, d in params.items():
+        keys = nested_defaults(d)
+        if keys is not None:
+            shown += [f"{p}.{k}={v!r}" for k, v in keys.items()]
+        else:
+            shown.append(p if d is inspect.Parameter.empty else f"{p}={d!r}")
+    return ", ".join(shown)
 
 
 def cmd_generate(argv: Sequence[str]) -> int:

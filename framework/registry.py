@@ -4,16 +4,22 @@ Built-in plugins are the modules of the ``plugins`` package that implement
 ``mvmocap_register``; installed distributions add theirs through the entry-point group
 ``mvmocap``. ``Registry.build(stage, cfg)`` checks the name and the parameters and
 returns the stage object.
+
+A parameter whose default is a dataclass instance is a nested sub-config (a mapping in
+the YAML, e.g. ``blobs.fusion.max_ray_dist``): its keys are the dataclass's fields, the
+registry checks them, ``mvmocap plugins`` lists them, and the factory turns the mapping
+into the dataclass with ``sub_config`` (unset keys keep their defaults).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import inspect
 import pkgutil
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import pluggy
 
@@ -38,6 +44,36 @@ INJECTED = frozenset({"seed", "registry"})
 
 hookimpl = pluggy.HookimplMarker("mvmocap")
 
+T = TypeVar("T")
+
+
+def nested_defaults(default: Any) -> dict[str, Any] | None:
+    """{key: default} of a nested sub-config parameter (``default`` is a dataclass
+    instance), None for any other parameter."""
+    if dataclasses.is_dataclass(default) and not isinstance(default, type):
+        return {f.name: getattr(default, f.name) for f in dataclasses.fields(default)}
+    return None
+
+
+def sub_config(cls: type[T], given: T | Mapping[str, Any] | None, where: str) -> T:
+    """The nested sub-config ``given`` as the dataclass ``cls``: an instance as it is,
+    a mapping sets some fields (the others keep their defaults), None = all defaults.
+
+    Raises ConfigError (one line naming ``where.KEY`` and the accepted keys) on a key
+    that is not a field of ``cls``."""
+    if given is None:
+        return cls()
+    if isinstance(given, cls):
+        return given
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    if not isinstance(given, Mapping):
+        raise ConfigError(f"{where} must be a mapping with keys {', '.join(names)}; "
+                          f"got {given!r}")
+    for key in given:
+        if key not in names:
+            raise ConfigError(f"{where} has no key {key!r}; it accepts: {', '.join(names)}")
+    return cls(**given)
+
 
 @dataclass(frozen=True)
 class PluginSpec:
@@ -54,6 +90,15 @@ class PluginSpec:
         bases' parameters, so shared parameters are declared once, in the base.
         """
         return _factory_parameters(self.factory)[0]
+
+    def nested(self) -> dict[str, dict[str, Any]]:
+        """{parameter: {key: default}} of the nested sub-config parameters."""
+        out = {}
+        for p, d in self.parameters().items():
+            keys = nested_defaults(d)
+            if keys is not None:
+                out[p] = keys
+        return out
 
     def accepts_any(self) -> bool:
         """True when the factory takes arbitrary keywords (no validation possible)."""
@@ -156,6 +201,14 @@ class Registry:
                     raise ConfigError(
                         f"{stage} plugin {spec.name!r} has no parameter {key!r}; "
                         f"it accepts: {accepted}"
+                    )
+        for key, keys in spec.nested().items():
+            given = cfg.get(key)
+            for sub in given if isinstance(given, Mapping) else ():
+                if sub not in keys:
+                    raise ConfigError(
+                        f"{stage} plugin {spec.name!r} has no parameter '{key}.{sub}'; "
+                        f"{stage}.{key} accepts: {', '.join(keys)}"
                     )
         missing = [
             p for p, d in params.items() if d is inspect.Parameter.empty and p not in cfg

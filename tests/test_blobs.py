@@ -13,7 +13,9 @@ import pytest
 from framework.data import PARTS, Blob2D, FrameResult, MultiViewFrame, VoxelVolume
 from framework.registry import default_registry
 from framework.stages import SequenceInfo
-from plugins.blobs.fusion import MultiViewFuser, column_parts, triangulate_dlt
+from plugins.blobs.labelling import column_parts
+from plugins.blobs.reference import detect_plain, near_hull, triangulate_dlt
+from plugins.blobs.triangulation import FusionConfig, MultiViewFuser, Observations2D
 from tests.conftest import ring_cameras
 
 SKIN = (220, 170, 130)
@@ -134,10 +136,11 @@ def test_triangulation_recovers_points_under_noise():
         errs.append(np.linalg.norm(triangulate_dlt(np.concatenate(xn), Rt) - X))
     assert np.median(errs) < 0.003 and max(errs) < 0.01
     # the fuser finds all of them from unlabelled blobs, including the cross-view matching
-    fuser = MultiViewFuser(max_reproj_px=3.0)
+    fuser = MultiViewFuser(FusionConfig(max_reproj_px=3.0, min_views=2))
     fuser.prepare(rig)
     spread = np.array([[-0.6, -0.4, 1.6], [0.5, 0.3, 1.0], [0.0, 0.6, 0.3], [-0.2, -0.5, 0.9]])
-    out = fuser.fuse(_fuser_input(rig, spread, 0.5, rng), "skin", None, None)
+    obs = Observations2D.from_blobs(_fuser_input(rig, spread, 0.5, rng), "skin")
+    out = fuser.fuse(obs)
     assert len(out) == len(spread)
     got = np.array([b.position for b in out])
     d = np.linalg.norm(got[:, None] - spread[None], axis=2).min(0)
@@ -158,9 +161,10 @@ def test_missing_view_and_outlier_view():
     per_view = _fuser_input(rig, X, 0.3, rng)
     per_view[1] = per_view[1][1:]  # blob 0 missing in view 1
     per_view[2][0].center = per_view[2][0].center + [25.0, -18.0]  # wrong match in view 2
-    fuser = MultiViewFuser(max_reproj_px=4.0)
+    fuser = MultiViewFuser(FusionConfig(max_reproj_px=4.0, min_views=2))
     fuser.prepare(rig)
-    out = fuser.fuse(per_view, "skin", None, None)
+    obs = Observations2D.from_blobs(per_view, "skin")
+    out = fuser.fuse(obs)
     assert len(out) == 2
     b0 = min(out, key=lambda b: np.linalg.norm(b.position - X[0]))
     assert np.linalg.norm(b0.position - X[0]) < 0.005
@@ -168,7 +172,26 @@ def test_missing_view_and_outlier_view():
     assert b0.error_px < 1.5
     # the hull test: a volume far from the blobs rejects them
     far = VoxelVolume(BOUNDS[0], 0.05, (60, 60, 44), np.array([[0, 0, 0]]))
-    assert fuser.fuse(per_view, "skin", far, far.dense()) == []
+    assert fuser.fuse(obs, fuser.hull(far)) == []
+
+
+def test_nested_config_partial_defaults_and_unknown_keys():
+    from framework.errors import ConfigError
+    from plugins.blobs.identity import IdentityConfig
+    from plugins.blobs.skin_color import SkinColorBlobs
+
+    reg = default_registry()
+    stage = reg.build("blobs", {"name": "skin_color", "identity": {"max_jump": 0.5}})
+    assert stage.identity_config == IdentityConfig(max_jump=0.5)
+    assert stage.fuser.config == FusionConfig()
+    with pytest.raises(ConfigError, match=r"has no parameter 'fusion.max_ray'; blobs.fusion "
+                                          r"accepts: max_ray_dist, max_reproj_px, min_views"):
+        reg.build("blobs", {"name": "skin_color", "fusion": {"max_ray": 1}})
+    with pytest.raises(ConfigError, match=r"blobs.identity has no key 'gate'; it accepts: "
+                                          r"max_jump, merge_gate"):
+        SkinColorBlobs(identity={"gate": 1})
+    with pytest.raises(ConfigError, match="min_views must be >= 2"):
+        reg.build("blobs", {"name": "example_based", "fusion": {"min_views": 1}})
 
 
 # ----------------------------------------------------------------------------- 2D detection
@@ -193,6 +216,26 @@ def test_detection_finds_skin_and_shoe_discs():
             assert sum(b.kind == "shoe" for b in per_view[v]) <= 1
         shoe = next(b for b in per_view[0] if b.kind == "shoe")
         assert np.linalg.norm(shoe.color - np.array(SHOE) * 0.8) < 60
+
+
+def test_detect_arrays_are_the_blobs2d():
+    """The per-kind arrays the stage passes to the triangulator hold exactly its 2D blobs
+    (per kind, in view order)."""
+    rig = ring_cameras(n=4, size=(160, 120), focal=150.0)
+    spheres = person((-0.4, 0.0), (1.0, 0.0))[0] + person((0.4, 0.1), (-1.0, 0.0))[0]
+    imgs, sils = render(rig, spheres)
+    for threads in (1, 3):
+        stage = build_stage(rig, threads=threads)
+        kinds = stage.detect_kinds(imgs, sils)
+        per_view = stage.detect(imgs, sils)
+        assert set(kinds) == {"skin", "shoe"}
+        for kind, kb in kinds.items():
+            ref = Observations2D.from_blobs(per_view, kind)
+            assert len(ref) > 4
+            for f in ("center", "view", "area", "color"):
+                np.testing.assert_array_equal(getattr(kb.obs, f), getattr(ref, f))
+            boxes = [b.bbox for bl in per_view for b in bl if b.kind == kind]
+            assert [tuple(b) for b in kb.bbox.tolist()] == boxes
 
 
 def test_detect_in_threads_equals_serial():
@@ -238,7 +281,7 @@ def handshake_scene(alpha):
 @pytest.mark.parametrize("name", ["skin_color", "example_based"])
 def test_identity_through_merge_and_separation(name):
     rig = ring_cameras(n=6, size=(160, 120), focal=150.0)
-    stage = build_stage(rig, name=name, max_reproj_px=2.5, min_views=2)  # 6 cameras
+    stage = build_stage(rig, name=name, fusion={"max_reproj_px": 2.5, "min_views": 2})  # 6 cameras
     alphas = [0.0, 0.25, 0.5, 0.75, 1.0, 1.0, 0.75, 0.5, 0.25, 0.0]
     merged_seen = 0
     for i, a in enumerate(alphas):
@@ -268,7 +311,7 @@ def test_identity_through_merge_and_separation(name):
 
 def test_unseen_blob_keeps_last_position():
     rig = ring_cameras(n=6, size=(160, 120), focal=150.0)
-    stage = build_stage(rig, num_persons=1, min_views=2)
+    stage = build_stage(rig, num_persons=1, fusion={"min_views": 2})
     spheres, gt = person((0.0, 0.0), (0, 1))
     det = run_frame(stage, rig, spheres, 0)
     lh = lookup(det.blobs3d, 1, "left_hand")
@@ -301,7 +344,7 @@ def test_handshake_studio_identity():
                     "height": 240, "focal": 325.0},
         "silhouette": {"name": "given"},
         "reconstruction": {"name": "visual_hull"},
-        "blobs": {"name": "skin_color", "max_reproj_px": 3.0, "min_views": 2},
+        "blobs": {"name": "skin_color", "fusion": {"max_reproj_px": 3.0, "min_views": 2}},
         "segmentation": {"name": "none"},
     }
     summary = run_pipeline(cfg, out_dir=None, progress=False, keep_results=True)
@@ -335,7 +378,7 @@ def test_detect_equals_plain_detector_on_studio_frames(name):
     for i in (0, 8):  # apart; touching
         frame = ds[i]
         got = stage.detect(frame.images, frame.silhouettes)
-        ref = stage.detect_plain(frame.images, frame.silhouettes)
+        ref = detect_plain(stage, frame.images, frame.silhouettes)
         for g, r in zip(got, ref, strict=True):
             assert [(b.kind, b.area, b.bbox) for b in g] == [(b.kind, b.area, b.bbox) for b in r]
             for b, c in zip(g, r, strict=True):
@@ -396,7 +439,7 @@ def test_tracker_walk_towards_touch_and_part():
     """Two people walk towards each other at 1.4 m/s (30 fps), shake hands (one voxel
     component, hands 3.6 cm apart) and step back: every observed blob keeps its person
     and part, the clasped hands come out as one merged blob."""
-    from plugins.blobs.fusion import IdentityTracker
+    from plugins.blobs.identity import IdentityTracker
 
     tracker = IdentityTracker(2)
     xs = [-0.9 + WALK * i for i in range(12)]  # person 1 walks in, person 2 mirrors
@@ -420,7 +463,7 @@ def test_tracker_components_restore_swapped_ids():
     """People apart, each in its own voxel component: even when the right-hand tracks
     were swapped (as a contact can leave them), the next frame gives each hand back to
     the person whose body it is attached to."""
-    from plugins.blobs.fusion import IdentityTracker
+    from plugins.blobs.identity import IdentityTracker
 
     tracker = IdentityTracker(2)
     vol, blobs, truth = walker_scene(-0.7, 0.7, 0.15)
@@ -440,7 +483,7 @@ def test_tracker_hidden_foot_ignores_duplicate_ghost():
     shoe blob than two shoes can be)."""
     from dataclasses import replace
 
-    from plugins.blobs.fusion import IdentityTracker
+    from plugins.blobs.identity import IdentityTracker
 
     tracker = IdentityTracker(1)
     vol, blobs, truth = walker_scene(-0.5, 2.0, 0.15)  # person 2 is outside the grid
@@ -467,7 +510,7 @@ def test_tracker_first_frame_ignores_midpoint_ghost_of_two_feet():
     error than the real feet. On the first frame it must not take a foot's place."""
     from dataclasses import replace
 
-    from plugins.blobs.fusion import IdentityTracker
+    from plugins.blobs.identity import IdentityTracker
 
     vol, blobs, truth = walker_scene(-0.7, 0.7, 0.15)
     rf, lf = truth[(1, "right_foot")], truth[(1, "left_foot")]
@@ -486,7 +529,7 @@ def test_tracker_reacquires_far_hand_inside_own_component():
     its own person's voxel component next to that person's body (people apart)."""
     from dataclasses import replace
 
-    from plugins.blobs.fusion import IdentityTracker
+    from plugins.blobs.identity import IdentityTracker
 
     tracker = IdentityTracker(2)
     for i in range(2):
@@ -517,7 +560,7 @@ def test_tracker_reacquires_far_hand_inside_own_component():
 def test_hull_mask_matches_near_hull():
     """The per-frame dilated look-up table answers exactly like the 27-neighbour test,
     also for points off the grid, at the grid border and for an empty volume."""
-    from plugins.blobs.fusion import HullMask, near_hull
+    from plugins.blobs.triangulation import HullMask
 
     rng = np.random.default_rng(3)
     grid = np.zeros((12, 10, 14), dtype=bool)
@@ -539,7 +582,7 @@ def test_hull_mask_matches_near_hull():
 
 def test_row_keys_dedup_matches_unique_rows():
     """One integer key per row keeps the same first occurrences as np.unique(axis=0)."""
-    from plugins.blobs.fusion import _row_keys
+    from plugins.blobs.triangulation import _row_keys
 
     rng = np.random.default_rng(4)
     near = rng.integers(-1, 3, size=(500, 8))
@@ -589,7 +632,7 @@ def test_detect_matches_whole_box_reference(morph_close):
         images[v][ragged] = SKIN  # beside the empty band below
     sils[0, :, 44:56] = False  # an empty band (two people apart): the box is cut there
     got = stage.detect(images, sils)
-    ref = stage.detect_plain(images, sils)
+    ref = detect_plain(stage, images, sils)
     assert sum(len(b) for b in got) >= 4
     for g, r in zip(got, ref, strict=True):
         assert len(g) == len(r)

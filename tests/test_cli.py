@@ -45,6 +45,17 @@ def test_plugins_lists_every_stage():
     assert r.returncode == 0, r.stderr
     for stage in ("dataset", "silhouette", "reconstruction", "blobs", "segmentation", "pose"):
         assert f"{stage}:" in r.stdout
+    # nested sub-configs are listed key by key
+    assert "fusion.max_ray_dist=0.05" in r.stdout and "identity.resolve_dist=0.045" in r.stdout
+    assert "_colour" not in r.stdout
+
+
+def test_run_help_lists_plugin_yamls_only():
+    """The shared ``_colour.yaml`` part is not offered as a blobs option."""
+    r = mvmocap("run", "--help")
+    assert r.returncode == 0, r.stderr
+    assert "blobs: example_based, none, skin_color\n" in r.stdout
+    assert "_colour" not in r.stdout
 
 
 @pytest.mark.parametrize("override, expect", [
@@ -52,6 +63,11 @@ def test_plugins_lists_every_stage():
     ("segmentation.name=nope", "unknown segmentation plugin 'nope'"),
     ("segmentation.kk=1", "segmentation plugin 'graph_cut' has no parameter 'kk'; it accepts:"),
     ("+segmentation.kk=1", "segmentation plugin 'graph_cut' has no parameter 'kk'; it accepts:"),
+    ("blobs.fusion.max_ray=1", "blobs plugin 'skin_color' has no parameter 'fusion.max_ray'; "
+     "blobs.fusion accepts: max_ray_dist, max_reproj_px, min_views, hull_margin"),
+    ("+blobs.identity.gate=1", "blobs plugin 'skin_color' has no parameter 'identity.gate'; "
+     "blobs.identity accepts: max_jump, merge_gate,"),
+    ("blobs=_colour", "unknown blobs plugin '_colour'; registered blobs plugins:"),
 ])
 def test_config_errors_exit_2_with_one_line(override, expect, tmp_path):
     r = mvmocap("run", override, cwd=tmp_path)
@@ -103,6 +119,8 @@ def test_every_config_composes_and_matches_its_plugin():
     reg = default_registry()
     for stage in STAGES:
         for yaml in sorted((conf_dir() / stage).glob("*.yaml")):
+            if yaml.stem.startswith("_"):  # a part that plugin YAMLs include
+                continue
             overrides = [f"{stage}={yaml.stem}"]
             if yaml.stem == "folder":
                 overrides.append("dataset.path=/nonexistent")
@@ -110,5 +128,25 @@ def test_every_config_composes_and_matches_its_plugin():
             assert cfg[stage]["name"] == yaml.stem
             check_config(cfg, reg)
             if yaml.stem != "none":
-                params = reg.get(stage, yaml.stem).parameters()
-                assert set(cfg[stage]) - {"name"} <= set(params), yaml
+                spec = reg.get(stage, yaml.stem)
+                assert set(cfg[stage]) - {"name"} <= set(spec.parameters()), yaml
+                for key, keys in spec.nested().items():  # every nested key, in the YAML
+                    assert set(cfg[stage][key]) == set(keys), (yaml, key)
+
+
+def test_colour_plugins_share_one_yaml():
+    """skin_color and example_based take their shared keys from _colour.yaml; a partly
+    given sub-config keeps the other defaults."""
+    from omegaconf import OmegaConf
+
+    from framework.cli import compose, conf_dir
+
+    shared = OmegaConf.to_container(OmegaConf.load(conf_dir() / "blobs" / "_colour.yaml"))
+    for name in ("skin_color", "example_based"):
+        own = OmegaConf.load(conf_dir() / "blobs" / f"{name}.yaml")
+        assert list(own.defaults) == ["_colour", "_self_"]
+        assert not set(shared) & set(own), name  # shared keys written once
+        cfg = OmegaConf.to_container(compose([f"blobs={name}", "blobs.identity.max_jump=0.5"]))
+        assert cfg["blobs"]["name"] == name
+        assert cfg["blobs"]["fusion"] == shared["fusion"]
+        assert cfg["blobs"]["identity"] == {**shared["identity"], "max_jump": 0.5}

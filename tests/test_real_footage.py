@@ -27,7 +27,7 @@ def pipeline_cfg(dataset: dict, silhouette: str = "given") -> dict:
         "dataset": dataset,
         "silhouette": {"name": silhouette},
         "reconstruction": {"name": "visual_hull", "resolution": 48},
-        "blobs": {"name": "skin_color", "min_views": 2},
+        "blobs": {"name": "skin_color", "fusion": {"min_views": 2}},
         "segmentation": {"name": "graph_cut"},
         "pose": {"name": "none"},
     }

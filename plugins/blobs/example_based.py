@@ -9,8 +9,8 @@ and a pixel belongs to class k when the posterior
 exceeds ``threshold`` (H_k normalised to sum 1 and smoothed by a Gaussian of ``smooth``
 bins, hue wrapping; the uniform term is "any other colour"). Pixels darker than
 ``min_value`` (V) have no reliable hue and are never blobs. Back-projection is a table
-lookup per pixel, inside the silhouette's bounding box. 2D blobs, fusion, parts and
-identities as in ``plugins.blobs.fusion``.
+lookup per pixel, inside the silhouette's bounding box. 2D blobs, triangulation, parts
+and identities as in ``plugins.blobs.colour``.
 
 Where the examples come from (all are combined):
 
@@ -40,7 +40,7 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import SequenceInfo
-from plugins.blobs.fusion import KINDS, ColorBlobStage
+from plugins.blobs.colour import KINDS, ColourBlobStage
 
 SHADES = np.linspace(0.45, 1.1, 14)
 
@@ -69,7 +69,7 @@ def _read(path: str, flags: int) -> np.ndarray:
     return img
 
 
-class ExampleBasedBlobs(ColorBlobStage):
+class ExampleBasedBlobs(ColourBlobStage):
     """Learned HS-histogram colour classes + multi-view fusion + identity tracking.
 
     Args:
@@ -81,7 +81,8 @@ class ExampleBasedBlobs(ColorBlobStage):
         threshold: minimum posterior of a class pixel (0..1).
         other_weight: weight of the uniform "other colour" density.
         min_value: minimum V (0..255) of a class pixel.
-        threads, min_area ... resolve_dist: as in ``skin_color`` (``plugins.blobs.fusion``).
+        threads, min_area, max_area, morph_close, fusion, identity: as in
+            ``skin_color`` (``plugins.blobs.colour.ColourBlobStage``).
     """
 
     def __init__(
@@ -96,7 +97,7 @@ class ExampleBasedBlobs(ColorBlobStage):
         min_value: int = 40,
         **common: Any,
     ) -> None:
-        # detection, fusion and tracking parameters: ColorBlobStage (plugins/blobs/fusion.py)
+        # detection, fusion and identity parameters: ColourBlobStage (plugins/blobs/colour.py)
         super().__init__(**common)
         bins = [int(b) for b in hist_bins]
         if len(bins) != 2 or min(bins) < 2 or bins[0] > 180 or bins[1] > 256:

@@ -5,7 +5,7 @@ H 0..180, S 0..255, V 0..255) or YCrCb, threshold each colour class with
 ``cv2.inRange(lower, upper)`` (in HSV a hue range with ``lower[0] > upper[0]`` wraps
 around red), keep the pixels inside the silhouette, close small gaps, and turn the
 connected components into ``Blob2D`` (kind "skin" = face and hands, "shoe" = feet).
-Fusion to 3D, parts and person identities: ``plugins.blobs.fusion``.
+Labelling, triangulation to 3D, parts and person identities: ``plugins.blobs.colour``.
 
 Default thresholds come from the synthetic studio palette
 (``plugins.dataset.studio_render``): SKIN_RGB (220, 170, 130) is H 13, S 104, V 220 and
@@ -24,7 +24,7 @@ import numpy as np
 
 from framework.errors import ConfigError
 from framework.registry import hookimpl
-from plugins.blobs.fusion import ColorBlobStage
+from plugins.blobs.colour import ColourBlobStage
 
 SPACES = {"hsv": cv2.COLOR_RGB2HSV, "ycrcb": cv2.COLOR_RGB2YCrCb}
 
@@ -41,21 +41,17 @@ def _bounds(name: str, lower: Sequence[float], upper: Sequence[float]
     return lo, hi
 
 
-class SkinColorBlobs(ColorBlobStage):
+class SkinColorBlobs(ColourBlobStage):
     """Colour-threshold blob detector + multi-view fusion + identity tracking.
 
     Args:
         color_space: "hsv" or "ycrcb" (the space of the thresholds).
         skin_lower, skin_upper: [3] inclusive bounds of skin pixels in ``color_space``.
         shoe_lower, shoe_upper: [3] inclusive bounds of shoe pixels.
-        threads: views detected in parallel by this many threads (1 = serially).
-        min_area, max_area: blob area limits, fractions of the image area.
-        morph_close: radius (pixels) of the closing applied to each mask (0 = off).
-        max_ray_dist, max_reproj_px, min_views, hull_margin: fusion, see
-            ``plugins.blobs.fusion.MultiViewFuser``.
-        max_jump, merge_gate, reacquire_gate, birth_radius, anchor_weight, color_weight,
-            face_offset_min, min_jump, speed_gate, component_gate, resolve_dist: identity
-            tracking, see ``plugins.blobs.fusion.IdentityTracker``.
+        threads, min_area, max_area, morph_close: detection; fusion: triangulation
+            (``plugins.blobs.triangulation.FusionConfig``); identity: tracking
+            (``plugins.blobs.identity.IdentityConfig``); see
+            ``plugins.blobs.colour.ColourBlobStage``.
     """
 
     def __init__(
@@ -67,7 +63,7 @@ class SkinColorBlobs(ColorBlobStage):
         shoe_upper: Sequence[float] = (80, 255, 255),
         **common: Any,
     ) -> None:
-        # detection, fusion and tracking parameters: ColorBlobStage (plugins/blobs/fusion.py)
+        # detection, fusion and identity parameters: ColourBlobStage (plugins/blobs/colour.py)
         super().__init__(**common)
         if color_space not in SPACES:
             raise ConfigError(f"blobs.color_space must be one of {sorted(SPACES)}, "

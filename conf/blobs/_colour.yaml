@@ -1,0 +1,23 @@
+# Shared by the colour-blob plugins (skin_color, example_based: `defaults: [_colour, _self_]`);
+# not a plugin of its own. Areas are fractions of the image area; pixel thresholds are for 640x480.
+threads: 1                 # views detected in parallel by this many threads (1 = one after the other)
+min_area: 3.0e-05
+max_area: 0.05
+morph_close: 1             # radius (pixels) of the closing of each colour mask (0 = off)
+fusion:                    # multi-view triangulation (plugins/blobs/triangulation.py)
+  max_ray_dist: 0.05       # metres between the two rays of a match
+  max_reproj_px: 6.0       # pixels: reprojection error of a supporting view
+  min_views: 3
+  hull_margin: 1           # voxels around the visual hull
+identity:                  # part and person ids over time (plugins/blobs/identity.py), metres unless noted
+  max_jump: 0.35
+  merge_gate: 0.2
+  reacquire_gate: 0.6
+  birth_radius: 0.8
+  anchor_weight: 0.5       # weight (no unit)
+  color_weight: 0.1        # metres per RGB distance / 255
+  face_offset_min: 0.03
+  min_jump: 0.12
+  speed_gate: 1.0          # metres of gate per metre per frame of speed
+  component_gate: 0.6
+  resolve_dist: 0.045

@@ -1,0 +1,242 @@
+"""The colour-blob stage base: classify -> detect -> triangulate -> identify.
+
+``ColourBlobStage`` is the base of the colour plugins (``skin_color``,
+``example_based``): per frame, the silhouette boxes of all the views are classified into
+per-kind colour masks on one canvas (``classify``, the subclass's), each kind's mask is
+closed and labelled into 2D blobs (``plugins.blobs.labelling``), each kind's 2D blobs
+are triangulated into 3D blobs (``plugins.blobs.triangulation``, the ``fusion``
+sub-config), and the 3D blobs get part names and person ids (``plugins.blobs.identity``,
+the ``identity`` sub-config).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from framework.data import Blob2D, BlobDetections, FrameResult
+from framework.errors import ConfigError, DataError
+from framework.geometry import CameraRig
+from framework.registry import sub_config
+from framework.stages import BlobStage, SequenceInfo
+from plugins.blobs.identity import DEFAULT_IDENTITY, KINDS, IdentityConfig, IdentityTracker
+from plugins.blobs.labelling import column_parts_many, label_sparse
+from plugins.blobs.triangulation import (
+    DEFAULT_FUSION,
+    FusionConfig,
+    MultiViewFuser,
+    Observations2D,
+)
+
+
+@dataclass(frozen=True)
+class KindBlobs:
+    """The 2D blobs of one colour kind in a frame, in view order.
+
+    Attributes:
+        obs: centres [K,2] px, views [K], areas [K] px, mean colours [K,3] RGB (what
+            the triangulator takes).
+        bbox: [K,4] int64 boxes (x, y, w, h), pixels.
+    """
+
+    obs: Observations2D
+    bbox: np.ndarray
+
+
+def _in_view_order(parts: list[dict[str, KindBlobs]]) -> dict[str, KindBlobs]:
+    """The per-kind blobs of disjoint sets of views as one set, in view order (a
+    stable sort: the blobs of a view keep their order)."""
+    out: dict[str, KindBlobs] = {}
+    for kind in dict.fromkeys(k for p in parts for k in p):
+        got = [p[kind] for p in parts if kind in p]
+        view = np.concatenate([g.obs.view for g in got])
+        order = np.argsort(view, kind="stable")
+        obs = Observations2D(kind, np.concatenate([g.obs.center for g in got])[order],
+                             view[order], np.concatenate([g.obs.area for g in got])[order],
+                             np.concatenate([g.obs.color for g in got])[order])
+        out[kind] = KindBlobs(obs, np.concatenate([g.bbox for g in got])[order])
+    return out
+
+
+class ColourBlobStage(BlobStage):
+    """Base of the colour-blob plugins: per-view colour classification inside the
+    silhouette's bounding box, connected components, multi-view triangulation and
+    identity tracking.
+
+    Subclasses implement ``classify(rgb) -> {kind: uint8 mask}`` on an RGB crop.
+    Area limits are fractions of the image area (so one config fits any resolution);
+    components below 2 pixels are always dropped.
+
+    Args:
+        threads: views detected in parallel by this many threads (1 = serially).
+        min_area, max_area: blob area limits, fractions of the image area.
+        morph_close: radius (pixels) of the closing applied to each mask (0 = off).
+        fusion: the triangulation sub-config, ``FusionConfig`` or a mapping of some of
+            its keys (max_ray_dist, max_reproj_px, min_views, hull_margin).
+        identity: the identity-tracking sub-config, ``IdentityConfig`` or a mapping of
+            some of its keys (max_jump, merge_gate, ..., resolve_dist).
+    """
+
+    def __init__(self, *, threads: int = 1, min_area: float = 3.0e-5, max_area: float = 0.05,
+                 morph_close: int = 1,
+                 fusion: FusionConfig | Mapping[str, Any] | None = DEFAULT_FUSION,
+                 identity: IdentityConfig | Mapping[str, Any] | None = DEFAULT_IDENTITY
+                 ) -> None:
+        super().__init__()
+        if not 0 <= min_area < max_area:
+            raise ConfigError(f"blobs: need 0 <= min_area < max_area, got {min_area}, {max_area}")
+        if morph_close < 0:
+            raise ConfigError(f"blobs.morph_close must be >= 0 pixels, got {morph_close}")
+        if threads < 1:
+            raise ConfigError(f"blobs.threads must be >= 1, got {threads}")
+        self.threads = int(threads)
+        self._pool: ThreadPoolExecutor | None = None
+        self.min_area, self.max_area = float(min_area), float(max_area)
+        self.morph_close = int(morph_close)
+        self.fuser = MultiViewFuser(sub_config(FusionConfig, fusion, "blobs.fusion"))
+        self.identity_config = sub_config(IdentityConfig, identity, "blobs.identity")
+        self._kernel = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                  (2 * morph_close + 1, 2 * morph_close + 1))
+                        if morph_close > 0 else None)
+
+    def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:  # pragma: no cover
+        """{kind: [h,w] uint8 mask (255 = class)} for an RGB crop [h,w,3] uint8."""
+        raise NotImplementedError
+
+    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+        super().prepare(rig, info)
+        self.fuser.prepare(rig)
+        self.tracker = IdentityTracker(info.num_persons, self.identity_config)
+
+    def reset(self) -> None:
+        if hasattr(self, "tracker"):
+            self.tracker.reset()
+
+    def detect(self, images: np.ndarray, silhouettes: np.ndarray | None,
+               valid: np.ndarray | None = None) -> list[list[Blob2D]]:
+        """2D blobs per view. images [N,H,W,3] uint8 RGB, silhouettes [N,H,W] bool,
+        valid [N] bool (None: every view).
+
+        Per view the blobs are those of the kinds in ``classify``'s order (skin, then
+        shoe), each kind in the order of ``label_sparse``."""
+        return _blobs2d(self.detect_kinds(images, silhouettes, valid), images.shape[0])
+
+    def detect_kinds(self, images: np.ndarray, silhouettes: np.ndarray | None,
+                     valid: np.ndarray | None = None) -> dict[str, KindBlobs]:
+        """{kind: its 2D blobs in all the views, in view order}, the arrays ``detect``
+        and the triangulator read. Arguments as in ``detect``.
+
+        With ``threads`` > 1 the views are split over a thread pool (the OpenCV calls
+        release the GIL); the result is the same as with one thread."""
+        n = images.shape[0]
+        views = [v for v in range(n) if valid is None or valid[v]]
+        if self.threads > 1 and len(views) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="blobs")
+            return _in_view_order(list(self._pool.map(
+                lambda vs: self._detect_views(images, silhouettes, vs),
+                [views[i::self.threads] for i in range(self.threads)])))
+        return self._detect_views(images, silhouettes, views)
+
+    def _detect_views(self, images: np.ndarray, silhouettes: np.ndarray | None,
+                      views: list[int]) -> dict[str, KindBlobs]:
+        """{kind: 2D blobs} of some views (``detect_kinds``).
+
+        The silhouette boxes of all the views are put on one canvas, apart by
+        ``2 * morph_close + 1`` empty pixels, so that classification, closing and
+        labelling are one call each per frame instead of one per view (OpenCV's per-call
+        cost dominates on small masks). A box is cut where the silhouette leaves a wide
+        band of empty columns (two people apart; ``column_parts``), so that the canvas
+        holds less empty background; the parts lie side by side. Each part is closed as
+        an image of its own (``label_sparse`` ``regions``; the margins ``column_parts``
+        keeps make that the closing of the whole box): the blobs are those of one view
+        after the other, each on its whole silhouette box."""
+        h, w = images.shape[1:3]
+        lo = max(2.0, self.min_area * h * w)
+        hi = self.max_area * h * w
+        out: dict[str, KindBlobs] = {}
+        gap = 2 * self.morph_close + 1
+        boxes = []  # (view, x, y, w, h): the parts of each non-empty silhouette box
+        if silhouettes is None:
+            boxes = [(v, 0, 0, w, h) for v in views]
+        else:
+            whole, cols = [], []
+            for v in views:
+                x, y, bw, bh = cv2.boundingRect(silhouettes[v].view(np.uint8))
+                if bw > 0 and bh > 0:
+                    whole.append((v, x, y, bw, bh))
+                    cols.append(silhouettes[v, y:y + bh, x:x + bw].any(axis=0))
+            for (v, x, y, _, bh), parts in zip(whole, column_parts_many(cols, gap), strict=True):
+                boxes += [(v, x + a, y, b - a, bh) for a, b in parts]
+        if not boxes:
+            return out
+        # side by side (the parts are about as high as a person; their widths vary)
+        lefts = np.cumsum([gap] + [b[3] + gap for b in boxes[:-1]]).tolist()
+        # uninitialised: only the parts are read (the masks are cleared beyond the
+        # silhouettes, and the closing keeps nothing outside the parts)
+        rgb = np.empty((max(b[4] for b in boxes) + 2 * gap, lefts[-1] + boxes[-1][3] + gap, 3),
+                       dtype=np.uint8)
+        inside = np.zeros(rgb.shape[:2], dtype=np.uint8)
+        # per canvas column: canvas -> image (dx, dy, view); the boxes on the canvas
+        offset = np.zeros((rgb.shape[1], 3), dtype=np.int64)
+        regions = np.array([(t, gap, b[3], b[4]) for b, t in zip(boxes, lefts, strict=True)])
+        for (v, x, y, bw, bh), t in zip(boxes, lefts, strict=True):
+            rgb[gap:gap + bh, t:t + bw] = images[v, y:y + bh, x:x + bw]
+            inside[gap:gap + bh, t:t + bw] = (1 if silhouettes is None
+                                              else silhouettes[v, y:y + bh, x:x + bw])
+            offset[t - gap:t + bw + gap] = (x - t, y - gap, v)
+        for kind, mask in self.classify(rgb).items():
+            mask = cv2.bitwise_and(mask, mask, mask=inside)
+            cent, area, color, box, view = label_sparse(mask, rgb, self._kernel,
+                                                        self.morph_close, lo, hi, offset,
+                                                        regions)
+            out[kind] = KindBlobs(Observations2D(kind, cent, view, area, color), box)
+        return out
+
+    def __call__(self, result: FrameResult) -> BlobDetections:
+        frame = result.frame
+        if frame.images.ndim != 4 or frame.images.shape[3] != 3:
+            raise DataError(f"blobs: images must be [N,H,W,3] RGB, got {frame.images.shape}")
+        if frame.num_views != len(self.rig):
+            raise DataError(f"blobs: {frame.num_views} images for {len(self.rig)} cameras")
+        sil = result.silhouettes if result.silhouettes is not None else frame.silhouettes
+        if sil is not None and sil.dtype != bool:
+            sil = sil.astype(bool)
+        t0 = time.perf_counter()
+        found = self.detect_kinds(frame.images, sil, frame.valid_views)
+        blobs2d = _blobs2d(found, frame.images.shape[0])
+        t1 = time.perf_counter()
+        volume = result.volume
+        dense = volume.dense() if volume is not None and len(volume) else None
+        if dense is None:
+            volume = None
+        hull = self.fuser.hull(volume, dense)  # shared by both kinds
+        fused = []
+        for kind in KINDS:
+            obs = found[kind].obs if kind in found else Observations2D.empty(kind)
+            fused += self.fuser.fuse(obs, hull)
+        t2 = time.perf_counter()
+        blobs3d = self.tracker.update(fused, volume, dense)
+        t3 = time.perf_counter()
+        self.timings = {"detect": (t1 - t0) * 1e3, "fuse": (t2 - t1) * 1e3,
+                        "identity": (t3 - t2) * 1e3}
+        return BlobDetections(blobs2d=blobs2d, blobs3d=blobs3d)
+
+
+def _blobs2d(found: dict[str, KindBlobs], num_views: int) -> list[list[Blob2D]]:
+    """``Blob2D`` lists per view of the per-kind blobs: per view the kinds in the order
+    of ``found``, each in its own order."""
+    out: list[list[Blob2D]] = [[] for _ in range(num_views)]
+    for kind, kb in found.items():
+        o = kb.obs
+        for v, c, a, col, bb in zip(o.view.tolist(), o.center, o.area.tolist(), o.color,
+                                    kb.bbox.tolist(), strict=True):
+            out[v].append(Blob2D(view=v, kind=kind, center=c, area=a, color=col,
+                                 bbox=tuple(bb)))
+    return out

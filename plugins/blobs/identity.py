@@ -1,0 +1,568 @@
+"""Identity tracking: part names and person ids of the fused 3D blobs, over a sequence.
+
+``IdentityTracker.update`` takes a frame's 3D blobs of every kind (from
+``MultiViewFuser`` or any other source; ``kind`` "skin" = face and hands, "shoe" = feet)
+and the visual hull, and returns them labelled. The first frame and the facing and
+right/left rules are in ``plugins.blobs.persons``.
+
+*Later frames*: tracks (person, part) keep their position, a constant-velocity estimate
+(per-frame displacement, smoothed; damped and coasted while unseen) and colour. Each
+frame:
+
+1. *Voxel components as identity* (the people apart): the occupied voxels are split into
+   26-connected components; when the ``num_persons`` largest are all body-sized (each >=
+   20% of the largest), every track votes for the component its prediction lies in (the
+   face counts double), the best assignment of components to people must beat every
+   other one and each component centroid must lie within ``component_gate`` of its
+   person's anchor. Then a blob inside person X's component can only be X's. This is
+   what restores identities as soon as two people separate after a handshake or a
+   touch, whatever the tracks did while they were one blob of voxels.
+2. Blobs of a kind are matched to tracks of that kind by the Hungarian method on
+   ``distance to the prediction + anchor_weight * horizontal distance to the part's body
+   anchor + color_weight * colour difference``. The body anchor is the mean of the
+   person's face and feet tracks, shifted along the person's right axis for the hands
+   (+-0.2 m, the shoulders) and feet (+-0.1 m): when two clasped hands part, each goes to
+   the body side it hangs from. The gate is adaptive: ``min(max_jump, min_jump +
+   speed_gate * speed)`` around the prediction (a part at rest cannot take a ghost 0.15 m
+   away, a moving one is followed).
+3. A track left unmatched whose prediction is within ``min(merge_gate, its gate)`` of a
+   blob taken by another person joins that blob (only where the people touch, i.e. not
+   inside a person's own component; a merged blob carries both identities, and both
+   people's part labels apply: ``part`` is the common part, or the part of the lowest
+   person id when they differ).
+4. A free blob closer than ``resolve_dist`` (hands; x2 for shoes) to a matched blob of
+   its kind is a duplicate (a triangulation of merged 2D blobs) and starts nothing.
+   Remaining tracks may re-acquire a free blob within twice their gate, or within
+   ``reacquire_gate`` inside their own person's component; a free blob next to a person
+   that lacks a part of its kind starts that track (same part rule as the first frame;
+   never for a person whose component it is not in).
+5. Two output blobs of one kind of different people closer than ``resolve_dist`` (x2 for
+   shoes) cannot be two parts: they become one merged blob (the one seen in more views),
+   so no identity rides on an arbitrary pick between them.
+6. Facing directions are re-estimated from each observed face blob. A track seen nowhere
+   is output at its coasted position with ``observed=False``. Per person there is at
+   most one output blob per part.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from framework.data import PARTS, Blob3D, VoxelVolume
+from framework.errors import ConfigError, DataError
+from plugins.blobs.arrays import norm, voxel_offsets
+from plugins.blobs.persons import Owners, first_frame, refined_facing, right_axis, side_parts
+
+KINDS: tuple[str, ...] = ("skin", "shoe")
+"""Blob kinds of the part model: skin = face and hands, shoe = feet."""
+PART_KIND: dict[str, str] = {
+    "face": "skin",
+    "right_hand": "skin",
+    "left_hand": "skin",
+    "right_foot": "shoe",
+    "left_foot": "shoe",
+}
+"""The kind of blob each part of ``framework.data.PARTS`` is seen as."""
+
+# where a part's track is expected to sit relative to its person, along the person's right
+# axis (metres): hands hang from the shoulders, feet below the hips
+SIDE_OFFSET: dict[str, float] = {"face": 0.0, "right_hand": 0.2, "left_hand": -0.2,
+                                 "right_foot": 0.1, "left_foot": -0.1}
+VEL_SMOOTH = 0.6  # weight of the newest per-frame displacement in a track's velocity
+VEL_DECAY = 0.5  # velocity damping per frame a track is not seen
+REACQUIRE_SCALE = 2.0  # gate of a left-over track for free blobs, in units of its gate
+# closest centres of two distinct blobs, in units of resolve_dist: clasped hands touch
+# palm to palm (~4 cm), two shoes side by side are a shoe width apart (~9 cm)
+KIND_SCALE = {"skin": 1.0, "shoe": 2.0}
+MIN_PERSON_SHARE = 0.2  # a person's component has >= this share of the largest one's voxels
+
+
+@dataclass(frozen=True)
+class IdentityConfig:
+    """Parameters of ``IdentityTracker`` (the ``blobs.identity`` config).
+
+    Attributes:
+        max_jump: upper bound of the frame-to-frame gate around a track's prediction, m.
+        merge_gate: an unmatched track this close to another person's blob joins it, m.
+        reacquire_gate: upper bound of the gate for a lost track to pick up a free blob, m.
+        birth_radius: a free blob within this horizontal distance of a person's anchor
+            may start a missing part of that person, metres.
+        anchor_weight: weight of the horizontal distance to the part's body anchor.
+        color_weight: metres of cost per unit of RGB distance / 255.
+        face_offset_min: shortest face offset that defines the facing direction, m.
+        min_jump: gate of a track at rest, metres; the gate grows with the track's speed.
+        speed_gate: metres of gate per metre-per-frame of track speed.
+        component_gate: a voxel component is given to the person whose anchor is within
+            this horizontal distance of its centroid, metres.
+        resolve_dist: two blobs of one kind of different people closer than this are
+            output as one merged blob, metres (0 = off).
+    """
+
+    max_jump: float = 0.35
+    merge_gate: float = 0.2
+    reacquire_gate: float = 0.6
+    birth_radius: float = 0.8
+    anchor_weight: float = 0.5
+    color_weight: float = 0.1
+    face_offset_min: float = 0.03
+    min_jump: float = 0.12
+    speed_gate: float = 1.0
+    component_gate: float = 0.6
+    resolve_dist: float = 0.045
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_jump <= self.max_jump:
+            raise ConfigError(f"blobs.identity: need 0 < min_jump <= max_jump, got "
+                              f"{self.min_jump}, {self.max_jump}")
+        if self.speed_gate < 0 or self.component_gate < 0:
+            raise ConfigError("blobs.identity: speed_gate and component_gate must be >= 0")
+
+
+DEFAULT_IDENTITY = IdentityConfig()
+
+
+@dataclass
+class _Track:
+    position: np.ndarray  # [3] last estimate (coasted with the velocity while unseen), m
+    color: np.ndarray  # [3] RGB
+    kind: str
+    observed: bool = True
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [3] m per frame
+    missed: int = 0  # frames since last seen
+
+    def predict(self) -> np.ndarray:
+        """[3] constant-velocity prediction for this frame."""
+        return self.position + self.velocity
+
+
+class IdentityTracker:
+    """Part and person labels for fused 3D blobs, tracked over a sequence (module doc).
+
+    Use: a new tracker (or ``reset``) per sequence; per frame ``update(blobs, volume)``
+    with the frame's fused 3D blobs of every kind (``part="unknown"``, no persons).
+
+    Args:
+        num_persons: P, person ids 1..P.
+        config: ``IdentityConfig`` (gates, weights, facing and merge rules).
+        min_component_voxels: voxel components smaller than this are ignored.
+    """
+
+    def __init__(self, num_persons: int, config: IdentityConfig = DEFAULT_IDENTITY,
+                 min_component_voxels: int = 20) -> None:
+        if num_persons < 1:
+            raise DataError(f"blobs: the sequence must have >= 1 person, got {num_persons}")
+        self.config = config
+        self.P = int(num_persons)
+        self.max_jump = float(config.max_jump)
+        self.merge_gate = float(config.merge_gate)
+        self.reacquire_gate = float(config.reacquire_gate)
+        self.birth_radius = float(config.birth_radius)
+        self.anchor_weight = float(config.anchor_weight)
+        self.color_weight = float(config.color_weight)
+        self.face_offset_min = float(config.face_offset_min)
+        self.min_jump = float(config.min_jump)
+        self.speed_gate = float(config.speed_gate)
+        self.component_gate = float(config.component_gate)
+        self.resolve_dist = float(config.resolve_dist)
+        self.min_component_voxels = int(min_component_voxels)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every track: the next frame is a first frame."""
+        self.tracks: dict[tuple[int, str], _Track] = {}
+        self._centers_of: VoxelVolume | None = None  # volume of the cached voxel centres
+        self._frame_centers = np.zeros((0, 3))
+        self.facing: dict[int, np.ndarray] = {}
+        self.centroid: dict[int, np.ndarray] = {}
+
+    # -- helpers
+
+    def _centers(self, volume: VoxelVolume) -> np.ndarray:
+        """[M,3] ``volume.centers``, computed once per volume (i.e. per frame)."""
+        if self._centers_of is not volume:
+            self._centers_of, self._frame_centers = volume, volume.centers
+        return self._frame_centers
+
+    def _anchor(self, p: int) -> np.ndarray | None:
+        """[2] horizontal anchor of person p: mean of its face/feet tracks (else all)."""
+        keys = [k for k in self.tracks if k[0] == p]
+        body = [k for k in keys if k[1] in ("face", "right_foot", "left_foot")]
+        keys = body or keys
+        if not keys:
+            return self.centroid[p][:2] if p in self.centroid else None
+        return np.mean([self.tracks[k].predict()[:2] for k in keys], axis=0)
+
+    def _right(self, p: int) -> np.ndarray:
+        """[2] horizontal unit right axis of person p (facing x up)."""
+        return right_axis(self.facing.get(p))
+
+    def _part_anchor(self, p: int, part: str, anchor: np.ndarray | None) -> np.ndarray | None:
+        """[2] where part of person p is expected horizontally: its side of the body."""
+        if anchor is None:
+            return None
+        return anchor + SIDE_OFFSET.get(part, 0.0) * self._right(p)
+
+    def _gate(self, t: _Track) -> float:
+        """Matching gate of a track: tight at rest, wider when it moves (m)."""
+        v = t.velocity  # |v| as np.linalg.norm computes it, without its overhead
+        return min(self.max_jump, self.min_jump + self.speed_gate * math.sqrt(float(v @ v)))
+
+    def _components(self, volume: VoxelVolume | None, dense: np.ndarray | None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Connected components (26-connected) of the occupied voxels.
+
+        Returns (label grid int32 (0 = empty) of the occupied bounding box, the box's
+        min corner [3] (voxel index), big component ids [K] (largest first, >=
+        ``min_component_voxels``), their centroids [K,3], their sizes [K]) or None."""
+        if volume is None or dense is None or len(volume) == 0:
+            return None
+        comp = volume.components(26, dense)  # shared with later stages of the frame
+        lab3, lo, lab, n = comp.grid, comp.lo, comp.labels, comp.count
+        if n == 0:
+            return None
+        sizes = np.bincount(lab, minlength=n + 1)
+        sizes[0] = 0
+        big = np.argsort(-sizes, kind="stable")
+        big = big[sizes[big] >= self.min_component_voxels]
+        if len(big) == 0:
+            return None
+        c = self._centers(volume)
+        cent = np.stack([np.bincount(lab, c[:, i], minlength=n + 1) for i in range(3)], 1)
+        cent = cent[big] / sizes[big, None]
+        return lab3, lo, big, cent, sizes[big]
+
+    @staticmethod
+    def _point_components(q: np.ndarray, volume: VoxelVolume, lab3: np.ndarray,
+                          lo: np.ndarray, margin: int = 1) -> np.ndarray:
+        """[Q] voxel component id of each point of q [Q,3] (most common non-empty label
+        in the voxel neighbourhood of the point; 0 = none). ``lab3`` is the label box
+        whose min corner is voxel ``lo``."""
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+        if len(q) == 0:
+            return np.zeros(0, dtype=np.int64)
+        idx = np.floor((q - volume.origin) / volume.voxel_size).astype(np.int64) - lo
+        nb = idx[:, None, :] + voxel_offsets(margin)[None]
+        shape = np.asarray(lab3.shape)
+        inside = np.all((nb >= 0) & (nb < shape), axis=2)
+        nb = np.clip(nb, 0, shape - 1)
+        lab = np.where(inside, lab3[nb[..., 0], nb[..., 1], nb[..., 2]], 0)  # [B,K]
+        # most common non-zero label per row: count equal labels pairwise ([Q,K,K], K=27)
+        same = (lab[:, :, None] == lab[:, None, :]) & (lab[:, :, None] > 0)
+        cnt = same.sum(2)
+        best = np.argmax(cnt, axis=1)
+        return np.where(cnt.max(1) > 0, lab[np.arange(len(q)), best], 0).astype(np.int64)
+
+    def _blob_persons(self, blobs: list[Blob3D], volume: VoxelVolume | None,
+                      dense: np.ndarray | None) -> np.ndarray:
+        """[B] person that owns each blob by the voxel components (0 = unknown).
+
+        Only when the people are apart (P body-sized components), the tracks vote
+        unambiguously for which person is in which component and each component is
+        within ``component_gate`` of its person's anchor: a blob inside a person's
+        component belongs to that person, whatever the tracks say."""
+        none = np.zeros(len(blobs), dtype=np.int64)
+        if self.P < 2 or not blobs:
+            return none
+        comps = self._components(volume, dense)
+        if comps is None:
+            return none
+        lab3, lo, big, cent, sizes = comps
+        # the P largest must each be body-sized: a small fragment next to one merged
+        # body is clutter, not a second person
+        if len(big) < self.P:
+            return none
+        if sizes[self.P - 1] < MIN_PERSON_SHARE * sizes[0]:
+            return none
+        big, cent = big[: self.P], cent[: self.P]
+        # votes: each track whose prediction lies in a component votes for its person
+        # there (the face, never merged with another person's, counts double); the
+        # people take the components by the best total, which must beat every other
+        # assignment and agree with the anchors within component_gate
+        keys = sorted(self.tracks)
+        pred = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
+        where = self._point_components(pred, volume, lab3, lo)
+        votes = np.zeros((self.P, self.P))
+        for k, c in zip(keys, where, strict=True):
+            hit = np.nonzero(big == c)[0]
+            if len(hit) and 1 <= k[0] <= self.P:
+                votes[hit[0], k[0] - 1] += 2.0 if k[1] == "face" else 1.0
+        rows, cols = linear_sum_assignment(votes, maximize=True)
+        best = votes[rows, cols].sum()
+        if best <= 0:
+            return none
+        # the runner-up assignment: any other permutation (P is small)
+        for perm in itertools.permutations(range(self.P)):
+            if list(perm) != list(cols) and votes[rows, list(perm)].sum() >= best:
+                return none
+        anchors = [self._anchor(p) for p in range(1, self.P + 1)]
+        for r, c in zip(rows, cols, strict=True):
+            a = anchors[c]
+            if a is not None and np.linalg.norm(cent[r, :2] - a) > self.component_gate:
+                return none
+        comp_person = np.zeros(int(lab3.max()) + 1, dtype=np.int64)
+        comp_person[big[rows]] = cols + 1
+        for r, c in zip(rows, cols, strict=True):
+            self.centroid[int(c) + 1] = cent[r]
+        return comp_person[self._point_components(
+            np.array([b.position for b in blobs]), volume, lab3, lo)]
+
+    def _update_facing(self, blobs: list[Blob3D], owners: Owners,
+                       volume: VoxelVolume | None) -> None:
+        """Re-estimate each person's facing from the offset of its observed face blob
+        from the voxels of its head (``refined_facing``; kept when there is none)."""
+        if volume is None or len(volume) == 0:
+            return
+        centers = self._centers(volume)
+        for i, keys in owners.items():
+            if len(keys) != 1 or keys[0][1] != "face":
+                continue
+            p = keys[0][0]
+            new = refined_facing(self.facing.get(p), blobs[i].position, centers,
+                                 self.face_offset_min)
+            if new is not None:
+                self.facing[p] = new
+
+    def _side_parts(self, p: int, blobs: list[Blob3D], kind: str,
+                    free: list[str]) -> dict[int, str]:
+        """Right/left part for hand or foot blobs of person p -> {blob index: part}."""
+        anchor = self._anchor(p)  # the voxel centroid until the person has tracks
+        base = anchor if anchor is not None else np.zeros(2)
+        return side_parts(blobs, kind, free, base, self._right(p))
+
+    def _set(self, key: tuple[int, str], blob: Blob3D) -> None:
+        """Track ``key`` observed at ``blob``: new position, velocity from the per-frame
+        displacement since it was last seen."""
+        t = self.tracks.get(key)
+        pos = np.asarray(blob.position, dtype=np.float64).copy()
+        color = np.asarray(blob.color, float).copy()
+        if t is None:
+            self.tracks[key] = _Track(pos, color, blob.kind, True)
+            return
+        if t.missed:  # re-acquired: the jump from the coasted guess is no velocity
+            vel = np.zeros(3)
+        else:
+            vel = VEL_SMOOTH * (pos - t.position) + (1.0 - VEL_SMOOTH) * t.velocity
+        self.tracks[key] = _Track(pos, color, blob.kind, True, vel, 0)
+
+    def _coast(self, key: tuple[int, str]) -> None:
+        """Track ``key`` unseen this frame: move it along its damped velocity."""
+        t = self.tracks[key]
+        t.position = t.predict()
+        t.velocity = t.velocity * VEL_DECAY
+        t.missed += 1
+        t.observed = False
+
+    # -- first frame
+
+    def _init(self, blobs: list[Blob3D], volume: VoxelVolume | None) -> Owners:
+        """Owners of a first frame's blobs (``persons.first_frame``)."""
+        first = first_frame(blobs, volume, self.P, self.min_component_voxels,
+                            self.face_offset_min,
+                            {k: self.resolve_dist * s for k, s in KIND_SCALE.items()})
+        if first.centroid is not None:
+            self.centroid = first.centroid
+        self.facing.update(first.facing)
+        return first.owners
+
+    # -- later frames
+
+    def _match(self, blobs: list[Blob3D], who: np.ndarray) -> Owners:
+        """Owners {blob index: [(person, part)]} of this frame's blobs; ``who`` [B] is the
+        person each blob's voxel component belongs to (0 = unknown)."""
+        owners: Owners = {}
+        anchors = {p: self._anchor(p) for p in range(1, self.P + 1)}
+        for kind in KINDS:
+            bi = [i for i, b in enumerate(blobs) if b.kind == kind]
+            keys = [k for k, t in self.tracks.items() if t.kind == kind]
+            if not bi and not keys:
+                continue
+            B = np.array([blobs[i].position for i in bi]).reshape(-1, 3)
+            Bc = np.array([blobs[i].color for i in bi]).reshape(-1, 3)
+            T = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
+            Tc = np.array([self.tracks[k].color for k in keys]).reshape(-1, 3)
+            gate = np.array([self._gate(self.tracks[k]) for k in keys]).reshape(-1, 1)
+            bwho = who[bi] if len(bi) else np.zeros(0, dtype=np.int64)
+            tp = np.array([k[0] for k in keys], dtype=np.int64).reshape(-1, 1)
+            # a blob inside another person's voxel component is never this track's
+            allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
+            own = bwho[None, :] == tp  # the blob lies in this track's person
+            dist = norm(T[:, None] - B[None], axis=2)  # [T,B]
+            anc = np.zeros_like(dist)  # horizontal distance to each track's part anchor
+            pa = [self._part_anchor(k[0], k[1], anchors[k[0]]) for k in keys]
+            rows_a = [r for r, a in enumerate(pa) if a is not None]
+            if rows_a:
+                A = np.array([pa[r] for r in rows_a])  # [T',2]
+                anc[rows_a] = norm(B[None, :, :2] - A[:, None, :], axis=2)
+            col = norm(Tc[:, None] - Bc[None], axis=2) / 255.0
+            cost = dist + self.anchor_weight * anc + self.color_weight * col
+            ok = allowed & (dist <= gate)
+            taken: dict[int, list[tuple[int, str]]] = {}
+            free_t = set(range(len(keys)))
+            free_b = set(range(len(bi)))
+            if len(keys) and len(bi):
+                rows, cols = linear_sum_assignment(np.where(ok, cost, 1e6))
+                for r, c in zip(rows, cols, strict=True):
+                    if ok[r, c]:
+                        taken.setdefault(c, []).append(keys[r])
+                        free_t.discard(r)
+                        free_b.discard(c)
+            # merges: an unmatched track right next to a blob another person holds (only
+            # where the people touch: the blob's component is nobody's alone)
+            for r in sorted(free_t):
+                if not len(bi):
+                    break
+                c = int(np.argmin(dist[r]))
+                holders = {k[0] for k in taken.get(c, [])}
+                if (dist[r, c] <= min(self.merge_gate, gate[r, 0]) and holders
+                        and keys[r][0] not in holders and bwho[c] == 0):
+                    taken[c].append(keys[r])
+                    free_t.discard(r)
+            # a free blob closer to a matched blob of its kind than two such parts can be
+            # is a duplicate of it (a ghost of merged 2D blobs): it starts nothing
+            sep = self.resolve_dist * KIND_SCALE[kind]
+            held = sorted(taken)
+            if held and free_b:
+                fb = sorted(free_b)
+                dd = norm(B[fb][:, None] - B[held][None], axis=2)
+                free_b -= {fb[i] for i in np.nonzero((dd < sep).any(1))[0]}
+            # re-acquisition by free blobs of tracks left over: twice the track's gate (a
+            # part at rest stays near where it was hidden, a fast one may outrun its
+            # prediction); inside the person's own voxel component, reacquire_gate
+            rt, rb = sorted(free_t), sorted(free_b)
+            if rt and rb:
+                g = np.minimum(self.reacquire_gate, REACQUIRE_SCALE * gate)
+                g = np.where(own, self.reacquire_gate, g)
+                # inside the person's own component the blob is certainly this person's,
+                # and a part that was hidden (or moved fast) may be anywhere on the body:
+                # near the part's body anchor is enough, wherever the track coasted to
+                okr = ((allowed & (dist <= g)) | (own & (anc <= self.birth_radius)))[
+                    np.ix_(rt, rb)]
+                sub = cost[np.ix_(rt, rb)] - np.where(own, 1.0, 0.0)[np.ix_(rt, rb)]
+                rows, cols = linear_sum_assignment(np.where(okr, sub, 1e6))
+                for r, c in zip(rows, cols, strict=True):
+                    if okr[r, c]:
+                        taken.setdefault(rb[c], []).append(keys[rt[r]])
+                        free_b.discard(rb[c])
+            # births: free blobs next to a person missing a part of this kind
+            for c in sorted(free_b, key=lambda c: -len(blobs[bi[c]].views)):
+                b = blobs[bi[c]]
+                best = None
+                for p in range(1, self.P + 1):
+                    a = anchors[p]
+                    if a is None or (bwho[c] != 0 and bwho[c] != p):
+                        continue
+                    d = float(np.linalg.norm(b.position[:2] - a))
+                    missing = [n for n, kd in PART_KIND.items()
+                               if kd == kind and (p, n) not in self.tracks]
+                    if missing and d <= self.birth_radius and (best is None or d < best[0]):
+                        best = (d, p, missing)
+                if best is None:
+                    continue
+                _, p, missing = best
+                part = self._birth_part(p, b, kind, missing)
+                if part is not None:
+                    taken.setdefault(c, []).append((p, part))
+                    self.tracks[(p, part)] = _Track(b.position.copy(), b.color, kind)
+            for c, ks in taken.items():
+                owners[bi[c]] = ks
+        return owners
+
+    def _birth_part(self, p: int, b: Blob3D, kind: str, missing: list[str]) -> str | None:
+        if kind == "skin" and "face" in missing:
+            others = [t.position[2] for k, t in self.tracks.items()
+                      if k[0] == p and t.kind == "skin"]
+            if not others or b.position[2] > max(others):
+                return "face"
+        sides = [m for m in missing if m != "face"]
+        if not sides:
+            return None
+        return self._side_parts(p, [b], kind, sides).get(0)
+
+    def _fuse_unresolved(self, blobs: list[Blob3D], owners: Owners
+                         ) -> Owners:
+        """Two blobs of one kind held by different people closer than
+        ``resolve_dist`` are one blob seen twice (two clasped hands, or a ghost of the
+        pair): the one with more views carries both people (a merged blob), so neither
+        identity rides on an arbitrary choice between them (the other blob is dropped).
+        Returns the new owners."""
+        if self.resolve_dist <= 0 or len(owners) < 2:
+            return owners
+        idx = sorted(owners)
+        P = np.array([blobs[i].position for i in idx])
+        d = norm(P[:, None] - P[None], axis=2)
+        out = {i: list(owners[i]) for i in idx}
+        for a, b in zip(*np.nonzero(np.triu(d < self.resolve_dist * KIND_SCALE["shoe"], k=1)),
+                        strict=True):
+            i, j = idx[a], idx[b]
+            if i not in out or j not in out or blobs[i].kind != blobs[j].kind:
+                continue
+            if d[a, b] >= self.resolve_dist * KIND_SCALE[blobs[i].kind]:
+                continue
+            pi, pj = {k[0] for k in out[i]}, {k[0] for k in out[j]}
+            if pi & pj:
+                continue
+            keep, drop = (i, j) if (len(blobs[i].views), -blobs[i].error_px) >= (
+                len(blobs[j].views), -blobs[j].error_px) else (j, i)
+            out[keep] += out.pop(drop)
+        return out
+
+    # -- public
+
+    def update(self, blobs: list[Blob3D], volume: VoxelVolume | None,
+               dense: np.ndarray | None = None) -> list[Blob3D]:
+        """Label this frame's fused blobs.
+
+        Args:
+            blobs: the frame's 3D blobs of every kind (``position`` [3] m, ``kind``,
+                ``views``, ``error_px``, ``color`` [3] RGB); part and persons are ignored.
+            volume: the frame's occupied voxels (None: no voxel rules).
+            dense: ``volume.dense()`` if already at hand.
+
+        Returns:
+            One ``Blob3D`` per output blob with ``part`` and ``persons`` set: merged blobs
+            once, with all their persons; unseen tracks with ``observed=False``, at their
+            coasted position.
+        """
+        if volume is not None and len(volume) == 0:
+            volume = None
+        if self.tracks:
+            if volume is not None and dense is None:
+                dense = volume.dense()
+            owners = self._match(blobs, self._blob_persons(blobs, volume, dense))
+        else:
+            owners = self._init(blobs, volume)
+        owners = self._fuse_unresolved(blobs, owners)
+        out: list[Blob3D] = []
+        seen: set[tuple[int, str]] = set()
+        for i in sorted(owners):
+            keys = sorted(set(owners[i]))
+            b = blobs[i]
+            for k in keys:
+                self._set(k, b)
+                seen.add(k)
+            parts = {k[1] for k in keys}
+            part = keys[0][1] if len(parts) > 1 else next(iter(parts))
+            out.append(Blob3D(b.position, part, {k[0] for k in keys}, b.kind, b.views,
+                              b.error_px, True, b.color))
+        self._update_facing(blobs, owners, volume)
+        for k in sorted(self.tracks):
+            if k not in seen:
+                self._coast(k)
+                t = self.tracks[k]
+                out.append(Blob3D(t.position.copy(), k[1], {k[0]}, t.kind, (), float("nan"),
+                                  False, t.color.copy()))
+        return out
+
+
+def check_parts() -> None:
+    """Sanity check that PART_KIND covers ``framework.data.PARTS`` (import-time)."""
+    if set(PART_KIND) != set(PARTS):  # pragma: no cover
+        raise RuntimeError("plugins.blobs.identity.PART_KIND is out of sync with PARTS")
+
+
+check_parts()
