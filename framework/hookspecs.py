@@ -31,7 +31,8 @@ def mvmocap_register(registry: Registry) -> None:
     ``stage`` is one of ``framework.stages.STAGES`` (the rows of ``STAGE_TABLE``),
     ``name`` the name users select it by (``segmentation=NAME`` with a YAML in
     ``conf/<stage>/``, or ``segmentation.name=NAME`` without one), ``factory`` a class or
-    function whose keyword arguments are the plugin's parameters, and ``summary`` one line for ``mvmocap plugins``.
+    function whose keyword arguments are the plugin's parameters, and ``summary`` one
+    line for ``mvmocap plugins``.
 
     The factory of a per-frame stage returns an instance of that stage's base class in
     ``framework.stages``; the factory of a ``dataset`` returns a ``framework.stages.Dataset``.
