@@ -1,15 +1,20 @@
-"""Camera calibration files: read any supported format, write any, guess a capture volume.
+"""Camera calibration files: every supported format behind one read / write dispatch.
 
-Formats (chosen by file name / extension, see :func:`read_calibration`):
+Formats (chosen by file name, see :data:`FORMATS` and :func:`read_calibration`):
 
-- ``calibration.toml`` (``*.toml``): mvmocap's own format, anipose / Pose2Sim style, one
-  table per camera (delegated to ``framework.dataset_io``).
+- ``calibration.toml`` (``*.toml``): mvmocap's own format, anipose / Pose2Sim style (files
+  from those tools load directly). One table per camera (any table name; ``[metadata]``
+  ignored): ``name``, ``size`` [w, h], ``matrix`` (3x3), ``distortions`` (4 or 5, OpenCV
+  order k1 k2 p1 p2 [k3]), ``rotation`` (Rodrigues 3), ``translation`` (3, metres).
 - EasyMocap ``intri.yml`` + ``extri.yml`` (OpenCV FileStorage YAML): ``names`` (list of
   camera names), ``K_<cam>`` (3x3), ``dist_<cam>`` (1x4 / 1x5), optional ``H_<cam>`` /
   ``W_<cam>`` (image size), ``R_<cam>`` (Rodrigues 3x1) and / or ``Rot_<cam>`` (3x3; used
   when present), ``T_<cam>`` (3x1).
 - JSON (``*.json``): ``{"cameras": [{"name", "K" 3x3, "dist" 4|5, "R" 3x3 or Rodrigues 3,
   "t" 3, "width", "height"}]}``.
+
+A new format is a reader (path -> ``CameraRig``), optionally a writer, and one
+``CalibrationFormat`` entry in :data:`FORMATS`.
 
 Conventions, the same everywhere in mvmocap:
 
@@ -28,119 +33,37 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from framework.dataset_io import read_calibration_toml, write_calibration_toml
 from framework.errors import DataError
 from framework.geometry import Camera, CameraRig
+from framework.toml_io import read_toml, write_toml
 
 __all__ = [
-    "auto_bounds",
+    "CALIBRATION_NAMES",
+    "FORMATS",
+    "CalibrationFormat",
+    "calibration_files",
     "calibration_format",
     "find_calibration",
     "read_calibration",
+    "read_calibration_toml",
     "read_easymocap",
     "read_json",
     "write_calibration",
+    "write_calibration_toml",
     "write_easymocap",
     "write_json",
 ]
 
 MM_THRESHOLD = 100.0
 """A translation component above this (metres) means the file is probably in millimetres."""
-
-CALIBRATION_NAMES = ("calibration.toml", "intri.yml", "intri.yaml", "calibration.json",
-                     "cameras.json")
-"""File names :func:`find_calibration` looks for in a folder, in this order."""
-
-
-# --------------------------------------------------------------------------- dispatch
-
-
-def find_calibration(folder: Path) -> Path:
-    """The calibration file inside ``folder`` (first of ``CALIBRATION_NAMES``, then a single
-    ``*.toml`` / ``*.json``); DataError listing what was looked for."""
-    folder = Path(folder)
-    for name in CALIBRATION_NAMES:
-        if (folder / name).is_file():
-            return folder / name
-    if (folder / "extri.yml").is_file():
-        return folder / "extri.yml"
-    for ext in ("toml", "json"):
-        found = [p for p in folder.glob(f"*.{ext}") if p.name != "dataset.toml"]
-        if len(found) == 1:
-            return found[0]
-    raise DataError(f"{folder}: no calibration file (looked for {', '.join(CALIBRATION_NAMES)}"
-                    f", extri.yml)")
-
-
-def calibration_format(path: Path) -> str:
-    """``"toml"``, ``"easymocap"`` or ``"json"`` for a calibration file / EasyMocap folder."""
-    path = Path(path)
-    name, ext = path.name.lower(), path.suffix.lower()
-    if path.is_dir() or ext in (".yml", ".yaml") or name in ("intri", "extri"):
-        return "easymocap"
-    if ext == ".toml":
-        return "toml"
-    if ext == ".json":
-        return "json"
-    raise DataError(f"{path}: unknown calibration format (use .toml, .json, or an EasyMocap "
-                    f"folder / intri.yml / extri.yml)")
-
-
-def read_calibration(path: str | Path) -> CameraRig:
-    """Read a camera rig from any supported calibration format.
-
-    Args:
-        path: a ``*.toml`` file, a ``*.json`` file, an EasyMocap ``intri.yml`` or
-            ``extri.yml`` (the other one is taken from the same folder), or a folder
-            holding one of these (see :func:`find_calibration`).
-
-    Returns:
-        The rig, cameras in file order; translations in the file's units (metres expected).
-    """
-    path = Path(path).expanduser()
-    if not path.exists():
-        raise DataError(f"{path}: calibration file not found")
-    if path.is_dir():
-        path = find_calibration(path)
-    fmt = calibration_format(path)
-    if fmt == "toml":
-        rig = read_calibration_toml(path)
-    elif fmt == "json":
-        rig = read_json(path)
-    else:
-        rig = read_easymocap(path)
-    _warn_if_millimetres(rig, path)
-    return rig
-
-
-def write_calibration(rig: CameraRig, path: str | Path) -> list[Path]:
-    """Write ``rig`` in the format ``path`` names (``.toml``, ``.json``, else EasyMocap:
-    a folder or an ``intri.yml`` / ``extri.yml`` path). Returns the files written."""
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext == ".toml":
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_calibration_toml(rig, path)
-        return [path]
-    if ext == ".json":
-        write_json(rig, path)
-        return [path]
-    folder = path.parent if ext in (".yml", ".yaml") else path
-    return list(write_easymocap(rig, folder))
-
-
-def _warn_if_millimetres(rig: CameraRig, path: Path) -> None:
-    tmax = max((float(np.abs(c.t).max()) for c in rig), default=0.0)
-    if tmax > MM_THRESHOLD:
-        warnings.warn(f"{path}: camera translations up to {tmax:.0f} look like millimetres; "
-                      f"mvmocap expects metres (divide t by 1000)", UserWarning, stacklevel=3)
 
 
 # --------------------------------------------------------------------------- validation
@@ -199,6 +122,74 @@ def _camera(path: Path, prefix: str, name: str, K: Any, dist: Any, R: Any, t: An
 def _rig(path: Path, cams: list[Camera]) -> CameraRig:
     if not cams:
         raise DataError(f"{path}: no cameras")
+    try:
+        return CameraRig(cams)
+    except ValueError as exc:
+        raise DataError(f"{path}: {exc}") from None
+
+
+# --------------------------------------------------------------------------- TOML
+
+
+def write_calibration_toml(rig: CameraRig, path: Path) -> None:
+    """Write the rig as anipose / Pose2Sim style calibration TOML (one table per camera)."""
+    data: dict[str, Any] = {}
+    for i, cam in enumerate(rig):
+        data[f"cam_{i}"] = {
+            "name": cam.name,
+            "size": [int(cam.width), int(cam.height)],
+            "matrix": [[float(x) for x in row] for row in cam.K],
+            "distortions": [float(x) for x in cam.dist],
+            "rotation": [float(x) for x in cam.rvec],
+            "translation": [float(x) for x in cam.t],
+        }
+    data["metadata"] = {"format": "mvmocap", "convention": "x_cam = R x_world + t, metres"}
+    write_toml(data, Path(path))
+
+
+def _floats(path: Path, table: str, key: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` of ``[table] key`` as a finite float array of ``shape`` (any shape for ``()``)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DataError(f"{path}: [{table}] {key} is not numeric") from None
+    if shape and arr.shape != shape:
+        raise DataError(f"{path}: [{table}] {key} must have shape {list(shape)}, got "
+                        f"{list(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"{path}: [{table}] {key} has non-finite values")
+    return arr
+
+
+def read_calibration_toml(path: Path) -> CameraRig:
+    """Read an anipose / Pose2Sim calibration TOML into a ``CameraRig`` (file order).
+
+    Every table holding a ``matrix`` is a camera; ``[metadata]`` and other tables are
+    ignored. ``distortions`` may have 4 (k3 = 0) or 5 values; a camera without ``name``
+    takes its table name.
+    """
+    path = Path(path)
+    data = read_toml(path)
+    cams = []
+    for table, t in data.items():
+        if table == "metadata" or not isinstance(t, dict) or "matrix" not in t:
+            continue
+        for key in ("size", "matrix", "rotation", "translation"):
+            if key not in t:
+                raise DataError(f"{path}: [{table}] has no {key!r}")
+        size = _floats(path, table, "size", t["size"], (2,))
+        K = _floats(path, table, "matrix", t["matrix"], (3, 3))
+        dist = _floats(path, table, "distortions", t.get("distortions", []), ())
+        if dist.size not in (0, 4, 5):
+            raise DataError(f"{path}: [{table}] distortions needs 4 or 5 values, got {dist.size}")
+        rot = _floats(path, table, "rotation", t["rotation"], ())
+        if rot.size not in (3, 9):
+            raise DataError(f"{path}: [{table}] rotation must be Rodrigues [3] or a 3x3 matrix")
+        tr = _floats(path, table, "translation", t["translation"], (3,))
+        cams.append(Camera(str(t.get("name", table)), K, dist.ravel(), rot.reshape(-1),
+                           tr, int(size[0]), int(size[1])))
+    if not cams:
+        raise DataError(f"{path}: no camera tables (a table with 'matrix', 'size', ...)")
     try:
         return CameraRig(cams)
     except ValueError as exc:
@@ -391,92 +382,171 @@ def write_easymocap(rig: CameraRig, folder: str | Path) -> tuple[Path, Path]:
     return paths
 
 
-# --------------------------------------------------------------------------- capture volume
+# --------------------------------------------------------------------------- format table
 
 
-def _plane_extent(rig: CameraRig, z: float) -> np.ndarray | None:
-    """[2,2] xy bounding box (min, max) of where the image borders' rays meet plane z."""
-    pts = []
-    for cam in rig:
-        w, h = cam.width, cam.height
-        s = np.linspace(0, 1, 9)
-        border = np.concatenate([
-            np.stack([s * (w - 1), np.zeros_like(s)], 1),
-            np.stack([s * (w - 1), np.full_like(s, h - 1)], 1),
-            np.stack([np.zeros_like(s), s * (h - 1)], 1),
-            np.stack([np.full_like(s, w - 1), s * (h - 1)], 1),
-            [[(w - 1) / 2, (h - 1) / 2]],
-        ])
-        o, d = cam.ray(border)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = (z - o[2]) / d[:, 2]
-        ok = np.isfinite(lam) & (lam > 0)
-        pts.append(o[:2] + lam[ok, None] * d[ok, :2])
-    allp = np.concatenate(pts) if pts else np.zeros((0, 2))
-    if not len(allp):
-        return None
-    # rays nearly parallel to the plane land very far: clip to a generous radius
-    c = rig.centers[:, :2].mean(0)
-    reach = 10 * max(1.0, float(np.linalg.norm(rig.centers[:, :2] - c, axis=1).max()),
-                     float(np.abs(rig.centers[:, 2] - z).max()))
-    allp = np.clip(allp, c - reach, c + reach)
-    return np.stack([allp.min(0), allp.max(0)])
+@dataclass(frozen=True)
+class CalibrationFormat:
+    """How one calibration format is recognised, found in a folder, read and written.
+
+    Attributes:
+        suffixes: lower-case file-name endings that name the format (e.g. ``.toml``;
+            several dots are fine, e.g. ``.qca.txt``).
+        files: file names :func:`find_calibration` looks for in a folder, in order.
+        read: path -> rig (cameras in file order).
+        write: (rig, path) -> the files written; None for a read-only format.
+        outputs: path -> the files ``write`` writes for that path (None: ``[path]``).
+        names: extension-less file names that also name the format.
+        lone: a folder holding exactly one ``*<suffix>`` file (``dataset.toml`` aside)
+            is read from that file.
+        hint: how to name such a file, for error messages.
+    """
+
+    suffixes: tuple[str, ...]
+    files: tuple[str, ...]
+    read: Callable[[Path], CameraRig]
+    write: Callable[[CameraRig, Path], list[Path]] | None
+    outputs: Callable[[Path], list[Path]] | None = None
+    names: tuple[str, ...] = ()
+    lone: bool = True
+    hint: str = ""
+
+    def matches(self, path: Path) -> bool:
+        """Does ``path``'s file name name this format?"""
+        name = Path(path).name.lower()
+        return name in self.names or name.endswith(self.suffixes)
 
 
-def auto_bounds(rig: CameraRig, floor_z: float = 0.0, height: float = 2.2,
-                margin: float = 0.1, min_views: int | None = None,
-                samples: int = 100) -> np.ndarray:
-    """Capture volume [2,3] (min corner, max corner), metres, from the cameras' common view.
+def _write_toml_file(rig: CameraRig, path: Path) -> list[Path]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_calibration_toml(rig, path)
+    return [path]
 
-    Samples the floor (``floor_z``) and a plane at ``floor_z + height`` on a ``samples`` x
-    ``samples`` grid (refined once around what was found) and counts, per grid column
-    (x, y), the cameras that see the point. The xy extent is the bounding box of the columns
-    whose floor *and* top points are both seen by at least ``min_views`` cameras (default:
-    all of them; ``len(rig) - 1`` gives a more generous volume) - where a standing person
-    is fully visible. When no column qualifies (cameras too low or too narrow to see a whole
-    person), the floor points alone decide, then either plane. The box is grown by
-    ``margin`` (metres) in x and y; z runs from ``floor_z`` to ``floor_z + height``.
-    A starting point: users override ``dataset.bounds`` in config.
+
+def _write_json_file(rig: CameraRig, path: Path) -> list[Path]:
+    return [write_json(rig, path)]
+
+
+def _easymocap_folder(path: Path) -> Path:
+    """The folder an EasyMocap calibration goes to: ``path`` or the folder of its yml."""
+    return path.parent if path.suffix.lower() in (".yml", ".yaml") else path
+
+
+def _write_easymocap_files(rig: CameraRig, path: Path) -> list[Path]:
+    return list(write_easymocap(rig, _easymocap_folder(path)))
+
+
+def _easymocap_outputs(path: Path) -> list[Path]:
+    folder = _easymocap_folder(path)
+    return [folder / "intri.yml", folder / "extri.yml"]
+
+
+FORMATS: dict[str, CalibrationFormat] = {
+    "toml": CalibrationFormat((".toml",), ("calibration.toml",), read_calibration_toml,
+                              _write_toml_file, hint=".toml"),
+    "easymocap": CalibrationFormat((".yml", ".yaml"), ("intri.yml", "intri.yaml"),
+                                   read_easymocap, _write_easymocap_files,
+                                   outputs=_easymocap_outputs, names=("intri", "extri"),
+                                   lone=False, hint="an EasyMocap folder / intri.yml / extri.yml"),
+    "json": CalibrationFormat((".json",), ("calibration.json", "cameras.json"), read_json,
+                              _write_json_file, hint=".json"),
+}
+"""The calibration formats by name; their order is the order of :data:`CALIBRATION_NAMES`
+and of the lone-file search in :func:`find_calibration`."""
+
+FOLDER_FORMAT = "easymocap"
+"""The format of a folder path, and of a path no format's name matches when writing."""
+
+CALIBRATION_NAMES: tuple[str, ...] = tuple(n for f in FORMATS.values() for n in f.files)
+"""File names :func:`find_calibration` looks for in a folder, in this order."""
+
+
+# --------------------------------------------------------------------------- dispatch
+
+
+def find_calibration(folder: Path) -> Path:
+    """The calibration file inside ``folder`` (first of ``CALIBRATION_NAMES``, then a single
+    ``*.toml`` / ``*.json``); DataError listing what was looked for."""
+    folder = Path(folder)
+    for name in CALIBRATION_NAMES:
+        if (folder / name).is_file():
+            return folder / name
+    if (folder / "extri.yml").is_file():  # either EasyMocap file names the pair
+        return folder / "extri.yml"
+    for fmt in FORMATS.values():
+        if not fmt.lone:
+            continue
+        for suffix in fmt.suffixes:
+            found = [p for p in folder.glob(f"*{suffix}") if p.name != "dataset.toml"]
+            if len(found) == 1:
+                return found[0]
+    raise DataError(f"{folder}: no calibration file (looked for {', '.join(CALIBRATION_NAMES)}"
+                    f", extri.yml)")
+
+
+def _named_format(path: Path) -> str | None:
+    """The format whose file names match ``path``'s name, else None."""
+    for key, fmt in FORMATS.items():
+        if fmt.matches(path):
+            return key
+    return None
+
+
+def calibration_format(path: Path) -> str:
+    """The :data:`FORMATS` key of a calibration file or folder (e.g. ``"toml"``)."""
+    path = Path(path)
+    key = FOLDER_FORMAT if path.is_dir() else _named_format(path)
+    if key is None:
+        hints = ", ".join(f.hint for f in FORMATS.values() if f.hint)
+        raise DataError(f"{path}: unknown calibration format (use {hints})")
+    return key
+
+
+def read_calibration(path: str | Path) -> CameraRig:
+    """Read a camera rig from any supported calibration format.
+
+    Args:
+        path: a calibration file of one of :data:`FORMATS` (for EasyMocap either
+            ``intri.yml`` or ``extri.yml``; the other one is taken from the same folder),
+            or a folder holding one (see :func:`find_calibration`).
 
     Returns:
-        [2,3] float64 ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]``, metres.
+        The rig, cameras in file order; translations in the file's units (metres expected).
     """
-    n = len(rig)
-    if n == 0:
-        raise DataError("auto_bounds: the rig has no cameras")
-    need = int(min_views) if min_views is not None else n
-    need = max(1, min(need, n))
-    zs = (float(floor_z), float(floor_z + height))
+    path = Path(path).expanduser()
+    if not path.exists():
+        raise DataError(f"{path}: calibration file not found")
+    if path.is_dir():
+        path = find_calibration(path)
+    rig = FORMATS[calibration_format(path)].read(path)
+    _warn_if_millimetres(rig, path)
+    return rig
 
-    boxes = [b for b in (_plane_extent(rig, z) for z in zs) if b is not None]
-    if not boxes:
-        raise DataError("auto_bounds: no camera sees the floor; give dataset.bounds")
-    box = np.stack([np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)])
 
-    kept = None
-    for _ in range(2):  # coarse pass over every camera's footprint, then a fine one
-        gx = np.linspace(box[0, 0], box[1, 0], samples)
-        gy = np.linspace(box[0, 1], box[1, 1], samples)
-        xy = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
-        seen = []
-        for z in zs:
-            pts = np.concatenate([xy, np.full((len(xy), 1), z)], 1)
-            count = np.zeros(len(xy), dtype=np.int32)
-            for cam in rig:
-                count += cam.visible(pts)
-            seen.append(count >= need)
-        floor, top = seen
-        for ok in (floor & top, floor, floor | top):  # whole person, feet, anything
-            if ok.any():
-                break
-        if not ok.any():
-            break
-        kept = xy[ok]
-        cell = (box[1] - box[0]) / (samples - 1)
-        box = np.stack([kept.min(0) - cell, kept.max(0) + cell])
-    if kept is None:
-        raise DataError(f"auto_bounds: no point of the floor or of z={zs[1]:g} m is seen by "
-                        f"{need} of {n} cameras; give dataset.bounds explicitly")
-    lo = np.append(kept.min(0) - margin, floor_z)
-    hi = np.append(kept.max(0) + margin, floor_z + height)
-    return np.stack([lo, hi])
+def _writer_format(path: Path) -> tuple[str, CalibrationFormat]:
+    key = _named_format(path) or FOLDER_FORMAT
+    return key, FORMATS[key]
+
+
+def write_calibration(rig: CameraRig, path: str | Path) -> list[Path]:
+    """Write ``rig`` in the format ``path`` names (``.toml``, ``.json``, else EasyMocap:
+    a folder or an ``intri.yml`` / ``extri.yml`` path). Returns the files written."""
+    path = Path(path)
+    key, fmt = _writer_format(path)
+    if fmt.write is None:
+        raise DataError(f"{path}: the {key} calibration format is read-only")
+    return fmt.write(rig, path)
+
+
+def calibration_files(path: str | Path) -> list[Path]:
+    """The files :func:`write_calibration` writes for ``path`` (nothing is written)."""
+    path = Path(path)
+    fmt = _writer_format(path)[1]
+    return fmt.outputs(path) if fmt.outputs is not None else [path]
+
+
+def _warn_if_millimetres(rig: CameraRig, path: Path) -> None:
+    tmax = max((float(np.abs(c.t).max()) for c in rig), default=0.0)
+    if tmax > MM_THRESHOLD:
+        warnings.warn(f"{path}: camera translations up to {tmax:.0f} look like millimetres; "
+                      f"mvmocap expects metres (divide t by 1000)", UserWarning, stacklevel=3)

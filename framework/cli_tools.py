@@ -22,9 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from framework.calibration import auto_bounds, read_calibration, write_calibration
+from framework.calibration import calibration_files, read_calibration, write_calibration
 from framework.errors import DataError, MvmocapError
 from framework.geometry import Camera, CameraRig
+from plugins.dataset.bounds import auto_bounds
 
 __all__ = ["box_edges", "convert_calibration_main", "project_polyline", "show_rig_main"]
 
@@ -48,13 +49,13 @@ def _run(fn, argv: Sequence[str]) -> int:
 
 
 def _existing_outputs(out: Path) -> list[Path]:
-    ext = out.suffix.lower()
-    if ext in (".toml", ".json"):
-        return [out] if out.exists() else []
-    folder = out.parent if ext in (".yml", ".yaml") else out
+    """What writing a calibration to ``out`` would overwrite: its files that exist, or a
+    file standing where its folder must go."""
+    files = calibration_files(out)
+    folder = files[0].parent
     if folder.exists() and not folder.is_dir():
         return [folder]
-    return [p for p in (folder / "intri.yml", folder / "extri.yml") if p.exists()]
+    return [p for p in files if p.exists()]
 
 
 def _convert(argv: list[str]) -> int:
@@ -284,7 +285,7 @@ def _show_rig(argv: list[str]) -> int:
 
 
 def _dataset_meta(root: Path) -> dict:
-    from framework.dataset_io import read_toml
+    from framework.toml_io import read_toml
 
     return read_toml(root / "dataset.toml")
 

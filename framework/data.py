@@ -73,42 +73,6 @@ def index_box(indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cols.min(1), cols.max(1) + 1
 
 
-CONNECTIVITY = (6, 18, 26)
-
-
-def label_grid(occupied: np.ndarray, connectivity: int = 26) -> tuple[np.ndarray, int]:
-    """Connected components of a bool grid [X,Y,Z]: (labels int32 [X,Y,Z], 0 = empty,
-    1..n; n). Voxels touch by faces (6), also edges (18) or also corners (26). The labels
-    are numbered in the C raster order of each component's first voxel, as
-    ``scipy.ndimage.label`` numbers them; ``cc3d`` is about 8x faster here."""
-    import cc3d
-
-    if connectivity not in CONNECTIVITY:
-        raise ValueError(f"label_grid: connectivity must be 6, 18 or 26, got {connectivity!r}")
-    occ = np.ascontiguousarray(occupied, dtype=bool)
-    if occ.ndim != 3:
-        raise ValueError(f"label_grid: need a 3D grid, got shape {occ.shape}")
-    lab, n = cc3d.connected_components(occ, connectivity=connectivity, return_N=True)
-    return lab.astype(np.int32, copy=False), int(n)
-
-
-@dataclass(frozen=True)
-class Components:
-    """Connected components of a volume's occupied voxels (``VoxelVolume.components``).
-
-    Attributes:
-        grid: [bx,by,bz] int32 labels over the occupied index box (0 = empty, 1..n).
-        lo: [3] int64 voxel index of the box's min corner.
-        labels: [M] int32 label of each occupied voxel, 1..n.
-        count: n.
-    """
-
-    grid: np.ndarray
-    lo: np.ndarray
-    labels: np.ndarray
-    count: int
-
-
 @dataclass
 class VoxelVolume:
     """Occupied voxels of a regular grid.
@@ -118,6 +82,8 @@ class VoxelVolume:
         voxel_size: edge length of a voxel, metres.
         shape: (X, Y, Z) number of voxels of the full grid.
         indices: [M,3] int32 index of each occupied voxel.
+        cache: derived data computed once per volume by plugins (e.g. its connected
+            components), keyed by what the plugin computed; not a constructor argument.
     """
 
     origin: np.ndarray
@@ -132,7 +98,7 @@ class VoxelVolume:
         self._kdtree = None
         self._nns = None
         self._box: tuple[np.ndarray, np.ndarray] | None = None
-        self._components: dict[int, Components] = {}
+        self.cache: dict[Any, Any] = {}
 
     def __len__(self) -> int:
         return int(self.indices.shape[0])
@@ -143,27 +109,6 @@ class VoxelVolume:
         if self._box is None:
             self._box = index_box(self.indices)
         return self._box
-
-    def components(self, connectivity: int = 26, dense: np.ndarray | None = None
-                   ) -> Components:
-        """Connected components of the occupied voxels (``label_grid`` on the occupied
-        box; computed once per connectivity, so the stages of a frame share them).
-        ``dense`` is ``self.dense()`` if at hand. Raises ValueError when empty."""
-        comp = self._components.get(connectivity)
-        if comp is None:
-            lo, hi = self.box()
-            if dense is not None:
-                occ = dense[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
-            else:
-                occ = np.zeros(tuple(hi - lo), dtype=bool)
-                occ[tuple((self.indices - lo).T)] = True
-            grid, n = label_grid(occ, connectivity)
-            size = grid.shape
-            flat = ((self.indices[:, 0] - lo[0]) * size[1] + (self.indices[:, 1] - lo[1])) \
-                * size[2] + (self.indices[:, 2] - lo[2])
-            comp = Components(grid, lo, np.take(grid.ravel(), flat), n)
-            self._components[connectivity] = comp
-        return comp
 
     @property
     def centers(self) -> np.ndarray:

@@ -1,13 +1,10 @@
-"""On-disk dataset format: writer (``mvmocap generate``) and calibration TOML I/O.
+"""The on-disk layout of a take: frame PNGs, ground truth and ``write_dataset``.
 
 Layout (read back by the ``folder`` dataset plugin)::
 
     DATASET/
-      calibration.toml                 one table per camera (any table name; [metadata]
-                                       ignored): name, size [w, h], matrix (3x3),
-                                       distortions (4 or 5, OpenCV order k1 k2 p1 p2 [k3]),
-                                       rotation (Rodrigues 3), translation (3, metres);
-                                       world -> camera (x_cam = R x_world + t)
+      calibration.toml                 the cameras, anipose / Pose2Sim style (one table
+                                       per camera, see ``framework.calibration``)
       images/<camera>/<frame:06d>.png  RGB images
       masks/<camera>/<frame:06d>.png   optional silhouettes (0 / 255)
       background/<camera>.png          optional clean background plate
@@ -18,33 +15,25 @@ Layout (read back by the ``folder`` dataset plugin)::
       dataset.toml                     optional: name, fps, num_persons, bounds [2][3],
                                        num_frames
 
-The calibration tables follow the anipose / Pose2Sim convention, so files from those
-tools load directly. Plain plumbing: no algorithm lives here.
+Plain plumbing: no algorithm lives here.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
+from framework.calibration import write_calibration_toml
 from framework.errors import DataError
-from framework.geometry import Camera, CameraRig
-
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib  # type: ignore[no-redef]
+from framework.geometry import CameraRig
+from framework.toml_io import write_toml
 
 __all__ = [
     "FRAME_FMT",
-    "read_calibration_toml",
     "read_png",
-    "read_toml",
-    "write_calibration_toml",
     "write_dataset",
     "write_png",
 ]
@@ -53,26 +42,7 @@ FRAME_FMT = "{:06d}.png"
 """File name of frame number ``i`` inside a per-camera folder."""
 
 
-# --------------------------------------------------------------------------- small I/O
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    """Parse a TOML file; DataError naming the file when missing or malformed."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: file not found")
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: not valid TOML ({exc})") from None
-
-
-def _write_toml(data: dict[str, Any], path: Path) -> None:
-    import tomli_w
-
-    with open(path, "wb") as f:
-        tomli_w.dump(data, f)
+# --------------------------------------------------------------------------- images
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
@@ -95,73 +65,6 @@ def read_png(path: Path, color: bool = True) -> np.ndarray:
     if img.ndim == 3:  # a colour-saved mask: take the first channel
         img = img[..., 0]
     return img
-
-
-# --------------------------------------------------------------------------- calibration
-
-
-def write_calibration_toml(rig: CameraRig, path: Path) -> None:
-    """Write the rig as anipose / Pose2Sim style calibration TOML (one table per camera)."""
-    data: dict[str, Any] = {}
-    for i, cam in enumerate(rig):
-        data[f"cam_{i}"] = {
-            "name": cam.name,
-            "size": [int(cam.width), int(cam.height)],
-            "matrix": [[float(x) for x in row] for row in cam.K],
-            "distortions": [float(x) for x in cam.dist],
-            "rotation": [float(x) for x in cam.rvec],
-            "translation": [float(x) for x in cam.t],
-        }
-    data["metadata"] = {"format": "mvmocap", "convention": "x_cam = R x_world + t, metres"}
-    _write_toml(data, Path(path))
-
-
-def _floats(path: Path, table: str, key: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DataError(f"{path}: [{table}] {key} is not numeric") from None
-    if shape and arr.shape != shape:
-        raise DataError(f"{path}: [{table}] {key} must have shape {list(shape)}, got "
-                        f"{list(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise DataError(f"{path}: [{table}] {key} has non-finite values")
-    return arr
-
-
-def read_calibration_toml(path: Path) -> CameraRig:
-    """Read an anipose / Pose2Sim calibration TOML into a ``CameraRig`` (file order).
-
-    Every table holding a ``matrix`` is a camera; ``[metadata]`` and other tables are
-    ignored. ``distortions`` may have 4 (k3 = 0) or 5 values; a camera without ``name``
-    takes its table name.
-    """
-    path = Path(path)
-    data = read_toml(path)
-    cams = []
-    for table, t in data.items():
-        if table == "metadata" or not isinstance(t, dict) or "matrix" not in t:
-            continue
-        for key in ("size", "matrix", "rotation", "translation"):
-            if key not in t:
-                raise DataError(f"{path}: [{table}] has no {key!r}")
-        size = _floats(path, table, "size", t["size"], (2,))
-        K = _floats(path, table, "matrix", t["matrix"], (3, 3))
-        dist = _floats(path, table, "distortions", t.get("distortions", []), ())
-        if dist.size not in (0, 4, 5):
-            raise DataError(f"{path}: [{table}] distortions needs 4 or 5 values, got {dist.size}")
-        rot = _floats(path, table, "rotation", t["rotation"], ())
-        if rot.size not in (3, 9):
-            raise DataError(f"{path}: [{table}] rotation must be Rodrigues [3] or a 3x3 matrix")
-        tr = _floats(path, table, "translation", t["translation"], (3,))
-        cams.append(Camera(str(t.get("name", table)), K, dist.ravel(), rot.reshape(-1),
-                           tr, int(size[0]), int(size[1])))
-    if not cams:
-        raise DataError(f"{path}: no camera tables (a table with 'matrix', 'size', ...)")
-    try:
-        return CameraRig(cams)
-    except ValueError as exc:
-        raise DataError(f"{path}: {exc}") from None
 
 
 # --------------------------------------------------------------------------- writer
@@ -251,7 +154,7 @@ def write_dataset(dataset, out_dir: Path, progress: bool = True) -> Path:
     }
     if not all(math.isfinite(x) for row in meta["bounds"] for x in row):
         raise DataError(f"dataset {dataset.name!r}: bounds() has non-finite values")
-    _write_toml(meta, out / "dataset.toml")
+    write_toml(meta, out / "dataset.toml")
     return out
 
 

@@ -10,16 +10,16 @@ import pytest
 from conftest import ring_cameras
 
 from framework.calibration import (
-    auto_bounds,
     read_calibration,
     write_calibration,
+    write_calibration_toml,
     write_easymocap,
     write_json,
 )
 from framework.cli_tools import convert_calibration_main
-from framework.dataset_io import write_calibration_toml
 from framework.errors import DataError
 from framework.geometry import CameraRig
+from plugins.dataset.bounds import auto_bounds
 
 DIST = (-0.21, 0.04, 0.0012, -0.0008, 0.006)
 
@@ -196,3 +196,27 @@ def test_convert_calibration_cli(drig, tmp_path, capsys):
     # usage error is one line too
     assert convert_calibration_main([]) == 2
     assert "\n" not in capsys.readouterr().err.strip()
+
+
+def test_format_table_dispatch_and_extension(drig, tmp_path, monkeypatch):
+    from framework import calibration as cal
+
+    assert cal.CALIBRATION_NAMES == ("calibration.toml", "intri.yml", "intri.yaml",
+                                     "calibration.json", "cameras.json")
+    assert cal.calibration_format(tmp_path) == "easymocap"  # a folder
+    assert cal.calibration_format(tmp_path / "x.TOML") == "toml"
+    assert cal.calibration_files(tmp_path / "em" / "intri.yml") == [
+        tmp_path / "em" / "intri.yml", tmp_path / "em" / "extri.yml"]
+    assert cal.calibration_files(tmp_path / "c.json") == [tmp_path / "c.json"]
+    # a new format is one table entry: read by suffix (several dots), found alone in a
+    # folder, and refused for writing when it has no writer
+    write_json(drig, tmp_path / "src.json")
+    fmt = cal.CalibrationFormat((".cams.txt",), (), lambda p: cal.read_json(tmp_path / "src.json"),
+                                None, hint=".cams.txt")
+    monkeypatch.setitem(cal.FORMATS, "cams", fmt)
+    (tmp_path / "take").mkdir()
+    (tmp_path / "take" / "rig.cams.txt").write_text("x")
+    _same(drig, read_calibration(tmp_path / "take" / "rig.cams.txt"))
+    _same(drig, read_calibration(tmp_path / "take"))
+    with pytest.raises(DataError, match="read-only"):
+        write_calibration(drig, tmp_path / "out.cams.txt")

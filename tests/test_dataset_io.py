@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from framework.dataset_io import read_calibration_toml, write_calibration_toml, write_dataset
+from framework.calibration import read_calibration_toml, write_calibration_toml
+from framework.dataset_io import write_dataset
 from framework.errors import DataError
 from plugins.dataset.folder import FolderDataset
 from plugins.dataset.synthetic import synthetic_handshake

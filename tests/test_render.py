@@ -11,7 +11,8 @@ import pytest
 from framework.cli import compose
 from framework.errors import ConfigError, DataError
 from framework.pipeline import load_frame_artefacts, run_pipeline
-from framework.render import BONES, main, overlay, person_rgb, render_run, splat_voxels
+from framework.render import main, render_run
+from plugins.visualisation.overlay import BONES, overlay, person_rgb, splat_voxels
 
 TINY = ["dataset=synthetic_handshake", "dataset.num_cameras=4", "dataset.width=160",
         "dataset.height=120", "dataset.focal=162", "dataset.num_frames=4", "frames.start=1",

@@ -21,10 +21,10 @@ from framework.errors import ConfigError, DataError
 from framework.registry import default_registry
 from framework.stages import SequenceInfo
 from plugins.evaluation.segmentation import mvmocap_evaluate
-from plugins.segmentation.common import neighbour_offsets
 from plugins.segmentation.connected_components import ConnectedComponents
 from plugins.segmentation.graph_cut import GraphCut
 from plugins.segmentation.nearest_blob import NearestBlob
+from plugins.segmentation.potts import neighbour_offsets
 
 VS = 0.05  # voxel size, metres
 ORIGIN = np.zeros(3)

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from conftest import ring_cameras
 
-from framework.calibration import auto_bounds, write_easymocap
+from framework.calibration import write_calibration_toml, write_easymocap
 from framework.cli_tools import box_edges, project_polyline, show_rig_main
-from framework.dataset_io import read_png, write_calibration_toml, write_png
+from framework.dataset_io import read_png, write_png
 from framework.video import write_video
+from plugins.dataset.bounds import auto_bounds
 
 SIZE = (160, 120)
 

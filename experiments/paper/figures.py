@@ -31,7 +31,13 @@ from framework.cli import compose
 from framework.data import FrameResult
 from framework.pipeline import run_pipeline
 from framework.registry import default_registry
-from framework.render import BONES, draw_skeleton, person_rgb, splat_voxels, voxel_colors
+from plugins.visualisation.overlay import (
+    BONES,
+    draw_skeleton,
+    person_rgb,
+    splat_voxels,
+    voxel_colors,
+)
 
 SEQUENCES = ["synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick"]
 RESULTS = Path(__file__).resolve().parents[1] / "results"

@@ -97,6 +97,7 @@ from framework.data import PARTS, Blob2D, Blob3D, BlobDetections, FrameResult, V
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.stages import BlobStage, SequenceInfo
+from plugins.reconstruction.components import volume_components
 
 KINDS: tuple[str, ...] = ("skin", "shoe")
 FAR = 1.0e6  # normalised image coordinate of a missing blob (no real blob is near it)
@@ -821,7 +822,7 @@ class IdentityTracker:
         ``min_component_voxels``), their centroids [K,3], their sizes [K]) or None."""
         if volume is None or dense is None or len(volume) == 0:
             return None
-        comp = volume.components(26, dense)  # shared with later stages of the frame
+        comp = volume_components(volume, 26, dense)  # shared with later stages of the frame
         lab3, lo, lab, n = comp.grid, comp.lo, comp.labels, comp.count
         if n == 0:
             return None
@@ -945,7 +946,7 @@ class IdentityTracker:
             lab = _kmeans_split(pts[:, :2], min(self.P, len(pts)))
             return self._order(lab, pts), pts
         centers = volume.centers
-        comp = volume.components(26)
+        comp = volume_components(volume, 26)
         lab, n = comp.labels, comp.count
         sizes = np.bincount(lab, minlength=n + 1)[1:]
         big = np.argsort(-sizes, kind="stable")[: self.P]

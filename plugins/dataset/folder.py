@@ -17,13 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from framework.calibration import auto_bounds, read_calibration
+from framework.calibration import read_calibration
 from framework.data import GroundTruth, MultiViewFrame
-from framework.dataset_io import FRAME_FMT, read_png, read_toml
+from framework.dataset_io import FRAME_FMT, read_png
 from framework.errors import DataError
 from framework.registry import hookimpl
 from framework.stages import Dataset
+from framework.toml_io import read_toml
 from framework.video import open_camera_videos
+from plugins.dataset.bounds import auto_bounds
 
 
 class FolderDataset(Dataset):
@@ -35,7 +37,7 @@ class FolderDataset(Dataset):
             else 2.
         bounds: [[xmin, ymin, zmin], [xmax, ymax, zmax]] capture volume, metres; default
             from dataset.toml, else ``"auto"`` behaviour: the cameras' common field of view
-            (``framework.calibration.auto_bounds``). ``"auto"`` forces the latter.
+            (``plugins.dataset.bounds.auto_bounds``). ``"auto"`` forces the latter.
         fps: frames per second; default from dataset.toml, else the videos', else 30.
         calibration: calibration file or folder (relative to ``path``); default: the
             first of calibration.toml, intri.yml + extri.yml, calibration.json in ``path``.

@@ -17,14 +17,13 @@ import time
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from framework.data import CONNECTIVITY, FrameResult, Segmentation
+from framework.data import FrameResult, Segmentation
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.stages import SegmentationStage
-from plugins.segmentation.common import (
-    blob_inputs,
-    inverse_distance_term,
-)
+from plugins.reconstruction.components import CONNECTIVITY, volume_components
+from plugins.segmentation.blob_term import inverse_distance_term
+from plugins.segmentation.inputs import blob_inputs
 
 
 class ConnectedComponents(SegmentationStage):
@@ -58,7 +57,7 @@ class ConnectedComponents(SegmentationStage):
         volume, persons, pos, member = x.volume, x.persons, x.pos, x.member
         t0 = time.perf_counter()
         # on the occupied box, shared with the blob stage's labelling of this volume
-        comps = volume.components(self.connectivity)
+        comps = volume_components(volume, self.connectivity)
         comp, ncomp = comps.labels.astype(np.int64) - 1, comps.count  # [M] in 0..ncomp-1
         t1 = time.perf_counter()
 

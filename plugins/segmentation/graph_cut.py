@@ -4,9 +4,11 @@ G is the blob data term (``g_p(v)``: sum of inverse distances, metres, from voxe
 the blobs of every *other* person, floored at ``eps``; a merged blob belongs to all its
 owners and pulls toward none of them); H counts the 6- or 26-neighbour voxel pairs with
 different labels (Potts; 26-neighbour pairs weighted 1/distance in voxel units). Two
-people: one exact min cut; three or more: alpha-expansion. The graph is built with
-PyMaxflow's grid functions over the occupied voxels' bounding box; empty cells carry no
-edges and no cost.
+people: one exact min cut; three or more: alpha-expansion (PyMaxflow). By default
+(``graph: pairs``) the flow graph has one node per occupied voxel and its neighbour edges
+are added in one vectorised ``add_edges`` call over the occupied pairs; ``graph: grid``
+builds the same graph with PyMaxflow's grid functions over the occupied voxels' padded
+bounding box, where the empty cells are isolated nodes. Both give the same cut.
 
 Edge cases: no voxels -> empty Segmentation; a person without blobs gets no voxels; no
 blobs at all -> every voxel to person 1 (energy 0).
@@ -21,15 +23,9 @@ import numpy as np
 
 from framework.data import FrameResult, Segmentation
 from framework.registry import hookimpl
-from plugins.segmentation.common import (
-    PottsStage,
-    VoxelGrid,
-    blob_inputs,
-    inverse_distance_term,
-    minimise_potts,
-    potts_energy,
-    secondary_near_merged,
-)
+from plugins.segmentation.blob_term import inverse_distance_term, secondary_near_merged
+from plugins.segmentation.inputs import blob_inputs
+from plugins.segmentation.potts import PottsStage, VoxelGrid, minimise_potts, potts_energy
 
 
 class GraphCut(PottsStage):
@@ -40,7 +36,7 @@ class GraphCut(PottsStage):
         merged_radius: voxels within this distance (metres) of a merged blob also get the
             blob's other person as ``secondary`` label (0 disables).
         k, eps, neighbourhood, max_sweeps, graph: the energy and its minimisation, see
-            ``plugins.segmentation.common.PottsStage``.
+            ``plugins.segmentation.potts.PottsStage``.
     """
 
     plugin = "graph_cut"

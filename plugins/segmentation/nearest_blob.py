@@ -15,10 +15,8 @@ from framework.data import FrameResult, Segmentation
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.stages import SegmentationStage
-from plugins.segmentation.common import (
-    blob_inputs,
-    inverse_distance_term,
-)
+from plugins.segmentation.blob_term import inverse_distance_term
+from plugins.segmentation.inputs import blob_inputs
 
 
 class NearestBlob(SegmentationStage):

@@ -25,17 +25,27 @@ from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import SequenceInfo
-from plugins.segmentation.common import (
-    PottsStage,
-    VoxelGrid,
-    empty_segmentation,
-    minimise_potts,
-    nearest_distance,
-    potts_energy,
-    require_volume,
-)
+from plugins.segmentation.inputs import empty_segmentation, require_volume
+from plugins.segmentation.potts import PottsStage, VoxelGrid, minimise_potts, potts_energy
 
 DEFAULT_INIT: dict[str, Any] = {"name": "graph_cut"}
+
+
+def nearest_distance(reference: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Distance [Q] from each query point [Q,3] to the nearest reference point [R,3],
+    metres, by Open3D's KD-tree NN search (inf when there is no reference point)."""
+    q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    ref = np.ascontiguousarray(reference, dtype=np.float64).reshape(-1, 3)
+    if len(ref) == 0:
+        return np.full(len(q), np.inf)
+    if len(q) == 0:
+        return np.zeros(0)
+    import open3d as o3d
+
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(ref))
+    nns.knn_index()
+    _, d2 = nns.knn_search(o3d.core.Tensor(q), 1)
+    return np.sqrt(d2.numpy()[:, 0])
 
 
 class Temporal(PottsStage):
@@ -46,7 +56,7 @@ class Temporal(PottsStage):
             (None = ``{name: graph_cut}`` with its defaults).
         registry: injected by the registry, used to build ``init``.
         k, eps, neighbourhood, max_sweeps, graph: the energy and its minimisation, see
-            ``plugins.segmentation.common.PottsStage``.
+            ``plugins.segmentation.potts.PottsStage``.
     """
 
     plugin = "temporal"

@@ -1,113 +1,27 @@
-"""Shared helpers of the segmentation plugins (no hooks): blob data term, voxel grid graph,
-Potts energy and its minimisation by min cut / alpha-expansion with PyMaxflow.
+"""The Potts voxel labelling energy and its exact / alpha-expansion minimisation by min cut.
 
 Conventions:
-    * persons are ids 1..P; arrays indexed by person use column ``j`` for ``persons[j]``;
-    * the data term ``unary[M, L]`` is the cost of giving voxel ``v`` the label of column
-      ``j`` (before the factor ``k``);
+    * labels are column indices ``j`` into a data term ``unary[M, L]``: the cost of giving
+      voxel ``v`` the label of column ``j`` (before the factor ``k``);
     * the energy of a labelling is ``E = k * sum_v unary[v, l_v] + sum_{(u,v) in N} w_uv
       [l_u != l_v]`` (Potts), N the 6- or 26-neighbour pairs of *occupied* voxels,
-      ``w_uv = 1 / |u - v|`` in voxel units (1, 1/sqrt 2, 1/sqrt 3).
+      ``w_uv = 1 / |u - v|`` in voxel units (1, 1/sqrt 2, 1/sqrt 3);
+    * two labels: one exact min cut; three or more: alpha-expansion (PyMaxflow).
 
-Merged blobs: a 3D blob carrying several ids belongs to all of them, so in the data term
-``g_p(v) = sum_{s: p not in s.persons} 1 / max(d(v, s), eps)`` it counts as "other" for
-none of its owners: with two people a merged blob pulls toward neither.
+``PottsStage`` is the base of the segmenters that minimise this energy; it declares the
+energy's and the solver's parameters once.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import maxflow
 import numpy as np
-from scipy.spatial.distance import cdist
 
-from framework.data import BlobDetections, FrameResult, Segmentation, VoxelVolume
-from framework.errors import ConfigError, DataError
+from framework.errors import ConfigError
 from framework.stages import SegmentationStage
-
-# --------------------------------------------------------------------------- inputs
-
-
-def require_volume(result: FrameResult, plugin: str) -> VoxelVolume:
-    """The frame's voxel volume, or a one-line DataError when no reconstruction ran."""
-    if result.volume is None:
-        raise DataError(
-            f"segmentation {plugin!r} needs result.volume; configure a reconstruction stage "
-            "(e.g. reconstruction=visual_hull)"
-        )
-    return result.volume
-
-
-def require_blobs(result: FrameResult, plugin: str) -> BlobDetections:
-    """The frame's blobs, or a one-line DataError when no blob stage ran."""
-    if result.blobs is None:
-        raise DataError(
-            f"segmentation {plugin!r} needs result.blobs; configure a blob stage "
-            "(e.g. blobs=skin_color)"
-        )
-    return result.blobs
-
-
-def person_ids(blobs: BlobDetections | None, num_persons: int | None) -> tuple[int, ...]:
-    """Person ids 1..P: P from the sequence info, else the largest id carried by a blob."""
-    ids = {int(p) for b in (blobs.blobs3d if blobs else []) for p in b.persons}
-    if num_persons is not None and num_persons > 0:
-        bad = sorted(p for p in ids if p < 1 or p > num_persons)
-        if bad:
-            raise DataError(
-                f"blob person id(s) {bad} outside 1..{num_persons} (the sequence's "
-                "num_persons); fix the blob stage's identities"
-            )
-        return tuple(range(1, int(num_persons) + 1))
-    if any(p < 1 for p in ids):
-        raise DataError(f"blob person ids must be >= 1, got {sorted(ids)}")
-    return tuple(range(1, max(ids) + 1)) if ids else ()
-
-
-def blob_arrays(
-    blobs: BlobDetections, persons: Sequence[int], use_unobserved: bool = True
-) -> tuple[np.ndarray, np.ndarray]:
-    """Blob positions and membership.
-
-    Returns:
-        positions [S,3] metres and member [S,P] bool (``member[s, j]``: blob s belongs to
-        ``persons[j]``); blobs with ``observed=False`` are dropped unless ``use_unobserved``.
-    """
-    kept = [b for b in blobs.blobs3d if use_unobserved or b.observed]
-    pos = np.array([np.asarray(b.position, dtype=np.float64).reshape(3) for b in kept])
-    pos = pos.reshape(-1, 3)
-    member = np.array([[p in b.persons for p in persons] for b in kept], dtype=bool)
-    return pos, member.reshape(len(kept), len(persons))
-
-
-def inverse_distance_term(
-    centers: np.ndarray, positions: np.ndarray, member: np.ndarray, eps: float
-) -> np.ndarray:
-    """The paper's data term g [M,P]: ``g[v, j] = sum of 1/max(d, eps)`` over the sources
-    (blobs, metres) that do NOT belong to ``persons[j]``.
-
-    Args:
-        centers: [M,3] voxel centres, metres.
-        positions: [S,3] source positions, metres.
-        member: [S,P] bool membership of each source.
-        eps: distance floor, metres.
-    """
-    m, p = len(centers), member.shape[1]
-    if len(positions) == 0 or m == 0:
-        return np.zeros((m, p))
-    inv = cdist(centers, positions)  # [M,S] metres, turned into 1/max(d, eps) in place
-    np.maximum(inv, eps, out=inv)
-    np.reciprocal(inv, out=inv)
-    return inv @ (~member).astype(np.float64)
-
-
-def active_columns(member: np.ndarray) -> np.ndarray:
-    """Columns (persons) owning at least one blob: only these may receive voxels."""
-    return np.flatnonzero(member.any(axis=0)) if member.size else np.zeros(0, dtype=np.int64)
-
 
 # --------------------------------------------------------------------------- grid graph
 
@@ -132,6 +46,7 @@ def neighbour_offsets(neighbourhood: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def check_neighbourhood(neighbourhood: int) -> int:
+    """``neighbourhood`` as an int; ConfigError unless it is 6 or 26."""
     neighbour_offsets(int(neighbourhood))
     return int(neighbourhood)
 
@@ -229,6 +144,7 @@ sparse). Both give the same cut."""
 
 
 def check_builder(builder: str) -> str:
+    """``builder``; ConfigError unless it is one of ``BUILDERS``."""
     if builder not in BUILDERS:
         raise ConfigError(f"graph must be one of {', '.join(BUILDERS)}, got {builder!r}")
     return builder
@@ -372,92 +288,9 @@ def minimise_potts(
     return columns[labels]
 
 
-# --------------------------------------------------------------------------- outputs
-
-
-@dataclass
-class BlobInputs:
-    """What the blob-driven segmenters read from a frame.
-
-    Attributes:
-        volume: the occupied voxels (M > 0).
-        persons: person ids 1..P.
-        pos: [S,3] blob positions, metres; member: [S,P] bool blob-to-person membership.
-        cols: the persons (columns of ``member``) owning at least one blob.
-    """
-
-    volume: VoxelVolume
-    persons: tuple[int, ...]
-    pos: np.ndarray
-    member: np.ndarray
-    cols: np.ndarray
-
-
-def blob_inputs(result: FrameResult, plugin: str, num_persons: int | None,
-                use_unobserved: bool, no_blob_energy: float = float("nan")
-                ) -> BlobInputs | Segmentation:
-    """The frame's voxels and blobs, or the documented answer of a trivial frame:
-    no voxels -> an empty segmentation; no blobs at all -> every voxel to person 1
-    (nothing tells the people apart), with energy ``no_blob_energy``."""
-    volume = require_volume(result, plugin)
-    blobs = require_blobs(result, plugin)
-    persons = person_ids(blobs, num_persons)
-    if len(volume) == 0:
-        return empty_segmentation(persons)
-    pos, member = blob_arrays(blobs, persons, use_unobserved)
-    cols = active_columns(member)
-    if len(cols) == 0:
-        return Segmentation(np.ones(len(volume), dtype=np.int16), persons or (1,), None,
-                            no_blob_energy)
-    return BlobInputs(volume, persons, pos, member, cols)
-
-
-def empty_segmentation(persons: Sequence[int]) -> Segmentation:
-    """The segmentation of a frame without occupied voxels."""
-    return Segmentation(np.zeros(0, dtype=np.int16), tuple(persons), None, 0.0)
-
-
-def secondary_near_merged(
-    centers: np.ndarray,
-    labels: np.ndarray,
-    blobs: BlobDetections,
-    radius: float,
-) -> np.ndarray | None:
-    """Second person id [M] int16 for voxels within ``radius`` (metres) of a merged blob
-    that carries another person than the voxel's label (0 = none); None if no such voxel.
-
-    This is the paper's "a merged blob's region is projected into both people".
-    """
-    merged = [b for b in blobs.blobs3d if b.merged]
-    if radius <= 0 or not merged or len(centers) == 0:
-        return None
-    sec = np.zeros(len(centers), dtype=np.int16)
-    for b in merged:  # loop over the (few) merged blobs, vectorised over voxels
-        near = np.linalg.norm(centers - np.asarray(b.position).reshape(1, 3), axis=1) <= radius
-        for p in sorted(b.persons):
-            sel = near & (sec == 0) & (labels != p)
-            sec[sel] = p
-    return sec if sec.any() else None
-
-
-def nearest_distance(reference: np.ndarray, queries: np.ndarray) -> np.ndarray:
-    """Distance [Q] from each query point [Q,3] to the nearest reference point [R,3],
-    metres, by Open3D's KD-tree NN search (inf when there is no reference point)."""
-    q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
-    ref = np.ascontiguousarray(reference, dtype=np.float64).reshape(-1, 3)
-    if len(ref) == 0:
-        return np.full(len(q), np.inf)
-    if len(q) == 0:
-        return np.zeros(0)
-    import open3d as o3d
-
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(ref))
-    nns.knn_index()
-    _, d2 = nns.knn_search(o3d.core.Tensor(q), 1)
-    return np.sqrt(d2.numpy()[:, 0])
-
-
 # --------------------------------------------------------------------------- base class
+
+
 class PottsStage(SegmentationStage):
     """Base of the Potts-energy segmenters (graph_cut, temporal): the parameters of the
     energy and its minimisation, declared once (a plugin forwards them with ``**potts``).

@@ -1,0 +1,101 @@
+"""The blob data term of the segmenters: inverse distances from voxels to other people's blobs.
+
+Conventions:
+    * persons are ids 1..P; arrays indexed by person use column ``j`` for ``persons[j]``;
+    * ``g_p(v) = sum_{s: p not in s.persons} 1 / max(d(v, s), eps)``, d in metres: the
+      cost of giving voxel v to person p grows near the blobs of everybody else.
+
+Merged blobs: a 3D blob carrying several ids belongs to all of them, so it counts as
+"other" for none of its owners: with two people a merged blob pulls toward neither.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+from framework.data import BlobDetections
+from framework.errors import DataError
+
+
+def person_ids(blobs: BlobDetections | None, num_persons: int | None) -> tuple[int, ...]:
+    """Person ids 1..P: P from the sequence info, else the largest id carried by a blob."""
+    ids = {int(p) for b in (blobs.blobs3d if blobs else []) for p in b.persons}
+    if num_persons is not None and num_persons > 0:
+        bad = sorted(p for p in ids if p < 1 or p > num_persons)
+        if bad:
+            raise DataError(
+                f"blob person id(s) {bad} outside 1..{num_persons} (the sequence's "
+                "num_persons); fix the blob stage's identities"
+            )
+        return tuple(range(1, int(num_persons) + 1))
+    if any(p < 1 for p in ids):
+        raise DataError(f"blob person ids must be >= 1, got {sorted(ids)}")
+    return tuple(range(1, max(ids) + 1)) if ids else ()
+
+
+def blob_arrays(
+    blobs: BlobDetections, persons: Sequence[int], use_unobserved: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Blob positions and membership.
+
+    Returns:
+        positions [S,3] metres and member [S,P] bool (``member[s, j]``: blob s belongs to
+        ``persons[j]``); blobs with ``observed=False`` are dropped unless ``use_unobserved``.
+    """
+    kept = [b for b in blobs.blobs3d if use_unobserved or b.observed]
+    pos = np.array([np.asarray(b.position, dtype=np.float64).reshape(3) for b in kept])
+    pos = pos.reshape(-1, 3)
+    member = np.array([[p in b.persons for p in persons] for b in kept], dtype=bool)
+    return pos, member.reshape(len(kept), len(persons))
+
+
+def inverse_distance_term(
+    centers: np.ndarray, positions: np.ndarray, member: np.ndarray, eps: float
+) -> np.ndarray:
+    """The paper's data term g [M,P]: ``g[v, j] = sum of 1/max(d, eps)`` over the sources
+    (blobs, metres) that do NOT belong to ``persons[j]``.
+
+    Args:
+        centers: [M,3] voxel centres, metres.
+        positions: [S,3] source positions, metres.
+        member: [S,P] bool membership of each source.
+        eps: distance floor, metres.
+    """
+    m, p = len(centers), member.shape[1]
+    if len(positions) == 0 or m == 0:
+        return np.zeros((m, p))
+    inv = cdist(centers, positions)  # [M,S] metres, turned into 1/max(d, eps) in place
+    np.maximum(inv, eps, out=inv)
+    np.reciprocal(inv, out=inv)
+    return inv @ (~member).astype(np.float64)
+
+
+def active_columns(member: np.ndarray) -> np.ndarray:
+    """Columns (persons) owning at least one blob: only these may receive voxels."""
+    return np.flatnonzero(member.any(axis=0)) if member.size else np.zeros(0, dtype=np.int64)
+
+
+def secondary_near_merged(
+    centers: np.ndarray,
+    labels: np.ndarray,
+    blobs: BlobDetections,
+    radius: float,
+) -> np.ndarray | None:
+    """Second person id [M] int16 for voxels within ``radius`` (metres) of a merged blob
+    that carries another person than the voxel's label (0 = none); None if no such voxel.
+
+    This is the paper's "a merged blob's region is projected into both people".
+    """
+    merged = [b for b in blobs.blobs3d if b.merged]
+    if radius <= 0 or not merged or len(centers) == 0:
+        return None
+    sec = np.zeros(len(centers), dtype=np.int16)
+    for b in merged:  # loop over the (few) merged blobs, vectorised over voxels
+        near = np.linalg.norm(centers - np.asarray(b.position).reshape(1, 3), axis=1) <= radius
+        for p in sorted(b.persons):
+            sel = near & (sec == 0) & (labels != p)
+            sec[sel] = p
+    return sec if sec.any() else None

@@ -1,0 +1,1 @@
+"""Drawing of results for commands and figures (images, point clouds); no stage plugins."""
