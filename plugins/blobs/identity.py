@@ -57,6 +57,7 @@ from framework.data import PARTS, Blob3D, VoxelVolume
 from framework.errors import ConfigError, DataError
 from plugins.blobs.arrays import norm, voxel_offsets
 from plugins.blobs.persons import Owners, first_frame, refined_facing, right_axis, side_parts
+from plugins.reconstruction.components import volume_components
 
 KINDS: tuple[str, ...] = ("skin", "shoe")
 """Blob kinds of the part model: skin = face and hands, shoe = feet."""
@@ -221,7 +222,7 @@ class IdentityTracker:
         ``min_component_voxels``), their centroids [K,3], their sizes [K]) or None."""
         if volume is None or dense is None or len(volume) == 0:
             return None
-        comp = volume.components(26, dense)  # shared with later stages of the frame
+        comp = volume_components(volume, 26, dense)  # shared with later stages of the frame
         lab3, lo, lab, n = comp.grid, comp.lo, comp.labels, comp.count
         if n == 0:
             return None

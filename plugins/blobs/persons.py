@@ -2,7 +2,7 @@
 and parts, each person's facing direction, and which hand or foot is the right one.
 
 *First frame* (``first_frame``): the people are apart, so the occupied voxels are split
-into connected components (``VoxelVolume.components``, 26-connectivity); the
+into connected components (``volume_components``, 26-connectivity); the
 ``num_persons`` largest are ordered by centroid x, then y, and become persons 1..P (if
 fewer components than people exist, the voxels are split by a deterministic k-means in
 x/y). Each blob takes the person of its nearest occupied voxel. Per person the shoe blobs
@@ -30,6 +30,7 @@ import numpy as np
 
 from framework.data import Blob3D, VoxelVolume
 from plugins.blobs.arrays import norm
+from plugins.reconstruction.components import volume_components
 
 Owners = dict[int, list[tuple[int, str]]]
 """{blob index: [(person, part), ...]}: who holds each blob of a frame."""
@@ -77,7 +78,7 @@ def person_voxels(volume: VoxelVolume | None, blobs: list[Blob3D], num_persons: 
         lab = kmeans_split(pts[:, :2], min(num_persons, len(pts)))
         return order_persons(lab, pts), pts
     centers = volume.centers
-    comp = volume.components(26)
+    comp = volume_components(volume, 26)
     lab, n = comp.labels, comp.count
     sizes = np.bincount(lab, minlength=n + 1)[1:]
     big = np.argsort(-sizes, kind="stable")[:num_persons]
