@@ -1,4 +1,4 @@
-"""BVH (Biovision Hierarchy) motion files: a reader and a writer, numpy only.
+"""BVH (Biovision Hierarchy) motion files: a reader and a writer.
 
 Reader
     :func:`read_bvh` parses any BVH hierarchy: CRLF or LF line ends, any Euler order per
@@ -8,37 +8,44 @@ Reader
     named ``"<parent>_end"``. Forward kinematics (:meth:`BVHMotion.positions`,
     :meth:`BVHMotion.global_rotations`) is vectorised over frames; units are those of the
     file unless ``scale`` is given. Axes are the file's own (BVH files are usually Y up).
+    The channel rotations are products of elementary cos/sin matrices
+    (:func:`plugins.pose.kinematics.axis_rotation`) rather than scipy's quaternion path,
+    which rounds differently: the synthetic studio's CMU sequence is fitted to this
+    reader's joints, so its rendered images depend on these bits.
 
 Writer
-    :func:`write_bvh` writes a motion of our 33-DOF :class:`~framework.skeleton.Skeleton`.
+    :func:`write_bvh` writes a motion of our 33-DOF skeleton
+    (:class:`plugins.pose.kinematics.Skeleton`, which supplies the joint frames).
     Every internal joint of the skeleton becomes a BVH ``JOINT`` with the same name and its
     rest ``OFFSET``; the five leaf joints (``head_top``, hand and toe ends) become
     ``End Site`` blocks (read back as ``"<parent>_end"``, see :func:`bvh_joint_name`).
     The root (``pelvis``) has ``Xposition Yposition Zposition Zrotation Yrotation
     Xrotation``, every other joint ``Zrotation Yrotation Xrotation`` (the ZYX order that
-    Blender and MotionBuilder use), angles in degrees. Lengths are written in metres times
-    ``scale`` (``scale=100`` gives centimetres). By default the file is in our Z-up world
-    (x forward, y left, z up for a person at yaw 0); ``y_up=True`` rotates the whole world
-    rigidly to the usual BVH Y-up frame (file x = our y, file y = our z, file z = our x, so
-    the person faces file +z with their left toward file +x, like the CMU files).
+    Blender and MotionBuilder use), angles in degrees, from scipy's
+    :class:`~scipy.spatial.transform.Rotation` (at gimbal lock the X angle is 0). Lengths
+    are written in metres times ``scale`` (``scale=100`` gives centimetres). By default the
+    file is in our Z-up world (x forward, y left, z up for a person at yaw 0); ``y_up=True``
+    rotates the whole world rigidly to the usual BVH Y-up frame (file x = our y, file y =
+    our z, file z = our x, so the person faces file +z with their left toward file +x, like
+    the CMU files).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from framework.skeleton import JOINT_NAMES, JOINT_PARENTS, Skeleton
+from framework.skeleton import JOINT_NAMES, JOINT_PARENTS
+from plugins.pose.kinematics import Skeleton, axis_rotation
 
 __all__ = [
     "BVHMotion",
     "Y_UP_FROM_Z_UP",
     "bvh_joint_name",
-    "axis_rotation",
-    "euler_to_matrix",
-    "matrix_to_euler_zyx",
     "read_bvh",
     "write_bvh",
 ]
@@ -51,45 +58,15 @@ _AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
 
 
 # ----------------------------------------------------------------------------- rotations
-def axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
-    """Rotation matrices [..., 3, 3] about coordinate axis 0/1/2 by ``angle`` [...] radians."""
-    c, s = np.cos(angle), np.sin(angle)
-    out = np.zeros(np.shape(angle) + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    out[..., axis, axis] = 1.0
-    out[..., i, i] = c
-    out[..., j, j] = c
-    out[..., i, j] = -s
-    out[..., j, i] = s
-    return out
-
-
-def euler_to_matrix(angles_deg: np.ndarray, order: str) -> np.ndarray:
-    """Intrinsic Euler angles [..., k] in degrees, axes ``order`` (e.g. ``"ZYX"``) -> [..., 3, 3].
-
-    ``R = R_order[0](a0) @ R_order[1](a1) @ ...``, the BVH convention.
-    """
-    angles = np.deg2rad(np.asarray(angles_deg, dtype=float))
-    out = np.broadcast_to(np.eye(3), angles.shape[:-1] + (3, 3)).copy()
-    for k, ax in enumerate(order):
-        out = out @ axis_rotation(_AXIS_INDEX[ax], angles[..., k])
-    return out
-
-
-def matrix_to_euler_zyx(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrices [..., 3, 3] -> intrinsic ZYX Euler angles [..., 3] in degrees.
-
-    Inverse of ``euler_to_matrix(angles, "ZYX")``: returns (z, y, x) with y in [-90, 90].
-    At gimbal lock (|y| = 90) the x angle is set to 0 and z absorbs the remaining rotation.
-    """
-    r = np.asarray(rot, dtype=float)
-    cy = np.hypot(r[..., 0, 0], r[..., 1, 0])
-    y = np.arctan2(-r[..., 2, 0], cy)
-    regular = cy > 1e-9
-    z = np.where(regular, np.arctan2(r[..., 1, 0], r[..., 0, 0]),
-                 np.arctan2(-r[..., 0, 1], r[..., 1, 1]))
-    x = np.where(regular, np.arctan2(r[..., 2, 1], r[..., 2, 2]), 0.0)
-    return np.rad2deg(np.stack([z, y, x], axis=-1))
+def _zyx_degrees(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] -> intrinsic ZYX Euler angles [..., 3] (z, y, x) in
+    degrees, y in [-90, 90]; at gimbal lock (|y| = 90) x is 0 and z takes the rest."""
+    flat = Rotation.from_matrix(np.asarray(rot, dtype=float).reshape(-1, 3, 3))
+    with warnings.catch_warnings():
+        # at |y| = 90 only z -+ x is determined: x = 0 is an exact choice, not a failure
+        warnings.filterwarnings("ignore", "Gimbal lock", UserWarning)
+        angles = flat.as_euler("ZYX", degrees=True)
+    return angles.reshape(np.shape(rot)[:-2] + (3,))
 
 
 # ----------------------------------------------------------------------------- reading
@@ -291,7 +268,7 @@ def write_bvh(
     par_rot = rot[:, [parents[j] for j in range(1, len(JOINT_NAMES))]]
     local[:, 1:] = np.swapaxes(par_rot, -1, -2) @ child_rot
     local = conv @ local @ conv.T  # root: R' = C R C^T; others: L' = C L C^T
-    euler = matrix_to_euler_zyx(local)  # [F,J,3] degrees
+    euler = _zyx_degrees(local)  # [F,J,3] degrees
     root_pos = (pos[:, 0] @ conv.T) * scale
     offsets = offsets @ conv.T
 

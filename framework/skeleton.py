@@ -1,10 +1,10 @@
-"""The 33-DOF kinematic skeleton shared by the synthetic studio and the pose estimators.
+"""The 33-DOF skeleton contract: DOF and joint names, joint limits, proportions and capsules.
 
 Conventions
 -----------
 World frame: metres, right-handed, Z up, floor at z = 0. In the rest pose (every rotation
 parameter 0) the person stands upright with straight legs, feet flat on the floor (when
-the root z translation equals :attr:`Skeleton.rest_pelvis_height`), **facing +X with
+the root z translation equals :attr:`SkeletonShape.rest_pelvis_height`), **facing +X with
 their left side toward +Y**, arms hanging straight down by the sides (not a T-pose),
 palms toward the thighs. Angles are radians.
 
@@ -42,9 +42,9 @@ So 33 = 3 translation + 30 rotation, 4 of them in the torso, as in Egashira et a
 The elbow group's second DOF is the wrist flexion (rather than a forearm twist, which
 would not move any point of a capsule body and could not be observed).
 
-Joint limits (:attr:`Skeleton.lower`, :attr:`Skeleton.upper`) are anatomical: knees and
-elbows flex one way only (0..150 deg), the hip extends 30 deg and flexes 130 deg, etc.
-Root translation and yaw are unbounded (+-inf).
+Joint limits (:attr:`SkeletonShape.lower`, :attr:`SkeletonShape.upper`) are anatomical:
+knees and elbows flex one way only (0..150 deg), the hip extends 30 deg and flexes 130 deg,
+etc. Root translation and yaw are unbounded (+-inf).
 
 Body shape: capsules (segment + radius) per body part, radii proportional to height and
 to the per-person ``girth`` factor. Proportions follow the usual anthropometric
@@ -52,9 +52,10 @@ fractions of stature (Drillis & Contini, as tabulated by Winter, "Biomechanics a
 Control of Human Movement"); ``segment_scale`` rescales individual segments for a
 specific person (e.g. one fitted to motion-capture data).
 
-Speed: :meth:`Skeleton.forward` is vectorised over poses (Python loops only over the 22
-joints); 500 poses take about 1 ms on one desktop core, about a quarter of it in
-``np.sin``/``np.cos`` (``python -m framework.skeleton`` prints a timing).
+This module holds the contract only: the tables below and :class:`SkeletonShape`, one
+person's proportions (rest offsets, limits, capsule radii, and where capsule ends and blob
+points sit on the joint frames). Posing a skeleton (forward kinematics, the capsules and
+blob points of a pose, self-collisions) is :class:`plugins.pose.kinematics.Skeleton`.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ import numpy as np
 
 __all__ = [
     "CAPSULE_NAMES",
+    "COLLISION_PAIRS",
     "DOF_GROUPS",
     "DOF_NAMES",
     "EVAL_INDEX",
@@ -75,9 +77,7 @@ __all__ = [
     "N_DOF",
     "PARTS",
     "SEGMENTS",
-    "Skeleton",
-    "capsule_distance",
-    "rotate_joint",
+    "SkeletonShape",
 ]
 
 DOF_NAMES: tuple[str, ...] = (
@@ -205,7 +205,7 @@ _CI = {n: i for i, n in enumerate(CAPSULE_NAMES)}
 # Self-collision pairs: (capsule a, fraction of a skipped from its proximal end, capsule b).
 # The upper arm and thigh touch the torso at the shoulder / hip by construction, so only
 # their distal part is tested; hands, forearms, shins and feet are tested whole.
-_COLLISION_PAIRS = tuple(
+COLLISION_PAIRS = tuple(
     [(f"{s}_upper_arm", 0.4, "torso") for s in ("right", "left")]
     + [(f"{s}_{b}", 0.0, "torso") for s in ("right", "left") for b in ("forearm", "hand")]
     + [(f"{s}_thigh", 0.5, "torso") for s in ("right", "left")]
@@ -217,73 +217,9 @@ _COLLISION_PAIRS = tuple(
 )
 
 
-def frame_points(rot: np.ndarray, pos: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """World points ``pos + rot @ local`` of local offsets attached to joint frames.
-
-    ``rot`` [..., 3, 3], ``pos`` [..., 3], ``local`` [..., 3] (broadcast), metres. Written
-    out per column instead of an einsum (whose tiny inner loops are 3-4 times slower);
-    ``Skeleton`` and ``plugins.pose.common.BodyModel`` share it, so both give the same bits.
-    """
-    return pos + (rot[..., 0] * local[..., 0, None] + rot[..., 1] * local[..., 1, None]
-                  + rot[..., 2] * local[..., 2, None])
-
-
-def rotate_joint(rot: np.ndarray, dofs: tuple[tuple[int, int, int], ...], cos: np.ndarray,
-                 sin: np.ndarray, tmp: np.ndarray, tmp2: np.ndarray) -> None:
-    """Apply a joint's elementary rotations in place: ``R <- R @ R_axis(t)`` per DOF.
-
-    ``rot`` [3,3,P] (batch axis last), ``dofs`` the joint's ``JOINT_DOFS`` entry, ``cos``
-    and ``sin`` [30,P] of the rotation DOFs (``sin`` already times the DOF sign), ``tmp``
-    and ``tmp2`` [3,P] scratch. Only columns a, b of R change, without temporaries; the
-    forward kinematics of ``Skeleton`` and of ``plugins.pose.common.BodyModel`` share it,
-    so both give the same bits.
-    """
-    for idx, axis, _ in dofs:
-        c, s = cos[idx - 3], sin[idx - 3]
-        col_a, col_b = rot[:, (axis + 1) % 3], rot[:, (axis + 2) % 3]
-        np.multiply(col_a, s, out=tmp)
-        col_a *= c
-        np.multiply(col_b, s, out=tmp2)
-        col_a += tmp2
-        col_b *= c
-        col_b -= tmp
-
-
-def capsule_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray,
-                     b1: np.ndarray) -> np.ndarray:
-    """Closest distance between segments [a0, a1] and [b0, b1] (arrays [..., 3], broadcast).
-
-    Vectorised closest-point computation (clamped line parameters, degenerate segments
-    handled). Returns [...] in the input units. Two capsules intersect iff this distance
-    is below the sum of their radii.
-    """
-    a0, a1, b0, b1 = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (a0, a1, b0, b1)))
-    d1, d2, r = a1 - a0, b1 - b0, a0 - b0
-    a = np.einsum("...i,...i", d1, d1)
-    e = np.einsum("...i,...i", d2, d2)
-    f = np.einsum("...i,...i", d2, r)
-    c = np.einsum("...i,...i", d1, r)
-    b = np.einsum("...i,...i", d1, d2)
-    eps = 1e-12
-    denom = a * e - b * b
-    # s on segment a from the infinite-line solution (0 when parallel or a is a point)
-    s = np.where(denom > eps * np.maximum(a * e, eps), (b * f - c * e) / np.where(
-        denom > 0, denom, 1.0), 0.0)
-    s = np.clip(s, 0.0, 1.0)
-    t = np.where(e > eps, (b * s + f) / np.where(e > eps, e, 1.0), 0.0)
-    # t outside [0, 1]: clamp it and recompute s for the clamped t
-    safe_a = np.where(a > eps, a, 1.0)
-    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), s)
-    s = np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s)
-    s = np.where(a > eps, s, 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    diff = (a0 + d1 * s[..., None]) - (b0 + d2 * t[..., None])
-    return np.sqrt(np.einsum("...i,...i", diff, diff))
-
-
 @dataclass(eq=False)
-class Skeleton:
-    """One person's body model: kinematic tree, joint limits and capsule shape.
+class SkeletonShape:
+    """One person's skeleton without a pose: proportions, joint limits and capsule shape.
 
     Attributes:
         height: nominal stature in metres; every length and radius scales with it.
@@ -293,6 +229,12 @@ class Skeleton:
         lower, upper: joint limits [33] (radians / metres; +-inf where unbounded).
         offsets: rest offsets [J, 3] of each joint in its parent's frame, metres.
         radii: capsule radii [B] metres, in ``CAPSULE_NAMES`` order.
+        capsule_frames_a, capsule_frames_b: [B] joint (``JOINT_NAMES`` index) whose frame
+            carries each capsule's end a / b.
+        capsule_local_a, capsule_local_b: [B, 3] those ends in their joint's frame, metres.
+        blob_frames, blob_local: [5] joint and [5, 3] local offset (metres) of each colour
+            blob centre (``PARTS`` order: face surface, palm centres, shoe centres).
+        rest_pelvis_height: root z (metres) at which the rest pose stands on z = 0.
     """
 
     height: float = 1.70
@@ -320,13 +262,6 @@ class Skeleton:
             if key in _LIMITS_DEG:
                 lower[i], upper[i] = np.deg2rad(_LIMITS_DEG[key])
         self.lower, self.upper = lower, upper
-
-        self._offset_axes = [np.flatnonzero(o) for o in self.offsets]
-        # Sign of each rotation DOF about its joint axis (mirrored left/right limbs).
-        self._dof_sign = np.zeros(N_DOF - 3)
-        for dofs in JOINT_DOFS:
-            for idx, _, sign in dofs:
-                self._dof_sign[idx - 3] = sign
 
         # Capsule end points as (frame joint index, local offset in metres).
         frames_a, frames_b, loc_a, loc_b, radii = [], [], [], [], []
@@ -359,36 +294,31 @@ class Skeleton:
             frames_a[c] = frames_b[c] = _JI[f"{side}_wrist"]
             loc_a[c] = 0.12 * end
             loc_b[c] = end * (1.0 - radii[c] / length)
-        self._cap_frames_a = np.array(frames_a)
-        self._cap_frames_b = np.array(frames_b)
-        self._cap_loc_a = np.array(loc_a)
-        self._cap_loc_b = np.array(loc_b)
+        self.capsule_frames_a = np.array(frames_a)
+        self.capsule_frames_b = np.array(frames_b)
+        self.capsule_local_a = np.array(loc_a)
+        self.capsule_local_b = np.array(loc_b)
         self.radii = np.array(radii)
 
         # Blob points: (frame joint, local offset).
         hand_r = self.offsets[_JI["right_hand"]]
         hand_l = self.offsets[_JI["left_hand"]]
         foot_c = 0.5 * (loc_a[_CI["right_foot"]] + loc_b[_CI["right_foot"]])
-        self._blob_frames = np.array(
+        self.blob_frames = np.array(
             [_JI["head"], _JI["right_wrist"], _JI["left_wrist"], _JI["right_ankle"],
              _JI["left_ankle"]])
-        self._blob_loc = np.array([
+        self.blob_local = np.array([
             # face: centroid of the skin cap in front of the head (0.4 head radii forward)
             np.array([0.022, 0.0, -0.005]) * h * scale["head"],
             0.45 * hand_r, 0.45 * hand_l,  # palm centre
             foot_c, foot_c,  # shoe centre
         ])
 
-        # Collision pair tables.
-        self._col_a = np.array([_CI[a] for a, _, _ in _COLLISION_PAIRS])
-        self._col_skip = np.array([f for _, f, _ in _COLLISION_PAIRS])
-        self._col_b = np.array([_CI[b] for _, _, b in _COLLISION_PAIRS])
-
         self.rest_pelvis_height = float(-(self.offsets[_JI["right_knee"], 2]
                                           + self.offsets[_JI["right_ankle"], 2])
                                         + ankle_h)
 
-    # ------------------------------------------------------------------ kinematics
+    # ------------------------------------------------------------------ poses
     def rest_params(self, position_xy: tuple[float, float] = (0.0, 0.0),
                     yaw: float = 0.0) -> np.ndarray:
         """Rest pose [33] standing at ``position_xy`` (metres) facing ``yaw`` (radians)."""
@@ -397,130 +327,6 @@ class Skeleton:
         p[2] = self.rest_pelvis_height
         p[3] = yaw
         return p
-
-    def _fk(self, params: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """Core FK on params [P, 33]: rotations (list of J arrays [3, 3, P]) and pos [J, 3, P].
-
-        The batch axis is last so that every update is a contiguous vector operation, and
-        each elementary rotation about a coordinate axis is applied as a rotation of two
-        columns of the parent matrix (``R @ R_axis(t)``) instead of a 3x3 matmul.
-        """
-        n = params.shape[0]
-        ang = params[:, 3:].T  # [30, P]
-        cos = np.cos(ang)
-        sin = np.sin(ang) * self._dof_sign[:, None]
-        pos = np.empty((len(JOINT_NAMES), 3, n))
-        rots: list[np.ndarray] = []
-        tmp, tmp2 = np.empty((3, n)), np.empty((3, n))
-        for j, (par, dofs) in enumerate(zip(JOINT_PARENTS, JOINT_DOFS, strict=True)):
-            if par < 0:
-                rot = np.zeros((3, 3, n))
-                rot[0, 0] = rot[1, 1] = rot[2, 2] = 1.0
-                pos[j] = params[:, :3].T
-            else:
-                parent_rot = rots[par]
-                pj = pos[j]
-                pj[...] = pos[par]
-                for k in self._offset_axes[j]:  # p_j = p_parent + R_parent @ offset_j
-                    np.multiply(parent_rot[:, k], self.offsets[j, k], out=tmp)
-                    pj += tmp
-                rot = parent_rot.copy() if dofs else parent_rot  # shared, never mutated
-            rotate_joint(rot, dofs, cos, sin, tmp, tmp2)
-            rots.append(rot)
-        return rots, pos
-
-    def forward_frames(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World rotations [P, J, 3, 3] and positions [P, J, 3] of every joint frame.
-
-        ``params`` is [P, 33] or [33] (then the leading P axis is dropped). The rotation of
-        joint j maps its local frame (x forward, y left, z up at rest) to the world.
-        """
-        params = np.asarray(params, dtype=float)
-        rots, pos = self._fk(np.atleast_2d(params))
-        rot = np.ascontiguousarray(np.stack(rots).transpose(3, 0, 1, 2))
-        pos_out = np.ascontiguousarray(pos.transpose(2, 0, 1))
-        if params.ndim == 1:
-            return rot[0], pos_out[0]
-        return rot, pos_out
-
-    def forward(self, params: np.ndarray) -> np.ndarray:
-        """Joint positions [P, J, 3] (or [J, 3] for params [33]), metres, JOINT_NAMES order."""
-        params = np.asarray(params, dtype=float)
-        pos = self._fk(np.atleast_2d(params))[1].transpose(2, 0, 1)
-        return np.ascontiguousarray(pos[0] if params.ndim == 1 else pos)
-
-    def eval_joints(self, params: np.ndarray) -> np.ndarray:
-        """Evaluation joints [P, 15, 3] (or [15, 3]) in ``EVAL_JOINTS`` order, metres."""
-        return self.forward(params)[..., EVAL_INDEX, :]
-
-    def _points(self, rot: np.ndarray, pos: np.ndarray, frames: np.ndarray,
-                local: np.ndarray) -> np.ndarray:
-        """World points [P, K, 3] of local offsets [K, 3] attached to joint frames [K]."""
-        return frame_points(rot[:, frames], pos[:, frames], local)
-
-    def blob_points(self, params: np.ndarray,
-                    frames: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-        """Colour-blob centres [P, 5, 3] (or [5, 3]) in ``PARTS`` order, metres.
-
-        Face: in front of the head centre (face surface); hands: palm centre beyond the
-        wrist; feet: centre of the shoe (foot capsule midpoint). ``frames``: the
-        ``forward_frames(params)`` of [P, 33] params if already at hand.
-        """
-        params = np.asarray(params, dtype=float)
-        rot, pos = frames if frames is not None else self.forward_frames(np.atleast_2d(params))
-        if rot.ndim == 3:  # forward_frames of a single [33] pose
-            rot, pos = rot[None], pos[None]
-        out = self._points(rot, pos, self._blob_frames, self._blob_loc)
-        return out[0] if params.ndim == 1 else out
-
-    def capsules(self, params: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-        """The body as capsules: ends a [P, B, 3], b [P, B, 3], radii [B] (metres), names [B].
-
-        Torso (pelvis to upper chest), pelvis and shoulder girdles, neck, head, upper arms,
-        forearms, hands, thighs, shins, feet (``CAPSULE_NAMES`` order). For params [33]
-        the P axis is dropped.
-        """
-        params = np.asarray(params, dtype=float)
-        rot, pos = self.forward_frames(np.atleast_2d(params))
-        a = self._points(rot, pos, self._cap_frames_a, self._cap_loc_a)
-        b = self._points(rot, pos, self._cap_frames_b, self._cap_loc_b)
-        if params.ndim == 1:
-            a, b = a[0], b[0]
-        return a, b, self.radii.copy(), list(CAPSULE_NAMES)
-
-    def self_collisions(self, params: np.ndarray, tolerance: float = 0.02) -> np.ndarray:
-        """True where the body intersects itself: bool [P] (or a bool for params [33]).
-
-        Tests the forearms, hands, shins, feet and the distal part of the upper arms and
-        thighs against the torso capsule, and the left leg against the right leg.
-        ``tolerance`` (metres, scaled by height/1.70) is the penetration allowed for soft
-        tissue and for the round capsule torso: capsules collide when their distance
-        < r_a + r_b - tolerance. (With 2 cm, none of the CMU handshake frames fitted by
-        ``plugins.dataset.cmu_motion`` collides; with 1 cm a forearm resting against the
-        belly would.)
-        """
-        params = np.asarray(params, dtype=float)
-        a, b, r, _ = self.capsules(np.atleast_2d(params))
-        skip = self._col_skip[None, :, None]
-        a0 = a[:, self._col_a] + skip * (b[:, self._col_a] - a[:, self._col_a])
-        dist = capsule_distance(a0, b[:, self._col_a], a[:, self._col_b], b[:, self._col_b])
-        limit = r[self._col_a] + r[self._col_b] - tolerance * self.height / 1.70
-        hit = np.any(dist < limit, axis=-1)
-        return hit[0] if params.ndim == 1 else hit
-
-    def sample_bone_points(self, params: np.ndarray, n_per_bone: int) -> np.ndarray:
-        """Points [P, B * n, 3] on the capsule centre lines (``CAPSULE_NAMES`` order).
-
-        Bone b contributes points at fractions (k + 0.5) / n, k = 0..n-1, of its segment
-        (so shared joints are not counted twice). Metres.
-        """
-        params = np.asarray(params, dtype=float)
-        a, b, _, _ = self.capsules(np.atleast_2d(params))
-        t = (np.arange(n_per_bone) + 0.5) / n_per_bone
-        pts = a[:, :, None] + t[None, None, :, None] * (b - a)[:, :, None]
-        pts = pts.reshape(a.shape[0], -1, 3)
-        return pts[0] if params.ndim == 1 else pts
 
     # ------------------------------------------------------------------ limits
     def clamp(self, params: np.ndarray) -> np.ndarray:
@@ -569,18 +375,3 @@ class Skeleton:
         """Index of a DOF in ``DOF_NAMES``."""
         return DOF_NAMES.index(name)
 
-
-if __name__ == "__main__":  # quick timing: python -m framework.skeleton
-    import time
-
-    sk = Skeleton()
-    rng = np.random.default_rng(0)
-    lo = np.where(np.isfinite(sk.lower), sk.lower, -1.0)
-    hi = np.where(np.isfinite(sk.upper), sk.upper, 1.0)
-    batch = rng.uniform(lo, hi, size=(500, N_DOF))
-    sk.forward(batch)
-    reps = 200
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        sk.forward(batch)
-    print(f"forward, 500 poses: {(time.perf_counter() - t0) / reps * 1e3:.3f} ms")

@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from framework.bvh import (
-    Y_UP_FROM_Z_UP,
-    bvh_joint_name,
-    euler_to_matrix,
-    matrix_to_euler_zyx,
-    read_bvh,
-    write_bvh,
-)
-from framework.skeleton import EVAL_JOINTS, JOINT_NAMES, N_DOF, Skeleton
+from framework.bvh import Y_UP_FROM_Z_UP, bvh_joint_name, read_bvh, write_bvh
+from framework.skeleton import EVAL_JOINTS, JOINT_NAMES, N_DOF
+from plugins.pose.kinematics import Skeleton
 
 CMU = Path(__file__).resolve().parents[1] / "plugins" / "dataset" / "data" / "cmu"
 UNIT = 0.056444
@@ -29,15 +24,29 @@ def random_in_limits(sk: Skeleton, n: int, seed: int) -> np.ndarray:
     return rng.uniform(lo, hi, size=(n, N_DOF))
 
 
-def test_zyx_euler_round_trip():
-    rng = np.random.default_rng(1)
-    angles = rng.uniform([-180, -90, -180], [180, 90, 180], size=(200, 3))
-    mats = euler_to_matrix(angles, "ZYX")
-    np.testing.assert_allclose(euler_to_matrix(matrix_to_euler_zyx(mats), "ZYX"), mats,
-                               atol=1e-10)
-    lock = euler_to_matrix(np.array([[30.0, 90.0, 20.0], [-50.0, -90.0, 10.0]]), "ZYX")
-    np.testing.assert_allclose(euler_to_matrix(matrix_to_euler_zyx(lock), "ZYX"), lock,
-                               atol=1e-10)
+def test_root_channels_and_gimbal_lock(tmp_path: Path):
+    """The root's ZYX channels are (yaw, pitch, roll) in degrees; at gimbal lock (pitch
+    90 deg, a hip flexed 90 deg) the file is written without warnings, X is 0 and Z takes
+    the rest, and the poses read back unchanged."""
+    sk = Skeleton()
+    d = sk.dof_index
+    params = np.stack([sk.rest_params((0.3, -0.2), 0.4) for _ in range(3)])
+    params[:, d("root_pitch")], params[:, d("root_roll")] = 0.2, 0.1
+    params[1, d("root_pitch")], params[1, d("root_roll")] = np.pi / 2, 0.3
+    params[2, d("right_hip_flexion")] = np.pi / 2
+    params[2, d("left_shoulder_flexion")] = np.pi / 2
+    path = tmp_path / "lock.bvh"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        write_bvh(path, sk, params, 1 / 30)
+    motion = read_bvh(path)
+    np.testing.assert_allclose(motion.motion[:, 3:6], np.rad2deg(
+        [[0.4, 0.2, 0.1], [0.4 - 0.3, np.pi / 2, 0.0], [0.4, 0.2, 0.1]]), atol=1e-6)
+    idx = [motion.index(bvh_joint_name(n)) for n in JOINT_NAMES]
+    np.testing.assert_allclose(motion.positions()[:, idx], sk.forward(params), atol=1e-5)
+    inner = [i for i, n in enumerate(JOINT_NAMES) if bvh_joint_name(n) == n]
+    np.testing.assert_allclose(motion.global_rotations()[:, [idx[i] for i in inner]],
+                               sk.forward_frames(params)[0][:, inner], atol=1e-5)
 
 
 @pytest.mark.parametrize(("y_up", "scale"), [(False, 1.0), (True, 100.0)])

@@ -1,6 +1,6 @@
 """Pose stage: likelihoods, constraints, tracking, BVH export, determinism, metrics.
 
-Scenes are built here: capsule skeletons voxelised on a grid (plugins.pose.common), masks
+Scenes are built here: capsule skeletons voxelised on a grid (capsule_scenes.py), masks
 by projecting the voxels into a small camera ring, blobs from ``Skeleton.blob_points``.
 """
 
@@ -11,22 +11,19 @@ import json
 import numpy as np
 import pytest
 import yaml
+from capsule_scenes import skeleton_blobs, voxelize_skeletons
 from conftest import ROOT, ring_cameras
 
 from framework.bvh import bvh_joint_name, read_bvh
 from framework.data import BlobDetections, FrameResult, GroundTruth, MultiViewFrame, PersonPose
 from framework.projection import project_person_masks
 from framework.registry import default_registry
-from framework.skeleton import JOINT_NAMES, N_DOF, Skeleton
+from framework.skeleton import JOINT_NAMES, N_DOF
 from framework.stages import SequenceInfo
 from plugins.evaluation.pose import mvmocap_evaluate
-from plugins.pose.common import (
-    BodyModel,
-    person_cues,
-    refine_head,
-    skeleton_blobs,
-    voxelize_skeletons,
-)
+from plugins.pose.body_model import BodyModel
+from plugins.pose.cues import person_cues, refine_head
+from plugins.pose.kinematics import Skeleton
 from plugins.pose.particle_filter import ParticleFilterPose
 from plugins.pose.voxel_fit import VoxelFitPose
 
@@ -267,7 +264,7 @@ def _level_batch(rng: np.random.Generator, dofs: np.ndarray, n: int = 40) -> np.
 def test_fast_frames_and_subsets_match_skeleton():
     """The fast FK path (only the frames a level needs) equals Skeleton.forward_frames and
     the subset evaluation equals the full one on the requested capsules/blob points."""
-    from plugins.pose.common import HEAD, LIMB_CAPSULES, TORSO_CAPSULES, capsule_indices
+    from plugins.pose.body_model import HEAD, LIMB_CAPSULES, TORSO_CAPSULES, capsule_indices
 
     body = BodyModel(SK, n_per_bone=4, face_target="head")
     rng = np.random.default_rng(7)
@@ -308,7 +305,7 @@ def test_vectorised_systematic_resampler_equals_filterpy():
     seed, and leaves numpy's global random state alone."""
     from filterpy.monte_carlo import systematic_resample
 
-    from plugins.pose.common import resample
+    from plugins.pose.annealing import resample
 
     state = np.random.get_state()
     for t in range(200):
@@ -327,7 +324,7 @@ def test_vectorised_systematic_resampler_equals_filterpy():
 def test_distance_field_trilinear_lookup():
     """The one-gather trilinear lookup interpolates the grid exactly (a linear field is
     reproduced) and adds the distance to the box outside it."""
-    from plugins.pose.common import DistanceField
+    from plugins.pose.cues import DistanceField
 
     ax = [np.arange(n) for n in (6, 7, 8)]
     gx, gy, gz = np.meshgrid(*ax, indexing="ij")
@@ -367,7 +364,7 @@ def test_exact_edt_and_surface_equal_scipy():
     shortest axis is not the first)."""
     from scipy import ndimage
 
-    from plugins.pose.common import exact_edt, surface_voxels
+    from plugins.pose.cues import exact_edt, surface_voxels
 
     rng = np.random.default_rng(3)
     for shape in ((9, 5, 12), (13, 17, 4), (6, 6, 6), (20, 3, 7)):
@@ -387,7 +384,7 @@ def test_distance_field_equals_scipy_formula():
     (one EDT to the surface voxels, -d - 0.5 inside, d - 0.5 outside, times the voxel)."""
     from scipy import ndimage
 
-    from plugins.pose.common import DistanceField
+    from plugins.pose.cues import DistanceField
 
     sk = Skeleton(1.75)
     vol, seg = voxelize_skeletons([sk], [sk.rest_params((0.0, 0.0), 0.4)], 0.04,
@@ -406,8 +403,9 @@ def test_distance_field_equals_scipy_formula():
 def test_limb_ik_puts_the_limb_end_on_the_target():
     """For targets a random pose really reaches, one of the IK swivels reproduces the
     hand/foot point exactly; every solution keeps the other DOFs and the joint limits."""
-    from framework.skeleton import DOF_GROUPS, PARTS, Skeleton
-    from plugins.pose.common import LIMB_PART, limb_ik
+    from framework.skeleton import DOF_GROUPS, PARTS
+    from plugins.pose.body_model import LIMB_PART
+    from plugins.pose.ik import limb_ik
 
     sk = Skeleton(height=1.72)
     rng = np.random.default_rng(3)
@@ -439,7 +437,6 @@ def test_body_calibration_recovers_proportions():
     the textbook skeleton (at the true pose) moves every fitted scale toward the truth and
     halves the joint error that the textbook proportions cause."""
     from plugins.pose.body_calibration import SEGMENTS, calibrate_skeleton
-    from plugins.pose.common import person_cues
 
     truth = {"spine": 0.88, "thigh": 1.06, "shin": 1.12, "forearm": 0.9,
              "shoulder_width": 1.08}

@@ -13,9 +13,8 @@ from framework.skeleton import (
     JOINT_PARENTS,
     N_DOF,
     PARTS,
-    Skeleton,
-    capsule_distance,
 )
+from plugins.pose.kinematics import Skeleton, capsule_distance
 
 J = {n: i for i, n in enumerate(JOINT_NAMES)}
 D = {n: i for i, n in enumerate(DOF_NAMES)}

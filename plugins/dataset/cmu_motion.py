@@ -45,7 +45,7 @@ pelvis         lfemur+rfemur / LeftUpLeg+RightUpLeg  midpoint of the hip joints 
 *_ankle        l/rfoot / Left/RightFoot
 ============== ========================== ================================================
 
-Fitting: each person gets a :class:`~framework.skeleton.Skeleton` whose nominal height is
+Fitting: each person gets a :class:`~plugins.pose.kinematics.Skeleton` whose nominal height is
 the least-squares scale of our segment lengths to the CMU ones and whose
 ``segment_scale`` matches the CMU spine, neck, shoulder and hip widths, arm and leg
 segments; then every frame is fitted by inverse kinematics (``scipy.optimize.
@@ -62,7 +62,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from framework.bvh import Y_UP_FROM_Z_UP, BVHMotion, read_bvh
-from framework.skeleton import EVAL_JOINTS, JOINT_NAMES, N_DOF, Skeleton
+from framework.skeleton import EVAL_JOINTS, JOINT_NAMES, N_DOF
+from plugins.pose.kinematics import Skeleton
 
 __all__ = [
     "CMU_DATA_DIR",

@@ -18,7 +18,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from framework.skeleton import DOF_NAMES, Skeleton, capsule_distance
+from framework.skeleton import DOF_NAMES
+from plugins.pose.kinematics import Skeleton, capsule_distance
 
 CONTACT_DEPTH = 0.03
 """How deep (metres) the touching capsules overlap at the contact keyframes."""

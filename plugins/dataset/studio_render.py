@@ -29,7 +29,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from framework.geometry import Camera, CameraRig
-from framework.skeleton import capsule_distance
+from plugins.pose.kinematics import capsule_distance
 
 SKIN_RGB: tuple[int, int, int] = (220, 170, 130)
 SHOE_RGB: tuple[int, int, int] = (40, 170, 60)

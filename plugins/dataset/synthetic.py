@@ -1,6 +1,6 @@
 """Dataset plugins: the synthetic studio, rendered on demand with full ground truth.
 
-People are capsule bodies of ``framework.skeleton.Skeleton`` (skin face and hands, green
+People are capsule bodies of ``plugins.pose.kinematics.Skeleton`` (skin face and hands, green
 shoes, per-person clothing; palette in ``plugins.dataset.studio_render``), seen by a
 calibrated ring of cameras (default 8 x 640x480, radius 4 m, height 2 m) and rendered by
 Open3D ray casting. Every frame carries ``GroundTruth``: label maps, the 15 evaluation
@@ -27,10 +27,10 @@ import numpy as np
 
 from framework.data import GroundTruth, MultiViewFrame
 from framework.registry import hookimpl
-from framework.skeleton import Skeleton
 from framework.stages import Dataset
 from plugins.dataset import motions
 from plugins.dataset.studio_render import Bodies, StudioRenderer, ring_rig
+from plugins.pose.kinematics import Skeleton
 
 TOUCH_TOLERANCE = 0.01
 """Bodies closer than this (metres) count as touching."""

@@ -31,8 +31,9 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from framework.data import PARTS
-from framework.skeleton import N_DOF, Skeleton
-from plugins.pose.common import PersonCues, point_segment_distance
+from framework.skeleton import N_DOF
+from plugins.pose.cues import PersonCues
+from plugins.pose.kinematics import Skeleton, point_segment_distance
 
 #: the proportions fitted (``Skeleton.segment_scale`` keys)
 SEGMENTS: tuple[str, ...] = ("spine", "thigh", "shin", "upper_arm", "forearm",

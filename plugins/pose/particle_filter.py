@@ -79,30 +79,23 @@ import numpy as np
 from framework.data import PARTS, FrameResult, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
-from framework.skeleton import DOF_GROUPS, Skeleton
+from framework.skeleton import DOF_GROUPS
+from plugins.pose.annealing import RESAMPLERS, annealing_weights, huber, resample
+from plugins.pose.base import PersonPoseStage
 from plugins.pose.body_calibration import calibrate_skeleton
-from plugins.pose.common import (
+from plugins.pose.body_model import (
     HEAD,
     LIMB_CAPSULES,
     LIMB_PART,
-    RESAMPLERS,
     TORSO_CAPSULES,
     BodyModel,
-    PersonCues,
-    PersonPoseStage,
-    add_refined_head,
-    annealing_weights,
     capsule_indices,
-    estimate_height,
-    huber,
-    initial_params,
-    limb_ik,
-    person_cues,
-    resample,
-    resolve_sides,
-    torso_centroid,
-    write_sequence,
 )
+from plugins.pose.cues import PersonCues, add_refined_head, person_cues, resolve_sides
+from plugins.pose.export import write_sequence
+from plugins.pose.ik import limb_ik
+from plugins.pose.initialisation import estimate_height, initial_params, torso_centroid
+from plugins.pose.kinematics import Skeleton
 
 LEVELS = ("torso", "arms", "legs")
 _TORSO_CAPS = capsule_indices(("torso",))  # the collision partner of every limb

@@ -33,25 +33,21 @@ from scipy.optimize import least_squares
 from framework.data import PARTS, FrameResult, PersonPose, VoxelVolume
 from framework.errors import ConfigError
 from framework.registry import hookimpl
-from framework.skeleton import DOF_GROUPS, N_DOF, Skeleton
+from framework.skeleton import DOF_GROUPS, N_DOF
+from plugins.pose.base import PersonPoseStage
 from plugins.pose.body_calibration import calibrate_skeleton
-from plugins.pose.common import (
+from plugins.pose.body_model import (
     HEAD,
     LIMB_CAPSULES,
     LIMB_PART,
     TORSO_CAPSULES,
     BodyModel,
-    PersonCues,
-    PersonPoseStage,
-    add_refined_head,
     capsule_indices,
-    estimate_height,
-    initial_params,
-    person_cues,
-    resolve_sides,
-    torso_centroid,
-    write_sequence,
 )
+from plugins.pose.cues import PersonCues, add_refined_head, person_cues, resolve_sides
+from plugins.pose.export import write_sequence
+from plugins.pose.initialisation import estimate_height, initial_params, torso_centroid
+from plugins.pose.kinematics import Skeleton
 
 
 class VoxelFitPose(PersonPoseStage):

@@ -1,0 +1,357 @@
+"""Per-person cues of one frame (:class:`PersonCues`): what a pose search looks at.
+
+* a signed distance field of the person's own voxels (:class:`DistanceField`, an exact
+  EDT on their bounding box + margin (:func:`exact_edt`, equal to
+  ``scipy.ndimage.distance_transform_edt``); negative inside, metres, trilinear lookup);
+* per view, the distance transform of the person's mask on the mask's bounding box,
+  normalised by its maximum (:class:`SilhouetteField`, the paper's cue);
+* the person's observed 3D blobs by part (a merged blob, carrying two ids, counts for
+  both people: both hands really are there), and optionally the head centre refined by a
+  Hough-circle search in the masks (:func:`refine_head`).
+
+Speed: :meth:`DistanceField.__call__` gathers the 8 cell corners at once, and
+:func:`exact_edt` / :func:`surface_voxels` replace scipy's EDT and erosion; each gives
+bit-identical results to the straightforward version (tests/test_pose.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from framework.data import PARTS, Blob3D, FrameResult, VoxelVolume, index_box
+from framework.errors import ConfigError
+from framework.geometry import CameraRig
+from framework.skeleton import CAPSULE_NAMES, SkeletonShape
+
+_HEAD_CAPSULE = CAPSULE_NAMES.index("head")
+
+def surface_voxels(occ: np.ndarray) -> np.ndarray:
+    """bool [X,Y,Z]: occupied cells with an empty (or out-of-box) 6-neighbour.
+
+    The same set as ``occ & ~ndimage.binary_erosion(occ, border_value=0)``, by six shifted
+    ANDs (a quarter of the erosion's time).
+    """
+    inner = occ.copy()
+    for ax in range(3):
+        a = np.moveaxis(inner, ax, 0)  # a view: the ANDs write into ``inner``
+        o = np.moveaxis(occ, ax, 0)
+        a[1:] &= o[:-1]
+        a[:-1] &= o[1:]
+        a[0] = a[-1] = False
+    return occ & ~inner
+
+
+def exact_edt(features: np.ndarray) -> np.ndarray:
+    """Euclidean distance [X,Y,Z] float64 (cells) of every cell to the nearest True cell.
+
+    Equal, bit for bit, to ``ndimage.distance_transform_edt(~features)`` (tests/test_pose.py)
+    at about half its time: OpenCV's exact 2D transform (``DIST_MASK_PRECISE``) per slice
+    across the shortest axis, whose squared distances (integers, recovered exactly by
+    rounding the float32 result squared) are then minimised along that axis,
+    ``D(i) = min_k g(i +- k) + k^2``, one shift per step (the axis is short: ~20 cells).
+    The square root of the exact integer is taken in float64, as scipy does.
+    ``features`` must hold at least one True cell.
+    """
+    ax = int(np.argmin(features.shape))
+    f = np.moveaxis(features, ax, 0)
+    src = np.ascontiguousarray(~f).view(np.uint8)  # nonzero = not a feature
+    n = f.shape[0]
+    g = np.full(f.shape, np.inf, dtype=np.float32)
+    for i in np.flatnonzero(f.reshape(n, -1).any(axis=1)).tolist():
+        d = cv2.distanceTransform(src[i], cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        np.rint(d * d, out=g[i])  # exact while d^2 < ~1e6 (person boxes: < 1e4)
+    out = g.copy()
+    tmp = np.empty_like(g)
+    for k in range(1, n):
+        k2 = np.float32(k * k)
+        t = np.add(g[:-k], k2, out=tmp[k:])
+        np.minimum(out[k:], t, out=out[k:])
+        t = np.add(g[k:], k2, out=tmp[:-k])
+        np.minimum(out[:-k], t, out=out[:-k])
+    # the root in float64 (as scipy); C order, what DistanceField's flat gather expects
+    return np.ascontiguousarray(np.moveaxis(np.sqrt(out, dtype=np.float64), 0, ax))
+
+
+@dataclass
+class DistanceField:
+    """Signed distance to a voxel set on a box around it, metres (negative inside).
+
+    Attributes:
+        origin: [3] world position of the centre of grid cell (0, 0, 0).
+        voxel_size: metres.
+        sdf: [X,Y,Z] float32 at the cell centres.
+    """
+
+    origin: np.ndarray
+    voxel_size: float
+    sdf: np.ndarray
+
+    def __post_init__(self) -> None:
+        # look-up tables of __call__, once per field instead of once per call
+        shape = np.array(self.sdf.shape)
+        sx, sy = int(shape[1] * shape[2]), int(shape[2])
+        self._hi = shape - 1.000001
+        self._strides = np.array([sx, sy, 1], dtype=np.int64)
+        # the 8 corner values of every cell side by side ([cells, 8], by shifted copies of
+        # the flat field, in (x, y, z) = 000, 001, 010, ... order): a look-up gathers one
+        # contiguous row per point instead of 8 scattered values
+        flat = self.sdf.ravel()
+        n = flat.size
+        self._stack = np.zeros((n, 8), dtype=flat.dtype)
+        for k, c in enumerate((0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1)):
+            self._stack[: n - c, k] = flat[c:]
+
+    @classmethod
+    def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,
+                     margin: int = 3) -> DistanceField:
+        """Field of the voxels ``indices`` [M,3] of ``volume``; ``margin`` empty cells around."""
+        lo, hi = index_box(indices)
+        lo, hi = lo - margin, hi + margin
+        occ = np.zeros(tuple(hi - lo), dtype=bool)
+        occ[tuple((indices - lo).T)] = True
+        # One EDT to the surface voxels (occupied with an empty 6-neighbour) instead of two
+        # (outside and inside): outside, the nearest occupied voxel is a surface voxel;
+        # inside, the nearest empty cell lies one step beyond the nearest surface voxel.
+        # The surface between an occupied and an empty centre is at half a voxel.
+        d = exact_edt(surface_voxels(occ))
+        # in place, the same values as np.where(occ, -d - 0.5, d - 0.5) * voxel_size
+        # (-d - 0.5 == -(d + 0.5) exactly) without its temporaries
+        np.add(d, 0.5, out=d, where=occ)
+        np.subtract(d, 0.5, out=d, where=~occ)
+        np.negative(d, out=d, where=occ)
+        d *= volume.voxel_size
+        origin = volume.origin + (lo + 0.5) * volume.voxel_size
+        return cls(origin, float(volume.voxel_size), d.astype(np.float32))
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Trilinear SDF at points [...,3] (outside the box: + distance to the box)."""
+        g = (points - self.origin) / self.voxel_size
+        gc = np.clip(g, 0.0, self._hi)
+        out = g - gc  # 0 inside the box
+        # the same sum as np.linalg.norm's add.reduce over the axis of 3, without its slow
+        # short inner loop: left to right, so the same bits
+        ox, oy, oz = out[..., 0], out[..., 1], out[..., 2]
+        beyond = np.sqrt(ox * ox + oy * oy + oz * oz) * self.voxel_size
+        i0 = np.floor(gc).astype(np.int64)
+        f = (gc - i0).astype(np.float32)
+        base = i0 @ self._strides  # exact in int64, the same as the per-axis products
+        v = np.take(self._stack, base, axis=0)  # [..., 8] the cell's corners
+        fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+        c00 = v[..., 0] * (1 - fz) + v[..., 1] * fz
+        c01 = v[..., 2] * (1 - fz) + v[..., 3] * fz
+        c10 = v[..., 4] * (1 - fz) + v[..., 5] * fz
+        c11 = v[..., 6] * (1 - fz) + v[..., 7] * fz
+        c0 = c00 * (1 - fy) + c01 * fy
+        c1 = c10 * (1 - fy) + c11 * fy
+        return c0 * (1 - fx) + c1 * fx + beyond
+
+
+@dataclass
+class SilhouetteField:
+    """Normalised distance transform of one person's mask in every view.
+
+    Attributes:
+        boxes: per view (x0, y0) of the crop, or None for an empty mask.
+        dts: per view float32 [h,w] distance transform / its max (0 outside the mask).
+    """
+
+    boxes: list[tuple[int, int] | None]
+    dts: list[np.ndarray | None]
+
+    @classmethod
+    def from_masks(cls, masks: np.ndarray) -> SilhouetteField:
+        """``masks`` [N,H,W] bool -> field (the DT is computed on each mask's bbox only)."""
+        boxes: list[tuple[int, int] | None] = []
+        dts: list[np.ndarray | None] = []
+        for m in masks:
+            rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+            if rows.size == 0:
+                boxes.append(None)
+                dts.append(None)
+                continue
+            y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+            crop = np.pad(m[y0:y1, x0:x1], 1).astype(np.uint8)  # pad: border = outside
+            dt = cv2.distanceTransform(crop, cv2.DIST_L2, 5)[1:-1, 1:-1]
+            dts.append((dt / max(float(dt.max()), 1e-6)).astype(np.float32))
+            boxes.append((int(x0), int(y0)))
+        return cls(boxes, dts)
+
+    def score(self, rig: CameraRig, points: np.ndarray, outside_penalty: float) -> np.ndarray:
+        """Mean over views of the per-point reward, [...] for points [...,3].
+
+        Reward: the normalised DT inside the mask, ``-outside_penalty`` outside it, 0 where
+        the point leaves the image (that view cannot judge). Views with an empty mask are
+        skipped.
+        """
+        flat = points.reshape(-1, 3)
+        total = np.zeros(len(flat), dtype=np.float32)
+        used = 0
+        for cam, box, dt in zip(rig, self.boxes, self.dts, strict=False):
+            if box is None:
+                continue
+            used += 1
+            if cam.has_distortion:
+                uv = cam.project(flat)
+            else:  # pinhole: one 3x4 product (same pixels as Camera.project)
+                h = flat @ cam.projection_matrix()[:, :3].T + cam.projection_matrix()[:, 3]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    uv = h[:, :2] / h[:, 2:3]
+                uv[cam.to_camera(flat)[:, 2] <= 1e-9] = np.nan
+            with np.errstate(invalid="ignore"):
+                u = np.rint(uv[:, 0]) - box[0]
+                v = np.rint(uv[:, 1]) - box[1]
+                inside_img = cam.in_image(uv)
+                in_box = (u >= 0) & (u < dt.shape[1]) & (v >= 0) & (v < dt.shape[0])
+            val = np.full(len(flat), -outside_penalty, dtype=np.float32)
+            ui = np.where(in_box, u, 0).astype(np.int64)
+            vi = np.where(in_box, v, 0).astype(np.int64)
+            inside = in_box & (dt[vi, ui] > 0)
+            val[inside] = dt[vi[inside], ui[inside]]
+            val[~inside_img] = 0.0
+            total += val
+        return (total / max(used, 1)).reshape(points.shape[:-1])
+
+
+@dataclass
+class PersonCues:
+    """What one person's pose search looks at in one frame.
+
+    Attributes:
+        person: id.
+        centers: [M,3] the person's voxel centres, metres.
+        field: signed distance field of those voxels (None without voxels).
+        silhouette: normalised mask distance transforms (None when not needed).
+        blobs: {part: [3] position} of the person's observed blobs (merged ones included);
+            the key ``head`` holds the Hough-refined head centre when there is one.
+        top: highest point of the person's voxels (z of the top face), metres.
+    """
+
+    person: int
+    centers: np.ndarray
+    field: DistanceField | None
+    silhouette: SilhouetteField | None = None
+    blobs: dict[str, np.ndarray] = field(default_factory=dict)
+    top: float = float("nan")
+
+    @property
+    def empty(self) -> bool:
+        return len(self.centers) == 0
+
+
+def person_blobs(blobs3d: list[Blob3D] | None, person: int) -> dict[str, np.ndarray]:
+    """{part: position} of the observed blobs of ``person``; a part seen twice keeps the
+    single-person blob over a merged one."""
+    out: dict[str, np.ndarray] = {}
+    merged: dict[str, bool] = {}
+    for b in blobs3d or []:
+        if person not in b.persons or not b.observed or b.part not in PARTS:
+            continue
+        pos = np.asarray(b.position, dtype=float)
+        if not np.all(np.isfinite(pos)):
+            continue
+        if b.part not in out or (merged[b.part] and not b.merged):
+            out[b.part] = pos
+            merged[b.part] = b.merged
+    return out
+
+
+def person_cues(result: FrameResult, person: int, need_field: bool, need_silhouette: bool,
+                margin: int = 3) -> PersonCues:
+    """Build the cues of ``person`` from a FrameResult (volume, segmentation, masks, blobs)."""
+    vol, seg = result.volume, result.segmentation
+    if vol is None or seg is None:
+        raise ConfigError("the pose stage needs reconstruction and segmentation stages "
+                          "before it; configure both (e.g. reconstruction=visual_hull "
+                          "segmentation=graph_cut)")
+    sel = seg.members(person)
+    if len(sel) != len(vol):
+        raise ConfigError(f"segmentation has {len(sel)} labels for {len(vol)} voxels")
+    idx = vol.indices[sel]
+    centers = vol.origin + (idx + 0.5) * vol.voxel_size
+    fld = DistanceField.from_indices(idx, vol, margin) if (need_field and len(idx)) else None
+    sil = None
+    if need_silhouette:
+        masks = (result.masks or {}).get(person)
+        if masks is None:
+            raise ConfigError(f"no per-person masks for person {person}: the silhouette "
+                              "likelihood needs result.masks (segmentation stage + projection)")
+        sil = SilhouetteField.from_masks(masks)
+    blobs = person_blobs(result.blobs.blobs3d if result.blobs is not None else None, person)
+    top = float(centers[:, 2].max() + 0.5 * vol.voxel_size) if len(idx) else float("nan")
+    return PersonCues(person, centers, fld, sil, blobs, top)
+
+
+def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray) -> dict[str, np.ndarray]:
+    """Swap a right/left hand (foot) blob pair when the swapped labels fit the predicted
+    limb ends [5,3] (``PARTS`` order) better: blob trackers swap sides during contact and
+    crossings, and a swapped foot pair would cross the legs."""
+    out = dict(blobs)
+    for r, left in (("right_hand", "left_hand"), ("right_foot", "left_foot")):
+        if r in out and left in out:
+            pr, pl = predicted[PARTS.index(r)], predicted[PARTS.index(left)]
+            straight = np.linalg.norm(pr - out[r]) + np.linalg.norm(pl - out[left])
+            swapped = np.linalg.norm(pr - out[left]) + np.linalg.norm(pl - out[r])
+            if swapped < straight:
+                out[r], out[left] = out[left], out[r]
+    return out
+
+
+def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: float,
+                min_views: int = 2) -> np.ndarray | None:
+    """Head centre [3] from circles in the person's masks around a guess (the face blob).
+
+    Per view: project the guess, crop a window of 2.5 projected head radii from the mask,
+    find circles of 0.7-1.4 projected radii with ``cv2.HoughCircles`` (gradient method)
+    and keep the one nearest the projected guess (within one radius); the kept circle
+    centres' rays are intersected in least squares. None when fewer than ``min_views``
+    views found a circle. ``masks`` [N,H,W] bool, ``radius`` the head radius in metres.
+    """
+    guess = np.asarray(guess, dtype=float)
+    origins, dirs = [], []
+    uvs, depths = rig.project_with_depth(guess[None])  # every view in one batch
+    for cam, mask, (u, v), depth in zip(rig, masks, uvs[:, 0].tolist(), depths[:, 0].tolist(),
+                                        strict=True):
+        if not (depth > 0 and math.isfinite(u) and math.isfinite(v)):
+            continue
+        r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
+        w = int(np.ceil(2.5 * r))
+        x0, y0 = int(round(u)) - w, int(round(v)) - w
+        xc, yc = max(x0, 0), max(y0, 0)
+        crop = mask[yc:y0 + 2 * w + 1, xc:x0 + 2 * w + 1]
+        if crop.size == 0 or not crop.any():
+            continue
+        img = cv2.GaussianBlur(crop.astype(np.uint8) * 255, (5, 5), 1.5)
+        circles = cv2.HoughCircles(img, cv2.HOUGH_GRADIENT, dp=1, minDist=max(r, 1.0),
+                                   param1=100, param2=max(4, int(0.5 * r)),
+                                   minRadius=int(0.7 * r), maxRadius=int(np.ceil(1.4 * r)))
+        if circles is None:
+            continue
+        c = (circles[0, :, :2] + np.array([xc, yc])).tolist()
+        gap, k = min((math.hypot(cu - u, cv - v), i) for i, (cu, cv) in enumerate(c))
+        if gap > r:
+            continue
+        o, d = cam.ray(np.array(c[k])[None])
+        origins.append(o)
+        dirs.append(d[0])
+    if len(dirs) < min_views:
+        return None
+    # least-squares intersection of the rays: sum_i (I - d d^T)(x - o_i) = 0
+    proj = np.eye(3)[None] - np.einsum("ni,nj->nij", np.array(dirs), np.array(dirs))
+    return np.linalg.solve(proj.sum(axis=0), np.einsum("nij,nj->i", proj, np.array(origins)))
+
+
+def add_refined_head(cues: PersonCues, rig: CameraRig, result: FrameResult,
+                     sk: SkeletonShape) -> None:
+    """Put the Hough-refined head centre into ``cues.blobs["head"]`` when it is found
+    (needs the face blob and ``result.masks``)."""
+    masks = (result.masks or {}).get(cues.person)
+    if "face" not in cues.blobs or masks is None:
+        return
+    radius = float(sk.radii[_HEAD_CAPSULE])
+    head = refine_head(rig, masks, cues.blobs["face"], radius)
+    if head is not None and np.linalg.norm(head - cues.blobs["face"]) < 3 * radius:
+        cues.blobs["head"] = head
