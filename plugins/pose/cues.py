@@ -22,10 +22,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from framework.data import PARTS, Blob3D, FrameResult, VoxelVolume, index_box
+from framework.data import PARTS, Blob3D, VoxelVolume, index_box
 from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.skeleton import CAPSULE_NAMES, SkeletonShape
+from framework.stages import FrameResult
 
 _HEAD_CAPSULE = CAPSULE_NAMES.index("head")
 
