@@ -234,6 +234,15 @@ def test_runner_frames_slice_and_stop_at_none(registry, tmp_path):
         frame_indices(4, {"step": 0})
 
 
+def test_a_disabled_stage_is_skipped_when_nothing_needs_it(registry):
+    # all_one and the amodal projection read the volume and the segmentation only
+    cfg = base_cfg(blobs={"name": "none"}, frames={"start": 0, "stop": 2, "step": 1})
+    summary = run_pipeline(cfg, None, registry=registry, progress=False, keep_results=True)
+    r = summary.results[0]
+    assert r.blobs is None and r.segmentation is not None and r.masks[1].any()
+    assert "time_ms.blobs" not in summary.rows[0]
+
+
 def test_runner_is_deterministic(registry):
     a = run_pipeline(base_cfg(), None, registry=registry, progress=False)
     b = run_pipeline(base_cfg(), None, registry=registry, progress=False)

@@ -231,10 +231,9 @@ def test_blob_ids_outside_the_sequence_are_a_data_error() -> None:
     grid = boxes(((0, 5), (0, 6), (0, 6)))
     with pytest.raises(DataError):
         prepared(GraphCut(), 2)(result_of(grid, far_end_blobs(3, 0)))
-    res = result_of(grid, far_end_blobs(1, 0))
-    res.blobs = None
-    with pytest.raises(DataError):
-        GraphCut()(res)
+    # a missing blob stage is caught when the pipeline is built (tests/test_stage_table.py)
+    for stage in (GraphCut(), NearestBlob(), ConnectedComponents()):
+        assert set(stage.requires) == {"volume", "blobs"}
 
 
 # ------------------------------------------------------------------- baselines

@@ -48,7 +48,7 @@ def test_runner_fills_every_enabled_stage_field():
     (["blobs=none"], "needs blobs from the blobs stage", "blobs=skin_color"),
     (["segmentation=none"], "needs segmentation from the segmentation stage",
      "segmentation=graph_cut"),
-    (["projection=none", "pose.likelihood=silhouette"],
+    (["projection=none", "pose.masks=projection"],
      "needs masks from the projection stage", "projection=visible"),
 ])
 def test_missing_requirement_is_one_line(overrides, needs, switch_on):
@@ -60,11 +60,9 @@ def test_missing_requirement_is_one_line(overrides, needs, switch_on):
     assert "=none" in msg.split("switch off")[-1]
 
 
-def test_stages_after_a_disabled_one_run_when_they_do_not_need_it():
-    # connected components needs only the volume: no blobs stage required
-    cfg = dict(compose(["dataset.num_frames=4", "frames.stop=1", "blobs=none",
-                        "segmentation=connected_components", "pose=none",
+def test_pose_reads_amodal_masks_without_a_projection_stage():
+    cfg = dict(compose(["dataset.num_frames=4", "frames.stop=2", "projection=none",
                         "reconstruction.resolution=32", "output.progress=false"]))
     summary = run_pipeline(cfg, progress=False, keep_results=True)
-    r = summary.results[0]
-    assert r.blobs is None and r.segmentation is not None and r.masks is not None
+    r = summary.results[-1]
+    assert r.masks is None and len(r.poses) == 2

@@ -32,6 +32,7 @@ heights: null              # [P] statures in metres; null (or null entries) = es
 field_margin: 3            # empty voxels around a person's box in the distance field
 face_target: head         # face blob marks: head (centre; the studio paints the whole head skin) | face
 head_refine: true          # Hough-circle head centre from the masks around the face blob, fused over views
+masks: amodal             # masks the head refinement and silhouette likelihood read: amodal (each person's full outline) | projection (the projection stage's)
 fuse_limbs: false          # arms and legs in one batch (independent given the torso; equal particles/rounds)
 ik_fraction: 0.2          # share of a limb's particles drawn by IK onto its blob (random elbow/knee swivel); 0 = off
 ik_gate: 0.0              # metres: only a hand/foot predicted this far off its blob gets IK proposals (0 = every limb, every frame)

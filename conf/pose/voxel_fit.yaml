@@ -12,5 +12,6 @@ heights: null              # [P] statures in metres; null = estimate from voxels
 field_margin: 3
 face_target: head         # face blob marks: head (centre; the studio paints the whole head skin) | face
 head_refine: true          # Hough-circle head centre from the masks around the face blob, fused over views
+masks: amodal             # masks the head refinement and silhouette likelihood read: amodal (each person's full outline) | projection (the projection stage's)
 calibrate: true            # fit the person's segment proportions to their voxels on their first frame
 calibrate_prior: 0.1       # std of the log-scale prior of that fit (small = textbook proportions)

@@ -6,9 +6,15 @@ either of them rather than making one import the other.
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
+
 from framework.errors import ConfigError
-from framework.stages import PoseStage
+from framework.stages import FrameResult, PoseStage
 from plugins.pose.body_model import FACE_TARGETS
+
+MASK_SOURCES = ("amodal", "projection")
 
 
 class PersonPoseStage(PoseStage):
@@ -23,13 +29,30 @@ class PersonPoseStage(PoseStage):
         calibrate: fit the person's segment proportions to their voxels on their first
             frame (``plugins.pose.body_calibration``); False = textbook proportions.
         calibrate_prior: std of the log-scale prior of that fit (small = stay textbook).
+        masks: the per-person masks the head refinement and the silhouette likelihood
+            read: "amodal" (each person's whole projection, built here by the registry's
+            ``amodal`` projection plugin, whatever the projection stage makes: these
+            cues want a person's full outline, also where someone stands in front) or
+            "projection" (the projection stage's masks).
         seed: run seed (injected); ``reset()`` reseeds.
+        registry: the plugin registry (injected), to build the amodal projection.
+
+    ``requires``: the volume, the segmentation and the blobs, and the projection stage's
+    masks when ``masks="projection"`` and a cue reads masks.
     """
 
     def __init__(self, *, heights: list | None = None, field_margin: int = 3,
                  face_target: str = "head", head_refine: bool = True, calibrate: bool = True,
-                 calibrate_prior: float = 0.1, seed: int = 0) -> None:
+                 calibrate_prior: float = 0.1, masks: str = "amodal", seed: int = 0,
+                 registry: Any = None) -> None:
         super().__init__()
+        if masks not in MASK_SOURCES:
+            raise ConfigError(f"pose.masks must be one of {', '.join(MASK_SOURCES)}, "
+                              f"got {masks!r}")
+        self.masks = masks
+        self._registry = registry
+        self._amodal = None
+        self._masks_of: tuple[int, dict[int, np.ndarray] | None] | None = None
         if face_target not in FACE_TARGETS:
             raise ConfigError(f"pose.face_target must be one of {FACE_TARGETS}, "
                               f"got {face_target!r}")
@@ -42,3 +65,26 @@ class PersonPoseStage(PoseStage):
         if self.calibrate_prior <= 0:
             raise ConfigError(f"pose.calibrate_prior must be > 0, got {calibrate_prior}")
         self.seed = int(seed)
+
+    def set_requires(self, reads_masks: bool) -> None:
+        """Declare what the plugin reads (``reads_masks``: a cue of its config reads
+        per-person masks)."""
+        needs = ("volume", "segmentation", "blobs")
+        if reads_masks and self.masks == "projection":
+            needs += ("masks",)
+        self.requires = needs
+
+    def person_masks(self, result: FrameResult) -> dict[int, np.ndarray] | None:
+        """{person: [N,H,W] bool} masks the cues read (``masks``), computed once a frame."""
+        if self.masks == "projection":
+            return result.masks
+        key = id(result)
+        if self._masks_of is None or self._masks_of[0] != key:
+            if self._amodal is None:
+                from framework.registry import default_registry
+
+                registry = self._registry or default_registry()
+                self._amodal = registry.build("projection", {"name": "amodal"})
+                self._amodal.prepare(self.rig, self.info)
+            self._masks_of = (key, self._amodal(result))
+        return self._masks_of[1]

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from framework.data import PARTS, Blob3D, VoxelVolume, index_box
-from framework.errors import ConfigError
+from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.skeleton import CAPSULE_NAMES, SkeletonShape
 from framework.stages import FrameResult
@@ -261,13 +261,11 @@ def person_blobs(blobs3d: list[Blob3D] | None, person: int) -> dict[str, np.ndar
 
 
 def person_cues(result: FrameResult, person: int, need_field: bool, need_silhouette: bool,
-                margin: int = 3) -> PersonCues:
-    """Build the cues of ``person`` from a FrameResult (volume, segmentation, masks, blobs)."""
+                margin: int = 3, masks: dict[int, np.ndarray] | None = None) -> PersonCues:
+    """Build the cues of ``person`` from a FrameResult's volume, segmentation and blobs,
+    and ``masks`` ({person: [N,H,W] bool}; default ``result.masks``) for the silhouette
+    field."""
     vol, seg = result.volume, result.segmentation
-    if vol is None or seg is None:
-        raise ConfigError("the pose stage needs reconstruction and segmentation stages "
-                          "before it; configure both (e.g. reconstruction=visual_hull "
-                          "segmentation=graph_cut)")
     sel = seg.members(person)
     if len(sel) != len(vol):
         raise ConfigError(f"segmentation has {len(sel)} labels for {len(vol)} voxels")
@@ -276,11 +274,11 @@ def person_cues(result: FrameResult, person: int, need_field: bool, need_silhoue
     fld = DistanceField.from_indices(idx, vol, margin) if (need_field and len(idx)) else None
     sil = None
     if need_silhouette:
-        masks = (result.masks or {}).get(person)
-        if masks is None:
-            raise ConfigError(f"no per-person masks for person {person}: the silhouette "
-                              "likelihood needs result.masks (segmentation stage + projection)")
-        sil = SilhouetteField.from_masks(masks)
+        mine = ((result.masks if masks is None else masks) or {}).get(person)
+        if mine is None:
+            raise DataError(f"no per-person masks for person {person}: the silhouette "
+                            "likelihood needs the projection stage's or the amodal masks")
+        sil = SilhouetteField.from_masks(mine)
     blobs = person_blobs(result.blobs.blobs3d if result.blobs is not None else None, person)
     top = float(centers[:, 2].max() + 0.5 * vol.voxel_size) if len(idx) else float("nan")
     return PersonCues(person, centers, fld, sil, blobs, top)
@@ -345,11 +343,11 @@ def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: fl
     return np.linalg.solve(proj.sum(axis=0), np.einsum("nij,nj->i", proj, np.array(origins)))
 
 
-def add_refined_head(cues: PersonCues, rig: CameraRig, result: FrameResult,
-                     sk: SkeletonShape) -> None:
+def add_refined_head(cues: PersonCues, rig: CameraRig,
+                     masks: dict[int, np.ndarray] | None, sk: SkeletonShape) -> None:
     """Put the Hough-refined head centre into ``cues.blobs["head"]`` when it is found
-    (needs the face blob and ``result.masks``)."""
-    masks = (result.masks or {}).get(cues.person)
+    (needs the face blob and the person's entry of ``masks``, {person: [N,H,W] bool})."""
+    masks = (masks or {}).get(cues.person)
     if "face" not in cues.blobs or masks is None:
         return
     radius = float(sk.radii[_HEAD_CAPSULE])

@@ -196,6 +196,7 @@ class ParticleFilterPose(PersonPoseStage):
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
         if likelihood not in ("voxel", "silhouette"):
             raise ConfigError(f"pose.likelihood must be voxel or silhouette, got {likelihood!r}")
+        self.set_requires(self.head_refine or likelihood == "silhouette")
         if resampler not in RESAMPLERS and resampler != "systematic_np":
             raise ConfigError(f"pose.resampler {resampler!r} unknown; use one of "
                               f"{', '.join(list(RESAMPLERS) + ['systematic_np'])}")
@@ -242,15 +243,19 @@ class ParticleFilterPose(PersonPoseStage):
         self.timings = {k: 0.0 for k in ("cues",) + LEVELS}
         persons = range(1, int(self.info.num_persons) + 1)
         out = []
+        t0 = time.perf_counter()
+        masks = (self.person_masks(result)
+                 if self.head_refine or self.likelihood == "silhouette" else None)
+        self.timings["cues"] += (time.perf_counter() - t0) * 1e3
         for p in persons:
             t0 = time.perf_counter()
             # calibration (on the person's first frame) needs the field
             first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
             cues = person_cues(result, p, self.likelihood == "voxel" or first,
-                               self.likelihood == "silhouette", self.field_margin)
+                               self.likelihood == "silhouette", self.field_margin, masks)
             st = self._state(p, cues)
             if self.head_refine and st is not None:
-                add_refined_head(cues, self.rig, result, st.sk)
+                add_refined_head(cues, self.rig, masks, st.sk)
             self.timings["cues"] += (time.perf_counter() - t0) * 1e3
             out.append(self._track(p, cues))
         self.frames.append(int(result.frame.index))

@@ -79,6 +79,7 @@ class VoxelFitPose(PersonPoseStage):
                  blob_weight: float = 1.0, prior_weight: float = 0.05, loss: str = "soft_l1",
                  f_scale: float = 2.0, max_nfev: int = 20, **cues: Any) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
+        self.set_requires(self.head_refine)
         if distance not in ("field", "kdtree"):
             raise ConfigError(f"pose.distance must be field or kdtree, got {distance!r}")
         if loss not in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
@@ -106,6 +107,7 @@ class VoxelFitPose(PersonPoseStage):
     def __call__(self, result: FrameResult) -> list[PersonPose]:
         self.timings = {"cues": 0.0, "fit": 0.0}
         out = []
+        masks = self.person_masks(result) if self.head_refine else None
         for p in range(1, int(self.info.num_persons) + 1):
             t0 = time.perf_counter()
             # calibration (on the person's first frame) needs the field
@@ -113,7 +115,7 @@ class VoxelFitPose(PersonPoseStage):
             cues = person_cues(result, p, self.distance == "field" or first, False,
                                self.field_margin)
             if self.head_refine and p in self.skeletons:
-                add_refined_head(cues, self.rig, result, self.skeletons[p])
+                add_refined_head(cues, self.rig, masks, self.skeletons[p])
             t1 = time.perf_counter()
             out.append(self._track(p, cues, result))
             self.timings["cues"] += (t1 - t0) * 1e3

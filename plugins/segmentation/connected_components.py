@@ -35,6 +35,8 @@ class ConnectedComponents(SegmentationStage):
         use_unobserved: also use blobs not seen this frame.
     """
 
+    requires = ("volume", "blobs")
+
     def __init__(
         self, connectivity: int = 26, eps: float = 0.02, use_unobserved: bool = True
     ) -> None:
@@ -50,8 +52,7 @@ class ConnectedComponents(SegmentationStage):
         self.info = None
 
     def __call__(self, result: FrameResult) -> Segmentation:
-        x = blob_inputs(result, "connected_components",
-                        getattr(self.info, "num_persons", None), self.use_unobserved)
+        x = blob_inputs(result, getattr(self.info, "num_persons", None), self.use_unobserved)
         if isinstance(x, Segmentation):
             return x
         volume, persons, pos, member = x.volume, x.persons, x.pos, x.member

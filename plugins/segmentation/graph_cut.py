@@ -52,7 +52,7 @@ class GraphCut(PottsStage):
     def __call__(self, result: FrameResult) -> Segmentation:
         t0 = time.perf_counter()
         # no blobs: all voxels to person 1, which has E = 0 (no data term, no boundary)
-        x = blob_inputs(result, "graph_cut", getattr(self.info, "num_persons", None),
+        x = blob_inputs(result, getattr(self.info, "num_persons", None),
                         self.use_unobserved, no_blob_energy=0.0)
         if isinstance(x, Segmentation):
             return x

@@ -1,8 +1,10 @@
-"""What the segmenters read from a frame, and their answers for frames with nothing to split.
+"""What the blob-driven segmenters read from a frame, and their answers for frames with
+nothing to split.
 
-``require_volume`` / ``require_blobs`` fail with one line when an earlier stage is
-missing; ``blob_inputs`` gathers the voxels and the blob data term's inputs, or returns
-the documented segmentation of a trivial frame (no voxels, no blobs).
+``blob_inputs`` gathers the voxels and the blob data term's inputs, or returns the
+documented segmentation of a trivial frame (no voxels, no blobs). The volume and the
+blobs are there: the segmenters declare ``requires = ("volume", "blobs")`` and the
+pipeline checks it when it is built.
 """
 
 from __future__ import annotations
@@ -12,30 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from framework.data import BlobDetections, Segmentation, VoxelVolume
-from framework.errors import DataError
+from framework.data import Segmentation, VoxelVolume
 from framework.stages import FrameResult
 from plugins.segmentation.blob_term import active_columns, blob_arrays, person_ids
-
-
-def require_volume(result: FrameResult, plugin: str) -> VoxelVolume:
-    """The frame's voxel volume, or a one-line DataError when no reconstruction ran."""
-    if result.volume is None:
-        raise DataError(
-            f"segmentation {plugin!r} needs result.volume; configure a reconstruction stage "
-            "(e.g. reconstruction=visual_hull)"
-        )
-    return result.volume
-
-
-def require_blobs(result: FrameResult, plugin: str) -> BlobDetections:
-    """The frame's blobs, or a one-line DataError when no blob stage ran."""
-    if result.blobs is None:
-        raise DataError(
-            f"segmentation {plugin!r} needs result.blobs; configure a blob stage "
-            "(e.g. blobs=skin_color)"
-        )
-    return result.blobs
 
 
 @dataclass
@@ -56,14 +37,12 @@ class BlobInputs:
     cols: np.ndarray
 
 
-def blob_inputs(result: FrameResult, plugin: str, num_persons: int | None,
-                use_unobserved: bool, no_blob_energy: float = float("nan")
-                ) -> BlobInputs | Segmentation:
+def blob_inputs(result: FrameResult, num_persons: int | None, use_unobserved: bool,
+                no_blob_energy: float = float("nan")) -> BlobInputs | Segmentation:
     """The frame's voxels and blobs, or the documented answer of a trivial frame:
     no voxels -> an empty segmentation; no blobs at all -> every voxel to person 1
     (nothing tells the people apart), with energy ``no_blob_energy``."""
-    volume = require_volume(result, plugin)
-    blobs = require_blobs(result, plugin)
+    volume, blobs = result.volume, result.blobs
     persons = person_ids(blobs, num_persons)
     if len(volume) == 0:
         return empty_segmentation(persons)

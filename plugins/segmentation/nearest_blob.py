@@ -27,6 +27,8 @@ class NearestBlob(SegmentationStage):
         use_unobserved: also use blobs not seen this frame.
     """
 
+    requires = ("volume", "blobs")
+
     def __init__(self, eps: float = 0.02, use_unobserved: bool = True) -> None:
         super().__init__()
         if not eps > 0:
@@ -36,7 +38,7 @@ class NearestBlob(SegmentationStage):
         self.info = None
 
     def __call__(self, result: FrameResult) -> Segmentation:
-        x = blob_inputs(result, "nearest_blob", getattr(self.info, "num_persons", None),
+        x = blob_inputs(result, getattr(self.info, "num_persons", None),
                         self.use_unobserved)
         if isinstance(x, Segmentation):
             return x

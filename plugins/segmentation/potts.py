@@ -304,6 +304,8 @@ class PottsStage(SegmentationStage):
             (PyMaxflow grid functions over the bounding box); same cut.
     """
 
+    requires = ("volume", "blobs")
+
     #: plugin name in error messages
     plugin = "segmentation"
 

@@ -25,7 +25,7 @@ from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, SequenceInfo
-from plugins.segmentation.inputs import empty_segmentation, require_volume
+from plugins.segmentation.inputs import empty_segmentation
 from plugins.segmentation.potts import PottsStage, VoxelGrid, minimise_potts, potts_energy
 
 DEFAULT_INIT: dict[str, Any] = {"name": "graph_cut"}
@@ -88,7 +88,7 @@ class Temporal(PottsStage):
         self.frames_since_init = 0
 
     def __call__(self, result: FrameResult) -> Segmentation:
-        volume = require_volume(result, "temporal")
+        volume = result.volume
         n_info = getattr(self.info, "num_persons", None)
         if len(volume) == 0:
             persons = self._persons or tuple(range(1, (n_info or 0) + 1))
