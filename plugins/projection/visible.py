@@ -267,21 +267,27 @@ class Visible(ProjectionStage):
         near = {}
         for v, (x0, y0, x1, y1), crops, _ in done:
             single = self._single(crops, persons)
+            present = [p for p in persons if single[p].any()]
+            img = images[v, y0:y1, x0:x1]
+            if len(present) < 2:  # one person alone in the view: all of it is sure
+                for p in present:
+                    hist[p] += np.bincount(self._codes(img[single[p]]), minlength=nb)
+                continue
             dist = {p: cv2.distanceTransform((~single[p]).astype(np.uint8), cv2.DIST_L2, 3)
-                    for p in persons}
+                    for p in present}
             near[v] = (single, dist)
-            codes = self._codes(images[v, y0:y1, x0:x1])
-            for p in persons:
+            for p in present:
                 sure = single[p].copy()
-                for q in persons:
+                for q in present:
                     if q != p:
                         sure &= dist[q] > self.band_px
-                hist[p] += np.bincount(codes[sure], minlength=nb)
+                hist[p] += np.bincount(self._codes(img[sure]), minlength=nb)
         nll = {p: -np.log(h / h.sum()) for p, h in hist.items()}
         for v, (x0, y0, x1, y1), crops, cast in done:
-            if cast:
+            if cast and v in near:
                 single, dist = near[v]
-                self._refine(crops, single, dist, images[v, y0:y1, x0:x1], nll, persons)
+                self._refine(crops, single, dist, images[v, y0:y1, x0:x1], nll,
+                             tuple(dist))
 
     @staticmethod
     def _single(crops: dict[int, np.ndarray], persons: tuple[int, ...]
@@ -296,9 +302,16 @@ class Visible(ProjectionStage):
         person(s) of the nearest hit pixel within ``fill_px`` (ties: all of them)."""
         if len(miss) == 0:
             return
+        # hits farther than fill_px from every miss do not matter: work in the misses' box
+        pad = int(np.ceil(self.fill_px)) + 1
+        shape = crops[persons[0]].shape
+        r0, c0 = max(int(miss[:, 1].min()) - pad, 0), max(int(miss[:, 0].min()) - pad, 0)
+        r1 = min(int(miss[:, 1].max()) + pad + 1, shape[0])
+        c1 = min(int(miss[:, 0].max()) + pad + 1, shape[1])
+        local = miss - (c0, r0)
         dist = np.stack([
-            cv2.distanceTransform((1 - crops[p]).astype(np.uint8), cv2.DIST_L2, 3)
-            [miss[:, 1], miss[:, 0]] for p in persons
+            cv2.distanceTransform((1 - crops[p][r0:r1, c0:c1]).astype(np.uint8), cv2.DIST_L2,
+                                  3)[local[:, 1], local[:, 0]] for p in persons
         ])  # [P,K] pixels to each person's hits
         best = dist.min(axis=0)
         ok = best <= self.fill_px
