@@ -29,6 +29,7 @@ def pipeline_cfg(dataset: dict, silhouette: str = "given") -> dict:
         "reconstruction": {"name": "visual_hull", "resolution": 48},
         "blobs": {"name": "skin_color", "fusion": {"min_views": 2}},
         "segmentation": {"name": "graph_cut"},
+        "projection": {"name": "visible"},
         "pose": {"name": "none"},
     }
 
