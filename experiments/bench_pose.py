@@ -86,7 +86,7 @@ def load(seq: str, modes: list[str], max_frames: int | None):
             obj.prepare(ds.rig, info)
             obj.reset()
             stages.append((stage, obj))
-    from framework.stages import RESULT_FIELDS
+    from framework.stages import STAGE_SPECS
 
     out: dict[str, list[FrameResult]] = {m: [] for m in modes}
     n = len(ds) if max_frames is None else min(len(ds), max_frames)
@@ -96,7 +96,7 @@ def load(seq: str, modes: list[str], max_frames: int | None):
         if "full" in modes:
             r = FrameResult(frame=frame)
             for stage, obj in stages:
-                setattr(r, RESULT_FIELDS[stage], obj(r))
+                setattr(r, STAGE_SPECS[stage].field, obj(r))
             r.masks = project_person_masks(ds.rig, r.volume, r.segmentation, r.silhouettes)
             r.silhouettes = None
             # the pipeline's id alignment (framework.pipeline): the pipeline's person 1

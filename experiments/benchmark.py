@@ -41,10 +41,10 @@ from framework.cli import compose
 from framework.experiment_tools import CachedFrames, machine
 from framework.pipeline import run_pipeline
 from framework.registry import Registry, default_registry
-from framework.stages import Dataset, FrameResult
+from framework.stages import STAGES, Dataset, FrameResult
 
 RESULTS = Path(__file__).resolve().parent / "results"
-STAGES = ["silhouette", "reconstruction", "blobs", "segmentation", "projection", "pose"]
+STAGES = list(STAGES[1:])  # the per-frame stages, in pipeline order
 RESOLUTIONS = [32, 48, 64, 96, 128]
 CAMERAS = [4, 6, 8, 12, 16]
 WARMUP = 2
