@@ -2,9 +2,10 @@
 its camera ray meets first.
 
 Per frame, the exposed faces of the occupied voxels become a triangle mesh (two
-triangles per face, each tagged with its voxel) and every silhouette pixel's ray is cast
-into it with Open3D's ``RaycastingScene``, so visibility is exact per pixel, not per
-splatted disc. A pixel takes the labels of the first voxel its ray hits: the primary
+triangles per face, each tagged with its voxel; each face drawn ``inset`` of a voxel inside
+its voxel) and the ray of every silhouette pixel where two people's projections overlap is
+cast into it with Open3D's ``RaycastingScene``, so visibility is exact per pixel, not
+per splatted disc. A pixel takes the labels of the first voxel its ray hits: the primary
 label, and the secondary one too for a voxel that belongs to both people, so the masks
 of one view overlap only on such dual-labelled voxels. A silhouette pixel whose ray
 misses every voxel (the hull's outline is a voxel staircase) takes the labels of the
@@ -39,13 +40,15 @@ _FACES: tuple[tuple[int, int, np.ndarray], ...] = tuple(
 )
 
 
-def surface_mesh(volume: VoxelVolume) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The exposed faces of the occupied voxels as triangles.
+def surface_mesh(volume: VoxelVolume, inset: float = 0.0
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exposed faces of the occupied voxels as triangles, each face moved ``inset``
+    voxel edges into its voxel (0 = the cubes' own faces).
 
     Returns:
-        vertices [V,3] float32 world positions (metres) of the voxel-corner lattice over
-        the occupied box, triangles [T,3] uint32 into them, and voxel [T] int64: the row
-        of ``volume.indices`` each triangle belongs to. Empty volume: empty arrays.
+        vertices [4F,3] float32 world positions (metres) of the F faces' corners,
+        triangles [2F,3] uint32 into them, and voxel [2F] int64: the row of
+        ``volume.indices`` each triangle belongs to. Empty volume: empty arrays.
     """
     if len(volume) == 0:
         return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32),
@@ -58,24 +61,24 @@ def surface_mesh(volume: VoxelVolume) -> tuple[np.ndarray, np.ndarray, np.ndarra
     rows[local[:, 0] + 1, local[:, 1] + 1, local[:, 2] + 1] = np.arange(len(local))
     occ = rows >= 0
     inner = occ[1:-1, 1:-1, 1:-1]
-    lattice = size + 1  # corners per axis
-    tris, owner = [], []
+    quads, owner = [], []
     for axis, side, corners in _FACES:
         sl = [slice(1, -1)] * 3
         sl[axis] = slice(2, None) if side else slice(0, -2)
-        exposed = inner & ~occ[tuple(sl)]
-        ijk = np.argwhere(exposed)
+        ijk = np.argwhere(inner & ~occ[tuple(sl)])
         if len(ijk) == 0:
             continue
-        quad = ijk[:, None, :] + corners[None]  # [F,4,3] lattice corners
-        vid = (quad[..., 0] * lattice[1] + quad[..., 1]) * lattice[2] + quad[..., 2]
-        tris += [vid[:, [0, 1, 2]], vid[:, [0, 2, 3]]]
-        row = rows[ijk[:, 0] + 1, ijk[:, 1] + 1, ijk[:, 2] + 1]
-        owner += [row, row]
-    grid = np.stack(np.meshgrid(*[np.arange(n) for n in lattice], indexing="ij"), -1)
-    vertices = (volume.origin + (grid.reshape(-1, 3) + lo) * volume.voxel_size)
-    return (vertices.astype(np.float32), np.concatenate(tris).astype(np.uint32),
-            np.concatenate(owner))
+        quad = (ijk[:, None, :] + corners[None]).astype(np.float64)  # [F,4,3] voxel units
+        quad[..., axis] += -inset if side else inset
+        quads.append(quad.reshape(-1, 3))
+        owner.append(rows[ijk[:, 0] + 1, ijk[:, 1] + 1, ijk[:, 2] + 1])
+    first = np.arange(sum(len(q) for q in quads) // 4, dtype=np.int64) * 4
+    triangles = np.concatenate([np.stack([first, first + 1, first + 2], 1),
+                                np.stack([first, first + 2, first + 3], 1)])
+    vertices = volume.origin + (np.concatenate(quads) + lo) * volume.voxel_size
+    rows_of = np.concatenate(owner)
+    return (vertices.astype(np.float32), triangles.astype(np.uint32),
+            np.concatenate([rows_of, rows_of]))
 
 
 def _person_boxes(cam: Camera, centers: np.ndarray, member: dict[int, np.ndarray],
@@ -105,6 +108,10 @@ class Visible(ProjectionStage):
     occluded, so only those are cast.
 
     Args:
+        inset: each exposed voxel face is cast this share of a voxel edge inside its
+            voxel. A voxel is occupied when its centre projects into every silhouette,
+            so its full cube overstates the hull by up to half a voxel, and in a view
+            where one person stands in front, that overstatement covers the other.
         fill_px: a silhouette pixel whose ray misses the voxels takes the labels of the
             nearest hit pixel up to this many pixels away; 0 = hits only.
         refine: relabel the pixels along the boundary between two people in a view by a
@@ -119,16 +126,20 @@ class Visible(ProjectionStage):
         bins: colour histogram bins per RGB channel.
     """
 
-    def __init__(self, fill_px: float = 8.0, refine: bool = True, band_px: int = 6,
+    def __init__(self, inset: float = 0.4, fill_px: float = 8.0, refine: bool = True,
+                 band_px: int = 20,
                  colour_weight: float = 1.0, prior_weight: float = 1.0,
                  smooth: float = 4.0, bins: int = 16) -> None:
         super().__init__()
+        if not 0 <= inset < 0.5:
+            raise ConfigError(f"projection.inset must be in [0, 0.5) voxels, got {inset}")
         if fill_px < 0:
             raise ConfigError(f"projection.fill_px must be >= 0 pixels, got {fill_px}")
         if band_px < 1:
             raise ConfigError(f"projection.band_px must be >= 1 pixel, got {band_px}")
         if not 2 <= bins <= 64:
             raise ConfigError(f"projection.bins must be in 2..64, got {bins}")
+        self.inset = float(inset)
         self.fill_px = float(fill_px)
         self.refine = bool(refine)
         self.band_px = int(band_px)
@@ -215,7 +226,7 @@ class Visible(ProjectionStage):
         if len(rays):
             import open3d as o3d
 
-            vertices, triangles, owner = surface_mesh(volume)
+            vertices, triangles, owner = surface_mesh(volume, self.inset)
             scene = o3d.t.geometry.RaycastingScene()
             scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
             prim = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy()
