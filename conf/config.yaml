@@ -23,6 +23,8 @@ frames:
 output:
   progress: true      # progress bar on stderr
   artefacts: true     # frames/<index>.npz per frame (voxels, labels, blobs, poses) for `mvmocap render`
+  overwrite: false    # a run directory holding a finished run (metrics.json / run.json) is
+                      # refused; true deletes that run's files (not others) and runs again
 
 hydra:
   run:

@@ -2,8 +2,10 @@
 
 ``mvmocap aggregate SWEEP_DIR [--metric KEY ...] [--param KEY]`` reads every run under
 SWEEP_DIR (Hydra multirun layout: ``N/metrics.json`` and ``N/.hydra/overrides.yaml``),
-writes ``SWEEP_DIR/aggregate.csv`` (one row per run: the overrides, then every metric)
-and one PNG per requested metric against the swept parameter.
+writes ``SWEEP_DIR/aggregate.csv`` (one row per run: the overrides, ``complete`` from
+the run's ``run.json``, then every metric; a ``null`` metric reads as NaN) and one PNG
+per requested metric against the swept parameter. Each incomplete run is named in a
+warning line.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -38,7 +42,14 @@ def collect(sweep_dir: Path) -> tuple[list[dict], list[str]]:
                 key, _, value = str(item).lstrip("+").partition("=")
                 row[key] = _parse_value(value)
                 override_keys[key] = None
-        row.update(json.loads(metrics_file.read_text()))
+        from framework.pipeline import incomplete_warning, read_run_info
+
+        info = read_run_info(run)
+        row["complete"] = bool(info.get("complete", True)) if info is not None else True
+        if not row["complete"]:
+            print(incomplete_warning(run, info), file=sys.stderr)
+        metrics = json.loads(metrics_file.read_text())
+        row.update({k: math.nan if v is None else v for k, v in metrics.items()})
         rows.append(row)
     if not rows:
         raise DataError(f"no metrics.json under {sweep_dir}; pass the directory of a "
@@ -116,7 +127,7 @@ def main(argv: Sequence[str]) -> int:
                         f"swept: {', '.join(swept) or '(none)'}")
     group = next((k for k in swept if k != param), None)
     metrics = args.metric or sorted(
-        k for k in rows[0] if k not in override_keys and k not in ("run", "frames")
+        k for k in rows[0] if k not in override_keys and k not in ("run", "frames", "complete")
         and not k.startswith("time_ms.") and isinstance(rows[0][k], float))
     for m in metrics:
         if all(m not in r for r in rows):

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from framework.atomic import write_text_atomic
 from framework.skeleton import JOINT_NAMES, JOINT_PARENTS
 from plugins.pose.kinematics import Skeleton, axis_rotation
 
@@ -308,4 +309,4 @@ def write_bvh(
     data = np.concatenate(columns, axis=1)
     lines += ["MOTION", f"Frames: {data.shape[0]}", f"Frame Time: {frame_time:.8f}"]
     lines += [" ".join(f"{x:.6f}" for x in row) for row in data]
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")

@@ -21,8 +21,9 @@ usage: mvmocap COMMAND [ARGS]
 commands:
   run [OVERRIDES]      run the pipeline (Hydra overrides; -m for a sweep)
   plugins              list every stage and its registered plugins with parameters
-  generate dataset=NAME out=DIR [OVERRIDES]
+  generate dataset=NAME out=DIR [--force] [OVERRIDES]
                        write a dataset (e.g. the synthetic studio) in the on-disk format
+                       (a non-empty DIR needs --force, which deletes it first)
   aggregate SWEEP_DIR [--metric KEY] [--param KEY]
                        collect a sweep's runs into aggregate.csv and metric-vs-parameter PNGs
 {extra}
@@ -36,8 +37,10 @@ examples:
   mvmocap generate dataset=synthetic_handshake out=/tmp/handshake
   mvmocap aggregate multirun/2026-12-12/10-00-00 --metric segmentation.voxel_accuracy
 
-Every run writes config.yaml, frames.csv and metrics.json into its Hydra run directory
-(outputs/DATE/TIME, or multirun/DATE/TIME/N for sweeps).
+Every run writes config.yaml, frames.csv, metrics.json and run.json into its Hydra run
+directory (outputs/DATE/TIME, or multirun/DATE/TIME/N for sweeps); a directory that
+holds a run already is refused unless output.overwrite=true. Ctrl-C stops after the
+current frame, writes the partial results (run.json: complete=false) and exits 130.
 """
 
 EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
@@ -249,6 +252,40 @@ def _help_template_override() -> str:
     return "hydra.help.template='${mvmocap_help:${hydra.help.header},${hydra.help.footer}}'"
 
 
+def _override_value(overrides: Sequence[str], key: str) -> str | None:
+    """The value of the last ``key=VALUE`` (or ``+key=VALUE``) override, else None."""
+    found = None
+    for o in overrides:
+        k, eq, value = o.lstrip("+").partition("=")
+        if eq and k == key:
+            found = value
+    return found
+
+
+def _check_run_dirs(flags: Sequence[str], overrides: Sequence[str]) -> None:
+    """Refuse an explicit ``hydra.run.dir`` / ``hydra.sweep.dir`` that holds a finished
+    run, before Hydra writes into it (``run_pipeline`` checks each job's directory too)."""
+    from framework.pipeline import finished_run_marker
+
+    overwrite = str(_override_value(overrides, "output.overwrite")).lower() == "true"
+    if overwrite:
+        return
+    multirun = any(f in ("-m", "--multirun") for f in flags)
+    run_dir = _override_value(overrides, "hydra.sweep.dir" if multirun else "hydra.run.dir")
+    if not run_dir or "${" in run_dir:
+        return
+    dirs = [Path(run_dir)]
+    if multirun and Path(run_dir).is_dir():
+        dirs = sorted(p for p in Path(run_dir).iterdir() if p.is_dir())
+    for d in dirs:
+        marker = finished_run_marker(d)
+        if marker is not None:
+            raise ConfigError(
+                f"{d} already holds a run ({marker.name}); choose another "
+                f"{'hydra.sweep.dir' if multirun else 'hydra.run.dir'}, or pass "
+                "output.overwrite=true to replace it")
+
+
 def cmd_run(argv: Sequence[str]) -> int:
     import hydra
 
@@ -261,6 +298,7 @@ def cmd_run(argv: Sequence[str]) -> int:
     if not any(f in ("-h", "--help", "--hydra-help", "--cfg", "-c", "--info", "-i")
                for f in flags):
         validate(overrides)
+        _check_run_dirs(flags, overrides)
 
     @hydra.main(config_path=str(conf_dir()), config_name="config", version_base=None)
     def _task(cfg) -> float:
@@ -274,6 +312,10 @@ def cmd_run(argv: Sequence[str]) -> int:
         except MvmocapError as exc:
             print(f"error: {exc}", file=sys.stderr)
             sys.exit(2)
+        if summary.reason == "interrupted":
+            print(f"interrupted after {len(summary.rows)} of {summary.frames_total} frames; "
+                  f"partial results in {out_dir} (run.json: complete=false)", file=sys.stderr)
+            sys.exit(130)
         shown = {k: v for k, v in summary.metrics.items() if not k.startswith("time_ms.")}
         shown.update({k: v for k, v in summary.metrics.items() if k.count(".") == 1
                       and k.startswith("time_ms.")})
@@ -320,15 +362,28 @@ def _shown_parameters(params: dict) -> str:
 def cmd_generate(argv: Sequence[str]) -> int:
     from framework.dataset_io import write_dataset
 
+    force = "--force" in argv
+    argv = [a for a in argv if a != "--force"]
     out = [a.partition("=")[2] for a in argv if a.startswith("out=")]
     if not out or not out[0]:
         raise ConfigError("generate needs out=DIR, e.g. mvmocap generate "
                           "dataset=synthetic_handshake out=/tmp/handshake")
+    target = Path(out[-1])
+    if target.exists() and not target.is_dir():
+        raise ConfigError(f"{target}: exists and is not a directory; choose another out=DIR")
+    non_empty = target.is_dir() and any(target.iterdir())
+    if non_empty and not force:
+        raise ConfigError(f"{target} is not empty; choose another out=DIR, or pass --force "
+                          "to delete it and write the take afresh")
     overrides = normalise_overrides([a for a in argv if not a.startswith("out=")])
     _check_group_choices(overrides)
     cfg = compose(overrides)
     registry = default_registry()
     dataset = registry.build("dataset", cfg.dataset, seed=int(cfg.seed))
+    if non_empty:
+        import shutil
+
+        shutil.rmtree(target)
     path = write_dataset(dataset, Path(out[0]), progress=bool(cfg.output.progress))
     print(f"wrote {len(dataset)} frames x {len(dataset.rig)} views to {path}")
     return 0

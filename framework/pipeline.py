@@ -2,9 +2,26 @@
 
 Writes into ``out_dir``: ``config.yaml`` (resolved), ``frames.csv`` (one row per frame:
 per-stage ms and every metric), ``metrics.json`` (medians of per-stage ms as
-``time_ms.<stage>`` and means of each metric, NaNs skipped) and whatever the stages
-write in ``finish``. Before the metrics, the ground truth's person ids are renumbered
-into the estimate's ids, fixed once per sequence (``framework.evaluation``).
+``time_ms.<stage>`` and means of each metric, NaNs skipped; strict JSON: a metric that
+does not apply, e.g. no frame had a value, is ``null``, never NaN / Infinity),
+``run.json`` and whatever the stages write in ``finish``. Every file is written to a
+temporary name and renamed into place (``framework.atomic``). Before the metrics, the
+ground truth's person ids are renumbered into the estimate's ids, fixed once per
+sequence (``framework.evaluation``).
+
+``run.json`` says whether the results are whole:
+
+    complete       true when every selected frame was processed
+    frames_done    frames processed (rows of frames.csv)
+    frames_total   frames the config selects
+    reason         null, "interrupted" (SIGINT / SIGTERM: the run stopped after the
+                   current frame and wrote the results of the frames done), or the
+                   message of the error that stopped the run
+    warnings       {message: count} of the run's warnings (may be empty)
+
+A directory holding a finished run (``metrics.json`` or ``run.json``) is not run into
+again unless ``output.overwrite`` is true; then, once the stages are built, the run's
+own files (``RUN_FILES``, ``*.bvh``, ``frames/``, ``render/``) are deleted, not others.
 """
 
 from __future__ import annotations
@@ -12,6 +29,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
+import signal
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -21,6 +41,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from framework.atomic import atomic_path, open_atomic, write_json_atomic, write_text_atomic
 from framework.errors import ConfigError
 from framework.evaluation import match_persons, relabel_ground_truth
 from framework.registry import NONE, Registry, _plain, default_registry
@@ -35,15 +56,121 @@ class RunSummary:
     metrics: dict[str, float] = field(default_factory=dict)
     results: list[FrameResult] = field(default_factory=list)
     out_dir: Path | None = None
+    frames_total: int = 0
+    reason: str | None = None
+    warnings: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def complete(self) -> bool:
+        """Every selected frame was processed."""
+        return self.reason is None and len(self.rows) == self.frames_total
+
+    def run_info(self) -> dict[str, Any]:
+        """The content of ``run.json`` (see the module docstring)."""
+        return {"complete": self.complete, "frames_done": len(self.rows),
+                "frames_total": self.frames_total, "reason": self.reason,
+                "warnings": dict(self.warnings)}
+
+
+RUN_FILES = ("config.yaml", "frames.csv", "metrics.json", "run.json", "poses.json")
+"""Files of a run directory that mvmocap writes (besides ``*.bvh``, frames/, render/)."""
+RUN_FOLDERS = ("frames", "render")
+
+
+def finished_run_marker(out_dir: Path) -> Path | None:
+    """``metrics.json`` or ``run.json`` of a run already in ``out_dir``, else None."""
+    for name in ("metrics.json", "run.json"):
+        if (Path(out_dir) / name).is_file():
+            return Path(out_dir) / name
+    return None
+
+
+def check_run_dir(out_dir: Path, overwrite: bool) -> None:
+    """Refuse (``ConfigError``) a directory holding a finished run unless ``overwrite``."""
+    marker = finished_run_marker(out_dir)
+    if marker is not None and not overwrite:
+        raise ConfigError(
+            f"{out_dir} already holds a run ({marker.name}); choose another "
+            f"hydra.run.dir, or pass output.overwrite=true to replace that run")
+
+
+def clear_run_dir(out_dir: Path) -> None:
+    """Delete the files a run writes (``RUN_FILES``, ``*.bvh``, ``RUN_FOLDERS``) from
+    ``out_dir``; other files in the directory are kept."""
+    for name in RUN_FILES:
+        (out_dir / name).unlink(missing_ok=True)
+    for bvh in out_dir.glob("*.bvh"):
+        bvh.unlink()
+    for name in RUN_FOLDERS:
+        if (out_dir / name).is_dir():
+            shutil.rmtree(out_dir / name)
+
+
+def read_run_info(out_dir: str | Path) -> dict[str, Any] | None:
+    """The run's ``run.json`` as a dict, or None when it has none (or it is unreadable)."""
+    path = Path(out_dir) / "run.json"
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return info if isinstance(info, dict) else None
+
+
+def incomplete_warning(out_dir: str | Path, info: Mapping[str, Any]) -> str:
+    """One line naming an incomplete run, how far it got and why it stopped."""
+    why = info.get("reason") or "unknown reason"
+    return (f"warning: {out_dir} is an incomplete run ({info.get('frames_done')} of "
+            f"{info.get('frames_total')} frames, {why}; run.json: complete=false)")
+
+
+class _StopFlag:
+    """SIGINT / SIGTERM handlers that set a flag, installed for a ``with`` block."""
+
+    def __init__(self) -> None:
+        self.set = False
+        self._previous: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.set = True
+
+    def __enter__(self) -> _StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
 
 
 def frame_indices(n: int, frames: Mapping[str, Any] | None) -> range:
     """Apply the config's ``frames`` slice ({start, stop, step}) to ``n`` frames."""
     frames = frames or {}
-    start, stop, step = frames.get("start", 0), frames.get("stop"), frames.get("step", 1)
-    if step is not None and int(step) <= 0:
+    start, stop, step = (_frame_bound(frames, k) for k in ("start", "stop", "step"))
+    if step is not None and step <= 0:
         raise ConfigError(f"frames.step must be a positive integer, got {step}")
-    return range(n)[slice(start, stop, step)]
+    selected = range(n)[slice(start, stop, step)]
+    if len(selected) == 0:
+        take = f"{n} frames: 0..{n - 1}" if n else "0 frames"
+        if start is not None and start >= n:
+            raise ConfigError(f"frames.start={start} is past the end of the take ({take}); "
+                              f"choose frames.start below {n}")
+        raise ConfigError(f"frames start={start} stop={stop} step={step} selects no frame "
+                          f"of the take ({take}); widen frames.start / frames.stop")
+    return selected
+
+
+def _frame_bound(frames: Mapping[str, Any], key: str) -> int | None:
+    """``frames.<key>`` as an int (or None), else one ``ConfigError`` line naming the key."""
+    value = frames.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ConfigError(f"frames.{key} must be an integer or null, got {value!r}; "
+                          f"e.g. frames.{key}=4")
+    return int(value)
 
 
 def build_stages(
@@ -133,22 +260,60 @@ def run_pipeline(
     registry = registry or default_registry()
     if save_artefacts is None:
         save_artefacts = bool((cfg.get("output") or {}).get("artefacts", False))
+    out = Path(out_dir) if out_dir is not None else None
+    replace = out is not None and finished_run_marker(out) is not None
+    if out is not None:
+        check_run_dir(out, bool((cfg.get("output") or {}).get("overwrite", False)))
     dataset, stages = build_stages(cfg, registry)
+    indices = frame_indices(len(dataset), cfg.get("frames"))
     seed = int(cfg.get("seed", 0))
     info = dataset.info(seed=seed)
     for _, obj in stages:
         obj.prepare(dataset.rig, info)
         obj.reset()
-    out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+        if replace:
+            clear_run_dir(out)
         _write_config(cfg, out / "config.yaml")
+    summary = RunSummary(out_dir=out, frames_total=len(indices))
+    error: BaseException | None = None
+    with _StopFlag() as stop:
+        try:
+            _run_frames(dataset, stages, info, indices, registry, summary, stop, progress,
+                        keep_results, out if save_artefacts else None)
+        except Exception as exc:
+            error = exc
+            summary.reason = str(exc).strip().splitlines()[0] if str(exc).strip() \
+                else type(exc).__name__
+        if stop.set and summary.reason is None and not summary.complete:
+            summary.reason = "interrupted"
+        try:
+            for _, obj in stages:
+                if out is not None:
+                    obj.finish(out)
+        finally:
+            summary.metrics = summarise(summary.rows)
+            if out is not None:
+                write_rows(summary.rows, out / "frames.csv")
+                write_json_atomic(out / "metrics.json", summary.metrics, indent=2,
+                                  sort_keys=True)
+                write_json_atomic(out / "run.json", summary.run_info(), indent=2)
+    if error is not None:
+        raise error
+    return summary
+
+
+def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: Any,
+                indices: range, registry: Registry, summary: RunSummary, stop: _StopFlag,
+                progress: bool, keep_results: bool, artefacts: Path | None) -> None:
+    """The frame loop of ``run_pipeline``: appends to ``summary``; ends early on ``stop``."""
     names = [s.name for s, _ in stages]
-    summary = RunSummary(out_dir=out)
-    indices = frame_indices(len(dataset), cfg.get("frames"))
     perm = None  # estimated -> ground-truth person ids, fixed on the first frame that tells
     bar = tqdm(indices, desc=f"{dataset.name}", unit="frame", disable=not progress)
     for i in bar:
+        if stop.set:
+            break
         t0 = time.perf_counter()
         frame = dataset[i]
         result = FrameResult(frame=frame)
@@ -168,8 +333,8 @@ def run_pipeline(
         result.metrics = registry.evaluate(result)
         if perm is not None:
             result.metrics["eval.ids_permuted"] = float(np.any(perm != np.arange(len(perm))))
-        if out is not None and save_artefacts:
-            save_frame_artefacts(result, out / "frames")
+        if artefacts is not None:
+            save_frame_artefacts(result, artefacts / "frames")
         row = {"frame": float(frame.index)}
         row.update({f"time_ms.{k}": v for k, v in result.times_ms.items()})
         row.update(result.metrics)
@@ -177,14 +342,7 @@ def run_pipeline(
         if keep_results:
             summary.results.append(result)
         bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names))
-    for _, obj in stages:
-        if out is not None:
-            obj.finish(out)
-    summary.metrics = summarise(summary.rows)
-    if out is not None:
-        write_rows(summary.rows, out / "frames.csv")
-        (out / "metrics.json").write_text(json.dumps(summary.metrics, indent=2, sort_keys=True))
-    return summary
+    bar.close()
 
 
 def save_frame_artefacts(result: FrameResult, folder: Path) -> Path:
@@ -220,7 +378,8 @@ def save_frame_artefacts(result: FrameResult, folder: Path) -> Path:
         arrays["pose_params"] = np.stack([p.params for p in result.poses])
         arrays["pose_joints"] = np.stack([p.joints for p in result.poses])
     path = folder / f"{result.frame.index:06d}.npz"
-    np.savez_compressed(path, **arrays)
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, **arrays)
     return path
 
 
@@ -249,7 +408,7 @@ def summarise(rows: list[dict[str, float]]) -> dict[str, float]:
 def write_rows(rows: list[dict[str, float]], path: Path) -> None:
     """Write per-frame rows as CSV (columns: union of keys, ``frame`` first)."""
     keys = ["frame"] + sorted({k for r in rows for k in r if k != "frame"})
-    with open(path, "w", newline="") as fh:
+    with open_atomic(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys, restval="")
         w.writeheader()
         for r in rows:
@@ -259,4 +418,4 @@ def write_rows(rows: list[dict[str, float]], path: Path) -> None:
 def _write_config(cfg: Mapping[str, Any], path: Path) -> None:
     from omegaconf import OmegaConf
 
-    path.write_text(OmegaConf.to_yaml(OmegaConf.create(dict(cfg))))
+    write_text_atomic(path, OmegaConf.to_yaml(OmegaConf.create(dict(cfg))))

@@ -26,6 +26,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -69,7 +70,7 @@ def load_run(run_dir: Path):
     """(config dict, dataset, [(dataset position, artefact path)]) of a finished run."""
     from omegaconf import OmegaConf
 
-    from framework.pipeline import frame_indices
+    from framework.pipeline import frame_indices, incomplete_warning, read_run_info
     from framework.registry import _plain, default_registry
 
     cfg_path = run_dir / "config.yaml"
@@ -77,6 +78,9 @@ def load_run(run_dir: Path):
         raise DataError(f"{cfg_path} not found; pass the directory of a finished "
                         "`mvmocap run` (it holds config.yaml and frames/)")
     cfg = _plain(OmegaConf.load(cfg_path))
+    info = read_run_info(run_dir)
+    if info is not None and not info.get("complete", True):
+        print(incomplete_warning(run_dir, info), file=sys.stderr)
     files = sorted((run_dir / "frames").glob("*.npz"))
     if not files:
         raise DataError(f"no {run_dir}/frames/*.npz; rerun with output.artefacts=true")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from framework.atomic import strict_json, write_text_atomic
 from framework.bvh import write_bvh
 from framework.skeleton import DOF_NAMES
 from plugins.pose.kinematics import Skeleton
@@ -55,7 +56,7 @@ def write_sequence(out_dir: Path, skeletons: dict[int, Skeleton],
                 np.full((15, 3), np.nan)
             persons[str(p)] = {"params": _listify(par), "joints": _listify(joints)}
         doc["frames"].append({"frame": int(fi), "persons": persons})
-    (out_dir / "poses.json").write_text(json.dumps(doc))
+    write_text_atomic(out_dir / "poses.json", json.dumps(strict_json(doc)))
 
 
 def _listify(a: np.ndarray) -> list:
