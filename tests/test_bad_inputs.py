@@ -241,3 +241,28 @@ def test_bad_frames_slice_is_one_line(overrides, words, tmp_path):
     r = mvmocap("run", *TINY, *overrides, f"hydra.run.dir={run}", cwd=tmp_path)
     one_error_line(r, *words)
     assert not (run / "config.yaml").exists() and not (run / "metrics.json").exists()
+
+
+def test_error_mid_run_is_recorded_and_signal_handlers_restored(tmp_path, monkeypatch):
+    """A run stopped by an error writes the frames done, run.json names the error, and
+    the runner's SIGINT / SIGTERM handlers are removed again."""
+    import framework.pipeline as pipeline
+    from framework.cli import compose
+
+    real, calls = pipeline.save_frame_artefacts, []
+
+    def failing(result, folder):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("disk full")
+        return real(result, folder)
+
+    monkeypatch.setattr(pipeline, "save_frame_artefacts", failing)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with pytest.raises(RuntimeError, match="disk full"):
+        pipeline.run_pipeline(compose(TINY), tmp_path, progress=False)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    info = strict_loads((tmp_path / "run.json").read_text())
+    assert info["complete"] is False and info["reason"] == "disk full"
+    assert info["frames_done"] == 1 and info["frames_total"] == 4
+    assert strict_loads((tmp_path / "metrics.json").read_text())["frames"] == 1
