@@ -230,17 +230,34 @@ def test_generate_refuses_non_empty_dir_and_force_replaces(tmp_path):
 # ------------------------------------------------------------------ 6. frames slice
 
 
-@pytest.mark.parametrize("overrides, words", [
-    (["frames.start=40"], ["frames.start=40 is past the end of the take", "(4 frames: 0..3)"]),
-    (["frames.start=3", "frames.stop=1"], ["selects no frame", "(4 frames: 0..3)"]),
-    (["frames.stop=abc"], ["frames.stop", "'abc'", "integer"]),
-    (["frames.stop=1e9"], ["frames.stop", "integer"]),
-])
-def test_bad_frames_slice_is_one_line(overrides, words, tmp_path):
+def test_frames_start_past_the_end_is_one_line(tmp_path):
     run = tmp_path / "run"
-    r = mvmocap("run", *TINY, *overrides, f"hydra.run.dir={run}", cwd=tmp_path)
-    one_error_line(r, *words)
+    r = mvmocap("run", *TINY, "frames.start=40", f"hydra.run.dir={run}", cwd=tmp_path)
+    one_error_line(r, "frames.start=40 is past the end of the take", "(4 frames: 0..3)")
     assert not (run / "config.yaml").exists() and not (run / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("frames, words", [
+    ({"start": 3, "stop": 1}, ["selects no frame", "(4 frames: 0..3)"]),
+    ({"stop": "abc"}, ["frames.stop", "'abc'", "integer"]),
+    ({"stop": 1e9}, ["frames.stop", "integer"]),
+    ({"step": 1.5}, ["frames.step", "integer"]),
+    ({"start": True}, ["frames.start", "integer"]),
+])
+def test_bad_frames_slice_names_the_key(frames, words):
+    from framework.pipeline import frame_indices
+
+    with pytest.raises(ConfigError) as exc:
+        frame_indices(4, frames)
+    assert "\n" not in str(exc.value)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_bad_frames_value_through_the_cli(tmp_path):
+    r = mvmocap("run", *TINY, "frames.stop=abc", f"hydra.run.dir={tmp_path / 'run'}",
+                cwd=tmp_path)
+    one_error_line(r, "frames.stop", "'abc'")
 
 
 def test_error_mid_run_is_recorded_and_signal_handlers_restored(tmp_path, monkeypatch):
