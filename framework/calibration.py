@@ -190,10 +190,7 @@ def read_calibration_toml(path: Path) -> CameraRig:
                            tr, int(size[0]), int(size[1])))
     if not cams:
         raise DataError(f"{path}: no camera tables (a table with 'matrix', 'size', ...)")
-    try:
-        return CameraRig(cams)
-    except ValueError as exc:
-        raise DataError(f"{path}: {exc}") from None
+    return _rig(path, cams)
 
 
 # --------------------------------------------------------------------------- JSON

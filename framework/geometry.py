@@ -143,6 +143,19 @@ def camera_pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray
     return uv, z
 
 
+def image_border(width: int, height: int, n: int) -> np.ndarray:
+    """[4n,2] pixels (x, y) along the four borders of a width x height image, n per side
+    from corner to corner (top, bottom, left, right)."""
+    t = np.linspace(0, 1, n)
+    w, h = width - 1, height - 1
+    return np.concatenate([
+        np.stack([t * w, np.zeros_like(t)], 1),
+        np.stack([t * w, np.full_like(t, h)], 1),
+        np.stack([np.zeros_like(t), t * h], 1),
+        np.stack([np.full_like(t, w), t * h], 1),
+    ])
+
+
 @dataclass
 class CameraRig:
     """An ordered list of calibrated cameras; index order is view order everywhere."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from framework.errors import DataError
-from framework.geometry import CameraRig
+from framework.geometry import CameraRig, image_border
 
 __all__ = ["auto_bounds"]
 
@@ -19,14 +19,7 @@ def _plane_extent(rig: CameraRig, z: float) -> np.ndarray | None:
     pts = []
     for cam in rig:
         w, h = cam.width, cam.height
-        s = np.linspace(0, 1, 9)
-        border = np.concatenate([
-            np.stack([s * (w - 1), np.zeros_like(s)], 1),
-            np.stack([s * (w - 1), np.full_like(s, h - 1)], 1),
-            np.stack([np.zeros_like(s), s * (h - 1)], 1),
-            np.stack([np.full_like(s, w - 1), s * (h - 1)], 1),
-            [[(w - 1) / 2, (h - 1) / 2]],
-        ])
+        border = np.concatenate([image_border(w, h, 9), [[(w - 1) / 2, (h - 1) / 2]]])
         o, d = cam.ray(border)
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = (z - o[2]) / d[:, 2]

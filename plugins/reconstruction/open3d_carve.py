@@ -25,7 +25,7 @@ import numpy as np
 
 from framework.data import VoxelVolume
 from framework.errors import ConfigError
-from framework.geometry import CameraRig
+from framework.geometry import CameraRig, image_border
 from framework.registry import hookimpl
 from framework.stages import FrameResult, ReconstructionStage, SequenceInfo
 from plugins.reconstruction.visual_hull import (
@@ -44,13 +44,7 @@ def undistorted_canvas(cam, max_growth: float = 2.0) -> tuple[np.ndarray, tuple[
     if not cam.has_distortion:
         return cam.K.copy(), (cam.width, cam.height)
     w, h = cam.width, cam.height
-    t = np.linspace(0, 1, 64)
-    border = np.concatenate([
-        np.stack([t * (w - 1), np.zeros_like(t)], 1),
-        np.stack([t * (w - 1), np.full_like(t, h - 1)], 1),
-        np.stack([np.zeros_like(t), t * (h - 1)], 1),
-        np.stack([np.full_like(t, w - 1), t * (h - 1)], 1),
-    ])
+    border = image_border(w, h, 64)
     und = cv2.undistortPoints(border.reshape(-1, 1, 2), cam.K, cam.dist, P=cam.K).reshape(-1, 2)
     lo = np.maximum(np.floor(und.min(0)), -(max_growth - 1) / 2 * np.array([w, h]))
     hi = np.minimum(np.ceil(und.max(0)), (max_growth + 1) / 2 * np.array([w, h]))
