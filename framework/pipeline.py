@@ -45,7 +45,15 @@ from framework.atomic import atomic_path, open_atomic, write_json_atomic, write_
 from framework.errors import ConfigError
 from framework.evaluation import match_persons, relabel_ground_truth
 from framework.registry import NONE, Registry, _plain, default_registry
-from framework.stages import STAGE_TABLE, Dataset, FrameResult, Stage, StageSpec
+from framework.stages import (
+    PRODUCERS,
+    STAGE_SPECS,
+    STAGE_TABLE,
+    Dataset,
+    FrameResult,
+    Stage,
+    StageSpec,
+)
 
 
 @dataclass
@@ -213,19 +221,19 @@ def check_requirements(stages: list[tuple[StageSpec, Stage]], cfg: Mapping[str, 
     """
     filled = {STAGE_TABLE[0].field}
     broken: list[str] = []
-    first: tuple[StageSpec, Stage, str] | None = None
+    first: tuple[StageSpec, str] | None = None
     for spec, obj in stages:
         missing = [f for f in obj.requires if f not in filled]
         if missing:
             if first is None:
-                first = (spec, obj, missing[0])
+                first = (spec, missing[0])
             broken.append(spec.name)
         else:
             filled.add(spec.field)
     if first is None:
         return
-    spec, _, need = first
-    producer = next(s for s in STAGE_TABLE if s.field == need)
+    spec, need = first
+    producer = STAGE_SPECS[PRODUCERS[need]]
     name = cfg[spec.name]["name"]
     state = "is off" if cfg.get(producer.name, {}).get("name", NONE) == NONE \
         else "cannot run"
@@ -268,6 +276,7 @@ def run_pipeline(
     indices = frame_indices(len(dataset), cfg.get("frames"))
     seed = int(cfg.get("seed", 0))
     info = dataset.info(seed=seed)
+    info.plugins = {spec.name: str(cfg[spec.name]["name"]) for spec, _ in stages}
     for _, obj in stages:
         obj.prepare(dataset.rig, info)
         obj.reset()

@@ -49,6 +49,8 @@ class SequenceInfo:
         bounds: [2,3] suggested capture volume (min corner, max corner), metres.
         background: optional [N,H,W,3] uint8 clean background plates.
         seed: the run's seed.
+        plugins: {stage: plugin name} of the enabled stages (set by the runner), so a
+            stage can tell what an earlier one computes.
     """
 
     name: str
@@ -58,6 +60,7 @@ class SequenceInfo:
     background: np.ndarray | None = None
     seed: int = 0
     extra: dict = field(default_factory=dict)
+    plugins: dict[str, str] = field(default_factory=dict)
 
 
 class Dataset(ABC):

@@ -109,3 +109,17 @@ def test_mask_iou_min_view_is_the_worst_view():
     pred[1][1, 0] = False  # view 1 loses half of its pixels
     assert mask_iou_min_view(pred, truth) == pytest.approx(0.5)
     assert mask_iou(pred, truth) == pytest.approx(0.75)
+
+
+def test_visible_without_silhouettes_keeps_the_ray_hits_only(scene):
+    import cv2
+
+    rig, volume, seg, truth, _ = scene
+    stage = Visible(refine=False)
+    stage.prepare(rig, SequenceInfo("spheres", 2, 10.0, np.zeros((2, 3))))
+    masks = stage.masks(volume, seg)
+    near = np.stack([cv2.dilate((t > 0).astype(np.uint8), np.ones((7, 7), np.uint8))
+                     for t in truth]).astype(bool)
+    for p in (1, 2):
+        assert masks[p].any() and not np.any(masks[p] & ~near)  # no box-shaped masks
+    assert mask_iou(masks, truth) > 0.9

@@ -66,3 +66,17 @@ def test_pose_reads_amodal_masks_without_a_projection_stage():
     summary = run_pipeline(cfg, progress=False, keep_results=True)
     r = summary.results[-1]
     assert r.masks is None and len(r.poses) == 2
+
+
+def test_pose_reads_the_amodal_projection_stage_masks_when_it_runs():
+    from framework.data import MultiViewFrame
+    from framework.stages import SequenceInfo
+    from tests.conftest import ring_cameras
+
+    rig = ring_cameras(n=2)
+    pose = default_registry().build("pose", {"name": "particle_filter"})
+    masks = {1: None}
+    result = FrameResult(frame=MultiViewFrame(0, 0.0, None), masks=masks)
+    info = SequenceInfo("s", 1, 10.0, None, plugins={"projection": "amodal"})
+    pose.prepare(rig, info)
+    assert pose.person_masks(result) is masks

@@ -52,7 +52,6 @@ class PersonPoseStage(PoseStage):
         self.masks = masks
         self._registry = registry
         self._amodal = None
-        self._masks_of: tuple[int, dict[int, np.ndarray] | None] | None = None
         if face_target not in FACE_TARGETS:
             raise ConfigError(f"pose.face_target must be one of {FACE_TARGETS}, "
                               f"got {face_target!r}")
@@ -75,16 +74,15 @@ class PersonPoseStage(PoseStage):
         self.requires = needs
 
     def person_masks(self, result: FrameResult) -> dict[int, np.ndarray] | None:
-        """{person: [N,H,W] bool} masks the cues read (``masks``), computed once a frame."""
-        if self.masks == "projection":
+        """{person: [N,H,W] bool} masks the cues read (``masks``); call once a frame.
+        With ``masks="amodal"`` these are the projection stage's own when that stage is
+        the amodal plugin, else computed here."""
+        if self.masks == "projection" or self.info.plugins.get("projection") == "amodal":
             return result.masks
-        key = id(result)
-        if self._masks_of is None or self._masks_of[0] != key:
-            if self._amodal is None:
-                from framework.registry import default_registry
+        if self._amodal is None:
+            from framework.registry import default_registry
 
-                registry = self._registry or default_registry()
-                self._amodal = registry.build("projection", {"name": "amodal"})
-                self._amodal.prepare(self.rig, self.info)
-            self._masks_of = (key, self._amodal(result))
-        return self._masks_of[1]
+            registry = self._registry or default_registry()
+            self._amodal = registry.build("projection", {"name": "amodal"})
+            self._amodal.prepare(self.rig, self.info)
+        return self._amodal(result)

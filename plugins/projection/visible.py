@@ -10,7 +10,7 @@ label, and the secondary one too for a voxel that belongs to both people, so the
 of one view overlap only on such dual-labelled voxels. A silhouette pixel whose ray
 misses every voxel (the hull's outline is a voxel staircase) takes the labels of the
 nearest hit pixel within ``fill_px`` pixels, or stays unassigned beyond that.
-Without silhouettes, every pixel of the volume's projected box is cast and the masks
+Without silhouettes, every pixel of the people's projected boxes is cast and the masks
 are the hits.
 """
 
@@ -105,7 +105,7 @@ class Visible(ProjectionStage):
 
     A silhouette pixel that lies in the projected box of one person only is that
     person's without a ray: only pixels where two people's boxes overlap can be
-    occluded, so only those are cast.
+    occluded, so only those are cast (without silhouettes, every box pixel is).
 
     Args:
         inset: each exposed voxel face is cast this share of a voxel edge inside its
@@ -115,10 +115,10 @@ class Visible(ProjectionStage):
         fill_px: a silhouette pixel whose ray misses the voxels takes the labels of the
             nearest hit pixel up to this many pixels away; 0 = hits only.
         refine: relabel the pixels along the boundary between two people in a view by a
-            binary graph cut on colour (each person's colour histogram in that view,
-            learned from their pixels away from the boundary) with a contrast-sensitive
-            smoothness term: the voxel staircase and the hull's excess misplace that
-            boundary by up to a voxel's footprint.
+            binary graph cut on colour (each person's colour histogram, pooled over all
+            views from their pixels away from any other person's) with a
+            contrast-sensitive smoothness term: the voxel staircase and the hull's
+            excess misplace that boundary by up to a voxel's footprint.
         band_px: the boundary band that ``refine`` may relabel, pixels on either side.
         colour_weight: weight of the colour term (negative log-likelihood, nats).
         prior_weight: cost of giving a pixel another label than its ray's.
@@ -210,10 +210,14 @@ class Visible(ProjectionStage):
             for p, (a0, c0, a1, c1) in boxes.items():
                 cover[c0 - y0:c1 - y0, a0 - x0:a1 - x0] += 1
                 lab[c0 - y0:c1 - y0, a0 - x0:a1 - x0] = p
-            inside = (np.ones_like(cover, dtype=bool) if silhouettes is None
-                      else silhouettes[v, y0:y1, x0:x1])
-            lab[~inside | (cover != 1)] = 0
-            yy, xx = np.nonzero(inside & (cover > 1))
+            if silhouettes is None:  # nothing to label wholesale: every box pixel is cast
+                lab[:] = 0
+                cast = cover > 0
+            else:
+                inside = silhouettes[v, y0:y1, x0:x1]
+                lab[~inside | (cover != 1)] = 0
+                cast = inside & (cover > 1)
+            yy, xx = np.nonzero(cast)
             views.append((v, (x0, y0, x1, y1), lab, np.stack([xx, yy], 1)))
         rays = [np.zeros((0, 6), np.float32)]
         for v, (x0, y0, _, _), _, px in views:
