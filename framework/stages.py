@@ -21,7 +21,7 @@ rely on them being set. A stage may put sub-step timings in ``self.timings``
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -51,6 +51,12 @@ class SequenceInfo:
         seed: the run's seed.
         plugins: {stage: plugin name} of the enabled stages (set by the runner), so a
             stage can tell what an earlier one computes.
+        num_frames: frames in the whole take (not only the processed range).
+        frame: ``frame(i)`` decodes frame ``i`` of the whole take (0-based), so that a
+            stage can learn from the take at ``prepare`` (background plates from frames
+            spread over the take, colour models from frames where people stand apart).
+            Offline only: a live source sets it to None, and a stage that uses it must
+            then fall back to an online variant with no look-ahead.
     """
 
     name: str
@@ -61,6 +67,8 @@ class SequenceInfo:
     seed: int = 0
     extra: dict = field(default_factory=dict)
     plugins: dict[str, str] = field(default_factory=dict)
+    num_frames: int = 0
+    frame: Callable[[int], MultiViewFrame] | None = None
 
 
 class Dataset(ABC):
@@ -99,6 +107,8 @@ class Dataset(ABC):
             bounds=np.asarray(self.bounds(), dtype=np.float64),
             background=self.background(),
             seed=seed,
+            num_frames=len(self),
+            frame=self.__getitem__,
         )
 
 
