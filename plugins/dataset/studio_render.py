@@ -52,24 +52,35 @@ SHOE_CAPSULES = ("right_foot", "left_foot")
 TROUSER_CAPSULES = ("pelvis_girdle", "right_thigh", "left_thigh", "right_shin", "left_shin")
 
 
-def person_colors(person: int, names: Sequence[str]) -> np.ndarray:
-    """Albedo [B,3] float (0..255) of each capsule of person ``person`` (0-based)."""
-    shirt = CLOTHING_RGB[(2 * person) % len(CLOTHING_RGB)]
-    trousers = CLOTHING_RGB[(2 * person + 1) % len(CLOTHING_RGB)]
+APPEARANCE_KEYS = ("skin", "shoe", "shirt", "trousers", "hair")
+"""Keys of a person's appearance override (each an RGB triple 0..255)."""
+
+
+def person_colors(person: int, names: Sequence[str],
+                  appearance: dict | None = None) -> np.ndarray:
+    """Albedo [B,3] float (0..255) of each capsule of person ``person`` (0-based).
+
+    ``appearance`` overrides the palette for this person: any of ``APPEARANCE_KEYS``
+    mapped to an RGB triple; missing keys keep the studio palette.
+    """
+    look = {"skin": SKIN_RGB, "shoe": SHOE_RGB,
+            "shirt": CLOTHING_RGB[(2 * person) % len(CLOTHING_RGB)],
+            "trousers": CLOTHING_RGB[(2 * person + 1) % len(CLOTHING_RGB)]}
+    for key, rgb in (appearance or {}).items():
+        if key not in APPEARANCE_KEYS:
+            raise ValueError(f"appearance key {key!r} is not one of {APPEARANCE_KEYS}")
+        look[key] = tuple(float(c) for c in rgb)
     out = []
     for n in names:
         if n in SKIN_CAPSULES:
-            out.append(SKIN_RGB)
+            out.append(look["skin"])
         elif n in SHOE_CAPSULES:
-            out.append(SHOE_RGB)
+            out.append(look["shoe"])
         elif n in TROUSER_CAPSULES:
-            out.append(trousers)
+            out.append(look["trousers"])
         else:
-            out.append(shirt)
+            out.append(look["shirt"])
     return np.asarray(out, dtype=np.float32)
-
-
-# --------------------------------------------------------------------------- cameras
 
 
 def ring_rig(
@@ -179,11 +190,15 @@ class Bodies:
     person: np.ndarray
     albedo: np.ndarray
     facing: np.ndarray | None = None
+    hair: np.ndarray | None = None
 
     @classmethod
-    def from_skeletons(cls, skeletons: Sequence, params: np.ndarray) -> Bodies:
-        """Capsules of person p+1 from ``skeletons[p].capsules(params[p])``."""
-        a, b, r, per, alb, fac = [], [], [], [], [], []
+    def from_skeletons(cls, skeletons: Sequence, params: np.ndarray,
+                       appearance: Sequence[dict] | None = None) -> Bodies:
+        """Capsules of person p+1 from ``skeletons[p].capsules(params[p])``;
+        ``appearance[p]`` overrides person p's colours (see ``person_colors``)."""
+        looks = list(appearance or [])
+        a, b, r, per, alb, fac, hair = [], [], [], [], [], [], []
         for p, (sk, prm) in enumerate(zip(skeletons, params, strict=True)):
             prm = np.asarray(prm, float)
             pa, pb, pr, names = sk.capsules(prm)
@@ -191,13 +206,17 @@ class Bodies:
             b.append(pb)
             r.append(pr)
             per.append(np.full(len(pr), p + 1, np.int32))
-            alb.append(person_colors(p, names))
+            look = looks[p] if p < len(looks) else None
+            alb.append(person_colors(p, names, look))
+            hair.append(np.tile(np.asarray((look or {}).get("hair", HAIR_RGB), np.float32),
+                                (len(pr), 1)))
             rot, _ = sk.forward_frames(prm)
             f = np.zeros((len(pr), 3))
             f[names.index("head")] = rot[sk.joint_index("head"), :, 0]  # local x = forward
             fac.append(f)
         return cls(np.concatenate(a), np.concatenate(b), np.concatenate(r),
-                   np.concatenate(per), np.concatenate(alb), np.concatenate(fac))
+                   np.concatenate(per), np.concatenate(alb), np.concatenate(fac),
+                   np.concatenate(hair))
 
     def label_points(self, points: np.ndarray) -> np.ndarray:
         """Person id [M] uint8 of world points [M,3] (0 outside every body).
@@ -381,7 +400,8 @@ class StudioRenderer:
         if bodies.facing is not None:
             fwd = bodies.facing[cap]
             hair = (np.abs(fwd).sum(1) > 0) & (np.einsum("ij,ij->i", n, fwd) < FACE_COS)
-            albedo = np.where(hair[:, None], np.float32(HAIR_RGB), albedo)
+            hair_rgb = (np.float32(HAIR_RGB) if bodies.hair is None else bodies.hair[cap])
+            albedo = np.where(hair[:, None], hair_rgb, albedo)
         colors = albedo * shade[:, None]
         labels_hit = bodies.person[cap].astype(np.uint8)
 

@@ -54,6 +54,8 @@ class SyntheticStudio(Dataset):
             over the sequence): in those views one person hides the other.
         joints: optional [F,P,15,3] ground-truth joints replacing the skeleton's.
         frame_numbers: optional [F] original frame numbers (``MultiViewFrame.index``).
+        appearance: optional per-person colour overrides (``studio_render.person_colors``:
+            skin, shoe, shirt, trousers, hair as RGB triples).
     """
 
     def __init__(self, name: str, skeletons: Sequence[Skeleton], params: np.ndarray,
@@ -64,13 +66,15 @@ class SyntheticStudio(Dataset):
                  distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
                  joints: np.ndarray | None = None,
                  frame_numbers: np.ndarray | None = None,
-                 occluding_view: bool = False) -> None:
+                 occluding_view: bool = False,
+                 appearance: Sequence[dict] | None = None) -> None:
         self.name = name
         self.skeletons = list(skeletons)
         self.params = np.asarray(params, dtype=np.float64)
         self.fps = float(fps)
         self.num_persons = len(self.skeletons)
         self.seed = int(seed)
+        self.appearance = [dict(a) for a in (appearance or [])]
         if self.params.ndim != 3 or self.params.shape[1:] != (self.num_persons, 33):
             raise ValueError(f"params must be [F,{self.num_persons},33], got {self.params.shape}")
         if len(list(distortion)) not in (4, 5):
@@ -98,7 +102,7 @@ class SyntheticStudio(Dataset):
 
     def bodies(self, i: int) -> Bodies:
         """Capsules of every person in frame ``i``."""
-        return Bodies.from_skeletons(self.skeletons, self.params[i])
+        return Bodies.from_skeletons(self.skeletons, self.params[i], self.appearance)
 
     def bounds(self) -> np.ndarray:
         """[2,3] box holding every body of every frame plus 8 cm (floor at z = 0)."""
@@ -163,7 +167,8 @@ def _studio_rig(num_cameras: int = 8, radius: float = 4.0, camera_height: float 
                 width: int = 640, height: int = 480, focal: float = 650.0,
                 distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
                 noise_std: float = 2.0, textured_background: bool = True,
-                occluding_view: bool = False, seed: int = 0) -> dict:
+                occluding_view: bool = False, appearance: Sequence[dict] | None = None,
+                seed: int = 0) -> dict:
     """The camera-ring and image parameters every studio sequence shares (one place).
 
     ``seed`` (injected by the registry) is part of the shared signature; the factories
