@@ -123,3 +123,73 @@ def test_visible_without_silhouettes_keeps_the_ray_hits_only(scene):
     for p in (1, 2):
         assert masks[p].any() and not np.any(masks[p] & ~near)  # no box-shaped masks
     assert mask_iou(masks, truth) > 0.9
+
+
+def _box_truth(rig, boxes) -> np.ndarray:
+    """[N,H,W] uint8: the person (1-based box owner) each pixel's ray meets first, from
+    an exact Open3D ray cast of axis-aligned boxes [(lo, hi, person)]."""
+    import open3d as o3d
+
+    verts, tris, owner = [], [], []
+    for lo, hi, person in boxes:
+        m = o3d.geometry.TriangleMesh.create_box(*(np.subtract(hi, lo)))
+        m.translate(lo)
+        tris.append(np.asarray(m.triangles) + sum(len(v) for v in verts))
+        verts.append(np.asarray(m.vertices))
+        owner.append(np.full(len(m.triangles), person, np.uint8))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.concatenate(verts).astype(np.float32)),
+                        o3d.core.Tensor(np.concatenate(tris).astype(np.uint32)))
+    owner = np.concatenate(owner)
+    out = []
+    for cam in rig:
+        u, v = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+        o, d = cam.ray(np.stack([u.ravel(), v.ravel()], 1).astype(float))
+        rays = np.concatenate([np.broadcast_to(o, d.shape), d], 1).astype(np.float32)
+        prim = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy()
+        hit = prim != np.iinfo(np.uint32).max
+        lab = np.where(hit, owner[np.where(hit, prim, 0)], 0)
+        out.append(lab.reshape(cam.height, cam.width).astype(np.uint8))
+    return np.stack(out)
+
+
+def test_visible_finds_a_hidden_person_through_a_gap_the_voxels_fill():
+    """Person 1 is two slabs with a 3 cm slit between them (an arm beside a torso);
+    6 cm voxels fill the slit, so its rays hit person 1's voxels first although the
+    camera sees person 2 through it. The colour refinement must reach those pixels: their
+    rays cross both people's voxels, however far they lie from person 2's own pixels."""
+    rig = ring_cameras(n=6, size=(320, 240), focal=400.0)
+    front = [((0.3, -0.3, 0.6), (0.5, -0.015, 1.4), 1), ((0.3, 0.015, 0.6), (0.5, 0.3, 1.4), 1)]
+    back = [((-0.5, -0.2, 0.75), (-0.2, 0.2, 1.25), 2)]
+    truth = _box_truth(rig, front + back)
+    size = 0.06
+    origin = np.array([-0.6, -0.4, 0.5])
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in (20, 14, 17)], indexing="ij"),
+                   -1).reshape(-1, 3)
+    c = origin + (idx + 0.5) * size
+    labels = np.zeros(len(idx), np.int16)
+    labels[np.all((c >= (0.3, -0.3, 0.6)) & (c <= (0.5, 0.3, 1.4)), axis=1)] = 1  # slit filled
+    labels[np.all((c >= back[0][0]) & (c <= back[0][1]), axis=1)] = 2
+    keep = labels > 0
+    volume = VoxelVolume(origin, size, (20, 14, 17), idx[keep])
+    seg = Segmentation(labels=labels[keep], persons=(1, 2))
+    images = np.zeros(truth.shape + (3,), np.uint8)
+    for k, col in enumerate(COLOURS, start=1):
+        images[truth == k] = col
+    stage = Visible()
+    stage.prepare(rig, SequenceInfo("slit", 2, 10.0, np.zeros((2, 3))))
+    masks = stage.masks(volume, seg, truth > 0, images)
+    # camera 0 looks along -x through the slit: person 2's pixels there are the slit
+    slit = truth[0] == 2
+    assert np.count_nonzero(slit) > 100
+    got = np.count_nonzero(masks[2][0] & slit) / np.count_nonzero(slit)
+    assert got > 0.9, got
+    assert not np.any(masks[1][0] & masks[2][0])
+    # without the refinement the slit is person 1's; person 1 keeps his own pixels
+    plain = Visible(refine=False)
+    plain.prepare(rig, SequenceInfo("slit", 2, 10.0, np.zeros((2, 3))))
+    before = plain.masks(volume, seg, truth > 0, images)
+    assert np.count_nonzero(before[2][0] & slit) == 0
+    own = truth[0] == 1
+    assert np.count_nonzero(masks[1][0] & own) >= np.count_nonzero(before[1][0] & own)
+    assert np.count_nonzero(masks[2][0] & own) == 0

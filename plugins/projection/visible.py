@@ -81,6 +81,28 @@ def surface_mesh(volume: VoxelVolume, inset: float = 0.0
             np.concatenate([rows_of, rows_of]))
 
 
+def _crossing(scene, rays: np.ndarray, owner: np.ndarray, labels: np.ndarray,
+              primary: np.ndarray) -> np.ndarray:
+    """int [K]: a person other than ``primary[k]`` whose voxels the ray rays[k] crosses
+    (the lowest such id), 0 = none.
+
+    Only there can the person seen first hide another, so only there the colour
+    refinement may relabel far from the boundary between the two people's pixels (a
+    person mostly hidden shows through gaps narrower than a voxel, e.g. between the
+    front person's arm and torso, that the hull fills).
+    """
+    import open3d as o3d
+
+    lx = scene.list_intersections(o3d.core.Tensor(rays))
+    ray_ids = lx["ray_ids"].numpy().astype(np.int64)
+    lab = labels[owner[lx["primitive_ids"].numpy().astype(np.int64)]].astype(np.int64)
+    seen = np.zeros((len(rays), int(labels.max(initial=0)) + 1), dtype=bool)
+    seen[ray_ids, lab] = True
+    seen[np.arange(len(rays)), primary] = False
+    seen[:, 0] = False
+    return np.where(seen.any(axis=1), seen.argmax(axis=1), 0)
+
+
 def _person_boxes(cam: Camera, centers: np.ndarray, member: dict[int, np.ndarray],
                   pad: int) -> dict[int, tuple[int, int, int, int]]:
     """{person: (x0, y0, x1, y1)} pixel box (exclusive end, clipped to the image) of each
@@ -114,11 +136,12 @@ class Visible(ProjectionStage):
             where one person stands in front, that overstatement covers the other.
         fill_px: a silhouette pixel whose ray misses the voxels takes the labels of the
             nearest hit pixel up to this many pixels away; 0 = hits only.
-        refine: relabel the pixels along the boundary between two people in a view by a
-            binary graph cut on colour (each person's colour histogram, pooled over all
-            views from their pixels away from any other person's) with a
-            contrast-sensitive smoothness term: the voxel staircase and the hull's
-            excess misplace that boundary by up to a voxel's footprint.
+        refine: relabel the pixels along the boundary between two people in a view, and
+            the pixels whose rays cross both people's voxels, by a binary graph cut on
+            colour (each person's colour histogram, pooled over all views from their
+            pixels away from any other person's) with a contrast-sensitive smoothness
+            term: the voxel staircase and the hull's excess misplace that boundary by up
+            to a voxel's footprint, and fill gaps through which a hidden person shows.
         band_px: the boundary band that ``refine`` may relabel, pixels on either side.
         colour_weight: weight of the colour term (negative log-likelihood, nats).
         prior_weight: cost of giving a pixel another label than its ray's.
@@ -226,7 +249,7 @@ class Visible(ProjectionStage):
             r[:, 3:] = self._directions(v, px + (x0, y0))
             rays.append(r)
         rays = np.concatenate(rays)
-        primary = second = None
+        primary = second = ambiguous = None
         if len(rays):
             import open3d as o3d
 
@@ -239,14 +262,19 @@ class Visible(ProjectionStage):
             primary = np.where(got, segmentation.labels[row], 0)
             if segmentation.secondary is not None:
                 second = np.where(got, segmentation.secondary[row], 0)
+            if self.refine and images is not None and silhouettes is not None:
+                ambiguous = _crossing(scene, rays, owner, segmentation.labels, primary)
         start = 0
-        done = []  # (view, box, crops) after the rays and the fill
+        done = []  # (view, box, crops, cast, ambiguous) after the rays and the fill
         for v, (x0, y0, x1, y1), lab, px in views:
             k = len(px)
             crops = {p: (lab == p).astype(np.uint8) for p in persons}
+            amb = np.zeros(lab.shape, dtype=np.int16)  # person crossed behind the first
             if k:
                 hit = primary[start:start + k]
                 sec = None if second is None else second[start:start + k]
+                if ambiguous is not None:
+                    amb[px[:, 1], px[:, 0]] = ambiguous[start:start + k]
                 start += k
                 for p in persons:
                     sel = hit == p
@@ -259,10 +287,10 @@ class Visible(ProjectionStage):
                     taken |= m.astype(bool)
                 yy, xx = np.nonzero(silhouettes[v, y0:y1, x0:x1] & ~taken)
                 self._fill(crops, np.stack([xx, yy], 1), persons)
-            done.append((v, (x0, y0, x1, y1), crops, k > 0))
+            done.append((v, (x0, y0, x1, y1), crops, k > 0, amb))
         if self.refine and images is not None and silhouettes is not None and len(persons) > 1:
             self._refine_all(done, images, persons)
-        for v, (x0, y0, x1, y1), crops, _ in done:
+        for v, (x0, y0, x1, y1), crops, _, _ in done:
             for p in persons:
                 out[p][v, y0:y1, x0:x1] = crops[p].astype(bool)
         return out
@@ -280,28 +308,31 @@ class Visible(ProjectionStage):
         nb = self.bins ** 3
         hist = {p: np.ones(nb) for p in persons}
         near = {}
-        for v, (x0, y0, x1, y1), crops, _ in done:
+        for v, (x0, y0, x1, y1), crops, _, amb in done:
             single = self._single(crops, persons)
             present = [p for p in persons if single[p].any()]
+            behind = [int(p) for p in np.unique(amb) if p and p not in present]
             img = images[v, y0:y1, x0:x1]
-            if len(present) < 2:  # one person alone in the view: all of it is sure
+            if len(present) + len(behind) < 2:  # one person alone: all of it is sure
                 for p in present:
                     hist[p] += np.bincount(self._codes(img[single[p]]), minlength=nb)
                 continue
+            # a person hidden but for gaps has no pixel of its own: all are far from it
             dist = {p: cv2.distanceTransform((~single[p]).astype(np.uint8), cv2.DIST_L2, 3)
-                    for p in present}
+                    if single[p].any() else np.full(amb.shape, np.inf, np.float32)
+                    for p in present + behind}
             near[v] = (single, dist)
             for p in present:
-                sure = single[p].copy()
+                sure = single[p] & (amb == 0)
                 for q in present:
                     if q != p:
                         sure &= dist[q] > self.band_px
                 hist[p] += np.bincount(self._codes(img[sure]), minlength=nb)
         nll = {p: -np.log(h / h.sum()) for p, h in hist.items()}
-        for v, (x0, y0, x1, y1), crops, cast in done:
+        for v, (x0, y0, x1, y1), crops, cast, amb in done:
             if cast and v in near:
                 single, dist = near[v]
-                self._refine(crops, single, dist, images[v, y0:y1, x0:x1], nll,
+                self._refine(crops, single, dist, amb, images[v, y0:y1, x0:x1], nll,
                              tuple(dist))
 
     @staticmethod
@@ -335,21 +366,29 @@ class Visible(ProjectionStage):
             crops[p][miss[sel, 1], miss[sel, 0]] = 1
 
     def _refine(self, crops: dict[int, np.ndarray], single: dict[int, np.ndarray],
-                dist: dict[int, np.ndarray], rgb: np.ndarray, nll: dict[int, np.ndarray],
-                persons: tuple[int, ...]) -> None:
+                dist: dict[int, np.ndarray], ambiguous: np.ndarray, rgb: np.ndarray,
+                nll: dict[int, np.ndarray], persons: tuple[int, ...]) -> None:
         """Relabel, in one view crop, the band along the boundary of the two persons with
-        the most pixels there, and the pixels both claim, by a binary graph cut on the
-        colour term ``nll`` ({person: [bins^3] negative log-likelihood}), the prior of
-        the current labels and a contrast-sensitive Potts term (class docstring)."""
+        the most pixels there, the pixels whose rays cross both persons' voxels
+        (``ambiguous``: [h,w] the person crossed behind the first hit, 0 = none) and the
+        pixels both claim, by a binary graph cut on the colour
+        term ``nll`` ({person: [bins^3] negative log-likelihood}), the prior of the
+        current labels and a contrast-sensitive Potts term (class docstring)."""
         import maxflow
 
         ranked = sorted(persons, key=lambda p: -int(np.count_nonzero(single[p])))
-        a, b = ranked[:2]
+        a = ranked[0]
+        crossed = np.bincount(ambiguous[single[a]], minlength=max(persons) + 1)
+        crossed[[0, a]] = 0
+        # the other person: the next with pixels of its own, else the one seen through gaps
+        b = ranked[1] if single[ranked[1]].any() or not crossed.any() else int(crossed.argmax())
         ma, mb = single[a], single[b]
-        if not ma.any() or not mb.any():
+        if not ma.any() or not (mb.any() or crossed[b]):
             return
+        ambiguous = np.isin(ambiguous, (a, b))
         dual = crops[a].astype(bool) & crops[b].astype(bool)
-        band = ((ma | mb) & (dist[a] <= self.band_px) & (dist[b] <= self.band_px)) | dual
+        near = (dist[a] <= self.band_px) & (dist[b] <= self.band_px)
+        band = ((ma | mb) & (near | ambiguous)) | dual
         if not band.any():
             return
         ys, xs = np.nonzero(band)
