@@ -9,8 +9,9 @@ from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
 
+from framework.config_check import check_run_config, check_top_level
 from framework.errors import ConfigError, MvmocapError
-from framework.registry import NONE, default_registry, nested_defaults
+from framework.registry import NONE, default_registry, did_you_mean, nested_defaults
 from framework.stages import STAGES
 
 HELP = """\
@@ -181,6 +182,7 @@ def validate(overrides: Sequence[str]) -> None:
     _check_group_choices(overrides)
     registry = default_registry()
     plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra.")]
+    plain += _config_sweep(plain)
     for combo in _sweep_combinations(plain):
         try:
             cfg = compose(combo)
@@ -189,16 +191,39 @@ def validate(overrides: Sequence[str]) -> None:
         check_config(cfg, registry)
 
 
+def _config_sweep(overrides: Sequence[str]) -> list[str]:
+    """The sweep a config declares itself (``hydra.sweeper.params`` of an
+    ``+experiment``) as ``key=a,b,c`` overrides, so that every point is validated too;
+    keys the command line sets, and sweeps that are not plain lists (``range(...)``,
+    ``choice(...)``), are left out."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    if not any(o.lstrip("+").startswith("experiment") for o in overrides):
+        return []
+    first = _sweep_combinations(overrides, limit=1)[0]
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base=None):
+            cfg = hydra_compose(config_name="config", overrides=first,
+                                return_hydra_config=True)
+        params = cfg.hydra.sweeper.get("params") or {}
+    except (HydraException, OmegaConfBaseException):
+        return []  # validate() reports the composition error itself
+    finally:
+        GlobalHydra.instance().clear()
+    given = {o.split("=", 1)[0].lstrip("+~") for o in overrides if "=" in o}
+    return [f"{k}={v}" for k, v in params.items()
+            if k not in given and v is not None and not any(c in str(v) for c in "()[]{}")]
+
+
 def check_config(cfg, registry=None) -> None:
-    """Check every configured stage's name and parameters against the registry."""
-    registry = registry or default_registry()
-    for stage in STAGES:
-        scfg = cfg.get(stage)
-        if scfg is None or scfg.get("name", NONE) == NONE:
-            if stage == "dataset":
-                raise ConfigError("no dataset configured; choose one, e.g. dataset=folder")
-            break
-        registry.check(stage, scfg)
+    """Check the top-level values (seed, frames, output) and every configured stage's
+    name, parameters and their values against the registry (``check_run_config``)."""
+    check_run_config(cfg, registry or default_registry())
 
 
 def _explain_compose_error(overrides: Sequence[str], exc: Exception) -> str:
@@ -217,7 +242,7 @@ def _explain_compose_error(overrides: Sequence[str], exc: Exception) -> str:
             if sub and keys is not None:  # a key of a nested sub-config
                 return (
                     f"{stage} plugin {spec.name!r} has no parameter {param!r}; "
-                    f"{stage}.{group} accepts: {', '.join(keys)} "
+                    f"{stage}.{group} accepts: {', '.join(keys)}{did_you_mean(sub, keys)} "
                     f"(a new key needs a leading '+': +{key}=...)"
                 )
             if sub and group in spec.parameters():
@@ -225,7 +250,8 @@ def _explain_compose_error(overrides: Sequence[str], exc: Exception) -> str:
             accepted = ", ".join(spec.parameters()) or "(no parameters)"
             return (
                 f"{stage} plugin {spec.name!r} has no parameter {group!r}; it accepts: "
-                f"{accepted} (a new key needs a leading '+': +{key}=...)"
+                f"{accepted}{did_you_mean(group, spec.parameters())} "
+                f"(a new key needs a leading '+': +{key}=...)"
             )
     return f"bad override: {msg}"
 
@@ -377,7 +403,16 @@ def cmd_generate(argv: Sequence[str]) -> int:
                           "to delete it and write the take afresh")
     overrides = normalise_overrides([a for a in argv if not a.startswith("out=")])
     _check_group_choices(overrides)
-    cfg = compose(overrides)
+    try:
+        cfg = compose(overrides)
+    except Exception as exc:  # Hydra / OmegaConf composition errors
+        from hydra.errors import HydraException
+        from omegaconf.errors import OmegaConfBaseException
+
+        if not isinstance(exc, HydraException | OmegaConfBaseException):
+            raise
+        raise ConfigError(_explain_compose_error(overrides, exc)) from None
+    check_top_level(cfg)
     registry = default_registry()
     dataset = registry.build("dataset", cfg.dataset, seed=int(cfg.seed))
     if non_empty:

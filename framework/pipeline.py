@@ -42,6 +42,7 @@ import numpy as np
 from tqdm import tqdm
 
 from framework.atomic import atomic_path, open_atomic, write_json_atomic, write_text_atomic
+from framework.config_check import check_run_config
 from framework.errors import ConfigError
 from framework.evaluation import match_persons, relabel_ground_truth
 from framework.registry import NONE, Registry, _plain, default_registry
@@ -266,6 +267,7 @@ def run_pipeline(
     """
     cfg = _plain(cfg)
     registry = registry or default_registry()
+    check_run_config(cfg, registry)  # every value against its declared type, before building
     if save_artefacts is None:
         save_artefacts = bool((cfg.get("output") or {}).get("artefacts", False))
     out = Path(out_dir) if out_dir is not None else None

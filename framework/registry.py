@@ -2,8 +2,8 @@
 
 Built-in plugins are the modules of the ``plugins`` package that implement
 ``mvmocap_register``; installed distributions add theirs through the entry-point group
-``mvmocap``. ``Registry.build(stage, cfg)`` checks the name and the parameters and
-returns the stage object.
+``mvmocap``. ``Registry.build(stage, cfg)`` checks the name, the parameters and every value's type
+(the factory's annotations, ``framework.config_check``) and returns the stage object.
 
 A parameter whose default is a dataclass instance is a nested sub-config (a mapping in
 the YAML, e.g. ``blobs.fusion.max_ray_dist``): its keys are the dataclass's fields, the
@@ -24,6 +24,7 @@ from typing import Any, TypeVar
 import pluggy
 
 from framework import hookspecs
+from framework.config_check import check_stage_values, did_you_mean
 from framework.errors import ConfigError
 from framework.stages import STAGES
 
@@ -191,7 +192,7 @@ class Registry:
                     accepted = ", ".join(params) or "(no parameters)"
                     raise ConfigError(
                         f"{stage} plugin {spec.name!r} has no parameter {key!r}; "
-                        f"it accepts: {accepted}"
+                        f"it accepts: {accepted}{did_you_mean(key, params)}"
                     )
         for key, keys in spec.nested().items():
             given = cfg.get(key)
@@ -199,7 +200,7 @@ class Registry:
                 if sub not in keys:
                     raise ConfigError(
                         f"{stage} plugin {spec.name!r} has no parameter '{key}.{sub}'; "
-                        f"{stage}.{key} accepts: {', '.join(keys)}"
+                        f"{stage}.{key} accepts: {', '.join(keys)}{did_you_mean(sub, keys)}"
                     )
         missing = [
             p for p, d in params.items() if d is inspect.Parameter.empty and p not in cfg
@@ -209,6 +210,9 @@ class Registry:
                 f"{stage} plugin {spec.name!r} needs parameter(s) {', '.join(missing)}; "
                 f"add +{stage}.{missing[0]}=VALUE"
             )
+        # every given value against its declared type (framework.config_check)
+        nested = {p: d for p, d in params.items() if nested_defaults(d) is not None}
+        check_stage_values(stage, spec.factory, _plain(cfg), nested)
         return spec
 
     def build(self, stage: str, cfg: Mapping[str, Any], seed: int = 0) -> Any:

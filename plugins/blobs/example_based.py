@@ -90,7 +90,7 @@ class ExampleBasedBlobs(ColourBlobStage):
         examples: Sequence[Mapping[str, str]] = (),
         samples: Mapping[str, Sequence[Sequence[float]]] | None = None,
         negative_samples: Sequence[Sequence[float]] | None = None,
-        hist_bins: Sequence[int] = (30, 32),
+        hist_bins: tuple[int, int] = (30, 32),
         smooth: float = 1.0,
         threshold: float = 0.5,
         other_weight: float = 1.0,

@@ -17,7 +17,7 @@ background (S < 40) fall outside both ranges.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -56,11 +56,11 @@ class SkinColorBlobs(ColourBlobStage):
 
     def __init__(
         self,
-        color_space: str = "hsv",
-        skin_lower: Sequence[float] = (5, 60, 50),
-        skin_upper: Sequence[float] = (22, 165, 255),
-        shoe_lower: Sequence[float] = (50, 110, 40),
-        shoe_upper: Sequence[float] = (80, 255, 255),
+        color_space: Literal["hsv", "ycrcb"] = "hsv",
+        skin_lower: tuple[float, float, float] = (5, 60, 50),
+        skin_upper: tuple[float, float, float] = (22, 165, 255),
+        shoe_lower: tuple[float, float, float] = (50, 110, 40),
+        shoe_upper: tuple[float, float, float] = (80, 255, 255),
         **common: Any,
     ) -> None:
         # detection, fusion and identity parameters: ColourBlobStage (plugins/blobs/colour.py)

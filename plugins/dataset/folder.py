@@ -14,6 +14,7 @@ the body model), so per-voxel ground truth is None for folder datasets.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -49,7 +50,8 @@ class FolderDataset(Dataset):
         self,
         path: str,
         num_persons: int | None = None,
-        bounds: list | str | None = None,
+        bounds: tuple[tuple[float, float, float], tuple[float, float, float]]
+        | Literal["auto"] | None = None,
         fps: float | None = None,
         calibration: str | None = None,
         start: int = 0,

@@ -6,7 +6,8 @@ either of them rather than making one import the other.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -41,9 +42,10 @@ class PersonPoseStage(PoseStage):
     masks when ``masks="projection"`` and a cue reads masks.
     """
 
-    def __init__(self, *, heights: list | None = None, field_margin: int = 3,
-                 face_target: str = "head", head_refine: bool = True, calibrate: bool = True,
-                 calibrate_prior: float = 0.1, masks: str = "amodal", seed: int = 0,
+    def __init__(self, *, heights: Sequence[float | None] | None = None, field_margin: int = 3,
+                 face_target: Literal["face", "head"] = "head", head_refine: bool = True,
+                 calibrate: bool = True, calibrate_prior: float = 0.1,
+                 masks: Literal["amodal", "projection"] = "amodal", seed: int = 0,
                  registry: Any = None) -> None:
         super().__init__()
         if masks not in MASK_SOURCES:

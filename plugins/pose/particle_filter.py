@@ -70,9 +70,10 @@ and pin the limb end to its blob. With ``ik_gate`` > 0 only a limb whose predict
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -171,16 +172,17 @@ class ParticleFilterPose(PersonPoseStage):
 
     def __init__(
         self,
-        likelihood: str = "voxel",
-        particles: dict | None = None,
-        rounds: dict | None = None,
+        likelihood: Literal["voxel", "silhouette"] = "voxel",
+        particles: Mapping[str, int] | None = None,
+        rounds: Mapping[str, int] | None = None,
         init_rounds: int = 8,
         init_noise: float = 4.0,
         wide_fraction: float = 0.2,
-        noise: dict | None = None,
+        noise: Mapping[str, float] | None = None,
         anneal_decay: float = 0.6,
         survival: float = 0.4,
-        resampler: str = "systematic",
+        resampler: Literal["systematic", "stratified", "residual", "multinomial",
+                           "systematic_np"] = "systematic",
         points_per_bone: int = 4,
         blob_sigma: float = 0.05,
         blob_weight: float = 1.0,

@@ -25,7 +25,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -74,9 +74,10 @@ class VoxelFitPose(PersonPoseStage):
         seed: unused (the fit is deterministic); accepted for the common interface.
     """
 
-    def __init__(self, distance: str = "field", points_per_bone: int = 4,
+    def __init__(self, distance: Literal["field", "kdtree"] = "field", points_per_bone: int = 4,
                  depth_fraction: float = 0.5, blob_sigma: float = 0.05,
-                 blob_weight: float = 1.0, prior_weight: float = 0.05, loss: str = "soft_l1",
+                 blob_weight: float = 1.0, prior_weight: float = 0.05,
+                 loss: Literal["linear", "soft_l1", "huber", "cauchy", "arctan"] = "soft_l1",
                  f_scale: float = 2.0, max_nfev: int = 20, **cues: Any) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
         self.set_requires(self.head_refine)

@@ -19,6 +19,7 @@ is not carved by that view). ``min_views`` tolerance is not available in Open3D.
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -67,8 +68,8 @@ class Open3DCarve(ReconstructionStage):
     def __init__(
         self,
         resolution: int | list[int] = 64,
-        bounds: list[list[float]] | None = None,
-        outside: str = "reject",
+        bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+        outside: Literal["keep", "reject"] = "reject",
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:

@@ -30,6 +30,7 @@ other reconstruction plugins so that every implementation uses the same grid.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -172,11 +173,11 @@ class VisualHull(ReconstructionStage):
     def __init__(
         self,
         resolution: int | list[int] = 64,
-        bounds: list[list[float]] | None = None,
-        outside: str = "reject",
+        bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+        outside: Literal["keep", "reject"] = "reject",
         min_views: int | None = None,
         dilate_px: int = 0,
-        test: str = "bilinear",
+        test: Literal["center", "bilinear", "corners"] = "bilinear",
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:

@@ -13,6 +13,7 @@ person without blobs gets no voxels; no blobs at all -> every voxel to person 1.
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.distance import cdist
@@ -38,7 +39,8 @@ class ConnectedComponents(SegmentationStage):
     requires = ("volume", "blobs")
 
     def __init__(
-        self, connectivity: int = 26, eps: float = 0.02, use_unobserved: bool = True
+        self, connectivity: Literal[6, 18, 26] = 26, eps: float = 0.02,
+        use_unobserved: bool = True
     ) -> None:
         super().__init__()
         if connectivity not in CONNECTIVITY:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Literal
 
 import maxflow
 import numpy as np
@@ -309,8 +310,9 @@ class PottsStage(SegmentationStage):
     #: plugin name in error messages
     plugin = "segmentation"
 
-    def __init__(self, *, k: float = 0.05, eps: float = 0.02, neighbourhood: int = 6,
-                 max_sweeps: int = 5, graph: str = "pairs") -> None:
+    def __init__(self, *, k: float = 0.05, eps: float = 0.02,
+                 neighbourhood: Literal[6, 26] = 6, max_sweeps: int = 5,
+                 graph: Literal["grid", "pairs"] = "pairs") -> None:
         super().__init__()
         if not k > 0:
             raise ConfigError(f"{self.plugin}: k must be > 0, got {k}")

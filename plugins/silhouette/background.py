@@ -28,6 +28,8 @@ than ``fill_holes_area`` pixels, dropping components smaller than ``min_area`` p
 
 from __future__ import annotations
 
+from typing import Literal
+
 import cv2
 import numpy as np
 
@@ -135,7 +137,7 @@ class BackgroundSubtraction(SilhouetteStage):
 
     def __init__(
         self,
-        method: str = "auto",
+        method: Literal["auto", "plate", "mog2", "knn", "median"] = "auto",
         learn_frames: int = 30,
         learning_rate: float = 0.0,
         history: int = 100,
