@@ -27,7 +27,7 @@ from framework.config_check import (
 )
 from framework.errors import ConfigError
 from framework.registry import Registry, default_registry, nested_defaults
-from framework.stages import STAGES, SegmentationStage
+from framework.stages import SegmentationStage
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -265,7 +265,9 @@ def test_every_annotation_of_every_plugin_resolves():
 
 def test_every_default_of_every_plugin_passes_its_own_annotation():
     """Catches a wrong annotation: the plugin's own default must fit it, and so must
-    every field of a nested sub-config's dataclass default."""
+    every field of a nested sub-config's dataclass default. (The values of every plugin
+    YAML pass too: ``test_cli.test_every_config_composes_and_matches_its_plugin`` runs
+    ``check_config``, which checks them.)"""
     checked = 0
     for spec in _specs():
         annotations = factory_annotations(spec.factory)
@@ -278,20 +280,6 @@ def test_every_default_of_every_plugin_passes_its_own_annotation():
                 check_value(f"{spec.stage}.{p}", type(default), keys)
             checked += 1
     assert checked > 100
-
-
-def test_every_yaml_passes_the_check():
-    """Each plugin YAML's values (the defaults users run) fit the plugin's annotations."""
-    from framework.cli import check_config, compose, conf_dir
-
-    for stage in STAGES:
-        for yaml in sorted((conf_dir() / stage).glob("*.yaml")):
-            if yaml.stem.startswith("_") or yaml.stem == "none":
-                continue
-            overrides = [f"{stage}={yaml.stem}"]
-            if yaml.stem == "folder":
-                overrides.append("dataset.path=/nonexistent")
-            check_config(compose(overrides))
 
 
 def test_every_literal_value_is_accepted_by_its_plugin():
@@ -326,6 +314,18 @@ def test_top_level_defaults_pass_and_every_key_has_a_type():
                                           r"stop, step \(did you mean 'stop'\?\)"):
         check_top_level({"frames": {"stpo": 3}})
     check_top_level({"output": {"a_key_another_change_reads": 1}, "particles": 50})
+
+
+def test_the_shorthands_plugins_take_are_in_their_annotations():
+    """One number for every particle-filter level; a Path for a folder take."""
+    reg = default_registry()
+    reg.check("pose", {"name": "particle_filter", "particles": 200, "rounds": {"arms": 2}})
+    reg.check("dataset", {"name": "folder", "path": Path("/take"), "bounds": "auto"})
+    reg.check("reconstruction", {"name": "visual_hull", "resolution": [32, 32, 48],
+                                 "bounds": np.array([[-1, -1, 0], [1, 1, 2.0]])})
+    with pytest.raises(ConfigError, match=r"parameter pose.particles.arms: expected an "
+                                          r"integer, got 'many'"):
+        reg.check("pose", {"name": "particle_filter", "particles": {"arms": "many"}})
 
 
 def test_unknown_parameter_suggests_the_close_name():

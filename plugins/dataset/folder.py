@@ -48,7 +48,7 @@ class FolderDataset(Dataset):
 
     def __init__(
         self,
-        path: str,
+        path: str | Path,
         num_persons: int | None = None,
         bounds: tuple[tuple[float, float, float], tuple[float, float, float]]
         | Literal["auto"] | None = None,

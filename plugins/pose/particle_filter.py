@@ -173,8 +173,8 @@ class ParticleFilterPose(PersonPoseStage):
     def __init__(
         self,
         likelihood: Literal["voxel", "silhouette"] = "voxel",
-        particles: Mapping[str, int] | None = None,
-        rounds: Mapping[str, int] | None = None,
+        particles: int | Mapping[str, int] | None = None,
+        rounds: int | Mapping[str, int] | None = None,
         init_rounds: int = 8,
         init_noise: float = 4.0,
         wide_fraction: float = 0.2,
