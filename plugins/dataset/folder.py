@@ -53,7 +53,7 @@ class FolderDataset(Dataset):
         bounds: tuple[tuple[float, float, float], tuple[float, float, float]]
         | Literal["auto"] | None = None,
         fps: float | None = None,
-        calibration: str | None = None,
+        calibration: str | Path | None = None,
         start: int = 0,
         stop: int | None = None,
         stride: int = 1,
