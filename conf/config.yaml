@@ -26,6 +26,18 @@ output:
   overwrite: false    # a run directory holding a finished run (metrics.json / run.json) is
                       # refused; true deletes that run's files (not others) and runs again
 
+# per-frame health checks (framework/diagnostics.py): one warning line per kind at the
+# first frame it happens; counts and warnings go to run.json
+diagnostics:
+  max_hull_fraction: 0.5  # a hull filling more of the grid is absurd (all-white masks):
+                          # blobs, segmentation and projection skip that frame (1 = never)
+  min_hull_m3: 0.01       # a non-empty hull below this volume is tiny (a person ~0.1 m^3)
+  min_silhouette: 0.001   # a view's mask below this share of the image is empty
+  full_silhouette: 0.6    # a view's mask above this share of the image is near-full
+  bounds_touch: 0.05      # share of the hull on one side / the top face of the grid
+                          # above which the capture volume cuts the people
+  max_extent_m: 50.0      # a grid longer than this (m) has bounds in the wrong units
+
 hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}

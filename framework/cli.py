@@ -342,17 +342,32 @@ def cmd_run(argv: Sequence[str]) -> int:
             print(f"interrupted after {len(summary.rows)} of {summary.frames_total} frames; "
                   f"partial results in {out_dir} (run.json: complete=false)", file=sys.stderr)
             sys.exit(130)
-        shown = {k: v for k, v in summary.metrics.items() if not k.startswith("time_ms.")}
-        shown.update({k: v for k, v in summary.metrics.items() if k.count(".") == 1
-                      and k.startswith("time_ms.")})
-        print(f"run directory: {out_dir}")
-        for k in sorted(shown):
-            print(f"  {k:40s} {shown[k]:10.4g}")
+        print_summary(summary, out_dir)
         return float(summary.metrics.get("frames", 0))
 
     sys.argv = ["mvmocap", *flags, *overrides]
     _task()
     return 0
+
+
+def print_summary(summary, out_dir: Path) -> None:
+    """The end-of-run summary: the metrics that apply (a metric no frame had a value for,
+    e.g. every ground-truth metric on a take without ground truth, is not shown), the
+    stage times, then what the run saw and its warnings (``framework.diagnostics``)."""
+    import math
+
+    from framework.diagnostics import summary_lines
+
+    metrics = {k: v for k, v in summary.metrics.items() if math.isfinite(v)}
+    shown = {k: v for k, v in metrics.items() if not k.startswith("time_ms.")}
+    shown.update({k: v for k, v in metrics.items() if k.count(".") == 1
+                  and k.startswith("time_ms.")})
+    print(f"run directory: {out_dir}")
+    for k in sorted(shown):
+        print(f"  {k:40s} {shown[k]:10.4g}")
+    print("what the run saw (run.json counts):")
+    for line in summary_lines(summary.run_info()):
+        print(line)
 
 
 def cmd_plugins(argv: Sequence[str]) -> int:

@@ -1,9 +1,10 @@
 """The pipeline runner: one sequence, frame by frame, through the configured stages.
 
 Writes into ``out_dir``: ``config.yaml`` (resolved), ``frames.csv`` (one row per frame:
-per-stage ms and every metric), ``metrics.json`` (medians of per-stage ms as
-``time_ms.<stage>`` and means of each metric, NaNs skipped; strict JSON: a metric that
-does not apply, e.g. no frame had a value, is ``null``, never NaN / Infinity),
+per-stage ms, every metric and the ``diag.*`` counts), ``metrics.json`` (medians of
+per-stage ms as ``time_ms.<stage>`` and means of each metric, NaNs skipped; strict JSON:
+a metric that does not apply, e.g. no frame had a value, is ``null``, never NaN /
+Infinity),
 ``run.json`` and whatever the stages write in ``finish``. Every file is written to a
 temporary name and renamed into place (``framework.atomic``). Before the metrics, the
 ground truth's person ids are renumbered into the estimate's ids, fixed once per
@@ -17,7 +18,28 @@ sequence (``framework.evaluation``).
     reason         null, "interrupted" (SIGINT / SIGTERM: the run stopped after the
                    current frame and wrote the results of the frames done), or the
                    message of the error that stopped the run
-    warnings       {message: count} of the run's warnings (may be empty)
+    warnings       {kind: {"message", "count", "first_frame"[, "views"]}}: the health
+                   checks that fired (``framework.diagnostics``; may be empty): the
+                   one-line message printed at the first frame, the number of frames
+                   affected, the first one, and per camera for the view checks
+    counts         what the run saw, for takes without ground truth too (``null`` where
+                   a stage is off): frames_skipped, silhouette_pct {camera: {mean, min,
+                   max}} (% of the image), voxels {mean, min, max} per frame,
+                   blobs_per_frame {head, hands, feet, other, views_2d} (mean 3D blobs
+                   found per frame by part, and 2D blobs in all views), persons_tracked
+                   {mean, min, max, expected}
+
+After each stage of a frame the runner runs the health checks of
+``framework.diagnostics`` (thresholds: the config's ``diagnostics`` block). Each kind of
+problem (empty or near-full silhouettes, an empty, tiny or absurd hull, a hull cut by
+the bounds, bounds in millimetres, no blob found) prints one ``warning:`` line on stderr
+at the first frame it happens. The guard: a hull over ``diagnostics.max_hull_fraction``
+of the grid (all-white masks) skips the frame's blobs, segmentation and projection (the
+graph cut would take seconds); the pose stage sees the frame as empty (nobody seen: a
+held pose, so poses.json and the BVH keep one entry per frame) and its output is not
+stored. ``frames.csv`` has ``diag.skipped`` (1 on such a frame) and, where the stage
+ran, ``diag.silhouette_pct``, ``diag.voxels``, ``diag.blobs``, ``diag.persons``; the
+skipped stages' cells (times, metrics) are empty.
 
 A directory holding a finished run (``metrics.json`` or ``run.json``) is not run into
 again unless ``output.overwrite`` is true; then, once the stages are built, the run's
@@ -43,6 +65,7 @@ from tqdm import tqdm
 
 from framework.atomic import atomic_path, open_atomic, write_json_atomic, write_text_atomic
 from framework.config_check import check_run_config
+from framework.diagnostics import DiagnosticsConfig, RunDiagnostics, blank_result
 from framework.errors import ConfigError
 from framework.evaluation import match_persons, relabel_ground_truth
 from framework.registry import NONE, Registry, _plain, default_registry
@@ -67,7 +90,8 @@ class RunSummary:
     out_dir: Path | None = None
     frames_total: int = 0
     reason: str | None = None
-    warnings: dict[str, int] = field(default_factory=dict)
+    warnings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    counts: dict[str, Any] = field(default_factory=dict)
 
     @property
     def complete(self) -> bool:
@@ -78,7 +102,7 @@ class RunSummary:
         """The content of ``run.json`` (see the module docstring)."""
         return {"complete": self.complete, "frames_done": len(self.rows),
                 "frames_total": self.frames_total, "reason": self.reason,
-                "warnings": dict(self.warnings)}
+                "warnings": dict(self.warnings), "counts": dict(self.counts)}
 
 
 RUN_FILES = ("config.yaml", "frames.csv", "metrics.json", "run.json", "poses.json")
@@ -274,6 +298,7 @@ def run_pipeline(
     replace = out is not None and finished_run_marker(out) is not None
     if out is not None:
         check_run_dir(out, bool((cfg.get("output") or {}).get("overwrite", False)))
+    diag_config = DiagnosticsConfig.from_config(cfg.get("diagnostics"))
     dataset, stages = build_stages(cfg, registry)
     indices = frame_indices(len(dataset), cfg.get("frames"))
     seed = int(cfg.get("seed", 0))
@@ -288,11 +313,13 @@ def run_pipeline(
             clear_run_dir(out)
         _write_config(cfg, out / "config.yaml")
     summary = RunSummary(out_dir=out, frames_total=len(indices))
+    diag = RunDiagnostics(diag_config, dataset.rig.names, info.num_persons, info.plugins,
+                          str(cfg["dataset"].get("name", "")))
     error: BaseException | None = None
     with _StopFlag() as stop:
         try:
             _run_frames(dataset, stages, info, indices, registry, summary, stop, progress,
-                        keep_results, out if save_artefacts else None)
+                        keep_results, out if save_artefacts else None, diag)
         except Exception as exc:
             error = exc
             summary.reason = str(exc).strip().splitlines()[0] if str(exc).strip() \
@@ -305,6 +332,7 @@ def run_pipeline(
                     obj.finish(out)
         finally:
             summary.metrics = summarise(summary.rows)
+            summary.warnings, summary.counts = diag.warnings(), diag.counts()
             if out is not None:
                 write_rows(summary.rows, out / "frames.csv")
                 write_json_atomic(out / "metrics.json", summary.metrics, indent=2,
@@ -317,8 +345,15 @@ def run_pipeline(
 
 def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: Any,
                 indices: range, registry: Registry, summary: RunSummary, stop: _StopFlag,
-                progress: bool, keep_results: bool, artefacts: Path | None) -> None:
-    """The frame loop of ``run_pipeline``: appends to ``summary``; ends early on ``stop``."""
+                progress: bool, keep_results: bool, artefacts: Path | None,
+                diag: RunDiagnostics) -> None:
+    """The frame loop of ``run_pipeline``: appends to ``summary``; ends early on ``stop``.
+
+    ``diag`` checks each stage's output. When it flags an absurd hull (the guard), the
+    frame's later stages are not run (their fields stay None, so no metric of theirs),
+    except the pose stage, which is given ``blank_result`` (nobody seen) so that its
+    sequence exports keep one entry per frame; its output is not stored.
+    """
     names = [s.name for s, _ in stages]
     perm = None  # estimated -> ground-truth person ids, fixed on the first frame that tells
     bar = tqdm(indices, desc=f"{dataset.name}", unit="frame", disable=not progress)
@@ -329,13 +364,22 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
         frame = dataset[i]
         result = FrameResult(frame=frame)
         result.times_ms["dataset"] = (time.perf_counter() - t0) * 1e3
+        diag.start_frame()
+        skipped = False
         for spec, obj in stages:
+            if skipped and spec.field != "poses":
+                continue
             obj.timings = {}
             t0 = time.perf_counter()
-            setattr(result, spec.field, obj(result))
+            if skipped:
+                obj(blank_result(result, info.num_persons))
+            else:
+                setattr(result, spec.field, obj(result))
             result.times_ms[spec.name] = (time.perf_counter() - t0) * 1e3
             for step, ms in obj.timings.items():
                 result.times_ms[f"{spec.name}.{step}"] = float(ms)
+            if not skipped:
+                skipped = diag.check(spec.field, result)
         if perm is None:
             perm = match_persons(result, info.num_persons)
         if perm is not None and result.frame.gt is not None:
@@ -349,10 +393,12 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
         row = {"frame": float(frame.index)}
         row.update({f"time_ms.{k}": v for k, v in result.times_ms.items()})
         row.update(result.metrics)
+        row.update(diag.end_frame(result, skipped))
         summary.rows.append(row)
         if keep_results:
             summary.results.append(result)
-        bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names))
+        bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names
+                                     if s in result.times_ms))
     bar.close()
 
 
@@ -401,8 +447,9 @@ def load_frame_artefacts(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def summarise(rows: list[dict[str, float]]) -> dict[str, float]:
-    """Medians of ``time_ms.*`` and NaN-skipping means of every other column."""
-    keys = sorted({k for r in rows for k in r if k != "frame"})
+    """Medians of ``time_ms.*`` and NaN-skipping means of every other column, except the
+    ``diag.*`` columns (their counts are in run.json's ``counts``)."""
+    keys = sorted({k for r in rows for k in r if k != "frame" and not k.startswith("diag.")})
     out: dict[str, float] = {"frames": float(len(rows))}
     for k in keys:
         vals = np.array([r.get(k, math.nan) for r in rows], dtype=np.float64)

@@ -157,8 +157,10 @@ def test_sigint_stops_after_the_frame_and_keeps_partial_results(tmp_path):
 
 def test_run_json_and_metrics_are_strict_json(finished_run):
     info = strict_loads((finished_run / "run.json").read_text())
+    counts = info.pop("counts")  # what the run saw: tests/test_diagnostics.py
     assert info == {"complete": True, "frames_done": 4, "frames_total": 4, "reason": None,
                     "warnings": {}}
+    assert counts["frames_skipped"] == 0 and counts["voxels"]["min"] > 0
     metrics = strict_loads((finished_run / "metrics.json").read_text())
     assert metrics["frames"] == 4
 
