@@ -218,7 +218,9 @@ class RunDiagnostics:
         if sil.ndim != 3 or sil.shape[0] != len(self.cameras):
             return  # the reconstruction stage reports the mismatch
         n = sil.shape[0]
-        area = np.count_nonzero(sil.reshape(n, -1), axis=1) / max(sil[0].size, 1)
+        # per view: count_nonzero of a whole array is a fast popcount, with axis= it is not
+        area = np.array([np.count_nonzero(v) for v in sil], dtype=np.float64) / \
+            max(sil[0].size, 1)
         valid = np.ones(n, dtype=bool)
         if result.frame.valid_views is not None:
             valid = np.asarray(result.frame.valid_views, dtype=bool).reshape(n)
