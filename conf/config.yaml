@@ -34,7 +34,7 @@ diagnostics:
   min_hull_m3: 0.01       # a non-empty hull below this volume is tiny (a person ~0.1 m^3)
   min_silhouette: 0.001   # a view's mask below this share of the image is empty
   full_silhouette: 0.6    # a view's mask above this share of the image is near-full
-  bounds_touch: 0.05      # share of the hull on one side / the top face of the grid
+  bounds_touch: 0.02      # share of the hull on one side / the top face of the grid
                           # above which the capture volume cuts the people
   max_extent_m: 50.0      # a grid longer than this (m) has bounds in the wrong units
 

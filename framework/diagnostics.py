@@ -18,7 +18,8 @@ the stage produced, not at the ground truth, so they work on any recording:
     blobs_unfused     2D blobs were found but none was fused into a 3D blob
 
 A check that is the consequence of an earlier one in the same frame is not made (no
-``hull_empty`` when the silhouettes are empty, no blob checks on an empty hull). Each
+``hull_empty`` or ``no_blobs`` when the silhouettes are empty, no ``blobs_unfused`` when
+a hull check fired). Each
 kind prints ONE line (``warning: ...``, on stderr) at the first frame it happens, naming
 the likely causes and the fix; every frame it happens on is counted. ``warnings()`` and
 ``counts()`` are what ``run.json`` stores (see ``framework.pipeline``):
@@ -85,7 +86,7 @@ class DiagnosticsConfig:
     min_hull_m3: float = 0.01
     min_silhouette: float = 0.001
     full_silhouette: float = 0.6
-    bounds_touch: float = 0.05
+    bounds_touch: float = 0.02
     max_extent_m: float = 50.0
 
     @classmethod
@@ -306,11 +307,13 @@ class RunDiagnostics:
         self._blobs2d.add(float(n2d))
         found = sum(counts.values())
         self._frame["diag.blobs"] = float(found)
-        if found or not self._hull_ok:
+        if found:
             return
         if n2d == 0:
-            self._warn("no_blobs", frame, lambda: self._no_blob_message(frame))
-        else:
+            # colours, not the hull: only empty silhouettes explain it
+            if self._seen_people:
+                self._warn("no_blobs", frame, lambda: self._no_blob_message(frame))
+        elif self._hull_ok:  # fusion keeps blobs near the hull: a hull problem explains it
             self._warn("blobs_unfused", frame, lambda: (
                 f"{n2d} colour blobs found in the views at frame {frame} but none fused in "
                 "3D: the views disagree; check the calibration and the cameras' "
@@ -470,10 +473,10 @@ def summary_lines(info: Mapping[str, Any]) -> list[str]:
     ``warnings``): what the run saw, for a user to check; no line for what does not
     apply (a stage that is off), so no NaN."""
     counts = info.get("counts") or {}
-    out: list[str] = []
+    out: list[str] = [f"  {'':40s} {'mean':>7s} {'min':>7s} {'max':>7s}"]
     sil = counts.get("silhouette_pct")
     if sil:
-        out.append(f"  {'silhouette area, % of image':40s} {'mean':>7s} {'min':>7s} {'max':>7s}")
+        out.append("  silhouette area, % of image")
         for cam, s in sil.items():
             if s is not None:
                 out.append(f"    {cam:38s} {s['mean']:7.1f} {s['min']:7.1f} {s['max']:7.1f}")
