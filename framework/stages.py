@@ -16,6 +16,12 @@ attribute set in ``__init__`` when it depends on the parameters); the pipeline c
 when it is built, that an enabled earlier stage fills each of them, so ``__call__`` may
 rely on them being set. A stage may put sub-step timings in ``self.timings``
 ({"step": ms}); the runner records them as ``"<stage>.<step>"``.
+
+On a frame whose hull is absurd (``framework.diagnostics``: over
+``diagnostics.max_hull_fraction`` of the grid) the runner skips the blobs, segmentation
+and projection stages, and calls the pose stage with a result in which nobody is seen
+(empty silhouettes, volume, blobs, segmentation and masks), so a pose plugin must treat
+an empty volume like a frame its people have left.
 """
 
 from __future__ import annotations
