@@ -18,7 +18,8 @@ worst over the list, against the targets of the real-recordings issue.
 
 ``--pipeline`` replaces the benchmark's stage overrides (default ``BENCHMARK``:
 silhouette=background, blobs=example_based blobs.model=auto); ``--set`` adds overrides
-to every run (e.g. ``--set pose=none``). ``--frames N`` processes the first N frames of
+to every run (e.g. ``--set pose=none``); ``--tag T`` writes ``generalisation_T.*`` instead (two
+blob plugins side by side). ``--frames N`` processes the first N frames of
 each take (default 12); ``--quick`` caps each variation at 8 cameras and 640 pixels wide
 (same fields of view) and 3 frames. Writes ``generalisation.csv``, ``generalisation.md``,
 ``generalisation.png`` (metrics per variation with the targets) and
@@ -62,15 +63,16 @@ MPJPE_WORST_TARGET = 60.0
 QUICK_CAMERAS, QUICK_WIDTH, QUICK_FRAMES = 8, 640, 3
 
 
-def dataset_overrides(variation: int, quick: bool) -> list[str]:
-    """Config overrides selecting ``variation`` (capped in size with ``quick``)."""
+def dataset_overrides(variation: int, quick: bool, small_images: bool = False) -> list[str]:
+    """Config overrides selecting ``variation``; ``quick`` caps cameras and image width,
+    ``small_images`` the image width only (the same fields of view: focal is fitted)."""
     out = ["dataset=synthetic_varied", f"dataset.variation={variation}"]
+    p = draw(variation)
     if quick:
-        p = draw(variation)
         out.append(f"dataset.num_cameras={min(p['num_cameras'], QUICK_CAMERAS)}")
-        if p["width"] > QUICK_WIDTH:  # focal is fitted per camera: same field of view
-            out += [f"dataset.width={QUICK_WIDTH}",
-                    f"dataset.height={round(p['height'] * QUICK_WIDTH / p['width'])}"]
+    if (quick or small_images) and p["width"] > QUICK_WIDTH:
+        out += [f"dataset.width={QUICK_WIDTH}",
+                f"dataset.height={round(p['height'] * QUICK_WIDTH / p['width'])}"]
     return out
 
 
@@ -97,15 +99,16 @@ def contact_sheet(thumbs: list[np.ndarray], path: Path, columns: int = 5) -> Non
 
 
 def first_view(variation: int, quick: bool) -> tuple[np.ndarray, str]:
-    """Frame 0 of the variation's view with the most person pixels, and its label."""
+    """Frame 0 of the variation's view with the most person pixels (rendered at most
+    640 pixels wide: it becomes a thumbnail), and its label."""
     reg = default_registry()
-    cfg = compose(dataset_overrides(variation, quick))
+    cfg = compose(dataset_overrides(variation, quick, small_images=True))
     ds = reg.build("dataset", cfg.dataset, seed=0)
     frame = ds[0]
     k = int(np.argmax((frame.gt.label_maps > 0).sum(axis=(1, 2))))
-    p = ds.variation
+    p = draw(variation)
     return frame.images[k], (f"{variation}: {p['motion']} {len(ds.rig)} cams "
-                             f"{ds.rig[0].width}x{ds.rig[0].height} {p['backdrop']}")
+                             f"{p['width']}x{p['height']} {p['backdrop']} cam{k}")
 
 
 def summary_rows(rows: list[dict]) -> list[dict]:
@@ -171,9 +174,23 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"<= {QUICK_CAMERAS} cameras, <= {QUICK_WIDTH} px wide, "
                          f"{QUICK_FRAMES} frames")
     ap.add_argument("--no-sheet", action="store_true", help="skip the contact sheet")
+    ap.add_argument("--sheet-only", action="store_true",
+                    help="only the contact sheet of the variations (no pipeline runs)")
+    ap.add_argument("--tag", default="",
+                    help="suffix of the result files (generalisation_TAG.*), e.g. to keep "
+                         "the runs of two blob plugins side by side")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     args = ap.parse_args(argv)
+    stem = "generalisation" + (f"_{args.tag}" if args.tag else "")
     pipeline = BENCHMARK if args.pipeline is None else list(args.pipeline)
+    if args.sheet_only:
+        args.out.mkdir(parents=True, exist_ok=True)
+        thumbs = []
+        for v in args.variations:
+            print(f"variation {v}: {describe(draw(v))}", flush=True)
+            thumbs.append(thumbnail(*first_view(v, args.quick)))
+        contact_sheet(thumbs, args.out / "generalisation_variations.png")
+        return 0
     frames = args.frames or (QUICK_FRAMES if args.quick else 12)
     common = pipeline + list(args.extra) + [f"frames.stop={frames}", "output.progress=false",
                                             "output.artefacts=false"]
@@ -213,16 +230,16 @@ def main(argv: list[str] | None = None) -> int:
             thumbs.append(thumbnail(img, label))
     summ = summary_rows(rows)
     keys = ["variation", "description", *[k for k, *_ in METRICS], "error"]
-    with open(args.out / "generalisation.csv", "w", newline="") as fh:
+    with open(args.out / f"{stem}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows + summ)
     cfg_line = " ".join(pipeline + list(args.extra))
     title = (f"generalisation over {len(rows)} varied studio takes, first {frames} frames; "
              f"pipeline: {cfg_line or 'defaults'}" + (" (--quick)" if args.quick else ""))
-    plot(rows, args.out / "generalisation.png", title)
+    plot(rows, args.out / f"{stem}.png", title)
     if thumbs:
-        contact_sheet(thumbs, args.out / "generalisation_variations.png")
+        contact_sheet(thumbs, args.out / f"{stem}_variations.png")
     lines = [f"Measured {date.today().isoformat()} with `{command.strip()}` ({machine()}).", "",
              f"Pipeline overrides: `{cfg_line or '(defaults)'}`; first {frames} frames of each "
              f"take{'; --quick: at most 8 cameras, 640 px wide' if args.quick else ''}. "
@@ -248,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     met.append(f"MPJPE worst: {'met' if ok else 'not met'} ({fmt(worst['pose.mpjpe_mm'])})")
     lines += ["- " + m for m in met]
     text = "\n".join(lines) + "\n"
-    (args.out / "generalisation.md").write_text(text)
+    (args.out / f"{stem}.md").write_text(text)
     print(text)
     return 0
 

@@ -251,3 +251,33 @@ def test_ground_truth_label_maps_match_the_bodies():
         who = bodies.label_points(pts.reshape(-1, 3)).reshape(len(pick), len(ts))
         first = np.array([row[np.flatnonzero(row)[0]] if row.any() else 0 for row in who])
         assert (first == lab[v[pick], u[pick]]).mean() > 0.97
+
+
+# ------------------------------------------------------------------ the benchmark script
+
+
+def test_generalisation_script_writes_its_tables(tmp_path):
+    import csv
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "generalisation.py"
+    spec = importlib.util.spec_from_file_location("generalisation", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert len(mod.VARIATIONS) >= 20
+    assert all(variations.draw(v)["num_cameras"] >= 6 for v in mod.VARIATIONS)
+    tiny = ["dataset.motion=handshake", "dataset.num_frames=4", "dataset.num_cameras=6",
+            "dataset.width=200", "dataset.height=150", "pose=none"]
+    rc = mod.main(["--variations", "2", "--frames", "2", "--no-sheet", "--out", str(tmp_path),
+                   "--pipeline", "silhouette=given", "--set", *tiny])
+    assert rc == 0
+    rows = list(csv.DictReader(open(tmp_path / "generalisation.csv")))
+    assert [r["variation"] for r in rows] == ["2", "median", "worst"]
+    assert float(rows[0]["silhouette.iou"]) == 1.0  # given silhouettes
+    assert 0.5 < float(rows[0]["segmentation.voxel_accuracy"]) <= 1.0
+    assert (tmp_path / "generalisation.md").read_text().count("| 2 |") == 1
+    assert (tmp_path / "generalisation.png").stat().st_size > 1000
+    # a stage parameter that does not exist stops before any run, exit status 2
+    assert mod.main(["--variations", "2", "--out", str(tmp_path), "--pipeline",
+                     "blobs.no_such_key=1"]) == 2

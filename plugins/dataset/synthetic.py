@@ -13,9 +13,21 @@ Sequences (``motions.py``): ``synthetic_handshake`` (16 frames), ``synthetic_sho
 the approach axis as the data README prescribes -- the loader applies it; ground-truth
 joints are the *fitted skeleton's* evaluation joints, i.e. exactly the rendered body).
 
+Variations (named parameters of every studio dataset, defaults = the studio above):
+``skin_tone`` (0 very light .. 1 very dark, per person), ``appearance`` (skin, shoe, shirt,
+trousers, hair colours, ``bare_arms``, ``bare_torso``, stripes / checks), lighting
+(``light_gain``, ``light_cast``, ``exposure_spread``, ``white_balance_spread``,
+``flicker``), background (``backdrop=room``: a textured 3D room; ``clutter``: static
+objects, mostly skin-coloured; ``distractor``: a static person-like body, in the images
+but not in the ground truth; ``plate=false``: no clean plate), rig (``layout=mixed``:
+mixed heights and distances; ``focal=null``: each camera zoomed to frame the bodies;
+``distortion``). ``synthetic_varied`` draws all of them and the motion from seed
+``variation`` (``variations.draw``); any parameter set in the config wins.
+
 Determinism: background plates are seeded by (seed, camera), sensor noise by
-(seed, frame index): the same config and seed give byte-identical images.
-``background()`` returns the noise-free clean plates.
+(seed, frame index), layout, static scene and per-camera lighting by ``scene_seed``:
+the same config and seed give byte-identical images. ``background()`` returns the
+noise-free clean plates (None with ``plate=false``).
 """
 
 from __future__ import annotations
