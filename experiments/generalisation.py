@@ -95,7 +95,12 @@ def contact_sheet(thumbs: list[np.ndarray], path: Path, columns: int = 5) -> Non
     blank = np.zeros_like(thumbs[0])
     rows = [np.concatenate((thumbs[i:i + columns] + [blank] * columns)[:columns], axis=1)
             for i in range(0, len(thumbs), columns)]
-    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
+    sheet = np.concatenate(rows, axis=0)
+    if sheet.shape[1] > 1400:  # keep the file small: the sensor noise compresses badly
+        h = round(sheet.shape[0] * 1400 / sheet.shape[1])
+        sheet = cv2.resize(sheet, (1400, h), interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def first_view(variation: int, quick: bool) -> tuple[np.ndarray, str]:
@@ -139,8 +144,9 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
         bad = ok & ((vals < target) if higher else (vals > target))
         colors = np.where(bad, "tab:red", "tab:blue")
         ax.bar(np.arange(len(vals))[ok], vals[ok], color=colors[ok])
-        ax.scatter(np.arange(len(vals))[~ok], np.zeros((~ok).sum()), marker="x", color="k",
-                   label="no value")
+        if not ok.all():
+            ax.scatter(np.arange(len(vals))[~ok], np.zeros((~ok).sum()), marker="x",
+                       color="k", label="no value")
         ax.axhline(target, color="k", ls="--", lw=1, label=f"target {target:g}")
         if key == "pose.mpjpe_mm":
             ax.axhline(MPJPE_WORST_TARGET, color="gray", ls=":", lw=1,
@@ -150,7 +156,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
         ax.set_xticks(range(len(labels)), labels, fontsize=7)
         ax.set_title(label)
         ax.set_xlabel("variation")
-        ax.legend(fontsize=7, loc="lower left")
+        ax.legend(fontsize=7, loc="best", framealpha=0.6)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
