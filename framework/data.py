@@ -263,9 +263,12 @@ class PersonPose:
         params: [33] skeleton parameters (``framework.skeleton.DOF_NAMES``).
         joints: [15,3] evaluation joints, metres.
         score: estimator's confidence (likelihood or negative cost), larger is better.
+        present: False when the person is not in the capture volume this frame (absent:
+            no blob or voxels of theirs); params and joints then hold their last pose.
     """
 
     person: int
     params: np.ndarray
     joints: np.ndarray
     score: float = float("nan")
+    present: bool = True

@@ -1,7 +1,8 @@
 """The pipeline runner: one sequence, frame by frame, through the configured stages.
 
 Writes into ``out_dir``: ``config.yaml`` (resolved), ``frames.csv`` (one row per frame:
-per-stage ms, every metric and the ``diag.*`` counts), ``metrics.json`` (medians of
+per-stage ms, every metric, the ``diag.*`` counts and ``present_<p>``, 1 / 0 per person:
+in the capture volume or absent, ``presence_columns``), ``metrics.json`` (medians of
 per-stage ms as ``time_ms.<stage>`` and means of each metric, NaNs skipped; strict JSON:
 a metric that does not apply, e.g. no frame had a value, is ``null``, never NaN /
 Infinity),
@@ -394,12 +395,26 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
         row.update({f"time_ms.{k}": v for k, v in result.times_ms.items()})
         row.update(result.metrics)
         row.update(diag.end_frame(result, skipped))
+        row.update(presence_columns(result, info.num_persons))
         summary.rows.append(row)
         if keep_results:
             summary.results.append(result)
         bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names
                                      if s in result.times_ms))
     bar.close()
+
+
+def presence_columns(result: FrameResult, num_persons: int) -> dict[str, float]:
+    """``present_<p>`` (1.0 / 0.0) per person for ``frames.csv``: the pose stage's
+    ``PersonPose.present`` when it ran, else whether a blob carries the person's id
+    (the identity tracker outputs none for a person out of the capture volume); {}
+    without either stage."""
+    if result.poses:
+        return {f"present_{q.person}": float(q.present) for q in result.poses}
+    if result.blobs is None:
+        return {}
+    ids = {q for b in result.blobs.blobs3d for q in b.persons}
+    return {f"present_{q}": float(q in ids) for q in range(1, int(num_persons) + 1)}
 
 
 def save_frame_artefacts(result: FrameResult, folder: Path) -> Path:

@@ -21,3 +21,6 @@ identity:                  # part and person ids over time (plugins/blobs/identi
   speed_gate: 1.0          # metres of gate per metre per frame of speed
   component_gate: 0.6
   resolve_dist: 0.045
+  bounds_margin: 0.1        # blobs this far outside the capture volume are rejected (< 0: no test)
+  min_person_volume: 0.01  # m^3: a person with no blob and less voxel volume near it is absent
+  presence_radius: 0.5     # horizontal reach of a person's voxels around its anchor

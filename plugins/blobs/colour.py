@@ -112,7 +112,9 @@ class ColourBlobStage(BlobStage):
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
         self.fuser.prepare(rig)
-        self.tracker = IdentityTracker(info.num_persons, self.identity_config)
+        # blobs outside the run's capture volume are rejected (identity: presence)
+        self.tracker = IdentityTracker(info.num_persons, self.identity_config,
+                                       bounds=info.bounds)
 
     def reset(self) -> None:
         if hasattr(self, "tracker"):

@@ -40,8 +40,28 @@ frame:
    shoes) cannot be two parts: they become one merged blob (the one seen in more views),
    so no identity rides on an arbitrary pick between them.
 6. Facing directions are re-estimated from each observed face blob. A track seen nowhere
-   is output at its coasted position with ``observed=False``. Per person there is at
-   most one output blob per part.
+   is output at its coasted position with ``observed=False`` (not when that lies outside
+   the capture volume). Per person there is at most one output blob per part.
+
+*Presence* (people who leave the capture volume and come back; the tracker's
+``bounds``, the run's volume, ``None`` = no bounds test):
+
+* blobs farther than ``bounds_margin`` outside the bounds are rejected before anything
+  else (a blob there is no part of anyone the hull can see);
+* a person none of whose tracks is observed this frame, and whose voxels near its
+  anchor (within ``presence_radius`` horizontally, and nearer to it than to any other
+  person's anchor) fill less than ``min_person_volume``, is *absent*: its tracks are
+  dropped, it has no output blob (so later stages give it no voxels) until it comes
+  back, and its last anchor is kept (``absent``);
+* a person without tracks comes back when a voxel component of at least
+  ``min_person_volume`` holds a blob and no present person claims it (none of their
+  track predictions lies in it, none of their anchors within ``component_gate`` of its
+  centroid): the absent people take such components by the Hungarian method on the
+  horizontal distance from where each was last seen, and the component's blobs get
+  their parts as on a first frame (``persons.person_owners``). With two people, the one
+  who left gets his own id back while the other is tracked.
+
+A person is present in a frame exactly when an output blob carries its id.
 """
 
 from __future__ import annotations
@@ -56,7 +76,14 @@ from scipy.optimize import linear_sum_assignment
 from framework.data import PARTS, Blob3D, VoxelVolume
 from framework.errors import ConfigError, DataError
 from plugins.blobs.arrays import norm, voxel_offsets
-from plugins.blobs.persons import Owners, first_frame, refined_facing, right_axis, side_parts
+from plugins.blobs.persons import (
+    Owners,
+    first_frame,
+    person_owners,
+    refined_facing,
+    right_axis,
+    side_parts,
+)
 from plugins.reconstruction.components import volume_components
 
 KINDS: tuple[str, ...] = ("skin", "shoe")
@@ -81,6 +108,7 @@ REACQUIRE_SCALE = 2.0  # gate of a left-over track for free blobs, in units of i
 # palm to palm (~4 cm), two shoes side by side are a shoe width apart (~9 cm)
 KIND_SCALE = {"skin": 1.0, "shoe": 2.0}
 MIN_PERSON_SHARE = 0.2  # a person's component has >= this share of the largest one's voxels
+FACE_HEIGHT = 0.75  # a returning person's face blob lies above this share of its top voxel
 
 
 @dataclass(frozen=True)
@@ -102,6 +130,13 @@ class IdentityConfig:
             this horizontal distance of its centroid, metres.
         resolve_dist: two blobs of one kind of different people closer than this are
             output as one merged blob, metres (0 = off).
+        bounds_margin: blobs farther than this outside the capture volume (the run's
+            bounds) are rejected, and a coasted track there is not output, metres
+            (< 0 = no bounds test).
+        min_person_volume: a person with no observed blob whose voxels near its anchor
+            (``presence_radius``) fill less than this is absent; a voxel component this
+            big with a blob in it, claimed by nobody, brings an absent person back, m^3.
+        presence_radius: horizontal reach of a person's voxels around its anchor, m.
     """
 
     max_jump: float = 0.35
@@ -115,6 +150,9 @@ class IdentityConfig:
     speed_gate: float = 1.0
     component_gate: float = 0.6
     resolve_dist: float = 0.045
+    bounds_margin: float = 0.1
+    min_person_volume: float = 0.01
+    presence_radius: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 < self.min_jump <= self.max_jump:
@@ -122,6 +160,9 @@ class IdentityConfig:
                               f"{self.min_jump}, {self.max_jump}")
         if self.speed_gate < 0 or self.component_gate < 0:
             raise ConfigError("blobs.identity: speed_gate and component_gate must be >= 0")
+        if self.min_person_volume < 0 or self.presence_radius <= 0:
+            raise ConfigError("blobs.identity: need min_person_volume >= 0 and "
+                              "presence_radius > 0")
 
 
 DEFAULT_IDENTITY = IdentityConfig()
@@ -151,10 +192,12 @@ class IdentityTracker:
         num_persons: P, person ids 1..P.
         config: ``IdentityConfig`` (gates, weights, facing and merge rules).
         min_component_voxels: voxel components smaller than this are ignored.
+        bounds: [2,3] capture volume (min, max corner), metres; None = no bounds test
+            and no blob rejection (``config.bounds_margin`` < 0 switches them off too).
     """
 
     def __init__(self, num_persons: int, config: IdentityConfig = DEFAULT_IDENTITY,
-                 min_component_voxels: int = 20) -> None:
+                 min_component_voxels: int = 20, bounds: np.ndarray | None = None) -> None:
         if num_persons < 1:
             raise DataError(f"blobs: the sequence must have >= 1 person, got {num_persons}")
         self.config = config
@@ -171,6 +214,13 @@ class IdentityTracker:
         self.component_gate = float(config.component_gate)
         self.resolve_dist = float(config.resolve_dist)
         self.min_component_voxels = int(min_component_voxels)
+        self.bounds_margin = float(config.bounds_margin)
+        self.min_person_volume = float(config.min_person_volume)
+        self.presence_radius = float(config.presence_radius)
+        self.bounds = None
+        if bounds is not None and self.bounds_margin >= 0:
+            b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+            self.bounds = np.stack([b[0] - self.bounds_margin, b[1] + self.bounds_margin])
         self.reset()
 
     def reset(self) -> None:
@@ -180,8 +230,18 @@ class IdentityTracker:
         self._frame_centers = np.zeros((0, 3))
         self.facing: dict[int, np.ndarray] = {}
         self.centroid: dict[int, np.ndarray] = {}
+        # absent persons -> [2] horizontal anchor where each was last seen
+        self.absent: dict[int, np.ndarray] = {}
 
     # -- helpers
+
+    def _inside(self, points: np.ndarray) -> np.ndarray:
+        """bool [Q]: points [Q,3] (m) within the bounds grown by ``bounds_margin`` (all
+        True without bounds)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self.bounds is None:
+            return np.ones(len(points), dtype=bool)
+        return np.all((points >= self.bounds[0]) & (points <= self.bounds[1]), axis=1)
 
     def _centers(self, volume: VoxelVolume) -> np.ndarray:
         """[M,3] ``volume.centers``, computed once per volume (i.e. per frame)."""
@@ -512,6 +572,109 @@ class IdentityTracker:
             out[keep] += out.pop(drop)
         return out
 
+    # -- presence
+
+    def _missing(self) -> list[int]:
+        """Persons 1..P without any track (absent, or not found yet)."""
+        have = {k[0] for k in self.tracks}
+        return [p for p in range(1, self.P + 1) if p not in have]
+
+    def _reacquire(self, blobs: list[Blob3D], volume: VoxelVolume, dense: np.ndarray
+                   ) -> None:
+        """Bring back persons without tracks (module doc, *Presence*): new tracks at the
+        blobs of the unclaimed body-sized voxel components they take."""
+        missing = self._missing()
+        if not missing or not blobs or not self.tracks and not self.absent:
+            return
+        comps = self._components(volume, dense)
+        if comps is None:
+            return
+        lab3, lo, big, cent, sizes = comps
+        body = sizes * float(volume.voxel_size) ** 3 >= self.min_person_volume
+        if not body.any():
+            return
+        present = sorted({k[0] for k in self.tracks})
+        anchors = {p: self._anchor(p) for p in present}
+        claimed: set[int] = set()
+        if self.tracks:
+            keys = sorted(self.tracks)
+            pred = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
+            claimed = set(self._point_components(pred, volume, lab3, lo).tolist())
+        bcomp = self._point_components(np.array([b.position for b in blobs]), volume,
+                                       lab3, lo)
+        cand = [r for r in range(len(big)) if body[r] and int(big[r]) not in claimed
+                and np.any(bcomp == big[r])
+                and all(a is None or np.linalg.norm(cent[r, :2] - a) > self.component_gate
+                        for a in anchors.values())]
+        if not cand:
+            return
+        # who takes which: nearest to where each was last seen (unknown: no preference)
+        cost = np.array([[0.0 if p not in self.absent else
+                          float(np.linalg.norm(cent[r, :2] - self.absent[p]))
+                          for r in cand] for p in missing])
+        rows, cols = linear_sum_assignment(cost)
+        labels = volume_components(volume, 26, dense).labels
+        centers = self._centers(volume)
+        others = {q: np.append(a, 0.0) for q, a in anchors.items() if a is not None}
+        sep = {k: self.resolve_dist * s for k, s in KIND_SCALE.items()}
+        # the blobs a returning person may take: in no present person's component, within
+        # birth_radius of its component's centroid and nearer to it than to anyone else
+        bxy = np.array([b.position[:2] for b in blobs])
+        held = np.array(list(others.values())).reshape(-1, 3)[:, :2]
+        ref = np.concatenate([cent[cand, :2], held])
+        closest = np.argmin(norm(bxy[:, None] - ref[None], axis=2), axis=1)
+        free = np.array([int(c) not in claimed or c == 0 for c in bcomp.tolist()])
+        for i, j in zip(rows, cols, strict=True):
+            p, r = missing[i], cand[j]
+            mine = np.flatnonzero(free & (closest == j) & (
+                norm(bxy - cent[r, :2], axis=1) <= self.birth_radius)).tolist()
+            pts = centers[labels == big[r]]
+            owners: Owners = {}
+            # the face is the highest skin blob only near the top of the body (a face not
+            # yet seen must not make a hand the face)
+            top = float(pts[:, 2].max()) if len(pts) else 0.0
+            facing = person_owners(p, mine, blobs, np.full(len(pts), p), pts,
+                                   {**others, p: cent[r]}, self.face_offset_min, sep, owners,
+                                   face_min_z=FACE_HEIGHT * top)
+            if not owners:
+                continue
+            for b, ks in owners.items():
+                for k in ks:
+                    self._set(k, blobs[b])
+            self.facing[p] = facing
+            self.centroid[p] = cent[r]
+            self.absent.pop(p, None)
+
+    def _update_presence(self, volume: VoxelVolume | None, seen: set[tuple[int, str]]
+                         ) -> set[int]:
+        """Mark absent the persons not seen this frame whose voxels are gone (module
+        doc, *Presence*); returns the persons marked absent now."""
+        persons = sorted({k[0] for k in self.tracks})
+        observed = {k[0] for k in seen if self.tracks[k].observed}
+        unseen = [p for p in persons if p not in observed]
+        if not unseen:
+            return set()
+        anchors = np.array([self._anchor(p) for p in persons]).reshape(-1, 2)
+        gone: set[int] = set()
+        if volume is None:
+            gone = set(unseen)
+        else:
+            xy = self._centers(volume)[:, :2]
+            d = norm(xy[:, None] - anchors[None], axis=2)  # [M, persons]
+            nearest = np.argmin(d, axis=1)
+            vox = float(volume.voxel_size) ** 3
+            for p in unseen:
+                j = persons.index(p)
+                support = np.count_nonzero((nearest == j) & (d[:, j] <= self.presence_radius))
+                if support * vox < self.min_person_volume:
+                    gone.add(p)
+        for p in gone:
+            self.absent[p] = anchors[persons.index(p)].copy()
+            for k in [k for k in self.tracks if k[0] == p]:
+                del self.tracks[k]
+            self.centroid.pop(p, None)
+        return gone
+
     # -- public
 
     def update(self, blobs: list[Blob3D], volume: VoxelVolume | None,
@@ -531,10 +694,16 @@ class IdentityTracker:
         """
         if volume is not None and len(volume) == 0:
             volume = None
-        if self.tracks:
+        if self.bounds is not None and blobs:
+            inside = self._inside(np.array([b.position for b in blobs]))
+            blobs = [b for b, ok in zip(blobs, inside.tolist(), strict=True) if ok]
+        if self.tracks or self.absent:
             if volume is not None and dense is None:
                 dense = volume.dense()
-            owners = self._match(blobs, self._blob_persons(blobs, volume, dense))
+            if volume is not None and self._missing():
+                self._reacquire(blobs, volume, dense)
+            owners = (self._match(blobs, self._blob_persons(blobs, volume, dense))
+                      if self.tracks else {})
         else:
             owners = self._init(blobs, volume)
         owners = self._fuse_unresolved(blobs, owners)
@@ -554,7 +723,10 @@ class IdentityTracker:
         for k in sorted(self.tracks):
             if k not in seen:
                 self._coast(k)
-                t = self.tracks[k]
+        gone = self._update_presence(volume, seen)
+        for k in sorted(self.tracks):
+            t = self.tracks[k]
+            if k not in seen and k[0] not in gone and self._inside(t.position)[0]:
                 out.append(Blob3D(t.position.copy(), k[1], {k[0]}, t.kind, (), float("nan"),
                                   False, t.color.copy()))
         return out

@@ -173,6 +173,47 @@ class FirstFrame:
     facing: dict[int, np.ndarray]
 
 
+def person_owners(p: int, mine: list[int], blobs: list[Blob3D], lab: np.ndarray,
+                  pts: np.ndarray, centroid: Mapping[int, np.ndarray],
+                  face_offset_min: float, separation: Mapping[str, float],
+                  owners: Owners, face_min_z: float = -np.inf) -> np.ndarray:
+    """Parts of person p's blobs ``mine`` (indices into ``blobs``) on a frame where the
+    person is found afresh (the first frame, or a return into the volume): the highest
+    skin blob is the face, the other skin blobs hands, the shoe blobs feet, right and left
+    by the person's facing (module doc). Adds ``(p, part)`` to ``owners`` in place and
+    returns the facing [2]. ``lab``/``pts``: person labels of the points [M,3]
+    (``person_voxels``); ``centroid``: {person: [3]} of every person known. A skin
+    blob below ``face_min_z`` (m) is never the face (then the person has none yet)."""
+    skin = sorted((i for i in mine if blobs[i].kind == "skin"),
+                  key=lambda i: -blobs[i].position[2])
+    shoe = [i for i in mine if blobs[i].kind == "shoe"]
+    face = skin[0] if skin and blobs[skin[0]].position[2] >= face_min_z else None
+    hands = skin[1:] if face is not None else skin
+    facing = initial_facing(p, blobs[face].position if face is not None else None,
+                            lab, pts, centroid, face_offset_min)
+    if face is not None:
+        owners.setdefault(face, []).append((p, "face"))
+    # more than two hands/feet: a blob at the midpoint of two others is the
+    # triangulation of their merged 2D blobs (two feet side by side seen as one
+    # blob in some views), not a part; of the rest keep the best supported ones
+    for kind, group in (("skin", hands), ("shoe", shoe)):
+        if len(group) > 2:
+            sep = separation[kind]
+            group = [c for c in group if not any(
+                np.linalg.norm(blobs[c].position - 0.5 * (blobs[a].position
+                                                          + blobs[b].position)) < sep
+                for a, b in itertools.combinations([g for g in group if g != c], 2))]
+        group = sorted(group, key=lambda i: (-len(blobs[i].views), blobs[i].error_px))
+        group = group[:2]
+        free = ["right_hand", "left_hand"] if kind == "skin" else [
+            "right_foot", "left_foot"]
+        # no tracks yet: the person's anchor is its voxel centroid
+        for gi, part in side_parts([blobs[i] for i in group], kind, free,
+                                   centroid[p][:2], right_axis(facing)).items():
+            owners.setdefault(group[gi], []).append((p, part))
+    return facing
+
+
 def first_frame(blobs: list[Blob3D], volume: VoxelVolume | None, num_persons: int,
                 min_component_voxels: int, face_offset_min: float,
                 separation: Mapping[str, float]) -> FirstFrame:
@@ -195,30 +236,6 @@ def first_frame(blobs: list[Blob3D], volume: VoxelVolume | None, num_persons: in
     who = glab[nearest]
     for p in sorted(centroid):
         mine = [i for i in range(len(blobs)) if who[i] == p]
-        skin = sorted((i for i in mine if blobs[i].kind == "skin"),
-                      key=lambda i: -blobs[i].position[2])
-        shoe = [i for i in mine if blobs[i].kind == "shoe"]
-        face = skin[0] if skin else None
-        facing[p] = initial_facing(p, blobs[face].position if face is not None else None,
-                                   lab, pts, centroid, face_offset_min)
-        if face is not None:
-            owners.setdefault(face, []).append((p, "face"))
-        # more than two hands/feet: a blob at the midpoint of two others is the
-        # triangulation of their merged 2D blobs (two feet side by side seen as one
-        # blob in some views), not a part; of the rest keep the best supported ones
-        for kind, group in (("skin", skin[1:]), ("shoe", shoe)):
-            if len(group) > 2:
-                sep = separation[kind]
-                group = [c for c in group if not any(
-                    np.linalg.norm(blobs[c].position - 0.5 * (blobs[a].position
-                                                              + blobs[b].position)) < sep
-                    for a, b in itertools.combinations([g for g in group if g != c], 2))]
-            group = sorted(group, key=lambda i: (-len(blobs[i].views), blobs[i].error_px))
-            group = group[:2]
-            free = ["right_hand", "left_hand"] if kind == "skin" else [
-                "right_foot", "left_foot"]
-            # no tracks yet: the person's anchor is its voxel centroid
-            for gi, part in side_parts([blobs[i] for i in group], kind, free,
-                                       centroid[p][:2], right_axis(facing[p])).items():
-                owners.setdefault(group[gi], []).append((p, part))
+        facing[p] = person_owners(p, mine, blobs, lab, pts, centroid, face_offset_min,
+                                  separation, owners)
     return FirstFrame(owners, centroid, facing)

@@ -75,6 +75,18 @@ class PersonPoseStage(PoseStage):
             needs += ("masks",)
         self.requires = needs
 
+    @staticmethod
+    def present(result: FrameResult, person: int, has_voxels: bool) -> bool:
+        """Whether ``person`` is in the capture volume this frame: they have voxels
+        (``has_voxels``) and, when the blob stage gives person ids, a blob carries theirs
+        (the identity tracker outputs none for an absent person, ``plugins.blobs.identity``,
+        *Presence*). A frame whose blobs carry no id at all leaves it to the voxels."""
+        if not has_voxels:
+            return False
+        blobs = result.blobs.blobs3d if result.blobs is not None else []
+        ids = {q for b in blobs for q in b.persons}
+        return not ids or person in ids
+
     def person_masks(self, result: FrameResult) -> dict[int, np.ndarray] | None:
         """{person: [N,H,W] bool} masks the cues read (``masks``); call once a frame.
         With ``masks="amodal"`` these are the projection stage's own when that stage is

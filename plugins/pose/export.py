@@ -1,8 +1,26 @@
-"""Export of a pose run: ``poses.json`` (params, joints, proportions) and a BVH per person."""
+"""Export of a pose run: ``poses.json`` (params, joints, proportions, presence) and a BVH
+per person.
+
+Absent people (not in the capture volume, ``PersonPose.present`` False) are held: their
+frames repeat the last pose, in the JSON and in the BVH, and are marked. Until trajectory
+gap filling exists, nothing is interpolated.
+
+``poses.json``::
+
+    estimator, fps, dof_names, heights {p}, segment_scale {p}
+    held_frames {p: [frame numbers]}   frames whose BVH pose is held (absent, or no
+                                       estimate yet: the first estimate repeated)
+    frames: [{frame, persons: {p: {params [33], joints [15][3], present, held}}}]
+
+``params`` / ``joints`` are null where the person has no estimate yet; ``present`` is
+False where the person was absent (or not found), ``held`` True where the pose is not
+this frame's own estimate.
+"""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +33,8 @@ from plugins.pose.kinematics import Skeleton
 
 def write_sequence(out_dir: Path, skeletons: dict[int, Skeleton],
                    history: dict[int, list[np.ndarray]], frames: list[int], fps: float,
-                   estimator: str) -> None:
+                   estimator: str, present: Mapping[int, Sequence[bool]] | None = None
+                   ) -> None:
     """Write ``poses.json`` and a ``pose_person<p>.bvh`` per person (ZYX Euler, metres, Z up).
 
     Args:
@@ -23,22 +42,32 @@ def write_sequence(out_dir: Path, skeletons: dict[int, Skeleton],
         skeletons: {person: skeleton}; its proportions go into poses.json and the BVH.
         history: {person: per-frame params [33], radians / metres, NaN = no estimate},
             aligned with ``frames``. In the BVH a missing estimate repeats the nearest
-            earlier one (the first estimate before any).
+            earlier one (the first estimate before any); the BVH has one frame per
+            entry of ``frames``.
         frames: the run's frame indices.
         fps: frames per second (the BVH frame time is 1 / fps).
         estimator: the pose plugin's name, stored in poses.json.
+        present: {person: per-frame bool, aligned with ``frames``}: False where the
+            person was absent and ``history`` holds the last pose; None = present
+            wherever there is an estimate.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     doc: dict = {"estimator": estimator, "fps": fps, "dof_names": list(DOF_NAMES),
                  "heights": {str(p): skeletons[p].height for p in skeletons},
                  "segment_scale": {str(p): dict(skeletons[p].segment_scale) for p in skeletons},
-                 "frames": []}
+                 "held_frames": {}, "frames": []}
+    here: dict[int, np.ndarray] = {}
     for p, hist in history.items():
+        finite = (np.all(np.isfinite(np.stack(hist)), axis=1) if hist
+                  else np.zeros(0, dtype=bool))
+        given = (present or {}).get(p)
+        here[p] = finite if given is None else np.asarray(given, dtype=bool) & finite
+        doc["held_frames"][str(p)] = [int(frames[k]) for k in np.flatnonzero(~here[p])]
         if not hist:
             continue
         params = np.stack(hist)
-        good = np.all(np.isfinite(params), axis=1)
+        good = finite
         if good.any():  # frames without an estimate repeat the nearest earlier one
             params = params.copy()
             last = params[np.argmax(good)]
@@ -54,7 +83,8 @@ def write_sequence(out_dir: Path, skeletons: dict[int, Skeleton],
             par = hist[k]
             joints = skeletons[p].eval_joints(par) if np.all(np.isfinite(par)) else \
                 np.full((15, 3), np.nan)
-            persons[str(p)] = {"params": _listify(par), "joints": _listify(joints)}
+            persons[str(p)] = {"params": _listify(par), "joints": _listify(joints),
+                               "present": bool(here[p][k]), "held": not bool(here[p][k])}
         doc["frames"].append({"frame": int(fi), "persons": persons})
     write_text_atomic(out_dir / "poses.json", json.dumps(strict_json(doc)))
 

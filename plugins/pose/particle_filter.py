@@ -126,6 +126,8 @@ class _PersonState:
     centroid: np.ndarray | None = None  # last frame's trunk voxel centroid [2]
     calibrated: bool = False  # proportions fitted (body_calibration)
     history: list[np.ndarray] = field(default_factory=list)
+    present: list[bool] = field(default_factory=list)  # per frame of ``history``
+    away: bool = False  # absent on the last frame: re-initialise when back
 
 
 class ParticleFilterPose(PersonPoseStage):
@@ -256,17 +258,19 @@ class ParticleFilterPose(PersonPoseStage):
             cues = person_cues(result, p, self.likelihood == "voxel" or first,
                                self.likelihood == "silhouette", self.field_margin, masks)
             st = self._state(p, cues)
-            if self.head_refine and st is not None:
+            here = self.present(result, p, not cues.empty)
+            if self.head_refine and st is not None and here:
                 add_refined_head(cues, self.rig, masks, st.sk)
             self.timings["cues"] += (time.perf_counter() - t0) * 1e3
-            out.append(self._track(p, cues))
+            out.append(self._track(p, cues, here))
         self.frames.append(int(result.frame.index))
         return out
 
     def finish(self, out_dir: Path) -> None:
         write_sequence(Path(out_dir), {p: s.sk for p, s in self.states.items()},
                        {p: s.history for p, s in self.states.items()}, self.frames,
-                       float(getattr(self.info, "fps", 30.0) or 30.0), "particle_filter")
+                       float(getattr(self.info, "fps", 30.0) or 30.0), "particle_filter",
+                       {p: s.present for p, s in self.states.items()})
 
     # ------------------------------------------------------------------ per person
     def _state(self, p: int, cues: PersonCues) -> _PersonState | None:
@@ -283,6 +287,7 @@ class ParticleFilterPose(PersonPoseStage):
         body = BodyModel(sk, self.points_per_bone, self.face_target)
         st = _PersonState(sk, body, self._groups(sk))
         st.history = [np.full(33, np.nan) for _ in self.frames]  # frames before it appeared
+        st.present = [False for _ in self.frames]
         self.states[p] = st
         return st
 
@@ -306,19 +311,25 @@ class ParticleFilterPose(PersonPoseStage):
                     np.repeat(sk.radii[caps], n), PARTS.index(LIMB_PART[limb]), limb))
         return groups
 
-    def _track(self, p: int, cues: PersonCues) -> PersonPose:
+    def _track(self, p: int, cues: PersonCues, here: bool = True) -> PersonPose:
+        """One person's pose this frame; ``here`` False (absent, ``present``) or no voxels:
+        the last pose is held and the frame marked (``PersonPose.present``)."""
         st = self._state(p, cues)
-        if st is None or cues.empty:
+        if st is None or cues.empty or not here:
             params = st.params if st is not None and st.params is not None else \
                 np.full(33, np.nan)
             if st is not None:
                 st.history.append(params.copy())
+                st.present.append(False)
+                st.away = True
             joints = st.sk.eval_joints(params) if st is not None and \
                 np.all(np.isfinite(params)) else np.full((15, 3), np.nan)
-            return PersonPose(p, params.copy(), joints, float("nan"))
+            return PersonPose(p, params.copy(), joints, float("nan"), present=False)
         use_face = self.face_target == "face"
         centroid = torso_centroid(cues, st.sk.height)
-        lost = st.params is None
+        # back after an absence: the held pose is where they left, not where they are
+        lost = st.params is None or st.away
+        st.away = False
         if not lost:  # prediction: the root follows the trunk voxels' horizontal motion
             base = st.params.copy()
             base[:2] += centroid - st.centroid
@@ -345,6 +356,7 @@ class ParticleFilterPose(PersonPoseStage):
                 est, total, _ = self._levels(st, cues, est, False)
         st.params = est
         st.history.append(est.copy())
+        st.present.append(True)
         return PersonPose(p, est.copy(), st.sk.eval_joints(est), -total)
 
     def _levels(self, st: _PersonState, cues: PersonCues, base: np.ndarray, init: bool

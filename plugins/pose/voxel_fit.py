@@ -103,6 +103,8 @@ class VoxelFitPose(PersonPoseStage):
         self.params: dict[int, np.ndarray | None] = {}
         self.centroids: dict[int, np.ndarray] = {}
         self.history: dict[int, list[np.ndarray]] = {}
+        self.present_history: dict[int, list[bool]] = {}  # per frame of ``history``
+        self.away: set[int] = set()  # absent on the last frame: re-initialise when back
         self.frames: list[int] = []
 
     def __call__(self, result: FrameResult) -> list[PersonPose]:
@@ -118,7 +120,7 @@ class VoxelFitPose(PersonPoseStage):
             if self.head_refine and p in self.skeletons:
                 add_refined_head(cues, self.rig, masks, self.skeletons[p])
             t1 = time.perf_counter()
-            out.append(self._track(p, cues, result))
+            out.append(self._track(p, cues, result, self.present(result, p, not cues.empty)))
             self.timings["cues"] += (t1 - t0) * 1e3
             self.timings["fit"] += (time.perf_counter() - t1) * 1e3
         self.frames.append(int(result.frame.index))
@@ -126,13 +128,18 @@ class VoxelFitPose(PersonPoseStage):
 
     def finish(self, out_dir: Path) -> None:
         write_sequence(Path(out_dir), self.skeletons, self.history, self.frames,
-                       float(getattr(self.info, "fps", 30.0) or 30.0), "voxel_fit")
+                       float(getattr(self.info, "fps", 30.0) or 30.0), "voxel_fit",
+                       self.present_history)
 
     # ------------------------------------------------------------------ per person
-    def _track(self, p: int, cues: PersonCues, result: FrameResult) -> PersonPose:
+    def _track(self, p: int, cues: PersonCues, result: FrameResult, here: bool = True
+               ) -> PersonPose:
+        """One person's fit this frame; ``here`` False (absent, ``present``) or no
+        voxels: the last pose is held and the frame marked (``PersonPose.present``)."""
         if p not in self.skeletons:
-            if cues.empty:
-                return PersonPose(p, np.full(N_DOF, np.nan), np.full((15, 3), np.nan))
+            if cues.empty or not here:
+                return PersonPose(p, np.full(N_DOF, np.nan), np.full((15, 3), np.nan),
+                                  present=False)
             h = None
             if self.heights is not None and p - 1 < len(self.heights):
                 h = self.heights[p - 1]
@@ -141,13 +148,19 @@ class VoxelFitPose(PersonPoseStage):
             self.bodies[p] = BodyModel(sk, self.points_per_bone, self.face_target)
             self.params[p] = None
             self.history[p] = [np.full(N_DOF, np.nan) for _ in self.frames]
+            self.present_history[p] = [False for _ in self.frames]
         sk = self.skeletons[p]
         prev = self.params[p]
-        if cues.empty:
+        if cues.empty or not here:
             par = prev if prev is not None else np.full(N_DOF, np.nan)
             self.history[p].append(par.copy())
+            self.present_history[p].append(False)
+            self.away.add(p)
             joints = sk.eval_joints(par) if prev is not None else np.full((15, 3), np.nan)
-            return PersonPose(p, par.copy(), joints)
+            return PersonPose(p, par.copy(), joints, present=False)
+        if p in self.away:  # back after an absence: the held pose is where they left
+            self.away.discard(p)
+            prev = None
         dist_fn = self._distance_fn(cues, result, p)
         vs = float(result.volume.voxel_size)
         centroid = torso_centroid(cues, sk.height)
@@ -174,6 +187,7 @@ class VoxelFitPose(PersonPoseStage):
             x, cost = self._fit(p, cues, dist_fn, vs, prev, prev)
         self.params[p] = x
         self.history[p].append(x.copy())
+        self.present_history[p].append(True)
         return PersonPose(p, x.copy(), sk.eval_joints(x), -cost)
 
     def _distance_fn(self, cues: PersonCues, result: FrameResult, p: int):
