@@ -70,6 +70,7 @@ from framework.diagnostics import DiagnosticsConfig, RunDiagnostics, blank_resul
 from framework.errors import ConfigError
 from framework.evaluation import match_persons, relabel_ground_truth
 from framework.registry import NONE, Registry, _plain, default_registry
+from framework.rows import RowStore
 from framework.stages import (
     PRODUCERS,
     STAGE_SPECS,
@@ -83,9 +84,12 @@ from framework.stages import (
 
 @dataclass
 class RunSummary:
-    """What a run produced: per-frame rows, the summary metrics and the results."""
+    """What a run produced: per-frame rows, the summary metrics and the results.
 
-    rows: list[dict[str, float]] = field(default_factory=list)
+    ``rows`` is a ``RowStore`` (a list of row dicts kept as columns: flat memory over a
+    long take); ``results`` stays empty unless ``keep_results``."""
+
+    rows: RowStore = field(default_factory=RowStore)
     metrics: dict[str, float] = field(default_factory=dict)
     results: list[FrameResult] = field(default_factory=list)
     out_dir: Path | None = None
@@ -461,13 +465,16 @@ def load_frame_artefacts(path: str | Path) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
-def summarise(rows: list[dict[str, float]]) -> dict[str, float]:
+def summarise(rows: list[dict[str, float]] | RowStore) -> dict[str, float]:
     """Medians of ``time_ms.*`` and NaN-skipping means of every other column, except the
     ``diag.*`` columns (their counts are in run.json's ``counts``)."""
-    keys = sorted({k for r in rows for k in r if k != "frame" and not k.startswith("diag.")})
+    store = rows if isinstance(rows, RowStore) else None
+    names = store.keys() if store is not None else {k for r in rows for k in r}
+    keys = sorted(k for k in set(names) if k != "frame" and not k.startswith("diag."))
     out: dict[str, float] = {"frames": float(len(rows))}
     for k in keys:
-        vals = np.array([r.get(k, math.nan) for r in rows], dtype=np.float64)
+        vals = np.array(store.column(k) if store is not None else
+                        [r.get(k, math.nan) for r in rows], dtype=np.float64)
         vals = vals[np.isfinite(vals)]
         if vals.size == 0:
             out[k] = math.nan
