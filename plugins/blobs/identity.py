@@ -690,7 +690,8 @@ class IdentityTracker:
         Returns:
             One ``Blob3D`` per output blob with ``part`` and ``persons`` set: merged blobs
             once, with all their persons; unseen tracks with ``observed=False``, at their
-            coasted position.
+            coasted position (inside the bounds); none of an absent person (module doc,
+            *Presence*).
         """
         if volume is not None and len(volume) == 0:
             volume = None

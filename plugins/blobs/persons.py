@@ -18,6 +18,10 @@ face offset faces +y. The person's right is ``f x z_up`` (``right_axis``); of tw
 by the sign (``side_parts``). In later frames the facing is re-estimated from each
 observed face blob (``refined_facing``: offset from the voxels at face height within
 0.2 m, smoothed).
+
+*A person who comes back* into the capture volume gets his parts by the same rules
+(``person_owners``, the per-person step of ``first_frame``), on the blobs of his voxel
+component; a skin blob well below the top of his voxels is then never the face.
 """
 
 from __future__ import annotations
