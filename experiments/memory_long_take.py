@@ -12,8 +12,9 @@ projection; pose ``--pose``, default none) and samples the resident set size eve
 (``resource.getrusage`` where there is no /proc).
 
 Writes ``experiments/results/memory_long_take.md`` (peak RSS at 1k and at the last
-frame, the growth per 1,000 frames after warm-up) and ``memory_long_take.png`` (RSS and
-peak vs frames).
+frame, the growth per 1,000 frames after warm-up), ``memory_long_take.png`` (RSS and
+peak vs frames) and ``memory_long_take.csv`` (the samples, appended as they are taken).
+Ctrl-C stops the run after the current frame and reports the frames done.
 
     nice -n 10 .venv/bin/python experiments/memory_long_take.py              # 10,000 frames
     .venv/bin/python experiments/memory_long_take.py --frames 2000 --pose voxel_fit
@@ -93,11 +94,16 @@ class MeteredFolder(FolderDataset):
     t0 = 0.0
     trace_from: int | None = None  # tracemalloc snapshot when this frame is read
     snapshot = None
+    log: Path | None = None  # each sample is also appended here as it is taken
 
     def __getitem__(self, i: int):
         if i % self.every == 0 or i == len(self) - 1:
             rss, peak = rss_mb()
-            MeteredFolder.samples.append((i, rss, peak, time.perf_counter() - self.t0))
+            sample = (i, rss, peak, time.perf_counter() - self.t0)
+            MeteredFolder.samples.append(sample)
+            if self.log is not None:
+                with open(self.log, "a") as fh:
+                    fh.write(",".join(f"{v:.3f}" for v in sample) + "\n")
         if self.trace_from is not None and i == self.trace_from:
             MeteredFolder.snapshot = tracemalloc.take_snapshot()
         return super().__getitem__(i)
@@ -111,7 +117,7 @@ class MeterPlugin:
 
 
 def run(take: Path, frames: int, pose: str, every: int, out_dir: Path,
-        trace: bool = False) -> tuple[list, list[str]]:
+        trace: bool = False, log: Path | None = None) -> tuple[list, list[str]]:
     """Run the take; returns the RSS samples (frame, RSS MB, peak MB, seconds) and, with
     ``trace``, the ten source lines whose Python allocations grew most from the middle
     of the run to its end (tracemalloc; slows the run)."""
@@ -131,6 +137,9 @@ def run(take: Path, frames: int, pose: str, every: int, out_dir: Path,
     MeteredFolder.every = every
     MeteredFolder.trace_from = frames // 2 if trace else None
     MeteredFolder.snapshot = None
+    MeteredFolder.log = log
+    if log is not None:
+        log.write_text("frame,rss_mb,peak_mb,seconds\n")
     if trace:
         tracemalloc.start()
     MeteredFolder.t0 = time.perf_counter()
@@ -142,8 +151,9 @@ def run(take: Path, frames: int, pose: str, every: int, out_dir: Path,
     growth: list[str] = []
     if trace and MeteredFolder.snapshot is not None:
         end = tracemalloc.take_snapshot()
-        stats = end.compare_to(MeteredFolder.snapshot, "lineno")[:10]
-        growth = [str(st) for st in stats]
+        stats = end.compare_to(MeteredFolder.snapshot, "lineno")
+        growth = [str(st) for st in sorted(stats, key=lambda st: -st.size_diff)[:10]
+                  if st.size_diff > 0]
         tracemalloc.stop()
     del summary
     return MeteredFolder.samples, growth
@@ -243,7 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     build_s = time.perf_counter() - t0
     out_dir = tmp / "run"
     try:
-        samples, growth = run(take, args.frames, args.pose, args.every, out_dir, args.trace)
+        args.out.mkdir(parents=True, exist_ok=True)
+        samples, growth = run(take, args.frames, args.pose, args.every, out_dir, args.trace,
+                              args.out / "memory_long_take.csv")
         args.out.mkdir(parents=True, exist_ok=True)
         md = report(samples, growth, args, build_s, out_dir)
         (args.out / "memory_long_take.md").write_text(md)
