@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from framework.atomic import strict_json, write_text_atomic
+from framework.atomic import open_atomic, strict_json
 from framework.bvh import write_bvh
 from framework.skeleton import DOF_NAMES
 from plugins.pose.kinematics import Skeleton
@@ -56,7 +56,7 @@ def write_sequence(out_dir: Path, skeletons: dict[int, Skeleton],
     doc: dict = {"estimator": estimator, "fps": fps, "dof_names": list(DOF_NAMES),
                  "heights": {str(p): skeletons[p].height for p in skeletons},
                  "segment_scale": {str(p): dict(skeletons[p].segment_scale) for p in skeletons},
-                 "held_frames": {}, "frames": []}
+                 "held_frames": {}}
     here: dict[int, np.ndarray] = {}
     for p, hist in history.items():
         finite = (np.all(np.isfinite(np.stack(hist)), axis=1) if hist
@@ -77,16 +77,21 @@ def write_sequence(out_dir: Path, skeletons: dict[int, Skeleton],
                 else:
                     params[i] = last
             write_bvh(out_dir / f"pose_person{p}.bvh", skeletons[p], params, 1.0 / fps)
-    for k, fi in enumerate(frames):
-        persons = {}
-        for p, hist in history.items():
-            par = hist[k]
-            joints = skeletons[p].eval_joints(par) if np.all(np.isfinite(par)) else \
-                np.full((15, 3), np.nan)
-            persons[str(p)] = {"params": _listify(par), "joints": _listify(joints),
-                               "present": bool(here[p][k]), "held": not bool(here[p][k])}
-        doc["frames"].append({"frame": int(fi), "persons": persons})
-    write_text_atomic(out_dir / "poses.json", json.dumps(strict_json(doc)))
+    # the frames are written one at a time (a long take never holds the whole document):
+    # the same text as json.dumps of the document with "frames" as its last key
+    with open_atomic(out_dir / "poses.json", "w") as fh:
+        fh.write(json.dumps(strict_json(doc))[:-1] + ', "frames": [')
+        for k, fi in enumerate(frames):
+            persons = {}
+            for p, hist in history.items():
+                par = hist[k]
+                joints = skeletons[p].eval_joints(par) if np.all(np.isfinite(par)) else \
+                    np.full((15, 3), np.nan)
+                persons[str(p)] = {"params": _listify(par), "joints": _listify(joints),
+                                   "present": bool(here[p][k]), "held": not bool(here[p][k])}
+            fh.write((", " if k else "") + json.dumps(strict_json(
+                {"frame": int(fi), "persons": persons})))
+        fh.write("]}")
 
 
 def _listify(a: np.ndarray) -> list:
