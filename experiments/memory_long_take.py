@@ -159,6 +159,24 @@ def run(take: Path, frames: int, pose: str, every: int, out_dir: Path,
     return MeteredFolder.samples, growth
 
 
+def rows_cost(n_rows: int, n_cols: int) -> tuple[float, float]:
+    """MB that ``n_rows`` per-frame rows of ``n_cols`` numbers take as a list of dicts
+    (what the runner kept before) and as a ``RowStore`` (what it keeps), by tracemalloc."""
+    from framework.rows import RowStore
+
+    keys = [f"c{i}" for i in range(n_cols)]
+    out = []
+    for store in (list, RowStore):
+        tracemalloc.start()
+        rows = store()
+        for i in range(n_rows):
+            rows.append({k: float(i) + 0.5 for k in keys})
+        out.append(tracemalloc.get_traced_memory()[0] / 1e6)
+        tracemalloc.stop()
+        del rows
+    return out[0], out[1]
+
+
 def report(samples: list, growth: list[str], args, build_s: float, out_dir: Path) -> str:
     s = np.array(samples, dtype=np.float64)  # frame, rss, peak, seconds
     frames = int(s[-1, 0])
@@ -176,8 +194,9 @@ def report(samples: list, growth: list[str], args, build_s: float, out_dir: Path
         "# Memory of a long take (issue 15 item 19)",
         "",
         f"Command: `nice -n 10 .venv/bin/python experiments/memory_long_take.py "
-        f"--frames {args.frames} --pose {args.pose}` (take built in {build_s:.0f} s: "
-        f"{args.cameras} cameras {args.width}x{args.height}, {args.loop} distinct studio "
+        f"--frames {args.frames} --pose {args.pose}` ("
+        + (f"take built in {build_s:.0f} s: " if np.isfinite(build_s) else "take: ")
+        + f"{args.cameras} cameras {args.width}x{args.height}, {args.loop} distinct studio "
         f"handshake frames looped, MP4; run: silhouette=background, visual_hull 32^3, "
         f"skin_color blobs, graph_cut, projection=none, pose={args.pose}).",
         "",
@@ -194,14 +213,18 @@ def report(samples: list, growth: list[str], args, build_s: float, out_dir: Path
             lines.append(f"| {f} | {v[0]:.1f} | {v[1]:.1f} |")
     lines += [
         "",
-        f"Peak RSS at 1k frames: {one_k[1]:.1f} MB; at {frames} frames (after the run "
-        f"wrote its files): {s[-1, 2]:.1f} MB." if one_k else
+        f"Peak RSS at 1k frames: {one_k[1]:.1f} MB; at {frames} frames: "
+        f"{s[-1, 2]:.1f} MB." if one_k else
         f"Peak RSS at {frames} frames: {s[-1, 2]:.1f} MB.",
         f"RSS growth after frame {warm}: {slope:+.2f} MB per 1,000 frames (least squares "
         f"over the samples every {args.every} frames).",
         "",
         f"Run directory of the last run: `{out_dir}` (deleted unless --keep).",
     ]
+    as_dicts, as_columns = rows_cost(max(frames, 1), args.columns)
+    lines += ["", f"The runner's per-frame rows ({args.columns} numbers each, `frames.csv`) "
+              f"for {frames} frames: {as_dicts:.1f} MB as a list of dicts (before), "
+              f"{as_columns:.1f} MB as columns (`framework.rows.RowStore`, now)."]
     if growth:
         lines += ["", f"Largest growth of Python allocations from frame {frames // 2} to the "
                   "end (tracemalloc, `--trace`):", "", "```", *growth, "```"]
@@ -241,10 +264,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--take", type=Path, default=None, help="reuse / keep the take here")
     ap.add_argument("--keep", action="store_true", help="keep the take and run directory")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--from-csv", action="store_true",
+                    help="only rebuild the .md / .png from --out's memory_long_take.csv")
+    ap.add_argument("--columns", type=int, default=22,
+                    help="numbers per frames.csv row (for the rows' cost; 22 in this config)")
     ap.add_argument("--trace", action="store_true",
                     help="report where Python allocations grow (tracemalloc; slower)")
     args = ap.parse_args(argv)
 
+    if args.from_csv:
+        data = np.loadtxt(args.out / "memory_long_take.csv", delimiter=",", skiprows=1,
+                          ndmin=2)
+        samples = [tuple(r) for r in data]
+        md = report(samples, [], args, float("nan"), Path("(not kept)"))
+        (args.out / "memory_long_take.md").write_text(md)
+        plot(samples, args.out / "memory_long_take.png",
+             f"RSS over a {int(samples[-1][0])}-frame take (pose={args.pose})")
+        print(md)
+        return 0
     tmp = Path(tempfile.mkdtemp(prefix="mvmocap_memory_"))
     take = args.take or tmp / "take"
     t0 = time.perf_counter()
