@@ -145,9 +145,12 @@ def run(take: Path, frames: int, pose: str, every: int, out_dir: Path,
     MeteredFolder.t0 = time.perf_counter()
     summary = run_pipeline(cfg, out_dir=out_dir, registry=reg, progress=False,
                            save_artefacts=False)
-    rss, peak = rss_mb()
-    MeteredFolder.samples.append((len(summary.rows), rss, peak,
-                                  time.perf_counter() - MeteredFolder.t0))
+    rss, peak = rss_mb()  # after the run wrote its files
+    sample = (len(summary.rows), rss, peak, time.perf_counter() - MeteredFolder.t0)
+    MeteredFolder.samples.append(sample)
+    if log is not None:
+        with open(log, "a") as fh:
+            fh.write(",".join(f"{v:.3f}" for v in sample) + "\n")
     growth: list[str] = []
     if trace and MeteredFolder.snapshot is not None:
         end = tracemalloc.take_snapshot()
