@@ -4,7 +4,9 @@
 (person id p is gt index p - 1; estimates are matched by id, never re-assigned);
 ``pose.mpjpe_mm_touching`` / ``pose.mpjpe_mm_not_touching``: the same, NaN unless
 ``gt.touching`` is True / False; ``pose.pck50`` / ``pose.pck100``: share of joints within
-50 / 100 mm. A person without an estimate (NaN joints) is left out of the means.
+50 / 100 mm. A person without an estimate (NaN joints), or marked absent
+(``PersonPose.present`` False: his pose is the held last one, not an estimate), is left
+out of the means.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ def pose_errors(poses, gt_joints: np.ndarray) -> np.ndarray:
     rows = []
     for pose in poses:
         k = int(pose.person) - 1
-        if 0 <= k < len(gt_joints):
+        if 0 <= k < len(gt_joints) and getattr(pose, "present", True):
             est = np.asarray(pose.joints, dtype=float)
             if np.all(np.isfinite(est)):
                 rows.append(np.linalg.norm(est - gt_joints[k], axis=1) * 1e3)
