@@ -56,7 +56,7 @@ import shutil
 import signal
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -282,6 +282,7 @@ def run_pipeline(
     progress: bool = True,
     keep_results: bool = False,
     save_artefacts: bool | None = None,
+    on_frame: Callable[[FrameResult], None] | None = None,
 ) -> RunSummary:
     """Run one sequence through the configured stages.
 
@@ -293,6 +294,8 @@ def run_pipeline(
         keep_results: keep every ``FrameResult`` in the summary (memory grows with length).
         save_artefacts: write ``frames/<index>.npz`` per frame (voxels, labels, blobs,
             poses) for ``mvmocap render``; default: the config's ``output.artefacts``.
+        on_frame: called with each frame's ``FrameResult`` once its metrics are in (to
+            look at a few frames of a long take without keeping them all).
     """
     cfg = _plain(cfg)
     registry = registry or default_registry()
@@ -324,7 +327,7 @@ def run_pipeline(
     with _StopFlag() as stop:
         try:
             _run_frames(dataset, stages, info, indices, registry, summary, stop, progress,
-                        keep_results, out if save_artefacts else None, diag)
+                        keep_results, out if save_artefacts else None, diag, on_frame)
         except Exception as exc:
             error = exc
             summary.reason = str(exc).strip().splitlines()[0] if str(exc).strip() \
@@ -351,7 +354,8 @@ def run_pipeline(
 def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: Any,
                 indices: range, registry: Registry, summary: RunSummary, stop: _StopFlag,
                 progress: bool, keep_results: bool, artefacts: Path | None,
-                diag: RunDiagnostics) -> None:
+                diag: RunDiagnostics,
+                on_frame: Callable[[FrameResult], None] | None = None) -> None:
     """The frame loop of ``run_pipeline``: appends to ``summary``; ends early on ``stop``.
 
     ``diag`` checks each stage's output. When it flags an absurd hull (the guard), the
@@ -403,6 +407,8 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
         summary.rows.append(row)
         if keep_results:
             summary.results.append(result)
+        if on_frame is not None:
+            on_frame(result)
         bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names
                                      if s in result.times_ms))
     bar.close()
