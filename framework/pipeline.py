@@ -428,14 +428,23 @@ def presence_columns(result: FrameResult, num_persons: int) -> dict[str, float]:
 
 
 def save_frame_artefacts(result: FrameResult, folder: Path) -> Path:
-    """Write one frame's outputs as ``folder/<index:06d>.npz`` (read by ``load_frame_artefacts``).
+    """Write one frame's ``frame_artefacts`` as ``folder/<index:06d>.npz`` (read by
+    ``load_frame_artefacts``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{result.frame.index:06d}.npz"
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, **frame_artefacts(result))
+    return path
+
+
+def frame_artefacts(result: FrameResult) -> dict[str, np.ndarray]:
+    """One frame's outputs as arrays (what ``plugins.visualisation.overlay`` draws).
 
     Arrays: ``voxel_indices`` [M,3], ``voxel_origin`` [3], ``voxel_size``, ``voxel_shape``,
     ``labels`` [M], ``secondary`` [M], ``blob_positions`` [B,3], ``blob_parts`` [B],
     ``blob_persons`` [B,2] (0 = none), ``pose_persons`` [P], ``pose_params`` [P,33],
-    ``pose_joints`` [P,15,3]. Missing stages give empty arrays.
+    ``pose_joints`` [P,15,3]. A stage that did not run leaves its arrays out.
     """
-    folder.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, np.ndarray] = {"index": np.array(result.frame.index)}
     vol = result.volume
     if vol is not None:
@@ -459,10 +468,7 @@ def save_frame_artefacts(result: FrameResult, folder: Path) -> Path:
         arrays["pose_persons"] = np.array([p.person for p in result.poses])
         arrays["pose_params"] = np.stack([p.params for p in result.poses])
         arrays["pose_joints"] = np.stack([p.joints for p in result.poses])
-    path = folder / f"{result.frame.index:06d}.npz"
-    with atomic_path(path) as tmp:
-        np.savez_compressed(tmp, **arrays)
-    return path
+    return arrays
 
 
 def load_frame_artefacts(path: str | Path) -> dict[str, np.ndarray]:

@@ -132,6 +132,28 @@ def draw_skeleton(image: np.ndarray, camera: Camera, joints: np.ndarray,
     return image
 
 
+PART_RGB: dict[str, tuple[int, int, int]] = {
+    "face": (255, 255, 255), "right_hand": (255, 220, 0), "left_hand": (255, 120, 0),
+    "right_foot": (0, 230, 230), "left_foot": (0, 120, 255),
+}
+"""Marker colour of each blob part (``framework.data.PARTS``); other parts are magenta."""
+
+
+def draw_blobs(image: np.ndarray, camera: Camera, positions: np.ndarray,
+               parts: Sequence[str], radius: int = 6) -> np.ndarray:
+    """Draw 3D blobs positions [B,3] (metres) as rings coloured by part, in place."""
+    if len(positions) == 0:
+        return image
+    uv = camera.project(np.asarray(positions, dtype=np.float64).reshape(-1, 3))
+    for (u, v), part in zip(uv, parts, strict=True):
+        if not (np.isfinite(u) and np.isfinite(v)) or abs(u) > 1e5 or abs(v) > 1e5:
+            continue
+        c = (int(round(u)), int(round(v)))
+        cv2.circle(image, c, radius + 2, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.circle(image, c, radius, PART_RGB.get(str(part), (255, 0, 255)), 2, cv2.LINE_AA)
+    return image
+
+
 def artefact_centers(art: dict[str, np.ndarray]) -> np.ndarray:
     """[M,3] voxel centres, metres, of a frame's artefacts (see ``load_frame_artefacts``)."""
     return art["voxel_origin"] + (art["voxel_indices"] + 0.5) * float(art["voxel_size"])
