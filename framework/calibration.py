@@ -12,14 +12,20 @@ Formats (chosen by file name, see :data:`FORMATS` and :func:`read_calibration`):
   when present), ``T_<cam>`` (3x1).
 - JSON (``*.json``): ``{"cameras": [{"name", "K" 3x3, "dist" 4|5, "R" 3x3 or Rodrigues 3,
   "t" 3, "width", "height"}]}``.
+- Qualisys Track Manager ``*.qca.txt`` (XML, read-only): see :mod:`framework.qualisys`.
 
 A new format is a reader (path -> ``CameraRig``), optionally a writer, and one
 ``CalibrationFormat`` entry in :data:`FORMATS`.
 
 Conventions, the same everywhere in mvmocap:
 
-- World -> camera: ``x_cam = R @ x_world + t``; **t in metres**. A file whose translations
-  look like millimetres (any ``|t| > 100``) is read as-is but triggers a ``UserWarning``.
+- World -> camera: ``x_cam = R @ x_world + t``; **t in metres**. A file may declare
+  another unit (TOML ``[metadata] units = "mm"``, JSON ``"units": "mm"``; ``m``, ``cm``,
+  ``mm``) or the caller may (``read_calibration(path, units="mm")``); undeclared
+  translations that look like millimetres (any ``|t| > 100``) are a ``DataError``.
+- Every reader checks every camera with :func:`validate_camera`: finite numbers, positive
+  focal lengths, principal point inside the image, rotation orthonormal with det +1,
+  pinhole model (``fisheye = true`` is refused).
 - Lens distortion lives in the projection: ``Camera.project`` applies OpenCV's 5-parameter
   model (k1, k2, p1, p2, k3). Images, masks and 2D blobs stay in *distorted* image
   coordinates (nobody undistorts images); triangulation / back-projection undistorts
@@ -33,7 +39,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +55,7 @@ __all__ = [
     "CALIBRATION_NAMES",
     "FORMATS",
     "CalibrationFormat",
+    "apply_units",
     "calibration_files",
     "calibration_format",
     "find_calibration",
@@ -56,6 +63,7 @@ __all__ = [
     "read_calibration_toml",
     "read_easymocap",
     "read_json",
+    "validate_camera",
     "write_calibration",
     "write_calibration_toml",
     "write_easymocap",
@@ -67,6 +75,12 @@ MM_THRESHOLD = 100.0
 
 
 # --------------------------------------------------------------------------- validation
+
+UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+"""Length units a calibration may declare for its translations, and their size in metres."""
+
+FIELDS = {"K": "K", "dist": "dist", "R": "R", "t": "t", "size": "size"}
+"""Default labels of the camera fields in error messages (readers pass their own keys)."""
 
 
 def _array(path: Path, field: str, value: Any, sizes: Sequence[int]) -> np.ndarray:
@@ -85,36 +99,89 @@ def _array(path: Path, field: str, value: Any, sizes: Sequence[int]) -> np.ndarr
     return arr
 
 
-def _rotation(path: Path, field: str, value: Any) -> np.ndarray:
-    """[3,3] rotation from a 3x3 matrix or a Rodrigues 3-vector; checks orthonormality."""
-    arr = _array(path, field, value, (3, 9))
-    R = cv2.Rodrigues(arr.reshape(3))[0] if arr.size == 3 else arr.reshape(3, 3)
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-        raise DataError(f"{path}: {field} is not a rotation (R R^T != I or det < 0)")
-    return R
+def validate_camera(path: Path, name: str, K: Any, dist: Any, R: Any, t: Any, size: Any, *,
+                    fields: Mapping[str, str] | None = None,
+                    files: Mapping[str, Path] | None = None,
+                    where: str | None = None, fisheye: bool = False) -> Camera:
+    """The checks every calibration reader applies to every camera, in one place.
 
+    Args:
+        path: the calibration file (named in every message).
+        name: the camera's name.
+        K: 3x3 intrinsics (9 values), pixels: fx, fy > 0, last row (0, 0, 1), principal
+            point inside the image.
+        dist: 0, 4 or 5 OpenCV coefficients k1 k2 p1 p2 [k3] (8 / 12 / 14 accepted when
+            the extra ones are zero); None: no distortion.
+        R: world -> camera rotation, a 3x3 matrix or a Rodrigues 3-vector: orthonormal
+            with det +1.
+        t: world -> camera translation (3 values), in the file's units.
+        size: (width, height), positive integers, pixels.
+        fields: label of each field (keys ``K dist R t size``) as the file names it.
+        files: the file holding a field when not ``path`` (EasyMocap: intri / extri).
+        where: how to name the camera (default ``camera 'NAME'``).
+        fisheye: the file declares the fisheye lens model, which is refused.
 
-def _camera(path: Path, prefix: str, name: str, K: Any, dist: Any, R: Any, t: Any,
-            width: Any, height: Any) -> Camera:
-    K = _array(path, f"{prefix}K", K, (9,)).reshape(3, 3)
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[2, 2] - 1) > 1e-9:
-        raise DataError(f"{path}: {prefix}K is not an intrinsic matrix (fx, fy > 0, K[2,2]=1)")
-    d = _array(path, f"{prefix}dist", [] if dist is None else dist, (0, 4, 5, 8, 12, 14))
+    Returns:
+        The camera. Any failure is a one-line DataError naming file, camera and field.
+    """
+    labels = {**FIELDS, **(fields or {})}
+    who = where or f"camera {name!r}"
+
+    def fail(key: str, problem: str) -> DataError:
+        src = (files or {}).get(key, path)
+        named = "" if repr(str(name)) in who else f" (camera {str(name)!r})"
+        return DataError(f"{src}: {who} {labels[key]} {problem}{named}")
+
+    def arr(key: str, value: Any, sizes: Sequence[int]) -> np.ndarray:
+        if value is None:
+            raise fail(key, "is missing")
+        try:
+            a = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise fail(key, "is not numeric") from None
+        if a.size not in sizes:
+            want = " or ".join(str(s) for s in sizes)
+            raise fail(key, f"must have {want} values, got shape {list(a.shape)}")
+        if not np.all(np.isfinite(a)):
+            raise fail(key, "has non-finite values")
+        return a
+
+    if fisheye:
+        raise fail("dist", "is for the fisheye lens model (fisheye = true), which mvmocap "
+                           "does not support: recalibrate with the pinhole model (OpenCV "
+                           "k1 k2 p1 p2 [k3], e.g. anipose with fisheye = false)")
+    Km = arr("K", K, (9,)).reshape(3, 3)
+    if Km[0, 0] <= 0 or Km[1, 1] <= 0:
+        raise fail("K", f"needs positive focal lengths, got fx={Km[0, 0]:g} fy={Km[1, 1]:g}")
+    if np.any(np.abs(Km[2] - [0, 0, 1]) > 1e-9) or Km[1, 0] != 0:
+        raise fail("K", "is not an intrinsic matrix ([[fx, s, cx], [0, fy, cy], [0, 0, 1]])")
+    d = arr("dist", [] if dist is None else dist, (0, 4, 5, 8, 12, 14)).ravel()
     if d.size > 5:
-        if np.any(d.ravel()[5:] != 0):
-            raise DataError(f"{path}: {prefix}dist has {d.size} values; only OpenCV's "
-                            f"5-parameter model (k1 k2 p1 p2 k3) is supported")
-        d = d.ravel()[:5]
-    R = _rotation(path, f"{prefix}R", R)
-    t = _array(path, f"{prefix}t", t, (3,))
-    size = []
-    for key, v in (("width", width), ("height", height)):
-        if v is None or not isinstance(v, (int, float, np.integer, np.floating)) \
-                or not math.isfinite(v) or int(v) <= 0 or int(v) != v:
-            raise DataError(f"{path}: {prefix}{key} must be a positive integer, got {v!r}")
-        size.append(int(v))
+        if np.any(d[5:] != 0):
+            raise fail("dist", f"has {d.size} values; only OpenCV's 5-parameter model "
+                               f"(k1 k2 p1 p2 k3) is supported")
+        d = d[:5]
+    r = arr("R", R, (3, 9))
+    Rm = cv2.Rodrigues(r.reshape(3))[0] if r.size == 3 else r.reshape(3, 3)
+    if not np.allclose(Rm @ Rm.T, np.eye(3), atol=1e-4) or np.linalg.det(Rm) < 0:
+        raise fail("R", "is not a rotation (needs R R^T = I and det +1; got det "
+                        f"{np.linalg.det(Rm):.3g})")
+    tv = arr("t", t, (3,)).ravel()
     try:
-        return Camera(str(name), K, d.ravel(), R, t.ravel(), size[0], size[1])
+        w, h = (v.item() if isinstance(v, np.generic) else v for v in size)
+    except (TypeError, ValueError):
+        raise fail("size", f"must be [width, height], got {size!r}") from None
+    for v in (w, h):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v <= 0 or int(v) != v:
+            raise fail("size", f"must be positive integers [width, height], got {[w, h]}")
+    w, h = int(w), int(h)
+    cx, cy = Km[0, 2], Km[1, 2]
+    if not (0 <= cx <= w and 0 <= cy <= h):
+        raise fail("K", f"principal point ({cx:g}, {cy:g}) lies outside the {w}x{h} image "
+                        f"(intrinsics of another resolution?)")
+    try:
+        return Camera(str(name), Km, d, Rm, tv, w, h)
     except ValueError as exc:
         raise DataError(f"{path}: {exc}") from None
 
@@ -126,6 +193,38 @@ def _rig(path: Path, cams: list[Camera]) -> CameraRig:
         return CameraRig(cams)
     except ValueError as exc:
         raise DataError(f"{path}: {exc}") from None
+
+
+def _units(path: Path, value: Any, key: str = "units") -> str | None:
+    """A declared length unit (``m``, ``cm``, ``mm``) or None; DataError for others."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or value.strip().lower() not in UNITS:
+        raise DataError(f"{path}: {key} must be one of {', '.join(UNITS)}, got {value!r}")
+    return value.strip().lower()
+
+
+def apply_units(rig: CameraRig, path: Path, units: str | None) -> CameraRig:
+    """The rig with translations in metres.
+
+    ``units`` declared (``m`` / ``cm`` / ``mm``): translations are scaled to metres.
+    Undeclared: translations are taken as metres, and a rig whose camera distances look
+    like millimetres (any ``|t| > MM_THRESHOLD``) is refused with the fix.
+    """
+    if units is None:
+        tmax = max((float(np.abs(c.t).max()) for c in rig), default=0.0)
+        if tmax > MM_THRESHOLD:
+            raise DataError(
+                f"{path}: camera translations up to {tmax:.0f} look like millimetres; "
+                f"mvmocap expects metres: divide the translations by 1000, or declare the "
+                f"units (units = \"mm\" in the file's [metadata] table / JSON top level, "
+                f"convert-calibration --units mm, dataset.calibration_units=mm)")
+        return rig
+    scale = UNITS[units]
+    if scale == 1.0:
+        return rig
+    return CameraRig([Camera(c.name, c.K, c.dist, c.R, c.t * scale, c.width, c.height)
+                      for c in rig])
 
 
 # --------------------------------------------------------------------------- TOML
@@ -147,18 +246,8 @@ def write_calibration_toml(rig: CameraRig, path: Path) -> None:
     write_toml(data, Path(path))
 
 
-def _floats(path: Path, table: str, key: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """``value`` of ``[table] key`` as a finite float array of ``shape`` (any shape for ``()``)."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DataError(f"{path}: [{table}] {key} is not numeric") from None
-    if shape and arr.shape != shape:
-        raise DataError(f"{path}: [{table}] {key} must have shape {list(shape)}, got "
-                        f"{list(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise DataError(f"{path}: [{table}] {key} has non-finite values")
-    return arr
+TOML_FIELDS = {"K": "matrix", "dist": "distortions", "R": "rotation", "t": "translation",
+               "size": "size"}
 
 
 def read_calibration_toml(path: Path) -> CameraRig:
@@ -166,7 +255,8 @@ def read_calibration_toml(path: Path) -> CameraRig:
 
     Every table holding a ``matrix`` is a camera; ``[metadata]`` and other tables are
     ignored. ``distortions`` may have 4 (k3 = 0) or 5 values; a camera without ``name``
-    takes its table name.
+    takes its table name. A camera with ``fisheye = true`` is refused (pinhole only).
+    Translations are returned in the file's units (see :func:`read_calibration`).
     """
     path = Path(path)
     data = read_toml(path)
@@ -177,20 +267,21 @@ def read_calibration_toml(path: Path) -> CameraRig:
         for key in ("size", "matrix", "rotation", "translation"):
             if key not in t:
                 raise DataError(f"{path}: [{table}] has no {key!r}")
-        size = _floats(path, table, "size", t["size"], (2,))
-        K = _floats(path, table, "matrix", t["matrix"], (3, 3))
-        dist = _floats(path, table, "distortions", t.get("distortions", []), ())
-        if dist.size not in (0, 4, 5):
-            raise DataError(f"{path}: [{table}] distortions needs 4 or 5 values, got {dist.size}")
-        rot = _floats(path, table, "rotation", t["rotation"], ())
-        if rot.size not in (3, 9):
-            raise DataError(f"{path}: [{table}] rotation must be Rodrigues [3] or a 3x3 matrix")
-        tr = _floats(path, table, "translation", t["translation"], (3,))
-        cams.append(Camera(str(t.get("name", table)), K, dist.ravel(), rot.reshape(-1),
-                           tr, int(size[0]), int(size[1])))
+        name = str(t.get("name", table))
+        cams.append(validate_camera(
+            path, name, t["matrix"], t.get("distortions"), t["rotation"], t["translation"],
+            t["size"], fields=TOML_FIELDS, where=f"[{table}]",
+            fisheye=bool(t.get("fisheye", False))))
     if not cams:
         raise DataError(f"{path}: no camera tables (a table with 'matrix', 'size', ...)")
     return _rig(path, cams)
+
+
+def _toml_units(path: Path) -> str | None:
+    """``units`` of the TOML's ``[metadata]`` table (or top level), None if undeclared."""
+    data = read_toml(path)
+    meta = data.get("metadata") if isinstance(data.get("metadata"), dict) else {}
+    return _units(path, meta.get("units", data.get("units")))
 
 
 # --------------------------------------------------------------------------- JSON
@@ -200,7 +291,9 @@ def read_json(path: str | Path) -> CameraRig:
     """Read ``{"cameras": [{"name", "K", "dist", "R", "t", "width", "height"}, ...]}``.
 
     ``R`` is a 3x3 matrix or a Rodrigues 3-vector; ``dist`` 0, 4 or 5 values; ``size``
-    ``[w, h]`` is accepted instead of width / height.
+    ``[w, h]`` is accepted instead of width / height. A camera with ``"fisheye": true`` or
+    ``"model": "fisheye"`` is refused. An optional top-level ``"units"`` (m, cm, mm)
+    declares the translations' unit.
     """
     path = Path(path)
     if not path.is_file():
@@ -221,12 +314,24 @@ def read_json(path: str | Path) -> CameraRig:
         w, h = c.get("width"), c.get("height")
         if (w is None or h is None) and isinstance(c.get("size"), list) and len(c["size"]) == 2:
             w, h = c["size"]
-        p = f"cameras[{i}] ({name}) "
+        where = f"cameras[{i}] {name!r}"
         for key in ("K", "R", "t"):
             if key not in c:
-                raise DataError(f"{path}: {p}has no {key!r}")
-        cams.append(_camera(path, p, name, c["K"], c.get("dist"), c["R"], c["t"], w, h))
+                raise DataError(f"{path}: {where} has no {key!r}")
+        fisheye = bool(c.get("fisheye", False)) or str(c.get("model", "")).lower() == "fisheye"
+        cams.append(validate_camera(path, name, c["K"], c.get("dist"), c["R"], c["t"], (w, h),
+                                    fields={"size": "width/height"}, where=where,
+                                    fisheye=fisheye))
     return _rig(path, cams)
+
+
+def _json_units(path: Path) -> str | None:
+    """Top-level ``units`` of a calibration JSON, None if undeclared."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return None  # the reader reports it
+    return _units(path, data.get("units")) if isinstance(data, dict) else None
 
 
 def write_json(rig: CameraRig, path: str | Path) -> Path:
@@ -328,20 +433,20 @@ def read_easymocap(path: str | Path) -> CameraRig:
             T = _mat(extri, f"T_{n}")
             if T is None:
                 raise DataError(f"{extri_path}: missing T_{n}")
-            # validate fields against the file that holds them
-            K = _array(intri_path, f"K_{n}", K, (9,)).reshape(3, 3)
-            if dist is not None:
-                dist = _array(intri_path, f"dist_{n}", dist, (0, 4, 5, 8, 12, 14))
-            R = _rotation(extri_path, rot_key, rot)
-            T = _array(extri_path, f"T_{n}", T, (3,))
             H, W = _mat(intri, f"H_{n}"), _mat(intri, f"W_{n}")
             if H is None or W is None:
-                W = np.array([round(2 * K[0, 2] + 1)])
-                H = np.array([round(2 * K[1, 2] + 1)])
+                K0 = _array(intri_path, f"K_{n}", K, (9,)).reshape(3, 3)
+                W = np.array([round(2 * K0[0, 2] + 1)])
+                H = np.array([round(2 * K0[1, 2] + 1)])
                 guessed.append(n)
             w = _array(intri_path, f"W_{n}", W, (1,)).item()
             h = _array(intri_path, f"H_{n}", H, (1,)).item()
-            cams.append(_camera(intri_path, f"camera {n}: ", n, K, dist, R, T, w, h))
+            # every field is named as the file that holds it names it
+            cams.append(validate_camera(
+                intri_path, n, K, dist, rot, T, (w, h),
+                fields={"K": f"K_{n}", "dist": f"dist_{n}", "R": rot_key, "t": f"T_{n}",
+                        "size": f"W_{n}/H_{n}"},
+                files={"R": extri_path, "t": extri_path}, where=f"camera {n!r}"))
         if guessed:
             warnings.warn(f"{intri_path}: no H_/W_ image size for {', '.join(guessed)}; "
                           f"guessed 2*principal point+1", UserWarning, stacklevel=2)
@@ -397,6 +502,8 @@ class CalibrationFormat:
         lone: a folder holding exactly one ``*<suffix>`` file (``dataset.toml`` aside)
             is read from that file.
         hint: how to name such a file, for error messages.
+        units: path -> the length unit the file declares for its translations (``m``,
+            ``cm``, ``mm``) or None when it declares none (None: never declared).
     """
 
     suffixes: tuple[str, ...]
@@ -407,6 +514,7 @@ class CalibrationFormat:
     names: tuple[str, ...] = ()
     lone: bool = True
     hint: str = ""
+    units: Callable[[Path], str | None] | None = None
 
     def matches(self, path: Path) -> bool:
         """Does ``path``'s file name name this format?"""
@@ -438,15 +546,23 @@ def _easymocap_outputs(path: Path) -> list[Path]:
     return [folder / "intri.yml", folder / "extri.yml"]
 
 
+def _read_qualisys(path: Path) -> CameraRig:
+    from framework.qualisys import read_qualisys  # it uses this module's validation
+
+    return read_qualisys(path)
+
+
 FORMATS: dict[str, CalibrationFormat] = {
     "toml": CalibrationFormat((".toml",), ("calibration.toml",), read_calibration_toml,
-                              _write_toml_file, hint=".toml"),
+                              _write_toml_file, hint=".toml", units=_toml_units),
     "easymocap": CalibrationFormat((".yml", ".yaml"), ("intri.yml", "intri.yaml"),
                                    read_easymocap, _write_easymocap_files,
                                    outputs=_easymocap_outputs, names=("intri", "extri"),
                                    lone=False, hint="an EasyMocap folder / intri.yml / extri.yml"),
     "json": CalibrationFormat((".json",), ("calibration.json", "cameras.json"), read_json,
-                              _write_json_file, hint=".json"),
+                              _write_json_file, hint=".json", units=_json_units),
+    "qualisys": CalibrationFormat((".qca.txt",), (), _read_qualisys, None,
+                                  hint="Qualisys .qca.txt", units=lambda p: "m"),
 }
 """The calibration formats by name; their order is the order of :data:`CALIBRATION_NAMES`
 and of the lone-file search in :func:`find_calibration`."""
@@ -463,8 +579,20 @@ CALIBRATION_NAMES: tuple[str, ...] = tuple(n for f in FORMATS.values() for n in 
 
 def find_calibration(folder: Path) -> Path:
     """The calibration file inside ``folder`` (first of ``CALIBRATION_NAMES``, then a single
-    ``*.toml`` / ``*.json``); DataError listing what was looked for."""
+    ``*.toml`` / ``*.json`` / ``*.qca.txt``), else inside ``folder/calibration/`` (the
+    Pose2Sim layout); DataError listing what was looked for."""
     folder = Path(folder)
+    found = _find_in(folder)
+    if found is None and (folder / "calibration").is_dir():
+        found = _find_in(folder / "calibration")
+    if found is None:
+        raise DataError(f"{folder}: no calibration file (looked for "
+                        f"{', '.join(CALIBRATION_NAMES)}, extri.yml, a single *.toml / "
+                        f"*.json / *.qca.txt, here and in calibration/)")
+    return found
+
+
+def _find_in(folder: Path) -> Path | None:
     for name in CALIBRATION_NAMES:
         if (folder / name).is_file():
             return folder / name
@@ -477,8 +605,7 @@ def find_calibration(folder: Path) -> Path:
             found = [p for p in folder.glob(f"*{suffix}") if p.name != "dataset.toml"]
             if len(found) == 1:
                 return found[0]
-    raise DataError(f"{folder}: no calibration file (looked for {', '.join(CALIBRATION_NAMES)}"
-                    f", extri.yml)")
+    return None
 
 
 def _named_format(path: Path) -> str | None:
@@ -499,25 +626,36 @@ def calibration_format(path: Path) -> str:
     return key
 
 
-def read_calibration(path: str | Path) -> CameraRig:
+def read_calibration(path: str | Path, units: str | None = None) -> CameraRig:
     """Read a camera rig from any supported calibration format.
 
     Args:
         path: a calibration file of one of :data:`FORMATS` (for EasyMocap either
             ``intri.yml`` or ``extri.yml``; the other one is taken from the same folder),
             or a folder holding one (see :func:`find_calibration`).
+        units: the unit of the file's translations (``m``, ``cm``, ``mm``) when the file
+            does not declare it (TOML ``[metadata] units``, JSON ``"units"``; Qualisys
+            files are always millimetres and converted by their reader).
 
     Returns:
-        The rig, cameras in file order; translations in the file's units (metres expected).
+        The rig, cameras in file order, translations in metres. With no unit declared,
+        translations are metres, and a file that looks like millimetres (a camera more
+        than ``MM_THRESHOLD`` from the origin) is a DataError naming the fix.
     """
     path = Path(path).expanduser()
     if not path.exists():
         raise DataError(f"{path}: calibration file not found")
     if path.is_dir():
         path = find_calibration(path)
-    rig = FORMATS[calibration_format(path)].read(path)
-    _warn_if_millimetres(rig, path)
-    return rig
+    fmt = FORMATS[calibration_format(path)]
+    rig = fmt.read(path)
+    given = _units(path, units, "units argument")
+    declared = fmt.units(path) if fmt.units is not None else None
+    if given is not None and declared is not None and given != declared:
+        raise DataError(f"{path}: the file's translations are in {declared}, but units="
+                        f"{given} was given; drop the units option")
+    # a reader that converts itself (Qualisys) declares metres: nothing more to scale
+    return apply_units(rig, path, declared or given)
 
 
 def _writer_format(path: Path) -> tuple[str, CalibrationFormat]:
@@ -542,8 +680,61 @@ def calibration_files(path: str | Path) -> list[Path]:
     return fmt.outputs(path) if fmt.outputs is not None else [path]
 
 
-def _warn_if_millimetres(rig: CameraRig, path: Path) -> None:
-    tmax = max((float(np.abs(c.t).max()) for c in rig), default=0.0)
-    if tmax > MM_THRESHOLD:
-        warnings.warn(f"{path}: camera translations up to {tmax:.0f} look like millimetres; "
-                      f"mvmocap expects metres (divide t by 1000)", UserWarning, stacklevel=3)
+# --------------------------------------------------------------------------- image size
+
+
+CROPS = ("end", "start", "centre")
+"""Where the pixels a video lacks were cut off: ``end`` right / bottom (the principal
+point stays), ``start`` left / top (it moves by the difference), ``centre`` half each."""
+
+SIZE_TOLERANCE_PX = 16
+"""Largest size difference (pixels, per dimension) read as a crop of the calibrated image;"""
+SIZE_TOLERANCE_FRACTION = 0.02
+"""... and as a fraction of the calibrated size. Larger differences are a DataError."""
+
+
+def fit_to_image(cam: Camera, width: int, height: int, source: str | Path,
+                 crop: str = "end") -> tuple[Camera, str | None]:
+    """The camera for images of ``width`` x ``height`` pixels, when they are a few pixels
+    smaller than its calibration (an encoder that dropped columns or rows).
+
+    Args:
+        cam: the calibrated camera.
+        width, height: the size the images really have.
+        source: the images' file (for the messages).
+        crop: which side lost the pixels (:data:`CROPS`); ``"error"`` refuses any
+            difference.
+
+    Returns:
+        (camera, message): the camera itself and None when the sizes agree; else a camera
+        with the images' size and the principal point moved by what was cut before it, and
+        a one-line message saying what was done. A larger image, a difference beyond
+        :data:`SIZE_TOLERANCE_PX` / :data:`SIZE_TOLERANCE_FRACTION`, or ``crop="error"``
+        is a DataError.
+    """
+    w, h = int(width), int(height)
+    if (w, h) == cam.size:
+        return cam, None
+    said = (f"{source}: image is {w}x{h}, calibration of camera {cam.name!r} says "
+            f"{cam.width}x{cam.height}")
+    if crop not in CROPS:
+        raise DataError(f"{said}; resize the images or fix the calibration's image size "
+                        f"(or accept a small crop with crop=end|start|centre)")
+    dw, dh = cam.width - w, cam.height - h
+    tol = [min(SIZE_TOLERANCE_PX, int(SIZE_TOLERANCE_FRACTION * s)) for s in cam.size]
+    if dw < 0 or dh < 0 or dw > tol[0] or dh > tol[1]:
+        raise DataError(f"{said}; only a crop of up to {tol[0]}x{tol[1]} pixels is accepted: "
+                        f"the calibration is for other images (resize them, or calibrate "
+                        f"at {w}x{h})")
+    before = {"end": (0, 0), "start": (dw, dh), "centre": (dw / 2, dh / 2)}[crop]
+    K = cam.K.copy()
+    K[0, 2] -= before[0]
+    K[1, 2] -= before[1]
+    fitted = Camera(cam.name, K, cam.dist, cam.R, cam.t, w, h)
+    sides = {"end": ("right", "bottom"), "start": ("left", "top"),
+             "centre": ("left and right", "top and bottom")}[crop]
+    cut = " and ".join(f"{n} {what} on the {side}" for n, what, side in
+                       ((dw, "columns", sides[0]), (dh, "rows", sides[1])) if n)
+    msg = (f"{said}; treating it as cropped by {cut} (size set to {w}x{h}, principal point "
+           f"moved by ({-before[0]:g}, {-before[1]:g}) px)")
+    return fitted, msg

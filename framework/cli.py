@@ -50,7 +50,9 @@ EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
         f"{'':23s}overlay PNGs, MP4 per camera and PLY voxels/skeletons of a run"),
     "convert-calibration": (
         "framework.cli_tools:convert_calibration_main",
-        "IN OUT [--force]  convert a calibration (toml / EasyMocap intri+extri.yml / json)"),
+        "IN OUT [--force] [--units mm]\n"
+        f"{'':23s}convert a calibration (toml / EasyMocap intri+extri.yml / json /\n"
+        f"{'':23s}Qualisys qca.txt) to toml / EasyMocap / json"),
     "show-rig": (
         "framework.cli_tools:show_rig_main",
         "CALIB_OR_DATASET [--bounds x0 y0 z0 x1 y1 z1] [--frame N] [--out rig.png]\n"

@@ -1,8 +1,10 @@
 """Commands for real footage: ``convert-calibration`` and ``show-rig``.
 
-``mvmocap convert-calibration IN OUT [--force]``
-    Any supported calibration (see ``framework.calibration``) to mvmocap's TOML, or to
-    EasyMocap (OUT a folder or ``intri.yml``) / JSON (OUT ``*.json``).
+``mvmocap convert-calibration IN OUT [--force] [--units m|cm|mm]``
+    Any supported calibration (see ``framework.calibration``; TOML, EasyMocap, JSON,
+    Qualisys ``.qca.txt``) to mvmocap's TOML, or to EasyMocap (OUT a folder or
+    ``intri.yml``) / JSON (OUT ``*.json``), translations in metres. ``--units`` gives the
+    unit of IN's translations when IN does not declare it.
 
 ``mvmocap show-rig CALIB_OR_DATASET [--bounds x0 y0 z0 x1 y1 z1] [--frame N] [--out PNG]``
     A 3D plot of the cameras and the capture volume, and for a dataset folder a second
@@ -61,11 +63,16 @@ def _existing_outputs(out: Path) -> list[Path]:
 def _convert(argv: list[str]) -> int:
     p = _Parser(prog="mvmocap convert-calibration",
                 description="Convert a camera calibration between formats (TOML, EasyMocap "
-                            "intri/extri.yml, JSON). The output format follows OUT: *.toml, "
-                            "*.json, else an EasyMocap folder (or .../intri.yml).")
-    p.add_argument("input", help="calibration file or folder (toml, json, intri/extri.yml)")
+                            "intri/extri.yml, JSON; Qualisys .qca.txt as input). The output "
+                            "format follows OUT: *.toml, *.json, else an EasyMocap folder "
+                            "(or .../intri.yml); translations are written in metres.")
+    p.add_argument("input", help="calibration file or folder (toml, json, intri/extri.yml, "
+                                 "qca.txt)")
     p.add_argument("output", help="output file: *.toml, *.json, or an EasyMocap folder")
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.add_argument("--units", choices=("m", "cm", "mm"), default=None,
+                   help="unit of the input's translations when the file does not say "
+                        "(default: metres; millimetre-sized values are refused)")
     args = p.parse_args(argv)
     src, out = Path(args.input), Path(args.output)
     if not src.exists():
@@ -73,7 +80,7 @@ def _convert(argv: list[str]) -> int:
     existing = _existing_outputs(out)
     if existing and not args.force:
         raise DataError(f"{existing[0]}: exists; pass --force to overwrite")
-    rig = read_calibration(src)
+    rig = read_calibration(src, units=args.units)
     written = write_calibration(rig, out)
     print(f"wrote {len(rig)} cameras ({', '.join(rig.names)}) to "
           f"{', '.join(str(w) for w in written)}")
@@ -125,14 +132,14 @@ def project_polyline(cam: Camera, points: np.ndarray, rmax: float | None = None)
 def _load_frame(root: Path, rig: CameraRig, frame: int) -> np.ndarray | None:
     """[N,H,W,3] frame ``frame`` (index into the sorted frames) of a dataset folder, from
     images/<camera>/*.png or videos/<camera>.<ext>; None when there are neither."""
-    from framework.dataset_io import read_png
+    from framework.dataset_io import frame_sort_key, read_png
     from framework.video import VideoReader, find_camera_video
 
     images = []
     for cam in rig:
         d = root / "images" / cam.name
         if d.is_dir():
-            files = sorted(d.glob("*.png"))
+            files = sorted(d.glob("*.png"), key=lambda f: frame_sort_key(f.name))
             if not files:
                 raise DataError(f"{d}: no PNG frames")
             if not 0 <= frame < len(files):

@@ -21,6 +21,7 @@ Plain plumbing: no algorithm lives here.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import cv2
@@ -33,6 +34,8 @@ from framework.toml_io import write_toml
 
 __all__ = [
     "FRAME_FMT",
+    "IMAGE_EXTENSIONS",
+    "frame_sort_key",
     "read_png",
     "write_dataset",
     "write_png",
@@ -40,6 +43,16 @@ __all__ = [
 
 FRAME_FMT = "{:06d}.png"
 """File name of frame number ``i`` inside a per-camera folder."""
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+"""Frame image files the folder dataset reads (masks and label maps are always PNG)."""
+
+
+def frame_sort_key(name: str) -> tuple:
+    """Sort key that orders names by the numbers in them: ``2.png`` before ``10.png``,
+    ``cam2`` before ``cam10`` (text order for the rest)."""
+    return tuple((0, int(part), "") if part.isdigit() else (1, 0, part)
+                 for part in re.split(r"(\d+)", Path(name).stem)) + (Path(name).suffix,)
 
 
 # --------------------------------------------------------------------------- images
@@ -55,7 +68,8 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 
 def read_png(path: Path, color: bool = True) -> np.ndarray:
-    """Read a PNG: [H,W,3] uint8 RGB (``color``) or [H,W] uint8; DataError if unreadable."""
+    """Read a PNG (or JPEG): [H,W,3] uint8 RGB (``color``) or [H,W] uint8; DataError if
+    unreadable."""
     flag = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
     img = cv2.imread(str(path), flag)
     if img is None:

@@ -247,7 +247,8 @@ def open_camera_videos(folder: str | Path, cameras: Sequence[str], start: int = 
         sizes: optional (width, height) per camera from the calibration; a mismatch is a
             DataError.
 
-    Videos of different lengths are cut to the shortest, with a warning.
+    Videos of different lengths are cut to the shortest, with a warning naming the
+    shorter cameras and their frame counts.
     """
     readers = [VideoReader(find_camera_video(folder, c), start, stop, stride) for c in cameras]
     if sizes is not None:
@@ -256,10 +257,13 @@ def open_camera_videos(folder: str | Path, cameras: Sequence[str], start: int = 
                 raise DataError(f"{r.path}: video is {r.width}x{r.height}, calibration of "
                                 f"camera {c!r} says {int(w)}x{int(h)}")
     n = min(len(r) for r in readers)
-    if any(len(r) != n for r in readers):
-        lens = ", ".join(f"{c}={len(r)}" for c, r in zip(cameras, readers, strict=True))
-        warnings.warn(f"{folder}: videos differ in length ({lens}); using the first {n} "
-                      f"frames of each", UserWarning, stacklevel=2)
+    longest = max(len(r) for r in readers)
+    if n != longest:
+        short = ", ".join(f"{c} has {len(r)}" for c, r in zip(cameras, readers, strict=True)
+                          if len(r) < longest)
+        warnings.warn(f"{folder}: videos differ in length: {short} frames, the others up to "
+                      f"{longest}; using the first {n} frames of every camera", UserWarning,
+                      stacklevel=2)
         for r in readers:
             r._len = n
     return readers

@@ -132,13 +132,19 @@ def test_malformed_toml_and_unknown(tmp_path):
         read_calibration(tmp_path / "missing.toml")
 
 
-def test_millimetres_warn(drig, tmp_path):
+def test_millimetres_refused_unless_declared(drig, tmp_path):
     doc = _json_doc(drig)
     for c in doc["cameras"]:
         c["t"] = [1000 * x for x in c["t"]]
     (tmp_path / "mm.json").write_text(json.dumps(doc))
-    with pytest.warns(UserWarning, match="millimetres"):
+    with pytest.raises(DataError, match="millimetres.*divide the translations by 1000"):
         read_calibration(tmp_path / "mm.json")
+    _same(drig, read_calibration(tmp_path / "mm.json", units="mm"))  # declared by the caller
+    doc["units"] = "mm"
+    (tmp_path / "mm.json").write_text(json.dumps(doc))
+    _same(drig, read_calibration(tmp_path / "mm.json"))              # declared by the file
+    with pytest.raises(DataError, match="units"):
+        read_calibration(tmp_path / "mm.json", units="m")            # contradicting it
     write_json(drig, tmp_path / "m.json")
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -1,10 +1,18 @@
 """Dataset plugin ``folder``: a sequence in mvmocap's on-disk format (see
 ``framework.dataset_io``), with its ground truth when present.
 
-Frames come from ``images/<camera>/NNNNNN.png`` or, for real footage, from
+Frames come from ``images/<camera>/NNNNNN.png`` (or ``.jpg``; ordered by their number,
+so ``0.png, 1.png, ..., 10.png`` works) or, for real footage, from
 ``videos/<camera>.mp4|avi|...`` (decoded lazily, see ``framework.video``). The calibration
 is ``calibration.toml`` or any format ``framework.calibration.read_calibration`` reads
-(EasyMocap intri/extri.yml, JSON), found in the folder or given by ``calibration=``.
+(EasyMocap intri/extri.yml, JSON, Qualisys .qca.txt), found in the folder or in its
+``calibration/`` subfolder, or given by ``calibration=``. Masks (``masks/<camera>/<stem>.png``)
+count every non-zero pixel as foreground (0/255 and 0/1 masks both work).
+
+Images a few pixels smaller than their calibration (an encoder that dropped 8 columns) are
+read as cropped (``crop=end|start|centre``, see ``framework.calibration.fit_to_image``): the
+camera takes the images' size and, for ``start`` / ``centre``, a shifted principal point,
+with one warning per camera. Larger differences are an error.
 
 Ground truth read from disk: label maps (gt/labels), joints, blobs, params and touching
 flags (gt/joints.npz). ``GroundTruth.label_points`` is *not* available from disk (it needs
@@ -13,18 +21,20 @@ the body model), so per-voxel ground truth is None for folder datasets.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from framework.calibration import read_calibration
+from framework.calibration import fit_to_image, read_calibration
 from framework.data import GroundTruth, MultiViewFrame
-from framework.dataset_io import FRAME_FMT, read_png
+from framework.dataset_io import FRAME_FMT, IMAGE_EXTENSIONS, frame_sort_key, read_png
 from framework.errors import DataError
+from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import Dataset
 from framework.toml_io import read_toml
-from framework.video import open_camera_videos
+from framework.video import VIDEO_EXTENSIONS, open_camera_videos
 from plugins.dataset.bounds import auto_bounds
 
 
@@ -43,6 +53,12 @@ class FolderDataset(Dataset):
             first of calibration.toml, intri.yml + extri.yml, calibration.json in ``path``.
         start, stop, stride: which frames of the take to use (positions in the sorted
             image list / frame numbers of the videos), before the run's ``frames`` slice.
+        calibration_units: unit of the calibration's translations (``m``, ``cm``, ``mm``)
+            when the file does not declare it; default: metres, and a calibration that
+            looks like millimetres is refused.
+        crop: images a few pixels smaller than their calibration lost them at the
+            ``end`` (right / bottom; principal point kept), ``start`` (left / top) or
+            ``centre``; ``error`` refuses any size difference.
     """
 
     def __init__(
@@ -55,8 +71,14 @@ class FolderDataset(Dataset):
         start: int = 0,
         stop: int | None = None,
         stride: int = 1,
+        calibration_units: str | None = None,
+        crop: str = "end",
     ) -> None:
         root = Path(str(path)).expanduser()
+        if root.is_file():
+            raise DataError(f"dataset path {root} is a file, not a folder; set dataset.path "
+                            f"to the take's folder (the one holding the calibration and "
+                            f"images/ or videos/)")
         if not root.is_dir():
             raise DataError(f"dataset path {root} does not exist; set dataset.path=DIR")
         if int(stride) < 1 or int(start) < 0:
@@ -64,21 +86,25 @@ class FolderDataset(Dataset):
                             f"stride={stride}")
         self.root = root
         cal = root if calibration is None else root / Path(str(calibration)).expanduser()
-        self.rig = read_calibration(cal)
+        self.rig = read_calibration(cal, units=calibration_units)
+        self._crop = str(crop)
         meta = read_toml(root / "dataset.toml") if (root / "dataset.toml").is_file() else {}
         self.name = str(meta.get("name", root.name))
 
         self._videos = None
         if not (root / "images").is_dir() and (root / "videos").is_dir():
             # real footage: one video per camera, frame numbers = file frame numbers
+            self._warn_uncalibrated(root / "videos", {p.stem for p in (root / "videos").iterdir()
+                                                      if p.suffix.lower() in VIDEO_EXTENSIONS})
             self._videos = open_camera_videos(root / "videos", self.rig.names, int(start),
-                                              stop, int(stride),
-                                              sizes=[c.size for c in self.rig])
+                                              stop, int(stride))
+            self._fit_rig([(r.path, r.width, r.height) for r in self._videos])
             n = len(self._videos[0])
             self._indices = [self._videos[0].frame_number(i) for i in range(n)]
             self._positions = list(self._indices)
             self._files = [FRAME_FMT.format(k) for k in self._indices]  # masks / labels
-            self._num_all = self._videos[0].num_file_frames
+            # the take is as long as its longest video (a shorter one was named already)
+            self._num_all = max(r.num_file_frames for r in self._videos)
             default_fps = self._videos[0].fps
         else:
             files = self._image_files(root)
@@ -91,8 +117,8 @@ class FolderDataset(Dataset):
             self._indices = [int(Path(f).stem) if Path(f).stem.isdigit() else p
                              for p, f in zip(self._positions, self._files, strict=True)]
             # image size against the calibration (first frame of every camera)
-            for cam in self.rig:
-                self._check_size(root / "images" / cam.name / self._files[0], cam, color=True)
+            firsts = [root / "images" / c.name / self._files[0] for c in self.rig]
+            self._fit_rig([(f, *read_png(f).shape[1::-1]) for f in firsts])
             default_fps = 30.0
         self.fps = float(fps if fps is not None else meta.get("fps", default_fps))
 
@@ -130,15 +156,39 @@ class FolderDataset(Dataset):
                 raise DataError(f"{root}: bounds must be finite [[x,y,z],[x,y,z]], got {b}")
             self._bounds = arr
 
+    def _warn_uncalibrated(self, folder: Path, found: set[str]) -> None:
+        """Warn about cameras with frames in ``folder`` that the calibration does not name."""
+        extra = sorted(found - set(self.rig.names), key=frame_sort_key)
+        if extra:
+            warnings.warn(f"{folder}: camera{'s' if len(extra) > 1 else ''} "
+                          f"{', '.join(map(repr, extra))} not in the calibration, skipped "
+                          f"(calibrated: {', '.join(self.rig.names)})", UserWarning,
+                          stacklevel=3)
+
+    def _fit_rig(self, images: list[tuple[Path, int, int]]) -> None:
+        """Fit each camera to its images' real size (small crops, see ``fit_to_image``)."""
+        cams = []
+        for cam, (path, w, h) in zip(self.rig, images, strict=True):
+            fitted, msg = fit_to_image(cam, w, h, path, self._crop)
+            if msg is not None:
+                warnings.warn(msg, UserWarning, stacklevel=3)
+            cams.append(fitted)
+        self.rig = CameraRig(cams)
+
     def _image_files(self, root: Path) -> list[str]:
-        """The PNG names shared by every images/<camera>/ folder (sorted)."""
+        """The image names shared by every images/<camera>/ folder, ordered by frame
+        number (``2.png`` before ``10.png``)."""
         names = None
+        if (root / "images").is_dir():
+            self._warn_uncalibrated(root / "images", {p.name for p in (root / "images").iterdir()
+                                                      if p.is_dir()})
         for cam in self.rig:
             d = root / "images" / cam.name
             if not d.is_dir():
                 raise DataError(f"{d}: camera folder missing (the calibration names "
                                 f"camera {cam.name!r})")
-            files = sorted(p.name for p in d.glob("*.png"))
+            files = sorted((p.name for p in d.iterdir()
+                            if p.suffix.lower() in IMAGE_EXTENSIONS), key=frame_sort_key)
             if names is None:
                 names, first = files, cam.name
             elif len(files) != len(names):
@@ -147,7 +197,7 @@ class FolderDataset(Dataset):
             elif files != names:
                 raise DataError(f"{d}: frame file names differ from images/{first}")
         if not names:
-            raise DataError(f"{root / 'images'}: no PNG frames")
+            raise DataError(f"{root / 'images'}: no PNG or JPEG frames")
         return names
 
     def _check_size(self, path: Path, cam, color: bool) -> np.ndarray:
@@ -180,8 +230,10 @@ class FolderDataset(Dataset):
                 [self._check_size(self.root / "images" / c.name / f, c, True) for c in self.rig]
             )
         sil = None
+        png = Path(f).stem + ".png"  # masks and labels are PNG whatever the images are
         if self._has_masks:
-            sil = np.stack([self._check_size(self.root / "masks" / c.name / f, c, False) > 127
+            # any non-zero value is foreground: 0/255 and 0/1 masks both work
+            sil = np.stack([self._check_size(self.root / "masks" / c.name / png, c, False) > 0
                             for c in self.rig])
         gt = None
         pos = self._positions[i]
@@ -189,7 +241,7 @@ class FolderDataset(Dataset):
             gt = GroundTruth()
             if self._has_labels:
                 gt.label_maps = np.stack(
-                    [self._check_size(self.root / "gt" / "labels" / c.name / f, c, False)
+                    [self._check_size(self.root / "gt" / "labels" / c.name / png, c, False)
                      for c in self.rig]
                 ).astype(np.uint8)
             for k in ("joints", "blobs", "params"):
@@ -205,5 +257,5 @@ class FolderDataset(Dataset):
 @hookimpl
 def mvmocap_register(registry) -> None:
     registry.add("dataset", "folder", FolderDataset,
-                 "multi-view PNG folders or videos + calibration (toml / EasyMocap / JSON), "
-                 "GT when present")
+                 "multi-view PNG/JPEG folders or videos + calibration (toml / EasyMocap / "
+                 "JSON / Qualisys), GT when present")
