@@ -56,6 +56,8 @@ __all__ = [
     "FORMATS",
     "CalibrationFormat",
     "apply_units",
+    "fit_to_image",
+    "pad_image",
     "calibration_files",
     "calibration_format",
     "find_calibration",
@@ -694,9 +696,10 @@ SIZE_TOLERANCE_FRACTION = 0.02
 
 
 def fit_to_image(cam: Camera, width: int, height: int, source: str | Path,
-                 crop: str = "end") -> tuple[Camera, str | None]:
-    """The camera for images of ``width`` x ``height`` pixels, when they are a few pixels
-    smaller than its calibration (an encoder that dropped columns or rows).
+                 crop: str = "end") -> tuple[tuple[int, int, int, int] | None, str | None]:
+    """How to bring images of ``width`` x ``height`` pixels back to the size ``cam`` was
+    calibrated at, when they are a few pixels smaller (an encoder that dropped columns or
+    rows): the padding that puts every pixel back where the calibration sees it.
 
     Args:
         cam: the calibrated camera.
@@ -706,15 +709,16 @@ def fit_to_image(cam: Camera, width: int, height: int, source: str | Path,
             difference.
 
     Returns:
-        (camera, message): the camera itself and None when the sizes agree; else a camera
-        with the images' size and the principal point moved by what was cut before it, and
-        a one-line message saying what was done. A larger image, a difference beyond
-        :data:`SIZE_TOLERANCE_PX` / :data:`SIZE_TOLERANCE_FRACTION`, or ``crop="error"``
-        is a DataError.
+        (padding, message): ``(None, None)`` when the sizes agree; else the pixels to add
+        ``(left, right, top, bottom)`` (black, see :func:`pad_image`) and a one-line
+        message saying what was done. The camera is unchanged, so every view keeps one
+        image size and the calibration holds as it is. A larger image, a difference
+        beyond :data:`SIZE_TOLERANCE_PX` / :data:`SIZE_TOLERANCE_FRACTION`, or
+        ``crop="error"`` is a DataError.
     """
     w, h = int(width), int(height)
     if (w, h) == cam.size:
-        return cam, None
+        return None, None
     said = (f"{source}: image is {w}x{h}, calibration of camera {cam.name!r} says "
             f"{cam.width}x{cam.height}")
     if crop not in CROPS:
@@ -726,15 +730,21 @@ def fit_to_image(cam: Camera, width: int, height: int, source: str | Path,
         raise DataError(f"{said}; only a crop of up to {tol[0]}x{tol[1]} pixels is accepted: "
                         f"the calibration is for other images (resize them, or calibrate "
                         f"at {w}x{h})")
-    before = {"end": (0, 0), "start": (dw, dh), "centre": (dw / 2, dh / 2)}[crop]
-    K = cam.K.copy()
-    K[0, 2] -= before[0]
-    K[1, 2] -= before[1]
-    fitted = Camera(cam.name, K, cam.dist, cam.R, cam.t, w, h)
+    before = {"end": (0, 0), "start": (dw, dh), "centre": (dw // 2, dh // 2)}[crop]
+    pad = (before[0], dw - before[0], before[1], dh - before[1])
     sides = {"end": ("right", "bottom"), "start": ("left", "top"),
              "centre": ("left and right", "top and bottom")}[crop]
     cut = " and ".join(f"{n} {what} on the {side}" for n, what, side in
                        ((dw, "columns", sides[0]), (dh, "rows", sides[1])) if n)
-    msg = (f"{said}; treating it as cropped by {cut} (size set to {w}x{h}, principal point "
-           f"moved by ({-before[0]:g}, {-before[1]:g}) px)")
-    return fitted, msg
+    msg = (f"{said}; treating it as cropped by {cut}: padded back to {cam.width}x"
+           f"{cam.height} with black (crop=end|start|centre|error chooses)")
+    return pad, msg
+
+
+def pad_image(image: np.ndarray, pad: tuple[int, int, int, int] | None) -> np.ndarray:
+    """``image`` [H,W(,C)] with ``pad`` = (left, right, top, bottom) zero pixels added."""
+    if pad is None:
+        return image
+    left, right, top, bottom = pad
+    widths = [(top, bottom), (left, right)] + [(0, 0)] * (image.ndim - 2)
+    return np.pad(image, widths)

@@ -9,3 +9,5 @@ calibration: null    # calibration file/folder relative to path; default: calibr
 start: 0             # first frame of the take (image position / video frame number)
 stop: null
 stride: 1
+calibration_units: null  # m|cm|mm when the calibration does not say; default metres (mm-sized values are refused)
+crop: end            # video a few px smaller than its calibration lost them at the end (right/bottom), start (left/top) or centre; error refuses

@@ -10,9 +10,10 @@ is ``calibration.toml`` or any format ``framework.calibration.read_calibration``
 count every non-zero pixel as foreground (0/255 and 0/1 masks both work).
 
 Images a few pixels smaller than their calibration (an encoder that dropped 8 columns) are
-read as cropped (``crop=end|start|centre``, see ``framework.calibration.fit_to_image``): the
-camera takes the images' size and, for ``start`` / ``centre``, a shifted principal point,
-with one warning per camera. Larger differences are an error.
+read as cropped (``crop=end|start|centre``, see ``framework.calibration.fit_to_image``)
+and padded back to the calibrated size with black on that side, so the calibration holds
+as it is and every view keeps one size; one warning per camera. Larger differences are
+an error. Masks and label maps may have either size.
 
 Ground truth read from disk: label maps (gt/labels), joints, blobs, params and touching
 flags (gt/joints.npz). ``GroundTruth.label_points`` is *not* available from disk (it needs
@@ -26,11 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from framework.calibration import fit_to_image, read_calibration
+from framework.calibration import fit_to_image, pad_image, read_calibration
 from framework.data import GroundTruth, MultiViewFrame
 from framework.dataset_io import FRAME_FMT, IMAGE_EXTENSIONS, frame_sort_key, read_png
 from framework.errors import DataError
-from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import Dataset
 from framework.toml_io import read_toml
@@ -92,6 +92,7 @@ class FolderDataset(Dataset):
         self.name = str(meta.get("name", root.name))
 
         self._videos = None
+        self._pads: list = []
         if not (root / "images").is_dir() and (root / "videos").is_dir():
             # real footage: one video per camera, frame numbers = file frame numbers
             self._warn_uncalibrated(root / "videos", {p.stem for p in (root / "videos").iterdir()
@@ -166,14 +167,14 @@ class FolderDataset(Dataset):
                           stacklevel=3)
 
     def _fit_rig(self, images: list[tuple[Path, int, int]]) -> None:
-        """Fit each camera to its images' real size (small crops, see ``fit_to_image``)."""
-        cams = []
+        """The padding that brings each camera's images to its calibrated size (small
+        crops, see ``fit_to_image``), one warning per padded camera."""
+        self._pads = []
         for cam, (path, w, h) in zip(self.rig, images, strict=True):
-            fitted, msg = fit_to_image(cam, w, h, path, self._crop)
+            pad, msg = fit_to_image(cam, w, h, path, self._crop)
             if msg is not None:
                 warnings.warn(msg, UserWarning, stacklevel=3)
-            cams.append(fitted)
-        self.rig = CameraRig(cams)
+            self._pads.append(pad)
 
     def _image_files(self, root: Path) -> list[str]:
         """The image names shared by every images/<camera>/ folder, ordered by frame
@@ -202,6 +203,10 @@ class FolderDataset(Dataset):
 
     def _check_size(self, path: Path, cam, color: bool) -> np.ndarray:
         img = read_png(path, color=color)
+        pad = self._pads[self.rig.names.index(cam.name)] if self._pads else None
+        if pad is not None and img.shape[:2] == (cam.height - pad[2] - pad[3],
+                                                 cam.width - pad[0] - pad[1]):
+            img = pad_image(img, pad)  # cropped like the camera's frames
         if img.shape[:2] != (cam.height, cam.width):
             raise DataError(f"{path}: image is {img.shape[1]}x{img.shape[0]}, calibration of "
                             f"camera {cam.name!r} says {cam.width}x{cam.height}")
@@ -224,7 +229,8 @@ class FolderDataset(Dataset):
             raise IndexError(i)
         f = self._files[i]
         if self._videos is not None:
-            images = np.stack([r[i] for r in self._videos])
+            images = np.stack([pad_image(r[i], p) for r, p in zip(self._videos, self._pads,
+                                                                  strict=True)])
         else:
             images = np.stack(
                 [self._check_size(self.root / "images" / c.name / f, c, True) for c in self.rig]
