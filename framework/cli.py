@@ -55,6 +55,10 @@ EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
         "framework.cli_tools:show_rig_main",
         "CALIB_OR_DATASET [--bounds x0 y0 z0 x1 y1 z1] [--frame N] [--out rig.png]\n"
         f"{'':23s}plot cameras and capture volume; outline the volume in every view"),
+    "plate": (
+        "framework.cli_tools:plate_main",
+        "TAKE [--samples K] [--frame N] [--sheet PNG] [--force]\n"
+        f"{'':23s}estimate background plates from the take -> TAKE/background/<camera>.png"),
 }
 """name -> ("module:function", help line) for commands provided by other modules."""
 

@@ -1,4 +1,4 @@
-"""Commands for real footage: ``convert-calibration`` and ``show-rig``.
+"""Commands for real footage: ``convert-calibration``, ``show-rig`` and ``plate``.
 
 ``mvmocap convert-calibration IN OUT [--force]``
     Any supported calibration (see ``framework.calibration``) to mvmocap's TOML, or to
@@ -9,7 +9,13 @@
     PNG (``<out>_views.png``) with one frame of every view and the volume's outline
     projected through each camera (distortion included), to check calibration and bounds.
 
-Both return 0 on success and print ``error: <one line>`` and return 2 on bad input.
+``mvmocap plate TAKE [--samples K] [--frame N] [--sheet PNG] [--force]``
+    Background plates estimated from K frames spread over the take
+    (``plugins.silhouette.plates``) written to ``TAKE/background/<camera>.png`` (existing
+    plates only with ``--force``), and a preview sheet (default
+    ``TAKE/background_preview.png``): each plate above a frame with its silhouette.
+
+All return 0 on success and print ``error: <one line>`` and return 2 on bad input.
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ from framework.errors import DataError, MvmocapError
 from framework.geometry import Camera, CameraRig
 from plugins.dataset.bounds import auto_bounds
 
-__all__ = ["box_edges", "convert_calibration_main", "project_polyline", "show_rig_main"]
+__all__ = ["box_edges", "convert_calibration_main", "plate_main", "project_polyline",
+           "show_rig_main"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -293,3 +300,67 @@ def _dataset_meta(root: Path) -> dict:
 def show_rig_main(argv: Sequence[str]) -> int:
     """``mvmocap show-rig CALIB_OR_DATASET [--bounds ...] [--frame N] [--out PNG]``."""
     return _run(_show_rig, argv)
+
+
+# --------------------------------------------------------------------------- plate
+
+
+def _plate(argv: list[str]) -> int:
+    from framework.atomic import atomic_path
+    from framework.dataset_io import write_png
+    from framework.registry import default_registry
+    from framework.stages import FrameResult
+    from plugins.dataset.folder import FolderDataset
+    from plugins.silhouette.plates import plate_sheet
+
+    p = _Parser(prog="mvmocap plate",
+                description="Estimate a background plate per camera from frames spread over "
+                            "the take; write TAKE/background/<camera>.png and a preview sheet "
+                            "(plates above a frame with its silhouette outlined).")
+    p.add_argument("take", help="dataset folder (calibration + images/ or videos/)")
+    p.add_argument("--samples", type=int, default=24,
+                   help="frames sampled evenly over the whole take (default 24)")
+    p.add_argument("--frame", type=int, default=None,
+                   help="frame (position in the take) shown in the sheet (default: middle)")
+    p.add_argument("--sheet", default=None,
+                   help="preview PNG (default: TAKE/background_preview.png)")
+    p.add_argument("--force", action="store_true", help="overwrite existing plates")
+    args = p.parse_args(argv)
+    root = Path(args.take)
+    if not root.is_dir():
+        raise DataError(f"{root}: not a dataset folder")
+    ds = FolderDataset(str(root))
+    out = root / "background"
+    existing = [out / f"{c}.png" for c in ds.rig.names if (out / f"{c}.png").exists()]
+    if existing and not args.force:
+        raise DataError(f"{existing[0]}: plates exist already; pass --force to overwrite")
+    if args.samples < 3:
+        raise DataError(f"--samples must be >= 3, got {args.samples}")
+    stage = default_registry().build(
+        "silhouette", {"name": "background", "method": "estimate",
+                       "plate_samples": int(args.samples)})
+    info = ds.info()
+    info.background = None  # estimate even when --force replaces plates
+    stage.prepare(ds.rig, info)
+    stage.reset()
+    f = len(ds) // 2 if args.frame is None else int(args.frame)
+    if not 0 <= f < len(ds):
+        raise DataError(f"--frame {f}: the take has frames 0..{len(ds) - 1}")
+    frame = ds[f]
+    sil = stage(FrameResult(frame=frame))
+    plates = [e.plate for e in stage.estimates]
+    for name, plate in zip(ds.rig.names, plates, strict=True):
+        with atomic_path(out / f"{name}.png") as tmp:
+            write_png(tmp, plate)
+    sheet = Path(args.sheet) if args.sheet else root / "background_preview.png"
+    with atomic_path(sheet) as tmp:
+        write_png(tmp, plate_sheet(plates, frame.images, sil, ds.rig.names))
+    cover = ", ".join(f"{n} {100 * s.mean():.1f}%" for n, s in zip(ds.rig.names, sil, strict=True))
+    print(f"wrote {len(plates)} plates to {out} (from {min(args.samples, len(ds))} frames "
+          f"spread over {len(ds)}); preview {sheet} (frame {f}, silhouette {cover})")
+    return 0
+
+
+def plate_main(argv: Sequence[str]) -> int:
+    """``mvmocap plate TAKE [--samples K] [--frame N] [--sheet PNG] [--force]``."""
+    return _run(_plate, argv)

@@ -1,5 +1,5 @@
 name: background
-method: auto
+method: auto              # plate (given) | estimate (from the take) | mog2 | knn | median; auto: plate, else estimate, else mog2 (live)
 learn_frames: 30
 learning_rate: 0.0
 history: 100
@@ -15,3 +15,9 @@ open_px: 1
 close_px: 2
 fill_holes_area: 400
 min_area: 150
+area_fraction: 0.0004     # min_area is at least this share of the image
+hole_fraction: 0.001      # fill_holes_area is at least this share of the image
+volume_fraction: 0.5      # keep regions with at least this share of pixels looking into the capture volume (0 = off)
+plate_samples: 24         # frames spread over the take to estimate plates from
+plate_work_size: 320      # long side of the estimate's statistics image, pixels
+noise_sigmas: 3.0         # thresholds >= this many times the estimated noise (estimated plates)

@@ -2,14 +2,21 @@
 
 Background model per camera, by ``method``:
 
-- ``plate``: the dataset's clean background plates (``info.background``).
+- ``plate``: the dataset's clean background plates (``info.background``; for a folder
+  dataset ``TAKE/background/<camera>.png``, which ``mvmocap plate TAKE`` writes).
+- ``estimate``: plates estimated at ``prepare`` from ``plate_samples`` frames spread over
+  the whole take (``plugins.silhouette.plates``: largest stable cluster per pixel, then a
+  median over the samples where the pixel is not foreground; robust to a person in view
+  from the first frame or standing still for a while). Offline only: it needs
+  ``SequenceInfo.frame``.
 - ``mog2`` / ``knn``: OpenCV's adaptive mixture / KNN models, learned with the default
   learning rate over the first ``learn_frames`` frames and then updated with
   ``learning_rate`` (0 = frozen, so people standing still are not absorbed). Their own
   shadow detection marks shadows, which count as background.
 - ``median``: the per-pixel temporal median of the first ``median_window`` frames
   (recomputed from the frames seen so far while the window fills), then frozen.
-- ``auto``: ``plate`` when the dataset has plates, else ``mog2``.
+- ``auto``: ``plate`` when the dataset has plates, else ``estimate`` when the take can
+  be read ahead (offline), else ``mog2`` (a live source). ``prepare`` logs which.
 
 Learned models need a few frames with the people moving: the first frames of a sequence
 are unreliable (frame 0 has no model at all).
@@ -22,11 +29,20 @@ outside [``shadow_min``, ``bright_max``] times the background's AND differs by m
 ``brightness_threshold`` grey levels. A shadow (same chroma, darker by at most
 ``shadow_min``) is therefore background.
 
+With estimated plates the thresholds are raised to ``noise_sigmas`` times the noise the
+estimate measured in each camera (compression noise), and never lowered.
+
 Clean-up per view: opening (``open_px``), closing (``close_px``), filling holes smaller
-than ``fill_holes_area`` pixels, dropping components smaller than ``min_area`` pixels.
+than ``fill_holes_area`` pixels, dropping components smaller than ``min_area`` pixels
+(both areas at least ``hole_fraction`` / ``area_fraction`` of the image, so that they
+scale with the image), then dropping regions of which less than ``volume_fraction`` of
+the pixels look into the capture volume ``info.bounds`` (``plugins.silhouette.regions``;
+0 = off; skipped when the bounds are empty).
 """
 
 from __future__ import annotations
+
+import logging
 
 import cv2
 import numpy as np
@@ -35,8 +51,11 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, SequenceInfo, SilhouetteStage
+from plugins.silhouette.plates import PlateTest, estimate_plates
+from plugins.silhouette.regions import box_view_mask, keep_volume_regions
 
-METHODS = ("auto", "plate", "mog2", "knn", "median")
+METHODS = ("auto", "plate", "estimate", "mog2", "knn", "median")
+log = logging.getLogger(__name__)
 
 
 def _disc(r: int) -> np.ndarray:
@@ -87,36 +106,11 @@ def clean_mask(
     return m.astype(bool)
 
 
-class PlateTest:
-    """The chroma-aware test against one background image [H,W,3] (uint8 or float
-    0..255), with the background's terms computed once (see the module docstring)."""
-
-    def __init__(self, background: np.ndarray) -> None:
-        self.b = np.asarray(background).astype(np.float32) + 1.0  # +1: no division by zero
-        self.bb = np.einsum("...c,...c->...", self.b, self.b)  # [H,W] |B|^2
-        self.norm_b = np.sqrt(self.bb)
-
-    def __call__(self, image: np.ndarray, chroma_threshold: float,
-                 brightness_threshold: float, shadow_min: float, bright_max: float
-                 ) -> np.ndarray:
-        """[H,W] bool foreground of an RGB image [H,W,3]."""
-        i = np.asarray(image).astype(np.float32)
-        ones = np.ones((1, 3), dtype=np.float32)
-        ib = cv2.transform(cv2.multiply(i, self.b), ones)  # I.B; OpenCV sums the channels
-        ii = cv2.transform(cv2.multiply(i, i), ones)  # |I|^2
-        bb = self.bb
-        # chromaticity distortion c = |I - a B| with a = I.B / B.B: c^2 = |I|^2 - (I.B)^2/B.B
-        chroma = (ii - ib * ib / bb) > chroma_threshold ** 2
-        # brightness outside [shadow_min, bright_max] B and |a - 1| |B| > threshold
-        out_of_range = (ib < shadow_min * bb) | (ib > bright_max * bb)
-        return chroma | (out_of_range & (np.abs(ib - bb) > brightness_threshold * self.norm_b))
-
-
 class BackgroundSubtraction(SilhouetteStage):
     """Foreground masks by background subtraction (see the module docstring).
 
     Args:
-        method: "auto", "plate", "mog2", "knn" or "median".
+        method: "auto", "plate", "estimate", "mog2", "knn" or "median".
         learn_frames: frames learned at OpenCV's default rate (mog2/knn).
         learning_rate: rate after ``learn_frames`` (0 freezes the model; -1 = OpenCV auto).
         history: OpenCV model history, frames (mog2/knn).
@@ -131,6 +125,14 @@ class BackgroundSubtraction(SilhouetteStage):
         open_px, close_px: radii of the opening / closing discs, pixels.
         fill_holes_area: holes smaller than this are filled, pixels.
         min_area: components smaller than this are dropped, pixels.
+        area_fraction: ``min_area`` is at least this share of the image.
+        hole_fraction: ``fill_holes_area`` is at least this share of the image.
+        volume_fraction: least share of a region's pixels whose rays pass through the
+            capture volume (``info.bounds``) for it to be kept (0 = keep all).
+        plate_samples: frames sampled over the take to estimate plates (estimate).
+        plate_work_size: long side of the image the estimate's statistics use, pixels.
+        noise_sigmas: thresholds are at least this many times the measured noise
+            (estimated plates only).
     """
 
     def __init__(
@@ -151,6 +153,12 @@ class BackgroundSubtraction(SilhouetteStage):
         close_px: int = 2,
         fill_holes_area: int = 400,
         min_area: int = 150,
+        area_fraction: float = 0.0004,
+        hole_fraction: float = 0.001,
+        volume_fraction: float = 0.5,
+        plate_samples: int = 24,
+        plate_work_size: int = 320,
+        noise_sigmas: float = 3.0,
     ) -> None:
         super().__init__()
         if method not in METHODS:
@@ -160,6 +168,12 @@ class BackgroundSubtraction(SilhouetteStage):
                               f"{shadow_min}, {bright_max}")
         if learn_frames < 1 or median_window < 1:
             raise ConfigError("silhouette.learn_frames and median_window must be >= 1")
+        if plate_samples < 3 or plate_work_size < 32:
+            raise ConfigError("silhouette: need plate_samples >= 3 and plate_work_size >= 32, "
+                              f"got {plate_samples}, {plate_work_size}")
+        if not 0 <= volume_fraction <= 1:
+            raise ConfigError(f"silhouette.volume_fraction must be in [0, 1], got "
+                              f"{volume_fraction}")
         self.method = method
         self.learn_frames = int(learn_frames)
         self.learning_rate = float(learning_rate)
@@ -176,20 +190,76 @@ class BackgroundSubtraction(SilhouetteStage):
         self.blur_px = int(blur_px)
         self.clean = dict(open_px=int(open_px), close_px=int(close_px),
                           fill_holes_area=int(fill_holes_area), min_area=int(min_area))
+        self.area_fraction = float(area_fraction)
+        self.hole_fraction = float(hole_fraction)
+        self.volume_fraction = float(volume_fraction)
+        self.plate_samples = int(plate_samples)
+        self.plate_work_size = int(plate_work_size)
+        self.noise_sigmas = float(noise_sigmas)
+        self.active = "mog2"
+        self.estimates = None  # the PlateEstimate per camera when estimated
 
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
         method = self.method
+        offline = info.frame is not None and info.num_frames > 0
         if method == "auto":
-            method = "plate" if info.background is not None else "mog2"
+            method = ("plate" if info.background is not None
+                      else "estimate" if offline else "mog2")
+        self.estimates = None
+        self._thresholds = [self.test] * len(rig)
         if method == "plate":
             if info.background is None:
                 raise DataError(f"dataset {info.name} has no clean background plates; use "
-                                "silhouette.method=mog2 (or knn / median)")
+                                "silhouette.method=estimate (or mog2 / knn / median), or "
+                                "write plates with: mvmocap plate TAKE")
             bg = np.asarray(info.background)
             self._check(bg, "background plates")
+            log.info("silhouette: using the dataset's background plates (%d cameras)",
+                     len(rig))
+        elif method == "estimate":
+            if not offline:
+                raise DataError(f"dataset {info.name} cannot be read ahead (a live source); "
+                                "silhouette.method=estimate needs the whole take; use "
+                                "method=auto or mog2")
+            ests, idx = estimate_plates(info.frame, info.num_frames, len(rig),
+                                        self.plate_samples,
+                                        work_size=self.plate_work_size, **self.test)
+            bg = np.stack([e.plate for e in ests])
+            self._check(bg, "estimated plates")
+            self.estimates = ests
+            k = self.noise_sigmas
+            self._thresholds = [dict(self.test,
+                                     chroma_threshold=max(self.test["chroma_threshold"],
+                                                          k * e.noise),
+                                     brightness_threshold=max(
+                                         self.test["brightness_threshold"], k * e.noise))
+                                for e in ests]
+            log.info("silhouette: no background plates; estimated them from %d frames "
+                     "spread over the take (%d..%d of %d), noise %s grey levels",
+                     len(idx), int(idx[0]), int(idx[-1]), info.num_frames,
+                     "/".join(f"{e.noise:.1f}" for e in ests))
+            method = "plate"
+        else:
+            log.info("silhouette: no background plates; learning the background online "
+                     "(%s)", method)
+        if method == "plate":
             self.plate = np.stack([self._blur(p) for p in bg])
             self._tests = [PlateTest(p) for p in self.plate]
+        # clean-up areas scale with the image; the capture volume's image per camera
+        self._clean = []
+        self._inside: list[np.ndarray | None] = []
+        bounds = np.asarray(info.bounds, dtype=np.float64)
+        use_volume = (self.volume_fraction > 0 and bounds.shape == (2, 3)
+                      and bool(np.all(bounds[1] > bounds[0])))
+        for cam in rig:
+            px = cam.width * cam.height
+            self._clean.append(dict(
+                self.clean,
+                min_area=max(self.clean["min_area"], int(self.area_fraction * px)),
+                fill_holes_area=max(self.clean["fill_holes_area"],
+                                    int(self.hole_fraction * px))))
+            self._inside.append(box_view_mask(cam, bounds) if use_volume else None)
         self.active = method
         self.reset()
 
@@ -241,9 +311,19 @@ class BackgroundSubtraction(SilhouetteStage):
                 self._tests = [PlateTest(p) for p in self.plate]
                 if len(self._buffer) == self.median_window:
                     self._buffer = []  # the model is frozen from now on
-            raw = [test(img, **self.test) for test, img in zip(self._tests, blurred, strict=True)]
+            raw = [test(img, **thr) for test, img, thr
+                   in zip(self._tests, blurred, self._thresholds, strict=True)]
         self.frames_seen += 1
-        return np.stack([clean_mask(m, **self.clean) for m in raw])
+        return np.stack([self.cleanup(m, v) for v, m in enumerate(raw)])
+
+    def cleanup(self, mask: np.ndarray, view: int) -> np.ndarray:
+        """Clean-up of view ``view``'s raw mask [H,W] bool: morphology, holes, small
+        regions, then regions that do not look into the capture volume."""
+        m = clean_mask(mask, **self._clean[view])
+        inside = self._inside[view]
+        if inside is not None and m.any():
+            m = keep_volume_regions(m, inside, self.volume_fraction)
+        return m
 
 
 @hookimpl
@@ -252,5 +332,6 @@ def mvmocap_register(registry) -> None:
         "silhouette",
         "background",
         BackgroundSubtraction,
-        "background subtraction: clean plate (chroma-aware, shadow-free), MOG2/KNN or median",
+        "background subtraction: clean or estimated plate (chroma-aware, shadow-free), "
+        "MOG2/KNN or median; regions kept where they look into the capture volume",
     )

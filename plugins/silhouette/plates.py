@@ -1,0 +1,321 @@
+"""Background plates estimated from the take itself (helper module, no plugin).
+
+When no clean plate exists, the plate of a camera is estimated from ``K`` frames spread
+evenly over the whole take (not the first ones, which may all show a person standing
+in the same place):
+
+1. **Statistics image.** Each sample is blurred (``blur_px``: compression noise) and
+   shrunk so its long side is at most ``work_size`` pixels; the steps below run at that
+   size, only the final median at full resolution. Per-sample gain (flicker, auto
+   exposure) is divided out: the median ratio of the sample to the temporal median.
+2. **Pass 1: the largest stable cluster** (a mode rather than the temporal median: the
+   same when the background shows in most samples). Per pixel, for every sample the
+   number of samples within ``cluster_tol`` grey levels of it (RGB distance, at least
+   ``cluster_sigmas`` times the noise), summed over a (2 ``support_px`` + 1)^2 window
+   so that the choice is coherent over a region. The
+   sample with the largest support is that pixel's background reference. A person who
+   stands still for a third of the take leaves two thirds of the samples to the
+   background; a person who stays put but moves (breathing, swinging arms) does not
+   form one tight cluster, whereas the static background does, up to noise.
+3. **Pass 2: exclude the foreground.** Every sample is tested against the reference
+   with the chroma-aware test of the ``background`` plugin (``PlateTest``: a shadow of
+   the same chromaticity and brightness ratio in [``shadow_min``, ``bright_max``] is
+   background), the thresholds raised to ``noise_sigmas`` times the measured noise;
+   the masks are opened and dilated by ``dilate_px`` (the blur of the person's edge).
+   Where most samples are foreground against the reference, the reference may be a
+   person who stood still there longer than the background showed (covered in most
+   samples). There, among the samples that have a
+   cluster of their own (support >= 2), the one closest to the background inpainted
+   from the surroundings becomes the reference, and the masks are computed again.
+4. **Plate.** Per pixel and channel, the median of the full-resolution samples that are
+   not foreground there. A pixel that is foreground in every sample (covered all the
+   take) is filled by inpainting from its surroundings, and reported.
+
+The noise figure returned is 1.4826 times the median RGB distance between the background
+samples and the plate (over all pixels, grey levels); for Gaussian noise of std s per
+channel it is about 2.3 s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["PlateEstimate", "PlateTest", "estimate_plate", "estimate_plates", "sample_indices"]
+
+
+class PlateTest:
+    """The chroma-aware test against one background image [H,W,3] (uint8 or float
+    0..255), with the background's terms computed once.
+
+    With I the pixel and B the background colour (RGB), the brightness distortion is
+    a = I.B / B.B and the chromaticity distortion c = |I - a B| (0..255 units). A pixel is
+    foreground when c > ``chroma_threshold`` (another colour), or when its brightness is
+    outside [``shadow_min``, ``bright_max``] times the background's AND differs by more
+    than ``brightness_threshold`` grey levels (after Horprasert et al.). Thresholds may be
+    scalars or [H,W] maps (noise-adapted).
+    """
+
+    def __init__(self, background: np.ndarray) -> None:
+        self.b = np.asarray(background).astype(np.float32) + 1.0  # +1: no division by zero
+        self.bb = np.einsum("...c,...c->...", self.b, self.b)  # [H,W] |B|^2
+        self.norm_b = np.sqrt(self.bb)
+
+    def __call__(self, image: np.ndarray, chroma_threshold, brightness_threshold,
+                 shadow_min: float, bright_max: float) -> np.ndarray:
+        """[H,W] bool foreground of an RGB image [H,W,3]."""
+        i = np.asarray(image).astype(np.float32)
+        ones = np.ones((1, 3), dtype=np.float32)
+        ib = cv2.transform(cv2.multiply(i, self.b), ones)  # I.B; OpenCV sums the channels
+        ii = cv2.transform(cv2.multiply(i, i), ones)  # |I|^2
+        bb = self.bb
+        # chromaticity distortion c = |I - a B| with a = I.B / B.B: c^2 = |I|^2 - (I.B)^2/B.B
+        chroma = (ii - ib * ib / bb) > np.square(chroma_threshold)
+        # brightness outside [shadow_min, bright_max] B and |a - 1| |B| > threshold
+        out_of_range = (ib < shadow_min * bb) | (ib > bright_max * bb)
+        return chroma | (out_of_range
+                         & (np.abs(ib - bb) > np.multiply(brightness_threshold, self.norm_b)))
+
+
+@dataclass
+class PlateEstimate:
+    """One camera's estimated plate.
+
+    Attributes:
+        plate: [H,W,3] uint8 RGB background.
+        foreground: [K,h,w] bool per-sample foreground found by pass 2 (working size).
+        covered: [h,w] float, share of the samples that are foreground at each pixel.
+        filled: share of the plate's pixels that were foreground in every sample and
+            were inpainted.
+        noise: robust noise of the samples against the plate, grey levels (RGB distance).
+    """
+
+    plate: np.ndarray
+    foreground: np.ndarray
+    covered: np.ndarray
+    filled: float
+    noise: float
+
+
+def sample_indices(num_frames: int, k: int) -> np.ndarray:
+    """[<=k] frame indices spread evenly over ``0..num_frames-1`` (first and last
+    included, no repeats)."""
+    if num_frames <= 0:
+        return np.zeros(0, dtype=np.int64)
+    k = max(1, min(int(k), int(num_frames)))
+    return np.unique(np.round(np.linspace(0, num_frames - 1, k)).astype(np.int64))
+
+
+def _disc(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _masked_median(samples: np.ndarray, valid: np.ndarray, rows: int = 128) -> np.ndarray:
+    """Per-pixel, per-channel median of samples [K,H,W,3] uint8 over the samples where
+    valid [K,H,W] is True (the lower middle for an even count); 0 where none is valid.
+    Invalid values sort last (256), so the median is an index into the sorted stack."""
+    k, h, w, _ = samples.shape
+    out = np.zeros((h, w, 3), np.uint8)
+    for y0 in range(0, h, rows):  # row bands bound the uint16 copy's memory
+        s = samples[:, y0:y0 + rows].astype(np.uint16)
+        v = valid[:, y0:y0 + rows]
+        s[~v] = 256
+        s.sort(axis=0)
+        n = v.sum(axis=0)  # [h,w]
+        mid = np.maximum(n - 1, 0) // 2
+        band = np.take_along_axis(s, mid[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+        out[y0:y0 + rows] = np.where(band > 255, 0, band).astype(np.uint8)
+    return out
+
+
+def estimate_plate(
+    samples: np.ndarray,
+    work_size: int = 320,
+    blur_px: int = 1,
+    cluster_tol: float = 12.0,
+    cluster_sigmas: float = 3.0,
+    support_px: int = 2,
+    chroma_threshold: float = 14.0,
+    brightness_threshold: float = 25.0,
+    shadow_min: float = 0.4,
+    bright_max: float = 1.25,
+    noise_sigmas: float = 3.0,
+    open_px: int = 1,
+    dilate_px: int = 3,
+) -> PlateEstimate:
+    """Estimate one camera's background plate from samples [K,H,W,3] uint8 RGB frames
+    spread over the take (see the module docstring; sizes in pixels of the working
+    image, colours in grey levels 0..255)."""
+    samples = np.asarray(samples)
+    if samples.ndim != 4 or samples.shape[-1] != 3 or samples.dtype != np.uint8:
+        raise ValueError(f"samples must be [K,H,W,3] uint8, got {samples.shape} {samples.dtype}")
+    k, h, w, _ = samples.shape
+    scale = min(1.0, float(work_size) / max(h, w))
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))  # cv2 (width, height)
+
+    def small(img: np.ndarray) -> np.ndarray:
+        if blur_px > 0:
+            img = cv2.GaussianBlur(img, (2 * blur_px + 1,) * 2, 0)
+        if scale < 1.0:
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        return img.astype(np.float32)
+
+    g = np.stack([small(s) for s in samples])  # [K,h,w,3] float32
+    # per-sample, per-channel gain against the temporal median (flicker / exposure), a
+    # robust ratio on a subsample (~20k pixels suffice)
+    sub = max(1, int(np.ceil(np.sqrt(g.shape[1] * g.shape[2] / 2e4))))
+    gs = g[:, ::sub, ::sub]
+    med = np.median(gs, axis=0)
+    gain = np.median((gs / (med + 1.0)).reshape(k, -1, 3), axis=1)  # [K,3]
+    gain = np.where(np.isfinite(gain) & (gain > 0.2), gain, 1.0).astype(np.float32)
+    g /= gain[:, None, None, :]
+    # noise from differences of temporal neighbours (mostly background pixels)
+    if k >= 2:
+        d = np.linalg.norm(g[1:, ::sub, ::sub] - g[:-1, ::sub, ::sub], axis=-1)
+        sigma0 = float(1.4826 * np.median(d)) / np.sqrt(2.0)
+    else:
+        sigma0 = 0.0
+    tol = max(float(cluster_tol), cluster_sigmas * sigma0)
+
+    # pass 1: support of every sample = samples within tol, summed over a window
+    support = np.zeros(g.shape[:3], np.float32)
+    for i in range(k):  # a loop over samples; each step is vectorised over the image
+        diff = g[i:] - g[i]
+        near = np.einsum("...c,...c->...", diff, diff) < tol * tol  # [K-i,h,w]
+        support[i] += near.sum(axis=0)
+        support[i + 1:] += near[1:]
+    if support_px > 0:
+        ksz = (2 * support_px + 1,) * 2
+        support = np.stack([cv2.blur(s, ksz) for s in support])
+    best = np.argmax(support, axis=0)  # [h,w]
+    ref = np.take_along_axis(g, best[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+
+    # pass 2: foreground of every sample against the reference, noise-adapted
+    thr = dict(chroma_threshold=max(chroma_threshold, noise_sigmas * sigma0),
+               brightness_threshold=max(brightness_threshold, noise_sigmas * sigma0),
+               shadow_min=shadow_min, bright_max=bright_max)
+
+    def foreground(reference: np.ndarray) -> np.ndarray:
+        test = PlateTest(reference)
+        out = np.stack([test(gi, **thr) for gi in g]).astype(np.uint8)
+        for i in range(k):
+            m = out[i]
+            if open_px > 0:
+                m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
+            if dilate_px > 0:
+                m = cv2.dilate(m, _disc(dilate_px))
+            out[i] = m
+        return out.astype(bool)
+
+    fg = foreground(ref)
+    covered = fg.mean(axis=0)
+    # where the reference differs from most samples, it may be a person who stood still
+    # longer than the background showed there: among the samples with some support,
+    # take the one closest to the background interpolated from the surroundings
+    ambiguous = (covered > 0.5).astype(np.uint8)
+    if ambiguous.any() and ambiguous.mean() < 0.5:
+        ambiguous = cv2.dilate(ambiguous, _disc(max(1, dilate_px)))
+        guess = cv2.inpaint(np.clip(ref, 0, 255).astype(np.uint8), ambiguous, 5,
+                            cv2.INPAINT_TELEA).astype(np.float32)
+        dist = np.stack([np.linalg.norm(gi - guess, axis=-1) for gi in g])  # [K,h,w]
+        raw_support = support if support_px == 0 else None
+        if raw_support is None:  # unsmoothed support: the sample's own cluster size
+            raw_support = np.zeros(g.shape[:3], np.float32)
+            for i in range(k):
+                diff = g - g[i]
+                raw_support[i] = (np.einsum("...c,...c->...", diff, diff) < tol * tol).sum(0)
+        dist[raw_support < 2] = np.inf
+        if support_px > 0:
+            ksz = (2 * support_px + 1,) * 2
+            dist = np.stack([cv2.blur(np.minimum(d, 1e4), ksz) for d in dist])
+        alt = np.argmin(dist, axis=0)
+        amb = ambiguous > 0
+        best = np.where(amb, alt, best)
+        ref = np.take_along_axis(g, best[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+        fg = foreground(ref)
+        covered = fg.mean(axis=0)
+
+    # the plate: median of the background samples at full resolution
+    if scale < 1.0:
+        valid = np.stack([cv2.resize((~f).astype(np.uint8), (w, h),
+                                     interpolation=cv2.INTER_NEAREST) for f in fg]).astype(bool)
+    else:
+        valid = ~fg
+    full_gain = gain[:, None, None, :]
+    if np.any(np.abs(gain - 1.0) > 0.01):
+        samples = np.clip(samples / full_gain, 0, 255).astype(np.uint8)
+    plate = _masked_median(samples, valid)
+    none = ~valid.any(axis=0)
+    filled = float(none.mean())
+    if none.any():
+        plate = cv2.inpaint(plate, none.astype(np.uint8), 5, cv2.INPAINT_TELEA)
+    # noise of the background samples against the plate (a subsample of pixels)
+    step = max(1, int(np.sqrt(h * w / 2e5)))
+    diff = np.linalg.norm(samples[:, ::step, ::step].astype(np.float32)
+                          - plate[None, ::step, ::step].astype(np.float32), axis=-1)
+    bg = diff[valid[:, ::step, ::step]]
+    noise = float(1.4826 * np.median(bg)) if bg.size else 0.0
+    return PlateEstimate(plate=plate, foreground=fg, covered=covered, filled=filled,
+                         noise=noise)
+
+
+def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: int,
+                    num_samples: int = 24, **params) -> tuple[list[PlateEstimate], np.ndarray]:
+    """Plates of every view from ``num_samples`` frames spread over the take.
+
+    Args:
+        frame: ``frame(i)`` -> a ``MultiViewFrame`` (``.images`` [N,H,W,3] uint8 RGB) or
+            directly the images; ``SequenceInfo.frame`` fits.
+        num_frames: frames in the take.
+        num_views: N, the cameras.
+        num_samples: K, frames sampled evenly over the whole take.
+        params: ``estimate_plate`` keywords.
+
+    Returns:
+        one ``PlateEstimate`` per view, and the sampled frame indices [K].
+    """
+    idx = sample_indices(num_frames, num_samples)
+    if len(idx) == 0:
+        raise ValueError("the take has no frames to estimate plates from")
+    views: list[list[np.ndarray]] = [[] for _ in range(num_views)]
+    for i in idx.tolist():
+        fr = frame(i)
+        images = getattr(fr, "images", fr)
+        if len(images) != num_views:
+            raise ValueError(f"frame {i} has {len(images)} views, expected {num_views}")
+        for v in range(num_views):
+            views[v].append(np.asarray(images[v]))
+    return [estimate_plate(np.stack(s), **params) for s in views], idx
+
+
+def plate_sheet(plates: Sequence[np.ndarray], images: Sequence[np.ndarray],
+                silhouettes: Sequence[np.ndarray], names: Sequence[str],
+                tile_height: int = 360) -> np.ndarray:
+    """[H,W,3] uint8 RGB preview: per camera a column with the plate above a frame whose
+    silhouette is outlined (red) and tinted."""
+    cols = []
+    for plate, img, sil, name in zip(plates, images, silhouettes, names, strict=True):
+        h, w = plate.shape[:2]
+        s = tile_height / h
+        size = (max(1, round(w * s)), tile_height)
+        p = cv2.resize(plate, size, interpolation=cv2.INTER_AREA)
+        f = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        m = cv2.resize(sil.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+        f = f.copy()
+        f[m > 0] = (0.6 * f[m > 0] + 0.4 * np.array([255, 0, 0])).astype(np.uint8)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(f, contours, -1, (255, 0, 0), 2)
+        label = f"{name}: {100 * sil.mean():.1f}%"
+        for img_ in (p, f):
+            cv2.putText(img_, label if img_ is f else f"{name} plate", (6, 20),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 0), 2, cv2.LINE_AA)
+        cols.append(np.vstack([p, np.full((4, size[0], 3), 255, np.uint8), f]))
+    hmax = max(c.shape[0] for c in cols)
+    gap = np.full((hmax, 4, 3), 255, np.uint8)
+    out = []
+    for c in cols:
+        out += [c, gap]
+    return np.hstack(out[:-1])
