@@ -235,8 +235,10 @@ class BackgroundSubtraction(SilhouetteStage):
                                      brightness_threshold=max(
                                          self.test["brightness_threshold"], k * e.noise))
                                 for e in ests]
-            log.info("silhouette: no background plates; estimated them from %d frames "
-                     "spread over the take (%d..%d of %d), noise %s grey levels",
+            log.info("silhouette: %s; estimated them from %d frames spread over the take "
+                     "(%d..%d of %d), noise %s grey levels",
+                     "no background plates" if info.background is None
+                     else "background plates ignored (method=estimate)",
                      len(idx), int(idx[0]), int(idx[-1]), info.num_frames,
                      "/".join(f"{e.noise:.1f}" for e in ests))
             method = "plate"

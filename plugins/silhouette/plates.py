@@ -22,11 +22,15 @@ in the same place):
    the same chromaticity and brightness ratio in [``shadow_min``, ``bright_max``] is
    background), the thresholds raised to ``noise_sigmas`` times the measured noise;
    the masks are opened and dilated by ``dilate_px`` (the blur of the person's edge).
-   Where most samples are foreground against the reference, the reference may be a
-   person who stood still there longer than the background showed (covered in most
-   samples). There, among the samples that have a
-   cluster of their own (support >= 2), the one closest to the background inpainted
-   from the surroundings becomes the reference, and the masks are computed again.
+   Where most samples are foreground against the reference, or the reference's cluster
+   holds less than ``dominance`` of the samples, the reference may be a person who
+   stood still there longer than the background showed (covered in most samples). In
+   that region, grown by ``grow_px`` (a person's static parts lie next to the parts
+   that move), the background is guessed by inpainting from the surroundings; among
+   the samples that have a cluster of their own (support >= 2), the one closest to the
+   guess becomes the reference, or the guess itself where no sample comes within
+   ``guess_tol`` times the cluster tolerance (the background never showed there). The
+   masks are then computed again.
 4. **Plate.** Per pixel and channel, the median of the full-resolution samples that are
    not foreground there. A pixel that is foreground in every sample (covered all the
    take) is filled by inpainting from its surroundings, and reported.
@@ -145,6 +149,9 @@ def estimate_plate(
     noise_sigmas: float = 3.0,
     open_px: int = 1,
     dilate_px: int = 3,
+    dominance: float = 0.85,
+    guess_tol: float = 3.0,
+    grow_px: int = 8,
 ) -> PlateEstimate:
     """Estimate one camera's background plate from samples [K,H,W,3] uint8 RGB frames
     spread over the take (see the module docstring; sizes in pixels of the working
@@ -215,9 +222,10 @@ def estimate_plate(
     # where the reference differs from most samples, it may be a person who stood still
     # longer than the background showed there: among the samples with some support,
     # take the one closest to the background interpolated from the surroundings
-    ambiguous = (covered > 0.5).astype(np.uint8)
+    dominant = np.take_along_axis(support, best[None], axis=0)[0] / k  # window mean
+    ambiguous = ((covered > 0.5) | (dominant < dominance)).astype(np.uint8)
     if ambiguous.any() and ambiguous.mean() < 0.5:
-        ambiguous = cv2.dilate(ambiguous, _disc(max(1, dilate_px)))
+        ambiguous = cv2.dilate(ambiguous, _disc(max(1, grow_px)))
         guess = cv2.inpaint(np.clip(ref, 0, 255).astype(np.uint8), ambiguous, 5,
                             cv2.INPAINT_TELEA).astype(np.float32)
         dist = np.stack([np.linalg.norm(gi - guess, axis=-1) for gi in g])  # [K,h,w]
@@ -235,6 +243,9 @@ def estimate_plate(
         amb = ambiguous > 0
         best = np.where(amb, alt, best)
         ref = np.take_along_axis(g, best[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+        # no sample near the guess: the background never showed there; keep the guess
+        unseen = amb & (dist.min(axis=0) > guess_tol * tol)
+        ref = np.where(unseen[..., None], guess, ref)
         fg = foreground(ref)
         covered = fg.mean(axis=0)
 
