@@ -103,7 +103,7 @@ def test_background_plugin_without_plates_reaches_the_silhouettes(take, caplog):
         ious.append(silhouette_iou(stage(FrameResult(frame=fr)), truth))
         ref.append(silhouette_iou(given(FrameResult(frame=fr)), truth))
     # measured: mean 0.952 (min 0.917) with estimated plates, the same as with the
-    # renderer's clean plates; the old first-frames model gave about 0.46
+    # renderer's clean plates (0.953); the old first-frames mog2 model gave 0.43
     assert np.mean(ious) >= 0.95 and min(ious) >= 0.9, np.round(ious, 3)
     assert np.mean(ious) >= np.mean(ref) - 0.005, (np.mean(ious), np.mean(ref))
     # the old default without plates (mog2 learnt from the first frames) absorbs people
