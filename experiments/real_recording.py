@@ -78,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="first N frames (default all)")
     ap.add_argument("--sheet", type=int, default=5, help="frames on the contact sheet")
     ap.add_argument("--width", type=int, default=270, help="tile width, pixels")
+    ap.add_argument("--pipeline", nargs="*", default=list(PIPELINE),
+                    help=f"the stage choices (default: {' '.join(PIPELINE)})")
     ap.add_argument("--set", nargs="*", default=[], help="more config overrides")
     ap.add_argument("--out", type=Path, default=ROOT / "experiments" / "results")
     a = ap.parse_args(argv)
@@ -85,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: the real recording is not at {a.take}; pass --take DIR "
               "(videos/camNN.mp4 + calibration/Calib.qca.txt)", file=sys.stderr)
         return 2
-    over = list(PIPELINE) + [f"dataset.path={a.take}", "output.progress=true"] + a.set
+    over = list(a.pipeline) + [f"dataset.path={a.take}", "output.progress=true"] + a.set
     if a.frames is not None:
         over.append(f"frames.stop={a.frames}")
     cfg = dict(compose(over))
@@ -158,7 +160,7 @@ def write_report(a, over, rows, summary, png: Path, ds) -> None:
         "- Blobs per frame by part (mean): "
         + ", ".join(f"{p} {per_part[p]:.2f}" for p in PARTS) + "; "
         f"frames with exactly one blob of each of the five parts: {five:.0%}.",
-        f"- Run: {summary.frames_done} of {summary.frames_total} frames; warnings: "
+        f"- Run: {len(summary.rows)} of {summary.frames_total} frames; warnings: "
         + (", ".join(f"{k} ({v.get('count')}x)" for k, v in summary.warnings.items())
            or "none") + ".",
         "", f"Contact sheet: `{png.name}` (rows: frames spread over the take; columns: views).",
