@@ -14,3 +14,17 @@ smooth: 1.0
 threshold: 0.5
 other_weight: 1.0
 min_value: 40
+# Colour classes learned from the take (plugins/blobs/learn_colours.py): null = the
+# samples / examples above; auto = learn at sequence start from the first frames where the
+# people stand apart; or the path of a file written by `mvmocap colours TAKE --out FILE`.
+model: null
+learn:
+  frames: 3            # frames (people apart) to learn from
+  stride: 2            # frames 0, stride, 2*stride, ... are looked at
+  search: 60           # no further than this many frames into the take
+  threshold: 0.5       # minimum posterior of a class colour bin
+  other_weight: 8.0    # uniform "any other colour" density, in units of the class's pixels
+  resolution: 64       # voxels per axis of the learning hull
+skin_geometry: null    # faces/hands told from other skin by size and position (null: on with a model)
+part_size: 0.16        # largest face/hand blob side, fraction of the person's height in the view
+face_band: 0.1         # face kept from a larger skin blob at the top of a person, fraction of height

@@ -24,6 +24,16 @@ Where the examples come from (all are combined):
   (``plugins.dataset.studio_render``).
 - ``negative_samples``: [[R,G,B], ...] colours known to be neither (clothing, background),
   expanded the same way.
+
+``model`` replaces all of these with colour classes learned from the take
+(``plugins.blobs.learn_colours``): ``auto`` learns them at ``prepare`` from the first
+frames where the people stand apart (heads, hands and feet located on the visual hull;
+offline only: without ``SequenceInfo.frame`` it warns and keeps the sample colours), a
+path reads a model written by ``mvmocap colours TAKE --out FILE``. With a model, skin
+that cannot be a face or a hand is sorted out by geometry (``skin_geometry``): a 2D skin
+blob larger than ``part_size`` times the person's height in that view (squared) is a
+bare arm or torso; when it reaches the top of the person's silhouette its top band
+(``face_band`` of the height) is kept as the face, otherwise it is dropped.
 """
 
 from __future__ import annotations
@@ -32,15 +42,22 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import logging
+import warnings
+
 import cv2
 import numpy as np
 from scipy import ndimage
 
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
-from framework.registry import hookimpl
+from framework.registry import hookimpl, sub_config
 from framework.stages import SequenceInfo
-from plugins.blobs.colour import KINDS, ColourBlobStage
+from plugins.blobs.colour import KINDS, ColourBlobStage, KindBlobs
+from plugins.blobs.learn_colours import ColourModel, LearnConfig, learn_model
+from plugins.blobs.triangulation import Observations2D
+
+log = logging.getLogger(__name__)
 
 SHADES = np.linspace(0.45, 1.1, 14)
 
@@ -80,7 +97,17 @@ class ExampleBasedBlobs(ColourBlobStage):
         smooth: Gaussian smoothing of the histograms, in bins.
         threshold: minimum posterior of a class pixel (0..1).
         other_weight: weight of the uniform "other colour" density.
-        min_value: minimum V (0..255) of a class pixel.
+        min_value: minimum V (0..255) of a class pixel (sample / example colours).
+        model: None (the colours above), "auto" (learn from the take at ``prepare``) or
+            the path of a model file (``mvmocap colours``).
+        learn: how ``auto`` learns (``plugins.blobs.learn_colours.LearnConfig``: frames,
+            stride, search, threshold, other_weight, resolution).
+        skin_geometry: tell faces and hands from other skin by size and position (None:
+            on with a model, off without).
+        part_size: largest face or hand blob side, fraction of the person's height in
+            the view (its area limit is this squared).
+        face_band: height of the face kept from a larger skin blob that reaches the top
+            of the person, fraction of the person's height in the view.
         threads, min_area, max_area, morph_close, fusion, identity: as in
             ``skin_color`` (``plugins.blobs.colour.ColourBlobStage``).
     """
@@ -95,6 +122,11 @@ class ExampleBasedBlobs(ColourBlobStage):
         threshold: float = 0.5,
         other_weight: float = 1.0,
         min_value: int = 40,
+        model: str | None = None,
+        learn: LearnConfig | Mapping[str, Any] | None = None,
+        skin_geometry: bool | None = None,
+        part_size: float = 0.16,
+        face_band: float = 0.1,
         **common: Any,
     ) -> None:
         # detection, fusion and identity parameters: ColourBlobStage (plugins/blobs/colour.py)
@@ -120,6 +152,17 @@ class ExampleBasedBlobs(ColourBlobStage):
         self.threshold = float(threshold)
         self.other_weight = float(other_weight)
         self.min_value = int(min_value)
+        self.model_source = None if model in (None, "", "none") else str(model)
+        self.learn = sub_config(LearnConfig, learn, "blobs.learn")
+        if not 0 < part_size < 1 or not 0 < face_band < 1:
+            raise ConfigError(f"blobs.part_size and blobs.face_band must be in (0, 1), got "
+                              f"{part_size}, {face_band}")
+        self.part_size, self.face_band = float(part_size), float(face_band)
+        self.skin_geometry = (self.model_source is not None if skin_geometry is None
+                              else bool(skin_geometry))
+        self.model: ColourModel | None = None
+        if self.model_source not in (None, "auto"):
+            self.model = ColourModel.load(self.model_source)  # a bad file fails at build
         self.fit()  # from samples now, so the stage works before ``prepare`` too
 
     def _pixels(self) -> dict[str, np.ndarray]:
@@ -180,9 +223,18 @@ class ExampleBasedBlobs(ColourBlobStage):
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
         self.fit()
+        if self.model_source == "auto":
+            if info.frame is None:
+                warnings.warn("blobs.model=auto: the source gives no look-ahead (live); "
+                              "using the sample colours", stacklevel=2)
+                self.model = None
+            else:
+                self.model = learn_model(rig, info, self.learn)[0]
 
     def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """{kind: [h,w] uint8 mask} by back-projection of the class tables."""
+        if self.model is not None:
+            return self.model.classify(rgb)
         hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
         h, w = hsv.shape[:2]
         # each pixel's H and S bytes read as one little-endian uint16 H + 256 S: the
@@ -192,6 +244,65 @@ class ExampleBasedBlobs(ColourBlobStage):
         bright = cv2.compare(cv2.extractChannel(hsv, 2), self.min_value, cv2.CMP_GE)
         code = cv2.bitwise_and(code, bright)  # dark pixels have no reliable hue
         return {k: cv2.LUT(code, lut) for k, lut in self._bit_luts.items()}
+
+
+    def detect_kinds(self, images: np.ndarray, silhouettes: np.ndarray | None,
+                     valid: np.ndarray | None = None) -> dict[str, KindBlobs]:
+        found = super().detect_kinds(images, silhouettes, valid)
+        if self.skin_geometry and silhouettes is not None and "skin" in found:
+            found["skin"] = self._face_or_hand(found["skin"], images, silhouettes)
+        return found
+
+    def _face_or_hand(self, kb: KindBlobs, images: np.ndarray,
+                      silhouettes: np.ndarray) -> KindBlobs:
+        """The skin blobs that can be a face or a hand, by size and position on the body:
+        a blob larger than (part_size * person height)^2 pixels is other skin (bare arms,
+        a bare torso); if it reaches the top of the person's silhouette its top band is
+        the face, else it is dropped. Person height: the silhouette's rows over the
+        blob's columns, pixels."""
+        o = kb.obs
+        if len(o.area) == 0:
+            return kb
+        keep = np.ones(len(o.area), dtype=bool)
+        cent, area, color, bbox = o.center.copy(), o.area.copy(), o.color.copy(), kb.bbox.copy()
+        for i in range(len(o.area)):  # per blob (a handful per view), not per pixel
+            v = int(o.view[i])
+            x, y, w, h = (int(c) for c in kb.bbox[i])
+            rows = np.flatnonzero(silhouettes[v][:, x:x + w].any(axis=1))
+            if rows.size == 0:
+                continue
+            # widen to the body beside a hand (its columns may hold only the arm)
+            pad = int(rows[-1] - rows[0] + 1) // 3
+            rows = np.flatnonzero(silhouettes[v][:, max(0, x - pad):x + w + pad].any(axis=1))
+            top, tall = int(rows[0]), int(rows[-1] - rows[0] + 1)
+            limit = (self.part_size * tall) ** 2
+            if o.area[i] <= limit:
+                continue
+            keep[i] = False
+            if y - top > 0.5 * self.face_band * tall:
+                continue  # large skin below the head: an arm or a torso
+            band = max(2, int(round(self.face_band * tall)))
+            crop = images[v, y:y + band, x:x + w]
+            m = (self.classify(crop)["skin"] > 0) & silhouettes[v, y:y + band, x:x + w]
+            n, lab = cv2.connectedComponents(m.view(np.uint8), connectivity=8)
+            if n < 2:
+                continue
+            first = int(lab[m].reshape(-1)[0]) if m.any() else 0  # the topmost pixel's
+            sel = lab == first
+            cnt = int(sel.sum())
+            if cnt > limit or cnt < max(2.0, self.min_area * images.shape[1] * images.shape[2]):
+                continue
+            ys, xs = np.nonzero(sel)
+            keep[i] = True
+            cent[i] = (xs.mean() + x, ys.mean() + y)
+            area[i] = float(cnt)
+            color[i] = crop[sel].mean(axis=0)
+            bbox[i] = (x + xs.min(), y + ys.min(), xs.max() - xs.min() + 1,
+                       ys.max() - ys.min() + 1)
+        if keep.all() and np.array_equal(area, o.area):
+            return kb
+        return KindBlobs(Observations2D(o.kind, cent[keep], o.view[keep], area[keep],
+                                        color[keep]), bbox[keep])
 
 
 @hookimpl
