@@ -33,7 +33,9 @@ path reads a model written by ``mvmocap colours TAKE --out FILE``. With a model,
 that cannot be a face or a hand is sorted out by geometry (``skin_geometry``): a 2D skin
 blob larger than ``part_size`` times the person's height in that view (squared) is a
 bare arm or torso; when it reaches the top of the person's silhouette its top band
-(``face_band`` of the height) is kept as the face, otherwise it is dropped.
+(``face_band`` of the height) is kept as the face, otherwise it is dropped. A skin blob
+that ends at the bottom of the silhouette under it is a foot (skin-coloured shoes), and a
+shoe blob that does not is not a shoe (black hair for black shoes).
 """
 
 from __future__ import annotations
@@ -58,6 +60,9 @@ from plugins.blobs.learn_colours import ColourModel, LearnConfig, learn_model
 from plugins.blobs.triangulation import Observations2D
 
 log = logging.getLogger(__name__)
+
+FOOT_BAND = 0.06  # a shoe blob ends within this share of the person's height of the
+# silhouette's bottom under it
 
 SHADES = np.linspace(0.45, 1.1, 14)
 
@@ -249,9 +254,39 @@ class ExampleBasedBlobs(ColourBlobStage):
     def detect_kinds(self, images: np.ndarray, silhouettes: np.ndarray | None,
                      valid: np.ndarray | None = None) -> dict[str, KindBlobs]:
         found = super().detect_kinds(images, silhouettes, valid)
-        if self.skin_geometry and silhouettes is not None and "skin" in found:
-            found["skin"] = self._face_or_hand(found["skin"], images, silhouettes)
+        if self.skin_geometry and silhouettes is not None:
+            if "skin" in found:
+                found["skin"] = self._at_bottom(
+                self._face_or_hand(found["skin"], images, silhouettes), silhouettes, False)
+            if "shoe" in found:
+                found["shoe"] = self._at_bottom(found["shoe"], silhouettes, True)
         return found
+
+    def _at_bottom(self, kb: KindBlobs, silhouettes: np.ndarray, keep_bottom: bool
+                   ) -> KindBlobs:
+        """The blobs whose bottom row is (``keep_bottom``) or is not within
+        ``FOOT_BAND`` of the person's height of the silhouette's lowest row under the
+        blob (its own columns): a shoe touches the bottom of its silhouette there (also a
+        raised foot), hair or a hand does not."""
+        o = kb.obs
+        if len(o.area) == 0:
+            return kb
+        keep = np.ones(len(o.area), dtype=bool)
+        for i in range(len(o.area)):  # per blob
+            v = int(o.view[i])
+            x, y, w, h = (int(c) for c in kb.bbox[i])
+            rows = np.flatnonzero(silhouettes[v][:, x:x + w].any(axis=1))
+            if rows.size == 0:
+                continue
+            pad = int(rows[-1] - rows[0] + 1) // 3
+            body = np.flatnonzero(silhouettes[v][:, max(0, x - pad):x + w + pad].any(axis=1))
+            tall = int(body[-1] - body[0] + 1)
+            low = rows[-1] - (y + h - 1) <= FOOT_BAND * tall
+            keep[i] = low if keep_bottom else not low
+        if keep.all():
+            return kb
+        return KindBlobs(Observations2D(o.kind, o.center[keep], o.view[keep], o.area[keep],
+                                        o.color[keep]), kb.bbox[keep])
 
     def _face_or_hand(self, kb: KindBlobs, images: np.ndarray,
                       silhouettes: np.ndarray) -> KindBlobs:

@@ -20,13 +20,16 @@ where the body parts are, and a colour model is fitted to them.
 4. **Colour densities** in CIE Lab (OpenCV 8-bit; ``BINS`` = 16 L x 64 a x 64 b bins,
    Gaussian-smoothed by one bin): the head holds face and hair, the hand region hands
    and sleeves; the colour both share is skin, so a person's skin density is the
-   normalised geometric mean ``sqrt(H_head H_hand)`` (the head alone when no hand pixels
-   were found) and its weight the head and hand pixels times their overlap (the
-   Bhattacharyya coefficient). The shoe density is the feet region's.
+   mean of the two densities times their agreement in chroma (a, b; the geometric over
+   the larger of the two chroma densities, 0..1: face and hands are shaded differently,
+   so lightness is not compared), the head alone when no hand pixels were found; its
+   weight is the head and hand pixels times the agreement's mass. The shoe density is the feet region's.
 5. **Classes.** A Lab bin is class k of person p when its posterior
-   ``n_k H_k / (n_k H_k + sum of the other classes' n H + n_body H_body + n_bg H_bg +
-   other_weight n_k / bins)`` exceeds 0.5, the negatives pooled over people (the rest of
-   the bodies and the background). A class is the union over people, so two people of
+   ``n_k H_k / (n_k H_k + n_body H_body + n_bg H_bg + other_weight n_k / bins)`` exceeds
+   0.5, the negatives pooled over people (the rest of the bodies and the background).
+   Skin and shoes are not each other's negatives: where their colours meet (white shoes
+   and light skin, black shoes and black hair) the blob stage tells them apart by
+   position. A class is the union over people, so two people of
    different skin (or shoes) are both found. When more body pixels outside head and
    hands have the skin colour than head and hands do (bare arms, a bare torso, a
    skin-coloured shirt) the body is not a negative of skin (it would erase it) and the
@@ -73,7 +76,9 @@ HEAD_MARGIN, FEET_MARGIN, HAND_MARGIN = 0.05, 0.03, 0.02
 TORSO_BAND = (0.55, 0.75)  # the torso axis: mean x, y of the voxels in this band
 MIN_SHARE = 0.2  # a person's component has >= 20 % of the largest one's voxels
 BARE_RATIO = 2.0  # bare skin: the body holds this many times the skin pixels of head+hands
-RING_PX = 6  # background ring outside the silhouettes, pixels
+RING_PX = 3  # background ring outside the silhouettes, pixels
+BG_WEIGHT = 0.1  # weight of the ring's pixels as negatives: only silhouette pixels are
+# classified, and the ring stands for what a loose silhouette lets in
 OTHER, HEAD, HAND, FEET, BACKGROUND, IGNORE = 0, 1, 2, 3, 4, 5
 
 
@@ -369,7 +374,12 @@ def learn_model(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig | None = No
     for p in range(P):
         uh, uk = _unit(H[p, HEAD]), _unit(H[p, HAND])
         if counts[p, HAND] > 0:
-            g = np.sqrt(uh * uk)
+            # agreement of head and hands in chroma (a, b) only: face and hands are
+            # shaded differently, so their lightness need not match
+            ch = uh.reshape(BINS).sum(axis=0)
+            ck = uk.reshape(BINS).sum(axis=0)
+            agree = np.sqrt(ch * ck) / np.maximum(np.maximum(ch, ck), 1e-12)  # 0..1
+            g = 0.5 * (uh + uk) * np.broadcast_to(agree, BINS).ravel()
             bc = float(g.sum())
             skin[p] = _unit(g)
             n_skin[p] = (counts[p, HEAD] + counts[p, HAND]) * bc
@@ -388,12 +398,16 @@ def learn_model(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig | None = No
     body_skin = float(body[core].sum())
     bare = body_skin > BARE_RATIO * float(s_all[core].sum())
     tables = {}
-    for k, own, other in (("skin", S, F), ("shoe", F, S)):
-        neg = other.sum(axis=0) + bg + (0.0 if (k == "skin" and bare) else body)
+    # each class against the rest of the bodies and the background only: skin and shoes
+    # of one colour (white shoes, light skin) overlap, and the blob stage tells them
+    # apart by position (feet at the bottom of a silhouette, faces and hands above)
+    for k, own in (("skin", S), ("shoe", F)):
+        neg = BG_WEIGHT * bg + (0.0 if (k == "skin" and bare) else body)
         t = np.zeros(nb, dtype=bool)
         for p in range(P):
             uni = cfg.other_weight * own[p].sum() / nb
-            post = own[p] / (own.sum(axis=0) + neg + uni + 1e-12)
+            # the same class of another person is no negative
+            post = own[p] / (own[p] + neg + uni + 1e-12)
             t |= post > cfg.threshold
         tables[k] = t
     img_means = {}
