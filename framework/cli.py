@@ -51,6 +51,10 @@ EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
     "convert-calibration": (
         "framework.cli_tools:convert_calibration_main",
         "IN OUT [--force]  convert a calibration (toml / EasyMocap intri+extri.yml / json)"),
+    "colours": (
+        "framework.cli_tools:colours_main",
+        "TAKE [KEY=VALUE ...] --out FILE.npz [--force]\n"
+        f"{'':23s}learn skin/shoe colours from a take; writes the model + a preview PNG"),
     "show-rig": (
         "framework.cli_tools:show_rig_main",
         "CALIB_OR_DATASET [--bounds x0 y0 z0 x1 y1 z1] [--frame N] [--out rig.png]\n"

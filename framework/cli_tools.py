@@ -1,4 +1,4 @@
-"""Commands for real footage: ``convert-calibration`` and ``show-rig``.
+"""Commands for real footage: ``convert-calibration``, ``show-rig`` and ``colours``.
 
 ``mvmocap convert-calibration IN OUT [--force]``
     Any supported calibration (see ``framework.calibration``) to mvmocap's TOML, or to
@@ -9,7 +9,14 @@
     PNG (``<out>_views.png``) with one frame of every view and the volume's outline
     projected through each camera (distortion included), to check calibration and bounds.
 
-Both return 0 on success and print ``error: <one line>`` and return 2 on bad input.
+``mvmocap colours TAKE [KEY=VALUE ...] --out FILE.npz [--force] [--seed N]``
+    Learns the skin and shoe colour classes from the take (``plugins.blobs.learn_colours``;
+    TAKE a dataset folder or a dataset plugin name, KEY=VALUE its parameters), writes the
+    model to FILE.npz (``blobs=example_based blobs.model=FILE.npz`` uses it) and a preview
+    sheet FILE.png (each view with skin tinted red and shoes blue); refuses to overwrite
+    either without ``--force``.
+
+All return 0 on success and print ``error: <one line>`` and return 2 on bad input.
 """
 
 from __future__ import annotations
@@ -27,7 +34,8 @@ from framework.errors import DataError, MvmocapError
 from framework.geometry import Camera, CameraRig
 from plugins.dataset.bounds import auto_bounds
 
-__all__ = ["box_edges", "convert_calibration_main", "project_polyline", "show_rig_main"]
+__all__ = ["box_edges", "colours_main", "convert_calibration_main", "project_polyline",
+           "show_rig_main"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -293,3 +301,61 @@ def _dataset_meta(root: Path) -> dict:
 def show_rig_main(argv: Sequence[str]) -> int:
     """``mvmocap show-rig CALIB_OR_DATASET [--bounds ...] [--frame N] [--out PNG]``."""
     return _run(_show_rig, argv)
+
+
+# --------------------------------------------------------------------------- colours
+
+
+def _colours(argv: list[str]) -> int:
+    import yaml
+
+    from framework.registry import default_registry
+    from plugins.blobs.learn_colours import learn_model, preview_sheet
+
+    p = _Parser(prog="mvmocap colours",
+                description="Learn the skin and shoe colours of a take from its first frames "
+                            "where the people stand apart; write the model (.npz) and a "
+                            "preview sheet (.png beside it).")
+    p.add_argument("take", help="dataset folder, or a dataset plugin name (synthetic_handshake)")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                   help="dataset parameters, e.g. stride=2 or num_persons=2")
+    p.add_argument("--out", required=True, help="model file to write (*.npz)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing model / sheet")
+    p.add_argument("--seed", type=int, default=0, help="the dataset's seed")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise DataError(f"--out {out}: the model file must end in .npz")
+    sheet = out.with_suffix(".png")
+    existing = [q for q in (out, sheet) if q.exists()]
+    if existing and not args.force:
+        raise DataError(f"{existing[0]}: exists; pass --force to overwrite")
+    registry = default_registry()
+    take = Path(args.take)
+    if take.is_dir():
+        cfg: dict = {"name": "folder", "path": str(take)}
+    elif args.take in registry.names("dataset"):
+        cfg = {"name": args.take}
+    else:
+        raise DataError(f"{args.take}: neither a dataset folder nor a dataset plugin "
+                        f"({', '.join(registry.names('dataset'))})")
+    for o in args.overrides:
+        key, eq, val = o.partition("=")
+        if not eq or not key:
+            raise DataError(f"{o!r}: dataset parameters are KEY=VALUE")
+        cfg[key.removeprefix("dataset.")] = yaml.safe_load(val)
+    ds = registry.build("dataset", cfg, seed=args.seed)
+    model, prev = learn_model(ds.rig, ds.info(seed=args.seed))
+    model.meta["take"] = str(args.take)
+    model.save(out)
+    preview_sheet(model, prev["frame"], prev["silhouettes"], sheet)
+    print(f"wrote {out} (frames {model.meta['frames']}; skin {int(model.tables['skin'].sum())}"
+          f", shoe {int(model.tables['shoe'].sum())} colour bins"
+          f"{'; bare skin' if model.bare_skin else ''}) and {sheet}; use it with "
+          f"blobs=example_based blobs.model={out}")
+    return 0
+
+
+def colours_main(argv: Sequence[str]) -> int:
+    """``mvmocap colours TAKE [KEY=VALUE ...] --out FILE.npz [--force]``."""
+    return _run(_colours, argv)

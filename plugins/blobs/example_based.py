@@ -40,12 +40,11 @@ shoe blob that does not is not a shoe (black hair for black shoes).
 
 from __future__ import annotations
 
+import logging
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
-
-import logging
-import warnings
 
 import cv2
 import numpy as np

@@ -23,10 +23,12 @@ where the body parts are, and a colour model is fitted to them.
    mean of the two densities times their agreement in chroma (a, b; the geometric over
    the larger of the two chroma densities, 0..1: face and hands are shaded differently,
    so lightness is not compared), the head alone when no hand pixels were found; its
-   weight is the head and hand pixels times the agreement's mass. The shoe density is the feet region's.
+   weight is the head and hand pixels times the agreement's mass. The shoe density is
+   the feet region's.
 5. **Classes.** A Lab bin is class k of person p when its posterior
-   ``n_k H_k / (n_k H_k + n_body H_body + n_bg H_bg + other_weight n_k / bins)`` exceeds
-   0.5, the negatives pooled over people (the rest of the bodies and the background).
+   ``n_k H_k / (n_k H_k + n_body H_body + w n_bg H_bg + other_weight n_k / bins)`` exceeds
+   0.5, the negatives pooled over people (the rest of the bodies, and the background ring
+   at weight w = ``BG_WEIGHT``).
    Skin and shoes are not each other's negatives: where their colours meet (white shoes
    and light skin, black shoes and black hair) the blob stage tells them apart by
    position. A class is the union over people, so two people of

@@ -1,0 +1,128 @@
+"""Colour classes learned from the take (``blobs=example_based blobs.model=auto``).
+
+Small studio takes (6 cameras, 320x240, 8 frames) with appearance overrides: skin and
+shoe colours the hand-set thresholds of ``skin_color`` miss, and a skin-coloured shirt
+(bare arms and torso) where faces and hands must be told from other skin by geometry.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from framework.cli import main
+from framework.data import PARTS
+from framework.pipeline import run_pipeline
+from framework.registry import default_registry
+
+SMALL = {"num_cameras": 6, "width": 320, "height": 240, "focal": 325.0, "num_frames": 8}
+LOOKS = {
+    # very dark skin, black shoes
+    "dark": [{"skin": [62, 40, 30], "shoe": [22, 22, 24]},
+             {"skin": [75, 48, 35], "shoe": [18, 18, 18]}],
+    # very light skin, white shoes
+    "light": [{"skin": [250, 228, 214], "shoe": [240, 240, 236]},
+              {"skin": [246, 222, 206], "shoe": [235, 235, 235]}],
+    # a skin-coloured shirt: bare arms and torso
+    "bare": [{"shirt": [220, 170, 130]}, {"shirt": [220, 170, 130]}],
+}
+
+
+def _dataset(look: str) -> dict:
+    return {"name": "synthetic_handshake", **SMALL, "appearance": LOOKS[look]}
+
+
+def _run(look: str, blobs: dict, keep: bool = False):
+    cfg = {"seed": 0, "dataset": _dataset(look), "silhouette": {"name": "given"},
+           "reconstruction": {"name": "visual_hull"}, "blobs": blobs,
+           "segmentation": {"name": "graph_cut"}}
+    return run_pipeline(cfg, out_dir=None, progress=False, keep_results=keep)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _studio():
+    if "synthetic_handshake" not in default_registry().names("dataset"):
+        pytest.skip("synthetic studio not available")
+
+
+@pytest.mark.parametrize("look", ["dark", "light"])
+def test_learned_colours_find_what_the_thresholds_miss(look: str) -> None:
+    old = _run(look, {"name": "skin_color"}).metrics
+    new = _run(look, {"name": "example_based", "model": "auto"}).metrics
+    assert old["blobs.recall"] < 0.4  # the hand-set thresholds miss these colours
+    assert new["blobs.recall"] >= 0.75
+    assert new["blobs.recall"] >= old["blobs.recall"] + 0.4
+    assert new["blobs.part_accuracy"] >= 0.85
+    assert new["segmentation.voxel_accuracy"] >= 0.99
+
+
+def test_bare_skin_does_not_become_hands_or_faces() -> None:
+    """Shirt = skin colour: torso and arms are skin. The learned model says so, and the
+    skin blobs that stay are at faces and hands; without the geometry they are not."""
+    from plugins.blobs.learn_colours import learn_model
+
+    ds = default_registry().build("dataset", _dataset("bare"), seed=0)
+    model, _ = learn_model(ds.rig, ds.info(0))
+    assert model.bare_skin
+    s = _run("bare", {"name": "example_based", "model": "auto"}, keep=True)
+    m = s.metrics
+    assert m["blobs.part_accuracy"] >= 0.95
+    assert m["blobs.error_mm"] <= 40.0
+    skin_seen = 0
+    for res in s.results:
+        true = res.frame.gt.blobs  # [P,5,3], ids already matched to the estimate
+        for b in res.blobs.blobs3d:
+            if not (b.observed and b.kind == "skin" and b.part in PARTS and len(b.persons) == 1):
+                continue
+            p = next(iter(b.persons))
+            skin_seen += 1
+            # at its own face or hand, not on an arm or the chest
+            assert np.linalg.norm(b.position - true[p - 1, PARTS.index(b.part)]) < 0.1
+    assert skin_seen > 0  # faces are still found (top of the person)
+    off = _run("bare", {"name": "example_based", "model": "auto",
+                        "skin_geometry": False}).metrics
+    assert off["blobs.part_accuracy"] < m["blobs.part_accuracy"] or (
+        off["blobs.error_mm"] > m["blobs.error_mm"] + 10)
+
+
+def test_model_file_round_trip(tmp_path) -> None:
+    from plugins.blobs.example_based import ExampleBasedBlobs
+    from plugins.blobs.learn_colours import ColourModel, learn_model
+
+    ds = default_registry().build("dataset", _dataset("dark"), seed=0)
+    model, prev = learn_model(ds.rig, ds.info(0))
+    path = model.save(tmp_path / "dark.npz")
+    back = ColourModel.load(path)
+    for k in ("skin", "shoe"):
+        assert np.array_equal(back.tables[k], model.tables[k])
+        assert model.tables[k].any()
+    assert back.bare_skin == model.bare_skin and back.meta["frames"] == model.meta["frames"]
+    img = prev["frame"].images[0]
+    for k, mask in model.classify(img).items():
+        assert np.array_equal(back.classify(img)[k], mask)
+    stage = ExampleBasedBlobs(model=str(path))  # blobs.model=FILE
+    assert np.array_equal(stage.classify(img)["skin"], model.classify(img)["skin"])
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a model")
+    from framework.errors import DataError
+    with pytest.raises(DataError, match="not a colour model"):
+        ColourModel.load(bad)
+    with pytest.raises(DataError, match="no such file"):
+        ExampleBasedBlobs(model=str(tmp_path / "missing.npz"))
+
+
+def test_colours_command_writes_and_refuses_to_overwrite(tmp_path) -> None:
+    out = tmp_path / "model.npz"
+    args = ["colours", "synthetic_handshake", *(f"{k}={v}" for k, v in SMALL.items()),
+            "--out", str(out)]
+    assert main(args) == 0
+    assert out.is_file() and out.with_suffix(".png").is_file()
+    before = out.read_bytes()
+    assert main(args) == 2  # exists: refused, untouched
+    assert out.read_bytes() == before
+    sheet = out.with_suffix(".png")
+    out.unlink()
+    assert main(args) == 2  # the sheet alone also blocks
+    assert sheet.is_file()
+    assert main([*args, "--force"]) == 0 and out.is_file()
+    assert main(["colours", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
