@@ -263,10 +263,11 @@ class ExampleBasedBlobs(ColourBlobStage):
 
     def _at_bottom(self, kb: KindBlobs, silhouettes: np.ndarray, keep_bottom: bool
                    ) -> KindBlobs:
-        """The blobs whose bottom row is (``keep_bottom``) or is not within
-        ``FOOT_BAND`` of the person's height of the silhouette's lowest row under the
-        blob (its own columns): a shoe touches the bottom of its silhouette there (also a
-        raised foot), hair or a hand does not."""
+        """Shoe blobs (``keep_bottom``) that end within ``FOOT_BAND`` of the person's
+        height of the silhouette's lowest row under the blob (its own columns: a raised
+        foot too; hair does not), or skin blobs that do not end that close to the
+        person's lowest row (the silhouette beside the blob too: those are feet, and a
+        hand hanging beside the body is kept)."""
         o = kb.obs
         if len(o.area) == 0:
             return kb
@@ -280,8 +281,10 @@ class ExampleBasedBlobs(ColourBlobStage):
             pad = int(rows[-1] - rows[0] + 1) // 3
             body = np.flatnonzero(silhouettes[v][:, max(0, x - pad):x + w + pad].any(axis=1))
             tall = int(body[-1] - body[0] + 1)
-            low = rows[-1] - (y + h - 1) <= FOOT_BAND * tall
-            keep[i] = low if keep_bottom else not low
+            if keep_bottom:  # a shoe: the lowest silhouette row under it (a raised foot too)
+                keep[i] = rows[-1] - (y + h - 1) <= FOOT_BAND * tall
+            else:  # skin is a foot at the bottom of the person (a hand has no body below)
+                keep[i] = body[-1] - (y + h - 1) > FOOT_BAND * tall
         if keep.all():
             return kb
         return KindBlobs(Observations2D(o.kind, o.center[keep], o.view[keep], o.area[keep],

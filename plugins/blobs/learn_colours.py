@@ -403,8 +403,12 @@ def learn_model(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig | None = No
     # each class against the rest of the bodies and the background only: skin and shoes
     # of one colour (white shoes, light skin) overlap, and the blob stage tells them
     # apart by position (feet at the bottom of a silhouette, faces and hands above)
+    # with bare skin the body is a negative of skin only where it is not skin-coloured
+    # (trousers stay negatives; arms and torso cannot be told from hands by colour)
+    body_not_skin = body.copy()
+    body_not_skin[core] = 0.0
     for k, own in (("skin", S), ("shoe", F)):
-        neg = BG_WEIGHT * bg + (0.0 if (k == "skin" and bare) else body)
+        neg = BG_WEIGHT * bg + (body_not_skin if (k == "skin" and bare) else body)
         t = np.zeros(nb, dtype=bool)
         for p in range(P):
             uni = cfg.other_weight * own[p].sum() / nb
