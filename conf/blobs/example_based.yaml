@@ -25,6 +25,6 @@ learn:
   threshold: 0.5       # minimum posterior of a class colour bin
   other_weight: 8.0    # uniform "any other colour" density, in units of the class's pixels
   resolution: 64       # voxels per axis of the learning hull
-skin_geometry: null    # faces/hands told from other skin by size and position (null: on with a model)
+skin_geometry: null    # faces/hands/shoes told apart by size and position (null: where the model needs it)
 part_size: 0.16        # largest face/hand blob side, fraction of the person's height in the view
 face_band: 0.1         # face kept from a larger skin blob at the top of a person, fraction of height

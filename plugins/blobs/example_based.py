@@ -106,8 +106,9 @@ class ExampleBasedBlobs(ColourBlobStage):
             the path of a model file (``mvmocap colours``).
         learn: how ``auto`` learns (``plugins.blobs.learn_colours.LearnConfig``: frames,
             stride, search, threshold, other_weight, resolution).
-        skin_geometry: tell faces and hands from other skin by size and position (None:
-            on with a model, off without).
+        skin_geometry: tell faces and hands from other skin, and shoes from hair, by size
+            and position (None: where the model says colour cannot, i.e. bare skin or
+            classes that overlap other parts; off without a model).
         part_size: largest face or hand blob side, fraction of the person's height in
             the view (its area limit is this squared).
         face_band: height of the face kept from a larger skin blob that reaches the top
@@ -162,8 +163,8 @@ class ExampleBasedBlobs(ColourBlobStage):
             raise ConfigError(f"blobs.part_size and blobs.face_band must be in (0, 1), got "
                               f"{part_size}, {face_band}")
         self.part_size, self.face_band = float(part_size), float(face_band)
-        self.skin_geometry = (self.model_source is not None if skin_geometry is None
-                              else bool(skin_geometry))
+        # None: on where the model says colour alone cannot tell the parts apart
+        self.skin_geometry = None if skin_geometry is None else bool(skin_geometry)
         self.model: ColourModel | None = None
         if self.model_source not in (None, "auto"):
             self.model = ColourModel.load(self.model_source)  # a bad file fails at build
@@ -253,7 +254,11 @@ class ExampleBasedBlobs(ColourBlobStage):
     def detect_kinds(self, images: np.ndarray, silhouettes: np.ndarray | None,
                      valid: np.ndarray | None = None) -> dict[str, KindBlobs]:
         found = super().detect_kinds(images, silhouettes, valid)
-        if self.skin_geometry and silhouettes is not None:
+        geometry = self.skin_geometry
+        if geometry is None:  # where the model says colour cannot decide alone
+            geometry = self.model is not None and bool(
+                self.model.meta.get("position_rules", True))
+        if geometry and silhouettes is not None:
             if "skin" in found:
                 found["skin"] = self._at_bottom(
                 self._face_or_hand(found["skin"], images, silhouettes), silhouettes, False)

@@ -36,7 +36,9 @@ where the body parts are, and a colour model is fitted to them.
    hands have the skin colour than head and hands do (bare arms, a bare torso, a
    skin-coloured shirt) the body is not a negative of skin (it would erase it) and the
    model says ``bare_skin``: the blob stage then tells faces and hands from other skin by
-   size and position (``plugins.blobs.example_based``).
+   size and position (``plugins.blobs.example_based``). It does the same, and also tells
+   shoes from skin or hair by position, when a class holds more than ``AMBIGUOUS`` of
+   another part's pixels (``meta["position_rules"]``); otherwise colour decides alone.
 
 The model is two tables (skin, shoe) of one bit per Lab bin, saved with its provenance as
 ``.npz`` (``ColourModel.save`` / ``load``).
@@ -78,6 +80,7 @@ HEAD_MARGIN, FEET_MARGIN, HAND_MARGIN = 0.05, 0.03, 0.02
 TORSO_BAND = (0.55, 0.75)  # the torso axis: mean x, y of the voxels in this band
 MIN_SHARE = 0.2  # a person's component has >= 20 % of the largest one's voxels
 BARE_RATIO = 2.0  # bare skin: the body holds this many times the skin pixels of head+hands
+AMBIGUOUS = 0.05  # a class holding this share of another part's pixels needs position rules
 RING_PX = 3  # background ring outside the silhouettes, pixels
 BG_WEIGHT = 0.1  # weight of the ring's pixels as negatives: only silhouette pixels are
 # classified, and the ring stands for what a loose silhouette lets in
@@ -416,12 +419,19 @@ def learn_model(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig | None = No
             post = own[p] / (own[p] + neg + uni + 1e-12)
             t |= post > cfg.threshold
         tables[k] = t
+    # where colour cannot tell the parts apart, the blob stage uses position: the share
+    # of the other parts' pixels (head and hands for shoes, feet for skin) in a class
+    other = {"skin": H[:, FEET].sum(axis=0), "shoe": H[:, HEAD].sum(axis=0) + H[:, HAND].sum(
+        axis=0)}
+    overlap = {k: float(other[k][tables[k]].sum() / max(other[k].sum(), 1e-12)) for k in KINDS}
     img_means = {}
     for k, D in (("skin", S), ("shoe", F)):
         img_means[k] = [float(d.sum()) for d in D]
     meta = {"frames": [int(f.index) for f in frames], "bare_skin": bool(bare),
             "pixels": {k: [round(x) for x in v] for k, v in img_means.items()},
-            "body_pixels_of_skin_colour": round(body_skin)}
+            "body_pixels_of_skin_colour": round(body_skin),
+            "overlap": {k: round(v, 4) for k, v in overlap.items()},
+            "position_rules": bool(bare or max(overlap.values()) > AMBIGUOUS)}
     model = ColourModel(tables, bare, meta)
     log.info("colour model learned on frames %s: skin %d bins, shoe %d bins%s",
              meta["frames"], int(tables["skin"].sum()), int(tables["shoe"].sum()),
