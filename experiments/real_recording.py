@@ -8,7 +8,7 @@ silhouette area per view, the hull's voxels and volume, blobs by part, and the s
 the skeleton's body points that project inside each view's silhouette; the sheet shows
 all four views on several frames: silhouette outline (yellow), voxels, blobs by part
 (rings: face white, right/left hand yellow/orange, right/left foot cyan/blue) and the
-skeleton. The take is read from ``../shared/data/pose2sim_single`` beside the repository
+skeleton (green). The take is read from ``../shared/data/pose2sim_single`` beside the repository
 unless --take says otherwise.
 """
 
@@ -27,7 +27,7 @@ from framework.cli import compose
 from framework.data import PARTS
 from framework.experiment_tools import machine
 from framework.pipeline import frame_artefacts, run_pipeline
-from plugins.visualisation.overlay import draw_blobs, overlay
+from plugins.visualisation.overlay import draw_blobs, draw_skeleton, overlay
 
 ROOT = Path(__file__).resolve().parents[1]
 TAKE = ROOT.parent / "shared" / "data" / "pose2sim_single"
@@ -58,13 +58,15 @@ def inside_share(cam, silhouette: np.ndarray, points: np.ndarray) -> float:
 def tile(result, rig_cam, view: int, width: int) -> np.ndarray:
     """One view of one frame with every overlay, scaled to ``width`` pixels."""
     art = frame_artefacts(result)
-    img = overlay(result.frame.images[view], rig_cam, art, alpha=0.35)
+    img = overlay(result.frame.images[view], rig_cam, art, alpha=0.3, skeleton=False)
     if result.silhouettes is not None:
         cont, _ = cv2.findContours(result.silhouettes[view].astype(np.uint8),
                                    cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(img, cont, -1, (255, 230, 0), 3, cv2.LINE_AA)
     if "blob_positions" in art:
         draw_blobs(img, rig_cam, art["blob_positions"], art["blob_parts"], radius=14)
+    for joints in art.get("pose_joints", ()):
+        draw_skeleton(img, rig_cam, joints, (0, 255, 90), thickness=6)
     scale = width / img.shape[1]
     small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     cv2.putText(small, f"{rig_cam.name} frame {result.frame.index}", (6, 18),
@@ -77,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--take", type=Path, default=TAKE)
     ap.add_argument("--frames", type=int, default=None, help="first N frames (default all)")
     ap.add_argument("--sheet", type=int, default=5, help="frames on the contact sheet")
-    ap.add_argument("--width", type=int, default=270, help="tile width, pixels")
+    ap.add_argument("--width", type=int, default=162, help="tile width, pixels")
     ap.add_argument("--pipeline", nargs="*", default=list(PIPELINE),
                     help=f"the stage choices (default: {' '.join(PIPELINE)})")
     ap.add_argument("--set", nargs="*", default=[], help="more config overrides")
