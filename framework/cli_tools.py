@@ -145,35 +145,21 @@ def project_polyline(cam: Camera, points: np.ndarray, rmax: float | None = None)
 
 
 def _load_frame(root: Path, rig: CameraRig, frame: int) -> np.ndarray | None:
-    """[N,H,W,3] frame ``frame`` (index into the sorted frames) of a dataset folder, from
-    images/<camera>/*.png or videos/<camera>.<ext>; None when there are neither."""
-    from framework.dataset_io import frame_sort_key, read_png
-    from framework.video import VideoReader, find_camera_video
+    """[N,H,W,3] frame ``frame`` (index into the sorted frames) of a dataset folder, read
+    as the ``folder`` dataset reads it (images/<camera>/ or videos/<camera>.<ext>; frames
+    a few pixels smaller than the calibration padded, as in a run); None when there are
+    neither."""
+    from plugins.dataset.folder import FolderDataset
 
-    images = []
-    for cam in rig:
-        d = root / "images" / cam.name
-        if d.is_dir():
-            files = sorted(d.glob("*.png"), key=lambda f: frame_sort_key(f.name))
-            if not files:
-                raise DataError(f"{d}: no PNG frames")
-            if not 0 <= frame < len(files):
-                raise DataError(f"{d}: --frame {frame} out of range (0..{len(files) - 1})")
-            img = read_png(files[frame])
-        elif (root / "videos").is_dir():
-            reader = VideoReader(find_camera_video(root / "videos", cam.name))
-            if not 0 <= frame < len(reader):
-                raise DataError(f"{reader.path}: --frame {frame} out of range "
-                                f"(0..{len(reader) - 1})")
-            img = reader[frame]
-            reader.close()
-        else:
-            return None
-        if img.shape[:2] != (cam.height, cam.width):
-            raise DataError(f"{cam.name}: image is {img.shape[1]}x{img.shape[0]}, calibration "
-                            f"says {cam.width}x{cam.height}")
-        images.append(img)
-    return images  # type: ignore[return-value]
+    if not ((root / "images").is_dir() or (root / "videos").is_dir()):
+        return None
+    ds = FolderDataset(root)
+    if [c.name for c in ds.rig] != [c.name for c in rig]:
+        raise DataError(f"{root}: the take's cameras {ds.rig.names} differ from the "
+                        f"calibration's {rig.names}")
+    if not 0 <= frame < len(ds):
+        raise DataError(f"{root}: --frame {frame} out of range (0..{len(ds) - 1})")
+    return list(ds[frame].images)  # type: ignore[return-value]
 
 
 def _plot_rig(rig: CameraRig, bounds: np.ndarray, out: Path, title: str) -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
 import pytest
 from conftest import ring_cameras
@@ -99,3 +102,15 @@ def test_show_rig_missing_input(tmp_path, capsys):
     assert show_rig_main([str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "\n" not in err
+
+
+def test_show_rig_reads_the_take_as_a_run_does(tmp_path):
+    """The Pose2Sim excerpt: Qualisys calibration in calibration/, JPEG frames two
+    columns narrower than the calibration in cam01/cam02 (read as cropped and padded, as
+    the folder dataset does in a run)."""
+    take = Path(__file__).parent / "data" / "pose2sim_excerpt"
+    out = tmp_path / "rig.png"
+    with pytest.warns(UserWarning, match="cropped"):
+        assert show_rig_main([str(take), "--frame", "2", "--out", str(out)]) == 0
+    views = cv2.imread(str(tmp_path / "rig_views.png"))
+    assert views is not None and views.shape[0] > 100
