@@ -452,15 +452,8 @@ def capsule_mesh(bodies: Bodies) -> tuple[np.ndarray, np.ndarray]:
     Triangle ``k`` belongs to capsule ``k // len(_TRIS)``.
     """
     a, b = bodies.a, bodies.b
-    axis = b - a
-    length = np.linalg.norm(axis, axis=1)
-    w = np.where(length[:, None] > 1e-9, axis / np.maximum(length, 1e-9)[:, None],
-                 np.array([0.0, 0.0, 1.0]))
-    helper = np.where(np.abs(w[:, 2:3]) < 0.9, np.array([0.0, 0.0, 1.0]),
-                      np.array([1.0, 0.0, 0.0]))
-    u = np.cross(w, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    v = np.cross(w, u)
+    length = np.linalg.norm(b - a, axis=1)
+    w, u, v = _axis_frames(a, b)
     frame = np.stack([u, v, w], axis=1)  # [C,3(local),3(world)]
     r = (bodies.radius * _RADIUS_FIX)[:, None, None]
     verts = (a[:, None] + r * np.einsum("vk,ckj->cvj", _DIRS, frame)
@@ -474,8 +467,8 @@ def capsule_mesh(bodies: Bodies) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _axis_frames(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit axis w [M,3] of segments a->b and two unit perpendiculars u, v [M,3] (the same
-    construction as ``capsule_mesh``)."""
+    """Unit axis w [M,3] of segments a->b and two unit perpendiculars u, v [M,3] (the
+    frames ``capsule_mesh`` builds its capsules in and the shading reads)."""
     axis = b - a
     length = np.linalg.norm(axis, axis=1)
     w = np.where(length[:, None] > 1e-9, axis / np.maximum(length, 1e-9)[:, None],
