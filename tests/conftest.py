@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -14,6 +15,34 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+
+def cli_env() -> dict[str, str]:
+    """The environment of a ``mvmocap`` subprocess: this checkout on PYTHONPATH."""
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def mvmocap(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    """Run ``python -m framework.cli ARGS`` in ``cwd``; stdout and stderr captured."""
+    return subprocess.run([sys.executable, "-m", "framework.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, env=cli_env(), timeout=timeout)
+
+
+def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
+    """{relative path: (bytes, mtime_ns)} of every file under ``folder``."""
+    return {str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def one_error_line(r: subprocess.CompletedProcess, *words: str) -> str:
+    """Assert a CLI run failed with exit 2 and one ``error:`` line holding ``words``."""
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
 
 
 def ring_cameras(n: int = 6, radius: float = 3.0, height: float = 1.5, size=(160, 120),

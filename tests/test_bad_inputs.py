@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import shutil
 import signal
 import subprocess
@@ -14,45 +13,20 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import cli_env, mvmocap, one_error_line, snapshot
 
 from framework.atomic import atomic_path, write_json_atomic, write_text_atomic
 from framework.errors import ConfigError
 
-ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["dataset.width=160", "dataset.height=120", "dataset.focal=160",
          "dataset.num_cameras=6"]
 TINY = ["dataset.num_frames=4", "reconstruction.resolution=32", "pose=none",
         "output.progress=false", *SMALL]
 
 
-def _env() -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(ROOT)}
-
-
-def mvmocap(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "framework.cli", *args], cwd=cwd,
-                          capture_output=True, text=True, env=_env(), timeout=300)
-
-
 def strict_loads(text: str):
     """``json.loads`` that rejects NaN / Infinity."""
     return json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
-
-
-def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
-    """{relative path: (bytes, mtime_ns)} of every file under ``folder``."""
-    return {str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns)
-            for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-def one_error_line(r: subprocess.CompletedProcess, *words: str) -> str:
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    assert "Traceback" not in r.stderr, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +98,7 @@ def test_sigint_stops_after_the_frame_and_keeps_partial_results(tmp_path):
     args = [a for a in TINY if not a.startswith("dataset.num_frames")]
     proc = subprocess.Popen(
         [sys.executable, "-m", "framework.cli", "run", *args, "dataset.num_frames=200",
-         f"hydra.run.dir={run}"], cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
+         f"hydra.run.dir={run}"], cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120

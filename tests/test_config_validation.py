@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import os
-import subprocess
-import sys
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -15,6 +12,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import pytest
+from conftest import mvmocap, one_error_line
 
 from framework.config_check import (
     TOP_LEVEL,
@@ -28,27 +26,6 @@ from framework.config_check import (
 from framework.errors import ConfigError
 from framework.registry import Registry, default_registry, nested_defaults
 from framework.stages import SegmentationStage
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def mvmocap(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "framework.cli", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
-
-
-def one_error_line(r: subprocess.CompletedProcess, *words: str) -> str:
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    assert "Traceback" not in r.stderr, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
-
-
-# ------------------------------------------------------------------ through the CLI
 
 
 def cli_error(capsys, *argv: str) -> str:

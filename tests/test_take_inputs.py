@@ -5,15 +5,14 @@ items 5-9, 12, 16)."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ring_cameras
+from conftest import mvmocap as _mvmocap
+from conftest import one_error_line, ring_cameras, snapshot
 
 from framework.calibration import (
     read_calibration,
@@ -28,29 +27,11 @@ from framework.toml_io import read_toml, write_toml
 from framework.video import write_video
 from plugins.dataset.folder import FolderDataset
 
-ROOT = Path(__file__).resolve().parents[1]
 W, H = 64, 48
 
 
 def mvmocap(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "framework.cli", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
-
-
-def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
-    return {str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns)
-            for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-def one_error_line(r: subprocess.CompletedProcess, *words: str) -> str:
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    assert "Traceback" not in r.stderr, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
+    return _mvmocap(*args, cwd=cwd, timeout=120)
 
 
 def one_line(exc: pytest.ExceptionInfo, *words: str) -> None:
