@@ -81,6 +81,19 @@ def _shaded(rgb: Sequence[Sequence[float]]) -> np.ndarray:
     return np.clip(a[:, None, :] * SHADES[None, :, None], 0, 255).reshape(-1, 3).astype(np.uint8)
 
 
+def _body_rows(silhouette: np.ndarray, x: int, w: int
+               ) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    """Silhouette rows [K] (indices into silhouette [H,W]) under columns x..x+w of a blob,
+    and the rows of the body around it: the columns widened by a third of that span on
+    each side (a hand's columns may hold only the arm). (None, None): no silhouette
+    under the blob."""
+    rows = np.flatnonzero(silhouette[:, x:x + w].any(axis=1))
+    if rows.size == 0:
+        return None, None
+    pad = int(rows[-1] - rows[0] + 1) // 3
+    return rows, np.flatnonzero(silhouette[:, max(0, x - pad):x + w + pad].any(axis=1))
+
+
 def _read(path: str, flags: int) -> np.ndarray:
     if not Path(path).is_file():
         raise DataError(f"blobs.examples: no such file {path!r}; fix the path in the config")
@@ -280,11 +293,9 @@ class ExampleBasedBlobs(ColourBlobStage):
         for i in range(len(o.area)):  # per blob
             v = int(o.view[i])
             x, y, w, h = (int(c) for c in kb.bbox[i])
-            rows = np.flatnonzero(silhouettes[v][:, x:x + w].any(axis=1))
-            if rows.size == 0:
+            rows, body = _body_rows(silhouettes[v], x, w)
+            if rows is None:
                 continue
-            pad = int(rows[-1] - rows[0] + 1) // 3
-            body = np.flatnonzero(silhouettes[v][:, max(0, x - pad):x + w + pad].any(axis=1))
             tall = int(body[-1] - body[0] + 1)
             if keep_bottom:  # a shoe: the lowest silhouette row under it (a raised foot too)
                 keep[i] = rows[-1] - (y + h - 1) <= FOOT_BAND * tall
@@ -310,12 +321,9 @@ class ExampleBasedBlobs(ColourBlobStage):
         for i in range(len(o.area)):  # per blob (a handful per view), not per pixel
             v = int(o.view[i])
             x, y, w, h = (int(c) for c in kb.bbox[i])
-            rows = np.flatnonzero(silhouettes[v][:, x:x + w].any(axis=1))
-            if rows.size == 0:
+            _, rows = _body_rows(silhouettes[v], x, w)
+            if rows is None:
                 continue
-            # widen to the body beside a hand (its columns may hold only the arm)
-            pad = int(rows[-1] - rows[0] + 1) // 3
-            rows = np.flatnonzero(silhouettes[v][:, max(0, x - pad):x + w + pad].any(axis=1))
             top, tall = int(rows[0]), int(rows[-1] - rows[0] + 1)
             limit = (self.part_size * tall) ** 2
             if o.area[i] <= limit:
