@@ -2,24 +2,28 @@
 
 Baseline: synthetic_handshake, two people, 8 cameras 640x480, visual_hull 64^3, given
 silhouettes, skin_color blobs, graph_cut, particle_filter (conf/config.yaml defaults),
-``--frames`` consecutive frames (default 8: frames 2..9, around the contact, after two
+``--frames`` consecutive frames (default 14: frames 2..15, around the contact, after two
 warm-up frames 0..1 that are processed but not timed). Each configuration runs
 ``--passes`` times and every stage keeps its smallest median over the passes (the
 machine is shared: the minimum filters other processes' load). The studio
 is rendered once up front and its frames cached, so the pipeline numbers exclude the
 rendering (printed separately). Reported:
 
-1. per-stage and per-sub-step median ms, the share of the pipeline time each takes, and
-   the end-to-end frames per second (1000 / median of the per-frame sum of the stages);
-2. the reconstruction peers on the same silhouettes, interleaved frame by frame:
+1. per-stage and per-sub-step median ms, the share of the pipeline time each takes, the
+   end-to-end frames per second (1000 / median of the per-frame sum of the stages) and the
+   95th-percentile frame time (a live system is judged by its slow frames);
+2. the numpy reference peer: the same run with every stage that has compiled kernels set
+   to ``kernels=numpy`` (the vectorised reference the tests compare the kernels with),
+   per stage ms and the reference / kernel ratio, with both runs' accuracy;
+3. the reconstruction peers on the same silhouettes, interleaved frame by frame:
    ``open3d_carve`` (Open3D VoxelGrid.carve_silhouette) vs ``visual_hull`` (our LUT), at
    every resolution of the growth table, min over ``--repeats`` calls per frame;
-3. cost growth: the per-stage median ms against voxel resolution (32..128), camera count
+4. cost growth: the per-stage median ms against voxel resolution (32..128), camera count
    (4..16, the studio re-rendered for each) and number of people (2: the handshake,
    3: synthetic_three with ``reconstruction.outside=reject``, at 64^3 over its wider box and
    at the two-person grid's voxel edge), as a table and a PNG.
 
-    python experiments/benchmark.py                 # ~8 min on 2 cores
+    python experiments/benchmark.py                 # ~5 min on 2 cores
     python experiments/benchmark.py --frames 4 --no-growth
 
 Writes experiments/results/benchmark.md, benchmark_growth.csv and benchmark_growth.png.
@@ -73,7 +77,7 @@ def timed_run(registry: Registry, key: str, overrides: list[str],
     runs = [timed_pass(registry, key, overrides, warmup) for _ in range(OPTIONS["passes"])]
     out = dict(runs[0])
     for k in out:
-        if k not in ("voxels", "voxel_accuracy", "mpjpe_mm"):
+        if k not in ("voxels", "voxel_accuracy", "mpjpe_mm"):  # p95 too: min over passes
             out[k] = min(r.get(k, math.nan) for r in runs)
     return out
 
@@ -94,6 +98,8 @@ def timed_pass(registry: Registry, key: str, overrides: list[str],
         out[k[len("time_ms."):]] = float(np.median(vals)) if vals else math.nan
     totals = [sum(r.get(f"time_ms.{s}", 0.0) for s in STAGES) for r in rows]
     out["total"] = float(np.median(totals))
+    # the slow frames: linear interpolation between order statistics (numpy's default)
+    out["total_p95"] = float(np.percentile(totals, 95))
     out["voxels"] = float(np.median([r.get("reconstruction.voxels", math.nan) for r in rows]))
     out["voxel_accuracy"] = float(np.nanmean([r.get("segmentation.voxel_accuracy", math.nan)
                                               for r in rows]))
@@ -127,6 +133,30 @@ def peer_ratio(registry: Registry, key: str, resolution: int, repeats: int) -> d
     return {"resolution": resolution, "visual_hull_ms": vh, "open3d_carve_ms": o3,
             "ratio": o3 / vh, "visual_hull_voxels": float(np.median(voxels["visual_hull"])),
             "open3d_carve_voxels": float(np.median(voxels["open3d_carve"]))}
+
+
+def reference_overrides(overrides: list[str]) -> list[str]:
+    """``<stage>.kernels=numpy`` for every stage of the composed config with a ``kernels``
+    choice (the compiled kernels' numpy references); [] when no stage has one."""
+    cfg = compose(overrides)
+    return [f"{s}.kernels=numpy" for s in STAGES
+            if s in cfg and hasattr(cfg[s], "get") and cfg[s].get("kernels") is not None]
+
+
+def reference_table(base: dict[str, float], ref: dict[str, float],
+                    ref_ov: list[str]) -> list[str]:
+    """Markdown lines: per stage ms of the kernels vs the numpy references, and accuracy."""
+    out = ["## Compiled kernels vs their numpy references (same process)", "",
+           f"Reference run: `{' '.join(ref_ov)}`. Ratio = reference ms / kernel ms.", "",
+           "| stage | kernels ms | numpy reference ms | ratio |", "|---|---:|---:|---:|"]
+    for k in [*STAGES, "total", "total_p95"]:
+        if k in base and k in ref and math.isfinite(base[k]) and base[k] > 0:
+            out.append(f"| {k} | {base[k]:.2f} | {ref[k]:.2f} | {ref[k] / base[k]:.2f}x |")
+    out += ["", f"Accuracy: voxel accuracy {base['voxel_accuracy']:.4f} (kernels) vs "
+            f"{ref['voxel_accuracy']:.4f} (reference); MPJPE {base['mpjpe_mm']:.2f} vs "
+            f"{ref['mpjpe_mm']:.2f} mm (one seed, these frames; the three-seed comparison "
+            "on all four sequences is in REPORT.md)."]
+    return out
 
 
 def growth_plot(rows: list[dict], path: Path) -> None:
@@ -166,7 +196,8 @@ def growth_plot(rows: list[dict], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=8, help="consecutive frames from frame 3")
+    ap.add_argument("--frames", type=int, default=14,
+                    help="timed consecutive frames after the warm-up ones")
     ap.add_argument("--repeats", type=int, default=3, help="peer timing: calls per frame")
     ap.add_argument("--passes", type=int, default=OPTIONS["passes"],
                     help="runs per configuration; each stage keeps its minimum median")
@@ -192,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
               "8 cameras 640x480, visual_hull 64^3, skin_color, graph_cut, particle_filter. "
               f"Median voxels {base['voxels']:.0f}; voxel accuracy "
               f"{base['voxel_accuracy']:.4f}; MPJPE {base['mpjpe_mm']:.1f} mm.", "",
-              f"**End to end: {total:.1f} ms per frame = {1000 / total:.2f} frames/s** "
+              f"**End to end: {total:.1f} ms per frame median = {1000 / total:.2f} "
+              f"frames/s; 95th percentile {base['total_p95']:.1f} ms** "
               f"(studio rendering excluded; rendering 8 views costs {render_ms:.0f} ms "
               "per frame on top).", "",
               "| stage / step | median ms | share of pipeline |", "|---|---:|---:|"]
@@ -204,7 +236,15 @@ def main(argv: list[str] | None = None) -> int:
     lines.append(f"| **total** | {total:.2f} | 100 % |")
     print("\n".join(lines[4:]))
 
-    # 2. peers at 64^3 (and across resolutions in the growth table)
+    # 2. the numpy reference implementations of the compiled kernels
+    ref_ov = reference_overrides(base_ov)
+    if ref_ov:
+        ref = timed_run(registry, "base", base_ov + ref_ov)
+        ref_lines = reference_table(base, ref, ref_ov)
+        print("\n".join(ref_lines))
+        lines += [""] + ref_lines
+
+    # 3. reconstruction peers at 64^3 (and across resolutions in the growth table)
     peers = {64: peer_ratio(registry, "base", 64, a.repeats)}
     p = peers[64]
     peer_line = (f"Reconstruction peers, same silhouettes, 64^3: visual_hull "
