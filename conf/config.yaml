@@ -29,6 +29,11 @@ output:
   exports: []         # formats written into exports/ at the end: bvh, trc, c3d, json
                       # (e.g. output.exports=[trc,c3d]; or later: mvmocap export RUN --format ...)
 
+# the frame loop (framework/pipeline.py)
+runner:
+  overlap: false      # true: frame t+1's read, silhouettes, hull and blobs on a second thread
+                      # while frame t's segmentation, projection and pose run (same results)
+
 # gaps in a person's trajectory (absent: out of the capture volume, or not found), after
 # the last frame (framework/trajectory.py): a gap of at most max_frames processed frames
 # between two tracked ones is interpolated (marked filled); longer ones stay held and

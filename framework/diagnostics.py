@@ -244,6 +244,13 @@ class RunDiagnostics:
             self._warn("silhouette_full", frame,
                        lambda: self._full_message(frame, cams, pct), cams)
 
+    def hull_absurd(self, vol: VoxelVolume) -> bool:
+        """Whether the guard skips the downstream stages for this hull (over
+        ``max_hull_fraction`` of the grid); pure, so another thread may ask it."""
+        m = len(vol)
+        return m > 0 and m / float(np.prod(np.asarray(vol.shape, dtype=np.int64))) \
+            > self.config.max_hull_fraction
+
     def _check_volume(self, frame: int, vol: VoxelVolume) -> bool:
         c = self.config
         m = len(vol)
@@ -270,7 +277,7 @@ class RunDiagnostics:
                     "folders)"))
             return False
         fraction = m / float(np.prod(shape))
-        if fraction > c.max_hull_fraction:
+        if self.hull_absurd(vol):
             self._warn("hull_absurd", frame, lambda: (
                 f"hull fills {100 * fraction:.0f}% of the voxel grid at frame {frame} ({m} "
                 f"voxels, over diagnostics.max_hull_fraction={c.max_hull_fraction:g}): "

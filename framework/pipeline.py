@@ -292,6 +292,7 @@ def run_pipeline(
     keep_results: bool = False,
     save_artefacts: bool | None = None,
     on_frame: Callable[[FrameResult], None] | None = None,
+    evaluate: bool = True,
 ) -> RunSummary:
     """Run one sequence through the configured stages.
 
@@ -305,6 +306,8 @@ def run_pipeline(
             poses) for ``mvmocap render``; default: the config's ``output.artefacts``.
         on_frame: called with each frame's ``FrameResult`` once its metrics are in (to
             look at a few frames of a long take without keeping them all).
+        evaluate: run the evaluation plugins per frame (False: no metrics against ground
+            truth, for timing the pipeline alone).
     """
     cfg = _plain(cfg)
     registry = registry or default_registry()
@@ -350,7 +353,9 @@ def run_pipeline(
     with _StopFlag() as stop:
         try:
             _run_frames(dataset, stages, info, indices, registry, summary, stop, progress,
-                        keep_results, out if save_artefacts else None, diag, record)
+                        keep_results, out if save_artefacts else None, diag, record,
+                        overlap=bool((cfg.get("runner") or {}).get("overlap", False)),
+                        evaluate=evaluate)
         except Exception as exc:
             error = exc
             summary.reason = str(exc).strip().splitlines()[0] if str(exc).strip() \
@@ -381,67 +386,164 @@ def run_pipeline(
     return summary
 
 
+UPSTREAM_FIELDS = ("silhouettes", "volume", "blobs")
+"""Fields of the stages that ``runner.overlap`` runs one frame ahead on a second thread."""
+
+
+def _call_stage(spec: StageSpec, obj: Stage, result: FrameResult, blank: bool,
+                num_persons: int) -> None:
+    """One stage on one frame: its output into ``result`` (not when ``blank``: the guard's
+    nobody-seen call), its time and sub-step timings into ``result.times_ms``."""
+    obj.timings = {}
+    t0 = time.perf_counter()
+    if blank:
+        obj(blank_result(result, num_persons))
+    else:
+        setattr(result, spec.field, obj(result))
+    result.times_ms[spec.name] = (time.perf_counter() - t0) * 1e3
+    for step, ms in obj.timings.items():
+        result.times_ms[f"{spec.name}.{step}"] = float(ms)
+
+
+def _read_frame(dataset: Dataset, i: int) -> FrameResult:
+    t0 = time.perf_counter()
+    result = FrameResult(frame=dataset[i])
+    result.times_ms["dataset"] = (time.perf_counter() - t0) * 1e3
+    return result
+
+
+class _Ahead:
+    """Frames read and put through the upstream stages (silhouette, reconstruction, blobs)
+    on a worker thread, one frame ahead of the main thread's downstream stages.
+
+    Each stage object is called by one thread only and on the frames in order, and no
+    stage reads a later stage's output of an earlier frame (the stage contract,
+    ``framework/stages.py``), so the results are those of the plain loop. The guard's
+    skip (an absurd hull) is decided here with ``RunDiagnostics.hull_absurd``, the same
+    test ``check`` applies, so a skipped frame's blobs stage is not called either.
+    """
+
+    def __init__(self, dataset: Dataset, stages: list[tuple[StageSpec, Stage]],
+                 indices: range, diag: RunDiagnostics, depth: int = 2) -> None:
+        import queue
+
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._work, args=(dataset, stages, indices,
+                                                                 diag),
+                                        name="mvmocap-upstream", daemon=True)
+        self._thread.start()
+
+    def _put(self, item: tuple) -> bool:
+        import queue
+
+        while not self._halt.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _work(self, dataset, stages, indices, diag) -> None:
+        try:
+            for i in indices:
+                if self._halt.is_set():
+                    return
+                result = _read_frame(dataset, i)
+                for spec, obj in stages:
+                    _call_stage(spec, obj, result, False, 0)
+                    if spec.field == "volume" and result.volume is not None \
+                            and diag.hull_absurd(result.volume):
+                        break
+                if not self._put((result, None)):
+                    return
+        except BaseException as exc:  # re-raised on the main thread, in frame order
+            self._put((None, exc))
+
+    def next(self) -> FrameResult:
+        result, exc = self._queue.get()
+        if exc is not None:
+            raise exc
+        return result
+
+    def close(self) -> None:
+        self._halt.set()
+        self._thread.join()
+
+
 def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: Any,
                 indices: range, registry: Registry, summary: RunSummary, stop: _StopFlag,
                 progress: bool, keep_results: bool, artefacts: Path | None,
                 diag: RunDiagnostics,
-                on_frame: Callable[[FrameResult], None] | None = None) -> None:
+                on_frame: Callable[[FrameResult], None] | None = None,
+                overlap: bool = False, evaluate: bool = True) -> None:
     """The frame loop of ``run_pipeline``: appends to ``summary``; ends early on ``stop``.
 
     ``diag`` checks each stage's output. When it flags an absurd hull (the guard), the
     frame's later stages are not run (their fields stay None, so no metric of theirs),
     except the pose stage, which is given ``blank_result`` (nobody seen) so that its
     sequence exports keep one entry per frame; its output is not stored.
+
+    ``overlap``: the upstream stages (those filling ``UPSTREAM_FIELDS``, which come first)
+    run one frame ahead on a worker thread (``_Ahead``); the same results. Each row gets
+    ``time_ms.wall``: the wall-clock time since the previous frame was done (since the
+    loop started for the first), which with ``overlap`` is below the sum of the stages.
     """
     names = [s.name for s, _ in stages]
+    n_up = 0
+    while n_up < len(stages) and stages[n_up][0].field in UPSTREAM_FIELDS:
+        n_up += 1
+    ahead = _Ahead(dataset, stages[:n_up], indices, diag) if overlap and n_up else None
     perm = None  # estimated -> ground-truth person ids, fixed on the first frame that tells
     bar = tqdm(indices, desc=f"{dataset.name}", unit="frame", disable=not progress)
-    for i in bar:
-        if stop.set:
-            break
-        t0 = time.perf_counter()
-        frame = dataset[i]
-        result = FrameResult(frame=frame)
-        result.times_ms["dataset"] = (time.perf_counter() - t0) * 1e3
-        diag.start_frame()
-        skipped = False
-        for spec, obj in stages:
-            if skipped and spec.field != "poses":
-                continue
-            obj.timings = {}
-            t0 = time.perf_counter()
-            if skipped:
-                obj(blank_result(result, info.num_persons))
-            else:
-                setattr(result, spec.field, obj(result))
-            result.times_ms[spec.name] = (time.perf_counter() - t0) * 1e3
-            for step, ms in obj.timings.items():
-                result.times_ms[f"{spec.name}.{step}"] = float(ms)
-            if not skipped:
-                skipped = diag.check(spec.field, result)
-        if perm is None:
-            perm = match_persons(result, info.num_persons)
-        if perm is not None and result.frame.gt is not None:
-            result.frame.gt = relabel_ground_truth(result.frame.gt, perm)
-            result.extra["person_map"] = {int(e): int(g) for e, g in enumerate(perm) if e}
-        result.metrics = registry.evaluate(result)
-        if perm is not None:
-            result.metrics["eval.ids_permuted"] = float(np.any(perm != np.arange(len(perm))))
-        if artefacts is not None:
-            save_frame_artefacts(result, artefacts / "frames")
-        row = {"frame": float(frame.index)}
-        row.update({f"time_ms.{k}": v for k, v in result.times_ms.items()})
-        row.update(result.metrics)
-        row.update(diag.end_frame(result, skipped))
-        row.update(presence_columns(result, info.num_persons))
-        summary.rows.append(row)
-        if keep_results:
-            summary.results.append(result)
-        if on_frame is not None:
-            on_frame(result)
-        bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names
-                                     if s in result.times_ms))
-    bar.close()
+    last = time.perf_counter()
+    try:
+        for i in bar:
+            if stop.set:
+                break
+            result = ahead.next() if ahead is not None else _read_frame(dataset, i)
+            diag.start_frame()
+            skipped = False
+            for k, (spec, obj) in enumerate(stages):
+                if skipped and spec.field != "poses":
+                    continue
+                if ahead is None or k >= n_up:  # upstream outputs came from the worker
+                    _call_stage(spec, obj, result, skipped, info.num_persons)
+                if not skipped:
+                    skipped = diag.check(spec.field, result)
+            if perm is None:
+                perm = match_persons(result, info.num_persons)
+            if perm is not None and result.frame.gt is not None:
+                result.frame.gt = relabel_ground_truth(result.frame.gt, perm)
+                result.extra["person_map"] = {int(e): int(g) for e, g in enumerate(perm)
+                                              if e}
+            now = time.perf_counter()
+            result.times_ms["wall"] = (now - last) * 1e3
+            result.metrics = registry.evaluate(result) if evaluate else {}
+            if perm is not None:
+                result.metrics["eval.ids_permuted"] = float(np.any(perm != np.arange(len(perm))))
+            if artefacts is not None:
+                save_frame_artefacts(result, artefacts / "frames")
+            row = {"frame": float(result.frame.index)}
+            row.update({f"time_ms.{k}": v for k, v in result.times_ms.items()})
+            row.update(result.metrics)
+            row.update(diag.end_frame(result, skipped))
+            row.update(presence_columns(result, info.num_persons))
+            summary.rows.append(row)
+            if keep_results:
+                summary.results.append(result)
+            if on_frame is not None:
+                on_frame(result)
+            bar.set_postfix_str(" ".join(f"{s}={result.times_ms[s]:.0f}ms" for s in names
+                                         if s in result.times_ms))
+            # evaluation, artefacts and the callback are not the pipeline's: the next
+            # frame's wall time starts here
+            last = time.perf_counter()
+    finally:
+        if ahead is not None:
+            ahead.close()
+        bar.close()
 
 
 def presence_columns(result: FrameResult, num_persons: int) -> dict[str, float]:
