@@ -73,17 +73,22 @@ def cache(registry: Registry, key: str, overrides: list[str], positions: list[in
 
 def timed_run(registry: Registry, key: str, overrides: list[str],
               warmup: int = WARMUP) -> dict[str, float]:
-    """Per-stage minimum over ``--passes`` runs of ``timed_pass`` (accuracy: first pass)."""
-    runs = [timed_pass(registry, key, overrides, warmup) for _ in range(OPTIONS["passes"])]
+    """Per-stage minimum over ``--passes`` runs of ``timed_pass`` without evaluation, and
+    the accuracy of one more run with it (evaluation runs between frames, where the
+    ``runner.overlap`` worker would get ahead of the clock)."""
+    acc = timed_pass(registry, key, overrides, warmup, evaluate=True)
+    runs = [timed_pass(registry, key, overrides, warmup, evaluate=False)
+            for _ in range(OPTIONS["passes"])]
     out = dict(runs[0])
     for k in out:
         if k not in ("voxels", "voxel_accuracy", "mpjpe_mm"):  # p95 too: min over passes
             out[k] = min(r.get(k, math.nan) for r in runs)
+    out.update({k: acc[k] for k in ("voxels", "voxel_accuracy", "mpjpe_mm")})
     return out
 
 
 def timed_pass(registry: Registry, key: str, overrides: list[str],
-               warmup: int = WARMUP) -> dict[str, float]:
+               warmup: int = WARMUP, evaluate: bool = False) -> dict[str, float]:
     """Run the pipeline on cached frames; medians of every time_ms column + end to end.
 
     The first ``warmup`` frames (the particle filter's initialisation frame among them)
@@ -91,7 +96,8 @@ def timed_pass(registry: Registry, key: str, overrides: list[str],
     """
     cfg = dict(compose(overrides + ["output.progress=false"]))
     cfg["dataset"] = {"name": "cached", "key": key}
-    rows = run_pipeline(cfg, None, registry=registry, progress=False).rows[warmup:]
+    rows = run_pipeline(cfg, None, registry=registry, progress=False,
+                        evaluate=evaluate).rows[warmup:]
     out = {}
     for k in sorted({k for r in rows for k in r if k.startswith("time_ms.")}):
         vals = [r[k] for r in rows if k in r and math.isfinite(r[k])]
@@ -100,6 +106,11 @@ def timed_pass(registry: Registry, key: str, overrides: list[str],
     out["total"] = float(np.median(totals))
     # the slow frames: linear interpolation between order statistics (numpy's default)
     out["total_p95"] = float(np.percentile(totals, 95))
+    # wall clock from one frame done to the next: with runner.overlap below the stage sum
+    walls = [r["time_ms.wall"] for r in rows]
+    out["wall"], out["wall_p95"] = float(np.median(walls)), float(np.percentile(walls, 95))
+    if not evaluate:
+        return out
     out["voxels"] = float(np.median([r.get("reconstruction.voxels", math.nan) for r in rows]))
     out["voxel_accuracy"] = float(np.nanmean([r.get("segmentation.voxel_accuracy", math.nan)
                                               for r in rows]))
@@ -135,6 +146,10 @@ def peer_ratio(registry: Registry, key: str, resolution: int, repeats: int) -> d
             "open3d_carve_voxels": float(np.median(voxels["open3d_carve"]))}
 
 
+def _overlap(overrides: list[str]) -> bool:
+    return bool((compose(overrides).get("runner") or {}).get("overlap", False))
+
+
 def reference_overrides(overrides: list[str]) -> list[str]:
     """``<stage>.kernels=numpy`` for every stage of the composed config with a ``kernels``
     choice (the compiled kernels' numpy references); [] when no stage has one."""
@@ -149,7 +164,7 @@ def reference_table(base: dict[str, float], ref: dict[str, float],
     out = ["## Compiled kernels vs their numpy references (same process)", "",
            f"Reference run: `{' '.join(ref_ov)}`. Ratio = reference ms / kernel ms.", "",
            "| stage | kernels ms | numpy reference ms | ratio |", "|---|---:|---:|---:|"]
-    for k in [*STAGES, "total", "total_p95"]:
+    for k in [*STAGES, "total", "total_p95", "wall", "wall_p95"]:
         if k in base and k in ref and math.isfinite(base[k]) and base[k] > 0:
             out.append(f"| {k} | {base[k]:.2f} | {ref[k]:.2f} | {ref[k] / base[k]:.2f}x |")
     out += ["", f"Accuracy: voxel accuracy {base['voxel_accuracy']:.4f} (kernels) vs "
@@ -224,7 +239,9 @@ def main(argv: list[str] | None = None) -> int:
               f"Median voxels {base['voxels']:.0f}; voxel accuracy "
               f"{base['voxel_accuracy']:.4f}; MPJPE {base['mpjpe_mm']:.1f} mm.", "",
               f"**End to end: {total:.1f} ms per frame median = {1000 / total:.2f} "
-              f"frames/s; 95th percentile {base['total_p95']:.1f} ms** "
+              f"frames/s; 95th percentile {base['total_p95']:.1f} ms** (sum of the "
+              f"stages; wall clock {base['wall']:.1f} ms median, {base['wall_p95']:.1f} ms "
+              "95th percentile) "
               f"(studio rendering excluded; rendering 8 views costs {render_ms:.0f} ms "
               "per frame on top).", "",
               "| stage / step | median ms | share of pipeline |", "|---|---:|---:|"]
@@ -235,6 +252,15 @@ def main(argv: list[str] | None = None) -> int:
                 lines.append(f"| {name} | {base[k]:.2f} | {100 * base[k] / total:.1f} % |")
     lines.append(f"| **total** | {total:.2f} | 100 % |")
     print("\n".join(lines[4:]))
+
+    # the frame loop with the upstream stages one frame ahead on a second thread
+    ov = "runner.overlap=" + ("false" if _overlap(base_ov) else "true")
+    other = timed_run(registry, "base", base_ov + [ov])
+    ov_line = (f"With `{ov}`: wall clock {other['wall']:.1f} ms median, "
+               f"{other['wall_p95']:.1f} ms 95th percentile (sum of the stages "
+               f"{other['total']:.1f} ms); MPJPE {other['mpjpe_mm']:.2f} mm.")
+    print(ov_line)
+    lines += ["", ov_line]
 
     # 2. the numpy reference implementations of the compiled kernels
     ref_ov = reference_overrides(base_ov)
