@@ -87,6 +87,10 @@ EXTRA_COMMANDS: dict[str, tuple[str, str]] = {
         "framework.viewer:main",
         "RUN_DIR [--save FILE.rrd] [--camera N|all] [--force]\n"
         f"{'':23s}time-scrubbed 3D view of a run in rerun (or a .rrd recording)"),
+    "live": (
+        "framework.live:main",
+        "--source S ... --calibration FILE | --take DIR [--udp|--tcp|--osc H:P] [--view]\n"
+        f"{'':23s}the pipeline online on camera streams / replayed videos; poses as JSON"),
 }
 """name -> ("module:function", help line) for commands provided by other modules."""
 
