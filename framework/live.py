@@ -455,6 +455,7 @@ class LiveStats:
         counts: ``LiveCounters.as_dict`` at the end.
         duration_s: wall time from the first frame's scheduled time to the end.
         fps: the sources' frame rate (files: their own, or ``--fps``).
+        warmup_ms: wall time of each warm-up set, ms (``LiveRunner`` ``warmup``).
         messages: the messages published (kept when ``keep_messages``).
     """
 
@@ -464,6 +465,7 @@ class LiveStats:
     duration_s: float = 0.0
     fps: float = 0.0
     messages: list[dict[str, Any]] = field(default_factory=list)
+    warmup_ms: list[float] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """Median / 95th percentile latency, drop shares and counts (JSON-able)."""
@@ -489,6 +491,7 @@ class LiveStats:
             "busy_share": round(c.get("sets_dropped_busy", 0) / reference, 4)
             if reference else None,
             "counts": dict(c), "stage_ms_median": stages,
+            "warmup_ms": [round(float(v), 1) for v in self.warmup_ms],
         }
 
 
@@ -517,6 +520,13 @@ class LiveRunner:
         registry: defaults to the process-wide registry.
         keep_messages: keep every message in ``LiveStats.messages``.
         start_delay: s between building everything and the files' frame 0.
+        warmup: frame sets run through the stages before the clock starts (files: their
+            first frames, read separately, so the replay still starts at frame 0;
+            devices and streams: their first frames): the first frames' one-off costs
+            (the pose stage's initialisation and body calibration, compilation, caches)
+            are paid before the session, and the stages keep the state they built (no
+            reset), as a rig that is started before the performance. Not counted in
+            the statistics; their wall times are in ``LiveStats.warmup_ms``.
     """
 
     def __init__(self, cfg: Mapping[str, Any], rig: CameraRig, sources: Sequence[int | str],
@@ -527,7 +537,7 @@ class LiveRunner:
                  max_frames: int | None = None, duration: float | None = None,
                  workers: int = 0, worker_backend: str = "process",
                  registry: Registry | None = None, keep_messages: bool = False,
-                 start_delay: float = 0.3) -> None:
+                 start_delay: float = 0.3, warmup: int = 0) -> None:
         if len(sources) != len(rig):
             raise ConfigError(f"{len(sources)} sources for {len(rig)} calibrated cameras "
                               f"({', '.join(rig.names)}); give one --source per camera, "
@@ -550,6 +560,7 @@ class LiveRunner:
         self.worker_backend = worker_backend
         self.keep_messages = keep_messages
         self.start_delay = float(start_delay)
+        self.warmup = int(warmup)
         self.counters = LiveCounters()
         self.stop = threading.Event()
 
@@ -580,8 +591,12 @@ class LiveRunner:
         if self.workers > 0:
             from framework.live_workers import SilhouettePool
 
+            spec = self.registry.get("silhouette", str(cfg["silhouette"]["name"]))
+            module = spec.factory.__module__  # only it is imported in the workers
             pool = SilhouettePool(cfg["silhouette"], self.rig, info, self.workers,
-                                  self.worker_backend, seed=int(cfg.get("seed", 0)))
+                                  self.worker_backend, seed=int(cfg.get("seed", 0)),
+                                  module=module if module.startswith("plugins.") else None,
+                                  skip_stale=self.on_busy != "queue")
             given = self.registry.build("silhouette", {"name": "given"})
             stages = [(spec, given if spec.name == "silhouette" else obj)
                       for spec, obj in stages]
@@ -589,6 +604,12 @@ class LiveRunner:
             obj.prepare(self.rig, info)
             obj.reset()
         smooth = OnlineSmoother(smoother, fps) if smoother is not None else None
+        stats = LiveStats(fps=fps)
+        diag = RunDiagnostics(DiagnosticsConfig.from_config(cfg.get("diagnostics")),
+                              self.rig.names, self.num_persons, info.plugins, "live",
+                              emit=lambda line: print(line, file=sys.stderr))
+        if self.warmup > 0:
+            stats.warmup_ms = self._warm_up(threads, stages, info, diag, pool is not None)
         tol = self.tolerance if self.tolerance is not None else 0.5 / fps
         mailbox = SetMailbox(self.on_busy, self.counters)
         assembler = FrameAssembler(len(self.rig), tol, mailbox.put, self.counters,
@@ -618,10 +639,6 @@ class LiveRunner:
 
         feeder = threading.Thread(target=assemble, name="live-assemble", daemon=True)
         feeder.start()
-        stats = LiveStats(fps=fps)
-        diag = RunDiagnostics(DiagnosticsConfig.from_config(cfg.get("diagnostics")),
-                              self.rig.names, self.num_persons, info.plugins, "live",
-                              emit=lambda line: print(line, file=sys.stderr))
         pose_stage = next((obj for spec, obj in stages if spec.name == "pose"), None)
         from framework.skeleton import EVAL_JOINTS
 
@@ -668,6 +685,42 @@ class LiveRunner:
         stats.counts = self.counters.as_dict()
         stats.duration_s = clock() - start
         return stats
+
+    def _warm_up(self, threads: list[CaptureThread], stages: list[tuple[StageSpec, Stage]],
+                 info: SequenceInfo, diag: RunDiagnostics, masks: bool) -> list[float]:
+        """The first ``warmup`` frame sets through the stages (``warmup`` argument);
+        returns their wall times, ms. With worker processes the masks are computed here
+        by a silhouette stage of this process."""
+        sil = None
+        if masks:
+            sil = self.registry.build("silhouette", self.cfg["silhouette"],
+                                      seed=int(self.cfg.get("seed", 0)))
+            sil.prepare(self.rig, info)
+            sil.reset()
+        caps = [open_capture(t.source) if t.file else t.cap for t in threads]
+        out = []
+        try:
+            for k in range(self.warmup):
+                frames = []
+                for c, cap in enumerate(caps):
+                    ok, bgr = cap.read()
+                    if not ok or bgr is None:
+                        return out
+                    frames.append(TimedFrame(c, k, clock(),
+                                             cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
+                t0 = clock()
+                if sil is not None:
+                    images = np.stack([f.image for f in frames])
+                    m = sil(FrameResult(frame=MultiViewFrame(k, 0.0, images)))
+                    for f, mask in zip(frames, m, strict=True):
+                        f.mask = mask
+                self._process(k, frames, frames[0].t, stages, info, diag)
+                out.append((clock() - t0) * 1e3)
+        finally:
+            for t, cap in zip(threads, caps, strict=True):
+                if t.file:
+                    cap.release()
+        return out
 
     def _process(self, number: int, frames: list[TimedFrame], start: float,
                  stages: list[tuple[StageSpec, Stage]], info: SequenceInfo,
@@ -840,6 +893,8 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--view-save", default=None, help="write the rerun recording to FILE.rrd")
     ap.add_argument("--view-camera", type=int, default=None,
                     help="log this camera's images in the viewer")
+    ap.add_argument("--warmup", type=int, default=0, help="run the first N frame sets "
+                    "through the stages before the clock starts (one-off first-frame costs)")
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     ap.add_argument("--workers", type=int, default=0, help="silhouettes in K worker "
@@ -898,7 +953,7 @@ def main(argv: Sequence[str]) -> int:
                          else a.tolerance_ms / 1e3, on_busy=a.on_busy, publisher=publisher,
                          on_message=viewer, max_frames=a.max_frames, duration=a.duration,
                          workers=a.workers, worker_backend=a.worker_backend,
-                         registry=registry)
+                         registry=registry, warmup=a.warmup)
     finally:
         publisher.close()
         if viewer is not None:

@@ -15,7 +15,8 @@ Backends:
   number, so a slot overwritten by a worker that fell ``SLOTS`` frames behind is
   detected and that frame dropped as late); only (camera, slot, number) tuples go
   through the queues. A worker that finds several frames of a camera waiting does
-  the newest only (the older ones would arrive late anyway).
+  the newest only (the older ones would arrive late anyway; not with
+  ``on_busy="queue"``, which wants every frame).
 - ``ray``: one actor per worker (``ray.init`` local unless ``RAY_ADDRESS`` points at a
   cluster); images go through Ray's object store. This is the backend that spans
   machines: what it changes is in ``experiments/results/live_latency.md``.
@@ -54,11 +55,22 @@ def _camera_info(info: SequenceInfo, c: int) -> SequenceInfo:
 
 
 def build_camera_stages(cfg: Mapping[str, Any], rig: CameraRig, info: SequenceInfo,
-                        cams: list[int], seed: int) -> dict[int, Any]:
-    """{camera: silhouette stage prepared on a one-camera rig} (in the worker)."""
+                        cams: list[int], seed: int, module: str | None = None
+                        ) -> dict[int, Any]:
+    """{camera: silhouette stage prepared on a one-camera rig} (in the worker).
+
+    ``module``: the plugin's module; only it is registered (a worker then imports
+    what the silhouette plugin needs, not every plugin's dependencies). None: the full
+    registry."""
+    import importlib
+
     from framework.registry import Registry
 
-    registry = Registry()
+    if module is None:
+        registry = Registry()
+    else:
+        registry = Registry(builtins=False, entry_points=False)
+        registry.register_plugin(importlib.import_module(module), name=module)
     out = {}
     for c in cams:
         stage = registry.build("silhouette", dict(cfg), seed=seed)
@@ -100,9 +112,9 @@ class _Ring:
 
 def _process_worker(cfg: dict, rig: CameraRig, info: SequenceInfo, cams: list[int],
                     seed: int, rings: dict[int, tuple[str, int, int]], inbox: Any,
-                    outbox: Any) -> None:
+                    outbox: Any, module: str | None, skip_stale: bool) -> None:
     """Worker process: masks for its cameras until it reads None."""
-    stages = build_camera_stages(cfg, rig, info, cams, seed)
+    stages = build_camera_stages(cfg, rig, info, cams, seed, module)
     shared = {c: _Ring(h, w, name) for c, (name, h, w) in rings.items()}
     outbox.put(("ready", cams))
     try:
@@ -115,12 +127,13 @@ def _process_worker(cfg: dict, rig: CameraRig, info: SequenceInfo, cams: list[in
                     break
             if any(i is None for i in items):
                 return
-            newest: dict[int, tuple[int, int]] = {}
+            todo: list[tuple[int, int, int]] = []
             for c, slot, seq in items:
-                if c in newest:
-                    outbox.put((c, newest[c][0], newest[c][1], -1.0))  # skipped
-                newest[c] = (slot, seq)
-            for c, (slot, seq) in newest.items():
+                old = next((k for k, job in enumerate(todo) if job[0] == c), None)
+                if skip_stale and old is not None:  # a newer frame of that camera waits
+                    outbox.put((*todo.pop(old), -1.0))
+                todo.append((c, slot, seq))
+            for c, slot, seq in todo:
                 ring = shared[c]
                 t0 = time.perf_counter()
                 if ring.tags[0, slot] != seq:  # overwritten: the worker fell behind
@@ -139,8 +152,8 @@ class _RayWorker:
     """The Ray actor: the same per-camera stages."""
 
     def __init__(self, cfg: dict, rig: CameraRig, info: SequenceInfo, cams: list[int],
-                 seed: int) -> None:
-        self.stages = build_camera_stages(cfg, rig, info, cams, seed)
+                 seed: int, module: str | None) -> None:
+        self.stages = build_camera_stages(cfg, rig, info, cams, seed, module)
 
     def mask(self, c: int, seq: int, image: np.ndarray) -> tuple[np.ndarray, float]:
         t0 = time.perf_counter()
@@ -157,12 +170,14 @@ class SilhouettePool:
     """
 
     def __init__(self, cfg: Mapping[str, Any], rig: CameraRig, info: SequenceInfo,
-                 workers: int, backend: str = "process", seed: int = 0) -> None:
+                 workers: int, backend: str = "process", seed: int = 0,
+                 module: str | None = None, skip_stale: bool = True) -> None:
         if backend not in ("process", "ray"):
             raise ConfigError(f"--worker-backend must be process or ray, got {backend!r}")
         self.cfg, self.rig, self.info = dict(cfg), rig, info
         self.k = max(1, min(int(workers), len(rig)))
-        self.backend, self.seed = backend, int(seed)
+        self.backend, self.seed, self.module = backend, int(seed), module
+        self.skip_stale = bool(skip_stale)
         self.assign = {c: c % self.k for c in range(len(rig))}
         self.pending: dict[tuple[int, int], Any] = {}
         self.lock = threading.Lock()
@@ -198,7 +213,9 @@ class SilhouettePool:
             rings = {c: (self.rings[c].shm.name, *self.rings[c].shape) for c in cams[w]}
             p = ctx.Process(target=_process_worker, name=f"live-silhouette-{w}",
                             args=(self.cfg, self.rig, info, cams[w], self.seed, rings,
-                                  self.inboxes[w], self.outbox), daemon=True)
+                                  self.inboxes[w], self.outbox, self.module,
+                                  self.skip_stale),
+                            daemon=True)
             p.start()
             self.procs.append(p)
         ready = 0
@@ -221,7 +238,8 @@ class SilhouettePool:
             ray.init(num_cpus=None, include_dashboard=False, log_to_driver=False)
         self.ray = ray
         actor = ray.remote(_RayWorker)
-        self.actors = [actor.remote(self.cfg, self.rig, self.info, cams[w], self.seed)
+        self.actors = [actor.remote(self.cfg, self.rig, self.info, cams[w], self.seed,
+                                    self.module)
                        for w in range(self.k)]
         self.refs: dict[Any, tuple[int, int]] = {}
 

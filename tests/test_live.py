@@ -252,3 +252,58 @@ def test_cli_help_lists_the_options(capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert "--source" in out and "--on-busy" in out and "--workers" in out
+
+
+def test_silhouettes_in_a_worker_process_equal_the_in_process_ones(take):
+    """``workers=1``: the masks computed in a worker process (shared-memory ring) are the
+    ones the silhouette stage computes in this process on the same frames."""
+    got = {}
+    cfg = _cfg()
+    stats = LiveRunner(cfg, take["rig"], take["files"], take["bounds"],
+                       plates=take["plates"], on_busy="queue", silence=5.0, workers=1,
+                       on_message=lambda m, r: got.__setitem__(m["frame_set"],
+                                                               r.silhouettes.copy())).run()
+    assert stats.counts["sets_processed"] == FRAMES and sorted(got) == list(range(FRAMES))
+    stage = default_registry().build("silhouette", cfg["silhouette"])
+    from framework.data import MultiViewFrame
+    from framework.stages import FrameResult, SequenceInfo
+
+    stage.prepare(take["rig"], SequenceInfo("t", 2, FPS, np.asarray(take["bounds"]),
+                                            background=take["plates"]))
+    caps = [cv2.VideoCapture(f) for f in take["files"]]
+    for k in range(FRAMES):
+        images = np.stack([cv2.cvtColor(c.read()[1], cv2.COLOR_BGR2RGB) for c in caps])
+        expected = stage(FrameResult(frame=MultiViewFrame(k, 0.0, images)))
+        assert np.array_equal(got[k], expected)
+        assert expected.any()
+    assert all("silhouette.worker" in row for row in stats.stage_ms)
+
+
+def test_online_background_needs_no_future_frames(take):
+    """``method=online``: plates from the frames seen so far (the take's frame accessor
+    is never called), MOG2 before the first estimate; live (no accessor) the estimate
+    runs in a thread and its plates are used once it is done."""
+    from framework.data import MultiViewFrame
+    from framework.stages import FrameResult, SequenceInfo
+
+    caps = [cv2.VideoCapture(f) for f in take["files"]]
+    frames = [np.stack([cv2.cvtColor(c.read()[1], cv2.COLOR_BGR2RGB) for c in caps])
+              for _ in range(FRAMES)]
+
+    def no_look_ahead(i):
+        raise AssertionError(f"the online model read frame {i} of the take")
+
+    for accessor in (no_look_ahead, None):
+        stage = BackgroundSubtraction(method="online", online_every=1,
+                                      online_min_samples=3, plate_samples=4)
+        info = SequenceInfo("t", 2, FPS, np.asarray(take["bounds"]), num_frames=FRAMES,
+                            frame=accessor)
+        stage.prepare(take["rig"], info)
+        for k, images in enumerate(frames):
+            if k == 3 and stage._job is not None:
+                stage._job.join()  # live: let the thread finish before the next frame
+            masks = stage(FrameResult(frame=MultiViewFrame(k, k / FPS, images)))
+            assert masks.shape == (2, 72, 96)
+            assert (stage.plate is None) == (k < 2 if accessor else k < 3)
+        assert stage.estimates is not None and masks.any()
+        assert stage._spacing == 2 and len(stage._samples) <= 4

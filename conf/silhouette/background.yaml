@@ -1,5 +1,5 @@
 name: background
-method: auto              # plate (given) | estimate (from the take) | mog2 | knn | median; auto: plate, else estimate, else mog2 (live)
+method: auto              # plate (given) | estimate (from the take) | online (plates from past frames, no look-ahead) | mog2 | knn | median; auto: plate, else estimate, else mog2 (live)
 learn_frames: 30
 learning_rate: 0.0
 history: 100
@@ -26,3 +26,5 @@ hull_passes: 1             # estimated plates: refine with the other views (plat
 hull_min_views: 6         # ... only with at least this many cameras
 dim_max: 0.8              # darker than this share of the plate (same chroma) is a person, unless the plate's texture shows through (a shadow); 0 = off
 shadow_ncc: 0.6           # least texture correlation of a shadow with the plate
+online_every: 10          # online: a sample every this many frames (spacing doubles when plate_samples are full)
+online_min_samples: 4     # online: samples before the first plate estimate (MOG2 until then)

@@ -15,6 +15,16 @@ Background model per camera, by ``method``:
   shadow detection marks shadows, which count as background.
 - ``median``: the per-pixel temporal median of the first ``median_window`` frames
   (recomputed from the frames seen so far while the window fills), then frozen.
+- ``online``: plates estimated like ``estimate`` but from the frames seen so far only
+  (no look-ahead: the live mode's variant). Every ``online_every`` frames one frame is
+  kept as a sample, at most ``plate_samples``; when full, every other sample is dropped
+  and the spacing doubles, so the samples spread over the whole past as ``estimate``'s
+  spread over the take. From ``online_min_samples`` samples on, the plates are
+  re-estimated each time a sample is added (``estimate_plates``, with the hull
+  refinement when the rig allows); until the first estimate, MOG2 gives the masks. With
+  a live source (``SequenceInfo.frame`` None) the estimate runs in a background thread
+  and its plates are used from the first frame after it finishes, so the frame loop
+  never waits for it; offline it runs in the frame loop (reproducible).
 - ``auto``: ``plate`` when the dataset has plates, else ``estimate`` when the take can
   be read ahead (offline), else ``mog2`` (a live source). ``prepare`` logs which.
 
@@ -51,6 +61,7 @@ the pixels look into the capture volume ``info.bounds`` (``plugins.silhouette.re
 from __future__ import annotations
 
 import logging
+import threading
 from typing import Literal
 
 import cv2
@@ -63,7 +74,7 @@ from framework.stages import FrameResult, SequenceInfo, SilhouetteStage
 from plugins.silhouette.plates import PlateTest, estimate_plates
 from plugins.silhouette.regions import box_view_mask, keep_volume_regions
 
-METHODS = ("auto", "plate", "estimate", "mog2", "knn", "median")
+METHODS = ("auto", "plate", "estimate", "mog2", "knn", "median", "online")
 log = logging.getLogger(__name__)
 
 
@@ -156,7 +167,8 @@ class BackgroundSubtraction(SilhouetteStage):
 
     def __init__(
         self,
-        method: Literal["auto", "plate", "estimate", "mog2", "knn", "median"] = "auto",
+        method: Literal["auto", "plate", "estimate", "mog2", "knn", "median",
+                        "online"] = "auto",
         learn_frames: int = 30,
         learning_rate: float = 0.0,
         history: int = 100,
@@ -183,6 +195,8 @@ class BackgroundSubtraction(SilhouetteStage):
         hull_min_views: int = 6,
         dim_max: float = 0.8,
         shadow_ncc: float = 0.6,
+        online_every: int = 10,
+        online_min_samples: int = 4,
     ) -> None:
         super().__init__()
         if method not in METHODS:
@@ -228,6 +242,12 @@ class BackgroundSubtraction(SilhouetteStage):
                               f"got {dim_max}")
         self.shadow = dict(dim_max=float(dim_max) if dim_max else None,
                            shadow_ncc=float(shadow_ncc))
+        if online_every < 1 or not 3 <= online_min_samples <= plate_samples:
+            raise ConfigError("silhouette: need online_every >= 1 and 3 <= "
+                              f"online_min_samples <= plate_samples, got {online_every}, "
+                              f"{online_min_samples}")
+        self.online_every = int(online_every)
+        self.online_min_samples = int(online_min_samples)
         self.active = "mog2"
         self.estimates = None  # the PlateEstimate per camera when estimated
 
@@ -262,14 +282,7 @@ class BackgroundSubtraction(SilhouetteStage):
                                         bounds=info.bounds, hull_passes=passes, **self.test)
             bg = np.stack([e.plate for e in ests])
             self._check(bg, "estimated plates")
-            self.estimates = ests
-            k = self.noise_sigmas
-            self._thresholds = [dict(self.test,
-                                     chroma_threshold=max(self.test["chroma_threshold"],
-                                                          k * e.noise),
-                                     brightness_threshold=max(
-                                         self.test["brightness_threshold"], k * e.noise))
-                                for e in ests]
+            self._use_estimates(ests, set_plates=False)
             log.info("silhouette: %s; estimated them from %d frames spread over the take "
                      "(%d..%d of %d), noise %s grey levels",
                      "no background plates" if info.background is None
@@ -277,6 +290,10 @@ class BackgroundSubtraction(SilhouetteStage):
                      len(idx), int(idx[0]), int(idx[-1]), info.num_frames,
                      "/".join(f"{e.noise:.1f}" for e in ests))
             method = "plate"
+        elif method == "online":
+            log.info("silhouette: plates estimated online from the frames seen so far "
+                     "(a sample every %d frames, MOG2 until %d samples)",
+                     self.online_every, self.online_min_samples)
         else:
             log.info("silhouette: no background plates; learning the background online "
                      "(%s)", method)
@@ -304,8 +321,65 @@ class BackgroundSubtraction(SilhouetteStage):
         self.frames_seen = 0
         self._models = None
         self._buffer: list[np.ndarray] = []
-        if self.active == "median":
+        if self.active in ("median", "online"):
             self.plate = None
+        if self.active == "online":
+            self._samples: list[np.ndarray] = []
+            self._spacing = self.online_every
+            self._job: threading.Thread | None = None
+            self._ready: list | None = None
+            self._thresholds = [self.test] * len(self.rig)
+            self.estimates = None
+
+    def _use_estimates(self, ests: list, set_plates: bool = True) -> None:
+        """Plates and noise-raised thresholds from estimates (one per view)."""
+        self.estimates = ests
+        k = self.noise_sigmas
+        self._thresholds = [dict(self.test,
+                                 chroma_threshold=max(self.test["chroma_threshold"],
+                                                      k * e.noise),
+                                 brightness_threshold=max(
+                                     self.test["brightness_threshold"], k * e.noise))
+                            for e in ests]
+        if set_plates:
+            self.plate = np.stack([self._blur(e.plate) for e in ests])
+            self._tests = [PlateTest(p) for p in self.plate]
+
+    def _estimate_online(self, samples: np.ndarray) -> list:
+        """Plate estimates from past samples [K,N,H,W,3] (``method=online``)."""
+        n = samples.shape[1]
+        passes = self.hull_passes if n >= self.hull_min_views else 0
+        ests, _ = estimate_plates(lambda i: samples[i], len(samples), n, len(samples),
+                                  work_size=self.plate_work_size,
+                                  noise_sigmas=self.noise_sigmas, cams=list(self.rig),
+                                  bounds=self.info.bounds, hull_passes=passes, **self.test)
+        return ests
+
+    def _online_step(self, images: np.ndarray) -> None:
+        """Sample the frame when due; start / collect the plate estimate."""
+        if self._job is not None and not self._job.is_alive():
+            self._job = None
+        if self._ready is not None:  # a background estimate finished
+            self._use_estimates(self._ready)
+            self._ready = None
+        if self.frames_seen % self._spacing:
+            return
+        self._samples.append(images.copy())
+        if len(self._samples) > self.plate_samples:  # spread over the whole past
+            self._samples = self._samples[::2]
+            self._spacing *= 2
+        if len(self._samples) < self.online_min_samples or self._job is not None:
+            return
+        samples = np.stack(self._samples)
+        if self.info.frame is not None:  # offline: in the loop, reproducible
+            self._use_estimates(self._estimate_online(samples))
+            return
+
+        def job() -> None:
+            self._ready = self._estimate_online(samples)
+
+        self._job = threading.Thread(target=job, name="plate-estimate", daemon=True)
+        self._job.start()
 
     def _blur(self, img: np.ndarray) -> np.ndarray:
         if self.blur_px <= 0:
@@ -325,7 +399,7 @@ class BackgroundSubtraction(SilhouetteStage):
                                 f"says {cam.width}x{cam.height}")
 
     def _new_model(self):
-        if self.active == "mog2":
+        if self.active in ("mog2", "online"):
             return cv2.createBackgroundSubtractorMOG2(self.history, self.var_threshold, True)
         return cv2.createBackgroundSubtractorKNN(self.history, self.knn_dist2, True)
 
@@ -334,7 +408,9 @@ class BackgroundSubtraction(SilhouetteStage):
         self._check(images, "images")
         blurred = [self._blur(img) for img in images]
         n = len(blurred)
-        if self.active in ("mog2", "knn"):
+        if self.active == "online":
+            self._online_step(images)
+        if self.active in ("mog2", "knn") or (self.active == "online" and self.plate is None):
             if self._models is None:
                 self._models = [self._new_model() for _ in range(n)]
             rate = -1.0 if self.frames_seen < self.learn_frames else self.learning_rate

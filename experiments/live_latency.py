@@ -1,0 +1,221 @@
+"""Capture-to-pose latency and dropped frame sets of ``mvmocap live`` on a replayed
+8-camera studio take at 30 frames per second (issue 20, items 4 and 5).
+
+1. The take: ``synthetic_handshake`` with ``dataset.fps=30`` and ``--frames`` frames
+   (8 cameras 640x480, two people), written by ``write_dataset`` (what ``mvmocap
+   generate`` writes) into ``--take`` once, and its frames as one MP4 per camera
+   (``TAKE/videos/<camera>.mp4``, ``framework.video.write_video``); reused when present.
+2. The live runs (``framework.live.LiveRunner``, default configuration, the take's
+   plates, ``smoothing=one_euro``), the eight files replayed at 30 fps, ``--warmup``
+   frame sets run before the clock starts (the pose stage's first-frame initialisation
+   and body calibration take seconds; a rig is started before the performance), once
+   per mode of ``--modes``:
+   ``inprocess`` (silhouettes in the pipeline thread), ``process`` (silhouettes in
+   ``--workers`` worker processes, ``framework.live_workers``) and ``ray`` (the same in
+   Ray actors, when ray is importable).
+3. Reported per mode: latency median / 95th percentile (publish time minus the set's
+   oldest frame timestamp), the share of frame sets dropped (busy + incomplete, of the
+   reference camera's frames), the pipeline's service time per set (sum of the stages),
+   and the per-stage medians.
+
+    python experiments/live_latency.py                       # ~5 min on 2 cores
+    python experiments/live_latency.py --modes inprocess --frames 90
+
+Writes experiments/results/live_latency.md. The machine is shared: read the numbers as
+what this box gave at that time; re-run after the speed-ups land.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from framework.experiment_tools import machine
+
+RESULTS = Path(__file__).resolve().parent / "results"
+COMMAND = "python experiments/live_latency.py"
+
+
+def make_take(folder: Path, frames: int, fps: float) -> Path:
+    """The studio take (PNG frames, calibration, plates) and one MP4 per camera."""
+    from framework.dataset_io import write_dataset
+    from framework.registry import default_registry
+    from framework.video import write_video
+
+    done = folder / "videos" / ".complete"
+    if done.is_file() and json.loads(done.read_text()) == {"frames": frames, "fps": fps}:
+        return folder
+    if not (folder / "dataset.toml").is_file() or \
+            len(list((folder / "images").glob("*/*.png"))) != 8 * frames:
+        ds = default_registry().build("dataset", {"name": "synthetic_handshake",
+                                                  "num_frames": frames, "fps": fps}, seed=0)
+        print(f"rendering {frames} frames x 8 cameras into {folder} ...", flush=True)
+        write_dataset(ds, folder, progress=True)
+    from framework.calibration import read_calibration
+    from framework.dataset_io import read_png
+
+    rig = read_calibration(folder / "calibration.toml")
+    for name in rig.names:
+        pngs = sorted((folder / "images" / name).glob("*.png"))
+        write_video((read_png(p) for p in pngs), folder / "videos" / f"{name}.mp4", fps)
+    done.write_text(json.dumps({"frames": frames, "fps": fps}))
+    return folder
+
+
+def run_mode(take: Path, mode: str, workers: int, warmup: int) -> dict:
+    """One live session on the take's videos; its summary plus the service time."""
+    from omegaconf import OmegaConf
+
+    from framework.calibration import read_calibration
+    from framework.cli import compose
+    from framework.live import LiveRunner, read_plates
+    from framework.toml_io import read_toml
+
+    rig = read_calibration(take / "calibration.toml")
+    meta = read_toml(take / "dataset.toml")
+    cfg = OmegaConf.to_container(compose(["smoothing=one_euro"]), resolve=True)
+    videos = [str(take / "videos" / f"{n}.mp4") for n in rig.names]
+    runner = LiveRunner(cfg, rig, videos, np.asarray(meta["bounds"]),
+                        int(meta.get("num_persons", 2)), read_plates(take / "background", rig),
+                        warmup=warmup, workers=0 if mode == "inprocess" else workers,
+                        worker_backend="ray" if mode == "ray" else "process")
+    t0 = time.perf_counter()
+    stats = runner.run()
+    out = stats.summary()
+    stages = [s for s in ("silhouette", "reconstruction", "blobs", "segmentation",
+                          "projection", "pose")]
+    service = [sum(row.get(s, 0.0) for s in stages) for row in stats.stage_ms]
+    out["service_ms"] = {"median": round(float(np.median(service)), 1),
+                         "p95": round(float(np.percentile(service, 95)), 1)} \
+        if service else None
+    out["worker_ms"] = round(float(np.median([r["silhouette.worker"] for r in stats.stage_ms
+                                              if "silhouette.worker" in r])), 2) \
+        if mode != "inprocess" and stats.stage_ms else None
+    out["wall_s"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def write_report(rows: dict[str, dict], args: argparse.Namespace, path: Path) -> None:
+    lines = [
+        "# Live mode: capture-to-pose latency and dropped frame sets",
+        "",
+        f"Command: `{COMMAND} {' '.join(sys.argv[1:])}`".rstrip(),
+        "",
+        f"Machine: {machine()}. Take: synthetic_handshake, 8 cameras 640x480, 2 people, "
+        f"{args.frames} frames written as 8 MP4 files, replayed at {args.fps:g} fps "
+        f"(all eight from one start time, frames stamped with their scheduled time); "
+        f"default configuration (given plates, visual_hull 64^3, skin_color, graph_cut, "
+        f"visible, particle_filter) + smoothing=one_euro; {args.warmup} warm-up frame "
+        f"sets before the clock starts; busy policy `newest` (a set completed while the "
+        f"pipeline is busy waits in a one-slot mailbox; a newer one replaces it and the "
+        f"replaced set counts as dropped).",
+        "",
+        "Latency = time the poses are published minus the oldest timestamp of the set's "
+        "frames. Dropped share = (sets dropped busy + incomplete sets) / reference-camera "
+        "frames. Service = the pipeline's own time per set (sum of the stages).",
+        "",
+        "| mode | latency median ms | latency p95 ms | dropped share | sets processed / "
+        "assembled | late frames | service median ms | service p95 ms | silhouette ms "
+        "(pipeline / worker) | pose ms |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for mode, r in rows.items():
+        c, lat, st = r["counts"], r["latency_ms"], r["stage_ms_median"]
+        svc = r["service_ms"] or {}
+        lines.append(
+            f"| {mode} | {_fmt(lat['median'])} | {_fmt(lat['p95'])} | "
+            f"{_fmt(r['dropped_share'])} | {c['sets_processed']} / {c['sets_assembled']} | "
+            f"{c['frames_late']} | {_fmt(svc.get('median'))} | {_fmt(svc.get('p95'))} | "
+            f"{_fmt(st.get('silhouette'))} / {_fmt(r['worker_ms'])} | "
+            f"{_fmt(st.get('pose'))} |")
+    lines += ["", "Per-stage medians (ms) and counts per mode:", "", "```"]
+    for mode, r in rows.items():
+        lines.append(f"{mode}: " + json.dumps({"stage_ms_median": r["stage_ms_median"],
+                                               "counts": r["counts"],
+                                               "warmup_ms": r["warmup_ms"],
+                                               "wall_s": r["wall_s"]}))
+    lines += ["```", ""]
+    lines += NOTES
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+
+
+NOTES = [
+    "## Reading the numbers",
+    "",
+    "- At 30 fps a set arrives every 33 ms. With a pipeline service time above that, the "
+    "newest-kept policy processes about one set per service time and drops the rest: the "
+    "dropped share is about 1 - 33 ms / service, and the latency is about one service "
+    "time plus the wait for the set in the mailbox (up to one more). The issue's target "
+    "(median <= 50 ms, <= 1 % dropped at 30 fps) needs a service time under ~30 ms with "
+    "some slack; this script measures it again once the compiled kernels land.",
+    "- Worker processes (item 5) take the silhouettes (per camera, as soon as the capture "
+    "thread has the frame, before the set is complete) off the pipeline thread. On this "
+    "2-core machine the pipeline thread, the eight decoders and the workers share two "
+    "cores, so the gain is bounded by the silhouette stage's share of the service time; "
+    "the masks are the same as in-process (tests/test_live.py).",
+    "",
+    "## What a cluster would change",
+    "",
+    "- Per-camera work (decode, silhouette; later the 2D blob labelling once it is "
+    "separable from the identity tracker) is independent: on a cluster it runs next to "
+    "the cameras (a capture node per 2-4 cameras, e.g. Ray actors pinned to nodes with "
+    "`ray.init(address=...)`), so the central node receives masks (1 bit per pixel, "
+    "~38 kB per 640x480 view run-length encoded far less) instead of images (900 kB raw).",
+    "- What is sent then: the images are still needed centrally by the colour blobs "
+    "(skin/shoe look-ups) unless the blob detection moves to the capture nodes too; with "
+    "it moved, the central node gets masks + 2D blobs (a few hundred bytes), and a "
+    "16-camera rig at 30 fps needs ~20 MB/s instead of ~440 MB/s.",
+    "- Clocks: frames from different machines need a common time base (PTP / hardware "
+    "sync, or NTP to ~1 ms) for the nearest-timestamp assembly; the assembler's tolerance "
+    "(half a frame period) must cover the residual offsets.",
+    "- Network latency adds a round trip (~0.1-1 ms on a LAN, more through Ray's object "
+    "store for large arrays) per frame, small against the per-frame budget; the "
+    "centralised stages (hull, segmentation, pose) stay on one node, so their service "
+    "time still bounds the frame rate unless the two people's pose estimation is split "
+    "across nodes, or frames are pipelined (frame t+1's hull while frame t's pose runs).",
+    "",
+]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--take", type=Path, default=Path("/tmp/mvmocap_live_take"))
+    ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--modes", default="inprocess,process",
+                    help="comma list of inprocess, process, ray")
+    ap.add_argument("--out", type=Path, default=RESULTS / "live_latency.md")
+    args = ap.parse_args(argv)
+    take = make_take(args.take, args.frames, args.fps)
+    rows = {}
+    for mode in args.modes.split(","):
+        if mode == "ray":
+            try:
+                import ray  # noqa: F401
+            except ImportError:
+                print("ray is not importable: skipping the ray mode")
+                continue
+        label = mode if mode == "inprocess" else f"{mode} x{args.workers}"
+        print(f"live run: {label} ...", flush=True)
+        rows[label] = run_mode(take, mode, args.workers, args.warmup)
+        print(json.dumps(rows[label]), flush=True)
+    write_report(rows, args, args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
