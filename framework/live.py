@@ -44,7 +44,10 @@ installed: ``plugins.visualisation.rerun_view``), and the session's statistics
 (capture-to-pose latency = publish time minus the set's oldest frame timestamp; drop
 counts) printed at the end and written to ``--stats FILE.json``.
 
-Per-camera work in worker processes: ``--workers K`` (``framework.live_workers``).
+Per-camera work in worker processes: ``--workers K`` (``framework.live_workers``): a
+silhouette thread between the mailbox and the pipeline thread has each set's masks
+computed by K processes (or Ray actors) while the pipeline thread runs the later stages
+of the previous set.
 """
 
 from __future__ import annotations
@@ -344,6 +347,15 @@ class SetMailbox:
             self.next_number += 1
             self.cond.notify()
 
+    def handoff(self, number: int, frames: list[TimedFrame]) -> None:
+        """Put a set keeping its number; ``newest`` waits until the slot is free (the
+        consumer took the previous set), ``queue`` appends."""
+        with self.cond:
+            while self.policy == "newest" and self.items and not self.closed:
+                self.cond.wait(0.1)
+            self.items.append((number, frames))
+            self.cond.notify_all()
+
     def close(self) -> None:
         with self.cond:
             self.closed = True
@@ -355,7 +367,9 @@ class SetMailbox:
             if not self.items and not self.closed:
                 self.cond.wait(timeout)
             if self.items:
-                return self.items.popleft()
+                item = self.items.popleft()
+                self.cond.notify_all()  # a handoff waiting for the slot
+                return item
             if self.closed:
                 raise EOFError
             return None
@@ -595,8 +609,7 @@ class LiveRunner:
             module = spec.factory.__module__  # only it is imported in the workers
             pool = SilhouettePool(cfg["silhouette"], self.rig, info, self.workers,
                                   self.worker_backend, seed=int(cfg.get("seed", 0)),
-                                  module=module if module.startswith("plugins.") else None,
-                                  skip_stale=self.on_busy != "queue")
+                                  module=module if module.startswith("plugins.") else None)
             given = self.registry.build("silhouette", {"name": "given"})
             stages = [(spec, given if spec.name == "silhouette" else obj)
                       for spec, obj in stages]
@@ -614,15 +627,16 @@ class LiveRunner:
         mailbox = SetMailbox(self.on_busy, self.counters)
         assembler = FrameAssembler(len(self.rig), tol, mailbox.put, self.counters,
                                    self.silence)
-        if pool is not None:
-            def lost() -> None:  # a frame a worker skipped: captured, then late
-                self.counters.add("frames_captured")
-                self.counters.add("frames_late")
-
-            pool.start(assembler.push, lost)
+        ready = mailbox  # what the pipeline thread reads
+        if pool is not None:  # a silhouette thread between the assembler and the pipeline
+            pool.start()
+            ready = SetMailbox(self.on_busy, self.counters)
+            masker = threading.Thread(target=self._masks, args=(pool, mailbox, ready),
+                                      name="live-silhouettes", daemon=True)
+            masker.start()
         start = clock() + self.start_delay
         for t in threads:  # every file's frame 0 at the same time
-            t.sink = assembler.push if pool is None else pool.submit
+            t.sink = assembler.push
             t.start_time = start
             t.start()
 
@@ -632,8 +646,6 @@ class LiveRunner:
                     self.stop.set()
                 time.sleep(tol / 2)
                 assembler.poll()
-            if pool is not None:
-                pool.drain()
             assembler.flush()
             mailbox.close()
 
@@ -645,7 +657,7 @@ class LiveRunner:
         try:
             while True:
                 try:
-                    item = mailbox.get(0.1)
+                    item = ready.get(0.1)
                 except EOFError:
                     break
                 if item is None:
@@ -678,6 +690,8 @@ class LiveRunner:
                 t.join(timeout=2.0)
             feeder.join(timeout=2.0)
             if pool is not None:
+                mailbox.close()
+                masker.join(timeout=5.0)
                 pool.close()
         errors = [t.error for t in threads if t.error is not None]
         if errors:
@@ -685,6 +699,28 @@ class LiveRunner:
         stats.counts = self.counters.as_dict()
         stats.duration_s = clock() - start
         return stats
+
+    def _masks(self, pool: Any, sets: SetMailbox, ready: SetMailbox) -> None:
+        """The silhouette thread (``workers`` > 0): the masks of each set the busy
+        policy lets through, computed by the worker pool while the pipeline thread runs
+        the previous set's later stages; handed on when the pipeline has taken the
+        previous one (one set in flight: masks are not computed for sets that would
+        be dropped)."""
+        try:
+            while True:
+                try:
+                    item = sets.get(0.1)
+                except EOFError:
+                    return
+                if item is None:
+                    continue
+                number, frames = item
+                masks, ms = pool.compute(frames)
+                for f, m in zip(frames, masks, strict=True):
+                    f.mask, f.worker_ms = m, ms
+                ready.handoff(number, frames)
+        finally:
+            ready.close()
 
     def _warm_up(self, threads: list[CaptureThread], stages: list[tuple[StageSpec, Stage]],
                  info: SequenceInfo, diag: RunDiagnostics, masks: bool) -> list[float]:
