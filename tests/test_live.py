@@ -307,3 +307,33 @@ def test_online_background_needs_no_future_frames(take):
             assert (stage.plate is None) == (k < 2 if accessor else k < 3)
         assert stage.estimates is not None and masks.any()
         assert stage._spacing == 2 and len(stage._samples) <= 4
+
+
+def test_online_smoothing_equals_the_offline_one_euro():
+    """Per frame, at the frames' times, ``OnlineSmoother`` gives what the offline
+    post-processing (``framework.trajectory.smooth_runs`` with ``OneEuro``) gives on the
+    whole run, a root yaw wrapping at +-pi included."""
+    from framework.data import PersonPose
+    from framework.live import OnlineSmoother
+    from framework.trajectory import UNWRAP_DOFS, smooth_runs
+    from plugins.pose.kinematics import Skeleton
+    from plugins.smoothing.one_euro import OneEuro
+
+    sk = Skeleton(height=1.7)
+    rng = np.random.default_rng(0)
+    n = 40
+    x = np.tile(sk.rest_params((0.0, 0.0), 0.0), (n, 1))
+    x += rng.normal(0.0, 0.02, x.shape)
+    x[:, UNWRAP_DOFS[0]] = np.angle(np.exp(1j * np.linspace(2.8, 3.6, n)))  # wraps
+    offline = smooth_runs(x, np.ones(n, bool), _prepared(OneEuro(), 30.0), UNWRAP_DOFS,
+                          np.asarray(sk.lower), np.asarray(sk.upper))
+    online = OnlineSmoother(OneEuro(), 30.0)
+    got = np.stack([online([PersonPose(1, row, np.zeros((15, 3)))], k / 30.0, {1: sk})[0]
+                    .params for k, row in enumerate(x)])
+    assert np.isinf(np.asarray(sk.lower)[UNWRAP_DOFS]).all()  # the yaw has no limits
+    assert np.allclose(got, offline, atol=1e-9)
+
+
+def _prepared(plugin, fps):
+    plugin.prepare(fps)
+    return plugin
