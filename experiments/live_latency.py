@@ -16,9 +16,11 @@
 3. Reported per mode: latency median / 95th percentile (publish time minus the set's
    oldest frame timestamp), the share of frame sets dropped (busy + incomplete, of the
    reference camera's frames), the pipeline's service time per set (sum of the stages),
-   and the per-stage medians.
+   and the per-stage medians; every mode ``--passes`` times, interleaved.
+4. The background models without look-ahead (``plate``, ``online``, ``mog2``) on the
+   same take: mask IoU against the true masks and ms per frame.
 
-    python experiments/live_latency.py                       # ~5 min on 2 cores
+    python experiments/live_latency.py                       # ~15 min on 2 cores
     python experiments/live_latency.py --modes inprocess --frames 90
 
 Writes experiments/results/live_latency.md. The machine is shared: read the numbers as
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -85,6 +88,7 @@ def run_mode(take: Path, mode: str, workers: int, warmup: int) -> dict:
                         warmup=warmup, workers=0 if mode == "inprocess" else workers,
                         worker_backend="ray" if mode == "ray" else "process")
     t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     stats = runner.run()
     out = stats.summary()
     stages = [s for s in ("silhouette", "reconstruction", "blobs", "segmentation",
@@ -97,6 +101,63 @@ def run_mode(take: Path, mode: str, workers: int, warmup: int) -> dict:
                                               if "silhouette.worker" in r])), 2) \
         if mode != "inprocess" and stats.stage_ms else None
     out["wall_s"] = round(time.perf_counter() - t0, 1)
+    out["load"] = [round(load0, 1), round(os.getloadavg()[0], 1)]
+    return out
+
+
+def silhouette_quality(take: Path, methods: list[str], every: int = 1) -> dict[str, dict]:
+    """Mean mask IoU against the take's true masks of ``silhouette=background`` with
+    each method, run as the live mode runs it (no look-ahead: the take's frame accessor
+    raises if called; ``online`` then estimates in the frame loop, so the numbers are
+    reproducible), and its median ms per 8-view frame."""
+    from framework.calibration import read_calibration
+    from framework.data import MultiViewFrame
+    from framework.dataset_io import read_png
+    from framework.live import read_plates
+    from framework.registry import default_registry
+    from framework.stages import FrameResult, SequenceInfo
+    from framework.toml_io import read_toml
+
+    rig = read_calibration(take / "calibration.toml")
+    meta = read_toml(take / "dataset.toml")
+    plates = read_plates(take / "background", rig)
+    n = int(meta.get("num_frames", len(list((take / "images" / rig.names[0]).glob("*.png")))))
+
+    def no_look_ahead(i: int):
+        raise AssertionError(f"frame {i} of the take was read ahead")
+
+    out = {}
+    for method in methods:
+        stage = default_registry().build("silhouette", {"name": "background",
+                                                        "method": method})
+        info = SequenceInfo("take", 2, float(meta.get("fps", 30.0)),
+                            np.asarray(meta["bounds"]), background=plates
+                            if method == "plate" else None, num_frames=n,
+                            frame=no_look_ahead)
+        stage.prepare(rig, info)
+        stage.reset()
+        ious, ms = [], []
+        for i in range(n):
+            images = np.stack([read_png(take / "images" / c / f"{i:06d}.png")
+                               for c in rig.names])
+            t0 = time.perf_counter()
+            masks = stage(FrameResult(frame=MultiViewFrame(i, i / 30.0, images)))
+            ms.append((time.perf_counter() - t0) * 1e3)
+            if i % every:
+                continue
+            truth = np.stack([read_png(take / "masks" / c / f"{i:06d}.png", color=False) > 0
+                              for c in rig.names])
+            inter = np.logical_and(masks, truth).sum((1, 2))
+            union = np.logical_or(masks, truth).sum((1, 2))
+            ious.append(float(np.mean(inter / np.maximum(union, 1))))
+        ious = np.asarray(ious)
+        half = len(ious) // 2
+        out[method] = {"iou_mean": round(float(ious.mean()), 4),
+                       "iou_first_30": round(float(ious[:30 // every].mean()), 4),
+                       "iou_second_half": round(float(ious[half:].mean()), 4),
+                       "ms_median": round(float(np.median(ms)), 1),
+                       "ms_max": round(float(np.max(ms)), 1)}
+        print(method, out[method], flush=True)
     return out
 
 
@@ -104,7 +165,8 @@ def _fmt(v) -> str:
     return "-" if v is None else f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def write_report(rows: dict[str, dict], args: argparse.Namespace, path: Path) -> None:
+def write_report(rows: dict[str, dict], args: argparse.Namespace, path: Path,
+                 quality: dict[str, dict] | None = None) -> None:
     lines = [
         "# Live mode: capture-to-pose latency and dropped frame sets",
         "",
@@ -123,16 +185,20 @@ def write_report(rows: dict[str, dict], args: argparse.Namespace, path: Path) ->
         "frames. Dropped share = (sets dropped busy + incomplete sets) / reference-camera "
         "frames. Service = the pipeline's own time per set (sum of the stages).",
         "",
-        "| mode | latency median ms | latency p95 ms | dropped share | sets processed / "
+        "Load = the machine's 1-minute load average before / after the run (2 cores; "
+        "other sessions share the machine, so every time here is inflated by that load).",
+        "",
+        "| mode | load | latency median ms | latency p95 ms | dropped share | sets processed / "
         "assembled | late frames | service median ms | service p95 ms | silhouette ms "
         "(pipeline / worker) | pose ms |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for mode, r in rows.items():
         c, lat, st = r["counts"], r["latency_ms"], r["stage_ms_median"]
         svc = r["service_ms"] or {}
         lines.append(
-            f"| {mode} | {_fmt(lat['median'])} | {_fmt(lat['p95'])} | "
+            f"| {mode} | {r['load'][0]:g} / {r['load'][1]:g} | {_fmt(lat['median'])} | "
+            f"{_fmt(lat['p95'])} | "
             f"{_fmt(r['dropped_share'])} | {c['sets_processed']} / {c['sets_assembled']} | "
             f"{c['frames_late']} | {_fmt(svc.get('median'))} | {_fmt(svc.get('p95'))} | "
             f"{_fmt(st.get('silhouette'))} / {_fmt(r['worker_ms'])} | "
@@ -144,6 +210,20 @@ def write_report(rows: dict[str, dict], args: argparse.Namespace, path: Path) ->
                                                "warmup_ms": r["warmup_ms"],
                                                "wall_s": r["wall_s"]}))
     lines += ["```", ""]
+    if quality:
+        lines += ["## Background models without look-ahead", "",
+                  "`silhouette=background` on the same take's PNG frames, frame by frame as "
+                  "the live mode runs it (the take's frame accessor raises if called): "
+                  "mean mask IoU against the true masks over all frames, over the first "
+                  "30 frames (1 s: the online models are still learning) and over the "
+                  "second half; ms per 8-view frame (median, max: `online` re-estimates "
+                  "its plates in the frame loop here, in a background thread live).", "",
+                  "| method | IoU mean | IoU first 30 | IoU second half | ms median | "
+                  "ms max |", "|---|---|---|---|---|---|"]
+        for m, q in quality.items():
+            lines.append(f"| {m} | {q['iou_mean']} | {q['iou_first_30']} | "
+                         f"{q['iou_second_half']} | {q['ms_median']} | {q['ms_max']} |")
+        lines.append("")
     lines += NOTES
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
@@ -197,10 +277,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--modes", default="inprocess,process",
                     help="comma list of inprocess, process, ray")
+    ap.add_argument("--passes", type=int, default=2,
+                    help="runs per mode, interleaved (the machine is shared)")
+    ap.add_argument("--silhouettes", default="plate,online,mog2",
+                    help="background methods to compare on the take ('' = skip)")
     ap.add_argument("--out", type=Path, default=RESULTS / "live_latency.md")
     args = ap.parse_args(argv)
     take = make_take(args.take, args.frames, args.fps)
     rows = {}
+    modes = []
     for mode in args.modes.split(","):
         if mode == "ray":
             try:
@@ -208,11 +293,17 @@ def main(argv: list[str] | None = None) -> int:
             except ImportError:
                 print("ray is not importable: skipping the ray mode")
                 continue
-        label = mode if mode == "inprocess" else f"{mode} x{args.workers}"
-        print(f"live run: {label} ...", flush=True)
-        rows[label] = run_mode(take, mode, args.workers, args.warmup)
-        print(json.dumps(rows[label]), flush=True)
-    write_report(rows, args, args.out)
+        modes.append(mode)
+    for k in range(args.passes):  # interleaved: each mode sees the same load drift
+        for mode in modes:
+            label = mode if mode == "inprocess" else f"{mode} x{args.workers}"
+            label += f" (pass {k + 1})"
+            print(f"live run: {label} ...", flush=True)
+            rows[label] = run_mode(take, mode, args.workers, args.warmup)
+            print(json.dumps(rows[label]), flush=True)
+    quality = silhouette_quality(take, [m for m in args.silhouettes.split(",") if m]) \
+        if args.silhouettes else None
+    write_report(rows, args, args.out, quality)
     print(f"wrote {args.out}")
     return 0
 
