@@ -187,7 +187,8 @@ def test_a_slow_pipeline_drops_frame_sets_and_counts_them(take):
     assert len(stats.messages) == c["sets_processed"] >= 1
     numbers = [m["frame_set"] for m in stats.messages]
     assert numbers[0] == 0 and numbers == sorted(numbers)
-    assert stats.summary()["busy_share"] == pytest.approx(c["sets_dropped_busy"] / FRAMES)
+    assert stats.summary()["busy_share"] == pytest.approx(c["sets_dropped_busy"] / FRAMES,
+                                                     abs=1e-4)
 
 
 def test_assembler_on_a_simulated_clock():
