@@ -101,6 +101,7 @@ def run_mode(take: Path, mode: str, workers: int, warmup: int) -> dict:
                                               if "silhouette.worker" in r])), 2) \
         if mode != "inprocess" and stats.stage_ms else None
     out["wall_s"] = round(time.perf_counter() - t0, 1)
+    out["_latencies"], out["_service"] = list(stats.latency_ms), service
     out["load"] = [round(load0, 1), round(os.getloadavg()[0], 1)]
     return out
 
@@ -161,6 +162,27 @@ def silhouette_quality(take: Path, methods: list[str], every: int = 1) -> dict[s
     return out
 
 
+def _pooled(rows: dict[str, dict]) -> list[str]:
+    """One table row per mode over its passes."""
+    modes: dict[str, list[dict]] = {}
+    for label, r in rows.items():
+        modes.setdefault(label.split(" (pass")[0], []).append(r)
+    out = []
+    for mode, rs in modes.items():
+        lat = np.concatenate([r["_latencies"] for r in rs]) if rs else np.zeros(0)
+        svc = np.concatenate([r["_service"] for r in rs])
+        ref = sum(r["counts"]["sets_assembled"] + r["counts"]["sets_incomplete"] for r in rs)
+        lost = sum(r["counts"]["sets_dropped_busy"] + r["counts"]["sets_incomplete"]
+                   for r in rs)
+        if lat.size == 0:
+            out.append(f"| {mode} | 0 | - | - | {lost / max(ref, 1):.4f} | - |")
+            continue
+        out.append(f"| {mode} | {lat.size} | {np.median(lat):.1f} | "
+                   f"{np.percentile(lat, 95):.1f} | {lost / max(ref, 1):.4f} | "
+                   f"{np.median(svc):.1f} |")
+    return out
+
+
 def _fmt(v) -> str:
     return "-" if v is None else f"{v:g}" if isinstance(v, float) else str(v)
 
@@ -187,6 +209,15 @@ def write_report(rows: dict[str, dict], args: argparse.Namespace, path: Path,
         "",
         "Load = the machine's 1-minute load average before / after the run (2 cores; "
         "other sessions share the machine, so every time here is inflated by that load).",
+        "",
+        "Pooled over the passes of each mode (every processed set of every pass):",
+        "",
+        "| mode | sets processed | latency median ms | latency p95 ms | dropped share | "
+        "service median ms |",
+        "|---|---|---|---|---|---|",
+        *_pooled(rows),
+        "",
+        "Each pass:",
         "",
         "| mode | load | latency median ms | latency p95 ms | dropped share | sets processed / "
         "assembled | late frames | service median ms | service p95 ms | silhouette ms "
@@ -238,6 +269,13 @@ NOTES = [
     "time plus the wait for the set in the mailbox (up to one more). The issue's target "
     "(median <= 50 ms, <= 1 % dropped at 30 fps) needs a service time under ~30 ms with "
     "some slack; this script measures it again once the compiled kernels land.",
+    "- The live pipeline's largest stage is the silhouette: background subtraction "
+    "against the plates in 8 views (the offline benchmark runs on the dataset's own masks, "
+    "`silhouette=given`, so the speed issue's per-stage targets leave it out). A profile of "
+    "one 8-view frame: the chroma-aware plate test is ~78 % of it (its shadow texture "
+    "check `PlateTest.texture_ncc` ~36 %), the clean-up and capture-volume regions ~18 %; "
+    "a compiled per-pixel kernel there (plugins/silhouette/plates.py) is the next "
+    "speed-up the live mode needs.",
     "- Worker processes (item 5) take the silhouettes (per camera, as soon as the capture "
     "thread has the frame, before the set is complete) off the pipeline thread. On this "
     "2-core machine the pipeline thread, the eight decoders and the workers share two "
@@ -300,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
             label += f" (pass {k + 1})"
             print(f"live run: {label} ...", flush=True)
             rows[label] = run_mode(take, mode, args.workers, args.warmup)
-            print(json.dumps(rows[label]), flush=True)
+            print(json.dumps({k: v for k, v in rows[label].items()
+                              if not k.startswith("_")}), flush=True)
     quality = silhouette_quality(take, [m for m in args.silhouettes.split(",") if m]) \
         if args.silhouettes else None
     write_report(rows, args, args.out, quality)

@@ -31,8 +31,9 @@ Threads and timestamps:
 
 No look-ahead: ``SequenceInfo.frame`` is None, so stages that learn from the take
 (background plates estimated over the take, colour models) use their online variants
-(``silhouette=background``: the given plates when ``--plates`` / the take has them, else
-``method=auto`` picks its online model). Stateful stages (blob identity, temporal
+(``silhouette=given``, the offline default, becomes ``background``: the given plates
+when ``--plates`` / the take has them, else ``method=online``, plates estimated from past
+frames in a background thread). Stateful stages (blob identity, temporal
 segmentation, pose tracking) keep their state over the session as offline. Smoothing is
 per frame: the ``smoothing`` plugin must be online (``one_euro``; its
 ``OneEuroFilter.step`` per person, at the sets' capture times, ``root_yaw`` unwrapped
@@ -447,12 +448,15 @@ def build_live_stages(cfg: Mapping[str, Any], registry: Registry
 
 def live_config(cfg: Mapping[str, Any], plates: bool) -> dict[str, Any]:
     """The run config for a live session: ``silhouette=given`` (masks that a camera
-    does not deliver) becomes ``background`` (the given plates when ``plates``, else its
-    online model: ``method=auto`` with no look-ahead picks it)."""
+    does not deliver) becomes ``background`` with the given plates when ``plates``, else
+    with ``method=online`` (plates estimated from past frames: on the studio take it
+    reaches the given plates' mask IoU after a few seconds, where MOG2, which
+    ``method=auto`` picks for a live source, absorbs people in view from the start;
+    ``experiments/results/live_latency.md``)."""
     cfg = _plain(cfg)
     sil = cfg.get("silhouette") or {}
     if sil.get("name") == "given":
-        cfg["silhouette"] = {"name": "background", "method": "plate" if plates else "auto"}
+        cfg["silhouette"] = {"name": "background", "method": "plate" if plates else "online"}
     return cfg
 
 
