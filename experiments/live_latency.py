@@ -276,11 +276,17 @@ NOTES = [
     "check `PlateTest.texture_ncc` ~36 %), the clean-up and capture-volume regions ~18 %; "
     "a compiled per-pixel kernel there (plugins/silhouette/plates.py) is the next "
     "speed-up the live mode needs.",
-    "- Worker processes (item 5) take the silhouettes (per camera, as soon as the capture "
-    "thread has the frame, before the set is complete) off the pipeline thread. On this "
-    "2-core machine the pipeline thread, the eight decoders and the workers share two "
-    "cores, so the gain is bounded by the silhouette stage's share of the service time; "
-    "the masks are the same as in-process (tests/test_live.py).",
+    "- Worker processes (item 5) compute each set's silhouettes in K processes while "
+    "the pipeline thread runs the previous set's later stages (a two-stage pipeline, one "
+    "set in flight; the masks equal the in-process ones, tests/test_live.py). That raises "
+    "the throughput (more sets processed, fewer dropped) but not the latency: a set whose "
+    "masks are ready waits for the pipeline thread to finish the previous set, so its "
+    "latency is the silhouette time plus up to one service time. Replacing the waiting set "
+    "by newer ones (masks for sets that are then dropped) would cut that wait at the "
+    "price of cores this 2-core machine does not have. Here the pipeline thread, the "
+    "eight decoders, the workers and the other sessions share two cores (load ~20), so "
+    "the stages of the pipeline thread slow down about as much as the silhouettes save; "
+    "the process and ray rows are the shape, not the gain of a machine with free cores.",
     "",
     "## What a cluster would change",
     "",
