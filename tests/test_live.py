@@ -338,3 +338,27 @@ def test_online_smoothing_equals_the_offline_one_euro():
 def _prepared(plugin, fps):
     plugin.prepare(fps)
     return plugin
+
+
+def test_cli_runs_a_replay_and_writes_its_statistics(take, tmp_path, capsys):
+    """``mvmocap live`` end to end: calibration file, plates folder, replayed files,
+    UDP output, ``--stats`` JSON."""
+    from framework.calibration import write_calibration_toml
+    from framework.dataset_io import write_png
+
+    write_calibration_toml(take["rig"], tmp_path / "calibration.toml")
+    (tmp_path / "plates").mkdir()
+    for name, plate in zip(take["rig"].names, take["plates"], strict=True):
+        write_png(tmp_path / "plates" / f"{name}.png", plate)
+    udp = _udp_listener()
+    b = np.asarray(take["bounds"]).ravel()
+    argv = [*sum((["--source", f] for f in take["files"]), []),
+            "--calibration", str(tmp_path / "calibration.toml"),
+            "--plates", str(tmp_path / "plates"), "--bounds", *map(str, b),
+            "--on-busy", "queue", "--udp", f"127.0.0.1:{udp.getsockname()[1]}",
+            "--stats", str(tmp_path / "stats.json"), *FAST]
+    assert main(argv) == 0
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert stats["counts"]["sets_processed"] == FRAMES and stats["dropped_share"] == 0
+    assert len(_receive(udp)) == FRAMES
+    assert "frame sets processed" in capsys.readouterr().out
