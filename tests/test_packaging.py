@@ -50,7 +50,7 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     assert {"framework/cli.py", "framework/conf/config.yaml",
             "framework/conf/dataset/synthetic_handshake.yaml",
-            "plugins/pose/particle_filter.py"} <= names
+            "plugins/pose/particle_filter.py", "framework/live_message.schema.json"} <= names
     assert any(n.startswith("plugins/dataset/data/") for n in names)
     assert {n.split("/")[0] for n in names if not n.startswith("mvmocap-")} \
         == {"framework", "plugins"}
