@@ -48,3 +48,25 @@ def test_no_ground_truth_no_match():
     res = two_boxes_result(swap=False)
     res.frame.gt = None
     assert match_persons(res, 2) is None
+
+
+def test_blob_part_accuracy_counts_a_blob_halfway_between_two_feet_as_right():
+    from framework.data import PARTS, Blob3D, BlobDetections, GroundTruth, MultiViewFrame
+    from framework.stages import FrameResult
+    from plugins.evaluation.cues_blobs import mvmocap_evaluate
+
+    true = np.zeros((1, 5, 3))
+    true[0, :3] = [[0, 0, 1.6], [0.3, 0, 1.0], [-0.3, 0, 1.0]]  # face, hands
+    true[0, 3], true[0, 4] = [0.1, 0, 0.05], [-0.1, 0, 0.05]  # right, left foot
+    left = PARTS.index("left_foot")
+
+    def accuracy(position):
+        frame = MultiViewFrame(0, 0.0, np.zeros((1, 2, 2, 3), np.uint8), None,
+                               GroundTruth(blobs=true))
+        blob = Blob3D(np.asarray(position, float), PARTS[left], {1}, kind="shoe")
+        res = FrameResult(frame=frame, blobs=BlobDetections([[]], [blob]))
+        return mvmocap_evaluate(res)["blobs.part_accuracy"]
+
+    assert accuracy([0.0, 0.0, 0.05]) == 1.0  # halfway: both feet are as near
+    assert accuracy([-0.09, 0.0, 0.05]) == 1.0
+    assert accuracy([0.09, 0.0, 0.05]) == 0.0  # nearer the right foot

@@ -11,7 +11,10 @@ Per frame, over the *observed* output 3D blobs (a blob kept at its last position
   are excluded: which person "owns" a handshake blob has no single answer.
 - ``blobs.part_accuracy``: share of the output blobs whose part is the part of the
   nearest true blob of their kind *of the labelled person* (for a merged blob: correct
-  when it holds for every person it carries).
+  when it holds for every person it carries). A blob within ``TIE_M`` of being as near
+  another true blob of its kind as its own (both feet fused into one blob halfway
+  between them) has no single nearest part: its part counts as right, instead of being
+  decided by the last bits of the arithmetic, which differ between CPUs.
 - ``blobs.recall``: share of the true (person, part) blobs that have an observed output
   blob carrying that person and part within 0.1 m.
 - ``blobs.merged``: number of merged output blobs.
@@ -29,6 +32,8 @@ from framework.stages import FrameResult
 
 KIND_PARTS = {"skin": (0, 1, 2), "shoe": (3, 4)}
 RECALL_RADIUS = 0.1
+TIE_M = 0.002
+"""Metres within which two true blobs count as equally near an output blob."""
 
 
 @hookimpl
@@ -54,7 +59,7 @@ def mvmocap_evaluate(result: FrameResult) -> dict[str, float] | None:
             if d <= RECALL_RADIUS:
                 covered.add((p, k))
             dk = np.linalg.norm(true[p - 1, list(cand)] - b.position, axis=1)
-            ok_part &= cand[int(np.argmin(dk))] == k
+            ok_part &= bool(dk[cand.index(k)] <= dk.min() + TIE_M) if k in cand else False
         parts.append(float(ok_part))
         if len(persons) == 1:
             d_all = np.linalg.norm(true[:, list(cand)] - b.position, axis=2)  # [P,K]
