@@ -1,6 +1,7 @@
 # Shared by the colour-blob plugins (skin_color, example_based: `defaults: [_colour, _self_]`);
 # not a plugin of its own. Areas are fractions of the image area; pixel thresholds are for 640x480.
 threads: 1                 # views detected in parallel by this many threads (1 = one after the other)
+kernels: numba             # numba: compiled per-view detection (plugins/blobs/kernels.py) | numpy: the reference
 min_area: 3.0e-05
 max_area: 0.05
 morph_close: 1             # radius (pixels) of the closing of each colour mask (0 = off)

@@ -11,11 +11,12 @@ the ``identity`` sub-config).
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -24,6 +25,7 @@ from framework.data import Blob2D, BlobDetections
 from framework.errors import ConfigError, DataError
 from framework.registry import sub_config
 from framework.stages import FrameResult
+from plugins.blobs import kernels as K
 from plugins.blobs.identity import DEFAULT_IDENTITY, KINDS, IdentityConfig, TrackedBlobStage
 from plugins.blobs.labelling import column_parts_many, label_sparse
 from plugins.blobs.triangulation import (
@@ -72,8 +74,15 @@ class ColourBlobStage(TrackedBlobStage):
     Area limits are fractions of the image area (so one config fits any resolution);
     components below 2 pixels are always dropped.
 
+    With ``kernels="numba"`` and a subclass whose classes are a per-colour table
+    (``per_pixel_classes``), each view is detected by one compiled kernel
+    (``plugins.blobs.kernels.detect_view``: table look-up, closing, labelling and
+    statistics in one pass over its silhouette box); the numpy path (the canvas below)
+    is the reference it equals, bit for bit.
+
     Args:
         threads: views detected in parallel by this many threads (1 = serially).
+        kernels: "numba" (compiled detection where the classes allow it) or "numpy".
         min_area, max_area: blob area limits, fractions of the image area.
         morph_close: radius (pixels) of the closing applied to each mask (0 = off).
         fusion: the triangulation sub-config, ``FusionConfig`` or a mapping of some of
@@ -82,8 +91,12 @@ class ColourBlobStage(TrackedBlobStage):
             some of its keys (max_jump, merge_gate, ..., resolve_dist).
     """
 
+    #: True when ``classify`` decides each pixel by its colour alone, so that a table
+    #: over every RGB colour (``kernels.colour_table``) gives the same classes
+    per_pixel_classes = False
+
     def __init__(self, *, threads: int = 1, min_area: float = 3.0e-5, max_area: float = 0.05,
-                 morph_close: int = 1,
+                 morph_close: int = 1, kernels: Literal["numba", "numpy"] = "numba",
                  fusion: FusionConfig | Mapping[str, Any] | None = DEFAULT_FUSION,
                  identity: IdentityConfig | Mapping[str, Any] | None = DEFAULT_IDENTITY
                  ) -> None:
@@ -94,6 +107,9 @@ class ColourBlobStage(TrackedBlobStage):
             raise ConfigError(f"blobs.morph_close must be >= 0 pixels, got {morph_close}")
         if threads < 1:
             raise ConfigError(f"blobs.threads must be >= 1, got {threads}")
+        if kernels not in ("numba", "numpy"):
+            raise ConfigError(f"blobs.kernels must be numba or numpy, got {kernels!r}")
+        self.kernels = kernels
         self.threads = int(threads)
         self._pool: ThreadPoolExecutor | None = None
         self.min_area, self.max_area = float(min_area), float(max_area)
@@ -103,6 +119,26 @@ class ColourBlobStage(TrackedBlobStage):
         self._kernel = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                   (2 * morph_close + 1, 2 * morph_close + 1))
                         if morph_close > 0 else None)
+        self._offs = K.kernel_offsets(self._kernel)
+        self._scratch: dict[int, K.Scratch] = {}
+
+    def colour_key(self) -> tuple | None:
+        """What ``classify`` depends on (the cache key of its colour table); None: no
+        table (the numpy path)."""
+        return None
+
+    def _table(self) -> tuple[tuple[str, ...], np.ndarray, np.ndarray] | None:
+        """The kinds, the class-bit table of every RGB colour and its coarse table
+        (``kernels.colour_table``, ``coarse_table``), or None (the numpy path)."""
+        key = self.colour_key() if self.kernels == "numba" and self.per_pixel_classes \
+            else None
+        if key is None:
+            return None
+        with _TABLE_LOCK:
+            if key not in _TABLES:
+                kinds, table = K.colour_table(self.classify)
+                _TABLES[key] = kinds, table, K.coarse_table(table)
+            return _TABLES[key]
 
     def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:  # pragma: no cover
         """{kind: [h,w] uint8 mask (255 = class)} for an RGB crop [h,w,3] uint8."""
@@ -126,6 +162,9 @@ class ColourBlobStage(TrackedBlobStage):
         release the GIL); the result is the same as with one thread."""
         n = images.shape[0]
         views = [v for v in range(n) if valid is None or valid[v]]
+        table = self._table()
+        if table is not None:
+            return self._detect_compiled(images, silhouettes, views, *table)
         if self.threads > 1 and len(views) > 1:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="blobs")
@@ -133,6 +172,40 @@ class ColourBlobStage(TrackedBlobStage):
                 lambda vs: self._detect_views(images, silhouettes, vs),
                 [views[i::self.threads] for i in range(self.threads)])))
         return self._detect_views(images, silhouettes, views)
+
+    def _detect_compiled(self, images: np.ndarray, silhouettes: np.ndarray | None,
+                         views: list[int], kinds: tuple[str, ...], table: np.ndarray,
+                         coarse: np.ndarray) -> dict[str, KindBlobs]:
+        """``detect_kinds`` by ``kernels.detect_view``, one call per view (split over
+        ``threads`` threads: the kernel releases the GIL)."""
+        h, w = images.shape[1:3]
+        lo = max(2.0, self.min_area * h * w)
+        hi = self.max_area * h * w
+        closing = self._kernel is not None
+        no_sil = np.zeros((1, 1), dtype=np.uint8)
+
+        def run(part: int, vs: list[int]) -> list[tuple[int, np.ndarray]]:
+            sc = self._scratch.get(part)
+            if sc is None or sc.shape != (h, w) or sc.lists.shape[0] != len(kinds) + 4:
+                sc = self._scratch[part] = K.Scratch(h, w, len(kinds), self.morph_close)
+            return [(v, K.detect_view(images[v], no_sil if silhouettes is None
+                                      else silhouettes[v].view(np.uint8),
+                                      silhouettes is not None, table, coarse, len(kinds),
+                                      self._offs,
+                                      closing, lo, hi, sc.mark, sc.label, sc.lists))
+                    for v in vs]
+
+        if self.threads > 1 and len(views) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="blobs")
+            parts = list(self._pool.map(run, range(self.threads),
+                                        [views[i::self.threads] for i in range(self.threads)]))
+            found = [x for p in parts for x in p]
+        else:
+            found = run(0, views)
+        if not any(box for _, (_, box) in found):  # no silhouette anywhere: no kinds
+            return {}
+        return _kind_blobs([(v, r) for v, (r, _) in found], kinds)
 
     def _detect_views(self, images: np.ndarray, silhouettes: np.ndarray | None,
                       views: list[int]) -> dict[str, KindBlobs]:
@@ -217,6 +290,35 @@ class ColourBlobStage(TrackedBlobStage):
         self.timings = {"detect": (t1 - t0) * 1e3, "fuse": (t2 - t1) * 1e3,
                         "identity": (t3 - t2) * 1e3}
         return BlobDetections(blobs2d=blobs2d, blobs3d=blobs3d)
+
+
+_TABLES: dict[tuple, tuple[tuple[str, ...], np.ndarray, np.ndarray]] = {}
+"""Colour tables by ``colour_key`` (16 MB each, built once per process)."""
+_TABLE_LOCK = threading.Lock()
+
+
+def _kind_blobs(found: list[tuple[int, np.ndarray]], kinds: tuple[str, ...]
+                ) -> dict[str, KindBlobs]:
+    """``KindBlobs`` per kind from ``kernels.detect_view``'s rows of each view: the
+    arithmetic and the order (view, box top, box left, centroid y, x) of
+    ``plugins.blobs.labelling.label_sparse``."""
+    rows = np.concatenate([r for _, r in found] + [np.zeros((0, K.ROW), np.int64)])
+    view = np.concatenate([np.full(len(r), v, dtype=np.int64) for v, r in found]
+                          + [np.zeros(0, np.int64)])
+    out: dict[str, KindBlobs] = {}
+    for k, kind in enumerate(kinds):
+        sel = rows[:, K.KIND] == k
+        r, vw = rows[sel], view[sel]
+        count = r[:, K.COUNT]
+        cent = r[:, [K.SUM_X, K.SUM_Y]].astype(np.float64) / count[:, None]
+        color = r[:, [K.SUM_R, K.SUM_G, K.SUM_B]].astype(np.float64) / count[:, None]
+        box = r[:, [K.X0, K.Y0, K.X1, K.Y1]].copy()
+        box[:, 2:] += 1 - box[:, :2]  # (x, y, w, h)
+        order = np.lexsort((cent[:, 0], cent[:, 1], box[:, 0], box[:, 1], vw))
+        out[kind] = KindBlobs(Observations2D(kind, cent[order], vw[order],
+                                             count[order].astype(np.float64), color[order]),
+                              box[order])
+    return out
 
 
 def _blobs2d(found: dict[str, KindBlobs], num_views: int) -> list[list[Blob2D]]:

@@ -72,6 +72,12 @@ class SkinColorBlobs(ColourBlobStage):
         self.ranges = {"skin": _bounds("skin", skin_lower, skin_upper),
                        "shoe": _bounds("shoe", shoe_lower, shoe_upper)}
 
+    per_pixel_classes = True  # thresholds on each pixel's colour: a colour table holds them
+
+    def colour_key(self) -> tuple:
+        return ("skin_color", self.color_space,
+                *(tuple(b.tolist()) for lo_hi in self.ranges.values() for b in lo_hi))
+
     def _in_range(self, img: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         if self.color_space == "hsv" and lo[0] > hi[0]:  # hue interval wraps past 180
             a = cv2.inRange(img, lo, np.array([180.0, hi[1], hi[2]]))

@@ -1,0 +1,340 @@
+"""Compiled (numba) kernels of the colour-blob stage: per-view detection and the fusion's
+candidate scoring.
+
+``detect_view`` is the whole 2D detection of one view in one pass over its silhouette
+box: colour classes from a look-up table over every RGB value (``colour_table``, built
+once from the plugin's own ``classify``, so the classes are bit for bit OpenCV's), the
+closing of each class mask with OpenCV's border rule at the box's edges, 8-connected
+components by flood fill, and the integer statistics of each component. It is what
+``plugins.blobs.reference.detect_plain`` does per view, and ``ColourBlobStage.detect``'s
+numpy path does on one canvas; the tests compare them (``tests/test_blob_kernels.py``).
+The kernels release the GIL (``nogil``), so views can be detected on several threads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numba
+import numpy as np
+
+# columns of the per-component rows ``detect_view`` returns (all integers)
+KIND, COUNT, SUM_X, SUM_Y, X0, Y0, X1, Y1, SUM_R, SUM_G, SUM_B = range(11)
+ROW = 11
+
+
+def colour_table(classify: Callable[[np.ndarray], dict[str, np.ndarray]]
+                 ) -> tuple[tuple[str, ...], np.ndarray]:
+    """The class bits of every RGB colour under a per-pixel ``classify``.
+
+    Returns the kinds in ``classify``'s order and a [2^24] uint8 table indexed by
+    ``(r << 16) | (g << 8) | b`` whose bit i is set when kind i holds the colour.
+    ``classify`` must decide each pixel by its own colour only (thresholds, per-colour
+    tables): it is called once on an image holding every colour.
+    """
+    v = np.arange(1 << 24, dtype=np.uint32)
+    rgb = np.empty((4096, 4096, 3), dtype=np.uint8)
+    rgb[..., 0] = (v >> 16).reshape(4096, 4096)
+    rgb[..., 1] = ((v >> 8) & 255).reshape(4096, 4096)
+    rgb[..., 2] = (v & 255).reshape(4096, 4096)
+    masks = classify(rgb)
+    table = np.zeros(1 << 24, dtype=np.uint8)
+    for bit, m in enumerate(masks.values()):
+        table |= (m.reshape(-1) > 0).astype(np.uint8) << bit
+    return tuple(masks), table
+
+
+MIXED = 255
+"""``coarse_table`` entry of a cell whose colours are not all of one class set."""
+
+
+def coarse_table(table: np.ndarray) -> np.ndarray:
+    """[2^15] uint8 the class bits of each 8x8x8 cell of RGB colours (index
+    ``(r >> 3) << 10 | (g >> 3) << 5 | b >> 3``) where all its colours share them, else
+    ``MIXED``: 32 KB that stay in cache, so the 16 MB fine table is read only near class
+    boundaries (the same classes, fewer cache misses)."""
+    cells = table.reshape(32, 8, 32, 8, 32, 8)
+    lo = cells.min(axis=(1, 3, 5))
+    hi = cells.max(axis=(1, 3, 5))
+    return np.where(lo == hi, lo, MIXED).astype(np.uint8).reshape(-1)
+
+
+def kernel_offsets(kernel: np.ndarray | None) -> np.ndarray:
+    """[K,2] int64 (dy, dx) of the set cells of a structuring element relative to its
+    centre (OpenCV's default anchor); [(0, 0)] without a closing."""
+    if kernel is None:
+        return np.zeros((1, 2), dtype=np.int64)
+    dy, dx = np.nonzero(kernel)
+    return np.stack([dy - kernel.shape[0] // 2, dx - kernel.shape[1] // 2], 1).astype(np.int64)
+
+
+class Scratch:
+    """Per-thread work buffers of ``detect_view`` for images of H x W pixels and a
+    closing of radius r (kept clear between calls: the kernel resets what it touched)."""
+
+    def __init__(self, h: int, w: int, kinds: int, radius: int = 1) -> None:
+        self.shape = (h, w)
+        size = (h + 2 * max(radius, 1)) * (w + 2 * max(radius, 1))
+        self.mark = np.zeros(size, dtype=np.uint8)  # dilated mask (+ the margin)
+        self.label = np.zeros(size, dtype=np.int32)  # 0 / -1 closed / component id
+        self.lists = np.empty((kinds + 4, size), dtype=np.int32)  # pixel lists, stack
+
+
+@numba.njit(cache=True, nogil=True)
+def _low_byte(word: np.uint64) -> int:
+    """Index of the lowest non-zero byte of a non-zero word (little endian)."""
+    for i in range(8):
+        if (word >> np.uint64(8 * i)) & np.uint64(255):
+            return i
+    return 8
+
+
+@numba.njit(cache=True, nogil=True)
+def _high_byte(word: np.uint64) -> int:
+    """Index of the highest non-zero byte of a non-zero word (little endian)."""
+    for i in range(7, -1, -1):
+        if (word >> np.uint64(8 * i)) & np.uint64(255):
+            return i
+    return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def silhouette_box(sil: np.ndarray) -> tuple[int, int, int, int]:
+    """(x, y, w, h) bounding box of the set pixels of sil [H,W] uint8, C-contiguous
+    (``cv2.boundingRect``); (0, 0, 0, 0) when none is set. Reads 8 pixels per word."""
+    h, w = sil.shape
+    nw = w // 8  # whole words per row; the last w % 8 pixels byte by byte
+    words = sil.reshape(h * w)[: h * w - (h * w) % 8].view(np.uint64) if w % 8 == 0 \
+        else np.zeros(0, dtype=np.uint64)
+    acc = np.zeros(max(nw, 1), dtype=np.uint64)
+    tail = np.zeros(8, dtype=np.uint8)
+    y0, y1 = -1, -1
+    for y in range(h):
+        hit = False
+        if w % 8 == 0:
+            base = y * nw
+            for i in range(nw):
+                v = words[base + i]
+                if v:
+                    acc[i] |= v
+                    hit = True
+        else:
+            for x in range(w):
+                if sil[y, x]:
+                    tail[0] = 1
+                    hit = True
+                    acc[0] |= np.uint64(1)
+                    break
+        if hit:
+            if y0 < 0:
+                y0 = y
+            y1 = y
+    if y0 < 0:
+        return 0, 0, 0, 0
+    if w % 8 == 0:
+        x0, x1 = w, -1
+        for i in range(nw):
+            if acc[i]:
+                x0 = 8 * i + _low_byte(acc[i])
+                break
+        for i in range(nw - 1, -1, -1):
+            if acc[i]:
+                x1 = 8 * i + _high_byte(acc[i])
+                break
+        return x0, y0, x1 - x0 + 1, y1 - y0 + 1
+    x0, x1 = w, -1
+    for y in range(y0, y1 + 1):
+        for x in range(x0):  # leftmost set pixel left of the best so far
+            if sil[y, x]:
+                x0 = x
+                break
+        for x in range(w - 1, x1, -1):
+            if sil[y, x]:
+                x1 = x
+                break
+    return x0, y0, x1 - x0 + 1, y1 - y0 + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.ndarray,
+                coarse: np.ndarray, kinds: int, offs: np.ndarray, closing: bool,
+                min_area: float, max_area: float, mark: np.ndarray, label: np.ndarray,
+                lists: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The 2D blobs of one view: [K, ROW] int64 rows (kind index, pixel count, sums of x
+    and y, box x0, y0, x1, y1 inclusive, sums of R, G, B), image coordinates, in the
+    order found (the caller sorts).
+
+    Args:
+        image: [H,W,3] uint8 RGB, C-contiguous.
+        sil: [H,W] uint8 silhouette, C-contiguous (read only when ``use_sil``; else the
+            whole image is the box).
+        table: [2^24] uint8 class bits per colour (``colour_table``); coarse: its
+            ``coarse_table``.
+        kinds: number of class bits.
+        offs: [K,2] int64 (dy, dx) of the closing's structuring element (its centre
+            included); ``closing`` False: no closing.
+        min_area, max_area: area limits, pixels.
+        mark, label, lists: ``Scratch`` buffers (left clear on return).
+
+    Returns the rows and whether the silhouette box is non-empty.
+
+    The work is on the box with a margin of ``m`` cells (the element's reach) in flat
+    indices of stride ``bw + 2m``: the margin's ``mark`` is set, so the dilation never
+    adds it and the erosion reads it as set (OpenCV's border rule for erosion; the
+    dilation ignores what lies beyond the border), and its ``label`` is 0, so the flood
+    fill never enters it: no bounds tests in the inner loops.
+    """
+    h, w = image.shape[0], image.shape[1]
+    if use_sil:
+        bx, by, bw, bh = silhouette_box(sil)
+    else:
+        bx, by, bw, bh = 0, 0, w, h
+    out = np.empty((64, ROW), dtype=np.int64)
+    n_out = 0
+    if bw == 0 or bh == 0:
+        return out[:0], False
+    m = 1
+    for o in range(offs.shape[0]):
+        m = max(m, abs(offs[o, 0]), abs(offs[o, 1]))
+    stride = bw + 2 * m
+    size = (bh + 2 * m) * stride
+    if size > mark.shape[0]:
+        mark = np.zeros(size, dtype=np.uint8)
+        label = np.zeros(size, dtype=np.int32)
+        lists = np.empty((kinds + 4, size), dtype=np.int32)
+    nk = offs.shape[0]
+    flat = np.empty(nk, dtype=np.int64)
+    for o in range(nk):
+        flat[o] = offs[o, 0] * stride + offs[o, 1]
+    # the margin is "set" for the closing
+    for y in range(bh + 2 * m):
+        row = y * stride
+        if y < m or y >= bh + m:
+            for x in range(stride):
+                mark[row + x] = 1
+        else:
+            for x in range(m):
+                mark[row + x] = 1
+                mark[row + stride - 1 - x] = 1
+    # class pixels per kind, in raster order (local flat indices)
+    counts = np.zeros(kinds, dtype=np.int64)
+    xe = bx + bw
+    aligned = use_sil and w % 8 == 0
+    words = sil.reshape(h * w).view(np.uint64) if aligned else np.zeros(1, np.uint64)
+    for y in range(by, by + bh):
+        base = (y - by + m) * stride + m - bx
+        x = bx
+        while x < xe:
+            if use_sil:
+                # 8 pixels at a time where the silhouette is empty (a word beyond the box
+                # holds no silhouette pixel: the box is the silhouette's bounding box)
+                if aligned and x % 8 == 0 and words[(y * w + x) // 8] == 0:
+                    x += 8
+                    continue
+                if not sil[y, x]:
+                    x += 1
+                    continue
+            r = np.int64(image[y, x, 0])
+            g = np.int64(image[y, x, 1])
+            b = np.int64(image[y, x, 2])
+            code = coarse[((r >> 3) << 10) | ((g >> 3) << 5) | (b >> 3)]
+            if code == MIXED:
+                code = table[(r << 16) | (g << 8) | b]
+            if code != 0:
+                for k in range(kinds):
+                    if code & (1 << k):
+                        lists[k, counts[k]] = base + x
+                        counts[k] += 1
+            x += 1
+    dil = lists[kinds]  # dilated pixels
+    sy_ = lists[kinds + 1]  # flood-fill stack: flat index, y, x
+    sty = lists[kinds + 2]
+    stx = lists[kinds + 3]
+    for k in range(kinds):
+        n = counts[k]
+        if n == 0:
+            continue
+        src = lists[k]
+        # dilation: every cell of the box within the element of a class pixel
+        nd = 0
+        for i in range(n):
+            p = src[i]
+            for o in range(nk):
+                q = p - flat[o]
+                if mark[q] == 0:
+                    mark[q] = 1
+                    dil[nd] = q
+                    nd += 1
+        # erosion: a dilated cell stays when its whole element is set
+        for i in range(nd):
+            q = dil[i]
+            keep = True
+            if closing:
+                for o in range(nk):
+                    if mark[q + flat[o]] == 0:
+                        keep = False
+                        break
+            if keep:
+                label[q] = -1
+        # 8-connected components of the closed cells (flood fill) and their sums
+        nc = 0
+        for i in range(nd):
+            q = dil[i]
+            if label[q] != -1:
+                continue
+            nc += 1
+            label[q] = nc
+            sy_[0] = q
+            sty[0] = q // stride - m + by
+            stx[0] = q % stride - m + bx
+            top = 1
+            cnt = 0
+            sx = sy = sr = sg = sb = 0
+            x0, y0, x1, y1 = w, h, -1, -1
+            while top > 0:
+                top -= 1
+                p = sy_[top]
+                py = sty[top]
+                px = stx[top]
+                cnt += 1
+                sx += px
+                sy += py
+                sr += image[py, px, 0]
+                sg += image[py, px, 1]
+                sb += image[py, px, 2]
+                x0 = min(x0, px)
+                x1 = max(x1, px)
+                y0 = min(y0, py)
+                y1 = max(y1, py)
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        r2 = p + dy * stride + dx
+                        if label[r2] == -1:
+                            label[r2] = nc
+                            sy_[top] = r2
+                            sty[top] = py + dy
+                            stx[top] = px + dx
+                            top += 1
+            if cnt >= max(min_area, 1.0) and cnt <= max_area:
+                if n_out == out.shape[0]:
+                    grown = np.empty((2 * n_out, ROW), dtype=np.int64)
+                    grown[:n_out] = out
+                    out = grown
+                row = out[n_out]
+                row[KIND], row[COUNT], row[SUM_X], row[SUM_Y] = k, cnt, sx, sy
+                row[X0], row[Y0], row[X1], row[Y1] = x0, y0, x1, y1
+                row[SUM_R], row[SUM_G], row[SUM_B] = sr, sg, sb
+                n_out += 1
+        for i in range(nd):  # clear for the next kind
+            mark[dil[i]] = 0
+            label[dil[i]] = 0
+    for y in range(bh + 2 * m):  # clear the margin
+        row = y * stride
+        if y < m or y >= bh + m:
+            for x in range(stride):
+                mark[row + x] = 0
+        else:
+            for x in range(m):
+                mark[row + x] = 0
+                mark[row + stride - 1 - x] = 0
+    return out[:n_out], True
