@@ -114,7 +114,7 @@ class ColourBlobStage(TrackedBlobStage):
         self._pool: ThreadPoolExecutor | None = None
         self.min_area, self.max_area = float(min_area), float(max_area)
         self.morph_close = int(morph_close)
-        self.fuser = MultiViewFuser(sub_config(FusionConfig, fusion, "blobs.fusion"))
+        self.fuser = MultiViewFuser(sub_config(FusionConfig, fusion, "blobs.fusion"), kernels)
         self.identity_config = sub_config(IdentityConfig, identity, "blobs.identity")
         self._kernel = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                   (2 * morph_close + 1, 2 * morph_close + 1))

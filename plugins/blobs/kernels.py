@@ -338,3 +338,182 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
                 mark[row + x] = 0
                 mark[row + stride - 1 - x] = 0
     return out[:n_out], True
+
+
+# --------------------------------------------------------------------------- fusion
+
+
+@numba.njit(cache=True, nogil=True)
+def pairwise_sum(a: np.ndarray) -> float:
+    """Sum of a 1D float64 array in numpy's order (``np.add.reduce`` over a contiguous
+    row: sequential below 8 values, 8 accumulators up to 128, halves beyond), so that a
+    kernel's sums have numpy's bits."""
+    n = a.shape[0]
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r = a[:8].copy()
+        i = 8
+        while i < n - (n % 8):
+            for j in range(8):
+                r[j] += a[i + j]
+            i += 8
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        while i < n:
+            res += a[i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return pairwise_sum(a[:n2]) + pairwise_sum(a[n2:])
+
+
+@numba.njit(cache=True, nogil=True)
+def _refine(views: np.ndarray, blob: np.ndarray, rows: np.ndarray, far: np.ndarray,
+            RT: np.ndarray, t: np.ndarray, focal: np.ndarray, thr: float, min_views: int):
+    """``MultiViewFuser._refine`` (same arithmetic): DLT from the (views, blob) pairs,
+    dropping the worst view while its error exceeds ``thr`` px. Returns (found, X [3],
+    views, blob, errors px, nearest blob per view within ``thr`` or -1 [N])."""
+    n_views = RT.shape[0]
+    nb = far.shape[2]
+    while views.shape[0] >= min_views:
+        k = views.shape[0]
+        A = np.empty((2 * k, 4))
+        for i in range(k):
+            A[2 * i:2 * i + 2] = rows[views[i], blob[i]]
+        _, _, vt = np.linalg.svd(A)
+        Xh = vt[-1]
+        X = Xh[:3] / Xh[3]
+        d2 = np.empty((n_views, nb))
+        z = np.empty(n_views)
+        for n in range(n_views):
+            pc = np.empty(3)
+            for j in range(3):  # numpy's X[None] @ RT + t, in its order
+                pc[j] = X[0] * RT[n, 0, j] + X[1] * RT[n, 1, j] + X[2] * RT[n, 2, j] + t[n, j]
+            z[n] = pc[2]
+            x, y = pc[0] / pc[2], pc[1] / pc[2]
+            for b in range(nb):
+                dx = x - far[0, n, b]
+                dy = y - far[1, n, b]
+                d2[n, b] = dx * dx + dy * dy
+        err = np.empty(k)
+        worst = 0
+        for i in range(k):
+            e = np.sqrt(d2[views[i], blob[i]]) * focal[views[i]]
+            err[i] = e if z[views[i]] > 0 else np.inf
+            if err[i] > err[worst] or (np.isnan(err[i]) and not np.isnan(err[worst])):
+                worst = i
+        if err[worst] <= thr:
+            near = np.full(n_views, -1, dtype=np.int64)
+            for n in range(n_views):
+                j = np.argmin(d2[n])
+                if np.sqrt(d2[n].min()) * focal[n] <= thr and z[n] > 1e-6:
+                    near[n] = j
+            return True, X, views, blob, err, near
+        keep = np.arange(k) != worst
+        views, blob = views[keep], blob[keep]
+    return (False, np.zeros(3), views, blob, np.zeros(0), np.full(n_views, -1, np.int64))
+
+
+@numba.njit(cache=True, nogil=True)
+def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.ndarray,
+                far: np.ndarray, RT: np.ndarray, t: np.ndarray, focal: np.ndarray,
+                thr: float, min_views: int, has_hull: bool, grid: np.ndarray,
+                lo: np.ndarray, origin: np.ndarray, voxel_size: float):
+    """One pass of ``MultiViewFuser.fuse``'s greedy triangulation (same arithmetic).
+
+    Args:
+        near: [C,N] int64 nearest blob of each candidate in each view within ``thr``
+            (-1: none); err_c [C,N] its error, px.
+        used: [N,B+1] bool blobs already taken (last column: "no blob"); updated.
+        rows, far: the fuser's ``_Views`` DLT rows [N,B,2,4] and padded points [2,N,B].
+        RT, t, focal: [N,3,3] R^T, [N,3] t, [N] focal length per view.
+        thr: max reprojection error, px; min_views: views a blob needs.
+        has_hull, grid, lo, origin, voxel_size: ``HullMask.contains``'s grid, its min
+            corner (voxel index) and the volume's origin (m) and voxel edge (m).
+
+    Returns:
+        X [F,3] metres, blob [F,N] int64 (-1: not a supporting view), err [F,N] px.
+    """
+    n_cand, n_views = near.shape
+    cons = np.zeros((n_cand, n_views), dtype=np.bool_)
+    err_z = np.zeros((n_cand, n_views))
+    for c in range(n_cand):
+        for v in range(n_views):
+            if near[c, v] >= 0:
+                cons[c, v] = not used[v, near[c, v]]
+                err_z[c, v] = err_c[c, v]
+    out_x = np.zeros((0, 3))
+    out_b = np.zeros((0, n_views), dtype=np.int64)
+    out_e = np.zeros((0, n_views))
+    xs, bs, es = [], [], []
+    prod = np.empty(n_views)
+    while True:
+        best, c = -np.inf, -1
+        best_support = 0
+        for i in range(n_cand):
+            support = 0
+            for v in range(n_views):
+                support += cons[i, v]
+                prod[v] = err_z[i, v] if cons[i, v] else 0.0
+            mean_err = (pairwise_sum(prod) / max(support, 1)) / thr
+            score = support - 0.5 * mean_err
+            if c < 0 or score > best:
+                best, c, best_support = score, i, support
+        if c < 0 or best_support < min_views:
+            break
+        views = np.nonzero(cons[c])[0]
+        cons[c, :] = False
+        found, X, fv, fb, fe, j2 = _refine(views, near[c, views], rows, far, RT, t, focal,
+                                           thr, min_views)
+        if not found:
+            continue
+        # views that agree with the refined point, then one refit
+        n_extra = 0
+        for v in range(n_views):
+            if j2[v] >= 0 and not used[v, j2[v]]:
+                n_extra += 1
+        if n_extra > fv.shape[0]:
+            extra = np.empty(n_extra, dtype=np.int64)
+            i = 0
+            for v in range(n_views):
+                if j2[v] >= 0 and not used[v, j2[v]]:
+                    extra[i] = v
+                    i += 1
+            found2, X2, fv2, fb2, fe2, _ = _refine(extra, j2[extra], rows, far, RT, t, focal,
+                                                   thr, min_views)
+            if found2 and fv2.shape[0] >= fv.shape[0]:
+                X, fv, fb, fe = X2, fv2, fb2, fe2
+        if has_hull:  # HullMask.contains
+            inside = True
+            idx = np.empty(3, dtype=np.int64)
+            for a in range(3):
+                idx[a] = np.int64(np.floor((X[a] - origin[a]) / voxel_size)) - lo[a]
+                if idx[a] < 0 or idx[a] >= grid.shape[a]:
+                    inside = False
+            if not inside or not grid[idx[0], idx[1], idx[2]]:
+                continue
+        brow = np.full(n_views, -1, dtype=np.int64)
+        erow = np.full(n_views, np.nan)
+        for i in range(fv.shape[0]):
+            used[fv[i], fb[i]] = True
+            brow[fv[i]] = fb[i]
+            erow[fv[i]] = fe[i]
+            for q in range(n_cand):
+                if near[q, fv[i]] == fb[i]:
+                    cons[q, fv[i]] = False
+        xs.append(X)
+        bs.append(brow)
+        es.append(erow)
+    if len(xs):
+        out_x = np.empty((len(xs), 3))
+        out_b = np.empty((len(xs), n_views), dtype=np.int64)
+        out_e = np.empty((len(xs), n_views))
+        for f in range(len(xs)):
+            out_x[f] = xs[f]
+            out_b[f] = bs[f]
+            out_e[f] = es[f]
+    return out_x, out_b, out_e

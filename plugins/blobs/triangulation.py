@@ -265,10 +265,14 @@ class MultiViewFuser:
 
     Args:
         config: ``FusionConfig`` (ray distance, reprojection error, views, hull margin).
+        kernels: "numba" (the greedy triangulation of each pass by the compiled
+            ``plugins.blobs.kernels.greedy_fuse``, same arithmetic and the same bits) or
+            "numpy" (the reference below).
     """
 
-    def __init__(self, config: FusionConfig = DEFAULT_FUSION) -> None:
+    def __init__(self, config: FusionConfig = DEFAULT_FUSION, kernels: str = "numba") -> None:
         self.config = config
+        self.kernels = kernels
         self.max_ray_dist = float(config.max_ray_dist)
         self.max_reproj_px = float(config.max_reproj_px)
         self.min_views = int(config.min_views)
@@ -443,6 +447,9 @@ class MultiViewFuser:
             _, first = np.unique(_row_keys(near[order], vw.xn.shape[1]), return_index=True)
             keep = np.sort(order[first])
             near, err_c = near[keep], err_c[keep]
+            if self.kernels == "numba":
+                out += self._greedy_compiled(near, err_c, used, vw, thr, hull, kind)
+                continue
             # consistent = agreeing and unused; a picked candidate's row is cleared
             cons = (near >= 0) & ~used[vidx, near]
             err_z = np.where(near >= 0, err_c, 0.0)
@@ -472,6 +479,27 @@ class MultiViewFuser:
                 used[views, blob] = True
                 cons[:, views] &= near[:, views] != blob
                 out.append(self._blob3d(X, views, blob, err, vw, kind))
+        return out
+
+    def _greedy_compiled(self, near: np.ndarray, err_c: np.ndarray, used: np.ndarray,
+                         vw: _Views, thr: float, hull: HullMask | None, kind: str
+                         ) -> list[Blob3D]:
+        """The greedy loop of one pass of ``fuse`` by ``kernels.greedy_fuse`` (``used``
+        updated in place)."""
+        from plugins.blobs.kernels import greedy_fuse  # compiled on first use
+
+        grid = hull.grid if hull is not None else np.zeros((1, 1, 1), dtype=bool)
+        lo = hull.lo if hull is not None else np.zeros(3, dtype=np.int64)
+        origin = np.asarray(hull.origin if hull is not None else np.zeros(3), dtype=np.float64)
+        X, blob, err = greedy_fuse(
+            np.ascontiguousarray(near, dtype=np.int64), np.ascontiguousarray(err_c), used,
+            vw.rows, vw.far, self.RT, self.t, self.focal, float(thr), self.min_views,
+            hull is not None, grid, np.asarray(lo, dtype=np.int64), origin,
+            float(hull.voxel_size) if hull is not None else 1.0)
+        out = []
+        for f in range(len(X)):
+            views = np.flatnonzero(blob[f] >= 0)
+            out.append(self._blob3d(X[f], views, blob[f, views], err[f, views], vw, kind))
         return out
 
     @staticmethod
