@@ -355,13 +355,19 @@ def pairwise_sum(a: np.ndarray) -> float:
             res += a[i]
         return res
     if n <= 128:
-        r = a[:8].copy()
+        r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
         i = 8
         while i < n - (n % 8):
-            for j in range(8):
-                r[j] += a[i + j]
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
             i += 8
-        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
         while i < n:
             res += a[i]
             i += 1
@@ -517,3 +523,115 @@ def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.
             out_b[f] = bs[f]
             out_e[f] = es[f]
     return out_x, out_b, out_e
+
+
+@numba.njit(cache=True, nogil=True)
+def ray_candidates(views: np.ndarray, d: np.ndarray, o: np.ndarray, dots: np.ndarray,
+                   reach: np.ndarray, center_gap2: np.ndarray, max_ray_dist2: float,
+                   has_hull: bool, padded: np.ndarray, top: np.ndarray, strides: np.ndarray,
+                   shift: np.ndarray, origin: np.ndarray, voxel_size: float) -> np.ndarray:
+    """``MultiViewFuser._candidates`` after its matrix products (same arithmetic):
+    midpoints [Q,3] (m) of the ray pairs i < j of different views that pass within
+    ``max_ray_dist`` and, with a hull, lie in it (``HullMask.__call__``: ``padded`` flat
+    grid, ``top`` its last index per axis, ``strides``, ``shift`` = lo - 1).
+
+    Args:
+        views: [K] view of each ray; d, o: [K,3] unit directions and origins.
+        dots: [K,K] d @ d.T; reach: [K,K] d @ o.T; center_gap2: [N,N] squared
+            distances between camera centres, m^2.
+    """
+    k = views.shape[0]
+    out = np.empty((max(k * (k - 1) // 2, 1), 3))
+    q = 0
+    for i in range(k):
+        for j in range(i + 1, k):
+            if views[i] == views[j]:
+                continue
+            b = dots[i, j]
+            dd = reach[i, i] - reach[i, j]
+            e = reach[j, i] - reach[j, j]
+            den = 1.0 - b * b
+            ok = den > 1e-9
+            if not ok:
+                den = 1.0
+            s = (b * e - dd) / den
+            t = (e - b * dd) / den
+            gap2 = center_gap2[views[i], views[j]] + s * s + t * t + 2.0 * (
+                s * dd - t * e - s * t * b)
+            if not (ok and s > 0 and t > 0 and gap2 <= max_ray_dist2):
+                continue
+            for a in range(3):
+                out[q, a] = 0.5 * ((o[i, a] + s * d[i, a]) + (o[j, a] + t * d[j, a]))
+            if has_hull:
+                flat = 0
+                for a in range(3):
+                    ix = np.int64(np.floor((out[q, a] - origin[a]) / voxel_size)) - shift[a]
+                    ix = min(max(ix, 0), top[a])
+                    flat += ix * strides[a]
+                if not padded[flat]:
+                    continue
+            q += 1
+    return out[:q]
+
+
+@numba.njit(cache=True, nogil=True)
+def closest_blobs(pc: np.ndarray, far: np.ndarray, focal: np.ndarray):
+    """``MultiViewFuser._closest(_sq_dists(...))`` from the projected points pc [N,C,3]
+    (camera coordinates): nearest blob [N,C], its error [N,C] px, in front [N,C]."""
+    n_views, n_pts = pc.shape[0], pc.shape[1]
+    nb = far.shape[2]
+    j = np.zeros((n_views, n_pts), dtype=np.int64)
+    err = np.empty((n_views, n_pts))
+    front = np.empty((n_views, n_pts), dtype=np.bool_)
+    for n in range(n_views):
+        for c in range(n_pts):
+            z = pc[n, c, 2]
+            x, y = pc[n, c, 0] / z, pc[n, c, 1] / z
+            best, arg = np.inf, -1
+            for b in range(nb):
+                dx = x - far[0, n, b]
+                dy = y - far[1, n, b]
+                v = dx * dx + dy * dy
+                if np.isnan(v):  # numpy's min and argmin: the first NaN wins
+                    best, arg = v, b
+                    break
+                if arg < 0 or v < best:
+                    best, arg = v, b
+            j[n, c] = arg
+            err[n, c] = np.sqrt(best) * focal[n]
+            front[n, c] = z > 1e-6
+    return j, err, front
+
+
+@numba.njit(cache=True, nogil=True)
+def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.ndarray:
+    """``fuse``'s de-duplication: of the candidates with equal ``near`` rows [C,N], the
+    one with the smallest mean error (ties: the first), ascending indices. The mean is
+    summed in view order (numpy's order over the transposed table)."""
+    n_cand, n_views = near.shape
+    mean = np.empty(n_cand)
+    for c in range(n_cand):
+        s = 0.0
+        cnt = 0
+        for v in range(n_views):
+            if near[c, v] >= 0:
+                s += err_c[c, v]
+                cnt += 1
+            else:
+                s += 0.0
+        mean[c] = s / max(cnt, 1)
+    order = np.argsort(mean, kind="mergesort")  # stable
+    base = np.int64(bmax + 1)
+    seen = numba.typed.Dict.empty(numba.types.int64, numba.types.boolean)
+    keep = np.zeros(n_cand, dtype=np.bool_)
+    for i in range(n_cand):
+        c = order[i]
+        key = np.int64(0)
+        w = np.int64(1)
+        for v in range(n_views):
+            key += (near[c, v] + 1) * w
+            w *= base
+        if key not in seen:
+            seen[key] = True
+            keep[c] = True
+    return np.flatnonzero(keep)

@@ -231,13 +231,19 @@ def _near(points: np.ndarray, hull: HullMask | None) -> np.ndarray:
     return hull(points)
 
 
+def _row_keys_overflow(near: np.ndarray, bmax: int) -> bool:
+    """Whether ``_row_keys`` of ``near`` [C,N] would overflow int64 (then it compares
+    the rows themselves)."""
+    return near.shape[1] * math.log2(bmax + 1) >= 62
+
+
 def _row_keys(near: np.ndarray, bmax: int) -> np.ndarray:
     """One integer per row of ``near`` [C,N] (values -1..bmax-1), equal iff the rows are:
     ``np.unique`` on these is much faster than ``np.unique(near, axis=0)`` and gives the
     same first occurrences. Falls back to the rows themselves when the key would
     overflow int64."""
     base = bmax + 1
-    if near.shape[1] * math.log2(base) >= 62:  # pragma: no cover - e.g. 8 views, > 200 blobs
+    if _row_keys_overflow(near, bmax):  # pragma: no cover - e.g. 8 views, > 200 blobs
         return np.unique(near, axis=0, return_inverse=True)[1].ravel()
     weights = base ** np.arange(near.shape[1], dtype=np.int64)
     return (near.astype(np.int64) + 1) @ weights
@@ -372,6 +378,20 @@ class MultiViewFuser:
         # the dot products of every pair from two small tables (rays . rays, rays . camera
         # centres) instead of [pairs, 3] arithmetic; w0 = o_i - o_j
         dots, reach = d @ d.T, d @ o.T
+        if self.kernels == "numba":
+            from plugins.blobs.kernels import ray_candidates
+
+            if hull is None:
+                pad, top, strides, shift = (np.zeros(1, dtype=bool),) + (np.zeros(3, np.int64),) * 3
+                origin, size = np.zeros(3), 1.0
+            else:
+                pad, top, strides = hull._flat, hull._top, hull._strides
+                shift, origin, size = hull.lo - 1, hull.origin, hull.voxel_size
+            return ray_candidates(views, d, o, dots, reach, self.center_gap2,
+                                  self.max_ray_dist ** 2, hull is not None, pad,
+                                  np.asarray(top, np.int64), np.asarray(strides, np.int64),
+                                  np.asarray(shift, np.int64),
+                                  np.asarray(origin, np.float64), float(size))
         b = dots[i, j]  # d_i . d_j
         dd = reach[i, i] - reach[i, j]  # d_i . w0
         e = reach[j, i] - reach[j, j]  # d_j . w0
@@ -436,10 +456,23 @@ class MultiViewFuser:
         for thr in (0.5 * self.max_reproj_px, self.max_reproj_px):
             if int(vw.count.sum()) - int(used[:, :-1].sum()) < self.min_views:
                 break
-            if closest is None:
+            if closest is None and self.kernels == "numba":
+                from plugins.blobs.kernels import closest_blobs
+
+                closest = closest_blobs(cand @ self.RT + self.t[:, None, :], vw.far,
+                                        self.focal)
+            elif closest is None:
                 xy, z = self._project(cand)
                 closest = self._closest(self._sq_dists(xy, vw), z)
             near, err_c = self._threshold(*closest, thr)  # [C,N]
+            if self.kernels == "numba" and not _row_keys_overflow(near, vw.xn.shape[1]):
+                from plugins.blobs.kernels import distinct_candidates
+
+                keep = distinct_candidates(np.ascontiguousarray(near), err_c,
+                                           vw.xn.shape[1])
+                out += self._greedy_compiled(near[keep], err_c[keep], used, vw, thr, hull,
+                                             kind)
+                continue
             # many ray pairs describe the same blob: keep one candidate per set of
             # agreeing 2D blobs, the one with the smallest error
             mean_all = np.where(near >= 0, err_c, 0).sum(1) / np.maximum((near >= 0).sum(1), 1)
@@ -447,7 +480,7 @@ class MultiViewFuser:
             _, first = np.unique(_row_keys(near[order], vw.xn.shape[1]), return_index=True)
             keep = np.sort(order[first])
             near, err_c = near[keep], err_c[keep]
-            if self.kernels == "numba":
+            if self.kernels == "numba":  # the overflow case (huge blob counts)
                 out += self._greedy_compiled(near, err_c, used, vw, thr, hull, kind)
                 continue
             # consistent = agreeing and unused; a picked candidate's row is cleared
