@@ -6,4 +6,5 @@ max_sweeps: 5
 use_unobserved: true
 merged_radius: 0.0
 graph: pairs
+kernels: numba          # numba: compiled data term, neighbour graph and energy (plugins/segmentation/kernels.py) | numpy: the reference
 temporal_weight: 0.0   # > 0: previous frame's labels in the data term (few cameras)

@@ -53,7 +53,8 @@ def blob_arrays(
 
 
 def inverse_distance_term(
-    centers: np.ndarray, positions: np.ndarray, member: np.ndarray, eps: float
+    centers: np.ndarray, positions: np.ndarray, member: np.ndarray, eps: float,
+    kernels: str = "numpy",
 ) -> np.ndarray:
     """The paper's data term g [M,P]: ``g[v, j] = sum of 1/max(d, eps)`` over the sources
     (blobs, metres) that do NOT belong to ``persons[j]``.
@@ -63,10 +64,18 @@ def inverse_distance_term(
         positions: [S,3] source positions, metres.
         member: [S,P] bool membership of each source.
         eps: distance floor, metres.
+        kernels: "numba": by ``plugins.segmentation.kernels.inverse_distance_term``
+            (same bits); "numpy": cdist and a matrix product (the reference).
     """
     m, p = len(centers), member.shape[1]
     if len(positions) == 0 or m == 0:
         return np.zeros((m, p))
+    if kernels == "numba":
+        from plugins.segmentation.kernels import inverse_distance_term as compiled
+
+        return compiled(np.ascontiguousarray(centers, dtype=np.float64),
+                        np.ascontiguousarray(positions, dtype=np.float64),
+                        np.ascontiguousarray(member, dtype=bool), float(eps))
     inv = cdist(centers, positions)  # [M,S] metres, turned into 1/max(d, eps) in place
     np.maximum(inv, eps, out=inv)
     np.reciprocal(inv, out=inv)

@@ -45,7 +45,8 @@ class GraphCut(PottsStage):
         merged_radius: voxels within this distance (metres) of a merged blob also get the
             blob's other person as ``secondary`` label (0 disables).
         temporal_weight: weight of the previous frame's labels in the data term (0 = off).
-        k, eps, neighbourhood, max_sweeps, graph: the energy and its minimisation, see
+        k, eps, neighbourhood, max_sweeps, graph, kernels: the energy and its
+            minimisation, see
             ``plugins.segmentation.potts.PottsStage``.
     """
 
@@ -82,18 +83,24 @@ class GraphCut(PottsStage):
         if isinstance(x, Segmentation):
             return x
         volume, persons, pos, member, cols = x.volume, x.persons, x.pos, x.member, x.cols
-        centers = volume.centers
-        unary = inverse_distance_term(centers, pos, member, self.eps)
+        if self.kernels == "numba":
+            from plugins.segmentation.kernels import voxel_centers
+
+            centers = voxel_centers(volume.origin, volume.indices, float(volume.voxel_size))
+        else:
+            centers = volume.centers
+        unary = inverse_distance_term(centers, pos, member, self.eps, self.kernels)
         if self.temporal_weight > 0:
             extra = self._temporal_term(centers, persons)
             if extra is not None:
                 unary = unary + self.temporal_weight * extra
         t1 = time.perf_counter()
-        grid = VoxelGrid.build(volume.indices, self.neighbourhood)
+        grid = VoxelGrid.build(volume.indices, self.neighbourhood, self.kernels)
         t2 = time.perf_counter()
-        lab = minimise_potts(grid, unary, self.k, cols, self.max_sweeps, self.graph)
+        lab = minimise_potts(grid, unary, self.k, cols, self.max_sweeps, self.graph,
+                             self.kernels)
         t3 = time.perf_counter()
-        energy = potts_energy(grid, unary, lab, self.k)
+        energy = potts_energy(grid, unary, lab, self.k, self.kernels)
         labels = np.asarray(persons, dtype=np.int16)[lab]
         secondary = secondary_near_merged(centers, labels, result.blobs, self.merged_radius)
         t4 = time.perf_counter()

@@ -79,7 +79,17 @@ class VoxelGrid:
     blocks: np.ndarray
 
     @classmethod
-    def build(cls, indices: np.ndarray, neighbourhood: int) -> VoxelGrid:
+    def build(cls, indices: np.ndarray, neighbourhood: int, kernels: str = "numpy"
+              ) -> VoxelGrid:
+        """The grid of voxel indices [M,3] (M >= 1); ``kernels="numba"``: by the compiled
+        ``plugins.segmentation.kernels.neighbour_pairs`` (the same arrays)."""
+        if kernels == "numba":
+            from plugins.segmentation.kernels import neighbour_pairs
+
+            offsets, weights = neighbour_offsets(neighbourhood)
+            shape, keys, u, v, w, blocks = neighbour_pairs(
+                np.ascontiguousarray(np.asarray(indices).reshape(-1, 3)), offsets, weights)
+            return cls(tuple(int(s) for s in shape), keys, offsets, weights, u, v, w, blocks)
         # [3,M] layout: numpy's axis-0 reductions over an [M,3] array are slow
         it = np.ascontiguousarray(np.asarray(indices).reshape(-1, 3).T, dtype=np.int64)
         lo, hi = it.min(axis=1), it.max(axis=1)
@@ -124,12 +134,18 @@ class VoxelGrid:
 
 
 def potts_energy(
-    grid: VoxelGrid, unary: np.ndarray, labels: np.ndarray, k: float
+    grid: VoxelGrid, unary: np.ndarray, labels: np.ndarray, k: float, kernels: str = "numpy"
 ) -> float:
-    """E = k * sum_v unary[v, labels[v]] + H(labels); labels [M] are column indices."""
+    """E = k * sum_v unary[v, labels[v]] + H(labels); labels [M] are column indices.
+    ``kernels="numba"``: by ``plugins.segmentation.kernels.potts_energy`` (same bits)."""
     labels = np.asarray(labels, dtype=np.int64)
     if len(labels) == 0:
         return 0.0
+    if kernels == "numba":
+        from plugins.segmentation.kernels import potts_energy as compiled
+
+        return float(compiled(grid.pairs_u, grid.pairs_v, grid.pairs_w,
+                              np.ascontiguousarray(unary, dtype=np.float64), labels, float(k)))
     data = float(unary[np.arange(len(labels)), labels].sum())
     return k * data + grid.smoothness(labels)
 
@@ -254,6 +270,7 @@ def minimise_potts(
     columns: np.ndarray,
     max_sweeps: int = 5,
     builder: str = "grid",
+    kernels: str = "numpy",
 ) -> np.ndarray:
     """Minimise E = k*G + H over labels restricted to ``columns`` of ``unary`` [M,P].
 
@@ -276,12 +293,12 @@ def minimise_potts(
         return np.where(x, b, a).astype(np.int64)
     sub = k * unary[:, columns]
     labels = np.argmin(sub, axis=1).astype(np.int64)
-    best = potts_energy(grid, sub, labels, 1.0)
+    best = potts_energy(grid, sub, labels, 1.0, kernels)
     for _ in range(max_sweeps):
         improved = False
         for alpha in range(len(columns)):
             cand = expansion_move(grid, sub, labels, alpha, builder)
-            e = potts_energy(grid, sub, cand, 1.0)
+            e = potts_energy(grid, sub, cand, 1.0, kernels)
             if e < best - 1e-9 * max(1.0, abs(best)):
                 labels, best, improved = cand, e, True
         if not improved:
@@ -303,6 +320,8 @@ class PottsStage(SegmentationStage):
         max_sweeps: alpha-expansion sweeps for three or more people.
         graph: ``pairs`` (one vectorised add_edges over the occupied pairs) or ``grid``
             (PyMaxflow grid functions over the bounding box); same cut.
+        kernels: "numba" (data term, neighbour graph and energy by the compiled
+            ``plugins.segmentation.kernels``, same bits) or "numpy" (the reference).
     """
 
     requires = ("volume", "blobs")
@@ -312,7 +331,8 @@ class PottsStage(SegmentationStage):
 
     def __init__(self, *, k: float = 0.05, eps: float = 0.02,
                  neighbourhood: Literal[6, 26] = 6, max_sweeps: int = 5,
-                 graph: Literal["grid", "pairs"] = "pairs") -> None:
+                 graph: Literal["grid", "pairs"] = "pairs",
+                 kernels: Literal["numba", "numpy"] = "numba") -> None:
         super().__init__()
         if not k > 0:
             raise ConfigError(f"{self.plugin}: k must be > 0, got {k}")
@@ -325,3 +345,6 @@ class PottsStage(SegmentationStage):
         self.neighbourhood = check_neighbourhood(neighbourhood)
         self.max_sweeps = int(max_sweeps)
         self.graph = check_builder(graph)
+        if kernels not in ("numba", "numpy"):
+            raise ConfigError(f"{self.plugin}: kernels must be numba or numpy, got {kernels!r}")
+        self.kernels = kernels

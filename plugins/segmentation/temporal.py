@@ -111,9 +111,10 @@ class Temporal(PottsStage):
         unary = inv.sum(axis=1, keepdims=True) - inv  # sum over the *other* persons
         cols = np.flatnonzero(np.isfinite(dist).all(axis=0))
         t1 = time.perf_counter()
-        grid = VoxelGrid.build(volume.indices, self.neighbourhood)
-        lab = minimise_potts(grid, unary, self.k, cols, self.max_sweeps, self.graph)
-        energy = potts_energy(grid, unary, lab, self.k)
+        grid = VoxelGrid.build(volume.indices, self.neighbourhood, self.kernels)
+        lab = minimise_potts(grid, unary, self.k, cols, self.max_sweeps, self.graph,
+                             self.kernels)
+        energy = potts_energy(grid, unary, lab, self.k, self.kernels)
         t2 = time.perf_counter()
         seg = Segmentation(np.asarray(persons, dtype=np.int16)[lab], persons, None, energy)
         self._remember(centers, seg)
