@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from typing import Literal
 
 import cv2
+import numba
 import numpy as np
 
 from framework.data import VoxelVolume
@@ -42,6 +43,7 @@ from framework.registry import hookimpl
 from framework.stages import FrameResult, ReconstructionStage, SequenceInfo
 
 OUTSIDE_MODES = ("keep", "reject")
+_BOX2 = np.ones((2, 2), np.uint8)  # the 2x2 dilation of the bilinear test
 TESTS = ("center", "bilinear", "corners")
 
 
@@ -151,6 +153,65 @@ def pixel_lut(rig: CameraRig, points: np.ndarray, rounding: str = "nearest") -> 
     return lut
 
 
+@numba.njit(cache=True, nogil=True)
+def carve_lut(flat: np.ndarray, views: np.ndarray, lut: np.ndarray, allowed: int,
+              alive: np.ndarray) -> np.ndarray:
+    """``VisualHull.carve``'s loop over the views, compiled: ascending flat ids (int64)
+    of the voxels that at most ``allowed`` of ``views`` reject. One gather and
+    compaction per view over the voxels still alive, fused (no temporaries).
+
+    Args:
+        flat: [N, H*W+1] bool per-view test masks with the "outside" sentinel last
+            (``VisualHull._flat``).
+        views: [K] the voting views, in the order they are tested.
+        lut: [N,V] int32 pixel of each voxel in each view (-1: the sentinel).
+        allowed: rejections a voxel may take.
+        alive: [V] int64 work buffer.
+    """
+    n_vox = lut.shape[1]
+    sentinel = flat.shape[1] - 1
+    n = 0
+    if allowed == 0:
+        v = views[0]
+        for i in range(n_vox):  # the first view over every voxel
+            p = lut[v, i]
+            if flat[v, p if p >= 0 else sentinel]:
+                alive[n] = i
+                n += 1
+        for k in range(1, views.shape[0]):
+            v = views[k]
+            m = 0
+            for j in range(n):
+                i = alive[j]
+                p = lut[v, i]
+                if flat[v, p if p >= 0 else sentinel]:
+                    alive[m] = i
+                    m += 1
+            n = m
+            if n == 0:
+                break
+        return alive[:n].copy()
+    rejects = np.zeros(n_vox, dtype=np.int64)
+    for i in range(n_vox):
+        alive[i] = i
+    n = n_vox
+    for k in range(views.shape[0]):
+        v = views[k]
+        m = 0
+        for j in range(n):
+            i = alive[j]
+            p = lut[v, i]
+            r = rejects[j] + (0 if flat[v, p if p >= 0 else sentinel] else 1)
+            if r <= allowed:
+                alive[m] = i
+                rejects[m] = r
+                m += 1
+        n = m
+        if n == 0:
+            break
+    return alive[:n].copy()
+
+
 class VisualHull(ReconstructionStage):
     """Shape from silhouettes by LUT gather (see the module docstring).
 
@@ -168,6 +229,9 @@ class VisualHull(ReconstructionStage):
         test: "bilinear" (default: any of the 2x2 pixels around the centre's projection
             in the mask), "center" (the pixel of the voxel centre) or "corners" (any
             corner in the mask, Open3D's rule).
+        kernels: "numba" (``carve_lut``: the gathers of the center and bilinear tests
+            and their compaction in one compiled pass per view; the same voxels) or
+            "numpy" (the reference; the corners test always).
     """
 
     def __init__(
@@ -178,6 +242,7 @@ class VisualHull(ReconstructionStage):
         min_views: int | None = None,
         dilate_px: int = 0,
         test: Literal["center", "bilinear", "corners"] = "bilinear",
+        kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:
@@ -189,6 +254,9 @@ class VisualHull(ReconstructionStage):
             raise ConfigError(f"reconstruction.test must be one of {TESTS}, got {test!r}")
         if int(dilate_px) < 0:
             raise ConfigError(f"reconstruction.dilate_px must be >= 0, got {dilate_px}")
+        if kernels not in ("numba", "numpy"):
+            raise ConfigError(f"reconstruction.kernels must be numba or numpy, got {kernels!r}")
+        self.kernels = kernels
         self.shape = grid_shape(resolution)
         self.bounds = None if bounds is None else np.asarray(bounds, dtype=np.float64)
         self.outside = outside
@@ -217,6 +285,7 @@ class VisualHull(ReconstructionStage):
         hw = (rig[0].height * rig[0].width) if len(rig) else 0
         self._flat = np.zeros((len(rig), hw + 1), dtype=bool)
         self._flat[:, -1] = self.outside == "keep"
+        self._alive: np.ndarray | None = None  # carve_lut's work buffer
         self._kernel = (
             cv2.getStructuringElement(
                 cv2.MORPH_ELLIPSE, (2 * self.dilate_px + 1, 2 * self.dilate_px + 1)
@@ -241,20 +310,28 @@ class VisualHull(ReconstructionStage):
         if len(views) == 0:
             return np.zeros(0, dtype=np.int64)
         hw = self._flat.shape[1] - 1
+        compiled = self.kernels == "numba" and self.test != "corners"
         for v in views:
             m = silhouettes[v]
             if self._kernel is not None:
                 m = cv2.dilate(m.view(np.uint8), self._kernel).view(bool)
+            if compiled and self.test == "bilinear":  # straight into the test buffer
+                cv2.dilate(m.view(np.uint8), _BOX2, anchor=(0, 0),
+                           dst=self._flat[v, :hw].view(np.uint8).reshape(m.shape))
+                continue
             if self.test in ("corners", "bilinear"):
                 # bilinear lookup > 0 <=> any of the 2x2 pixels right/below is set
-                m = cv2.dilate(m.view(np.uint8), np.ones((2, 2), np.uint8),
-                               anchor=(0, 0)).view(bool)
+                m = cv2.dilate(m.view(np.uint8), _BOX2, anchor=(0, 0)).view(bool)
             self._flat[v, :hw] = m.reshape(-1)
         area = np.array([np.count_nonzero(self._flat[v, :hw]) for v in views])
         if not area.any():
             return np.zeros(0, dtype=np.int64)  # nothing seen anywhere: nothing there
         # views with the smallest masks first: they reject the most voxels early
         views = views[np.argsort(area, kind="stable")]
+        if compiled:
+            if self._alive is None:
+                self._alive = np.empty(self.lut.shape[1], dtype=np.int64)
+            return carve_lut(self._flat, views, self.lut, int(allowed), self._alive)
         alive: np.ndarray | None = None
         rejects: np.ndarray | None = None
         for v in views:
