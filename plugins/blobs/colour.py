@@ -122,6 +122,10 @@ class ColourBlobStage(TrackedBlobStage):
         self._offs = K.kernel_offsets(self._kernel)
         self._scratch: dict[int, K.Scratch] = {}
 
+    def prepare(self, rig, info) -> None:
+        super().prepare(rig, info)
+        self._table()  # the colour table now (~0.5 s once per process), not in frame 1
+
     def colour_key(self) -> tuple | None:
         """What ``classify`` depends on (the cache key of its colour table); None: no
         table (the numpy path)."""
