@@ -52,6 +52,12 @@ def blob_arrays(
     return pos, member.reshape(len(kept), len(persons))
 
 
+COMPILED_MAX_PERSONS = 3
+"""Up to this many persons the compiled data term sums in the matrix product's order
+(source after source); with more, BLAS blocks the sums differently (a last-bit
+difference), so the numpy product is used."""
+
+
 def inverse_distance_term(
     centers: np.ndarray, positions: np.ndarray, member: np.ndarray, eps: float,
     kernels: str = "numpy",
@@ -65,12 +71,13 @@ def inverse_distance_term(
         member: [S,P] bool membership of each source.
         eps: distance floor, metres.
         kernels: "numba": by ``plugins.segmentation.kernels.inverse_distance_term``
-            (same bits); "numpy": cdist and a matrix product (the reference).
+            (same bits) for up to ``COMPILED_MAX_PERSONS`` persons; "numpy": cdist and a
+            matrix product (the reference).
     """
     m, p = len(centers), member.shape[1]
     if len(positions) == 0 or m == 0:
         return np.zeros((m, p))
-    if kernels == "numba":
+    if kernels == "numba" and p <= COMPILED_MAX_PERSONS:
         from plugins.segmentation.kernels import inverse_distance_term as compiled
 
         return compiled(np.ascontiguousarray(centers, dtype=np.float64),
