@@ -5,6 +5,7 @@ name: keypoints
 format: null               # null = the keypoints' own; coco17 | halpe26 | body25 | body25_hands | wholebody133
 min_confidence: 0.3        # keypoints below this detector confidence are ignored
 group_fusion: true         # fuse each 2D person's hands and feet together (the per-view person grouping)
+kernels: numba             # numba: the fusion's compiled kernels (plugins/blobs/kernels.py) | numpy: the reference
 fusion:                    # multi-view triangulation (plugins/blobs/triangulation.py)
   max_ray_dist: 0.08       # metres between the two rays of a match (keypoints are noisier than colour blobs)
   max_reproj_px: 12.0      # pixels: reprojection error of a supporting view (6 with 3 px noise loses views: 19 mm vs 16 mm)

@@ -36,7 +36,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -153,6 +153,7 @@ class KeypointBlobs(TrackedBlobStage):
         group_fusion: fuse each 2D person's hands and feet together (module doc).
         fusion: triangulation sub-config (``FusionConfig`` keys).
         identity: identity-tracking sub-config (``IdentityConfig`` keys).
+        kernels: "numba" (the fusion's compiled kernels, ``MultiViewFuser``) or "numpy".
     """
 
     requires = ("volume",)
@@ -160,9 +161,11 @@ class KeypointBlobs(TrackedBlobStage):
     def __init__(self, format: str | None = None, min_confidence: float = 0.3,
                  group_fusion: bool = True,
                  fusion: FusionConfig | Mapping[str, Any] | None = KEYPOINT_FUSION,
-                 identity: IdentityConfig | Mapping[str, Any] | None = DEFAULT_IDENTITY
-                 ) -> None:
+                 identity: IdentityConfig | Mapping[str, Any] | None = DEFAULT_IDENTITY,
+                 kernels: Literal["numba", "numpy"] = "numba") -> None:
         super().__init__()
+        if kernels not in ("numba", "numpy"):
+            raise ConfigError(f"blobs.kernels must be numba or numpy, got {kernels!r}")
         if format is not None and format not in FORMATS:
             raise ConfigError(f"blobs.format is {format!r}; use one of {sorted(FORMATS)} "
                               f"or null (the keypoints' own)")
@@ -173,7 +176,7 @@ class KeypointBlobs(TrackedBlobStage):
         self.group_fusion = bool(group_fusion)
         if fusion is None or isinstance(fusion, Mapping):  # keys not given: this plugin's
             fusion = {**dataclasses.asdict(KEYPOINT_FUSION), **dict(fusion or {})}
-        self.fuser = MultiViewFuser(sub_config(FusionConfig, fusion, "blobs.fusion"))
+        self.fuser = MultiViewFuser(sub_config(FusionConfig, fusion, "blobs.fusion"), kernels)
         self.identity_config = sub_config(IdentityConfig, identity, "blobs.identity")
         self._extractors: dict[str, PartExtractor] = {}
         self.timings: dict[str, float] = {}
