@@ -13,6 +13,13 @@ and the median over the frames is printed, with the sub-steps the stage times it
 (``blobs.detect`` ...). The ratio numpy / numba does not drift with the machine.
 Each configuration's outputs are compared with the numpy reference's: ``same`` says
 whether they are bit-identical on every frame.
+
+``--clock cpu`` (default) reads every timer (the stages' own sub-step timers too) as
+the calling thread's CPU time (``time.thread_time``), so time the process spends
+preempted by other processes does not count: on a shared, oversubscribed machine the
+wall-clock minimum over a few rounds is still inflated, the CPU time is not. Threads
+cannot be judged by one thread's CPU time, so the 2-thread configuration runs only with
+``--clock wall``.
 """
 
 from __future__ import annotations
@@ -125,7 +132,14 @@ def main(argv: list[str] | None = None, emit: Callable[[str], None] = print) -> 
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--stages", nargs="+", default=list(CONFIGS))
+    ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                    help="cpu: thread CPU time (preemption excluded); wall: perf_counter")
     args = ap.parse_args(argv)
+    if args.clock == "cpu":
+        # every timer of the process, the stages' own included, reads thread CPU time
+        time.perf_counter = time.thread_time
+        for stage in CONFIGS:
+            CONFIGS[stage] = [(n, c) for n, c in CONFIGS[stage] if c.get("threads", 1) == 1]
     reg = default_registry()
     for seq in args.sequences:
         cfg = {"seed": 0, "frames": {"start": 0, "stop": args.frames, "step": 1},
@@ -137,7 +151,7 @@ def main(argv: list[str] | None = None, emit: Callable[[str], None] = print) -> 
         ds = reg.build("dataset", {"name": seq}, seed=0)
         rig, info = ds.rig, ds.info()
         emit(f"\n{seq}, {len(s.results)} frames, min over {args.rounds} rounds per frame, "
-             "median over frames (ms):\n")
+             f"median over frames (ms, {args.clock} clock):\n")
         emit("| stage | kernels | step | ms | numpy / this | same output |")
         emit("|---|---|---|---:|---:|---|")
         for stage in args.stages:
