@@ -6,7 +6,8 @@ per-kind colour masks on one canvas (``classify``, the subclass's), each kind's 
 closed and labelled into 2D blobs (``plugins.blobs.labelling``), each kind's 2D blobs
 are triangulated into 3D blobs (``plugins.blobs.triangulation``, the ``fusion``
 sub-config), and the 3D blobs get part names and person ids (``plugins.blobs.identity``,
-the ``identity`` sub-config).
+the ``identity`` sub-config). ``kernels: numba`` runs detection and triangulation by the
+compiled kernels of ``plugins.blobs.kernels`` (the same bits as this numpy code).
 """
 
 from __future__ import annotations

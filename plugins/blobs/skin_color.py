@@ -48,7 +48,9 @@ class SkinColorBlobs(ColourBlobStage):
         color_space: "hsv" or "ycrcb" (the space of the thresholds).
         skin_lower, skin_upper: [3] inclusive bounds of skin pixels in ``color_space``.
         shoe_lower, shoe_upper: [3] inclusive bounds of shoe pixels.
-        threads, min_area, max_area, morph_close: detection; fusion: triangulation
+        threads, kernels, min_area, max_area, morph_close: detection (``kernels="numba"``:
+            the compiled per-view detector over a table of every RGB colour's classes,
+            ``plugins.blobs.kernels.detect_view``); fusion: triangulation
             (``plugins.blobs.triangulation.FusionConfig``); identity: tracking
             (``plugins.blobs.identity.IdentityConfig``); see
             ``plugins.blobs.colour.ColourBlobStage``.
