@@ -48,7 +48,9 @@ class SkinColorBlobs(ColourBlobStage):
         color_space: "hsv" or "ycrcb" (the space of the thresholds).
         skin_lower, skin_upper: [3] inclusive bounds of skin pixels in ``color_space``.
         shoe_lower, shoe_upper: [3] inclusive bounds of shoe pixels.
-        threads, min_area, max_area, morph_close: detection; fusion: triangulation
+        threads, kernels, min_area, max_area, morph_close: detection (``kernels="numba"``:
+            the compiled per-view detector over a table of every RGB colour's classes,
+            ``plugins.blobs.kernels.detect_view``); fusion: triangulation
             (``plugins.blobs.triangulation.FusionConfig``); identity: tracking
             (``plugins.blobs.identity.IdentityConfig``); see
             ``plugins.blobs.colour.ColourBlobStage``.
@@ -71,6 +73,12 @@ class SkinColorBlobs(ColourBlobStage):
         self.color_space = color_space
         self.ranges = {"skin": _bounds("skin", skin_lower, skin_upper),
                        "shoe": _bounds("shoe", shoe_lower, shoe_upper)}
+
+    per_pixel_classes = True  # thresholds on each pixel's colour: a colour table holds them
+
+    def colour_key(self) -> tuple:
+        return ("skin_color", self.color_space,
+                *(tuple(b.tolist()) for lo_hi in self.ranges.values() for b in lo_hi))
 
     def _in_range(self, img: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         if self.color_space == "hsv" and lo[0] > hi[0]:  # hue interval wraps past 180
