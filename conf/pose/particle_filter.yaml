@@ -42,3 +42,5 @@ ik_fraction: 0.2          # share of a limb's particles drawn by IK onto its blo
 ik_gate: 0.0              # metres: only a hand/foot predicted this far off its blob gets IK proposals (0 = every limb, every frame)
 calibrate: true            # fit the person's segment proportions to their voxels on their first frame
 calibrate_prior: 0.1       # std of the log-scale prior of that fit (small = textbook proportions)
+kernels: numba             # numba (compiled kernels, plugins/pose/kernels.py) | numpy (the vectorised reference): the same poses
+threads: 1                 # persons searched side by side in threads (the kernels release the GIL); 1 = one after the other

@@ -90,7 +90,8 @@ from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS
 from framework.stages import FrameResult
-from plugins.pose.annealing import RESAMPLERS, annealing_weights, huber, resample
+from plugins.pose import kernels as compiled
+from plugins.pose.annealing import _BETAS, RESAMPLERS, annealing_weights, huber, resample
 from plugins.pose.base import PersonPoseStage
 from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.body_model import (
@@ -108,6 +109,7 @@ from plugins.pose.initialisation import estimate_height, initial_params, torso_c
 from plugins.pose.kinematics import Skeleton
 from plugins.pose.terms import (
     REINIT_KEY,
+    VoxelTerm,
     build_terms,
     gate_face_blob,
     silhouette_weight,
@@ -140,6 +142,7 @@ class _PersonState:
     centroid: np.ndarray | None = None  # last frame's trunk voxel centroid [2]
     calibrated: bool = False  # proportions fitted (body_calibration)
     history: list[np.ndarray] = field(default_factory=list)
+    tables: dict[tuple[str, ...], compiled.LevelTables] = field(default_factory=dict)
     present: list[bool] = field(default_factory=list)  # per frame of ``history``
     away: bool = False  # absent on the last frame: re-initialise when back
     bad: int = 0  # frames in a row whose torso shape cost exceeded lost_threshold
@@ -194,6 +197,9 @@ class ParticleFilterPose(PersonPoseStage):
             before the person is re-initialised (1 = at the first such frame).
         reinit_compare: the re-initialised pose replaces the tracked one only when its
             total cost is lower.
+        kernels: ``numba`` (compiled kernels, ``plugins.pose.kernels``) or ``numpy`` (the
+            vectorised reference); the same poses (tests/test_pose_kernels.py).
+        threads: persons searched side by side (1 = one after the other).
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -224,6 +230,8 @@ class ParticleFilterPose(PersonPoseStage):
         face_gate: float = 0.0,
         reinit_patience: int = 1,
         reinit_compare: bool = False,
+        kernels: Literal["numba", "numpy"] = "numba",
+        threads: int = 1,
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -271,6 +279,13 @@ class ParticleFilterPose(PersonPoseStage):
             raise ConfigError(f"pose.reinit_patience must be >= 1, got {reinit_patience}")
         self.reinit_compare = bool(reinit_compare)
         self.terms = build_terms(likelihood, 0.0, self.silhouette_scale, self.outside_penalty)
+        self._update_voxel_only()
+        if kernels not in compiled.KERNELS:
+            raise ConfigError(f"pose.kernels must be one of {', '.join(compiled.KERNELS)}, "
+                              f"got {kernels!r}")
+        self.kernels = kernels
+        if self.kernels == "numba":
+            compiled.warm_up()
         if not 0.0 <= self.ik_fraction < 1.0:
             raise ConfigError(f"pose.ik_fraction must be in [0, 1), got {ik_fraction}")
         self.reset()
@@ -282,6 +297,13 @@ class ParticleFilterPose(PersonPoseStage):
         self.terms = build_terms(self.likelihood, silhouette_weight(self.silhouette_weight,
                                                                     len(rig)),
                                  self.silhouette_scale, self.outside_penalty)
+        self._update_voxel_only()
+
+    def _update_voxel_only(self) -> None:
+        # the compiled path fuses the voxel term when it is the only weighted term
+        used = [(w, t) for w, t in self.terms.terms if w]
+        self._voxel_only = len(used) == 1 and used[0][0] == 1.0 and \
+            isinstance(used[0][1], VoxelTerm)
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.seed)
@@ -421,6 +443,7 @@ class ParticleFilterPose(PersonPoseStage):
                 st.sk, st.calibrated = sk, True
                 st.body = BodyModel(sk, self.points_per_bone, self.face_target)
                 st.groups = self._groups(sk)
+                st.tables = {}
                 est, total, _ = self._levels(st, cues, est, False)
         st.params = est
         st.history.append(est.copy())
@@ -516,7 +539,9 @@ class ParticleFilterPose(PersonPoseStage):
                     best_cost[gi], best_shape[gi] = c[k], shapes[gi][k]
                     best[gi] = P[k, g.dofs].copy()
                 if r + 1 < rounds:
-                    idx = resample(annealing_weights(c, self.survival), self.resampler, rng)
+                    w = compiled.annealing_weights(c, self.survival, _BETAS) \
+                        if self.kernels == "numba" else annealing_weights(c, self.survival)
+                    idx = resample(w, self.resampler, rng)
                     P[:, g.dofs] = P[np.ix_(idx, g.dofs)]
         est = base.copy()
         for g, b in zip(groups, best, strict=True):
@@ -527,7 +552,10 @@ class ParticleFilterPose(PersonPoseStage):
                groups: list[_Group]
                ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
         """Total and shape cost [n] per group for particles P [n,33], and the distance [n]
-        of each group's blob point to its observed blob (None: not observed), metres."""
+        of each group's blob point to its observed blob (None: not observed), metres.
+        ``kernels``: ``numba`` (:meth:`_costs_compiled`) or ``numpy`` (this reference)."""
+        if self.kernels == "numba":
+            return self._costs_compiled(st, cues, P, groups)
         caps = np.unique(np.concatenate([g.caps for g in groups] + [_TORSO_CAPS]))
         # the head centre is the torso level's target only: the limb levels skip the
         # neck and head frames
@@ -558,6 +586,37 @@ class ParticleFilterPose(PersonPoseStage):
             shapes.append(shape)
             gaps.append(d)
         return costs, shapes, gaps
+
+
+    def _costs_compiled(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
+                        groups: list[_Group]
+                        ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
+        """:meth:`_costs` by the compiled kernels (``plugins.pose.kernels``): the same
+        numbers, three kernel calls (the silhouette term, when weighted, stays numpy)."""
+        key = tuple(g.name for g in groups)
+        tab = st.tables.get(key)
+        if tab is None:
+            tab = st.tables[key] = compiled.LevelTables(st.body, groups)
+        att, pts = tab.points(P)
+        fld = cues.field
+        if self._voxel_only:
+            per_point = compiled.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size,
+                                                  fld._hi, tab.depth_cap)
+        else:
+            per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
+        blob_parts = np.full(len(groups), -1, dtype=np.int64)
+        targets = np.zeros((len(groups), 3))
+        for gi, g in enumerate(groups):
+            k, part = g.part, PARTS[g.part]
+            if g.limb is None and "head" in cues.blobs:  # refined head replaces the face
+                k, part = HEAD, "head"
+            if part in cues.blobs:
+                blob_parts[gi] = k
+                targets[gi] = cues.blobs[part]
+        costs, shapes, gaps = tab.costs(per_point, att, blob_parts, targets, self.blob_sigma,
+                                        self.blob_weight, self.blob_cap)
+        return (list(costs), list(shapes),
+                [gaps[gi] if blob_parts[gi] >= 0 else None for gi in range(len(groups))])
 
 
 def _check_weight(value: str | float) -> float:

@@ -1,0 +1,510 @@
+"""Compiled (numba) kernels of the particle filter's hot path, and their lookup tables.
+
+The numpy code (``BodyModel.evaluate``/``bone_points``/``collisions``,
+``DistanceField.__call__``, ``VoxelTerm``, ``annealing_weights``) stays the reference
+(``pose.kernels=numpy``); these kernels redo the same arithmetic in the same order, one
+particle at a time, so that a level's round is three kernel calls instead of hundreds of
+small numpy operations (the numpy path is bound by per-call overhead on ~100 particles):
+
+* :func:`body_points`: forward kinematics of the joints a level needs, capsule ends, blob
+  points and bone sample points [n, K, 3];
+* :func:`voxel_point_costs`: the trilinear SDF look-up and the voxel term
+  ``max(sdf, -cap) / voxel`` per point [n, K];
+* :func:`group_costs`: per group the mean over its points (numpy's pairwise summation, so
+  the same bits), the Huber blob term and the capsule collision verdicts;
+* :func:`annealing_weights`: the adaptive-exponent weights of one round.
+
+Bit-identity: the elementary operations (and the summation order of numpy's reductions,
+:func:`pairwise_sum`) are the numpy path's, and numba is used without ``fastmath``, so the
+results are equal bit for bit where ``math.cos``/``sin``/``exp`` equal numpy's (measured
+on this x86-64 AVX2 machine: always; numpy's AVX512 builds have their own SIMD
+transcendentals, which differ by an ulp now and then: tests/test_pose_kernels.py compares
+to a tight tolerance and counts exact matches). Every kernel is ``nogil``, so two persons
+can be searched in two threads (``pose.threads``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from framework.skeleton import JOINT_DOFS, JOINT_PARENTS
+
+KERNELS = ("numba", "numpy")
+"""Values of the pose plugins' ``kernels`` config key (``numpy`` = the reference path)."""
+
+_JIT = {"cache": True, "nogil": True}
+
+
+# ----------------------------------------------------------------------- reductions
+@numba.njit(**_JIT)
+def _pairwise_block(a: np.ndarray, start: int, n: int) -> float:
+    """numpy's ``pairwise_sum`` of ``a[start:start + n]`` for n <= 128 (no split)."""
+    if n < 8:
+        res = 0.0
+        for i in range(start, start + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = 8
+    stop = n - n % 8
+    while i < stop:
+        j = start + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[start + i]
+        i += 1
+    return res
+
+
+@numba.njit(**_JIT)
+def pairwise_sum(a: np.ndarray, start: int, n: int) -> float:
+    """Sum of ``a[start:start + n]`` (1-D float64) in numpy's order (``pairwise_sum``:
+    sequential below 8 values, 8 accumulators up to 128, split in halves beyond), so the
+    bits of ``a[start:start + n].sum()``. The halving runs on an explicit stack: numba's
+    on-disk cache crashes on recursive functions."""
+    if n <= 128:
+        return _pairwise_block(a, start, n)
+    ss = np.empty(64, np.int64)
+    ns = np.empty(64, np.int64)
+    phase = np.zeros(64, np.int64)
+    vals = np.empty(64)
+    top, nv = 0, 0
+    ss[0], ns[0] = start, n
+    while top >= 0:
+        s, m = ss[top], ns[top]
+        if m <= 128:
+            vals[nv] = _pairwise_block(a, s, m)
+            nv += 1
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if phase[top] == 0:  # the left half first
+            phase[top] = 1
+            top += 1
+            ss[top], ns[top], phase[top] = s, n2, 0
+        elif phase[top] == 1:  # then the right half
+            phase[top] = 2
+            top += 1
+            ss[top], ns[top], phase[top] = s + n2, m - n2, 0
+        else:  # left + right
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+# ----------------------------------------------------------------------- body points
+@numba.njit(**_JIT)
+def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
+                offsets: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
+                dof_axis: np.ndarray, joints: np.ndarray, pt_frames: np.ndarray,
+                pt_locs: np.ndarray, bone_a: np.ndarray, bone_b: np.ndarray,
+                bone_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Attached points and bone sample points of a batch of poses, metres.
+
+    ``params`` [n,33]; ``dof_sign`` [30]; ``parents`` [J], ``offsets`` [J,3] (the
+    skeleton's); ``dof_ptr`` [J+1] / ``dof_idx`` / ``dof_axis`` the joints' rotation DOFs
+    (``JOINT_DOFS`` flattened); ``joints`` the frames to compute, parents first (a level's
+    closure); ``pt_frames`` [M] / ``pt_locs`` [M,3] points rigidly attached to those frames
+    (capsule ends, blob points); bone point k lies at ``a + t (b - a)`` with ``a, b`` the
+    attached points ``bone_a[k]``, ``bone_b[k]`` and ``t = bone_t[k]``.
+    Returns attached points [n,M,3] and bone points [n,K,3].
+
+    The arithmetic of ``BodyModel.frames`` (each elementary rotation applied to two
+    columns of the parent rotation) and of ``frame_points`` / ``bone_points``.
+    """
+    n = params.shape[0]
+    nj = parents.shape[0]
+    m = pt_frames.shape[0]
+    k_pts = bone_a.shape[0]
+    att = np.empty((n, m, 3))
+    pts = np.empty((n, k_pts, 3))
+    rot = np.zeros((nj, 3, 3))
+    pos = np.zeros((nj, 3))
+    for p in range(n):
+        for jj in range(joints.shape[0]):
+            j = joints[jj]
+            par = parents[j]
+            if par < 0:
+                for r in range(3):
+                    for c in range(3):
+                        rot[j, r, c] = 1.0 if r == c else 0.0
+                    pos[j, r] = params[p, r]
+            else:
+                for r in range(3):
+                    v = pos[par, r]
+                    for c in range(3):
+                        o = offsets[j, c]
+                        if o != 0.0:  # only the offset's nonzero axes, as the reference
+                            v += rot[par, r, c] * o
+                    pos[j, r] = v
+                    for c in range(3):
+                        rot[j, r, c] = rot[par, r, c]
+            for q in range(dof_ptr[j], dof_ptr[j + 1]):
+                idx = dof_idx[q]
+                ax = dof_axis[q]
+                ang = params[p, idx]
+                cs = math.cos(ang)
+                sn = math.sin(ang) * dof_sign[idx - 3]
+                ca, cb = (ax + 1) % 3, (ax + 2) % 3
+                for r in range(3):
+                    va, vb = rot[j, r, ca], rot[j, r, cb]
+                    tmp = va * sn
+                    rot[j, r, ca] = va * cs + vb * sn
+                    rot[j, r, cb] = vb * cs - tmp
+        for i in range(m):
+            f = pt_frames[i]
+            l0, l1, l2 = pt_locs[i, 0], pt_locs[i, 1], pt_locs[i, 2]
+            for r in range(3):
+                att[p, i, r] = pos[f, r] + (rot[f, r, 0] * l0 + rot[f, r, 1] * l1
+                                            + rot[f, r, 2] * l2)
+        for k in range(k_pts):
+            ia, ib, t = bone_a[k], bone_b[k], bone_t[k]
+            for r in range(3):
+                va = att[p, ia, r]
+                pts[p, k, r] = va + t * (att[p, ib, r] - va)
+    return att, pts
+
+
+# ----------------------------------------------------------------------- distance field
+@numba.njit(**_JIT)
+def sdf_lookup(points: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxel: float,
+               hi: np.ndarray) -> np.ndarray:
+    """Trilinear signed distance [N] at points [N,3] (metres), ``DistanceField.__call__``'s
+    arithmetic: corners float32, ``+`` the distance to the box outside it (float64)."""
+    npt = points.shape[0]
+    out = np.empty(npt)
+    for i in range(npt):
+        out[i] = _sdf_at(points[i, 0], points[i, 1], points[i, 2], sdf, origin, voxel, hi)
+    return out
+
+
+@numba.njit(**_JIT, inline="always")
+def _sdf_at(x: float, y: float, z: float, sdf: np.ndarray, origin: np.ndarray,
+            voxel: float, hi: np.ndarray) -> float:
+    gx = (x - origin[0]) / voxel
+    gy = (y - origin[1]) / voxel
+    gz = (z - origin[2]) / voxel
+    cx = min(max(gx, 0.0), hi[0])  # np.clip = minimum(maximum(g, lo), hi)
+    cy = min(max(gy, 0.0), hi[1])
+    cz = min(max(gz, 0.0), hi[2])
+    ox, oy, oz = gx - cx, gy - cy, gz - cz
+    beyond = math.sqrt(ox * ox + oy * oy + oz * oz) * voxel
+    ix, iy, iz = int(math.floor(cx)), int(math.floor(cy)), int(math.floor(cz))
+    one = np.float32(1.0)
+    fx = np.float32(cx - ix)
+    fy = np.float32(cy - iy)
+    fz = np.float32(cz - iz)
+    # hi = shape - 1.000001: the cell's 8 corners always lie inside the grid
+    v0, v1 = sdf[ix, iy, iz], sdf[ix, iy, iz + 1]
+    v2, v3 = sdf[ix, iy + 1, iz], sdf[ix, iy + 1, iz + 1]
+    v4, v5 = sdf[ix + 1, iy, iz], sdf[ix + 1, iy, iz + 1]
+    v6, v7 = sdf[ix + 1, iy + 1, iz], sdf[ix + 1, iy + 1, iz + 1]
+    c00 = v0 * (one - fz) + v1 * fz
+    c01 = v2 * (one - fz) + v3 * fz
+    c10 = v4 * (one - fz) + v5 * fz
+    c11 = v6 * (one - fz) + v7 * fz
+    c0 = c00 * (one - fy) + c01 * fy
+    c1 = c10 * (one - fy) + c11 * fy
+    res = c0 * (one - fx) + c1 * fx
+    return np.float64(res) + beyond
+
+
+@numba.njit(**_JIT)
+def voxel_point_costs(pts: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxel: float,
+                      hi: np.ndarray, depth_cap: np.ndarray) -> np.ndarray:
+    """``VoxelTerm``: ``max(sdf, -cap) / voxel`` [n,K] at bone points [n,K,3]; ``depth_cap``
+    [K] metres (inf = unbounded)."""
+    n, k_pts = pts.shape[0], pts.shape[1]
+    out = np.empty((n, k_pts))
+    for p in range(n):
+        for k in range(k_pts):
+            d = _sdf_at(pts[p, k, 0], pts[p, k, 1], pts[p, k, 2], sdf, origin, voxel, hi)
+            out[p, k] = max(d, -depth_cap[k]) / voxel
+    return out
+
+
+# ----------------------------------------------------------------------- group costs
+@numba.njit(**_JIT, inline="always")
+def _capsule_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
+                      ) -> float:
+    """``kinematics.capsule_distance`` of one pair of segments (arrays [3])."""
+    d1 = a1 - a0
+    d2 = b1 - b0
+    r = a0 - b0
+    a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+    e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
+    f = d2[0] * r[0] + d2[1] * r[1] + d2[2] * r[2]
+    c = d1[0] * r[0] + d1[1] * r[1] + d1[2] * r[2]
+    b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+    eps = 1e-12
+    denom = a * e - b * b
+    s = (b * f - c * e) / denom if denom > eps * max(a * e, eps) else 0.0
+    s = min(max(s, 0.0), 1.0)
+    t = (b * s + f) / e if e > eps else 0.0
+    safe_a = a if a > eps else 1.0
+    if t < 0.0:
+        s = min(max(-c / safe_a, 0.0), 1.0)
+    if t > 1.0:
+        s = min(max((b - c) / safe_a, 0.0), 1.0)
+    if not a > eps:
+        s = 0.0
+    t = min(max(t, 0.0), 1.0)
+    acc = 0.0
+    for i in range(3):
+        dv = (a0[i] + d1[i] * s) - (b0[i] + d2[i] * t)
+        acc += dv * dv
+    return math.sqrt(acc)
+
+
+@numba.njit(**_JIT)
+def group_costs(per_point: np.ndarray, starts: np.ndarray, counts: np.ndarray,
+                att: np.ndarray, blob_att: np.ndarray, targets: np.ndarray,
+                blob_sigma: float, blob_weight: float, blob_cap: float,
+                pair_a0: np.ndarray, pair_a1: np.ndarray, pair_b0: np.ndarray,
+                pair_b1: np.ndarray, pair_skip: np.ndarray, pair_clear: np.ndarray,
+                group_pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Total cost, shape cost and blob distance [G,n] per group (``ParticleFilterPose._costs``).
+
+    ``per_point`` [n,K]; group g's points are ``starts[g]:starts[g] + counts[g]``;
+    ``att`` [n,M,3] attached points (:func:`body_points`); ``blob_att[g]`` the index of the
+    group's blob point in ``att`` (-1: no observed blob, then gap is NaN) and ``targets``
+    [G,3] its observed blob; pair q tests capsule (``att`` indices) ``pair_a0/a1`` (its
+    proximal ``pair_skip`` fraction skipped) against ``pair_b0/b1``, a hit when
+    ``pair_clear - distance > 0``; ``group_pairs`` [G,Q] bool: the pairs that veto group g
+    (cost = inf).
+    """
+    n = per_point.shape[0]
+    ng = starts.shape[0]
+    nq = pair_a0.shape[0]
+    costs = np.empty((ng, n))
+    shapes = np.empty((ng, n))
+    gaps = np.full((ng, n), np.nan)
+    row = np.empty(per_point.shape[1])
+    hit = np.zeros(nq, dtype=np.bool_)
+    a0 = np.empty(3)
+    for p in range(n):
+        for k in range(per_point.shape[1]):
+            row[k] = per_point[p, k]
+        for q in range(nq):
+            ia = pair_a0[q]
+            sk = pair_skip[q]
+            for r in range(3):
+                va = att[p, ia, r]
+                a0[r] = va + sk * (att[p, pair_a1[q], r] - va)
+            dist = _capsule_distance(a0, att[p, pair_a1[q]], att[p, pair_b0[q]],
+                                     att[p, pair_b1[q]])
+            hit[q] = pair_clear[q] - dist > 0
+        for g in range(ng):
+            shape = pairwise_sum(row, starts[g], counts[g]) / counts[g]
+            shapes[g, p] = shape
+            cost = shape
+            bi = blob_att[g]
+            if bi >= 0:
+                dx = att[p, bi, 0] - targets[g, 0]
+                dy = att[p, bi, 1] - targets[g, 1]
+                dz = att[p, bi, 2] - targets[g, 2]
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                gaps[g, p] = d
+                x = abs(d / blob_sigma)
+                hub = x * x if x <= blob_cap else blob_cap * blob_cap + 2.0 * blob_cap * (
+                    x - blob_cap)
+                cost = cost + blob_weight * hub
+            for q in range(nq):
+                if group_pairs[g, q] and hit[q]:
+                    cost = np.inf
+            costs[g, p] = cost
+    return costs, shapes, gaps
+
+
+# ----------------------------------------------------------------------- annealing
+@numba.njit(**_JIT)
+def annealing_weights(cost: np.ndarray, survival: float, betas: np.ndarray) -> np.ndarray:
+    """``annealing.annealing_weights`` (same arithmetic and summation order): weights [N]
+    exp(-beta * standardised cost), beta the largest of ``betas`` whose ESS / N_valid >=
+    ``survival``; infinite cost -> 0; no finite cost -> uniform."""
+    n = cost.shape[0]
+    n_ok = 0
+    cmin = np.inf
+    for i in range(n):
+        if np.isfinite(cost[i]):
+            n_ok += 1
+            cmin = min(cmin, cost[i])
+    if n_ok == 0:
+        return np.full(n, 1.0 / n)
+    c = np.empty(n_ok)
+    j = 0
+    for i in range(n):
+        if np.isfinite(cost[i]):
+            c[j] = cost[i] - cmin
+            j += 1
+    mean = pairwise_sum(c, 0, n_ok) / n_ok
+    dev = np.empty(n_ok)
+    for i in range(n_ok):
+        x = c[i] - mean
+        dev[i] = x * x
+    std = math.sqrt(pairwise_sum(dev, 0, n_ok) / n_ok)
+    scale = max(std, 1e-12)
+    s = np.empty(n_ok)
+    for i in range(n_ok):
+        s[i] = c[i] / scale
+    e = np.empty(n_ok)
+    e2 = np.empty(n_ok)
+    beta = betas[0]
+    for b in range(betas.shape[0]):
+        nb = -betas[b]
+        for i in range(n_ok):
+            v = math.exp(nb * s[i])
+            e[i] = v
+            e2[i] = v * v
+        tot = pairwise_sum(e, 0, n_ok)
+        ess = tot ** 2 / max(pairwise_sum(e2, 0, n_ok), 1e-300)
+        if ess / n_ok >= survival:
+            beta = betas[b]  # the last (largest) such beta wins, as good[-1]
+    w = np.zeros(n)
+    j = 0
+    nb = -beta
+    for i in range(n):
+        if np.isfinite(cost[i]):
+            w[i] = math.exp(nb * s[j])
+            j += 1
+    tot = pairwise_sum(w, 0, n)
+    for i in range(n):
+        w[i] = w[i] / tot
+    return w
+
+
+# ----------------------------------------------------------------------- tables
+class KinematicTables:
+    """The skeleton's forward-kinematics tables in the flat form :func:`body_points` takes."""
+
+    def __init__(self, offsets: np.ndarray, dof_sign: np.ndarray) -> None:
+        self.parents = np.asarray(JOINT_PARENTS, dtype=np.int64)
+        self.offsets = np.ascontiguousarray(offsets, dtype=float)
+        self.dof_sign = np.ascontiguousarray(dof_sign, dtype=float)
+        ptr, idx, axis = [0], [], []
+        for dofs in JOINT_DOFS:
+            for i, ax, _ in dofs:
+                idx.append(i)
+                axis.append(ax)
+            ptr.append(len(idx))
+        self.dof_ptr = np.array(ptr, dtype=np.int64)
+        self.dof_idx = np.array(idx, dtype=np.int64)
+        self.dof_axis = np.array(axis, dtype=np.int64)
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel once on tiny inputs, so that the
+    first frame of a run is not charged with it."""
+    from framework.skeleton import JOINT_NAMES
+
+    nj = len(JOINT_NAMES)
+    tab = KinematicTables(np.zeros((nj, 3)), np.ones(30))
+    params = np.zeros((2, 33))
+    att, pts = body_points(params, tab.dof_sign, tab.parents, tab.offsets, tab.dof_ptr,
+                           tab.dof_idx, tab.dof_axis, np.arange(nj, dtype=np.int64),
+                           np.zeros(2, np.int64), np.zeros((2, 3)), np.zeros(1, np.int64),
+                           np.ones(1, np.int64), np.full(1, 0.5))
+    sdf = np.zeros((3, 3, 3), np.float32)
+    hi = np.full(3, 2 - 1e-6)
+    per = voxel_point_costs(pts, sdf, np.zeros(3), 0.1, hi, np.full(1, np.inf))
+    sdf_lookup(pts[0], sdf, np.zeros(3), 0.1, hi)
+    e = np.zeros(0, np.int64)
+    group_costs(per, np.zeros(1, np.int64), np.ones(1, np.int64), att,
+                np.full(1, -1, np.int64), np.zeros((1, 3)), 0.05, 1.0, 3.0, e, e, e, e,
+                np.zeros(0), np.zeros(0), np.zeros((1, 0), np.bool_))
+    annealing_weights(np.zeros(3), 0.4, np.logspace(-3, 3, 61))
+
+
+class LevelTables:
+    """Index tables of one level's groups for :func:`body_points` and :func:`group_costs`.
+
+    Built once per (skeleton, level) from a :class:`~plugins.pose.body_model.BodyModel`
+    and the level's groups (objects with ``caps``, ``cap_depth``, ``part``, ``limb``):
+    the attached points are the capsule ends of the groups' capsules and of their
+    collision partners, then the blob points (``PARTS`` order and the head centre).
+    """
+
+    def __init__(self, body, groups) -> None:
+        from plugins.pose.body_model import _CI, LIMB_COLLISIONS
+
+        nb = body._nb
+        limbs = tuple(g.limb for g in groups if g.limb is not None)
+        pairs = list(dict.fromkeys(pr for limb in limbs for pr in LIMB_COLLISIONS[limb]))
+        caps = sorted({int(c) for g in groups for c in g.caps}
+                      | {_CI[x] for x, _, _ in pairs} | {_CI[y] for _, _, y in pairs})
+        sel = [c for c in caps] + [nb + c for c in caps] + [2 * nb + k for k in range(6)]
+        self.pt_frames = np.ascontiguousarray(body._frames[sel], dtype=np.int64)
+        self.pt_locs = np.ascontiguousarray(body._locs[sel], dtype=float)
+        end_a = {c: i for i, c in enumerate(caps)}
+        end_b = {c: len(caps) + i for i, c in enumerate(caps)}
+        self.blob0 = 2 * len(caps)  # att index of blob point 0
+        ba, bb, bt = [], [], []
+        starts, counts = [], []
+        for g in groups:
+            starts.append(len(ba))
+            for c in g.caps.tolist():
+                for t in body.t.tolist():
+                    ba.append(end_a[c])
+                    bb.append(end_b[c])
+                    bt.append(t)
+            counts.append(len(ba) - starts[-1])
+        self.bone_a = np.array(ba, dtype=np.int64)
+        self.bone_b = np.array(bb, dtype=np.int64)
+        self.bone_t = np.array(bt, dtype=float)
+        self.starts = np.array(starts, dtype=np.int64)
+        self.counts = np.array(counts, dtype=np.int64)
+        self.depth_cap = np.ascontiguousarray(np.concatenate([g.cap_depth for g in groups]),
+                                              dtype=float)
+        need: set[int] = set()
+        for j in self.pt_frames.tolist():
+            while j >= 0 and j not in need:
+                need.add(j)
+                j = JOINT_PARENTS[j]
+        self.joints = np.array(sorted(need), dtype=np.int64)  # parents have lower indices
+        self.pair_a0 = np.array([end_a[_CI[x]] for x, _, _ in pairs], dtype=np.int64)
+        self.pair_a1 = np.array([end_b[_CI[x]] for x, _, _ in pairs], dtype=np.int64)
+        self.pair_b0 = np.array([end_a[_CI[y]] for _, _, y in pairs], dtype=np.int64)
+        self.pair_b1 = np.array([end_b[_CI[y]] for _, _, y in pairs], dtype=np.int64)
+        self.pair_skip = np.array([f for _, f, _ in pairs], dtype=float)
+        self.pair_clear = np.array([body.radii[_CI[x]] + body.radii[_CI[y]] - body.tolerance
+                                    for x, _, y in pairs], dtype=float)
+        self.group_pairs = np.zeros((len(groups), len(pairs)), dtype=np.bool_)
+        for gi, g in enumerate(groups):
+            if g.limb is not None:
+                for pr in LIMB_COLLISIONS[g.limb]:
+                    self.group_pairs[gi, pairs.index(pr)] = True
+        self.kin = KinematicTables(body.sk.offsets, body._dof_sign)
+
+    def points(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`body_points` of params [n,33]: attached points [n,M,3], bone points
+        [n,K,3]."""
+        k = self.kin
+        return body_points(params, k.dof_sign, k.parents, k.offsets, k.dof_ptr, k.dof_idx,
+                           k.dof_axis, self.joints, self.pt_frames, self.pt_locs,
+                           self.bone_a, self.bone_b, self.bone_t)
+
+    def costs(self, per_point: np.ndarray, att: np.ndarray, blob_parts: np.ndarray,
+              targets: np.ndarray, blob_sigma: float, blob_weight: float, blob_cap: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`group_costs`; ``blob_parts`` [G] the blob point (0..5) each group is
+        pulled to, -1 for none; ``targets`` [G,3] the observed blobs."""
+        bi = np.where(blob_parts >= 0, self.blob0 + blob_parts, -1).astype(np.int64)
+        return group_costs(per_point, self.starts, self.counts, att, bi, targets,
+                           blob_sigma, blob_weight, blob_cap, self.pair_a0, self.pair_a1,
+                           self.pair_b0, self.pair_b1, self.pair_skip, self.pair_clear,
+                           self.group_pairs)
