@@ -29,8 +29,7 @@ def resample(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.n
         # a legacy RandomState seeded like np.random.seed) and the same rule ("first j
         # with position < cumsum[j]" = searchsorted right), so the same indices, without
         # the Python loop and the get/set of the global state (most of the call's time)
-        _LEGACY.seed(int(rng.integers(2**32 - 1)))
-        pos = (_LEGACY.random_sample() + np.arange(n)) / n
+        pos = (systematic_offset(rng) + np.arange(n)) / n
         return np.minimum(np.searchsorted(np.cumsum(w), pos, side="right"), n - 1)
     fn = RESAMPLERS[method]
     state = np.random.get_state()
@@ -40,6 +39,16 @@ def resample(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.n
     finally:
         np.random.set_state(state)
     return np.minimum(np.asarray(idx, dtype=np.int64), n - 1)
+
+
+def systematic_offset(rng: np.random.Generator,
+                      legacy: np.random.RandomState | None = None) -> float:
+    """The systematic resampler's offset in [0, 1): filterpy's (the first double of a legacy
+    RandomState seeded from ``rng``). ``legacy``: the RandomState to reseed (default a
+    module-wide one; a thread needs its own)."""
+    legacy = _LEGACY if legacy is None else legacy
+    legacy.seed(int(rng.integers(2**32 - 1)))
+    return float(legacy.random_sample())
 
 
 _LEGACY = np.random.RandomState(0)  # private stream for the systematic offset

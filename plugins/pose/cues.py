@@ -97,14 +97,23 @@ class DistanceField:
         sx, sy = int(shape[1] * shape[2]), int(shape[2])
         self._hi = shape - 1.000001
         self._strides = np.array([sx, sy, 1], dtype=np.int64)
-        # the 8 corner values of every cell side by side ([cells, 8], by shifted copies of
-        # the flat field, in (x, y, z) = 000, 001, 010, ... order): a look-up gathers one
-        # contiguous row per point instead of 8 scattered values
-        flat = self.sdf.ravel()
-        n = flat.size
-        self._stack = np.zeros((n, 8), dtype=flat.dtype)
-        for k, c in enumerate((0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1)):
-            self._stack[: n - c, k] = flat[c:]
+        self._corners: np.ndarray | None = None  # built on the first numpy look-up
+
+    @property
+    def _stack(self) -> np.ndarray:
+        """The 8 corner values of every cell side by side ([cells, 8], by shifted copies
+        of the flat field, in (x, y, z) = 000, 001, 010, ... order): a look-up gathers
+        one contiguous row per point instead of 8 scattered values. Built lazily: the
+        compiled look-up (``plugins.pose.kernels.sdf_lookup``) reads ``sdf`` directly."""
+        if self._corners is None:
+            shape = self.sdf.shape
+            sx, sy = int(shape[1] * shape[2]), int(shape[2])
+            flat = self.sdf.ravel()
+            n = flat.size
+            self._corners = np.zeros((n, 8), dtype=flat.dtype)
+            for k, c in enumerate((0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1)):
+                self._corners[: n - c, k] = flat[c:]
+        return self._corners
 
     @classmethod
     def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,

@@ -111,14 +111,16 @@ def pairwise_sum(a: np.ndarray, start: int, n: int) -> float:
 @numba.njit(**_JIT)
 def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
                 offsets: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
-                dof_axis: np.ndarray, joints: np.ndarray, pt_frames: np.ndarray,
+                dof_axis: np.ndarray, chain: np.ndarray, joints: np.ndarray,
+                pt_frames: np.ndarray,
                 pt_locs: np.ndarray, bone_a: np.ndarray, bone_b: np.ndarray,
                 bone_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Attached points and bone sample points of a batch of poses, metres.
 
     ``params`` [n,33]; ``dof_sign`` [30]; ``parents`` [J], ``offsets`` [J,3] (the
     skeleton's); ``dof_ptr`` [J+1] / ``dof_idx`` / ``dof_axis`` the joints' rotation DOFs
-    (``JOINT_DOFS`` flattened); ``joints`` the frames to compute, parents first (a level's
+    (``JOINT_DOFS`` flattened); ``chain`` [J,33] bool, the DOFs a joint's frame depends on
+    (a frame whose chain DOFs are equal over the batch is computed once); ``joints`` the frames to compute, parents first (a level's
     closure); ``pt_frames`` [M] / ``pt_locs`` [M,3] points rigidly attached to those frames
     (capsule ends, blob points); bone point k lies at ``a + t (b - a)`` with ``a, b`` the
     attached points ``bone_a[k]``, ``bone_b[k]`` and ``t = bone_t[k]``.
@@ -135,9 +137,24 @@ def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
     pts = np.empty((n, k_pts, 3))
     rot = np.zeros((nj, 3, 3))
     pos = np.zeros((nj, 3))
+    # frames whose chain DOFs the batch does not vary (the torso while a limb level
+    # samples): particle 0's frame serves every particle, as BodyModel.frames reuses it
+    moving = np.zeros(params.shape[1], dtype=np.bool_)
+    for p in range(1, n):
+        for d in range(params.shape[1]):
+            if params[p, d] != params[0, d]:
+                moving[d] = True
+    still = np.ones(nj, dtype=np.bool_)
+    for j in range(nj):
+        for d in range(params.shape[1]):
+            if chain[j, d] and moving[d]:
+                still[j] = False
+                break
     for p in range(n):
         for jj in range(joints.shape[0]):
             j = joints[jj]
+            if p > 0 and still[j]:
+                continue
             par = parents[j]
             if par < 0:
                 for r in range(3):
@@ -240,17 +257,22 @@ def voxel_point_costs(pts: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxe
 
 # ----------------------------------------------------------------------- group costs
 @numba.njit(**_JIT, inline="always")
-def _capsule_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
-                      ) -> float:
-    """``kinematics.capsule_distance`` of one pair of segments (arrays [3])."""
-    d1 = a1 - a0
-    d2 = b1 - b0
-    r = a0 - b0
-    a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
-    e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
-    f = d2[0] * r[0] + d2[1] * r[1] + d2[2] * r[2]
-    c = d1[0] * r[0] + d1[1] * r[1] + d1[2] * r[2]
-    b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+def _capsule_distance(att: np.ndarray, p: int, ia0: int, ia1: int, ib0: int, ib1: int,
+                      skip: float) -> float:
+    """``kinematics.capsule_distance`` of one pair of segments: from ``att[p, ia0]`` +
+    ``skip`` of the way to ``att[p, ia1]``, and ``att[p, ib0]`` to ``att[p, ib1]``."""
+    a0x = att[p, ia0, 0] + skip * (att[p, ia1, 0] - att[p, ia0, 0])
+    a0y = att[p, ia0, 1] + skip * (att[p, ia1, 1] - att[p, ia0, 1])
+    a0z = att[p, ia0, 2] + skip * (att[p, ia1, 2] - att[p, ia0, 2])
+    b0x, b0y, b0z = att[p, ib0, 0], att[p, ib0, 1], att[p, ib0, 2]
+    d1x, d1y, d1z = att[p, ia1, 0] - a0x, att[p, ia1, 1] - a0y, att[p, ia1, 2] - a0z
+    d2x, d2y, d2z = att[p, ib1, 0] - b0x, att[p, ib1, 1] - b0y, att[p, ib1, 2] - b0z
+    rx, ry, rz = a0x - b0x, a0y - b0y, a0z - b0z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    c = d1x * rx + d1y * ry + d1z * rz
+    b = d1x * d2x + d1y * d2y + d1z * d2z
     eps = 1e-12
     denom = a * e - b * b
     s = (b * f - c * e) / denom if denom > eps * max(a * e, eps) else 0.0
@@ -264,11 +286,10 @@ def _capsule_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     if not a > eps:
         s = 0.0
     t = min(max(t, 0.0), 1.0)
-    acc = 0.0
-    for i in range(3):
-        dv = (a0[i] + d1[i] * s) - (b0[i] + d2[i] * t)
-        acc += dv * dv
-    return math.sqrt(acc)
+    dx = (a0x + d1x * s) - (b0x + d2x * t)
+    dy = (a0y + d1y * s) - (b0y + d2y * t)
+    dz = (a0z + d1z * s) - (b0z + d2z * t)
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @numba.njit(**_JIT)
@@ -296,18 +317,12 @@ def group_costs(per_point: np.ndarray, starts: np.ndarray, counts: np.ndarray,
     gaps = np.full((ng, n), np.nan)
     row = np.empty(per_point.shape[1])
     hit = np.zeros(nq, dtype=np.bool_)
-    a0 = np.empty(3)
     for p in range(n):
         for k in range(per_point.shape[1]):
             row[k] = per_point[p, k]
         for q in range(nq):
-            ia = pair_a0[q]
-            sk = pair_skip[q]
-            for r in range(3):
-                va = att[p, ia, r]
-                a0[r] = va + sk * (att[p, pair_a1[q], r] - va)
-            dist = _capsule_distance(a0, att[p, pair_a1[q]], att[p, pair_b0[q]],
-                                     att[p, pair_b1[q]])
+            dist = _capsule_distance(att, p, pair_a0[q], pair_a1[q], pair_b0[q], pair_b1[q],
+                                     pair_skip[q])
             hit[q] = pair_clear[q] - dist > 0
         for g in range(ng):
             shape = pairwise_sum(row, starts[g], counts[g]) / counts[g]
@@ -388,6 +403,64 @@ def annealing_weights(cost: np.ndarray, survival: float, betas: np.ndarray) -> n
     return w
 
 
+@numba.njit(**_JIT)
+def anneal_resample(P: np.ndarray, cost: np.ndarray, dofs: np.ndarray, survival: float,
+                    betas: np.ndarray, offset: float) -> None:
+    """One group's annealing weights and systematic resampling, in place on ``P`` [n,33]:
+    the rows of the group's ``dofs`` are replaced by those of the drawn particles.
+
+    ``annealing.resample(..., "systematic")``'s arithmetic: weights normalised again,
+    positions ``(offset + i) / n`` against the running sum (``searchsorted`` right,
+    clamped to n - 1); ``offset`` is the draw of ``annealing.systematic_offset``.
+    """
+    n = P.shape[0]
+    w = annealing_weights(cost, survival, betas)
+    tot = pairwise_sum(w, 0, n)
+    acc = 0.0
+    cum = np.empty(n)
+    for i in range(n):
+        acc += w[i] / tot  # np.cumsum(w / w.sum()): sequential
+        cum[i] = acc
+    idx = np.empty(n, dtype=np.int64)
+    j = 0
+    for i in range(n):
+        pos = (offset + i) / n
+        while j < n and cum[j] <= pos:  # first j with pos < cum[j] (positions increase)
+            j += 1
+        idx[i] = min(j, n - 1)
+    rows = np.empty((n, dofs.shape[0]))
+    for i in range(n):
+        for k in range(dofs.shape[0]):
+            rows[i, k] = P[idx[i], dofs[k]]
+    for i in range(n):
+        for k in range(dofs.shape[0]):
+            P[i, dofs[k]] = rows[i, k]
+
+
+@numba.njit(**_JIT)
+def perturb(P: np.ndarray, z: np.ndarray, dofs: np.ndarray, std: np.ndarray, scale: float,
+            n_wide: int, wide: float, best: np.ndarray) -> None:
+    """A round's random walk of one group, in place: rows 1.. of ``P`` [n,33] move by
+    ``z * (std * scale)`` on ``dofs`` (``z`` [n-1, D] standard normal draws; the first
+    ``n_wide`` steps times ``wide``), row 0 takes the group's best so far ``best`` [D]."""
+    for i in range(z.shape[0]):
+        for k in range(dofs.shape[0]):
+            step = z[i, k] * (std[k] * scale)
+            if i < n_wide:
+                step = step * wide
+            P[i + 1, dofs[k]] += step
+    for k in range(dofs.shape[0]):
+        P[0, dofs[k]] = best[k]
+
+
+@numba.njit(**_JIT)
+def clip_rows(P: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    """``np.clip(P, lo, hi, out=P)`` for P [n,D], bounds [D]."""
+    for i in range(P.shape[0]):
+        for k in range(P.shape[1]):
+            P[i, k] = min(max(P[i, k], lo[k]), hi[k])
+
+
 # ----------------------------------------------------------------------- tables
 class KinematicTables:
     """The skeleton's forward-kinematics tables in the flat form :func:`body_points` takes."""
@@ -405,6 +478,11 @@ class KinematicTables:
         self.dof_ptr = np.array(ptr, dtype=np.int64)
         self.dof_idx = np.array(idx, dtype=np.int64)
         self.dof_axis = np.array(axis, dtype=np.int64)
+        nd = len(self.dof_sign) + 3
+        self.chain = np.zeros((len(JOINT_PARENTS), nd), dtype=np.bool_)
+        for j, par in enumerate(JOINT_PARENTS):
+            self.chain[j] = self.chain[par] if par >= 0 else np.arange(nd) < 3
+            self.chain[j, [i for i, _, _ in JOINT_DOFS[j]]] = True
 
 
 def warm_up() -> None:
@@ -416,7 +494,7 @@ def warm_up() -> None:
     tab = KinematicTables(np.zeros((nj, 3)), np.ones(30))
     params = np.zeros((2, 33))
     att, pts = body_points(params, tab.dof_sign, tab.parents, tab.offsets, tab.dof_ptr,
-                           tab.dof_idx, tab.dof_axis, np.arange(nj, dtype=np.int64),
+                           tab.dof_idx, tab.dof_axis, tab.chain, np.arange(nj, dtype=np.int64),
                            np.zeros(2, np.int64), np.zeros((2, 3)), np.zeros(1, np.int64),
                            np.ones(1, np.int64), np.full(1, 0.5))
     sdf = np.zeros((3, 3, 3), np.float32)
@@ -427,7 +505,13 @@ def warm_up() -> None:
     group_costs(per, np.zeros(1, np.int64), np.ones(1, np.int64), att,
                 np.full(1, -1, np.int64), np.zeros((1, 3)), 0.05, 1.0, 3.0, e, e, e, e,
                 np.zeros(0), np.zeros(0), np.zeros((1, 0), np.bool_))
-    annealing_weights(np.zeros(3), 0.4, np.logspace(-3, 3, 61))
+    betas = np.logspace(-3, 3, 61)
+    annealing_weights(np.zeros(3), 0.4, betas)
+    P = np.zeros((3, 33))
+    dofs = np.arange(2, dtype=np.int64)
+    anneal_resample(P, np.arange(3.0), dofs, 0.4, betas, 0.5)
+    perturb(P, np.zeros((2, 2)), dofs, np.ones(2), 1.0, 1, 2.0, np.zeros(2))
+    clip_rows(P, np.full(33, -1.0), np.full(33, 1.0))
 
 
 class LevelTables:
@@ -447,12 +531,20 @@ class LevelTables:
         pairs = list(dict.fromkeys(pr for limb in limbs for pr in LIMB_COLLISIONS[limb]))
         caps = sorted({int(c) for g in groups for c in g.caps}
                       | {_CI[x] for x, _, _ in pairs} | {_CI[y] for _, _, y in pairs})
-        sel = [c for c in caps] + [nb + c for c in caps] + [2 * nb + k for k in range(6)]
+        # blob points: each group's part, and the head centre for the torso level (what
+        # _costs may pull to); the frames of the others are not computed
+        from plugins.pose.body_model import HEAD
+
+        parts = sorted({int(g.part) for g in groups}
+                       | ({HEAD} if any(g.limb is None for g in groups) else set()))
+        sel = [c for c in caps] + [nb + c for c in caps] + [2 * nb + k for k in parts]
         self.pt_frames = np.ascontiguousarray(body._frames[sel], dtype=np.int64)
         self.pt_locs = np.ascontiguousarray(body._locs[sel], dtype=float)
         end_a = {c: i for i, c in enumerate(caps)}
         end_b = {c: len(caps) + i for i, c in enumerate(caps)}
-        self.blob0 = 2 * len(caps)  # att index of blob point 0
+        # att index of blob point k (0..5; -1 = not computed)
+        self.blob_index = np.full(6, -1, dtype=np.int64)
+        self.blob_index[parts] = 2 * len(caps) + np.arange(len(parts))
         ba, bb, bt = [], [], []
         starts, counts = [], []
         for g in groups:
@@ -495,16 +587,33 @@ class LevelTables:
         [n,K,3]."""
         k = self.kin
         return body_points(params, k.dof_sign, k.parents, k.offsets, k.dof_ptr, k.dof_idx,
-                           k.dof_axis, self.joints, self.pt_frames, self.pt_locs,
+                           k.dof_axis, k.chain, self.joints, self.pt_frames, self.pt_locs,
                            self.bone_a, self.bone_b, self.bone_t)
 
-    def costs(self, per_point: np.ndarray, att: np.ndarray, blob_parts: np.ndarray,
+    def blob_targets(self, groups, blobs: dict[str, np.ndarray]
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The blob each group is pulled to this frame: att indices [G] (-1 = none) and
+        the observed positions [G,3] (``ParticleFilterPose._costs``' rule: the torso
+        group's target is the refined head centre when there is one, else the face)."""
+        from framework.data import PARTS
+        from plugins.pose.body_model import HEAD
+
+        idx = np.full(len(groups), -1, dtype=np.int64)
+        targets = np.zeros((len(groups), 3))
+        for gi, g in enumerate(groups):
+            k, part = g.part, PARTS[g.part]
+            if g.limb is None and "head" in blobs:  # refined head replaces the face
+                k, part = HEAD, "head"
+            if part in blobs:
+                idx[gi] = self.blob_index[k]
+                targets[gi] = blobs[part]
+        return idx, targets
+
+    def costs(self, per_point: np.ndarray, att: np.ndarray, blob_att: np.ndarray,
               targets: np.ndarray, blob_sigma: float, blob_weight: float, blob_cap: float
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:func:`group_costs`; ``blob_parts`` [G] the blob point (0..5) each group is
-        pulled to, -1 for none; ``targets`` [G,3] the observed blobs."""
-        bi = np.where(blob_parts >= 0, self.blob0 + blob_parts, -1).astype(np.int64)
-        return group_costs(per_point, self.starts, self.counts, att, bi, targets,
+        """:func:`group_costs`; ``blob_att``, ``targets``: :meth:`blob_targets`."""
+        return group_costs(per_point, self.starts, self.counts, att, blob_att, targets,
                            blob_sigma, blob_weight, blob_cap, self.pair_a0, self.pair_a1,
                            self.pair_b0, self.pair_b1, self.pair_skip, self.pair_clear,
                            self.group_pairs)

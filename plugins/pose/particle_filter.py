@@ -91,7 +91,14 @@ from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS
 from framework.stages import FrameResult
 from plugins.pose import kernels as compiled
-from plugins.pose.annealing import _BETAS, RESAMPLERS, annealing_weights, huber, resample
+from plugins.pose.annealing import (
+    _BETAS,
+    RESAMPLERS,
+    annealing_weights,
+    huber,
+    resample,
+    systematic_offset,
+)
 from plugins.pose.base import PersonPoseStage
 from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.body_model import (
@@ -143,6 +150,7 @@ class _PersonState:
     calibrated: bool = False  # proportions fitted (body_calibration)
     history: list[np.ndarray] = field(default_factory=list)
     tables: dict[tuple[str, ...], compiled.LevelTables] = field(default_factory=dict)
+    targets: tuple | None = None  # (blobs, level key, blob att indices, targets) of a level
     present: list[bool] = field(default_factory=list)  # per frame of ``history``
     away: bool = False  # absent on the last frame: re-initialise when back
     bad: int = 0  # frames in a row whose torso shape cost exceeded lost_threshold
@@ -307,6 +315,7 @@ class ParticleFilterPose(PersonPoseStage):
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.seed)
+        self._legacy: np.random.RandomState | None = None  # None: annealing's shared one
         self.states: dict[int, _PersonState] = {}
         self.frames: list[int] = []
         self.reinit_total = 0  # re-initialisations of tracked persons (not first frames)
@@ -490,6 +499,7 @@ class ParticleFilterPose(PersonPoseStage):
         group [G] and the best shape cost of the first group. ``frames``: the joint frames
         of ``base`` (``Skeleton.forward_frames``) for the IK proposals, if at hand."""
         rng = self.rng
+        fast = self.kernels == "numba"
         n = self.particles[level]
         rounds = self.init_rounds if init else self.rounds[level]
         scale0 = self.init_noise if init else 1.0
@@ -509,9 +519,14 @@ class ParticleFilterPose(PersonPoseStage):
         ik_round = 0 if always else 1
         for r in range(rounds):
             s = scale0 * self.anneal_decay ** r
+            wide = n_wide if r == 0 and not init else 0  # a few broad guesses: recovery
             for g, b in zip(groups, best, strict=True):
+                if fast:
+                    compiled.perturb(P, rng.standard_normal((n - 1, len(g.dofs))), g.dofs,
+                                     g.std, s, wide, self.init_noise, b)
+                    continue
                 step = rng.standard_normal((n - 1, len(g.dofs))) * (g.std * s)
-                if r == 0 and not init and n_wide:  # a few broad guesses: recovery
+                if wide:
                     step[:n_wide] *= self.init_noise
                 P[1:, g.dofs] += step
                 P[0, g.dofs] = b
@@ -527,7 +542,10 @@ class ParticleFilterPose(PersonPoseStage):
                     P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
                                                     cues.blobs[PARTS[g.part]], sw,
                                                     frames)[:, g.dofs]
-            np.clip(P, lo, hi, out=P)
+            if fast:
+                compiled.clip_rows(P, lo, hi)
+            else:
+                np.clip(P, lo, hi, out=P)
             costs, shapes, gaps = self._costs(st, cues, P, groups)
             if r == 0 and n_ik and not always:  # particle 0 is the base pose
                 far = [gi for gi, g in enumerate(groups) if g.limb is not None
@@ -538,9 +556,13 @@ class ParticleFilterPose(PersonPoseStage):
                 if c[k] < best_cost[gi]:
                     best_cost[gi], best_shape[gi] = c[k], shapes[gi][k]
                     best[gi] = P[k, g.dofs].copy()
-                if r + 1 < rounds:
+                if r + 1 < rounds and fast and self.resampler == "systematic":
+                    # weights, systematic resampling and the gather in one kernel call
+                    compiled.anneal_resample(P, c, g.dofs, self.survival, _BETAS,
+                                             systematic_offset(rng, self._legacy))
+                elif r + 1 < rounds:
                     w = compiled.annealing_weights(c, self.survival, _BETAS) \
-                        if self.kernels == "numba" else annealing_weights(c, self.survival)
+                        if fast else annealing_weights(c, self.survival)
                     idx = resample(w, self.resampler, rng)
                     P[:, g.dofs] = P[np.ix_(idx, g.dofs)]
         est = base.copy()
@@ -592,31 +614,26 @@ class ParticleFilterPose(PersonPoseStage):
                         groups: list[_Group]
                         ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
         """:meth:`_costs` by the compiled kernels (``plugins.pose.kernels``): the same
-        numbers, three kernel calls (the silhouette term, when weighted, stays numpy)."""
+        numbers in three kernel calls (the silhouette term, when weighted, stays numpy)."""
         key = tuple(g.name for g in groups)
         tab = st.tables.get(key)
         if tab is None:
             tab = st.tables[key] = compiled.LevelTables(st.body, groups)
+        # this level's blob targets, once per level (the rounds share the cues)
+        if st.targets is None or st.targets[0] is not cues.blobs or st.targets[1] != key:
+            st.targets = (cues.blobs, key, *tab.blob_targets(groups, cues.blobs))
+        _, _, blob_att, targets = st.targets
         att, pts = tab.points(P)
-        fld = cues.field
         if self._voxel_only:
+            fld = cues.field
             per_point = compiled.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size,
                                                   fld._hi, tab.depth_cap)
         else:
             per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
-        blob_parts = np.full(len(groups), -1, dtype=np.int64)
-        targets = np.zeros((len(groups), 3))
-        for gi, g in enumerate(groups):
-            k, part = g.part, PARTS[g.part]
-            if g.limb is None and "head" in cues.blobs:  # refined head replaces the face
-                k, part = HEAD, "head"
-            if part in cues.blobs:
-                blob_parts[gi] = k
-                targets[gi] = cues.blobs[part]
-        costs, shapes, gaps = tab.costs(per_point, att, blob_parts, targets, self.blob_sigma,
+        costs, shapes, gaps = tab.costs(per_point, att, blob_att, targets, self.blob_sigma,
                                         self.blob_weight, self.blob_cap)
         return (list(costs), list(shapes),
-                [gaps[gi] if blob_parts[gi] >= 0 else None for gi in range(len(groups))])
+                [gaps[gi] if blob_att[gi] >= 0 else None for gi in range(len(groups))])
 
 
 def _check_weight(value: str | float) -> float:
