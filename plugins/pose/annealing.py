@@ -9,12 +9,14 @@ from __future__ import annotations
 import numpy as np
 
 
-def resample(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.ndarray:
+def resample(weights: np.ndarray, method: str, rng: np.random.Generator,
+             legacy: np.random.RandomState | None = None) -> np.ndarray:
     """Indices [N] drawn by filterpy's resamplers, seeded from ``rng``.
 
     filterpy draws from numpy's global RandomState; it is seeded from ``rng`` for the call
     and restored afterwards, so runs are deterministic and nobody else's stream changes.
     ``systematic_np`` is a vectorised systematic resampler (same algorithm, no Python loop).
+    ``legacy``: the RandomState of the ``systematic`` offset (``systematic_offset``).
     """
     from filterpy import monte_carlo
 
@@ -29,7 +31,7 @@ def resample(weights: np.ndarray, method: str, rng: np.random.Generator) -> np.n
         # a legacy RandomState seeded like np.random.seed) and the same rule ("first j
         # with position < cumsum[j]" = searchsorted right), so the same indices, without
         # the Python loop and the get/set of the global state (most of the call's time)
-        pos = (systematic_offset(rng) + np.arange(n)) / n
+        pos = (systematic_offset(rng, legacy) + np.arange(n)) / n
         return np.minimum(np.searchsorted(np.cumsum(w), pos, side="right"), n - 1)
     fn = RESAMPLERS[method]
     state = np.random.get_state()

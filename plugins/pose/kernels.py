@@ -120,10 +120,11 @@ def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
     ``params`` [n,33]; ``dof_sign`` [30]; ``parents`` [J], ``offsets`` [J,3] (the
     skeleton's); ``dof_ptr`` [J+1] / ``dof_idx`` / ``dof_axis`` the joints' rotation DOFs
     (``JOINT_DOFS`` flattened); ``chain`` [J,33] bool, the DOFs a joint's frame depends on
-    (a frame whose chain DOFs are equal over the batch is computed once); ``joints`` the frames to compute, parents first (a level's
-    closure); ``pt_frames`` [M] / ``pt_locs`` [M,3] points rigidly attached to those frames
-    (capsule ends, blob points); bone point k lies at ``a + t (b - a)`` with ``a, b`` the
-    attached points ``bone_a[k]``, ``bone_b[k]`` and ``t = bone_t[k]``.
+    (a frame whose chain DOFs are equal over the batch is computed once); ``joints`` the
+    frames to compute, parents first (a level's closure); ``pt_frames`` [M] / ``pt_locs``
+    [M,3] points rigidly attached to those frames (capsule ends, blob points); bone point
+    k lies at ``a + t (b - a)``, ``a, b`` the attached points ``bone_a[k]``, ``bone_b[k]``,
+    ``t = bone_t[k]``.
     Returns attached points [n,M,3] and bone points [n,K,3].
 
     The arithmetic of ``BodyModel.frames`` (each elementary rotation applied to two

@@ -77,14 +77,17 @@ and pin the limb end to its blob. With ``ik_gate`` > 0 only a limb whose predict
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from framework.config_check import PositiveInt
 from framework.data import PARTS, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
@@ -151,6 +154,10 @@ class _PersonState:
     history: list[np.ndarray] = field(default_factory=list)
     tables: dict[tuple[str, ...], compiled.LevelTables] = field(default_factory=dict)
     targets: tuple | None = None  # (blobs, level key, blob att indices, targets) of a level
+    # threads > 1: the person's own random streams (None: the stage's shared ones)
+    rng: np.random.Generator | None = None
+    legacy: np.random.RandomState | None = None
+    timings: dict[str, float] = field(default_factory=dict)  # ms per step this frame
     present: list[bool] = field(default_factory=list)  # per frame of ``history``
     away: bool = False  # absent on the last frame: re-initialise when back
     bad: int = 0  # frames in a row whose torso shape cost exceeded lost_threshold
@@ -207,7 +214,10 @@ class ParticleFilterPose(PersonPoseStage):
             total cost is lower.
         kernels: ``numba`` (compiled kernels, ``plugins.pose.kernels``) or ``numpy`` (the
             vectorised reference); the same poses (tests/test_pose_kernels.py).
-        threads: persons searched side by side (1 = one after the other).
+        threads: persons searched side by side in threads (1 = one after the other, the
+            stage's one random stream, as before). With 2 or more each person draws from
+            their own streams (seeded by ``seed`` and the person id), so the results do
+            not depend on the threads' timing but differ from ``threads: 1``'s draws.
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -239,7 +249,7 @@ class ParticleFilterPose(PersonPoseStage):
         reinit_patience: int = 1,
         reinit_compare: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
-        threads: int = 1,
+        threads: PositiveInt = 1,
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -292,6 +302,14 @@ class ParticleFilterPose(PersonPoseStage):
             raise ConfigError(f"pose.kernels must be one of {', '.join(compiled.KERNELS)}, "
                               f"got {kernels!r}")
         self.kernels = kernels
+        self.threads = int(threads)
+        if self.threads < 1:
+            raise ConfigError(f"pose.threads must be >= 1, got {threads}")
+        if self.threads > 1 and resampler not in ("systematic", "systematic_np"):
+            raise ConfigError(f"pose.threads > 1 needs resampler systematic or systematic_np "
+                              f"(filterpy's {resampler!r} draws from numpy's global state)")
+        self._pool: ThreadPoolExecutor | None = None
+        self._lock = threading.Lock()
         if self.kernels == "numba":
             compiled.warm_up()
         if not 0.0 <= self.ik_fraction < 1.0:
@@ -315,7 +333,6 @@ class ParticleFilterPose(PersonPoseStage):
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.seed)
-        self._legacy: np.random.RandomState | None = None  # None: annealing's shared one
         self.states: dict[int, _PersonState] = {}
         self.frames: list[int] = []
         self.reinit_total = 0  # re-initialisations of tracked persons (not first frames)
@@ -324,30 +341,47 @@ class ParticleFilterPose(PersonPoseStage):
     def __call__(self, result: FrameResult) -> list[PersonPose]:
         self.timings = {k: 0.0 for k in ("cues",) + LEVELS}
         persons = range(1, int(self.info.num_persons) + 1)
-        out = []
         t0 = time.perf_counter()
         sil = self.terms.needs_silhouette
         masks = self.person_masks(result) if self.head_refine or sil else None
         self._reinit_frame = {}
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
-        for p in persons:
-            t0 = time.perf_counter()
-            # calibration (on the person's first frame) needs the field
-            first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
-            cues = person_cues(result, p, self.terms.needs_field or first, sil,
-                               self.field_margin, masks)
-            st = self._state(p, cues)
-            if st is not None:
-                gate_face_blob(cues, self.face_gate)
-            here = self.present(result, p, not cues.empty)
-            if self.head_refine and st is not None and here:
-                add_refined_head(cues, self.rig, masks, st.sk)
-            self.timings["cues"] += (time.perf_counter() - t0) * 1e3
-            out.append(self._track(p, cues, here))
+        if self.threads > 1 and len(persons) > 1:
+            # persons side by side: each has its own random streams (``_state``) and
+            # timings; the kernels, OpenCV and most numpy calls release the GIL
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="pose")
+            done = list(self._pool.map(lambda p: self._person(result, p, masks), persons))
+        else:
+            done = [self._person(result, p, masks) for p in persons]
+        out = []
+        for pose, timings in done:
+            out.append(pose)
+            for k, v in timings.items():
+                self.timings[k] += v
         self.frames.append(int(result.frame.index))
         if isinstance(getattr(result, "extra", None), dict):
             result.extra[REINIT_KEY] = dict(self._reinit_frame)
         return out
+
+    def _person(self, result: FrameResult, p: int, masks: dict[int, np.ndarray] | None
+                ) -> tuple[PersonPose, dict[str, float]]:
+        """Cues and pose of person ``p`` this frame, and the ms per step it took."""
+        timings = {k: 0.0 for k in ("cues",) + LEVELS}
+        t0 = time.perf_counter()
+        # calibration (on the person's first frame) needs the field
+        first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
+        cues = person_cues(result, p, self.terms.needs_field or first,
+                           self.terms.needs_silhouette, self.field_margin, masks)
+        st = self._state(p, cues)
+        if st is not None:
+            gate_face_blob(cues, self.face_gate)
+            st.timings = timings
+        here = self.present(result, p, not cues.empty)
+        if self.head_refine and st is not None and here:
+            add_refined_head(cues, self.rig, masks, st.sk)
+        timings["cues"] += (time.perf_counter() - t0) * 1e3
+        return self._track(p, cues, here), timings
 
     def finish(self, out_dir: Path) -> None:
         write_sequence(Path(out_dir), {p: s.sk for p, s in self.states.items()},
@@ -372,6 +406,11 @@ class ParticleFilterPose(PersonPoseStage):
         sk = Skeleton(height=float(h))
         body = BodyModel(sk, self.points_per_bone, self.face_target)
         st = _PersonState(sk, body, self._groups(sk))
+        if self.threads > 1:
+            # a person's own streams (seeded by run seed and person id), so that the
+            # threads' order cannot change the draws
+            st.rng = np.random.default_rng(np.random.SeedSequence([self.seed, p]))
+            st.legacy = np.random.RandomState(0)
         st.history = [np.full(33, np.nan) for _ in self.frames]  # frames before it appeared
         st.present = [False for _ in self.frames]
         self.states[p] = st
@@ -441,8 +480,9 @@ class ParticleFilterPose(PersonPoseStage):
                 else:
                     st.reinits += 1
                     st.bad = 0
-                    self.reinit_total += 1
-                    self._reinit_frame[p] = 1
+                    with self._lock:  # persons may run in threads
+                        self.reinit_total += 1
+                        self._reinit_frame[p] = 1
             if self.calibrate and not st.calibrated:
                 # the person's proportions from this first view of them, then the levels
                 # once more with the calibrated skeleton
@@ -486,7 +526,7 @@ class ParticleFilterPose(PersonPoseStage):
                 torso_shape = shape
             ms = (time.perf_counter() - t0) * 1e3
             for level in levels:  # a fused batch: its time split evenly
-                self.timings[level] += ms / len(levels)
+                st.timings[level] += ms / len(levels)
         return base, total, torso_shape
 
     # ------------------------------------------------------------------ search
@@ -498,7 +538,7 @@ class ParticleFilterPose(PersonPoseStage):
         one whose particle count and rounds apply). Returns params [33], best cost per
         group [G] and the best shape cost of the first group. ``frames``: the joint frames
         of ``base`` (``Skeleton.forward_frames``) for the IK proposals, if at hand."""
-        rng = self.rng
+        rng = st.rng if st.rng is not None else self.rng
         fast = self.kernels == "numba"
         n = self.particles[level]
         rounds = self.init_rounds if init else self.rounds[level]
@@ -559,11 +599,11 @@ class ParticleFilterPose(PersonPoseStage):
                 if r + 1 < rounds and fast and self.resampler == "systematic":
                     # weights, systematic resampling and the gather in one kernel call
                     compiled.anneal_resample(P, c, g.dofs, self.survival, _BETAS,
-                                             systematic_offset(rng, self._legacy))
+                                             systematic_offset(rng, st.legacy))
                 elif r + 1 < rounds:
                     w = compiled.annealing_weights(c, self.survival, _BETAS) \
                         if fast else annealing_weights(c, self.survival)
-                    idx = resample(w, self.resampler, rng)
+                    idx = resample(w, self.resampler, rng, st.legacy)
                     P[:, g.dofs] = P[np.ix_(idx, g.dofs)]
         est = base.copy()
         for g, b in zip(groups, best, strict=True):
