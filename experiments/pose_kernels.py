@@ -113,8 +113,6 @@ def speed(frames: int, passes: int, warmup: int) -> tuple[list[str], dict]:
 
 def kernel_micro(results, rig, info, repeats: int = 200) -> list[str]:
     """Each kernel against its numpy reference on one level's particles, us per call."""
-    from plugins.pose import kernels as K
-    from plugins.pose.annealing import _BETAS, annealing_weights
     from plugins.pose.cues import person_cues
 
     st = pose_stage({"kernels": "numba"}, rig, info)
@@ -123,7 +121,6 @@ def kernel_micro(results, rig, info, repeats: int = 200) -> list[str]:
         st(r)
     ps = st.states[1]
     cues = person_cues(results[3], 1, True, False, st.field_margin)
-    fld = cues.field
     rng = np.random.default_rng(0)
 
     def best(f) -> float:
@@ -138,44 +135,53 @@ def kernel_micro(results, rig, info, repeats: int = 200) -> list[str]:
     lines = ["| level (particles) | kernel | numpy us | numba us | ratio |",
              "|---|---|---:|---:|---:|"]
     for level in ("torso", "arms", "legs"):
-        groups = ps.groups[level]
         n = st.particles[level]
-        P = np.repeat(ps.params[None], n, axis=0)
-        for g in groups:
-            P[1:, g.dofs] += rng.standard_normal((n - 1, len(g.dofs))) * g.std
-        tab = K.LevelTables(ps.body, groups)
-        att, pts = tab.points(P)
-        caps = np.unique(np.concatenate([g.caps for g in groups]))
-        limbs = tuple(g.limb for g in groups if g.limb is not None)
-        per = K.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size, fld._hi,
-                                  tab.depth_cap)
-        bi, tg = tab.blob_targets(groups, cues.blobs)
-        a, b, _ = ps.body.evaluate(P, caps)
-        cost = rng.random(n)
-        rows = [
-            ("forward kinematics + bone points",
-             lambda: [ps.body.bone_points(a_, b_, g.caps) for a_, b_, _ in
-                      [ps.body.evaluate(P, caps)] for g in groups],
-             lambda: tab.points(P)),
-            ("SDF look-up + voxel term",
-             lambda: np.maximum(fld(pts), -tab.depth_cap) / fld.voxel_size,
-             lambda: K.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size,
-                                         fld._hi, tab.depth_cap)),
-            ("group means, blob term, collisions",
-             (lambda: ps.body.collisions(a, b, limbs)) if limbs else (lambda: None),
-             lambda: tab.costs(per, att, bi, tg, 0.05, 1.0, 3.0)),
-            ("whole level cost (_costs)",
-             lambda: _numpy_costs(st, ps, cues, P, groups),
-             lambda: st._costs_compiled(ps, cues, P, groups)),
-            ("annealing weights",
-             lambda: annealing_weights(cost, 0.4),
-             lambda: K.annealing_weights(cost, 0.4, _BETAS)),
-        ]
-        for name, ref, fast in rows:
+        for name, ref, fast in _level_rows(st, ps, cues, level, rng):
             t_ref, t_fast = best(ref), best(fast)
             lines.append(f"| {level} ({n}) | {name} | {t_ref:.1f} | {t_fast:.1f} | "
                          f"{t_ref / t_fast:.1f} |")
     return lines
+
+
+def _level_rows(st, ps, cues, level: str, rng: np.random.Generator) -> list[tuple]:
+    """(name, numpy call, numba call) of each kernel on one level's particles."""
+    from plugins.pose import kernels as K
+    from plugins.pose.annealing import _BETAS, annealing_weights
+
+    fld = cues.field
+    groups = ps.groups[level]
+    n = st.particles[level]
+    P = np.repeat(ps.params[None], n, axis=0)
+    for g in groups:
+        P[1:, g.dofs] += rng.standard_normal((n - 1, len(g.dofs))) * g.std
+    tab = K.LevelTables(ps.body, groups)
+    att, pts = tab.points(P)
+    caps = np.unique(np.concatenate([g.caps for g in groups]))
+    limbs = tuple(g.limb for g in groups if g.limb is not None)
+    per = K.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size, fld._hi,
+                              tab.depth_cap)
+    bi, tg = tab.blob_targets(groups, cues.blobs)
+    a, b, _ = ps.body.evaluate(P, caps)
+    cost = rng.random(n)
+
+    def fk_numpy():
+        a_, b_, _ = ps.body.evaluate(P, caps)
+        return [ps.body.bone_points(a_, b_, g.caps) for g in groups]
+
+    return [
+        ("forward kinematics + bone points", fk_numpy, lambda: tab.points(P)),
+        ("SDF look-up + voxel term",
+         lambda: np.maximum(fld(pts), -tab.depth_cap) / fld.voxel_size,
+         lambda: K.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size, fld._hi,
+                                     tab.depth_cap)),
+        ("group means, blob term, collisions (numpy: collisions only)",
+         (lambda: ps.body.collisions(a, b, limbs)) if limbs else (lambda: None),
+         lambda: tab.costs(per, att, bi, tg, 0.05, 1.0, 3.0)),
+        ("whole level cost (_costs)", lambda: _numpy_costs(st, ps, cues, P, groups),
+         lambda: st._costs_compiled(ps, cues, P, groups)),
+        ("annealing weights", lambda: annealing_weights(cost, 0.4),
+         lambda: K.annealing_weights(cost, 0.4, _BETAS)),
+    ]
 
 
 def _numpy_costs(st, ps, cues, P, groups):

@@ -117,12 +117,21 @@ class DistanceField:
 
     @classmethod
     def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,
-                     margin: int = 3) -> DistanceField:
-        """Field of the voxels ``indices`` [M,3] of ``volume``; ``margin`` empty cells around."""
+                     margin: int = 3, compiled: bool = False) -> DistanceField:
+        """Field of the voxels ``indices`` [M,3] of ``volume``; ``margin`` empty cells around.
+
+        ``compiled``: by ``plugins.pose.kernels.signed_distance`` (one kernel call, the
+        same field bit for bit) instead of the numpy/OpenCV steps below."""
         lo, hi = index_box(indices)
         lo, hi = lo - margin, hi + margin
         occ = np.zeros(tuple(hi - lo), dtype=bool)
         occ[tuple((indices - lo).T)] = True
+        origin = volume.origin + (lo + 0.5) * volume.voxel_size
+        if compiled:
+            from plugins.pose.kernels import signed_distance
+
+            return cls(origin, float(volume.voxel_size),
+                       signed_distance(occ, float(volume.voxel_size)))
         # One EDT to the surface voxels (occupied with an empty 6-neighbour) instead of two
         # (outside and inside): outside, the nearest occupied voxel is a surface voxel;
         # inside, the nearest empty cell lies one step beyond the nearest surface voxel.
@@ -134,7 +143,6 @@ class DistanceField:
         np.subtract(d, 0.5, out=d, where=~occ)
         np.negative(d, out=d, where=occ)
         d *= volume.voxel_size
-        origin = volume.origin + (lo + 0.5) * volume.voxel_size
         return cls(origin, float(volume.voxel_size), d.astype(np.float32))
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
@@ -270,17 +278,19 @@ def person_blobs(blobs3d: list[Blob3D] | None, person: int) -> dict[str, np.ndar
 
 
 def person_cues(result: FrameResult, person: int, need_field: bool, need_silhouette: bool,
-                margin: int = 3, masks: dict[int, np.ndarray] | None = None) -> PersonCues:
+                margin: int = 3, masks: dict[int, np.ndarray] | None = None,
+                compiled: bool = False) -> PersonCues:
     """Build the cues of ``person`` from a FrameResult's volume, segmentation and blobs,
     and ``masks`` ({person: [N,H,W] bool}; default ``result.masks``) for the silhouette
-    field."""
+    field. ``compiled``: the distance field by the compiled kernel (the same field)."""
     vol, seg = result.volume, result.segmentation
     sel = seg.members(person)
     if len(sel) != len(vol):
         raise ConfigError(f"segmentation has {len(sel)} labels for {len(vol)} voxels")
     idx = vol.indices[sel]
     centers = vol.origin + (idx + 0.5) * vol.voxel_size
-    fld = DistanceField.from_indices(idx, vol, margin) if (need_field and len(idx)) else None
+    fld = DistanceField.from_indices(idx, vol, margin, compiled) \
+        if (need_field and len(idx)) else None
     sil = None
     if need_silhouette:
         mine = ((result.masks if masks is None else masks) or {}).get(person)

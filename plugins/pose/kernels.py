@@ -198,6 +198,45 @@ def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
     return att, pts
 
 
+@numba.njit(**_JIT)
+def joint_frames(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
+                 offsets: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
+                 dof_axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Skeleton.forward_frames`` of one pose ``params`` [33]: world rotations [J,3,3]
+    and positions [J,3] of every joint frame (the same arithmetic, so the same bits)."""
+    nj = parents.shape[0]
+    rot = np.zeros((nj, 3, 3))
+    pos = np.zeros((nj, 3))
+    for j in range(nj):
+        par = parents[j]
+        if par < 0:
+            for r in range(3):
+                rot[j, r, r] = 1.0
+                pos[j, r] = params[r]
+        else:
+            for r in range(3):
+                v = pos[par, r]
+                for c in range(3):
+                    o = offsets[j, c]
+                    if o != 0.0:
+                        v += rot[par, r, c] * o
+                pos[j, r] = v
+                for c in range(3):
+                    rot[j, r, c] = rot[par, r, c]
+        for q in range(dof_ptr[j], dof_ptr[j + 1]):
+            idx = dof_idx[q]
+            ax = dof_axis[q]
+            cs = math.cos(params[idx])
+            sn = math.sin(params[idx]) * dof_sign[idx - 3]
+            ca, cb = (ax + 1) % 3, (ax + 2) % 3
+            for r in range(3):
+                va, vb = rot[j, r, ca], rot[j, r, cb]
+                tmp = va * sn
+                rot[j, r, ca] = va * cs + vb * sn
+                rot[j, r, cb] = vb * cs - tmp
+    return rot, pos
+
+
 # ----------------------------------------------------------------------- distance field
 @numba.njit(**_JIT)
 def sdf_lookup(points: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxel: float,
@@ -254,6 +293,104 @@ def voxel_point_costs(pts: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxe
             d = _sdf_at(pts[p, k, 0], pts[p, k, 1], pts[p, k, 2], sdf, origin, voxel, hi)
             out[p, k] = max(d, -depth_cap[k]) / voxel
     return out
+
+
+@numba.njit(**_JIT)
+def _edt_line(f: np.ndarray, n: int, out: np.ndarray, v: np.ndarray, z: np.ndarray) -> None:
+    """Squared distance transform of one line (Felzenszwalb & Huttenlocher's lower
+    envelope of parabolas): ``out[q] = min_p (q - p)^2 + f[p]`` over the first ``n``
+    entries of ``f`` (exact integers in float64; ``inf`` = no feature). The envelope's
+    breakpoints are rationals with denominators < 2n, so rounding never moves an integer
+    ``q`` to the wrong parabola: the result is exact."""
+    k = -1
+    for q in range(n):
+        fq = f[q]
+        if fq == np.inf:
+            continue
+        s = 0.0
+        while k >= 0:
+            p = v[k]
+            s = ((fq + q * q) - (f[p] + p * p)) / (2.0 * q - 2.0 * p)
+            if s <= z[k]:
+                k -= 1
+            else:
+                break
+        if k < 0:
+            k = 0
+            v[0] = q
+            z[0] = -np.inf
+        else:
+            k += 1
+            v[k] = q
+            z[k] = s
+        z[k + 1] = np.inf
+    if k < 0:
+        for q in range(n):
+            out[q] = np.inf
+        return
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        d = q - v[k]
+        out[q] = d * d + f[v[k]]
+
+
+@numba.njit(**_JIT)
+def signed_distance(occ: np.ndarray, voxel: float) -> np.ndarray:
+    """``DistanceField.from_indices``' field of an occupancy box ``occ`` [X,Y,Z] bool:
+    float32 metres, negative inside; the exact Euclidean distance (cells) of every cell to
+    the nearest surface voxel (occupied with an empty or out-of-box 6-neighbour), then
+    ``-(d + 0.5)`` inside and ``d - 0.5`` outside, times ``voxel``. ``occ`` must hold an
+    occupied cell. Equal, bit for bit, to ``exact_edt(surface_voxels(occ))`` and the
+    reference's arithmetic (tests/test_pose_kernels.py)."""
+    nx, ny, nz = occ.shape
+    g = np.empty((nx, ny, nz))
+    for x in range(nx):
+        for y in range(ny):
+            for zz in range(nz):
+                surf = False
+                if occ[x, y, zz]:
+                    if x == 0 or x == nx - 1 or y == 0 or y == ny - 1 or zz == 0 \
+                            or zz == nz - 1:
+                        surf = True
+                    elif not (occ[x - 1, y, zz] and occ[x + 1, y, zz] and occ[x, y - 1, zz]
+                              and occ[x, y + 1, zz] and occ[x, y, zz - 1]
+                              and occ[x, y, zz + 1]):
+                        surf = True
+                g[x, y, zz] = 0.0 if surf else np.inf
+    m = max(nx, ny, nz)
+    f = np.empty(m)
+    out = np.empty(m)
+    v = np.empty(m, dtype=np.int64)
+    z = np.empty(m + 1)
+    for x in range(nx):  # along z
+        for y in range(ny):
+            for i in range(nz):
+                f[i] = g[x, y, i]
+            _edt_line(f, nz, out, v, z)
+            for i in range(nz):
+                g[x, y, i] = out[i]
+    for x in range(nx):  # along y
+        for zz in range(nz):
+            for i in range(ny):
+                f[i] = g[x, i, zz]
+            _edt_line(f, ny, out, v, z)
+            for i in range(ny):
+                g[x, i, zz] = out[i]
+    res = np.empty((nx, ny, nz), dtype=np.float32)
+    for y in range(ny):  # along x, then the signed field
+        for zz in range(nz):
+            for i in range(nx):
+                f[i] = g[i, y, zz]
+            _edt_line(f, nx, out, v, z)
+            for i in range(nx):
+                d = math.sqrt(out[i])
+                if occ[i, y, zz]:
+                    res[i, y, zz] = np.float32(-(d + 0.5) * voxel)
+                else:
+                    res[i, y, zz] = np.float32((d - 0.5) * voxel)
+    return res
 
 
 # ----------------------------------------------------------------------- group costs
@@ -498,10 +635,15 @@ def warm_up() -> None:
                            tab.dof_idx, tab.dof_axis, tab.chain, np.arange(nj, dtype=np.int64),
                            np.zeros(2, np.int64), np.zeros((2, 3)), np.zeros(1, np.int64),
                            np.ones(1, np.int64), np.full(1, 0.5))
+    joint_frames(params[0], tab.dof_sign, tab.parents, tab.offsets, tab.dof_ptr, tab.dof_idx,
+                 tab.dof_axis)
     sdf = np.zeros((3, 3, 3), np.float32)
     hi = np.full(3, 2 - 1e-6)
     per = voxel_point_costs(pts, sdf, np.zeros(3), 0.1, hi, np.full(1, np.inf))
     sdf_lookup(pts[0], sdf, np.zeros(3), 0.1, hi)
+    occ = np.zeros((3, 3, 3), np.bool_)
+    occ[1, 1, 1] = True
+    signed_distance(occ, 0.1)
     e = np.zeros(0, np.int64)
     group_costs(per, np.zeros(1, np.int64), np.ones(1, np.int64), att,
                 np.full(1, -1, np.int64), np.zeros((1, 3)), 0.05, 1.0, 3.0, e, e, e, e,
@@ -513,6 +655,13 @@ def warm_up() -> None:
     anneal_resample(P, np.arange(3.0), dofs, 0.4, betas, 0.5)
     perturb(P, np.zeros((2, 2)), dofs, np.ones(2), 1.0, 1, 2.0, np.zeros(2))
     clip_rows(P, np.full(33, -1.0), np.full(33, 1.0))
+
+
+def forward_frames(tab: KinematicTables, params: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`joint_frames` of params [33] with a skeleton's tables."""
+    return joint_frames(np.ascontiguousarray(params, dtype=float), tab.dof_sign, tab.parents,
+                        tab.offsets, tab.dof_ptr, tab.dof_idx, tab.dof_axis)
 
 
 class LevelTables:

@@ -154,6 +154,7 @@ class _PersonState:
     history: list[np.ndarray] = field(default_factory=list)
     tables: dict[tuple[str, ...], compiled.LevelTables] = field(default_factory=dict)
     targets: tuple | None = None  # (blobs, level key, blob att indices, targets) of a level
+    kin: compiled.KinematicTables | None = None  # the skeleton's tables (kernels=numba)
     # threads > 1: the person's own random streams (None: the stage's shared ones)
     rng: np.random.Generator | None = None
     legacy: np.random.RandomState | None = None
@@ -372,7 +373,8 @@ class ParticleFilterPose(PersonPoseStage):
         # calibration (on the person's first frame) needs the field
         first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
         cues = person_cues(result, p, self.terms.needs_field or first,
-                           self.terms.needs_silhouette, self.field_margin, masks)
+                           self.terms.needs_silhouette, self.field_margin, masks,
+                           compiled=self.kernels == "numba")
         st = self._state(p, cues)
         if st is not None:
             gate_face_blob(cues, self.face_gate)
@@ -492,7 +494,7 @@ class ParticleFilterPose(PersonPoseStage):
                 st.sk, st.calibrated = sk, True
                 st.body = BodyModel(sk, self.points_per_bone, self.face_target)
                 st.groups = self._groups(sk)
-                st.tables = {}
+                st.tables, st.kin = {}, None
                 est, total, _ = self._levels(st, cues, est, False)
         st.params = est
         st.history.append(est.copy())
@@ -513,7 +515,7 @@ class ParticleFilterPose(PersonPoseStage):
                 # the limbs hang from the torso just found, which the limb levels keep:
                 # one forward kinematics of it serves the side labels below and the IK
                 # proposals of all four limbs
-                frames = st.sk.forward_frames(base)
+                frames = self._frames(st, base)
                 if not init:
                     # label the hand/foot blobs by the limbs they fit best (not when
                     # initialising: the labels are what tells front from back)
@@ -528,6 +530,14 @@ class ParticleFilterPose(PersonPoseStage):
             for level in levels:  # a fused batch: its time split evenly
                 st.timings[level] += ms / len(levels)
         return base, total, torso_shape
+
+    def _frames(self, st: _PersonState, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``st.sk.forward_frames(base)`` for one pose [33] (compiled with ``kernels``)."""
+        if self.kernels != "numba":
+            return st.sk.forward_frames(base)
+        if st.kin is None:
+            st.kin = compiled.KinematicTables(st.sk.offsets, st.body._dof_sign)
+        return compiled.forward_frames(st.kin, base)
 
     # ------------------------------------------------------------------ search
     def _search(self, st: _PersonState, cues: PersonCues, base: np.ndarray,
@@ -575,7 +585,7 @@ class ParticleFilterPose(PersonPoseStage):
                 # swivel drawn at random: a limb that lost its way (a fast move, a hidden
                 # hand) is found again in one frame instead of crawling back
                 if frames is None:
-                    frames = st.sk.forward_frames(base)
+                    frames = self._frames(st, base)
                 for gi in far:
                     g = groups[gi]
                     sw = rng.uniform(-np.pi, np.pi, n_ik)

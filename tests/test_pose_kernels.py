@@ -1,0 +1,241 @@
+"""Compiled pose kernels (plugins/pose/kernels.py) against their numpy references, on
+random inputs and on a small studio frame, and the numba and numpy pipelines' poses.
+
+Equality is exact where numba's ``math.cos``/``sin``/``exp`` give numpy's bits (x86-64
+without AVX512, this machine); elsewhere (numpy's own SIMD transcendentals) within 1e-12.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from framework.cli import compose
+from framework.pipeline import run_pipeline
+from framework.skeleton import N_DOF
+from plugins.pose import kernels as K
+from plugins.pose.annealing import _BETAS, annealing_weights, resample, systematic_offset
+from plugins.pose.cues import DistanceField, person_cues
+from plugins.pose.particle_filter import ParticleFilterPose
+
+_PROBE = np.random.default_rng(7).uniform(-30, 3, 2000)
+EXACT = all(np.array_equal(f(_PROBE), np.array([g(x) for x in _PROBE]))
+            for f, g in ((np.cos, math.cos), (np.sin, math.sin), (np.exp, math.exp)))
+
+
+def _same(a, b) -> None:
+    """Bit-equal where the transcendentals agree (module docstring), else within 1e-12."""
+    a, b = np.asarray(a), np.asarray(b)
+    if EXACT:
+        np.testing.assert_array_equal(a, b)
+    else:  # pragma: no cover - other machines
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def studio():
+    """Four frames of a small studio handshake (4 cameras 160x120) through the real
+    stages up to the pose stage: FrameResults, rig, sequence info."""
+    over = ["dataset=synthetic_handshake", "dataset.num_cameras=4", "dataset.width=160",
+            "dataset.height=120", "dataset.focal=162.5", "pose=none", "frames.start=6",
+            "frames.stop=10", "output.progress=false", "output.artefacts=false"]
+    cfg = dict(compose(over))
+    summary = run_pipeline(cfg, None, progress=False, keep_results=True)
+    from framework.registry import default_registry
+
+    ds = default_registry().build("dataset", cfg["dataset"], seed=0)
+    info = ds.info(seed=0)
+    info.plugins = {k: str(cfg[k]["name"]) for k in
+                    ("silhouette", "reconstruction", "blobs", "segmentation", "projection")}
+    return summary.results, ds.rig, info
+
+
+def _stage(rig, info, **kw) -> ParticleFilterPose:
+    st = ParticleFilterPose(particles={"torso": 40, "arms": 30, "legs": 30}, rounds=2,
+                            init_rounds=2, **kw)
+    st.prepare(rig, info)
+    st.reset()
+    return st
+
+
+@pytest.fixture(scope="module")
+def tracked(studio):
+    """A numba stage after two frames (calibrated skeletons), its person 1 state and a
+    function making the cues of the third frame (fresh: tests change them)."""
+    results, rig, info = studio
+    st = _stage(rig, info)
+    for r in results[:2]:
+        st(r)
+    return st, st.states[1], lambda: person_cues(results[2], 1, True, False, st.field_margin)
+
+
+def _particles(ps, groups, n: int, rng, spread: float = 0.6) -> np.ndarray:
+    P = np.repeat(ps.params[None], n, axis=0)
+    for g in groups:
+        P[1:, g.dofs] += rng.standard_normal((n - 1, len(g.dofs))) * spread
+    return np.clip(P, ps.sk.lower, ps.sk.upper)
+
+
+def test_pairwise_sum_is_numpys_sum():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(3000) * np.exp(rng.uniform(-8, 8, 3000))  # spread magnitudes
+    for n in list(range(0, 40)) + [127, 128, 129, 255, 256, 257, 1000, 2999]:
+        assert K.pairwise_sum(x, 1, n) == x[1:1 + n].sum()
+
+
+@pytest.mark.parametrize("level", ["torso", "arms", "legs"])
+def test_body_points_equal_body_model(tracked, level):
+    _, ps, _ = tracked
+    rng = np.random.default_rng(1)
+    groups = ps.groups[level]
+    tab = K.LevelTables(ps.body, groups)
+    lo = np.where(np.isfinite(ps.sk.lower), ps.sk.lower, -1.0)
+    hi = np.where(np.isfinite(ps.sk.upper), ps.sk.upper, 1.0)
+    for P in (rng.uniform(lo, hi, size=(25, N_DOF)),  # random poses: every frame moves
+              _particles(ps, groups, 25, rng)):  # a level's batch: the rest is shared
+        att, pts = tab.points(P)
+        caps = np.unique(np.concatenate([g.caps for g in groups]))
+        a, b, blob = ps.body.evaluate(P, caps)
+        _same(pts, np.concatenate([ps.body.bone_points(a, b, g.caps) for g in groups], 1))
+        idx = tab.blob_index
+        _same(att[:, idx[idx >= 0]], blob[:, idx >= 0])
+
+
+def test_sdf_lookup_equals_distance_field(tracked):
+    rng = np.random.default_rng(2)
+    sdf = rng.standard_normal((9, 7, 11)).astype(np.float32)
+    fields = [DistanceField(np.array([0.1, -0.2, 0.3]), 0.05, sdf),
+              tracked[2]().field]
+    for fld in fields:
+        lo = fld.origin - 0.2
+        hi = fld.origin + np.array(fld.sdf.shape) * fld.voxel_size + 0.2
+        pts = rng.uniform(lo, hi, size=(5000, 3))  # inside and outside the box
+        _same(K.sdf_lookup(pts, fld.sdf, fld.origin, fld.voxel_size, fld._hi), fld(pts))
+        cap = rng.uniform(0.02, 0.1, 50)
+        cap[:10] = np.inf
+        p3 = pts[:2500].reshape(50, 50, 3).transpose(1, 0, 2).copy()
+        _same(K.voxel_point_costs(p3, fld.sdf, fld.origin, fld.voxel_size, fld._hi, cap),
+              np.maximum(fld(p3), -cap) / fld.voxel_size)
+
+
+def test_signed_distance_equals_edt_field(studio):
+    """The compiled field build against the numpy/OpenCV one (exact_edt), random boxes
+    and both persons of a studio frame."""
+    from plugins.pose.cues import exact_edt, surface_voxels
+
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        occ = rng.random(tuple(rng.integers(1, 14, 3))) < rng.uniform(0.05, 0.95)
+        if occ.any():
+            d = exact_edt(surface_voxels(occ))
+            ref = (np.where(occ, -d - 0.5, d - 0.5) * 0.03).astype(np.float32)
+            np.testing.assert_array_equal(K.signed_distance(occ, 0.03), ref)
+    results = studio[0]
+    for p in (1, 2):
+        a = person_cues(results[3], p, True, False, 3).field
+        b = person_cues(results[3], p, True, False, 3, compiled=True).field
+        np.testing.assert_array_equal(a.sdf, b.sdf)
+        np.testing.assert_array_equal(a.origin, b.origin)
+
+
+@pytest.mark.parametrize("level", ["torso", "arms", "legs", "fused"])
+def test_level_costs_equal_numpy(tracked, level):
+    """The whole per-level cost (points, SDF, blob terms, collisions) of both paths."""
+    st, ps, make_cues = tracked
+    cues = make_cues()
+    ps.targets = None
+    rng = np.random.default_rng(3)
+    groups = ps.groups["arms"] + ps.groups["legs"] if level == "fused" else ps.groups[level]
+    P = _particles(ps, groups, 60, rng, spread=1.2)  # wide: some limbs hit the torso
+    fast = st._costs(ps, cues, P, groups)
+    st.kernels = "numpy"
+    ref = st._costs(ps, cues, P, groups)
+    for got, want in zip(fast, ref, strict=True):  # costs, shapes, gaps per group
+        for g, w in zip(got, want, strict=True):
+            assert (g is None) == (w is None)
+            if g is not None:
+                _same(g, w)
+    if level != "torso":
+        assert any(np.isinf(c).any() for c in ref[0]), "no collision tested"
+    # and without blobs (no blob term, gaps None)
+    cues.blobs = {}
+    ps.targets = None
+    st.kernels = "numba"
+    fast = st._costs(ps, cues, P, groups)
+    st.kernels = "numpy"
+    ref = st._costs(ps, cues, P, groups)
+    st.kernels = "numba"
+    ps.targets = None
+    for g, w in zip(fast[0], ref[0], strict=True):
+        _same(g, w)
+    assert all(g is None for g in fast[2])
+
+
+def test_annealing_and_resampling_equal_numpy():
+    rng = np.random.default_rng(4)
+    for n in (5, 100, 150, 200):
+        cost = rng.gamma(2.0, 3.0, n)
+        cost[rng.random(n) < 0.2] = np.inf
+        _same(K.annealing_weights(cost, 0.4, _BETAS), annealing_weights(cost, 0.4))
+        P = rng.standard_normal((n, N_DOF))
+        dofs = np.array([3, 7, 20])
+        r1, r2 = np.random.default_rng(n), np.random.default_rng(n)
+        ref = P.copy()
+        idx = resample(annealing_weights(cost, 0.4), "systematic", r1)
+        ref[:, dofs] = ref[np.ix_(idx, dofs)]
+        K.anneal_resample(P, cost, dofs, 0.4, _BETAS, systematic_offset(r2))
+        _same(P, ref)
+    allinf = np.full(4, np.inf)
+    _same(K.annealing_weights(allinf, 0.4, _BETAS), annealing_weights(allinf, 0.4))
+
+
+def test_perturb_and_clip_equal_numpy():
+    rng = np.random.default_rng(5)
+    P = rng.standard_normal((30, N_DOF))
+    z = rng.standard_normal((29, 4))
+    dofs, std, best = np.array([2, 9, 10, 30]), rng.random(4), rng.random(4)
+    ref = P.copy()
+    step = z * (std * 0.6)
+    step[:5] *= 4.0
+    ref[1:, dofs] += step
+    ref[0, dofs] = best
+    K.perturb(P, z, dofs, std, 0.6, 5, 4.0, best)
+    _same(P, ref)
+    lo, hi = np.full(N_DOF, -0.5), np.full(N_DOF, 0.5)
+    lo[:3], hi[:3] = -np.inf, np.inf
+    ref = np.clip(P, lo, hi)
+    K.clip_rows(P, lo, hi)
+    _same(P, ref)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_numba_and_numpy_pipelines_give_the_same_poses(studio, threads):
+    """Both kernels over three studio frames (initialisation, calibration, tracking):
+    the same poses (bit for bit here; 1e-9 rad / m stated where the transcendentals
+    differ). With 2 threads each person has their own streams: the same again, and the
+    same in a second run (the threads' timing does not matter)."""
+    results, rig, info = studio
+    runs = {}
+    names = ("numba", "numpy", "again") if threads > 1 else ("numba", "numpy")
+    for name in names:
+        st = _stage(rig, info, kernels="numpy" if name == "numpy" else "numba",
+                    threads=threads)
+        runs[name] = np.stack([np.stack([p.params for p in st(r)]) for r in results[:3]])
+    assert np.isfinite(runs["numpy"]).any()
+    if EXACT:
+        np.testing.assert_array_equal(runs["numba"], runs["numpy"])
+    else:  # pragma: no cover
+        np.testing.assert_allclose(runs["numba"], runs["numpy"], atol=1e-9)
+    if threads > 1:
+        np.testing.assert_array_equal(runs["numba"], runs["again"])
+
+
+def test_kernels_and_threads_are_checked():
+    from framework.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="kernels"):
+        ParticleFilterPose(kernels="cuda")
+    with pytest.raises(ConfigError, match="threads"):
+        ParticleFilterPose(threads=2, resampler="multinomial")
