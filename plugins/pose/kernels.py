@@ -518,7 +518,10 @@ def annealing_weights(cost: np.ndarray, survival: float, betas: np.ndarray) -> n
     e = np.empty(n_ok)
     e2 = np.empty(n_ok)
     beta = betas[0]
-    for b in range(betas.shape[0]):
+    # the reference keeps the largest beta whose ESS passes (good[-1]): scanning from the
+    # largest down and stopping at the first that passes gives that same beta with fewer
+    # exponentials
+    for b in range(betas.shape[0] - 1, -1, -1):
         nb = -betas[b]
         for i in range(n_ok):
             v = math.exp(nb * s[i])
@@ -527,7 +530,8 @@ def annealing_weights(cost: np.ndarray, survival: float, betas: np.ndarray) -> n
         tot = pairwise_sum(e, 0, n_ok)
         ess = tot ** 2 / max(pairwise_sum(e2, 0, n_ok), 1e-300)
         if ess / n_ok >= survival:
-            beta = betas[b]  # the last (largest) such beta wins, as good[-1]
+            beta = betas[b]
+            break
     w = np.zeros(n)
     j = 0
     nb = -beta
