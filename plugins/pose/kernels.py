@@ -12,7 +12,14 @@ small numpy operations (the numpy path is bound by per-call overhead on ~100 par
   ``max(sdf, -cap) / voxel`` per point [n, K];
 * :func:`group_costs`: per group the mean over its points (numpy's pairwise summation, so
   the same bits), the Huber blob term and the capsule collision verdicts;
-* :func:`annealing_weights`: the adaptive-exponent weights of one round.
+* :func:`annealing_weights`, :func:`anneal_resample`, :func:`perturb`, :func:`clip_rows`:
+  the rest of a round (the random draws stay numpy Generators, consumed in the same order);
+* :func:`signed_distance`: the person's distance field (exact EDT, Felzenszwalb &
+  Huttenlocher) in one call; :func:`joint_frames`: one pose's joint frames (IK, sides).
+
+Not compiled: ``limb_ik`` (its 3x3 products go through BLAS, whose summation order a
+kernel cannot promise to match), the Hough head refinement (OpenCV) and the amodal masks
+the head refinement reads (``plugins.projection.amodal``).
 
 Bit-identity: the elementary operations (and the summation order of numpy's reductions,
 :func:`pairwise_sum`) are the numpy path's, and numba is used without ``fastmath``, so the

@@ -56,6 +56,12 @@ cameras gives, must not throw a good track away). Re-initialisations of tracked 
 are counted: ``reinit_total``, and per frame ``FrameResult.extra["pose.reinit"]``, which
 the ``pose.reinit`` metric reads (``plugins.pose.terms``).
 
+Speed: ``kernels: numba`` (default) runs a round's perturbation, costs (forward kinematics,
+bone points, SDF look-ups, blob terms, collisions), annealing weights and resampling in
+compiled kernels (``plugins.pose.kernels``), the same numbers bit for bit as ``kernels:
+numpy``, the vectorised reference. ``threads`` > 1 searches the persons side by side, each
+with their own random streams (see ``threads`` below).
+
 Shape-cost terms: ``plugins.pose.terms`` (a weighted list; ``silhouette_weight`` adds the
 silhouette term to the voxel term, ``auto`` by the camera count).
 
