@@ -137,6 +137,8 @@ def kernel_micro(results, rig, info, repeats: int = 200) -> list[str]:
     for level in ("torso", "arms", "legs"):
         n = st.particles[level]
         for name, ref, fast in _level_rows(st, ps, cues, level, rng):
+            if ref is None:
+                continue
             t_ref, t_fast = best(ref), best(fast)
             lines.append(f"| {level} ({n}) | {name} | {t_ref:.1f} | {t_fast:.1f} | "
                          f"{t_ref / t_fast:.1f} |")
@@ -175,7 +177,7 @@ def _level_rows(st, ps, cues, level: str, rng: np.random.Generator) -> list[tupl
          lambda: K.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size, fld._hi,
                                      tab.depth_cap)),
         ("group means, blob term, collisions (numpy: collisions only)",
-         (lambda: ps.body.collisions(a, b, limbs)) if limbs else (lambda: None),
+         (lambda: ps.body.collisions(a, b, limbs)) if limbs else None,
          lambda: tab.costs(per, att, bi, tg, 0.05, 1.0, 3.0)),
         ("whole level cost (_costs)", lambda: _numpy_costs(st, ps, cues, P, groups),
          lambda: st._costs_compiled(ps, cues, P, groups)),
