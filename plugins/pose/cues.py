@@ -97,23 +97,41 @@ class DistanceField:
         sx, sy = int(shape[1] * shape[2]), int(shape[2])
         self._hi = shape - 1.000001
         self._strides = np.array([sx, sy, 1], dtype=np.int64)
-        # the 8 corner values of every cell side by side ([cells, 8], by shifted copies of
-        # the flat field, in (x, y, z) = 000, 001, 010, ... order): a look-up gathers one
-        # contiguous row per point instead of 8 scattered values
-        flat = self.sdf.ravel()
-        n = flat.size
-        self._stack = np.zeros((n, 8), dtype=flat.dtype)
-        for k, c in enumerate((0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1)):
-            self._stack[: n - c, k] = flat[c:]
+        self._corners: np.ndarray | None = None  # built on the first numpy look-up
+
+    @property
+    def _stack(self) -> np.ndarray:
+        """The 8 corner values of every cell side by side ([cells, 8], by shifted copies
+        of the flat field, in (x, y, z) = 000, 001, 010, ... order): a look-up gathers
+        one contiguous row per point instead of 8 scattered values. Built lazily: the
+        compiled look-up (``plugins.pose.kernels.sdf_lookup``) reads ``sdf`` directly."""
+        if self._corners is None:
+            shape = self.sdf.shape
+            sx, sy = int(shape[1] * shape[2]), int(shape[2])
+            flat = self.sdf.ravel()
+            n = flat.size
+            self._corners = np.zeros((n, 8), dtype=flat.dtype)
+            for k, c in enumerate((0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1)):
+                self._corners[: n - c, k] = flat[c:]
+        return self._corners
 
     @classmethod
     def from_indices(cls, indices: np.ndarray, volume: VoxelVolume,
-                     margin: int = 3) -> DistanceField:
-        """Field of the voxels ``indices`` [M,3] of ``volume``; ``margin`` empty cells around."""
+                     margin: int = 3, compiled: bool = False) -> DistanceField:
+        """Field of the voxels ``indices`` [M,3] of ``volume``; ``margin`` empty cells around.
+
+        ``compiled``: by ``plugins.pose.kernels.signed_distance`` (one kernel call, the
+        same field bit for bit) instead of the numpy/OpenCV steps below."""
         lo, hi = index_box(indices)
         lo, hi = lo - margin, hi + margin
         occ = np.zeros(tuple(hi - lo), dtype=bool)
         occ[tuple((indices - lo).T)] = True
+        origin = volume.origin + (lo + 0.5) * volume.voxel_size
+        if compiled:
+            from plugins.pose.kernels import signed_distance
+
+            return cls(origin, float(volume.voxel_size),
+                       signed_distance(occ, float(volume.voxel_size)))
         # One EDT to the surface voxels (occupied with an empty 6-neighbour) instead of two
         # (outside and inside): outside, the nearest occupied voxel is a surface voxel;
         # inside, the nearest empty cell lies one step beyond the nearest surface voxel.
@@ -125,7 +143,6 @@ class DistanceField:
         np.subtract(d, 0.5, out=d, where=~occ)
         np.negative(d, out=d, where=occ)
         d *= volume.voxel_size
-        origin = volume.origin + (lo + 0.5) * volume.voxel_size
         return cls(origin, float(volume.voxel_size), d.astype(np.float32))
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
@@ -261,17 +278,19 @@ def person_blobs(blobs3d: list[Blob3D] | None, person: int) -> dict[str, np.ndar
 
 
 def person_cues(result: FrameResult, person: int, need_field: bool, need_silhouette: bool,
-                margin: int = 3, masks: dict[int, np.ndarray] | None = None) -> PersonCues:
+                margin: int = 3, masks: dict[int, np.ndarray] | None = None,
+                compiled: bool = False) -> PersonCues:
     """Build the cues of ``person`` from a FrameResult's volume, segmentation and blobs,
     and ``masks`` ({person: [N,H,W] bool}; default ``result.masks``) for the silhouette
-    field."""
+    field. ``compiled``: the distance field by the compiled kernel (the same field)."""
     vol, seg = result.volume, result.segmentation
     sel = seg.members(person)
     if len(sel) != len(vol):
         raise ConfigError(f"segmentation has {len(sel)} labels for {len(vol)} voxels")
     idx = vol.indices[sel]
     centers = vol.origin + (idx + 0.5) * vol.voxel_size
-    fld = DistanceField.from_indices(idx, vol, margin) if (need_field and len(idx)) else None
+    fld = DistanceField.from_indices(idx, vol, margin, compiled) \
+        if (need_field and len(idx)) else None
     sil = None
     if need_silhouette:
         mine = ((result.masks if masks is None else masks) or {}).get(person)

@@ -56,6 +56,12 @@ cameras gives, must not throw a good track away). Re-initialisations of tracked 
 are counted: ``reinit_total``, and per frame ``FrameResult.extra["pose.reinit"]``, which
 the ``pose.reinit`` metric reads (``plugins.pose.terms``).
 
+Speed: ``kernels: numba`` (default) runs a round's perturbation, costs (forward kinematics,
+bone points, SDF look-ups, blob terms, collisions), annealing weights and resampling in
+compiled kernels (``plugins.pose.kernels``), the same numbers bit for bit as ``kernels:
+numpy``, the vectorised reference. ``threads`` > 1 searches the persons side by side, each
+with their own random streams (see ``threads`` below).
+
 Shape-cost terms: ``plugins.pose.terms`` (a weighted list; ``silhouette_weight`` adds the
 silhouette term to the voxel term, ``auto`` by the camera count).
 
@@ -77,20 +83,31 @@ and pin the limb end to its blob. With ``ik_gate`` > 0 only a limb whose predict
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from framework.config_check import PositiveInt
 from framework.data import PARTS, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS
 from framework.stages import FrameResult
-from plugins.pose.annealing import RESAMPLERS, annealing_weights, huber, resample
+from plugins.pose import kernels as compiled
+from plugins.pose.annealing import (
+    _BETAS,
+    RESAMPLERS,
+    annealing_weights,
+    huber,
+    resample,
+    systematic_offset,
+)
 from plugins.pose.base import PersonPoseStage
 from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.body_model import (
@@ -108,6 +125,7 @@ from plugins.pose.initialisation import estimate_height, initial_params, torso_c
 from plugins.pose.kinematics import Skeleton
 from plugins.pose.terms import (
     REINIT_KEY,
+    VoxelTerm,
     build_terms,
     gate_face_blob,
     silhouette_weight,
@@ -140,6 +158,13 @@ class _PersonState:
     centroid: np.ndarray | None = None  # last frame's trunk voxel centroid [2]
     calibrated: bool = False  # proportions fitted (body_calibration)
     history: list[np.ndarray] = field(default_factory=list)
+    tables: dict[tuple[str, ...], compiled.LevelTables] = field(default_factory=dict)
+    targets: tuple | None = None  # (blobs, level key, blob att indices, targets) of a level
+    kin: compiled.KinematicTables | None = None  # the skeleton's tables (kernels=numba)
+    # threads > 1: the person's own random streams (None: the stage's shared ones)
+    rng: np.random.Generator | None = None
+    legacy: np.random.RandomState | None = None
+    timings: dict[str, float] = field(default_factory=dict)  # ms per step this frame
     present: list[bool] = field(default_factory=list)  # per frame of ``history``
     away: bool = False  # absent on the last frame: re-initialise when back
     bad: int = 0  # frames in a row whose torso shape cost exceeded lost_threshold
@@ -194,6 +219,12 @@ class ParticleFilterPose(PersonPoseStage):
             before the person is re-initialised (1 = at the first such frame).
         reinit_compare: the re-initialised pose replaces the tracked one only when its
             total cost is lower.
+        kernels: ``numba`` (compiled kernels, ``plugins.pose.kernels``) or ``numpy`` (the
+            vectorised reference); the same poses (tests/test_pose_kernels.py).
+        threads: persons searched side by side in threads (1 = one after the other, the
+            stage's one random stream, as before). With 2 or more each person draws from
+            their own streams (seeded by ``seed`` and the person id), so the results do
+            not depend on the threads' timing but differ from ``threads: 1``'s draws.
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -224,6 +255,8 @@ class ParticleFilterPose(PersonPoseStage):
         face_gate: float = 0.0,
         reinit_patience: int = 1,
         reinit_compare: bool = False,
+        kernels: Literal["numba", "numpy"] = "numba",
+        threads: PositiveInt = 1,
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -271,6 +304,21 @@ class ParticleFilterPose(PersonPoseStage):
             raise ConfigError(f"pose.reinit_patience must be >= 1, got {reinit_patience}")
         self.reinit_compare = bool(reinit_compare)
         self.terms = build_terms(likelihood, 0.0, self.silhouette_scale, self.outside_penalty)
+        self._update_voxel_only()
+        if kernels not in compiled.KERNELS:
+            raise ConfigError(f"pose.kernels must be one of {', '.join(compiled.KERNELS)}, "
+                              f"got {kernels!r}")
+        self.kernels = kernels
+        self.threads = int(threads)
+        if self.threads < 1:
+            raise ConfigError(f"pose.threads must be >= 1, got {threads}")
+        if self.threads > 1 and resampler not in ("systematic", "systematic_np"):
+            raise ConfigError(f"pose.threads > 1 needs resampler systematic or systematic_np "
+                              f"(filterpy's {resampler!r} draws from numpy's global state)")
+        self._pool: ThreadPoolExecutor | None = None
+        self._lock = threading.Lock()
+        if self.kernels == "numba":
+            compiled.warm_up()
         if not 0.0 <= self.ik_fraction < 1.0:
             raise ConfigError(f"pose.ik_fraction must be in [0, 1), got {ik_fraction}")
         self.reset()
@@ -282,6 +330,13 @@ class ParticleFilterPose(PersonPoseStage):
         self.terms = build_terms(self.likelihood, silhouette_weight(self.silhouette_weight,
                                                                     len(rig)),
                                  self.silhouette_scale, self.outside_penalty)
+        self._update_voxel_only()
+
+    def _update_voxel_only(self) -> None:
+        # the compiled path fuses the voxel term when it is the only weighted term
+        used = [(w, t) for w, t in self.terms.terms if w]
+        self._voxel_only = len(used) == 1 and used[0][0] == 1.0 and \
+            isinstance(used[0][1], VoxelTerm)
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.seed)
@@ -293,30 +348,48 @@ class ParticleFilterPose(PersonPoseStage):
     def __call__(self, result: FrameResult) -> list[PersonPose]:
         self.timings = {k: 0.0 for k in ("cues",) + LEVELS}
         persons = range(1, int(self.info.num_persons) + 1)
-        out = []
         t0 = time.perf_counter()
         sil = self.terms.needs_silhouette
         masks = self.person_masks(result) if self.head_refine or sil else None
         self._reinit_frame = {}
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
-        for p in persons:
-            t0 = time.perf_counter()
-            # calibration (on the person's first frame) needs the field
-            first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
-            cues = person_cues(result, p, self.terms.needs_field or first, sil,
-                               self.field_margin, masks)
-            st = self._state(p, cues)
-            if st is not None:
-                gate_face_blob(cues, self.face_gate)
-            here = self.present(result, p, not cues.empty)
-            if self.head_refine and st is not None and here:
-                add_refined_head(cues, self.rig, masks, st.sk)
-            self.timings["cues"] += (time.perf_counter() - t0) * 1e3
-            out.append(self._track(p, cues, here))
+        if self.threads > 1 and len(persons) > 1:
+            # persons side by side: each has its own random streams (``_state``) and
+            # timings; the kernels, OpenCV and most numpy calls release the GIL
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="pose")
+            done = list(self._pool.map(lambda p: self._person(result, p, masks), persons))
+        else:
+            done = [self._person(result, p, masks) for p in persons]
+        out = []
+        for pose, timings in done:
+            out.append(pose)
+            for k, v in timings.items():
+                self.timings[k] += v
         self.frames.append(int(result.frame.index))
         if isinstance(getattr(result, "extra", None), dict):
             result.extra[REINIT_KEY] = dict(self._reinit_frame)
         return out
+
+    def _person(self, result: FrameResult, p: int, masks: dict[int, np.ndarray] | None
+                ) -> tuple[PersonPose, dict[str, float]]:
+        """Cues and pose of person ``p`` this frame, and the ms per step it took."""
+        timings = {k: 0.0 for k in ("cues",) + LEVELS}
+        t0 = time.perf_counter()
+        # calibration (on the person's first frame) needs the field
+        first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
+        cues = person_cues(result, p, self.terms.needs_field or first,
+                           self.terms.needs_silhouette, self.field_margin, masks,
+                           compiled=self.kernels == "numba")
+        st = self._state(p, cues)
+        if st is not None:
+            gate_face_blob(cues, self.face_gate)
+            st.timings = timings
+        here = self.present(result, p, not cues.empty)
+        if self.head_refine and st is not None and here:
+            add_refined_head(cues, self.rig, masks, st.sk)
+        timings["cues"] += (time.perf_counter() - t0) * 1e3
+        return self._track(p, cues, here), timings
 
     def finish(self, out_dir: Path) -> None:
         write_sequence(Path(out_dir), {p: s.sk for p, s in self.states.items()},
@@ -341,6 +414,11 @@ class ParticleFilterPose(PersonPoseStage):
         sk = Skeleton(height=float(h))
         body = BodyModel(sk, self.points_per_bone, self.face_target)
         st = _PersonState(sk, body, self._groups(sk))
+        if self.threads > 1:
+            # a person's own streams (seeded by run seed and person id), so that the
+            # threads' order cannot change the draws
+            st.rng = np.random.default_rng(np.random.SeedSequence([self.seed, p]))
+            st.legacy = np.random.RandomState(0)
         st.history = [np.full(33, np.nan) for _ in self.frames]  # frames before it appeared
         st.present = [False for _ in self.frames]
         self.states[p] = st
@@ -410,8 +488,9 @@ class ParticleFilterPose(PersonPoseStage):
                 else:
                     st.reinits += 1
                     st.bad = 0
-                    self.reinit_total += 1
-                    self._reinit_frame[p] = 1
+                    with self._lock:  # persons may run in threads
+                        self.reinit_total += 1
+                        self._reinit_frame[p] = 1
             if self.calibrate and not st.calibrated:
                 # the person's proportions from this first view of them, then the levels
                 # once more with the calibrated skeleton
@@ -421,6 +500,7 @@ class ParticleFilterPose(PersonPoseStage):
                 st.sk, st.calibrated = sk, True
                 st.body = BodyModel(sk, self.points_per_bone, self.face_target)
                 st.groups = self._groups(sk)
+                st.tables, st.kin = {}, None
                 est, total, _ = self._levels(st, cues, est, False)
         st.params = est
         st.history.append(est.copy())
@@ -441,7 +521,7 @@ class ParticleFilterPose(PersonPoseStage):
                 # the limbs hang from the torso just found, which the limb levels keep:
                 # one forward kinematics of it serves the side labels below and the IK
                 # proposals of all four limbs
-                frames = st.sk.forward_frames(base)
+                frames = self._frames(st, base)
                 if not init:
                     # label the hand/foot blobs by the limbs they fit best (not when
                     # initialising: the labels are what tells front from back)
@@ -454,8 +534,16 @@ class ParticleFilterPose(PersonPoseStage):
                 torso_shape = shape
             ms = (time.perf_counter() - t0) * 1e3
             for level in levels:  # a fused batch: its time split evenly
-                self.timings[level] += ms / len(levels)
+                st.timings[level] += ms / len(levels)
         return base, total, torso_shape
+
+    def _frames(self, st: _PersonState, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``st.sk.forward_frames(base)`` for one pose [33] (compiled with ``kernels``)."""
+        if self.kernels != "numba":
+            return st.sk.forward_frames(base)
+        if st.kin is None:
+            st.kin = compiled.KinematicTables(st.sk.offsets, st.body._dof_sign)
+        return compiled.forward_frames(st.kin, base)
 
     # ------------------------------------------------------------------ search
     def _search(self, st: _PersonState, cues: PersonCues, base: np.ndarray,
@@ -466,7 +554,8 @@ class ParticleFilterPose(PersonPoseStage):
         one whose particle count and rounds apply). Returns params [33], best cost per
         group [G] and the best shape cost of the first group. ``frames``: the joint frames
         of ``base`` (``Skeleton.forward_frames``) for the IK proposals, if at hand."""
-        rng = self.rng
+        rng = st.rng if st.rng is not None else self.rng
+        fast = self.kernels == "numba"
         n = self.particles[level]
         rounds = self.init_rounds if init else self.rounds[level]
         scale0 = self.init_noise if init else 1.0
@@ -486,9 +575,14 @@ class ParticleFilterPose(PersonPoseStage):
         ik_round = 0 if always else 1
         for r in range(rounds):
             s = scale0 * self.anneal_decay ** r
+            wide = n_wide if r == 0 and not init else 0  # a few broad guesses: recovery
             for g, b in zip(groups, best, strict=True):
+                if fast:
+                    compiled.perturb(P, rng.standard_normal((n - 1, len(g.dofs))), g.dofs,
+                                     g.std, s, wide, self.init_noise, b)
+                    continue
                 step = rng.standard_normal((n - 1, len(g.dofs))) * (g.std * s)
-                if r == 0 and not init and n_wide:  # a few broad guesses: recovery
+                if wide:
                     step[:n_wide] *= self.init_noise
                 P[1:, g.dofs] += step
                 P[0, g.dofs] = b
@@ -497,14 +591,17 @@ class ParticleFilterPose(PersonPoseStage):
                 # swivel drawn at random: a limb that lost its way (a fast move, a hidden
                 # hand) is found again in one frame instead of crawling back
                 if frames is None:
-                    frames = st.sk.forward_frames(base)
+                    frames = self._frames(st, base)
                 for gi in far:
                     g = groups[gi]
                     sw = rng.uniform(-np.pi, np.pi, n_ik)
                     P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
                                                     cues.blobs[PARTS[g.part]], sw,
                                                     frames)[:, g.dofs]
-            np.clip(P, lo, hi, out=P)
+            if fast:
+                compiled.clip_rows(P, lo, hi)
+            else:
+                np.clip(P, lo, hi, out=P)
             costs, shapes, gaps = self._costs(st, cues, P, groups)
             if r == 0 and n_ik and not always:  # particle 0 is the base pose
                 far = [gi for gi, g in enumerate(groups) if g.limb is not None
@@ -515,8 +612,14 @@ class ParticleFilterPose(PersonPoseStage):
                 if c[k] < best_cost[gi]:
                     best_cost[gi], best_shape[gi] = c[k], shapes[gi][k]
                     best[gi] = P[k, g.dofs].copy()
-                if r + 1 < rounds:
-                    idx = resample(annealing_weights(c, self.survival), self.resampler, rng)
+                if r + 1 < rounds and fast and self.resampler == "systematic":
+                    # weights, systematic resampling and the gather in one kernel call
+                    compiled.anneal_resample(P, c, g.dofs, self.survival, _BETAS,
+                                             systematic_offset(rng, st.legacy))
+                elif r + 1 < rounds:
+                    w = compiled.annealing_weights(c, self.survival, _BETAS) \
+                        if fast else annealing_weights(c, self.survival)
+                    idx = resample(w, self.resampler, rng, st.legacy)
                     P[:, g.dofs] = P[np.ix_(idx, g.dofs)]
         est = base.copy()
         for g, b in zip(groups, best, strict=True):
@@ -527,7 +630,10 @@ class ParticleFilterPose(PersonPoseStage):
                groups: list[_Group]
                ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
         """Total and shape cost [n] per group for particles P [n,33], and the distance [n]
-        of each group's blob point to its observed blob (None: not observed), metres."""
+        of each group's blob point to its observed blob (None: not observed), metres.
+        ``kernels``: ``numba`` (:meth:`_costs_compiled`) or ``numpy`` (this reference)."""
+        if self.kernels == "numba":
+            return self._costs_compiled(st, cues, P, groups)
         caps = np.unique(np.concatenate([g.caps for g in groups] + [_TORSO_CAPS]))
         # the head centre is the torso level's target only: the limb levels skip the
         # neck and head frames
@@ -558,6 +664,32 @@ class ParticleFilterPose(PersonPoseStage):
             shapes.append(shape)
             gaps.append(d)
         return costs, shapes, gaps
+
+
+    def _costs_compiled(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
+                        groups: list[_Group]
+                        ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
+        """:meth:`_costs` by the compiled kernels (``plugins.pose.kernels``): the same
+        numbers in three kernel calls (the silhouette term, when weighted, stays numpy)."""
+        key = tuple(g.name for g in groups)
+        tab = st.tables.get(key)
+        if tab is None:
+            tab = st.tables[key] = compiled.LevelTables(st.body, groups)
+        # this level's blob targets, once per level (the rounds share the cues)
+        if st.targets is None or st.targets[0] is not cues.blobs or st.targets[1] != key:
+            st.targets = (cues.blobs, key, *tab.blob_targets(groups, cues.blobs))
+        _, _, blob_att, targets = st.targets
+        att, pts = tab.points(P)
+        if self._voxel_only:
+            fld = cues.field
+            per_point = compiled.voxel_point_costs(pts, fld.sdf, fld.origin, fld.voxel_size,
+                                                  fld._hi, tab.depth_cap)
+        else:
+            per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
+        costs, shapes, gaps = tab.costs(per_point, att, blob_att, targets, self.blob_sigma,
+                                        self.blob_weight, self.blob_cap)
+        return (list(costs), list(shapes),
+                [gaps[gi] if blob_att[gi] >= 0 else None for gi in range(len(groups))])
 
 
 def _check_weight(value: str | float) -> float:

@@ -1,0 +1,780 @@
+"""Compiled (numba) kernels of the particle filter's hot path, and their lookup tables.
+
+The numpy code (``BodyModel.evaluate``/``bone_points``/``collisions``,
+``DistanceField.__call__``, ``VoxelTerm``, ``annealing_weights``) stays the reference
+(``pose.kernels=numpy``); these kernels redo the same arithmetic in the same order, one
+particle at a time, so that a level's round is three kernel calls instead of hundreds of
+small numpy operations (the numpy path is bound by per-call overhead on ~100 particles):
+
+* :func:`body_points`: forward kinematics of the joints a level needs, capsule ends, blob
+  points and bone sample points [n, K, 3];
+* :func:`voxel_point_costs`: the trilinear SDF look-up and the voxel term
+  ``max(sdf, -cap) / voxel`` per point [n, K];
+* :func:`group_costs`: per group the mean over its points (numpy's pairwise summation, so
+  the same bits), the Huber blob term and the capsule collision verdicts;
+* :func:`annealing_weights`, :func:`anneal_resample`, :func:`perturb`, :func:`clip_rows`:
+  the rest of a round (the random draws stay numpy Generators, consumed in the same order);
+* :func:`signed_distance`: the person's distance field (exact EDT, Felzenszwalb &
+  Huttenlocher) in one call; :func:`joint_frames`: one pose's joint frames (IK, sides).
+
+Not compiled: ``limb_ik`` (its 3x3 products go through BLAS, whose summation order a
+kernel cannot promise to match), the Hough head refinement (OpenCV) and the amodal masks
+the head refinement reads (``plugins.projection.amodal``).
+
+Bit-identity: the elementary operations (and the summation order of numpy's reductions,
+:func:`pairwise_sum`) are the numpy path's, and numba is used without ``fastmath``, so the
+results are equal bit for bit where ``math.cos``/``sin``/``exp`` equal numpy's (measured
+on this x86-64 AVX2 machine: always; numpy's AVX512 builds have their own SIMD
+transcendentals, which differ by an ulp now and then: tests/test_pose_kernels.py compares
+to a tight tolerance and counts exact matches). Every kernel is ``nogil``, so two persons
+can be searched in two threads (``pose.threads``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from framework.skeleton import JOINT_DOFS, JOINT_PARENTS
+
+KERNELS = ("numba", "numpy")
+"""Values of the pose plugins' ``kernels`` config key (``numpy`` = the reference path)."""
+
+_JIT = {"cache": True, "nogil": True}
+
+
+# ----------------------------------------------------------------------- reductions
+@numba.njit(**_JIT)
+def _pairwise_block(a: np.ndarray, start: int, n: int) -> float:
+    """numpy's ``pairwise_sum`` of ``a[start:start + n]`` for n <= 128 (no split)."""
+    if n < 8:
+        res = 0.0
+        for i in range(start, start + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = 8
+    stop = n - n % 8
+    while i < stop:
+        j = start + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[start + i]
+        i += 1
+    return res
+
+
+@numba.njit(**_JIT)
+def pairwise_sum(a: np.ndarray, start: int, n: int) -> float:
+    """Sum of ``a[start:start + n]`` (1-D float64) in numpy's order (``pairwise_sum``:
+    sequential below 8 values, 8 accumulators up to 128, split in halves beyond), so the
+    bits of ``a[start:start + n].sum()``. The halving runs on an explicit stack: numba's
+    on-disk cache crashes on recursive functions."""
+    if n <= 128:
+        return _pairwise_block(a, start, n)
+    ss = np.empty(64, np.int64)
+    ns = np.empty(64, np.int64)
+    phase = np.zeros(64, np.int64)
+    vals = np.empty(64)
+    top, nv = 0, 0
+    ss[0], ns[0] = start, n
+    while top >= 0:
+        s, m = ss[top], ns[top]
+        if m <= 128:
+            vals[nv] = _pairwise_block(a, s, m)
+            nv += 1
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if phase[top] == 0:  # the left half first
+            phase[top] = 1
+            top += 1
+            ss[top], ns[top], phase[top] = s, n2, 0
+        elif phase[top] == 1:  # then the right half
+            phase[top] = 2
+            top += 1
+            ss[top], ns[top], phase[top] = s + n2, m - n2, 0
+        else:  # left + right
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+# ----------------------------------------------------------------------- body points
+@numba.njit(**_JIT)
+def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
+                offsets: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
+                dof_axis: np.ndarray, chain: np.ndarray, joints: np.ndarray,
+                pt_frames: np.ndarray,
+                pt_locs: np.ndarray, bone_a: np.ndarray, bone_b: np.ndarray,
+                bone_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Attached points and bone sample points of a batch of poses, metres.
+
+    ``params`` [n,33]; ``dof_sign`` [30]; ``parents`` [J], ``offsets`` [J,3] (the
+    skeleton's); ``dof_ptr`` [J+1] / ``dof_idx`` / ``dof_axis`` the joints' rotation DOFs
+    (``JOINT_DOFS`` flattened); ``chain`` [J,33] bool, the DOFs a joint's frame depends on
+    (a frame whose chain DOFs are equal over the batch is computed once); ``joints`` the
+    frames to compute, parents first (a level's closure); ``pt_frames`` [M] / ``pt_locs``
+    [M,3] points rigidly attached to those frames (capsule ends, blob points); bone point
+    k lies at ``a + t (b - a)``, ``a, b`` the attached points ``bone_a[k]``, ``bone_b[k]``,
+    ``t = bone_t[k]``.
+    Returns attached points [n,M,3] and bone points [n,K,3].
+
+    The arithmetic of ``BodyModel.frames`` (each elementary rotation applied to two
+    columns of the parent rotation) and of ``frame_points`` / ``bone_points``.
+    """
+    n = params.shape[0]
+    nj = parents.shape[0]
+    m = pt_frames.shape[0]
+    k_pts = bone_a.shape[0]
+    att = np.empty((n, m, 3))
+    pts = np.empty((n, k_pts, 3))
+    rot = np.zeros((nj, 3, 3))
+    pos = np.zeros((nj, 3))
+    # frames whose chain DOFs the batch does not vary (the torso while a limb level
+    # samples): particle 0's frame serves every particle, as BodyModel.frames reuses it
+    moving = np.zeros(params.shape[1], dtype=np.bool_)
+    for p in range(1, n):
+        for d in range(params.shape[1]):
+            if params[p, d] != params[0, d]:
+                moving[d] = True
+    still = np.ones(nj, dtype=np.bool_)
+    for j in range(nj):
+        for d in range(params.shape[1]):
+            if chain[j, d] and moving[d]:
+                still[j] = False
+                break
+    for p in range(n):
+        for jj in range(joints.shape[0]):
+            j = joints[jj]
+            if p > 0 and still[j]:
+                continue
+            par = parents[j]
+            if par < 0:
+                for r in range(3):
+                    for c in range(3):
+                        rot[j, r, c] = 1.0 if r == c else 0.0
+                    pos[j, r] = params[p, r]
+            else:
+                for r in range(3):
+                    v = pos[par, r]
+                    for c in range(3):
+                        o = offsets[j, c]
+                        if o != 0.0:  # only the offset's nonzero axes, as the reference
+                            v += rot[par, r, c] * o
+                    pos[j, r] = v
+                    for c in range(3):
+                        rot[j, r, c] = rot[par, r, c]
+            for q in range(dof_ptr[j], dof_ptr[j + 1]):
+                idx = dof_idx[q]
+                ax = dof_axis[q]
+                ang = params[p, idx]
+                cs = math.cos(ang)
+                sn = math.sin(ang) * dof_sign[idx - 3]
+                ca, cb = (ax + 1) % 3, (ax + 2) % 3
+                for r in range(3):
+                    va, vb = rot[j, r, ca], rot[j, r, cb]
+                    tmp = va * sn
+                    rot[j, r, ca] = va * cs + vb * sn
+                    rot[j, r, cb] = vb * cs - tmp
+        for i in range(m):
+            f = pt_frames[i]
+            l0, l1, l2 = pt_locs[i, 0], pt_locs[i, 1], pt_locs[i, 2]
+            for r in range(3):
+                att[p, i, r] = pos[f, r] + (rot[f, r, 0] * l0 + rot[f, r, 1] * l1
+                                            + rot[f, r, 2] * l2)
+        for k in range(k_pts):
+            ia, ib, t = bone_a[k], bone_b[k], bone_t[k]
+            for r in range(3):
+                va = att[p, ia, r]
+                pts[p, k, r] = va + t * (att[p, ib, r] - va)
+    return att, pts
+
+
+@numba.njit(**_JIT)
+def joint_frames(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
+                 offsets: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
+                 dof_axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Skeleton.forward_frames`` of one pose ``params`` [33]: world rotations [J,3,3]
+    and positions [J,3] of every joint frame (the same arithmetic, so the same bits)."""
+    nj = parents.shape[0]
+    rot = np.zeros((nj, 3, 3))
+    pos = np.zeros((nj, 3))
+    for j in range(nj):
+        par = parents[j]
+        if par < 0:
+            for r in range(3):
+                rot[j, r, r] = 1.0
+                pos[j, r] = params[r]
+        else:
+            for r in range(3):
+                v = pos[par, r]
+                for c in range(3):
+                    o = offsets[j, c]
+                    if o != 0.0:
+                        v += rot[par, r, c] * o
+                pos[j, r] = v
+                for c in range(3):
+                    rot[j, r, c] = rot[par, r, c]
+        for q in range(dof_ptr[j], dof_ptr[j + 1]):
+            idx = dof_idx[q]
+            ax = dof_axis[q]
+            cs = math.cos(params[idx])
+            sn = math.sin(params[idx]) * dof_sign[idx - 3]
+            ca, cb = (ax + 1) % 3, (ax + 2) % 3
+            for r in range(3):
+                va, vb = rot[j, r, ca], rot[j, r, cb]
+                tmp = va * sn
+                rot[j, r, ca] = va * cs + vb * sn
+                rot[j, r, cb] = vb * cs - tmp
+    return rot, pos
+
+
+# ----------------------------------------------------------------------- distance field
+@numba.njit(**_JIT)
+def sdf_lookup(points: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxel: float,
+               hi: np.ndarray) -> np.ndarray:
+    """Trilinear signed distance [N] at points [N,3] (metres), ``DistanceField.__call__``'s
+    arithmetic: corners float32, ``+`` the distance to the box outside it (float64)."""
+    npt = points.shape[0]
+    out = np.empty(npt)
+    for i in range(npt):
+        out[i] = _sdf_at(points[i, 0], points[i, 1], points[i, 2], sdf, origin, voxel, hi)
+    return out
+
+
+@numba.njit(**_JIT, inline="always")
+def _sdf_at(x: float, y: float, z: float, sdf: np.ndarray, origin: np.ndarray,
+            voxel: float, hi: np.ndarray) -> float:
+    gx = (x - origin[0]) / voxel
+    gy = (y - origin[1]) / voxel
+    gz = (z - origin[2]) / voxel
+    cx = min(max(gx, 0.0), hi[0])  # np.clip = minimum(maximum(g, lo), hi)
+    cy = min(max(gy, 0.0), hi[1])
+    cz = min(max(gz, 0.0), hi[2])
+    ox, oy, oz = gx - cx, gy - cy, gz - cz
+    beyond = math.sqrt(ox * ox + oy * oy + oz * oz) * voxel
+    ix, iy, iz = int(math.floor(cx)), int(math.floor(cy)), int(math.floor(cz))
+    one = np.float32(1.0)
+    fx = np.float32(cx - ix)
+    fy = np.float32(cy - iy)
+    fz = np.float32(cz - iz)
+    # hi = shape - 1.000001: the cell's 8 corners always lie inside the grid
+    v0, v1 = sdf[ix, iy, iz], sdf[ix, iy, iz + 1]
+    v2, v3 = sdf[ix, iy + 1, iz], sdf[ix, iy + 1, iz + 1]
+    v4, v5 = sdf[ix + 1, iy, iz], sdf[ix + 1, iy, iz + 1]
+    v6, v7 = sdf[ix + 1, iy + 1, iz], sdf[ix + 1, iy + 1, iz + 1]
+    c00 = v0 * (one - fz) + v1 * fz
+    c01 = v2 * (one - fz) + v3 * fz
+    c10 = v4 * (one - fz) + v5 * fz
+    c11 = v6 * (one - fz) + v7 * fz
+    c0 = c00 * (one - fy) + c01 * fy
+    c1 = c10 * (one - fy) + c11 * fy
+    res = c0 * (one - fx) + c1 * fx
+    return np.float64(res) + beyond
+
+
+@numba.njit(**_JIT)
+def voxel_point_costs(pts: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxel: float,
+                      hi: np.ndarray, depth_cap: np.ndarray) -> np.ndarray:
+    """``VoxelTerm``: ``max(sdf, -cap) / voxel`` [n,K] at bone points [n,K,3]; ``depth_cap``
+    [K] metres (inf = unbounded)."""
+    n, k_pts = pts.shape[0], pts.shape[1]
+    out = np.empty((n, k_pts))
+    for p in range(n):
+        for k in range(k_pts):
+            d = _sdf_at(pts[p, k, 0], pts[p, k, 1], pts[p, k, 2], sdf, origin, voxel, hi)
+            out[p, k] = max(d, -depth_cap[k]) / voxel
+    return out
+
+
+@numba.njit(**_JIT)
+def _edt_line(f: np.ndarray, n: int, out: np.ndarray, v: np.ndarray, z: np.ndarray) -> None:
+    """Squared distance transform of one line (Felzenszwalb & Huttenlocher's lower
+    envelope of parabolas): ``out[q] = min_p (q - p)^2 + f[p]`` over the first ``n``
+    entries of ``f`` (exact integers in float64; ``inf`` = no feature). The envelope's
+    breakpoints are rationals with denominators < 2n, so rounding never moves an integer
+    ``q`` to the wrong parabola: the result is exact."""
+    k = -1
+    for q in range(n):
+        fq = f[q]
+        if fq == np.inf:
+            continue
+        s = 0.0
+        while k >= 0:
+            p = v[k]
+            s = ((fq + q * q) - (f[p] + p * p)) / (2.0 * q - 2.0 * p)
+            if s <= z[k]:
+                k -= 1
+            else:
+                break
+        if k < 0:
+            k = 0
+            v[0] = q
+            z[0] = -np.inf
+        else:
+            k += 1
+            v[k] = q
+            z[k] = s
+        z[k + 1] = np.inf
+    if k < 0:
+        for q in range(n):
+            out[q] = np.inf
+        return
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        d = q - v[k]
+        out[q] = d * d + f[v[k]]
+
+
+@numba.njit(**_JIT)
+def signed_distance(occ: np.ndarray, voxel: float) -> np.ndarray:
+    """``DistanceField.from_indices``' field of an occupancy box ``occ`` [X,Y,Z] bool:
+    float32 metres, negative inside; the exact Euclidean distance (cells) of every cell to
+    the nearest surface voxel (occupied with an empty or out-of-box 6-neighbour), then
+    ``-(d + 0.5)`` inside and ``d - 0.5`` outside, times ``voxel``. ``occ`` must hold an
+    occupied cell. Equal, bit for bit, to ``exact_edt(surface_voxels(occ))`` and the
+    reference's arithmetic (tests/test_pose_kernels.py)."""
+    nx, ny, nz = occ.shape
+    g = np.empty((nx, ny, nz))
+    for x in range(nx):
+        for y in range(ny):
+            for zz in range(nz):
+                surf = False
+                if occ[x, y, zz]:
+                    if x == 0 or x == nx - 1 or y == 0 or y == ny - 1 or zz == 0 \
+                            or zz == nz - 1:
+                        surf = True
+                    elif not (occ[x - 1, y, zz] and occ[x + 1, y, zz] and occ[x, y - 1, zz]
+                              and occ[x, y + 1, zz] and occ[x, y, zz - 1]
+                              and occ[x, y, zz + 1]):
+                        surf = True
+                g[x, y, zz] = 0.0 if surf else np.inf
+    m = max(nx, ny, nz)
+    f = np.empty(m)
+    out = np.empty(m)
+    v = np.empty(m, dtype=np.int64)
+    z = np.empty(m + 1)
+    for x in range(nx):  # along z
+        for y in range(ny):
+            for i in range(nz):
+                f[i] = g[x, y, i]
+            _edt_line(f, nz, out, v, z)
+            for i in range(nz):
+                g[x, y, i] = out[i]
+    for x in range(nx):  # along y
+        for zz in range(nz):
+            for i in range(ny):
+                f[i] = g[x, i, zz]
+            _edt_line(f, ny, out, v, z)
+            for i in range(ny):
+                g[x, i, zz] = out[i]
+    res = np.empty((nx, ny, nz), dtype=np.float32)
+    for y in range(ny):  # along x, then the signed field
+        for zz in range(nz):
+            for i in range(nx):
+                f[i] = g[i, y, zz]
+            _edt_line(f, nx, out, v, z)
+            for i in range(nx):
+                d = math.sqrt(out[i])
+                if occ[i, y, zz]:
+                    res[i, y, zz] = np.float32(-(d + 0.5) * voxel)
+                else:
+                    res[i, y, zz] = np.float32((d - 0.5) * voxel)
+    return res
+
+
+# ----------------------------------------------------------------------- group costs
+@numba.njit(**_JIT, inline="always")
+def _capsule_distance(att: np.ndarray, p: int, ia0: int, ia1: int, ib0: int, ib1: int,
+                      skip: float) -> float:
+    """``kinematics.capsule_distance`` of one pair of segments: from ``att[p, ia0]`` +
+    ``skip`` of the way to ``att[p, ia1]``, and ``att[p, ib0]`` to ``att[p, ib1]``."""
+    a0x = att[p, ia0, 0] + skip * (att[p, ia1, 0] - att[p, ia0, 0])
+    a0y = att[p, ia0, 1] + skip * (att[p, ia1, 1] - att[p, ia0, 1])
+    a0z = att[p, ia0, 2] + skip * (att[p, ia1, 2] - att[p, ia0, 2])
+    b0x, b0y, b0z = att[p, ib0, 0], att[p, ib0, 1], att[p, ib0, 2]
+    d1x, d1y, d1z = att[p, ia1, 0] - a0x, att[p, ia1, 1] - a0y, att[p, ia1, 2] - a0z
+    d2x, d2y, d2z = att[p, ib1, 0] - b0x, att[p, ib1, 1] - b0y, att[p, ib1, 2] - b0z
+    rx, ry, rz = a0x - b0x, a0y - b0y, a0z - b0z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    c = d1x * rx + d1y * ry + d1z * rz
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    eps = 1e-12
+    denom = a * e - b * b
+    s = (b * f - c * e) / denom if denom > eps * max(a * e, eps) else 0.0
+    s = min(max(s, 0.0), 1.0)
+    t = (b * s + f) / e if e > eps else 0.0
+    safe_a = a if a > eps else 1.0
+    if t < 0.0:
+        s = min(max(-c / safe_a, 0.0), 1.0)
+    if t > 1.0:
+        s = min(max((b - c) / safe_a, 0.0), 1.0)
+    if not a > eps:
+        s = 0.0
+    t = min(max(t, 0.0), 1.0)
+    dx = (a0x + d1x * s) - (b0x + d2x * t)
+    dy = (a0y + d1y * s) - (b0y + d2y * t)
+    dz = (a0z + d1z * s) - (b0z + d2z * t)
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@numba.njit(**_JIT)
+def group_costs(per_point: np.ndarray, starts: np.ndarray, counts: np.ndarray,
+                att: np.ndarray, blob_att: np.ndarray, targets: np.ndarray,
+                blob_sigma: float, blob_weight: float, blob_cap: float,
+                pair_a0: np.ndarray, pair_a1: np.ndarray, pair_b0: np.ndarray,
+                pair_b1: np.ndarray, pair_skip: np.ndarray, pair_clear: np.ndarray,
+                group_pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Total cost, shape cost and blob distance [G,n] per group (``ParticleFilterPose._costs``).
+
+    ``per_point`` [n,K]; group g's points are ``starts[g]:starts[g] + counts[g]``;
+    ``att`` [n,M,3] attached points (:func:`body_points`); ``blob_att[g]`` the index of the
+    group's blob point in ``att`` (-1: no observed blob, then gap is NaN) and ``targets``
+    [G,3] its observed blob; pair q tests capsule (``att`` indices) ``pair_a0/a1`` (its
+    proximal ``pair_skip`` fraction skipped) against ``pair_b0/b1``, a hit when
+    ``pair_clear - distance > 0``; ``group_pairs`` [G,Q] bool: the pairs that veto group g
+    (cost = inf).
+    """
+    n = per_point.shape[0]
+    ng = starts.shape[0]
+    nq = pair_a0.shape[0]
+    costs = np.empty((ng, n))
+    shapes = np.empty((ng, n))
+    gaps = np.full((ng, n), np.nan)
+    row = np.empty(per_point.shape[1])
+    hit = np.zeros(nq, dtype=np.bool_)
+    for p in range(n):
+        for k in range(per_point.shape[1]):
+            row[k] = per_point[p, k]
+        for q in range(nq):
+            dist = _capsule_distance(att, p, pair_a0[q], pair_a1[q], pair_b0[q], pair_b1[q],
+                                     pair_skip[q])
+            hit[q] = pair_clear[q] - dist > 0
+        for g in range(ng):
+            shape = pairwise_sum(row, starts[g], counts[g]) / counts[g]
+            shapes[g, p] = shape
+            cost = shape
+            bi = blob_att[g]
+            if bi >= 0:
+                dx = att[p, bi, 0] - targets[g, 0]
+                dy = att[p, bi, 1] - targets[g, 1]
+                dz = att[p, bi, 2] - targets[g, 2]
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                gaps[g, p] = d
+                x = abs(d / blob_sigma)
+                hub = x * x if x <= blob_cap else blob_cap * blob_cap + 2.0 * blob_cap * (
+                    x - blob_cap)
+                cost = cost + blob_weight * hub
+            for q in range(nq):
+                if group_pairs[g, q] and hit[q]:
+                    cost = np.inf
+            costs[g, p] = cost
+    return costs, shapes, gaps
+
+
+# ----------------------------------------------------------------------- annealing
+@numba.njit(**_JIT)
+def annealing_weights(cost: np.ndarray, survival: float, betas: np.ndarray) -> np.ndarray:
+    """``annealing.annealing_weights`` (same arithmetic and summation order): weights [N]
+    exp(-beta * standardised cost), beta the largest of ``betas`` whose ESS / N_valid >=
+    ``survival``; infinite cost -> 0; no finite cost -> uniform."""
+    n = cost.shape[0]
+    n_ok = 0
+    cmin = np.inf
+    for i in range(n):
+        if np.isfinite(cost[i]):
+            n_ok += 1
+            cmin = min(cmin, cost[i])
+    if n_ok == 0:
+        return np.full(n, 1.0 / n)
+    c = np.empty(n_ok)
+    j = 0
+    for i in range(n):
+        if np.isfinite(cost[i]):
+            c[j] = cost[i] - cmin
+            j += 1
+    mean = pairwise_sum(c, 0, n_ok) / n_ok
+    dev = np.empty(n_ok)
+    for i in range(n_ok):
+        x = c[i] - mean
+        dev[i] = x * x
+    std = math.sqrt(pairwise_sum(dev, 0, n_ok) / n_ok)
+    scale = max(std, 1e-12)
+    s = np.empty(n_ok)
+    for i in range(n_ok):
+        s[i] = c[i] / scale
+    e = np.empty(n_ok)
+    e2 = np.empty(n_ok)
+    beta = betas[0]
+    # the reference keeps the largest beta whose ESS passes (good[-1]): scanning from the
+    # largest down and stopping at the first that passes gives that same beta with fewer
+    # exponentials
+    for b in range(betas.shape[0] - 1, -1, -1):
+        nb = -betas[b]
+        for i in range(n_ok):
+            v = math.exp(nb * s[i])
+            e[i] = v
+            e2[i] = v * v
+        tot = pairwise_sum(e, 0, n_ok)
+        ess = tot ** 2 / max(pairwise_sum(e2, 0, n_ok), 1e-300)
+        if ess / n_ok >= survival:
+            beta = betas[b]
+            break
+    w = np.zeros(n)
+    j = 0
+    nb = -beta
+    for i in range(n):
+        if np.isfinite(cost[i]):
+            w[i] = math.exp(nb * s[j])
+            j += 1
+    tot = pairwise_sum(w, 0, n)
+    for i in range(n):
+        w[i] = w[i] / tot
+    return w
+
+
+@numba.njit(**_JIT)
+def anneal_resample(P: np.ndarray, cost: np.ndarray, dofs: np.ndarray, survival: float,
+                    betas: np.ndarray, offset: float) -> None:
+    """One group's annealing weights and systematic resampling, in place on ``P`` [n,33]:
+    the rows of the group's ``dofs`` are replaced by those of the drawn particles.
+
+    ``annealing.resample(..., "systematic")``'s arithmetic: weights normalised again,
+    positions ``(offset + i) / n`` against the running sum (``searchsorted`` right,
+    clamped to n - 1); ``offset`` is the draw of ``annealing.systematic_offset``.
+    """
+    n = P.shape[0]
+    w = annealing_weights(cost, survival, betas)
+    tot = pairwise_sum(w, 0, n)
+    acc = 0.0
+    cum = np.empty(n)
+    for i in range(n):
+        acc += w[i] / tot  # np.cumsum(w / w.sum()): sequential
+        cum[i] = acc
+    idx = np.empty(n, dtype=np.int64)
+    j = 0
+    for i in range(n):
+        pos = (offset + i) / n
+        while j < n and cum[j] <= pos:  # first j with pos < cum[j] (positions increase)
+            j += 1
+        idx[i] = min(j, n - 1)
+    rows = np.empty((n, dofs.shape[0]))
+    for i in range(n):
+        for k in range(dofs.shape[0]):
+            rows[i, k] = P[idx[i], dofs[k]]
+    for i in range(n):
+        for k in range(dofs.shape[0]):
+            P[i, dofs[k]] = rows[i, k]
+
+
+@numba.njit(**_JIT)
+def perturb(P: np.ndarray, z: np.ndarray, dofs: np.ndarray, std: np.ndarray, scale: float,
+            n_wide: int, wide: float, best: np.ndarray) -> None:
+    """A round's random walk of one group, in place: rows 1.. of ``P`` [n,33] move by
+    ``z * (std * scale)`` on ``dofs`` (``z`` [n-1, D] standard normal draws; the first
+    ``n_wide`` steps times ``wide``), row 0 takes the group's best so far ``best`` [D]."""
+    for i in range(z.shape[0]):
+        for k in range(dofs.shape[0]):
+            step = z[i, k] * (std[k] * scale)
+            if i < n_wide:
+                step = step * wide
+            P[i + 1, dofs[k]] += step
+    for k in range(dofs.shape[0]):
+        P[0, dofs[k]] = best[k]
+
+
+@numba.njit(**_JIT)
+def clip_rows(P: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    """``np.clip(P, lo, hi, out=P)`` for P [n,D], bounds [D]."""
+    for i in range(P.shape[0]):
+        for k in range(P.shape[1]):
+            P[i, k] = min(max(P[i, k], lo[k]), hi[k])
+
+
+# ----------------------------------------------------------------------- tables
+class KinematicTables:
+    """The skeleton's forward-kinematics tables in the flat form :func:`body_points` takes."""
+
+    def __init__(self, offsets: np.ndarray, dof_sign: np.ndarray) -> None:
+        self.parents = np.asarray(JOINT_PARENTS, dtype=np.int64)
+        self.offsets = np.ascontiguousarray(offsets, dtype=float)
+        self.dof_sign = np.ascontiguousarray(dof_sign, dtype=float)
+        ptr, idx, axis = [0], [], []
+        for dofs in JOINT_DOFS:
+            for i, ax, _ in dofs:
+                idx.append(i)
+                axis.append(ax)
+            ptr.append(len(idx))
+        self.dof_ptr = np.array(ptr, dtype=np.int64)
+        self.dof_idx = np.array(idx, dtype=np.int64)
+        self.dof_axis = np.array(axis, dtype=np.int64)
+        nd = len(self.dof_sign) + 3
+        self.chain = np.zeros((len(JOINT_PARENTS), nd), dtype=np.bool_)
+        for j, par in enumerate(JOINT_PARENTS):
+            self.chain[j] = self.chain[par] if par >= 0 else np.arange(nd) < 3
+            self.chain[j, [i for i, _, _ in JOINT_DOFS[j]]] = True
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel once on tiny inputs, so that the
+    first frame of a run is not charged with it."""
+    from framework.skeleton import JOINT_NAMES
+
+    nj = len(JOINT_NAMES)
+    tab = KinematicTables(np.zeros((nj, 3)), np.ones(30))
+    params = np.zeros((2, 33))
+    att, pts = body_points(params, tab.dof_sign, tab.parents, tab.offsets, tab.dof_ptr,
+                           tab.dof_idx, tab.dof_axis, tab.chain, np.arange(nj, dtype=np.int64),
+                           np.zeros(2, np.int64), np.zeros((2, 3)), np.zeros(1, np.int64),
+                           np.ones(1, np.int64), np.full(1, 0.5))
+    joint_frames(params[0], tab.dof_sign, tab.parents, tab.offsets, tab.dof_ptr, tab.dof_idx,
+                 tab.dof_axis)
+    sdf = np.zeros((3, 3, 3), np.float32)
+    hi = np.full(3, 2 - 1e-6)
+    per = voxel_point_costs(pts, sdf, np.zeros(3), 0.1, hi, np.full(1, np.inf))
+    sdf_lookup(pts[0], sdf, np.zeros(3), 0.1, hi)
+    occ = np.zeros((3, 3, 3), np.bool_)
+    occ[1, 1, 1] = True
+    signed_distance(occ, 0.1)
+    e = np.zeros(0, np.int64)
+    group_costs(per, np.zeros(1, np.int64), np.ones(1, np.int64), att,
+                np.full(1, -1, np.int64), np.zeros((1, 3)), 0.05, 1.0, 3.0, e, e, e, e,
+                np.zeros(0), np.zeros(0), np.zeros((1, 0), np.bool_))
+    betas = np.logspace(-3, 3, 61)
+    annealing_weights(np.zeros(3), 0.4, betas)
+    P = np.zeros((3, 33))
+    dofs = np.arange(2, dtype=np.int64)
+    anneal_resample(P, np.arange(3.0), dofs, 0.4, betas, 0.5)
+    perturb(P, np.zeros((2, 2)), dofs, np.ones(2), 1.0, 1, 2.0, np.zeros(2))
+    clip_rows(P, np.full(33, -1.0), np.full(33, 1.0))
+
+
+def forward_frames(tab: KinematicTables, params: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`joint_frames` of params [33] with a skeleton's tables."""
+    return joint_frames(np.ascontiguousarray(params, dtype=float), tab.dof_sign, tab.parents,
+                        tab.offsets, tab.dof_ptr, tab.dof_idx, tab.dof_axis)
+
+
+class LevelTables:
+    """Index tables of one level's groups for :func:`body_points` and :func:`group_costs`.
+
+    Built once per (skeleton, level) from a :class:`~plugins.pose.body_model.BodyModel`
+    and the level's groups (objects with ``caps``, ``cap_depth``, ``part``, ``limb``):
+    the attached points are the capsule ends of the groups' capsules and of their
+    collision partners, then the blob points (``PARTS`` order and the head centre).
+    """
+
+    def __init__(self, body, groups) -> None:
+        from plugins.pose.body_model import _CI, LIMB_COLLISIONS
+
+        nb = body._nb
+        limbs = tuple(g.limb for g in groups if g.limb is not None)
+        pairs = list(dict.fromkeys(pr for limb in limbs for pr in LIMB_COLLISIONS[limb]))
+        caps = sorted({int(c) for g in groups for c in g.caps}
+                      | {_CI[x] for x, _, _ in pairs} | {_CI[y] for _, _, y in pairs})
+        # blob points: each group's part, and the head centre for the torso level (what
+        # _costs may pull to); the frames of the others are not computed
+        from plugins.pose.body_model import HEAD
+
+        parts = sorted({int(g.part) for g in groups}
+                       | ({HEAD} if any(g.limb is None for g in groups) else set()))
+        sel = [c for c in caps] + [nb + c for c in caps] + [2 * nb + k for k in parts]
+        self.pt_frames = np.ascontiguousarray(body._frames[sel], dtype=np.int64)
+        self.pt_locs = np.ascontiguousarray(body._locs[sel], dtype=float)
+        end_a = {c: i for i, c in enumerate(caps)}
+        end_b = {c: len(caps) + i for i, c in enumerate(caps)}
+        # att index of blob point k (0..5; -1 = not computed)
+        self.blob_index = np.full(6, -1, dtype=np.int64)
+        self.blob_index[parts] = 2 * len(caps) + np.arange(len(parts))
+        ba, bb, bt = [], [], []
+        starts, counts = [], []
+        for g in groups:
+            starts.append(len(ba))
+            for c in g.caps.tolist():
+                for t in body.t.tolist():
+                    ba.append(end_a[c])
+                    bb.append(end_b[c])
+                    bt.append(t)
+            counts.append(len(ba) - starts[-1])
+        self.bone_a = np.array(ba, dtype=np.int64)
+        self.bone_b = np.array(bb, dtype=np.int64)
+        self.bone_t = np.array(bt, dtype=float)
+        self.starts = np.array(starts, dtype=np.int64)
+        self.counts = np.array(counts, dtype=np.int64)
+        self.depth_cap = np.ascontiguousarray(np.concatenate([g.cap_depth for g in groups]),
+                                              dtype=float)
+        need: set[int] = set()
+        for j in self.pt_frames.tolist():
+            while j >= 0 and j not in need:
+                need.add(j)
+                j = JOINT_PARENTS[j]
+        self.joints = np.array(sorted(need), dtype=np.int64)  # parents have lower indices
+        self.pair_a0 = np.array([end_a[_CI[x]] for x, _, _ in pairs], dtype=np.int64)
+        self.pair_a1 = np.array([end_b[_CI[x]] for x, _, _ in pairs], dtype=np.int64)
+        self.pair_b0 = np.array([end_a[_CI[y]] for _, _, y in pairs], dtype=np.int64)
+        self.pair_b1 = np.array([end_b[_CI[y]] for _, _, y in pairs], dtype=np.int64)
+        self.pair_skip = np.array([f for _, f, _ in pairs], dtype=float)
+        self.pair_clear = np.array([body.radii[_CI[x]] + body.radii[_CI[y]] - body.tolerance
+                                    for x, _, y in pairs], dtype=float)
+        self.group_pairs = np.zeros((len(groups), len(pairs)), dtype=np.bool_)
+        for gi, g in enumerate(groups):
+            if g.limb is not None:
+                for pr in LIMB_COLLISIONS[g.limb]:
+                    self.group_pairs[gi, pairs.index(pr)] = True
+        self.kin = KinematicTables(body.sk.offsets, body._dof_sign)
+
+    def points(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`body_points` of params [n,33]: attached points [n,M,3], bone points
+        [n,K,3]."""
+        k = self.kin
+        return body_points(params, k.dof_sign, k.parents, k.offsets, k.dof_ptr, k.dof_idx,
+                           k.dof_axis, k.chain, self.joints, self.pt_frames, self.pt_locs,
+                           self.bone_a, self.bone_b, self.bone_t)
+
+    def blob_targets(self, groups, blobs: dict[str, np.ndarray]
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The blob each group is pulled to this frame: att indices [G] (-1 = none) and
+        the observed positions [G,3] (``ParticleFilterPose._costs``' rule: the torso
+        group's target is the refined head centre when there is one, else the face)."""
+        from framework.data import PARTS
+        from plugins.pose.body_model import HEAD
+
+        idx = np.full(len(groups), -1, dtype=np.int64)
+        targets = np.zeros((len(groups), 3))
+        for gi, g in enumerate(groups):
+            k, part = g.part, PARTS[g.part]
+            if g.limb is None and "head" in blobs:  # refined head replaces the face
+                k, part = HEAD, "head"
+            if part in blobs:
+                idx[gi] = self.blob_index[k]
+                targets[gi] = blobs[part]
+        return idx, targets
+
+    def costs(self, per_point: np.ndarray, att: np.ndarray, blob_att: np.ndarray,
+              targets: np.ndarray, blob_sigma: float, blob_weight: float, blob_cap: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`group_costs`; ``blob_att``, ``targets``: :meth:`blob_targets`."""
+        return group_costs(per_point, self.starts, self.counts, att, blob_att, targets,
+                           blob_sigma, blob_weight, blob_cap, self.pair_a0, self.pair_a1,
+                           self.pair_b0, self.pair_b1, self.pair_skip, self.pair_clear,
+                           self.group_pairs)
