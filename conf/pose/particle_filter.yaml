@@ -42,3 +42,11 @@ ik_fraction: 0.2          # share of a limb's particles drawn by IK onto its blo
 ik_gate: 0.0              # metres: only a hand/foot predicted this far off its blob gets IK proposals (0 = every limb, every frame)
 calibrate: true            # fit the person's segment proportions to their voxels on their first frame
 calibrate_prior: 0.1       # std of the log-scale prior of that fit (small = textbook proportions)
+# 2D keypoint reprojection term (issue 17 item 5; plugins/pose/keypoint_term.py): where the
+# frame has detector keypoints, each level adds the robust reprojection error of its joints
+keypoint_weight: 0.0       # auto | number >= 0; 0 = off (today's costs exactly)
+keypoint_sigma_px: 6.0     # pixel scale of the residual (Huber corner at 3 sigmas, constant from 10)
+keypoint_joints: null      # detector points used (null = shoulders, elbows, wrists, hips, knees, ankles)
+keypoint_offsets: null     # {joint: [x, y, z]} metres, detector point minus skeleton joint in the joint's frame (null = measured studio offsets: 0)
+keypoint_gate_px: 60.0     # a 2D person farther than this from a person's projected pose/blobs is not theirs
+keypoint_min_confidence: 0.3  # keypoints below this confidence are ignored

@@ -105,6 +105,7 @@ from plugins.pose.cues import PersonCues, add_refined_head, person_cues, resolve
 from plugins.pose.export import write_sequence
 from plugins.pose.ik import limb_ik
 from plugins.pose.initialisation import estimate_height, initial_params, torso_centroid
+from plugins.pose.keypoint_term import KeypointTerm  # keypoint term (issue 17)
 from plugins.pose.kinematics import Skeleton
 from plugins.pose.terms import (
     REINIT_KEY,
@@ -194,6 +195,10 @@ class ParticleFilterPose(PersonPoseStage):
             before the person is re-initialised (1 = at the first such frame).
         reinit_compare: the re-initialised pose replaces the tracked one only when its
             total cost is lower.
+        keypoint_weight, keypoint_sigma_px, keypoint_joints, keypoint_offsets,
+            keypoint_gate_px, keypoint_min_confidence: the 2D keypoint reprojection term
+            (``plugins.pose.keypoint_term.KeypointTerm``'s weight, ..., min_confidence;
+            weight 0 = off).
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -224,6 +229,14 @@ class ParticleFilterPose(PersonPoseStage):
         face_gate: float = 0.0,
         reinit_patience: int = 1,
         reinit_compare: bool = False,
+        # -- keypoint term (issue 17, plugins/pose/keypoint_term.py)
+        keypoint_weight: str | float = 0.0,
+        keypoint_sigma_px: float = 6.0,
+        keypoint_joints: list[str] | None = None,
+        keypoint_offsets: dict[str, list[float]] | None = None,
+        keypoint_gate_px: float = 60.0,
+        keypoint_min_confidence: float = 0.3,
+        # -- end keypoint term
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -270,6 +283,9 @@ class ParticleFilterPose(PersonPoseStage):
         if self.reinit_patience < 1:
             raise ConfigError(f"pose.reinit_patience must be >= 1, got {reinit_patience}")
         self.reinit_compare = bool(reinit_compare)
+        self.keypoint_term = KeypointTerm(keypoint_weight, keypoint_sigma_px, keypoint_joints,
+                                          keypoint_offsets, keypoint_gate_px,
+                                          keypoint_min_confidence)  # keypoint term
         self.terms = build_terms(likelihood, 0.0, self.silhouette_scale, self.outside_penalty)
         if not 0.0 <= self.ik_fraction < 1.0:
             raise ConfigError(f"pose.ik_fraction must be in [0, 1), got {ik_fraction}")
@@ -298,6 +314,7 @@ class ParticleFilterPose(PersonPoseStage):
         sil = self.terms.needs_silhouette
         masks = self.person_masks(result) if self.head_refine or sil else None
         self._reinit_frame = {}
+        self.keypoint_term.assign(result, self.states, self.rig, persons)  # keypoint term
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
         for p in persons:
             t0 = time.perf_counter()
@@ -552,6 +569,7 @@ class ParticleFilterPose(PersonPoseStage):
             if part in cues.blobs:
                 d = np.linalg.norm(blob[:, k] - cues.blobs[part], axis=1)
                 cost += self.blob_weight * huber(d / self.blob_sigma, self.blob_cap)
+            cost = self.keypoint_term.add(cost, cues.person, st.body, P, g.name)  # keypoints
             if g.limb is not None:
                 cost[hits[g.limb]] = np.inf
             costs.append(cost)
