@@ -7,14 +7,14 @@ errors, plugins/dataset/keypoint_synth.py) runs with ``pose.keypoint_weight=0`` 
 today's pose costs exactly) and with the term on (``--weights``). Rows are appended to
 ``keypoint_term.csv`` as they finish and a finished (config, seed) is not run again, so
 the script can be stopped and resumed, or run as several processes on disjoint
-``--sequences`` / ``--cameras`` (each with its own ``--csv keypoint_term_<x>.csv``: the table reads every
-``keypoint_term*.csv`` beside ``--csv``); ``--table`` only rewrites ``keypoint_term.md`` from the
-CSV (means over the seeds, NOTES item 2).
+``--sequences`` / ``--cameras`` (each with its own ``--csv keypoint_term_<x>.csv``: the
+table reads every ``keypoint_term*.csv`` beside ``--csv``); ``--table`` only rewrites
+``keypoint_term.md`` from the CSV (means over the seeds, NOTES item 2).
 
     python experiments/keypoint_term.py --seeds 0 1 2                  # everything
     python experiments/keypoint_term.py --cameras 4 --blobs keypoints --weights 0 1
     python experiments/keypoint_term.py --table
-    python experiments/keypoint_term.py --offsets        # detector points vs joints
+    python experiments/keypoint_term.py --offsets 8      # detector points vs joints
 """
 
 from __future__ import annotations
@@ -52,6 +52,8 @@ def run(seq: str, blobs: str, cameras: int, weight: str, seed: int, extra: list[
         over.append(f"dataset.num_cameras={cameras}")
     t0 = time.time()
     s = run_pipeline(dict(compose(over)), progress=False, keep_results=True)
+    if not s.complete:  # stopped (a signal): not a result
+        raise SystemExit(f"stopped after {len(s.results)} frames: {over}")
     m = {k: float(v) for k, v in s.metrics.items() if isinstance(v, (int, float))}
     row = {"sequence": seq, "blobs": blobs, "cameras": cameras, "weight": weight,
            "seed": seed, "frames": len(s.results)}
@@ -113,39 +115,56 @@ def table(rows: list[dict], command: str) -> list[str]:
     return out
 
 
-def offsets(frames: int = 4) -> list[str]:
-    """Detector points of the synthetic HALPE-26 keypoints against the skeleton's joints:
-    per named joint, the mean (over people and frames) of the noise-free synthetic point
-    minus the ground-truth joint, in the joint's own frame (mm), and the max distance."""
-    from framework.keypoints import FORMATS
-    from plugins.dataset.keypoint_synth import KeypointErrors, KeypointSynth
+def offsets(frames: int) -> list[str]:
+    """Detector points vs skeleton joints on the studio: the synthetic HALPE-26 keypoints
+    with every error off (no noise, dropout, swaps, ...; all points visible) triangulated
+    (DLT, undistorted) from every view, minus the ground-truth joint, in the joint's own
+    frame (x forward, y left, z up at rest), mm: per joint the mean over people and the
+    first ``frames`` frames of each sequence, and the largest distance."""
+    import cv2
+
+    from framework.keypoints import format_index
+    from framework.registry import default_registry
+    from plugins.blobs.reference import triangulate_dlt
     from plugins.pose.keypoint_term import DEFAULT_JOINTS
-    from plugins.pose.kinematics import Skeleton
 
-    lines = ["| sequence | joint | mean offset in joint frame (x fwd, y left, z up) mm | "
-             "max distance mm |", "|---|---|---|---:|"]
-    synth = KeypointSynth(KeypointErrors(format="halpe26"))
-    names = FORMATS["halpe26"]
+    idx = format_index("halpe26")
+    off = {"noise_px": 0.0, "dropout": 0.0, "person_dropout": 0.0, "swap_rate": 0.0,
+           "wrong_limb_rate": 0.0, "false_positive_rate": 0.0, "occluded_drop": 0.0}
+    res: dict[str, list[np.ndarray]] = {n: [] for n in DEFAULT_JOINTS}
     for seq in SEQUENCES:
-        cfg = dict(compose([f"dataset={seq}", f"dataset.num_frames={frames}"]))
-        from framework.registry import default_registry
-
-        ds = default_registry().build("dataset", cfg["dataset"])
-        sks = [Skeleton(height=h) for h in ds.heights] if hasattr(ds, "heights") else None
-        rows: dict[str, list[np.ndarray]] = {n: [] for n in DEFAULT_JOINTS}
-        for fr in ds.ground_truth_params() if hasattr(ds, "ground_truth_params") else []:
-            X = synth.points3d(sks, fr)
-            for p, sk in enumerate(sks):
-                rot, pos = sk.forward_frames(fr[p][None])
+        cfg = dict(compose([f"dataset={seq}", *KEYPOINTS]
+                           + [f"dataset.keypoints.{k}={v}" for k, v in off.items()]))
+        ds = default_registry().build("dataset", cfg["dataset"], seed=0)
+        rig = ds.rig
+        Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in rig])
+        for i in range(min(frames, len(ds))):
+            kp = ds.keypoint_synth.frame(ds.skeletons, ds.params[i], rig, None, i)
+            for sk, par in zip(ds.skeletons, ds.params[i], strict=True):
+                rot, pos = sk.forward_frames(par[None])
                 for n in DEFAULT_JOINTS:
-                    j = Skeleton.joint_index(n)
-                    d = X[p, names.index(n)] - pos[0, j]
-                    rows[n].append(rot[0, j].T @ d)
-        for n, v in rows.items():
-            if v:
-                v = np.array(v) * 1e3
-                lines.append(f"| {seq} | {n} | {np.round(v.mean(0), 2).tolist()} | "
-                             f"{np.linalg.norm(v, axis=1).max():.2f} |")
+                    j = sk.joint_index(n)
+                    xn, views = [], []
+                    for v, people in enumerate(kp.views):
+                        uv = rig[v].project(pos[0, j][None])[0]
+                        if not people or not np.all(np.isfinite(uv)):
+                            continue
+                        d = min(people, key=lambda q, uv=uv: float(
+                            np.linalg.norm(q[idx[n], :2] - uv)))  # this person's point
+                        if d[idx[n], 2] <= 0:
+                            continue
+                        xn.append(cv2.undistortPoints(d[idx[n], :2].reshape(1, 1, 2),
+                                                      rig[v].K, rig[v].dist).reshape(2))
+                        views.append(v)
+                    if len(views) >= 2:
+                        X = triangulate_dlt(np.array(xn), Rt[views])
+                        res[n].append(rot[0, j].T @ (X - pos[0, j]) * 1e3)
+    lines = ["| joint | mean offset (x fwd, y left, z up) mm | max distance mm | samples |",
+             "|---|---|---:|---:|"]
+    for n, v in res.items():
+        v = np.array(v)
+        lines.append(f"| {n} | {', '.join(f'{x:+.2f}' for x in v.mean(0))} | "
+                     f"{np.linalg.norm(v, axis=1).max():.2f} | {len(v)} |")
     return lines
 
 
@@ -160,28 +179,33 @@ def main(argv: list[str] | None = None) -> int:
                     help="overrides added to every run")
     ap.add_argument("--csv", type=Path, default=RESULTS / "keypoint_term.csv")
     ap.add_argument("--table", action="store_true", help="only rewrite the table")
+    ap.add_argument("--offsets", type=int, default=0, metavar="FRAMES",
+                    help="only measure detector point - joint offsets on FRAMES frames")
     args = ap.parse_args(argv)
+    if args.offsets:
+        print("\n".join(offsets(args.offsets)))
+        return 0
     command = "python experiments/keypoint_term.py " + " ".join(
         argv if argv is not None else sys.argv[1:])
     if not args.table:
         print(machine(), flush=True)
         done = {key(r) for r in load(args.csv)}
-        for cams in args.cameras:
-            for blobs in args.blobs:
-                for w in args.weights:
-                    for seq in args.sequences:
-                        for seed in args.seeds:
-                            if (seq, blobs, cams, str(w), seed) in done:
-                                continue
-                            row = run(seq, blobs, cams, str(w), seed, args.extra)
-                            new = not args.csv.exists()
-                            with open(args.csv, "a", newline="") as fh:
-                                wr = csv.DictWriter(fh, fieldnames=FIELDS)
-                                if new:
-                                    wr.writeheader()
-                                wr.writerow(row)
-                            print(", ".join(f"{k}={row[k]:.1f}" if isinstance(row[k], float)
-                                            else f"{k}={row[k]}" for k in FIELDS), flush=True)
+        # seed-major, the weights of one (sequence, plugin) adjacent: a stopped run leaves
+        # paired rows of the first seeds, not one plugin's all-seed rows
+        todo = [(seq, blobs, cams, str(w), seed) for seed in args.seeds
+                for cams in args.cameras for blobs in args.blobs for seq in args.sequences
+                for w in args.weights]
+        for seq, blobs, cams, w, seed in todo:
+            if (seq, blobs, cams, w, seed) not in done:
+                row = run(seq, blobs, cams, w, seed, args.extra)
+                new = not args.csv.exists()
+                with open(args.csv, "a", newline="") as fh:
+                    wr = csv.DictWriter(fh, fieldnames=FIELDS)
+                    if new:
+                        wr.writeheader()
+                    wr.writerow(row)
+                print(", ".join(f"{k}={row[k]:.1f}" if isinstance(row[k], float)
+                                else f"{k}={row[k]}" for k in FIELDS), flush=True)
     # every keypoint_term*.csv beside --csv (parallel processes write their own)
     rows = [r for f in sorted(args.csv.parent.glob("keypoint_term*.csv")) for r in load(f)]
     md = ["# Keypoint reprojection term in the pose likelihood (issue 17 item 5)", "",
