@@ -59,8 +59,9 @@ def _owner(rig, sks, params, kp: Keypoints2D) -> list[list[int]]:
     names = ["left_wrist", "right_wrist", "left_ankle", "right_ankle", "left_hip"]
     out = []
     for v, people in enumerate(kp.views):
-        truth = [rig[v].project(np.stack([sk.forward_frames(p[None])[1][0, sk.joint_index(n)]
-                                          for n in names])) for sk, p in zip(sks, params)]
+        truth = [rig[v].project(sk.forward_frames(p[None])[1][0, [sk.joint_index(n)
+                                                                   for n in names]])
+                 for sk, p in zip(sks, params, strict=True)]
         out.append([1 + int(np.argmin([np.linalg.norm(d[[IDX[n] for n in names], :2] - t)
                                        for t in truth])) for d in people])
     return out
@@ -115,7 +116,7 @@ def test_assignment_never_takes_another_persons_detection(rig):
     # view 0: person 1 is not detected; their previous estimate is closest to person 2's
     # detection there, but person 2 takes it
     own0 = owner[0]
-    kp.views[0] = [d for d, o in zip(kp.views[0], own0 + [0]) if o != 1]
+    kp.views[0] = [d for d, o in zip(kp.views[0], own0 + [0], strict=True) if o != 1]
     owner[0] = [o for o in own0 if o != 1]
     # previous estimates: last frame's poses, a few centimetres off
     prev = params.copy()

@@ -54,7 +54,7 @@ import numpy as np
 from framework.errors import ConfigError
 from framework.geometry import CameraRig, camera_pixels
 from framework.keypoints import format_index
-from framework.skeleton import JOINT_NAMES
+from framework.skeleton import JOINT_NAMES, JOINT_PARENTS
 
 DEFAULT_JOINTS: tuple[str, ...] = tuple(
     f"{s}_{j}" for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")
@@ -79,6 +79,8 @@ studio (module doc): zero."""
 HUBER_K = 3.0  # sigmas: quadratic below, linear above (like the blob term's blob_cap)
 TRUNCATE = 10.0  # sigmas: the cost is constant beyond (a wrong limb pulls no more)
 AUTO_WEIGHT = 1.0  # ``weight: auto`` (module doc of the report: measured)
+
+_CHEST = JOINT_NAMES.index("chest")
 
 # blob part -> the detector points it anchors (either side; ``assign``)
 _BLOB_ANCHORS = {"face": ("nose", "left_eye", "right_eye", "left_ear", "right_ear"),
@@ -162,6 +164,7 @@ class KeypointTerm:
                                    dtype=np.intp)
                        for g, names in GROUP_JOINTS.items()}
         self.obs: dict[int, PersonKeypoints] = {}
+        self._cache: dict[tuple[int, str], tuple | None] = {}
         self.rig: CameraRig | None = None
 
     @property
@@ -176,6 +179,7 @@ class KeypointTerm:
         ``states``: {person: state with ``sk``, ``params``, ``away``} (the particle
         filter's); a person with no usable state is anchored on their blobs."""
         self.obs = {}
+        self._cache = {}
         self.rig = rig
         kp = getattr(result.frame, "keypoints", None)
         if not self.active or kp is None or not len(kp.views):
@@ -218,39 +222,46 @@ class KeypointTerm:
                     np.stack([r[2] for r in rows_]), np.array([r[3] for r in rows_]))
 
     def _anchors(self, p: int, st: Any, blobs3d: Any, idx: Mapping[str, int]
-                 ) -> list[tuple[np.ndarray, list[int]]] | None:
-        """[(3D point [3], detector point indices it may match)] of person p."""
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Person p's anchors: 3D points [A,3] and the detector point indices [A,C] each
+        may match (-1: padding)."""
         params = getattr(st, "params", None)
         if st is not None and params is not None and not getattr(st, "away", False) \
                 and np.all(np.isfinite(params)):
             X = self.joint_positions(st.sk, params[None])[0]  # [J,3]
-            out = [(X[i], [idx[j]]) for i, j in enumerate(self.joints) if j in idx]
-            return out or None
+            have = [i for i, j in enumerate(self.joints) if j in idx]
+            if not have:
+                return None
+            return X[have], np.array([[idx[self.joints[i]]] for i in have])
         from plugins.pose.cues import person_blobs
 
-        out = []
+        pts, cands = [], []
         for part, pos in person_blobs(blobs3d, p).items():
             cand = [idx[n] for n in _BLOB_ANCHORS.get(part, ()) if n in idx]
             if cand:
-                out.append((np.asarray(pos, dtype=np.float64), cand))
-        return out or None
+                pts.append(np.asarray(pos, dtype=np.float64))
+                cands.append(cand)
+        if not pts:
+            return None
+        width = max(len(c) for c in cands)
+        return np.stack(pts), np.array([c + [-1] * (width - len(c)) for c in cands])
 
-    def _distance(self, cam: Any, anchors: list[tuple[np.ndarray, list[int]]],
-                  dets: np.ndarray) -> np.ndarray:
-        """[D] mean pixel distance of detections [D,K,3] to the projected anchors (inf:
-        fewer than two common points, or one anchor only and not found)."""
-        uv = cam.project(np.stack([a for a, _ in anchors]))  # [A,2]
-        dist = np.full((len(dets), len(anchors)), np.nan)
-        for a, (_, cand) in enumerate(anchors):
-            pts = dets[:, cand]  # [D,C,3]
-            d = np.linalg.norm(pts[..., :2] - uv[a], axis=-1)
-            d[pts[..., 2] < max(self.min_confidence, 1e-9)] = np.inf
-            best = d.min(axis=1)
-            dist[:, a] = np.where(np.isfinite(best), best, np.nan)
+    def _distance(self, cam: Any, anchors: tuple[np.ndarray, np.ndarray], dets: np.ndarray
+                  ) -> np.ndarray:
+        """[D] mean pixel distance of detections [D,K,3] to the projected anchors (the
+        nearest of each anchor's candidate points; inf: fewer than two common points,
+        or one anchor only and not found)."""
+        X, cand = anchors
+        uv = cam.project(X)  # [A,2]
+        pts = dets[:, np.maximum(cand, 0)]  # [D,A,C,3]
+        d = np.linalg.norm(pts[..., :2] - uv[None, :, None], axis=-1)  # [D,A,C]
+        d[(pts[..., 2] < max(self.min_confidence, 1e-9)) | (cand < 0)[None]] = np.inf
+        best = d.min(axis=2)  # [D,A]; NaN where the anchor is behind the camera
+        dist = np.where(np.isfinite(best), best, np.nan)
         n = np.sum(np.isfinite(dist), axis=1)
         with np.errstate(invalid="ignore"):
             mean = np.nanmean(np.where(n[:, None] > 0, dist, 0.0), axis=1)
-        need = min(2, len(anchors))
+        need = min(2, len(X))
         return np.where(n >= need, mean, np.inf)
 
     # ------------------------------------------------------------------ cost
@@ -276,31 +287,68 @@ class KeypointTerm:
                 return pos
         return pos + np.einsum("njab,jb->nja", rot, off)
 
-    def cost(self, person: int, body: Any, params: np.ndarray, group: str) -> np.ndarray | None:
+    def _group_positions(self, body: Any, params: np.ndarray, group: str, sel: np.ndarray
+                         ) -> np.ndarray:
+        """[n,J,3] the group's detector points; where the offsets are zero, the cheap way
+        with ``BodyModel.frames`` (the same bits as ``joint_positions``): the shoulders and
+        hips hang at fixed offsets from the chest / pelvis frames, so only those frames
+        are computed (with ``BodyModel.frames``' arithmetic); a limb's frames are asked
+        together with the chest's, so that the frames the level does not move are the
+        ones ``BodyModel.evaluate`` keeps from the previous round (no recomputation)."""
+        if self.offsets[sel].any() or not hasattr(body, "frames"):
+            return self.joint_positions(body.sk, params, body, sel)
+        sj = self._skel[sel]
+        if group != "torso":
+            rots, poss = body.frames(params, np.append(sj, _CHEST))
+            return np.stack([poss[j] for j in sj]).transpose(2, 0, 1)
+        parents = np.array([JOINT_PARENTS[j] for j in sj])
+        rots, poss = body.frames(params, parents)
+        out = []
+        offsets = body.sk.offsets
+        for j, par in zip(sj.tolist(), parents.tolist(), strict=True):
+            pj = poss[par].copy()  # p_j = p_parent + R_parent @ offset_j, as BodyModel.frames
+            tmp = np.empty_like(pj)
+            for k in np.flatnonzero(offsets[j]).tolist():
+                np.multiply(rots[par][:, k], offsets[j, k], out=tmp)
+                pj += tmp
+            out.append(pj)
+        return np.stack(out).transpose(2, 0, 1)
+
+    def _views(self, person: int, group: str) -> tuple | None:
+        """The group's observations of ``person`` this frame, cached: (R [V,3,3],
+        t [V,3], K [V,3,3], dist [V,5], xy [V,J,2], weights [V,J], joints [J])."""
+        k = (person, group)
+        if k not in self._cache:
+            obs, sel = self.obs.get(person), self._group.get(group)
+            self._cache[k] = None
+            if obs is not None and sel is not None and len(sel) and self.rig is not None:
+                conf = obs.conf[:, sel]
+                keep = conf.any(axis=1)
+                if keep.any():
+                    cams = [self.rig[int(v)] for v in obs.views[keep]]
+                    conf = conf[keep]
+                    self._cache[k] = (np.stack([c.R for c in cams]),
+                                      np.stack([c.t for c in cams])[:, None],
+                                      np.stack([c.K for c in cams]),
+                                      np.stack([c.dist for c in cams]),
+                                      obs.xy[keep][:, sel][:, None], conf / conf.sum(), sel)
+        return self._cache[k]
+
+    def cost(self, person: int, body: Any, params: np.ndarray, group: str
+             ) -> np.ndarray | None:
         """[n] term of ``group``'s joints for particles params [n,33]; None when the term
-        does not apply (off, no keypoints assigned, or no joint of the group seen)."""
-        obs = self.obs.get(person)
-        sel = self._group.get(group)
-        if obs is None or sel is None or not len(sel) or self.rig is None:
+        does not apply (no keypoints assigned, or no joint of the group seen)."""
+        obs = self._views(person, group)
+        if obs is None:
             return None
-        conf = obs.conf[:, sel]  # [V,J]
-        keep = conf.any(axis=1)
-        if not keep.any():
-            return None
-        conf, xy, views = conf[keep], obs.xy[keep][:, sel], obs.views[keep]
-        X = self.joint_positions(body.sk, params, body, sel)  # [n,J,3]
+        R, t, K, dist, xy, w, sel = obs
+        X = self._group_positions(body, params, group, sel)  # [n,J,3]
         n, J = X.shape[:2]
-        cams = [self.rig[int(v)] for v in views]
-        R = np.stack([c.R for c in cams])
-        t = np.stack([c.t for c in cams])
-        pc = X.reshape(1, n * J, 3) @ R.transpose(0, 2, 1) + t[:, None]  # [V,nJ,3]
-        uv, _ = camera_pixels(pc, np.stack([c.K for c in cams]),
-                              np.stack([c.dist for c in cams]))
-        r = np.linalg.norm(uv.reshape(len(cams), n, J, 2) - xy[:, None], axis=-1)
-        r = np.minimum(np.nan_to_num(r / self.sigma_px, nan=TRUNCATE), TRUNCATE)
-        a = r * r
-        rho = np.where(r <= HUBER_K, a, HUBER_K * HUBER_K + 2.0 * HUBER_K * (r - HUBER_K))
-        w = conf / conf.sum()  # [V,J]
+        pc = X.reshape(1, n * J, 3) @ R.transpose(0, 2, 1) + t  # [V,nJ,3]
+        uv, _ = camera_pixels(pc, K, dist)
+        r = np.linalg.norm(uv.reshape(len(R), n, J, 2) - xy, axis=-1)  # [V,n,J]
+        r = np.fmin(r / self.sigma_px, TRUNCATE)  # NaN (behind a camera) -> TRUNCATE
+        rho = np.where(r <= HUBER_K, r * r, HUBER_K * HUBER_K + 2.0 * HUBER_K * (r - HUBER_K))
         return self.weight * np.einsum("vnj,vj->n", rho, w)
 
     def add(self, cost: np.ndarray, person: int, body: Any, params: np.ndarray,
