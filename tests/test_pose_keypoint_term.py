@@ -223,3 +223,26 @@ def test_studio_keypoint_term_does_not_raise_mpjpe():
                          progress=False)
         mpjpe[w] = float(s.metrics["pose.mpjpe_mm"])
     assert mpjpe[1.0] <= mpjpe[0.0], mpjpe
+
+
+def test_offsets_reconcile_a_detector_hip_with_the_skeleton_hip(rig):
+    """A detector whose hips sit 3 cm higher and 2 cm wider than the skeleton's hip
+    joints: with those offsets the term is zero on the true pose; without, it is not."""
+    gt = _pose(SK, 0.1, 0.2, -0.7)
+    kp = KeypointSynth(EXACT).frame([SK], gt[None], rig, None, 0)
+    rot, pos = SK.forward_frames(gt[None])
+    off = {"left_hip": (0.0, 0.02, 0.03), "right_hip": (0.0, -0.02, 0.03)}
+    for v, people in enumerate(kp.views):
+        for name, o in off.items():
+            j = SK.joint_index(name)
+            X = pos[0, j] + rot[0, j] @ np.array(o)
+            people[0][IDX[name], :2] = rig[v].project(X[None])[0]
+    body = BodyModel(SK, 4, "face")
+    st = {1: SimpleNamespace(sk=SK, params=gt, away=False)}
+    costs = {}
+    for name, offsets in (("with", off), ("without", None)):
+        term = KeypointTerm(weight=1.0, sigma_px=2.0, offsets=offsets)
+        term.assign(_result(rig, [SK], gt[None], kp), st, rig, [1])
+        costs[name] = float(term.cost(1, body, gt[None], "torso")[0])
+    assert costs["with"] == pytest.approx(0.0, abs=1e-9)
+    assert costs["without"] > 0.3  # 3.6 cm off at ~3.5 m, sigma 2 px: hips only (of 4)
