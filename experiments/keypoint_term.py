@@ -168,6 +168,23 @@ def offsets(frames: int) -> list[str]:
     return lines
 
 
+def timing(frames: int, repeats: int, weight: str = "1") -> list[str]:
+    """Pose stage ms per frame with the term off and on, runs interleaved in this process
+    (handshake, 8 cameras, blobs=keypoints, the first ``frames`` frames): per setting the
+    min over repeats of the median over frames, and their ratio."""
+    out: dict[str, list[float]] = {"0": [], weight: []}
+    for _ in range(repeats):
+        for w in out:
+            over = ["dataset=synthetic_handshake", *KEYPOINTS, "blobs=keypoints",
+                    f"pose.keypoint_weight={w}", f"frames.stop={frames}",
+                    "output.progress=false", "output.artefacts=false"]
+            s = run_pipeline(dict(compose(over)), progress=False, keep_results=True)
+            out[w].append(float(np.median([r.times_ms["pose"] for r in s.results])))
+    off, on = min(out["0"]), min(out[weight])
+    return [f"pose ms/frame (min of {repeats} medians over {frames} frames): off {off:.0f}, "
+            f"on {on:.0f}, ratio on/off {on / off:.2f}; all: {out}"]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sequences", nargs="*", default=list(SEQUENCES))
@@ -181,7 +198,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--table", action="store_true", help="only rewrite the table")
     ap.add_argument("--offsets", type=int, default=0, metavar="FRAMES",
                     help="only measure detector point - joint offsets on FRAMES frames")
+    ap.add_argument("--timing", type=int, default=0, metavar="FRAMES",
+                    help="only time the pose stage off/on (interleaved) on FRAMES frames")
     args = ap.parse_args(argv)
+    if args.timing:
+        print("\n".join(timing(args.timing, 2)))
+        return 0
     if args.offsets:
         print("\n".join(offsets(args.offsets)))
         return 0
