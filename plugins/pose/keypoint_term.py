@@ -32,10 +32,10 @@ higher and wider than the functional hip centre), not the skeleton's hip joint; 
 likewise sit above the glenohumeral centre. On the studio, the synthetic detector
 (``plugins.dataset.keypoint_synth.ANATOMY``) projects the skeleton's own joint centres
 for all twelve points (offset (0, 0, 0)), and measured that way (noise-free synthetic
-keypoints triangulated from 8 views against the ground-truth joints,
-``experiments/keypoint_term.py --offsets``) the mean offsets are below 0.5 mm on every
-joint and sequence: so ``OFFSETS`` is zero for all twelve joints, and the term scores the
-joint centres themselves. For a real detector give ``offsets`` (metres, in the skeleton
+keypoints triangulated from the 8 views against the ground-truth joints,
+``experiments/keypoint_term.py --offsets 8``: 64 samples per joint over the four
+sequences) every offset is 0.00 mm (largest distance < 0.005 mm): so ``OFFSETS`` is zero
+for all twelve joints, and on the studio the term scores the joint centres themselves. For a real detector give ``offsets`` (metres, in the skeleton
 joint's frame: x forward, y left, z up at rest) from your own calibration, e.g. by
 comparing triangulated keypoints with marker-based joint centres.
 
