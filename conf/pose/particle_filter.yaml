@@ -44,7 +44,7 @@ calibrate: true            # fit the person's segment proportions to their voxel
 calibrate_prior: 0.1       # std of the log-scale prior of that fit (small = textbook proportions)
 # 2D keypoint reprojection term (issue 17 item 5; plugins/pose/keypoint_term.py): where the
 # frame has detector keypoints, each level adds the robust reprojection error of its joints
-keypoint_weight: 0.0       # auto | number >= 0; 0 = off (today's costs exactly)
+keypoint_weight: auto      # auto (weight 1 where the frame has keypoints; no keypoints: no term) | number >= 0; 0 = off (the costs without the term exactly)
 keypoint_sigma_px: 6.0     # pixel scale of the residual (Huber corner at 3 sigmas, constant from 10)
 keypoint_joints: null      # detector points used (null = shoulders, elbows, wrists, hips, knees, ankles)
 keypoint_offsets: null     # {joint: [x, y, z]} metres, detector point minus skeleton joint in the joint's frame (null = measured studio offsets: 0)

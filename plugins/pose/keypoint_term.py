@@ -27,17 +27,26 @@ either side: the blob stage's sides come from geometry). A pair farther than
 a bystander or another person's detection is not used.
 
 *Detector points vs skeleton joints* (``OFFSETS``, overridable by ``offsets``). A
-detector's hip is the COCO annotators' hip (the lateral bump of the greater trochanter,
-higher and wider than the functional hip centre), not the skeleton's hip joint; shoulders
-likewise sit above the glenohumeral centre. On the studio, the synthetic detector
+detector's hip is where the annotators of its training set put the hip (for COCO, on the
+outside of the hip as seen in the image), not necessarily the skeleton's hip joint (a
+functional hip centre); shoulders likewise. On the studio, the synthetic detector
 (``plugins.dataset.keypoint_synth.ANATOMY``) projects the skeleton's own joint centres
-for all twelve points (offset (0, 0, 0)), and measured that way (noise-free synthetic
-keypoints triangulated from the 8 views against the ground-truth joints,
-``experiments/keypoint_term.py --offsets 8``: 64 samples per joint over the four
-sequences) every offset is 0.00 mm (largest distance < 0.005 mm): so ``OFFSETS`` is zero
-for all twelve joints, and on the studio the term scores the joint centres themselves. For a real detector give ``offsets`` (metres, in the skeleton
-joint's frame: x forward, y left, z up at rest) from your own calibration, e.g. by
-comparing triangulated keypoints with marker-based joint centres.
+for all twelve points (offset (0, 0, 0): it models no anatomical offset), and measured
+that way (noise-free synthetic keypoints triangulated from the 8 views against the
+ground-truth joints, ``experiments/keypoint_term.py --offsets 8``: 64 samples per joint
+over the four sequences) every offset is 0.00 mm (largest distance < 0.005 mm). So
+``OFFSETS`` is zero for all twelve joints, and on the studio the term scores the joint
+centres themselves. For a real detector give ``offsets`` (metres, in the skeleton
+joint's frame: x forward, y left, z up at rest) from your own calibration, e.g. the mean
+of triangulated keypoints minus marker-based joint centres in those frames.
+
+*Weight* (``pose.keypoint_weight``): ``auto`` (the default) is ``AUTO_WEIGHT`` = 1, which
+only acts where the frame has keypoints; without keypoints the costs are bit for bit
+those without the term. Measured on the four studio sequences with the synthetic
+detector's default errors (``experiments/results/keypoint_term.md``): with weight 1 and
+``sigma_px`` 6 the MPJPE drops on every sequence, plugin and camera count run (e.g. 8
+cameras, ``blobs=keypoints``, seed 0: handshake 23.3 -> 19.6 mm, CMU 55.9 -> 32.8 mm;
+4 cameras: shoulder touch 162 -> 48 mm), so ``auto`` turns it on.
 
 Vectorised over particles, joints and views (one projection batch over the views, no
 Python loop over particles).
@@ -78,7 +87,7 @@ studio (module doc): zero."""
 
 HUBER_K = 3.0  # sigmas: quadratic below, linear above (like the blob term's blob_cap)
 TRUNCATE = 10.0  # sigmas: the cost is constant beyond (a wrong limb pulls no more)
-AUTO_WEIGHT = 1.0  # ``weight: auto`` (module doc of the report: measured)
+AUTO_WEIGHT = 1.0  # ``weight: auto``: on where there are keypoints (measured: module doc)
 
 _CHEST = JOINT_NAMES.index("chest")
 
@@ -127,7 +136,8 @@ class KeypointTerm:
     """The keypoint reprojection cost of the particle filter's groups (module doc).
 
     Args:
-        weight: ``auto`` or a number >= 0 (0: off; the costs are exactly today's).
+        weight: ``auto`` (``AUTO_WEIGHT``) or a number >= 0 (0: off; the costs are
+            exactly those without the term).
         sigma_px: pixel scale of the residual.
         joints: the detector points used (a subset of ``DEFAULT_JOINTS``; None = all).
         offsets: {joint: [3] metres} detector point minus skeleton joint in the joint's
@@ -137,7 +147,7 @@ class KeypointTerm:
         min_confidence: keypoints below this confidence are ignored.
     """
 
-    def __init__(self, weight: str | float = 0.0, sigma_px: float = 6.0,
+    def __init__(self, weight: str | float = "auto", sigma_px: float = 6.0,
                  joints: Sequence[str] | None = None,
                  offsets: Mapping[str, Sequence[float]] | None = None,
                  gate_px: float = 60.0, min_confidence: float = 0.3) -> None:

@@ -198,7 +198,7 @@ class ParticleFilterPose(PersonPoseStage):
         keypoint_weight, keypoint_sigma_px, keypoint_joints, keypoint_offsets,
             keypoint_gate_px, keypoint_min_confidence: the 2D keypoint reprojection term
             (``plugins.pose.keypoint_term.KeypointTerm``'s weight, ..., min_confidence;
-            weight 0 = off).
+            weight 0 = off; ``auto``: on where the frame has keypoints).
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -230,7 +230,7 @@ class ParticleFilterPose(PersonPoseStage):
         reinit_patience: int = 1,
         reinit_compare: bool = False,
         # -- keypoint term (issue 17, plugins/pose/keypoint_term.py)
-        keypoint_weight: str | float = 0.0,
+        keypoint_weight: str | float = "auto",
         keypoint_sigma_px: float = 6.0,
         keypoint_joints: list[str] | None = None,
         keypoint_offsets: dict[str, list[float]] | None = None,
