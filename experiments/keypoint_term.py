@@ -91,22 +91,26 @@ def table(rows: list[dict], command: str) -> list[str]:
         for blobs in BLOBS:
             means: dict[str, list[float]] = {w: [] for w in weights}
             for seq in SEQUENCES:
-                cells, touch, reinit, seeds = [], [], [], []
+                cells, touch, reinit = [], [], []
+                # the seeds every weight has: paired means
+                common = set.intersection(*[{r["seed"] for r in groups.get(
+                    (cams, blobs, seq, w), [])} for w in weights])
+                seeds = [",".join(sorted(common))]
                 for w in weights:
-                    rs = groups.get((cams, blobs, seq, w), [])
+                    rs = [r for r in groups.get((cams, blobs, seq, w), [])
+                          if r["seed"] in common]
                     v = [float(r["pose.mpjpe_mm"]) for r in rs]
                     t = [float(r["pose.mpjpe_mm_touching"]) for r in rs]
                     ri = [float(r["pose.reinit"]) * int(r["frames"]) for r in rs]
                     cells.append(f"{np.mean(v):.1f}" if v else "")
                     touch.append(f"{np.nanmean(t):.1f}" if t and np.isfinite(t).any() else "")
                     reinit.append(f"{np.mean(ri):.1f}" if ri else "")
-                    seeds.append(",".join(sorted(r["seed"] for r in rs)))
                     if v:
                         means[w].append(float(np.mean(v)))
                 if any(cells):
                     out.append(f"| {cams} | {blobs} | {seq} | " + " | ".join(cells) + " | "
                                + " | ".join(touch) + " | " + " | ".join(reinit) + " | "
-                               + " / ".join(seeds) + " |")
+                               + seeds[0] + " |")
             if all(len(m) == len(SEQUENCES) for m in means.values()):
                 out.append(f"| {cams} | {blobs} | **mean of 4** | " + " | ".join(
                     f"**{np.mean(means[w]):.1f}**" for w in weights) + " |"
