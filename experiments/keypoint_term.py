@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         argv if argv is not None else sys.argv[1:])
     if not args.table:
         print(machine(), flush=True)
-        done = {key(r) for r in load(args.csv)}
+        done = {key(r) for f in args.csv.parent.glob("keypoint_term*.csv") for r in load(f)}
         # seed-major, the weights of one (sequence, plugin) adjacent: a stopped run leaves
         # paired rows of the first seeds, not one plugin's all-seed rows
         todo = [(seq, blobs, cams, str(w), seed) for seed in args.seeds
