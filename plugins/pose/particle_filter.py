@@ -283,9 +283,14 @@ class ParticleFilterPose(PersonPoseStage):
         if self.reinit_patience < 1:
             raise ConfigError(f"pose.reinit_patience must be >= 1, got {reinit_patience}")
         self.reinit_compare = bool(reinit_compare)
-        self.keypoint_term = KeypointTerm(keypoint_weight, keypoint_sigma_px, keypoint_joints,
-                                          keypoint_offsets, keypoint_gate_px,
-                                          keypoint_min_confidence)  # keypoint term
+        # -- keypoint term: the config values (as attributes), and the term built from them
+        kp = {"weight": keypoint_weight, "sigma_px": keypoint_sigma_px, "joints": keypoint_joints,
+              "offsets": keypoint_offsets, "gate_px": keypoint_gate_px,
+              "min_confidence": keypoint_min_confidence}
+        for k, v in kp.items():
+            setattr(self, f"keypoint_{k}", v)
+        self.keypoint_term = KeypointTerm(**kp)
+        # -- end keypoint term
         self.terms = build_terms(likelihood, 0.0, self.silhouette_scale, self.outside_penalty)
         if not 0.0 <= self.ik_fraction < 1.0:
             raise ConfigError(f"pose.ik_fraction must be in [0, 1), got {ik_fraction}")
