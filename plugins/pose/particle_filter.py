@@ -122,6 +122,7 @@ from plugins.pose.cues import PersonCues, add_refined_head, person_cues, resolve
 from plugins.pose.export import write_sequence
 from plugins.pose.ik import limb_ik
 from plugins.pose.initialisation import estimate_height, initial_params, torso_centroid
+from plugins.pose.keypoint_term import KeypointTerm  # keypoint term (issue 17)
 from plugins.pose.kinematics import Skeleton
 from plugins.pose.terms import (
     REINIT_KEY,
@@ -225,6 +226,10 @@ class ParticleFilterPose(PersonPoseStage):
             stage's one random stream, as before). With 2 or more each person draws from
             their own streams (seeded by ``seed`` and the person id), so the results do
             not depend on the threads' timing but differ from ``threads: 1``'s draws.
+        keypoint_weight, keypoint_sigma_px, keypoint_joints, keypoint_offsets,
+            keypoint_gate_px, keypoint_min_confidence: the 2D keypoint reprojection term
+            (``plugins.pose.keypoint_term.KeypointTerm``'s weight, ..., min_confidence;
+            weight 0 = off; ``auto``: on where the frame has keypoints).
         seed: run seed (injected); ``reset()`` reseeds.
     """
 
@@ -257,6 +262,14 @@ class ParticleFilterPose(PersonPoseStage):
         reinit_compare: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
         threads: PositiveInt = 1,
+        # -- keypoint term (issue 17, plugins/pose/keypoint_term.py)
+        keypoint_weight: str | float = "auto",
+        keypoint_sigma_px: float = 6.0,
+        keypoint_joints: list[str] | None = None,
+        keypoint_offsets: dict[str, list[float]] | None = None,
+        keypoint_gate_px: float = 60.0,
+        keypoint_min_confidence: float = 0.3,
+        # -- end keypoint term
         **cues: Any,
     ) -> None:
         super().__init__(**cues)  # heights, field_margin, face_target, head_refine, seed
@@ -303,6 +316,14 @@ class ParticleFilterPose(PersonPoseStage):
         if self.reinit_patience < 1:
             raise ConfigError(f"pose.reinit_patience must be >= 1, got {reinit_patience}")
         self.reinit_compare = bool(reinit_compare)
+        # -- keypoint term: the config values (as attributes), and the term built from them
+        kp = {"weight": keypoint_weight, "sigma_px": keypoint_sigma_px, "joints": keypoint_joints,
+              "offsets": keypoint_offsets, "gate_px": keypoint_gate_px,
+              "min_confidence": keypoint_min_confidence}
+        for k, v in kp.items():
+            setattr(self, f"keypoint_{k}", v)
+        self.keypoint_term = KeypointTerm(**kp)
+        # -- end keypoint term
         self.terms = build_terms(likelihood, 0.0, self.silhouette_scale, self.outside_penalty)
         self._update_voxel_only()
         if kernels not in compiled.KERNELS:
@@ -352,6 +373,7 @@ class ParticleFilterPose(PersonPoseStage):
         sil = self.terms.needs_silhouette
         masks = self.person_masks(result) if self.head_refine or sil else None
         self._reinit_frame = {}
+        self.keypoint_term.assign(result, self.states, self.rig, persons)  # keypoint term
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
         if self.threads > 1 and len(persons) > 1:
             # persons side by side: each has its own random streams (``_state``) and
@@ -658,13 +680,13 @@ class ParticleFilterPose(PersonPoseStage):
             if part in cues.blobs:
                 d = np.linalg.norm(blob[:, k] - cues.blobs[part], axis=1)
                 cost += self.blob_weight * huber(d / self.blob_sigma, self.blob_cap)
+            cost = self.keypoint_term.add(cost, cues.person, st.body, P, g.name)  # keypoints
             if g.limb is not None:
                 cost[hits[g.limb]] = np.inf
             costs.append(cost)
             shapes.append(shape)
             gaps.append(d)
         return costs, shapes, gaps
-
 
     def _costs_compiled(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
                         groups: list[_Group]
@@ -688,6 +710,9 @@ class ParticleFilterPose(PersonPoseStage):
             per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
         costs, shapes, gaps = tab.costs(per_point, att, blob_att, targets, self.blob_sigma,
                                         self.blob_weight, self.blob_cap)
+        if self.keypoint_term.active:  # a collision's inf stays inf
+            costs = [self.keypoint_term.add(c, cues.person, st.body, P, g.name)
+                     for c, g in zip(costs, groups, strict=True)]
         return (list(costs), list(shapes),
                 [gaps[gi] if blob_att[gi] >= 0 else None for gi in range(len(groups))])
 
