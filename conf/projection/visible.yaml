@@ -9,3 +9,5 @@ colour_weight: 1.0   # colour term (negative log-likelihood of each person's his
 prior_weight: 1.0    # cost of a label other than the ray's
 smooth: 4.0          # contrast-sensitive Potts weight between 4-neighbours
 bins: 16             # colour histogram bins per RGB channel
+kernels: numba       # numba = compiled ray cast and pixel steps; numpy = the numpy / Open3D reference
+threads: 1           # views processed side by side by the numba path

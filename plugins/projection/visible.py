@@ -16,6 +16,9 @@ are the hits.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from typing import Literal
+
 import cv2
 import numpy as np
 
@@ -24,6 +27,7 @@ from framework.errors import ConfigError
 from framework.geometry import Camera, CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, ProjectionStage, SequenceInfo
+from plugins.projection import kernels as kern
 
 # (axis, side) of the six faces of a voxel; each face's four corners as offsets on the
 # voxel-corner lattice, in order around the face
@@ -147,13 +151,22 @@ class Visible(ProjectionStage):
         prior_weight: cost of giving a pixel another label than its ray's.
         smooth: weight of the contrast-sensitive Potts term between 4-neighbours.
         bins: colour histogram bins per RGB channel.
+        kernels: ``numba`` = compiled ray cast and per-pixel steps (``kernels.py``);
+            ``numpy`` = the vectorised numpy / Open3D reference the tests compare it to.
+        threads: views processed side by side by the ``numba`` path (its kernels release
+            the GIL); 1 = in the calling thread.
     """
 
     def __init__(self, inset: float = 0.4, fill_px: float = 8.0, refine: bool = True,
                  band_px: int = 20,
                  colour_weight: float = 1.0, prior_weight: float = 1.0,
-                 smooth: float = 4.0, bins: int = 16) -> None:
+                 smooth: float = 4.0, bins: int = 16,
+                 kernels: Literal["numba", "numpy"] = "numba", threads: int = 1) -> None:
         super().__init__()
+        if kernels not in ("numba", "numpy"):
+            raise ConfigError(f"projection.kernels must be numba or numpy, got {kernels!r}")
+        if threads < 1:
+            raise ConfigError(f"projection.threads must be >= 1, got {threads}")
         if not 0 <= inset < 0.5:
             raise ConfigError(f"projection.inset must be in [0, 0.5) voxels, got {inset}")
         if fill_px < 0:
@@ -170,6 +183,9 @@ class Visible(ProjectionStage):
         self.prior_weight = float(prior_weight)
         self.smooth = float(smooth)
         self.bins = int(bins)
+        self.kernels = kernels
+        self.threads = int(threads)
+        self._pool: ThreadPoolExecutor | None = None
 
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
@@ -210,6 +226,14 @@ class Visible(ProjectionStage):
             silhouettes: optional [N,H,W] bool, the pixels to label.
             images: optional [N,H,W,3] uint8, for ``refine`` (skipped without them).
         """
+        if self.kernels == "numba":
+            return self._masks_compiled(volume, segmentation, silhouettes, images)
+        return self._masks_reference(volume, segmentation, silhouettes, images)
+
+    def _masks_reference(self, volume: VoxelVolume, segmentation: Segmentation,
+                         silhouettes: np.ndarray | None,
+                         images: np.ndarray | None) -> dict[int, np.ndarray]:
+        """``masks`` by vectorised numpy and Open3D's ray casting (``kernels: numpy``)."""
         rig = self.rig
         n = len(rig)
         shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
@@ -294,6 +318,122 @@ class Visible(ProjectionStage):
             for p in persons:
                 out[p][v, y0:y1, x0:x1] = crops[p].astype(bool)
         return out
+
+    def _masks_compiled(self, volume: VoxelVolume, segmentation: Segmentation,
+                        silhouettes: np.ndarray | None,
+                        images: np.ndarray | None) -> dict[int, np.ndarray]:
+        """``masks`` with the compiled kernels (``kernels: numba``): the steps of
+        ``_masks_reference``, each view's rays cast on their own by ``kern.cast_rays``
+        (views on ``threads`` threads) and the per-pixel refinement steps compiled."""
+        rig = self.rig
+        n = len(rig)
+        shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
+        persons = tuple(segmentation.persons)
+        out = {p: np.zeros(shape, dtype=bool) for p in persons}
+        if len(volume) == 0 or n == 0 or not persons:
+            return out
+        refine = self.refine and images is not None and silhouettes is not None
+        lo, hi = volume.box()
+        rows, faces = kern.voxel_grid((volume.indices - lo).astype(np.int64),
+                                      (hi - lo).astype(np.int64))
+        secondary = (np.zeros_like(segmentation.labels) if segmentation.secondary is None
+                     else segmentation.secondary.astype(np.int16))
+        scene = (volume.centers, segmentation.labels, secondary, np.array(persons, np.int64),
+                 rows, faces, volume.origin + (lo - 1) * volume.voxel_size,
+                 float(volume.voxel_size))
+        jobs = [(v, scene, silhouettes, refine) for v in range(n)]
+        if self.threads > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads)
+            views = list(self._pool.map(lambda a: self._view_compiled(*a), jobs))
+        else:
+            views = [self._view_compiled(*a) for a in jobs]
+        done = [d for d in views if d is not None]
+        if refine and len(persons) > 1:
+            self._refine_all_compiled(done, images, persons)
+        for v, (x0, y0, x1, y1), crops, _, _ in done:
+            for k, p in enumerate(persons):
+                out[p][v, y0:y1, x0:x1] = crops[k].astype(bool)
+        return out
+
+    def _view_compiled(self, v: int, scene: tuple, silhouettes: np.ndarray | None,
+                       crossing: bool) -> tuple | None:
+        """One view of ``_masks_compiled``: (view, box, crops [P,h,w] uint8, any ray cast,
+        ambiguous [h,w] int16) after the rays and the fill; None when nobody is in view."""
+        centers, labels, secondary, pers, rows, faces, grid_origin, size = scene
+        cam = self.rig[v]
+        boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
+                                  cam.dist, cam.width, cam.height, 2)
+        inview = boxes[:, 2] >= 0
+        if not inview.any():
+            return None
+        x0, y0 = boxes[inview, :2].min(axis=0)
+        x1, y1 = boxes[inview, 2:].max(axis=0)
+        cover = np.zeros((y1 - y0, x1 - x0), dtype=np.int32)  # boxes covering a pixel
+        lab = np.zeros((y1 - y0, x1 - x0), dtype=np.int16)
+        for k in np.flatnonzero(inview):
+            a0, c0, a1, c1 = boxes[k]
+            cover[c0 - y0:c1 - y0, a0 - x0:a1 - x0] += 1
+            lab[c0 - y0:c1 - y0, a0 - x0:a1 - x0] = pers[k]
+        if silhouettes is None:  # nothing to label wholesale: every box pixel is cast
+            lab[:] = 0
+            cast = cover > 0
+        else:
+            inside = silhouettes[v, y0:y1, x0:x1]
+            lab[~inside | (cover != 1)] = 0
+            cast = inside & (cover > 1)
+        yy, xx = np.nonzero(cast)
+        px = np.stack([xx, yy], 1)
+        crops = np.stack([lab == p for p in pers]).astype(np.uint8)
+        amb = np.zeros(lab.shape, dtype=np.int16)  # person crossed behind the first
+        if len(px):
+            dirs = self._directions(v, px + (x0, y0))
+            prim, sec, crossed = kern.cast_rays(
+                cam.center.astype(np.float32), dirs, grid_origin, size,
+                rows, faces, labels, secondary, pers, self.inset, crossing)
+            kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
+        if silhouettes is not None and self.fill_px > 0:
+            taken = crops.any(axis=0)
+            yy, xx = np.nonzero(silhouettes[v, y0:y1, x0:x1] & ~taken)
+            self._fill(dict(zip(pers.tolist(), crops, strict=True)), np.stack([xx, yy], 1),
+                       tuple(pers.tolist()))
+        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
+
+    def _refine_all_compiled(self, done: list, images: np.ndarray,
+                             persons: tuple[int, ...]) -> None:
+        """``_refine_all`` on the compiled path: the same histograms and graph cuts, the
+        per-pixel counting steps in ``kern``."""
+        nb = self.bins ** 3
+        P = len(persons)
+        hist = np.ones((P, nb))
+        near = {}
+        for v, (x0, y0, x1, y1), crops, _, amb in done:
+            single = kern.single_owner(crops)
+            has = single.reshape(P, -1).any(axis=1)
+            present = [p for k, p in enumerate(persons) if has[k]]
+            behind = [int(p) for p in np.flatnonzero(np.bincount(amb.ravel()))
+                      if p and p not in present]
+            img = images[v, y0:y1, x0:x1]
+            if len(present) + len(behind) < 2:  # one person alone: all of it is sure
+                for k in np.flatnonzero(has):
+                    kern.colour_hist(img, single[k], self.bins, hist[k])
+                continue
+            dist = np.full(crops.shape, np.inf, np.float32)
+            for k in np.flatnonzero(has):
+                dist[k] = cv2.distanceTransform((~single[k]).astype(np.uint8), cv2.DIST_L2, 3)
+            near[v] = (single, dist, present + behind)
+            for k in np.flatnonzero(has):
+                sure = kern.sure_mask(single, amb, dist, has, k, float(self.band_px))
+                kern.colour_hist(img, sure, self.bins, hist[k])
+        nll = {p: -np.log(h / h.sum()) for p, h in zip(persons, hist, strict=True)}
+        index = {p: k for k, p in enumerate(persons)}
+        for v, (x0, y0, x1, y1), crops, cast, amb in done:
+            if cast and v in near:
+                single, dist, order = near[v]
+                self._refine(dict(zip(persons, crops, strict=True)),
+                             dict(zip(persons, single, strict=True)),
+                             {p: dist[index[p]] for p in order}, amb,
+                             images[v, y0:y1, x0:x1], nll, tuple(order))
 
     def _codes(self, rgb: np.ndarray) -> np.ndarray:
         """Colour histogram bin of each pixel of rgb [...,3] uint8 (``bins`` per channel)."""
