@@ -114,113 +114,186 @@ def voxel_grid(local: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 @numba.njit(**_JIT)
-def _cell_hit(q: np.ndarray, d: np.ndarray, cell: np.ndarray, f: int, inset: float) -> float:
-    """Smallest ray parameter t >= 0 at which the ray q + t d (grid units) meets one of
-    the exposed inset faces (bits ``f``) of ``cell``; inf = none."""
-    best = np.inf
-    for axis in range(3):
-        if d[axis] == 0.0:
-            continue
-        b, c = (axis + 1) % 3, (axis + 2) % 3
-        for side in range(2):
-            if not (f >> (2 * axis + side)) & 1:
-                continue
-            plane = cell[axis] + (1.0 - inset if side else inset)
-            t = (plane - q[axis]) / d[axis]
-            if t < 0.0 or t >= best:
-                continue
-            hb = q[b] + t * d[b]
-            hc = q[c] + t * d[c]
-            if cell[b] <= hb <= cell[b] + 1 and cell[c] <= hc <= cell[c] + 1:
-                best = t
+def _face_t(plane: float, qa: float, da: float, qb: float, db: float, qc: float, dc: float,
+            cb: int, cc: int, best: float) -> float:
+    """Ray parameter where q + t d meets the axis-aligned square face at ``plane`` spanning
+    cells cb..cb+1 and cc..cc+1 of the other two axes, if >= 0 and below ``best``; else
+    ``best``."""
+    t = (plane - qa) / da
+    if t < 0.0 or t >= best:
+        return best
+    hb = qb + t * db
+    hc = qc + t * dc
+    if cb <= hb <= cb + 1 and cc <= hc <= cc + 1:
+        return t
     return best
+
+
+@numba.njit(**_JIT)
+def _cell_hit(qx: float, qy: float, qz: float, dx: float, dy: float, dz: float,
+              i: int, j: int, k: int, f: int, inset: float) -> float:
+    """Smallest ray parameter t >= 0 at which the ray q + t d (grid units) meets one of
+    the exposed inset faces (bits ``f``, ``voxel_grid``) of cell (i, j, k); inf = none."""
+    best = np.inf
+    if dx != 0.0:
+        if f & 2:
+            best = _face_t(i + 1.0 - inset, qx, dx, qy, dy, qz, dz, j, k, best)
+        if f & 1:
+            best = _face_t(i + inset, qx, dx, qy, dy, qz, dz, j, k, best)
+    if dy != 0.0:
+        if f & 8:
+            best = _face_t(j + 1.0 - inset, qy, dy, qz, dz, qx, dx, k, i, best)
+        if f & 4:
+            best = _face_t(j + inset, qy, dy, qz, dz, qx, dx, k, i, best)
+    if dz != 0.0:
+        if f & 32:
+            best = _face_t(k + 1.0 - inset, qz, dz, qx, dx, qy, dy, i, j, best)
+        if f & 16:
+            best = _face_t(k + inset, qz, dz, qx, dx, qy, dy, i, j, best)
+    return best
+
+
+@numba.njit(**_JIT)
+def _slab(q: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
+    """(t_in, t_out) of the ray q + t d, t >= 0, inside the box lo..hi [3] (grid units);
+    t_in > t_out = missed."""
+    t_in, t_out = 0.0, np.inf
+    for a in range(3):
+        if d[a] == 0.0:
+            if q[a] < lo[a] or q[a] > hi[a]:
+                return np.inf, -np.inf
+            continue
+        ta = (lo[a] - q[a]) / d[a]
+        tb = (hi[a] - q[a]) / d[a]
+        if ta > tb:
+            ta, tb = tb, ta
+        t_in = max(t_in, ta)
+        t_out = min(t_out, tb)
+    return t_in, t_out
+
+
+@numba.njit(**_JIT)
+def label_boxes(local: np.ndarray, labels: np.ndarray, persons: np.ndarray) -> np.ndarray:
+    """float64 [P,6]: (lo xyz, hi xyz) of each person's voxels (primary label) on the
+    padded grid of ``voxel_grid``, in grid units (hi exclusive); lo > hi = none."""
+    out = np.empty((persons.shape[0], 6))
+    out[:, :3] = np.inf
+    out[:, 3:] = -np.inf
+    for m in range(local.shape[0]):
+        for p in range(persons.shape[0]):
+            if labels[m] == persons[p]:
+                for a in range(3):
+                    out[p, a] = min(out[p, a], local[m, a] + 1.0)
+                    out[p, 3 + a] = max(out[p, 3 + a], local[m, a] + 2.0)
+    return out
 
 
 @numba.njit(**_JIT)
 def cast_rays(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray,
               voxel_size: float, rows: np.ndarray, faces: np.ndarray, labels: np.ndarray,
-              secondary: np.ndarray, persons: np.ndarray, inset: float, crossing: bool
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              secondary: np.ndarray, persons: np.ndarray, boxes: np.ndarray, inset: float,
+              crossing: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cast rays from ``origin`` [3] (metres) along unit ``dirs`` [K,3] into the inset
     exposed faces of the voxels of ``voxel_grid`` (``grid_origin`` [3]: world position of
-    the padded grid's corner).
+    the padded grid's corner; ``boxes``: ``label_boxes``).
 
     Returns int16 [K] each: the primary and secondary label of the first voxel hit (0 =
     miss), and with ``crossing`` the lowest person other than that primary label whose
-    voxels' faces the ray meets anywhere (0 = none; ``_crossing``), else zeros.
+    voxels' faces the ray meets anywhere (0 = none; ``_crossing``), else zeros. Past the
+    first hit only the other persons' boxes are walked.
     """
     n = dirs.shape[0]
     prim = np.zeros(n, np.int16)
     sec = np.zeros(n, np.int16)
     amb = np.zeros(n, np.int16)
-    dims = np.array(rows.shape, np.int64)
+    nx, ny, nz = rows.shape
     q = np.empty(3)
     d = np.empty(3)
-    cell = np.empty(3, np.int64)
-    step = np.empty(3, np.int64)
-    tmax = np.empty(3)
-    tdelta = np.empty(3)
+    for a in range(3):
+        q[a] = (np.float64(origin[a]) - grid_origin[a]) / voxel_size
+    qx, qy, qz = q[0], q[1], q[2]
+    # occupied cells are 1..n-2 on each axis
+    glo = np.ones(3)
+    ghi = np.array([nx - 1.0, ny - 1.0, nz - 1.0])
     for r in range(n):
-        t_in, t_out = 0.0, np.inf
         for a in range(3):
-            q[a] = (np.float64(origin[a]) - grid_origin[a]) / voxel_size
             d[a] = np.float64(dirs[r, a])
-            # occupied cells are 1..dims-2: clip the ray to that slab
-            if d[a] == 0.0:
-                if q[a] < 1.0 or q[a] > dims[a] - 1.0:
-                    t_in = np.inf
-                continue
-            ta = (1.0 - q[a]) / d[a]
-            tb = (dims[a] - 1.0 - q[a]) / d[a]
-            if ta > tb:
-                ta, tb = tb, ta
-            t_in = max(t_in, ta)
-            t_out = min(t_out, tb)
+        dx, dy, dz = d[0], d[1], d[2]
+        t_in, t_out = _slab(q, d, glo, ghi)
         if not t_in <= t_out:
             continue
-        for a in range(3):
-            p = q[a] + t_in * d[a]
-            cell[a] = min(max(int(np.floor(p)), 1), dims[a] - 2)
-            if d[a] > 0:
-                step[a] = 1
-                tmax[a] = (cell[a] + 1 - q[a]) / d[a]
-                tdelta[a] = 1.0 / d[a]
-            elif d[a] < 0:
-                step[a] = -1
-                tmax[a] = (cell[a] - q[a]) / d[a]
-                tdelta[a] = -1.0 / d[a]
-            else:
-                step[a] = 0
-                tmax[a] = np.inf
-                tdelta[a] = np.inf
         first = -1
         other = 0
-        target = 0  # the lowest person that can be ``other``: stop once it is found
-        while True:
-            row = rows[cell[0], cell[1], cell[2]]
-            if row >= 0 and faces[row] != 0:
-                t = _cell_hit(q, d, cell, faces[row], inset)
-                if t < np.inf:
-                    if first < 0:
-                        first = row
-                        if not crossing:
+        target = -1
+        t_stop = t_out
+        while True:  # one DDA walk from t_in to t_stop
+            # start cell and Amanatides-Woo steps at t_in
+            i = min(max(int(np.floor(qx + t_in * dx)), 1), nx - 2)
+            j = min(max(int(np.floor(qy + t_in * dy)), 1), ny - 2)
+            k = min(max(int(np.floor(qz + t_in * dz)), 1), nz - 2)
+            si = 1 if dx > 0 else (-1 if dx < 0 else 0)
+            sj = 1 if dy > 0 else (-1 if dy < 0 else 0)
+            sk = 1 if dz > 0 else (-1 if dz < 0 else 0)
+            tx = (i + (si > 0) - qx) / dx if si != 0 else np.inf
+            ty = (j + (sj > 0) - qy) / dy if sj != 0 else np.inf
+            tz = (k + (sk > 0) - qz) / dz if sk != 0 else np.inf
+            ddx = abs(1.0 / dx) if si != 0 else np.inf
+            ddy = abs(1.0 / dy) if sj != 0 else np.inf
+            ddz = abs(1.0 / dz) if sk != 0 else np.inf
+            restart = False
+            while True:
+                row = rows[i, j, k]
+                if row >= 0 and faces[row] != 0:
+                    t = _cell_hit(qx, qy, qz, dx, dy, dz, i, j, k, faces[row], inset)
+                    if t < np.inf:
+                        if first < 0:
+                            first = row
+                            if not crossing:
+                                break
+                            target = persons[0] if persons[0] != labels[row] else (
+                                persons[1] if persons.shape[0] > 1 else -1)
+                            # from here on only the other persons' boxes matter
+                            t_in, t_stop = np.inf, -np.inf
+                            for p in range(persons.shape[0]):
+                                if persons[p] == labels[row]:
+                                    continue
+                                a_in, a_out = _slab(q, d, boxes[p, :3], boxes[p, 3:])
+                                if a_in <= a_out and a_out > t:
+                                    t_in = min(t_in, max(a_in, t))
+                                    t_stop = max(t_stop, a_out)
+                            if not t_in <= t_stop:
+                                break
+                            restart = True
                             break
-                        target = persons[0] if persons[0] != labels[row] else (
-                            persons[1] if persons.shape[0] > 1 else -1)
-                    lab = labels[row]
-                    if lab != 0 and lab != labels[first] and (other == 0 or lab < other):
-                        other = lab
-                        if other == target:
-                            break
-            a = 0
-            if tmax[1] < tmax[a]:
-                a = 1
-            if tmax[2] < tmax[a]:
-                a = 2
-            cell[a] += step[a]
-            if cell[a] < 1 or cell[a] > dims[a] - 2:
+                        lab = labels[row]
+                        if lab != 0 and lab != labels[first] and (other == 0 or lab < other):
+                            other = lab
+                            if other == target:
+                                break  # the lowest possible
+                # next cell: across the nearest cell wall
+                if tx <= ty and tx <= tz:
+                    if tx > t_stop:
+                        break
+                    i += si
+                    if i < 1 or i > nx - 2:
+                        break
+                    tx += ddx
+                elif ty <= tz:
+                    if ty > t_stop:
+                        break
+                    j += sj
+                    if j < 1 or j > ny - 2:
+                        break
+                    ty += ddy
+                else:
+                    if tz > t_stop:
+                        break
+                    k += sk
+                    if k < 1 or k > nz - 2:
+                        break
+                    tz += ddz
+            if not restart:
                 break
-            tmax[a] += tdelta[a]
         if first >= 0:
             prim[r] = labels[first]
             sec[r] = secondary[first]

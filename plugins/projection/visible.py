@@ -334,12 +334,14 @@ class Visible(ProjectionStage):
             return out
         refine = self.refine and images is not None and silhouettes is not None
         lo, hi = volume.box()
-        rows, faces = kern.voxel_grid((volume.indices - lo).astype(np.int64),
-                                      (hi - lo).astype(np.int64))
+        local = (volume.indices - lo).astype(np.int64)
+        rows, faces = kern.voxel_grid(local, (hi - lo).astype(np.int64))
         secondary = (np.zeros_like(segmentation.labels) if segmentation.secondary is None
                      else segmentation.secondary.astype(np.int16))
-        scene = (volume.centers, segmentation.labels, secondary, np.array(persons, np.int64),
-                 rows, faces, volume.origin + (lo - 1) * volume.voxel_size,
+        pers = np.array(persons, np.int64)
+        scene = (volume.centers, segmentation.labels, secondary, pers, rows, faces,
+                 kern.label_boxes(local, segmentation.labels, pers),
+                 volume.origin + (lo - 1) * volume.voxel_size,
                  float(volume.voxel_size))
         jobs = [(v, scene, silhouettes, refine) for v in range(n)]
         if self.threads > 1:
@@ -360,7 +362,7 @@ class Visible(ProjectionStage):
                        crossing: bool) -> tuple | None:
         """One view of ``_masks_compiled``: (view, box, crops [P,h,w] uint8, any ray cast,
         ambiguous [h,w] int16) after the rays and the fill; None when nobody is in view."""
-        centers, labels, secondary, pers, rows, faces, grid_origin, size = scene
+        centers, labels, secondary, pers, rows, faces, boxes3d, grid_origin, size = scene
         cam = self.rig[v]
         boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
                                   cam.dist, cam.width, cam.height, 2)
@@ -390,7 +392,7 @@ class Visible(ProjectionStage):
             dirs = self._directions(v, px + (x0, y0))
             prim, sec, crossed = kern.cast_rays(
                 cam.center.astype(np.float32), dirs, grid_origin, size,
-                rows, faces, labels, secondary, pers, self.inset, crossing)
+                rows, faces, labels, secondary, pers, boxes3d, self.inset, crossing)
             kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
         if silhouettes is not None and self.fill_px > 0:
             taken = crops.any(axis=0)
