@@ -363,3 +363,199 @@ def sure_mask(single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray, prese
                     break
             out[y, x] = ok
     return out
+
+
+@numba.njit(**_JIT)
+def crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, persons: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The wholesale labels of one view crop and the pixels to cast.
+
+    Args:
+        inside: [h,w] bool silhouette crop (ignored without ``silhouettes``).
+        boxes: [P,4] int64 each person's box in crop coordinates (x0, y0, x1, y1), x1 < 0
+            for a person not in view.
+
+    Returns crops [P,h,w] uint8 (1 = the pixel lies in that person's box only, inside the
+    silhouette; none without silhouettes) and px [K,2] int64 (x, y) of the silhouette
+    pixels in two or more boxes (without silhouettes: of every box pixel), row-major.
+    """
+    h, w = inside.shape
+    P = persons.shape[0]
+    cover = np.zeros((h, w), np.int32)
+    owner = np.full((h, w), -1, np.int64)
+    for k in range(P):
+        if boxes[k, 2] < 0:
+            continue
+        for y in range(boxes[k, 1], boxes[k, 3]):
+            for x in range(boxes[k, 0], boxes[k, 2]):
+                cover[y, x] += 1
+                owner[y, x] = k
+    crops = np.zeros((P, h, w), np.uint8)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            c = cover[y, x]
+            if silhouettes:
+                if inside[y, x]:
+                    if c == 1:
+                        crops[owner[y, x], y, x] = 1
+                    elif c > 1:
+                        count += 1
+            elif c > 0:
+                count += 1
+    px = np.empty((count, 2), np.int64)
+    r = 0
+    for y in range(h):
+        for x in range(w):
+            c = cover[y, x]
+            if (c > 1 and inside[y, x]) if silhouettes else c > 0:
+                px[r, 0] = x
+                px[r, 1] = y
+                r += 1
+    return crops, px
+
+
+@numba.njit(**_JIT)
+def missed(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
+    """int64 [K,2] (x, y), row-major: silhouette pixels inside [h,w] no crop [P,h,w] holds."""
+    h, w = inside.shape
+    flag = np.zeros((h, w), np.bool_)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            if inside[y, x]:
+                free = True
+                for k in range(crops.shape[0]):
+                    if crops[k, y, x]:
+                        free = False
+                        break
+                if free:
+                    flag[y, x] = True
+                    count += 1
+    px = np.empty((count, 2), np.int64)
+    r = 0
+    for y in range(h):
+        for x in range(w):
+            if flag[y, x]:
+                px[r, 0] = x
+                px[r, 1] = y
+                r += 1
+    return px
+
+
+@numba.njit(**_JIT)
+def labels_present(ambiguous: np.ndarray) -> np.ndarray:
+    """int64 [L]: the distinct positive values of ambiguous [h,w] int16, ascending."""
+    seen = np.zeros(1 << 15, np.bool_)
+    for y in range(ambiguous.shape[0]):
+        for x in range(ambiguous.shape[1]):
+            if ambiguous[y, x] > 0:
+                seen[ambiguous[y, x]] = True
+    return np.flatnonzero(seen)
+
+
+@numba.njit(**_JIT)
+def crossed_count(ambiguous: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
+    """int64 [n]: ``np.bincount(ambiguous[mask], minlength=n)`` (values < n)."""
+    out = np.zeros(n, np.int64)
+    for y in range(mask.shape[0]):
+        for x in range(mask.shape[1]):
+            if mask[y, x]:
+                out[ambiguous[y, x]] += 1
+    return out
+
+
+@numba.njit(**_JIT)
+def refine_band(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                dist_a: np.ndarray, dist_b: np.ndarray, ambiguous: np.ndarray, a: int, b: int,
+                band_px: float) -> tuple[np.ndarray, int, int, int, int]:
+    """The pixels ``Visible._refine`` may relabel between persons a and b: bool [h,w]
+    ((own pixels of a or b near both, or crossing a or b behind) or claimed by both), and
+    its box (r0, r1, c0, c1), r1 exclusive; r1 = 0 when empty."""
+    h, w = ma.shape
+    band = np.zeros((h, w), np.bool_)
+    r0, r1, c0, c1 = h, 0, w, 0
+    for y in range(h):
+        for x in range(w):
+            dual = crop_a[y, x] != 0 and crop_b[y, x] != 0
+            own = ma[y, x] or mb[y, x]
+            near = dist_a[y, x] <= band_px and dist_b[y, x] <= band_px
+            amb = ambiguous[y, x] == a or ambiguous[y, x] == b
+            if (own and (near or amb)) or dual:
+                band[y, x] = True
+                r0, r1 = min(r0, y), max(r1, y + 1)
+                c0, c1 = min(c0, x), max(c1, x + 1)
+    return band, r0, r1, c0, c1
+
+
+@numba.njit(**_JIT)
+def graph_terms(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                nll_a: np.ndarray, nll_b: np.ndarray, bins: int, colour_weight: float,
+                prior_weight: float, big: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                           np.ndarray]:
+    """The terms of ``Visible._refine``'s graph on one sub-crop (rgb [h,w,3] uint8; band,
+    ma, mb [h,w] bool; nll_a/b [bins^3] float64).
+
+    Returns cost_a, cost_b [h,w] float64 (terminal costs; ``big`` outside the band where
+    the label is fixed, 0 off both people), keep [h,w] bool (pixels of the two people),
+    diff2 [2,h,w] float32 (squared colour difference to the right and lower neighbour, 0
+    on the last column / row), and the values of diff2[0], diff2[1] at keep [n] float32
+    each, in row-major order (for the contrast's mean, taken by numpy as the reference).
+    """
+    h, w = band.shape
+    cost_a = np.zeros((h, w))
+    cost_b = np.zeros((h, w))
+    keep = np.zeros((h, w), np.bool_)
+    diff2 = np.zeros((2, h, w), np.float32)
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            bs, sa, sb = band[y, x], ma[y, x], mb[y, x]
+            kp = bs or sa or sb
+            keep[y, x] = kp
+            if kp:
+                n += 1
+                qr = (np.int64(rgb[y, x, 0]) * bins) >> 8
+                qg = (np.int64(rgb[y, x, 1]) * bins) >> 8
+                qb = (np.int64(rgb[y, x, 2]) * bins) >> 8
+                code = (qr * bins + qg) * bins + qb
+                ca = colour_weight * nll_a[code] + prior_weight * (1.0 if sb else 0.0)
+                cb = colour_weight * nll_b[code] + prior_weight * (1.0 if sa else 0.0)
+                if not bs and sb:
+                    ca = big
+                if not bs and sa:
+                    cb = big
+                cost_a[y, x] = ca
+                cost_b[y, x] = cb
+            for e in range(2):
+                yy, xx = y + e, x + 1 - e
+                if yy < h and xx < w:
+                    s = np.float32(0.0)
+                    for c in range(3):
+                        dv = np.float32(rgb[yy, xx, c]) - np.float32(rgb[y, x, c])
+                        s += dv * dv
+                    diff2[e, y, x] = s
+    vals0 = np.empty(n, np.float32)
+    vals1 = np.empty(n, np.float32)
+    r = 0
+    for y in range(h):
+        for x in range(w):
+            if keep[y, x]:
+                vals0[r] = diff2[0, y, x]
+                vals1[r] = diff2[1, y, x]
+                r += 1
+    return cost_a, cost_b, keep, diff2, vals0, vals1
+
+
+@numba.njit(**_JIT)
+def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np.ndarray,
+              r0: int, c0: int) -> None:
+    """Write the cut into crops a, b [h,w] uint8: band pixels of the sub-crop at (r0, c0)
+    on the sink side (sink [h',w'] bool) become a's, the other band pixels b's."""
+    for y in range(sink.shape[0]):
+        for x in range(sink.shape[1]):
+            if band[y, x]:
+                to_a = sink[y, x]
+                crop_a[r0 + y, c0 + x] = 1 if to_a else 0
+                crop_b[r0 + y, c0 + x] = 0 if to_a else 1

@@ -371,23 +371,12 @@ class Visible(ProjectionStage):
             return None
         x0, y0 = boxes[inview, :2].min(axis=0)
         x1, y1 = boxes[inview, 2:].max(axis=0)
-        cover = np.zeros((y1 - y0, x1 - x0), dtype=np.int32)  # boxes covering a pixel
-        lab = np.zeros((y1 - y0, x1 - x0), dtype=np.int16)
-        for k in np.flatnonzero(inview):
-            a0, c0, a1, c1 = boxes[k]
-            cover[c0 - y0:c1 - y0, a0 - x0:a1 - x0] += 1
-            lab[c0 - y0:c1 - y0, a0 - x0:a1 - x0] = pers[k]
-        if silhouettes is None:  # nothing to label wholesale: every box pixel is cast
-            lab[:] = 0
-            cast = cover > 0
-        else:
-            inside = silhouettes[v, y0:y1, x0:x1]
-            lab[~inside | (cover != 1)] = 0
-            cast = inside & (cover > 1)
-        yy, xx = np.nonzero(cast)
-        px = np.stack([xx, yy], 1)
-        crops = np.stack([lab == p for p in pers]).astype(np.uint8)
-        amb = np.zeros(lab.shape, dtype=np.int16)  # person crossed behind the first
+        local = boxes - (x0, y0, x0, y0)
+        local[~inview] = -1
+        inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
+                  else silhouettes[v, y0:y1, x0:x1])
+        crops, px = kern.crop_labels(inside, silhouettes is not None, local, pers)
+        amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
         if len(px):
             dirs = self._directions(v, px + (x0, y0))
             prim, sec, crossed = kern.cast_rays(
@@ -395,9 +384,7 @@ class Visible(ProjectionStage):
                 rows, faces, labels, secondary, pers, boxes3d, self.inset, crossing)
             kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
         if silhouettes is not None and self.fill_px > 0:
-            taken = crops.any(axis=0)
-            yy, xx = np.nonzero(silhouettes[v, y0:y1, x0:x1] & ~taken)
-            self._fill(dict(zip(pers.tolist(), crops, strict=True)), np.stack([xx, yy], 1),
+            self._fill(dict(zip(pers.tolist(), crops, strict=True)), kern.missed(inside, crops),
                        tuple(pers.tolist()))
         return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
 
@@ -413,8 +400,7 @@ class Visible(ProjectionStage):
             single = kern.single_owner(crops)
             has = single.reshape(P, -1).any(axis=1)
             present = [p for k, p in enumerate(persons) if has[k]]
-            behind = [int(p) for p in np.flatnonzero(np.bincount(amb.ravel()))
-                      if p and p not in present]
+            behind = [int(p) for p in kern.labels_present(amb) if p not in present]
             img = images[v, y0:y1, x0:x1]
             if len(present) + len(behind) < 2:  # one person alone: all of it is sure
                 for k in np.flatnonzero(has):
@@ -427,15 +413,59 @@ class Visible(ProjectionStage):
             for k in np.flatnonzero(has):
                 sure = kern.sure_mask(single, amb, dist, has, k, float(self.band_px))
                 kern.colour_hist(img, sure, self.bins, hist[k])
-        nll = {p: -np.log(h / h.sum()) for p, h in zip(persons, hist, strict=True)}
-        index = {p: k for k, p in enumerate(persons)}
+        nll = -np.log(hist / hist.sum(axis=1, keepdims=True))
         for v, (x0, y0, x1, y1), crops, cast, amb in done:
             if cast and v in near:
                 single, dist, order = near[v]
-                self._refine(dict(zip(persons, crops, strict=True)),
-                             dict(zip(persons, single, strict=True)),
-                             {p: dist[index[p]] for p in order}, amb,
-                             images[v, y0:y1, x0:x1], nll, tuple(order))
+                self._refine_compiled(crops, single, dist, amb, images[v, y0:y1, x0:x1], nll,
+                                      persons, tuple(order))
+
+    def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
+                         ambiguous: np.ndarray, rgb: np.ndarray, nll: np.ndarray,
+                         persons: tuple[int, ...], order: tuple[int, ...]) -> None:
+        """``_refine`` on the compiled path, on stacked arrays: crops [P,h,w] uint8,
+        single [P,h,w] bool, dist [P,h,w] float32, nll [P,bins^3] (rows in ``persons``
+        order); ``order`` = the persons in play in the reference's order. The same graph,
+        built by the same maxflow calls, from terms computed in ``kern``."""
+        import maxflow
+
+        index = {p: k for k, p in enumerate(persons)}
+        counts = {p: int(np.count_nonzero(single[index[p]])) for p in order}
+        ranked = sorted(order, key=lambda p: -counts[p])
+        a = ranked[0]
+        ka = index[a]
+        crossed = kern.crossed_count(ambiguous, single[ka], max(max(order) + 1,
+                                                                int(ambiguous.max()) + 1))
+        crossed[[0, a]] = 0
+        b = ranked[1] if counts[ranked[1]] or not crossed.any() else int(crossed.argmax())
+        kb = index[b]
+        if not counts[a] or not (counts[b] or crossed[b]):
+            return
+        band, r0, r1, c0, c1 = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb],
+                                                dist[ka], dist[kb], ambiguous, a, b,
+                                                float(self.band_px))
+        if r1 == 0:
+            return
+        pad = self.band_px + 1
+        r0, r1 = max(r0 - pad, 0), r1 - 1 + pad + 1
+        c0, c1 = max(c0 - pad, 0), c1 - 1 + pad + 1
+        sub = (slice(r0, r1), slice(c0, c1))
+        bsub = np.ascontiguousarray(band[sub])
+        cost_a, cost_b, keep, diff2, v0, v1 = kern.graph_terms(
+            np.ascontiguousarray(rgb[sub]), bsub, np.ascontiguousarray(single[ka][sub]),
+            np.ascontiguousarray(single[kb][sub]), nll[ka], nll[kb], self.bins,
+            self.colour_weight, self.prior_weight, 1e6)
+        beta = 1.0 / (2.0 * max(float(np.mean([v0.mean(), v1.mean()])), 1e-6))
+        g = maxflow.Graph[float]()
+        ids = g.add_grid_nodes(bsub.shape)
+        for (dy, dx), d in zip(((0, 1), (1, 0)), diff2, strict=True):
+            structure = np.zeros((3, 3))
+            structure[1 + dy, 1 + dx] = 1
+            g.add_grid_edges(ids, weights=self.smooth * np.exp(-beta * d) * keep,
+                             structure=structure, symmetric=True)
+        g.add_grid_tedges(ids, cost_a, cost_b)  # sink side = label a (``_refine``)
+        g.maxflow()
+        kern.apply_cut(crops[ka], crops[kb], g.get_grid_segments(ids), bsub, r0, c0)
 
     def _codes(self, rgb: np.ndarray) -> np.ndarray:
         """Colour histogram bin of each pixel of rgb [...,3] uint8 (``bins`` per channel)."""
