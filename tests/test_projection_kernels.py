@@ -1,0 +1,208 @@
+"""The compiled kernels of the ``visible`` projection equal its numpy / Open3D reference:
+each kernel against the numpy step it replaces, and the whole stage (``kernels=numba`` vs
+``kernels=numpy``) on random voxel scenes and on a studio frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from framework.data import Segmentation, VoxelVolume
+from framework.stages import SequenceInfo
+from plugins.projection import kernels as kern
+from plugins.projection.amodal import project_person_masks
+from plugins.projection.visible import Visible, _person_boxes, surface_mesh
+from tests.conftest import ring_cameras
+
+INFO = SequenceInfo("kernels", 2, 10.0, np.zeros((2, 3)))
+
+
+def _random_scene(seed: int, dual: bool = False, distortion: bool = False):
+    """Two persons of random overlapping boxes and balls on a 5 cm grid, seen by six
+    ring cameras (160x120): (rig, volume, segmentation, silhouettes, images)."""
+    rng = np.random.default_rng(seed)
+    dist = (-0.12, 0.03, 0.001, -0.001, 0.0) if distortion else (0, 0, 0, 0, 0)
+    rig = ring_cameras(n=6, size=(160, 120), focal=150.0, dist=dist)
+    size, dims = 0.05, (24, 24, 30)
+    origin = np.array([-0.6, -0.6, 0.25])
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in dims], indexing="ij"), -1).reshape(-1, 3)
+    c = origin + (idx + 0.5) * size
+    labels = np.zeros(len(idx), np.int16)
+    for person, side in ((1, -1), (2, 1)):
+        for _ in range(3):  # each person: a few shapes around its own side, which can touch
+            centre = np.array([side * rng.uniform(0.05, 0.35), rng.uniform(-0.3, 0.3),
+                               rng.uniform(0.6, 1.4)])
+            half = rng.uniform(0.08, 0.25, 3)
+            inside = (np.all(np.abs(c - centre) <= half, axis=1) if rng.random() < 0.5
+                      else np.linalg.norm(c - centre, axis=1) <= half[0])
+            labels[inside & (labels == 0)] = person
+    keep = labels > 0
+    volume = VoxelVolume(origin, size, dims, idx[keep])
+    labels = labels[keep]
+    secondary = None
+    if dual:  # voxels of person 1 near person 2 carry both labels
+        d2 = np.min(np.linalg.norm(volume.centers[:, None] - volume.centers[labels == 2][None],
+                                   axis=2), axis=1) if np.any(labels == 2) else np.inf
+        secondary = np.where((labels == 1) & (d2 < 0.12), 2, 0).astype(np.int16)
+    seg = Segmentation(labels=labels, persons=(1, 2), secondary=secondary)
+    amodal = project_person_masks(rig, volume, seg)
+    silhouettes = amodal[1] | amodal[2]
+    silhouettes &= rng.random(silhouettes.shape) > 0.02  # a few holes
+    images = rng.integers(0, 40, silhouettes.shape + (3,), dtype=np.uint8)
+    for p, colour in ((1, (200, 60, 40)), (2, (50, 190, 70))):
+        images[amodal[p]] = colour
+    images = np.clip(images + rng.normal(0, 12, images.shape), 0, 255).astype(np.uint8)
+    return rig, volume, seg, silhouettes, images
+
+
+def _both(rig, **kw) -> tuple[Visible, Visible]:
+    out = []
+    for k in ("numpy", "numba"):
+        st = Visible(kernels=k, **kw)
+        st.prepare(rig, INFO)
+        out.append(st)
+    return tuple(out)
+
+
+def _assert_same(a: dict, b: dict, share: float = 0.0) -> None:
+    """Masks {person: [N,H,W] bool} equal, or differing on at most ``share`` of the
+    pixels either path sets (the kernel's float64 ray cast vs Embree's float32 one can
+    disagree on a ray that passes within float32 rounding of a face edge)."""
+    assert a.keys() == b.keys()
+    differ = union = 0
+    for p in a:
+        assert a[p].shape == b[p].shape
+        differ += np.count_nonzero(a[p] != b[p])
+        union += np.count_nonzero(a[p] | b[p])
+    assert differ <= share * union, (differ, union)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_kernel_masks_equal_the_reference_on_random_scenes(seed):
+    rig, volume, seg, sil, images = _random_scene(seed, dual=seed % 3 == 1,
+                                                  distortion=seed % 2 == 1)
+    ref, fast = _both(rig)
+    want = ref.masks(volume, seg, sil, images)
+    assert any(m.any() for m in want.values())
+    _assert_same(want, fast.masks(volume, seg, sil, images), 2e-4)
+    # no refinement, no images, no silhouettes: the same too
+    _assert_same(ref.masks(volume, seg, sil), fast.masks(volume, seg, sil), 2e-4)
+    _assert_same(ref.masks(volume, seg), fast.masks(volume, seg), 2e-4)
+
+
+def test_two_threads_give_the_same_masks():
+    rig, volume, seg, sil, images = _random_scene(3)
+    one = Visible(kernels="numba")
+    two = Visible(kernels="numba", threads=2)
+    for st in (one, two):
+        st.prepare(rig, INFO)
+    _assert_same(one.masks(volume, seg, sil, images), two.masks(volume, seg, sil, images))
+
+
+def test_cast_rays_equals_open3d_on_the_face_mesh():
+    """First-hit voxel of random rays: the DDA kernel vs Open3D's ray cast of
+    ``surface_mesh``; ``crossing`` vs its list of every intersection."""
+    import open3d as o3d
+
+    rig, volume, seg, sil, _ = _random_scene(0)
+    lo, hi = volume.box()
+    local = (volume.indices - lo).astype(np.int64)
+    rows, faces = kern.voxel_grid(local, (hi - lo).astype(np.int64))
+    pers = np.array(seg.persons, np.int64)
+    boxes = kern.label_boxes(local, seg.labels, pers)
+    vertices, triangles, owner = surface_mesh(volume, 0.4)
+    assert 2 * sum(bin(int(f)).count("1") for f in faces) == len(triangles)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
+    rng = np.random.default_rng(1)
+    hits = 0
+    for v, cam in enumerate(rig):  # rays through silhouette pixels and anywhere
+        yy, xx = np.nonzero(sil[v])
+        pick = rng.choice(len(xx), min(len(xx), 1500), replace=False)
+        px = np.concatenate([np.stack([xx[pick], yy[pick]], 1),
+                             np.stack([rng.integers(0, cam.width, 300),
+                                       rng.integers(0, cam.height, 300)], 1)])
+        o, d = cam.ray(px.astype(float))
+        rays = np.concatenate([np.broadcast_to(o, d.shape), d], 1).astype(np.float32)
+        prim_ids = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy()
+        got = prim_ids != np.iinfo(np.uint32).max
+        want = np.where(got, seg.labels[owner[np.where(got, prim_ids, 0).astype(np.int64)]], 0)
+        lx = scene.list_intersections(o3d.core.Tensor(rays))
+        seen = np.zeros((len(rays), 3), bool)
+        seen[lx["ray_ids"].numpy().astype(np.int64),
+             seg.labels[owner[lx["primitive_ids"].numpy().astype(np.int64)]]] = True
+        seen[np.arange(len(rays)), want] = False
+        seen[:, 0] = False
+        want_amb = np.where(seen.any(1), seen.argmax(1), 0)
+        prim, sec, amb = kern.cast_rays(cam.center.astype(np.float32), rays[:, 3:].copy(),
+                                        volume.origin + (lo - 1) * volume.voxel_size,
+                                        volume.voxel_size, rows, faces, seg.labels,
+                                        np.zeros_like(seg.labels), pers, boxes, 0.4, True)
+        # float64 vs Embree's float32: a grazing ray may differ, no more than 1 in 1000
+        assert np.count_nonzero(prim != want) <= 2, v
+        assert np.count_nonzero(amb != want_amb) <= 2, v
+        assert not sec.any()
+        hits += int(got.sum())
+    assert hits > 5000
+
+
+def test_person_boxes_equal_the_reference():
+    rig, volume, seg, _, _ = _random_scene(1, dual=True, distortion=True)
+    member = {p: seg.members(p) for p in seg.persons}
+    pers = np.array(seg.persons, np.int64)
+    for cam in rig:
+        want = _person_boxes(cam, volume.centers, member, 2)
+        got = kern.person_boxes(volume.centers, seg.labels, seg.secondary, pers, cam.R, cam.t,
+                                cam.K, cam.dist, cam.width, cam.height, 2)
+        for k, p in enumerate(seg.persons):
+            assert (tuple(got[k]) == want[p]) if p in want else got[k, 2] < 0
+
+
+def test_pixel_kernels_equal_numpy():
+    rng = np.random.default_rng(2)
+    crops = (rng.random((2, 30, 40)) < 0.4).astype(np.uint8)
+    count = crops.sum(0)
+    single = kern.single_owner(crops)
+    assert np.array_equal(single, crops.astype(bool) & (count == 1))
+    rgb = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    hist = np.ones(16 ** 3)
+    kern.colour_hist(rgb, single[0], 16, hist)
+    q = (rgb.astype(np.int64) * 16) >> 8
+    codes = (q[..., 0] * 16 + q[..., 1]) * 16 + q[..., 2]
+    assert np.array_equal(hist, 1 + np.bincount(codes[single[0]], minlength=16 ** 3))
+    inside = rng.random((30, 40)) < 0.7
+    miss = kern.missed(inside, crops)
+    yy, xx = np.nonzero(inside & ~crops.any(0))
+    assert np.array_equal(miss, np.stack([xx, yy], 1))
+    amb = rng.integers(0, 3, (30, 40)).astype(np.int16)
+    assert np.array_equal(kern.labels_present(amb), [1, 2])
+    assert np.array_equal(kern.crossed_count(amb, single[1], 4),
+                          np.bincount(amb[single[1]], minlength=4))
+
+
+@pytest.fixture(scope="module")
+def studio_frame():
+    """One contact frame of the default studio handshake (8 cameras, 640x480) through
+    the default reconstruction and segmentation: the projection stage's inputs."""
+    from framework.cli import compose
+    from framework.pipeline import run_pipeline
+    from framework.registry import default_registry
+
+    if "synthetic_handshake" not in default_registry().names("dataset"):
+        pytest.skip("synthetic studio not available")
+    cfg = dict(compose(["dataset=synthetic_handshake", "projection=none", "pose=none",
+                        "frames.start=10", "frames.stop=11", "output.progress=false",
+                        "output.artefacts=false"]))
+    summary = run_pipeline(cfg, None, progress=False, keep_results=True)
+    from framework.registry import default_registry as reg
+
+    ds = reg().build("dataset", cfg["dataset"], seed=0)
+    return ds.rig, summary.results[0]
+
+
+def test_kernel_masks_equal_the_reference_on_a_studio_frame(studio_frame):
+    rig, result = studio_frame
+    ref, fast = _both(rig)
+    want = ref(result)
+    assert sum(np.count_nonzero(m) for m in want.values()) > 50000
+    _assert_same(want, fast(result))
