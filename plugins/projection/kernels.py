@@ -559,3 +559,60 @@ def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np
                 to_a = sink[y, x]
                 crop_a[r0 + y, c0 + x] = 1 if to_a else 0
                 crop_b[r0 + y, c0 + x] = 0 if to_a else 1
+
+
+@numba.njit(**_JIT)
+def owners(crops: np.ndarray, ambiguous: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One pass over a view crop: single [P,h,w] bool (``single_owner``), its complement
+    as uint8 (the input of the distance transform: 0 at the person's own pixels), has [P]
+    bool (the person holds a pixel alone) and the distinct positive labels of
+    ambiguous [h,w] int16, ascending (``labels_present``)."""
+    P, h, w = crops.shape
+    single = np.zeros((P, h, w), np.bool_)
+    other = np.ones((P, h, w), np.uint8)
+    has = np.zeros(P, np.bool_)
+    top = 0
+    for y in range(h):
+        for x in range(w):
+            a = ambiguous[y, x]
+            if a > top:
+                top = a
+            count = 0
+            last = 0
+            for k in range(P):
+                if crops[k, y, x]:
+                    count += 1
+                    last = k
+            if count == 1:
+                single[last, y, x] = True
+                other[last, y, x] = 0
+                has[last] = True
+    seen = np.zeros(top + 1, np.bool_)
+    if top > 0:
+        for y in range(h):
+            for x in range(w):
+                seen[ambiguous[y, x]] = True
+    seen[0] = False
+    return single, other, has, np.flatnonzero(seen)
+
+
+@numba.njit(**_JIT)
+def sure_hist(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
+              present: np.ndarray, k: int, band: float, bins: int, hist: np.ndarray) -> None:
+    """``colour_hist`` of the pixels of ``sure_mask`` (person k's sure pixels), fused."""
+    h, w = ambiguous.shape
+    for y in range(h):
+        for x in range(w):
+            if not single[k, y, x] or ambiguous[y, x] != 0:
+                continue
+            ok = True
+            for j in range(present.shape[0]):
+                if j != k and present[j] and not dist[j, y, x] > band:
+                    ok = False
+                    break
+            if ok:
+                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
+                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
+                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
+                hist[(r * bins + g) * bins + b] += 1.0

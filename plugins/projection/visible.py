@@ -344,19 +344,30 @@ class Visible(ProjectionStage):
                  volume.origin + (lo - 1) * volume.voxel_size,
                  float(volume.voxel_size))
         jobs = [(v, scene, silhouettes, refine) for v in range(n)]
-        if self.threads > 1:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.threads)
-            views = list(self._pool.map(lambda a: self._view_compiled(*a), jobs))
-        else:
-            views = [self._view_compiled(*a) for a in jobs]
-        done = [d for d in views if d is not None]
+        done = [d for d in self._map(lambda a: self._view_compiled(*a), jobs) if d is not None]
         if refine and len(persons) > 1:
-            self._refine_all_compiled(done, images, persons)
+            # histograms pooled over all views (sums of counts: exact in any order), then
+            # each view's graph cut; both per view, on ``threads`` threads
+            colours = self._map(lambda d: self._colours_compiled(d, images, persons), done)
+            hist = 1.0 + sum(h for h, _ in colours)
+            nll = -np.log(hist / hist.sum(axis=1, keepdims=True))
+            cuts = [(d, c) for d, (_, c) in zip(done, colours, strict=True) if d[3] and c]
+            self._map(lambda dc: self._refine_compiled(
+                dc[0][2], *dc[1][:2], dc[0][4], images[dc[0][0], dc[0][1][1]:dc[0][1][3],
+                                                       dc[0][1][0]:dc[0][1][2]],
+                nll, persons, dc[1][2]), cuts)
         for v, (x0, y0, x1, y1), crops, _, _ in done:
             for k, p in enumerate(persons):
                 out[p][v, y0:y1, x0:x1] = crops[k].astype(bool)
         return out
+
+    def _map(self, fn, items: list) -> list:
+        """[fn(item)] in order, on ``threads`` threads when more than one."""
+        if self.threads > 1 and len(items) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads)
+            return list(self._pool.map(fn, items))
+        return [fn(item) for item in items]
 
     def _view_compiled(self, v: int, scene: tuple, silhouettes: np.ndarray | None,
                        crossing: bool) -> tuple | None:
@@ -388,37 +399,30 @@ class Visible(ProjectionStage):
                        tuple(pers.tolist()))
         return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
 
-    def _refine_all_compiled(self, done: list, images: np.ndarray,
-                             persons: tuple[int, ...]) -> None:
-        """``_refine_all`` on the compiled path: the same histograms and graph cuts, the
-        per-pixel counting steps in ``kern``."""
-        nb = self.bins ** 3
+    def _colours_compiled(self, view: tuple, images: np.ndarray, persons: tuple[int, ...]
+                          ) -> tuple[np.ndarray, tuple | None]:
+        """The first loop of ``_refine_all`` for one view of the compiled path: this view's
+        share of every person's colour histogram (hist [P,bins^3], counts) and, where two
+        people meet, (single [P,h,w], dist [P,h,w], the persons in play in the
+        reference's order) for ``_refine_compiled``; else None."""
+        v, (x0, y0, x1, y1), crops, _, amb = view
         P = len(persons)
-        hist = np.ones((P, nb))
-        near = {}
-        for v, (x0, y0, x1, y1), crops, _, amb in done:
-            single = kern.single_owner(crops)
-            has = single.reshape(P, -1).any(axis=1)
-            present = [p for k, p in enumerate(persons) if has[k]]
-            behind = [int(p) for p in kern.labels_present(amb) if p not in present]
-            img = images[v, y0:y1, x0:x1]
-            if len(present) + len(behind) < 2:  # one person alone: all of it is sure
-                for k in np.flatnonzero(has):
-                    kern.colour_hist(img, single[k], self.bins, hist[k])
-                continue
-            dist = np.full(crops.shape, np.inf, np.float32)
+        hist = np.zeros((P, self.bins ** 3))
+        single, other, has, crossed = kern.owners(crops, amb)
+        present = [p for k, p in enumerate(persons) if has[k]]
+        behind = [int(p) for p in crossed if p not in present]
+        img = images[v, y0:y1, x0:x1]
+        if len(present) + len(behind) < 2:  # one person alone: all of it is sure
             for k in np.flatnonzero(has):
-                dist[k] = cv2.distanceTransform((~single[k]).astype(np.uint8), cv2.DIST_L2, 3)
-            near[v] = (single, dist, present + behind)
-            for k in np.flatnonzero(has):
-                sure = kern.sure_mask(single, amb, dist, has, k, float(self.band_px))
-                kern.colour_hist(img, sure, self.bins, hist[k])
-        nll = -np.log(hist / hist.sum(axis=1, keepdims=True))
-        for v, (x0, y0, x1, y1), crops, cast, amb in done:
-            if cast and v in near:
-                single, dist, order = near[v]
-                self._refine_compiled(crops, single, dist, amb, images[v, y0:y1, x0:x1], nll,
-                                      persons, tuple(order))
+                kern.colour_hist(img, single[k], self.bins, hist[k])
+            return hist, None
+        dist = np.full(crops.shape, np.inf, np.float32)
+        for k in np.flatnonzero(has):
+            dist[k] = cv2.distanceTransform(other[k], cv2.DIST_L2, 3)
+        for k in np.flatnonzero(has):
+            kern.sure_hist(img, single, amb, dist, has, k, float(self.band_px), self.bins,
+                           hist[k])
+        return hist, (single, dist, tuple(present + behind))
 
     def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
                          ambiguous: np.ndarray, rgb: np.ndarray, nll: np.ndarray,
