@@ -460,13 +460,18 @@ class Visible(ProjectionStage):
             np.ascontiguousarray(single[kb][sub]), nll[ka], nll[kb], self.bins,
             self.colour_weight, self.prior_weight, 1e6)
         beta = 1.0 / (2.0 * max(float(np.mean([v0.mean(), v1.mean()])), 1e-6))
-        g = maxflow.Graph[float]()
-        ids = g.add_grid_nodes(bsub.shape)
-        for (dy, dx), d in zip(((0, 1), (1, 0)), diff2, strict=True):
-            structure = np.zeros((3, 3))
-            structure[1 + dy, 1 + dx] = 1
-            g.add_grid_edges(ids, weights=self.smooth * np.exp(-beta * d) * keep,
-                             structure=structure, symmetric=True)
+        h, w = bsub.shape
+        # the graph of ``_refine``'s add_grid_edges, its edges added in the same order
+        # (node by node in C order, right neighbours, then lower ones) in two vectorised
+        # calls into storage reserved up front: the same graph, several times faster
+        g = maxflow.Graph[float](h * w, 2 * h * w)
+        ids = g.add_grid_nodes((h, w))
+        for d, tail, head in ((diff2[0], np.s_[:, :-1], np.s_[:, 1:]),
+                              (diff2[1], np.s_[:-1], np.s_[1:])):
+            weight = (self.smooth * np.exp(-beta * d) * keep)[tail]
+            if weight.size:
+                cap = weight.astype(np.float64).ravel()
+                g.add_edges(ids[tail].ravel(), ids[head].ravel(), cap, cap)
         g.add_grid_tedges(ids, cost_a, cost_b)  # sink side = label a (``_refine``)
         g.maxflow()
         kern.apply_cut(crops[ka], crops[kb], g.get_grid_segments(ids), bsub, r0, c0)
