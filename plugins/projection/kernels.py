@@ -565,13 +565,16 @@ def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np
 def owners(crops: np.ndarray, ambiguous: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One pass over a view crop: single [P,h,w] bool (``single_owner``), its complement
-    as uint8 (the input of the distance transform: 0 at the person's own pixels), has [P]
-    bool (the person holds a pixel alone) and the distinct positive labels of
-    ambiguous [h,w] int16, ascending (``labels_present``)."""
+    as uint8 (the input of the distance transform: 0 at the person's own pixels), boxes
+    [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own
+    pixels, and the distinct positive labels of ambiguous [h,w] int16, ascending
+    (``labels_present``)."""
     P, h, w = crops.shape
     single = np.zeros((P, h, w), np.bool_)
     other = np.ones((P, h, w), np.uint8)
-    has = np.zeros(P, np.bool_)
+    boxes = np.zeros((P, 4), np.int64)
+    boxes[:, 0] = h
+    boxes[:, 2] = w
     top = 0
     for y in range(h):
         for x in range(w):
@@ -587,14 +590,17 @@ def owners(crops: np.ndarray, ambiguous: np.ndarray
             if count == 1:
                 single[last, y, x] = True
                 other[last, y, x] = 0
-                has[last] = True
+                boxes[last, 0] = min(boxes[last, 0], y)
+                boxes[last, 1] = max(boxes[last, 1], y + 1)
+                boxes[last, 2] = min(boxes[last, 2], x)
+                boxes[last, 3] = max(boxes[last, 3], x + 1)
     seen = np.zeros(top + 1, np.bool_)
     if top > 0:
         for y in range(h):
             for x in range(w):
                 seen[ambiguous[y, x]] = True
     seen[0] = False
-    return single, other, has, np.flatnonzero(seen)
+    return single, other, boxes, np.flatnonzero(seen)
 
 
 @numba.njit(**_JIT)

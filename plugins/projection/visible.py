@@ -408,7 +408,8 @@ class Visible(ProjectionStage):
         v, (x0, y0, x1, y1), crops, _, amb = view
         P = len(persons)
         hist = np.zeros((P, self.bins ** 3))
-        single, other, has, crossed = kern.owners(crops, amb)
+        single, other, own, crossed = kern.owners(crops, amb)
+        has = own[:, 1] > 0
         present = [p for k, p in enumerate(persons) if has[k]]
         behind = [int(p) for p in crossed if p not in present]
         img = images[v, y0:y1, x0:x1]
@@ -416,13 +417,43 @@ class Visible(ProjectionStage):
             for k in np.flatnonzero(has):
                 kern.colour_hist(img, single[k], self.bins, hist[k])
             return hist, None
-        dist = np.full(crops.shape, np.inf, np.float32)
-        for k in np.flatnonzero(has):
-            dist[k] = cv2.distanceTransform(other[k], cv2.DIST_L2, 3)
+        dist = self._distances(other, own, has)
         for k in np.flatnonzero(has):
             kern.sure_hist(img, single, amb, dist, has, k, float(self.band_px), self.bins,
                            hist[k])
         return hist, (single, dist, tuple(present + behind))
+
+    def _distances(self, other: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
+        """dist [P,h,w] float32: per person, cv2's 3x3 chamfer distance to its own pixels
+        (``other[k]`` = 0 there), computed only in the window where another person's pixels
+        lie near that person's (inf elsewhere).
+
+        Every use of these distances compares them with ``band_px`` at pixels of one
+        person near another (``_refine_all``'s sure pixels, ``_refine``'s band), and a
+        chamfer distance <= band_px comes from pixels within band_px / 0.955 (the chamfer's
+        unit step) in each axis; so over a window grown by that reach, cv2's result is
+        the full crop's wherever it is <= band_px, and above band_px elsewhere. Saves
+        the crop-sized transforms of views where the people stand apart.
+        """
+        P, h, w = other.shape
+        reach = int(self.band_px / 0.955) + 2
+        grown = np.stack([np.maximum(own[:, 0] - reach, 0), own[:, 1] + reach,
+                          np.maximum(own[:, 2] - reach, 0), own[:, 3] + reach], 1)
+        dist = np.full(other.shape, np.inf, np.float32)
+        for k in np.flatnonzero(has):
+            rest = [j for j in np.flatnonzero(has) if j != k]
+            if not rest:
+                continue
+            r0 = max(grown[k, 0], min(grown[j, 0] for j in rest)) - reach
+            r1 = min(grown[k, 1], max(grown[j, 1] for j in rest)) + reach
+            c0 = max(grown[k, 2], min(grown[j, 2] for j in rest)) - reach
+            c1 = min(grown[k, 3], max(grown[j, 3] for j in rest)) + reach
+            r0, c0, r1, c1 = max(r0, 0), max(c0, 0), min(r1, h), min(c1, w)
+            if r0 >= r1 or c0 >= c1:
+                continue
+            dist[k, r0:r1, c0:c1] = cv2.distanceTransform(
+                np.ascontiguousarray(other[k, r0:r1, c0:c1]), cv2.DIST_L2, 3)
+        return dist
 
     def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
                          ambiguous: np.ndarray, rgb: np.ndarray, nll: np.ndarray,
