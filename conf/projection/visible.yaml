@@ -10,4 +10,4 @@ prior_weight: 1.0    # cost of a label other than the ray's
 smooth: 4.0          # contrast-sensitive Potts weight between 4-neighbours
 bins: 16             # colour histogram bins per RGB channel
 kernels: numba       # numba = compiled ray cast and pixel steps; numpy = the numpy / Open3D reference
-threads: 1           # views processed side by side by the numba path
+threads: 2           # views processed side by side by the numba path (its kernels release the GIL)

@@ -622,3 +622,31 @@ def sure_hist(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: 
                 g = (np.int64(rgb[y, x, 1]) * bins) >> 8
                 b = (np.int64(rgb[y, x, 2]) * bins) >> 8
                 hist[(r * bins + g) * bins + b] += 1.0
+
+
+@numba.njit(**_JIT)
+def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
+               present: np.ndarray, band: float, bins: int, hist: np.ndarray) -> None:
+    """``sure_hist`` of every present person (present [P] bool) in one pass: hist [P,bins^3]."""
+    P, h, w = single.shape
+    for y in range(h):
+        for x in range(w):
+            if ambiguous[y, x] != 0:
+                continue
+            k = -1
+            for j in range(P):
+                if single[j, y, x]:
+                    k = j
+                    break
+            if k < 0 or not present[k]:
+                continue
+            ok = True
+            for j in range(P):
+                if j != k and present[j] and not dist[j, y, x] > band:
+                    ok = False
+                    break
+            if ok:
+                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
+                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
+                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
+                hist[k, (r * bins + g) * bins + b] += 1.0

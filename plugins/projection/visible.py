@@ -161,7 +161,7 @@ class Visible(ProjectionStage):
                  band_px: int = 20,
                  colour_weight: float = 1.0, prior_weight: float = 1.0,
                  smooth: float = 4.0, bins: int = 16,
-                 kernels: Literal["numba", "numpy"] = "numba", threads: int = 1) -> None:
+                 kernels: Literal["numba", "numpy"] = "numba", threads: int = 2) -> None:
         super().__init__()
         if kernels not in ("numba", "numpy"):
             raise ConfigError(f"projection.kernels must be numba or numpy, got {kernels!r}")
@@ -361,6 +361,11 @@ class Visible(ProjectionStage):
                 out[p][v, y0:y1, x0:x1] = crops[k].astype(bool)
         return out
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_pool"] = None  # a thread pool does not pickle; a copy starts its own
+        return state
+
     def _map(self, fn, items: list) -> list:
         """[fn(item)] in order, on ``threads`` threads when more than one."""
         if self.threads > 1 and len(items) > 1:
@@ -418,9 +423,7 @@ class Visible(ProjectionStage):
                 kern.colour_hist(img, single[k], self.bins, hist[k])
             return hist, None
         dist = self._distances(other, own, has)
-        for k in np.flatnonzero(has):
-            kern.sure_hist(img, single, amb, dist, has, k, float(self.band_px), self.bins,
-                           hist[k])
+        kern.sure_hists(img, single, amb, dist, has, float(self.band_px), self.bins, hist)
         return hist, (single, dist, tuple(present + behind))
 
     def _distances(self, other: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
@@ -437,17 +440,20 @@ class Visible(ProjectionStage):
         """
         P, h, w = other.shape
         reach = int(self.band_px / 0.955) + 2
-        grown = np.stack([np.maximum(own[:, 0] - reach, 0), own[:, 1] + reach,
-                          np.maximum(own[:, 2] - reach, 0), own[:, 3] + reach], 1)
+        # each person's own-pixel box grown by the reach, as Python ints
+        grown = [(b[0] - reach, b[1] + reach, b[2] - reach, b[3] + reach)
+                 for b in own.tolist()]
         dist = np.full(other.shape, np.inf, np.float32)
-        for k in np.flatnonzero(has):
-            rest = [j for j in np.flatnonzero(has) if j != k]
+        live = np.flatnonzero(has).tolist()
+        for k in live:
+            rest = [grown[j] for j in live if j != k]
             if not rest:
                 continue
-            r0 = max(grown[k, 0], min(grown[j, 0] for j in rest)) - reach
-            r1 = min(grown[k, 1], max(grown[j, 1] for j in rest)) + reach
-            c0 = max(grown[k, 2], min(grown[j, 2] for j in rest)) - reach
-            c1 = min(grown[k, 3], max(grown[j, 3] for j in rest)) + reach
+            g = grown[k]
+            r0 = max(g[0], min(b[0] for b in rest)) - reach
+            r1 = min(g[1], max(b[1] for b in rest)) + reach
+            c0 = max(g[2], min(b[2] for b in rest)) - reach
+            c1 = min(g[3], max(b[3] for b in rest)) + reach
             r0, c0, r1, c1 = max(r0, 0), max(c0, 0), min(r1, h), min(c1, w)
             if r0 >= r1 or c0 >= c1:
                 continue
