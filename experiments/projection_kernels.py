@@ -5,9 +5,10 @@ kernels.py), in one process on the same inputs.
 1. Speed: the projection inputs (voxels, labels, silhouettes, images) of ``--frames``
    frames of each studio sequence (seed 0, frames from 4 on) are computed once; then each
    frame is projected by every path in turn (numpy, numba with 1 thread, numba with 2
-   threads), ``--repeats`` times, keeping each path's minimum per frame (the machine is
-   shared: the minimum filters other processes' load). Printed: per-path median ms over
-   the frames, the numpy / numba ratio, and how many mask pixels the paths disagree on.
+   threads), ``--repeats`` times, keeping each path's minimum per frame, wall-clock and
+   process CPU time (the machine is shared: the minimum filters other processes' load,
+   and CPU time is what it distorts least). Printed: per-path median ms over the frames,
+   the numpy / numba ratios, and how many mask pixels the paths disagree on.
 2. Accuracy (unless ``--no-accuracy``): the whole pipeline (default config) on the four
    studio sequences, seeds 0, 1, 2, once per path on the same rendered frames: mask IoU
    (mean and worst view) and MPJPE, means over the seeds.
@@ -75,10 +76,14 @@ def projection_inputs(registry, seq: str, positions: list[int]) -> tuple[list, o
 
 
 def speed(registry, frames: int, repeats: int) -> tuple[list[str], dict]:
+    """Per sequence: each path's median over the frames of its minimum over ``repeats``
+    interleaved calls, wall-clock and process CPU time (ms); the disagreeing pixels."""
     lines = ["| sequence | numpy ms | numba ms | numba 2 threads ms | numpy / numba | "
-             "numpy / numba 2 threads | pixels differing | mask IoU numba vs numpy |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "numpy / numba 2 threads | numpy CPU ms | numba CPU ms | CPU ratio | "
+             "pixels differing | mask IoU numba vs numpy |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     allms: dict[str, list[float]] = {k: [] for k in PATHS}
+    allcpu: dict[str, list[float]] = {k: [] for k in PATHS}
     for seq in SEQUENCES:
         results, ds = projection_inputs(registry, seq, list(range(4, 4 + frames)))
         cfg = compose([f"dataset={seq}"])
@@ -90,31 +95,39 @@ def speed(registry, frames: int, repeats: int) -> tuple[list[str], dict]:
             st(results[0])  # compiles (or loads the cached kernels) and starts the threads
             stages[name] = st
         ms: dict[str, list[float]] = {k: [] for k in PATHS}
+        cpu: dict[str, list[float]] = {k: [] for k in PATHS}
         differ, inter, union = 0, 0, 0
         for r in results:
             best = dict.fromkeys(PATHS, math.inf)
+            best_cpu = dict.fromkeys(PATHS, math.inf)
             masks = {}
             for _ in range(repeats):
                 for name, st in stages.items():  # interleaved: the same machine load
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     masks[name] = st(r)
                     best[name] = min(best[name], (time.perf_counter() - t0) * 1e3)
+                    best_cpu[name] = min(best_cpu[name], (time.process_time() - c0) * 1e3)
             for name in PATHS:
                 ms[name].append(best[name])
                 allms[name].append(best[name])
+                cpu[name].append(best_cpu[name])
+                allcpu[name].append(best_cpu[name])
             for p, m in masks["numpy"].items():
                 for other in ("numba", "numba, 2 threads"):
                     differ += int(np.count_nonzero(m != masks[other][p]))
                 inter += int(np.count_nonzero(m & masks["numba"][p]))
                 union += int(np.count_nonzero(m | masks["numba"][p]))
         med = {k: float(np.median(v)) for k, v in ms.items()}
+        mc = {k: float(np.median(v)) for k, v in cpu.items()}
         row = (f"| {seq} | {med['numpy']:.2f} | {med['numba']:.2f} | "
                f"{med['numba, 2 threads']:.2f} | {med['numpy'] / med['numba']:.1f}x | "
-               f"{med['numpy'] / med['numba, 2 threads']:.1f}x | {differ} | "
+               f"{med['numpy'] / med['numba, 2 threads']:.1f}x | {mc['numpy']:.2f} | "
+               f"{mc['numba']:.2f} | {mc['numpy'] / mc['numba']:.1f}x | {differ} | "
                f"{inter / max(union, 1):.6f} |")
         print(row, flush=True)
         lines.append(row)
     med = {k: float(np.median(v)) for k, v in allms.items()}
+    med.update({f"cpu {k}": float(np.median(v)) for k, v in allcpu.items()})
     return lines, med
 
 
@@ -162,9 +175,13 @@ def main(argv: list[str] | None = None) -> int:
     print(lines[4], flush=True)
     rows, med = speed(registry, a.frames, a.repeats)
     lines += rows
-    lines += ["", f"All frames: numpy {med['numpy']:.2f} ms, numba {med['numba']:.2f} ms "
-              f"(**{med['numpy'] / med['numba']:.1f}x**), numba on 2 threads "
-              f"{med['numba, 2 threads']:.2f} ms ({med['numpy'] / med['numba, 2 threads']:.1f}x)."]
+    lines += ["", f"All frames, wall-clock: numpy {med['numpy']:.2f} ms, numba "
+              f"{med['numba']:.2f} ms ({med['numpy'] / med['numba']:.1f}x), numba on 2 threads "
+              f"{med['numba, 2 threads']:.2f} ms ({med['numpy'] / med['numba, 2 threads']:.1f}x)"
+              f". Process CPU time (what a loaded machine distorts least; the 2-thread path's "
+              f"CPU time sums both threads): numpy {med['cpu numpy']:.2f} ms, numba "
+              f"{med['cpu numba']:.2f} ms (**{med['cpu numpy'] / med['cpu numba']:.1f}x**), "
+              f"numba on 2 threads {med['cpu numba, 2 threads']:.2f} ms."]
     print(lines[-1], flush=True)
     if not a.no_accuracy:
         lines += ["", f"## Accuracy (whole pipeline, default config, means over seeds "
