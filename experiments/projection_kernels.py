@@ -14,7 +14,7 @@ kernels.py), in one process on the same inputs.
    (mean and worst view) and MPJPE, means over the seeds.
 
     python experiments/projection_kernels.py                 # ~15 min on 2 busy cores
-    python experiments/projection_kernels.py --no-accuracy   # speed only
+    python experiments/projection_kernels.py --no-accuracy   # speed only; --no-speed: accuracy
 
 Writes experiments/results/projection_kernels.md (or into --out).
 """
@@ -155,12 +155,24 @@ def accuracy(registry, seeds: list[int]) -> list[str]:
     return lines
 
 
+def summary(med: dict) -> str:
+    """One paragraph: the speed medians over all frames (``speed``'s second result)."""
+    return (f"All frames, wall-clock: numpy {med['numpy']:.2f} ms, numba {med['numba']:.2f} "
+            f"ms ({med['numpy'] / med['numba']:.1f}x), numba on 2 threads "
+            f"{med['numba, 2 threads']:.2f} ms ({med['numpy'] / med['numba, 2 threads']:.1f}x)"
+            f". Process CPU time (what a loaded machine distorts least; the 2-thread path's "
+            f"sums both threads): numpy {med['cpu numpy']:.2f} ms, numba "
+            f"{med['cpu numba']:.2f} ms (**{med['cpu numpy'] / med['cpu numba']:.1f}x**), "
+            f"numba on 2 threads {med['cpu numba, 2 threads']:.2f} ms.")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=6, help="timed frames per sequence")
     ap.add_argument("--repeats", type=int, default=5, help="calls per path and frame")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--no-accuracy", action="store_true", help="speed only")
+    ap.add_argument("--no-speed", action="store_true", help="accuracy only")
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args(argv)
     registry = default_registry()
@@ -173,16 +185,12 @@ def main(argv: list[str] | None = None) -> int:
              f"## Speed (same process, min of {a.repeats} interleaved calls per frame, "
              f"median over {a.frames} frames per sequence)", ""]
     print(lines[4], flush=True)
-    rows, med = speed(registry, a.frames, a.repeats)
-    lines += rows
-    lines += ["", f"All frames, wall-clock: numpy {med['numpy']:.2f} ms, numba "
-              f"{med['numba']:.2f} ms ({med['numpy'] / med['numba']:.1f}x), numba on 2 threads "
-              f"{med['numba, 2 threads']:.2f} ms ({med['numpy'] / med['numba, 2 threads']:.1f}x)"
-              f". Process CPU time (what a loaded machine distorts least; the 2-thread path's "
-              f"CPU time sums both threads): numpy {med['cpu numpy']:.2f} ms, numba "
-              f"{med['cpu numba']:.2f} ms (**{med['cpu numpy'] / med['cpu numba']:.1f}x**), "
-              f"numba on 2 threads {med['cpu numba, 2 threads']:.2f} ms."]
-    print(lines[-1], flush=True)
+    if a.no_speed:
+        lines = lines[:-3]
+    else:
+        rows, med = speed(registry, a.frames, a.repeats)
+        lines += rows + ["", summary(med)]
+        print(lines[-1], flush=True)
     if not a.no_accuracy:
         lines += ["", f"## Accuracy (whole pipeline, default config, means over seeds "
                   f"{', '.join(map(str, a.seeds))})", ""]
