@@ -92,7 +92,7 @@ def test_kernel_masks_equal_the_reference_on_random_scenes(seed):
 
 def test_two_threads_give_the_same_masks():
     rig, volume, seg, sil, images = _random_scene(3)
-    one = Visible(kernels="numba")
+    one = Visible(kernels="numba", threads=1)
     two = Visible(kernels="numba", threads=2)
     for st in (one, two):
         st.prepare(rig, INFO)
