@@ -16,6 +16,9 @@ are the hits.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from typing import Literal
+
 import cv2
 import numpy as np
 
@@ -24,6 +27,7 @@ from framework.errors import ConfigError
 from framework.geometry import Camera, CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, ProjectionStage, SequenceInfo
+from plugins.projection import kernels as kern
 
 # (axis, side) of the six faces of a voxel; each face's four corners as offsets on the
 # voxel-corner lattice, in order around the face
@@ -147,13 +151,22 @@ class Visible(ProjectionStage):
         prior_weight: cost of giving a pixel another label than its ray's.
         smooth: weight of the contrast-sensitive Potts term between 4-neighbours.
         bins: colour histogram bins per RGB channel.
+        kernels: ``numba`` = compiled ray cast and per-pixel steps (``kernels.py``);
+            ``numpy`` = the vectorised numpy / Open3D reference the tests compare it to.
+        threads: views processed side by side by the ``numba`` path (its kernels release
+            the GIL); 1 = in the calling thread.
     """
 
     def __init__(self, inset: float = 0.4, fill_px: float = 8.0, refine: bool = True,
                  band_px: int = 20,
                  colour_weight: float = 1.0, prior_weight: float = 1.0,
-                 smooth: float = 4.0, bins: int = 16) -> None:
+                 smooth: float = 4.0, bins: int = 16,
+                 kernels: Literal["numba", "numpy"] = "numba", threads: int = 2) -> None:
         super().__init__()
+        if kernels not in ("numba", "numpy"):
+            raise ConfigError(f"projection.kernels must be numba or numpy, got {kernels!r}")
+        if threads < 1:
+            raise ConfigError(f"projection.threads must be >= 1, got {threads}")
         if not 0 <= inset < 0.5:
             raise ConfigError(f"projection.inset must be in [0, 0.5) voxels, got {inset}")
         if fill_px < 0:
@@ -170,6 +183,9 @@ class Visible(ProjectionStage):
         self.prior_weight = float(prior_weight)
         self.smooth = float(smooth)
         self.bins = int(bins)
+        self.kernels = kernels
+        self.threads = int(threads)
+        self._pool: ThreadPoolExecutor | None = None
 
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
@@ -210,6 +226,14 @@ class Visible(ProjectionStage):
             silhouettes: optional [N,H,W] bool, the pixels to label.
             images: optional [N,H,W,3] uint8, for ``refine`` (skipped without them).
         """
+        if self.kernels == "numba":
+            return self._masks_compiled(volume, segmentation, silhouettes, images)
+        return self._masks_reference(volume, segmentation, silhouettes, images)
+
+    def _masks_reference(self, volume: VoxelVolume, segmentation: Segmentation,
+                         silhouettes: np.ndarray | None,
+                         images: np.ndarray | None) -> dict[int, np.ndarray]:
+        """``masks`` by vectorised numpy and Open3D's ray casting (``kernels: numpy``)."""
         rig = self.rig
         n = len(rig)
         shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
@@ -294,6 +318,200 @@ class Visible(ProjectionStage):
             for p in persons:
                 out[p][v, y0:y1, x0:x1] = crops[p].astype(bool)
         return out
+
+    def _masks_compiled(self, volume: VoxelVolume, segmentation: Segmentation,
+                        silhouettes: np.ndarray | None,
+                        images: np.ndarray | None) -> dict[int, np.ndarray]:
+        """``masks`` with the compiled kernels (``kernels: numba``): the steps of
+        ``_masks_reference``, each view's rays cast on their own by ``kern.cast_rays``
+        (views on ``threads`` threads) and the per-pixel refinement steps compiled."""
+        rig = self.rig
+        n = len(rig)
+        shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
+        persons = tuple(segmentation.persons)
+        out = {p: np.zeros(shape, dtype=bool) for p in persons}
+        if len(volume) == 0 or n == 0 or not persons:
+            return out
+        refine = self.refine and images is not None and silhouettes is not None
+        lo, hi = volume.box()
+        local = (volume.indices - lo).astype(np.int64)
+        rows, faces = kern.voxel_grid(local, (hi - lo).astype(np.int64))
+        secondary = (np.zeros_like(segmentation.labels) if segmentation.secondary is None
+                     else segmentation.secondary.astype(np.int16))
+        pers = np.array(persons, np.int64)
+        scene = (volume.centers, segmentation.labels, secondary, pers, rows, faces,
+                 kern.label_boxes(local, segmentation.labels, pers),
+                 volume.origin + (lo - 1) * volume.voxel_size,
+                 float(volume.voxel_size))
+        jobs = [(v, scene, silhouettes, refine) for v in range(n)]
+        done = [d for d in self._map(lambda a: self._view_compiled(*a), jobs) if d is not None]
+        if refine and len(persons) > 1:
+            # histograms pooled over all views (sums of counts: exact in any order), then
+            # each view's graph cut; both per view, on ``threads`` threads
+            colours = self._map(lambda d: self._colours_compiled(d, images, persons), done)
+            hist = 1.0 + sum(h for h, _ in colours)
+            nll = -np.log(hist / hist.sum(axis=1, keepdims=True))
+            cuts = [(d, c) for d, (_, c) in zip(done, colours, strict=True) if d[3] and c]
+            self._map(lambda dc: self._refine_compiled(
+                dc[0][2], *dc[1][:2], dc[0][4], images[dc[0][0], dc[0][1][1]:dc[0][1][3],
+                                                       dc[0][1][0]:dc[0][1][2]],
+                nll, persons, dc[1][2]), cuts)
+        for v, (x0, y0, x1, y1), crops, _, _ in done:
+            for k, p in enumerate(persons):
+                out[p][v, y0:y1, x0:x1] = crops[k].astype(bool)
+        return out
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_pool"] = None  # a thread pool does not pickle; a copy starts its own
+        return state
+
+    def _map(self, fn, items: list) -> list:
+        """[fn(item)] in order, on ``threads`` threads when more than one."""
+        if self.threads > 1 and len(items) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads)
+            return list(self._pool.map(fn, items))
+        return [fn(item) for item in items]
+
+    def _view_compiled(self, v: int, scene: tuple, silhouettes: np.ndarray | None,
+                       crossing: bool) -> tuple | None:
+        """One view of ``_masks_compiled``: (view, box, crops [P,h,w] uint8, any ray cast,
+        ambiguous [h,w] int16) after the rays and the fill; None when nobody is in view."""
+        centers, labels, secondary, pers, rows, faces, boxes3d, grid_origin, size = scene
+        cam = self.rig[v]
+        boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
+                                  cam.dist, cam.width, cam.height, 2)
+        inview = boxes[:, 2] >= 0
+        if not inview.any():
+            return None
+        x0, y0 = boxes[inview, :2].min(axis=0)
+        x1, y1 = boxes[inview, 2:].max(axis=0)
+        local = boxes - (x0, y0, x0, y0)
+        local[~inview] = -1
+        inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
+                  else silhouettes[v, y0:y1, x0:x1])
+        crops, px = kern.crop_labels(inside, silhouettes is not None, local, pers)
+        amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
+        if len(px):
+            dirs = self._directions(v, px + (x0, y0))
+            prim, sec, crossed = kern.cast_rays(
+                cam.center.astype(np.float32), dirs, grid_origin, size,
+                rows, faces, labels, secondary, pers, boxes3d, self.inset, crossing)
+            kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
+        if silhouettes is not None and self.fill_px > 0:
+            self._fill(dict(zip(pers.tolist(), crops, strict=True)), kern.missed(inside, crops),
+                       tuple(pers.tolist()))
+        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
+
+    def _colours_compiled(self, view: tuple, images: np.ndarray, persons: tuple[int, ...]
+                          ) -> tuple[np.ndarray, tuple | None]:
+        """The first loop of ``_refine_all`` for one view of the compiled path: this view's
+        share of every person's colour histogram (hist [P,bins^3], counts) and, where two
+        people meet, (single [P,h,w], dist [P,h,w], the persons in play in the
+        reference's order) for ``_refine_compiled``; else None."""
+        v, (x0, y0, x1, y1), crops, _, amb = view
+        P = len(persons)
+        hist = np.zeros((P, self.bins ** 3))
+        single, other, own, crossed = kern.owners(crops, amb)
+        has = own[:, 1] > 0
+        present = [p for k, p in enumerate(persons) if has[k]]
+        behind = [int(p) for p in crossed if p not in present]
+        img = images[v, y0:y1, x0:x1]
+        if len(present) + len(behind) < 2:  # one person alone: all of it is sure
+            for k in np.flatnonzero(has):
+                kern.colour_hist(img, single[k], self.bins, hist[k])
+            return hist, None
+        dist = self._distances(other, own, has)
+        kern.sure_hists(img, single, amb, dist, has, float(self.band_px), self.bins, hist)
+        return hist, (single, dist, tuple(present + behind))
+
+    def _distances(self, other: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
+        """dist [P,h,w] float32: per person, cv2's 3x3 chamfer distance to its own pixels
+        (``other[k]`` = 0 there), computed only in the window where another person's pixels
+        lie near that person's (inf elsewhere).
+
+        Every use of these distances compares them with ``band_px`` at pixels of one
+        person near another (``_refine_all``'s sure pixels, ``_refine``'s band), and a
+        chamfer distance <= band_px comes from pixels within band_px / 0.955 (the chamfer's
+        unit step) in each axis; so over a window grown by that reach, cv2's result is
+        the full crop's wherever it is <= band_px, and above band_px elsewhere. Saves
+        the crop-sized transforms of views where the people stand apart.
+        """
+        P, h, w = other.shape
+        reach = int(self.band_px / 0.955) + 2
+        # each person's own-pixel box grown by the reach, as Python ints
+        grown = [(b[0] - reach, b[1] + reach, b[2] - reach, b[3] + reach)
+                 for b in own.tolist()]
+        dist = np.full(other.shape, np.inf, np.float32)
+        live = np.flatnonzero(has).tolist()
+        for k in live:
+            rest = [grown[j] for j in live if j != k]
+            if not rest:
+                continue
+            g = grown[k]
+            r0 = max(g[0], min(b[0] for b in rest)) - reach
+            r1 = min(g[1], max(b[1] for b in rest)) + reach
+            c0 = max(g[2], min(b[2] for b in rest)) - reach
+            c1 = min(g[3], max(b[3] for b in rest)) + reach
+            r0, c0, r1, c1 = max(r0, 0), max(c0, 0), min(r1, h), min(c1, w)
+            if r0 >= r1 or c0 >= c1:
+                continue
+            dist[k, r0:r1, c0:c1] = cv2.distanceTransform(
+                np.ascontiguousarray(other[k, r0:r1, c0:c1]), cv2.DIST_L2, 3)
+        return dist
+
+    def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
+                         ambiguous: np.ndarray, rgb: np.ndarray, nll: np.ndarray,
+                         persons: tuple[int, ...], order: tuple[int, ...]) -> None:
+        """``_refine`` on the compiled path, on stacked arrays: crops [P,h,w] uint8,
+        single [P,h,w] bool, dist [P,h,w] float32, nll [P,bins^3] (rows in ``persons``
+        order); ``order`` = the persons in play in the reference's order. The same graph,
+        built by the same maxflow calls, from terms computed in ``kern``."""
+        import maxflow
+
+        index = {p: k for k, p in enumerate(persons)}
+        counts = {p: int(np.count_nonzero(single[index[p]])) for p in order}
+        ranked = sorted(order, key=lambda p: -counts[p])
+        a = ranked[0]
+        ka = index[a]
+        crossed = kern.crossed_count(ambiguous, single[ka], max(max(order) + 1,
+                                                                int(ambiguous.max()) + 1))
+        crossed[[0, a]] = 0
+        b = ranked[1] if counts[ranked[1]] or not crossed.any() else int(crossed.argmax())
+        kb = index[b]
+        if not counts[a] or not (counts[b] or crossed[b]):
+            return
+        band, r0, r1, c0, c1 = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb],
+                                                dist[ka], dist[kb], ambiguous, a, b,
+                                                float(self.band_px))
+        if r1 == 0:
+            return
+        pad = self.band_px + 1
+        r0, r1 = max(r0 - pad, 0), r1 - 1 + pad + 1
+        c0, c1 = max(c0 - pad, 0), c1 - 1 + pad + 1
+        sub = (slice(r0, r1), slice(c0, c1))
+        bsub = np.ascontiguousarray(band[sub])
+        cost_a, cost_b, keep, diff2, v0, v1 = kern.graph_terms(
+            np.ascontiguousarray(rgb[sub]), bsub, np.ascontiguousarray(single[ka][sub]),
+            np.ascontiguousarray(single[kb][sub]), nll[ka], nll[kb], self.bins,
+            self.colour_weight, self.prior_weight, 1e6)
+        beta = 1.0 / (2.0 * max(float(np.mean([v0.mean(), v1.mean()])), 1e-6))
+        h, w = bsub.shape
+        # the graph of ``_refine``'s add_grid_edges, its edges added in the same order
+        # (node by node in C order, right neighbours, then lower ones) in two vectorised
+        # calls into storage reserved up front: the same graph, several times faster
+        g = maxflow.Graph[float](h * w, 2 * h * w)
+        ids = g.add_grid_nodes((h, w))
+        for d, tail, head in ((diff2[0], np.s_[:, :-1], np.s_[:, 1:]),
+                              (diff2[1], np.s_[:-1], np.s_[1:])):
+            weight = (self.smooth * np.exp(-beta * d) * keep)[tail]
+            if weight.size:
+                cap = weight.astype(np.float64).ravel()
+                g.add_edges(ids[tail].ravel(), ids[head].ravel(), cap, cap)
+        g.add_grid_tedges(ids, cost_a, cost_b)  # sink side = label a (``_refine``)
+        g.maxflow()
+        kern.apply_cut(crops[ka], crops[kb], g.get_grid_segments(ids), bsub, r0, c0)
 
     def _codes(self, rgb: np.ndarray) -> np.ndarray:
         """Colour histogram bin of each pixel of rgb [...,3] uint8 (``bins`` per channel)."""

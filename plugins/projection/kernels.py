@@ -1,0 +1,652 @@
+"""Compiled kernels of the ``visible`` projection (``kernels: numba``).
+
+Each kernel computes what a vectorised numpy / Open3D step of ``visible.py`` computes, on
+the same inputs, without its per-call overhead, and releases the GIL so that views can run
+on two threads:
+
+- ``person_boxes``: each person's projected pixel box in one view (``_person_boxes``).
+- ``voxel_grid``: the occupied voxels on a padded index grid, with each voxel's exposed
+  faces as six bits (the faces ``surface_mesh`` turns into triangles).
+- ``cast_rays``: per ray, the voxel its ray meets first and the lowest other person whose
+  voxels it crosses, by a 3D DDA through that grid testing each occupied cell's inset
+  faces (Open3D's ``cast_rays`` + ``list_intersections`` on the face mesh). An inset face
+  lies inside its own cell, so the first cell along the ray with a hit holds the first hit.
+- ``single_owner``, ``colour_hist``: the pixels one person holds alone, and colour
+  histograms of masked pixels (``_single``, ``np.bincount(_codes(...))``).
+
+Arithmetic: the boxes repeat ``Camera.project_with_depth``'s formula in float64 (the
+numpy matrix product may sum in another order, so a box edge can move only where a
+projection lands within ~1e-15 px of an integer); the ray cast runs in float64 on the
+reference's float32 rays, where Open3D (Embree) runs in float32, so the first hit can
+differ only for rays passing within float32 rounding of a face edge.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_JIT = {"cache": True, "nogil": True}
+
+
+@numba.njit(**_JIT)
+def person_boxes(centers: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
+                 persons: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
+                 dist: np.ndarray, width: int, height: int, pad: int) -> np.ndarray:
+    """int64 [P,4] (x0, y0, x1, y1) pixel box (exclusive end, clipped) of each person's
+    voxel centres [M,3] (metres) in one camera, grown by ``pad`` pixels; a person with no
+    voxel in the image gets x1 = -1. ``labels``/``secondary`` [M] int16 (secondary all 0
+    when there is none), ``persons`` [P] int64. Same formula as ``camera_pixels``."""
+    P = persons.shape[0]
+    lo = np.full((P, 2), np.inf)
+    hi = np.full((P, 2), -np.inf)
+    distorted = False
+    for i in range(5):
+        if dist[i] != 0.0:
+            distorted = True
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    for m in range(centers.shape[0]):
+        c0, c1, c2 = centers[m, 0], centers[m, 1], centers[m, 2]
+        pc0 = c0 * R[0, 0] + c1 * R[0, 1] + c2 * R[0, 2] + t[0]
+        pc1 = c0 * R[1, 0] + c1 * R[1, 1] + c2 * R[1, 2] + t[1]
+        z = c0 * R[2, 0] + c1 * R[2, 1] + c2 * R[2, 2] + t[2]
+        if z <= 1e-9:  # behind the camera: NaN pixel, never in the image
+            continue
+        x = pc0 / z
+        y = pc1 / z
+        if distorted:
+            r2 = x * x + y * y
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+            yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+            x, y = xd, yd
+        u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        v = K[1, 1] * y + K[1, 2]
+        if not (u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5):
+            continue
+        for k in range(P):
+            if labels[m] == persons[k] or secondary[m] == persons[k]:
+                lo[k, 0] = min(lo[k, 0], u)
+                lo[k, 1] = min(lo[k, 1], v)
+                hi[k, 0] = max(hi[k, 0], u)
+                hi[k, 1] = max(hi[k, 1], v)
+    out = np.full((P, 4), -1, np.int64)
+    for k in range(P):
+        if lo[k, 0] == np.inf:
+            continue
+        out[k, 0] = max(int(np.floor(lo[k, 0])) - pad, 0)
+        out[k, 1] = max(int(np.floor(lo[k, 1])) - pad, 0)
+        out[k, 2] = min(int(np.ceil(hi[k, 0])) + pad + 1, width)
+        out[k, 3] = min(int(np.ceil(hi[k, 1])) + pad + 1, height)
+    return out
+
+
+@numba.njit(**_JIT)
+def voxel_grid(local: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The occupied voxels local [M,3] (index offsets from the volume's box corner,
+    within ``size`` [3]) on a grid padded by one empty cell per side.
+
+    Returns rows int32 [X+2,Y+2,Z+2] (row of the voxel in ``local``, -1 = empty) and
+    faces uint8 [M]: bit 2*axis + side set when the voxel's face on that side (side 1 =
+    +axis) borders an empty cell, i.e. is exposed.
+    """
+    rows = np.full((size[0] + 2, size[1] + 2, size[2] + 2), -1, np.int32)
+    for m in range(local.shape[0]):
+        rows[local[m, 0] + 1, local[m, 1] + 1, local[m, 2] + 1] = m
+    faces = np.zeros(local.shape[0], np.uint8)
+    for m in range(local.shape[0]):
+        i, j, k = local[m, 0] + 1, local[m, 1] + 1, local[m, 2] + 1
+        f = 0
+        if rows[i + 1, j, k] < 0:
+            f |= 1 << 1
+        if rows[i - 1, j, k] < 0:
+            f |= 1 << 0
+        if rows[i, j + 1, k] < 0:
+            f |= 1 << 3
+        if rows[i, j - 1, k] < 0:
+            f |= 1 << 2
+        if rows[i, j, k + 1] < 0:
+            f |= 1 << 5
+        if rows[i, j, k - 1] < 0:
+            f |= 1 << 4
+        faces[m] = f
+    return rows, faces
+
+
+@numba.njit(**_JIT)
+def _face_t(plane: float, qa: float, da: float, qb: float, db: float, qc: float, dc: float,
+            cb: int, cc: int, best: float) -> float:
+    """Ray parameter where q + t d meets the axis-aligned square face at ``plane`` spanning
+    cells cb..cb+1 and cc..cc+1 of the other two axes, if >= 0 and below ``best``; else
+    ``best``."""
+    t = (plane - qa) / da
+    if t < 0.0 or t >= best:
+        return best
+    hb = qb + t * db
+    hc = qc + t * dc
+    if cb <= hb <= cb + 1 and cc <= hc <= cc + 1:
+        return t
+    return best
+
+
+@numba.njit(**_JIT)
+def _cell_hit(qx: float, qy: float, qz: float, dx: float, dy: float, dz: float,
+              i: int, j: int, k: int, f: int, inset: float) -> float:
+    """Smallest ray parameter t >= 0 at which the ray q + t d (grid units) meets one of
+    the exposed inset faces (bits ``f``, ``voxel_grid``) of cell (i, j, k); inf = none."""
+    best = np.inf
+    if dx != 0.0:
+        if f & 2:
+            best = _face_t(i + 1.0 - inset, qx, dx, qy, dy, qz, dz, j, k, best)
+        if f & 1:
+            best = _face_t(i + inset, qx, dx, qy, dy, qz, dz, j, k, best)
+    if dy != 0.0:
+        if f & 8:
+            best = _face_t(j + 1.0 - inset, qy, dy, qz, dz, qx, dx, k, i, best)
+        if f & 4:
+            best = _face_t(j + inset, qy, dy, qz, dz, qx, dx, k, i, best)
+    if dz != 0.0:
+        if f & 32:
+            best = _face_t(k + 1.0 - inset, qz, dz, qx, dx, qy, dy, i, j, best)
+        if f & 16:
+            best = _face_t(k + inset, qz, dz, qx, dx, qy, dy, i, j, best)
+    return best
+
+
+@numba.njit(**_JIT)
+def _slab(q: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
+    """(t_in, t_out) of the ray q + t d, t >= 0, inside the box lo..hi [3] (grid units);
+    t_in > t_out = missed."""
+    t_in, t_out = 0.0, np.inf
+    for a in range(3):
+        if d[a] == 0.0:
+            if q[a] < lo[a] or q[a] > hi[a]:
+                return np.inf, -np.inf
+            continue
+        ta = (lo[a] - q[a]) / d[a]
+        tb = (hi[a] - q[a]) / d[a]
+        if ta > tb:
+            ta, tb = tb, ta
+        t_in = max(t_in, ta)
+        t_out = min(t_out, tb)
+    return t_in, t_out
+
+
+@numba.njit(**_JIT)
+def label_boxes(local: np.ndarray, labels: np.ndarray, persons: np.ndarray) -> np.ndarray:
+    """float64 [P,6]: (lo xyz, hi xyz) of each person's voxels (primary label) on the
+    padded grid of ``voxel_grid``, in grid units (hi exclusive); lo > hi = none."""
+    out = np.empty((persons.shape[0], 6))
+    out[:, :3] = np.inf
+    out[:, 3:] = -np.inf
+    for m in range(local.shape[0]):
+        for p in range(persons.shape[0]):
+            if labels[m] == persons[p]:
+                for a in range(3):
+                    out[p, a] = min(out[p, a], local[m, a] + 1.0)
+                    out[p, 3 + a] = max(out[p, 3 + a], local[m, a] + 2.0)
+    return out
+
+
+@numba.njit(**_JIT)
+def cast_rays(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray,
+              voxel_size: float, rows: np.ndarray, faces: np.ndarray, labels: np.ndarray,
+              secondary: np.ndarray, persons: np.ndarray, boxes: np.ndarray, inset: float,
+              crossing: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cast rays from ``origin`` [3] (metres) along unit ``dirs`` [K,3] into the inset
+    exposed faces of the voxels of ``voxel_grid`` (``grid_origin`` [3]: world position of
+    the padded grid's corner; ``boxes``: ``label_boxes``).
+
+    Returns int16 [K] each: the primary and secondary label of the first voxel hit (0 =
+    miss), and with ``crossing`` the lowest person other than that primary label whose
+    voxels' faces the ray meets anywhere (0 = none; ``_crossing``), else zeros. Past the
+    first hit only the other persons' boxes are walked.
+    """
+    n = dirs.shape[0]
+    prim = np.zeros(n, np.int16)
+    sec = np.zeros(n, np.int16)
+    amb = np.zeros(n, np.int16)
+    nx, ny, nz = rows.shape
+    q = np.empty(3)
+    d = np.empty(3)
+    for a in range(3):
+        q[a] = (np.float64(origin[a]) - grid_origin[a]) / voxel_size
+    qx, qy, qz = q[0], q[1], q[2]
+    # occupied cells are 1..n-2 on each axis
+    glo = np.ones(3)
+    ghi = np.array([nx - 1.0, ny - 1.0, nz - 1.0])
+    for r in range(n):
+        for a in range(3):
+            d[a] = np.float64(dirs[r, a])
+        dx, dy, dz = d[0], d[1], d[2]
+        t_in, t_out = _slab(q, d, glo, ghi)
+        if not t_in <= t_out:
+            continue
+        first = -1
+        other = 0
+        target = -1
+        t_stop = t_out
+        while True:  # one DDA walk from t_in to t_stop
+            # start cell and Amanatides-Woo steps at t_in
+            i = min(max(int(np.floor(qx + t_in * dx)), 1), nx - 2)
+            j = min(max(int(np.floor(qy + t_in * dy)), 1), ny - 2)
+            k = min(max(int(np.floor(qz + t_in * dz)), 1), nz - 2)
+            si = 1 if dx > 0 else (-1 if dx < 0 else 0)
+            sj = 1 if dy > 0 else (-1 if dy < 0 else 0)
+            sk = 1 if dz > 0 else (-1 if dz < 0 else 0)
+            tx = (i + (si > 0) - qx) / dx if si != 0 else np.inf
+            ty = (j + (sj > 0) - qy) / dy if sj != 0 else np.inf
+            tz = (k + (sk > 0) - qz) / dz if sk != 0 else np.inf
+            ddx = abs(1.0 / dx) if si != 0 else np.inf
+            ddy = abs(1.0 / dy) if sj != 0 else np.inf
+            ddz = abs(1.0 / dz) if sk != 0 else np.inf
+            restart = False
+            while True:
+                row = rows[i, j, k]
+                if row >= 0 and faces[row] != 0:
+                    t = _cell_hit(qx, qy, qz, dx, dy, dz, i, j, k, faces[row], inset)
+                    if t < np.inf:
+                        if first < 0:
+                            first = row
+                            if not crossing:
+                                break
+                            target = persons[0] if persons[0] != labels[row] else (
+                                persons[1] if persons.shape[0] > 1 else -1)
+                            # from here on only the other persons' boxes matter
+                            t_in, t_stop = np.inf, -np.inf
+                            for p in range(persons.shape[0]):
+                                if persons[p] == labels[row]:
+                                    continue
+                                a_in, a_out = _slab(q, d, boxes[p, :3], boxes[p, 3:])
+                                if a_in <= a_out and a_out > t:
+                                    t_in = min(t_in, max(a_in, t))
+                                    t_stop = max(t_stop, a_out)
+                            if not t_in <= t_stop:
+                                break
+                            restart = True
+                            break
+                        lab = labels[row]
+                        if lab != 0 and lab != labels[first] and (other == 0 or lab < other):
+                            other = lab
+                            if other == target:
+                                break  # the lowest possible
+                # next cell: across the nearest cell wall
+                if tx <= ty and tx <= tz:
+                    if tx > t_stop:
+                        break
+                    i += si
+                    if i < 1 or i > nx - 2:
+                        break
+                    tx += ddx
+                elif ty <= tz:
+                    if ty > t_stop:
+                        break
+                    j += sj
+                    if j < 1 or j > ny - 2:
+                        break
+                    ty += ddy
+                else:
+                    if tz > t_stop:
+                        break
+                    k += sk
+                    if k < 1 or k > nz - 2:
+                        break
+                    tz += ddz
+            if not restart:
+                break
+        if first >= 0:
+            prim[r] = labels[first]
+            sec[r] = secondary[first]
+            amb[r] = other
+    return prim, sec, amb
+
+
+@numba.njit(**_JIT)
+def scatter_hits(crops: np.ndarray, px: np.ndarray, prim: np.ndarray, sec: np.ndarray,
+                 amb: np.ndarray, ambiguous: np.ndarray, persons: np.ndarray) -> None:
+    """Set crops [P,h,w] uint8 at the cast pixels px [K,2] (x, y) to 1 for the persons
+    of their hit labels ``prim``/``sec`` [K], and ambiguous [h,w] to ``amb`` [K]."""
+    for r in range(px.shape[0]):
+        x, y = px[r, 0], px[r, 1]
+        ambiguous[y, x] = amb[r]
+        for k in range(persons.shape[0]):
+            if prim[r] == persons[k] or sec[r] == persons[k]:
+                crops[k, y, x] = 1
+
+
+@numba.njit(**_JIT)
+def single_owner(crops: np.ndarray) -> np.ndarray:
+    """bool [P,h,w]: the pixels of crops [P,h,w] uint8 that exactly one person holds."""
+    P, h, w = crops.shape
+    out = np.zeros((P, h, w), np.bool_)
+    for y in range(h):
+        for x in range(w):
+            count = 0
+            for k in range(P):
+                count += crops[k, y, x]
+            if count == 1:
+                for k in range(P):
+                    out[k, y, x] = crops[k, y, x] != 0
+    return out
+
+
+@numba.njit(**_JIT)
+def colour_hist(rgb: np.ndarray, mask: np.ndarray, bins: int, hist: np.ndarray) -> None:
+    """Add to hist [bins^3] float64 one count per pixel of rgb [h,w,3] uint8 where
+    mask [h,w] is set, in its colour bin ((r*bins + g)*bins + b, channels quantised by
+    ``c * bins >> 8``; ``Visible._codes``)."""
+    for y in range(mask.shape[0]):
+        for x in range(mask.shape[1]):
+            if mask[y, x]:
+                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
+                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
+                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
+                hist[(r * bins + g) * bins + b] += 1.0
+
+
+@numba.njit(**_JIT)
+def sure_mask(single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray, present: np.ndarray,
+              k: int, band: float) -> np.ndarray:
+    """bool [h,w]: pixels person k holds alone (single [P,h,w]), whose rays cross nobody
+    behind (ambiguous [h,w] == 0) and farther than ``band`` from every other present
+    person's own pixels (dist [P,h,w] float32, present [P] bool)."""
+    h, w = ambiguous.shape
+    out = np.zeros((h, w), np.bool_)
+    for y in range(h):
+        for x in range(w):
+            if not single[k, y, x] or ambiguous[y, x] != 0:
+                continue
+            ok = True
+            for j in range(present.shape[0]):
+                if j != k and present[j] and not dist[j, y, x] > band:
+                    ok = False
+                    break
+            out[y, x] = ok
+    return out
+
+
+@numba.njit(**_JIT)
+def crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, persons: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The wholesale labels of one view crop and the pixels to cast.
+
+    Args:
+        inside: [h,w] bool silhouette crop (ignored without ``silhouettes``).
+        boxes: [P,4] int64 each person's box in crop coordinates (x0, y0, x1, y1), x1 < 0
+            for a person not in view.
+
+    Returns crops [P,h,w] uint8 (1 = the pixel lies in that person's box only, inside the
+    silhouette; none without silhouettes) and px [K,2] int64 (x, y) of the silhouette
+    pixels in two or more boxes (without silhouettes: of every box pixel), row-major.
+    """
+    h, w = inside.shape
+    P = persons.shape[0]
+    cover = np.zeros((h, w), np.int32)
+    owner = np.full((h, w), -1, np.int64)
+    for k in range(P):
+        if boxes[k, 2] < 0:
+            continue
+        for y in range(boxes[k, 1], boxes[k, 3]):
+            for x in range(boxes[k, 0], boxes[k, 2]):
+                cover[y, x] += 1
+                owner[y, x] = k
+    crops = np.zeros((P, h, w), np.uint8)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            c = cover[y, x]
+            if silhouettes:
+                if inside[y, x]:
+                    if c == 1:
+                        crops[owner[y, x], y, x] = 1
+                    elif c > 1:
+                        count += 1
+            elif c > 0:
+                count += 1
+    px = np.empty((count, 2), np.int64)
+    r = 0
+    for y in range(h):
+        for x in range(w):
+            c = cover[y, x]
+            if (c > 1 and inside[y, x]) if silhouettes else c > 0:
+                px[r, 0] = x
+                px[r, 1] = y
+                r += 1
+    return crops, px
+
+
+@numba.njit(**_JIT)
+def missed(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
+    """int64 [K,2] (x, y), row-major: silhouette pixels inside [h,w] no crop [P,h,w] holds."""
+    h, w = inside.shape
+    flag = np.zeros((h, w), np.bool_)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            if inside[y, x]:
+                free = True
+                for k in range(crops.shape[0]):
+                    if crops[k, y, x]:
+                        free = False
+                        break
+                if free:
+                    flag[y, x] = True
+                    count += 1
+    px = np.empty((count, 2), np.int64)
+    r = 0
+    for y in range(h):
+        for x in range(w):
+            if flag[y, x]:
+                px[r, 0] = x
+                px[r, 1] = y
+                r += 1
+    return px
+
+
+@numba.njit(**_JIT)
+def labels_present(ambiguous: np.ndarray) -> np.ndarray:
+    """int64 [L]: the distinct positive values of ambiguous [h,w] int16, ascending."""
+    seen = np.zeros(1 << 15, np.bool_)
+    for y in range(ambiguous.shape[0]):
+        for x in range(ambiguous.shape[1]):
+            if ambiguous[y, x] > 0:
+                seen[ambiguous[y, x]] = True
+    return np.flatnonzero(seen)
+
+
+@numba.njit(**_JIT)
+def crossed_count(ambiguous: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
+    """int64 [n]: ``np.bincount(ambiguous[mask], minlength=n)`` (values < n)."""
+    out = np.zeros(n, np.int64)
+    for y in range(mask.shape[0]):
+        for x in range(mask.shape[1]):
+            if mask[y, x]:
+                out[ambiguous[y, x]] += 1
+    return out
+
+
+@numba.njit(**_JIT)
+def refine_band(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                dist_a: np.ndarray, dist_b: np.ndarray, ambiguous: np.ndarray, a: int, b: int,
+                band_px: float) -> tuple[np.ndarray, int, int, int, int]:
+    """The pixels ``Visible._refine`` may relabel between persons a and b: bool [h,w]
+    ((own pixels of a or b near both, or crossing a or b behind) or claimed by both), and
+    its box (r0, r1, c0, c1), r1 exclusive; r1 = 0 when empty."""
+    h, w = ma.shape
+    band = np.zeros((h, w), np.bool_)
+    r0, r1, c0, c1 = h, 0, w, 0
+    for y in range(h):
+        for x in range(w):
+            dual = crop_a[y, x] != 0 and crop_b[y, x] != 0
+            own = ma[y, x] or mb[y, x]
+            near = dist_a[y, x] <= band_px and dist_b[y, x] <= band_px
+            amb = ambiguous[y, x] == a or ambiguous[y, x] == b
+            if (own and (near or amb)) or dual:
+                band[y, x] = True
+                r0, r1 = min(r0, y), max(r1, y + 1)
+                c0, c1 = min(c0, x), max(c1, x + 1)
+    return band, r0, r1, c0, c1
+
+
+@numba.njit(**_JIT)
+def graph_terms(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                nll_a: np.ndarray, nll_b: np.ndarray, bins: int, colour_weight: float,
+                prior_weight: float, big: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                           np.ndarray]:
+    """The terms of ``Visible._refine``'s graph on one sub-crop (rgb [h,w,3] uint8; band,
+    ma, mb [h,w] bool; nll_a/b [bins^3] float64).
+
+    Returns cost_a, cost_b [h,w] float64 (terminal costs; ``big`` outside the band where
+    the label is fixed, 0 off both people), keep [h,w] bool (pixels of the two people),
+    diff2 [2,h,w] float32 (squared colour difference to the right and lower neighbour, 0
+    on the last column / row), and the values of diff2[0], diff2[1] at keep [n] float32
+    each, in row-major order (for the contrast's mean, taken by numpy as the reference).
+    """
+    h, w = band.shape
+    cost_a = np.zeros((h, w))
+    cost_b = np.zeros((h, w))
+    keep = np.zeros((h, w), np.bool_)
+    diff2 = np.zeros((2, h, w), np.float32)
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            bs, sa, sb = band[y, x], ma[y, x], mb[y, x]
+            kp = bs or sa or sb
+            keep[y, x] = kp
+            if kp:
+                n += 1
+                qr = (np.int64(rgb[y, x, 0]) * bins) >> 8
+                qg = (np.int64(rgb[y, x, 1]) * bins) >> 8
+                qb = (np.int64(rgb[y, x, 2]) * bins) >> 8
+                code = (qr * bins + qg) * bins + qb
+                ca = colour_weight * nll_a[code] + prior_weight * (1.0 if sb else 0.0)
+                cb = colour_weight * nll_b[code] + prior_weight * (1.0 if sa else 0.0)
+                if not bs and sb:
+                    ca = big
+                if not bs and sa:
+                    cb = big
+                cost_a[y, x] = ca
+                cost_b[y, x] = cb
+            for e in range(2):
+                yy, xx = y + e, x + 1 - e
+                if yy < h and xx < w:
+                    s = np.float32(0.0)
+                    for c in range(3):
+                        dv = np.float32(rgb[yy, xx, c]) - np.float32(rgb[y, x, c])
+                        s += dv * dv
+                    diff2[e, y, x] = s
+    vals0 = np.empty(n, np.float32)
+    vals1 = np.empty(n, np.float32)
+    r = 0
+    for y in range(h):
+        for x in range(w):
+            if keep[y, x]:
+                vals0[r] = diff2[0, y, x]
+                vals1[r] = diff2[1, y, x]
+                r += 1
+    return cost_a, cost_b, keep, diff2, vals0, vals1
+
+
+@numba.njit(**_JIT)
+def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np.ndarray,
+              r0: int, c0: int) -> None:
+    """Write the cut into crops a, b [h,w] uint8: band pixels of the sub-crop at (r0, c0)
+    on the sink side (sink [h',w'] bool) become a's, the other band pixels b's."""
+    for y in range(sink.shape[0]):
+        for x in range(sink.shape[1]):
+            if band[y, x]:
+                to_a = sink[y, x]
+                crop_a[r0 + y, c0 + x] = 1 if to_a else 0
+                crop_b[r0 + y, c0 + x] = 0 if to_a else 1
+
+
+@numba.njit(**_JIT)
+def owners(crops: np.ndarray, ambiguous: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One pass over a view crop: single [P,h,w] bool (``single_owner``), its complement
+    as uint8 (the input of the distance transform: 0 at the person's own pixels), boxes
+    [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own
+    pixels, and the distinct positive labels of ambiguous [h,w] int16, ascending
+    (``labels_present``)."""
+    P, h, w = crops.shape
+    single = np.zeros((P, h, w), np.bool_)
+    other = np.ones((P, h, w), np.uint8)
+    boxes = np.zeros((P, 4), np.int64)
+    boxes[:, 0] = h
+    boxes[:, 2] = w
+    top = 0
+    for y in range(h):
+        for x in range(w):
+            a = ambiguous[y, x]
+            if a > top:
+                top = a
+            count = 0
+            last = 0
+            for k in range(P):
+                if crops[k, y, x]:
+                    count += 1
+                    last = k
+            if count == 1:
+                single[last, y, x] = True
+                other[last, y, x] = 0
+                boxes[last, 0] = min(boxes[last, 0], y)
+                boxes[last, 1] = max(boxes[last, 1], y + 1)
+                boxes[last, 2] = min(boxes[last, 2], x)
+                boxes[last, 3] = max(boxes[last, 3], x + 1)
+    seen = np.zeros(top + 1, np.bool_)
+    if top > 0:
+        for y in range(h):
+            for x in range(w):
+                seen[ambiguous[y, x]] = True
+    seen[0] = False
+    return single, other, boxes, np.flatnonzero(seen)
+
+
+@numba.njit(**_JIT)
+def sure_hist(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
+              present: np.ndarray, k: int, band: float, bins: int, hist: np.ndarray) -> None:
+    """``colour_hist`` of the pixels of ``sure_mask`` (person k's sure pixels), fused."""
+    h, w = ambiguous.shape
+    for y in range(h):
+        for x in range(w):
+            if not single[k, y, x] or ambiguous[y, x] != 0:
+                continue
+            ok = True
+            for j in range(present.shape[0]):
+                if j != k and present[j] and not dist[j, y, x] > band:
+                    ok = False
+                    break
+            if ok:
+                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
+                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
+                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
+                hist[(r * bins + g) * bins + b] += 1.0
+
+
+@numba.njit(**_JIT)
+def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
+               present: np.ndarray, band: float, bins: int, hist: np.ndarray) -> None:
+    """``sure_hist`` of every present person (present [P] bool) in one pass: hist [P,bins^3]."""
+    P, h, w = single.shape
+    for y in range(h):
+        for x in range(w):
+            if ambiguous[y, x] != 0:
+                continue
+            k = -1
+            for j in range(P):
+                if single[j, y, x]:
+                    k = j
+                    break
+            if k < 0 or not present[k]:
+                continue
+            ok = True
+            for j in range(P):
+                if j != k and present[j] and not dist[j, y, x] > band:
+                    ok = False
+                    break
+            if ok:
+                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
+                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
+                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
+                hist[k, (r * bins + g) * bins + b] += 1.0
