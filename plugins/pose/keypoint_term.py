@@ -44,9 +44,9 @@ of triangulated keypoints minus marker-based joint centres in those frames.
 only acts where the frame has keypoints; without keypoints the costs are bit for bit
 those without the term. Measured on the four studio sequences with the synthetic
 detector's default errors (``experiments/results/keypoint_term.md``): with weight 1 and
-``sigma_px`` 6 the MPJPE drops on every sequence, plugin and camera count run (e.g. 8
-cameras, ``blobs=keypoints``, seed 0: handshake 23.3 -> 19.6 mm, CMU 55.9 -> 32.8 mm;
-4 cameras: shoulder touch 162 -> 48 mm), so ``auto`` turns it on.
+``sigma_px`` 6 the MPJPE drops on every sequence, plugin and camera count run (mean of
+the four sequences, 8 cameras: keypoint blobs 32.5 -> 21.5 mm, colour blobs 29.1 ->
+21.6 mm; 4 cameras: 79.4 -> 36.1 mm and 144.3 -> 35.3 mm), so ``auto`` turns it on.
 
 Vectorised over particles, joints and views (one projection batch over the views, no
 Python loop over particles).
