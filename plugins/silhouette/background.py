@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
 import cv2
@@ -71,6 +72,7 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, SequenceInfo, SilhouetteStage
+from plugins.silhouette.kernels import keep_labels
 from plugins.silhouette.plates import PlateTest, estimate_plates
 from plugins.silhouette.regions import box_view_mask, keep_volume_regions
 
@@ -98,9 +100,14 @@ def _set_components(m: np.ndarray, lab: np.ndarray, stats: np.ndarray, ids: np.n
 
 
 def clean_mask(
-    mask: np.ndarray, open_px: int, close_px: int, fill_holes_area: int, min_area: int
+    mask: np.ndarray, open_px: int, close_px: int, fill_holes_area: int, min_area: int,
+    inside: np.ndarray | None = None, min_fraction: float = 0.0,
 ) -> np.ndarray:
-    """Morphological clean-up of one [H,W] bool mask (radii and areas in pixels)."""
+    """Morphological clean-up of one [H,W] bool mask (radii and areas in pixels).
+
+    With ``inside`` [H,W] bool, the result is also ``keep_volume_regions(result,
+    inside, min_fraction)``, from the labels of the small-region step (a compiled
+    kernel; the same mask as the two calls, with one labelling fewer)."""
     m = mask.astype(np.uint8)
     if open_px > 0:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
@@ -118,11 +125,20 @@ def clean_mask(
         hole = (area < fill_holes_area) & ~border
         hole[0] = False  # label 0 is the foreground itself here
         _set_components(box, lab, stats, np.flatnonzero(hole), 1)
-    if min_area > 0 and box.size:
+    if (min_area > 0 or inside is not None) and box.size:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(box, connectivity=8)
-        small = stats[:, cv2.CC_STAT_AREA] < min_area
-        small[0] = False
-        _set_components(box, lab, stats, np.flatnonzero(small), 0)
+        area = stats[:, cv2.CC_STAT_AREA]
+        if inside is None:
+            small = area < min_area
+            small[0] = False
+            _set_components(box, lab, stats, np.flatnonzero(small), 0)
+        else:
+            # removing whole components leaves the others as they are, so these labels
+            # are those keep_volume_regions would find again
+            keep = area >= min_area
+            keep[0] = False
+            keep_labels(lab, np.ascontiguousarray(area), keep, inside[y:y + h, x:x + w],
+                        float(min_fraction), box)
     return m.astype(bool)
 
 
@@ -163,6 +179,8 @@ class BackgroundSubtraction(SilhouetteStage):
             unless the plate's texture shows through (a shadow; 0 = off: every such
             darkening is a shadow).
         shadow_ncc: least texture correlation with the plate of a shadow (-1..1).
+        kernels: "numba" (compiled plate test and clean-up, 2 threads over the views)
+            or "numpy" (the reference code); the masks are the same.
     """
 
     def __init__(
@@ -197,6 +215,7 @@ class BackgroundSubtraction(SilhouetteStage):
         shadow_ncc: float = 0.6,
         online_every: int = 10,
         online_min_samples: int = 4,
+        kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
         super().__init__()
         if method not in METHODS:
@@ -248,6 +267,10 @@ class BackgroundSubtraction(SilhouetteStage):
                               f"{online_min_samples}")
         self.online_every = int(online_every)
         self.online_min_samples = int(online_min_samples)
+        if kernels not in ("numba", "numpy"):
+            raise ConfigError(f"silhouette.kernels must be numba or numpy, got {kernels!r}")
+        self.kernels = kernels
+        self._pool: ThreadPoolExecutor | None = None
         self.active = "mog2"
         self.estimates = None  # the PlateEstimate per camera when estimated
 
@@ -424,6 +447,9 @@ class BackgroundSubtraction(SilhouetteStage):
                 self._tests = [PlateTest(p) for p in self.plate]
                 if len(self._buffer) == self.median_window:
                     self._buffer = []  # the model is frozen from now on
+            if self.kernels == "numba":
+                self.frames_seen += 1
+                return self._plate_views(blurred)
             raw = [test(img, **thr, normalise=self.normalise_gain, **self.shadow,
                         noise_sigmas=self.noise_sigmas)
                    for test, img, thr
@@ -431,11 +457,30 @@ class BackgroundSubtraction(SilhouetteStage):
         self.frames_seen += 1
         return np.stack([self.cleanup(m, v) for v, m in enumerate(raw)])
 
+    def _plate_view(self, view: int, image: np.ndarray) -> np.ndarray:
+        """View ``view``'s final mask [H,W] bool against its plate (compiled kernels)."""
+        raw = self._tests[view](image, **self._thresholds[view],
+                                normalise=self.normalise_gain, **self.shadow,
+                                noise_sigmas=self.noise_sigmas, kernels="numba")
+        return self.cleanup(raw, view)
+
+    def _plate_views(self, images: list[np.ndarray]) -> np.ndarray:
+        """[N,H,W] bool: the plate test and clean-up of every view, on 2 threads (the
+        kernels and OpenCV release the GIL, so the views overlap)."""
+        if len(images) < 2:
+            return np.stack([self._plate_view(v, img) for v, img in enumerate(images)])
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(2, thread_name_prefix="silhouette")
+        return np.stack(list(self._pool.map(self._plate_view, range(len(images)), images)))
+
     def cleanup(self, mask: np.ndarray, view: int) -> np.ndarray:
         """Clean-up of view ``view``'s raw mask [H,W] bool: morphology, holes, small
         regions, then regions that do not look into the capture volume."""
-        m = clean_mask(mask, **self._clean[view])
         inside = self._inside[view]
+        if self.kernels == "numba":
+            return clean_mask(mask, **self._clean[view], inside=inside,
+                              min_fraction=self.volume_fraction)
+        m = clean_mask(mask, **self._clean[view])
         if inside is not None and m.any():
             m = keep_volume_regions(m, inside, self.volume_fraction)
         return m

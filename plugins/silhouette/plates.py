@@ -103,16 +103,20 @@ class PlateTest:
         mean = cv2.blur(grey, k)
         return mean, cv2.blur(grey * grey, k) - mean * mean
 
+    def _ncc_background(self, r: int) -> None:
+        """The grey background's box mean and variance over (2r+1)^2 windows, cached."""
+        if getattr(self, "_ncc_r", None) != r:
+            self._gb = self.b.mean(axis=-1)
+            self._gb_mean, self._gb_var = self._local(self._gb, r)
+            self._ncc_r = r
+
     def texture_ncc(self, image: np.ndarray, r: int = 2, var_floor: float = 9.0
                     ) -> np.ndarray:
         """[H,W] float32 normalised cross-correlation of the grey image [H,W,3] (float)
         with the grey background over (2r+1)^2 windows; 0 where either window has no
         texture (variance below ``var_floor`` grey levels^2). A shadow keeps the
         background's texture (high correlation), a shirt of a similar colour does not."""
-        if getattr(self, "_ncc_r", None) != r:
-            self._gb = self.b.mean(axis=-1)
-            self._gb_mean, self._gb_var = self._local(self._gb, r)
-            self._ncc_r = r
+        self._ncc_background(r)
         gi = image.mean(axis=-1)
         mi, vi = self._local(gi, r)
         cov = cv2.blur(gi * self._gb, (2 * r + 1,) * 2) - mi * self._gb_mean
@@ -122,7 +126,7 @@ class PlateTest:
     def __call__(self, image: np.ndarray, chroma_threshold, brightness_threshold,
                  shadow_min: float, bright_max: float, normalise: bool = False,
                  dim_max: float | None = None, shadow_ncc: float = 0.6,
-                 noise_sigmas: float = 0.0) -> np.ndarray:
+                 noise_sigmas: float = 0.0, kernels: str = "numpy") -> np.ndarray:
         """[H,W] bool foreground of an RGB image [H,W,3].
 
         ``normalise`` divides out the image's global per-channel gain against the
@@ -131,7 +135,15 @@ class PlateTest:
         chroma) as foreground unless the background's texture shows through them
         (``texture_ncc`` >= ``shadow_ncc``: a shadow): a dark grey shirt before a light
         grey wall is not a shadow. ``noise_sigmas`` > 0 raises both thresholds to that
-        many times the frame's noise against the background (``noise``)."""
+        many times the frame's noise against the background (``noise``).
+
+        ``kernels="numba"`` computes the same mask (bit for bit) with the compiled
+        kernels of ``plugins.silhouette.kernels`` for a uint8 image; this numpy code is
+        their reference (and runs for float images)."""
+        if kernels == "numba" and np.asarray(image).dtype == np.uint8:
+            return self._compiled(np.asarray(image), chroma_threshold,
+                                  brightness_threshold, shadow_min, bright_max, normalise,
+                                  dim_max, shadow_ncc, noise_sigmas)
         i = np.asarray(image).astype(np.float32)
         if normalise:
             i = i * (1.0 / self.gain(image))
@@ -156,6 +168,50 @@ class PlateTest:
                 dim &= cv2.dilate(self.texture_ncc(i), np.ones((3, 3), np.uint8)) < shadow_ncc
                 out_of_range |= dim
         return chroma | (out_of_range & differs)
+
+    def _compiled(self, image: np.ndarray, chroma_threshold, brightness_threshold,
+                  shadow_min: float, bright_max: float, normalise: bool,
+                  dim_max: float | None, shadow_ncc: float, noise_sigmas: float
+                  ) -> np.ndarray:
+        """``__call__`` with the compiled kernels (uint8 image [H,W,3]): the same
+        arithmetic, in fewer passes; the thresholds' numpy promotions are decided here
+        so that the kernels compare in the type the reference does."""
+        from plugins.silhouette import kernels as k
+
+        h, w = image.shape[:2]
+        step = max(1, int(np.ceil(np.sqrt(h * w / 20000))))  # gain's / noise's subsample
+        inv = np.ones(3, np.float32)
+        if normalise:
+            g = k.gain_medians(image, self.b, step)
+            g = np.clip(np.where(np.isfinite(g), g, 1.0), 0.5, 2.0).astype(np.float32)
+            inv = 1.0 / g
+        if noise_sigmas > 0:
+            floor = noise_sigmas * float(1.4826 * np.float32(
+                k.noise_median(image, inv, normalise, self.b, step)))
+            chroma_threshold = np.maximum(chroma_threshold, floor)
+            brightness_threshold = np.maximum(brightness_threshold, floor)
+        # the reference compares float32 terms with these; numpy promotes to float64 for
+        # a numpy float64 scalar or array and stays in float32 for a Python float
+        c2 = np.square(chroma_threshold)
+        c2 = np.asarray(c2).astype(np.result_type(self.bb, c2)).astype(np.float64)
+        bright32 = np.result_type(brightness_threshold, self.norm_b) == np.float32
+        bright = np.asarray(brightness_threshold, dtype=np.float64)
+        use_dim = dim_max is not None and dim_max > shadow_min
+        fg = np.empty((h, w), np.uint8)
+        dim = np.empty((h, w), np.uint8)
+        ndim = k.plate_test(image, inv, bool(normalise), self.b, self.bb, self.norm_b,
+                            np.broadcast_to(c2, (h, w)), np.broadcast_to(bright, (h, w)),
+                            bool(bright32), float(shadow_min), float(bright_max),
+                            float(dim_max) if use_dim else 0.0, fg, dim)
+        if ndim:  # the texture test, from OpenCV's box sums as texture_ncc has them
+            r = 2
+            self._ncc_background(r)
+            gi, gi2, gx = (np.empty((h, w), np.float32) for _ in range(3))
+            k.grey_terms(image, inv, bool(normalise), self._gb, gi, gi2, gx)
+            box = (2 * r + 1,) * 2
+            k.shadow_fill(dim, cv2.blur(gi, box), cv2.blur(gi2, box), cv2.blur(gx, box),
+                          self._gb_mean, self._gb_var, 9.0, float(shadow_ncc), fg)
+        return fg.view(bool)
 
 
 @dataclass

@@ -1,0 +1,228 @@
+"""Compiled kernels of the plate test and the clean-up (helper module, no plugin).
+
+``PlateTest.__call__`` (plugins/silhouette/plates.py) is the numpy reference; these
+kernels compute the same masks in fewer passes over the image (``silhouette.kernels``:
+``numba``, the default, or ``numpy``):
+
+- ``gain_medians``: the per-channel median ratio of the image to the background on the
+  pixel subsample (``PlateTest.gain``).
+- ``noise_median``: the median RGB distance of the normalised image to the background on
+  the subsample (``PlateTest.noise``).
+- ``plate_test``: one pass per pixel: gain division, brightness I.B, |I|^2, the chroma
+  and brightness distortion tests, the dim-pixel candidates, and the grey images the
+  shadow's texture test needs (only when some pixel is dim).
+- ``shadow_fill``: at the dim pixels only, the texture correlation (``texture_ncc``) of
+  the 3x3 neighbourhood from OpenCV's box sums, its maximum (``cv2.dilate``) and the
+  foreground where it is below ``shadow_ncc``.
+- ``keep_labels``: the clean-up's last step (``keep_volume_regions``) on the labels of
+  the small-region step, so the image is labelled once instead of twice.
+
+Every float operation is done in the type and order the numpy / OpenCV reference does it
+(float32 products summed channel 0, 1, 2; thresholds compared in the type numpy promotes
+them to), so the masks are bit for bit the reference's. The kernels hold no GIL
+(``nogil``), so views can run on threads.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["gain_medians", "keep_labels", "noise_median", "plate_test", "shadow_fill"]
+
+_F32 = np.float32
+
+
+@numba.njit(cache=True, nogil=True)
+def _median32(x: np.ndarray) -> np.float32:
+    """Median of a 1-D float32 array as ``np.median`` gives it (the mean of the two middle
+    values, in float32, for an even count). Sorts ``x`` in place."""
+    x.sort()
+    n = x.size
+    if n % 2:
+        return x[n // 2]
+    return (x[n // 2 - 1] + x[n // 2]) / _F32(2.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def gain_medians(image: np.ndarray, b: np.ndarray, step: int) -> np.ndarray:
+    """[3] float32 median over the subsample ``[::step, ::step]`` of (image + 1) / b per
+    channel (``PlateTest.gain`` before its clipping); image [H,W,3] uint8, b [H,W,3]
+    float32 (the background + 1)."""
+    h, w = image.shape[0], image.shape[1]
+    nh = (h + step - 1) // step
+    nw = (w + step - 1) // step
+    r = np.empty((3, nh * nw), np.float32)
+    k = 0
+    for y in range(0, h, step):
+        for x in range(0, w, step):
+            for c in range(3):
+                r[c, k] = (_F32(image[y, x, c]) + _F32(1.0)) / b[y, x, c]
+            k += 1
+    out = np.empty(3, np.float32)
+    for c in range(3):
+        out[c] = _median32(r[c].copy())
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def noise_median(image: np.ndarray, inv_gain: np.ndarray, normalise: bool,
+                 b: np.ndarray, step: int) -> np.float32:
+    """float32 median over the subsample of |I + 1 - b| (RGB distance, float32), with I the
+    image [H,W,3] uint8 times ``inv_gain`` [3] float32 when ``normalise``
+    (``PlateTest.noise`` before its 1.4826 factor)."""
+    h, w = image.shape[0], image.shape[1]
+    nh = (h + step - 1) // step
+    nw = (w + step - 1) // step
+    d = np.empty(nh * nw, np.float32)
+    k = 0
+    for y in range(0, h, step):
+        for x in range(0, w, step):
+            s = _F32(0.0)
+            for c in range(3):
+                v = _F32(image[y, x, c])
+                if normalise:
+                    v = v * inv_gain[c]
+                e = (v + _F32(1.0)) - b[y, x, c]
+                s = s + e * e
+            d[k] = np.sqrt(s)
+            k += 1
+    return _median32(d)
+
+
+@numba.njit(cache=True, nogil=True)
+def plate_test(image: np.ndarray, inv_gain: np.ndarray, normalise: bool, b: np.ndarray,
+               bb: np.ndarray, norm_b: np.ndarray, chroma2: np.ndarray,
+               bright: np.ndarray, bright32: bool, shadow_min: float, bright_max: float,
+               dim_max: float, fg: np.ndarray, dim: np.ndarray) -> int:
+    """The per-pixel plate test, one pass (see ``PlateTest.__call__``).
+
+    Args:
+        image: [H,W,3] uint8 RGB.
+        inv_gain: [3] float32, 1 / gain (used when ``normalise``).
+        b, bb, norm_b: the background + 1 [H,W,3], |B|^2 and |B| [H,W], float32.
+        chroma2: [H,W] float64 squared chroma threshold, already rounded to the type the
+            reference compares in (a broadcast scalar is fine).
+        bright: [H,W] float64 brightness threshold (grey levels); ``bright32``: the
+            reference multiplies it by |B| in float32 (else in float64).
+        shadow_min, bright_max, dim_max: shares of the background's brightness (dim_max
+            0 = no dim test).
+        fg, dim: [H,W] uint8 outputs: the foreground without the dim pixels, and the dim
+            pixels that are foreground unless the background's texture shows through.
+
+    Returns:
+        the number of dim pixels.
+    """
+    h, w = image.shape[0], image.shape[1]
+    smin = _F32(shadow_min)
+    bmax = _F32(bright_max)
+    dmax = _F32(dim_max)
+    use_dim = dim_max > 0
+    ndim = 0
+    for y in range(h):
+        for x in range(w):
+            i0 = _F32(image[y, x, 0])
+            i1 = _F32(image[y, x, 1])
+            i2 = _F32(image[y, x, 2])
+            if normalise:
+                i0 = i0 * inv_gain[0]
+                i1 = i1 * inv_gain[1]
+                i2 = i2 * inv_gain[2]
+            ib = (i0 * b[y, x, 0] + i1 * b[y, x, 1]) + i2 * b[y, x, 2]
+            ii = (i0 * i0 + i1 * i1) + i2 * i2
+            q = bb[y, x]
+            chroma = np.float64(ii - ib * ib / q) > chroma2[y, x]
+            oor = (ib < smin * q) or (ib > bmax * q)
+            t = bright[y, x]
+            if bright32:
+                rhs = np.float64(_F32(t) * norm_b[y, x])
+            else:
+                rhs = t * np.float64(norm_b[y, x])
+            differs = np.float64(abs(ib - q)) > rhs
+            f = chroma or (oor and differs)
+            fg[y, x] = f
+            d = use_dim and (not f) and differs and (ib < dmax * q)
+            dim[y, x] = d
+            ndim += d
+    return ndim
+
+
+@numba.njit(cache=True, nogil=True)
+def grey_terms(image: np.ndarray, inv_gain: np.ndarray, normalise: bool,
+               gb: np.ndarray, gi: np.ndarray, gi2: np.ndarray, gx: np.ndarray) -> None:
+    """The grey image of the normalised image [H,W,3] uint8 (the channel mean, float32)
+    and its products with itself and with the grey background ``gb`` [H,W] float32, for
+    the box sums of ``texture_ncc``; outputs [H,W] float32."""
+    h, w = image.shape[0], image.shape[1]
+    for y in range(h):
+        for x in range(w):
+            i0 = _F32(image[y, x, 0])
+            i1 = _F32(image[y, x, 1])
+            i2 = _F32(image[y, x, 2])
+            if normalise:
+                i0 = i0 * inv_gain[0]
+                i1 = i1 * inv_gain[1]
+                i2 = i2 * inv_gain[2]
+            g = ((i0 + i1) + i2) / _F32(3.0)
+            gi[y, x] = g
+            gi2[y, x] = g * g
+            gx[y, x] = g * gb[y, x]
+
+
+@numba.njit(cache=True, nogil=True)
+def _ncc(y: int, x: int, mi: np.ndarray, s2: np.ndarray, sx: np.ndarray,
+         gb_mean: np.ndarray, gb_var: np.ndarray, var_floor: np.float32) -> np.float32:
+    m = mi[y, x]
+    vi = s2[y, x] - m * m
+    cov = sx[y, x] - m * gb_mean[y, x]
+    if vi > var_floor and gb_var[y, x] > var_floor:
+        return cov / np.sqrt(max(vi * gb_var[y, x], _F32(1e-6)))
+    return _F32(0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def shadow_fill(dim: np.ndarray, mi: np.ndarray, s2: np.ndarray, sx: np.ndarray,
+                gb_mean: np.ndarray, gb_var: np.ndarray, var_floor: float,
+                shadow_ncc: float, fg: np.ndarray) -> None:
+    """fg[dim & (3x3 max of the texture correlation < shadow_ncc)] = 1, in place.
+
+    ``mi``, ``s2``, ``sx`` [H,W] float32 are OpenCV's box means of the grey image, its
+    square and its product with the grey background; ``gb_mean``, ``gb_var`` the
+    background's box mean and variance (as ``PlateTest.texture_ncc``, whose float32
+    arithmetic this repeats at the dim pixels' neighbourhoods only)."""
+    h, w = dim.shape
+    vf = _F32(var_floor)
+    thr = _F32(shadow_ncc)
+    for y in range(h):
+        for x in range(w):
+            if not dim[y, x]:
+                continue
+            best = _F32(-np.inf)
+            for yy in range(max(0, y - 1), min(h, y + 2)):
+                for xx in range(max(0, x - 1), min(w, x + 2)):
+                    v = _ncc(yy, xx, mi, s2, sx, gb_mean, gb_var, vf)
+                    if v > best:
+                        best = v
+            if best < thr:
+                fg[y, x] = 1
+
+
+@numba.njit(cache=True, nogil=True)
+def keep_labels(lab: np.ndarray, area: np.ndarray, keep_in: np.ndarray,
+                inside: np.ndarray, min_fraction: float, out: np.ndarray) -> None:
+    """out = keep[lab] with keep = keep_in & (hits >= min_fraction * area) (float64) and
+    hits the labels' pixels in ``inside`` [H,W] bool; lab [H,W] int32, area [n] int32,
+    keep_in [n] bool (label 0 is background), out [H,W] uint8 (same box as lab)."""
+    n = area.size
+    hits = np.zeros(n, np.int64)
+    h, w = lab.shape
+    for y in range(h):
+        for x in range(w):
+            if inside[y, x]:
+                hits[lab[y, x]] += 1
+    keep = np.zeros(n, np.uint8)
+    for c in range(1, n):
+        keep[c] = keep_in[c] and np.float64(hits[c]) >= min_fraction * np.float64(area[c])
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = keep[lab[y, x]]
