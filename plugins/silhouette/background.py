@@ -271,6 +271,7 @@ class BackgroundSubtraction(SilhouetteStage):
             raise ConfigError(f"silhouette.kernels must be numba or numpy, got {kernels!r}")
         self.kernels = kernels
         self._pool: ThreadPoolExecutor | None = None
+        self._threads = 2  # views in parallel (kernels=numba); 1 = in the calling thread
         self.active = "mog2"
         self.estimates = None  # the PlateEstimate per camera when estimated
 
@@ -467,10 +468,10 @@ class BackgroundSubtraction(SilhouetteStage):
     def _plate_views(self, images: list[np.ndarray]) -> np.ndarray:
         """[N,H,W] bool: the plate test and clean-up of every view, on 2 threads (the
         kernels and OpenCV release the GIL, so the views overlap)."""
-        if len(images) < 2:
+        if len(images) < 2 or self._threads < 2:
             return np.stack([self._plate_view(v, img) for v, img in enumerate(images)])
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(2, thread_name_prefix="silhouette")
+            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="silhouette")
         return np.stack(list(self._pool.map(self._plate_view, range(len(images)), images)))
 
     def cleanup(self, mask: np.ndarray, view: int) -> np.ndarray:

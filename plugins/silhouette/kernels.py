@@ -34,14 +34,44 @@ _F32 = np.float32
 
 
 @numba.njit(cache=True, nogil=True)
+def _select(x: np.ndarray, k: int) -> np.float32:
+    """The k-th smallest value of a 1-D float array (no NaN), by quickselect (Hoare
+    partition, middle pivot); reorders ``x`` in place so that x[:k] <= x[k] <= x[k+1:]."""
+    lo, hi = 0, x.size - 1
+    while lo < hi:
+        pivot = x[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while x[i] < pivot:
+                i += 1
+            while x[j] > pivot:
+                j -= 1
+            if i <= j:
+                x[i], x[j] = x[j], x[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return x[k]
+
+
+@numba.njit(cache=True, nogil=True)
 def _median32(x: np.ndarray) -> np.float32:
     """Median of a 1-D float32 array as ``np.median`` gives it (the mean of the two middle
-    values, in float32, for an even count). Sorts ``x`` in place."""
-    x.sort()
+    values, in float32, for an even count); reorders ``x`` in place."""
     n = x.size
+    hi = _select(x, n // 2)
     if n % 2:
-        return x[n // 2]
-    return (x[n // 2 - 1] + x[n // 2]) / _F32(2.0)
+        return hi
+    lo = x[0]
+    for t in range(1, n // 2):  # the largest value left of the upper middle one
+        if x[t] > lo:
+            lo = x[t]
+    return (lo + hi) / _F32(2.0)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -61,7 +91,7 @@ def gain_medians(image: np.ndarray, b: np.ndarray, step: int) -> np.ndarray:
             k += 1
     out = np.empty(3, np.float32)
     for c in range(3):
-        out[c] = _median32(r[c].copy())
+        out[c] = _median32(r[c])
     return out
 
 
