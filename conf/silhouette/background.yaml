@@ -28,4 +28,4 @@ dim_max: 0.8              # darker than this share of the plate (same chroma) is
 shadow_ncc: 0.6           # least texture correlation of a shadow with the plate
 online_every: 10          # online: a sample every this many frames (spacing doubles when plate_samples are full)
 online_min_samples: 4     # online: samples before the first plate estimate (MOG2 until then)
-kernels: numba            # numba: compiled plate test and clean-up (2 threads over the views) | numpy: the reference code; same masks
+kernels: numba            # numba: compiled plate test and clean-up | numpy: the reference code; the same masks

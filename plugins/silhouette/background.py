@@ -179,8 +179,8 @@ class BackgroundSubtraction(SilhouetteStage):
             unless the plate's texture shows through (a shadow; 0 = off: every such
             darkening is a shadow).
         shadow_ncc: least texture correlation with the plate of a shadow (-1..1).
-        kernels: "numba" (compiled plate test and clean-up, 2 threads over the views)
-            or "numpy" (the reference code); the masks are the same.
+        kernels: "numba" (compiled plate test and clean-up) or "numpy" (the reference
+            code); the masks are the same, bit for bit.
     """
 
     def __init__(
@@ -271,7 +271,10 @@ class BackgroundSubtraction(SilhouetteStage):
             raise ConfigError(f"silhouette.kernels must be numba or numpy, got {kernels!r}")
         self.kernels = kernels
         self._pool: ThreadPoolExecutor | None = None
-        self._threads = 2  # views in parallel (kernels=numba); 1 = in the calling thread
+        # views on this many threads (kernels=numba; the kernels hold no GIL): 1, since a
+        # second thread gained nothing on the shared 2-core machine
+        # (experiments/silhouette_kernels.py measures both)
+        self._threads = 1
         self.active = "mog2"
         self.estimates = None  # the PlateEstimate per camera when estimated
 
@@ -466,8 +469,8 @@ class BackgroundSubtraction(SilhouetteStage):
         return self.cleanup(raw, view)
 
     def _plate_views(self, images: list[np.ndarray]) -> np.ndarray:
-        """[N,H,W] bool: the plate test and clean-up of every view, on 2 threads (the
-        kernels and OpenCV release the GIL, so the views overlap)."""
+        """[N,H,W] bool: the plate test and clean-up of every view (on ``_threads``
+        threads: the kernels and OpenCV release the GIL, so views can overlap)."""
         if len(images) < 2 or self._threads < 2:
             return np.stack([self._plate_view(v, img) for v, img in enumerate(images)])
         if self._pool is None:
