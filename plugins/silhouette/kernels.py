@@ -124,7 +124,8 @@ def noise_median(image: np.ndarray, inv_gain: np.ndarray, normalise: bool,
 def plate_test(image: np.ndarray, inv_gain: np.ndarray, normalise: bool, b: np.ndarray,
                bb: np.ndarray, norm_b: np.ndarray, chroma2: np.ndarray,
                bright: np.ndarray, bright32: bool, shadow_min: float, bright_max: float,
-               dim_max: float, fg: np.ndarray, dim: np.ndarray) -> int:
+               dim_max: float, fg: np.ndarray, dim: np.ndarray, gb: np.ndarray,
+               gi: np.ndarray, gi2: np.ndarray, gx: np.ndarray) -> int:
     """The per-pixel plate test, one pass (see ``PlateTest.__call__``).
 
     Args:
@@ -139,6 +140,10 @@ def plate_test(image: np.ndarray, inv_gain: np.ndarray, normalise: bool, b: np.n
             0 = no dim test).
         fg, dim: [H,W] uint8 outputs: the foreground without the dim pixels, and the dim
             pixels that are foreground unless the background's texture shows through.
+        gb: [H,W] float32 grey background; gi, gi2, gx: [H,W] float32 outputs (with the
+            dim test only): the grey image, its square and its product with ``gb``, for
+            the box sums of ``texture_ncc`` (the grey image is the channel mean of the
+            normalised image, float32, as ``image.mean(axis=-1)``).
 
     Returns:
         the number of dim pixels.
@@ -174,29 +179,12 @@ def plate_test(image: np.ndarray, inv_gain: np.ndarray, normalise: bool, b: np.n
             d = use_dim and (not f) and differs and (ib < dmax * q)
             dim[y, x] = d
             ndim += d
+            if use_dim:
+                g = ((i0 + i1) + i2) / _F32(3.0)
+                gi[y, x] = g
+                gi2[y, x] = g * g
+                gx[y, x] = g * gb[y, x]
     return ndim
-
-
-@numba.njit(cache=True, nogil=True)
-def grey_terms(image: np.ndarray, inv_gain: np.ndarray, normalise: bool,
-               gb: np.ndarray, gi: np.ndarray, gi2: np.ndarray, gx: np.ndarray) -> None:
-    """The grey image of the normalised image [H,W,3] uint8 (the channel mean, float32)
-    and its products with itself and with the grey background ``gb`` [H,W] float32, for
-    the box sums of ``texture_ncc``; outputs [H,W] float32."""
-    h, w = image.shape[0], image.shape[1]
-    for y in range(h):
-        for x in range(w):
-            i0 = _F32(image[y, x, 0])
-            i1 = _F32(image[y, x, 1])
-            i2 = _F32(image[y, x, 2])
-            if normalise:
-                i0 = i0 * inv_gain[0]
-                i1 = i1 * inv_gain[1]
-                i2 = i2 * inv_gain[2]
-            g = ((i0 + i1) + i2) / _F32(3.0)
-            gi[y, x] = g
-            gi2[y, x] = g * g
-            gx[y, x] = g * gb[y, x]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -199,15 +199,18 @@ class PlateTest:
         use_dim = dim_max is not None and dim_max > shadow_min
         fg = np.empty((h, w), np.uint8)
         dim = np.empty((h, w), np.uint8)
+        r = 2  # texture_ncc's window radius
+        if use_dim:
+            self._ncc_background(r)
+            gi, gi2, gx = (np.empty((h, w), np.float32) for _ in range(3))
+        else:
+            gi = gi2 = gx = np.empty((1, 1), np.float32)
         ndim = k.plate_test(image, inv, bool(normalise), self.b, self.bb, self.norm_b,
                             np.broadcast_to(c2, (h, w)), np.broadcast_to(bright, (h, w)),
                             bool(bright32), float(shadow_min), float(bright_max),
-                            float(dim_max) if use_dim else 0.0, fg, dim)
+                            float(dim_max) if use_dim else 0.0, fg, dim,
+                            self._gb if use_dim else gi, gi, gi2, gx)
         if ndim:  # the texture test, from OpenCV's box sums as texture_ncc has them
-            r = 2
-            self._ncc_background(r)
-            gi, gi2, gx = (np.empty((h, w), np.float32) for _ in range(3))
-            k.grey_terms(image, inv, bool(normalise), self._gb, gi, gi2, gx)
             box = (2 * r + 1,) * 2
             k.shadow_fill(dim, cv2.blur(gi, box), cv2.blur(gi2, box), cv2.blur(gx, box),
                           self._gb_mean, self._gb_var, 9.0, float(shadow_ncc), fg)
