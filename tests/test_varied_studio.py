@@ -5,7 +5,7 @@ the default studio datasets render the same images as before the variations exis
 from __future__ import annotations
 
 import functools
-import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,22 +46,45 @@ def changed(a: np.ndarray, b: np.ndarray, tol: int = 8) -> np.ndarray:
 
 # ------------------------------------------------------------------ default studio unchanged
 
-# sha256 (first 16 hex) of images + label maps, recorded before the variations were added
-DEFAULT_HASHES = {
-    ("synthetic_handshake", 0): "05a15296f64ddd9c",
-    ("synthetic_handshake", 7): "9cda03b0d2e29b9d",
-    ("synthetic_kick", 10): "3d77a6923a5301eb",
-}
-DEFAULT_PLATE_HASH = "9354c85dfef74dac"
+# The default studio's frames, summarised (``_summary``) in tests/data/default_studio.npz:
+# exact hashes of the images differ between CPUs (numpy's vectorised sin/exp/sqrt differ
+# in the last bits between instruction sets), so the reference holds per-view block means
+# and label counts, compared with tolerances far below any change a person could see.
+# Rewrite it only for an intended change of the default studio:
+#     python -m tests.test_varied_studio
+REFERENCE = Path(__file__).parent / "data" / "default_studio.npz"
+DEFAULT_FRAMES = (("synthetic_handshake", 0), ("synthetic_handshake", 7), ("synthetic_kick", 10))
+BLOCK = 16
 
 
-@pytest.mark.parametrize("name,index", sorted(DEFAULT_HASHES))
-def test_default_studio_renders_the_same_images(name, index):
+def _summary(name: str, index: int) -> dict[str, np.ndarray]:
+    """Block means [N,H/16,W/16,3] of the images, label pixel counts [N,L] and block means
+    of the plate, float64."""
     ds = _default(name)
     f = ds[index]
-    h = hashlib.sha256(f.images.tobytes() + f.gt.label_maps.tobytes()).hexdigest()[:16]
-    assert h == DEFAULT_HASHES[(name, index)]
-    assert hashlib.sha256(ds.background().tobytes()).hexdigest()[:16] == DEFAULT_PLATE_HASH
+
+    def blocks(img: np.ndarray) -> np.ndarray:
+        n, h, w, c = img.shape
+        return img.reshape(n, h // BLOCK, BLOCK, w // BLOCK, BLOCK, c).astype(np.float64) \
+            .mean(axis=(2, 4))
+
+    labels = f.gt.label_maps
+    counts = np.stack([np.bincount(v.ravel(), minlength=4)[:4] for v in labels])
+    return {"images": blocks(f.images), "labels": counts.astype(np.float64),
+            "plate": blocks(ds.background())}
+
+
+@pytest.mark.parametrize("name,index", DEFAULT_FRAMES)
+def test_default_studio_renders_the_same_images(name, index):
+    ref = np.load(REFERENCE)
+    got = _summary(name, index)
+    key = f"{name}_{index}"
+    # a block mean moves by well under 0.5 grey levels from rounding; a changed colour,
+    # light, pose or camera moves many by tens
+    np.testing.assert_allclose(got["images"], ref[f"{key}_images"], atol=0.5, rtol=0)
+    np.testing.assert_allclose(got["plate"], ref[f"{key}_plate"], atol=0.5, rtol=0)
+    # label pixels per person and view: within 0.2 % (edge pixels of the silhouettes)
+    np.testing.assert_allclose(got["labels"], ref[f"{key}_labels"], rtol=2e-3, atol=20)
 
 
 # ------------------------------------------------------------------ the draw
@@ -281,3 +304,9 @@ def test_generalisation_script_writes_its_tables(tmp_path):
     # a stage parameter that does not exist stops before any run, exit status 2
     assert mod.main(["--variations", "2", "--out", str(tmp_path), "--pipeline",
                      "blobs.no_such_key=1"]) == 2
+
+
+if __name__ == "__main__":  # rewrite the default studio's reference summary
+    out = {f"{n}_{i}_{k}": v for n, i in DEFAULT_FRAMES for k, v in _summary(n, i).items()}
+    np.savez_compressed(REFERENCE, **out)
+    print(f"wrote {REFERENCE}")
