@@ -72,9 +72,9 @@ from framework.data import MultiViewFrame, PersonPose
 from framework.diagnostics import DiagnosticsConfig, RunDiagnostics, blank_result
 from framework.errors import ArgParser, ConfigError, DataError
 from framework.geometry import CameraRig
-from framework.pipeline import check_requirements
-from framework.registry import NONE, Registry, _plain, default_registry
-from framework.stages import STAGE_TABLE, FrameResult, SequenceInfo, Stage, StageSpec
+from framework.pipeline import build_frame_stages
+from framework.registry import Registry, _plain, default_registry
+from framework.stages import FrameResult, SequenceInfo, Stage, StageSpec
 
 __all__ = ["CaptureThread", "FrameAssembler", "LiveCounters", "LiveRunner", "LiveStats",
            "OnlineSmoother", "TimedFrame", "build_live_stages", "main", "open_capture",
@@ -429,21 +429,9 @@ class OnlineSmoother:
 
 def build_live_stages(cfg: Mapping[str, Any], registry: Registry
                       ) -> list[tuple[StageSpec, Stage]]:
-    """The enabled per-frame stages in ``STAGE_TABLE`` order, built as the offline runner
-    builds them (``framework.pipeline.build_stages`` without the dataset)."""
-    stages: list[tuple[StageSpec, Stage]] = []
-    seed = int(cfg.get("seed", 0))
-    for spec in STAGE_TABLE[1:]:
-        scfg = cfg.get(spec.name)
-        if scfg is None or scfg.get("name", NONE) == NONE:
-            continue
-        obj = registry.build(spec.name, scfg, seed=seed)
-        if not isinstance(obj, spec.base):
-            raise ConfigError(f"{spec.name} plugin {scfg['name']!r} returned "
-                              f"{type(obj).__name__}, not a {spec.base.__name__}")
-        stages.append((spec, obj))
-    check_requirements(stages, cfg)
-    return stages
+    """The enabled per-frame stages, built as the offline runner builds them
+    (``framework.pipeline.build_frame_stages``)."""
+    return build_frame_stages(cfg, registry)
 
 
 def live_config(cfg: Mapping[str, Any], plates: bool) -> dict[str, Any]:

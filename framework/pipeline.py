@@ -235,6 +235,14 @@ def build_stages(
     dataset = registry.build("dataset", cfg["dataset"], seed=seed)
     if not isinstance(dataset, Dataset):
         raise ConfigError(f"dataset plugin {cfg['dataset']['name']!r} did not return a Dataset")
+    return dataset, build_frame_stages(cfg, registry)
+
+
+def build_frame_stages(cfg: Mapping[str, Any], registry: Registry
+                       ) -> list[tuple[StageSpec, Stage]]:
+    """The enabled per-frame stages in ``STAGE_TABLE`` order (no dataset: the live mode's
+    frames come from cameras), their requirements checked (``check_requirements``)."""
+    seed = int(cfg.get("seed", 0))
     stages: list[tuple[StageSpec, Stage]] = []
     for spec in STAGE_TABLE[1:]:
         scfg = cfg.get(spec.name)
@@ -248,7 +256,7 @@ def build_stages(
             )
         stages.append((spec, obj))
     check_requirements(stages, cfg)
-    return dataset, stages
+    return stages
 
 
 def check_requirements(stages: list[tuple[StageSpec, Stage]], cfg: Mapping[str, Any]) -> None:
