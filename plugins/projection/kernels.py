@@ -330,6 +330,16 @@ def single_owner(crops: np.ndarray) -> np.ndarray:
     return out
 
 
+@numba.njit(**_JIT, inline="always")
+def colour_bin(rgb: np.ndarray, y: int, x: int, bins: int) -> int:
+    """The colour bin of pixel (y, x) of rgb [h,w,3] uint8: (r*bins + g)*bins + b, each
+    channel quantised by ``c * bins >> 8`` (``Visible._codes``)."""
+    r = (np.int64(rgb[y, x, 0]) * bins) >> 8
+    g = (np.int64(rgb[y, x, 1]) * bins) >> 8
+    b = (np.int64(rgb[y, x, 2]) * bins) >> 8
+    return (r * bins + g) * bins + b
+
+
 @numba.njit(**_JIT)
 def colour_hist(rgb: np.ndarray, mask: np.ndarray, bins: int, hist: np.ndarray) -> None:
     """Add to hist [bins^3] float64 one count per pixel of rgb [h,w,3] uint8 where
@@ -338,31 +348,7 @@ def colour_hist(rgb: np.ndarray, mask: np.ndarray, bins: int, hist: np.ndarray) 
     for y in range(mask.shape[0]):
         for x in range(mask.shape[1]):
             if mask[y, x]:
-                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
-                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
-                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
-                hist[(r * bins + g) * bins + b] += 1.0
-
-
-@numba.njit(**_JIT)
-def sure_mask(single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray, present: np.ndarray,
-              k: int, band: float) -> np.ndarray:
-    """bool [h,w]: pixels person k holds alone (single [P,h,w]), whose rays cross nobody
-    behind (ambiguous [h,w] == 0) and farther than ``band`` from every other present
-    person's own pixels (dist [P,h,w] float32, present [P] bool)."""
-    h, w = ambiguous.shape
-    out = np.zeros((h, w), np.bool_)
-    for y in range(h):
-        for x in range(w):
-            if not single[k, y, x] or ambiguous[y, x] != 0:
-                continue
-            ok = True
-            for j in range(present.shape[0]):
-                if j != k and present[j] and not dist[j, y, x] > band:
-                    ok = False
-                    break
-            out[y, x] = ok
-    return out
+                hist[colour_bin(rgb, y, x, bins)] += 1.0
 
 
 @numba.njit(**_JIT)
@@ -604,30 +590,12 @@ def owners(crops: np.ndarray, ambiguous: np.ndarray
 
 
 @numba.njit(**_JIT)
-def sure_hist(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
-              present: np.ndarray, k: int, band: float, bins: int, hist: np.ndarray) -> None:
-    """``colour_hist`` of the pixels of ``sure_mask`` (person k's sure pixels), fused."""
-    h, w = ambiguous.shape
-    for y in range(h):
-        for x in range(w):
-            if not single[k, y, x] or ambiguous[y, x] != 0:
-                continue
-            ok = True
-            for j in range(present.shape[0]):
-                if j != k and present[j] and not dist[j, y, x] > band:
-                    ok = False
-                    break
-            if ok:
-                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
-                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
-                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
-                hist[(r * bins + g) * bins + b] += 1.0
-
-
-@numba.njit(**_JIT)
 def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
                present: np.ndarray, band: float, bins: int, hist: np.ndarray) -> None:
-    """``sure_hist`` of every present person (present [P] bool) in one pass: hist [P,bins^3]."""
+    """``colour_hist`` of every present person's sure pixels in one pass (hist [P,bins^3]):
+    pixels person k holds alone (single [P,h,w]), whose rays cross nobody behind
+    (ambiguous [h,w] == 0) and farther than ``band`` from every other present person's own
+    pixels (dist [P,h,w] float32, present [P] bool)."""
     P, h, w = single.shape
     for y in range(h):
         for x in range(w):
@@ -646,7 +614,4 @@ def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist:
                     ok = False
                     break
             if ok:
-                r = (np.int64(rgb[y, x, 0]) * bins) >> 8
-                g = (np.int64(rgb[y, x, 1]) * bins) >> 8
-                b = (np.int64(rgb[y, x, 2]) * bins) >> 8
-                hist[k, (r * bins + g) * bins + b] += 1.0
+                hist[k, colour_bin(rgb, y, x, bins)] += 1.0
