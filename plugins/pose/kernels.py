@@ -115,6 +115,43 @@ def pairwise_sum(a: np.ndarray, start: int, n: int) -> float:
 
 
 # ----------------------------------------------------------------------- body points
+@numba.njit(**_JIT, inline="always")
+def joint_step(rot: np.ndarray, pos: np.ndarray, j: int, par: int, offsets: np.ndarray,
+               prm: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
+               dof_axis: np.ndarray, dof_sign: np.ndarray) -> None:
+    """Joint j's world rotation rot[j] [3,3] and position pos[j] [3] from its parent's
+    (``par``; < 0: the root, at prm[0:3]) and the pose prm [33], in place: the parent's
+    frame moved by the offset (only its nonzero axes, as the reference), then each
+    elementary rotation applied to two columns (``BodyModel.frames``' arithmetic)."""
+    if par < 0:
+        for r in range(3):
+            for c in range(3):
+                rot[j, r, c] = 1.0 if r == c else 0.0
+            pos[j, r] = prm[r]
+    else:
+        for r in range(3):
+            v = pos[par, r]
+            for c in range(3):
+                o = offsets[j, c]
+                if o != 0.0:
+                    v += rot[par, r, c] * o
+            pos[j, r] = v
+            for c in range(3):
+                rot[j, r, c] = rot[par, r, c]
+    for q in range(dof_ptr[j], dof_ptr[j + 1]):
+        idx = dof_idx[q]
+        ax = dof_axis[q]
+        ang = prm[idx]
+        cs = math.cos(ang)
+        sn = math.sin(ang) * dof_sign[idx - 3]
+        ca, cb = (ax + 1) % 3, (ax + 2) % 3
+        for r in range(3):
+            va, vb = rot[j, r, ca], rot[j, r, cb]
+            tmp = va * sn
+            rot[j, r, ca] = va * cs + vb * sn
+            rot[j, r, cb] = vb * cs - tmp
+
+
 @numba.njit(**_JIT)
 def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
                 offsets: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
@@ -163,34 +200,8 @@ def body_points(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
             j = joints[jj]
             if p > 0 and still[j]:
                 continue
-            par = parents[j]
-            if par < 0:
-                for r in range(3):
-                    for c in range(3):
-                        rot[j, r, c] = 1.0 if r == c else 0.0
-                    pos[j, r] = params[p, r]
-            else:
-                for r in range(3):
-                    v = pos[par, r]
-                    for c in range(3):
-                        o = offsets[j, c]
-                        if o != 0.0:  # only the offset's nonzero axes, as the reference
-                            v += rot[par, r, c] * o
-                    pos[j, r] = v
-                    for c in range(3):
-                        rot[j, r, c] = rot[par, r, c]
-            for q in range(dof_ptr[j], dof_ptr[j + 1]):
-                idx = dof_idx[q]
-                ax = dof_axis[q]
-                ang = params[p, idx]
-                cs = math.cos(ang)
-                sn = math.sin(ang) * dof_sign[idx - 3]
-                ca, cb = (ax + 1) % 3, (ax + 2) % 3
-                for r in range(3):
-                    va, vb = rot[j, r, ca], rot[j, r, cb]
-                    tmp = va * sn
-                    rot[j, r, ca] = va * cs + vb * sn
-                    rot[j, r, cb] = vb * cs - tmp
+            joint_step(rot, pos, j, parents[j], offsets, params[p], dof_ptr, dof_idx,
+                       dof_axis, dof_sign)
         for i in range(m):
             f = pt_frames[i]
             l0, l1, l2 = pt_locs[i, 0], pt_locs[i, 1], pt_locs[i, 2]
@@ -215,32 +226,8 @@ def joint_frames(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
     rot = np.zeros((nj, 3, 3))
     pos = np.zeros((nj, 3))
     for j in range(nj):
-        par = parents[j]
-        if par < 0:
-            for r in range(3):
-                rot[j, r, r] = 1.0
-                pos[j, r] = params[r]
-        else:
-            for r in range(3):
-                v = pos[par, r]
-                for c in range(3):
-                    o = offsets[j, c]
-                    if o != 0.0:
-                        v += rot[par, r, c] * o
-                pos[j, r] = v
-                for c in range(3):
-                    rot[j, r, c] = rot[par, r, c]
-        for q in range(dof_ptr[j], dof_ptr[j + 1]):
-            idx = dof_idx[q]
-            ax = dof_axis[q]
-            cs = math.cos(params[idx])
-            sn = math.sin(params[idx]) * dof_sign[idx - 3]
-            ca, cb = (ax + 1) % 3, (ax + 2) % 3
-            for r in range(3):
-                va, vb = rot[j, r, ca], rot[j, r, cb]
-                tmp = va * sn
-                rot[j, r, ca] = va * cs + vb * sn
-                rot[j, r, cb] = vb * cs - tmp
+        joint_step(rot, pos, j, parents[j], offsets, params, dof_ptr, dof_idx, dof_axis,
+                   dof_sign)
     return rot, pos
 
 
