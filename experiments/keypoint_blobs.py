@@ -17,12 +17,20 @@ silhouettes on the studio sequences, graph-cut segmentation, particle-filter pos
    subtraction without a plate): the colour benchmark pipeline (``blobs=example_based
    blobs.model=auto``) and ``blobs=keypoints``: blob recall, voxel accuracy, MPJPE.
 
+4. *speed*: a studio take written with keypoint files (``mvmocap generate``), run from
+   disk (``dataset=folder``): per frame the ms of reading the keypoint files of every
+   view (``KeypointFolder.read``) and of the keypoint blob stage's steps (2D parts,
+   fusion, identity), against the colour plugin's steps on the same frames in the same
+   process.
+
 Writes ``keypoint_blobs.md`` and ``keypoint_blobs.csv`` (all rows) and
-``keypoint_sweep.png`` into ``experiments/results/`` (or ``--out``).
+``keypoint_sweep.png`` into ``experiments/results/`` (or ``--out``); ``--parts speed``
+alone writes ``keypoint_speed.md``.
 
     python experiments/keypoint_blobs.py                     # everything, 8 frames
     python experiments/keypoint_blobs.py --parts compare --frames 6 --seeds 0 1 2
     python experiments/keypoint_blobs.py --parts sweep --sweep-sequence synthetic_kick
+    python experiments/keypoint_blobs.py --parts speed
 """
 
 from __future__ import annotations
@@ -94,6 +102,62 @@ def mean_runs(overrides: list[str], frames: int, seeds: list[int]) -> dict[str, 
     return {k: float(np.nanmean([r.get(k, np.nan) for r in rows])) for k, _ in METRICS}
 
 
+def speed(out: Path, command: str, warmup: int = 2) -> list[str]:
+    """The ``speed`` part (module doc): markdown lines; prints them too."""
+    import subprocess
+    import tempfile
+
+    from framework.keypoints import KeypointFolder
+
+    take = Path(tempfile.mkdtemp(prefix="kp_speed_")) / "take"
+    subprocess.run([sys.executable, "-m", "framework.cli", "generate",
+                    "dataset=synthetic_handshake", *KEYPOINTS, f"out={take}"], check=True,
+                   capture_output=True)
+    over = ["dataset=folder", f"dataset.path={take}", "pose=none", "output.progress=false",
+            "output.artefacts=false"]
+    peers = {"keypoints": ["blobs=keypoints"], "colour (skin_color)": ["blobs=skin_color"]}
+    steps = ("detect", "fuse", "identity")
+    med: dict[str, dict[str, float]] = {}
+    for label, extra in peers.items():
+        s = run_pipeline(dict(compose(over + extra)), progress=False, keep_results=True)
+        rs = s.results[warmup:]
+        med[label] = {k: float(np.median([r.times_ms.get(f"blobs.{k}", np.nan) for r in rs]))
+                      for k in steps}
+        med[label]["stage"] = float(np.median([r.times_ms["blobs"] for r in rs]))
+        frames = len(rs)
+    # reading: the files of every view per frame, as the folder dataset does
+    folder = KeypointFolder(take / "keypoints", [f"cam{v}" for v in range(8)])
+    names = sorted(p.stem.removesuffix("_keypoints")
+                   for p in (take / "keypoints" / "cam0").glob("*.json"))
+    read_ms = []
+    for stem in names:
+        t0 = time.perf_counter()
+        kp = folder.read([stem] * 8, [int(stem)] * 8)
+        read_ms.append((time.perf_counter() - t0) * 1e3)
+    people = sum(len(v) for v in kp.views) / 8
+    read = float(np.median(read_ms[warmup:]))
+    kpm = med["keypoints"]
+    added = read + kpm["detect"] + kpm["fuse"]
+    md = ["# Keypoint blobs: reading and fusing cost per frame", "",
+          f"`{command}` ({machine()}). synthetic_handshake written with HALPE-26 keypoint "
+          f"files (default synthetic errors: about {people:.1f} detected people per view, "
+          f"false positives included), 8 cameras 640x480, 2 people, run from disk "
+          f"(`dataset=folder`, pose off); medians over {frames} frames after {warmup} "
+          f"warm-up frames. Both plugins in the same process.", "",
+          "| step | keypoints ms | colour (skin_color) ms |", "|---|---:|---:|",
+          f"| read the keypoint files (8 views) | {read:.2f} | - |"]
+    for k, lab in (("detect", "2D blobs (parts / colour detection)"),
+                   ("fuse", "multi-view fusion"), ("identity", "identity tracking")):
+        md.append(f"| {lab} | {kpm[k]:.2f} | {med['colour (skin_color)'][k]:.2f} |")
+    md += [f"| blob stage (as timed by the runner) | {kpm['stage']:.2f} | "
+           f"{med['colour (skin_color)']['stage']:.2f} |", "",
+           f"Reading + 2D parts + fusion: **{added:.2f} ms per frame** (target <= 3 ms); "
+           f"identity tracking is the colour plugins' own component "
+           f"(`plugins/blobs/identity.py`) and costs the same order with either source.", ""]
+    print("\n".join(md), flush=True)
+    return md
+
+
 def fmt(v: float, key: str) -> str:
     if v is None or not math.isfinite(v):
         return "n/a"
@@ -148,7 +212,7 @@ def plot_sweep(rows: list[dict], path: Path, seq: str, frames: int, note: str = 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", nargs="*", default=["compare", "sweep", "varied"],
-                    choices=["compare", "sweep", "varied"])
+                    choices=["compare", "sweep", "varied", "speed"])
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--varied-frames", type=int, default=4)
     ap.add_argument("--seeds", type=int, nargs="*", default=[0])
@@ -168,6 +232,12 @@ def main(argv: list[str] | None = None) -> int:
     command = "python experiments/keypoint_blobs.py " + " ".join(
         argv if argv is not None else sys.argv[1:])
     print(machine(), flush=True)
+    if "speed" in args.parts:
+        (args.out / "keypoint_speed.md").write_text(
+            "\n".join(speed(args.out, command.strip())) + "\n")
+        print(f"wrote {args.out / 'keypoint_speed.md'}", flush=True)
+        if args.parts == ["speed"]:
+            return 0
     rows: list[dict] = []
     md = ["# Keypoint blobs vs colour blobs", "",
           f"Measured {date.today().isoformat()} with `{command.strip()}` ({machine()}); "

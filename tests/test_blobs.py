@@ -146,6 +146,13 @@ def test_triangulation_recovers_points_under_noise():
     d = np.linalg.norm(got[:, None] - spread[None], axis=2).min(0)
     assert d.max() < 0.01
     assert all(len(b.views) == 8 for b in out)
+    # fuse_sources: each blob's own observations, one per supporting view
+    blobs, sources = fuser.fuse_sources(obs)
+    assert len(sources) == len(blobs) == len(spread)
+    for b, src in zip(blobs, sources, strict=True):
+        assert tuple(obs.view[src].tolist()) == b.views
+        uv = np.stack([rig[v].project(b.position[None])[0] for v in b.views])
+        assert np.abs(obs.center[src] - uv).max() < 3.0
 
 
 def cv2_undistort(cam, uv):

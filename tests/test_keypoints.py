@@ -288,6 +288,44 @@ def test_bystander_outside_the_volume_rejected_and_swap_does_not_flip():
     assert {b.part for b in blob2d} <= {"left_hand", "right_hand"}
 
 
+def test_grouping_keeps_two_peoples_touching_hands_apart():
+    """Two people's hands 2 cm apart, and in two of four views each person's 2D hand
+    point sits on the other's hand (a wrong limb in contact): fused as one pool, a 3D
+    hand draws on both people's 2D points; with the per-view person grouping every 3D
+    hand comes from one person's 2D points."""
+    reg, ds = studio(cameras=4, noise_px=0.0, dropout=0.0, person_dropout=0.0,
+                     swap_rate=0.0, false_positive_rate=0.0)
+    rig = ds.rig
+    idx = format_index("halpe26")
+    face = {"A": np.array([-0.5, 0.0, 1.65]), "B": np.array([0.5, 0.0, 1.62])}
+    hand = {"A": np.array([0.0, 0.1, 1.0]), "B": np.array([0.0, 0.1, 1.02])}
+
+    def person(view: int, who: str, hand_of: str) -> np.ndarray:
+        p = np.zeros((len(FORMATS["halpe26"]), 3))
+        f = rig[view].project(face[who][None])[0]
+        for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear"):
+            p[idx[n]] = (*f, 0.9)
+        h = rig[view].project(hand[hand_of][None])[0]
+        for n in ("right_wrist", "right_elbow"):  # the palm at the wrist (no forearm)
+            p[idx[n]] = (*h, 0.9)
+        return p
+
+    views = [[person(v, "A", "B" if v < 2 else "A"), person(v, "B", "A" if v < 2 else "B")]
+             for v in range(len(rig))]
+    kp = Keypoints2D("halpe26", views)
+    got = {}
+    for grouping in (False, True):
+        _, blobs = _stages(reg, ds, {"group_fusion": grouping})
+        fused, persons = blobs.fuse_persons(blobs.detect(kp), None)
+        hands = [ps for b, ps in zip(fused, persons, strict=True) if b.kind == "skin"
+                 and b.position[2] < 1.3]
+        assert len(hands) == 2
+        got[grouping] = [{j for _, j in ps} for ps in hands]
+    assert any(len(js) == 2 for js in got[False])  # the pool mixes the two people
+    assert all(len(js) == 1 for js in got[True])
+    assert sorted(min(js) for js in got[True]) == [0, 1]
+
+
 def test_missing_keypoints_one_line():
     reg = default_registry()
     ds = reg.build("dataset", {"name": "synthetic_handshake", "num_frames": 4, **SMALL,

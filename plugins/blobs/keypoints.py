@@ -25,10 +25,12 @@ the capture volume fail the hull test and the tracker's bounds (bystanders).
 
 *Person grouping* (``group_fusion``): the face, hands and feet of one 2D person belong
 together. The faces are fused first; each 3D face links, per view, the 2D person whose
-face supports it. Each such group's hands and feet are then fused from the points of
-its own 2D persons (plus those of 2D persons no face claimed), so a hand is never
-triangulated from two people's hands; what is left (2D persons no face claimed) is
-fused as one pool.
+face supports it. The hands (and the feet) are fused once from all points; when no
+3D blob draws on two groups' 2D persons that result stands (the usual case: people
+apart). Otherwise each group's hands and feet are fused from the points of its own 2D
+persons (plus those of 2D persons no face claimed), so a hand is never triangulated
+from two people's hands; what is left (2D persons no face claimed) is fused as one
+pool.
 """
 
 from __future__ import annotations
@@ -68,10 +70,17 @@ KEYPOINT_FUSION = FusionConfig(max_ray_dist=0.08, max_reproj_px=12.0)
 blob's centroid is not (on the handshake with 3 px noise: 16 mm median blob error, all
 blobs found, against 19 mm and 98 % with the colour gates of 0.05 m / 6 px)."""
 FINGER_BASES = (5, 9, 13, 17)
+KEY = 1 << 20  # (view, detector person) -> view * KEY + person
+
+
+PARTS_OUT = (("face", "face"), ("hand", "left_hand"), ("foot", "left_foot"),
+             ("hand", "right_hand"), ("foot", "right_foot"))
+"""(fused kind, part) of the columns of ``PartExtractor.points``, in output order."""
 
 
 class PartExtractor:
-    """2D part points of the people of one keypoint format (module doc).
+    """2D part points of the people of one keypoint format (module doc), for all the
+    detected people of a frame at once.
 
     Args:
         fmt: the format (``framework.keypoints.FORMATS``).
@@ -83,63 +92,92 @@ class PartExtractor:
         self.idx = format_index(fmt)
         self.min_confidence = float(min_confidence)
         ix = self.idx
-        self.face = [(ix[n], w) for n, w in FACE_WEIGHTS.items() if n in ix]
-        self.sides = {}
+        self.K = len(FORMATS[fmt])
+        none = self.K  # a padding point of confidence 0 stands for a point the format lacks
+
+        def at(name: str) -> int:
+            return ix.get(name, none)
+
+        face = [(ix[n], w) for n, w in FACE_WEIGHTS.items() if n in ix]
+        self.face_idx = np.array([i for i, _ in face], dtype=np.int64)
+        self.face_w = np.array([w for _, w in face])
+        self.sides = []
         for s in ("left", "right"):
-            hand = [ix.get(f"{s}_hand_{i}") for i in FINGER_BASES]
-            self.sides[s] = {
-                "wrist": ix.get(f"{s}_wrist"), "elbow": ix.get(f"{s}_elbow"),
-                "hand0": ix.get(f"{s}_hand_0"),
-                "bases": [h for h in hand if h is not None],
-                "ankle": ix.get(f"{s}_ankle"), "knee": ix.get(f"{s}_knee"),
-                "heel": ix.get(f"{s}_heel"),
-                "toes": [t for t in (ix.get(f"{s}_big_toe"), ix.get(f"{s}_small_toe"))
-                         if t is not None],
-            }
+            toes = [t for t in (ix.get(f"{s}_big_toe"), ix.get(f"{s}_small_toe"))
+                    if t is not None]
+            self.sides.append({
+                "wrist": at(f"{s}_wrist"), "elbow": at(f"{s}_elbow"),
+                "hand0": at(f"{s}_hand_0"),
+                "bases": np.array([ix[f"{s}_hand_{i}"] for i in FINGER_BASES
+                                   if f"{s}_hand_{i}" in ix], dtype=np.int64),
+                "ankle": at(f"{s}_ankle"), "knee": at(f"{s}_knee"),
+                "heel": at(f"{s}_heel"), "toes": np.array(toes, dtype=np.int64),
+                "footless": f"{s}_heel" not in ix and not toes,
+            })
 
-    def parts(self, person: np.ndarray) -> list[tuple[str, str, np.ndarray, float]]:
-        """[(fused kind, part, [2] pixel point, confidence)] of one person [K,3]."""
-        xy, c = person[:, :2], person[:, 2]
+    def points(self, people: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Part points of M people [M,K,3] (x, y pixels, confidence): pixel points
+        [M,5,2], confidences [M,5] and found [M,5], columns as ``PARTS_OUT``."""
+        M = len(people)
+        pad = np.concatenate([people, np.zeros((M, 1, 3))], axis=1)  # [M,K+1,3]
+        xy, c = pad[:, :, :2], pad[:, :, 2]
         ok = (c >= self.min_confidence) & (c > 0)
-        out = []
-        fw = [(i, w) for i, w in self.face if ok[i]]
-        if fw:
-            w = np.array([w for _, w in fw])
-            ii = [i for i, _ in fw]
-            out.append(("face", "face", w @ xy[ii] / w.sum(), float(c[ii].mean())))
-        for s, t in self.sides.items():
-            hand = self._hand(xy, c, ok, t)
-            if hand is not None:
-                out.append(("hand", f"{s}_hand", *hand))
-            foot = self._foot(xy, c, ok, t)
-            if foot is not None:
-                out.append(("foot", f"{s}_foot", *foot))
-        return out
+        pts = np.zeros((M, 5, 2))
+        conf = np.zeros((M, 5))
+        found = np.zeros((M, 5), dtype=bool)
+        if len(self.face_idx):
+            okf = ok[:, self.face_idx]
+            w = okf * self.face_w
+            found[:, 0] = okf.any(1)
+            ws = np.where(found[:, 0], w.sum(1), 1.0)
+            pts[:, 0] = (w[:, :, None] * xy[:, self.face_idx]).sum(1) / ws[:, None]
+            conf[:, 0] = (okf * c[:, self.face_idx]).sum(1) / np.maximum(okf.sum(1), 1)
+        rows = np.arange(M)
+        for k, t in enumerate(self.sides):
+            self._hand(xy, c, ok, rows, t, pts[:, 1 + 2 * k], conf[:, 1 + 2 * k],
+                       found[:, 1 + 2 * k])
+            self._foot(xy, c, ok, t, pts[:, 2 + 2 * k], conf[:, 2 + 2 * k],
+                       found[:, 2 + 2 * k])
+        return pts, conf, found
 
     @staticmethod
-    def _hand(xy, c, ok, t) -> tuple[np.ndarray, float] | None:
-        wrist = t["hand0"] if t["hand0"] is not None and ok[t["hand0"]] else t["wrist"]
-        bases = [b for b in t["bases"] if ok[b]]
-        if wrist is not None and ok[wrist] and len(bases) >= 3:
-            p = PALM_FROM_WRIST * xy[wrist] + (1 - PALM_FROM_WRIST) * xy[bases].mean(0)
-            return p, float(c[[wrist, *bases]].mean())
+    def _hand(xy, c, ok, rows, t, pts, conf, found) -> None:
+        """Palm centres of one side into pts [M,2], conf [M], found [M] (in place)."""
+        h0 = t["hand0"]
+        wrist = np.where(ok[:, h0], h0, t["wrist"])  # [M]; a missing point is never ok
+        bases = t["bases"]
+        okb = ok[:, bases]
+        nb = okb.sum(1)
+        a = ok[rows, wrist] & (nb >= 3) if len(bases) >= 3 else np.zeros(len(xy), bool)
+        if a.any():
+            mean_b = (okb[:, :, None] * xy[:, bases]).sum(1) / np.maximum(nb, 1)[:, None]
+            pts[a] = (PALM_FROM_WRIST * xy[rows, wrist]
+                      + (1 - PALM_FROM_WRIST) * mean_b)[a]
+            conf[a] = ((c[rows, wrist] + (okb * c[:, bases]).sum(1)) / (1 + nb))[a]
         w, e = t["wrist"], t["elbow"]
-        if w is not None and e is not None and ok[w] and ok[e]:
-            return xy[w] + FOREARM_EXTENSION * (xy[w] - xy[e]), float(c[[w, e]].mean())
-        return None
+        b = ~a & ok[:, w] & ok[:, e]
+        pts[b] = (xy[:, w] + FOREARM_EXTENSION * (xy[:, w] - xy[:, e]))[b]
+        conf[b] = (0.5 * (c[:, w] + c[:, e]))[b]
+        found[:] = a | b
 
     @staticmethod
-    def _foot(xy, c, ok, t) -> tuple[np.ndarray, float] | None:
-        heel = t["heel"]
-        toes = [i for i in t["toes"] if ok[i]]
-        if heel is not None and ok[heel] and toes:
-            p = HEEL_WEIGHT * xy[heel] + (1 - HEEL_WEIGHT) * xy[toes].mean(0)
-            return p, float(c[[heel, *toes]].mean())
-        if heel is None and not t["toes"]:  # a format without foot points
+    def _foot(xy, c, ok, t, pts, conf, found) -> None:
+        """Shoe centres of one side into pts [M,2], conf [M], found [M] (in place)."""
+        toes, h = t["toes"], t["heel"]
+        if len(toes):
+            okt = ok[:, toes]
+            nt = okt.sum(1)
+            a = ok[:, h] & (nt > 0)
+            mean_t = (okt[:, :, None] * xy[:, toes]).sum(1) / np.maximum(nt, 1)[:, None]
+            pts[a] = (HEEL_WEIGHT * xy[:, h] + (1 - HEEL_WEIGHT) * mean_t)[a]
+            conf[a] = ((c[:, h] + (okt * c[:, toes]).sum(1)) / (1 + nt))[a]
+            found[:] = a
+        elif t["footless"]:  # a format without foot points: from the shin
             a, k = t["ankle"], t["knee"]
-            if a is not None and k is not None and ok[a] and ok[k]:
-                return xy[a] + SHIN_EXTENSION * (xy[a] - xy[k]), float(c[[a, k]].mean())
-        return None
+            b = ok[:, a] & ok[:, k]
+            pts[b] = (xy[:, a] + SHIN_EXTENSION * (xy[:, a] - xy[:, k]))[b]
+            conf[b] = (0.5 * (c[:, a] + c[:, k]))[b]
+            found[:] = b
 
 
 class KeypointBlobs(TrackedBlobStage):
@@ -204,85 +242,100 @@ class KeypointBlobs(TrackedBlobStage):
                             f"has {len(self.rig)} cameras")
         ext = self._extractor(kp)
         K = len(FORMATS[ext.format])
-        out: list[list[Blob2D]] = []
-        for v, people in enumerate(kp.views):
-            blobs: list[Blob2D] = []
-            if valid is None or valid[v]:
-                for j, person in enumerate(people):
-                    person = np.asarray(person, dtype=np.float64)
-                    if person.shape != (K, 3):
-                        raise DataError(f"blobs=keypoints: view {v} person {j} is "
-                                        f"{person.shape}, format {ext.format} needs ({K}, 3)")
-                    for kind, part, xy, conf in ext.parts(person):
-                        blobs.append(Blob2D(view=v, kind=kind, center=xy, area=conf,
-                                            part=part, confidence=conf, person=j))
-            out.append(blobs)
+        people, where = [], []
+        for v, persons in enumerate(kp.views):
+            if valid is not None and not valid[v]:
+                continue
+            for j, person in enumerate(persons):
+                person = np.asarray(person, dtype=np.float64)
+                if person.shape != (K, 3):
+                    raise DataError(f"blobs=keypoints: view {v} person {j} is "
+                                    f"{person.shape}, format {ext.format} needs ({K}, 3)")
+                people.append(person)
+                where.append((v, j))
+        out: list[list[Blob2D]] = [[] for _ in kp.views]
+        if not people:
+            return out
+        pts, conf, found = ext.points(np.stack(people))
+        for m, q in zip(*np.nonzero(found), strict=True):  # person-major, PARTS_OUT order
+            v, j = where[m]
+            kind, part = PARTS_OUT[q]
+            cf = float(conf[m, q])
+            out[v].append(Blob2D(view=v, kind=kind, center=pts[m, q], area=cf, part=part,
+                                 confidence=cf, person=j))
         return out
 
     # -- 3D
 
-    def _nearest(self, X: np.ndarray, views: tuple[int, ...], center: np.ndarray,
-                 view: np.ndarray, mask: np.ndarray) -> list[int]:
-        """Per view of ``views``, the observation (index, among ``mask``) nearest to the
-        projection of X [3]: the 2D points a fused blob came from."""
-        out = []
-        for v in views:
-            cand = np.flatnonzero(mask & (view == v))
-            if len(cand) == 0:
-                continue
-            uv = self.rig[v].project(X[None])[0]
-            out.append(int(cand[np.argmin(np.linalg.norm(center[cand] - uv, axis=1))]))
-        return out
-
     def fuse(self, blobs2d: list[list[Blob2D]], hull: HullMask | None) -> list[Blob3D]:
         """3D blobs (kind skin / shoe, no part or person yet) of the frame's 2D blobs."""
+        return self.fuse_persons(blobs2d, hull)[0]
+
+    def fuse_persons(self, blobs2d: list[list[Blob2D]], hull: HullMask | None
+                     ) -> tuple[list[Blob3D], list[set[tuple[int, int]]]]:
+        """``fuse``, and per 3D blob the 2D persons (view, detector index) whose points
+        it was triangulated from."""
         flat = [b for bl in blobs2d for b in bl]  # in view order
+        center = np.array([b.center for b in flat]).reshape(-1, 2)
+        view = np.array([b.view for b in flat], dtype=np.int64)
+        conf = np.array([b.confidence for b in flat])
+        person = np.array([b.person for b in flat], dtype=np.int64)
+        kinds = np.array([b.kind for b in flat])
+        xn = self.fuser.normalise(center, view)  # once for every kind and call
         arrays = {}
         for kind in FUSE_KINDS:
-            sel = [b for b in flat if b.kind == kind]
-            arrays[kind] = (np.array([b.center for b in sel]).reshape(-1, 2),
-                            np.array([b.view for b in sel], dtype=np.int64),
-                            np.array([b.confidence for b in sel]),
-                            np.array([b.person for b in sel], dtype=np.int64))
-
-        def run(kind: str, mask: np.ndarray) -> list[Blob3D]:
-            c, v, w, _ = arrays[kind]
-            obs = Observations2D(kind, c[mask], v[mask], w[mask], np.zeros((int(mask.sum()), 3)))
-            return self.fuser.fuse(obs, hull)
-
+            sel = kinds == kind
+            arrays[kind] = (center[sel], view[sel], conf[sel], person[sel], xn[sel])
         out: list[Blob3D] = []
-        c, v, _, pid = arrays["face"]
-        faces = run("face", np.ones(len(v), dtype=bool))
-        out += faces
-        groups: list[set[tuple[int, int]]] = []
-        if self.group_fusion:
-            allm = np.ones(len(v), dtype=bool)
-            for f in faces:
-                groups.append({(int(v[i]), int(pid[i]))
-                               for i in self._nearest(f.position, f.views, c, v, allm)})
+        persons: list[set[tuple[int, int]]] = []
+
+        def run(kind: str, mask: np.ndarray) -> list[np.ndarray]:
+            """Fuse the kind's points in ``mask`` into the output; the source indices
+            (into the kind's arrays) of each blob."""
+            c, v, w, pid, x = arrays[kind]
+            obs = Observations2D(kind, c[mask], v[mask], w[mask],
+                                 np.zeros((int(mask.sum()), 3)), x[mask])
+            got, src = self.fuser.fuse_sources(obs, hull)
+            at = np.flatnonzero(mask)
+            src = [at[i] for i in src]
+            out.extend(got)
+            persons.extend({(int(v[i]), int(pid[i])) for i in s} for s in src)
+            return src
+
+        _, v, _, pid, _ = arrays["face"]
+        face_src = run("face", np.ones(len(v), dtype=bool))
+        # a 2D person is (view, detector index): one integer key per point
+        groups = ([v[i] * KEY + pid[i] for i in face_src] if self.group_fusion else [])
         for kind in ("hand", "foot"):
-            c, v, _, pid = arrays[kind]
+            _, v, _, pid, _ = arrays[kind]
             if not groups:
-                out += run(kind, np.ones(len(v), dtype=bool))
+                run(kind, np.ones(len(v), dtype=bool))
                 continue
-            key = list(zip(v.tolist(), pid.tolist(), strict=True))
-            claimed = set().union(*groups)
-            unclaimed = np.array([k not in claimed for k in key], dtype=bool)
+            key = v * KEY + pid
+            label = np.full(len(v), -1)  # the face group of each point's 2D person
+            for n, g in enumerate(groups):
+                label[np.isin(key, g)] = n
+            # one pooled fusion first: kept when no blob mixes two groups' people (it
+            # then obeys the grouping, and costs one fusion instead of one per group)
+            start = len(out)
+            src = run(kind, np.ones(len(v), dtype=bool))
+            if all(len(set(label[i].tolist()) - {-1}) <= 1 for i in src):
+                continue
+            del out[start:], persons[start:]
+            unclaimed = label < 0
             free = np.ones(len(v), dtype=bool)
             for g in groups:
-                mask = free & (unclaimed | np.array([k in g for k in key], dtype=bool))
+                mask = free & (unclaimed | np.isin(key, g))
                 if mask.sum() < self.fuser.min_views:
                     continue
-                got = run(kind, mask)
-                for b in got:
-                    free[self._nearest(b.position, b.views, c, v, mask)] = False
-                out += got
+                for i in run(kind, mask):
+                    free[i] = False
             rest = free & unclaimed
             if rest.sum() >= self.fuser.min_views:
-                out += run(kind, rest)
-        for b in out:
-            b.kind = BLOB_KIND[b.kind]
-        return out
+                run(kind, rest)
+        for blob in out:
+            blob.kind = BLOB_KIND[blob.kind]
+        return out, persons
 
     def __call__(self, result: FrameResult) -> BlobDetections:
         frame = result.frame

@@ -78,6 +78,8 @@ class Observations2D:
         area: [K] float64 weight of each point in a 3D blob's mean colour (pixels for
             colour blobs; any positive weight, e.g. 1, for keypoints).
         color: [K,3] float64 mean RGB 0..255 of each point (zeros if unknown).
+        xn: [K,2] the points undistorted into normalised camera coordinates, if the
+            caller has them (``MultiViewFuser.normalise``); None: the fuser computes them.
     """
 
     kind: str
@@ -85,6 +87,7 @@ class Observations2D:
     view: np.ndarray
     area: np.ndarray
     color: np.ndarray
+    xn: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         center = np.asarray(self.center, dtype=np.float64).reshape(-1, 2)
@@ -97,6 +100,12 @@ class Observations2D:
                              f"{len(area)}, {len(color)}")
         if len(view) > 1 and np.any(view[1:] < view[:-1]):
             raise ValueError(f"Observations2D({self.kind!r}): points must be in view order")
+        if self.xn is not None:
+            xn = np.asarray(self.xn, dtype=np.float64).reshape(-1, 2)
+            if len(xn) != len(view):
+                raise ValueError(f"Observations2D({self.kind!r}): xn needs one row per "
+                                 f"point, got {len(xn)} for {len(view)}")
+            object.__setattr__(self, "xn", xn)
         for name, value in (("center", center), ("view", view), ("area", area),
                             ("color", color)):
             object.__setattr__(self, name, value)
@@ -307,6 +316,21 @@ class MultiViewFuser:
 
     # -- per frame
 
+    def normalise(self, center: np.ndarray, view: np.ndarray) -> np.ndarray:
+        """Pixel points [K,2] (as seen, distorted) in views [K] (non-decreasing) ->
+        undistorted normalised camera coordinates [K,2]."""
+        out = np.empty((len(view), 2))
+        if not len(view):
+            return out
+        count = np.bincount(view, minlength=len(self.rig))
+        first = np.cumsum(count) - count
+        pts = np.asarray(center, dtype=np.float64).reshape(-1, 1, 2)
+        for v in np.flatnonzero(count).tolist():
+            cam = self.rig[v]
+            a, b = int(first[v]), int(first[v] + count[v])
+            out[a:b] = cv2.undistortPoints(pts[a:b], cam.K, cam.dist).reshape(-1, 2)
+        return out
+
     def _padded(self, obs: Observations2D) -> _Views:
         """``_Views`` of the K observations (in view order) of one kind."""
         center, area, color, view = obs.center, obs.area, obs.color, obs.view
@@ -318,12 +342,7 @@ class MultiViewFuser:
         first = np.cumsum(count) - count
         rank = np.arange(len(view)) - first[view]  # index of each blob within its view
         xn = np.full((n, bmax, 2), np.nan)
-        pts = center.reshape(-1, 1, 2)
-        for v in np.flatnonzero(count).tolist():
-            cam = self.rig[v]
-            a = int(first[v])
-            xn[v, : count[v]] = cv2.undistortPoints(pts[a:a + count[v]], cam.K,
-                                                    cam.dist).reshape(-1, 2)
+        xn[view, rank] = self.normalise(center, view) if obs.xn is None else obs.xn
         area_p = np.zeros((n, bmax))
         area_p[view, rank] = area
         color_p = np.zeros((n, bmax, 3))
@@ -372,9 +391,6 @@ class MultiViewFuser:
         d = np.einsum("bji,bj->bi", self.R[views], d_cam)  # R^T d_cam
         d /= norm(d, axis=1, keepdims=True)
         o = self.centers[views]
-        i, j = _pairs(len(views))
-        keep = views[i] != views[j]
-        i, j = i[keep], j[keep]
         # the dot products of every pair from two small tables (rays . rays, rays . camera
         # centres) instead of [pairs, 3] arithmetic; w0 = o_i - o_j
         dots, reach = d @ d.T, d @ o.T
@@ -392,6 +408,9 @@ class MultiViewFuser:
                                   np.asarray(top, np.int64), np.asarray(strides, np.int64),
                                   np.asarray(shift, np.int64),
                                   np.asarray(origin, np.float64), float(size))
+        i, j = _pairs(len(views))
+        keep = views[i] != views[j]
+        i, j = i[keep], j[keep]
         b = dots[i, j]  # d_i . d_j
         dd = reach[i, i] - reach[i, j]  # d_i . w0
         e = reach[j, i] - reach[j, j]  # d_j . w0
@@ -427,7 +446,14 @@ class MultiViewFuser:
         return None
 
     def fuse(self, obs: Observations2D, hull: HullMask | None = None) -> list[Blob3D]:
-        """3D blobs of one kind from its 2D observations in the frame.
+        """3D blobs of one kind from its 2D observations in the frame (``fuse_sources``
+        without the sources)."""
+        return self.fuse_sources(obs, hull)[0]
+
+    def fuse_sources(self, obs: Observations2D, hull: HullMask | None = None
+                     ) -> tuple[list[Blob3D], list[np.ndarray]]:
+        """3D blobs of one kind from its 2D observations in the frame, and per blob the
+        indices (into ``obs``) of the observations it was triangulated from.
 
         Args:
             obs: the kind's 2D points, in view order (views of the ``prepare`` rig).
@@ -438,18 +464,19 @@ class MultiViewFuser:
             ``Blob3D`` per triangulated point, in the order found: ``position`` [3]
             metres, ``kind`` = ``obs.kind``, ``part="unknown"`` and no persons yet,
             ``views`` the supporting views, ``error_px`` their mean reprojection error
-            (pixels), ``color`` [3] the area-weighted mean colour of its points.
+            (pixels), ``color`` [3] the area-weighted mean colour of its points; and
+            per blob an int array [V] of the observation indices of its views.
         """
         vw = self._padded(obs)
         kind = obs.kind
         cand = self._candidates(vw, hull)
         if len(cand) == 0:
-            return []
+            return [], []
         n = len(self.rig)
         used = np.zeros((n, vw.xn.shape[1] + 1), dtype=bool)  # last column: "no blob"
         vrange = np.arange(n)
         vidx = vrange[None, :]
-        out: list[Blob3D] = []
+        out: list[tuple] = []  # (X, views, blob, err) per fit
         # strict pass first: a 2D blob that merges two blobs of one view agrees with
         # both only roughly, so the well-separated evidence claims its blobs first
         closest = None  # the candidates' nearest blobs: the same in both passes
@@ -470,8 +497,7 @@ class MultiViewFuser:
 
                 keep = distinct_candidates(np.ascontiguousarray(near), err_c,
                                            vw.xn.shape[1])
-                out += self._greedy_compiled(near[keep], err_c[keep], used, vw, thr, hull,
-                                             kind)
+                out += self._greedy_compiled(near[keep], err_c[keep], used, vw, thr, hull)
                 continue
             # many ray pairs describe the same blob: keep one candidate per set of
             # agreeing 2D blobs, the one with the smallest error
@@ -481,7 +507,7 @@ class MultiViewFuser:
             keep = np.sort(order[first])
             near, err_c = near[keep], err_c[keep]
             if self.kernels == "numba":  # the overflow case (huge blob counts)
-                out += self._greedy_compiled(near, err_c, used, vw, thr, hull, kind)
+                out += self._greedy_compiled(near, err_c, used, vw, thr, hull)
                 continue
             # consistent = agreeing and unused; a picked candidate's row is cleared
             cons = (near >= 0) & ~used[vidx, near]
@@ -511,14 +537,15 @@ class MultiViewFuser:
                     continue
                 used[views, blob] = True
                 cons[:, views] &= near[:, views] != blob
-                out.append(self._blob3d(X, views, blob, err, vw, kind))
-        return out
+                out.append((X, views, blob, err))
+        first = np.cumsum(vw.count) - vw.count  # observation index of each view's first
+        return ([self._blob3d(X, views, blob, err, vw, kind) for X, views, blob, err in out],
+                [first[views] + blob for _, views, blob, _ in out])
 
     def _greedy_compiled(self, near: np.ndarray, err_c: np.ndarray, used: np.ndarray,
-                         vw: _Views, thr: float, hull: HullMask | None, kind: str
-                         ) -> list[Blob3D]:
+                         vw: _Views, thr: float, hull: HullMask | None) -> list[tuple]:
         """The greedy loop of one pass of ``fuse`` by ``kernels.greedy_fuse`` (``used``
-        updated in place)."""
+        updated in place): (X, views, blob, err) per fit."""
         from plugins.blobs.kernels import greedy_fuse  # compiled on first use
 
         grid = hull.grid if hull is not None else np.zeros((1, 1, 1), dtype=bool)
@@ -532,7 +559,7 @@ class MultiViewFuser:
         out = []
         for f in range(len(X)):
             views = np.flatnonzero(blob[f] >= 0)
-            out.append(self._blob3d(X[f], views, blob[f, views], err[f, views], vw, kind))
+            out.append((X[f], views, blob[f, views], err[f, views]))
         return out
 
     @staticmethod
