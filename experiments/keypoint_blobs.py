@@ -54,15 +54,17 @@ from framework.pipeline import run_pipeline  # noqa: E402
 SEQUENCES = ("synthetic_handshake", "synthetic_shoulder_touch", "synthetic_kick",
              "synthetic_cmu_handshake")
 KEYPOINTS = ["dataset.keypoints.format=halpe26"]
-PLUGINS = {  # label -> blob stage overrides
-    "colour": ["blobs=skin_color"],
-    "keypoints": ["blobs=keypoints"],
-    "keypoints, no grouping": ["blobs=keypoints", "blobs.group_fusion=false"],
+PLUGINS = {  # label -> overrides (the take has keypoints where KEYPOINTS is given)
+    "colour": ["blobs=skin_color"],  # no keypoints anywhere: the colour pipeline as is
+    "colour + keypoint term": [*KEYPOINTS, "blobs=skin_color"],
+    "keypoints, no term": [*KEYPOINTS, "blobs=keypoints", "pose.keypoint_weight=0"],
+    "keypoints": [*KEYPOINTS, "blobs=keypoints"],
+    "keypoints, no grouping": [*KEYPOINTS, "blobs=keypoints", "blobs.group_fusion=false"],
 }
 SWEEPS = {  # each holds its default (noise 3 px, dropout 5 %, swaps 2 %): one shared run
-    "noise_px": (0.0, 3.0, 10.0),
-    "dropout": (0.05, 0.4),
-    "swap_rate": (0.02, 0.1),
+    "noise_px": (0.0, 1.0, 3.0, 5.0, 10.0),
+    "dropout": (0.0, 0.05, 0.2, 0.4),
+    "swap_rate": (0.0, 0.02, 0.05, 0.1),
 }
 SWEEP_DEFAULT = {"noise_px": 3.0, "dropout": 0.05, "swap_rate": 0.02}
 SWEEP_LABEL = {"noise_px": "pixel noise std (px)", "dropout": "dropout (share of points)",
@@ -217,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--varied-frames", type=int, default=4)
     ap.add_argument("--seeds", type=int, nargs="*", default=[0])
     ap.add_argument("--sequences", nargs="*", default=list(SEQUENCES))
-    ap.add_argument("--plugins", nargs="*", default=list(PLUGINS), choices=list(PLUGINS))
+    ap.add_argument("--plugins", nargs="*", default=["colour", "keypoints"],
+                    choices=list(PLUGINS))
     ap.add_argument("--sweep-sequence", default="synthetic_handshake")
     ap.add_argument("--varied-plugins", nargs="*", default=list(VARIED_PLUGINS),
                     choices=list(VARIED_PLUGINS))
@@ -249,20 +252,29 @@ def main(argv: list[str] | None = None) -> int:
         for seq in args.sequences:
             for label in args.plugins:
                 over = PLUGINS[label]
-                m = mean_runs([f"dataset={seq}", *KEYPOINTS, *over, *args.extra],
+                m = mean_runs([f"dataset={seq}", *over, *args.extra],
                               args.frames, args.seeds)
                 r = {"part": "compare", "take": seq, "plugin": label, **m}
                 comp.append(r)
                 print(f"{seq} {label}: " + ", ".join(
                     f"{lab} {fmt(m[k], k)}" for k, lab in METRICS), flush=True)
         rows += comp
+        means = [{"part": "compare", "take": "mean", "plugin": label,
+                  **{k: float(np.nanmean([r.get(k, np.nan) for r in comp
+                                          if r["plugin"] == label])) for k, _ in METRICS}}
+                 for label in args.plugins]
         md += [f"## The studio sequences, default synthetic keypoint errors (first "
                f"{args.frames} frames)", "",
                "Keypoints: HALPE-26 from `plugins/dataset/keypoint_synth.py` with its "
                "defaults (3 px noise, 5 % dropout, 1 % missed people, 2 % left/right "
                "swaps, 10 % wrong-person limbs in contact frames, 5 % false-positive "
-               "people per view, occluded points half missing). Colour: `blobs=skin_color`.",
-               "", *table(comp, ["take", "plugin"]), "",
+               "people per view, occluded points half missing). Rows: `colour` = "
+               "`blobs=skin_color` on the take without keypoints; `colour + keypoint term` = "
+               "the same with keypoints, so the pose's keypoint term is on "
+               "(`pose.keypoint_weight: auto`); `keypoints` = `blobs=keypoints` (term on); "
+               "`keypoints, no term` = `pose.keypoint_weight=0`; `keypoints, no grouping` "
+               "= `blobs.group_fusion=false`. The `mean` rows average the sequences.",
+               "", *table(comp + means, ["take", "plugin"]), "",
                "Targets (issue 17): blob error <= 25 mm, identity >= 0.99, voxel accuracy "
                "within 0.002 of colour, MPJPE no worse than colour.", ""]
     if "sweep" in args.parts:
