@@ -91,8 +91,8 @@ METRICS = (("blobs.error_mm", "blob err mm"), ("blobs.identity_accuracy", "ident
 
 def run(overrides: list[str], frames: int, seed: int) -> dict[str, float]:
     """Metrics of one run (the means over its frames) and the blob stage's median ms."""
-    over = overrides + [f"frames.stop={frames}", f"seed={seed}", "output.progress=false",
-                        "output.artefacts=false"]
+    over = overrides + ([f"frames.stop={frames}"] if frames > 0 else []) + [
+        f"seed={seed}", "output.progress=false", "output.artefacts=false"]
     s = run_pipeline(dict(compose(over)), progress=False, keep_results=True)
     m = {k: float(v) for k, v in s.metrics.items() if isinstance(v, (int, float))}
     m["blobs_ms"] = float(np.median([r.times_ms.get("blobs", np.nan) for r in s.results]))
@@ -160,6 +160,11 @@ def speed(out: Path, command: str, warmup: int = 2) -> list[str]:
     return md
 
 
+def span(frames: int) -> str:
+    """'whole takes' or 'first N frames'."""
+    return "whole takes" if frames <= 0 else f"first {frames} frames"
+
+
 def fmt(v: float, key: str) -> str:
     if v is None or not math.isfinite(v):
         return "n/a"
@@ -204,7 +209,7 @@ def plot_sweep(rows: list[dict], path: Path, seq: str, frames: int, note: str = 
             h1, l1 = ax.get_legend_handles_labels()
             h2, l2 = ax2.get_legend_handles_labels()
             ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
-    fig.suptitle(f"blobs=keypoints on {seq}, first {frames} frames: one error at a time "
+    fig.suptitle(f"blobs=keypoints on {seq}, {span(frames)}: one error at a time "
                  f"(others at their defaults){note}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -215,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", nargs="*", default=["compare", "sweep", "varied"],
                     choices=["compare", "sweep", "varied", "speed"])
-    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=8, help="first frames of each take "
+                    "(0: the whole take)")
     ap.add_argument("--varied-frames", type=int, default=4)
     ap.add_argument("--seeds", type=int, nargs="*", default=[0])
     ap.add_argument("--sequences", nargs="*", default=list(SEQUENCES))
@@ -263,8 +269,8 @@ def main(argv: list[str] | None = None) -> int:
                   **{k: float(np.nanmean([r.get(k, np.nan) for r in comp
                                           if r["plugin"] == label])) for k, _ in METRICS}}
                  for label in args.plugins]
-        md += [f"## The studio sequences, default synthetic keypoint errors (first "
-               f"{args.frames} frames)", "",
+        md += [f"## The studio sequences, default synthetic keypoint errors "
+               f"({span(args.frames)})", "",
                "Keypoints: HALPE-26 from `plugins/dataset/keypoint_synth.py` with its "
                "defaults (3 px noise, 5 % dropout, 1 % missed people, 2 % left/right "
                "swaps, 10 % wrong-person limbs in contact frames, 5 % false-positive "
@@ -297,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"{lab} {fmt(m[k], k)}" for k, lab in METRICS), flush=True)
         rows += sw
         plot_sweep(sw, args.out / "keypoint_sweep.png", args.sweep_sequence, args.frames)
-        md += [f"## Error sweeps on {args.sweep_sequence} (first {args.frames} frames)", "",
+        md += [f"## Error sweeps on {args.sweep_sequence} ({span(args.frames)})", "",
                "One parameter at a time, the others at their defaults; figure "
                "`keypoint_sweep.png`.", "", *table(sw, ["parameter", "value"]), ""]
     if "varied" in args.parts:
