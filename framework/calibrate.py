@@ -950,6 +950,19 @@ def _extrinsics_report(res: ExtrinsicsResult) -> dict:
                                  "centre_m": [float(v) for v in c.center]} for c in res.rig}}
 
 
+def _parse_extrinsics(p: argparse.ArgumentParser, argv: list[str]
+                      ) -> tuple[argparse.Namespace, Board, Path]:
+    """The options every sub-command that solves extrinsics shares, parsed: (args,
+    board, preview folder); refuses to overwrite outputs without --force."""
+    _add_common(p)
+    _add_extrinsics(p)
+    args = p.parse_args(argv)
+    board = Board.parse(args.board)
+    preview = _preview_dir(args)
+    _refuse_overwrite(_outputs(args.out, preview), args.force)
+    return args, board, preview
+
+
 def _cmd_extrinsics(argv: list[str]) -> int:
     p = ArgParser(prog="mvmocap calibrate extrinsics",
                 description="Camera poses from synchronised views of a board, refined by a "
@@ -958,12 +971,7 @@ def _cmd_extrinsics(argv: list[str]) -> int:
                    help="folder with one image folder or video per camera (synchronised)")
     p.add_argument("--intrinsics", required=True, type=Path,
                    help="calibration file with each camera's intrinsics")
-    _add_common(p)
-    _add_extrinsics(p)
-    args = p.parse_args(argv)
-    board = Board.parse(args.board)
-    preview = _preview_dir(args)
-    _refuse_overwrite(_outputs(args.out, preview), args.force)
+    args, board, preview = _parse_extrinsics(p, argv)
     rig = read_calibration(args.intrinsics)
     res, pictures = _extrinsics(list(rig), args.frames, args.floor, args.floor_frame,
                                 board, args)
@@ -979,12 +987,7 @@ def _cmd_rig(argv: list[str]) -> int:
                             "DIR/intrinsics/<camera>/ (photos or video), "
                             "DIR/extrinsics/<camera>/ (synchronised), DIR/floor/<camera>.png")
     p.add_argument("folder", type=Path, help="the calibration folder")
-    _add_common(p)
-    _add_extrinsics(p)
-    args = p.parse_args(argv)
-    board = Board.parse(args.board)
-    preview = _preview_dir(args)
-    _refuse_overwrite(_outputs(args.out, preview), args.force)
+    args, board, preview = _parse_extrinsics(p, argv)
     root = Path(args.folder)
     for sub in ("intrinsics", "extrinsics"):
         if not (root / sub).is_dir():

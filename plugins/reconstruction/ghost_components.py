@@ -198,9 +198,7 @@ class GhostHull(PhotoHull):
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
         if self.tables is None and self.unique_fraction > 0:
-            centers = self.origin + (self.ijk + 0.5) * self.voxel_size
-            self.tables = PhotoTables(rig, centers, self.lut, self.voxel_size,
-                                      np.asarray(info.bounds, float).mean(axis=0))
+            self.tables = self.photo_tables(rig, info)
         self._erode_kernel = cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * self.erode_px + 1, 2 * self.erode_px + 1))
         self._eroded = np.zeros_like(self._flat)

@@ -242,12 +242,13 @@ class PhotoHull(VisualHull):
 
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
-        self.tables = None
-        if self.photo:
-            centers = self.origin + (self.ijk + 0.5) * self.voxel_size
-            mid = np.asarray(info.bounds, float).mean(axis=0)
-            self.tables = PhotoTables(rig, centers, self._centre_pixels(), self.voxel_size,
-                                      mid)
+        self.tables = self.photo_tables(rig, info) if self.photo else None
+
+    def photo_tables(self, rig: CameraRig, info: SequenceInfo) -> PhotoTables:
+        """The per-voxel view tables of the grid (``PhotoTables``)."""
+        centers = self.origin + (self.ijk + 0.5) * self.voxel_size
+        return PhotoTables(rig, centers, self._centre_pixels(), self.voxel_size,
+                           np.asarray(info.bounds, float).mean(axis=0))
 
     def _centre_pixels(self) -> np.ndarray:
         """[N,V] pixel of each voxel centre (nearest for ``center``, the bilinear
