@@ -5,6 +5,9 @@ name: keypoints
 format: null               # null = the keypoints' own; coco17 | halpe26 | body25 | body25_hands | wholebody133
 min_confidence: 0.3        # keypoints below this detector confidence are ignored
 group_fusion: true         # fuse each 2D person's hands and feet together (the per-view person grouping)
+detector: null             # null | PATH.onnx: an RTMPose-style SimCC model run on the images of frames without keypoints (pip install -e '.[detector]'; nothing is downloaded)
+detector_threads: 0        # ONNX Runtime threads (0: its default)
+detector_boxes: hull       # the detector's person boxes: hull (visual-hull components projected) | silhouette (each view's regions)
 kernels: numba             # numba: the fusion's compiled kernels (plugins/blobs/kernels.py) | numpy: the reference
 fusion:                    # multi-view triangulation (plugins/blobs/triangulation.py)
   max_ray_dist: 0.08       # metres between the two rays of a match (keypoints are noisier than colour blobs)

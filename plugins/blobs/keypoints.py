@@ -192,6 +192,12 @@ class KeypointBlobs(TrackedBlobStage):
         fusion: triangulation sub-config (``FusionConfig`` keys).
         identity: identity-tracking sub-config (``IdentityConfig`` keys).
         kernels: "numba" (the fusion's compiled kernels, ``MultiViewFuser``) or "numpy".
+        detector: None, or the path of an RTMPose-style ``.onnx`` model run on the images
+            of frames without keypoints (``plugins/blobs/detector.py``; needs the
+            ``detector`` extra).
+        detector_threads: ONNX Runtime threads (0: its default).
+        detector_boxes: the detector's person boxes: ``hull`` (the visual hull's
+            components projected) or ``silhouette`` (each view's silhouette regions).
     """
 
     requires = ("volume",)
@@ -200,7 +206,9 @@ class KeypointBlobs(TrackedBlobStage):
                  group_fusion: bool = True,
                  fusion: FusionConfig | Mapping[str, Any] | None = KEYPOINT_FUSION,
                  identity: IdentityConfig | Mapping[str, Any] | None = DEFAULT_IDENTITY,
-                 kernels: Literal["numba", "numpy"] = "numba") -> None:
+                 kernels: Literal["numba", "numpy"] = "numba",
+                 detector: str | None = None, detector_threads: int = 0,
+                 detector_boxes: Literal["hull", "silhouette"] = "hull") -> None:
         super().__init__()
         if kernels not in ("numba", "numpy"):
             raise ConfigError(f"blobs.kernels must be numba or numpy, got {kernels!r}")
@@ -218,6 +226,13 @@ class KeypointBlobs(TrackedBlobStage):
         self.identity_config = sub_config(IdentityConfig, identity, "blobs.identity")
         self._extractors: dict[str, PartExtractor] = {}
         self.timings: dict[str, float] = {}
+        self.detector = None
+        if detector:  # imported here: mvmocap never imports onnxruntime otherwise
+            from plugins.blobs.detector import PoseDetector
+
+            self.detector = PoseDetector(detector, detector_threads, detector_boxes, format)
+            if detector_boxes == "silhouette":
+                self.requires = ("silhouettes", "volume")
 
     # -- 2D
 
@@ -340,11 +355,16 @@ class KeypointBlobs(TrackedBlobStage):
     def __call__(self, result: FrameResult) -> BlobDetections:
         frame = result.frame
         kp = frame.keypoints
+        td = time.perf_counter()
+        if kp is None and self.detector is not None:
+            # the model's keypoints stand in for files, for the pose stage too
+            kp = frame.keypoints = self.detector(frame, result.silhouettes, result.volume,
+                                                 self.rig)
         if kp is None:
             raise DataError(f"blobs=keypoints: frame {frame.index} has no keypoints; give "
                             f"the take keypoint files (TAKE/keypoints/<camera>/"
-                            f"<stem>_keypoints.json) or, in the studio, set "
-                            f"dataset.keypoints.format=halpe26")
+                            f"<stem>_keypoints.json), a model (blobs.detector=PATH.onnx) "
+                            f"or, in the studio, set dataset.keypoints.format=halpe26")
         t0 = time.perf_counter()
         blobs2d = self.detect(kp, frame.valid_views)
         t1 = time.perf_counter()
@@ -358,6 +378,8 @@ class KeypointBlobs(TrackedBlobStage):
         t3 = time.perf_counter()
         self.timings = {"detect": (t1 - t0) * 1e3, "fuse": (t2 - t1) * 1e3,
                         "identity": (t3 - t2) * 1e3}
+        if self.detector is not None:
+            self.timings["detector"] = (t0 - td) * 1e3
         return BlobDetections(blobs2d=blobs2d, blobs3d=blobs3d)
 
 
