@@ -50,7 +50,8 @@ RIGS = tuple((n, "ring") for n in (4, 5, 6, 8, 12)) + tuple(
 QUICK_RIGS = ((4, "ring"), (4, "corners"), (6, "ring"), (8, "ring"))
 TEMPORAL_WEIGHT = 0.1
 VARIANTS: dict[str, list[str]] = {
-    "base": [],
+    "base": [],  # the defaults: segmentation.temporal_weight auto (on at <= 5 cameras)
+    "no_temporal": ["segmentation.temporal_weight=0"],
     "ghosts": ["reconstruction=ghost_hull"],
     "photo": ["reconstruction=photo_hull"],
     "all": ["reconstruction=ghost_hull", "reconstruction.photo=true",

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from framework.data import Blob3D, BlobDetections, MultiViewFrame, VoxelVolume
+from framework.errors import ConfigError
 from framework.geometry import CameraRig
+from framework.registry import default_registry
 from framework.stages import FrameResult, SequenceInfo
 from plugins.dataset.studio_render import LAYOUTS, layout_rig, ring_rig
 from plugins.reconstruction.ghost_components import GhostHull
@@ -287,3 +289,21 @@ def test_graph_cut_temporal_term_favours_last_frames_bodies():
     split1 = int(np.count_nonzero(temporal(r).labels == 1))
     assert split1 < split0 and abs(split1 - 5 * 16) <= 16
     assert GraphCut()._temporal_term(vol.centers, (1, 2)) is None  # no history: off
+
+
+def test_graph_cut_temporal_weight_auto_follows_the_camera_count():
+    from plugins.segmentation.graph_cut import AUTO_TEMPORAL_CAMERAS, AUTO_TEMPORAL_WEIGHT
+
+    reg = default_registry()
+    for cams, want in ((4, AUTO_TEMPORAL_WEIGHT), (AUTO_TEMPORAL_CAMERAS, AUTO_TEMPORAL_WEIGHT),
+                       (8, 0.0)):
+        ds = reg.build("dataset", {"name": "synthetic_handshake", "num_frames": 4,
+                                   "num_cameras": cams, "width": 160, "height": 120})
+        seg = reg.build("segmentation", {"name": "graph_cut"})
+        seg.prepare(ds.rig, _info(ds.bounds()))
+        assert seg.temporal_weight == want
+        fixed = reg.build("segmentation", {"name": "graph_cut", "temporal_weight": 0.3})
+        fixed.prepare(ds.rig, _info(ds.bounds()))
+        assert fixed.temporal_weight == 0.3
+    with pytest.raises(ConfigError, match="temporal_weight must be auto or a number"):
+        GraphCut(temporal_weight="often")

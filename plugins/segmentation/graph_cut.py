@@ -10,11 +10,16 @@ are added in one vectorised ``add_edges`` call over the occupied pairs; ``graph:
 builds the same graph with PyMaxflow's grid functions over the occupied voxels' padded
 bounding box, where the empty cells are isolated nodes. Both give the same cut.
 
-Temporal support (``temporal_weight`` > 0, default 0 = off): the data term also gets
+Temporal support (``temporal_weight`` > 0): the data term also gets
 ``temporal_weight * sum over the other persons q of 1 / max(d_q(v), eps)``, with d_q(v)
 the distance (metres) from voxel v to the nearest voxel labelled q in the previous frame
 (``temporal.nearest_distance``): voxels near last frame's body of a person are favoured
 for that person, which holds the labels where few cameras make the blobs ambiguous.
+``temporal_weight: auto`` (the default) is ``AUTO_TEMPORAL_WEIGHT`` on rigs of at most
+``AUTO_TEMPORAL_CAMERAS`` cameras and 0 (off) on larger ones: with 4 ring cameras the
+shoulder touch's fat merged hull went to one person on five frames (voxel accuracy 0.79,
+0.995 with the term), while 8 cameras separate the people without it
+(``experiments/results/few_cameras_temporal.md``).
 
 Edge cases: no voxels -> empty Segmentation; a person without blobs gets no voxels; no
 blobs at all -> every voxel to person 1 (energy 0).
@@ -29,12 +34,18 @@ import numpy as np
 
 from framework.data import Segmentation
 from framework.errors import ConfigError
+from framework.geometry import CameraRig
 from framework.registry import hookimpl
-from framework.stages import FrameResult
+from framework.stages import FrameResult, SequenceInfo
 from plugins.segmentation.blob_term import inverse_distance_term, secondary_near_merged
 from plugins.segmentation.inputs import blob_inputs
 from plugins.segmentation.potts import PottsStage, VoxelGrid, minimise_potts, potts_energy
 from plugins.segmentation.temporal import nearest_distance
+
+AUTO_TEMPORAL_WEIGHT = 0.5
+"""``temporal_weight: auto`` on small rigs (0.1 kept the shoulder touch's collapse)."""
+AUTO_TEMPORAL_CAMERAS = 5
+"""``temporal_weight: auto`` is on for rigs of at most this many cameras."""
 
 
 class GraphCut(PottsStage):
@@ -44,7 +55,9 @@ class GraphCut(PottsStage):
         use_unobserved: also use blobs not seen this frame (position from last frame).
         merged_radius: voxels within this distance (metres) of a merged blob also get the
             blob's other person as ``secondary`` label (0 disables).
-        temporal_weight: weight of the previous frame's labels in the data term (0 = off).
+        temporal_weight: weight of the previous frame's labels in the data term (0 =
+            off); "auto": ``AUTO_TEMPORAL_WEIGHT`` on rigs of at most
+            ``AUTO_TEMPORAL_CAMERAS`` cameras, else off (module doc).
         k, eps, neighbourhood, max_sweeps, graph, kernels: the energy and its
             minimisation, see
             ``plugins.segmentation.potts.PottsStage``.
@@ -53,15 +66,28 @@ class GraphCut(PottsStage):
     plugin = "graph_cut"
 
     def __init__(self, use_unobserved: bool = True, merged_radius: float = 0.0,
-                 temporal_weight: float = 0.0, **potts: Any) -> None:
+                 temporal_weight: float | str = "auto", **potts: Any) -> None:
         super().__init__(**potts)  # k, eps, neighbourhood, max_sweeps, graph
         self.use_unobserved = bool(use_unobserved)
         self.merged_radius = float(merged_radius)
-        if not float(temporal_weight) >= 0:
-            raise ConfigError(f"graph_cut: temporal_weight must be >= 0, got {temporal_weight}")
-        self.temporal_weight = float(temporal_weight)
+        self.auto_temporal = str(temporal_weight) == "auto"
+        if not self.auto_temporal:
+            try:
+                weight = float(temporal_weight)
+            except (TypeError, ValueError):
+                weight = float("nan")
+            if not weight >= 0:
+                raise ConfigError(f"segmentation.temporal_weight must be auto or a number "
+                                  f">= 0, got {temporal_weight!r}")
+        self.temporal_weight = 0.0 if self.auto_temporal else weight
         self.info = None
         self.reset()
+
+    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+        super().prepare(rig, info)
+        if self.auto_temporal:
+            self.temporal_weight = (AUTO_TEMPORAL_WEIGHT if len(rig) <= AUTO_TEMPORAL_CAMERAS
+                                    else 0.0)
 
     def reset(self) -> None:
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # centres [M',3], ids [M']
