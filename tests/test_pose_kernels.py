@@ -239,3 +239,42 @@ def test_kernels_and_threads_are_checked():
         ParticleFilterPose(kernels="cuda")
     with pytest.raises(ConfigError, match="threads"):
         ParticleFilterPose(threads=2, resampler="multinomial")
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_amodal_windows_equal_full_masks(studio, compiled):
+    """``AmodalWindows.crop`` (the disc-stamping kernel, or cv2.dilate on the window) gives
+    the full amodal masks' pixels in any window (clipped, negative stops, the whole
+    image), and the head refinement finds the same head from the windows."""
+    from plugins.pose.cues import add_refined_head
+    from plugins.pose.kinematics import Skeleton
+    from plugins.projection.amodal import AmodalWindows, project_person_masks
+
+    results, rig, _ = studio
+    rng = np.random.default_rng(3)
+    W, H = rig[0].width, rig[0].height
+    heads = drawn = 0
+    for r in results:
+        full = project_person_masks(rig, r.volume, r.segmentation, r.silhouettes)
+        win = AmodalWindows(rig, r.volume, r.segmentation, r.silhouettes, compiled)
+        for p, m in full.items():
+            drawn += int(m.any())
+            for v in range(len(rig)):
+                np.testing.assert_array_equal(win.crop(p, v, slice(0, None), slice(0, None)),
+                                              m[v])
+                for _ in range(12):
+                    y0, y1 = sorted(rng.integers(-20, H + 20, 2).tolist())
+                    x0, x1 = sorted(rng.integers(-20, W + 20, 2).tolist())
+                    sl = (slice(max(y0, 0), y1), slice(max(x0, 0), x1))
+                    np.testing.assert_array_equal(win.crop(p, v, *sl), m[v][sl])
+        sk = Skeleton(height=1.75)
+        for p in full:
+            a = person_cues(r, p, False, False)
+            b = person_cues(r, p, False, False)
+            add_refined_head(a, rig, full, sk)
+            add_refined_head(b, rig, win, sk)
+            assert ("head" in a.blobs) == ("head" in b.blobs)
+            if "head" in a.blobs:
+                heads += 1
+                np.testing.assert_array_equal(a.blobs["head"], b.blobs["head"])
+    assert heads > 0 and drawn > 0  # masks were drawn and the refinement ran

@@ -17,7 +17,9 @@ bit-identical results to the straightforward version (tests/test_pose.py).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import cv2
 import numpy as np
@@ -27,6 +29,7 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.skeleton import CAPSULE_NAMES, SkeletonShape
 from framework.stages import FrameResult
+from plugins.projection.amodal import AmodalWindows
 
 _HEAD_CAPSULE = CAPSULE_NAMES.index("head")
 
@@ -318,28 +321,38 @@ def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray) -> dict[s
     return out
 
 
-def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: float,
-                min_views: int = 2) -> np.ndarray | None:
+MaskCrop = Callable[[int, slice, slice], np.ndarray]
+"""``crop(view, rows, cols)`` -> bool [h,w]: the window ``masks[view, rows, cols]`` of a
+person's masks (e.g. ``AmodalWindows.crop`` bound to the person)."""
+
+
+def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
+                radius: float, min_views: int = 2) -> np.ndarray | None:
     """Head centre [3] from circles in the person's masks around a guess (the face blob).
 
     Per view: project the guess, crop a window of 2.5 projected head radii from the mask,
     find circles of 0.7-1.4 projected radii with ``cv2.HoughCircles`` (gradient method)
     and keep the one nearest the projected guess (within one radius); the kept circle
     centres' rays are intersected in least squares. None when fewer than ``min_views``
-    views found a circle. ``masks`` [N,H,W] bool, ``radius`` the head radius in metres.
+    views found a circle. ``masks`` [N,H,W] bool, or a ``MaskCrop`` giving the same
+    windows (only the windows are read); ``radius`` the head radius in metres.
     """
     guess = np.asarray(guess, dtype=float)
     origins, dirs = [], []
     uvs, depths = rig.project_with_depth(guess[None])  # every view in one batch
-    for cam, mask, (u, v), depth in zip(rig, masks, uvs[:, 0].tolist(), depths[:, 0].tolist(),
-                                        strict=True):
-        if not (depth > 0 and math.isfinite(u) and math.isfinite(v)):
+    lazy = callable(masks)
+    if not lazy and len(masks) != len(rig):
+        raise ValueError(f"{len(masks)} masks for {len(rig)} views")
+    for v, (cam, (u, vv), depth) in enumerate(zip(rig, uvs[:, 0].tolist(),
+                                                  depths[:, 0].tolist(), strict=True)):
+        if not (depth > 0 and math.isfinite(u) and math.isfinite(vv)):
             continue
         r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
         w = int(np.ceil(2.5 * r))
-        x0, y0 = int(round(u)) - w, int(round(v)) - w
+        x0, y0 = int(round(u)) - w, int(round(vv)) - w
         xc, yc = max(x0, 0), max(y0, 0)
-        crop = mask[yc:y0 + 2 * w + 1, xc:x0 + 2 * w + 1]
+        rows, cols = slice(yc, y0 + 2 * w + 1), slice(xc, x0 + 2 * w + 1)
+        crop = masks(v, rows, cols) if lazy else masks[v][rows, cols]
         if crop.size == 0 or not crop.any():
             continue
         img = cv2.GaussianBlur(crop.astype(np.uint8) * 255, (5, 5), 1.5)
@@ -349,7 +362,7 @@ def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: fl
         if circles is None:
             continue
         c = (circles[0, :, :2] + np.array([xc, yc])).tolist()
-        gap, k = min((math.hypot(cu - u, cv - v), i) for i, (cu, cv) in enumerate(c))
+        gap, k = min((math.hypot(cu - u, cv - vv), i) for i, (cu, cv) in enumerate(c))
         if gap > r:
             continue
         o, d = cam.ray(np.array(c[k])[None])
@@ -363,10 +376,18 @@ def refine_head(rig: CameraRig, masks: np.ndarray, guess: np.ndarray, radius: fl
 
 
 def add_refined_head(cues: PersonCues, rig: CameraRig,
-                     masks: dict[int, np.ndarray] | None, sk: SkeletonShape) -> None:
+                     masks: dict[int, np.ndarray] | AmodalWindows | None,
+                     sk: SkeletonShape) -> None:
     """Put the Hough-refined head centre into ``cues.blobs["head"]`` when it is found
-    (needs the face blob and the person's entry of ``masks``, {person: [N,H,W] bool})."""
-    masks = (masks or {}).get(cues.person)
+    (needs the face blob and the person's entry of ``masks``: {person: [N,H,W] bool}, or
+    ``AmodalWindows``, which computes only the windows the refinement reads)."""
+    if isinstance(masks, AmodalWindows):
+        windows = masks
+        masks = None
+        if cues.person in windows.persons:
+            masks = partial(windows.crop, cues.person)
+    else:
+        masks = (masks or {}).get(cues.person)
     if "face" not in cues.blobs or masks is None:
         return
     radius = float(sk.radii[_HEAD_CAPSULE])

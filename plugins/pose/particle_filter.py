@@ -131,6 +131,7 @@ from plugins.pose.terms import (
     gate_face_blob,
     silhouette_weight,
 )
+from plugins.projection.amodal import AmodalWindows
 
 LEVELS = ("torso", "arms", "legs")
 _TORSO_CAPS = capsule_indices(("torso",))  # the collision partner of every limb
@@ -371,7 +372,14 @@ class ParticleFilterPose(PersonPoseStage):
         persons = range(1, int(self.info.num_persons) + 1)
         t0 = time.perf_counter()
         sil = self.terms.needs_silhouette
-        masks = self.person_masks(result) if self.head_refine or sil else None
+        if self.head_refine and not sil and self.kernels == "numba" \
+                and self.masks == "amodal" and self.info.plugins.get("projection") != "amodal":
+            # the head refinement alone reads the amodal masks: only its windows are
+            # computed (the same pixels; kernels=numpy builds the full masks as reference)
+            masks = AmodalWindows(self.rig, result.volume, result.segmentation,
+                                  result.silhouettes)
+        else:
+            masks = self.person_masks(result) if self.head_refine or sil else None
         self._reinit_frame = {}
         self.keypoint_term.assign(result, self.states, self.rig, persons)  # keypoint term
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
@@ -393,7 +401,8 @@ class ParticleFilterPose(PersonPoseStage):
             result.extra[REINIT_KEY] = dict(self._reinit_frame)
         return out
 
-    def _person(self, result: FrameResult, p: int, masks: dict[int, np.ndarray] | None
+    def _person(self, result: FrameResult, p: int,
+                masks: dict[int, np.ndarray] | AmodalWindows | None
                 ) -> tuple[PersonPose, dict[str, float]]:
         """Cues and pose of person ``p`` this frame, and the ms per step it took."""
         timings = {k: 0.0 for k in ("cues",) + LEVELS}

@@ -76,6 +76,84 @@ def project_person_masks(
     return masks
 
 
+class AmodalWindows:
+    """Windows of ``project_person_masks``' masks, computed on demand.
+
+    ``crop(person, view, rows, cols)`` equals ``project_person_masks(rig, volume,
+    segmentation, silhouettes)[person][view, rows, cols]`` bit for bit (tests/
+    test_pose_kernels.py): the same projected pixels and disc radius per view, but only
+    the person's voxels whose disc can reach the window are drawn and dilated, and no
+    [N,H,W] array is written. The head refinement reads one small window per view; the
+    full masks cost several times more (every voxel drawn, every mask zeroed and written).
+    A view's projection is computed once and shared by the persons.
+    """
+
+    def __init__(self, rig: CameraRig, volume: VoxelVolume, segmentation: Segmentation,
+                 silhouettes: np.ndarray | None = None, compiled: bool = True) -> None:
+        self.rig, self.volume, self.silhouettes = rig, volume, silhouettes
+        self.compiled = compiled  # the window by kernels.disc_window, else by cv2.dilate
+        n = len(rig)
+        self.shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
+        self.persons = tuple(segmentation.persons)
+        self._segmentation = segmentation
+        self._labels = segmentation.labels
+        self._secondary = (np.zeros_like(self._labels) if segmentation.secondary is None
+                           else segmentation.secondary.astype(np.int16))
+        self._centers: np.ndarray | None = None
+        self._views: dict[int, tuple[np.ndarray, np.ndarray, int] | None] = {}
+
+    def _view(self, v: int) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """(pixels [K,2] int64 of the in-image voxels, their mask [M], disc radius) of
+        view v, as ``project_person_masks`` computes them; None: no voxel in the image."""
+        if v in self._views:
+            return self._views[v]
+        if self._centers is None:
+            self._centers = self.volume.centers
+        cam = self.rig[v]
+        uv, depth = cam.project_with_depth(self._centers)
+        ok = cam.in_image(uv)
+        out = None
+        if ok.any():
+            f = 0.5 * (cam.K[0, 0] + cam.K[1, 1])
+            radius = int(np.ceil(0.5 * f * self.volume.voxel_size / max(depth[ok].min(), 1e-3)))
+            out = (np.rint(uv[ok]).astype(np.int64), ok, radius)
+        self._views[v] = out
+        return out
+
+    def crop(self, person: int, v: int, rows: slice, cols: slice) -> np.ndarray:
+        """bool [h,w]: ``masks[person][v, rows, cols]`` of ``project_person_masks``
+        (``rows``/``cols``: slices with step 1, numpy's clipping and negative-index rules)."""
+        y0, y1, _ = rows.indices(self.shape[1])
+        x0, x1, _ = cols.indices(self.shape[2])
+        h, w = max(y1 - y0, 0), max(x1 - x0, 0)
+        if h == 0 or w == 0 or len(self.volume) == 0 or person not in self.persons:
+            return np.zeros((h, w), dtype=bool)
+        view = self._view(v)
+        if view is None:
+            return np.zeros((h, w), dtype=bool)
+        px, ok, r = view
+        sil = None if self.silhouettes is None else self.silhouettes[v, y0:y1, x0:x1]
+        if self.compiled:
+            from plugins.projection.kernels import disc_window
+
+            return disc_window(px, ok, self._labels, self._secondary, person, y0, x0, h, w,
+                               _disc(r), np.zeros((0, 0), bool) if sil is None else sil,
+                               sil is not None)
+        out = np.zeros((h, w), dtype=bool)
+        q = px[self._segmentation.members(person)[ok]]
+        # a pixel takes the disc of every voxel pixel within r of it (cv2.dilate is local:
+        # drawing only these onto the window grown by r gives the window's pixels exactly)
+        near = ((q[:, 0] >= x0 - r) & (q[:, 0] < x1 + r) & (q[:, 1] >= y0 - r)
+                & (q[:, 1] < y1 + r))
+        if not near.any():
+            return out
+        q = q[near]
+        img = np.zeros((h + 2 * r, w + 2 * r), dtype=np.uint8)
+        img[q[:, 1] - (y0 - r), q[:, 0] - (x0 - r)] = 1
+        m = cv2.dilate(img, _disc(r))[r:r + h, r:r + w].astype(bool)
+        return m if sil is None else m & sil
+
+
 class Amodal(ProjectionStage):
     """Each person's full projection, clipped to the silhouette (``project_person_masks``)."""
 

@@ -615,3 +615,52 @@ def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist:
                     break
             if ok:
                 hist[k, colour_bin(rgb, y, x, bins)] += 1.0
+
+
+@numba.njit(**_JIT)
+def disc_window(px: np.ndarray, ok: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
+                person: int, y0: int, x0: int, h: int, w: int, disc: np.ndarray,
+                sil: np.ndarray, clip: bool) -> np.ndarray:
+    """bool [h,w]: the window at (y0, x0) of one person's amodal mask in one view
+    (``amodal.project_person_masks``: ``cv2.dilate`` of the voxel pixels by ``disc``,
+    clipped to the silhouette) by stamping the disc at each of the person's voxel pixels
+    that can reach the window.
+
+    Args:
+        px: [K,2] int64 (x, y) pixels of the in-image voxels (rounded projections).
+        ok: [M] bool, which voxels those are (K of them, in order).
+        labels, secondary: [M] int16 voxel labels (secondary all 0 when there is none).
+        disc: [2r+1,2r+1] uint8 structuring element (centre anchor).
+        sil: [h,w] bool silhouette window (read only with ``clip``).
+    Integer arithmetic only: the same pixels as the dilation (the element is flipped, as
+    ``dilate`` reads it, so no symmetry is assumed).
+    """
+    r = disc.shape[0] // 2
+    out = np.zeros((h, w), np.bool_)
+    k = 0
+    for m in range(ok.shape[0]):
+        if not ok[m]:
+            continue
+        x, y = px[k, 0], px[k, 1]
+        k += 1
+        if labels[m] != person and secondary[m] != person:
+            continue
+        if x < x0 - r or x >= x0 + w + r or y < y0 - r or y >= y0 + h + r:
+            continue
+        # dst(q) = max over element offsets o of src(q + o - r): q = p - o + r
+        for oy in range(2 * r + 1):
+            qy = y - oy + r - y0
+            if qy < 0 or qy >= h:
+                continue
+            for ox in range(2 * r + 1):
+                if disc[oy, ox] == 0:
+                    continue
+                qx = x - ox + r - x0
+                if 0 <= qx < w:
+                    out[qy, qx] = True
+    if clip:
+        for yy in range(h):
+            for xx in range(w):
+                if out[yy, xx] and not sil[yy, xx]:
+                    out[yy, xx] = False
+    return out
