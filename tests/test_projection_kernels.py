@@ -206,3 +206,31 @@ def test_kernel_masks_equal_the_reference_on_a_studio_frame(studio_frame):
     want = ref(result)
     assert sum(np.count_nonzero(m) for m in want.values()) > 50000
     _assert_same(want, fast(result))
+
+
+def test_owners_and_sure_hists_equal_numpy():
+    """``owners`` (sole holders, their boxes, the labels crossed behind) and ``sure_hists``
+    (person by person) against the numpy steps of ``_refine_all``."""
+    rng = np.random.default_rng(5)
+    crops = (rng.random((3, 30, 40)) < 0.35).astype(np.uint8)
+    amb = np.where(rng.random((30, 40)) < 0.1, rng.integers(1, 4, (30, 40)), 0).astype(np.int16)
+    single, boxes, crossed = kern.owners(crops, amb)
+    want = crops.astype(bool) & (crops.sum(0) == 1)
+    np.testing.assert_array_equal(single, want)
+    np.testing.assert_array_equal(crossed, np.unique(amb[amb > 0]))
+    for k in range(3):
+        ys, xs = np.nonzero(want[k])
+        assert boxes[k].tolist() == [ys.min(), ys.max() + 1, xs.min(), xs.max() + 1]
+    rgb = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    dist = rng.uniform(0, 10, (3, 30, 40)).astype(np.float32)
+    present = np.array([True, False, True])
+    hist = np.zeros((3, 8 ** 3))
+    kern.sure_hists(rgb, single, amb, dist, present, 4.0, 8, hist)
+    q = (rgb.astype(np.int64) * 8) >> 8
+    codes = (q[..., 0] * 8 + q[..., 1]) * 8 + q[..., 2]
+    for k in range(3):
+        sure = single[k] & (amb == 0) & present[k]
+        for j in range(3):
+            if j != k and present[j]:
+                sure &= dist[j] > 4.0
+        np.testing.assert_array_equal(hist[k], np.bincount(codes[sure], minlength=8 ** 3))

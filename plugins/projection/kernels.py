@@ -549,15 +549,14 @@ def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np
 
 @numba.njit(**_JIT)
 def owners(crops: np.ndarray, ambiguous: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One pass over a view crop: single [P,h,w] bool (``single_owner``), its complement
-    as uint8 (the input of the distance transform: 0 at the person's own pixels), boxes
-    [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own
-    pixels, and the distinct positive labels of ambiguous [h,w] int16, ascending
-    (``labels_present``)."""
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One pass over a view crop: single [P,h,w] bool (``single_owner``), boxes [P,4]
+    int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own pixels,
+    and the distinct positive labels of ambiguous [h,w] int16, ascending
+    (``labels_present``). (The distance transform's input, 0 at a person's own pixels,
+    is ``~single[k]`` on its window: no crop-sized complement is written.)"""
     P, h, w = crops.shape
     single = np.zeros((P, h, w), np.bool_)
-    other = np.ones((P, h, w), np.uint8)
     boxes = np.zeros((P, 4), np.int64)
     boxes[:, 0] = h
     boxes[:, 2] = w
@@ -575,7 +574,6 @@ def owners(crops: np.ndarray, ambiguous: np.ndarray
                     last = k
             if count == 1:
                 single[last, y, x] = True
-                other[last, y, x] = 0
                 boxes[last, 0] = min(boxes[last, 0], y)
                 boxes[last, 1] = max(boxes[last, 1], y + 1)
                 boxes[last, 2] = min(boxes[last, 2], x)
@@ -586,7 +584,7 @@ def owners(crops: np.ndarray, ambiguous: np.ndarray
             for x in range(w):
                 seen[ambiguous[y, x]] = True
     seen[0] = False
-    return single, other, boxes, np.flatnonzero(seen)
+    return single, boxes, np.flatnonzero(seen)
 
 
 @numba.njit(**_JIT)
@@ -595,26 +593,23 @@ def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist:
     """``colour_hist`` of every present person's sure pixels in one pass (hist [P,bins^3]):
     pixels person k holds alone (single [P,h,w]), whose rays cross nobody behind
     (ambiguous [h,w] == 0) and farther than ``band`` from every other present person's own
-    pixels (dist [P,h,w] float32, present [P] bool)."""
+    pixels (dist [P,h,w] float32, present [P] bool). Person by person (contiguous planes;
+    a pixel has one sole holder, and counts add exactly in any order)."""
     P, h, w = single.shape
-    for y in range(h):
-        for x in range(w):
-            if ambiguous[y, x] != 0:
-                continue
-            k = -1
-            for j in range(P):
-                if single[j, y, x]:
-                    k = j
-                    break
-            if k < 0 or not present[k]:
-                continue
-            ok = True
-            for j in range(P):
-                if j != k and present[j] and not dist[j, y, x] > band:
-                    ok = False
-                    break
-            if ok:
-                hist[k, colour_bin(rgb, y, x, bins)] += 1.0
+    for k in range(P):
+        if not present[k]:
+            continue
+        for y in range(h):
+            for x in range(w):
+                if not single[k, y, x] or ambiguous[y, x] != 0:
+                    continue
+                ok = True
+                for j in range(P):
+                    if j != k and present[j] and not dist[j, y, x] > band:
+                        ok = False
+                        break
+                if ok:
+                    hist[k, colour_bin(rgb, y, x, bins)] += 1.0
 
 
 @numba.njit(**_JIT)

@@ -413,7 +413,7 @@ class Visible(ProjectionStage):
         v, (x0, y0, x1, y1), crops, _, amb = view
         P = len(persons)
         hist = np.zeros((P, self.bins ** 3))
-        single, other, own, crossed = kern.owners(crops, amb)
+        single, own, crossed = kern.owners(crops, amb)
         has = own[:, 1] > 0
         present = [p for k, p in enumerate(persons) if has[k]]
         behind = [int(p) for p in crossed if p not in present]
@@ -422,14 +422,14 @@ class Visible(ProjectionStage):
             for k in np.flatnonzero(has):
                 kern.colour_hist(img, single[k], self.bins, hist[k])
             return hist, None
-        dist = self._distances(other, own, has)
+        dist = self._distances(single, own, has)
         kern.sure_hists(img, single, amb, dist, has, float(self.band_px), self.bins, hist)
         return hist, (single, dist, tuple(present + behind))
 
-    def _distances(self, other: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
+    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
         """dist [P,h,w] float32: per person, cv2's 3x3 chamfer distance to its own pixels
-        (``other[k]`` = 0 there), computed only in the window where another person's pixels
-        lie near that person's (inf elsewhere).
+        (``single[k]``), computed only in the window where another person's pixels lie near
+        that person's (inf elsewhere).
 
         Every use of these distances compares them with ``band_px`` at pixels of one
         person near another (``_refine_all``'s sure pixels, ``_refine``'s band), and a
@@ -438,12 +438,12 @@ class Visible(ProjectionStage):
         the full crop's wherever it is <= band_px, and above band_px elsewhere. Saves
         the crop-sized transforms of views where the people stand apart.
         """
-        P, h, w = other.shape
+        P, h, w = single.shape
         reach = int(self.band_px / 0.955) + 2
         # each person's own-pixel box grown by the reach, as Python ints
         grown = [(b[0] - reach, b[1] + reach, b[2] - reach, b[3] + reach)
                  for b in own.tolist()]
-        dist = np.full(other.shape, np.inf, np.float32)
+        dist = np.full(single.shape, np.inf, np.float32)
         live = np.flatnonzero(has).tolist()
         for k in live:
             rest = [grown[j] for j in live if j != k]
@@ -457,8 +457,9 @@ class Visible(ProjectionStage):
             r0, c0, r1, c1 = max(r0, 0), max(c0, 0), min(r1, h), min(c1, w)
             if r0 >= r1 or c0 >= c1:
                 continue
-            dist[k, r0:r1, c0:c1] = cv2.distanceTransform(
-                np.ascontiguousarray(other[k, r0:r1, c0:c1]), cv2.DIST_L2, 3)
+            # the transform's input: 1 off the person's own pixels, 0 on them
+            src = np.logical_not(single[k, r0:r1, c0:c1]).view(np.uint8)
+            dist[k, r0:r1, c0:c1] = cv2.distanceTransform(src, cv2.DIST_L2, 3)
         return dist
 
     def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
