@@ -103,20 +103,31 @@ class AmodalWindows:
         self._views: dict[int, tuple[np.ndarray, np.ndarray, int] | None] = {}
 
     def _view(self, v: int) -> tuple[np.ndarray, np.ndarray, int] | None:
-        """(pixels [K,2] int64 of the in-image voxels, their mask [M], disc radius) of
-        view v, as ``project_person_masks`` computes them; None: no voxel in the image."""
+        """(pixels [M,2] int64 of the voxels (rounded projections; 0 off the image), which
+        voxels are in the image [M] bool, disc radius) of view v, as
+        ``project_person_masks`` computes them; None: no voxel in the image."""
         if v in self._views:
             return self._views[v]
         if self._centers is None:
             self._centers = self.volume.centers
         cam = self.rig[v]
-        uv, depth = cam.project_with_depth(self._centers)
-        ok = cam.in_image(uv)
+        uv, depth = cam.project_with_depth(self._centers)  # numpy: the reference's bits
+        if self.compiled:
+            from plugins.projection.kernels import view_pixels
+
+            # in_image, rint and the nearest in-image depth in one pass (comparisons and
+            # rounding only: the same values)
+            px, ok, near = view_pixels(uv, depth, cam.width, cam.height)
+        else:
+            ok = cam.in_image(uv)
+            px = np.zeros((len(uv), 2), np.int64)
+            px[ok] = np.rint(uv[ok]).astype(np.int64)
+            near = float(depth[ok].min()) if ok.any() else np.inf
         out = None
-        if ok.any():
+        if near < np.inf:
             f = 0.5 * (cam.K[0, 0] + cam.K[1, 1])
-            radius = int(np.ceil(0.5 * f * self.volume.voxel_size / max(depth[ok].min(), 1e-3)))
-            out = (np.rint(uv[ok]).astype(np.int64), ok, radius)
+            radius = int(np.ceil(0.5 * f * self.volume.voxel_size / max(near, 1e-3)))
+            out = (px, ok, radius)
         self._views[v] = out
         return out
 
@@ -140,7 +151,7 @@ class AmodalWindows:
                                _disc(r), np.zeros((0, 0), bool) if sil is None else sil,
                                sil is not None)
         out = np.zeros((h, w), dtype=bool)
-        q = px[self._segmentation.members(person)[ok]]
+        q = px[self._segmentation.members(person) & ok]
         # a pixel takes the disc of every voxel pixel within r of it (cv2.dilate is local:
         # drawing only these onto the window grown by r gives the window's pixels exactly)
         near = ((q[:, 0] >= x0 - r) & (q[:, 0] < x1 + r) & (q[:, 1] >= y0 - r)

@@ -622,8 +622,8 @@ def disc_window(px: np.ndarray, ok: np.ndarray, labels: np.ndarray, secondary: n
     that can reach the window.
 
     Args:
-        px: [K,2] int64 (x, y) pixels of the in-image voxels (rounded projections).
-        ok: [M] bool, which voxels those are (K of them, in order).
+        px: [M,2] int64 (x, y) pixels of the voxels (rounded projections; ``view_pixels``).
+        ok: [M] bool, the voxels in the image (the others are skipped).
         labels, secondary: [M] int16 voxel labels (secondary all 0 when there is none).
         disc: [2r+1,2r+1] uint8 structuring element (centre anchor).
         sil: [h,w] bool silhouette window (read only with ``clip``).
@@ -632,14 +632,10 @@ def disc_window(px: np.ndarray, ok: np.ndarray, labels: np.ndarray, secondary: n
     """
     r = disc.shape[0] // 2
     out = np.zeros((h, w), np.bool_)
-    k = 0
     for m in range(ok.shape[0]):
-        if not ok[m]:
+        if not ok[m] or (labels[m] != person and secondary[m] != person):
             continue
-        x, y = px[k, 0], px[k, 1]
-        k += 1
-        if labels[m] != person and secondary[m] != person:
-            continue
+        x, y = px[m, 0], px[m, 1]
         if x < x0 - r or x >= x0 + w + r or y < y0 - r or y >= y0 + h + r:
             continue
         # dst(q) = max over element offsets o of src(q + o - r): q = p - o + r
@@ -659,3 +655,25 @@ def disc_window(px: np.ndarray, ok: np.ndarray, labels: np.ndarray, secondary: n
                 if out[yy, xx] and not sil[yy, xx]:
                     out[yy, xx] = False
     return out
+
+
+@numba.njit(**_JIT)
+def view_pixels(uv: np.ndarray, depth: np.ndarray, width: int, height: int
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+    """For projections uv [M,2] (NaN behind the camera) with depths [M]: the rounded
+    pixels px [M,2] int64 (``np.rint``; 0 off the image), ok [M] bool
+    (``Camera.in_image``) and the smallest depth of an in-image point (inf: none).
+    Comparisons and round-half-even only: the same values as the numpy steps."""
+    n = uv.shape[0]
+    px = np.zeros((n, 2), np.int64)
+    ok = np.zeros(n, np.bool_)
+    near = np.inf
+    for m in range(n):
+        u, v = uv[m, 0], uv[m, 1]
+        if u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5:
+            ok[m] = True
+            px[m, 0] = np.int64(np.rint(u))
+            px[m, 1] = np.int64(np.rint(v))
+            if depth[m] < near:
+                near = depth[m]
+    return px, ok, near

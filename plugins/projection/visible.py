@@ -358,7 +358,7 @@ class Visible(ProjectionStage):
                 nll, persons, dc[1][2]), cuts)
         for v, (x0, y0, x1, y1), crops, _, _ in done:
             for k, p in enumerate(persons):
-                out[p][v, y0:y1, x0:x1] = crops[k].astype(bool)
+                out[p][v, y0:y1, x0:x1] = crops[k].view(np.bool_)  # 0/1 only: no copy
         return out
 
     def __getstate__(self) -> dict:
