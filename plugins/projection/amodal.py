@@ -96,9 +96,7 @@ class AmodalWindows:
         self.shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
         self.persons = tuple(segmentation.persons)
         self._segmentation = segmentation
-        self._labels = segmentation.labels
-        self._secondary = (np.zeros_like(self._labels) if segmentation.secondary is None
-                           else segmentation.secondary.astype(np.int16))
+        self._rows: dict[int, np.ndarray] = {}  # person -> rows of their voxels
         self._centers: np.ndarray | None = None
         self._views: dict[int, tuple[np.ndarray, np.ndarray, int] | None] = {}
 
@@ -147,9 +145,11 @@ class AmodalWindows:
         if self.compiled:
             from plugins.projection.kernels import disc_window
 
-            return disc_window(px, ok, self._labels, self._secondary, person, y0, x0, h, w,
-                               _disc(r), np.zeros((0, 0), bool) if sil is None else sil,
-                               sil is not None)
+            mine = self._rows.get(person)
+            if mine is None:  # once per person, shared by the views
+                mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
+            return disc_window(px, ok, mine, y0, x0, h, w, _disc(r),
+                               np.zeros((0, 0), bool) if sil is None else sil, sil is not None)
         out = np.zeros((h, w), dtype=bool)
         q = px[self._segmentation.members(person) & ok]
         # a pixel takes the disc of every voxel pixel within r of it (cv2.dilate is local:

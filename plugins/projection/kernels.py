@@ -613,9 +613,8 @@ def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist:
 
 
 @numba.njit(**_JIT)
-def disc_window(px: np.ndarray, ok: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
-                person: int, y0: int, x0: int, h: int, w: int, disc: np.ndarray,
-                sil: np.ndarray, clip: bool) -> np.ndarray:
+def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: int, h: int,
+                w: int, disc: np.ndarray, sil: np.ndarray, clip: bool) -> np.ndarray:
     """bool [h,w]: the window at (y0, x0) of one person's amodal mask in one view
     (``amodal.project_person_masks``: ``cv2.dilate`` of the voxel pixels by ``disc``,
     clipped to the silhouette) by stamping the disc at each of the person's voxel pixels
@@ -624,7 +623,7 @@ def disc_window(px: np.ndarray, ok: np.ndarray, labels: np.ndarray, secondary: n
     Args:
         px: [M,2] int64 (x, y) pixels of the voxels (rounded projections; ``view_pixels``).
         ok: [M] bool, the voxels in the image (the others are skipped).
-        labels, secondary: [M] int16 voxel labels (secondary all 0 when there is none).
+        mine: [K] int64 rows of the person's voxels (primary or secondary label).
         disc: [2r+1,2r+1] uint8 structuring element (centre anchor).
         sil: [h,w] bool silhouette window (read only with ``clip``).
     Integer arithmetic only: the same pixels as the dilation (the element is flipped, as
@@ -632,8 +631,9 @@ def disc_window(px: np.ndarray, ok: np.ndarray, labels: np.ndarray, secondary: n
     """
     r = disc.shape[0] // 2
     out = np.zeros((h, w), np.bool_)
-    for m in range(ok.shape[0]):
-        if not ok[m] or (labels[m] != person and secondary[m] != person):
+    for i in range(mine.shape[0]):
+        m = mine[i]
+        if not ok[m]:
             continue
         x, y = px[m, 0], px[m, 1]
         if x < x0 - r or x >= x0 + w + r or y < y0 - r or y >= y0 + h + r:
