@@ -18,8 +18,10 @@ small numpy operations (the numpy path is bound by per-call overhead on ~100 par
   Huttenlocher) in one call; :func:`joint_frames`: one pose's joint frames (IK, sides).
 
 Not compiled: ``limb_ik`` (its 3x3 products go through BLAS, whose summation order a
-kernel cannot promise to match), the Hough head refinement (OpenCV) and the amodal masks
-the head refinement reads (``plugins.projection.amodal``).
+kernel cannot promise to match) and the Hough head refinement (OpenCV). The amodal masks
+the head refinement reads are computed only in its windows (``AmodalWindows`` and the
+``disc_window`` / ``view_pixels`` kernels of ``plugins.projection``; the voxel projection
+stays numpy, whose matrix product a kernel cannot match bit for bit either).
 
 Bit-identity: the elementary operations (and the summation order of numpy's reductions,
 :func:`pairwise_sum`) are the numpy path's, and numba is used without ``fastmath``, so the
