@@ -549,15 +549,14 @@ def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np
 
 @numba.njit(**_JIT)
 def owners(crops: np.ndarray, ambiguous: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One pass over a view crop: single [P,h,w] bool (``single_owner``), its complement
-    as uint8 (the input of the distance transform: 0 at the person's own pixels), boxes
-    [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own
-    pixels, and the distinct positive labels of ambiguous [h,w] int16, ascending
-    (``labels_present``)."""
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One pass over a view crop: single [P,h,w] bool (``single_owner``), boxes [P,4]
+    int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own pixels,
+    and the distinct positive labels of ambiguous [h,w] int16, ascending
+    (``labels_present``). (The distance transform's input, 0 at a person's own pixels,
+    is ``~single[k]`` on its window: no crop-sized complement is written.)"""
     P, h, w = crops.shape
     single = np.zeros((P, h, w), np.bool_)
-    other = np.ones((P, h, w), np.uint8)
     boxes = np.zeros((P, 4), np.int64)
     boxes[:, 0] = h
     boxes[:, 2] = w
@@ -575,7 +574,6 @@ def owners(crops: np.ndarray, ambiguous: np.ndarray
                     last = k
             if count == 1:
                 single[last, y, x] = True
-                other[last, y, x] = 0
                 boxes[last, 0] = min(boxes[last, 0], y)
                 boxes[last, 1] = max(boxes[last, 1], y + 1)
                 boxes[last, 2] = min(boxes[last, 2], x)
@@ -586,7 +584,7 @@ def owners(crops: np.ndarray, ambiguous: np.ndarray
             for x in range(w):
                 seen[ambiguous[y, x]] = True
     seen[0] = False
-    return single, other, boxes, np.flatnonzero(seen)
+    return single, boxes, np.flatnonzero(seen)
 
 
 @numba.njit(**_JIT)
@@ -595,23 +593,87 @@ def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist:
     """``colour_hist`` of every present person's sure pixels in one pass (hist [P,bins^3]):
     pixels person k holds alone (single [P,h,w]), whose rays cross nobody behind
     (ambiguous [h,w] == 0) and farther than ``band`` from every other present person's own
-    pixels (dist [P,h,w] float32, present [P] bool)."""
+    pixels (dist [P,h,w] float32, present [P] bool). Person by person (contiguous planes;
+    a pixel has one sole holder, and counts add exactly in any order)."""
     P, h, w = single.shape
-    for y in range(h):
-        for x in range(w):
-            if ambiguous[y, x] != 0:
+    for k in range(P):
+        if not present[k]:
+            continue
+        for y in range(h):
+            for x in range(w):
+                if not single[k, y, x] or ambiguous[y, x] != 0:
+                    continue
+                ok = True
+                for j in range(P):
+                    if j != k and present[j] and not dist[j, y, x] > band:
+                        ok = False
+                        break
+                if ok:
+                    hist[k, colour_bin(rgb, y, x, bins)] += 1.0
+
+
+@numba.njit(**_JIT)
+def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: int, h: int,
+                w: int, disc: np.ndarray, sil: np.ndarray, clip: bool) -> np.ndarray:
+    """bool [h,w]: the window at (y0, x0) of one person's amodal mask in one view
+    (``amodal.project_person_masks``: ``cv2.dilate`` of the voxel pixels by ``disc``,
+    clipped to the silhouette) by stamping the disc at each of the person's voxel pixels
+    that can reach the window.
+
+    Args:
+        px: [M,2] int64 (x, y) pixels of the voxels (rounded projections; ``view_pixels``).
+        ok: [M] bool, the voxels in the image (the others are skipped).
+        mine: [K] int64 rows of the person's voxels (primary or secondary label).
+        disc: [2r+1,2r+1] uint8 structuring element (centre anchor).
+        sil: [h,w] bool silhouette window (read only with ``clip``).
+    Integer arithmetic only: the same pixels as the dilation (the element is flipped, as
+    ``dilate`` reads it, so no symmetry is assumed).
+    """
+    r = disc.shape[0] // 2
+    out = np.zeros((h, w), np.bool_)
+    for i in range(mine.shape[0]):
+        m = mine[i]
+        if not ok[m]:
+            continue
+        x, y = px[m, 0], px[m, 1]
+        if x < x0 - r or x >= x0 + w + r or y < y0 - r or y >= y0 + h + r:
+            continue
+        # dst(q) = max over element offsets o of src(q + o - r): q = p - o + r
+        for oy in range(2 * r + 1):
+            qy = y - oy + r - y0
+            if qy < 0 or qy >= h:
                 continue
-            k = -1
-            for j in range(P):
-                if single[j, y, x]:
-                    k = j
-                    break
-            if k < 0 or not present[k]:
-                continue
-            ok = True
-            for j in range(P):
-                if j != k and present[j] and not dist[j, y, x] > band:
-                    ok = False
-                    break
-            if ok:
-                hist[k, colour_bin(rgb, y, x, bins)] += 1.0
+            for ox in range(2 * r + 1):
+                if disc[oy, ox] == 0:
+                    continue
+                qx = x - ox + r - x0
+                if 0 <= qx < w:
+                    out[qy, qx] = True
+    if clip:
+        for yy in range(h):
+            for xx in range(w):
+                if out[yy, xx] and not sil[yy, xx]:
+                    out[yy, xx] = False
+    return out
+
+
+@numba.njit(**_JIT)
+def view_pixels(uv: np.ndarray, depth: np.ndarray, width: int, height: int
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+    """For projections uv [M,2] (NaN behind the camera) with depths [M]: the rounded
+    pixels px [M,2] int64 (``np.rint``; 0 off the image), ok [M] bool
+    (``Camera.in_image``) and the smallest depth of an in-image point (inf: none).
+    Comparisons and round-half-even only: the same values as the numpy steps."""
+    n = uv.shape[0]
+    px = np.zeros((n, 2), np.int64)
+    ok = np.zeros(n, np.bool_)
+    near = np.inf
+    for m in range(n):
+        u, v = uv[m, 0], uv[m, 1]
+        if u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5:
+            ok[m] = True
+            px[m, 0] = np.int64(np.rint(u))
+            px[m, 1] = np.int64(np.rint(v))
+            if depth[m] < near:
+                near = depth[m]
+    return px, ok, near
