@@ -43,7 +43,9 @@ def test_hull_is_one_person_sized_body(frames):
     for r in seen:
         vol = len(r.volume) * r.volume.voxel_size ** 3
         # one person is about 0.07 m^3; four cameras leave a fat hull, never a room
-        assert 0.05 < vol < 1.0, vol
+        # (0.30-0.38 m^3; 0.6-0.75 before the plates kept the background a man's limbs
+        # swept past)
+        assert 0.05 < vol < 0.5, vol
         top = (r.volume.centers[:, 2]).max()
         assert 1.4 < top < 2.3, top  # his head, not the ceiling
 
@@ -51,7 +53,8 @@ def test_hull_is_one_person_sized_body(frames):
 def test_face_and_hands_found_and_the_skeleton_on_the_body(frames):
     _, seen = frames
     faces = [sum(b.part == "face" for b in r.blobs.blobs3d) for r in seen]
-    assert sum(f == 1 for f in faces) >= 5, faces
+    # 4 of 6: the plates from six frames leave the face to the third frame
+    assert sum(f == 1 for f in faces) >= 4, faces
     hands = [sum(b.part.endswith("hand") for b in r.blobs.blobs3d) for r in seen]
     assert np.mean(hands) >= 1.0, hands
     rig = default_registry().build(

@@ -28,9 +28,14 @@ in the same place):
    that region, grown by ``grow_px`` (a person's static parts lie next to the parts
    that move), the background is guessed by inpainting from the surroundings; among
    the samples that have a cluster of their own (support >= 2), the one closest to the
-   guess becomes the reference, or the guess itself where no sample comes within
-   ``guess_tol`` times the cluster tolerance (the background never showed there). The
-   masks are then computed again.
+   guess becomes the reference (where the reference is merely the largest cluster,
+   only a sample whose colour recurs in ``alt_share`` of the samples: a limb that swept
+   by is no background); where most samples differ from the reference (that region's
+   guess inpainted from its own surroundings) and no sample comes within ``guess_tol``
+   times the cluster tolerance, the guess itself (the background never showed there);
+   where the reference is the largest cluster and no sample is near the guess, the
+   reference stays (a guess inpainted over all a person's limbs swept is a patchwork).
+   The masks are then computed again.
 4. **Plate.** Per pixel and channel, the median of the full-resolution samples that are
    not foreground there. A pixel that is foreground in every sample (covered all the
    take) is filled by inpainting from its surroundings, and reported.
@@ -285,6 +290,7 @@ def estimate_plate(
     dominance: float = 0.85,
     guess_tol: float = 3.0,
     grow_px: int = 8,
+    alt_share: float = 0.2,
     exclude: np.ndarray | None = None,
 ) -> PlateEstimate:
     """Estimate one camera's background plate from samples [K,H,W,3] uint8 RGB frames
@@ -365,8 +371,16 @@ def estimate_plate(
     ambiguous = ((covered > 0.5) | (dominant < dominance)).astype(np.uint8)
     if ambiguous.any() and ambiguous.mean() < 0.5:
         ambiguous = cv2.dilate(ambiguous, _disc(max(1, grow_px)))
-        guess = cv2.inpaint(np.clip(ref, 0, 255).astype(np.uint8), ambiguous, 5,
-                            cv2.INPAINT_TELEA).astype(np.float32)
+        ref8 = np.clip(ref, 0, 255).astype(np.uint8)
+        guess = cv2.inpaint(ref8, ambiguous, 5, cv2.INPAINT_TELEA).astype(np.float32)
+        # where most samples differ from the reference (grown), the guess from the
+        # nearest surroundings of that region alone: the region where the reference is
+        # merely the largest cluster keeps its own colours as the guess's source
+        outlier = cv2.dilate((covered > 0.5).astype(np.uint8), _disc(max(1, grow_px)))
+        if outlier.any():
+            near_guess = cv2.inpaint(ref8, outlier, 5, cv2.INPAINT_TELEA).astype(np.float32)
+            guess = np.where(outlier[..., None] > 0, near_guess, guess)
+        outlier = outlier > 0
         dist = np.stack([np.linalg.norm(gi - guess, axis=-1) for gi in g])  # [K,h,w]
         raw_support = support if support_px == 0 else None
         if raw_support is None:  # unsmoothed support: the sample's own cluster size
@@ -374,16 +388,24 @@ def estimate_plate(
             for i in range(k):
                 diff = g - g[i]
                 raw_support[i] = (np.einsum("...c,...c->...", diff, diff) < tol * tol).sum(0)
-        dist[raw_support < 2] = np.inf
+        # where most samples differ from the reference, any colour of its own cluster may
+        # be the background; where the reference is the largest cluster, an alternative
+        # must recur (alt_share of the samples): a limb that passed by is no background
+        dist[(raw_support < 2) | ((raw_support < alt_share * k) & ~outlier[None])] = np.inf
         if support_px > 0:
             ksz = (2 * support_px + 1,) * 2
             dist = np.stack([cv2.blur(np.minimum(d, 1e4), ksz) for d in dist])
         alt = np.argmin(dist, axis=0)
         amb = ambiguous > 0
-        best = np.where(amb, alt, best)
+        near = dist.min(axis=0) <= guess_tol * tol
+        # no candidate near the guess: the reference stays where it is the largest
+        # cluster (the limbs swept there, the background showed in most samples; an
+        # inpainted guess over a region that large is a patchwork of its surroundings)
+        best = np.where(amb & near, alt, best)
         ref = np.take_along_axis(g, best[None, :, :, None].repeat(3, axis=3), axis=0)[0]
-        # no sample near the guess: the background never showed there; keep the guess
-        unseen = amb & (dist.min(axis=0) > guess_tol * tol)
+        # no sample near the guess where most samples differ from the reference: the
+        # background never showed there; keep the guess
+        unseen = amb & ~near & outlier
         ref = np.where(unseen[..., None], guess, ref)
         fg = foreground(ref)
         covered = fg.mean(axis=0)
