@@ -482,3 +482,41 @@ def test_ik_proposals_recover_a_jumped_arm(cams):
             e.append(np.linalg.norm(pf(rb)[0].joints[wrist] - SK.eval_joints(b)[wrist]))
         err[ik] = float(np.mean(e))
     assert err[0.2] < 0.04 and err[0.0] > 0.1, err
+
+
+def test_body_calibration_ignores_ghosts_and_far_blobs():
+    """A hull with a ghost block beside the person (few cameras, a wrong plate) and a
+    hand blob on a wall a metre away: the gate leaves them out, so the proportions stay
+    near the clean fit; without it (gate=inf) the segments stretch toward them."""
+    from plugins.pose.body_calibration import SEGMENTS, calibrate_skeleton
+
+    sk_true = Skeleton(height=1.75)
+    params = _pose(2)
+    vol, seg = voxelize_skeletons([sk_true], [params], 0.02, BOUNDS)
+    c = vol.centers
+    ghost_lo = np.array([c[:, 0].max() + 0.35, c[:, 1].mean() - 0.12, 0.6])
+    gi = np.stack(np.meshgrid(*(np.arange(12),) * 3, indexing="ij"), -1).reshape(-1, 3)
+    ghost = ghost_lo + (gi + 0.5) * vol.voxel_size  # a 0.24 m cube beside the body
+    shape = tuple(np.round((BOUNDS[1] - BOUNDS[0]) / vol.voxel_size).astype(int))
+    idx = np.floor((np.concatenate([c, ghost]) - BOUNDS[0]) / vol.voxel_size).astype(int)
+    vol2 = type(vol)(BOUNDS[0], vol.voxel_size, shape, idx)
+    seg2 = type(seg)(np.concatenate([np.asarray(seg.labels), np.ones(len(ghost),
+                                     dtype=np.asarray(seg.labels).dtype)]), seg.persons)
+    blobs = skeleton_blobs([sk_true], [params])
+    for b in blobs:
+        if b.part == "right_hand":
+            b.position = b.position + np.array([0.0, 1.0, 0.3])
+    frame = MultiViewFrame(0, 0.0, np.zeros((1, 4, 4, 3), np.uint8))
+
+    def fit(volume, labels, gate):
+        res = FrameResult(frame=frame, volume=volume, segmentation=labels,
+                          blobs=BlobDetections([[]], blobs))
+        cues = person_cues(res, 1, True, False)
+        sk, _ = calibrate_skeleton(Skeleton(height=1.75), params, cues,
+                                   face_target="face", gate=gate)
+        return np.log([sk.segment_scale[n] for n in SEGMENTS])
+
+    gated = fit(vol2, seg2, 0.3)
+    loose = fit(vol2, seg2, np.inf)
+    assert np.abs(gated).max() < 0.1, dict(zip(SEGMENTS, gated, strict=True))
+    assert np.abs(loose).max() > np.abs(gated).max() + 0.05

@@ -21,6 +21,10 @@ the estimator found with the textbook skeleton. Residuals:
 * *prior*: ``log(scale) / prior_sigma`` (proportions stay near the textbook ones unless the
   data say otherwise).
 
+Voxels and blobs farther than ``gate`` from the starting pose's body are left out: a hull
+carved by few cameras holds ghosts beside the person, and a blob on a skin-coloured wall
+a metre away is not a hand; either would stretch the segments to their bounds.
+
 The Jacobian is a forward difference: the pose columns as one batch of poses through one
 skeleton, the scale columns one rebuilt skeleton each. About 0.2-0.5 s per person, once.
 """
@@ -46,7 +50,8 @@ class _Problem:
     """Residuals of one person's calibration frame (module docstring)."""
 
     def __init__(self, sk: Skeleton, cues: PersonCues, face_target: str, n_per_bone: int,
-                 blob_sigma: float, prior_sigma: float) -> None:
+                 blob_sigma: float, prior_sigma: float, params: np.ndarray | None = None,
+                 gate: float = np.inf) -> None:
         self.height, self.base_scale = sk.height, dict(sk.segment_scale)
         self.cues = cues
         self.vs = float(cues.field.voxel_size)
@@ -64,6 +69,28 @@ class _Problem:
             else:
                 self.face = cues.blobs["face"]
         self.head_joint = Skeleton.joint_index("head")
+        if params is not None and np.isfinite(gate):
+            self._gate(sk, np.asarray(params, dtype=float)[None], float(gate))
+
+    def _gate(self, sk: Skeleton, X: np.ndarray, gate: float) -> None:
+        """Drop what the starting pose X [1,33] says is not this body: voxels farther
+        than ``gate`` from its capsules (ghosts of a hull carved by few cameras, which
+        would stretch every segment to its bound) and blobs farther than ``gate`` from
+        the pose's own blob points (a hand blob on a skin-coloured wall a metre away
+        pulls the arm to it). The pose search fitted that pose to the same cues, so on
+        a clean hull nothing is dropped."""
+        a, b, radii, _ = sk.capsules(X)
+        d = (point_segment_distance(self.voxels, a, b) - radii[None, None]).min(-1)[0]
+        if (d > gate).any() and (d <= gate).any():
+            self.voxels = self.voxels[d <= gate]
+        blobs = sk.blob_points(X)[0]
+        self.targets = [(k, o) for k, o in self.targets
+                        if np.linalg.norm(blobs[k] - o) <= gate]
+        if self.face is not None and np.linalg.norm(blobs[0] - self.face) > gate:
+            self.face = None
+        if self.head is not None and np.linalg.norm(
+                sk.forward(X)[0, self.head_joint] - self.head) > gate:
+            self.head = None
 
     def skeleton(self, logs: np.ndarray) -> Skeleton:
         scale = dict(self.base_scale)
@@ -94,7 +121,7 @@ class _Problem:
 def calibrate_skeleton(sk: Skeleton, params: np.ndarray, cues: PersonCues,
                        face_target: str = "head", n_per_bone: int = 4,
                        blob_sigma: float = 0.05, prior_sigma: float = 0.1,
-                       max_scale: float = 1.3, max_nfev: int = 40
+                       max_scale: float = 1.3, max_nfev: int = 40, gate: float = 0.3
                        ) -> tuple[Skeleton, np.ndarray]:
     """Fit the proportions ``SEGMENTS`` of ``sk`` and the pose together on one frame.
 
@@ -107,13 +134,16 @@ def calibrate_skeleton(sk: Skeleton, params: np.ndarray, cues: PersonCues,
         prior_sigma: std of the log-scale prior.
         max_scale: bounds of each scale, [1 / max_scale, max_scale].
         max_nfev: least-squares iterations.
+        gate: voxels and blobs farther than this from the starting pose's body (its
+            capsules, its blob points), metres, are not this person's (``_Problem._gate``;
+            inf = keep all).
 
     Returns:
         (the calibrated skeleton, the pose [33] fitted with it).
     """
     if cues.field is None or cues.empty:
         return sk, np.asarray(params, dtype=float).copy()
-    prob = _Problem(sk, cues, face_target, n_per_bone, blob_sigma, prior_sigma)
+    prob = _Problem(sk, cues, face_target, n_per_bone, blob_sigma, prior_sigma, params, gate)
     n_inside = len(sk.radii) * n_per_bone
     prob.w_fill = float(np.sqrt(n_inside / max(len(prob.voxels), 1)))
     logs0 = np.log([float(sk.segment_scale.get(s, 1.0)) for s in SEGMENTS])
