@@ -139,3 +139,36 @@ def test_auto_without_look_ahead_falls_back_to_the_sample_colours(rig) -> None:
     assert stage.model is None
     skin = np.full((4, 4, 3), (220, 170, 130), np.uint8)  # the studio palette's skin
     assert stage.classify(skin)["skin"].all()
+
+
+def test_skin_at_the_feet_becomes_a_foot() -> None:
+    """Bare feet have the skin colour: with the position rules a fused skin blob low on
+    its person (below ``foot_height`` of the voxels' height there) is a shoe blob, a
+    hand at hip height stays skin, and a skin foot on top of a shoe blob is that shoe."""
+    from framework.data import Blob3D, VoxelVolume
+    from plugins.blobs.example_based import ExampleBasedBlobs
+
+    # one person's column of voxels: 0.3 x 0.3 m, 1.7 m tall, 5 cm voxels
+    ix, iy, iz = np.meshgrid(np.arange(6), np.arange(6), np.arange(34), indexing="ij")
+    body = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1)
+    vol = VoxelVolume(np.array([-0.15, -0.15, 0.0]), 0.05, (30, 6, 34), body)
+    # the same with a ghost speck (2 voxels, a skin-coloured object) 1 m away
+    specked = VoxelVolume(vol.origin, 0.05, (30, 6, 34),
+                          np.concatenate([body, [[26, 2, 10], [26, 2, 11]]]))
+
+    def blob(z: float, kind: str, x: float = 0.0) -> Blob3D:
+        return Blob3D(np.array([x, 0.0, z]), "unknown", set(), kind, (0, 1))
+
+    stage = ExampleBasedBlobs(skin_geometry=True)
+    out = stage.sort_fused([blob(0.05, "skin"), blob(0.8, "skin"), blob(1.6, "skin"),
+                            blob(0.06, "skin", 0.1), blob(0.05, "shoe", 0.12)], vol)
+    assert [(b.kind, round(float(b.position[2]), 2)) for b in out] == [
+        ("shoe", 0.05), ("skin", 0.8), ("skin", 1.6), ("shoe", 0.05)]
+    on_speck = blob(0.55, "skin", 1.16)
+    kept = stage.sort_fused([blob(0.8, "skin"), on_speck], specked)
+    assert [round(float(b.position[0]), 2) for b in kept] == [0.0]
+    # without the position rules (the studio's sample colours) nothing changes
+    off = ExampleBasedBlobs(skin_geometry=False)
+    same = [blob(0.05, "skin"), blob(0.8, "skin")]
+    assert off.sort_fused(same, vol) == same
+    assert ExampleBasedBlobs(skin_geometry=True, foot_height=0.0).sort_fused(same, vol) == same

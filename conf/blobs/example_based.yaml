@@ -28,3 +28,4 @@ learn:
 skin_geometry: null    # faces/hands/shoes told apart by size and position (null: where the model needs it)
 part_size: 0.16        # largest face/hand blob side, fraction of the person's height in the view
 face_band: 0.1         # face kept from a larger skin blob at the top of a person, fraction of height
+foot_height: 0.25      # with skin_geometry: a skin blob below this share of its person's height is a foot (bare feet); 0 = off

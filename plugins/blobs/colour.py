@@ -22,7 +22,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from framework.data import Blob2D, BlobDetections
+from framework.data import Blob2D, Blob3D, BlobDetections, VoxelVolume
 from framework.errors import ConfigError, DataError
 from framework.registry import sub_config
 from framework.stages import FrameResult
@@ -144,6 +144,12 @@ class ColourBlobStage(TrackedBlobStage):
                 kinds, table = K.colour_table(self.classify)
                 _TABLES[key] = kinds, table, K.coarse_table(table)
             return _TABLES[key]
+
+    def sort_fused(self, fused: list[Blob3D], volume: VoxelVolume | None) -> list[Blob3D]:
+        """The frame's 3D blobs (every kind) before identity tracking; a subclass may
+        change their kinds by geometry (``example_based``: skin at the feet is a foot).
+        Here: unchanged."""
+        return fused
 
     def classify(self, rgb: np.ndarray) -> dict[str, np.ndarray]:  # pragma: no cover
         """{kind: [h,w] uint8 mask (255 = class)} for an RGB crop [h,w,3] uint8."""
@@ -289,6 +295,7 @@ class ColourBlobStage(TrackedBlobStage):
         for kind in KINDS:
             obs = found[kind].obs if kind in found else Observations2D.empty(kind)
             fused += self.fuser.fuse(obs, hull)
+        fused = self.sort_fused(fused, volume)
         t2 = time.perf_counter()
         blobs3d = self.tracker.update(fused, volume, dense)
         t3 = time.perf_counter()

@@ -33,13 +33,17 @@ path reads a model written by ``mvmocap colours TAKE --out FILE``. With a model,
 that cannot be a face or a hand is sorted out by geometry (``skin_geometry``): a 2D skin
 blob larger than ``part_size`` times the person's height in that view (squared) is a
 bare arm or torso; when it reaches the top of the person's silhouette its top band
-(``face_band`` of the height) is kept as the face, otherwise it is dropped. A skin blob
-that ends at the bottom of the silhouette under it is a foot (skin-coloured shoes), and a
-shoe blob that does not is not a shoe (black hair for black shoes).
+(``face_band`` of the height) is kept as the face, otherwise it is dropped. A shoe blob
+that does not end at the bottom of the silhouette under it is not a shoe (black hair for
+black shoes). In 3D (``sort_fused``, before identity tracking) a fused skin blob lower
+than ``foot_height`` of its person's height is a foot (bare feet, skin-coloured shoes:
+it becomes a shoe blob), and blobs on specks of the hull far smaller than a body (a
+skin-coloured object of the room that every camera sees) are dropped.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import warnings
 from collections.abc import Mapping, Sequence
@@ -50,6 +54,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from framework.data import Blob3D, VoxelVolume
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl, sub_config
@@ -62,6 +67,10 @@ log = logging.getLogger(__name__)
 
 FOOT_BAND = 0.06  # a shoe blob ends within this share of the person's height of the
 # silhouette's bottom under it
+COLUMN_RADIUS = 0.4  # the person of a 3D blob: the voxels this close horizontally, m
+SAME_FOOT = 0.09  # a skin foot this close to a shoe blob is that shoe seen again, m
+SPECK_SHARE = 0.02  # a hull component under this share of the largest one is a ghost
+# speck (a static skin-coloured object seen by every camera), not a body
 
 SHADES = np.linspace(0.45, 1.1, 14)
 
@@ -126,6 +135,9 @@ class ExampleBasedBlobs(ColourBlobStage):
             the view (its area limit is this squared).
         face_band: height of the face kept from a larger skin blob that reaches the top
             of the person, fraction of the person's height in the view.
+        foot_height: with ``skin_geometry``, a fused skin blob lower than this share of
+            its person's height above the person's lowest voxel is a foot (bare feet,
+            skin-coloured shoes): it becomes a shoe blob (0 = off).
         threads, min_area, max_area, morph_close, fusion, identity: as in
             ``skin_color`` (``plugins.blobs.colour.ColourBlobStage``).
     """
@@ -145,6 +157,7 @@ class ExampleBasedBlobs(ColourBlobStage):
         skin_geometry: bool | None = None,
         part_size: float = 0.16,
         face_band: float = 0.1,
+        foot_height: float = 0.25,
         **common: Any,
     ) -> None:
         # detection, fusion and identity parameters: ColourBlobStage (plugins/blobs/colour.py)
@@ -176,6 +189,9 @@ class ExampleBasedBlobs(ColourBlobStage):
             raise ConfigError(f"blobs.part_size and blobs.face_band must be in (0, 1), got "
                               f"{part_size}, {face_band}")
         self.part_size, self.face_band = float(part_size), float(face_band)
+        if not 0 <= foot_height < 1:
+            raise ConfigError(f"blobs.foot_height must be in [0, 1), got {foot_height}")
+        self.foot_height = float(foot_height)
         # None: on where the model says colour alone cannot tell the parts apart
         self.skin_geometry = None if skin_geometry is None else bool(skin_geometry)
         self.model: ColourModel | None = None
@@ -264,17 +280,71 @@ class ExampleBasedBlobs(ColourBlobStage):
         return {k: cv2.LUT(code, lut) for k, lut in self._bit_luts.items()}
 
 
+    def _geometry(self) -> bool:
+        """Whether faces, hands and feet are told apart by position (``skin_geometry``)."""
+        if self.skin_geometry is not None:
+            return self.skin_geometry
+        # where the model says colour cannot decide alone
+        return self.model is not None and bool(self.model.meta.get("position_rules", True))
+
+    def sort_fused(self, fused: list[Blob3D], volume: VoxelVolume | None) -> list[Blob3D]:
+        """With ``skin_geometry``: blobs on ghost specks of the hull are dropped
+        (``_on_bodies``), and skin blobs at the feet are feet: a fused skin blob
+        lower than ``foot_height`` of its person's height (the voxels within
+        ``COLUMN_RADIUS`` horizontally: their lowest and highest points) becomes a shoe
+        blob, unless a shoe blob is already within ``SAME_FOOT`` of it (a skin-coloured
+        shoe found by both classes). Bare feet have the skin colour, and a hand that low
+        is rare (a person standing, walking, stepping: the hands hang at ~40 % of the
+        stature, a lifted foot stays below the knee, ~28 %)."""
+        if not self._geometry() or volume is None or len(volume) == 0 or not fused:
+            return fused
+        c = volume.centers
+        fused = self._on_bodies(fused, volume)
+        if self.foot_height <= 0:
+            return fused
+        shoes = np.array([b.position for b in fused if b.kind == "shoe"]).reshape(-1, 3)
+        out = []
+        for b in fused:  # a handful of blobs per frame
+            if b.kind == "skin":
+                near = np.linalg.norm(c[:, :2] - b.position[:2], axis=1) <= COLUMN_RADIUS
+                if near.any():
+                    lo, hi = float(c[near, 2].min()), float(c[near, 2].max())
+                    if b.position[2] - lo < self.foot_height * (hi - lo):
+                        if len(shoes) and np.min(np.linalg.norm(
+                                shoes - b.position, axis=1)) < SAME_FOOT:
+                            continue  # the shoe blob there already is this foot
+                        b = dataclasses.replace(b, kind="shoe")
+            out.append(b)
+        return out
+
+    @staticmethod
+    def _on_bodies(fused: list[Blob3D], volume: VoxelVolume) -> list[Blob3D]:
+        """The blobs whose nearest voxel lies in a body-sized hull component (at
+        least ``SPECK_SHARE`` of the largest): a skin-coloured object of the room that
+        every camera sees is carved into a speck of its own, and a blob there is no
+        face, hand or foot."""
+        from plugins.reconstruction.components import volume_components
+
+        comp = volume_components(volume)
+        if comp.count < 2:
+            return fused
+        sizes = np.bincount(comp.labels, minlength=comp.count + 1)
+        pos = np.array([b.position for b in fused])  # [B,3]
+        c = volume.centers
+        near = np.argmin(((c[None] - pos[:, None]) ** 2).sum(-1), axis=1)  # [B]
+        body = sizes[comp.labels[near]] >= SPECK_SHARE * sizes[1:].max()
+        return [b for b, ok in zip(fused, body.tolist(), strict=True) if ok]
+
     def detect_kinds(self, images: np.ndarray, silhouettes: np.ndarray | None,
                      valid: np.ndarray | None = None) -> dict[str, KindBlobs]:
         found = super().detect_kinds(images, silhouettes, valid)
-        geometry = self.skin_geometry
-        if geometry is None:  # where the model says colour cannot decide alone
-            geometry = self.model is not None and bool(
-                self.model.meta.get("position_rules", True))
-        if geometry and silhouettes is not None:
+        if self._geometry() and silhouettes is not None:
             if "skin" in found:
-                found["skin"] = self._at_bottom(
-                self._face_or_hand(found["skin"], images, silhouettes), silhouettes, False)
+                skin = self._face_or_hand(found["skin"], images, silhouettes)
+                # skin at the bottom of a silhouette is a foot: kept and sorted out in 3D
+                # (``sort_fused``), or dropped here when that is off
+                found["skin"] = skin if self.foot_height > 0 else self._at_bottom(
+                    skin, silhouettes, False)
             if "shoe" in found:
                 found["shoe"] = self._at_bottom(found["shoe"], silhouettes, True)
         return found
