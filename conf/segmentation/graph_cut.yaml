@@ -7,4 +7,4 @@ use_unobserved: true
 merged_radius: 0.0
 graph: pairs
 kernels: numba          # numba: compiled data term, neighbour graph and energy (plugins/segmentation/kernels.py) | numpy: the reference
-temporal_weight: auto   # auto: 0.5 on rigs of <= 5 cameras, else 0 | number >= 0: weight of the previous frame's labels in the data term
+temporal_weight: auto   # auto: 0.5 on rigs of <= 6 cameras, else 0 | number >= 0: weight of the previous frame's labels in the data term

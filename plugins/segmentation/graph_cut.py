@@ -44,7 +44,7 @@ from plugins.segmentation.temporal import nearest_distance
 
 AUTO_TEMPORAL_WEIGHT = 0.5
 """``temporal_weight: auto`` on small rigs (0.1 kept the shoulder touch's collapse)."""
-AUTO_TEMPORAL_CAMERAS = 5
+AUTO_TEMPORAL_CAMERAS = 6
 """``temporal_weight: auto`` is on for rigs of at most this many cameras."""
 
 
