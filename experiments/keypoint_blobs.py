@@ -85,7 +85,6 @@ VARIED_PLUGINS = {
     "keypoints": ["blobs=keypoints"],
 }
 METRICS = (("blobs.error_mm", "blob err mm"), ("blobs.identity_accuracy", "identity"),
-           ("blobs.identity_accuracy_nearest", "identity (nearest)"),
            ("blobs.recall", "recall"), ("segmentation.voxel_accuracy", "voxel acc"),
            ("pose.mpjpe_mm", "MPJPE mm"), ("blobs_ms", "blobs ms"))
 
@@ -169,8 +168,7 @@ def span(frames: int) -> str:
 def fmt(v: float, key: str) -> str:
     if v is None or not math.isfinite(v):
         return "n/a"
-    if key in ("blobs.identity_accuracy", "blobs.identity_accuracy_nearest", "blobs.recall",
-               "segmentation.voxel_accuracy"):
+    if key in ("blobs.identity_accuracy", "blobs.recall", "segmentation.voxel_accuracy"):
         return f"{v:.4f}"
     return f"{v:.1f}"
 

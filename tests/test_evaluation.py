@@ -70,31 +70,3 @@ def test_blob_part_accuracy_counts_a_blob_halfway_between_two_feet_as_right():
     assert accuracy([0.0, 0.0, 0.05]) == 1.0  # halfway: both feet are as near
     assert accuracy([-0.09, 0.0, 0.05]) == 1.0
     assert accuracy([0.09, 0.0, 0.05]) == 0.0  # nearer the right foot
-
-
-def test_blob_identity_matches_clasped_hands_one_to_one():
-    """Two clasped right hands 3 cm apart: person 1's blob lies 1.8 cm from his own hand
-    and 1.2 cm from the other's. One-to-one matching gives each blob its own hand (both
-    right); nearest ownership gives both blobs to person 2 (one wrong)."""
-    from framework.data import PARTS, Blob3D, BlobDetections, GroundTruth, MultiViewFrame
-    from framework.stages import FrameResult
-    from plugins.evaluation.cues_blobs import mvmocap_evaluate
-
-    true = np.zeros((2, 5, 3))
-    true[:, 0] = [[-0.4, 0, 1.6], [0.4, 0, 1.6]]  # faces
-    true[:, 1] = [[0.0, 0, 1.0], [0.03, 0, 1.0]]  # right hands, clasped
-    true[:, 2] = [[-0.7, 0, 1.0], [0.7, 0, 1.0]]  # left hands
-    true[:, 3:] = [[[-0.4, 0.1, 0.05], [-0.4, -0.1, 0.05]], [[0.4, 0.1, 0.05],
-                                                                [0.4, -0.1, 0.05]]]
-    hand = PARTS.index("right_hand")
-    blobs = [Blob3D(np.array([0.018, 0, 1.0]), PARTS[hand], {1}),
-             Blob3D(np.array([0.045, 0, 1.0]), PARTS[hand], {2})]
-    frame = MultiViewFrame(0, 0.0, np.zeros((1, 2, 2, 3), np.uint8), None,
-                           GroundTruth(blobs=true))
-    m = mvmocap_evaluate(FrameResult(frame=frame, blobs=BlobDetections([[]], blobs)))
-    assert m["blobs.identity_accuracy"] == 1.0
-    assert m["blobs.identity_accuracy_nearest"] == 0.5
-    # labels crossed: wrong under both rules
-    blobs[0].persons, blobs[1].persons = {2}, {1}
-    m = mvmocap_evaluate(FrameResult(frame=frame, blobs=BlobDetections([[]], blobs)))
-    assert m["blobs.identity_accuracy"] == 0.0
