@@ -232,8 +232,6 @@ class IdentityTracker:
         self._frame_centers = np.zeros((0, 3))
         self.facing: dict[int, np.ndarray] = {}
         self.centroid: dict[int, np.ndarray] = {}
-        # person -> lowest height (m) a face can be born at (FACE_HEIGHT of the body)
-        self.face_min_z: dict[int, float] = {}
         # absent persons -> [2] horizontal anchor where each was last seen
         self.absent: dict[int, np.ndarray] = {}
 
@@ -432,7 +430,6 @@ class IdentityTracker:
         if first.centroid is not None:
             self.centroid = first.centroid
         self.facing.update(first.facing)
-        self.face_min_z.update(first.face_min_z)
         return first.owners
 
     # -- later frames
@@ -539,10 +536,7 @@ class IdentityTracker:
         return owners
 
     def _birth_part(self, p: int, b: Blob3D, kind: str, missing: list[str]) -> str | None:
-        # a face is born only near the top of the body, as on a first frame: a hand
-        # (or a bare foot) that is the person's highest skin blob is not the face
-        if kind == "skin" and "face" in missing and \
-                b.position[2] >= self.face_min_z.get(p, -np.inf):
+        if kind == "skin" and "face" in missing:
             others = [t.position[2] for k, t in self.tracks.items()
                       if k[0] == p and t.kind == "skin"]
             if not others or b.position[2] > max(others):
@@ -642,13 +636,11 @@ class IdentityTracker:
             # yet seen must not make a hand the face)
             low, top = (float(pts[:, 2].min()), float(pts[:, 2].max())) if len(pts) \
                 else (0.0, 0.0)
-            face_min = low + FACE_HEIGHT * (top - low)
             facing = person_owners(p, mine, blobs, np.full(len(pts), p), pts,
                                    {**others, p: cent[r]}, self.face_offset_min, sep, owners,
-                                   face_min_z=face_min)
+                                   face_min_z=low + FACE_HEIGHT * (top - low))
             if not owners:
                 continue
-            self.face_min_z[p] = face_min
             for b, ks in owners.items():
                 for k in ks:
                     self._set(k, blobs[b])

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -175,13 +175,11 @@ def side_parts(blobs: list[Blob3D], kind: str, free: list[str], base: np.ndarray
 @dataclass
 class FirstFrame:
     """``first_frame``'s answer: the owners of the blobs, the persons' centroids {person:
-    [3] m} (None: no person found, keep the old ones), facings {person: [2]} and the
-    lowest a face can be {person: z m} (``FACE_HEIGHT`` of the body's height)."""
+    [3] m} (None: no person found, keep the old ones) and facings {person: [2]}."""
 
     owners: Owners
     centroid: dict[int, np.ndarray] | None
     facing: dict[int, np.ndarray]
-    face_min_z: dict[int, float] = field(default_factory=dict)
 
 
 def person_owners(p: int, mine: list[int], blobs: list[Blob3D], lab: np.ndarray,
@@ -240,7 +238,6 @@ def first_frame(blobs: list[Blob3D], volume: VoxelVolume | None, num_persons: in
         return FirstFrame(owners, None, {})
     centroid = {int(p): pts[lab == p].mean(0) for p in np.unique(lab) if p > 0}
     facing: dict[int, np.ndarray] = {}
-    face_min: dict[int, float] = {}
     good = lab > 0
     gpts, glab = pts[good], lab[good]
     q = np.array([b.position for b in blobs])
@@ -252,7 +249,7 @@ def first_frame(blobs: list[Blob3D], volume: VoxelVolume | None, num_persons: in
         # never the face (an undetected head must not make a hand the face, which would
         # also turn the person's left and right around)
         z = pts[lab == p, 2]
-        face_min[p] = float(z.min() + FACE_HEIGHT * (z.max() - z.min()))
         facing[p] = person_owners(p, mine, blobs, lab, pts, centroid, face_offset_min,
-                                  separation, owners, face_min_z=face_min[p])
-    return FirstFrame(owners, centroid, facing, face_min)
+                                  separation, owners,
+                                  face_min_z=float(z.min() + FACE_HEIGHT * (z.max() - z.min())))
+    return FirstFrame(owners, centroid, facing)
