@@ -307,3 +307,15 @@ def test_graph_cut_temporal_weight_auto_follows_the_camera_count():
         assert fixed.temporal_weight == 0.3
     with pytest.raises(ConfigError, match="temporal_weight must be auto or a number"):
         GraphCut(temporal_weight="often")
+
+
+def test_graph_cut_temporal_term_never_keeps_out_a_person_the_last_frame_lacked():
+    """Last frame gave every voxel to person 1 (person 2's blobs unseen): the term is off
+    this frame, so person 2 is not pushed out of his own voxels for good."""
+    grid = np.ones((20, 4, 4), dtype=bool)
+    vol = VoxelVolume(np.zeros(3), 0.05, grid.shape, np.argwhere(grid))
+    g = GraphCut(temporal_weight=1.0)
+    g._prev = (vol.centers, np.ones(len(vol.indices), dtype=np.int16))
+    assert g._temporal_term(vol.centers, (1, 2)) is None
+    g._prev = (vol.centers, np.where(vol.indices[:, 0] >= 10, 2, 1).astype(np.int16))
+    assert g._temporal_term(vol.centers, (1, 2)).shape == (len(vol.indices), 2)

@@ -83,20 +83,24 @@ class GraphCut(PottsStage):
         self.info = None
         self.reset()
 
-    def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
+    def prepare(self, rig: CameraRig | None, info: SequenceInfo) -> None:
         super().prepare(rig, info)
-        if self.auto_temporal:
-            self.temporal_weight = (AUTO_TEMPORAL_WEIGHT if len(rig) <= AUTO_TEMPORAL_CAMERAS
-                                    else 0.0)
+        if self.auto_temporal:  # no rig (a bare test of the cut): off
+            few = rig is not None and len(rig) <= AUTO_TEMPORAL_CAMERAS
+            self.temporal_weight = AUTO_TEMPORAL_WEIGHT if few else 0.0
 
     def reset(self) -> None:
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # centres [M',3], ids [M']
 
     def _temporal_term(self, centers: np.ndarray, persons) -> np.ndarray | None:
-        """[M,P] temporal data term (see the module doc), None without a previous frame."""
+        """[M,P] temporal data term (see the module doc), None without a previous frame
+        or when one of ``persons`` held no voxel in it (the previous split says nothing
+        about where that person is, and the term would keep him out for good)."""
         if self._prev is None:
             return None
         pc, pl = self._prev
+        if not all(np.any(pl == p) for p in persons):
+            return None
         dist = np.stack([nearest_distance(pc[pl == p], centers) for p in persons], axis=1)
         inv = 1.0 / np.maximum(dist, self.eps)  # 0 for a person with no previous voxels
         return inv.sum(axis=1, keepdims=True) - inv
