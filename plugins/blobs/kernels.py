@@ -18,6 +18,8 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
+from plugins.pose.kernels import pairwise_sum as pairwise_range
+
 # columns of the per-component rows ``detect_view`` returns (all integers)
 KIND, COUNT, SUM_X, SUM_Y, X0, Y0, X1, Y1, SUM_R, SUM_G, SUM_B = range(11)
 ROW = 11
@@ -96,6 +98,21 @@ def _high_byte(word: np.uint64) -> int:
         if (word >> np.uint64(8 * i)) & np.uint64(255):
             return i
     return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_margin(mark: np.ndarray, bh: int, m: int, stride: int, value: int) -> None:
+    """Set the ``m``-cell margin of a box of ``bh`` rows (flat, row stride ``stride``)
+    in ``mark`` to ``value``."""
+    for y in range(bh + 2 * m):
+        row = y * stride
+        if y < m or y >= bh + m:
+            for x in range(stride):
+                mark[row + x] = value
+        else:
+            for x in range(m):
+                mark[row + x] = value
+                mark[row + stride - 1 - x] = value
 
 
 @numba.njit(cache=True, nogil=True)
@@ -206,16 +223,7 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
     flat = np.empty(nk, dtype=np.int64)
     for o in range(nk):
         flat[o] = offs[o, 0] * stride + offs[o, 1]
-    # the margin is "set" for the closing
-    for y in range(bh + 2 * m):
-        row = y * stride
-        if y < m or y >= bh + m:
-            for x in range(stride):
-                mark[row + x] = 1
-        else:
-            for x in range(m):
-                mark[row + x] = 1
-                mark[row + stride - 1 - x] = 1
+    _fill_margin(mark, bh, m, stride, 1)  # the margin is "set" for the closing
     # class pixels per kind, in raster order (local flat indices)
     counts = np.zeros(kinds, dtype=np.int64)
     xe = bx + bw
@@ -328,15 +336,7 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
         for i in range(nd):  # clear for the next kind
             mark[dil[i]] = 0
             label[dil[i]] = 0
-    for y in range(bh + 2 * m):  # clear the margin
-        row = y * stride
-        if y < m or y >= bh + m:
-            for x in range(stride):
-                mark[row + x] = 0
-        else:
-            for x in range(m):
-                mark[row + x] = 0
-                mark[row + stride - 1 - x] = 0
+    _fill_margin(mark, bh, m, stride, 0)  # clear the margin
     return out[:n_out], True
 
 
@@ -346,35 +346,9 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
 @numba.njit(cache=True, nogil=True)
 def pairwise_sum(a: np.ndarray) -> float:
     """Sum of a 1D float64 array in numpy's order (``np.add.reduce`` over a contiguous
-    row: sequential below 8 values, 8 accumulators up to 128, halves beyond), so that a
-    kernel's sums have numpy's bits."""
-    n = a.shape[0]
-    if n < 8:
-        res = 0.0
-        for i in range(n):
-            res += a[i]
-        return res
-    if n <= 128:
-        r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
-        i = 8
-        while i < n - (n % 8):
-            r0 += a[i]
-            r1 += a[i + 1]
-            r2 += a[i + 2]
-            r3 += a[i + 3]
-            r4 += a[i + 4]
-            r5 += a[i + 5]
-            r6 += a[i + 6]
-            r7 += a[i + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return pairwise_sum(a[:n2]) + pairwise_sum(a[n2:])
+    row), so that a kernel's sums have numpy's bits: the pose kernels' range sum over
+    the whole array."""
+    return pairwise_range(a, 0, a.shape[0])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -64,6 +64,7 @@ from framework.errors import ConfigError
 from framework.geometry import CameraRig, camera_pixels
 from framework.keypoints import format_index
 from framework.skeleton import JOINT_NAMES, JOINT_PARENTS
+from plugins.pose.terms import weight_number
 
 DEFAULT_JOINTS: tuple[str, ...] = tuple(
     f"{s}_{j}" for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")
@@ -122,14 +123,7 @@ def keypoint_weight(value: str | float | None) -> float:
         return 0.0
     if value == "auto":
         return AUTO_WEIGHT
-    try:
-        w = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"pose.keypoint_weight must be auto or a number >= 0, "
-                          f"got {value!r}") from None
-    if not w >= 0:
-        raise ConfigError(f"pose.keypoint_weight must be auto or a number >= 0, got {value}")
-    return w
+    return weight_number(value, "keypoint_weight")
 
 
 class KeypointTerm:

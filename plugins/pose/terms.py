@@ -121,18 +121,24 @@ def auto_weight(num_cameras: int) -> float:
     return float(np.interp(num_cameras, ks, [AUTO_WEIGHTS[k] for k in ks]))
 
 
+def weight_number(value: str | float, key: str) -> float:
+    """A term weight given as a number (>= 0); else one ``ConfigError`` line naming
+    ``pose.<key>``."""
+    try:
+        w = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"pose.{key} must be auto or a number >= 0, "
+                          f"got {value!r}") from None
+    if not w >= 0:
+        raise ConfigError(f"pose.{key} must be auto or a number >= 0, got {value}")
+    return w
+
+
 def silhouette_weight(value: str | float | None, num_cameras: int) -> float:
     """The silhouette term's weight from the config value (``auto`` or a number >= 0)."""
     if value is None or value == "auto":
         return auto_weight(num_cameras)
-    try:
-        w = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"pose.silhouette_weight must be auto or a number >= 0, "
-                          f"got {value!r}") from None
-    if not w >= 0:
-        raise ConfigError(f"pose.silhouette_weight must be auto or a number >= 0, got {value}")
-    return w
+    return weight_number(value, "silhouette_weight")
 
 
 def build_terms(likelihood: str, weight: float, scale: float, outside_penalty: float

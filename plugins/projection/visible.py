@@ -230,15 +230,22 @@ class Visible(ProjectionStage):
             return self._masks_compiled(volume, segmentation, silhouettes, images)
         return self._masks_reference(volume, segmentation, silhouettes, images)
 
-    def _masks_reference(self, volume: VoxelVolume, segmentation: Segmentation,
-                         silhouettes: np.ndarray | None,
-                         images: np.ndarray | None) -> dict[int, np.ndarray]:
-        """``masks`` by vectorised numpy and Open3D's ray casting (``kernels: numpy``)."""
+    def _blank(self, segmentation: Segmentation
+               ) -> tuple[CameraRig, int, tuple[int, int, int], tuple[int, ...],
+                          dict[int, np.ndarray]]:
+        """(rig, views, mask shape [N,H,W], persons, {person: all-False mask}): what
+        both mask paths start from."""
         rig = self.rig
         n = len(rig)
         shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
         persons = tuple(segmentation.persons)
-        out = {p: np.zeros(shape, dtype=bool) for p in persons}
+        return rig, n, shape, persons, {p: np.zeros(shape, dtype=bool) for p in persons}
+
+    def _masks_reference(self, volume: VoxelVolume, segmentation: Segmentation,
+                         silhouettes: np.ndarray | None,
+                         images: np.ndarray | None) -> dict[int, np.ndarray]:
+        """``masks`` by vectorised numpy and Open3D's ray casting (``kernels: numpy``)."""
+        rig, n, shape, persons, out = self._blank(segmentation)
         if len(volume) == 0 or n == 0 or not persons:
             return out
         centers = volume.centers
@@ -325,11 +332,7 @@ class Visible(ProjectionStage):
         """``masks`` with the compiled kernels (``kernels: numba``): the steps of
         ``_masks_reference``, each view's rays cast on their own by ``kern.cast_rays``
         (views on ``threads`` threads) and the per-pixel refinement steps compiled."""
-        rig = self.rig
-        n = len(rig)
-        shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
-        persons = tuple(segmentation.persons)
-        out = {p: np.zeros(shape, dtype=bool) for p in persons}
+        rig, n, shape, persons, out = self._blank(segmentation)
         if len(volume) == 0 or n == 0 or not persons:
             return out
         refine = self.refine and images is not None and silhouettes is not None
