@@ -60,6 +60,10 @@ PLUGINS = {  # label -> overrides (the take has keypoints where KEYPOINTS is giv
     "keypoints, no term": [*KEYPOINTS, "blobs=keypoints", "pose.keypoint_weight=0"],
     "keypoints": [*KEYPOINTS, "blobs=keypoints"],
     "keypoints, no grouping": [*KEYPOINTS, "blobs=keypoints", "blobs.group_fusion=false"],
+    "keypoints, no group identity": [*KEYPOINTS, "blobs=keypoints",
+                                     "blobs.group_identity=false"],
+    # hand points give the palm (HALPE-26 has only wrist and elbow: no wrist flexion)
+    "keypoints, WholeBody-133": ["dataset.keypoints.format=wholebody133", "blobs=keypoints"],
 }
 SWEEPS = {  # each holds its default (noise 3 px, dropout 5 %, swaps 2 %): one shared run
     "noise_px": (0.0, 1.0, 3.0, 5.0, 10.0),
@@ -279,7 +283,10 @@ def main(argv: list[str] | None = None) -> int:
                "the same with keypoints, so the pose's keypoint term is on "
                "(`pose.keypoint_weight: auto`); `keypoints` = `blobs=keypoints` (term on); "
                "`keypoints, no term` = `pose.keypoint_weight=0`; `keypoints, no grouping` "
-               "= `blobs.group_fusion=false`. The `mean` rows average the sequences.",
+               "= `blobs.group_fusion=false`; `keypoints, no group identity` = "
+               "`blobs.group_identity=false`; `keypoints, WholeBody-133` = the same errors "
+               "on COCO-WholeBody-133 keypoints (hand points: the palm is measured, not "
+               "extrapolated from the forearm). The `mean` rows average the sequences.",
                "", *table(comp + means, ["take", "plugin"]), "",
                "Targets (issue 17): blob error <= 25 mm, identity >= 0.99, voxel accuracy "
                "within 0.002 of colour, MPJPE no worse than colour.", ""]

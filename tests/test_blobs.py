@@ -484,6 +484,36 @@ def test_tracker_components_restore_swapped_ids():
         assert (next(iter(b.persons)), b.part) == _owner(b, truth), b.part
 
 
+def test_tracker_source_groups_restore_swapped_ids_in_contact():
+    """People touching (one voxel component, so the components cannot help) with the
+    right-hand tracks swapped: without source groups the swap stays; with each blob's 2D
+    detections (a keypoint detector's people, the faces as seeds), every hand goes back
+    to the person whose face it was detected with."""
+    from plugins.blobs.identity import IdentityTracker, SourceGroups
+    from plugins.reconstruction.components import volume_components
+
+    xs = [-0.9 + WALK * i for i in range(13)]
+    got = {}
+    for grouped in (False, True):
+        tracker = IdentityTracker(2)
+        for x in xs[:-1]:
+            vol, blobs, _ = walker_scene(x, -x, 0.04)
+            tracker.update(blobs, vol)
+        t = tracker.tracks
+        t[(1, "right_hand")], t[(2, "right_hand")] = t[(2, "right_hand")], t[(1, "right_hand")]
+        vol, blobs, truth = walker_scene(xs[-1], -xs[-1], 0.04)
+        assert volume_components(vol, 26).count == 1
+        keys = sorted(truth)  # walker_scene's blob order
+        groups = SourceGroups([frozenset((v, k[0]) for v in range(4)) for k in keys],
+                              tuple(i for i, k in enumerate(keys) if k[1] == "face"))
+        out = tracker.update(blobs, vol, groups=groups if grouped else None)
+        got[grouped] = {(next(iter(b.persons)), b.part): _owner(b, truth) for b in out
+                        if b.observed and not b.merged}
+    assert got[False][(1, "right_hand")] == (2, "right_hand")  # the swap survives
+    assert len(got[True]) == 10
+    assert all(k == v for k, v in got[True].items())
+
+
 def test_tracker_hidden_foot_ignores_duplicate_ghost():
     """A foot at rest hidden for a frame does not jump to a ghost 0.15 m away that sits
     next to the other foot (a triangulation of merged 2D blobs, closer to a matched

@@ -316,7 +316,7 @@ def test_grouping_keeps_two_peoples_touching_hands_apart():
     got = {}
     for grouping in (False, True):
         _, blobs = _stages(reg, ds, {"group_fusion": grouping})
-        fused, persons = blobs.fuse_persons(blobs.detect(kp), None)
+        fused, persons, _ = blobs.fuse_persons(blobs.detect(kp), None)
         hands = [ps for b, ps in zip(fused, persons, strict=True) if b.kind == "skin"
                  and b.position[2] < 1.3]
         assert len(hands) == 2

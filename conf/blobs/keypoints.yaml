@@ -5,6 +5,7 @@ name: keypoints
 format: null               # null = the keypoints' own; coco17 | halpe26 | body25 | body25_hands | wholebody133
 min_confidence: 0.3        # keypoints below this detector confidence are ignored
 group_fusion: true         # fuse each 2D person's hands and feet together (the per-view person grouping)
+group_identity: true       # where people touch, a hand or foot goes to the person whose face shares its 2D persons
 detector: null             # null | PATH.onnx: an RTMPose-style SimCC model run on the images of frames without keypoints (pip install -e '.[detector]'; nothing is downloaded)
 detector_threads: 0        # ONNX Runtime threads (0: its default)
 detector_boxes: hull       # the detector's person boxes: hull (visual-hull components projected) | silhouette (each view's regions)

@@ -111,6 +111,14 @@ REACQUIRE_SCALE = 2.0  # gate of a left-over track for free blobs, in units of i
 # palm to palm (~4 cm), two shoes side by side are a shoe width apart (~9 cm)
 KIND_SCALE = {"skin": 1.0, "shoe": 2.0}
 MIN_PERSON_SHARE = 0.2  # a person's component has >= this share of the largest one's voxels
+# source groups (``SourceGroups``): a blob joins the seed whose 2D detections it shares in
+# at least GROUP_MIN_SHARED views and in GROUP_RATIO times as many as any other seed's (a
+# detector's wrong-person limb in one view does not move it); a group goes to the person
+# whose tracks are nearest its blobs (each distance capped at GROUP_CAP) by GROUP_MARGIN
+GROUP_MIN_SHARED = 2
+GROUP_RATIO = 2.0
+GROUP_CAP = 0.5
+GROUP_MARGIN = 0.3
 
 
 @dataclass(frozen=True)
@@ -168,6 +176,28 @@ class IdentityConfig:
 
 
 DEFAULT_IDENTITY = IdentityConfig()
+
+
+@dataclass(frozen=True)
+class SourceGroups:
+    """Which 2D detections each fused blob came from, for a blob source that groups its
+    2D points by person (a keypoint detector's people; ``IdentityTracker.update``).
+
+    Attributes:
+        sources: per blob, the keys of the 2D detections (for keypoints: (view, detector
+            person)) whose points it was triangulated from.
+        seeds: indices of the blobs that each stand for one person (the faces): a blob
+            sharing most of its detections with a seed is that seed's person's.
+    """
+
+    sources: list[frozenset]
+    seeds: tuple[int, ...]
+
+    def select(self, keep: list[bool]) -> SourceGroups:
+        """The groups of the blobs with ``keep`` True (indices renumbered)."""
+        new = np.cumsum(keep) - 1
+        return SourceGroups([s for s, k in zip(self.sources, keep, strict=True) if k],
+                            tuple(int(new[i]) for i in self.seeds if keep[i]))
 
 
 @dataclass
@@ -373,6 +403,50 @@ class IdentityTracker:
             self.centroid[int(c) + 1] = cent[r]
         return comp_person[self._point_components(
             np.array([b.position for b in blobs]), volume, lab3, lo)]
+
+    def _group_persons(self, blobs: list[Blob3D], groups: SourceGroups) -> np.ndarray:
+        """[B] person of each blob by its 2D detections' grouping (0 = unknown).
+
+        Each seed and the blobs that share its detections (``GROUP_MIN_SHARED``,
+        ``GROUP_RATIO``) form a group; the group goes to the person whose track
+        predictions of each blob's kind are nearest (the sum over its blobs, each capped
+        at ``GROUP_CAP``) when that beats every other person by ``GROUP_MARGIN``; two
+        groups never take one person. Where two people touch, this keeps a hand with
+        the face and feet of the 2D person it was detected on."""
+        hint = np.zeros(len(blobs), dtype=np.int64)
+        seeds = list(groups.seeds)
+        if self.P < 2 or not seeds or not self.tracks or len(groups.sources) != len(blobs):
+            return hint
+        shared = np.array([[len(src & groups.sources[s]) for s in seeds]
+                           for src in groups.sources], dtype=np.float64)  # [B,S]
+        member = np.full(len(blobs), -1)
+        if len(seeds) > 1:
+            top2 = np.sort(shared, axis=1)[:, -2:]
+            best, second = top2[:, 1], top2[:, 0]
+        else:
+            best, second = shared[:, 0], np.zeros(len(blobs))
+        ok = (best >= GROUP_MIN_SHARED) & (best >= GROUP_RATIO * second)
+        member[ok] = np.argmax(shared[ok], axis=1)
+        member[seeds] = np.arange(len(seeds))
+        pos = np.array([b.position for b in blobs])
+        cost = np.zeros((len(seeds), self.P))
+        for p in range(1, self.P + 1):
+            for kind in KINDS:
+                pred = [t.predict() for k, t in self.tracks.items() if k[0] == p
+                        and t.kind == kind]
+                rows = np.flatnonzero((member >= 0) & np.array([b.kind == kind
+                                                                for b in blobs]))
+                if not len(rows):
+                    continue
+                d = (norm(pos[rows][:, None] - np.array(pred)[None], axis=2).min(axis=1)
+                     if pred else np.full(len(rows), GROUP_CAP))
+                np.add.at(cost[:, p - 1], member[rows], np.minimum(d, GROUP_CAP))
+        rows, cols = linear_sum_assignment(cost)
+        for g, p in zip(rows, cols, strict=True):
+            others = np.delete(cost[g], p)
+            if np.all(cost[g, p] + GROUP_MARGIN <= others):
+                hint[member == g] = p + 1
+        return hint
 
     def _update_facing(self, blobs: list[Blob3D], owners: Owners,
                        volume: VoxelVolume | None) -> None:
@@ -681,7 +755,8 @@ class IdentityTracker:
     # -- public
 
     def update(self, blobs: list[Blob3D], volume: VoxelVolume | None,
-               dense: np.ndarray | None = None) -> list[Blob3D]:
+               dense: np.ndarray | None = None, groups: SourceGroups | None = None
+               ) -> list[Blob3D]:
         """Label this frame's fused blobs.
 
         Args:
@@ -689,6 +764,10 @@ class IdentityTracker:
                 ``views``, ``error_px``, ``color`` [3] RGB); part and persons are ignored.
             volume: the frame's occupied voxels (None: no voxel rules).
             dense: ``volume.dense()`` if already at hand.
+            groups: the blobs' 2D detections, from a source that groups its points by
+                person (``SourceGroups``): where the voxel components cannot tell the
+                people apart, a blob can only go to its group's person
+                (``_group_persons``).
 
         Returns:
             One ``Blob3D`` per output blob with ``part`` and ``persons`` set: merged blobs
@@ -699,15 +778,21 @@ class IdentityTracker:
         if volume is not None and len(volume) == 0:
             volume = None
         if self.bounds is not None and blobs:
-            inside = self._inside(np.array([b.position for b in blobs]))
-            blobs = [b for b, ok in zip(blobs, inside.tolist(), strict=True) if ok]
+            inside = self._inside(np.array([b.position for b in blobs])).tolist()
+            blobs = [b for b, ok in zip(blobs, inside, strict=True) if ok]
+            if groups is not None:
+                groups = groups.select(inside)
         if self.tracks or self.absent:
             if volume is not None and dense is None:
                 dense = volume.dense()
             if volume is not None and self._missing():
                 self._reacquire(blobs, volume, dense)
-            owners = (self._match(blobs, self._blob_persons(blobs, volume, dense))
-                      if self.tracks else {})
+            owners = {}
+            if self.tracks:
+                who = self._blob_persons(blobs, volume, dense)
+                if groups is not None:
+                    who = np.where(who == 0, self._group_persons(blobs, groups), who)
+                owners = self._match(blobs, who)
         else:
             owners = self._init(blobs, volume)
         owners = self._fuse_unresolved(blobs, owners)

@@ -31,6 +31,12 @@ apart). Otherwise each group's hands and feet are fused from the points of its o
 persons (plus those of 2D persons no face claimed), so a hand is never triangulated
 from two people's hands; what is left (2D persons no face claimed) is fused as one
 pool.
+
+*Person grouping as identity* (``group_identity``): the tracker is given each 3D blob's
+2D persons (``SourceGroups``, faces as seeds). Where the people touch and the voxel
+components cannot tell them apart, a hand or foot that shares most of its 2D persons
+with a face goes to that face's person (``IdentityTracker._group_persons``), so two
+clasped hands do not swap owners.
 """
 
 from __future__ import annotations
@@ -47,7 +53,12 @@ from framework.errors import ConfigError, DataError
 from framework.keypoints import FORMATS, format_index
 from framework.registry import hookimpl, sub_config
 from framework.stages import FrameResult
-from plugins.blobs.identity import DEFAULT_IDENTITY, IdentityConfig, TrackedBlobStage
+from plugins.blobs.identity import (
+    DEFAULT_IDENTITY,
+    IdentityConfig,
+    SourceGroups,
+    TrackedBlobStage,
+)
 from plugins.blobs.triangulation import (
     FusionConfig,
     HullMask,
@@ -189,6 +200,7 @@ class KeypointBlobs(TrackedBlobStage):
             reinterprets them).
         min_confidence: keypoints below this detector confidence are ignored.
         group_fusion: fuse each 2D person's hands and feet together (module doc).
+        group_identity: give the tracker the blobs' 2D persons (module doc).
         fusion: triangulation sub-config (``FusionConfig`` keys).
         identity: identity-tracking sub-config (``IdentityConfig`` keys).
         kernels: "numba" (the fusion's compiled kernels, ``MultiViewFuser``) or "numpy".
@@ -203,7 +215,7 @@ class KeypointBlobs(TrackedBlobStage):
     requires = ("volume",)
 
     def __init__(self, format: str | None = None, min_confidence: float = 0.3,
-                 group_fusion: bool = True,
+                 group_fusion: bool = True, group_identity: bool = True,
                  fusion: FusionConfig | Mapping[str, Any] | None = KEYPOINT_FUSION,
                  identity: IdentityConfig | Mapping[str, Any] | None = DEFAULT_IDENTITY,
                  kernels: Literal["numba", "numpy"] = "numba",
@@ -220,6 +232,7 @@ class KeypointBlobs(TrackedBlobStage):
         self.format = format
         self.min_confidence = float(min_confidence)
         self.group_fusion = bool(group_fusion)
+        self.group_identity = bool(group_identity)
         if fusion is None or isinstance(fusion, Mapping):  # keys not given: this plugin's
             fusion = {**dataclasses.asdict(KEYPOINT_FUSION), **dict(fusion or {})}
         self.fuser = MultiViewFuser(sub_config(FusionConfig, fusion, "blobs.fusion"), kernels)
@@ -287,9 +300,9 @@ class KeypointBlobs(TrackedBlobStage):
         return self.fuse_persons(blobs2d, hull)[0]
 
     def fuse_persons(self, blobs2d: list[list[Blob2D]], hull: HullMask | None
-                     ) -> tuple[list[Blob3D], list[set[tuple[int, int]]]]:
-        """``fuse``, and per 3D blob the 2D persons (view, detector index) whose points
-        it was triangulated from."""
+                     ) -> tuple[list[Blob3D], list[set[tuple[int, int]]], int]:
+        """``fuse``, per 3D blob the 2D persons (view, detector index) whose points it
+        was triangulated from, and the number of face blobs (the first ones)."""
         flat = [b for bl in blobs2d for b in bl]  # in view order
         center = np.array([b.center for b in flat]).reshape(-1, 2)
         view = np.array([b.view for b in flat], dtype=np.int64)
@@ -350,7 +363,7 @@ class KeypointBlobs(TrackedBlobStage):
                 run(kind, rest)
         for blob in out:
             blob.kind = BLOB_KIND[blob.kind]
-        return out, persons
+        return out, persons, len(face_src)
 
     def __call__(self, result: FrameResult) -> BlobDetections:
         frame = result.frame
@@ -372,9 +385,11 @@ class KeypointBlobs(TrackedBlobStage):
         dense = volume.dense() if volume is not None and len(volume) else None
         if dense is None:
             volume = None
-        fused = self.fuse(blobs2d, self.fuser.hull(volume, dense))
+        fused, persons, faces = self.fuse_persons(blobs2d, self.fuser.hull(volume, dense))
         t2 = time.perf_counter()
-        blobs3d = self.tracker.update(fused, volume, dense)
+        groups = (SourceGroups([frozenset(p) for p in persons], tuple(range(faces)))
+                  if self.group_identity else None)
+        blobs3d = self.tracker.update(fused, volume, dense, groups)
         t3 = time.perf_counter()
         self.timings = {"detect": (t1 - t0) * 1e3, "fuse": (t2 - t1) * 1e3,
                         "identity": (t3 - t2) * 1e3}
