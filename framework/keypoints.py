@@ -45,6 +45,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from framework.data import Keypoints2D
 from framework.errors import DataError
@@ -146,11 +147,12 @@ def read_openpose_json(path: str | Path, fmt: str | None = None
     """
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        with open(path, "rb") as fh:
+            data = orjson.loads(fh.read())
     except FileNotFoundError:
         raise DataError(f"{path}: keypoint file missing (every camera needs one file per "
                         f"frame; an empty frame is {{\"people\": []}})") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, orjson.JSONDecodeError) as exc:
         raise DataError(f"{path}: not a keypoint JSON file "
                         f"({str(exc).splitlines()[0]})") from None
     if not isinstance(data, dict) or not isinstance(data.get("people"), list):
