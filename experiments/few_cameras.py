@@ -52,6 +52,9 @@ TEMPORAL_WEIGHT = 0.1
 VARIANTS: dict[str, list[str]] = {
     "base": [],  # the defaults: segmentation.temporal_weight auto (on at <= 6 cameras)
     "no_temporal": ["segmentation.temporal_weight=0"],
+    # 3D blobs from two views (a face faces about half the cameras: 2 of 4)
+    "two_views": ["blobs.fusion.min_views=2"],
+    "three_views": ["blobs.fusion.min_views=3"],
     "ghosts": ["reconstruction=ghost_hull"],
     "photo": ["reconstruction=photo_hull"],
     "all": ["reconstruction=ghost_hull", "reconstruction.photo=true",
