@@ -555,7 +555,8 @@ class IdentityTracker:
                     break
                 c = int(np.argmin(dist[r]))
                 holders = {k[0] for k in taken.get(c, [])}
-                if (dist[r, c] <= min(self.merge_gate, gate[r, 0]) and holders
+                if (keys[r][1] != "face"  # two heads are never in one place
+                        and dist[r, c] <= min(self.merge_gate, gate[r, 0]) and holders
                         and keys[r][0] not in holders and bwho[c] == 0):
                     taken[c].append(keys[r])
                     free_t.discard(r)
