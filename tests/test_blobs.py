@@ -197,8 +197,31 @@ def test_nested_config_partial_defaults_and_unknown_keys():
     with pytest.raises(ConfigError, match=r"blobs.identity has no key 'gate'; it accepts: "
                                           r"max_jump, merge_gate"):
         SkinColorBlobs(identity={"gate": 1})
-    with pytest.raises(ConfigError, match="min_views must be >= 2"):
+    with pytest.raises(ConfigError, match="min_views must be an integer >= 2"):
         reg.build("blobs", {"name": "example_based", "fusion": {"min_views": 1}})
+
+
+def test_min_views_auto_fuses_a_face_two_of_four_cameras_see():
+    """``min_views: auto`` is 2 on a 4-camera rig (a face faces about half the ring) and
+    3 from 5 cameras on: a point seen in two of four views is fused where it is, and
+    not with ``min_views=3``."""
+    from plugins.dataset.studio_render import ring_rig
+
+    X = np.array([0.1, 0.2, 1.6])
+    rig = ring_rig(4)
+    obs = Observations2D("skin", np.stack([rig[v].project(X[None])[0] for v in (0, 1)]),
+                         np.array([0, 1]), np.ones(2), np.zeros((2, 3)))
+    got = {}
+    for mv in ("auto", 3):
+        fuser = MultiViewFuser(FusionConfig(min_views=mv))
+        fuser.prepare(rig)
+        got[mv] = fuser.fuse(obs)
+    assert len(got[3]) == 0
+    assert len(got["auto"]) == 1 and got["auto"][0].views == (0, 1)
+    np.testing.assert_allclose(got["auto"][0].position, X, atol=1e-6)
+    eight = MultiViewFuser(FusionConfig())
+    eight.prepare(ring_rig(8))
+    assert eight.min_views == 3
 
 
 # ----------------------------------------------------------------------------- 2D detection

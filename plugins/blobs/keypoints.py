@@ -76,7 +76,7 @@ PALM_FROM_WRIST = 0.1  # palm = 0.1 wrist + 0.9 mean finger base
 FOREARM_EXTENSION = 1.0 / 3.0  # palm = wrist + this x (wrist - elbow)
 HEEL_WEIGHT = 0.46  # shoe centre = 0.46 heel + 0.54 mean toe
 SHIN_EXTENSION = 0.12  # shoe centre (no foot points) = ankle + this x (ankle - knee)
-KEYPOINT_FUSION = FusionConfig(max_ray_dist=0.08, max_reproj_px=12.0)
+KEYPOINT_FUSION = FusionConfig(max_ray_dist=0.08, max_reproj_px=12.0, min_views=3)
 """Wider gates than the colour plugins': a keypoint is a few pixels off where a colour
 blob's centroid is not (on the handshake with 3 px noise: 16 mm median blob error, all
 blobs found, against 19 mm and 98 % with the colour gates of 0.05 m / 6 px)."""

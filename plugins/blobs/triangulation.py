@@ -44,27 +44,37 @@ class FusionConfig:
     Attributes:
         max_ray_dist: max distance between two back-projected rays of a match, metres.
         max_reproj_px: max reprojection error of a view that supports a 3D blob, pixels.
-        min_views: views a 3D blob needs (>= 2).
+        min_views: views a 3D blob needs (>= 2), or "auto": ``AUTO_MIN_VIEWS`` by the
+            rig's camera count.
         hull_margin: a 3D blob must lie within this many voxels of an occupied voxel.
     """
 
     max_ray_dist: float = 0.05
     max_reproj_px: float = 6.0
-    min_views: int = 3
+    min_views: int | str = "auto"
     hull_margin: int = 1
 
     def __post_init__(self) -> None:
         if self.max_ray_dist <= 0 or self.max_reproj_px <= 0:
             raise ConfigError("blobs.fusion: max_ray_dist and max_reproj_px must be positive")
-        if self.min_views < 2:
-            raise ConfigError(f"blobs.fusion.min_views must be >= 2 to triangulate, got "
-                              f"{self.min_views}")
+        if self.min_views != "auto" and (isinstance(self.min_views, bool) or not isinstance(
+                self.min_views, int) or self.min_views < 2):
+            raise ConfigError(f"blobs.fusion.min_views must be an integer >= 2 (two views "
+                              f"to triangulate) or auto, got {self.min_views!r}")
         if self.hull_margin < 0:
             raise ConfigError(f"blobs.fusion.hull_margin must be >= 0 voxels, got "
                               f"{self.hull_margin}")
 
 
 DEFAULT_FUSION = FusionConfig()
+
+
+def auto_min_views(num_cameras: int) -> int:
+    """``min_views: auto``: 2 on rigs of at most 4 cameras, else 3. A face looks at about
+    half a ring: with 4 cameras two see it, and 3 views would never fuse it (the 4-camera
+    ring without keypoints: MPJPE 128 mm with 3, 42 mm with 2; experiments/results/
+    few_cameras_views.md); from 5 cameras on, 2-view ghosts cost more than they give."""
+    return 2 if num_cameras <= 4 else 3
 
 
 @dataclass(frozen=True)
@@ -290,12 +300,15 @@ class MultiViewFuser:
         self.kernels = kernels
         self.max_ray_dist = float(config.max_ray_dist)
         self.max_reproj_px = float(config.max_reproj_px)
-        self.min_views = int(config.min_views)
+        self.min_views = 3 if config.min_views == "auto" else int(config.min_views)
         self.hull_margin = int(config.hull_margin)
 
     def prepare(self, rig: CameraRig) -> None:
-        """Per-camera tables of the rig whose views ``Observations2D.view`` indexes."""
+        """Per-camera tables of the rig whose views ``Observations2D.view`` indexes; the
+        rig's ``min_views`` when it is auto."""
         self.rig = rig
+        if self.config.min_views == "auto":
+            self.min_views = auto_min_views(len(rig))
         self.R = np.stack([c.R for c in rig])  # [N,3,3]
         self.t = np.stack([c.t for c in rig])  # [N,3]
         self.Rt = np.concatenate([self.R, self.t[:, :, None]], axis=2)  # [N,3,4]
