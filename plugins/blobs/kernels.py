@@ -596,16 +596,163 @@ def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.nd
         mean[c] = s / max(cnt, 1)
     order = np.argsort(mean, kind="mergesort")  # stable
     base = np.int64(bmax + 1)
-    seen = numba.typed.Dict.empty(numba.types.int64, numba.types.boolean)
-    keep = np.zeros(n_cand, dtype=np.bool_)
+    key = np.empty(n_cand, dtype=np.int64)  # ``_row_keys`` in ``order``
     for i in range(n_cand):
         c = order[i]
-        key = np.int64(0)
+        k = np.int64(0)
         w = np.int64(1)
         for v in range(n_views):
-            key += (near[c, v] + 1) * w
+            k += (near[c, v] + 1) * w
             w *= base
-        if key not in seen:
-            seen[key] = True
-            keep[c] = True
+        key[i] = k
+    # the first of each key in ``order`` (``np.unique(..., return_index=True)``): a
+    # stable sort by key keeps that order within equal keys
+    by_key = np.argsort(key, kind="mergesort")
+    keep = np.zeros(n_cand, dtype=np.bool_)
+    for i in range(n_cand):
+        if i == 0 or key[by_key[i]] != key[by_key[i - 1]]:
+            keep[order[by_key[i]]] = True
     return np.flatnonzero(keep)
+
+
+FAR = 1.0e6  # ``triangulation.FAR``: the padding coordinate of a missing blob
+
+
+@numba.njit(cache=True, nogil=True)
+def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np.ndarray,
+                  starts: np.ndarray, Rt: np.ndarray, RT: np.ndarray, t: np.ndarray,
+                  centers: np.ndarray, focal: np.ndarray, center_gap2: np.ndarray,
+                  max_ray_dist2: float, max_reproj_px: float, min_views: int,
+                  has_hull: bool, padded: np.ndarray, top: np.ndarray, strides: np.ndarray,
+                  shift: np.ndarray, origin: np.ndarray, voxel_size: float,
+                  grid: np.ndarray, lo: np.ndarray):
+    """``MultiViewFuser.fuse_sources`` (kernels "numba", same arithmetic and bits) of P
+    independent observation sets ("problems") in one call: per problem the padding, the
+    ray candidates, their nearest blobs once, then the strict and the full pass
+    (``distinct_candidates``, ``greedy_fuse``). The matrix products go through BLAS
+    (``np.dot``), as numpy's do, so the rays' dot products keep numpy's bits.
+
+    Args:
+        xn: [K,2] normalised undistorted points of all problems, concatenated; views [K]
+            int64 their views (non-decreasing within a problem); area [K] colour weight,
+            color [K,3] RGB; starts [P+1] int64 first point of each problem (last: K).
+        Rt, RT, t, centers, focal, center_gap2: the fuser's rig tables ([N,3,4] [R|t],
+            [N,3,3] R^T, [N,3] t, [N,3] camera centres m, [N] focal px, [N,N] m^2).
+        max_ray_dist2: squared ray gap, m^2; max_reproj_px: px; min_views.
+        has_hull, padded, top, strides, shift, origin, voxel_size: ``ray_candidates``'s
+            hull table; grid, lo: ``greedy_fuse``'s (origin and voxel_size shared).
+
+    Returns:
+        X [F,3] m, blob [F,N] int64 index of each view's blob within the view (-1: not a
+        supporting view), src [F,N] int64 its index within the problem's points (-1),
+        err [F,N] px (NaN), error_px [F] the mean error of the supporting views (their
+        sum in numpy's order), rgb [F,3] the area-weighted mean colour, problem [F].
+    """
+    n_views = RT.shape[0]
+    xs = []  # per fit: X, blob row, error row, problem
+    bs = []
+    es = []
+    ps = []
+    for p in range(starts.shape[0] - 1):
+        a, k = starts[p], starts[p + 1] - starts[p]
+        if k < 2:  # no ray pair: no candidate
+            continue
+        count = np.zeros(n_views, np.int64)
+        for i in range(k):
+            count[views[a + i]] += 1
+        bmax = max(count.max(), 1)
+        first = np.cumsum(count) - count
+        # ``_padded``: far [2,N,B] (FAR where NaN), DLT rows [N,B,2,4] (NaN padding)
+        far = np.full((2, n_views, bmax), FAR)
+        rows = np.full((n_views, bmax, 2, 4), np.nan)
+        d = np.empty((k, 3))
+        o = np.empty((k, 3))
+        for i in range(k):
+            v = views[a + i]
+            r = i - first[v]
+            x, y = xn[a + i, 0], xn[a + i, 1]
+            far[0, v, r] = FAR if np.isnan(x) else x
+            far[1, v, r] = FAR if np.isnan(y) else y
+            for c in range(4):
+                rows[v, r, 0, c] = x * Rt[v, 2, c] - Rt[v, 0, c]
+                rows[v, r, 1, c] = y * Rt[v, 2, c] - Rt[v, 1, c]
+            # ``_candidates``: the unit ray R^T [x, y, 1] (einsum's order) from the centre
+            for c in range(3):
+                d[i, c] = RT[v, c, 0] * x + RT[v, c, 1] * y + RT[v, c, 2] * 1.0
+            nrm = np.sqrt(d[i, 0] * d[i, 0] + d[i, 1] * d[i, 1] + d[i, 2] * d[i, 2])
+            for c in range(3):
+                d[i, c] /= nrm
+                o[i, c] = centers[v, c]
+        pv = views[a:a + k]
+        dots = np.dot(d, np.ascontiguousarray(d.T))
+        reach = np.dot(d, np.ascontiguousarray(o.T))
+        cand = ray_candidates(pv, d, o, dots, reach, center_gap2, max_ray_dist2, has_hull,
+                              padded, top, strides, shift, origin, voxel_size)
+        n_cand = cand.shape[0]
+        if n_cand == 0:
+            continue
+        pc = np.empty((n_views, n_cand, 3))
+        for v in range(n_views):  # numpy's cand @ RT + t
+            pv_ = np.dot(cand, RT[v])
+            for q in range(n_cand):
+                for c in range(3):
+                    pc[v, q, c] = pv_[q, c] + t[v, c]
+        j, err, front = closest_blobs(pc, far, focal)
+        used = np.zeros((n_views, bmax + 1), dtype=np.bool_)  # last column: "no blob"
+        for pas in range(2):
+            thr = 0.5 * max_reproj_px if pas == 0 else max_reproj_px
+            if k - used[:, :bmax].sum() < min_views:  # too few unused points left
+                break
+            near = np.empty((n_cand, n_views), dtype=np.int64)
+            err_c = np.empty((n_cand, n_views))
+            for q in range(n_cand):
+                for v in range(n_views):
+                    near[q, v] = j[v, q] if (err[v, q] <= thr and front[v, q]) else -1
+                    err_c[q, v] = err[v, q]
+            keep = distinct_candidates(near, err_c, bmax)
+            X, blob, e = greedy_fuse(near[keep], err_c[keep], used, rows, far, RT, t, focal,
+                                     thr, min_views, has_hull, grid, lo, origin, voxel_size)
+            for f in range(X.shape[0]):
+                xs.append(X[f].copy())
+                bs.append(blob[f].copy())
+                es.append(e[f].copy())
+                ps.append(p)
+    n_fit = len(xs)
+    X = np.empty((n_fit, 3))
+    blob = np.empty((n_fit, n_views), dtype=np.int64)
+    src = np.full((n_fit, n_views), -1, dtype=np.int64)
+    err = np.empty((n_fit, n_views))
+    error_px = np.empty(n_fit)
+    rgb = np.empty((n_fit, 3))
+    prob = np.empty(n_fit, dtype=np.int64)
+    for f in range(n_fit):
+        X[f] = xs[f]
+        blob[f] = bs[f]
+        err[f] = es[f]
+        prob[f] = ps[f]
+        a, b = starts[ps[f]], starts[ps[f] + 1]
+        count = np.zeros(n_views, np.int64)
+        for i in range(a, b):
+            count[views[i]] += 1
+        first = np.cumsum(count) - count
+        m = 0
+        for v in range(n_views):
+            m += blob[f, v] >= 0
+        e = np.empty(m)
+        w = np.empty(m)
+        col = np.empty((m, 3))
+        i = 0
+        for v in range(n_views):
+            if blob[f, v] >= 0:
+                src[f, v] = first[v] + blob[f, v]
+                e[i] = err[f, v]
+                w[i] = area[a + src[f, v]]
+                col[i] = color[a + src[f, v]]
+                i += 1
+        error_px[f] = pairwise_sum(e) / m
+        # ``_blob3d``: w @ colour / max(sum w, 1e-9), numpy's matmul (BLAS) and sum
+        wc = np.dot(w, col)
+        ws = max(pairwise_sum(w), 1e-9)
+        for c in range(3):
+            rgb[f, c] = wc[c] / ws
+    return X, blob, src, err, error_px, rgb, prob

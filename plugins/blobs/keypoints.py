@@ -302,7 +302,11 @@ class KeypointBlobs(TrackedBlobStage):
     def fuse_persons(self, blobs2d: list[list[Blob2D]], hull: HullMask | None
                      ) -> tuple[list[Blob3D], list[set[tuple[int, int]]], int]:
         """``fuse``, per 3D blob the 2D persons (view, detector index) whose points it
-        was triangulated from, and the number of face blobs (the first ones)."""
+        was triangulated from, and the number of face blobs (the first ones).
+
+        At most three ``MultiViewFuser.fuse_many`` calls: the faces; the hands and feet
+        pooled; and every per-group re-fusion of the kinds whose pooled result mixes two
+        groups (``_regroup``)."""
         flat = [b for bl in blobs2d for b in bl]  # in view order
         center = np.array([b.center for b in flat]).reshape(-1, 2)
         view = np.array([b.view for b in flat], dtype=np.int64)
@@ -317,53 +321,143 @@ class KeypointBlobs(TrackedBlobStage):
         out: list[Blob3D] = []
         persons: list[set[tuple[int, int]]] = []
 
-        def run(kind: str, mask: np.ndarray) -> list[np.ndarray]:
-            """Fuse the kind's points in ``mask`` into the output; the source indices
-            (into the kind's arrays) of each blob."""
-            c, v, w, pid, x = arrays[kind]
-            obs = Observations2D(kind, c[mask], v[mask], w[mask],
-                                 np.zeros((int(mask.sum()), 3)), x[mask])
-            got, src = self.fuser.fuse_sources(obs, hull)
-            at = np.flatnonzero(mask)
-            src = [at[i] for i in src]
-            out.extend(got)
-            persons.extend({(int(v[i]), int(pid[i])) for i in s} for s in src)
+        def obs(kind: str, mask: np.ndarray | None) -> Observations2D:
+            """The kind's points in ``mask`` (None: all) as one fusion problem."""
+            c, v, w, _, x = arrays[kind]
+            if mask is None:
+                return Observations2D(kind, c, v, w, np.zeros((len(v), 3)), x)
+            return Observations2D(kind, c[mask], v[mask], w[mask],
+                                  np.zeros((int(mask.sum()), 3)), x[mask])
+
+        def take(kind: str, mask: np.ndarray | None,
+                 got: tuple[list[Blob3D], list[np.ndarray]]) -> list[np.ndarray]:
+            """Add one problem's result to the output; the source indices (into the
+            kind's arrays) of each blob."""
+            _, v, _, pid, _ = arrays[kind]
+            blobs, src = got
+            if mask is not None:
+                at = np.flatnonzero(mask)
+                src = [at[i] for i in src]
+            out.extend(blobs)
+            vl, pl = v.tolist(), pid.tolist()
+            persons.extend({(vl[i], pl[i]) for i in s.tolist()} for s in src)
             return src
 
-        _, v, _, pid, _ = arrays["face"]
-        face_src = run("face", np.ones(len(v), dtype=bool))
+        face_src = take("face", None, self.fuser.fuse_many([obs("face", None)], hull)[0])
         # a 2D person is (view, detector index): one integer key per point
-        groups = ([v[i] * KEY + pid[i] for i in face_src] if self.group_fusion else [])
+        _, v, _, pid, _ = arrays["face"]
+        groups = ([set((v[i] * KEY + pid[i]).tolist()) for i in face_src]
+                  if self.group_fusion else [])
+        pooled = dict(zip(("hand", "foot"), self.fuser.fuse_many(
+            [obs("hand", None), obs("foot", None)], hull), strict=True))
+        members: dict[str, list[np.ndarray]] = {}  # kind -> per group: its points
         for kind in ("hand", "foot"):
-            _, v, _, pid, _ = arrays[kind]
             if not groups:
-                run(kind, np.ones(len(v), dtype=bool))
                 continue
-            key = v * KEY + pid
+            _, v, _, pid, _ = arrays[kind]
+            keys = (v * KEY + pid).tolist()
+            inn = [np.array([k in g for k in keys], dtype=bool) for g in groups]
             label = np.full(len(v), -1)  # the face group of each point's 2D person
-            for n, g in enumerate(groups):
-                label[np.isin(key, g)] = n
-            # one pooled fusion first: kept when no blob mixes two groups' people (it
-            # then obeys the grouping, and costs one fusion instead of one per group)
-            start = len(out)
-            src = run(kind, np.ones(len(v), dtype=bool))
-            if all(len(set(label[i].tolist()) - {-1}) <= 1 for i in src):
+            for n, m in enumerate(inn):
+                label[m] = n
+            # the pooled fusion is kept when no blob mixes two groups' people (it then
+            # obeys the grouping, and costs one fusion instead of one per group)
+            if any(len(set(label[i].tolist()) - {-1}) > 1 for i in pooled[kind][1]):
+                members[kind] = inn
+        regrouped = self._regroup(arrays, members, obs, hull)
+        for kind in ("hand", "foot"):
+            if kind not in regrouped:
+                take(kind, None, pooled[kind])
                 continue
-            del out[start:], persons[start:]
-            unclaimed = label < 0
-            free = np.ones(len(v), dtype=bool)
-            for g in groups:
-                mask = free & (unclaimed | np.isin(key, g))
-                if mask.sum() < self.fuser.min_views:
-                    continue
-                for i in run(kind, mask):
-                    free[i] = False
-            rest = free & unclaimed
-            if rest.sum() >= self.fuser.min_views:
-                run(kind, rest)
+            for mask, got in regrouped[kind]:
+                take(kind, mask, got)
         for blob in out:
             blob.kind = BLOB_KIND[blob.kind]
         return out, persons, len(face_src)
+
+    def _regroup(self, arrays: dict, members: dict[str, list[np.ndarray]], obs,
+                 hull: HullMask | None
+                 ) -> dict[str, list[tuple[np.ndarray, tuple[list[Blob3D], list[np.ndarray]]]]]:
+        """Per kind of ``members`` (kind -> per face group a bool [K] of its points), the
+        per-group fusions: each group's points plus those of 2D persons no face claimed
+        (``unclaimed``) that an earlier group left free, then what is left of the
+        unclaimed as one pool; as (mask [K], ``fuse_sources`` result) in that order.
+
+        The groups are disjoint, so the only dependency between them is an unclaimed
+        point an earlier group takes. One ``fuse_many`` call fuses every group with all
+        the unclaimed points, and the pool of all of them; that is the sequential result
+        unless a group took an unclaimed point while a later group ran (then that
+        kind's groups are fused one by one) or took one at all (then the pool is fused
+        again from what is left)."""
+        mv = self.fuser.min_views
+        plan = []  # (kind, group index or -1 for the pool, mask) per problem of the call
+        pools = {}
+        for kind, inn in members.items():
+            unclaimed = ~np.logical_or.reduce(inn) if inn else np.ones(0, dtype=bool)
+            pools[kind] = unclaimed
+            for n, m in enumerate(inn):
+                mask = unclaimed | m
+                if mask.sum() >= mv:
+                    plan.append((kind, n, mask))
+            if unclaimed.sum() >= mv:
+                plan.append((kind, -1, unclaimed))
+        got = self.fuser.fuse_many([obs(k, m) for k, _, m in plan], hull)
+        result: dict[str, list] = {}
+        for kind, inn in members.items():
+            unclaimed = pools[kind]
+            free = np.ones(len(unclaimed), dtype=bool)
+            took = False  # a group took an unclaimed point
+            done, pool, redo = [], None, -1
+            for (k, n, mask), g in zip(plan, got, strict=True):
+                if k != kind:
+                    continue
+                if n < 0:
+                    pool = (mask, g)
+                    continue
+                if took:  # this group saw a point an earlier group took: from here on
+                    redo = n  # one group after another
+                    break
+                at = np.flatnonzero(mask)
+                for s in g[1]:
+                    took |= bool(unclaimed[at[s]].any())
+                    free[at[s]] = False
+                done.append((mask, g))
+            if redo >= 0:
+                result[kind] = self._regroup_sequential(kind, inn, unclaimed, obs, hull,
+                                                        redo, free, done)
+                continue
+            rest = free & unclaimed
+            if not took and pool is not None:
+                done.append(pool)  # rest == unclaimed: the pool as fused
+            elif took and rest.sum() >= mv:
+                done.append((rest, self.fuser.fuse_many([obs(kind, rest)], hull)[0]))
+            result[kind] = done
+        return result
+
+    def _regroup_sequential(self, kind: str, inn: list[np.ndarray], unclaimed: np.ndarray,
+                            obs, hull: HullMask | None, start: int = 0,
+                            free: np.ndarray | None = None, done: list | None = None
+                            ) -> list[tuple]:
+        """``_regroup`` of one kind one group after another from group ``start`` on
+        (each group sees only the unclaimed points the earlier ones left ``free``;
+        ``done``: the results of the groups before ``start``), then the pool of what is
+        left: the reference order, and the path of frames where a group's fusion takes
+        an unclaimed point a later group sees."""
+        free = np.ones(len(unclaimed), dtype=bool) if free is None else free
+        done = [] if done is None else done
+        for m in inn[start:]:
+            mask = free & (unclaimed | m)
+            if mask.sum() < self.fuser.min_views:
+                continue
+            g = self.fuser.fuse_many([obs(kind, mask)], hull)[0]
+            at = np.flatnonzero(mask)
+            for s in g[1]:
+                free[at[s]] = False
+            done.append((mask, g))
+        rest = free & unclaimed
+        if rest.sum() >= self.fuser.min_views:
+            done.append((rest, self.fuser.fuse_many([obs(kind, rest)], hull)[0]))
+        return done
 
     def __call__(self, result: FrameResult) -> BlobDetections:
         frame = result.frame

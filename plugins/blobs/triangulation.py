@@ -206,6 +206,17 @@ class HullMask:
         self._top = np.array(padded.shape) - 1
         self._strides = np.array([padded.shape[1] * padded.shape[2], padded.shape[2], 1])
 
+    def kernel_tables(self) -> tuple:
+        """The tables ``kernels.fuse_problems`` reads (flat padded grid, its last index
+        per axis, strides, lo - 1, origin, voxel edge, grid, lo), typed once."""
+        if not hasattr(self, "_kernel"):
+            i64 = np.int64
+            self._kernel = (self._flat, np.asarray(self._top, i64),
+                            np.asarray(self._strides, i64), np.asarray(self.lo - 1, i64),
+                            np.asarray(self.origin, np.float64), float(self.voxel_size),
+                            self.grid, np.asarray(self.lo, i64))
+        return self._kernel
+
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """bool [Q]: points [Q,3] (m) within ``margin`` voxels of an occupied voxel."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -243,7 +254,12 @@ def _near(points: np.ndarray, hull: HullMask | None) -> np.ndarray:
 def _row_keys_overflow(near: np.ndarray, bmax: int) -> bool:
     """Whether ``_row_keys`` of ``near`` [C,N] would overflow int64 (then it compares
     the rows themselves)."""
-    return near.shape[1] * math.log2(bmax + 1) >= 62
+    return _keys_overflow(near.shape[1], bmax)
+
+
+def _keys_overflow(n_views: int, bmax: int) -> bool:
+    """``_row_keys_overflow`` of rows of ``n_views`` values -1..bmax-1."""
+    return n_views * math.log2(bmax + 1) >= 62
 
 
 def _row_keys(near: np.ndarray, bmax: int) -> np.ndarray:
@@ -541,6 +557,62 @@ class MultiViewFuser:
         first = np.cumsum(vw.count) - vw.count  # observation index of each view's first
         return ([self._blob3d(X, views, blob, err, vw, kind) for X, views, blob, err in out],
                 [first[views] + blob for _, views, blob, _ in out])
+
+    def fuse_many(self, problems: list[Observations2D], hull: HullMask | None = None
+                  ) -> list[tuple[list[Blob3D], list[np.ndarray]]]:
+        """``[self.fuse_sources(p, hull) for p in problems]``: with kernels "numba" in one
+        compiled call for all the problems (``kernels.fuse_problems``, the same bits),
+        which saves the per-call array set-up of each; "numpy": that loop (the
+        reference). A problem whose blob counts would overflow ``_row_keys`` (hundreds
+        of blobs in a view) takes ``fuse_sources``."""
+        if self.kernels != "numba" or not problems:
+            return [self.fuse_sources(p, hull) for p in problems]
+        from plugins.blobs.kernels import fuse_problems  # compiled on first use
+
+        n = len(self.rig)
+        out: list[tuple[list[Blob3D], list[np.ndarray]]] = [([], []) for _ in problems]
+        batch = []
+        for i, p in enumerate(problems):
+            view = p.view
+            if len(view) and (view[0] < 0 or view[-1] >= n):
+                raise ValueError(f"Observations2D({p.kind!r}): views must be in 0..{n - 1}")
+            # _padded's B (most points in a view) is at most len(p): count only if needed
+            if _keys_overflow(n, len(p)) and _keys_overflow(
+                    n, max(int(np.bincount(view).max(initial=0)), 1)):  # pragma: no cover
+                out[i] = self.fuse_sources(p, hull)
+            else:
+                batch.append(i)
+        if not batch:  # pragma: no cover - only overflowing problems
+            return out
+        probs = [problems[i] for i in batch]
+        starts = np.zeros(len(probs) + 1, dtype=np.int64)
+        np.cumsum([len(p) for p in probs], out=starts[1:])
+        xns = [self.normalise(p.center, p.view) if p.xn is None else p.xn for p in probs]
+        if len(probs) == 1:
+            xn, view, area, color = xns[0], probs[0].view, probs[0].area, probs[0].color
+        else:
+            xn, view = np.concatenate(xns), np.concatenate([p.view for p in probs])
+            area = np.concatenate([p.area for p in probs])
+            color = np.concatenate([p.color for p in probs])
+        if hull is None:
+            pad, top, strides, shift = (np.zeros(1, dtype=bool),) + (np.zeros(3, np.int64),) * 3
+            origin, size = np.zeros(3), 1.0
+            grid, lo = np.zeros((1, 1, 1), dtype=bool), np.zeros(3, dtype=np.int64)
+        else:
+            pad, top, strides, shift, origin, size, grid, lo = hull.kernel_tables()
+        X, blob, src, _, error_px, rgb, prob = fuse_problems(
+            xn, view, area, color, starts, self.Rt, self.RT, self.t, self.centers,
+            self.focal, self.center_gap2, self.max_ray_dist ** 2, self.max_reproj_px,
+            self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo)
+        blob_l, src_l, epx = blob.tolist(), src.tolist(), error_px.tolist()
+        for f, q in enumerate(prob.tolist()):
+            blobs, sources = out[batch[q]]
+            blobs.append(Blob3D(position=X[f], part="unknown", persons=set(),
+                                kind=probs[q].kind,
+                                views=tuple(v for v, b in enumerate(blob_l[f]) if b >= 0),
+                                error_px=epx[f], observed=True, color=rgb[f]))
+            sources.append(np.array([s for s in src_l[f] if s >= 0], dtype=np.int64))
+        return out
 
     def _greedy_compiled(self, near: np.ndarray, err_c: np.ndarray, used: np.ndarray,
                          vw: _Views, thr: float, hull: HullMask | None) -> list[tuple]:
