@@ -578,6 +578,42 @@ def closest_blobs(pc: np.ndarray, far: np.ndarray, focal: np.ndarray):
 
 
 @numba.njit(cache=True, nogil=True)
+def _stable_argsort(a: np.ndarray) -> np.ndarray:
+    """``np.argsort(a, kind="stable")`` of a 1D float64 array (NaN last), by a bottom-up
+    merge sort: numba's own stable argsort allocates at every level."""
+    n = a.shape[0]
+    idx = np.arange(n)
+    tmp = np.empty(n, dtype=np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i, j, k = lo, mid, lo
+            while i < mid and j < hi:
+                x, y = a[idx[j]], a[idx[i]]
+                # the right one first only when strictly smaller (NaN is the largest)
+                if x < y or (np.isnan(y) and not np.isnan(x)):
+                    tmp[k] = idx[j]
+                    j += 1
+                else:
+                    tmp[k] = idx[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                tmp[k] = idx[i]
+                i += 1
+                k += 1
+            while j < hi:
+                tmp[k] = idx[j]
+                j += 1
+                k += 1
+        idx, tmp = tmp, idx
+        width *= 2
+    return idx
+
+
+@numba.njit(cache=True, nogil=True)
 def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.ndarray:
     """``fuse``'s de-duplication: of the candidates with equal ``near`` rows [C,N], the
     one with the smallest mean error (ties: the first), ascending indices. The mean is
@@ -594,24 +630,30 @@ def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.nd
             else:
                 s += 0.0
         mean[c] = s / max(cnt, 1)
-    order = np.argsort(mean, kind="mergesort")  # stable
+    order = _stable_argsort(mean)
     base = np.int64(bmax + 1)
-    key = np.empty(n_cand, dtype=np.int64)  # ``_row_keys`` in ``order``
-    for i in range(n_cand):
-        c = order[i]
-        k = np.int64(0)
-        w = np.int64(1)
-        for v in range(n_views):
-            k += (near[c, v] + 1) * w
-            w *= base
-        key[i] = k
-    # the first of each key in ``order`` (``np.unique(..., return_index=True)``): a
-    # stable sort by key keeps that order within equal keys
-    by_key = np.argsort(key, kind="mergesort")
+    # the first of each ``_row_keys`` key in ``order`` (``np.unique(..., return_index=
+    # True)``), by an open-addressing set of the keys seen
+    size = 1
+    while size < 2 * n_cand:
+        size *= 2
+    table = np.empty(size, dtype=np.int64)
+    filled = np.zeros(size, dtype=np.bool_)
     keep = np.zeros(n_cand, dtype=np.bool_)
     for i in range(n_cand):
-        if i == 0 or key[by_key[i]] != key[by_key[i - 1]]:
-            keep[order[by_key[i]]] = True
+        c = order[i]
+        key = np.int64(0)
+        w = np.int64(1)
+        for v in range(n_views):
+            key += (near[c, v] + 1) * w
+            w *= base
+        h = (key * np.int64(-7046029254386353131)) & np.int64(size - 1)  # Fibonacci hash
+        while filled[h] and table[h] != key:
+            h = (h + 1) & (size - 1)
+        if not filled[h]:
+            filled[h] = True
+            table[h] = key
+            keep[c] = True
     return np.flatnonzero(keep)
 
 
@@ -630,7 +672,10 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
     independent observation sets ("problems") in one call: per problem the padding, the
     ray candidates, their nearest blobs once, then the strict and the full pass
     (``distinct_candidates``, ``greedy_fuse``). The matrix products go through BLAS
-    (``np.dot``), as numpy's do, so the rays' dot products keep numpy's bits.
+    (``np.dot``), as numpy's do: BLAS sums with fused multiply-adds, so a plain loop
+    would not have numpy's bits. Products that numpy makes apart (d @ d.T, d @ o.T; the
+    views' cand @ R^T) are made as one wider product: each entry is the same 3-term
+    sum (the tests compare the bits).
 
     Args:
         xn: [K,2] normalised undistorted points of all problems, concatenated; views [K]
@@ -644,11 +689,18 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
 
     Returns:
         X [F,3] m, blob [F,N] int64 index of each view's blob within the view (-1: not a
-        supporting view), src [F,N] int64 its index within the problem's points (-1),
-        err [F,N] px (NaN), error_px [F] the mean error of the supporting views (their
-        sum in numpy's order), rgb [F,3] the area-weighted mean colour, problem [F].
+        supporting view), err [F,N] px (NaN), error_px [F] the mean error of the
+        supporting views (their sum in numpy's order), rgb [F,3] the area-weighted mean
+        colour, problem [F], and the supporting views of all fits concatenated: sup_view
+        [S] (ascending per fit), sup_src [S] the index of its point within the
+        problem's, sup_end [F] the end of each fit's run.
     """
     n_views = RT.shape[0]
+    rt_wide = np.empty((3, 3 * n_views))  # [R_0^T | R_1^T | ...]
+    for v in range(n_views):
+        for i in range(3):
+            for c in range(3):
+                rt_wide[i, 3 * v + c] = RT[v, i, c]
     xs = []  # per fit: X, blob row, error row, problem
     bs = []
     es = []
@@ -684,19 +736,27 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
                 d[i, c] /= nrm
                 o[i, c] = centers[v, c]
         pv = views[a:a + k]
-        dots = np.dot(d, np.ascontiguousarray(d.T))
-        reach = np.dot(d, np.ascontiguousarray(o.T))
+        # d @ d.T and d @ o.T as one product (each entry the same 3-term BLAS sum)
+        rhs = np.empty((3, 2 * k))
+        for i in range(k):
+            for c in range(3):
+                rhs[c, i] = d[i, c]
+                rhs[c, k + i] = o[i, c]
+        prod = np.dot(d, rhs)
+        dots = np.ascontiguousarray(prod[:, :k])
+        reach = np.ascontiguousarray(prod[:, k:])
         cand = ray_candidates(pv, d, o, dots, reach, center_gap2, max_ray_dist2, has_hull,
                               padded, top, strides, shift, origin, voxel_size)
         n_cand = cand.shape[0]
         if n_cand == 0:
             continue
+        # numpy's cand @ RT + t [N,C,3], the views' R^T side by side in one product
+        cam = np.dot(cand, rt_wide)
         pc = np.empty((n_views, n_cand, 3))
-        for v in range(n_views):  # numpy's cand @ RT + t
-            pv_ = np.dot(cand, RT[v])
+        for v in range(n_views):
             for q in range(n_cand):
                 for c in range(3):
-                    pc[v, q, c] = pv_[q, c] + t[v, c]
+                    pc[v, q, c] = cam[q, 3 * v + c] + t[v, c]
         j, err, front = closest_blobs(pc, far, focal)
         used = np.zeros((n_views, bmax + 1), dtype=np.bool_)  # last column: "no blob"
         for pas in range(2):
@@ -720,11 +780,18 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
     n_fit = len(xs)
     X = np.empty((n_fit, 3))
     blob = np.empty((n_fit, n_views), dtype=np.int64)
-    src = np.full((n_fit, n_views), -1, dtype=np.int64)
     err = np.empty((n_fit, n_views))
     error_px = np.empty(n_fit)
     rgb = np.empty((n_fit, 3))
     prob = np.empty(n_fit, dtype=np.int64)
+    sup_end = np.empty(n_fit, dtype=np.int64)
+    n_sup = 0
+    for f in range(n_fit):
+        for v in range(n_views):
+            n_sup += bs[f][v] >= 0
+    sup_view = np.empty(n_sup, dtype=np.int64)
+    sup_src = np.empty(n_sup, dtype=np.int64)
+    s = 0
     for f in range(n_fit):
         X[f] = xs[f]
         blob[f] = bs[f]
@@ -744,15 +811,18 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
         i = 0
         for v in range(n_views):
             if blob[f, v] >= 0:
-                src[f, v] = first[v] + blob[f, v]
+                sup_view[s] = v
+                sup_src[s] = first[v] + blob[f, v]
                 e[i] = err[f, v]
-                w[i] = area[a + src[f, v]]
-                col[i] = color[a + src[f, v]]
+                w[i] = area[a + sup_src[s]]
+                col[i] = color[a + sup_src[s]]
                 i += 1
+                s += 1
+        sup_end[f] = s
         error_px[f] = pairwise_sum(e) / m
         # ``_blob3d``: w @ colour / max(sum w, 1e-9), numpy's matmul (BLAS) and sum
         wc = np.dot(w, col)
         ws = max(pairwise_sum(w), 1e-9)
         for c in range(3):
             rgb[f, c] = wc[c] / ws
-    return X, blob, src, err, error_px, rgb, prob
+    return X, blob, err, error_px, rgb, prob, sup_view, sup_src, sup_end

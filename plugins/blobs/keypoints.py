@@ -30,7 +30,8 @@ face supports it. The hands (and the feet) are fused once from all points; when 
 apart). Otherwise each group's hands and feet are fused from the points of its own 2D
 persons (plus those of 2D persons no face claimed), so a hand is never triangulated
 from two people's hands; what is left (2D persons no face claimed) is fused as one
-pool.
+pool. A frame's fusion is three ``MultiViewFuser.fuse_many`` calls: the faces, the hands
+and feet pooled, and all the per-group re-fusions at once (``KeypointBlobs._regroup``).
 
 *Person grouping as identity* (``group_identity``): the tracker is given each 3D blob's
 2D persons (``SourceGroups``, faces as seeds). Where the people touch and the voxel
@@ -351,19 +352,21 @@ class KeypointBlobs(TrackedBlobStage):
         pooled = dict(zip(("hand", "foot"), self.fuser.fuse_many(
             [obs("hand", None), obs("foot", None)], hull), strict=True))
         members: dict[str, list[np.ndarray]] = {}  # kind -> per group: its points
+        # the face group of each 2D person (the last group holding it, like np.isin
+        # masks applied in group order)
+        group_of = {k: n for n, g in enumerate(groups) for k in g}
         for kind in ("hand", "foot"):
             if not groups:
                 continue
             _, v, _, pid, _ = arrays[kind]
             keys = (v * KEY + pid).tolist()
-            inn = [np.array([k in g for k in keys], dtype=bool) for g in groups]
-            label = np.full(len(v), -1)  # the face group of each point's 2D person
-            for n, m in enumerate(inn):
-                label[m] = n
+            label = [group_of.get(k, -1) for k in keys]
             # the pooled fusion is kept when no blob mixes two groups' people (it then
             # obeys the grouping, and costs one fusion instead of one per group)
-            if any(len(set(label[i].tolist()) - {-1}) > 1 for i in pooled[kind][1]):
-                members[kind] = inn
+            if any(len({label[i] for i in src.tolist()} - {-1}) > 1
+                   for src in pooled[kind][1]):
+                members[kind] = [np.array([k in g for k in keys], dtype=bool)
+                                 for g in groups]
         regrouped = self._regroup(arrays, members, obs, hull)
         for kind in ("hand", "foot"):
             if kind not in regrouped:
@@ -387,8 +390,9 @@ class KeypointBlobs(TrackedBlobStage):
         point an earlier group takes. One ``fuse_many`` call fuses every group with all
         the unclaimed points, and the pool of all of them; that is the sequential result
         unless a group took an unclaimed point while a later group ran (then that
-        kind's groups are fused one by one) or took one at all (then the pool is fused
-        again from what is left)."""
+        kind's groups from the later one on are fused one by one, a call each:
+        ``_regroup_sequential``) or the last group took one (then the pool is fused
+        again from what is left, one more call). Both happen only where people touch."""
         mv = self.fuser.min_views
         plan = []  # (kind, group index or -1 for the pool, mask) per problem of the call
         pools = {}

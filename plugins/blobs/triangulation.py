@@ -17,11 +17,16 @@ compose it, whether its points come from colour blobs or from a keypoint detecto
    dropped while its reprojection error exceeds ``max_reproj_px`` (outlier rejection),
    views that agree with the final point are added, and its points are marked used. A 3D
    blob needs ``min_views`` views. A strict pass at half ``max_reproj_px`` runs first.
+
+``MultiViewFuser.fuse_many`` fuses several independent observation sets in one compiled
+call (``kernels.fuse_problems``): the per-call array set-up, not the arithmetic, is most
+of a small fusion's cost.
 """
 
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -273,6 +278,15 @@ def _row_keys(near: np.ndarray, bmax: int) -> np.ndarray:
     weights = base ** np.arange(near.shape[1], dtype=np.int64)
     return (near.astype(np.int64) + 1) @ weights
 
+
+
+@functools.cache
+def _fuse_problems():
+    """``kernels.fuse_problems``, imported (and compiled) on first use and then kept: an
+    import statement costs microseconds per call."""
+    from plugins.blobs.kernels import fuse_problems
+
+    return fuse_problems
 
 
 @dataclass
@@ -567,8 +581,7 @@ class MultiViewFuser:
         of blobs in a view) takes ``fuse_sources``."""
         if self.kernels != "numba" or not problems:
             return [self.fuse_sources(p, hull) for p in problems]
-        from plugins.blobs.kernels import fuse_problems  # compiled on first use
-
+        fuse_problems = _fuse_problems()
         n = len(self.rig)
         out: list[tuple[list[Blob3D], list[np.ndarray]]] = [([], []) for _ in problems]
         batch = []
@@ -585,8 +598,7 @@ class MultiViewFuser:
         if not batch:  # pragma: no cover - only overflowing problems
             return out
         probs = [problems[i] for i in batch]
-        starts = np.zeros(len(probs) + 1, dtype=np.int64)
-        np.cumsum([len(p) for p in probs], out=starts[1:])
+        starts = np.array([0, *itertools.accumulate(len(p) for p in probs)], dtype=np.int64)
         xns = [self.normalise(p.center, p.view) if p.xn is None else p.xn for p in probs]
         if len(probs) == 1:
             xn, view, area, color = xns[0], probs[0].view, probs[0].area, probs[0].color
@@ -600,18 +612,20 @@ class MultiViewFuser:
             grid, lo = np.zeros((1, 1, 1), dtype=bool), np.zeros(3, dtype=np.int64)
         else:
             pad, top, strides, shift, origin, size, grid, lo = hull.kernel_tables()
-        X, blob, src, _, error_px, rgb, prob = fuse_problems(
+        X, _, _, error_px, rgb, prob, sup_view, sup_src, sup_end = fuse_problems(
             xn, view, area, color, starts, self.Rt, self.RT, self.t, self.centers,
             self.focal, self.center_gap2, self.max_ray_dist ** 2, self.max_reproj_px,
             self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo)
-        blob_l, src_l, epx = blob.tolist(), src.tolist(), error_px.tolist()
+        views_l, epx, ends = sup_view.tolist(), error_px.tolist(), sup_end.tolist()
+        a = 0
         for f, q in enumerate(prob.tolist()):
             blobs, sources = out[batch[q]]
+            b = ends[f]
             blobs.append(Blob3D(position=X[f], part="unknown", persons=set(),
-                                kind=probs[q].kind,
-                                views=tuple(v for v, b in enumerate(blob_l[f]) if b >= 0),
+                                kind=probs[q].kind, views=tuple(views_l[a:b]),
                                 error_px=epx[f], observed=True, color=rgb[f]))
-            sources.append(np.array([s for s in src_l[f] if s >= 0], dtype=np.int64))
+            sources.append(sup_src[a:b].copy())
+            a = b
         return out
 
     def _greedy_compiled(self, near: np.ndarray, err_c: np.ndarray, used: np.ndarray,
