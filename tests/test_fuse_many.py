@@ -147,10 +147,10 @@ def test_fuse_persons_unchanged_against_the_numpy_reference(recorded):
     blobs._regroup, blobs._regroup_sequential = count_regroup, count_sequential
     try:
         for hull, _, b2, before, n in frames:
-            # three compiled calls (faces, hands + feet, the re-fusions), one more for
+            # two compiled calls (faces + hands + feet, the re-fusions), one more for
             # the pool when a group took an unclaimed point, more only when a later
             # group saw it (then one by one)
-            assert n["fuse_many"] <= 4 or n["sequential"]
+            assert n["fuse_many"] <= 3 or n["sequential"]
             got = blobs.fuse_persons(b2, hull)
             want = ref.fuse_persons(b2, hull)
             for out in (got, before):
@@ -163,5 +163,26 @@ def test_fuse_persons_unchanged_against_the_numpy_reference(recorded):
         blobs._regroup, blobs._regroup_sequential = regroup, sequential
     # the contact frames took the re-fusions, and some the one-by-one path
     assert calls["regroup"] >= 2 and calls["sequential"] >= 1
-    assert any(n["fuse_many"] == 3 for *_, n in frames)
-    assert sum(n["fuse_many"] <= 3 for *_, n in frames) >= FRAMES - 3
+    assert any(n["fuse_many"] == 2 for *_, n in frames)
+    assert sum(n["fuse_many"] <= 2 for *_, n in frames) >= FRAMES - 3
+
+
+def test_fuse_many_takes_fuse_sources_where_the_row_keys_overflow(recorded):
+    """A view with hundreds of points (8 views x log2(B + 1) >= 62 bits): that problem
+    goes through ``fuse_sources``, the others through the compiled call."""
+    blobs, frames, _, ds = recorded
+    hull, problems = frames[0][0], frames[0][1]
+    hand = next(p for p in problems if p.kind == "hand" and len(p))
+    rng = np.random.default_rng(3)
+    many = 230
+    centre = np.concatenate([rng.uniform(0, 320, (many, 2)), hand.center])
+    view = np.concatenate([np.zeros(many, np.int64), hand.view])
+    order = np.argsort(view, kind="stable")
+    big = Observations2D("hand", centre[order], view[order], np.ones(len(view)),
+                         np.zeros((len(view), 3)))
+    assert np.bincount(big.view).max() >= many
+    ref = _numpy_fuser(blobs, ds)
+    got = blobs.fuser.fuse_many([hand, big], hull)
+    _same(got[0], ref.fuse_sources(hand, hull))
+    _same(got[1], ref.fuse_sources(big, hull))
+    assert got[1][0]

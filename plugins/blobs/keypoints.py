@@ -30,8 +30,9 @@ face supports it. The hands (and the feet) are fused once from all points; when 
 apart). Otherwise each group's hands and feet are fused from the points of its own 2D
 persons (plus those of 2D persons no face claimed), so a hand is never triangulated
 from two people's hands; what is left (2D persons no face claimed) is fused as one
-pool. A frame's fusion is three ``MultiViewFuser.fuse_many`` calls: the faces, the hands
-and feet pooled, and all the per-group re-fusions at once (``KeypointBlobs._regroup``).
+pool. A frame's fusion is two ``MultiViewFuser.fuse_many`` calls: the faces with the
+pooled hands and feet, and all the per-group re-fusions at once
+(``KeypointBlobs._regroup``).
 
 *Person grouping as identity* (``group_identity``): the tracker is given each 3D blob's
 2D persons (``SourceGroups``, faces as seeds). Where the people touch and the voxel
@@ -305,9 +306,9 @@ class KeypointBlobs(TrackedBlobStage):
         """``fuse``, per 3D blob the 2D persons (view, detector index) whose points it
         was triangulated from, and the number of face blobs (the first ones).
 
-        At most three ``MultiViewFuser.fuse_many`` calls: the faces; the hands and feet
-        pooled; and every per-group re-fusion of the kinds whose pooled result mixes two
-        groups (``_regroup``)."""
+        Two ``MultiViewFuser.fuse_many`` calls: the faces and the pooled hands and feet;
+        then, where a pooled result mixes two groups, every per-group re-fusion
+        (``_regroup``)."""
         flat = [b for bl in blobs2d for b in bl]  # in view order
         center = np.array([b.center for b in flat]).reshape(-1, 2)
         view = np.array([b.view for b in flat], dtype=np.int64)
@@ -344,13 +345,14 @@ class KeypointBlobs(TrackedBlobStage):
             persons.extend({(vl[i], pl[i]) for i in s.tolist()} for s in src)
             return src
 
-        face_src = take("face", None, self.fuser.fuse_many([obs("face", None)], hull)[0])
+        # the pooled hands and feet do not depend on the faces: one call for the three
+        faces, *hands_feet = self.fuser.fuse_many([obs(k, None) for k in FUSE_KINDS], hull)
+        face_src = take("face", None, faces)
         # a 2D person is (view, detector index): one integer key per point
         _, v, _, pid, _ = arrays["face"]
         groups = ([set((v[i] * KEY + pid[i]).tolist()) for i in face_src]
                   if self.group_fusion else [])
-        pooled = dict(zip(("hand", "foot"), self.fuser.fuse_many(
-            [obs("hand", None), obs("foot", None)], hull), strict=True))
+        pooled = dict(zip(("hand", "foot"), hands_feet, strict=True))
         members: dict[str, list[np.ndarray]] = {}  # kind -> per group: its points
         # the face group of each 2D person (the last group holding it, like np.isin
         # masks applied in group order)

@@ -591,7 +591,7 @@ class MultiViewFuser:
                 raise ValueError(f"Observations2D({p.kind!r}): views must be in 0..{n - 1}")
             # _padded's B (most points in a view) is at most len(p): count only if needed
             if _keys_overflow(n, len(p)) and _keys_overflow(
-                    n, max(int(np.bincount(view).max(initial=0)), 1)):  # pragma: no cover
+                    n, max(int(np.bincount(view).max(initial=0)), 1)):
                 out[i] = self.fuse_sources(p, hull)
             else:
                 batch.append(i)
@@ -618,12 +618,13 @@ class MultiViewFuser:
             self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo)
         views_l, epx, ends = sup_view.tolist(), error_px.tolist(), sup_end.tolist()
         a = 0
-        for f, q in enumerate(prob.tolist()):
+        # list(X): the rows as views in one C loop
+        for f, (q, x, c) in enumerate(zip(prob.tolist(), list(X), list(rgb), strict=True)):
             blobs, sources = out[batch[q]]
             b = ends[f]
-            blobs.append(Blob3D(position=X[f], part="unknown", persons=set(),
+            blobs.append(Blob3D(position=x, part="unknown", persons=set(),
                                 kind=probs[q].kind, views=tuple(views_l[a:b]),
-                                error_px=epx[f], observed=True, color=rgb[f]))
+                                error_px=epx[f], observed=True, color=c))
             sources.append(sup_src[a:b].copy())
             a = b
         return out
