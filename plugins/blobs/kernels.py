@@ -578,6 +578,42 @@ def closest_blobs(pc: np.ndarray, far: np.ndarray, focal: np.ndarray):
 
 
 @numba.njit(cache=True, nogil=True)
+def _stable_argsort(a: np.ndarray) -> np.ndarray:
+    """``np.argsort(a, kind="stable")`` of a 1D float64 array (NaN last), by a bottom-up
+    merge sort: numba's own stable argsort allocates at every level."""
+    n = a.shape[0]
+    idx = np.arange(n)
+    tmp = np.empty(n, dtype=np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i, j, k = lo, mid, lo
+            while i < mid and j < hi:
+                x, y = a[idx[j]], a[idx[i]]
+                # the right one first only when strictly smaller (NaN is the largest)
+                if x < y or (np.isnan(y) and not np.isnan(x)):
+                    tmp[k] = idx[j]
+                    j += 1
+                else:
+                    tmp[k] = idx[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                tmp[k] = idx[i]
+                i += 1
+                k += 1
+            while j < hi:
+                tmp[k] = idx[j]
+                j += 1
+                k += 1
+        idx, tmp = tmp, idx
+        width *= 2
+    return idx
+
+
+@numba.njit(cache=True, nogil=True)
 def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.ndarray:
     """``fuse``'s de-duplication: of the candidates with equal ``near`` rows [C,N], the
     one with the smallest mean error (ties: the first), ascending indices. The mean is
@@ -594,9 +630,15 @@ def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.nd
             else:
                 s += 0.0
         mean[c] = s / max(cnt, 1)
-    order = np.argsort(mean, kind="mergesort")  # stable
+    order = _stable_argsort(mean)
     base = np.int64(bmax + 1)
-    seen = numba.typed.Dict.empty(numba.types.int64, numba.types.boolean)
+    # the first of each ``_row_keys`` key in ``order`` (``np.unique(..., return_index=
+    # True)``), by an open-addressing set of the keys seen
+    size = 1
+    while size < 2 * n_cand:
+        size *= 2
+    table = np.empty(size, dtype=np.int64)
+    filled = np.zeros(size, dtype=np.bool_)
     keep = np.zeros(n_cand, dtype=np.bool_)
     for i in range(n_cand):
         c = order[i]
@@ -605,7 +647,182 @@ def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.nd
         for v in range(n_views):
             key += (near[c, v] + 1) * w
             w *= base
-        if key not in seen:
-            seen[key] = True
+        h = (key * np.int64(-7046029254386353131)) & np.int64(size - 1)  # Fibonacci hash
+        while filled[h] and table[h] != key:
+            h = (h + 1) & (size - 1)
+        if not filled[h]:
+            filled[h] = True
+            table[h] = key
             keep[c] = True
     return np.flatnonzero(keep)
+
+
+FAR = 1.0e6  # ``triangulation.FAR``: the padding coordinate of a missing blob
+
+
+@numba.njit(cache=True, nogil=True)
+def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np.ndarray,
+                  starts: np.ndarray, Rt: np.ndarray, RT: np.ndarray, t: np.ndarray,
+                  centers: np.ndarray, focal: np.ndarray, center_gap2: np.ndarray,
+                  max_ray_dist2: float, max_reproj_px: float, min_views: int,
+                  has_hull: bool, padded: np.ndarray, top: np.ndarray, strides: np.ndarray,
+                  shift: np.ndarray, origin: np.ndarray, voxel_size: float,
+                  grid: np.ndarray, lo: np.ndarray):
+    """``MultiViewFuser.fuse_sources`` (kernels "numba", same arithmetic and bits) of P
+    independent observation sets ("problems") in one call: per problem the padding, the
+    ray candidates, their nearest blobs once, then the strict and the full pass
+    (``distinct_candidates``, ``greedy_fuse``). The matrix products go through BLAS
+    (``np.dot``), as numpy's do: BLAS sums with fused multiply-adds, so a plain loop
+    would not have numpy's bits. Products that numpy makes apart (d @ d.T, d @ o.T; the
+    views' cand @ R^T) are made as one wider product: each entry is the same 3-term
+    sum (the tests compare the bits).
+
+    Args:
+        xn: [K,2] normalised undistorted points of all problems, concatenated; views [K]
+            int64 their views (non-decreasing within a problem); area [K] colour weight,
+            color [K,3] RGB; starts [P+1] int64 first point of each problem (last: K).
+        Rt, RT, t, centers, focal, center_gap2: the fuser's rig tables ([N,3,4] [R|t],
+            [N,3,3] R^T, [N,3] t, [N,3] camera centres m, [N] focal px, [N,N] m^2).
+        max_ray_dist2: squared ray gap, m^2; max_reproj_px: px; min_views.
+        has_hull, padded, top, strides, shift, origin, voxel_size: ``ray_candidates``'s
+            hull table; grid, lo: ``greedy_fuse``'s (origin and voxel_size shared).
+
+    Returns:
+        X [F,3] m, blob [F,N] int64 index of each view's blob within the view (-1: not a
+        supporting view), err [F,N] px (NaN), error_px [F] the mean error of the
+        supporting views (their sum in numpy's order), rgb [F,3] the area-weighted mean
+        colour, problem [F], and the supporting views of all fits concatenated: sup_view
+        [S] (ascending per fit), sup_src [S] the index of its point within the
+        problem's, sup_end [F] the end of each fit's run.
+    """
+    n_views = RT.shape[0]
+    rt_wide = np.empty((3, 3 * n_views))  # [R_0^T | R_1^T | ...]
+    for v in range(n_views):
+        for i in range(3):
+            for c in range(3):
+                rt_wide[i, 3 * v + c] = RT[v, i, c]
+    xs = []  # per fit: X, blob row, error row, problem
+    bs = []
+    es = []
+    ps = []
+    for p in range(starts.shape[0] - 1):
+        a, k = starts[p], starts[p + 1] - starts[p]
+        if k < 2:  # no ray pair: no candidate
+            continue
+        count = np.zeros(n_views, np.int64)
+        for i in range(k):
+            count[views[a + i]] += 1
+        bmax = max(count.max(), 1)
+        first = np.cumsum(count) - count
+        # ``_padded``: far [2,N,B] (FAR where NaN), DLT rows [N,B,2,4] (NaN padding)
+        far = np.full((2, n_views, bmax), FAR)
+        rows = np.full((n_views, bmax, 2, 4), np.nan)
+        d = np.empty((k, 3))
+        o = np.empty((k, 3))
+        for i in range(k):
+            v = views[a + i]
+            r = i - first[v]
+            x, y = xn[a + i, 0], xn[a + i, 1]
+            far[0, v, r] = FAR if np.isnan(x) else x
+            far[1, v, r] = FAR if np.isnan(y) else y
+            for c in range(4):
+                rows[v, r, 0, c] = x * Rt[v, 2, c] - Rt[v, 0, c]
+                rows[v, r, 1, c] = y * Rt[v, 2, c] - Rt[v, 1, c]
+            # ``_candidates``: the unit ray R^T [x, y, 1] (einsum's order) from the centre
+            for c in range(3):
+                d[i, c] = RT[v, c, 0] * x + RT[v, c, 1] * y + RT[v, c, 2] * 1.0
+            nrm = np.sqrt(d[i, 0] * d[i, 0] + d[i, 1] * d[i, 1] + d[i, 2] * d[i, 2])
+            for c in range(3):
+                d[i, c] /= nrm
+                o[i, c] = centers[v, c]
+        pv = views[a:a + k]
+        # d @ d.T and d @ o.T as one product (each entry the same 3-term BLAS sum)
+        rhs = np.empty((3, 2 * k))
+        for i in range(k):
+            for c in range(3):
+                rhs[c, i] = d[i, c]
+                rhs[c, k + i] = o[i, c]
+        prod = np.dot(d, rhs)
+        dots = np.ascontiguousarray(prod[:, :k])
+        reach = np.ascontiguousarray(prod[:, k:])
+        cand = ray_candidates(pv, d, o, dots, reach, center_gap2, max_ray_dist2, has_hull,
+                              padded, top, strides, shift, origin, voxel_size)
+        n_cand = cand.shape[0]
+        if n_cand == 0:
+            continue
+        # numpy's cand @ RT + t [N,C,3], the views' R^T side by side in one product
+        cam = np.dot(cand, rt_wide)
+        pc = np.empty((n_views, n_cand, 3))
+        for v in range(n_views):
+            for q in range(n_cand):
+                for c in range(3):
+                    pc[v, q, c] = cam[q, 3 * v + c] + t[v, c]
+        j, err, front = closest_blobs(pc, far, focal)
+        used = np.zeros((n_views, bmax + 1), dtype=np.bool_)  # last column: "no blob"
+        for pas in range(2):
+            thr = 0.5 * max_reproj_px if pas == 0 else max_reproj_px
+            if k - used[:, :bmax].sum() < min_views:  # too few unused points left
+                break
+            near = np.empty((n_cand, n_views), dtype=np.int64)
+            err_c = np.empty((n_cand, n_views))
+            for q in range(n_cand):
+                for v in range(n_views):
+                    near[q, v] = j[v, q] if (err[v, q] <= thr and front[v, q]) else -1
+                    err_c[q, v] = err[v, q]
+            keep = distinct_candidates(near, err_c, bmax)
+            X, blob, e = greedy_fuse(near[keep], err_c[keep], used, rows, far, RT, t, focal,
+                                     thr, min_views, has_hull, grid, lo, origin, voxel_size)
+            for f in range(X.shape[0]):
+                xs.append(X[f].copy())
+                bs.append(blob[f].copy())
+                es.append(e[f].copy())
+                ps.append(p)
+    n_fit = len(xs)
+    X = np.empty((n_fit, 3))
+    blob = np.empty((n_fit, n_views), dtype=np.int64)
+    err = np.empty((n_fit, n_views))
+    error_px = np.empty(n_fit)
+    rgb = np.empty((n_fit, 3))
+    prob = np.empty(n_fit, dtype=np.int64)
+    sup_end = np.empty(n_fit, dtype=np.int64)
+    n_sup = 0
+    for f in range(n_fit):
+        for v in range(n_views):
+            n_sup += bs[f][v] >= 0
+    sup_view = np.empty(n_sup, dtype=np.int64)
+    sup_src = np.empty(n_sup, dtype=np.int64)
+    s = 0
+    for f in range(n_fit):
+        X[f] = xs[f]
+        blob[f] = bs[f]
+        err[f] = es[f]
+        prob[f] = ps[f]
+        a, b = starts[ps[f]], starts[ps[f] + 1]
+        count = np.zeros(n_views, np.int64)
+        for i in range(a, b):
+            count[views[i]] += 1
+        first = np.cumsum(count) - count
+        m = 0
+        for v in range(n_views):
+            m += blob[f, v] >= 0
+        e = np.empty(m)
+        w = np.empty(m)
+        col = np.empty((m, 3))
+        i = 0
+        for v in range(n_views):
+            if blob[f, v] >= 0:
+                sup_view[s] = v
+                sup_src[s] = first[v] + blob[f, v]
+                e[i] = err[f, v]
+                w[i] = area[a + sup_src[s]]
+                col[i] = color[a + sup_src[s]]
+                i += 1
+                s += 1
+        sup_end[f] = s
+        error_px[f] = pairwise_sum(e) / m
+        # ``_blob3d``: w @ colour / max(sum w, 1e-9), numpy's matmul (BLAS) and sum
+        wc = np.dot(w, col)
+        ws = max(pairwise_sum(w), 1e-9)
+        for c in range(3):
+            rgb[f, c] = wc[c] / ws
+    return X, blob, err, error_px, rgb, prob, sup_view, sup_src, sup_end
