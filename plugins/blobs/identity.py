@@ -25,8 +25,14 @@ frame:
    the body side it hangs from. The gate is adaptive: ``min(max_jump, min_jump +
    speed_gate * speed)`` around the prediction (a part at rest cannot take a ghost 0.15 m
    away, a moving one is followed).
+1b. *2D groups as identity* (a blob source that groups its points by person, e.g. a
+   keypoint detector's people: ``SourceGroups``): where the components leave a blob's
+   person unknown, a blob that shares most of its 2D detections with a seed (a face)
+   can only be that seed's person's; the seeds' groups go to the people whose tracks
+   are nearest (``_group_persons``).
 3. A track left unmatched whose prediction is within ``min(merge_gate, its gate)`` of a
-   blob taken by another person joins that blob (only where the people touch, i.e. not
+   blob taken by another person joins that blob (never a face: two heads are never in
+   one place; only where the people touch, i.e. not
    inside a person's own component; a merged blob carries both identities, and both
    people's part labels apply: ``part`` is the common part, or the part of the lowest
    person id when they differ).
