@@ -6,7 +6,8 @@ corners, on a half circle and on one wall (``dataset.layout``, studio_render.lay
 Pipelines (``VARIANTS``): ``base`` (today's defaults), ``ghosts``
 (``reconstruction=ghost_hull``), ``photo`` (``reconstruction=photo_hull``) and ``all``
 (ghost removal after photo-consistency, plus the graph cut's temporal term). Sequences:
-the four studio sequences (handshake, shoulder touch, kick, CMU handshake), seed 0.
+the four studio sequences (handshake, shoulder touch, kick, CMU handshake), seeds
+``--seeds`` (default 0).
 
 Per run: ``reconstruction.excess`` (hull voxels outside every body / body voxels, the
 bodies from ``gt.label_points``), ``reconstruction.completeness``,
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import math
 import sys
 import time
@@ -106,21 +108,23 @@ NO_POSE = ["pose=none", "projection=none"]
 
 
 def overrides(seq: str, cams: int, layout: str, variant: str, frames: int,
-              pose: bool = True) -> list[str]:
+              pose: bool = True, seed: int = 0) -> list[str]:
     return [f"dataset={seq}", f"dataset.num_cameras={cams}", f"dataset.layout={layout}",
-            f"frames.stop={frames}", "output.progress=false", "output.artefacts=false",
+            f"frames.stop={frames}", f"seed={seed}", "output.progress=false",
+            "output.artefacts=false",
             *VARIANTS[variant], *([] if pose else NO_POSE)]
 
 
 def run_one(seq: str, cams: int, layout: str, variant: str, frames: int,
-            pose: bool = True) -> dict:
+            pose: bool = True, seed: int = 0) -> dict:
     row: dict = {"sequence": seq.replace("synthetic_", ""), "cameras": cams,
-                 "layout": layout, "variant": variant, "frames": frames, "pose": pose}
+                 "layout": layout, "variant": variant, "frames": frames, "pose": pose,
+                 "seed": seed}
     t0 = time.perf_counter()
     try:
         with ReinitCounter() as rc:
             m = run_pipeline(dict(compose(overrides(seq, cams, layout, variant, frames,
-                                                    pose))), progress=False).metrics
+                                                    pose, seed))), progress=False).metrics
         persons = 3 if seq == "synthetic_three" else 2
         row["reinit"] = (rc.calls - persons) if rc.module is not None and pose \
             else math.nan
@@ -144,10 +148,12 @@ def run_one(seq: str, cams: int, layout: str, variant: str, frames: int,
 def _typed(row: dict) -> dict:
     """A CSV row back to numbers (the columns ``run_one`` writes)."""
     out = dict(row)
-    for k in ("cameras", "frames"):
+    out.setdefault("seed", "0")  # CSVs written before the seed column: seed 0
+    for k in ("cameras", "frames", "seed"):
         out[k] = int(row[k])
     for k, v in row.items():
-        if k not in ("sequence", "layout", "variant", "error", "cameras", "frames", "pose"):
+        if k not in ("sequence", "layout", "variant", "error", "cameras", "frames", "pose",
+                     "seed"):
             out[k] = float(v) if v not in ("", None) else math.nan
     return out
 
@@ -173,7 +179,9 @@ def write_outputs(rows: list[dict], out: Path, tag: str, command: str) -> None:
 
     lines = [f"# Few cameras ({machine()})", "", f"Command: `{command}`", "",
              f"Targets (issue 18): {TARGETS}.", "",
-             "Means over the sequences run (seed 0); `reinit` is the total of pose "
+             f"Means over the sequences run (seeds "
+             f"{', '.join(str(s) for s in sorted({int(r.get('seed', 0)) for r in rows}))}"
+             f"); `reinit` is the total of pose "
              "re-initialisations; `refine/hull` is the refinement's median time as a ratio "
              "to the hull step of the same run.", "",
              "| cameras | layout | variant | frames | pose | sequences | excess | completeness "
@@ -193,11 +201,12 @@ def write_outputs(rows: list[dict], out: Path, tag: str, command: str) -> None:
                      f"{mean(rs, 'mpjpe_mm'):.1f} | {reinit} | "
                      f"{mean(rs, 'refine_ratio'):.2f} |")
     lines += ["", "Per sequence:", "",
-              "| sequence | cameras | layout | variant | excess | voxel acc. | MPJPE mm | "
-              "reinit | error |", "|---|---|---|---|---|---|---|---|---|"]
+              "| sequence | cameras | layout | variant | seed | excess | voxel acc. | MPJPE mm | "
+              "reinit | error |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['sequence']} | {r['cameras']} | {r['layout']} | {r['variant']} "
-                     f"| {r['excess']:.3f} | {r['voxel_acc']:.4f} | {r['mpjpe_mm']:.1f} | "
+                     f"| {r.get('seed', 0)} | {r['excess']:.3f} | {r['voxel_acc']:.4f} | "
+                     f"{r['mpjpe_mm']:.1f} | "
                      f"{r['reinit']} | {r['error']} |")
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
@@ -249,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="pose=none projection=none: hull and segmentation metrics only")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     ap.add_argument("--tag", default="")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--from-csv", nargs="+", type=Path, default=None, metavar="CSV",
                     help="write the md/png of these runs' CSVs (merged) instead of running")
     args = ap.parse_args(argv)
@@ -268,10 +278,10 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for seq in args.sequences:
         for cams, lay in rigs:
-            for var in variants:
-                r = run_one(seq, cams, lay, var, frames, not args.no_pose)
+            for var, seed in itertools.product(variants, args.seeds):
+                r = run_one(seq, cams, lay, var, frames, not args.no_pose, seed)
                 rows.append(r)
-                print(f"{r['sequence']:15s} {cams:2d} {lay:7s} {var:6s} excess "
+                print(f"{r['sequence']:15s} {cams:2d} {lay:7s} {var:6s} seed {seed} excess "
                       f"{r['excess']:.3f} acc {r['voxel_acc']:.4f} mpjpe {r['mpjpe_mm']:.1f} "
                       f"reinit {r['reinit']} refine/hull {r['refine_ratio']:.2f} "
                       f"({r['wall_s']:.0f} s) {r['error']}", flush=True)
