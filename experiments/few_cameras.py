@@ -150,7 +150,7 @@ def _typed(row: dict) -> dict:
     out = dict(row)
     out.setdefault("seed", "0")  # CSVs written before the seed column: seed 0
     for k in ("cameras", "frames", "seed"):
-        out[k] = int(row[k])
+        out[k] = int(out[k])
     for k, v in row.items():
         if k not in ("sequence", "layout", "variant", "error", "cameras", "frames", "pose",
                      "seed"):
