@@ -51,7 +51,7 @@ def cli_error(capsys, *argv: str) -> str:
     (["seed=abc"], ["parameter seed: expected an integer", "got 'abc'"]),
     (["output.progress=maybe"], ["parameter output.progress: expected true or false"]),
     (["blobs.fusion.min_views=abc"],
-     ["parameter blobs.fusion.min_views: expected an integer, got 'abc'"]),
+     ["parameter blobs.fusion.min_views: expected an integer or auto, got 'abc'"]),
     (["pose.masks=visible"],
      ["parameter pose.masks: expected one of amodal, projection, got 'visible'"]),
     (["projection=none", "pose.calibrate=0"],  # a stage after a switched-off one

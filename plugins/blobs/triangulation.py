@@ -30,6 +30,7 @@ import itertools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -56,7 +57,7 @@ class FusionConfig:
 
     max_ray_dist: float = 0.05
     max_reproj_px: float = 6.0
-    min_views: int | str = "auto"
+    min_views: int | Literal["auto"] = "auto"
     hull_margin: int = 1
 
     def __post_init__(self) -> None:
