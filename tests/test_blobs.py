@@ -202,7 +202,7 @@ def test_nested_config_partial_defaults_and_unknown_keys():
 
 
 def test_min_views_auto_fuses_a_face_two_of_four_cameras_see():
-    """``min_views: auto`` is 2 on a 4-camera rig (a face faces about half the ring) and
+    """``min_views=auto`` is 2 on a 4-camera rig (a face faces about half the ring) and
     3 from 5 cameras on: a point seen in two of four views is fused where it is, and
     not with ``min_views=3``."""
     from plugins.dataset.studio_render import ring_rig
@@ -219,7 +219,7 @@ def test_min_views_auto_fuses_a_face_two_of_four_cameras_see():
     assert len(got[3]) == 0
     assert len(got["auto"]) == 1 and got["auto"][0].views == (0, 1)
     np.testing.assert_allclose(got["auto"][0].position, X, atol=1e-6)
-    eight = MultiViewFuser(FusionConfig())
+    eight = MultiViewFuser(FusionConfig(min_views="auto"))
     eight.prepare(ring_rig(8))
     assert eight.min_views == 3
 

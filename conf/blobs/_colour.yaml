@@ -8,7 +8,7 @@ morph_close: 1             # radius (pixels) of the closing of each colour mask 
 fusion:                    # multi-view triangulation (plugins/blobs/triangulation.py)
   max_ray_dist: 0.05       # metres between the two rays of a match
   max_reproj_px: 6.0       # pixels: reprojection error of a supporting view
-  min_views: auto         # views a 3D blob needs: auto = 2 on rigs of <= 4 cameras (a face faces 2 of 4), else 3
+  min_views: 3             # views a 3D blob needs; auto = 2 on rigs of <= 4 cameras (a face faces 2 of 4: the studio's 4-ring 124 -> 45 mm), else 3
   hull_margin: 1           # voxels around the visual hull
 identity:                  # part and person ids over time (plugins/blobs/identity.py), metres unless noted
   max_jump: 0.35

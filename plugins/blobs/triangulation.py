@@ -57,7 +57,7 @@ class FusionConfig:
 
     max_ray_dist: float = 0.05
     max_reproj_px: float = 6.0
-    min_views: int | Literal["auto"] = "auto"
+    min_views: int | Literal["auto"] = 3
     hull_margin: int = 1
 
     def __post_init__(self) -> None:
@@ -77,9 +77,11 @@ DEFAULT_FUSION = FusionConfig()
 
 def auto_min_views(num_cameras: int) -> int:
     """``min_views: auto``: 2 on rigs of at most 4 cameras, else 3. A face looks at about
-    half a ring: with 4 cameras two see it, and 3 views would never fuse it (the 4-camera
-    ring without keypoints: MPJPE 128 mm with 3, 42 mm with 2; experiments/results/
-    few_cameras_views.md); from 5 cameras on, 2-view ghosts cost more than they give."""
+    half a ring: with 4 cameras two see it, and 3 views never fuse it (the studio's
+    4-camera ring without keypoints: MPJPE 124 mm with 3, 45 mm with 2;
+    experiments/results/few_cameras_views.md). Not the default: on the real 4-camera
+    recording, whose silhouettes hold clutter, two-view blobs pull the skeleton off the
+    body (points inside the silhouettes 0.70-0.80 per view against 0.87-0.93)."""
     return 2 if num_cameras <= 4 else 3
 
 
