@@ -107,10 +107,15 @@ def main(argv: list[str] | None = None) -> int:
         vol = result.volume
         parts = Counter(b.part for b in result.blobs.blobs3d) if result.blobs else Counter()
         inside = [float("nan")] * len(ds.rig)
+        head = ankle = float("nan")
         if result.poses and sil is not None:
-            pts = body_points(np.asarray(result.poses[0].joints, float))
+            joints = np.asarray(result.poses[0].joints, float)
+            pts = body_points(joints)
             if np.all(np.isfinite(pts)):
                 inside = [inside_share(c, sil[v], pts) for v, c in enumerate(ds.rig)]
+                head, ankle = float(joints[0, 2]), float(joints[[11, 14], 2].min())
+        z = (vol.origin[2] + (vol.indices[:, 2] + 0.5) * vol.voxel_size) \
+            if vol is not None and len(vol) else np.array([np.nan])
         rows.append({
             "frame": result.frame.index,
             "sil_pct": [float(sil[v].mean() * 100) for v in range(len(ds.rig))]
@@ -119,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
             "volume_m3": 0.0 if vol is None else len(vol) * float(vol.voxel_size) ** 3,
             "parts": parts,
             "inside": inside,
+            "head_z": head, "ankle_z": ankle,  # skeleton head centre, lower ankle
+            "top_z": float(z.max() + 0.5 * vol.voxel_size) if vol is not None else np.nan,
+            "bottom_z": float(z.min() - 0.5 * vol.voxel_size) if vol is not None else np.nan,
         })
         if k in want:
             tiles[k] = [tile(result, c, v, a.width) for v, c in enumerate(ds.rig)]
@@ -130,6 +138,18 @@ def main(argv: list[str] | None = None) -> int:
     cv2.imwrite(str(png), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
     write_report(a, over, rows, summary, png, ds)
     return 0
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    return float(np.nanmean([r[key] for r in rows]))
+
+
+def _low(rows: list[dict], key: str) -> float:
+    return float(np.nanmin([r[key] for r in rows]))
+
+
+def _high(rows: list[dict], key: str) -> float:
+    return float(np.nanmax([r[key] for r in rows]))
 
 
 def write_report(a, over, rows, summary, png: Path, ds) -> None:
@@ -158,7 +178,12 @@ def write_report(a, over, rows, summary, png: Path, ds) -> None:
         + " | ".join(f"{x:.3f}" for x in np.nanmin(inside, axis=0)) + " |",
         "",
         f"- Hull: {vox.mean():.0f} voxels per frame ({vox.min()} - {vox.max()}), "
-        f"{vol.mean():.3f} m³ ({vol.min():.3f} - {vol.max():.3f}).",
+        f"{vol.mean():.3f} m³ ({vol.min():.3f} - {vol.max():.3f}); its top "
+        f"{_mean(rows, 'top_z'):.2f} m, its bottom {_mean(rows, 'bottom_z'):.2f} m (z, mean).",
+        f"- Skeleton: head centre {_mean(rows, 'head_z'):.2f} m "
+        f"({_low(rows, 'head_z'):.2f} - {_high(rows, 'head_z'):.2f}), the lower ankle "
+        f"{_mean(rows, 'ankle_z'):.2f} m ({_low(rows, 'ankle_z'):.2f} - "
+        f"{_high(rows, 'ankle_z'):.2f}) (z per frame: mean, min - max).",
         "- Blobs per frame by part (mean): "
         + ", ".join(f"{p} {per_part[p]:.2f}" for p in PARTS) + "; "
         f"frames with exactly one blob of each of the five parts: {five:.0%}.",

@@ -476,7 +476,8 @@ def test_ik_proposals_recover_a_jumped_arm(cams):
     for ik in (0.2, 0.0):
         e = []
         for seed in (0, 1):
-            pf = _stage(ParticleFilterPose, cams, ik_fraction=ik, calibrate=False, seed=seed)
+            pf = _stage(ParticleFilterPose, cams, ik_fraction=ik, calibrate=False, seed=seed,
+                        reach=0.0)  # the random walk alone, as measured before the reach
             pf(ra)
             pf(ra)
             e.append(np.linalg.norm(pf(rb)[0].joints[wrist] - SK.eval_joints(b)[wrist]))

@@ -75,3 +75,17 @@ def test_face_and_hands_found_and_the_skeleton_on_the_body(frames):
         share.append(row)
     # most of the skeleton's joints land inside every view's silhouette
     assert np.all(np.mean(share, axis=0) > 0.6), np.mean(share, axis=0)
+
+
+def test_skeleton_stands_at_the_mans_height(frames):
+    """Issue 16: on the fat four-camera hull the skeleton sank into the trunk's ghost mass
+    (head at the chest, legs folded; here the last frame's head centre 0.31 m below the
+    hull's top before the fix). Its head centre now sits within 0.25 m of the top on
+    every frame (a standing man's is ~0.12 m below it; the reach slack allows 3 voxels
+    more). The feet are not checked: the blob stage labels a bare shin as a foot, and
+    the foot follows its blob."""
+    _, seen = frames
+    for r in seen:
+        joints = np.asarray(r.poses[0].joints, dtype=float)
+        top = r.volume.centers[:, 2].max() + 0.5 * r.volume.voxel_size
+        assert top - joints[0, 2] < 0.25, (top, joints[:, 2])

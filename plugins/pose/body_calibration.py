@@ -25,6 +25,14 @@ Voxels and blobs farther than ``gate`` from the starting pose's body are left ou
 carved by few cameras holds ghosts beside the person, and a blob on a skin-coloured wall
 a metre away is not a hand; either would stretch the segments to their bounds.
 
+``stature`` (the particle filter passes the person's measured height): one more residual,
+``(standing height - stature) / STATURE_SIGMA``, so that the fitted proportions
+redistribute that standing height instead of changing it. The stature was measured from the
+top of the person's voxels; the *filled* term on a hull much fatter than the body (four
+cameras, a background leaking into the silhouettes) would otherwise stretch the spine
+and legs toward their bounds, a skeleton taller than the person, whose legs must then
+fold to stand in the hull.
+
 The Jacobian is a forward difference: the pose columns as one batch of poses through one
 skeleton, the scale columns one rebuilt skeleton each. About 0.2-0.5 s per person, once.
 """
@@ -44,6 +52,7 @@ SEGMENTS: tuple[str, ...] = ("spine", "thigh", "shin", "upper_arm", "forearm",
                              "shoulder_width")
 LIMB_PARTS = ("right_hand", "left_hand", "right_foot", "left_foot")
 MAX_VOXELS = 600  # voxel centres in the "filled" term (a fixed stride subsample)
+STATURE_SIGMA = 0.005  # metres per unit of the stature residual (nearly a constraint)
 
 
 class _Problem:
@@ -51,8 +60,9 @@ class _Problem:
 
     def __init__(self, sk: Skeleton, cues: PersonCues, face_target: str, n_per_bone: int,
                  blob_sigma: float, prior_sigma: float, params: np.ndarray | None = None,
-                 gate: float = np.inf) -> None:
+                 gate: float = np.inf, stature: float | None = None) -> None:
         self.height, self.base_scale = sk.height, dict(sk.segment_scale)
+        self.stature = None if stature is None else float(stature)
         self.cues = cues
         self.vs = float(cues.field.voxel_size)
         stride = max(1, int(np.ceil(len(cues.centers) / MAX_VOXELS)))
@@ -115,14 +125,24 @@ class _Problem:
                 res.append((blobs[:, 0] - self.face) / self.blob_sigma)
         if self.head is not None:
             res.append((sk.forward(X)[:, self.head_joint] - self.head) / self.blob_sigma)
+        if self.stature is not None:  # pose-independent: one column for every pose
+            res.append(np.full((len(X), 1), (standing_height(sk) - self.stature)
+                               / STATURE_SIGMA))
         return np.concatenate(res, axis=1)
+
+
+def standing_height(sk: Skeleton) -> float:
+    """Head top above the soles in the rest pose, metres (``height`` for the textbook
+    proportions)."""
+    chain = [Skeleton.joint_index(j) for j in ("spine", "chest", "neck", "head", "head_top")]
+    return float(sk.rest_pelvis_height + sk.offsets[chain, 2].sum())
 
 
 def calibrate_skeleton(sk: Skeleton, params: np.ndarray, cues: PersonCues,
                        face_target: str = "head", n_per_bone: int = 4,
                        blob_sigma: float = 0.05, prior_sigma: float = 0.1,
-                       max_scale: float = 1.3, max_nfev: int = 40, gate: float = 0.3
-                       ) -> tuple[Skeleton, np.ndarray]:
+                       max_scale: float = 1.3, max_nfev: int = 40, gate: float = 0.3,
+                       stature: float | None = None) -> tuple[Skeleton, np.ndarray]:
     """Fit the proportions ``SEGMENTS`` of ``sk`` and the pose together on one frame.
 
     Args:
@@ -137,13 +157,16 @@ def calibrate_skeleton(sk: Skeleton, params: np.ndarray, cues: PersonCues,
         gate: voxels and blobs farther than this from the starting pose's body (its
             capsules, its blob points), metres, are not this person's (``_Problem._gate``;
             inf = keep all).
+        stature: metres; the fitted skeleton keeps this standing height (module
+            docstring); None = free (the proportions change it).
 
     Returns:
         (the calibrated skeleton, the pose [33] fitted with it).
     """
     if cues.field is None or cues.empty:
         return sk, np.asarray(params, dtype=float).copy()
-    prob = _Problem(sk, cues, face_target, n_per_bone, blob_sigma, prior_sigma, params, gate)
+    prob = _Problem(sk, cues, face_target, n_per_bone, blob_sigma, prior_sigma, params, gate,
+                    stature)
     n_inside = len(sk.radii) * n_per_bone
     prob.w_fill = float(np.sqrt(n_inside / max(len(prob.voxels), 1)))
     logs0 = np.log([float(sk.segment_scale.get(s, 1.0)) for s in SEGMENTS])

@@ -35,6 +35,15 @@ blob_cap)`` (quadratic up to ``blob_cap`` sigmas, linear beyond: a wrong blob pu
 bounded force, a fast limb is still guided) for the face (torso level) and the hand/foot
 blob (limb level) when observed.
 
+Body extent (``reach``, issue 16): the torso level pays for the top of the head below the
+top of the person's voxels, the leg level for the lower sole above their bottom and for
+the feet's voxels no leg explains (:func:`reach_cost`, :meth:`ParticleFilterPose._reach`).
+The voxel cost alone says nothing about where a body ends, so on a hull much fatter than
+the body (four cameras, a background leaking into the silhouettes) the skeleton sank into
+the trunk's ghost mass: head at the chest, legs folded, every point inside the hull. A
+face blob more than ``face_gate`` (0.5 m) below that top is ignored: a hand, or a bare
+chest, that the blob stage called the face.
+
 Head refinement (``head_refine``, the paper's Hough step): circles of the projected head
 size are searched with ``cv2.HoughCircles`` in each view's person mask around the projected
 face blob and the circle centres are triangulated; that head centre then anchors the torso
@@ -69,7 +78,8 @@ Person heights: ``heights`` ([P] metres, entries may be null) or, by default, es
 the person's first frame as the top of their voxels. Proportions (``calibrate``, on by
 default): after the initialisation on the person's first frame, the spine, thigh, shin,
 upper-arm, forearm and shoulder-width scales are fitted together with the pose
-(``plugins.pose.body_calibration``), the skeleton is rebuilt with them and the levels run
+(``plugins.pose.body_calibration``, keeping the person's stature), the skeleton is
+rebuilt with them and the levels run
 once more; the person keeps that skeleton for the sequence (and its BVH export).
 
 Limb proposals (``ik_fraction``, ``ik_gate``): in the first round of every frame a share of
@@ -109,7 +119,7 @@ from plugins.pose.annealing import (
     systematic_offset,
 )
 from plugins.pose.base import PersonPoseStage
-from plugins.pose.body_calibration import calibrate_skeleton
+from plugins.pose.body_calibration import calibrate_skeleton, standing_height
 from plugins.pose.body_model import (
     HEAD,
     LIMB_CAPSULES,
@@ -118,23 +128,43 @@ from plugins.pose.body_model import (
     BodyModel,
     capsule_indices,
 )
-from plugins.pose.cues import PersonCues, add_refined_head, person_cues, resolve_sides
+from plugins.pose.cues import (
+    PersonCues,
+    add_refined_head,
+    person_cues,
+    resolve_sides,
+)
 from plugins.pose.export import write_sequence
 from plugins.pose.ik import limb_ik
 from plugins.pose.initialisation import estimate_height, initial_params, torso_centroid
 from plugins.pose.keypoint_term import KeypointTerm  # keypoint term (issue 17)
-from plugins.pose.kinematics import Skeleton
+from plugins.pose.kinematics import Skeleton, point_segment_distance
 from plugins.pose.terms import (
     REINIT_KEY,
     VoxelTerm,
     build_terms,
     gate_face_blob,
     silhouette_weight,
+    weight_number,
 )
 from plugins.projection.amodal import AmodalWindows
 
 LEVELS = ("torso", "arms", "legs")
 _TORSO_CAPS = capsule_indices(("torso",))  # the collision partner of every limb
+_HEAD_CAP = int(capsule_indices(("head",))[0])
+assert TORSO_CAPSULES[-1] == "head"  # _reach reads the torso group's last points
+HAND_PARTS = ("right_hand", "left_hand")
+#: ``auto`` reach weight by camera count (linear in between, the end values beyond).
+#: Measured (pose.mpjpe_mm, seeds 0-2): four corner cameras, studio handshake, 37.5 -> 35.3
+#: with the reach costs (and the stature kept); the real four-camera take stands up. Eight
+#: cameras carve a tight hull, where the terms only move the seeds' noise (CMU handshake
+#: seed 0: 48.3 -> 57.9 mm, the studio handshake 25.4 -> 24.9), so they are off there.
+AUTO_REACH: dict[int, float] = {4: 1.0, 8: 0.0}
+_HEAD_TOP = Skeleton.joint_index("head_top")  # its offset: head centre to head top
+LOW_VOXELS = 120  # low voxels the leg levels must explain (a fixed stride subsample)
+LEG_LIMBS = ("right_leg", "left_leg")
+_FOOT_CAP = {limb: int(capsule_indices((LIMB_CAPSULES[limb][-1],))[0]) for limb in LEG_LIMBS}
+assert all(LIMB_CAPSULES[limb][-1].endswith("foot") for limb in LEG_LIMBS)
 NOISE_KEYS = ("translation", "root", "torso", "head", "arms", "legs")
 
 
@@ -217,6 +247,15 @@ class ParticleFilterPose(PersonPoseStage):
             the camera count (``AUTO_WEIGHTS``, now 0: the voxel cost alone, bit for bit).
         face_gate: metres; a face blob more than this below the top of the person's voxels
             is ignored (a hand the blob stage called the face); 0 = off.
+        reach: ``auto`` or a weight >= 0 of the body-extent costs (:func:`reach_cost`,
+            :meth:`_reach`): the top of the head to the top of the person's voxels (torso
+            level; not on a frame with a hand blob up there), the lower sole to their
+            bottom (leg level); voxels; 0 = off. ``auto``: by the camera count
+            (``AUTO_REACH``: on with four cameras, off with eight, whose hulls are tight).
+            Where it is on, the first-frame calibration also keeps the person's stature
+            (``calibrate_skeleton``'s ``stature``).
+        reach_slack: voxels of those gaps that cost nothing (a few-camera hull's top
+            stands above the head).
         reinit_patience: frames in a row with the torso shape cost above ``lost_threshold``
             before the person is re-initialised (1 = at the first such frame).
         reinit_compare: the re-initialised pose replaces the tracked one only when its
@@ -258,7 +297,9 @@ class ParticleFilterPose(PersonPoseStage):
         ik_fraction: float = 0.2,
         ik_gate: float = 0.0,
         silhouette_weight: str | float = "auto",
-        face_gate: float = 0.0,
+        face_gate: float = 0.5,
+        reach: str | float = "auto",
+        reach_slack: float = 3.0,
         reinit_patience: int = 1,
         reinit_compare: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
@@ -313,6 +354,16 @@ class ParticleFilterPose(PersonPoseStage):
         self.ik_fraction = float(ik_fraction)
         self.ik_gate = float(ik_gate)
         self.face_gate = float(face_gate)
+        self.reach_setting = reach
+        # ``auto``: by the camera count, known in prepare (the largest weight until then)
+        self.reach = max(AUTO_REACH.values()) if reach == "auto" else \
+            weight_number(reach, "reach")
+        self.reach_slack = float(reach_slack)
+        if not self.reach_slack >= 0:
+            raise ConfigError(f"pose.reach_slack must be >= 0, got {reach_slack}")
+        if self.reach > 0 and self.points_per_bone < 2:
+            raise ConfigError("pose.reach needs points_per_bone >= 2 (it finds the "
+                              "head's top from its bone points); set it to 0 or add points")
         self.reinit_patience = int(reinit_patience)
         if self.reinit_patience < 1:
             raise ConfigError(f"pose.reinit_patience must be >= 1, got {reinit_patience}")
@@ -352,6 +403,7 @@ class ParticleFilterPose(PersonPoseStage):
         self.terms = build_terms(self.likelihood, silhouette_weight(self.silhouette_weight,
                                                                     len(rig)),
                                  self.silhouette_scale, self.outside_penalty)
+        self.reach = auto_reach(len(rig)) if self.reach_setting == "auto" else self.reach
         self._update_voxel_only()
 
     def _update_voxel_only(self) -> None:
@@ -527,7 +579,9 @@ class ParticleFilterPose(PersonPoseStage):
                 # once more with the calibrated skeleton
                 sk, est = calibrate_skeleton(st.sk, est, cues, self.face_target,
                                              self.points_per_bone, self.blob_sigma,
-                                             self.calibrate_prior)
+                                             self.calibrate_prior,
+                                             stature=standing_height(st.sk)
+                                             if self.reach else None)
                 st.sk, st.calibrated = sk, True
                 st.body = BodyModel(sk, self.points_per_bone, self.face_target)
                 st.groups = self._groups(sk)
@@ -678,7 +732,8 @@ class ParticleFilterPose(PersonPoseStage):
         hits = dict(zip(limbs, st.body.collisions(a, b, limbs), strict=True)) if limbs else {}
         costs, shapes, gaps = [], [], []
         start = 0
-        for g, q in zip(groups, pts, strict=True):
+        reach = self._reach(st, cues, groups, pts)
+        for g, q, extra in zip(groups, pts, reach, strict=True):
             shape = per_point[:, start:start + q.shape[1]].mean(axis=1)
             start += q.shape[1]
             cost = shape.copy()
@@ -689,6 +744,8 @@ class ParticleFilterPose(PersonPoseStage):
             if part in cues.blobs:
                 d = np.linalg.norm(blob[:, k] - cues.blobs[part], axis=1)
                 cost += self.blob_weight * huber(d / self.blob_sigma, self.blob_cap)
+            if extra is not None:  # after the blob term: the compiled path's order
+                cost = cost + self.reach * extra
             cost = self.keypoint_term.add(cost, cues.person, st.body, P, g.name)  # keypoints
             if g.limb is not None:
                 cost[hits[g.limb]] = np.inf
@@ -696,6 +753,54 @@ class ParticleFilterPose(PersonPoseStage):
             shapes.append(shape)
             gaps.append(d)
         return costs, shapes, gaps
+
+    def _reach(self, st: _PersonState, cues: PersonCues, groups: list[_Group],
+               points: list[np.ndarray]) -> list[np.ndarray | None]:
+        """Per group the body-extent cost [n] (None: none) of its particles, in voxels;
+        ``points``: per group its bone points [n,K,3] (its capsules' order).
+
+        The torso group: :func:`reach_cost` of the top of the head below the top of the
+        person's voxels, except on a frame where an observed hand blob is higher than the
+        head centre of a head that reaches that top (the top may be a raised hand). A leg
+        group: that of the lower of its sole and the other leg's (its current best,
+        particle 0) above the bottom of the voxels (either foot may be lifted, not both:
+        a jump lifts the voxels too), plus the mean :func:`reach_cost` of the low voxels
+        (:func:`_low_voxels`: feet and lower shins) farther from this leg and the other
+        leg's best than one voxel (:func:`leg_gaps`): a leg folded into a ghost mass
+        leaves its foot's voxels unexplained. No field (the silhouette likelihood): no
+        voxel unit, no cost."""
+        out: list[np.ndarray | None] = [None] * len(groups)
+        if not self.reach or cues.field is None or cues.empty:
+            return out
+        vs, m, t = cues.field.voxel_size, st.body.n_per_bone, st.body.t
+        soles, legs = {}, {}
+        # a palm above the height the head centre has when the head is the top: that top
+        # may be the hand's
+        raised = cues.top - st.sk.offsets[_HEAD_TOP, 2]
+        for gi, g in enumerate(groups):
+            if g.limb is None and not any(cues.blobs[h][2] > raised
+                                          for h in HAND_PARTS if h in cues.blobs):
+                _, hi = capsule_z_range(points[gi][:, -m:], t, st.body.radii[_HEAD_CAP])
+                out[gi] = reach_cost(cues.top - hi, vs, self.reach_slack)
+            elif g.limb in LEG_LIMBS:  # the foot capsule is the leg's last
+                soles[gi] = capsule_z_range(points[gi][:, -m:], t,
+                                            st.body.radii[_FOOT_CAP[g.limb]])[0]
+                legs[gi] = g
+        if soles:
+            bottom = float(cues.centers[:, 2].min()) - 0.5 * vs
+            low = _low_voxels(cues.centers, bottom, st.sk)
+            gaps = {gi: leg_gaps(low, points[gi], t, st.body.radii[legs[gi].caps])
+                    for gi in legs}
+            for gi, sole in soles.items():
+                others = [k for k in soles if k != gi]
+                other = min((soles[k][0] for k in others), default=np.inf)
+                out[gi] = reach_cost(np.minimum(sole, other) - bottom, vs, self.reach_slack)
+                if len(low):  # the low voxels explained by this leg or the other's best
+                    gap = gaps[gi]
+                    for k in others:
+                        gap = np.minimum(gap, gaps[k][:1])
+                    out[gi] = out[gi] + reach_cost(gap, vs, self.reach_slack).mean(axis=1)
+        return out
 
     def _costs_compiled(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
                         groups: list[_Group]
@@ -719,11 +824,74 @@ class ParticleFilterPose(PersonPoseStage):
             per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
         costs, shapes, gaps = tab.costs(per_point, att, blob_att, targets, self.blob_sigma,
                                         self.blob_weight, self.blob_cap)
+        reach = self._reach(st, cues, groups, [pts[:, a:a + c] for a, c in
+                                               zip(tab.starts, tab.counts, strict=True)])
+        costs = [c if extra is None else c + self.reach * extra
+                 for c, extra in zip(costs, reach, strict=True)]
         if self.keypoint_term.active:  # a collision's inf stays inf
             costs = [self.keypoint_term.add(c, cues.person, st.body, P, g.name)
                      for c, g in zip(costs, groups, strict=True)]
         return (list(costs), list(shapes),
                 [gaps[gi] if blob_att[gi] >= 0 else None for gi in range(len(groups))])
+
+
+def capsule_z_range(points: np.ndarray, t: np.ndarray, radius: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest and highest z [n] of a capsule from its bone points [n,m,3] (m >= 2) at the
+    fractions ``t`` [m] from end a to end b, and its radius (metres)."""
+    first, last = points[:, 0, 2], points[:, -1, 2]
+    dz = (last - first) / (t[-1] - t[0])  # z of b - a
+    za, zb = first - t[0] * dz, last + (1.0 - t[-1]) * dz
+    return np.minimum(za, zb) - radius, np.maximum(za, zb) + radius
+
+
+def _low_voxels(centers: np.ndarray, bottom: float, sk: Skeleton) -> np.ndarray:
+    """[M,3] the person's voxel centres below half the rest knee height above ``bottom``
+    (the feet and lower shins), at most ``LOW_VOXELS`` (a fixed stride subsample)."""
+    knee = sk.rest_pelvis_height + sk.offsets[Skeleton.joint_index("right_knee"), 2]
+    low = centers[centers[:, 2] < bottom + 0.5 * knee]
+    return low[::max(1, int(np.ceil(len(low) / LOW_VOXELS)))]
+
+
+def leg_gaps(low: np.ndarray, points: np.ndarray, t: np.ndarray, radii: np.ndarray
+             ) -> np.ndarray:
+    """[n,M] distance (metres) from each low voxel centre [M,3] to the surface of the
+    nearest capsule of a leg, from the leg's bone points [n,C*m,3] (C capsules, m >= 2
+    points each at the fractions ``t``) and the capsules' radii [C]."""
+    n, m = points.shape[0], len(t)
+    q = points.reshape(n, -1, m, 3)
+    axis = (q[:, :, -1] - q[:, :, 0]) / (t[-1] - t[0])  # [n,C,3] b - a
+    a = q[:, :, 0] - t[0] * axis
+    d = point_segment_distance(low, a, a + axis) - radii  # [n,M,C]
+    return d.min(axis=-1)
+
+
+def auto_reach(num_cameras: int) -> float:
+    """``auto`` reach weight for ``num_cameras`` (``AUTO_REACH``, linear between its
+    entries, its end values beyond them)."""
+    ks = sorted(AUTO_REACH)
+    return float(np.interp(num_cameras, ks, [AUTO_REACH[k] for k in ks]))
+
+
+def reach_cost(gap: np.ndarray, voxel_size: float, slack: float) -> np.ndarray:
+    """[n] body-extent cost, voxels: how far (``gap`` [n], metres) the body's end stops
+    short of the end of the person's voxels, beyond ``slack`` voxels; 0 where it reaches.
+
+    Why (the torso's head against the top, the lower foot against the bottom): the voxel
+    cost rewards depth, without a bound for the torso (pulled onto the medial axis) and
+    up to the capsule radius for the limbs. Where the hull is much fatter than the body
+    (few cameras, a background that leaks into the silhouettes) the deepest place for the
+    torso and head is the fat trunk mass, and nothing in that cost says where the body
+    ends: the skeleton sinks until its head sits at the chest and its legs fold, every
+    point still inside the hull. The top of a person's voxels is the top of their head
+    (unless a hand is raised above it) and the bottom is a sole, and the stature was
+    measured from those voxels, so an upright skeleton pays nothing; a sunken one pays
+    for the hull it leaves unexplained. The slack (``reach_slack``) is what a hull carved
+    by few cameras adds above a head (its top varies from frame to frame): with one
+    voxel, the four-corner studio's MPJPE rose 10 mm (seed 0: 37.1 -> 47.7 mm); with
+    three, 35.7 mm. A sunken skeleton is 10 or more voxels short.
+    """
+    return np.maximum(gap - slack * voxel_size, 0.0) / voxel_size
 
 
 def _check_weight(value: str | float) -> float:
