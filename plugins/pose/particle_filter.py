@@ -155,11 +155,13 @@ _HEAD_CAP = int(capsule_indices(("head",))[0])
 assert TORSO_CAPSULES[-1] == "head"  # _reach reads the torso group's last points
 HAND_PARTS = ("right_hand", "left_hand")
 #: ``auto`` reach weight by camera count (linear in between, the end values beyond).
-#: Measured (pose.mpjpe_mm, seeds 0-2): four corner cameras, studio handshake, 37.5 -> 35.3
-#: with the reach costs (and the stature kept); the real four-camera take stands up. Eight
-#: cameras carve a tight hull, where the terms only move the seeds' noise (CMU handshake
-#: seed 0: 48.3 -> 57.9 mm, the studio handshake 25.4 -> 24.9), so they are off there.
-AUTO_REACH: dict[int, float] = {4: 1.0, 8: 0.0}
+#: Measured (pose.mpjpe_mm): four corner cameras, studio handshake, seeds 0-2, 37.5 -> 35.3
+#: with the reach costs (and the stature kept); seed 0 at four cameras, handshake /
+#: shoulder touch / kick / CMU: ring 162.2 / 114.2 / 187.0 / 49.0 -> 56.9 / 81.0 / 69.9 /
+#: 45.0, corners 37.1 / 64.8 / 42.8 / 44.9 -> 35.7 / 57.9 / 34.9 / 41.5; the real
+#: four-camera take stands up. At six cameras (weight 0.5) they cost 34.4 -> 42.9 mm on the
+#: shoulder touch and 38.0 -> 44.4 on the CMU handshake, so they are off from five on.
+AUTO_REACH: dict[int, float] = {4: 1.0, 5: 0.0}
 _HEAD_TOP = Skeleton.joint_index("head_top")  # its offset: head centre to head top
 LOW_VOXELS = 120  # low voxels the leg levels must explain (a fixed stride subsample)
 LEG_LIMBS = ("right_leg", "left_leg")
@@ -251,7 +253,7 @@ class ParticleFilterPose(PersonPoseStage):
             :meth:`_reach`): the top of the head to the top of the person's voxels (torso
             level; not on a frame with a hand blob up there), the lower sole to their
             bottom (leg level); voxels; 0 = off. ``auto``: by the camera count
-            (``AUTO_REACH``: on with four cameras, off with eight, whose hulls are tight).
+            (``AUTO_REACH``: on with at most four cameras, off from five).
             Where it is on, the first-frame calibration also keeps the person's stature
             (``calibrate_skeleton``'s ``stature``).
         reach_slack: voxels of those gaps that cost nothing (a few-camera hull's top
