@@ -78,7 +78,7 @@ DEFAULT_FUSION = FusionConfig()
 def auto_min_views(num_cameras: int) -> int:
     """``min_views: auto``: 2 on rigs of at most 4 cameras, else 3. A face looks at about
     half a ring: with 4 cameras two see it, and 3 views never fuse it (the studio's
-    4-camera ring without keypoints: MPJPE 124 mm with 3, 45 mm with 2;
+    4-camera ring without keypoints or reach costs: MPJPE 124 mm with 3, 45 mm with 2;
     experiments/results/few_cameras_views.md). Not the default: on the real 4-camera
     recording, whose silhouettes hold clutter, two-view blobs pull the skeleton off the
     body (points inside the silhouettes 0.70-0.80 per view against 0.87-0.93)."""
