@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
+from plugins.blobs.triangulation import FAR  # the padding coordinate of a missing blob
 from plugins.pose.kernels import pairwise_sum as pairwise_range
 
 # columns of the per-component rows ``detect_view`` returns (all integers)
@@ -657,8 +658,6 @@ def distinct_candidates(near: np.ndarray, err_c: np.ndarray, bmax: int) -> np.nd
     return np.flatnonzero(keep)
 
 
-FAR = 1.0e6  # ``triangulation.FAR``: the padding coordinate of a missing blob
-
 
 @numba.njit(cache=True, nogil=True)
 def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np.ndarray,
@@ -688,12 +687,11 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
             hull table; grid, lo: ``greedy_fuse``'s (origin and voxel_size shared).
 
     Returns:
-        X [F,3] m, blob [F,N] int64 index of each view's blob within the view (-1: not a
-        supporting view), err [F,N] px (NaN), error_px [F] the mean error of the
-        supporting views (their sum in numpy's order), rgb [F,3] the area-weighted mean
-        colour, problem [F], and the supporting views of all fits concatenated: sup_view
-        [S] (ascending per fit), sup_src [S] the index of its point within the
-        problem's, sup_end [F] the end of each fit's run.
+        X [F,3] m, error_px [F] the mean error of the supporting views (their sum in
+        numpy's order), rgb [F,3] the area-weighted mean colour, problem [F], and the
+        supporting views of all fits concatenated: sup_view [S] (ascending per fit),
+        sup_src [S] the index of its point within the problem's, sup_end [F] the end of
+        each fit's run.
     """
     n_views = RT.shape[0]
     rt_wide = np.empty((3, 3 * n_views))  # [R_0^T | R_1^T | ...]
@@ -701,10 +699,11 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
         for i in range(3):
             for c in range(3):
                 rt_wide[i, 3 * v + c] = RT[v, i, c]
-    xs = []  # per fit: X, blob row, error row, problem
+    xs = []  # per fit: X, blob row, error row, problem, the problem's first index per view
     bs = []
     es = []
     ps = []
+    fs = []
     for p in range(starts.shape[0] - 1):
         a, k = starts[p], starts[p + 1] - starts[p]
         if k < 2:  # no ray pair: no candidate
@@ -777,10 +776,9 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
                 bs.append(blob[f].copy())
                 es.append(e[f].copy())
                 ps.append(p)
+                fs.append(first)
     n_fit = len(xs)
     X = np.empty((n_fit, 3))
-    blob = np.empty((n_fit, n_views), dtype=np.int64)
-    err = np.empty((n_fit, n_views))
     error_px = np.empty(n_fit)
     rgb = np.empty((n_fit, 3))
     prob = np.empty(n_fit, dtype=np.int64)
@@ -794,26 +792,21 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
     s = 0
     for f in range(n_fit):
         X[f] = xs[f]
-        blob[f] = bs[f]
-        err[f] = es[f]
         prob[f] = ps[f]
-        a, b = starts[ps[f]], starts[ps[f] + 1]
-        count = np.zeros(n_views, np.int64)
-        for i in range(a, b):
-            count[views[i]] += 1
-        first = np.cumsum(count) - count
+        a = starts[ps[f]]
+        blob, err, first = bs[f], es[f], fs[f]
         m = 0
         for v in range(n_views):
-            m += blob[f, v] >= 0
+            m += blob[v] >= 0
         e = np.empty(m)
         w = np.empty(m)
         col = np.empty((m, 3))
         i = 0
         for v in range(n_views):
-            if blob[f, v] >= 0:
+            if blob[v] >= 0:
                 sup_view[s] = v
-                sup_src[s] = first[v] + blob[f, v]
-                e[i] = err[f, v]
+                sup_src[s] = first[v] + blob[v]
+                e[i] = err[v]
                 w[i] = area[a + sup_src[s]]
                 col[i] = color[a + sup_src[s]]
                 i += 1
@@ -825,4 +818,4 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
         ws = max(pairwise_sum(w), 1e-9)
         for c in range(3):
             rgb[f, c] = wc[c] / ws
-    return X, blob, err, error_px, rgb, prob, sup_view, sup_src, sup_end
+    return X, error_px, rgb, prob, sup_view, sup_src, sup_end

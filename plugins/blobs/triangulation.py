@@ -628,7 +628,7 @@ class MultiViewFuser:
             grid, lo = np.zeros((1, 1, 1), dtype=bool), np.zeros(3, dtype=np.int64)
         else:
             pad, top, strides, shift, origin, size, grid, lo = hull.kernel_tables()
-        X, _, _, error_px, rgb, prob, sup_view, sup_src, sup_end = fuse_problems(
+        X, error_px, rgb, prob, sup_view, sup_src, sup_end = fuse_problems(
             xn, view, area, color, starts, self.Rt, self.RT, self.t, self.centers,
             self.focal, self.center_gap2, self.max_ray_dist ** 2, self.max_reproj_px,
             self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo)
