@@ -435,15 +435,15 @@ class IdentityTracker:
         member[ok] = np.argmax(shared[ok], axis=1)
         member[seeds] = np.arange(len(seeds))
         pos = np.array([b.position for b in blobs])
+        kinds = np.array([b.kind for b in blobs])
         cost = np.zeros((len(seeds), self.P))
-        for p in range(1, self.P + 1):
-            for kind in KINDS:
+        for kind in KINDS:
+            rows = np.flatnonzero((member >= 0) & (kinds == kind))
+            if not len(rows):
+                continue
+            for p in range(1, self.P + 1):
                 pred = [t.predict() for k, t in self.tracks.items() if k[0] == p
                         and t.kind == kind]
-                rows = np.flatnonzero((member >= 0) & np.array([b.kind == kind
-                                                                for b in blobs]))
-                if not len(rows):
-                    continue
                 d = (norm(pos[rows][:, None] - np.array(pred)[None], axis=2).min(axis=1)
                      if pred else np.full(len(rows), GROUP_CAP))
                 np.add.at(cost[:, p - 1], member[rows], np.minimum(d, GROUP_CAP))

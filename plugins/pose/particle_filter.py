@@ -826,10 +826,11 @@ class ParticleFilterPose(PersonPoseStage):
             per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
         costs, shapes, gaps = tab.costs(per_point, att, blob_att, targets, self.blob_sigma,
                                         self.blob_weight, self.blob_cap)
-        reach = self._reach(st, cues, groups, [pts[:, a:a + c] for a, c in
-                                               zip(tab.starts, tab.counts, strict=True)])
-        costs = [c if extra is None else c + self.reach * extra
-                 for c, extra in zip(costs, reach, strict=True)]
+        if self.reach:  # off (the default from 5 cameras on): no per-group slices
+            reach = self._reach(st, cues, groups, [pts[:, a:a + c] for a, c in
+                                                   zip(tab.starts, tab.counts, strict=True)])
+            costs = [c if extra is None else c + self.reach * extra
+                     for c, extra in zip(costs, reach, strict=True)]
         if self.keypoint_term.active:  # a collision's inf stays inf
             costs = [self.keypoint_term.add(c, cues.person, st.body, P, g.name)
                      for c, g in zip(costs, groups, strict=True)]
