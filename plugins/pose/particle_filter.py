@@ -301,7 +301,7 @@ class ParticleFilterPose(PersonPoseStage):
         silhouette_weight: str | float = "auto",
         face_gate: float = 0.5,
         reach: str | float = "auto",
-        reach_slack: float = 3.0,
+        reach_slack: float = 1.0,
         reinit_patience: int = 1,
         reinit_compare: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
@@ -890,9 +890,12 @@ def reach_cost(gap: np.ndarray, voxel_size: float, slack: float) -> np.ndarray:
     (unless a hand is raised above it) and the bottom is a sole, and the stature was
     measured from those voxels, so an upright skeleton pays nothing; a sunken one pays
     for the hull it leaves unexplained. The slack (``reach_slack``) is what a hull carved
-    by few cameras adds above a head (its top varies from frame to frame): with one
-    voxel, the four-corner studio's MPJPE rose 10 mm (seed 0: 37.1 -> 47.7 mm); with
-    three, 35.7 mm. A sunken skeleton is 10 or more voxels short.
+    by few cameras adds above a head (its top varies from frame to frame). One voxel
+    (the default) against three, four studio sequences, seeds 0-2, 20 frames: the
+    four-camera ring 42.8 mm mean against 62.5 (three voxels let a standing person sink
+    7 cm and cross his legs), the four corners 43.2 against 43.6; on the real recording
+    the head centre at 1.59 m against 1.50 (hull top 1.71). Two voxels: the ring at 54.8
+    (seed 0). A sunken skeleton is 10 or more voxels short.
     """
     return np.maximum(gap - slack * voxel_size, 0.0) / voxel_size
 
