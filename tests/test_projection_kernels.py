@@ -234,3 +234,24 @@ def test_owners_and_sure_hists_equal_numpy():
             if j != k and present[j]:
                 sure &= dist[j] > 4.0
         np.testing.assert_array_equal(hist[k], np.bincount(codes[sure], minlength=8 ** 3))
+
+
+@pytest.mark.parametrize("distortion", [False, True])
+def test_camera_view_pixels_equal_camera_pixels(distortion):
+    """``camera_view_pixels`` gives the bits of ``camera_pixels`` + ``in_image`` + rint +
+    the nearest in-image depth (``AmodalWindows``' view), points behind and off the image
+    among them."""
+    rng = np.random.default_rng(7)
+    dist = (-0.12, 0.03, 0.001, -0.001, 0.002) if distortion else (0, 0, 0, 0, 0)
+    rig = ring_cameras(n=4, size=(160, 120), focal=150.0, dist=dist)
+    pts = rng.uniform(-3.0, 3.0, (20000, 3))
+    for cam in rig:
+        uv, depth = cam.project_with_depth(pts)
+        ok = cam.in_image(uv)
+        px, got_ok, near = kern.camera_view_pixels(cam.to_camera(pts), cam.K, cam.dist,
+                                                   cam.width, cam.height)
+        assert 0 < ok.sum() < len(pts) and np.any(depth <= 0)
+        np.testing.assert_array_equal(got_ok, ok)
+        np.testing.assert_array_equal(px[ok], np.rint(uv[ok]).astype(np.int64))
+        assert not px[~ok].any()
+        assert near == depth[ok].min()

@@ -109,14 +109,17 @@ class AmodalWindows:
         if self._centers is None:
             self._centers = self.volume.centers
         cam = self.rig[v]
-        uv, depth = cam.project_with_depth(self._centers)  # numpy: the reference's bits
         if self.compiled:
-            from plugins.projection.kernels import view_pixels
+            from plugins.projection.kernels import camera_view_pixels
 
-            # in_image, rint and the nearest in-image depth in one pass (comparisons and
-            # rounding only: the same values)
-            px, ok, near = view_pixels(uv, depth, cam.width, cam.height)
+            # the camera-frame points by numpy (the reference's matrix product), then the
+            # pixels, in_image, rint and the nearest in-image depth in one pass (the same
+            # float64 operations in the same order: the same values)
+            px, ok, near = camera_view_pixels(cam.to_camera(self._centers), cam.K,
+                                              np.ascontiguousarray(cam.dist, np.float64),
+                                              cam.width, cam.height)
         else:
+            uv, depth = cam.project_with_depth(self._centers)
             ok = cam.in_image(uv)
             px = np.zeros((len(uv), 2), np.int64)
             px[ok] = np.rint(uv[ok]).astype(np.int64)

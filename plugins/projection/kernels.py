@@ -677,3 +677,44 @@ def view_pixels(uv: np.ndarray, depth: np.ndarray, width: int, height: int
             if depth[m] < near:
                 near = depth[m]
     return px, ok, near
+
+
+@numba.njit(**_JIT)
+def camera_view_pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, width: int,
+                       height: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """``view_pixels`` of ``framework.geometry.camera_pixels(pc, K, dist)`` in one pass:
+    camera-frame points pc [M,3] (metres) -> rounded pixels px [M,2] int64 (0 off the
+    image), ok [M] bool (in the image, in front of the camera) and the smallest depth of
+    an in-image point (inf: none).
+
+    The same float64 operations in the same order as ``camera_pixels``' numpy
+    expressions (elementwise IEEE arithmetic, no fastmath, so no fused multiply-adds):
+    the same bits, without its dozen [M] temporaries. Points with z <= 1e-9 are the
+    reference's NaN pixels (never in the image)."""
+    n = pc.shape[0]
+    px = np.zeros((n, 2), np.int64)
+    ok = np.zeros(n, np.bool_)
+    near = np.inf
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
+    for m in range(n):
+        z = pc[m, 2]
+        if not z > 1e-9:
+            continue
+        x = pc[m, 0] / z
+        y = pc[m, 1] / z
+        if distorted:
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x, y = xd, yd
+        u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        v = K[1, 1] * y + K[1, 2]
+        if u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5:
+            ok[m] = True
+            px[m, 0] = np.int64(np.rint(u))
+            px[m, 1] = np.int64(np.rint(v))
+            if z < near:
+                near = z
+    return px, ok, near

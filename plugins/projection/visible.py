@@ -16,6 +16,7 @@ are the hits.
 
 from __future__ import annotations
 
+import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
@@ -332,6 +333,7 @@ class Visible(ProjectionStage):
         """``masks`` with the compiled kernels (``kernels: numba``): the steps of
         ``_masks_reference``, each view's rays cast on their own by ``kern.cast_rays``
         (views on ``threads`` threads) and the per-pixel refinement steps compiled."""
+        t0 = time.perf_counter()
         rig, n, shape, persons, out = self._blank(segmentation)
         if len(volume) == 0 or n == 0 or not persons:
             return out
@@ -347,7 +349,9 @@ class Visible(ProjectionStage):
                  volume.origin + (lo - 1) * volume.voxel_size,
                  float(volume.voxel_size))
         jobs = [(v, scene, silhouettes, refine) for v in range(n)]
+        t1 = time.perf_counter()
         done = [d for d in self._map(lambda a: self._view_compiled(*a), jobs) if d is not None]
+        t2 = t3 = time.perf_counter()
         if refine and len(persons) > 1:
             # histograms pooled over all views (sums of counts: exact in any order), then
             # each view's graph cut; both per view, on ``threads`` threads
@@ -355,13 +359,20 @@ class Visible(ProjectionStage):
             hist = 1.0 + sum(h for h, _ in colours)
             nll = -np.log(hist / hist.sum(axis=1, keepdims=True))
             cuts = [(d, c) for d, (_, c) in zip(done, colours, strict=True) if d[3] and c]
+            t3 = time.perf_counter()
             self._map(lambda dc: self._refine_compiled(
                 dc[0][2], *dc[1][:2], dc[0][4], images[dc[0][0], dc[0][1][1]:dc[0][1][3],
                                                        dc[0][1][0]:dc[0][1][2]],
                 nll, persons, dc[1][2]), cuts)
+        t4 = time.perf_counter()
         for v, (x0, y0, x1, y1), crops, _, _ in done:
             for k, p in enumerate(persons):
                 out[p][v, y0:y1, x0:x1] = crops[k].view(np.bool_)  # 0/1 only: no copy
+        t5 = time.perf_counter()
+        # ms per step (wall clock: the views' steps run on ``threads`` threads)
+        self.timings = {"setup": (t1 - t0) * 1e3, "rays": (t2 - t1) * 1e3,
+                        "colours": (t3 - t2) * 1e3, "cut": (t4 - t3) * 1e3,
+                        "write": (t5 - t4) * 1e3}
         return out
 
     def __getstate__(self) -> dict:

@@ -1,0 +1,165 @@
+"""Same-process timing of the projection and pose-cue steps, old (a frozen copy of main's
+modules, ``--ref DIR`` holding package ``oldproj``) vs new (this tree), alternating calls on
+frames captured from one pipeline run of synthetic_handshake (issue 20).
+
+    python experiments/speed_micro.py --ref /tmp/speed/ref [--reps 5] [--profile new|old]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import importlib
+import pickle
+import pstats
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import framework.pipeline as fp
+from experiments.speed_profile import registry_with_cache, run
+
+
+def capture(frames: int, path: Path) -> dict:
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    built = {}
+    orig = fp.build_frame_stages
+
+    def spy(cfg, registry):
+        out = orig(cfg, registry)
+        built.update({spec.name: obj for spec, obj in out})
+        return out
+
+    fp.build_frame_stages = spy
+    reg = registry_with_cache(frames)
+    _, _, summary = run(reg, [], keep=True)
+    fp.build_frame_stages = orig
+    pose, proj = built["pose"], built["projection"]
+    data = {
+        "rig": proj.rig,
+        "frames": [{"volume": r.volume, "segmentation": r.segmentation,
+                    "silhouettes": r.silhouettes, "images": r.frame.images,
+                    "masks": r.masks, "result": r} for r in summary.results[2:]],
+        "sk": {p: s.sk for p, s in pose.states.items()},
+        "pose": {"margin": pose.field_margin, "face_gate": pose.face_gate,
+                 "needs_field": pose.terms.needs_field},
+        "proj_cfg": {k: getattr(proj, k) for k in ("inset", "fill_px", "refine", "band_px",
+                                                   "colour_weight", "prior_weight", "smooth",
+                                                   "bins", "kernels", "threads")},
+    }
+    path.write_bytes(pickle.dumps(data))
+    return data
+
+
+def modules(prefix: str):
+    vis = importlib.import_module(f"{prefix}.visible" if prefix == "oldproj"
+                                  else "plugins.projection.visible")
+    cues = importlib.import_module("oldproj.cues" if prefix == "oldproj"
+                                   else "plugins.pose.cues")
+    return vis, cues
+
+
+def projection_fn(data, vis, **over):
+    from framework.stages import SequenceInfo  # noqa: F401
+    cfg = dict(data["proj_cfg"], **over)
+    st = vis.Visible(**cfg)
+    st.rig = data["rig"]
+    st._normalised = {}
+
+    def f(fr):
+        return st.masks(fr["volume"], fr["segmentation"], fr["silhouettes"], fr["images"])
+    return f
+
+
+def cues_fn(data, cues_mod):
+    from plugins.pose.terms import gate_face_blob
+    rig, pz = data["rig"], data["pose"]
+
+    def f(fr):
+        r = fr["result"]
+        masks = cues_mod.AmodalWindows(rig, r.volume, r.segmentation, r.silhouettes)
+        out = {}
+        for p, sk in data["sk"].items():
+            c = cues_mod.person_cues(r, p, pz["needs_field"], False, pz["margin"], masks,
+                                     compiled=True)
+            gate_face_blob(c, pz["face_gate"])
+            cues_mod.add_refined_head(c, rig, masks, sk)
+            out[p] = c
+        return out
+    return f
+
+
+def alternate(fns: dict, frames: list, reps: int) -> dict:
+    """Median ms per frame of each fn, calls interleaved (old, new, old, new...)."""
+    ms = {k: [] for k in fns}
+    for _ in range(reps):
+        for fr in frames:
+            for k, f in fns.items():
+                t0 = time.perf_counter()
+                f(fr)
+                ms[k].append((time.perf_counter() - t0) * 1e3)
+    return {k: float(np.median(v)) for k, v in ms.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ref", default="/tmp/speed/ref")
+    ap.add_argument("--cap", default="/tmp/speed/cap.pkl")
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--profile", choices=["old", "new"])
+    ap.add_argument("--what", default="projection,cues")
+    ap.add_argument("--threads", type=int, default=None, help="projection.threads")
+    a = ap.parse_args()
+    sys.path.insert(0, a.ref)
+    data = capture(16, Path(a.cap))
+    frames = data["frames"]
+    old_vis, old_cues = modules("oldproj")
+    new_vis, new_cues = modules("new")
+    what = a.what.split(",")
+    fns = {}
+    if "projection" in what:
+        over = {} if a.threads is None else {"threads": a.threads}
+        fns["projection.old"] = projection_fn(data, old_vis, **over)
+        fns["projection.new"] = projection_fn(data, new_vis, **over)
+    if "cues" in what:
+        fns["cues.old"] = cues_fn(data, old_cues)
+        fns["cues.new"] = cues_fn(data, new_cues)
+    for f in fns.values():  # compile / warm
+        f(frames[0])
+    # same results
+    for fr in frames:
+        if "projection" in what:
+            a_, b_ = fns["projection.old"](fr), fns["projection.new"](fr)
+            assert a_.keys() == b_.keys() and all(np.array_equal(a_[p], b_[p]) for p in a_), \
+                "projection masks differ"
+        if "cues" in what:
+            a_, b_ = fns["cues.old"](fr), fns["cues.new"](fr)
+            for p in a_:
+                assert a_[p].blobs.keys() == b_[p].blobs.keys(), "cue blobs differ"
+                assert all(np.array_equal(a_[p].blobs[k], b_[p].blobs[k]) for k in a_[p].blobs)
+                assert np.array_equal(a_[p].field.sdf, b_[p].field.sdf)
+    print("same results: ok")
+    if a.profile:
+        pr = cProfile.Profile()
+        sel = {k: f for k, f in fns.items() if k.endswith(a.profile)}
+        pr.enable()
+        for _ in range(a.reps):
+            for fr in frames:
+                for f in sel.values():
+                    f(fr)
+        pr.disable()
+        pstats.Stats(pr).sort_stats("tottime").print_stats(35)
+        return
+    med = alternate(fns, frames, a.reps)
+    for k, v in med.items():
+        print(f"{k:18s} {v:7.2f} ms")
+    for s in ("projection", "cues"):
+        if f"{s}.old" in med:
+            print(f"{s}: old/new = {med[s + '.old'] / med[s + '.new']:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

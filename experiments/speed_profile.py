@@ -1,0 +1,69 @@
+"""Profile of the projection and pose-cue steps (issue 20): per-stage medians of the default
+pipeline on synthetic_handshake frames 0..15, optional cProfile of the whole run.
+
+    python experiments/speed_profile.py [--frames 16] [--profile] [--set k=v ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import math
+import pstats
+
+import numpy as np
+
+from experiments.benchmark import _cached, cache
+from framework.cli import compose
+from framework.pipeline import run_pipeline
+from framework.registry import default_registry
+
+KEY = "speed_handshake"
+
+
+def registry_with_cache(frames: int):
+    reg = default_registry()
+    if "cached" not in reg.names("dataset"):
+        reg.add("dataset", "cached", _cached, "frames rendered once")
+    cache(reg, KEY, ["dataset=synthetic_handshake"], list(range(frames)))
+    return reg
+
+
+def run(reg, overrides: list[str], keep: bool = False, warmup: int = 2):
+    cfg = dict(compose(overrides + ["output.progress=false", "dataset=synthetic_handshake"]))
+    cfg["dataset"] = {"name": "cached", "key": KEY}
+    summary = run_pipeline(cfg, None, registry=reg, progress=False, evaluate=True,
+                           keep_results=keep)
+    rows = summary.rows[warmup:]
+    med = {}
+    for k in sorted({k for r in rows for k in r if k.startswith("time_ms.")}):
+        vals = [r[k] for r in rows if k in r and math.isfinite(r[k])]
+        med[k[8:]] = float(np.median(vals))
+    acc = {k: float(np.nanmean([r.get(k, math.nan) for r in summary.rows]))
+           for k in ("segmentation.voxel_accuracy", "pose.mpjpe_mm")}
+    return med, acc, summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=16)
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--set", nargs="*", default=[])
+    a = ap.parse_args()
+    reg = registry_with_cache(a.frames)
+    run(reg, a.set)  # warm the compiled kernels
+    if a.profile:
+        pr = cProfile.Profile()
+        pr.enable()
+    med, acc, _ = run(reg, a.set)
+    if a.profile:
+        pr.disable()
+        pstats.Stats(pr).sort_stats("cumulative").print_stats(45)
+        pstats.Stats(pr).sort_stats("tottime").print_stats(30)
+    for k, v in med.items():
+        print(f"{k:32s} {v:8.2f}")
+    print(acc)
+
+
+if __name__ == "__main__":
+    main()
