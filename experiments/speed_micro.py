@@ -95,13 +95,19 @@ def cues_fn(data, cues_mod):
 def alternate(fns: dict, frames: list, reps: int) -> dict:
     """Median ms per frame of each fn, calls interleaved (old, new, old, new...)."""
     ms = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
     for _ in range(reps):
         for fr in frames:
             for k, f in fns.items():
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 f(fr)
                 ms[k].append((time.perf_counter() - t0) * 1e3)
-    return {k: float(np.median(v)) for k, v in ms.items()}
+                cpu[k].append((time.process_time() - c0) * 1e3)
+    out = {k: float(np.median(v)) for k, v in ms.items()}
+    # CPU time of the process (all threads): on a shared, overloaded machine the wall
+    # clock mostly measures preemption
+    out.update({f"{k}.cpu": float(np.median(v)) for k, v in cpu.items()})
+    return out
 
 
 def main() -> None:
@@ -158,7 +164,8 @@ def main() -> None:
         print(f"{k:18s} {v:7.2f} ms")
     for s in ("projection", "cues"):
         if f"{s}.old" in med:
-            print(f"{s}: old/new = {med[s + '.old'] / med[s + '.new']:.2f}x")
+            print(f"{s}: old/new = {med[s + '.old'] / med[s + '.new']:.2f}x wall, "
+                  f"{med[s + '.old.cpu'] / med[s + '.new.cpu']:.2f}x cpu")
 
 
 if __name__ == "__main__":

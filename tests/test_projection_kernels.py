@@ -214,9 +214,11 @@ def test_owners_and_sure_hists_equal_numpy():
     rng = np.random.default_rng(5)
     crops = (rng.random((3, 30, 40)) < 0.35).astype(np.uint8)
     amb = np.where(rng.random((30, 40)) < 0.1, rng.integers(1, 4, (30, 40)), 0).astype(np.int16)
-    single, boxes, crossed = kern.owners(crops, amb)
+    single, boxes, crossed, sole = kern.owners(crops, amb)
     want = crops.astype(bool) & (crops.sum(0) == 1)
     np.testing.assert_array_equal(single, want)
+    np.testing.assert_array_equal(sole, np.where(want.any(0), want.argmax(0),
+                                                 np.where(crops.sum(0) > 1, -2, -1)))
     np.testing.assert_array_equal(crossed, np.unique(amb[amb > 0]))
     for k in range(3):
         ys, xs = np.nonzero(want[k])
@@ -225,7 +227,10 @@ def test_owners_and_sure_hists_equal_numpy():
     dist = rng.uniform(0, 10, (3, 30, 40)).astype(np.float32)
     present = np.array([True, False, True])
     hist = np.zeros((3, 8 ** 3))
-    kern.sure_hists(rgb, single, amb, dist, present, 4.0, 8, hist)
+    near = np.zeros((30, 40), np.uint8)  # bit j: within the band of person j
+    for j in range(3):
+        near |= (dist[j] <= 4.0).astype(np.uint8) << np.uint8(j)
+    kern.sure_hists(rgb, sole, amb, near, present, boxes, 8, hist)
     q = (rgb.astype(np.int64) * 8) >> 8
     codes = (q[..., 0] * 8 + q[..., 1]) * 8 + q[..., 2]
     for k in range(3):
@@ -255,3 +260,26 @@ def test_camera_view_pixels_equal_camera_pixels(distortion):
         np.testing.assert_array_equal(px[ok], np.rint(uv[ok]).astype(np.int64))
         assert not px[~ok].any()
         assert near == depth[ok].min()
+
+
+def test_owners_missed_and_fill_equal_owners_and_missed():
+    """``owners_missed`` = ``owners`` + ``missed`` of the same crops; after some missed
+    pixels are given to one or two persons, ``owners_fill`` brings its outputs to
+    ``owners`` of the filled crops."""
+    rng = np.random.default_rng(9)
+    crops = (rng.random((3, 30, 40)) < 0.25).astype(np.uint8)
+    amb = np.where(rng.random((30, 40)) < 0.1, rng.integers(1, 4, (30, 40)), 0).astype(np.int16)
+    inside = rng.random((30, 40)) < 0.8
+    *own, miss = kern.owners_missed(crops, amb, inside)
+    for a, b in zip(own, kern.owners(crops, amb), strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(miss, kern.missed(inside, crops))
+    assert len(miss) > 20
+    for i, (x, y) in enumerate(miss.tolist()):  # some to one person, some to two
+        if i % 3 == 0:
+            crops[i % 2, y, x] = 1
+        elif i % 3 == 1:
+            crops[0, y, x] = crops[2, y, x] = 1
+    kern.owners_fill(crops, miss, own[0], own[3], own[1])
+    for a, b in zip(own, kern.owners(crops, amb), strict=True):
+        np.testing.assert_array_equal(a, b)
