@@ -2,7 +2,8 @@
 modules, ``--ref DIR`` holding package ``oldproj``) vs new (this tree), alternating calls on
 frames captured from one pipeline run of synthetic_handshake (issue 20).
 
-    python experiments/speed_micro.py --ref /tmp/speed/ref [--reps 5] [--profile new|old]
+    python experiments/speed_micro.py --rev main --ref /tmp/speed/ref2 [--reps 5] [--threads 1]
+    python experiments/speed_micro.py --ref /tmp/speed/ref --profile new --what cues
 """
 
 from __future__ import annotations
@@ -20,6 +21,27 @@ import numpy as np
 
 import framework.pipeline as fp
 from experiments.speed_profile import registry_with_cache, run
+
+
+def make_ref(ref: Path, rev: str) -> None:
+    """Write package ``oldproj`` into ``ref``: the projection modules and pose cues of git
+    revision ``rev``, their imports pointed at each other (the frozen 'old' side)."""
+    import subprocess
+
+    pkg = ref / "oldproj"
+    pkg.mkdir(parents=True, exist_ok=True)
+    (pkg / "__init__.py").write_text("")
+    root = Path(__file__).resolve().parents[1]
+    for src in ("plugins/projection/visible.py", "plugins/projection/kernels.py",
+                "plugins/projection/amodal.py", "plugins/pose/cues.py"):
+        text = subprocess.run(["git", "show", f"{rev}:{src}"], cwd=root, check=True,
+                              capture_output=True, text=True).stdout
+        text = (text.replace("from plugins.projection import kernels as kern",
+                             "from oldproj import kernels as kern")
+                .replace("from plugins.projection.amodal import", "from oldproj.amodal import")
+                .replace("from plugins.projection.kernels import",
+                         "from oldproj.kernels import"))
+        (pkg / Path(src).name).write_text(text)
 
 
 def capture(frames: int, path: Path) -> dict:
@@ -118,7 +140,10 @@ def main() -> None:
     ap.add_argument("--profile", choices=["old", "new"])
     ap.add_argument("--what", default="projection,cues")
     ap.add_argument("--threads", type=int, default=None, help="projection.threads")
+    ap.add_argument("--rev", default=None, help="write --ref from this git revision first")
     a = ap.parse_args()
+    if a.rev:
+        make_ref(Path(a.ref), a.rev)
     sys.path.insert(0, a.ref)
     data = capture(16, Path(a.cap))
     frames = data["frames"]
