@@ -214,11 +214,9 @@ def test_owners_and_sure_hists_equal_numpy():
     rng = np.random.default_rng(5)
     crops = (rng.random((3, 30, 40)) < 0.35).astype(np.uint8)
     amb = np.where(rng.random((30, 40)) < 0.1, rng.integers(1, 4, (30, 40)), 0).astype(np.int16)
-    single, boxes, crossed, sole = kern.owners(crops, amb)
+    single, boxes, crossed = kern.owners(crops, amb)
     want = crops.astype(bool) & (crops.sum(0) == 1)
     np.testing.assert_array_equal(single, want)
-    np.testing.assert_array_equal(sole, np.where(want.any(0), want.argmax(0),
-                                                 np.where(crops.sum(0) > 1, -2, -1)))
     np.testing.assert_array_equal(crossed, np.unique(amb[amb > 0]))
     for k in range(3):
         ys, xs = np.nonzero(want[k])
@@ -227,10 +225,7 @@ def test_owners_and_sure_hists_equal_numpy():
     dist = rng.uniform(0, 10, (3, 30, 40)).astype(np.float32)
     present = np.array([True, False, True])
     hist = np.zeros((3, 8 ** 3))
-    near = np.zeros((30, 40), np.uint8)  # bit j: within the band of person j
-    for j in range(3):
-        near |= (dist[j] <= 4.0).astype(np.uint8) << np.uint8(j)
-    kern.sure_hists(rgb, sole, amb, near, present, boxes, 8, hist)
+    kern.sure_hists(rgb, single, amb, dist, present, 4.0, 8, hist)
     q = (rgb.astype(np.int64) * 8) >> 8
     codes = (q[..., 0] * 8 + q[..., 1]) * 8 + q[..., 2]
     for k in range(3):
@@ -262,24 +257,28 @@ def test_camera_view_pixels_equal_camera_pixels(distortion):
         assert near == depth[ok].min()
 
 
-def test_owners_missed_and_fill_equal_owners_and_missed():
-    """``owners_missed`` = ``owners`` + ``missed`` of the same crops; after some missed
-    pixels are given to one or two persons, ``owners_fill`` brings its outputs to
-    ``owners`` of the filled crops."""
-    rng = np.random.default_rng(9)
-    crops = (rng.random((3, 30, 40)) < 0.25).astype(np.uint8)
-    amb = np.where(rng.random((30, 40)) < 0.1, rng.integers(1, 4, (30, 40)), 0).astype(np.int16)
-    inside = rng.random((30, 40)) < 0.8
-    *own, miss = kern.owners_missed(crops, amb, inside)
-    for a, b in zip(own, kern.owners(crops, amb), strict=True):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(miss, kern.missed(inside, crops))
-    assert len(miss) > 20
-    for i, (x, y) in enumerate(miss.tolist()):  # some to one person, some to two
-        if i % 3 == 0:
-            crops[i % 2, y, x] = 1
-        elif i % 3 == 1:
-            crops[0, y, x] = crops[2, y, x] = 1
-    kern.owners_fill(crops, miss, own[0], own[3], own[1])
-    for a, b in zip(own, kern.owners(crops, amb), strict=True):
-        np.testing.assert_array_equal(a, b)
+@pytest.mark.parametrize("element", ["ellipse", "random"])
+def test_disc_window_equals_cv2_dilate(element):
+    """``disc_window`` (rows of ones stamped as runs, other rows cell by cell) gives the
+    window of ``cv2.dilate`` of the voxel pixels, clipped to the silhouette."""
+    import cv2
+
+    rng = np.random.default_rng(11)
+    r = 3
+    disc = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            if element == "ellipse" else (rng.random((2 * r + 1, 2 * r + 1)) < 0.6))
+    disc = disc.astype(np.uint8)
+    H, W = 60, 80
+    px = np.stack([rng.integers(0, W, 300), rng.integers(0, H, 300)], 1).astype(np.int64)
+    ok = rng.random(300) < 0.9
+    mine = np.flatnonzero(rng.random(300) < 0.7).astype(np.int64)
+    sil = rng.random((H, W)) < 0.8
+    img = np.zeros((H, W), np.uint8)
+    sel = mine[ok[mine]]
+    img[px[sel, 1], px[sel, 0]] = 1
+    full = cv2.dilate(img, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    for y0, x0, h, w in ((10, 15, 30, 40), (0, 0, H, W), (45, 60, 15, 20)):
+        got = kern.disc_window(px, ok, mine, y0, x0, h, w, disc, sil[y0:y0 + h, x0:x0 + w],
+                               True)
+        np.testing.assert_array_equal(got, full[y0:y0 + h, x0:x0 + w] & sil[y0:y0 + h,
+                                                                            x0:x0 + w])

@@ -405,6 +405,7 @@ def crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, person
 def missed(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
     """int64 [K,2] (x, y), row-major: silhouette pixels inside [h,w] no crop [P,h,w] holds."""
     h, w = inside.shape
+    flag = np.zeros((h, w), np.bool_)
     count = 0
     for y in range(h):
         for x in range(w):
@@ -415,23 +416,16 @@ def missed(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
                         free = False
                         break
                 if free:
+                    flag[y, x] = True
                     count += 1
     px = np.empty((count, 2), np.int64)
     r = 0
-    if count == 0:
-        return px
     for y in range(h):
         for x in range(w):
-            if inside[y, x]:
-                free = True
-                for k in range(crops.shape[0]):
-                    if crops[k, y, x]:
-                        free = False
-                        break
-                if free:
-                    px[r, 0] = x
-                    px[r, 1] = y
-                    r += 1
+            if flag[y, x]:
+                px[r, 0] = x
+                px[r, 1] = y
+                r += 1
     return px
 
 
@@ -459,21 +453,19 @@ def crossed_count(ambiguous: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray
 
 @numba.njit(**_JIT)
 def refine_band(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
-                near_bits: np.ndarray, ka: int, kb: int, ambiguous: np.ndarray, a: int, b: int
-                ) -> tuple[np.ndarray, int, int, int, int]:
-    """The pixels ``Visible._refine`` may relabel between persons a and b (indices ka, kb
-    of the bits of near_bits [h,w]: set = within the band of that person's own pixels):
-    bool [h,w] ((own pixels of a or b near both, or crossing a or b behind) or claimed by
-    both), and its box (r0, r1, c0, c1), r1 exclusive; r1 = 0 when empty."""
+                dist_a: np.ndarray, dist_b: np.ndarray, ambiguous: np.ndarray, a: int, b: int,
+                band_px: float) -> tuple[np.ndarray, int, int, int, int]:
+    """The pixels ``Visible._refine`` may relabel between persons a and b: bool [h,w]
+    ((own pixels of a or b near both, or crossing a or b behind) or claimed by both), and
+    its box (r0, r1, c0, c1), r1 exclusive; r1 = 0 when empty."""
     h, w = ma.shape
     band = np.zeros((h, w), np.bool_)
     r0, r1, c0, c1 = h, 0, w, 0
-    both = (np.uint64(1) << np.uint64(ka)) | (np.uint64(1) << np.uint64(kb))
     for y in range(h):
         for x in range(w):
             dual = crop_a[y, x] != 0 and crop_b[y, x] != 0
             own = ma[y, x] or mb[y, x]
-            near = (np.uint64(near_bits[y, x]) & both) == both
+            near = dist_a[y, x] <= band_px and dist_b[y, x] <= band_px
             amb = ambiguous[y, x] == a or ambiguous[y, x] == b
             if (own and (near or amb)) or dual:
                 band[y, x] = True
@@ -557,43 +549,23 @@ def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np
 
 @numba.njit(**_JIT)
 def owners(crops: np.ndarray, ambiguous: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pass over a view crop: single [P,h,w] bool (``single_owner``), boxes [P,4]
     int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own pixels,
-    the distinct positive labels of ambiguous [h,w] int16, ascending
-    (``labels_present``), and sole [h,w] int8: the index of the pixel's sole holder, -1
-    = nobody's, -2 = several persons' (what ``sure_hists`` reads: one byte per pixel
-    instead of P planes). (The distance transform's input, 0 at a person's own pixels,
+    and the distinct positive labels of ambiguous [h,w] int16, ascending
+    (``labels_present``). (The distance transform's input, 0 at a person's own pixels,
     is ``~single[k]`` on its window: no crop-sized complement is written.)"""
-    single, boxes, crossed, sole, _ = _owners(crops, ambiguous, np.zeros((0, 0), np.bool_),
-                                              False)
-    return single, boxes, crossed, sole
-
-
-@numba.njit(**_JIT)
-def owners_missed(crops: np.ndarray, ambiguous: np.ndarray, inside: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``owners`` and ``missed(inside, crops)`` (the silhouette pixels nobody holds,
-    int64 [K,2] (x, y), row-major) of one view crop in one pass over the crops."""
-    return _owners(crops, ambiguous, inside, True)
-
-
-@numba.njit(**_JIT)
-def _owners(crops: np.ndarray, ambiguous: np.ndarray, inside: np.ndarray, with_missed: bool
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     P, h, w = crops.shape
     single = np.zeros((P, h, w), np.bool_)
-    sole = np.full((h, w), -1, np.int8)
     boxes = np.zeros((P, 4), np.int64)
     boxes[:, 0] = h
     boxes[:, 2] = w
-    seen = np.zeros(1 << 15, np.bool_)
-    free = 0
+    top = 0
     for y in range(h):
         for x in range(w):
             a = ambiguous[y, x]
-            if a > 0:
-                seen[a] = True
+            if a > top:
+                top = a
             count = 0
             last = 0
             for k in range(P):
@@ -602,80 +574,42 @@ def _owners(crops: np.ndarray, ambiguous: np.ndarray, inside: np.ndarray, with_m
                     last = k
             if count == 1:
                 single[last, y, x] = True
-                sole[y, x] = last
                 boxes[last, 0] = min(boxes[last, 0], y)
                 boxes[last, 1] = max(boxes[last, 1], y + 1)
                 boxes[last, 2] = min(boxes[last, 2], x)
                 boxes[last, 3] = max(boxes[last, 3], x + 1)
-            elif count > 1:
-                sole[y, x] = -2
-            elif with_missed and inside[y, x]:
-                free += 1
-    miss = np.empty((free, 2), np.int64)
-    if free:
-        r = 0
+    seen = np.zeros(top + 1, np.bool_)
+    if top > 0:
         for y in range(h):
             for x in range(w):
-                if sole[y, x] == -1 and inside[y, x]:
-                    miss[r, 0] = x
-                    miss[r, 1] = y
-                    r += 1
-    return single, boxes, np.flatnonzero(seen), sole, miss
+                seen[ambiguous[y, x]] = True
+    seen[0] = False
+    return single, boxes, np.flatnonzero(seen)
 
 
 @numba.njit(**_JIT)
-def owners_fill(crops: np.ndarray, miss: np.ndarray, single: np.ndarray, sole: np.ndarray,
-                boxes: np.ndarray) -> None:
-    """Bring ``owners_missed``' single, sole and boxes up to date after the fill gave
-    some of the missed pixels miss [K,2] (x, y) to one or more persons (crops [P,h,w];
-    before it, nobody held them): the same as ``owners`` of the filled crops."""
-    P = crops.shape[0]
-    for r in range(miss.shape[0]):
-        x, y = miss[r, 0], miss[r, 1]
-        count = 0
-        last = 0
-        for k in range(P):
-            if crops[k, y, x]:
-                count += 1
-                last = k
-        if count == 1:
-            single[last, y, x] = True
-            sole[y, x] = last
-            boxes[last, 0] = min(boxes[last, 0], y)
-            boxes[last, 1] = max(boxes[last, 1], y + 1)
-            boxes[last, 2] = min(boxes[last, 2], x)
-            boxes[last, 3] = max(boxes[last, 3], x + 1)
-        elif count > 1:
-            sole[y, x] = -2
-
-
-@numba.njit(**_JIT)
-def sure_hists(rgb: np.ndarray, sole: np.ndarray, ambiguous: np.ndarray, near: np.ndarray,
-               present: np.ndarray, boxes: np.ndarray, bins: int, hist: np.ndarray) -> None:
+def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
+               present: np.ndarray, band: float, bins: int, hist: np.ndarray) -> None:
     """``colour_hist`` of every present person's sure pixels in one pass (hist [P,bins^3]):
-    pixels person k holds alone (sole [h,w] == k, ``owners``), whose rays cross nobody
-    behind (ambiguous [h,w] == 0) and not within the band of any other present person's
-    own pixels (near [h,w] unsigned: bit j set = within the band of person j, i.e. its
-    distance <= band_px; present [P] bool). Only the union of the present persons'
-    own-pixel boxes (boxes [P,4] r0, r1, c0, c1, ``owners``) is read: no sole pixel lies
-    outside it. (Counts add exactly in any order.)"""
-    P = present.shape[0]
-    r0, r1, c0, c1 = sole.shape[0], 0, sole.shape[1], 0
-    bits = np.uint64(0)
+    pixels person k holds alone (single [P,h,w]), whose rays cross nobody behind
+    (ambiguous [h,w] == 0) and farther than ``band`` from every other present person's own
+    pixels (dist [P,h,w] float32, present [P] bool). Person by person (contiguous planes;
+    a pixel has one sole holder, and counts add exactly in any order)."""
+    P, h, w = single.shape
     for k in range(P):
-        if present[k]:
-            r0, r1 = min(r0, boxes[k, 0]), max(r1, boxes[k, 1])
-            c0, c1 = min(c0, boxes[k, 2]), max(c1, boxes[k, 3])
-            bits |= np.uint64(1) << np.uint64(k)
-    for y in range(r0, r1):
-        for x in range(c0, c1):
-            k = sole[y, x]
-            if k < 0 or not present[k] or ambiguous[y, x] != 0:
-                continue
-            others = bits & ~(np.uint64(1) << np.uint64(k))
-            if np.uint64(near[y, x]) & others:
-                continue
-            hist[k, colour_bin(rgb, y, x, bins)] += 1.0
+        if not present[k]:
+            continue
+        for y in range(h):
+            for x in range(w):
+                if not single[k, y, x] or ambiguous[y, x] != 0:
+                    continue
+                ok = True
+                for j in range(P):
+                    if j != k and present[j] and not dist[j, y, x] > band:
+                        ok = False
+                        break
+                if ok:
+                    hist[k, colour_bin(rgb, y, x, bins)] += 1.0
 
 
 @numba.njit(**_JIT)

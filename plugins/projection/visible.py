@@ -365,7 +365,7 @@ class Visible(ProjectionStage):
                                                        dc[0][1][0]:dc[0][1][2]],
                 nll, persons, dc[1][2]), cuts)
         t4 = time.perf_counter()
-        for v, (x0, y0, x1, y1), crops, *_ in done:
+        for v, (x0, y0, x1, y1), crops, _, _ in done:
             for k, p in enumerate(persons):
                 out[p][v, y0:y1, x0:x1] = crops[k].view(np.bool_)  # 0/1 only: no copy
         t5 = time.perf_counter()
@@ -391,8 +391,7 @@ class Visible(ProjectionStage):
     def _view_compiled(self, v: int, scene: tuple, silhouettes: np.ndarray | None,
                        crossing: bool) -> tuple | None:
         """One view of ``_masks_compiled``: (view, box, crops [P,h,w] uint8, any ray cast,
-        ambiguous [h,w] int16, ``kern.owners`` of the crops or None when the colour step
-        does not run) after the rays and the fill; None when nobody is in view."""
+        ambiguous [h,w] int16) after the rays and the fill; None when nobody is in view."""
         centers, labels, secondary, pers, rows, faces, boxes3d, grid_origin, size = scene
         cam = self.rig[v]
         boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
@@ -414,33 +413,21 @@ class Visible(ProjectionStage):
                 cam.center.astype(np.float32), dirs, grid_origin, size,
                 rows, faces, labels, secondary, pers, boxes3d, self.inset, crossing)
             kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
-        # the colour step's sole holders (``kern.owners``), here in the missed pixels'
-        # pass when there is a fill (then updated at the filled pixels only)
-        own = None
-        colours = crossing and len(pers) > 1
         if silhouettes is not None and self.fill_px > 0:
-            if colours:
-                *own, miss = kern.owners_missed(crops, amb, inside)
-            else:
-                miss = kern.missed(inside, crops)
-            self._fill(dict(zip(pers.tolist(), crops, strict=True)), miss,
+            self._fill(dict(zip(pers.tolist(), crops, strict=True)), kern.missed(inside, crops),
                        tuple(pers.tolist()))
-            if colours:
-                kern.owners_fill(crops, miss, own[0], own[3], own[1])
-        elif colours:
-            own = kern.owners(crops, amb)
-        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb, own
+        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
 
     def _colours_compiled(self, view: tuple, images: np.ndarray, persons: tuple[int, ...]
                           ) -> tuple[np.ndarray, tuple | None]:
         """The first loop of ``_refine_all`` for one view of the compiled path: this view's
         share of every person's colour histogram (hist [P,bins^3], counts) and, where two
-        people meet, (single [P,h,w], near [h,w] (``_near``), the persons in play in the
+        people meet, (single [P,h,w], dist [P,h,w], the persons in play in the
         reference's order) for ``_refine_compiled``; else None."""
-        v, (x0, y0, x1, y1), crops, _, amb, owned = view
+        v, (x0, y0, x1, y1), crops, _, amb = view
         P = len(persons)
         hist = np.zeros((P, self.bins ** 3))
-        single, own, crossed, sole = kern.owners(crops, amb) if owned is None else owned
+        single, own, crossed = kern.owners(crops, amb)
         has = own[:, 1] > 0
         present = [p for k, p in enumerate(persons) if has[k]]
         behind = [int(p) for p in crossed if p not in present]
@@ -449,32 +436,28 @@ class Visible(ProjectionStage):
             for k in np.flatnonzero(has):
                 kern.colour_hist(img, single[k], self.bins, hist[k])
             return hist, None
-        near = self._near(single, own, has)
-        kern.sure_hists(img, sole, amb, near, has, own, self.bins, hist)
-        return hist, (single, near, tuple(present + behind))
+        dist = self._distances(single, own, has)
+        kern.sure_hists(img, single, amb, dist, has, float(self.band_px), self.bins, hist)
+        return hist, (single, dist, tuple(present + behind))
 
-    def _near(self, single: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
-        """near [h,w] unsigned (uint8 up to 8 persons, else uint64): bit k set where cv2's
-        3x3 chamfer distance to person k's own pixels (``single[k]``) is <= ``band_px``,
-        computed only in the window where another person's pixels lie near that person's
-        (unset elsewhere).
+    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
+        """dist [P,h,w] float32: per person, cv2's 3x3 chamfer distance to its own pixels
+        (``single[k]``), computed only in the window where another person's pixels lie near
+        that person's (inf elsewhere).
 
         Every use of these distances compares them with ``band_px`` at pixels of one
         person near another (``_refine_all``'s sure pixels, ``_refine``'s band), and a
         chamfer distance <= band_px comes from pixels within band_px / 0.955 (the chamfer's
         unit step) in each axis; so over a window grown by that reach, cv2's result is
         the full crop's wherever it is <= band_px, and above band_px elsewhere. Saves
-        the crop-sized transforms of views where the people stand apart; and since only
-        that comparison is read, one bit per person and pixel is kept (the same
-        comparison, float32 distance against band_px, as the reference's), not a
-        [P,h,w] float32 field filled with inf.
+        the crop-sized transforms of views where the people stand apart.
         """
         P, h, w = single.shape
         reach = int(self.band_px / 0.955) + 2
         # each person's own-pixel box grown by the reach, as Python ints
         grown = [(b[0] - reach, b[1] + reach, b[2] - reach, b[3] + reach)
                  for b in own.tolist()]
-        near = np.zeros((h, w), np.uint8 if P <= 8 else np.uint64)
+        dist = np.full(single.shape, np.inf, np.float32)
         live = np.flatnonzero(has).tolist()
         for k in live:
             rest = [grown[j] for j in live if j != k]
@@ -490,16 +473,14 @@ class Visible(ProjectionStage):
                 continue
             # the transform's input: 1 off the person's own pixels, 0 on them
             src = np.logical_not(single[k, r0:r1, c0:c1]).view(np.uint8)
-            d = cv2.distanceTransform(src, cv2.DIST_L2, 3)
-            win = near[r0:r1, c0:c1]
-            win |= (d <= self.band_px).astype(near.dtype) << near.dtype.type(k)
-        return near
+            dist[k, r0:r1, c0:c1] = cv2.distanceTransform(src, cv2.DIST_L2, 3)
+        return dist
 
-    def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, near: np.ndarray,
+    def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
                          ambiguous: np.ndarray, rgb: np.ndarray, nll: np.ndarray,
                          persons: tuple[int, ...], order: tuple[int, ...]) -> None:
         """``_refine`` on the compiled path, on stacked arrays: crops [P,h,w] uint8,
-        single [P,h,w] bool, near [h,w] (``_near``), nll [P,bins^3] (rows in ``persons``
+        single [P,h,w] bool, dist [P,h,w] float32, nll [P,bins^3] (rows in ``persons``
         order); ``order`` = the persons in play in the reference's order. The same graph,
         built by the same maxflow calls, from terms computed in ``kern``."""
         import maxflow
@@ -517,7 +498,8 @@ class Visible(ProjectionStage):
         if not counts[a] or not (counts[b] or crossed[b]):
             return
         band, r0, r1, c0, c1 = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb],
-                                                near, ka, kb, ambiguous, a, b)
+                                                dist[ka], dist[kb], ambiguous, a, b,
+                                                float(self.band_px))
         if r1 == 0:
             return
         pad = self.band_px + 1
