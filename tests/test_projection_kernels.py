@@ -234,3 +234,51 @@ def test_owners_and_sure_hists_equal_numpy():
             if j != k and present[j]:
                 sure &= dist[j] > 4.0
         np.testing.assert_array_equal(hist[k], np.bincount(codes[sure], minlength=8 ** 3))
+
+
+@pytest.mark.parametrize("distortion", [False, True])
+def test_camera_view_pixels_equal_camera_pixels(distortion):
+    """``camera_view_pixels`` gives the bits of ``camera_pixels`` + ``in_image`` + rint +
+    the nearest in-image depth (``AmodalWindows``' view), points behind and off the image
+    among them."""
+    rng = np.random.default_rng(7)
+    dist = (-0.12, 0.03, 0.001, -0.001, 0.002) if distortion else (0, 0, 0, 0, 0)
+    rig = ring_cameras(n=4, size=(160, 120), focal=150.0, dist=dist)
+    pts = rng.uniform(-3.0, 3.0, (20000, 3))
+    for cam in rig:
+        uv, depth = cam.project_with_depth(pts)
+        ok = cam.in_image(uv)
+        px, got_ok, near = kern.camera_view_pixels(cam.to_camera(pts), cam.K, cam.dist,
+                                                   cam.width, cam.height)
+        assert 0 < ok.sum() < len(pts) and np.any(depth <= 0)
+        np.testing.assert_array_equal(got_ok, ok)
+        np.testing.assert_array_equal(px[ok], np.rint(uv[ok]).astype(np.int64))
+        assert not px[~ok].any()
+        assert near == depth[ok].min()
+
+
+@pytest.mark.parametrize("element", ["ellipse", "random"])
+def test_disc_window_equals_cv2_dilate(element):
+    """``disc_window`` (rows of ones stamped as runs, other rows cell by cell) gives the
+    window of ``cv2.dilate`` of the voxel pixels, clipped to the silhouette."""
+    import cv2
+
+    rng = np.random.default_rng(11)
+    r = 3
+    disc = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            if element == "ellipse" else (rng.random((2 * r + 1, 2 * r + 1)) < 0.6))
+    disc = disc.astype(np.uint8)
+    H, W = 60, 80
+    px = np.stack([rng.integers(0, W, 300), rng.integers(0, H, 300)], 1).astype(np.int64)
+    ok = rng.random(300) < 0.9
+    mine = np.flatnonzero(rng.random(300) < 0.7).astype(np.int64)
+    sil = rng.random((H, W)) < 0.8
+    img = np.zeros((H, W), np.uint8)
+    sel = mine[ok[mine]]
+    img[px[sel, 1], px[sel, 0]] = 1
+    full = cv2.dilate(img, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    for y0, x0, h, w in ((10, 15, 30, 40), (0, 0, H, W), (45, 60, 15, 20)):
+        got = kern.disc_window(px, ok, mine, y0, x0, h, w, disc, sil[y0:y0 + h, x0:x0 + w],
+                               True)
+        np.testing.assert_array_equal(got, full[y0:y0 + h, x0:x0 + w] & sil[y0:y0 + h,
+                                                                            x0:x0 + w])

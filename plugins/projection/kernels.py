@@ -630,7 +630,20 @@ def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: i
     ``dilate`` reads it, so no symmetry is assumed).
     """
     r = disc.shape[0] // 2
+    n = 2 * r + 1
     out = np.zeros((h, w), np.bool_)
+    # each element row's ones as one run [lo, hi] (an ellipse's rows are runs; a row that
+    # is not, or is empty, is marked lo = n and stamped cell by cell)
+    lo = np.full(n, n, np.int64)
+    hi = np.full(n, -1, np.int64)
+    for oy in range(n):
+        first, last, ones = n, -1, 0
+        for ox in range(n):
+            if disc[oy, ox] != 0:
+                first, last = min(first, ox), ox
+                ones += 1
+        if ones > 0 and ones == last - first + 1:
+            lo[oy], hi[oy] = first, last
     for i in range(mine.shape[0]):
         m = mine[i]
         if not ok[m]:
@@ -639,11 +652,17 @@ def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: i
         if x < x0 - r or x >= x0 + w + r or y < y0 - r or y >= y0 + h + r:
             continue
         # dst(q) = max over element offsets o of src(q + o - r): q = p - o + r
-        for oy in range(2 * r + 1):
+        for oy in range(n):
             qy = y - oy + r - y0
             if qy < 0 or qy >= h:
                 continue
-            for ox in range(2 * r + 1):
+            if lo[oy] < n:  # the run: q from p - hi + r to p - lo + r
+                qa = max(x - hi[oy] + r - x0, 0)
+                qb = min(x - lo[oy] + r - x0, w - 1)
+                for qx in range(qa, qb + 1):
+                    out[qy, qx] = True
+                continue
+            for ox in range(n):
                 if disc[oy, ox] == 0:
                     continue
                 qx = x - ox + r - x0
@@ -676,4 +695,45 @@ def view_pixels(uv: np.ndarray, depth: np.ndarray, width: int, height: int
             px[m, 1] = np.int64(np.rint(v))
             if depth[m] < near:
                 near = depth[m]
+    return px, ok, near
+
+
+@numba.njit(**_JIT)
+def camera_view_pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, width: int,
+                       height: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """``view_pixels`` of ``framework.geometry.camera_pixels(pc, K, dist)`` in one pass:
+    camera-frame points pc [M,3] (metres) -> rounded pixels px [M,2] int64 (0 off the
+    image), ok [M] bool (in the image, in front of the camera) and the smallest depth of
+    an in-image point (inf: none).
+
+    The same float64 operations in the same order as ``camera_pixels``' numpy
+    expressions (elementwise IEEE arithmetic, no fastmath, so no fused multiply-adds):
+    the same bits, without its dozen [M] temporaries. Points with z <= 1e-9 are the
+    reference's NaN pixels (never in the image)."""
+    n = pc.shape[0]
+    px = np.zeros((n, 2), np.int64)
+    ok = np.zeros(n, np.bool_)
+    near = np.inf
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
+    for m in range(n):
+        z = pc[m, 2]
+        if not z > 1e-9:
+            continue
+        x = pc[m, 0] / z
+        y = pc[m, 1] / z
+        if distorted:
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x, y = xd, yd
+        u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        v = K[1, 1] * y + K[1, 2]
+        if u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5:
+            ok[m] = True
+            px[m, 0] = np.int64(np.rint(u))
+            px[m, 1] = np.int64(np.rint(v))
+            if z < near:
+                near = z
     return px, ok, near
