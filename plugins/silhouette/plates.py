@@ -61,8 +61,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from plugins.silhouette.regions import box_view_mask
+
 __all__ = ["PlateEstimate", "PlateTest", "estimate_plate", "estimate_plates", "hull_masks",
-           "sample_indices", "work_shape"]
+           "plate_anomaly", "remove_static", "sample_indices", "work_shape"]
 
 
 class PlateTest:
@@ -255,6 +257,24 @@ def _disc(r: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
+def _spread(image: np.ndarray, region: np.ndarray, r: int = 4) -> np.ndarray:
+    """[h,w] float32 local colour spread of ``image`` [h,w,3] uint8 (RGB std over
+    (2r+1)^2 windows, grey levels), inpainted into ``region`` [h,w] uint8 from around it
+    (what the texture there would have been)."""
+    f = image.astype(np.float32)
+    k = (2 * r + 1,) * 2
+    mean = cv2.blur(f, k)
+    var = np.maximum(cv2.blur(f * f, k) - mean * mean, 0.0).sum(axis=-1)
+    sd = np.sqrt(var)
+    if region.any():
+        top = max(float(sd.max()), 1e-3)
+        sd8 = np.clip(sd * (255.0 / top), 0, 255).astype(np.uint8)
+        # from windows clear of the region (theirs mix in the region's colours)
+        sd8 = cv2.inpaint(sd8, cv2.dilate(region, _disc(r)), 5, cv2.INPAINT_TELEA)
+        sd = sd8.astype(np.float32) * (top / 255.0)
+    return sd
+
+
 def _masked_median(samples: np.ndarray, valid: np.ndarray, rows: int = 128) -> np.ndarray:
     """Per-pixel, per-channel median of samples [K,H,W,3] uint8 over the samples where
     valid [K,H,W] is True (the lower middle for an even count); 0 where none is valid.
@@ -291,6 +311,7 @@ def estimate_plate(
     guess_tol: float = 3.0,
     grow_px: int = 8,
     alt_share: float = 0.2,
+    texture_sigmas: float = 2.0,
     exclude: np.ndarray | None = None,
 ) -> PlateEstimate:
     """Estimate one camera's background plate from samples [K,H,W,3] uint8 RGB frames
@@ -329,13 +350,27 @@ def estimate_plate(
         sigma0 = 0.0
     tol = max(float(cluster_tol), cluster_sigmas * sigma0)
 
+    if exclude is not None and exclude.shape != (k, size[1], size[0]):
+        raise ValueError(f"exclude has shape {exclude.shape}, expected {(k, size[1], size[0])}")
+    # the samples that may show the background at each pixel (the other views did not
+    # see a person there): only they form clusters, so a background that showed in a
+    # minority of the samples wins where the other views place the person elsewhere
+    free = None if exclude is None else ~np.asarray(exclude, dtype=bool)
+
+    def cluster_sizes() -> np.ndarray:
+        """[K,h,w] per sample: the free samples within tol of it (0 if excluded)."""
+        out = np.zeros(g.shape[:3], np.float32)
+        for i in range(k):  # a loop over samples; each step is vectorised over the image
+            diff = g[i:] - g[i]
+            near = np.einsum("...c,...c->...", diff, diff) < tol * tol  # [K-i,h,w]
+            if free is not None:
+                near &= free[i:] & free[i]
+            out[i] += near.sum(axis=0)
+            out[i + 1:] += near[1:]
+        return out
+
     # pass 1: support of every sample = samples within tol, summed over a window
-    support = np.zeros(g.shape[:3], np.float32)
-    for i in range(k):  # a loop over samples; each step is vectorised over the image
-        diff = g[i:] - g[i]
-        near = np.einsum("...c,...c->...", diff, diff) < tol * tol  # [K-i,h,w]
-        support[i] += near.sum(axis=0)
-        support[i + 1:] += near[1:]
+    support = cluster_sizes()
     if support_px > 0:
         ksz = (2 * support_px + 1,) * 2
         support = np.stack([cv2.blur(s, ksz) for s in support])
@@ -360,14 +395,23 @@ def estimate_plate(
         out = out.astype(bool)
         return out if exclude is None else out | exclude
 
-    if exclude is not None and exclude.shape != (k, size[1], size[0]):
-        raise ValueError(f"exclude has shape {exclude.shape}, expected {(k, size[1], size[0])}")
+    nfree = k if free is None else free.sum(axis=0)  # [h,w] samples that may be background
+
+    def free_covered(fg: np.ndarray) -> np.ndarray:
+        """[h,w] share of the free samples that are foreground (1 where none is free)."""
+        if free is None:
+            return fg.mean(axis=0)
+        return np.where(nfree > 0, (fg & free).sum(axis=0) / np.maximum(nfree, 1), 1.0)
+
     fg = foreground(ref)
-    covered = fg.mean(axis=0)
+    covered = free_covered(fg)
     # where the reference differs from most samples, it may be a person who stood still
     # longer than the background showed there: among the samples with some support,
     # take the one closest to the background interpolated from the surroundings
-    dominant = np.take_along_axis(support, best[None], axis=0)[0] / k  # window mean
+    kfree = np.float32(k) if free is None else np.maximum(
+        cv2.blur(nfree.astype(np.float32), (2 * support_px + 1,) * 2)
+        if support_px > 0 else nfree.astype(np.float32), 1.0)
+    dominant = np.take_along_axis(support, best[None], axis=0)[0] / kfree  # window mean
     ambiguous = ((covered > 0.5) | (dominant < dominance)).astype(np.uint8)
     if ambiguous.any() and ambiguous.mean() < 0.5:
         ambiguous = cv2.dilate(ambiguous, _disc(max(1, grow_px)))
@@ -384,20 +428,20 @@ def estimate_plate(
         dist = np.stack([np.linalg.norm(gi - guess, axis=-1) for gi in g])  # [K,h,w]
         raw_support = support if support_px == 0 else None
         if raw_support is None:  # unsmoothed support: the sample's own cluster size
-            raw_support = np.zeros(g.shape[:3], np.float32)
-            for i in range(k):
-                diff = g - g[i]
-                raw_support[i] = (np.einsum("...c,...c->...", diff, diff) < tol * tol).sum(0)
+            raw_support = cluster_sizes()
         # where most samples differ from the reference, any colour of its own cluster may
         # be the background; where the reference is the largest cluster, an alternative
         # must recur (alt_share of the samples): a limb that passed by is no background
-        dist[(raw_support < 2) | ((raw_support < alt_share * k) & ~outlier[None])] = np.inf
+        dist[(raw_support < 2) | ((raw_support < alt_share * nfree) & ~outlier[None])] = np.inf
         if support_px > 0:
             ksz = (2 * support_px + 1,) * 2
             dist = np.stack([cv2.blur(np.minimum(d, 1e4), ksz) for d in dist])
         alt = np.argmin(dist, axis=0)
         amb = ambiguous > 0
-        near = dist.min(axis=0) <= guess_tol * tol
+        # an inpainted guess is smooth: over a textured background (a tiled floor) it
+        # lies between the texture's colours, so the tolerance grows with the texture's
+        # local spread in the surroundings (inpainted into the region like the guess)
+        near = dist.min(axis=0) <= guess_tol * tol + texture_sigmas * _spread(ref8, ambiguous)
         # no candidate near the guess: the reference stays where it is the largest
         # cluster (the limbs swept there, the background showed in most samples; an
         # inpainted guess over a region that large is a patchwork of its surroundings)
@@ -408,7 +452,7 @@ def estimate_plate(
         unseen = amb & ~near & outlier
         ref = np.where(unseen[..., None], guess, ref)
         fg = foreground(ref)
-        covered = fg.mean(axis=0)
+    covered = fg.mean(axis=0)
 
     # the plate: median of the background samples at full resolution
     if scale < 1.0:
@@ -489,7 +533,7 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
 def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: int,
                     num_samples: int = 24, cams: Sequence | None = None,
                     bounds: np.ndarray | None = None, hull_passes: int = 1,
-                    hull_voxel: float = 0.05, **params
+                    hull_voxel: float = 0.05, static_objects: bool = True, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
 
@@ -506,6 +550,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
             are estimated again (plates -> hull -> plates, ``hull_passes`` times). This
             removes what a person covered in one view's samples but the others saw.
         hull_voxel: the hull grid's voxel size, metres.
+        static_objects: with the hull refinement, also remove from the plates what
+            stood still in the capture volume for the whole take (``remove_static``).
         params: ``estimate_plate`` keywords.
 
     Returns:
@@ -532,7 +578,109 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                            misses=1 if num_views >= 5 else 0)
         ests = [estimate_plate(s, exclude=m, **params)
                 for s, m in zip(stacks, masks, strict=True)]
+    if static_objects and use_hull and int(hull_passes) > 0:
+        ests = remove_static(stacks, ests, cams, bounds, voxel=hull_voxel,
+                             misses=1 if num_views >= 5 else 0,
+                             work_size=params.get("work_size", 320), **{
+                                 k: params[k] for k in _TEST_KEYS if k in params})
     return ests, idx
+
+
+_TEST_KEYS = ("chroma_threshold", "brightness_threshold", "shadow_min", "bright_max",
+              "noise_sigmas")
+
+
+def plate_anomaly(plate: np.ndarray, inside: np.ndarray, bins: int = 16,
+                  rare: float = 1e-3) -> np.ndarray:
+    """[h,w] bool: the pixels of ``plate`` [h,w,3] uint8 inside the capture volume's image
+    (``inside`` [h,w] bool) whose colour is rare outside it.
+
+    Beyond the volume's image there is only the background (the room, the backdrop,
+    clutter); a colour that (with its neighbours on a ``bins``^3 RGB grid) covers less
+    than ``rare`` of those pixels is something else: a person the plate holds. All False
+    when the volume fills nearly the whole view (no background to learn from; such a
+    view does not veto the hull)."""
+    out = np.zeros(plate.shape[:2], dtype=bool)
+    outside = ~inside
+    if outside.mean() < 0.05:
+        return out
+    q = (plate.astype(np.int32) * bins) // 256
+    code = (q[..., 0] * bins + q[..., 1]) * bins + q[..., 2]
+    hist = np.bincount(code[outside], minlength=bins ** 3).astype(np.float32)
+    hist = hist.reshape(bins, bins, bins)
+    padded = np.pad(hist, 1)  # the 27 neighbouring cells (quantisation edges)
+    near = sum(padded[1 + a:1 + a + bins, 1 + b:1 + b + bins, 1 + c:1 + c + bins]
+               for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
+    share = near.reshape(-1)[code] / float(outside.sum())
+    return (share < rare) & inside
+
+
+def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams: Sequence,
+                  bounds: np.ndarray, voxel: float = 0.05, misses: int = 1,
+                  work_size: int = 320, chroma_threshold: float = 14.0,
+                  brightness_threshold: float = 25.0, shadow_min: float = 0.4,
+                  bright_max: float = 1.25, noise_sigmas: float = 3.0,
+                  dilate_px: int = 2) -> list[PlateEstimate]:
+    """Plates without the static objects in the capture volume (a person who never
+    moved: the take never showed the background behind him).
+
+    Per view, the plate's colours that are rare beyond the volume's image
+    (``plate_anomaly``); the visual hull of those over all views (``hull_masks``, one
+    view allowed to miss) is a static object inside the volume, seen by every camera
+    (clutter beyond the volume, or a person-like distractor, is outside the hull). In
+    its image in each view, where the plate differs from the background inpainted from
+    around it (``PlateTest``) or has a rare colour, the plate is replaced: by the median
+    of the samples that look like that guess there (the background showed), else by the
+    guess. ``stacks`` holds per view the samples [K,H,W,3] uint8."""
+    smalls, anomalies = [], []
+    for e, cam in zip(ests, cams, strict=True):
+        h, w = work_shape(cam.height, cam.width, work_size)
+        p = cv2.resize(e.plate, (w, h), interpolation=cv2.INTER_AREA)
+        p = cv2.GaussianBlur(p, (3, 3), 0)
+        inside = cv2.resize(box_view_mask(cam, bounds).astype(np.uint8), (w, h),
+                            interpolation=cv2.INTER_NEAREST) > 0
+        smalls.append(p)
+        anomalies.append(plate_anomaly(p, inside))
+    if not any(a.any() for a in anomalies):
+        return ests
+    hulls = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
+                       misses=misses)
+    out = []
+    for e, stack, p, a, hull in zip(ests, stacks, smalls, anomalies, hulls, strict=True):
+        region = hull[0].astype(np.uint8)
+        if not region.any():
+            out.append(e)
+            continue
+        thr = dict(chroma_threshold=max(chroma_threshold, noise_sigmas * e.noise),
+                   brightness_threshold=max(brightness_threshold, noise_sigmas * e.noise),
+                   shadow_min=shadow_min, bright_max=bright_max)
+        guess = cv2.inpaint(p, cv2.dilate(region, _disc(2)), 5, cv2.INPAINT_TELEA)
+        static = (region > 0) & (a | PlateTest(guess)(p, **thr))
+        static = cv2.morphologyEx(static.astype(np.uint8), cv2.MORPH_CLOSE, _disc(2))
+        if not static.any():
+            out.append(e)
+            continue
+        hh, ww = e.plate.shape[:2]
+        full = cv2.resize(static, (ww, hh), interpolation=cv2.INTER_NEAREST)
+        scale = ww / p.shape[1]
+        full = cv2.dilate(full, _disc(max(1, round(dilate_px * scale)))) > 0
+        x, y, bw, bh = cv2.boundingRect(full.astype(np.uint8))
+        box = (slice(y, y + bh), slice(x, x + bw))
+        gfull = cv2.resize(guess, (ww, hh), interpolation=cv2.INTER_LINEAR)[box]
+        test = PlateTest(gfull)
+        crop = stack[:, box[0], box[1]]
+        valid = np.stack([~test(c, **thr, normalise=True) for c in crop]) & full[box][None]
+        plate = e.plate.copy()
+        med = _masked_median(crop, valid)
+        region_box = full[box]
+        seen = valid.any(axis=0)
+        patch = plate[box]
+        patch[region_box & seen] = med[region_box & seen]
+        patch[region_box & ~seen] = gfull[region_box & ~seen]
+        out.append(PlateEstimate(plate=plate, foreground=e.foreground, covered=e.covered,
+                                 filled=e.filled + float((region_box & ~seen).sum()) / (hh * ww),
+                                 noise=e.noise))
+    return out
 
 
 def plate_sheet(plates: Sequence[np.ndarray], images: Sequence[np.ndarray],
