@@ -235,6 +235,8 @@ class PlateEstimate:
         filled: share of the plate's pixels that were foreground in every sample and
             were inpainted.
         noise: robust noise of the samples against the plate, grey levels (RGB distance).
+        guessed: [H,W] bool, the plate's pixels that no sample showed (inpainted), or
+            None.
     """
 
     plate: np.ndarray
@@ -242,6 +244,7 @@ class PlateEstimate:
     covered: np.ndarray
     filled: float
     noise: float
+    guessed: np.ndarray | None = None
 
 
 def sample_indices(num_frames: int, k: int) -> np.ndarray:
@@ -475,7 +478,7 @@ def estimate_plate(
     bg = diff[valid[:, ::step, ::step]]
     noise = float(1.4826 * np.median(bg)) if bg.size else 0.0
     return PlateEstimate(plate=plate, foreground=fg, covered=covered, filled=filled,
-                         noise=noise)
+                         noise=noise, guessed=none)
 
 
 def work_shape(height: int, width: int, work_size: int) -> tuple[int, int]:
@@ -533,7 +536,8 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
 def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: int,
                     num_samples: int = 24, cams: Sequence | None = None,
                     bounds: np.ndarray | None = None, hull_passes: int = 1,
-                    hull_voxel: float = 0.05, static_objects: bool = True, **params
+                    hull_voxel: float = 0.05, static_objects: bool = True,
+                    floor: bool = True, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
 
@@ -552,6 +556,9 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
         hull_voxel: the hull grid's voxel size, metres.
         static_objects: with the hull refinement, also remove from the plates what
             stood still in the capture volume for the whole take (``remove_static``).
+        floor: with the hull refinement, fill the plates' guessed floor pixels from the
+            other views through the floor plane (the volume's lowest z;
+            ``floor_transfer``).
         params: ``estimate_plate`` keywords.
 
     Returns:
@@ -583,6 +590,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                              misses=1 if num_views >= 5 else 0,
                              work_size=params.get("work_size", 320), **{
                                  k: params[k] for k in _TEST_KEYS if k in params})
+    if floor and use_hull and int(hull_passes) > 0:
+        ests = floor_transfer(ests, cams, float(np.asarray(bounds)[0, 2]))
     return ests, idx
 
 
@@ -620,7 +629,8 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
                   work_size: int = 320, chroma_threshold: float = 14.0,
                   brightness_threshold: float = 25.0, shadow_min: float = 0.4,
                   bright_max: float = 1.25, noise_sigmas: float = 3.0,
-                  dilate_px: int = 2) -> list[PlateEstimate]:
+                  dilate_px: int = 2, grow_px: int = 8, dim_max: float | None = 0.8,
+                  shadow_ncc: float = 0.6) -> list[PlateEstimate]:
     """Plates without the static objects in the capture volume (a person who never
     moved: the take never showed the background behind him).
 
@@ -643,20 +653,40 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
         anomalies.append(plate_anomaly(p, inside))
     if not any(a.any() for a in anomalies):
         return ests
-    hulls = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
-                       misses=misses)
+    # a view whose samples mostly showed a person there (another one in front of the
+    # static one) does not veto the hull; at least two views must see the rare colours
+    loose = [(a | (e.covered > 0.5))[None] for a, e in zip(anomalies, ests, strict=True)]
+    hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses)
+    two = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
+                     misses=max(0, len(cams) - 2))
+    hulls = [h & t for h, t in zip(hulls, two, strict=True)]
     out = []
     for e, stack, p, a, hull in zip(ests, stacks, smalls, anomalies, hulls, strict=True):
         region = hull[0].astype(np.uint8)
         if not region.any():
             out.append(e)
             continue
+        # a dark object before a light background is no shadow (dim_max, as the
+        # plugin's test): the inpainted guess has no texture to show through it
         thr = dict(chroma_threshold=max(chroma_threshold, noise_sigmas * e.noise),
                    brightness_threshold=max(brightness_threshold, noise_sigmas * e.noise),
-                   shadow_min=shadow_min, bright_max=bright_max)
+                   shadow_min=shadow_min, bright_max=bright_max,
+                   dim_max=dim_max if dim_max and dim_max > shadow_min else None,
+                   shadow_ncc=shadow_ncc)
+        # the object: the rare or not-background-like parts of the plate near the hull's
+        # image that touch it (the hull of a few views is not the object's outline), then
+        # the background guessed from around the whole object
         guess = cv2.inpaint(p, cv2.dilate(region, _disc(2)), 5, cv2.INPAINT_TELEA)
-        static = (region > 0) & (a | PlateTest(guess)(p, **thr))
-        static = cv2.morphologyEx(static.astype(np.uint8), cv2.MORPH_CLOSE, _disc(2))
+        near = cv2.dilate(region, _disc(grow_px)) > 0
+        cand = ((a | PlateTest(guess)(p, **thr)) & near).astype(np.uint8)
+        cand = cv2.morphologyEx(cand, cv2.MORPH_CLOSE, _disc(2))
+        n_lab, lab = cv2.connectedComponents(cand, connectivity=8)
+        touch = np.zeros(n_lab, bool)
+        touch[np.unique(lab[(region > 0) & (cand > 0)])] = True
+        touch[0] = False
+        static = touch[lab].astype(np.uint8)
+        if static.any():
+            guess = cv2.inpaint(p, cv2.dilate(static, _disc(2)), 5, cv2.INPAINT_TELEA)
         if not static.any():
             out.append(e)
             continue
@@ -669,7 +699,11 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
         gfull = cv2.resize(guess, (ww, hh), interpolation=cv2.INTER_LINEAR)[box]
         test = PlateTest(gfull)
         crop = stack[:, box[0], box[1]]
-        valid = np.stack([~test(c, **thr, normalise=True) for c in crop]) & full[box][None]
+        # each sample's gain against the whole plate (the crop is mostly the object)
+        whole = PlateTest(e.plate)
+        gains = [whole.gain(smp) for smp in stack]
+        valid = np.stack([~test(c.astype(np.float32) / gn, **thr)
+                          for c, gn in zip(crop, gains, strict=True)]) & full[box][None]
         plate = e.plate.copy()
         med = _masked_median(crop, valid)
         region_box = full[box]
@@ -677,9 +711,78 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
         patch = plate[box]
         patch[region_box & seen] = med[region_box & seen]
         patch[region_box & ~seen] = gfull[region_box & ~seen]
+        guessed = (np.zeros((hh, ww), bool) if e.guessed is None else e.guessed.copy())
+        guessed[box] = np.where(region_box, ~seen, guessed[box])
         out.append(PlateEstimate(plate=plate, foreground=e.foreground, covered=e.covered,
-                                 filled=e.filled + float((region_box & ~seen).sum()) / (hh * ww),
-                                 noise=e.noise))
+                                 filled=float(guessed.mean()), noise=e.noise,
+                                 guessed=guessed))
+    return out
+
+
+def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
+                   ring_px: int = 6, tol: float = 20.0, min_ring: int = 50
+                   ) -> list[PlateEstimate]:
+    """Guessed plate pixels (``PlateEstimate.guessed``) that show the floor, taken
+    from the other views' plates through the floor plane z = ``floor_z`` (metres).
+
+    Where a person stood all the take, the floor behind him is seen by other cameras.
+    Per view, a guessed pixel's ray meets the floor at X; a view u whose plate is not a
+    guess at X's pixel lends its colour, scaled by the per-channel gain between the two
+    plates on a ring of ``ring_px`` known pixels around the guessed region (views whose
+    transfer does not match the ring within ``tol`` grey levels, median RGB distance,
+    are not used: the ring is no floor for them, or they see something else). A pixel
+    takes the median of at least two agreeing views (within ``tol`` of that median);
+    elsewhere (a wall, a backdrop) the guess stays."""
+    n = len(ests)
+    out = list(ests)
+    plates = [e.plate.astype(np.float32) for e in ests]
+    for v in range(n):
+        e, cam = ests[v], cams[v]
+        if e.guessed is None or not e.guessed.any():
+            continue
+        g8 = e.guessed.astype(np.uint8)
+        ring = (cv2.dilate(g8, _disc(ring_px)) > 0) & ~e.guessed
+        rr, cc = np.nonzero(e.guessed | ring)
+        origin, dirs = cam.ray(np.stack([cc, rr], axis=1).astype(np.float64))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (floor_z - origin[2]) / dirs[:, 2]
+        hit = np.isfinite(t) & (t > 0)
+        pts = origin + np.where(hit, t, 0.0)[:, None] * dirs
+        is_ring = ring[rr, cc]
+        own = plates[v][rr, cc]
+        cands = []
+        for u in range(n):
+            if u == v:
+                continue
+            uv, depth = cams[u].project_with_depth(pts)
+            ok = hit & (depth > 0) & cams[u].in_image(uv)
+            qx = np.clip(np.round(np.nan_to_num(uv[:, 0])).astype(np.int64), 0, cams[u].width - 1)
+            qy = np.clip(np.round(np.nan_to_num(uv[:, 1])).astype(np.int64), 0, cams[u].height - 1)
+            if ests[u].guessed is not None:
+                ok &= ~ests[u].guessed[qy, qx]
+            val = plates[u][qy, qx]
+            r = ok & is_ring
+            if r.sum() < min_ring:
+                continue
+            gain = np.median((own[r] + 1.0) / (val[r] + 1.0), axis=0)
+            val = val * gain
+            if np.median(np.linalg.norm(val[r] - own[r], axis=1)) > tol:
+                continue
+            cands.append(np.where(ok[:, None], val, np.nan))
+        if len(cands) < 2:
+            continue
+        c = np.stack(cands)  # [U,M,3]
+        med = np.nanmedian(c, axis=0)
+        agree = np.linalg.norm(c - med[None], axis=2) <= tol  # nan -> False
+        good = (agree.sum(axis=0) >= 2) & ~is_ring
+        if not good.any():
+            continue
+        plate = e.plate.copy()
+        plate[rr[good], cc[good]] = np.clip(np.round(med[good]), 0, 255).astype(np.uint8)
+        guessed = e.guessed.copy()
+        guessed[rr[good], cc[good]] = False
+        out[v] = PlateEstimate(plate=plate, foreground=e.foreground, covered=e.covered,
+                               filled=float(guessed.mean()), noise=e.noise, guessed=guessed)
     return out
 
 
