@@ -55,6 +55,7 @@ channel it is about 2.3 s.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -599,7 +600,7 @@ _TEST_KEYS = ("chroma_threshold", "brightness_threshold", "shadow_min", "bright_
               "noise_sigmas")
 
 
-def plate_anomaly(plate: np.ndarray, inside: np.ndarray, bins: int = 16,
+def plate_anomaly(plate: np.ndarray, inside: np.ndarray, bins: int = 32,
                   rare: float = 1e-3) -> np.ndarray:
     """[h,w] bool: the pixels of ``plate`` [h,w,3] uint8 inside the capture volume's image
     (``inside`` [h,w] bool) whose colour is rare outside it.
@@ -746,7 +747,7 @@ def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
         origin, dirs = cam.ray(np.stack([cc, rr], axis=1).astype(np.float64))
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (floor_z - origin[2]) / dirs[:, 2]
-        hit = np.isfinite(t) & (t > 0)
+        hit = np.isfinite(t) & (t > 0) & (t < 100.0)  # rays near the horizon: no floor
         pts = origin + np.where(hit, t, 0.0)[:, None] * dirs
         is_ring = ring[rr, cc]
         own = plates[v][rr, cc]
@@ -756,8 +757,10 @@ def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
                 continue
             uv, depth = cams[u].project_with_depth(pts)
             ok = hit & (depth > 0) & cams[u].in_image(uv)
-            qx = np.clip(np.round(np.nan_to_num(uv[:, 0])).astype(np.int64), 0, cams[u].width - 1)
-            qy = np.clip(np.round(np.nan_to_num(uv[:, 1])).astype(np.int64), 0, cams[u].height - 1)
+            # NaN / far-off pixels are not ok; clip before the cast (no overflow)
+            fin = np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
+            qx = np.round(np.clip(fin[:, 0], 0, cams[u].width - 1)).astype(np.int64)
+            qy = np.round(np.clip(fin[:, 1], 0, cams[u].height - 1)).astype(np.int64)
             if ests[u].guessed is not None:
                 ok &= ~ests[u].guessed[qy, qx]
             val = plates[u][qy, qx]
@@ -772,7 +775,9 @@ def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
         if len(cands) < 2:
             continue
         c = np.stack(cands)  # [U,M,3]
-        med = np.nanmedian(c, axis=0)
+        with warnings.catch_warnings():  # a pixel no view sees: NaN, never agrees
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(c, axis=0)
         agree = np.linalg.norm(c - med[None], axis=2) <= tol  # nan -> False
         good = (agree.sum(axis=0) >= 2) & ~is_ring
         if not good.any():
