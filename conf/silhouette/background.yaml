@@ -26,6 +26,9 @@ hull_passes: 1             # estimated plates: refine with the other views (plat
 hull_min_views: 6         # ... only with at least this many cameras
 dim_max: 0.8              # darker than this share of the plate (same chroma) is a person, unless the plate's texture shows through (a shadow); 0 = off
 shadow_ncc: 0.6           # least texture correlation of a shadow with the plate
+texture_sigmas: 2.0       # with the hull refinement: a guessed plate may differ from the samples by this many local colour spreads more (tiled floors)
+static_objects: true      # with the hull refinement: remove from the plates what stood still in the capture volume all the take
+floor_transfer: true      # with the hull refinement: fill guessed floor from the other views through the floor plane
 online_every: 10          # online: a sample every this many frames (spacing doubles when plate_samples are full)
 online_min_samples: 4     # online: samples before the first plate estimate (MOG2 until then)
 kernels: numba            # numba: compiled plate test and clean-up | numpy: the reference code; the same masks

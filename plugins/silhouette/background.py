@@ -48,7 +48,9 @@ are raised to ``noise_sigmas`` times the frame's robust noise against the plate 
 for estimated plates, the noise the estimate measured), never lowered. Estimated plates
 with at least ``hull_min_views`` cameras are refined with the other views
 (``hull_passes``: the visual hull of each sample's foreground is painted back into every
-view and excluded from its background, then the plates are estimated again).
+view and excluded from its background, then the plates are estimated again; what stood
+still in the capture volume for the whole take is removed (``static_objects``), and
+floor the take never showed in one view is taken from the others, ``floor_transfer``).
 
 Clean-up per view: opening (``open_px``), closing (``close_px``), filling holes smaller
 than ``fill_holes_area`` pixels, dropping components smaller than ``min_area`` pixels
@@ -179,6 +181,13 @@ class BackgroundSubtraction(SilhouetteStage):
             unless the plate's texture shows through (a shadow; 0 = off: every such
             darkening is a shadow).
         shadow_ncc: least texture correlation with the plate of a shadow (-1..1).
+        texture_sigmas: estimated plates with the hull refinement: a guessed background
+            may differ from the samples by this many times the surroundings' local
+            colour spread more (a tiled floor; ``estimate_plate``).
+        static_objects: ... and what stood still in the capture volume all the take is
+            removed from the plates (``remove_static``: hull of the plates' rare colours).
+        floor_transfer: ... and guessed floor pixels are taken from the other views
+            through the floor plane (``floor_transfer``).
         kernels: "numba" (compiled plate test and clean-up) or "numpy" (the reference
             code); the masks are the same, bit for bit.
     """
@@ -215,6 +224,9 @@ class BackgroundSubtraction(SilhouetteStage):
         shadow_ncc: float = 0.6,
         online_every: int = 10,
         online_min_samples: int = 4,
+        texture_sigmas: float = 2.0,
+        static_objects: bool = True,
+        floor_transfer: bool = True,
         kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
         super().__init__()
@@ -265,6 +277,9 @@ class BackgroundSubtraction(SilhouetteStage):
             raise ConfigError("silhouette: need online_every >= 1 and 3 <= "
                               f"online_min_samples <= plate_samples, got {online_every}, "
                               f"{online_min_samples}")
+        self.texture_sigmas = float(texture_sigmas)
+        self.static_objects = bool(static_objects)
+        self.floor_transfer = bool(floor_transfer)
         self.online_every = int(online_every)
         self.online_min_samples = int(online_min_samples)
         if kernels not in ("numba", "numpy"):
@@ -306,7 +321,8 @@ class BackgroundSubtraction(SilhouetteStage):
                                         self.plate_samples,
                                         work_size=self.plate_work_size,
                                         noise_sigmas=self.noise_sigmas, cams=list(rig),
-                                        bounds=info.bounds, hull_passes=passes, **self.test)
+                                        bounds=info.bounds, hull_passes=passes,
+                                        **self._multiview(passes), **self.test)
             bg = np.stack([e.plate for e in ests])
             self._check(bg, "estimated plates")
             self._use_estimates(ests, set_plates=False)
@@ -379,8 +395,20 @@ class BackgroundSubtraction(SilhouetteStage):
         ests, _ = estimate_plates(lambda i: samples[i], len(samples), n, len(samples),
                                   work_size=self.plate_work_size,
                                   noise_sigmas=self.noise_sigmas, cams=list(self.rig),
-                                  bounds=self.info.bounds, hull_passes=passes, **self.test)
+                                  bounds=self.info.bounds, hull_passes=passes,
+                                  **self._multiview(passes), **self.test)
         return ests
+
+    def _multiview(self, passes: int) -> dict:
+        """The estimate's keywords that rely on the hull refinement: with it (enough
+        cameras), a guess over a textured background may lie further from the samples
+        (``texture_sigmas``: a wrong choice in one view is corrected by the others),
+        static objects are removed and guessed floor is filled from the other views;
+        without it, none of these (the plates of fewer cameras stay as they were)."""
+        on = passes > 0
+        return dict(texture_sigmas=self.texture_sigmas if on else 0.0,
+                    static_objects=self.static_objects and on,
+                    floor=self.floor_transfer and on)
 
     def _online_step(self, images: np.ndarray) -> None:
         """Sample the frame when due; start / collect the plate estimate."""

@@ -35,7 +35,11 @@ in the same place):
    times the cluster tolerance, the guess itself (the background never showed there);
    where the reference is the largest cluster and no sample is near the guess, the
    reference stays (a guess inpainted over all a person's limbs swept is a patchwork).
-   The masks are then computed again.
+   "Near" allows ``texture_sigmas`` times the local colour spread of the surroundings
+   more (a smooth guess over a tiled floor lies between the tiles' colours; 0 = off).
+   The masks are then computed again. Samples marked in ``exclude`` (a person, from the
+   other views) take part in no cluster: a background that showed in a minority of the
+   samples wins where the other views place the person elsewhere.
 4. **Plate.** Per pixel and channel, the median of the full-resolution samples that are
    not foreground there. A pixel that is foreground in every sample (covered all the
    take) is filled by inpainting from its surroundings, and reported.
@@ -44,9 +48,17 @@ in the same place):
    visual hull of every sample's foreground over all views, one view allowed to miss
    (``hull_masks``), is painted back into each view and those pixels are excluded from
    its background (``exclude``); the plates are estimated again. What one view's samples
-   kept in its plate but the other views saw as a person is removed. A person who stands
-   in the same place for the whole take stays in every view's plate: the background
-   behind him never shows in any sample (a limit of plates from the take).
+   kept in its plate but the other views saw as a person is removed.
+6. **Static objects** (``remove_static``): a person who stands in the same place for
+   the whole take is in every view's plate (the background behind him never shows).
+   Colours of a plate that are rare beyond the capture volume's image
+   (``plate_anomaly``), intersected over the views (the hull, one view allowed to miss,
+   and a view whose samples mostly showed a person there does not veto), make a static
+   object in the volume; its image is replaced by the samples that look like the
+   background inpainted around it, else by that guess.
+7. **Floor** (``floor_transfer``): guessed plate pixels on the floor (z = the volume's
+   lowest z) are taken from the other views' plates through the floor plane, where at
+   least two views agree (a tiled floor inpainted is a smear).
 
 The noise figure returned is 1.4826 times the median RGB distance between the background
 samples and the plate (over all pixels, grey levels); for Gaussian noise of std s per
@@ -315,7 +327,7 @@ def estimate_plate(
     guess_tol: float = 3.0,
     grow_px: int = 8,
     alt_share: float = 0.2,
-    texture_sigmas: float = 2.0,
+    texture_sigmas: float = 0.0,
     exclude: np.ndarray | None = None,
 ) -> PlateEstimate:
     """Estimate one camera's background plate from samples [K,H,W,3] uint8 RGB frames
@@ -445,7 +457,8 @@ def estimate_plate(
         # an inpainted guess is smooth: over a textured background (a tiled floor) it
         # lies between the texture's colours, so the tolerance grows with the texture's
         # local spread in the surroundings (inpainted into the region like the guess)
-        near = dist.min(axis=0) <= guess_tol * tol + texture_sigmas * _spread(ref8, ambiguous)
+        slack = texture_sigmas * _spread(ref8, ambiguous) if texture_sigmas > 0 else 0.0
+        near = dist.min(axis=0) <= guess_tol * tol + slack
         # no candidate near the guess: the reference stays where it is the largest
         # cluster (the limbs swept there, the background showed in most samples; an
         # inpainted guess over a region that large is a patchwork of its surroundings)
