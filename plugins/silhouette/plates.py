@@ -35,7 +35,11 @@ in the same place):
    times the cluster tolerance, the guess itself (the background never showed there);
    where the reference is the largest cluster and no sample is near the guess, the
    reference stays (a guess inpainted over all a person's limbs swept is a patchwork).
-   The masks are then computed again.
+   "Near" allows ``texture_sigmas`` times the local colour spread of the surroundings
+   more (a smooth guess over a tiled floor lies between the tiles' colours; 0 = off).
+   The masks are then computed again. Samples marked in ``exclude`` (a person, from the
+   other views) take part in no cluster: a background that showed in a minority of the
+   samples wins where the other views place the person elsewhere.
 4. **Plate.** Per pixel and channel, the median of the full-resolution samples that are
    not foreground there. A pixel that is foreground in every sample (covered all the
    take) is filled by inpainting from its surroundings, and reported.
@@ -44,9 +48,17 @@ in the same place):
    visual hull of every sample's foreground over all views, one view allowed to miss
    (``hull_masks``), is painted back into each view and those pixels are excluded from
    its background (``exclude``); the plates are estimated again. What one view's samples
-   kept in its plate but the other views saw as a person is removed. A person who stands
-   in the same place for the whole take stays in every view's plate: the background
-   behind him never shows in any sample (a limit of plates from the take).
+   kept in its plate but the other views saw as a person is removed.
+6. **Static objects** (``remove_static``): a person who stands in the same place for
+   the whole take is in every view's plate (the background behind him never shows).
+   Colours of a plate that are rare beyond the capture volume's image
+   (``plate_anomaly``), intersected over the views (the hull, one view allowed to miss,
+   and a view whose samples mostly showed a person there does not veto), make a static
+   object in the volume; its image is replaced by the samples that look like the
+   background inpainted around it, else by that guess.
+7. **Floor** (``floor_transfer``): guessed plate pixels on the floor (z = the volume's
+   lowest z) are taken from the other views' plates through the floor plane, where at
+   least two views agree (a tiled floor inpainted is a smear).
 
 The noise figure returned is 1.4826 times the median RGB distance between the background
 samples and the plate (over all pixels, grey levels); for Gaussian noise of std s per
@@ -55,14 +67,17 @@ channel it is about 2.3 s.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from plugins.silhouette.regions import box_view_mask
+
 __all__ = ["PlateEstimate", "PlateTest", "estimate_plate", "estimate_plates", "hull_masks",
-           "sample_indices", "work_shape"]
+           "plate_anomaly", "remove_static", "sample_indices", "work_shape"]
 
 
 class PlateTest:
@@ -233,6 +248,8 @@ class PlateEstimate:
         filled: share of the plate's pixels that were foreground in every sample and
             were inpainted.
         noise: robust noise of the samples against the plate, grey levels (RGB distance).
+        guessed: [H,W] bool, the plate's pixels that no sample showed (inpainted), or
+            None.
     """
 
     plate: np.ndarray
@@ -240,6 +257,7 @@ class PlateEstimate:
     covered: np.ndarray
     filled: float
     noise: float
+    guessed: np.ndarray | None = None
 
 
 def sample_indices(num_frames: int, k: int) -> np.ndarray:
@@ -253,6 +271,24 @@ def sample_indices(num_frames: int, k: int) -> np.ndarray:
 
 def _disc(r: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _spread(image: np.ndarray, region: np.ndarray, r: int = 4) -> np.ndarray:
+    """[h,w] float32 local colour spread of ``image`` [h,w,3] uint8 (RGB std over
+    (2r+1)^2 windows, grey levels), inpainted into ``region`` [h,w] uint8 from around it
+    (what the texture there would have been)."""
+    f = image.astype(np.float32)
+    k = (2 * r + 1,) * 2
+    mean = cv2.blur(f, k)
+    var = np.maximum(cv2.blur(f * f, k) - mean * mean, 0.0).sum(axis=-1)
+    sd = np.sqrt(var)
+    if region.any():
+        top = max(float(sd.max()), 1e-3)
+        sd8 = np.clip(sd * (255.0 / top), 0, 255).astype(np.uint8)
+        # from windows clear of the region (theirs mix in the region's colours)
+        sd8 = cv2.inpaint(sd8, cv2.dilate(region, _disc(r)), 5, cv2.INPAINT_TELEA)
+        sd = sd8.astype(np.float32) * (top / 255.0)
+    return sd
 
 
 def _masked_median(samples: np.ndarray, valid: np.ndarray, rows: int = 128) -> np.ndarray:
@@ -291,6 +327,7 @@ def estimate_plate(
     guess_tol: float = 3.0,
     grow_px: int = 8,
     alt_share: float = 0.2,
+    texture_sigmas: float = 0.0,
     exclude: np.ndarray | None = None,
 ) -> PlateEstimate:
     """Estimate one camera's background plate from samples [K,H,W,3] uint8 RGB frames
@@ -329,13 +366,27 @@ def estimate_plate(
         sigma0 = 0.0
     tol = max(float(cluster_tol), cluster_sigmas * sigma0)
 
+    if exclude is not None and exclude.shape != (k, size[1], size[0]):
+        raise ValueError(f"exclude has shape {exclude.shape}, expected {(k, size[1], size[0])}")
+    # the samples that may show the background at each pixel (the other views did not
+    # see a person there): only they form clusters, so a background that showed in a
+    # minority of the samples wins where the other views place the person elsewhere
+    free = None if exclude is None else ~np.asarray(exclude, dtype=bool)
+
+    def cluster_sizes() -> np.ndarray:
+        """[K,h,w] per sample: the free samples within tol of it (0 if excluded)."""
+        out = np.zeros(g.shape[:3], np.float32)
+        for i in range(k):  # a loop over samples; each step is vectorised over the image
+            diff = g[i:] - g[i]
+            near = np.einsum("...c,...c->...", diff, diff) < tol * tol  # [K-i,h,w]
+            if free is not None:
+                near &= free[i:] & free[i]
+            out[i] += near.sum(axis=0)
+            out[i + 1:] += near[1:]
+        return out
+
     # pass 1: support of every sample = samples within tol, summed over a window
-    support = np.zeros(g.shape[:3], np.float32)
-    for i in range(k):  # a loop over samples; each step is vectorised over the image
-        diff = g[i:] - g[i]
-        near = np.einsum("...c,...c->...", diff, diff) < tol * tol  # [K-i,h,w]
-        support[i] += near.sum(axis=0)
-        support[i + 1:] += near[1:]
+    support = cluster_sizes()
     if support_px > 0:
         ksz = (2 * support_px + 1,) * 2
         support = np.stack([cv2.blur(s, ksz) for s in support])
@@ -360,14 +411,23 @@ def estimate_plate(
         out = out.astype(bool)
         return out if exclude is None else out | exclude
 
-    if exclude is not None and exclude.shape != (k, size[1], size[0]):
-        raise ValueError(f"exclude has shape {exclude.shape}, expected {(k, size[1], size[0])}")
+    nfree = k if free is None else free.sum(axis=0)  # [h,w] samples that may be background
+
+    def free_covered(fg: np.ndarray) -> np.ndarray:
+        """[h,w] share of the free samples that are foreground (1 where none is free)."""
+        if free is None:
+            return fg.mean(axis=0)
+        return np.where(nfree > 0, (fg & free).sum(axis=0) / np.maximum(nfree, 1), 1.0)
+
     fg = foreground(ref)
-    covered = fg.mean(axis=0)
+    covered = free_covered(fg)
     # where the reference differs from most samples, it may be a person who stood still
     # longer than the background showed there: among the samples with some support,
     # take the one closest to the background interpolated from the surroundings
-    dominant = np.take_along_axis(support, best[None], axis=0)[0] / k  # window mean
+    kfree = np.float32(k) if free is None else np.maximum(
+        cv2.blur(nfree.astype(np.float32), (2 * support_px + 1,) * 2)
+        if support_px > 0 else nfree.astype(np.float32), 1.0)
+    dominant = np.take_along_axis(support, best[None], axis=0)[0] / kfree  # window mean
     ambiguous = ((covered > 0.5) | (dominant < dominance)).astype(np.uint8)
     if ambiguous.any() and ambiguous.mean() < 0.5:
         ambiguous = cv2.dilate(ambiguous, _disc(max(1, grow_px)))
@@ -384,20 +444,21 @@ def estimate_plate(
         dist = np.stack([np.linalg.norm(gi - guess, axis=-1) for gi in g])  # [K,h,w]
         raw_support = support if support_px == 0 else None
         if raw_support is None:  # unsmoothed support: the sample's own cluster size
-            raw_support = np.zeros(g.shape[:3], np.float32)
-            for i in range(k):
-                diff = g - g[i]
-                raw_support[i] = (np.einsum("...c,...c->...", diff, diff) < tol * tol).sum(0)
+            raw_support = cluster_sizes()
         # where most samples differ from the reference, any colour of its own cluster may
         # be the background; where the reference is the largest cluster, an alternative
         # must recur (alt_share of the samples): a limb that passed by is no background
-        dist[(raw_support < 2) | ((raw_support < alt_share * k) & ~outlier[None])] = np.inf
+        dist[(raw_support < 2) | ((raw_support < alt_share * nfree) & ~outlier[None])] = np.inf
         if support_px > 0:
             ksz = (2 * support_px + 1,) * 2
             dist = np.stack([cv2.blur(np.minimum(d, 1e4), ksz) for d in dist])
         alt = np.argmin(dist, axis=0)
         amb = ambiguous > 0
-        near = dist.min(axis=0) <= guess_tol * tol
+        # an inpainted guess is smooth: over a textured background (a tiled floor) it
+        # lies between the texture's colours, so the tolerance grows with the texture's
+        # local spread in the surroundings (inpainted into the region like the guess)
+        slack = texture_sigmas * _spread(ref8, ambiguous) if texture_sigmas > 0 else 0.0
+        near = dist.min(axis=0) <= guess_tol * tol + slack
         # no candidate near the guess: the reference stays where it is the largest
         # cluster (the limbs swept there, the background showed in most samples; an
         # inpainted guess over a region that large is a patchwork of its surroundings)
@@ -408,7 +469,7 @@ def estimate_plate(
         unseen = amb & ~near & outlier
         ref = np.where(unseen[..., None], guess, ref)
         fg = foreground(ref)
-        covered = fg.mean(axis=0)
+    covered = fg.mean(axis=0)
 
     # the plate: median of the background samples at full resolution
     if scale < 1.0:
@@ -431,7 +492,7 @@ def estimate_plate(
     bg = diff[valid[:, ::step, ::step]]
     noise = float(1.4826 * np.median(bg)) if bg.size else 0.0
     return PlateEstimate(plate=plate, foreground=fg, covered=covered, filled=filled,
-                         noise=noise)
+                         noise=noise, guessed=none)
 
 
 def work_shape(height: int, width: int, work_size: int) -> tuple[int, int]:
@@ -489,7 +550,8 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
 def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: int,
                     num_samples: int = 24, cams: Sequence | None = None,
                     bounds: np.ndarray | None = None, hull_passes: int = 1,
-                    hull_voxel: float = 0.05, **params
+                    hull_voxel: float = 0.05, static_objects: bool = True,
+                    floor: bool = True, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
 
@@ -506,6 +568,11 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
             are estimated again (plates -> hull -> plates, ``hull_passes`` times). This
             removes what a person covered in one view's samples but the others saw.
         hull_voxel: the hull grid's voxel size, metres.
+        static_objects: with the hull refinement, also remove from the plates what
+            stood still in the capture volume for the whole take (``remove_static``).
+        floor: with the hull refinement, fill the plates' guessed floor pixels from the
+            other views through the floor plane (the volume's lowest z;
+            ``floor_transfer``).
         params: ``estimate_plate`` keywords.
 
     Returns:
@@ -532,7 +599,209 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                            misses=1 if num_views >= 5 else 0)
         ests = [estimate_plate(s, exclude=m, **params)
                 for s, m in zip(stacks, masks, strict=True)]
+    if static_objects and use_hull and int(hull_passes) > 0:
+        ests = remove_static(stacks, ests, cams, bounds, voxel=hull_voxel,
+                             misses=1 if num_views >= 5 else 0,
+                             work_size=params.get("work_size", 320), **{
+                                 k: params[k] for k in _TEST_KEYS if k in params})
+    if floor and use_hull and int(hull_passes) > 0:
+        ests = floor_transfer(ests, cams, float(np.asarray(bounds)[0, 2]))
     return ests, idx
+
+
+_TEST_KEYS = ("chroma_threshold", "brightness_threshold", "shadow_min", "bright_max",
+              "noise_sigmas")
+
+
+def plate_anomaly(plate: np.ndarray, inside: np.ndarray, bins: int = 32,
+                  rare: float = 1e-3) -> np.ndarray:
+    """[h,w] bool: the pixels of ``plate`` [h,w,3] uint8 inside the capture volume's image
+    (``inside`` [h,w] bool) whose colour is rare outside it.
+
+    Beyond the volume's image there is only the background (the room, the backdrop,
+    clutter); a colour that (with its neighbours on a ``bins``^3 RGB grid) covers less
+    than ``rare`` of those pixels is something else: a person the plate holds. All False
+    when the volume fills nearly the whole view (no background to learn from; such a
+    view does not veto the hull)."""
+    out = np.zeros(plate.shape[:2], dtype=bool)
+    outside = ~inside
+    if outside.mean() < 0.05:
+        return out
+    q = (plate.astype(np.int32) * bins) // 256
+    code = (q[..., 0] * bins + q[..., 1]) * bins + q[..., 2]
+    hist = np.bincount(code[outside], minlength=bins ** 3).astype(np.float32)
+    hist = hist.reshape(bins, bins, bins)
+    padded = np.pad(hist, 1)  # the 27 neighbouring cells (quantisation edges)
+    near = sum(padded[1 + a:1 + a + bins, 1 + b:1 + b + bins, 1 + c:1 + c + bins]
+               for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
+    share = near.reshape(-1)[code] / float(outside.sum())
+    return (share < rare) & inside
+
+
+def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams: Sequence,
+                  bounds: np.ndarray, voxel: float = 0.05, misses: int = 1,
+                  work_size: int = 320, chroma_threshold: float = 14.0,
+                  brightness_threshold: float = 25.0, shadow_min: float = 0.4,
+                  bright_max: float = 1.25, noise_sigmas: float = 3.0,
+                  dilate_px: int = 2, grow_px: int = 8, dim_max: float | None = 0.8,
+                  shadow_ncc: float = 0.6) -> list[PlateEstimate]:
+    """Plates without the static objects in the capture volume (a person who never
+    moved: the take never showed the background behind him).
+
+    Per view, the plate's colours that are rare beyond the volume's image
+    (``plate_anomaly``); the visual hull of those over all views (``hull_masks``, one
+    view allowed to miss) is a static object inside the volume, seen by every camera
+    (clutter beyond the volume, or a person-like distractor, is outside the hull). In
+    its image in each view, where the plate differs from the background inpainted from
+    around it (``PlateTest``) or has a rare colour, the plate is replaced: by the median
+    of the samples that look like that guess there (the background showed), else by the
+    guess. ``stacks`` holds per view the samples [K,H,W,3] uint8."""
+    smalls, anomalies = [], []
+    for e, cam in zip(ests, cams, strict=True):
+        h, w = work_shape(cam.height, cam.width, work_size)
+        p = cv2.resize(e.plate, (w, h), interpolation=cv2.INTER_AREA)
+        p = cv2.GaussianBlur(p, (3, 3), 0)
+        inside = cv2.resize(box_view_mask(cam, bounds).astype(np.uint8), (w, h),
+                            interpolation=cv2.INTER_NEAREST) > 0
+        smalls.append(p)
+        anomalies.append(plate_anomaly(p, inside))
+    if not any(a.any() for a in anomalies):
+        return ests
+    # a view whose samples mostly showed a person there (another one in front of the
+    # static one) does not veto the hull; at least two views must see the rare colours
+    loose = [(a | (e.covered > 0.5))[None] for a, e in zip(anomalies, ests, strict=True)]
+    hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses)
+    two = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
+                     misses=max(0, len(cams) - 2))
+    hulls = [h & t for h, t in zip(hulls, two, strict=True)]
+    out = []
+    for e, stack, p, a, hull in zip(ests, stacks, smalls, anomalies, hulls, strict=True):
+        region = hull[0].astype(np.uint8)
+        if not region.any():
+            out.append(e)
+            continue
+        # a dark object before a light background is no shadow (dim_max, as the
+        # plugin's test): the inpainted guess has no texture to show through it
+        thr = dict(chroma_threshold=max(chroma_threshold, noise_sigmas * e.noise),
+                   brightness_threshold=max(brightness_threshold, noise_sigmas * e.noise),
+                   shadow_min=shadow_min, bright_max=bright_max,
+                   dim_max=dim_max if dim_max and dim_max > shadow_min else None,
+                   shadow_ncc=shadow_ncc)
+        # the object: the rare or not-background-like parts of the plate near the hull's
+        # image that touch it (the hull of a few views is not the object's outline), then
+        # the background guessed from around the whole object
+        guess = cv2.inpaint(p, cv2.dilate(region, _disc(2)), 5, cv2.INPAINT_TELEA)
+        near = cv2.dilate(region, _disc(grow_px)) > 0
+        cand = ((a | PlateTest(guess)(p, **thr)) & near).astype(np.uint8)
+        cand = cv2.morphologyEx(cand, cv2.MORPH_CLOSE, _disc(2))
+        n_lab, lab = cv2.connectedComponents(cand, connectivity=8)
+        touch = np.zeros(n_lab, bool)
+        touch[np.unique(lab[(region > 0) & (cand > 0)])] = True
+        touch[0] = False
+        static = touch[lab].astype(np.uint8)
+        if static.any():
+            guess = cv2.inpaint(p, cv2.dilate(static, _disc(2)), 5, cv2.INPAINT_TELEA)
+        if not static.any():
+            out.append(e)
+            continue
+        hh, ww = e.plate.shape[:2]
+        full = cv2.resize(static, (ww, hh), interpolation=cv2.INTER_NEAREST)
+        scale = ww / p.shape[1]
+        full = cv2.dilate(full, _disc(max(1, round(dilate_px * scale)))) > 0
+        x, y, bw, bh = cv2.boundingRect(full.astype(np.uint8))
+        box = (slice(y, y + bh), slice(x, x + bw))
+        gfull = cv2.resize(guess, (ww, hh), interpolation=cv2.INTER_LINEAR)[box]
+        test = PlateTest(gfull)
+        crop = stack[:, box[0], box[1]]
+        # each sample's gain against the whole plate (the crop is mostly the object)
+        whole = PlateTest(e.plate)
+        gains = [whole.gain(smp) for smp in stack]
+        valid = np.stack([~test(c.astype(np.float32) / gn, **thr)
+                          for c, gn in zip(crop, gains, strict=True)]) & full[box][None]
+        plate = e.plate.copy()
+        med = _masked_median(crop, valid)
+        region_box = full[box]
+        seen = valid.any(axis=0)
+        patch = plate[box]
+        patch[region_box & seen] = med[region_box & seen]
+        patch[region_box & ~seen] = gfull[region_box & ~seen]
+        guessed = (np.zeros((hh, ww), bool) if e.guessed is None else e.guessed.copy())
+        guessed[box] = np.where(region_box, ~seen, guessed[box])
+        out.append(PlateEstimate(plate=plate, foreground=e.foreground, covered=e.covered,
+                                 filled=float(guessed.mean()), noise=e.noise,
+                                 guessed=guessed))
+    return out
+
+
+def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
+                   ring_px: int = 6, tol: float = 20.0, min_ring: int = 50
+                   ) -> list[PlateEstimate]:
+    """Guessed plate pixels (``PlateEstimate.guessed``) that show the floor, taken
+    from the other views' plates through the floor plane z = ``floor_z`` (metres).
+
+    Where a person stood all the take, the floor behind him is seen by other cameras.
+    Per view, a guessed pixel's ray meets the floor at X; a view u whose plate is not a
+    guess at X's pixel lends its colour, scaled by the per-channel gain between the two
+    plates on a ring of ``ring_px`` known pixels around the guessed region (views whose
+    transfer does not match the ring within ``tol`` grey levels, median RGB distance,
+    are not used: the ring is no floor for them, or they see something else). A pixel
+    takes the median of at least two agreeing views (within ``tol`` of that median);
+    elsewhere (a wall, a backdrop) the guess stays."""
+    n = len(ests)
+    out = list(ests)
+    plates = [e.plate.astype(np.float32) for e in ests]
+    for v in range(n):
+        e, cam = ests[v], cams[v]
+        if e.guessed is None or not e.guessed.any():
+            continue
+        g8 = e.guessed.astype(np.uint8)
+        ring = (cv2.dilate(g8, _disc(ring_px)) > 0) & ~e.guessed
+        rr, cc = np.nonzero(e.guessed | ring)
+        origin, dirs = cam.ray(np.stack([cc, rr], axis=1).astype(np.float64))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (floor_z - origin[2]) / dirs[:, 2]
+        hit = np.isfinite(t) & (t > 0) & (t < 100.0)  # rays near the horizon: no floor
+        pts = origin + np.where(hit, t, 0.0)[:, None] * dirs
+        is_ring = ring[rr, cc]
+        own = plates[v][rr, cc]
+        cands = []
+        for u in range(n):
+            if u == v:
+                continue
+            uv, depth = cams[u].project_with_depth(pts)
+            ok = hit & (depth > 0) & cams[u].in_image(uv)
+            # NaN / far-off pixels are not ok; clip before the cast (no overflow)
+            fin = np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
+            qx = np.round(np.clip(fin[:, 0], 0, cams[u].width - 1)).astype(np.int64)
+            qy = np.round(np.clip(fin[:, 1], 0, cams[u].height - 1)).astype(np.int64)
+            if ests[u].guessed is not None:
+                ok &= ~ests[u].guessed[qy, qx]
+            val = plates[u][qy, qx]
+            r = ok & is_ring
+            if r.sum() < min_ring:
+                continue
+            gain = np.median((own[r] + 1.0) / (val[r] + 1.0), axis=0)
+            val = val * gain
+            if np.median(np.linalg.norm(val[r] - own[r], axis=1)) > tol:
+                continue
+            cands.append(np.where(ok[:, None], val, np.nan))
+        if len(cands) < 2:
+            continue
+        c = np.stack(cands)  # [U,M,3]
+        with warnings.catch_warnings():  # a pixel no view sees: NaN, never agrees
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(c, axis=0)
+        agree = np.linalg.norm(c - med[None], axis=2) <= tol  # nan -> False
+        good = (agree.sum(axis=0) >= 2) & ~is_ring
+        if not good.any():
+            continue
+        plate = e.plate.copy()
+        plate[rr[good], cc[good]] = np.clip(np.round(med[good]), 0, 255).astype(np.uint8)
+        guessed = e.guessed.copy()
+        guessed[rr[good], cc[good]] = False
+        out[v] = PlateEstimate(plate=plate, foreground=e.foreground, covered=e.covered,
+                               filled=float(guessed.mean()), noise=e.noise, guessed=guessed)
+    return out
 
 
 def plate_sheet(plates: Sequence[np.ndarray], images: Sequence[np.ndarray],
