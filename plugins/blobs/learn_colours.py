@@ -67,6 +67,7 @@ log = logging.getLogger(__name__)
 KINDS = ("skin", "shoe")
 BINS = (16, 64, 64)  # L, a, b bins of 8-bit Lab (shifts 4, 2, 2)
 SHIFTS = (4, 2, 2)
+SMOOTH = (0.5, 0.5, 0.5)  # Gaussian smoothing of the counts, bins (L, a, b)
 FORMAT = "mvmocap-colour-model-1"
 
 HEAD_FRAC = 0.09  # head: top 9 % of the stature (face and hair, ~0.16 m)
@@ -79,7 +80,16 @@ HAND_REACH = 0.085  # ... further than 8.5 % of the stature from the torso axis 
 HEAD_MARGIN, FEET_MARGIN, HAND_MARGIN = 0.05, 0.03, 0.02
 TORSO_BAND = (0.55, 0.75)  # the torso axis: mean x, y of the voxels in this band
 MIN_SHARE = 0.2  # a person's component has >= 20 % of the largest one's voxels
-BARE_RATIO = 2.0  # bare skin: the body holds this many times the skin pixels of head+hands
+BARE_SHARE = 0.7  # bare skin: the rest of the body holds this share of the skin pixels
+# of head and hands (hands spilling out of the hand region: ~0.1)
+CLUSTER_LEVEL = 0.05  # a colour cluster: the bins where head and hands share this share
+# of the shared density's peak (connected in Lab)
+L_TOLERANCE = 1.0  # face and hands are shaded differently: lightness bins compared with
+# this much extra smoothing (Gaussian sigma, L bins)
+BIN_LEVEL = 0.15  # a skin bin: head and hands share this share of the best mode's peak
+BIN_FACTOR = 8.0  # ... and its hand/head and hand/rest ratios are at least the best
+# mode's over this factor
+MIN_PART_SHARE = 0.05  # a skin cluster holds at least this share of head and of hand pixels
 AMBIGUOUS = 0.05  # a class holding this share of another part's pixels needs position rules
 RING_PX = 3  # background ring outside the silhouettes, pixels
 BG_WEIGHT = 0.1  # weight of the ring's pixels as negatives: only silhouette pixels are
@@ -291,6 +301,87 @@ def _unit(h: np.ndarray) -> np.ndarray:
     return h / s if s > 0 else h
 
 
+def density_modes(density: np.ndarray, level: float) -> tuple[np.ndarray, int]:
+    """Basins of a density [*BINS] by hill climbing: every bin above ``level`` times the
+    peak follows its densest 3x3x3 neighbour up to a local maximum; bins of one maximum
+    are one mode. Returns ([nb] int labels, 0 = below the level; number of modes)."""
+    d = density.reshape(BINS)
+    nb = d.size
+    pad = np.pad(d, 1, mode="constant", constant_values=-1.0)
+    ids = np.pad(np.arange(nb).reshape(BINS), 1, mode="constant", constant_values=-1)
+    best, nxt = d.copy(), np.arange(nb).reshape(BINS)
+    for dl in range(3):
+        for da in range(3):
+            for db in range(3):  # 27 shifts of the whole grid
+                sl = (slice(dl, dl + BINS[0]), slice(da, da + BINS[1]), slice(db, db + BINS[2]))
+                up = pad[sl] > best
+                best = np.where(up, pad[sl], best)
+                nxt = np.where(up, ids[sl], nxt)
+    nxt = nxt.ravel()
+    for _ in range(64):  # pointer jumping: each step doubles the path followed
+        jump = nxt[nxt]
+        if np.array_equal(jump, nxt):
+            break
+        nxt = jump
+    on = d.ravel() > level * d.max()
+    peaks, lab = np.unique(nxt[on], return_inverse=True)
+    out = np.zeros(nb, dtype=np.int64)
+    out[on] = lab + 1
+    return out, len(peaks)
+
+
+def skin_cluster(head: np.ndarray, hand: np.ndarray, other: np.ndarray) -> dict:
+    """The skin colours of one person: {"bins": [nb] bool, "head", "hand", "other",
+    "enrichment", "score"} from the smoothed Lab counts [nb] of its head, hand and
+    rest-of-body regions.
+
+    Head and hands share skin, but also hair and clothing of the hair's colour (grey
+    hair and a grey shirt's sleeves; black hair and black trousers beside the hands).
+    The shared density ``sqrt(head * hand)`` (unit densities, lightness compared
+    loosely) is cut into clusters connected in Lab; of each, its share of the head, of
+    the hand region and of the rest of the body. Hands are where the hand region is, so
+    skin is *enriched* there (hand share / rest share: clothing ~0.3-1, skin >> 1, bare
+    arms or torso ~1.5-3), and hair is in the head only. The cluster of the largest
+    ``shared mass * e / (1 + e)`` (e the enrichment) is skin; no cluster (no hand pixels
+    found): the head's densest cluster."""
+    uh, uk, uo = _unit(head), _unit(hand), _unit(other)
+    nb = uh.size
+    none = {"bins": np.zeros(nb, dtype=bool), "head": 0.0, "hand": 0.0, "other": 0.0,
+            "enrichment": 0.0, "score": 0.0}
+    if not uh.any():
+        return none
+    if uk.any():
+        blur = (L_TOLERANCE, 0, 0)
+        shared = np.sqrt(ndimage.gaussian_filter(uh.reshape(BINS), blur, mode="nearest")
+                         * ndimage.gaussian_filter(uk.reshape(BINS), blur, mode="nearest"))
+    else:
+        shared = uh.reshape(BINS)
+    lab, n = density_modes(shared, CLUSTER_LEVEL)
+    idx = np.arange(1, n + 1)
+    fh = ndimage.sum_labels(uh, lab, idx)
+    fk = ndimage.sum_labels(uk, lab, idx) if uk.any() else fh
+    fo = ndimage.sum_labels(uo, lab, idx) if uo.any() else np.zeros(n)
+    mass = ndimage.sum_labels(shared.ravel(), lab, idx)
+    e = fk / np.maximum(fo, 1e-3)
+    score = mass * e / (1.0 + e)
+    score[(fh < MIN_PART_SHARE * 0.2) | (fk < MIN_PART_SHARE * 0.2)] = -1.0
+    if n == 0 or score.max() < 0:
+        return none
+    j = int(np.argmax(score))
+    # the bins like the best mode: hands hold them about as much as in the mode (not
+    # hair: in the head only) and they are as enriched in the hand region (not
+    # clothing), within a factor ``BIN_FACTOR``
+    rho = fk[j] / max(fh[j], 1e-12)
+    shared = shared.ravel()
+    peak = shared[lab == j + 1].max()
+    sel = ((shared > BIN_LEVEL * peak) & (uk >= rho / BIN_FACTOR * uh)
+           & (uk * BIN_FACTOR >= e[j] * uo))
+    return {"bins": sel, "head": float(uh[sel].sum()), "hand": float(uk[sel].sum()),
+            "other": float(uo[sel].sum()), "enrichment": float(e[j]),
+            "score": float(score[j]), "mode_head": float(fh[j])}
+
+
+
 def learn_frames(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig
                  ) -> tuple[list[MultiViewFrame], list[np.ndarray], list[list[np.ndarray]], object]:
     """Pick the learning frames: (frames, their [N,H,W] silhouettes, per frame the voxel
@@ -369,39 +460,51 @@ def learn_model(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig | None = No
         code, bins = code[~bgm], bins[~bgm]
         flat = np.bincount(code.astype(np.int64) * nb + bins, minlength=P * 8 * nb)
         H += flat.reshape(P, 8, nb)[:, :4]
-    H = ndimage.gaussian_filter(H.reshape(P, 4, *BINS), (0, 0, 1, 1, 1), mode="nearest"
+    model = classes_from_counts(H, bg, cfg)
+    model.meta["frames"] = [int(f.index) for f in frames]
+    log.info("colour model learned on frames %s: skin %d bins, shoe %d bins%s",
+             model.meta["frames"], int(model.tables["skin"].sum()),
+             int(model.tables["shoe"].sum()),
+             " (bare skin: faces and hands told apart by geometry)" if model.bare_skin else "")
+    return model, {"frame": frames[0], "silhouettes": sils[0], "regions": first_maps}
+
+
+def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> ColourModel:
+    """The model (module docstring, 4-5) from the Lab-bin counts of the learning frames:
+    H [P,4,nb] per person of its OTHER, HEAD, HAND and FEET pixels, bg [nb] of the
+    background ring (nb = prod(BINS))."""
+    P, _, nb = H.shape
+    H = ndimage.gaussian_filter(H.reshape(P, 4, *BINS), (0, 0, *SMOOTH), mode="nearest"
                                 ).reshape(P, 4, nb)
-    bg = ndimage.gaussian_filter(bg.reshape(BINS), 1.0, mode="nearest").ravel()
+    bg = ndimage.gaussian_filter(bg.reshape(BINS), SMOOTH, mode="nearest").ravel()
     body = H[:, OTHER].sum(axis=0)  # pooled negatives: the rest of every body
     counts = H.sum(axis=2)  # [P,4] pixels per region
-    # per person: skin = what head and hands share; shoes = the feet
+    # per person: skin = the colour cluster head and hands share that the hand region
+    # holds more of than the rest of the body (``skin_cluster``); shoes = the feet
     skin, shoe, n_skin = np.zeros((P, nb)), np.zeros((P, nb)), np.zeros(P)
+    core = np.zeros(nb, dtype=bool)  # every person's skin cluster
+    body_skin = 0.0
+    bare_people = []
+    picks = []
     for p in range(P):
-        uh, uk = _unit(H[p, HEAD]), _unit(H[p, HAND])
-        if counts[p, HAND] > 0:
-            # agreement of head and hands in chroma (a, b) only: face and hands are
-            # shaded differently, so their lightness need not match
-            ch = uh.reshape(BINS).sum(axis=0)
-            ck = uk.reshape(BINS).sum(axis=0)
-            agree = np.sqrt(ch * ck) / np.maximum(np.maximum(ch, ck), 1e-12)  # 0..1
-            g = 0.5 * (uh + uk) * np.broadcast_to(agree, BINS).ravel()
-            bc = float(g.sum())
-            skin[p] = _unit(g)
-            n_skin[p] = (counts[p, HEAD] + counts[p, HAND]) * bc
-        else:
-            skin[p], n_skin[p] = uh, counts[p, HEAD] * 0.5
+        pick = skin_cluster(H[p, HEAD], H[p, HAND], H[p, OTHER])
+        picks.append({k: round(float(v), 3) for k, v in pick.items() if k != "bins"})
+        sel = pick["bins"]
+        # the colours of face and hands in the cluster (head and hands alike)
+        dens = np.sqrt(_unit(H[p, HEAD]) * _unit(H[p, HAND])) * sel
+        skin[p] = _unit(dens)
+        n_skin[p] = float(H[p, HEAD][sel].sum() + H[p, HAND][sel].sum())
         shoe[p] = _unit(H[p, FEET])
+        core |= sel
+        own_body = float(H[p, OTHER][sel].sum())
+        body_skin += own_body
+        # bare skin: the rest of the body holds a good share of the skin colour (bare
+        # arms, a bare torso, a skin-coloured shirt)
+        bare_people.append(own_body > BARE_SHARE * max(n_skin[p], 1.0))
     n_shoe = counts[:, FEET]
     S = n_skin[:, None] * skin  # [P,nb] expected class pixels per bin
     F = n_shoe[:, None] * shoe
-    # bare skin: more body pixels of the skin colour than head and hands hold
-    # (in the bins holding 80 % of the skin mass; the body's share there is the hands'
-    # pixels the hand region missed, or bare skin)
-    s_all = S.sum(axis=0)
-    order = np.argsort(s_all)[::-1]
-    core = order[:int(np.searchsorted(np.cumsum(s_all[order]), 0.8 * s_all.sum())) + 1]
-    body_skin = float(body[core].sum())
-    bare = body_skin > BARE_RATIO * float(s_all[core].sum())
+    bare = any(bare_people)
     tables = {}
     # each class against the rest of the bodies and the background only: skin and shoes
     # of one colour (white shoes, light skin) overlap, and the blob stage tells them
@@ -409,7 +512,7 @@ def learn_model(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig | None = No
     # with bare skin the body is a negative of skin only where it is not skin-coloured
     # (trousers stay negatives; arms and torso cannot be told from hands by colour)
     body_not_skin = body.copy()
-    body_not_skin[core] = 0.0
+    body_not_skin[core] = 0.0  # the skin clusters: the skin of the bare parts
     for k, own in (("skin", S), ("shoe", F)):
         neg = BG_WEIGHT * bg + (body_not_skin if (k == "skin" and bare) else body)
         t = np.zeros(nb, dtype=bool)
@@ -427,16 +530,12 @@ def learn_model(rig: CameraRig, info: SequenceInfo, cfg: LearnConfig | None = No
     img_means = {}
     for k, D in (("skin", S), ("shoe", F)):
         img_means[k] = [float(d.sum()) for d in D]
-    meta = {"frames": [int(f.index) for f in frames], "bare_skin": bool(bare),
+    meta = {"frames": [], "bare_skin": bool(bare),
             "pixels": {k: [round(x) for x in v] for k, v in img_means.items()},
-            "body_pixels_of_skin_colour": round(body_skin),
+            "body_pixels_of_skin_colour": round(body_skin), "skin_clusters": picks,
             "overlap": {k: round(v, 4) for k, v in overlap.items()},
             "position_rules": bool(bare or max(overlap.values()) > AMBIGUOUS)}
-    model = ColourModel(tables, bare, meta)
-    log.info("colour model learned on frames %s: skin %d bins, shoe %d bins%s",
-             meta["frames"], int(tables["skin"].sum()), int(tables["shoe"].sum()),
-             " (bare skin: faces and hands told apart by geometry)" if bare else "")
-    return model, {"frame": frames[0], "silhouettes": sils[0], "regions": first_maps}
+    return ColourModel(tables, bare, meta)
 
 
 # --------------------------------------------------------------------------- preview
