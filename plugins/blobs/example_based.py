@@ -379,50 +379,74 @@ class ExampleBasedBlobs(ColourBlobStage):
     def _face_or_hand(self, kb: KindBlobs, images: np.ndarray,
                       silhouettes: np.ndarray) -> KindBlobs:
         """The skin blobs that can be a face or a hand, by size and position on the body:
-        a blob larger than (part_size * person height)^2 pixels is other skin (bare arms,
-        a bare torso); if it reaches the top of the person's silhouette its top band is
-        the face, else it is dropped. Person height: the silhouette's rows over the
+        a blob larger than (part_size * person height)^2 pixels, or longer than
+        part_size * person height, is other skin (bare arms, a bare torso). If it
+        reaches the top of the person's silhouette its top band is the face, and the
+        hand-sized pieces of its bottom band (``face_band`` high, at most ``part_size``
+        of the height wide) are hands: a hanging bare arm ends in its hand, and a bare
+        torso's arms reach below it. Person height: the silhouette's rows over the
         blob's columns, pixels."""
         o = kb.obs
         if len(o.area) == 0:
             return kb
-        keep = np.ones(len(o.area), dtype=bool)
-        cent, area, color, bbox = o.center.copy(), o.area.copy(), o.color.copy(), kb.bbox.copy()
+        min_px = max(2.0, self.min_area * images.shape[1] * images.shape[2])
+        rows_out: list[tuple] = []  # (view, cx, cy, area, r, g, b, x, y, w, h)
+        changed = False
         for i in range(len(o.area)):  # per blob (a handful per view), not per pixel
             v = int(o.view[i])
             x, y, w, h = (int(c) for c in kb.bbox[i])
             _, rows = _body_rows(silhouettes[v], x, w)
-            if rows is None:
+            side = self.part_size * (rows[-1] - rows[0] + 1) if rows is not None else 0.0
+            if rows is None or (o.area[i] <= side ** 2 and max(w, h) <= side):
+                rows_out.append((v, *o.center[i], o.area[i], *o.color[i], x, y, w, h))
                 continue
+            changed = True
             top, tall = int(rows[0]), int(rows[-1] - rows[0] + 1)
             limit = (self.part_size * tall) ** 2
-            if o.area[i] <= limit:
-                continue
-            keep[i] = False
-            if y - top > 0.5 * self.face_band * tall:
-                continue  # large skin below the head: an arm or a torso
             band = max(2, int(round(self.face_band * tall)))
-            crop = images[v, y:y + band, x:x + w]
-            m = (self.classify(crop)["skin"] > 0) & silhouettes[v, y:y + band, x:x + w]
-            n, lab = cv2.connectedComponents(m.view(np.uint8), connectivity=8)
-            if n < 2:
-                continue
-            first = int(lab[m].reshape(-1)[0]) if m.any() else 0  # the topmost pixel's
-            sel = lab == first
+            if y - top <= 0.5 * self.face_band * tall:  # reaches the top: the face
+                for piece in self._pieces(images, silhouettes, v, x, y, w, min(band, h),
+                                          limit, min_px, topmost=True):
+                    rows_out.append((v, *piece))
+            if h > 2 * band:  # the bottom band: hands at the ends of bare arms
+                for piece in self._pieces(images, silhouettes, v, x, y + h - band, w, band,
+                                          limit, min_px, topmost=False,
+                                          max_width=self.part_size * tall):
+                    rows_out.append((v, *piece))
+        if not changed:
+            return kb
+        r = np.array(rows_out, dtype=np.float64).reshape(-1, 11)
+        return KindBlobs(Observations2D(o.kind, r[:, 1:3].copy(), r[:, 0].astype(np.int64),
+                                        r[:, 3].copy(), r[:, 4:7].copy()),
+                         r[:, 7:11].astype(np.int64))
+
+    def _pieces(self, images: np.ndarray, silhouettes: np.ndarray, v: int, x: int, y: int,
+                w: int, h: int, limit: float, min_px: float, topmost: bool,
+                max_width: float | None = None) -> list[tuple]:
+        """Skin pieces of the box (x, y, w, h) of view ``v``: (cx, cy, area, r, g, b, x,
+        y, w, h) per 8-connected skin component inside the silhouette, of min_px..limit
+        pixels (and at most ``max_width`` wide); ``topmost``: only the component of the
+        topmost skin pixel (the face under the hair)."""
+        crop = images[v, y:y + h, x:x + w]
+        m = (self.classify(crop)["skin"] > 0) & silhouettes[v, y:y + h, x:x + w]
+        n, lab = cv2.connectedComponents(m.view(np.uint8), connectivity=8)
+        if n < 2:
+            return []
+        ids = [int(lab[m].reshape(-1)[0])] if topmost else range(1, n)
+        out = []
+        for c in ids:  # a few components
+            sel = lab == c
             cnt = int(sel.sum())
-            if cnt > limit or cnt < max(2.0, self.min_area * images.shape[1] * images.shape[2]):
+            if cnt > limit or cnt < min_px:
                 continue
             ys, xs = np.nonzero(sel)
-            keep[i] = True
-            cent[i] = (xs.mean() + x, ys.mean() + y)
-            area[i] = float(cnt)
-            color[i] = crop[sel].mean(axis=0)
-            bbox[i] = (x + xs.min(), y + ys.min(), xs.max() - xs.min() + 1,
-                       ys.max() - ys.min() + 1)
-        if keep.all() and np.array_equal(area, o.area):
-            return kb
-        return KindBlobs(Observations2D(o.kind, cent[keep], o.view[keep], area[keep],
-                                        color[keep]), bbox[keep])
+            bw = int(xs.max() - xs.min() + 1)
+            if max_width is not None and bw > max_width:
+                continue
+            col = crop[sel].mean(axis=0)
+            out.append((xs.mean() + x, ys.mean() + y, float(cnt), *col, x + int(xs.min()),
+                        y + int(ys.min()), bw, int(ys.max() - ys.min() + 1)))
+        return out
 
 
 @hookimpl

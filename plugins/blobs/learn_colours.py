@@ -89,6 +89,8 @@ L_TOLERANCE = 1.0  # face and hands are shaded differently: lightness bins compa
 BIN_LEVEL = 0.15  # a skin bin: head and hands share this share of the best mode's peak
 BIN_FACTOR = 8.0  # ... and its hand/head and hand/rest ratios are at least the best
 # mode's over this factor
+BODY_EXCESS = 4.0  # bare skin: a skin bin where the body holds this many times the
+# expected skin is clothing
 MIN_PART_SHARE = 0.05  # a skin cluster holds at least this share of head and of hand pixels
 AMBIGUOUS = 0.05  # a class holding this share of another part's pixels needs position rules
 RING_PX = 3  # background ring outside the silhouettes, pixels
@@ -485,6 +487,7 @@ def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> Colo
     core = np.zeros(nb, dtype=bool)  # every person's skin cluster
     body_skin = 0.0
     bare_people = []
+    body_skin_est = np.zeros(nb)  # the bare skin the bodies hold, per bin
     picks = []
     for p in range(P):
         pick = skin_cluster(H[p, HEAD], H[p, HAND], H[p, OTHER])
@@ -501,6 +504,11 @@ def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> Colo
         # bare skin: the rest of the body holds a good share of the skin colour (bare
         # arms, a bare torso, a skin-coloured shirt)
         bare_people.append(own_body > BARE_SHARE * max(n_skin[p], 1.0))
+        if bare_people[-1]:
+            # the skin the body holds, shaped like face and hands: not a negative (but
+            # clothing in the skin bins beyond that, dark trousers in shaded skin bins,
+            # stays one)
+            body_skin_est += own_body * skin[p]
     n_shoe = counts[:, FEET]
     S = n_skin[:, None] * skin  # [P,nb] expected class pixels per bin
     F = n_shoe[:, None] * shoe
@@ -511,8 +519,10 @@ def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> Colo
     # apart by position (feet at the bottom of a silhouette, faces and hands above)
     # with bare skin the body is a negative of skin only where it is not skin-coloured
     # (trousers stay negatives; arms and torso cannot be told from hands by colour)
-    body_not_skin = body.copy()
-    body_not_skin[core] = 0.0  # the skin clusters: the skin of the bare parts
+    # in the skin bins the body is no negative, but where it holds many times the skin
+    # expected there (shaped like face and hands) that is clothing (dark trousers in
+    # the shaded skin bins), and it stays one
+    body_not_skin = np.where(core & (body <= BODY_EXCESS * body_skin_est), 0.0, body)
     for k, own in (("skin", S), ("shoe", F)):
         neg = BG_WEIGHT * bg + (body_not_skin if (k == "skin" and bare) else body)
         t = np.zeros(nb, dtype=bool)
