@@ -31,9 +31,11 @@ frames where the people stand apart (heads, hands and feet located on the visual
 offline only: without ``SequenceInfo.frame`` it warns and keeps the sample colours), a
 path reads a model written by ``mvmocap colours TAKE --out FILE``. With a model, skin
 that cannot be a face or a hand is sorted out by geometry (``skin_geometry``): a 2D skin
-blob larger than ``part_size`` times the person's height in that view (squared) is a
-bare arm or torso; when it reaches the top of the person's silhouette its top band
-(``face_band`` of the height) is kept as the face, otherwise it is dropped. A shoe blob
+blob larger than ``part_size`` times the person's height in that view (squared), or
+longer than that times the height, is a bare arm or torso; when it reaches the top of
+the person's silhouette its top band (``face_band`` of the height) is kept as the face,
+and the hand-sized pieces of its bottom band are kept as hands (a hanging bare arm ends
+in its hand; a bare torso's arms reach below it); the rest is dropped. A shoe blob
 that does not end at the bottom of the silhouette under it is not a shoe (black hair for
 black shoes). In 3D (``sort_fused``, before identity tracking) a fused skin blob lower
 than ``foot_height`` of its person's height is a foot (bare feet, skin-coloured shoes:

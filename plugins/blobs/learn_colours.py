@@ -18,27 +18,37 @@ where the body parts are, and a colour model is fitted to them.
    foot or "rest of the body" of one person; a ring just outside the silhouettes is the
    background.
 4. **Colour densities** in CIE Lab (OpenCV 8-bit; ``BINS`` = 16 L x 64 a x 64 b bins,
-   Gaussian-smoothed by one bin): the head holds face and hair, the hand region hands
-   and sleeves; the colour both share is skin, so a person's skin density is the
-   mean of the two densities times their agreement in chroma (a, b; the geometric over
-   the larger of the two chroma densities, 0..1: face and hands are shaded differently,
-   so lightness is not compared), the head alone when no hand pixels were found; its
-   weight is the head and hand pixels times the agreement's mass. The shoe density is
-   the feet region's.
+   Gaussian-smoothed by ``SMOOTH`` bins): the head holds face and hair, the hand region
+   hands, sleeves and the trousers beside them. **Skin** (``skin_cluster``) is what head
+   and hands share, ``sqrt(head * hand)`` of the unit densities (lightness compared
+   loosely: face and hands are shaded differently), cut into modes by hill climbing
+   (``density_modes``); hair is in the head only, but hair of a clothing colour (grey
+   hair and grey sleeves, black hair and black trousers) is shared too. Hands are where
+   the hand region is, so skin is *enriched* there: its share of the hand region over
+   its share of the rest of the body is >> 1 (clothing ~0.3-1, bare arms or a bare
+   torso still ~1-3). The mode of the largest ``shared mass * e / (1 + e)`` (e that
+   enrichment) is the person's skin; its bins are those where head and hands share at
+   least ``BIN_LEVEL`` of the mode's peak with hand/head and hand/rest ratios within
+   ``BIN_FACTOR`` of the mode's (no hair, no clothing). The skin density is the shared
+   density there, its weight the head and hand pixels in those bins. The shoe density
+   is the feet region's.
 5. **Classes.** A Lab bin is class k of person p when its posterior
-   ``n_k H_k / (n_k H_k + n_body H_body + w n_bg H_bg + other_weight n_k / bins)`` exceeds
-   0.5, the negatives pooled over people (the rest of the bodies, and the background ring
-   at weight w = ``BG_WEIGHT``).
+   ``n_k H_k / (n_k H_k + w_body n_body H_body + w n_bg H_bg + other_weight n_k / bins)``
+   exceeds 0.5, the negatives pooled over people (the rest of the bodies, at weight
+   w_body = 1 for skin and ``SHOE_BODY_WEIGHT`` for shoes, and the background ring at
+   weight w = ``BG_WEIGHT``).
    Skin and shoes are not each other's negatives: where their colours meet (white shoes
    and light skin, black shoes and black hair) the blob stage tells them apart by
    position. A class is the union over people, so two people of
-   different skin (or shoes) are both found. When more body pixels outside head and
-   hands have the skin colour than head and hands do (bare arms, a bare torso, a
-   skin-coloured shirt) the body is not a negative of skin (it would erase it) and the
-   model says ``bare_skin``: the blob stage then tells faces and hands from other skin by
-   size and position (``plugins.blobs.example_based``). It does the same, and also tells
-   shoes from skin or hair by position, when a class holds more than ``AMBIGUOUS`` of
-   another part's pixels (``meta["position_rules"]``); otherwise colour decides alone.
+   different skin (or shoes) are both found. When the rest of a person's body holds
+   more than ``BARE_SHARE`` of the skin pixels head and hands hold (bare arms, a bare
+   torso, a skin-coloured shirt) the body is no negative of skin in the skin bins
+   (except where it holds ``BODY_EXCESS`` times the skin expected there: clothing)
+   and the model says ``bare_skin``: the blob stage then tells faces and hands from
+   other skin by size and position (``plugins.blobs.example_based``). It does the same,
+   and also tells shoes from skin or hair by position, when a class holds more than
+   ``AMBIGUOUS`` of another part's pixels, or shoes a fifth of that of the bodies'
+   (``meta["position_rules"]``); otherwise colour decides alone.
 
 The model is two tables (skin, shoe) of one bit per Lab bin, saved with its provenance as
 ``.npz`` (``ColourModel.save`` / ``load``).
@@ -82,8 +92,8 @@ TORSO_BAND = (0.55, 0.75)  # the torso axis: mean x, y of the voxels in this ban
 MIN_SHARE = 0.2  # a person's component has >= 20 % of the largest one's voxels
 BARE_SHARE = 0.7  # bare skin: the rest of the body holds this share of the skin pixels
 # of head and hands (hands spilling out of the hand region: ~0.1)
-CLUSTER_LEVEL = 0.05  # a colour cluster: the bins where head and hands share this share
-# of the shared density's peak (connected in Lab)
+CLUSTER_LEVEL = 0.05  # the modes: the bins where head and hands share this share of the
+# shared density's peak
 L_TOLERANCE = 1.0  # face and hands are shaded differently: lightness bins compared with
 # this much extra smoothing (Gaussian sigma, L bins)
 BIN_LEVEL = 0.15  # a skin bin: head and hands share this share of the best mode's peak
@@ -91,7 +101,10 @@ BIN_FACTOR = 8.0  # ... and its hand/head and hand/rest ratios are at least the 
 # mode's over this factor
 BODY_EXCESS = 4.0  # bare skin: a skin bin where the body holds this many times the
 # expected skin is clothing
-MIN_PART_SHARE = 0.05  # a skin cluster holds at least this share of head and of hand pixels
+SHOE_BODY_WEIGHT = 0.25  # weight of the body's pixels as negatives of shoes: shoes are
+# a small region (~8 % of a body) and often near a clothing colour in shade (black
+# shoes, navy trousers); a shoe blob must end at the silhouette's bottom anyway
+MIN_PART_SHARE = 0.01  # a skin mode holds at least this share of head and of hand pixels
 AMBIGUOUS = 0.05  # a class holding this share of another part's pixels needs position rules
 RING_PX = 3  # background ring outside the silhouettes, pixels
 BG_WEIGHT = 0.1  # weight of the ring's pixels as negatives: only silhouette pixels are
@@ -366,7 +379,7 @@ def skin_cluster(head: np.ndarray, hand: np.ndarray, other: np.ndarray) -> dict:
     mass = ndimage.sum_labels(shared.ravel(), lab, idx)
     e = fk / np.maximum(fo, 1e-3)
     score = mass * e / (1.0 + e)
-    score[(fh < MIN_PART_SHARE * 0.2) | (fk < MIN_PART_SHARE * 0.2)] = -1.0
+    score[(fh < MIN_PART_SHARE) | (fk < MIN_PART_SHARE)] = -1.0
     if n == 0 or score.max() < 0:
         return none
     j = int(np.argmax(score))
@@ -524,7 +537,8 @@ def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> Colo
     # the shaded skin bins), and it stays one
     body_not_skin = np.where(core & (body <= BODY_EXCESS * body_skin_est), 0.0, body)
     for k, own in (("skin", S), ("shoe", F)):
-        neg = BG_WEIGHT * bg + (body_not_skin if (k == "skin" and bare) else body)
+        neg = BG_WEIGHT * bg + (body_not_skin if (k == "skin" and bare) else (
+            body if k == "skin" else SHOE_BODY_WEIGHT * body))
         t = np.zeros(nb, dtype=bool)
         for p in range(P):
             uni = cfg.other_weight * own[p].sum() / nb
@@ -537,6 +551,9 @@ def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> Colo
     other = {"skin": H[:, FEET].sum(axis=0), "shoe": H[:, HEAD].sum(axis=0) + H[:, HAND].sum(
         axis=0)}
     overlap = {k: float(other[k][tables[k]].sum() / max(other[k].sum(), 1e-12)) for k in KINDS}
+    # shoes against a down-weighted body: clothing in the shoe class needs the position
+    # rules too (a shoe blob ends at the silhouette's bottom)
+    body_shoe = float(body[tables["shoe"]].sum() / max(body.sum(), 1e-12))
     img_means = {}
     for k, D in (("skin", S), ("shoe", F)):
         img_means[k] = [float(d.sum()) for d in D]
@@ -544,7 +561,9 @@ def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> Colo
             "pixels": {k: [round(x) for x in v] for k, v in img_means.items()},
             "body_pixels_of_skin_colour": round(body_skin), "skin_clusters": picks,
             "overlap": {k: round(v, 4) for k, v in overlap.items()},
-            "position_rules": bool(bare or max(overlap.values()) > AMBIGUOUS)}
+            "body_overlap_shoe": round(body_shoe, 4),
+            "position_rules": bool(bare or max(overlap.values()) > AMBIGUOUS
+                                   or body_shoe > AMBIGUOUS / 5)}
     return ColourModel(tables, bare, meta)
 
 
