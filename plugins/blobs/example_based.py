@@ -69,6 +69,8 @@ log = logging.getLogger(__name__)
 
 FOOT_BAND = 0.06  # a shoe blob ends within this share of the person's height of the
 # silhouette's bottom under it
+FOOT_RAISE = 0.3  # ... and no higher than this share of the height above the person's
+# lowest row (a lifted foot stays below the knee; hands hang at ~40 %)
 COLUMN_RADIUS = 0.4  # the person of a 3D blob: the voxels this close horizontally, m
 SAME_FOOT = 0.09  # a skin foot this close to a shoe blob is that shoe seen again, m
 SPECK_SHARE = 0.02  # a hull component under this share of the largest one is a ghost
@@ -355,13 +357,16 @@ class ExampleBasedBlobs(ColourBlobStage):
                    ) -> KindBlobs:
         """Shoe blobs (``keep_bottom``) that end within ``FOOT_BAND`` of the person's
         height of the silhouette's lowest row under the blob (its own columns: a raised
-        foot too; hair does not), or skin blobs that do not end that close to the
-        person's lowest row (the silhouette beside the blob too: those are feet, and a
-        hand hanging beside the body is kept)."""
+        foot too; hair does not) and within ``FOOT_RAISE`` of its silhouette part's
+        height of that part's lowest row (not a hand hanging clear of the body), or skin
+        blobs that do not end that close to the person's lowest row (the silhouette
+        beside the blob too: those are feet, and a hand hanging beside the body is
+        kept)."""
         o = kb.obs
         if len(o.area) == 0:
             return kb
         keep = np.ones(len(o.area), dtype=bool)
+        comps: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per view: silhouette parts
         for i in range(len(o.area)):  # per blob
             v = int(o.view[i])
             x, y, w, h = (int(c) for c in kb.bbox[i])
@@ -369,8 +374,19 @@ class ExampleBasedBlobs(ColourBlobStage):
             if rows is None:
                 continue
             tall = int(body[-1] - body[0] + 1)
-            if keep_bottom:  # a shoe: the lowest silhouette row under it (a raised foot too)
-                keep[i] = rows[-1] - (y + h - 1) <= FOOT_BAND * tall
+            if keep_bottom:  # a shoe: the lowest silhouette row under it (a raised foot
+                # too), and no higher than a raised foot above the person's lowest row (a
+                # hand of the shoes' colour hanging clear of the body ends its columns)
+                if v not in comps:
+                    comps[v] = cv2.connectedComponentsWithStats(
+                        silhouettes[v].view(np.uint8), connectivity=8)[1:3]
+                lab, stats = comps[v]
+                c = int(np.bincount(lab[y:y + h, x:x + w].ravel()).argmax()) if (
+                    lab[y:y + h, x:x + w].any()) else 0
+                top, hgt = (int(stats[c, cv2.CC_STAT_TOP]), int(stats[c, cv2.CC_STAT_HEIGHT])
+                            ) if c > 0 else (int(body[0]), tall)
+                keep[i] = (rows[-1] - (y + h - 1) <= FOOT_BAND * tall
+                           and top + hgt - 1 - (y + h - 1) <= FOOT_RAISE * hgt)
             else:  # skin is a foot at the bottom of the person (a hand has no body below)
                 keep[i] = body[-1] - (y + h - 1) > FOOT_BAND * tall
         if keep.all():
