@@ -365,6 +365,8 @@ def skin_cluster(head: np.ndarray, hand: np.ndarray, other: np.ndarray) -> dict:
             "enrichment": 0.0, "score": 0.0}
     if not uh.any():
         return none
+    if not uk.any():  # no hands found (arms against the body, a coarse hull): the head
+        return dict(none, bins=uh > 0, head=1.0)
     if uk.any():
         blur = (L_TOLERANCE, 0, 0)
         shared = np.sqrt(ndimage.gaussian_filter(uh.reshape(BINS), blur, mode="nearest")
@@ -507,9 +509,12 @@ def classes_from_counts(H: np.ndarray, bg: np.ndarray, cfg: LearnConfig) -> Colo
         picks.append({k: round(float(v), 3) for k, v in pick.items() if k != "bins"})
         sel = pick["bins"]
         # the colours of face and hands in the cluster (head and hands alike)
-        dens = np.sqrt(_unit(H[p, HEAD]) * _unit(H[p, HAND])) * sel
+        if counts[p, HAND] > 0:
+            dens = np.sqrt(_unit(H[p, HEAD]) * _unit(H[p, HAND])) * sel
+            n_skin[p] = float(H[p, HEAD][sel].sum() + H[p, HAND][sel].sum())
+        else:  # the head alone (face and hair; half of it skin)
+            dens, n_skin[p] = H[p, HEAD] * sel, 0.5 * counts[p, HEAD]
         skin[p] = _unit(dens)
-        n_skin[p] = float(H[p, HEAD][sel].sum() + H[p, HAND][sel].sum())
         shoe[p] = _unit(H[p, FEET])
         core |= sel
         own_body = float(H[p, OTHER][sel].sum())
