@@ -400,8 +400,9 @@ class ExampleBasedBlobs(ColourBlobStage):
         a blob larger than (part_size * person height)^2 pixels, or longer than
         part_size * person height, is other skin (bare arms, a bare torso). If it
         reaches the top of the person's silhouette its top band is the face, and the
-        hand-sized pieces of its bottom band (``face_band`` high, at most ``part_size``
-        of the height wide) are hands: a hanging bare arm ends in its hand, and a bare
+        hand-sized pieces of its bottom band (``face_band`` high, at most half ``part_size``
+        of the height wide) are hands when it ends ``FOOT_RAISE`` of the height above
+        the person's lowest row: a hanging bare arm ends in its hand, and a bare
         torso's arms reach below it. Person height: the silhouette's rows over the
         blob's columns, pixels."""
         o = kb.obs
@@ -426,10 +427,12 @@ class ExampleBasedBlobs(ColourBlobStage):
                 for piece in self._pieces(images, silhouettes, v, x, y, w, min(band, h),
                                           limit, min_px, topmost=True):
                     rows_out.append((v, *piece))
-            if h > 2 * band:  # the bottom band: hands at the ends of bare arms
+            if h > 2 * band and rows[-1] - (y + h - 1) > FOOT_RAISE * tall:
+                # the bottom band, when well above the feet: hands at the ends of bare
+                # arms (a blob down to the feet is skin-coloured trousers, not arms)
                 for piece in self._pieces(images, silhouettes, v, x, y + h - band, w, band,
                                           limit, min_px, topmost=False,
-                                          max_width=self.part_size * tall):
+                                          max_width=0.5 * self.part_size * tall):
                     rows_out.append((v, *piece))
         if not changed:
             return kb
