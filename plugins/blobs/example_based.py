@@ -400,11 +400,11 @@ class ExampleBasedBlobs(ColourBlobStage):
         a blob larger than (part_size * person height)^2 pixels, or longer than
         part_size * person height, is other skin (bare arms, a bare torso). If it
         reaches the top of the person's silhouette its top band is the face, and the
-        hand-sized pieces of its bottom band (``face_band`` high, at most half ``part_size``
-        of the height wide) are hands when it ends ``FOOT_RAISE`` of the height above
-        the person's lowest row: a hanging bare arm ends in its hand, and a bare
-        torso's arms reach below it. Person height: the silhouette's rows over the
-        blob's columns, pixels."""
+        hand-sized pieces of its bottom band (``face_band`` high, at most half
+        ``part_size`` of the height wide, reaching its lower half) are hands when it
+        ends ``FOOT_RAISE`` of the height above the person's lowest row: a hanging
+        bare arm ends in its hand, and a bare torso's arms reach below it. Person
+        height: the silhouette's rows over the blob's columns, pixels."""
         o = kb.obs
         if len(o.area) == 0:
             return kb
@@ -433,7 +433,10 @@ class ExampleBasedBlobs(ColourBlobStage):
                 for piece in self._pieces(images, silhouettes, v, x, y + h - band, w, band,
                                           limit, min_px, topmost=False,
                                           max_width=0.5 * self.part_size * tall):
-                    rows_out.append((v, *piece))
+                    # the ends of the arms reach the lower half of the band (not the
+                    # bottom edge of a bare torso just above a hanging hand)
+                    if piece[7] + piece[9] - 1 >= y + h - 1 - band // 2:
+                        rows_out.append((v, *piece))
         if not changed:
             return kb
         r = np.array(rows_out, dtype=np.float64).reshape(-1, 11)
