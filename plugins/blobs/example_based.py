@@ -400,9 +400,9 @@ class ExampleBasedBlobs(ColourBlobStage):
         a blob larger than (part_size * person height)^2 pixels, or longer than
         part_size * person height, is other skin (bare arms, a bare torso). If it
         reaches the top of the person's silhouette its top band is the face, and the
-        hand-sized pieces of its bottom band (``face_band`` high, at most half
-        ``part_size`` of the height wide, reaching its lower half) are hands when it
-        ends ``FOOT_RAISE`` of the height above the person's lowest row: a hanging
+        hand-sized pieces of its bottom band (``face_band`` high, at most
+        ``part_size`` of the height wide, reaching its lower half) are hands unless it
+        ends at the person's lowest row (``FOOT_BAND``: skin-coloured trousers): a hanging
         bare arm ends in its hand, and a bare torso's arms reach below it. Person
         height: the silhouette's rows over the blob's columns, pixels."""
         o = kb.obs
@@ -427,12 +427,12 @@ class ExampleBasedBlobs(ColourBlobStage):
                 for piece in self._pieces(images, silhouettes, v, x, y, w, min(band, h),
                                           limit, min_px, topmost=True):
                     rows_out.append((v, *piece))
-            if h > 2 * band and rows[-1] - (y + h - 1) > FOOT_RAISE * tall:
-                # the bottom band, when well above the feet: hands at the ends of bare
-                # arms (a blob down to the feet is skin-coloured trousers, not arms)
+            if h > 2 * band and rows[-1] - (y + h - 1) > FOOT_BAND * tall:
+                # the bottom band, when above the feet: hands at the ends of bare arms
+                # (a blob down to the feet is skin-coloured trousers, not arms)
                 for piece in self._pieces(images, silhouettes, v, x, y + h - band, w, band,
                                           limit, min_px, topmost=False,
-                                          max_width=0.5 * self.part_size * tall):
+                                          max_width=self.part_size * tall):
                     # the ends of the arms reach the lower half of the band (not the
                     # bottom edge of a bare torso just above a hanging hand)
                     if piece[7] + piece[9] - 1 >= y + h - 1 - band // 2:
