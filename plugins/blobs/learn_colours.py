@@ -104,6 +104,8 @@ BODY_EXCESS = 4.0  # bare skin: a skin bin where the body holds this many times 
 SHOE_BODY_WEIGHT = 0.25  # weight of the body's pixels as negatives of shoes: shoes are
 # a small region (~8 % of a body) and often near a clothing colour in shade (black
 # shoes, navy trousers); a shoe blob must end at the silhouette's bottom anyway
+RHO_CAP = 1.0  # ... the hand/head ratio test capped here (hair: ~0; hands mostly skin
+# against a head mostly hair must not exclude the face)
 MIN_PART_SHARE = 0.01  # a skin mode holds at least this share of head and of hand pixels
 AMBIGUOUS = 0.05  # a class holding this share of another part's pixels needs position rules
 RING_PX = 3  # background ring outside the silhouettes, pixels
@@ -388,7 +390,9 @@ def skin_cluster(head: np.ndarray, hand: np.ndarray, other: np.ndarray) -> dict:
     # the bins like the best mode: hands hold them about as much as in the mode (not
     # hair: in the head only) and they are as enriched in the hand region (not
     # clothing), within a factor ``BIN_FACTOR``
-    rho = fk[j] / max(fh[j], 1e-12)
+    # skin shaded differently (a lit and a shadowed face, hands) is several modes, all
+    # enriched alike: those with half the best one's score and enrichment join it
+    rho = min(fk[j] / max(fh[j], 1e-12), RHO_CAP)
     shared = shared.ravel()
     peak = shared[lab == j + 1].max()
     sel = ((shared > BIN_LEVEL * peak) & (uk >= rho / BIN_FACTOR * uh)
