@@ -521,31 +521,3 @@ def test_body_calibration_ignores_ghosts_and_far_blobs():
     loose = fit(vol2, seg2, np.inf)
     assert np.abs(gated).max() < 0.1, dict(zip(SEGMENTS, gated, strict=True))
     assert np.abs(loose).max() > np.abs(gated).max() + 0.05
-
-
-def test_resolve_sides_labels_feet_by_the_hips_not_by_crossed_legs() -> None:
-    """Legs that crossed once (predicted right foot on the left) must not relabel correct
-    foot blobs to fit the crossing; a tracker's swap is still undone; feet close together
-    along the hips' axis fall back to the predicted ends; hands always do."""
-    from framework.data import PARTS
-    from plugins.pose.cues import resolve_sides
-
-    hips = np.array([[0.0, -0.1, 0.9], [0.0, 0.1, 0.9]])  # right hip at -y: facing +x
-    right, left = np.array([0.0, -0.1, 0.05]), np.array([0.0, 0.1, 0.05])
-    crossed = np.zeros((5, 3))
-    crossed[PARTS.index("right_foot")] = left
-    crossed[PARTS.index("left_foot")] = right
-    blobs = {"right_foot": right, "left_foot": left}
-    # without the hips the crossed prediction swaps the correct blobs
-    assert np.array_equal(resolve_sides(blobs, crossed)["right_foot"], left)
-    out = resolve_sides(blobs, crossed, hips)
-    assert np.array_equal(out["right_foot"], right) and np.array_equal(out["left_foot"], left)
-    swapped = {"right_foot": left, "left_foot": right}
-    out = resolve_sides(swapped, crossed, hips)  # a swap by the tracker is undone
-    assert np.array_equal(out["right_foot"], right)
-    near = {"right_foot": np.array([0.2, -0.03, 0.05]), "left_foot": np.array([-0.2, 0.03, 0.05])}
-    pred = np.zeros((5, 3))
-    pred[PARTS.index("right_foot")] = near["left_foot"]
-    pred[PARTS.index("left_foot")] = near["right_foot"]
-    out = resolve_sides(near, pred, hips)  # 6 cm apart sideways: the prediction decides
-    assert np.array_equal(out["right_foot"], near["left_foot"])

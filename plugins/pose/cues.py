@@ -306,33 +306,12 @@ def person_cues(result: FrameResult, person: int, need_field: bool, need_silhoue
     return PersonCues(person, centers, fld, sil, blobs, top)
 
 
-SIDE_MARGIN = 0.1
-"""Metres: a foot pair this far apart along the hips' right-left axis is labelled by
-side (``resolve_sides``)."""
-
-
-def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray,
-                  hips: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray) -> dict[str, np.ndarray]:
     """Swap a right/left hand (foot) blob pair when the swapped labels fit the predicted
     limb ends [5,3] (``PARTS`` order) better: blob trackers swap sides during contact and
-    crossings, and a swapped foot pair would cross the legs.
-
-    With ``hips`` ([2,3] metres: right, left hip of the torso just found), a foot pair
-    more than ``SIDE_MARGIN`` apart along the hips' horizontal right-left axis is
-    labelled by side instead: otherwise legs that crossed once (a wrong foot blob in a
-    contact frame) relabel the correct blobs to fit the crossing and stay crossed."""
+    crossings, and a swapped foot pair would cross the legs."""
     out = dict(blobs)
-    pairs = [("right_hand", "left_hand"), ("right_foot", "left_foot")]
-    if hips is not None and "right_foot" in out and "left_foot" in out:
-        axis = (np.asarray(hips[0], float) - np.asarray(hips[1], float))[:2]
-        norm = float(np.linalg.norm(axis))
-        side = (float((out["right_foot"][:2] - out["left_foot"][:2]) @ axis) / norm
-                if norm > 1e-6 else 0.0)
-        if abs(side) > SIDE_MARGIN:
-            if side < 0:
-                out["right_foot"], out["left_foot"] = out["left_foot"], out["right_foot"]
-            pairs.pop()
-    for r, left in pairs:
+    for r, left in (("right_hand", "left_hand"), ("right_foot", "left_foot")):
         if r in out and left in out:
             pr, pl = predicted[PARTS.index(r)], predicted[PARTS.index(left)]
             straight = np.linalg.norm(pr - out[r]) + np.linalg.norm(pl - out[left])

@@ -107,7 +107,7 @@ from framework.config_check import PositiveInt
 from framework.data import PARTS, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
-from framework.skeleton import DOF_GROUPS, JOINT_NAMES
+from framework.skeleton import DOF_GROUPS
 from framework.stages import FrameResult
 from plugins.pose import kernels as compiled
 from plugins.pose.annealing import (
@@ -154,7 +154,6 @@ _TORSO_CAPS = capsule_indices(("torso",))  # the collision partner of every limb
 _HEAD_CAP = int(capsule_indices(("head",))[0])
 assert TORSO_CAPSULES[-1] == "head"  # _reach reads the torso group's last points
 HAND_PARTS = ("right_hand", "left_hand")
-_HIPS = [JOINT_NAMES.index("right_hip"), JOINT_NAMES.index("left_hip")]
 #: ``auto`` reach weight by camera count (linear in between, the end values beyond).
 #: Measured (pose.mpjpe_mm): four corner cameras, studio handshake, seeds 0-2, 37.5 -> 35.3
 #: with the reach costs (and the stature kept); seed 0 at four cameras, handshake /
@@ -613,9 +612,8 @@ class ParticleFilterPose(PersonPoseStage):
                 if not init:
                     # label the hand/foot blobs by the limbs they fit best (not when
                     # initialising: the labels are what tells front from back)
-                    pos = np.asarray(frames[1]).reshape(-1, 3)[-len(JOINT_NAMES):]
                     cues = replace(cues, blobs=resolve_sides(
-                        cues.blobs, st.sk.blob_points(base, frames), pos[_HIPS]))
+                        cues.blobs, st.sk.blob_points(base, frames)))
             groups = [g for level in levels for g in st.groups[level]]
             base, cost, shape = self._search(st, cues, base, groups, levels[0], init, frames)
             total += float(np.sum(cost))
