@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate everything in experiments/results/ that REPORT.md cites, from the repository
-# root: bash experiments/regenerate.sh [accuracy|sweeps|timing|all]  (default: all).
+# root: bash experiments/regenerate.sh [accuracy|sweeps|offstudio|timing|all]  (default: all).
 # Accuracy and sweeps first; the timing scripts last, on an otherwise idle machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,6 +39,15 @@ if [ "$what" = sweeps ] || [ "$what" = all ]; then
   sweep noise_sweep segmentation.voxel_accuracy blobs.part_accuracy pose.mpjpe_mm
   sweep noise_sweep_background silhouette.iou reconstruction.excess \
     segmentation.voxel_accuracy pose.mpjpe_mm -- silhouette=background
+fi
+if [ "$what" = offstudio ] || [ "$what" = all ]; then
+  # the varied studio (both blob plugins), four-camera rigs, the real recording
+  $PY experiments/generalisation.py --quick --no-sheet --tag quick
+  $PY experiments/generalisation.py --quick --no-sheet --pipeline silhouette=background \
+    blobs=keypoints --set dataset.keypoints.format=halpe26 --tag quick_keypoints
+  $PY experiments/few_cameras.py --frames 20 --variants base --rigs 4:ring 4:corners \
+    --seeds 0 1 2 --tag reach
+  $PY experiments/real_recording.py
 fi
 if [ "$what" = timing ] || [ "$what" = all ]; then
   $PY experiments/paper/table1.py
