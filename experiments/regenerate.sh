@@ -47,6 +47,8 @@ if [ "$what" = offstudio ] || [ "$what" = all ]; then
     blobs=keypoints --set dataset.keypoints.format=halpe26 --tag quick_keypoints
   $PY experiments/few_cameras.py --frames 20 --variants base --rigs 4:ring 4:corners \
     --seeds 0 1 2 --tag reach
+  $PY experiments/few_cameras.py --frames 20 --variants base --rigs 4:ring 5:ring 6:ring \
+    8:ring 12:ring 4:corners 4:half 4:wall --tag counts
   $PY experiments/real_recording.py
 fi
 if [ "$what" = timing ] || [ "$what" = all ]; then

@@ -159,10 +159,10 @@ def test_calibration_keeps_the_stature():
 
 
 def test_reach_auto_by_camera_count():
-    """``reach: auto`` is on with at most four cameras and off from five on (tighter
+    """``reach: auto`` is on with at most five cameras and off from six on (tighter
     hulls), where the costs are the reach-free ones exactly."""
     assert (auto_reach(3), auto_reach(4), auto_reach(5), auto_reach(6), auto_reach(16)) == (
-        1.0, 1.0, 0.0, 0.0, 0.0)
+        1.0, 1.0, 1.0, 0.0, 0.0)
     info = SequenceInfo("test", 1, 10.0, BOUNDS)
     for n, want in ((4, 1.0), (6, 0.0), (8, 0.0)):
         pf = ParticleFilterPose(heights=[SK.height], face_target="face", head_refine=False)

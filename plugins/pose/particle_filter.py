@@ -155,13 +155,11 @@ _HEAD_CAP = int(capsule_indices(("head",))[0])
 assert TORSO_CAPSULES[-1] == "head"  # _reach reads the torso group's last points
 HAND_PARTS = ("right_hand", "left_hand")
 #: ``auto`` reach weight by camera count (linear in between, the end values beyond).
-#: Measured (pose.mpjpe_mm): four corner cameras, studio handshake, seeds 0-2, 37.5 -> 35.3
-#: with the reach costs (and the stature kept); seed 0 at four cameras, handshake /
-#: shoulder touch / kick / CMU: ring 162.2 / 114.2 / 187.0 / 49.0 -> 56.9 / 81.0 / 69.9 /
-#: 45.0, corners 37.1 / 64.8 / 42.8 / 44.9 -> 35.7 / 57.9 / 34.9 / 41.5; the real
-#: four-camera take stands up. At six cameras (weight 0.5) they cost 34.4 -> 42.9 mm on the
-#: shoulder touch and 38.0 -> 44.4 on the CMU handshake, so they are off from five on.
-AUTO_REACH: dict[int, float] = {4: 1.0, 5: 0.0}
+#: Measured (pose.mpjpe_mm, ``reach_slack`` 1; handshake / shoulder touch / kick / CMU,
+#: first 20 frames, seeds 0-2): five ring cameras 96.9 / 52.5 / 52.5 / 41.8 without the
+#: costs, 31.1 / 58.0 / 32.5 / 41.2 with them; at six ring cameras (seed 0) they cost
+#: 30.4 -> 32.3 mm on the mean of the four, so they are off from six on.
+AUTO_REACH: dict[int, float] = {5: 1.0, 6: 0.0}
 _HEAD_TOP = Skeleton.joint_index("head_top")  # its offset: head centre to head top
 LOW_VOXELS = 120  # low voxels the leg levels must explain (a fixed stride subsample)
 LEG_LIMBS = ("right_leg", "left_leg")
@@ -253,7 +251,7 @@ class ParticleFilterPose(PersonPoseStage):
             :meth:`_reach`): the top of the head to the top of the person's voxels (torso
             level; not on a frame with a hand blob up there), the lower sole to their
             bottom (leg level); voxels; 0 = off. ``auto``: by the camera count
-            (``AUTO_REACH``: on with at most four cameras, off from five).
+            (``AUTO_REACH``: on with at most five cameras, off from six).
             Where it is on, the first-frame calibration also keeps the person's stature
             (``calibrate_skeleton``'s ``stature``).
         reach_slack: voxels of those gaps that cost nothing (a few-camera hull's top
@@ -826,7 +824,7 @@ class ParticleFilterPose(PersonPoseStage):
             per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
         costs, shapes, gaps = tab.costs(per_point, att, blob_att, targets, self.blob_sigma,
                                         self.blob_weight, self.blob_cap)
-        if self.reach:  # off (the default from 5 cameras on): no per-group slices
+        if self.reach:  # off (the default from 6 cameras on): no per-group slices
             reach = self._reach(st, cues, groups, [pts[:, a:a + c] for a, c in
                                                    zip(tab.starts, tab.counts, strict=True)])
             costs = [c if extra is None else c + self.reach * extra
