@@ -93,7 +93,24 @@ def projection_fn(data, vis, **over):
 
     def f(fr):
         return st.masks(fr["volume"], fr["segmentation"], fr["silhouettes"], fr["images"])
+    f.stage = st
     return f
+
+
+def steps(fns: dict, frames: list, reps: int) -> None:
+    """Median ms of each step of ``Visible.timings`` (setup, rays, colours, cut, write),
+    old and new called alternately on the same frames, and the old/new ratios."""
+    ms = {k: {} for k in fns}
+    for _ in range(reps):
+        for fr in frames:
+            for k, f in fns.items():
+                f(fr)
+                for step, v in f.stage.timings.items():
+                    ms[k].setdefault(step, []).append(v)
+    old, new = (k for k in fns)
+    for step in ms[old]:
+        a, b = float(np.median(ms[old][step])), float(np.median(ms[new][step]))
+        print(f"{step:8s} old {a:7.2f} ms  new {b:7.2f} ms  old/new {a / max(b, 1e-9):5.2f}x")
 
 
 def cues_fn(data, cues_mod):
@@ -141,6 +158,7 @@ def main() -> None:
     ap.add_argument("--what", default="projection,cues")
     ap.add_argument("--threads", type=int, default=None, help="projection.threads")
     ap.add_argument("--rev", default=None, help="write --ref from this git revision first")
+    ap.add_argument("--steps", action="store_true", help="also per-step projection ratios")
     a = ap.parse_args()
     if a.rev:
         make_ref(Path(a.ref), a.rev)
@@ -184,6 +202,8 @@ def main() -> None:
         pr.disable()
         pstats.Stats(pr).sort_stats("tottime").print_stats(35)
         return
+    if a.steps:
+        steps({k: f for k, f in fns.items() if k.startswith("projection")}, frames, a.reps)
     med = alternate(fns, frames, a.reps)
     for k, v in med.items():
         print(f"{k:18s} {v:7.2f} ms")

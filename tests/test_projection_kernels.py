@@ -282,3 +282,167 @@ def test_disc_window_equals_cv2_dilate(element):
                                True)
         np.testing.assert_array_equal(got, full[y0:y0 + h, x0:x0 + w] & sil[y0:y0 + h,
                                                                             x0:x0 + w])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_row_kernels_equal_their_references(seed):
+    """The row kernels (``*_rows``, ``crossed_count_box``) give the bits of the kernels
+    they replace, on random crops of three persons (one possibly out of view)."""
+    rng = np.random.default_rng(100 + seed)
+    h, w, P = 47, 61, 3
+    pers = np.array([1, 2, 5], np.int64)
+    inside = rng.random((h, w)) < 0.7
+    for _ in range(12):  # box layouts: apart, overlapping, nested, out of view
+        boxes = np.full((P, 4), -1, np.int64)
+        for k in range(P):
+            if (seed == 3 and k == 1) or rng.random() < 0.15:
+                continue  # out of view
+            x0, y0 = rng.integers(0, w - 5), rng.integers(0, h - 5)
+            boxes[k] = (x0, y0, rng.integers(x0 + 1, w + 1), rng.integers(y0 + 1, h + 1))
+        for sil in (True, False):
+            want = kern.crop_labels(inside, sil, boxes, pers)
+            got = kern.crop_labels_rows(inside, sil, boxes, pers)
+            assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+    crops = (rng.random((P, h, w)) < 0.3).astype(np.uint8)
+    crops[:, : h // 3] = 0  # empty rows
+    assert np.array_equal(kern.missed_rows(inside, crops), kern.missed(inside, crops))
+    amb = np.where(rng.random((h, w)) < 0.1, rng.choice(pers, (h, w)), 0).astype(np.int16)
+    want = kern.owners(crops, amb)
+    got = kern.owners_rows(crops, amb)
+    assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+    single, own, _ = got
+    has = own[:, 1] > 0
+    # distances finite in a window per person, inf elsewhere (``_distances``)
+    dist = np.full((P, h, w), np.inf, np.float32)
+    windows = np.zeros((P, 4), np.int64)
+    for k in range(P):
+        r0, c0 = rng.integers(0, h // 2), rng.integers(0, w // 2)
+        r1, c1 = rng.integers(r0 + 1, h + 1), rng.integers(c0 + 1, w + 1)
+        dist[k, r0:r1, c0:c1] = rng.integers(0, 12, (r1 - r0, c1 - c0)) * 0.955
+        windows[k] = (r0, r1, c0, c1)
+    image = rng.integers(0, 256, (h + 9, w + 13, 3), dtype=np.uint8)
+    y0, x0 = 4, 7
+    want = np.zeros((P, 8 ** 3))
+    kern.sure_hists(image[y0:y0 + h, x0:x0 + w], single, amb, dist, has, 4.0, 8, want)
+    got = np.zeros((P, 8 ** 3))
+    kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, has, own, 4.0, 8, got)
+    assert want.sum() > 0 and np.array_equal(want, got)
+    for ka, kb in ((0, 1), (2, 0)):
+        a, b = int(pers[ka]), int(pers[kb])
+        want = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb], dist[ka],
+                                dist[kb], amb, a, b, 4.0)
+        got = kern.refine_band_rows(crops[ka], crops[kb], single[ka], single[kb], dist[ka],
+                                    dist[kb], amb, a, b, 4.0)
+        assert np.array_equal(want[0], got[0]) and want[1:] == got[1:]
+        assert np.array_equal(kern.crossed_count(amb, single[ka], 6),
+                              kern.crossed_count_box(amb, single[ka], 6, own[ka]))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_distance_windows_give_the_full_crop_comparisons(seed):
+    """``_distances``' windowed chamfer distances (each person's own-pixel box grown by
+    the reach, met with the hull of the others' boxes, grown by the reach) give the sure
+    histograms and the refinement band of the crop-sized distances: the same comparisons
+    with ``band_px`` wherever they are read."""
+    import cv2
+
+    rng = np.random.default_rng(200 + seed)
+    h, w, P = 150, 190, 3
+    yy, xx = np.mgrid[:h, :w]
+    crops = np.zeros((P, h, w), np.uint8)
+    for k in range(P):  # each person a few discs, near or touching the others
+        for _ in range(3):
+            cy, cx, r = rng.integers(20, h - 20), rng.integers(20, w - 20), rng.integers(6, 30)
+            crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] = 1
+    amb = np.where(rng.random((h, w)) < 0.05, rng.integers(1, P + 1, (h, w)), 0).astype(np.int16)
+    single, own, _ = kern.owners_rows(crops, amb)
+    has = own[:, 1] > 0
+    st = Visible(band_px=int(rng.integers(3, 25)))
+    dist, windows = st._distances(single, own, has)
+    for k in range(P):  # outside its window a distance is never read: make it NaN
+        r0, r1, c0, c1 = windows[k]
+        inner = dist[k, r0:r1, c0:c1].copy()
+        dist[k] = np.nan
+        dist[k, r0:r1, c0:c1] = inner
+    full = np.stack([cv2.distanceTransform(np.logical_not(single[k]).view(np.uint8),
+                                           cv2.DIST_L2, 3) for k in range(P)])
+    image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    band = float(st.band_px)
+    want = np.zeros((P, 8 ** 3))
+    kern.sure_hists(image, single, amb, full, has, band, 8, want)
+    got = np.zeros((P, 8 ** 3))
+    kern.sure_hists_rows(image, 0, 0, single, amb, dist, windows, has, own, band, 8, got)
+    assert want.sum() > 0 and np.array_equal(want, got)
+    for ka in range(P):
+        for kb in range(P):
+            if ka != kb:
+                a, b = ka + 1, kb + 1
+                ref = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb], full[ka],
+                                       full[kb], amb, a, b, band)
+                out = kern.refine_band_win(crops[ka], crops[kb], single[ka], single[kb],
+                                           dist[ka], dist[kb], windows[ka], windows[kb],
+                                           amb, a, b, band)
+                assert np.array_equal(ref[0], out[0]) and ref[1:] == out[1:]
+
+
+@pytest.mark.parametrize("dual", [False, True])
+def test_cast_rays_grid_equals_cast_rays(dual):
+    """``cast_rays_grid`` (face bits read from one byte grid) gives the bits of
+    ``cast_rays`` on rays through silhouette pixels and anywhere, with and without the
+    crossing walk."""
+    rig, volume, seg, sil, _ = _random_scene(4, dual=dual)
+    lo, hi = volume.box()
+    local = (volume.indices - lo).astype(np.int64)
+    rows, faces = kern.voxel_grid(local, (hi - lo).astype(np.int64))
+    fgrid = kern.face_grid(local, faces, rows.shape)
+    assert np.array_equal(fgrid, np.where(rows >= 0, faces[np.maximum(rows, 0)], 0))
+    pers = np.array(seg.persons, np.int64)
+    boxes = kern.label_boxes(local, seg.labels, pers)
+    secondary = (np.zeros_like(seg.labels) if seg.secondary is None
+                 else seg.secondary.astype(np.int16))
+    rng = np.random.default_rng(9)
+    grid_origin = volume.origin + (lo - 1) * volume.voxel_size
+    for v, cam in enumerate(rig):
+        yy, xx = np.nonzero(sil[v])
+        px = np.concatenate([np.stack([xx, yy], 1),
+                             np.stack([rng.integers(0, cam.width, 500),
+                                       rng.integers(0, cam.height, 500)], 1)])
+        _, d = cam.ray(px.astype(float))
+        dirs = d.astype(np.float32)
+        origin = cam.center.astype(np.float32)
+        for crossing in (False, True):
+            want = kern.cast_rays(origin, dirs, grid_origin, volume.voxel_size, rows, faces,
+                                  seg.labels, secondary, pers, boxes, 0.4, crossing)
+            got = kern.cast_rays_grid(origin, dirs, grid_origin, volume.voxel_size, rows,
+                                      fgrid, seg.labels, secondary, pers, boxes, 0.4,
+                                      crossing)
+            assert want[0].any()
+            assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+
+
+def test_pixel_directions_equal_the_numpy_directions():
+    """``_directions_crop`` (``kern.pixel_directions`` in undistorted views) gives the bits
+    of ``_directions`` on every pixel of a skewed, off-centre camera and of ring cameras,
+    distorted ones (the numpy path) among them."""
+    from framework.geometry import Camera, CameraRig
+
+    rng = np.random.default_rng(12)
+    K = np.array([[612.3, 0.7, 318.9], [0.0, 605.1, 241.3], [0.0, 0.0, 1.0]])
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    rigs = [CameraRig([Camera("skew", K, np.zeros(5), R, rng.normal(size=3), 640, 480)]),
+            ring_cameras(n=3, size=(160, 120), focal=150.0),
+            ring_cameras(n=2, size=(160, 120), focal=150.0,
+                         dist=(-0.12, 0.03, 0.001, -0.001, 0.0))]
+    for rig in rigs:
+        st = Visible()
+        st.prepare(rig, INFO)
+        for v, cam in enumerate(rig):
+            yy, xx = np.mgrid[:cam.height, :cam.width]
+            px = np.stack([xx.ravel(), yy.ravel()], 1).astype(np.int64)
+            x0, y0 = np.int64(rng.integers(0, 40)), np.int64(rng.integers(0, 30))
+            local = px[(px[:, 0] >= x0) & (px[:, 1] >= y0)] - (x0, y0)
+            want = st._directions(v, local + (x0, y0))
+            got = st._directions_crop(v, local, x0, y0)
+            assert got.dtype == want.dtype == np.float32
+            assert np.array_equal(got, want), v

@@ -13,6 +13,10 @@ on two threads:
   lies inside its own cell, so the first cell along the ray with a hit holds the first hit.
 - ``single_owner``, ``colour_hist``: the pixels one person holds alone, and colour
   histograms of masked pixels (``_single``, ``np.bincount(_codes(...))``).
+- ``*_rows``, ``crossed_count_box``, ``refine_band_win``, ``cast_rays_grid``: what the
+  path runs; the same bits as the kernels of the same stem (kept as their references),
+  row by row over the boxes and windows where their pixels lie.
+- ``pixel_directions``: the undistorted ray directions of ``Visible._directions``.
 
 Arithmetic: the boxes repeat ``Camera.project_with_depth``'s formula in float64 (the
 numpy matrix product may sum in another order, so a box edge can move only where a
@@ -299,6 +303,126 @@ def cast_rays(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray,
             sec[r] = secondary[first]
             amb[r] = other
     return prim, sec, amb
+
+
+@numba.njit(**_JIT)
+def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray,
+                   voxel_size: float, rows: np.ndarray, fgrid: np.ndarray,
+                   labels: np.ndarray,
+              secondary: np.ndarray, persons: np.ndarray, boxes: np.ndarray, inset: float,
+              crossing: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``cast_rays`` reading the exposed-face bits from fgrid [X+2,Y+2,Z+2] uint8
+    (``face_grid``: the bits of ``faces`` at each voxel's cell, 0 elsewhere) rather than
+    rows then faces: the same walk and the same tests, one byte per cell visited (a grid
+    a quarter the size of ``rows``, which is read only at the cells with faces)."""
+    n = dirs.shape[0]
+    prim = np.zeros(n, np.int16)
+    sec = np.zeros(n, np.int16)
+    amb = np.zeros(n, np.int16)
+    nx, ny, nz = rows.shape
+    q = np.empty(3)
+    d = np.empty(3)
+    for a in range(3):
+        q[a] = (np.float64(origin[a]) - grid_origin[a]) / voxel_size
+    qx, qy, qz = q[0], q[1], q[2]
+    # occupied cells are 1..n-2 on each axis
+    glo = np.ones(3)
+    ghi = np.array([nx - 1.0, ny - 1.0, nz - 1.0])
+    for r in range(n):
+        for a in range(3):
+            d[a] = np.float64(dirs[r, a])
+        dx, dy, dz = d[0], d[1], d[2]
+        t_in, t_out = _slab(q, d, glo, ghi)
+        if not t_in <= t_out:
+            continue
+        first = -1
+        other = 0
+        target = -1
+        t_stop = t_out
+        while True:  # one DDA walk from t_in to t_stop
+            # start cell and Amanatides-Woo steps at t_in
+            i = min(max(int(np.floor(qx + t_in * dx)), 1), nx - 2)
+            j = min(max(int(np.floor(qy + t_in * dy)), 1), ny - 2)
+            k = min(max(int(np.floor(qz + t_in * dz)), 1), nz - 2)
+            si = 1 if dx > 0 else (-1 if dx < 0 else 0)
+            sj = 1 if dy > 0 else (-1 if dy < 0 else 0)
+            sk = 1 if dz > 0 else (-1 if dz < 0 else 0)
+            tx = (i + (si > 0) - qx) / dx if si != 0 else np.inf
+            ty = (j + (sj > 0) - qy) / dy if sj != 0 else np.inf
+            tz = (k + (sk > 0) - qz) / dz if sk != 0 else np.inf
+            ddx = abs(1.0 / dx) if si != 0 else np.inf
+            ddy = abs(1.0 / dy) if sj != 0 else np.inf
+            ddz = abs(1.0 / dz) if sk != 0 else np.inf
+            restart = False
+            while True:
+                fb = fgrid[i, j, k]
+                if fb != 0:
+                    row = rows[i, j, k]
+                    t = _cell_hit(qx, qy, qz, dx, dy, dz, i, j, k, fb, inset)
+                    if t < np.inf:
+                        if first < 0:
+                            first = row
+                            if not crossing:
+                                break
+                            target = persons[0] if persons[0] != labels[row] else (
+                                persons[1] if persons.shape[0] > 1 else -1)
+                            # from here on only the other persons' boxes matter
+                            t_in, t_stop = np.inf, -np.inf
+                            for p in range(persons.shape[0]):
+                                if persons[p] == labels[row]:
+                                    continue
+                                a_in, a_out = _slab(q, d, boxes[p, :3], boxes[p, 3:])
+                                if a_in <= a_out and a_out > t:
+                                    t_in = min(t_in, max(a_in, t))
+                                    t_stop = max(t_stop, a_out)
+                            if not t_in <= t_stop:
+                                break
+                            restart = True
+                            break
+                        lab = labels[row]
+                        if lab != 0 and lab != labels[first] and (other == 0 or lab < other):
+                            other = lab
+                            if other == target:
+                                break  # the lowest possible
+                # next cell: across the nearest cell wall
+                if tx <= ty and tx <= tz:
+                    if tx > t_stop:
+                        break
+                    i += si
+                    if i < 1 or i > nx - 2:
+                        break
+                    tx += ddx
+                elif ty <= tz:
+                    if ty > t_stop:
+                        break
+                    j += sj
+                    if j < 1 or j > ny - 2:
+                        break
+                    ty += ddy
+                else:
+                    if tz > t_stop:
+                        break
+                    k += sk
+                    if k < 1 or k > nz - 2:
+                        break
+                    tz += ddz
+            if not restart:
+                break
+        if first >= 0:
+            prim[r] = labels[first]
+            sec[r] = secondary[first]
+            amb[r] = other
+    return prim, sec, amb
+
+
+@numba.njit(**_JIT)
+def face_grid(local: np.ndarray, faces: np.ndarray, shape: tuple) -> np.ndarray:
+    """uint8 grid of ``voxel_grid``'s rows' shape: faces[m] at the cell of voxel m
+    (local [M,3], as for ``voxel_grid``), 0 elsewhere."""
+    out = np.zeros(shape, np.uint8)
+    for m in range(local.shape[0]):
+        out[local[m, 0] + 1, local[m, 1] + 1, local[m, 2] + 1] = faces[m]
+    return out
 
 
 @numba.njit(**_JIT)
@@ -737,3 +861,343 @@ def camera_view_pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, width: i
             if z < near:
                 near = z
     return px, ok, near
+
+
+# Row kernels: the same outputs as ``crop_labels``, ``missed``, ``owners``, ``sure_hists``,
+# ``refine_band`` and ``crossed_count`` above (kept as their references, tests compare
+# them bit for bit), computed row by row on row slices whose loops start at 0 (so LLVM
+# drops numba's negative-index wraparound and vectorises the byte loops) and only over
+# the boxes where their pixels can lie.
+
+
+@numba.njit(**_JIT)
+def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
+                     persons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``crop_labels``, row by row: a one-row count of the boxes over the row, each box's
+    row of its plane set where the count is 1 (inside the silhouette), and the pixels
+    counted twice or more collected from the span where two boxes meet."""
+    h, w = inside.shape
+    P = persons.shape[0]
+    crops = np.zeros((P, h, w), np.uint8)
+    # at most: pixels in two boxes (with silhouettes; every box pixel without)
+    bound = 0
+    for k in range(P):
+        if boxes[k, 2] < 0:
+            continue
+        if not silhouettes:
+            bound += (boxes[k, 2] - boxes[k, 0]) * (boxes[k, 3] - boxes[k, 1])
+            continue
+        for j in range(k + 1, P):
+            if boxes[j, 2] < 0:
+                continue
+            bw = min(boxes[k, 2], boxes[j, 2]) - max(boxes[k, 0], boxes[j, 0])
+            bh = min(boxes[k, 3], boxes[j, 3]) - max(boxes[k, 1], boxes[j, 1])
+            if bw > 0 and bh > 0:
+                bound += bw * bh
+    px = np.empty((bound, 2), np.int64)
+    cover = np.zeros(w, np.int32)
+    r = 0
+    for y in range(h):
+        lo, hi, nk = w, 0, 0
+        # where two boxes of this row meet: from the lowest pairwise start to the
+        # highest pairwise end
+        mlo, mhi = w, 0
+        for k in range(P):
+            if boxes[k, 2] >= 0 and boxes[k, 1] <= y < boxes[k, 3]:
+                nk += 1
+                lo, hi = min(lo, boxes[k, 0]), max(hi, boxes[k, 2])
+                for j in range(k + 1, P):
+                    if boxes[j, 2] >= 0 and boxes[j, 1] <= y < boxes[j, 3]:
+                        a0 = max(boxes[k, 0], boxes[j, 0])
+                        a1 = min(boxes[k, 2], boxes[j, 2])
+                        if a0 < a1:
+                            mlo, mhi = min(mlo, a0), max(mhi, a1)
+        if nk == 0:
+            continue
+        if not silhouettes:
+            for x in range(lo, hi):
+                cover[x] = 0
+            for k in range(P):
+                if boxes[k, 2] >= 0 and boxes[k, 1] <= y < boxes[k, 3]:
+                    c = cover[boxes[k, 0]:boxes[k, 2]]
+                    for x in range(c.shape[0]):
+                        c[x] = 1
+            for x in range(lo, hi):
+                if cover[x] > 0:
+                    px[r, 0] = x
+                    px[r, 1] = y
+                    r += 1
+            continue
+        if nk == 1:  # one box: its row is the silhouette's
+            for k in range(P):
+                if boxes[k, 2] >= 0 and boxes[k, 1] <= y < boxes[k, 3]:
+                    x0, x1 = boxes[k, 0], boxes[k, 2]
+                    c = crops[k, y, x0:x1]
+                    ins = inside[y, x0:x1]
+                    for x in range(c.shape[0]):
+                        c[x] = ins[x]
+            continue
+        cv = cover[lo:hi]
+        for x in range(cv.shape[0]):
+            cv[x] = 0
+        for k in range(P):
+            if boxes[k, 2] >= 0 and boxes[k, 1] <= y < boxes[k, 3]:
+                c = cover[boxes[k, 0]:boxes[k, 2]]
+                for x in range(c.shape[0]):
+                    c[x] += 1
+        for k in range(P):
+            if boxes[k, 2] >= 0 and boxes[k, 1] <= y < boxes[k, 3]:
+                x0, x1 = boxes[k, 0], boxes[k, 2]
+                c = crops[k, y, x0:x1]
+                ins = inside[y, x0:x1]
+                cb = cover[x0:x1]
+                for x in range(c.shape[0]):
+                    c[x] = ins[x] & (cb[x] == 1)
+        if mlo < mhi:
+            ins = inside[y, mlo:mhi]
+            cb = cover[mlo:mhi]
+            for x in range(cb.shape[0]):
+                if ins[x] and cb[x] > 1:
+                    px[r, 0] = mlo + x
+                    px[r, 1] = y
+                    r += 1
+    return crops, px[:r]
+
+
+@numba.njit(**_JIT)
+def missed_rows(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
+    """``missed``: a one-row count of the holders, then the free silhouette pixels."""
+    P, h, w = crops.shape
+    cnt = np.empty(w, np.int32)
+    free = np.empty(w, np.bool_)
+    total = 0
+    for y in range(h):  # first pass: how many
+        ins = inside[y]
+        for x in range(w):
+            cnt[x] = 0
+        for k in range(P):
+            c = crops[k, y]
+            for x in range(w):
+                cnt[x] += c[x] != 0
+        for x in range(w):
+            total += ins[x] & (cnt[x] == 0)
+    px = np.empty((total, 2), np.int64)
+    if total == 0:
+        return px
+    r = 0
+    for y in range(h):
+        ins = inside[y]
+        for x in range(w):
+            cnt[x] = 0
+        for k in range(P):
+            c = crops[k, y]
+            for x in range(w):
+                cnt[x] += c[x] != 0
+        any_ = False
+        for x in range(w):
+            f = ins[x] & (cnt[x] == 0)
+            free[x] = f
+            any_ |= f
+        if any_:
+            for x in range(w):
+                if free[x]:
+                    px[r, 0] = x
+                    px[r, 1] = y
+                    r += 1
+    return px
+
+
+@numba.njit(**_JIT)
+def owners_rows(crops: np.ndarray, ambiguous: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``owners``: per row, the holder count, then each person's sole pixels and their
+    first and last column."""
+    P, h, w = crops.shape
+    single = np.empty((P, h, w), np.bool_)
+    boxes = np.zeros((P, 4), np.int64)
+    boxes[:, 0] = h
+    boxes[:, 2] = w
+    cnt = np.empty(w, np.int32)
+    top = 0
+    for y in range(h):
+        a = ambiguous[y]
+        for x in range(w):
+            top = max(top, np.int64(a[x]))
+        for x in range(w):
+            cnt[x] = 0
+        for k in range(P):
+            c = crops[k, y]
+            for x in range(w):
+                cnt[x] += c[x] != 0
+        for k in range(P):
+            c = crops[k, y]
+            s = single[k, y]
+            first, last = w, -1
+            for x in range(w):
+                v = (c[x] != 0) & (cnt[x] == 1)
+                s[x] = v
+                first = min(first, x if v else w)
+                last = max(last, x if v else -1)
+            if last >= 0:
+                boxes[k, 0] = min(boxes[k, 0], y)
+                boxes[k, 1] = max(boxes[k, 1], y + 1)
+                boxes[k, 2] = min(boxes[k, 2], first)
+                boxes[k, 3] = max(boxes[k, 3], last + 1)
+    seen = np.zeros(top + 1, np.bool_)
+    if top > 0:
+        for y in range(h):
+            a = ambiguous[y]
+            for x in range(w):
+                seen[a[x]] = True
+    seen[0] = False
+    return single, boxes, np.flatnonzero(seen)
+
+
+@numba.njit(**_JIT)
+def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
+                    ambiguous: np.ndarray, dist: np.ndarray, windows: np.ndarray,
+                    present: np.ndarray, boxes: np.ndarray, band: float, bins: int,
+                    hist: np.ndarray) -> None:
+    """``sure_hists`` of the crop at (y0, x0) of image [H,W,3] uint8, over each present
+    person's own-pixel box only (boxes [P,4] r0, r1, c0, c1 of ``owners``: no pixel of
+    ``single[k]`` lies outside it), reading dist[j] only inside person j's window
+    (windows [P,4] r0, r1, c0, c1, crop coordinates: dist is inf outside it, farther than
+    any finite ``band``). The sure test of a row goes into a one-row buffer, then the
+    sure pixels' bins are counted, by per-channel tables of ``colour_bin``'s terms."""
+    P = single.shape[0]
+    ok = np.empty(single.shape[2], np.bool_)
+    lut = np.empty((3, 256), np.int64)
+    for c in range(256):
+        q = (np.int64(c) * bins) >> 8
+        lut[0, c] = q * bins * bins
+        lut[1, c] = q * bins
+        lut[2, c] = q
+    for k in range(P):
+        if not present[k]:
+            continue
+        r0, r1, c0, c1 = boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3]
+        if r1 <= r0:
+            continue
+        n = c1 - c0
+        okv = ok[:n]
+        hk = hist[k]
+        for y in range(r0, r1):
+            s = single[k, y, c0:c1]
+            a = ambiguous[y, c0:c1]
+            for x in range(n):
+                okv[x] = s[x] & (a[x] == 0)
+            for j in range(P):
+                if j == k or not present[j]:
+                    continue
+                if not (windows[j, 0] <= y < windows[j, 1]):
+                    continue
+                w0, w1 = max(windows[j, 2], c0), min(windows[j, 3], c1)
+                if w0 >= w1:
+                    continue
+                d = dist[j, y, w0:w1]
+                o = ok[w0 - c0:w1 - c0]
+                for x in range(w1 - w0):
+                    o[x] = o[x] & (d[x] > band)
+            row = image[y0 + y]
+            xs = x0 + c0
+            for x in range(n):
+                if okv[x]:
+                    hk[lut[0, row[xs + x, 0]] + lut[1, row[xs + x, 1]]
+                       + lut[2, row[xs + x, 2]]] += 1.0
+
+
+@numba.njit(**_JIT)
+def refine_band_rows(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                     dist_a: np.ndarray, dist_b: np.ndarray, ambiguous: np.ndarray, a: int,
+                     b: int, band_px: float) -> tuple[np.ndarray, int, int, int, int]:
+    """``refine_band``, row by row (the box from each row's first and last band pixel)."""
+    h, w = ma.shape
+    band = np.empty((h, w), np.bool_)
+    r0, r1, c0, c1 = h, 0, w, 0
+    for y in range(h):
+        ca, cb, sa, sb = crop_a[y], crop_b[y], ma[y], mb[y]
+        da, db, am = dist_a[y], dist_b[y], ambiguous[y]
+        out = band[y]
+        first, last = w, -1
+        for x in range(w):
+            dual = (ca[x] != 0) & (cb[x] != 0)
+            own = sa[x] | sb[x]
+            near = (da[x] <= band_px) & (db[x] <= band_px)
+            amb = (am[x] == a) | (am[x] == b)
+            v = (own & (near | amb)) | dual
+            out[x] = v
+            first = min(first, x if v else w)
+            last = max(last, x if v else -1)
+        if last >= 0:
+            r0, r1 = min(r0, y), y + 1
+            c0, c1 = min(c0, first), max(c1, last + 1)
+    return band, r0, r1, c0, c1
+
+
+@numba.njit(**_JIT)
+def refine_band_win(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                    dist_a: np.ndarray, dist_b: np.ndarray, win_a: np.ndarray,
+                    win_b: np.ndarray, ambiguous: np.ndarray, a: int, b: int,
+                    band_px: float) -> tuple[np.ndarray, int, int, int, int]:
+    """``refine_band`` with dist_a, dist_b read only inside the windows win_a, win_b [4]
+    (r0, r1, c0, c1; ``_distances``: inf outside them, farther than any finite
+    ``band_px``, so no pixel outside both is near both; their values there are not read)."""
+    h, w = ma.shape
+    band = np.empty((h, w), np.bool_)
+    r0, r1, c0, c1 = h, 0, w, 0
+    n0, n1 = max(win_a[2], win_b[2]), min(win_a[3], win_b[3])
+    for y in range(h):
+        ca, cb, sa, sb, am = crop_a[y], crop_b[y], ma[y], mb[y], ambiguous[y]
+        out = band[y]
+        for x in range(w):
+            dual = (ca[x] != 0) & (cb[x] != 0)
+            out[x] = ((sa[x] | sb[x]) & ((am[x] == a) | (am[x] == b))) | dual
+        if win_a[0] <= y < win_a[1] and win_b[0] <= y < win_b[1] and n0 < n1:
+            o = out[n0:n1]
+            s0, s1 = sa[n0:n1], sb[n0:n1]
+            da, db = dist_a[y, n0:n1], dist_b[y, n0:n1]
+            for x in range(n1 - n0):
+                o[x] = o[x] | ((s0[x] | s1[x]) & (da[x] <= band_px) & (db[x] <= band_px))
+        first, last = w, -1
+        for x in range(w):
+            v = out[x]
+            first = min(first, x if v else w)
+            last = max(last, x if v else -1)
+        if last >= 0:
+            r0, r1 = min(r0, y), y + 1
+            c0, c1 = min(c0, first), max(c1, last + 1)
+    return band, r0, r1, c0, c1
+
+
+@numba.njit(**_JIT)
+def crossed_count_box(ambiguous: np.ndarray, mask: np.ndarray, n: int, box: np.ndarray
+                      ) -> np.ndarray:
+    """``crossed_count`` where ``mask`` is set only inside box [4] (r0, r1, c0, c1)."""
+    out = np.zeros(n, np.int64)
+    r0, r1, c0, c1 = box[0], box[1], box[2], box[3]
+    for y in range(r0, r1):
+        m = mask[y, c0:c1]
+        a = ambiguous[y, c0:c1]
+        for x in range(m.shape[0]):
+            if m[x]:
+                out[a[x]] += 1
+    return out
+
+
+@numba.njit(**_JIT)
+def pixel_directions(px: np.ndarray, x0: int, y0: int, K: np.ndarray, R: np.ndarray
+                     ) -> np.ndarray:
+    """float32 [K,3]: R^T (x, y, 1) (not normalised) of the pixels px [K,2] (x, y) of a
+    crop at (x0, y0) in an undistorted camera (K [3,3] float64, R [3,3] float32): the
+    operations of ``Visible._directions``' numpy expressions in their order and types
+    (x, y in float64, rounded to float32; the rotation in float32)."""
+    n = px.shape[0]
+    d = np.empty((n, 3), np.float32)
+    for r in range(n):
+        u = np.float64(px[r, 0] + x0)
+        v = np.float64(px[r, 1] + y0)
+        y = np.float32((v - K[1, 2]) / K[1, 1])
+        x = np.float32((u - K[0, 2] - K[0, 1] * np.float64(y)) / K[0, 0])
+        for c in range(3):
+            d[r, c] = x * R[0, c] + y * R[1, c] + R[2, c]
+    return d

@@ -192,6 +192,16 @@ class Visible(ProjectionStage):
         super().prepare(rig, info)
         self._normalised: dict[int, np.ndarray] = {}
 
+    def _directions_crop(self, v: int, px: np.ndarray, x0: int, y0: int) -> np.ndarray:
+        """``_directions(v, px + (x0, y0))``; in an undistorted view, R^T (x, y, 1) by one
+        kernel (``kern.pixel_directions``: the same float operations), normalised as
+        there."""
+        cam = self.rig[v]
+        if cam.has_distortion:
+            return self._directions(v, px + (x0, y0))
+        d = kern.pixel_directions(px, int(x0), int(y0), cam.K, cam.R.astype(np.float32))
+        return d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+
     def _directions(self, v: int, px: np.ndarray) -> np.ndarray:
         """Unit world ray directions [K,3] float32 of pixels px [K,2] (x, y) of view v."""
         cam = self.rig[v]
@@ -331,7 +341,7 @@ class Visible(ProjectionStage):
                         silhouettes: np.ndarray | None,
                         images: np.ndarray | None) -> dict[int, np.ndarray]:
         """``masks`` with the compiled kernels (``kernels: numba``): the steps of
-        ``_masks_reference``, each view's rays cast on their own by ``kern.cast_rays``
+        ``_masks_reference``, each view's rays cast on their own by ``kern.cast_rays_grid``
         (views on ``threads`` threads) and the per-pixel refinement steps compiled."""
         t0 = time.perf_counter()
         rig, n, shape, persons, out = self._blank(segmentation)
@@ -344,7 +354,8 @@ class Visible(ProjectionStage):
         secondary = (np.zeros_like(segmentation.labels) if segmentation.secondary is None
                      else segmentation.secondary.astype(np.int16))
         pers = np.array(persons, np.int64)
-        scene = (volume.centers, segmentation.labels, secondary, pers, rows, faces,
+        scene = (volume.centers, segmentation.labels, secondary, pers, rows,
+                 kern.face_grid(local, faces, rows.shape),
                  kern.label_boxes(local, segmentation.labels, pers),
                  volume.origin + (lo - 1) * volume.voxel_size,
                  float(volume.voxel_size))
@@ -363,7 +374,7 @@ class Visible(ProjectionStage):
             self._map(lambda dc: self._refine_compiled(
                 dc[0][2], *dc[1][:2], dc[0][4], images[dc[0][0], dc[0][1][1]:dc[0][1][3],
                                                        dc[0][1][0]:dc[0][1][2]],
-                nll, persons, dc[1][2]), cuts)
+                nll, persons, *dc[1][2:]), cuts)
         t4 = time.perf_counter()
         for v, (x0, y0, x1, y1), crops, _, _ in done:
             for k, p in enumerate(persons):
@@ -392,7 +403,7 @@ class Visible(ProjectionStage):
                        crossing: bool) -> tuple | None:
         """One view of ``_masks_compiled``: (view, box, crops [P,h,w] uint8, any ray cast,
         ambiguous [h,w] int16) after the rays and the fill; None when nobody is in view."""
-        centers, labels, secondary, pers, rows, faces, boxes3d, grid_origin, size = scene
+        centers, labels, secondary, pers, rows, fgrid, boxes3d, grid_origin, size = scene
         cam = self.rig[v]
         boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
                                   cam.dist, cam.width, cam.height, 2)
@@ -405,16 +416,17 @@ class Visible(ProjectionStage):
         local[~inview] = -1
         inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
                   else silhouettes[v, y0:y1, x0:x1])
-        crops, px = kern.crop_labels(inside, silhouettes is not None, local, pers)
+        crops, px = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
         amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
         if len(px):
-            dirs = self._directions(v, px + (x0, y0))
-            prim, sec, crossed = kern.cast_rays(
+            dirs = self._directions_crop(v, px, x0, y0)
+            prim, sec, crossed = kern.cast_rays_grid(
                 cam.center.astype(np.float32), dirs, grid_origin, size,
-                rows, faces, labels, secondary, pers, boxes3d, self.inset, crossing)
+                rows, fgrid, labels, secondary, pers, boxes3d, self.inset, crossing)
             kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
         if silhouettes is not None and self.fill_px > 0:
-            self._fill(dict(zip(pers.tolist(), crops, strict=True)), kern.missed(inside, crops),
+            self._fill(dict(zip(pers.tolist(), crops, strict=True)),
+                       kern.missed_rows(inside, crops),
                        tuple(pers.tolist()))
         return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
 
@@ -427,23 +439,28 @@ class Visible(ProjectionStage):
         v, (x0, y0, x1, y1), crops, _, amb = view
         P = len(persons)
         hist = np.zeros((P, self.bins ** 3))
-        single, own, crossed = kern.owners(crops, amb)
+        single, own, crossed = kern.owners_rows(crops, amb)
         has = own[:, 1] > 0
         present = [p for k, p in enumerate(persons) if has[k]]
         behind = [int(p) for p in crossed if p not in present]
-        img = images[v, y0:y1, x0:x1]
         if len(present) + len(behind) < 2:  # one person alone: all of it is sure
-            for k in np.flatnonzero(has):
-                kern.colour_hist(img, single[k], self.bins, hist[k])
+            img = images[v, y0:y1, x0:x1]
+            for k in np.flatnonzero(has):  # its pixels lie in its own box
+                r0, r1, c0, c1 = own[k].tolist()
+                kern.colour_hist(img[r0:r1, c0:c1], single[k, r0:r1, c0:c1], self.bins,
+                                 hist[k])
             return hist, None
-        dist = self._distances(single, own, has)
-        kern.sure_hists(img, single, amb, dist, has, float(self.band_px), self.bins, hist)
-        return hist, (single, dist, tuple(present + behind))
+        dist, windows = self._distances(single, own, has)
+        kern.sure_hists_rows(images[v], int(y0), int(x0), single, amb, dist, windows, has,
+                             own, float(self.band_px), self.bins, hist)
+        return hist, (single, dist, tuple(present + behind), own, windows)
 
-    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray) -> np.ndarray:
+    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
         """dist [P,h,w] float32: per person, cv2's 3x3 chamfer distance to its own pixels
         (``single[k]``), computed only in the window where another person's pixels lie near
-        that person's (inf elsewhere).
+        that person's (inf elsewhere, where it is left unwritten: no reader reads it
+        there); and those windows [P,4] int64 (r0, r1, c0, c1; all 0 = none).
 
         Every use of these distances compares them with ``band_px`` at pixels of one
         person near another (``_refine_all``'s sure pixels, ``_refine``'s band), and a
@@ -451,19 +468,27 @@ class Visible(ProjectionStage):
         unit step) in each axis; so over a window grown by that reach, cv2's result is
         the full crop's wherever it is <= band_px, and above band_px elsewhere. Saves
         the crop-sized transforms of views where the people stand apart.
+
+        Where person k's distance can be <= band_px at another person's pixel, that pixel
+        lies in k's own-pixel box grown by the reach and in the hull of the others'
+        own-pixel boxes; and a pixel of k's own that is within band_px of another person
+        lies within the reach of such a pixel. So the window is that intersection, grown
+        by the reach.
         """
         P, h, w = single.shape
         reach = int(self.band_px / 0.955) + 2
-        # each person's own-pixel box grown by the reach, as Python ints
-        grown = [(b[0] - reach, b[1] + reach, b[2] - reach, b[3] + reach)
-                 for b in own.tolist()]
-        dist = np.full(single.shape, np.inf, np.float32)
+        boxes = own.tolist()  # (r0, r1, c0, c1) of each person's own pixels
+        # read only inside the windows (``kern.sure_hists_rows``,
+        # ``kern.refine_band_win``): outside, inf, left unwritten
+        dist = np.empty(single.shape, np.float32)
+        windows = np.zeros((P, 4), np.int64)
         live = np.flatnonzero(has).tolist()
         for k in live:
-            rest = [grown[j] for j in live if j != k]
+            rest = [boxes[j] for j in live if j != k]
             if not rest:
                 continue
-            g = grown[k]
+            b = boxes[k]
+            g = (b[0] - reach, b[1] + reach, b[2] - reach, b[3] + reach)
             r0 = max(g[0], min(b[0] for b in rest)) - reach
             r1 = min(g[1], max(b[1] for b in rest)) + reach
             c0 = max(g[2], min(b[2] for b in rest)) - reach
@@ -474,15 +499,20 @@ class Visible(ProjectionStage):
             # the transform's input: 1 off the person's own pixels, 0 on them
             src = np.logical_not(single[k, r0:r1, c0:c1]).view(np.uint8)
             dist[k, r0:r1, c0:c1] = cv2.distanceTransform(src, cv2.DIST_L2, 3)
-        return dist
+            windows[k] = (r0, r1, c0, c1)
+        return dist, windows
 
     def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
                          ambiguous: np.ndarray, rgb: np.ndarray, nll: np.ndarray,
-                         persons: tuple[int, ...], order: tuple[int, ...]) -> None:
+                         persons: tuple[int, ...], order: tuple[int, ...],
+                         own: np.ndarray | None = None,
+                         windows: np.ndarray | None = None) -> None:
         """``_refine`` on the compiled path, on stacked arrays: crops [P,h,w] uint8,
         single [P,h,w] bool, dist [P,h,w] float32, nll [P,bins^3] (rows in ``persons``
-        order); ``order`` = the persons in play in the reference's order. The same graph,
-        built by the same maxflow calls, from terms computed in ``kern``."""
+        order); ``order`` = the persons in play in the reference's order; own [P,4] the
+        persons' own-pixel boxes (``kern.owners``) and windows [P,4] those of dist
+        (``_distances``: dist is read only inside them), optional. The same graph, built by
+        the same maxflow calls, from terms computed in ``kern``."""
         import maxflow
 
         index = {p: k for k, p in enumerate(persons)}
@@ -490,16 +520,22 @@ class Visible(ProjectionStage):
         ranked = sorted(order, key=lambda p: -counts[p])
         a = ranked[0]
         ka = index[a]
-        crossed = kern.crossed_count(ambiguous, single[ka], max(max(order) + 1,
-                                                                int(ambiguous.max()) + 1))
+        n = max(max(order) + 1, int(ambiguous.max()) + 1)
+        crossed = (kern.crossed_count(ambiguous, single[ka], n) if own is None
+                   else kern.crossed_count_box(ambiguous, single[ka], n, own[ka]))
         crossed[[0, a]] = 0
         b = ranked[1] if counts[ranked[1]] or not crossed.any() else int(crossed.argmax())
         kb = index[b]
         if not counts[a] or not (counts[b] or crossed[b]):
             return
-        band, r0, r1, c0, c1 = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb],
-                                                dist[ka], dist[kb], ambiguous, a, b,
-                                                float(self.band_px))
+        if windows is None:
+            band, r0, r1, c0, c1 = kern.refine_band_rows(
+                crops[ka], crops[kb], single[ka], single[kb], dist[ka], dist[kb], ambiguous,
+                a, b, float(self.band_px))
+        else:
+            band, r0, r1, c0, c1 = kern.refine_band_win(
+                crops[ka], crops[kb], single[ka], single[kb], dist[ka], dist[kb],
+                windows[ka], windows[kb], ambiguous, a, b, float(self.band_px))
         if r1 == 0:
             return
         pad = self.band_px + 1
