@@ -232,8 +232,10 @@ def write_outputs(rows: list[dict], out: Path, tag: str, command: str) -> None:
             other = sorted((k[0], mean(rs, col), k[1]) for k, rs in sel.items()
                            if k[1] != "ring" and k[2] == var)
             for n, y, lay in other:
+                # one colour per layout in every panel (the default cycle follows the order)
                 ax.scatter([n], [y], marker={"corners": "s", "half": "^", "wall": "v"}[lay],
-                           s=25, label=f"{lay} {var}")
+                           color={"corners": "tab:green", "half": "tab:purple",
+                                  "wall": "tab:orange"}[lay], s=25, label=f"{lay} {var}")
         ax.axhline(target, color="grey", ls=":", lw=1)
         ax.set_xlabel("cameras")
         ax.set_title(label)
