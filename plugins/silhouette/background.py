@@ -186,6 +186,9 @@ class BackgroundSubtraction(SilhouetteStage):
             colour spread more (a tiled floor; ``estimate_plate``).
         static_objects: ... and what stood still in the capture volume all the take is
             removed from the plates (``remove_static``: hull of the plates' rare colours).
+        floor_consistency: ... found also where the other views agree on the floor
+            behind a plate pixel and it does not (``floor_anomaly``; no rare colour
+            needed; silent where the views share no floor, a painted backdrop).
         floor_transfer: ... and guessed floor pixels are taken from the other views
             through the floor plane (``floor_transfer``).
         kernels: "numba" (compiled plate test and clean-up) or "numpy" (the reference
@@ -226,6 +229,7 @@ class BackgroundSubtraction(SilhouetteStage):
         online_min_samples: int = 4,
         texture_sigmas: float = 2.0,
         static_objects: bool = True,
+        floor_consistency: bool = True,
         floor_transfer: bool = True,
         kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
@@ -279,6 +283,7 @@ class BackgroundSubtraction(SilhouetteStage):
                               f"{online_min_samples}")
         self.texture_sigmas = float(texture_sigmas)
         self.static_objects = bool(static_objects)
+        self.floor_consistency = bool(floor_consistency)
         self.floor_transfer = bool(floor_transfer)
         self.online_every = int(online_every)
         self.online_min_samples = int(online_min_samples)
@@ -408,6 +413,7 @@ class BackgroundSubtraction(SilhouetteStage):
         on = passes > 0
         return dict(texture_sigmas=self.texture_sigmas if on else 0.0,
                     static_objects=self.static_objects and on,
+                    floor_consistency=self.floor_consistency,
                     floor=self.floor_transfer and on)
 
     def _online_step(self, images: np.ndarray) -> None:

@@ -551,7 +551,7 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                     num_samples: int = 24, cams: Sequence | None = None,
                     bounds: np.ndarray | None = None, hull_passes: int = 1,
                     hull_voxel: float = 0.05, static_objects: bool = True,
-                    floor: bool = True, **params
+                    floor: bool = True, floor_consistency: bool = True, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
 
@@ -570,6 +570,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
         hull_voxel: the hull grid's voxel size, metres.
         static_objects: with the hull refinement, also remove from the plates what
             stood still in the capture volume for the whole take (``remove_static``).
+        floor_consistency: ... found also where the other views agree on the floor behind
+            it and the plate does not (``floor_anomaly``), not only by rare colours.
         floor: with the hull refinement, fill the plates' guessed floor pixels from the
             other views through the floor plane (the volume's lowest z;
             ``floor_transfer``).
@@ -601,7 +603,7 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                 for s, m in zip(stacks, masks, strict=True)]
     if static_objects and use_hull and int(hull_passes) > 0:
         ests = remove_static(stacks, ests, cams, bounds, voxel=hull_voxel,
-                             misses=1 if num_views >= 5 else 0,
+                             misses=1 if num_views >= 5 else 0, floor=floor_consistency,
                              work_size=params.get("work_size", 320), **{
                                  k: params[k] for k in _TEST_KEYS if k in params})
     if floor and use_hull and int(hull_passes) > 0:
@@ -638,20 +640,107 @@ def plate_anomaly(plate: np.ndarray, inside: np.ndarray, bins: int = 32,
     return (share < rare) & inside
 
 
+def floor_anomaly(smalls: Sequence[np.ndarray], cams: Sequence, bounds: np.ndarray,
+                  agree_tol: float = 20.0, differ_tol: float = 40.0, margin: float = 10.0,
+                  min_px: int = 12, min_agree: float = 0.75) -> list[np.ndarray]:
+    """Per view [h,w] bool: plate pixels (working size, ``smalls`` [h,w,3] uint8 per view)
+    whose ray meets the floor under the capture volume where the other views agree on a
+    colour the plate does not show: something stands there on the floor, in front of it.
+
+    The floor is the plane z = ``bounds[0, 2]``; its points under the volume
+    (``bounds``' footprint grown by ``margin`` metres) are seen by most cameras of a ring,
+    so a person who stood still all the take (in every plate) hides a different patch of
+    floor from each view. A pixel is flagged when at least two other views, after their
+    per-channel gain to this view (median over the shared floor), agree within
+    ``agree_tol`` grey levels (RGB distance) and this plate is more than ``differ_tol``
+    from their mean. Unlike ``plate_anomaly`` this needs no rare colour: a white shirt
+    before white tiles is flagged too. Connected regions under ``min_px`` pixels are
+    dropped (tile edges a pixel off). A view whose plate agrees with the others' floor
+    on fewer than ``min_agree`` of those pixels has no shared floor (a 2D backdrop
+    behind the people, a floor that is not the plane): nothing is flagged there (a
+    tiled room's views agree on 0.85-0.89, the studio's painted backdrop on 0.50-0.59)."""
+    b = np.asarray(bounds, dtype=np.float64)
+    floor_z = float(b[0, 2])
+    lo, hi = b[0, :2] - margin, b[1, :2] + margin
+    n = len(cams)
+    plates = [np.asarray(sm, dtype=np.float32) for sm in smalls]
+    out = []
+    for v in range(n):
+        h, w = plates[v].shape[:2]
+        flag = np.zeros((h, w), dtype=bool)
+        rr, cc = np.mgrid[0:h, 0:w]
+        rr, cc = rr.ravel(), cc.ravel()
+        cam = cams[v]
+        px = np.stack([cc * cam.width / w, rr * cam.height / h], axis=1).astype(np.float64)
+        origin, dirs = cam.ray(px)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (floor_z - origin[2]) / dirs[:, 2]
+        hit = np.isfinite(t) & (t > 0) & (t < 100.0)  # rays near the horizon: no floor
+        pts = origin + np.where(hit, t, 0.0)[:, None] * dirs
+        hit &= np.all((pts[:, :2] >= lo) & (pts[:, :2] <= hi), axis=1)
+        sel = np.nonzero(hit)[0]
+        if sel.size == 0 or n < 3:
+            out.append(flag)
+            continue
+        pts, own = pts[sel], plates[v].reshape(-1, 3)[sel]
+        vals = []
+        for u in range(n):
+            if u == v:
+                continue
+            hu, wu = plates[u].shape[:2]
+            uv, depth = cams[u].project_with_depth(pts)
+            # NaN / far-off pixels are not ok; clip before the cast (no overflow)
+            fin = np.clip(np.nan_to_num(uv, nan=-1.0, posinf=-1.0, neginf=-1.0), -1.0,
+                          float(max(cams[u].width, cams[u].height)) + 1.0)
+            qx = np.round(fin[:, 0] * wu / cams[u].width).astype(np.int64)
+            qy = np.round(fin[:, 1] * hu / cams[u].height).astype(np.int64)
+            ok = (depth > 0) & (qx >= 0) & (qx < wu) & (qy >= 0) & (qy < hu)
+            val = plates[u][np.clip(qy, 0, hu - 1), np.clip(qx, 0, wu - 1)]
+            if ok.sum() < 50:
+                continue
+            val = val * np.median((own[ok] + 1.0) / (val[ok] + 1.0), axis=0)
+            vals.append(np.where(ok[:, None], val, np.nan))
+        if len(vals) < 2:
+            out.append(flag)
+            continue
+        c = np.stack(vals)  # [U,M,3]
+        with np.errstate(invalid="ignore"):
+            agree = np.linalg.norm(c[:, None] - c[None], axis=3) <= agree_tol  # [U,U,M]
+        support = agree.sum(axis=1)  # [U,M], a view agrees with itself when it sees X
+        best = np.argmax(support, axis=0)
+        members = agree[best, :, np.arange(len(sel))].T  # [U,M]
+        enough = support[best, np.arange(len(sel))] >= 2
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(np.where(members[..., None], c, np.nan), axis=0)
+        differ = enough & (np.linalg.norm(own - mean, axis=1) > differ_tol)
+        if np.mean(np.linalg.norm(own - mean, axis=1)[enough] <= agree_tol) < min_agree:
+            out.append(flag)  # no floor plane the views share: a backdrop, not a room
+            continue
+        flag.reshape(-1)[sel[differ]] = True
+        n_lab, lab, stats, _ = cv2.connectedComponentsWithStats(flag.astype(np.uint8), 8)
+        keep = stats[:, cv2.CC_STAT_AREA] >= min_px
+        keep[0] = False
+        out.append(keep[lab])
+    return out
+
+
 def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams: Sequence,
                   bounds: np.ndarray, voxel: float = 0.05, misses: int = 1,
                   work_size: int = 320, chroma_threshold: float = 14.0,
                   brightness_threshold: float = 25.0, shadow_min: float = 0.4,
                   bright_max: float = 1.25, noise_sigmas: float = 3.0,
                   dilate_px: int = 2, grow_px: int = 8, dim_max: float | None = 0.8,
-                  shadow_ncc: float = 0.6) -> list[PlateEstimate]:
+                  shadow_ncc: float = 0.6, floor: bool = True) -> list[PlateEstimate]:
     """Plates without the static objects in the capture volume (a person who never
     moved: the take never showed the background behind him).
 
     Per view, the plate's colours that are rare beyond the volume's image
-    (``plate_anomaly``); the visual hull of those over all views (``hull_masks``, one
-    view allowed to miss) is a static object inside the volume, seen by every camera
-    (clutter beyond the volume, or a person-like distractor, is outside the hull). In
+    (``plate_anomaly``) and, with ``floor``, its pixels that are not the floor the other
+    views agree on behind them (``floor_anomaly``); the visual hull of those over all
+    views (``hull_masks``, one view allowed to miss) is a static object inside the
+    volume, seen by every camera (clutter beyond the volume, or a person-like
+    distractor, is outside the hull). In
     its image in each view, where the plate differs from the background inpainted from
     around it (``PlateTest``) or has a rare colour, the plate is replaced: by the median
     of the samples that look like that guess there (the background showed), else by the
@@ -665,6 +754,9 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
                             interpolation=cv2.INTER_NEAREST) > 0
         smalls.append(p)
         anomalies.append(plate_anomaly(p, inside))
+    if floor:
+        anomalies = [a | f for a, f in zip(anomalies, floor_anomaly(smalls, cams, bounds),
+                                           strict=True)]
     if not any(a.any() for a in anomalies):
         return ests
     # a view whose samples mostly showed a person there (another one in front of the

@@ -1,0 +1,85 @@
+"""The floor-consistency cue of the plate estimation: a person who never moved, dressed
+in the floor's own colours (a white shirt and brown trousers on white and brown tiles),
+is in every plate and has no rare colour; the other views show the floor behind him.
+Six ring cameras over an analytic scene: a tiled floor, grey walls, a standing cylinder.
+(What the cue does for the plates of the varied studio is measured by
+``experiments/generalisation.py``; tests/test_plates_static.py runs the whole removal.)"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plugins.dataset.studio_render import ring_rig
+from plugins.silhouette.plates import floor_anomaly
+
+WHITE, BROWN, WALL = (215.0, 210.0, 200.0), (150.0, 140.0, 130.0), (120.0, 120.0, 130.0)
+AXIS, RADIUS, TOP, TILE = np.array([0.3, 0.2]), 0.25, 1.7, 0.5
+BOUNDS = np.array([[-1.5, -1.5, 0.0], [1.5, 1.5, 2.0]])
+
+
+def _floor_rgb(xy: np.ndarray) -> np.ndarray:
+    odd = (np.floor(xy[:, 0] / TILE) + np.floor(xy[:, 1] / TILE)) % 2 == 1
+    return np.where(odd[:, None], np.array(BROWN), np.array(WHITE))
+
+
+def _render(cam, person: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[H,W,3] uint8 image, [H,W] bool person mask and [H,W] bool "floor behind that the
+    other views can see" mask of one view (the floor, but not within 0.4 m of the
+    cylinder's axis: there the other views see him too)."""
+    h, w = cam.height, cam.width
+    rr, cc = np.mgrid[0:h, 0:w]
+    o, d = cam.ray(np.stack([cc.ravel(), rr.ravel()], axis=1).astype(float))
+    rgb = np.tile(np.array(WALL), (len(d), 1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -o[2] / d[:, 2]
+    floor = np.isfinite(t) & (t > 0) & (t < 12.0)
+    fp = o + np.where(floor, t, 0)[:, None] * d
+    rgb[floor] = _floor_rgb(fp[floor, :2])
+    hit = np.zeros(len(d), bool)
+    if person:  # the first ray-cylinder intersection, 0 <= z <= TOP
+        p = o[:2] - AXIS
+        a = (d[:, :2] ** 2).sum(1)
+        b = 2 * d[:, :2] @ p
+        c = p @ p - RADIUS ** 2
+        disc = b * b - 4 * a * c
+        with np.errstate(invalid="ignore"):
+            tc = (-b - np.sqrt(disc)) / (2 * a)
+        z = o[2] + tc * d[:, 2]
+        hit = (disc > 0) & (tc > 0) & (z >= 0) & (z <= TOP)
+        rgb[hit] = np.where((z[hit] > 0.9)[:, None], np.array(WHITE), np.array(BROWN))
+    seen = floor & (np.linalg.norm(fp[:, :2] - AXIS, axis=1) > 0.4)
+    return rgb.reshape(h, w, 3).astype(np.uint8), hit.reshape(h, w), seen.reshape(h, w)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rig = ring_rig(6, radius=4.0, camera_height=3.0, width=200, height=150, focal=140.0)
+    cams = list(rig)
+    views = [_render(c, True)[:2] for c in cams]
+    clean = [_render(c, False)[::2] for c in cams]
+    return cams, views, clean
+
+
+def test_floor_anomaly_flags_a_floor_coloured_person_and_little_floor(scene):
+    cams, views, clean = scene
+    flags = floor_anomaly([img for img, _ in views], cams, BOUNDS)
+    for (img, person), (bg, floor), flag in zip(views, clean, flags, strict=True):
+        differs = person & floor & (np.abs(img.astype(int) - bg.astype(int)).max(axis=2) > 40)
+        assert differs.sum() > 50
+        # not all: the far, small tiles are a pixel off at their edges
+        assert flag[differs].mean() > 0.75, flag[differs].mean()
+        assert flag[~person].mean() < 0.01  # the floor, the walls: almost never
+
+
+def test_floor_anomaly_is_silent_without_a_shared_floor(scene):
+    """A painted backdrop behind the people (each view its own texture, as the studio's
+    2D backdrop): the views agree on no floor, so nothing is flagged, not even him."""
+    cams, views, _ = scene
+    rng = np.random.default_rng(1)
+    painted = []
+    for img, person in views:
+        tex = rng.uniform(110, 230, (img.shape[0] // 8 + 1, img.shape[1] // 8 + 1, 3))
+        tex = np.kron(tex, np.ones((8, 8, 1)))[:img.shape[0], :img.shape[1]]
+        painted.append(np.where(person[..., None], img, tex).astype(np.uint8))
+    assert not any(f.any() for f in floor_anomaly(painted, cams, BOUNDS))
