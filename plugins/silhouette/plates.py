@@ -502,7 +502,8 @@ def work_shape(height: int, width: int, work_size: int) -> tuple[int, int]:
 
 
 def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndarray,
-               voxel: float = 0.05, misses: int = 1) -> list[np.ndarray]:
+               voxel: float = 0.05, misses: int = 1, min_top: float | None = None
+               ) -> list[np.ndarray]:
     """Per view [K,h,w] bool: where the visual hull of every sample projects.
 
     ``foreground`` holds per view the samples' foreground [K,h,w] (working size, any
@@ -511,7 +512,9 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
     views but ``misses`` (a view that lost the person there, e.g. because its plate holds
     him; outside a view's image counts as foreground). The occupied points are painted
     back into every view, dilated by the voxel's footprint. The projections are computed
-    once; each sample is a gather per view (vectorised over the grid).
+    once; each sample is a gather per view (vectorised over the grid). With ``min_top``
+    (metres above ``bounds``' floor), occupied components (26-connected) whose top stays
+    below it are dropped: nothing a person is (a patch of floor the views disagree on).
     """
     lo, hi = np.asarray(bounds, dtype=np.float64)
     axes = [np.arange(a + voxel / 2, b, voxel) for a, b in zip(lo, hi, strict=True)]
@@ -536,6 +539,8 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
         for v in range(n):
             votes += (foreground[v][t].reshape(-1)[flat[v]] | ~inside[v])
         occ = votes >= need
+        if min_top is not None and occ.any():
+            occ = _tall(occ, [len(a) for a in axes], axes[2], float(lo[2]) + min_top)
         for v in range(n):
             h, w = out[v].shape[1:]
             m = np.zeros(h * w, np.uint8)
@@ -545,6 +550,22 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
                 m = cv2.dilate(m, _disc(radius[v]))
             out[v][t] = m > 0
     return out
+
+
+def _tall(occ: np.ndarray, shape: list[int], zs: np.ndarray, top: float) -> np.ndarray:
+    """``occ`` [X*Y*Z] bool (C order over ``shape``) without the 26-connected components
+    whose highest voxel centre (``zs`` [Z], metres) is below ``top``."""
+    import cc3d
+
+    lab, n = cc3d.connected_components(occ.reshape(shape), connectivity=26, return_N=True)
+    if n == 0:
+        return occ
+    z = np.broadcast_to(zs[None, None, :], lab.shape)
+    high = np.zeros(n + 1, dtype=np.float64)
+    np.maximum.at(high, lab.ravel(), z.ravel())
+    keep = high >= top
+    keep[0] = False
+    return keep[lab].reshape(-1)
 
 
 def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: int,
@@ -731,7 +752,8 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
                   brightness_threshold: float = 25.0, shadow_min: float = 0.4,
                   bright_max: float = 1.25, noise_sigmas: float = 3.0,
                   dilate_px: int = 2, grow_px: int = 8, dim_max: float | None = 0.8,
-                  shadow_ncc: float = 0.6, floor: bool = True) -> list[PlateEstimate]:
+                  shadow_ncc: float = 0.6, floor: bool = True, min_top: float = 0.5
+                  ) -> list[PlateEstimate]:
     """Plates without the static objects in the capture volume (a person who never
     moved: the take never showed the background behind him).
 
@@ -740,7 +762,8 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
     views agree on behind them (``floor_anomaly``); the visual hull of those over all
     views (``hull_masks``, one view allowed to miss) is a static object inside the
     volume, seen by every camera (clutter beyond the volume, or a person-like
-    distractor, is outside the hull). In
+    distractor, is outside the hull; a component of it whose top stays under
+    ``min_top`` metres is no person). In
     its image in each view, where the plate differs from the background inpainted from
     around it (``PlateTest``) or has a rare colour, the plate is replaced: by the median
     of the samples that look like that guess there (the background showed), else by the
@@ -762,9 +785,9 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
     # a view whose samples mostly showed a person there (another one in front of the
     # static one) does not veto the hull; at least two views must see the rare colours
     loose = [(a | (e.covered > 0.5))[None] for a, e in zip(anomalies, ests, strict=True)]
-    hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses)
+    hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses, min_top=min_top)
     two = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
-                     misses=max(0, len(cams) - 2))
+                     misses=max(0, len(cams) - 2), min_top=min_top)
     hulls = [h & t for h, t in zip(hulls, two, strict=True)]
     out = []
     for e, stack, p, a, hull in zip(ests, stacks, smalls, anomalies, hulls, strict=True):
