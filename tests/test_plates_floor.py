@@ -83,3 +83,35 @@ def test_floor_anomaly_is_silent_without_a_shared_floor(scene):
         tex = np.kron(tex, np.ones((8, 8, 1)))[:img.shape[0], :img.shape[1]]
         painted.append(np.where(person[..., None], img, tex).astype(np.uint8))
     assert not any(f.any() for f in floor_anomaly(painted, cams, BOUNDS))
+
+
+def test_hull_masks_min_top_drops_low_components_only(scene):
+    """The static-object hull keeps a standing column and drops a flat patch on the
+    floor (``min_top``): a floor patch the views disagree on is no person."""
+    import cv2
+
+    from plugins.silhouette.plates import hull_masks
+
+    cams = scene[0]
+    g = np.linspace(0, 1, 12)
+    cube = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    column = cube * [0.3, 0.3, 1.5] + [0.4, -0.15, 0.0]
+    patch = cube * [0.4, 0.4, 0.1] + [-0.9, -0.2, 0.0]
+    fgs, col_px, patch_px = [], [], []
+    for cam in cams:
+        masks = []
+        for pts in (column, patch):
+            m = np.zeros((cam.height, cam.width), np.uint8)
+            uv = np.round(cam.project(pts)).astype(int)
+            m[uv[:, 1], uv[:, 0]] = 1
+            masks.append(cv2.dilate(m, np.ones((5, 5), np.uint8)) > 0)
+        col_px.append(masks[0])
+        # where the column's image (grown by a voxel's footprint) does not cover it
+        patch_px.append(masks[1] & ~(cv2.dilate(masks[0].astype(np.uint8),
+                                                np.ones((15, 15), np.uint8)) > 0))
+        fgs.append((masks[0] | masks[1])[None])
+    both = hull_masks(cams, fgs, BOUNDS, voxel=0.05, misses=0)
+    tall = hull_masks(cams, fgs, BOUNDS, voxel=0.05, misses=0, min_top=0.5)
+    for b, t, c, p in zip(both, tall, col_px, patch_px, strict=True):
+        assert b[0][p].mean() > 0.3 and t[0][p].mean() < 0.05  # the patch goes
+        assert t[0][c].mean() > 0.8 and np.array_equal(t[0] & c, b[0] & c)  # the column stays
