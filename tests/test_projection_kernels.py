@@ -327,13 +327,7 @@ def test_row_kernels_equal_their_references(seed):
     got = np.zeros((P, 8 ** 3))
     kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, has, own, 4.0, 8, got)
     assert want.sum() > 0 and np.array_equal(want, got)
-    for ka, kb in ((0, 1), (2, 0)):
-        a, b = int(pers[ka]), int(pers[kb])
-        want = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb], dist[ka],
-                                dist[kb], amb, a, b, 4.0)
-        got = kern.refine_band_rows(crops[ka], crops[kb], single[ka], single[kb], dist[ka],
-                                    dist[kb], amb, a, b, 4.0)
-        assert np.array_equal(want[0], got[0]) and want[1:] == got[1:]
+    for ka in (0, 2):  # refine_band_win: test_distance_windows_give_the_full_crop_...
         assert np.array_equal(kern.crossed_count(amb, single[ka], 6),
                               kern.crossed_count_box(amb, single[ka], 6, own[ka]))
 

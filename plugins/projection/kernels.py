@@ -1107,34 +1107,6 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
 
 
 @numba.njit(**_JIT)
-def refine_band_rows(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
-                     dist_a: np.ndarray, dist_b: np.ndarray, ambiguous: np.ndarray, a: int,
-                     b: int, band_px: float) -> tuple[np.ndarray, int, int, int, int]:
-    """``refine_band``, row by row (the box from each row's first and last band pixel)."""
-    h, w = ma.shape
-    band = np.empty((h, w), np.bool_)
-    r0, r1, c0, c1 = h, 0, w, 0
-    for y in range(h):
-        ca, cb, sa, sb = crop_a[y], crop_b[y], ma[y], mb[y]
-        da, db, am = dist_a[y], dist_b[y], ambiguous[y]
-        out = band[y]
-        first, last = w, -1
-        for x in range(w):
-            dual = (ca[x] != 0) & (cb[x] != 0)
-            own = sa[x] | sb[x]
-            near = (da[x] <= band_px) & (db[x] <= band_px)
-            amb = (am[x] == a) | (am[x] == b)
-            v = (own & (near | amb)) | dual
-            out[x] = v
-            first = min(first, x if v else w)
-            last = max(last, x if v else -1)
-        if last >= 0:
-            r0, r1 = min(r0, y), y + 1
-            c0, c1 = min(c0, first), max(c1, last + 1)
-    return band, r0, r1, c0, c1
-
-
-@numba.njit(**_JIT)
 def refine_band_win(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
                     dist_a: np.ndarray, dist_b: np.ndarray, win_a: np.ndarray,
                     win_b: np.ndarray, ambiguous: np.ndarray, a: int, b: int,

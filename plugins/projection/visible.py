@@ -505,13 +505,12 @@ class Visible(ProjectionStage):
     def _refine_compiled(self, crops: np.ndarray, single: np.ndarray, dist: np.ndarray,
                          ambiguous: np.ndarray, rgb: np.ndarray, nll: np.ndarray,
                          persons: tuple[int, ...], order: tuple[int, ...],
-                         own: np.ndarray | None = None,
-                         windows: np.ndarray | None = None) -> None:
+                         own: np.ndarray, windows: np.ndarray) -> None:
         """``_refine`` on the compiled path, on stacked arrays: crops [P,h,w] uint8,
         single [P,h,w] bool, dist [P,h,w] float32, nll [P,bins^3] (rows in ``persons``
         order); ``order`` = the persons in play in the reference's order; own [P,4] the
-        persons' own-pixel boxes (``kern.owners``) and windows [P,4] those of dist
-        (``_distances``: dist is read only inside them), optional. The same graph, built by
+        persons' own-pixel boxes (``kern.owners_rows``) and windows [P,4] those of dist
+        (``_distances``: dist is read only inside them). The same graph, built by
         the same maxflow calls, from terms computed in ``kern``."""
         import maxflow
 
@@ -521,21 +520,15 @@ class Visible(ProjectionStage):
         a = ranked[0]
         ka = index[a]
         n = max(max(order) + 1, int(ambiguous.max()) + 1)
-        crossed = (kern.crossed_count(ambiguous, single[ka], n) if own is None
-                   else kern.crossed_count_box(ambiguous, single[ka], n, own[ka]))
+        crossed = kern.crossed_count_box(ambiguous, single[ka], n, own[ka])
         crossed[[0, a]] = 0
         b = ranked[1] if counts[ranked[1]] or not crossed.any() else int(crossed.argmax())
         kb = index[b]
         if not counts[a] or not (counts[b] or crossed[b]):
             return
-        if windows is None:
-            band, r0, r1, c0, c1 = kern.refine_band_rows(
-                crops[ka], crops[kb], single[ka], single[kb], dist[ka], dist[kb], ambiguous,
-                a, b, float(self.band_px))
-        else:
-            band, r0, r1, c0, c1 = kern.refine_band_win(
-                crops[ka], crops[kb], single[ka], single[kb], dist[ka], dist[kb],
-                windows[ka], windows[kb], ambiguous, a, b, float(self.band_px))
+        band, r0, r1, c0, c1 = kern.refine_band_win(
+            crops[ka], crops[kb], single[ka], single[kb], dist[ka], dist[kb], windows[ka],
+            windows[kb], ambiguous, a, b, float(self.band_px))
         if r1 == 0:
             return
         pad = self.band_px + 1
