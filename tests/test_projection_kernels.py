@@ -99,23 +99,32 @@ def test_two_threads_give_the_same_masks():
     _assert_same(one.masks(volume, seg, sil, images), two.masks(volume, seg, sil, images))
 
 
-def test_cast_rays_equals_open3d_on_the_face_mesh():
-    """First-hit voxel of random rays: the DDA kernel vs Open3D's ray cast of
-    ``surface_mesh``; ``crossing`` vs its list of every intersection."""
+@pytest.mark.parametrize("dual", [False, True])
+def test_cast_rays_equals_open3d_on_the_face_mesh(dual):
+    """First-hit voxel of random rays: the DDA kernel (``cast_rays_grid``) vs Open3D's ray
+    cast of ``surface_mesh`` (the primary and secondary label of the voxel hit);
+    ``crossing`` vs its list of every intersection; without ``crossing`` the same first
+    hits to the bit, no crossing labels."""
     import open3d as o3d
 
-    rig, volume, seg, sil, _ = _random_scene(0)
+    rig, volume, seg, sil, _ = _random_scene(0, dual=dual)
     lo, hi = volume.box()
     local = (volume.indices - lo).astype(np.int64)
     rows, faces = kern.voxel_grid(local, (hi - lo).astype(np.int64))
+    fgrid = kern.face_grid(local, faces, rows.shape)
+    assert np.array_equal(fgrid, np.where(rows >= 0, faces[np.maximum(rows, 0)], 0))
     pers = np.array(seg.persons, np.int64)
     boxes = kern.label_boxes(local, seg.labels, pers)
+    secondary = (np.zeros_like(seg.labels) if seg.secondary is None
+                 else seg.secondary.astype(np.int16))
+    assert secondary.any() == dual
     vertices, triangles, owner = surface_mesh(volume, 0.4)
     assert 2 * sum(bin(int(f)).count("1") for f in faces) == len(triangles)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
     rng = np.random.default_rng(1)
-    hits = 0
+    grid_origin = volume.origin + (lo - 1) * volume.voxel_size
+    hits = dual_hits = 0
     for v, cam in enumerate(rig):  # rays through silhouette pixels and anywhere
         yy, xx = np.nonzero(sil[v])
         pick = rng.choice(len(xx), min(len(xx), 1500), replace=False)
@@ -126,7 +135,9 @@ def test_cast_rays_equals_open3d_on_the_face_mesh():
         rays = np.concatenate([np.broadcast_to(o, d.shape), d], 1).astype(np.float32)
         prim_ids = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy()
         got = prim_ids != np.iinfo(np.uint32).max
-        want = np.where(got, seg.labels[owner[np.where(got, prim_ids, 0).astype(np.int64)]], 0)
+        row = owner[np.where(got, prim_ids, 0).astype(np.int64)]
+        want = np.where(got, seg.labels[row], 0)
+        want_sec = np.where(got, secondary[row], 0)
         lx = scene.list_intersections(o3d.core.Tensor(rays))
         seen = np.zeros((len(rays), 3), bool)
         seen[lx["ray_ids"].numpy().astype(np.int64),
@@ -134,16 +145,19 @@ def test_cast_rays_equals_open3d_on_the_face_mesh():
         seen[np.arange(len(rays)), want] = False
         seen[:, 0] = False
         want_amb = np.where(seen.any(1), seen.argmax(1), 0)
-        prim, sec, amb = kern.cast_rays(cam.center.astype(np.float32), rays[:, 3:].copy(),
-                                        volume.origin + (lo - 1) * volume.voxel_size,
-                                        volume.voxel_size, rows, faces, seg.labels,
-                                        np.zeros_like(seg.labels), pers, boxes, 0.4, True)
+        args = (cam.center.astype(np.float32), rays[:, 3:].copy(), grid_origin,
+                volume.voxel_size, rows, fgrid, seg.labels, secondary, pers, boxes, 0.4)
+        prim, sec, amb = kern.cast_rays_grid(*args, True)
         # float64 vs Embree's float32: a grazing ray may differ, no more than 1 in 1000
         assert np.count_nonzero(prim != want) <= 2, v
+        assert np.count_nonzero(sec != want_sec) <= 2, v
         assert np.count_nonzero(amb != want_amb) <= 2, v
-        assert not sec.any()
+        first = kern.cast_rays_grid(*args, False)
+        assert np.array_equal(first[0], prim) and np.array_equal(first[1], sec)
+        assert not first[2].any()
         hits += int(got.sum())
-    assert hits > 5000
+        dual_hits += int(np.count_nonzero(want_sec))
+    assert hits > 5000 and (dual_hits > 100) == dual
 
 
 def test_person_boxes_equal_the_reference():
@@ -377,41 +391,6 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
                                            dist[ka], dist[kb], windows[ka], windows[kb],
                                            amb, a, b, band)
                 assert np.array_equal(ref[0], out[0]) and ref[1:] == out[1:]
-
-
-@pytest.mark.parametrize("dual", [False, True])
-def test_cast_rays_grid_equals_cast_rays(dual):
-    """``cast_rays_grid`` (face bits read from one byte grid) gives the bits of
-    ``cast_rays`` on rays through silhouette pixels and anywhere, with and without the
-    crossing walk."""
-    rig, volume, seg, sil, _ = _random_scene(4, dual=dual)
-    lo, hi = volume.box()
-    local = (volume.indices - lo).astype(np.int64)
-    rows, faces = kern.voxel_grid(local, (hi - lo).astype(np.int64))
-    fgrid = kern.face_grid(local, faces, rows.shape)
-    assert np.array_equal(fgrid, np.where(rows >= 0, faces[np.maximum(rows, 0)], 0))
-    pers = np.array(seg.persons, np.int64)
-    boxes = kern.label_boxes(local, seg.labels, pers)
-    secondary = (np.zeros_like(seg.labels) if seg.secondary is None
-                 else seg.secondary.astype(np.int16))
-    rng = np.random.default_rng(9)
-    grid_origin = volume.origin + (lo - 1) * volume.voxel_size
-    for v, cam in enumerate(rig):
-        yy, xx = np.nonzero(sil[v])
-        px = np.concatenate([np.stack([xx, yy], 1),
-                             np.stack([rng.integers(0, cam.width, 500),
-                                       rng.integers(0, cam.height, 500)], 1)])
-        _, d = cam.ray(px.astype(float))
-        dirs = d.astype(np.float32)
-        origin = cam.center.astype(np.float32)
-        for crossing in (False, True):
-            want = kern.cast_rays(origin, dirs, grid_origin, volume.voxel_size, rows, faces,
-                                  seg.labels, secondary, pers, boxes, 0.4, crossing)
-            got = kern.cast_rays_grid(origin, dirs, grid_origin, volume.voxel_size, rows,
-                                      fgrid, seg.labels, secondary, pers, boxes, 0.4,
-                                      crossing)
-            assert want[0].any()
-            assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
 
 
 def test_pixel_directions_equal_the_numpy_directions():

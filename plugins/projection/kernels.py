@@ -7,15 +7,16 @@ on two threads:
 - ``person_boxes``: each person's projected pixel box in one view (``_person_boxes``).
 - ``voxel_grid``: the occupied voxels on a padded index grid, with each voxel's exposed
   faces as six bits (the faces ``surface_mesh`` turns into triangles).
-- ``cast_rays``: per ray, the voxel its ray meets first and the lowest other person whose
-  voxels it crosses, by a 3D DDA through that grid testing each occupied cell's inset
-  faces (Open3D's ``cast_rays`` + ``list_intersections`` on the face mesh). An inset face
-  lies inside its own cell, so the first cell along the ray with a hit holds the first hit.
+- ``cast_rays_grid``: per ray, the voxel its ray meets first and the lowest other person
+  whose voxels it crosses, by a 3D DDA through that grid testing each occupied cell's
+  inset faces (Open3D's ``cast_rays`` + ``list_intersections`` on the face mesh; the test
+  compares the two). An inset face lies inside its own cell, so the first cell along the
+  ray with a hit holds the first hit.
 - ``single_owner``, ``colour_hist``: the pixels one person holds alone, and colour
   histograms of masked pixels (``_single``, ``np.bincount(_codes(...))``).
-- ``*_rows``, ``crossed_count_box``, ``refine_band_win``, ``cast_rays_grid``: what the
-  path runs; the same bits as the kernels of the same stem (kept as their references),
-  row by row over the boxes and windows where their pixels lie.
+- ``*_rows``, ``crossed_count_box``, ``refine_band_win``: what the path runs; the same
+  bits as the kernels of the same stem (kept as their references), row by row over the
+  boxes and windows where their pixels lie.
 - ``pixel_directions``: the undistorted ray directions of ``Visible._directions``.
 
 Arithmetic: the boxes repeat ``Camera.project_with_depth``'s formula in float64 (the
@@ -193,128 +194,24 @@ def label_boxes(local: np.ndarray, labels: np.ndarray, persons: np.ndarray) -> n
 
 
 @numba.njit(**_JIT)
-def cast_rays(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray,
-              voxel_size: float, rows: np.ndarray, faces: np.ndarray, labels: np.ndarray,
-              secondary: np.ndarray, persons: np.ndarray, boxes: np.ndarray, inset: float,
-              crossing: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray,
+                   voxel_size: float, rows: np.ndarray, fgrid: np.ndarray,
+                   labels: np.ndarray, secondary: np.ndarray, persons: np.ndarray,
+                   boxes: np.ndarray, inset: float, crossing: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cast rays from ``origin`` [3] (metres) along unit ``dirs`` [K,3] into the inset
     exposed faces of the voxels of ``voxel_grid`` (``grid_origin`` [3]: world position of
-    the padded grid's corner; ``boxes``: ``label_boxes``).
+    the padded grid's corner; ``rows``: its rows grid; ``boxes``: ``label_boxes``).
+
+    The exposed-face bits come from fgrid [X+2,Y+2,Z+2] uint8 (``face_grid``: the bits of
+    ``voxel_grid``'s faces at each voxel's cell, 0 elsewhere), one byte per cell visited
+    (a grid a quarter the size of ``rows``, which is read only at the cells with faces).
 
     Returns int16 [K] each: the primary and secondary label of the first voxel hit (0 =
     miss), and with ``crossing`` the lowest person other than that primary label whose
     voxels' faces the ray meets anywhere (0 = none; ``_crossing``), else zeros. Past the
     first hit only the other persons' boxes are walked.
     """
-    n = dirs.shape[0]
-    prim = np.zeros(n, np.int16)
-    sec = np.zeros(n, np.int16)
-    amb = np.zeros(n, np.int16)
-    nx, ny, nz = rows.shape
-    q = np.empty(3)
-    d = np.empty(3)
-    for a in range(3):
-        q[a] = (np.float64(origin[a]) - grid_origin[a]) / voxel_size
-    qx, qy, qz = q[0], q[1], q[2]
-    # occupied cells are 1..n-2 on each axis
-    glo = np.ones(3)
-    ghi = np.array([nx - 1.0, ny - 1.0, nz - 1.0])
-    for r in range(n):
-        for a in range(3):
-            d[a] = np.float64(dirs[r, a])
-        dx, dy, dz = d[0], d[1], d[2]
-        t_in, t_out = _slab(q, d, glo, ghi)
-        if not t_in <= t_out:
-            continue
-        first = -1
-        other = 0
-        target = -1
-        t_stop = t_out
-        while True:  # one DDA walk from t_in to t_stop
-            # start cell and Amanatides-Woo steps at t_in
-            i = min(max(int(np.floor(qx + t_in * dx)), 1), nx - 2)
-            j = min(max(int(np.floor(qy + t_in * dy)), 1), ny - 2)
-            k = min(max(int(np.floor(qz + t_in * dz)), 1), nz - 2)
-            si = 1 if dx > 0 else (-1 if dx < 0 else 0)
-            sj = 1 if dy > 0 else (-1 if dy < 0 else 0)
-            sk = 1 if dz > 0 else (-1 if dz < 0 else 0)
-            tx = (i + (si > 0) - qx) / dx if si != 0 else np.inf
-            ty = (j + (sj > 0) - qy) / dy if sj != 0 else np.inf
-            tz = (k + (sk > 0) - qz) / dz if sk != 0 else np.inf
-            ddx = abs(1.0 / dx) if si != 0 else np.inf
-            ddy = abs(1.0 / dy) if sj != 0 else np.inf
-            ddz = abs(1.0 / dz) if sk != 0 else np.inf
-            restart = False
-            while True:
-                row = rows[i, j, k]
-                if row >= 0 and faces[row] != 0:
-                    t = _cell_hit(qx, qy, qz, dx, dy, dz, i, j, k, faces[row], inset)
-                    if t < np.inf:
-                        if first < 0:
-                            first = row
-                            if not crossing:
-                                break
-                            target = persons[0] if persons[0] != labels[row] else (
-                                persons[1] if persons.shape[0] > 1 else -1)
-                            # from here on only the other persons' boxes matter
-                            t_in, t_stop = np.inf, -np.inf
-                            for p in range(persons.shape[0]):
-                                if persons[p] == labels[row]:
-                                    continue
-                                a_in, a_out = _slab(q, d, boxes[p, :3], boxes[p, 3:])
-                                if a_in <= a_out and a_out > t:
-                                    t_in = min(t_in, max(a_in, t))
-                                    t_stop = max(t_stop, a_out)
-                            if not t_in <= t_stop:
-                                break
-                            restart = True
-                            break
-                        lab = labels[row]
-                        if lab != 0 and lab != labels[first] and (other == 0 or lab < other):
-                            other = lab
-                            if other == target:
-                                break  # the lowest possible
-                # next cell: across the nearest cell wall
-                if tx <= ty and tx <= tz:
-                    if tx > t_stop:
-                        break
-                    i += si
-                    if i < 1 or i > nx - 2:
-                        break
-                    tx += ddx
-                elif ty <= tz:
-                    if ty > t_stop:
-                        break
-                    j += sj
-                    if j < 1 or j > ny - 2:
-                        break
-                    ty += ddy
-                else:
-                    if tz > t_stop:
-                        break
-                    k += sk
-                    if k < 1 or k > nz - 2:
-                        break
-                    tz += ddz
-            if not restart:
-                break
-        if first >= 0:
-            prim[r] = labels[first]
-            sec[r] = secondary[first]
-            amb[r] = other
-    return prim, sec, amb
-
-
-@numba.njit(**_JIT)
-def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray,
-                   voxel_size: float, rows: np.ndarray, fgrid: np.ndarray,
-                   labels: np.ndarray,
-              secondary: np.ndarray, persons: np.ndarray, boxes: np.ndarray, inset: float,
-              crossing: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``cast_rays`` reading the exposed-face bits from fgrid [X+2,Y+2,Z+2] uint8
-    (``face_grid``: the bits of ``faces`` at each voxel's cell, 0 elsewhere) rather than
-    rows then faces: the same walk and the same tests, one byte per cell visited (a grid
-    a quarter the size of ``rows``, which is read only at the cells with faces)."""
     n = dirs.shape[0]
     prim = np.zeros(n, np.int16)
     sec = np.zeros(n, np.int16)
