@@ -77,6 +77,77 @@ def _assert_same(a: dict, b: dict, share: float = 0.0) -> None:
     assert differ <= share * union, (differ, union)
 
 
+# The numpy steps of the reference path (``_masks_reference``, ``_refine_all``,
+# ``_refine``) on the row kernels' arguments: what those kernels are checked against.
+
+
+def _np_crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, P: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """crops [P,h,w] uint8 and px [K,2] (x, y) of ``crop_labels_rows``: the boxes covering
+    each pixel; a pixel of one box inside the silhouette is that box's, the silhouette
+    pixels of two or more boxes (every box pixel without silhouettes) are cast."""
+    cover = np.zeros(inside.shape, np.int32)
+    lab = np.full(inside.shape, -1)
+    for k, (x0, y0, x1, y1) in enumerate(boxes.tolist()):
+        if x1 >= 0:
+            cover[y0:y1, x0:x1] += 1
+            lab[y0:y1, x0:x1] = k
+    if silhouettes:
+        lab[~inside | (cover != 1)] = -1
+        cast = inside & (cover > 1)
+    else:
+        lab[:] = -1
+        cast = cover > 0
+    yy, xx = np.nonzero(cast)
+    return (lab == np.arange(P)[:, None, None]).astype(np.uint8), np.stack([xx, yy], 1)
+
+
+def _np_owners(crops: np.ndarray, amb: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``owners_rows``: ``Visible._single``, each person's box (r0, r1, c0, c1) of its own
+    pixels ((h, 0, w, 0) for none) and the distinct positive labels of amb."""
+    P, h, w = crops.shape
+    one = Visible._single(dict(enumerate(crops)), tuple(range(P)))
+    single = np.stack([one[k] for k in range(P)])
+    boxes = np.tile([h, 0, w, 0], (P, 1))
+    for k in range(P):
+        ys, xs = np.nonzero(single[k])
+        if len(ys):
+            boxes[k] = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    return single, boxes, np.unique(amb[amb > 0])
+
+
+def _np_sure_hists(rgb: np.ndarray, single: np.ndarray, amb: np.ndarray, dist: np.ndarray,
+                   present: np.ndarray, band: float, bins: int) -> np.ndarray:
+    """[P,bins^3] counts of ``sure_hists_rows``: per present person, its own pixels that
+    cross nobody behind and lie farther than ``band`` from every other present person's
+    (crop-sized distances)."""
+    codes = Visible(bins=bins)._codes(rgb)
+    hist = np.zeros((len(single), bins ** 3))
+    live = np.flatnonzero(present)
+    for k in live:
+        sure = single[k] & (amb == 0)
+        for j in live:
+            if j != k:
+                sure &= dist[j] > band
+        hist[k] = np.bincount(codes[sure], minlength=bins ** 3)
+    return hist
+
+
+def _np_refine_band(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                    dist_a: np.ndarray, dist_b: np.ndarray, amb: np.ndarray, a: int, b: int,
+                    band_px: float) -> tuple[np.ndarray, int, int, int, int]:
+    """(band, r0, r1, c0, c1) of ``refine_band_win`` as ``_refine`` builds the band, on
+    crop-sized distances; (h, 0, w, 0) for an empty band."""
+    near = (dist_a <= band_px) & (dist_b <= band_px)
+    dual = crop_a.astype(bool) & crop_b.astype(bool)
+    band = ((ma | mb) & (near | np.isin(amb, (a, b)))) | dual
+    ys, xs = np.nonzero(band)
+    if not len(ys):
+        return band, band.shape[0], 0, band.shape[1], 0
+    return band, ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_kernel_masks_equal_the_reference_on_random_scenes(seed):
     rig, volume, seg, sil, images = _random_scene(seed, dual=seed % 3 == 1,
@@ -172,26 +243,14 @@ def test_person_boxes_equal_the_reference():
             assert (tuple(got[k]) == want[p]) if p in want else got[k, 2] < 0
 
 
-def test_pixel_kernels_equal_numpy():
+def test_colour_hist_equals_numpy():
     rng = np.random.default_rng(2)
-    crops = (rng.random((2, 30, 40)) < 0.4).astype(np.uint8)
-    count = crops.sum(0)
-    single = kern.single_owner(crops)
-    assert np.array_equal(single, crops.astype(bool) & (count == 1))
+    mask = rng.random((30, 40)) < 0.4
     rgb = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
     hist = np.ones(16 ** 3)
-    kern.colour_hist(rgb, single[0], 16, hist)
-    q = (rgb.astype(np.int64) * 16) >> 8
-    codes = (q[..., 0] * 16 + q[..., 1]) * 16 + q[..., 2]
-    assert np.array_equal(hist, 1 + np.bincount(codes[single[0]], minlength=16 ** 3))
-    inside = rng.random((30, 40)) < 0.7
-    miss = kern.missed(inside, crops)
-    yy, xx = np.nonzero(inside & ~crops.any(0))
-    assert np.array_equal(miss, np.stack([xx, yy], 1))
-    amb = rng.integers(0, 3, (30, 40)).astype(np.int16)
-    assert np.array_equal(kern.labels_present(amb), [1, 2])
-    assert np.array_equal(kern.crossed_count(amb, single[1], 4),
-                          np.bincount(amb[single[1]], minlength=4))
+    kern.colour_hist(rgb, mask, 16, hist)
+    codes = Visible(bins=16)._codes(rgb)
+    assert np.array_equal(hist, 1 + np.bincount(codes[mask], minlength=16 ** 3))
 
 
 @pytest.fixture(scope="module")
@@ -220,34 +279,6 @@ def test_kernel_masks_equal_the_reference_on_a_studio_frame(studio_frame):
     want = ref(result)
     assert sum(np.count_nonzero(m) for m in want.values()) > 50000
     _assert_same(want, fast(result))
-
-
-def test_owners_and_sure_hists_equal_numpy():
-    """``owners`` (sole holders, their boxes, the labels crossed behind) and ``sure_hists``
-    (person by person) against the numpy steps of ``_refine_all``."""
-    rng = np.random.default_rng(5)
-    crops = (rng.random((3, 30, 40)) < 0.35).astype(np.uint8)
-    amb = np.where(rng.random((30, 40)) < 0.1, rng.integers(1, 4, (30, 40)), 0).astype(np.int16)
-    single, boxes, crossed = kern.owners(crops, amb)
-    want = crops.astype(bool) & (crops.sum(0) == 1)
-    np.testing.assert_array_equal(single, want)
-    np.testing.assert_array_equal(crossed, np.unique(amb[amb > 0]))
-    for k in range(3):
-        ys, xs = np.nonzero(want[k])
-        assert boxes[k].tolist() == [ys.min(), ys.max() + 1, xs.min(), xs.max() + 1]
-    rgb = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
-    dist = rng.uniform(0, 10, (3, 30, 40)).astype(np.float32)
-    present = np.array([True, False, True])
-    hist = np.zeros((3, 8 ** 3))
-    kern.sure_hists(rgb, single, amb, dist, present, 4.0, 8, hist)
-    q = (rgb.astype(np.int64) * 8) >> 8
-    codes = (q[..., 0] * 8 + q[..., 1]) * 8 + q[..., 2]
-    for k in range(3):
-        sure = single[k] & (amb == 0) & present[k]
-        for j in range(3):
-            if j != k and present[j]:
-                sure &= dist[j] > 4.0
-        np.testing.assert_array_equal(hist[k], np.bincount(codes[sure], minlength=8 ** 3))
 
 
 @pytest.mark.parametrize("distortion", [False, True])
@@ -299,9 +330,9 @@ def test_disc_window_equals_cv2_dilate(element):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_row_kernels_equal_their_references(seed):
-    """The row kernels (``*_rows``, ``crossed_count_box``) give the bits of the kernels
-    they replace, on random crops of three persons (one possibly out of view)."""
+def test_row_kernels_equal_numpy(seed):
+    """The row kernels (``*_rows``, ``crossed_count_box``) give the bits of the numpy steps
+    they compile, on random crops of three persons (one possibly out of view)."""
     rng = np.random.default_rng(100 + seed)
     h, w, P = 47, 61, 3
     pers = np.array([1, 2, 5], np.int64)
@@ -314,16 +345,16 @@ def test_row_kernels_equal_their_references(seed):
             x0, y0 = rng.integers(0, w - 5), rng.integers(0, h - 5)
             boxes[k] = (x0, y0, rng.integers(x0 + 1, w + 1), rng.integers(y0 + 1, h + 1))
         for sil in (True, False):
-            want = kern.crop_labels(inside, sil, boxes, pers)
+            want = _np_crop_labels(inside, sil, boxes, P)
             got = kern.crop_labels_rows(inside, sil, boxes, pers)
             assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
     crops = (rng.random((P, h, w)) < 0.3).astype(np.uint8)
     crops[:, : h // 3] = 0  # empty rows
-    assert np.array_equal(kern.missed_rows(inside, crops), kern.missed(inside, crops))
+    yy, xx = np.nonzero(inside & ~crops.any(0))
+    assert np.array_equal(kern.missed_rows(inside, crops), np.stack([xx, yy], 1))
     amb = np.where(rng.random((h, w)) < 0.1, rng.choice(pers, (h, w)), 0).astype(np.int16)
-    want = kern.owners(crops, amb)
     got = kern.owners_rows(crops, amb)
-    assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+    assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops, amb), got, strict=True))
     single, own, _ = got
     has = own[:, 1] > 0
     # distances finite in a window per person, inf elsewhere (``_distances``)
@@ -336,13 +367,15 @@ def test_row_kernels_equal_their_references(seed):
         windows[k] = (r0, r1, c0, c1)
     image = rng.integers(0, 256, (h + 9, w + 13, 3), dtype=np.uint8)
     y0, x0 = 4, 7
-    want = np.zeros((P, 8 ** 3))
-    kern.sure_hists(image[y0:y0 + h, x0:x0 + w], single, amb, dist, has, 4.0, 8, want)
-    got = np.zeros((P, 8 ** 3))
-    kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, has, own, 4.0, 8, got)
-    assert want.sum() > 0 and np.array_equal(want, got)
+    for present in (has, has & [True, False, True]):  # a person with pixels left out too
+        want = _np_sure_hists(image[y0:y0 + h, x0:x0 + w], single, amb, dist, present, 4.0,
+                              8)
+        got = np.zeros((P, 8 ** 3))
+        kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, present, own, 4.0, 8,
+                             got)
+        assert want.sum() > 0 and np.array_equal(want, got)
     for ka in (0, 2):  # refine_band_win: test_distance_windows_give_the_full_crop_...
-        assert np.array_equal(kern.crossed_count(amb, single[ka], 6),
+        assert np.array_equal(np.bincount(amb[single[ka]], minlength=6),
                               kern.crossed_count_box(amb, single[ka], 6, own[ka]))
 
 
@@ -376,8 +409,7 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
                                            cv2.DIST_L2, 3) for k in range(P)])
     image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
     band = float(st.band_px)
-    want = np.zeros((P, 8 ** 3))
-    kern.sure_hists(image, single, amb, full, has, band, 8, want)
+    want = _np_sure_hists(image, single, amb, full, has, band, 8)
     got = np.zeros((P, 8 ** 3))
     kern.sure_hists_rows(image, 0, 0, single, amb, dist, windows, has, own, band, 8, got)
     assert want.sum() > 0 and np.array_equal(want, got)
@@ -385,8 +417,8 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
         for kb in range(P):
             if ka != kb:
                 a, b = ka + 1, kb + 1
-                ref = kern.refine_band(crops[ka], crops[kb], single[ka], single[kb], full[ka],
-                                       full[kb], amb, a, b, band)
+                ref = _np_refine_band(crops[ka], crops[kb], single[ka], single[kb], full[ka],
+                                      full[kb], amb, a, b, band)
                 out = kern.refine_band_win(crops[ka], crops[kb], single[ka], single[kb],
                                            dist[ka], dist[kb], windows[ka], windows[kb],
                                            amb, a, b, band)

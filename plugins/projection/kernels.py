@@ -12,11 +12,12 @@ on two threads:
   inset faces (Open3D's ``cast_rays`` + ``list_intersections`` on the face mesh; the test
   compares the two). An inset face lies inside its own cell, so the first cell along the
   ray with a hit holds the first hit.
-- ``single_owner``, ``colour_hist``: the pixels one person holds alone, and colour
-  histograms of masked pixels (``_single``, ``np.bincount(_codes(...))``).
-- ``*_rows``, ``crossed_count_box``, ``refine_band_win``: what the path runs; the same
-  bits as the kernels of the same stem (kept as their references), row by row over the
-  boxes and windows where their pixels lie.
+- ``colour_hist``: colour histograms of masked pixels (``np.bincount(_codes(...))``).
+- ``*_rows``, ``crossed_count_box``, ``refine_band_win``: a view crop's wholesale labels,
+  missed pixels, sole holders, sure-pixel histograms, refinement band and crossed
+  labels (the numpy steps of ``_masks_reference`` / ``_refine_all`` / ``_refine``; the
+  tests compare them with those steps bit for bit), row by row over the boxes and
+  windows where their pixels lie.
 - ``pixel_directions``: the undistorted ray directions of ``Visible._directions``.
 
 Arithmetic: the boxes repeat ``Camera.project_with_depth``'s formula in float64 (the
@@ -335,22 +336,6 @@ def scatter_hits(crops: np.ndarray, px: np.ndarray, prim: np.ndarray, sec: np.nd
                 crops[k, y, x] = 1
 
 
-@numba.njit(**_JIT)
-def single_owner(crops: np.ndarray) -> np.ndarray:
-    """bool [P,h,w]: the pixels of crops [P,h,w] uint8 that exactly one person holds."""
-    P, h, w = crops.shape
-    out = np.zeros((P, h, w), np.bool_)
-    for y in range(h):
-        for x in range(w):
-            count = 0
-            for k in range(P):
-                count += crops[k, y, x]
-            if count == 1:
-                for k in range(P):
-                    out[k, y, x] = crops[k, y, x] != 0
-    return out
-
-
 @numba.njit(**_JIT, inline="always")
 def colour_bin(rgb: np.ndarray, y: int, x: int, bins: int) -> int:
     """The colour bin of pixel (y, x) of rgb [h,w,3] uint8: (r*bins + g)*bins + b, each
@@ -370,129 +355,6 @@ def colour_hist(rgb: np.ndarray, mask: np.ndarray, bins: int, hist: np.ndarray) 
         for x in range(mask.shape[1]):
             if mask[y, x]:
                 hist[colour_bin(rgb, y, x, bins)] += 1.0
-
-
-@numba.njit(**_JIT)
-def crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, persons: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """The wholesale labels of one view crop and the pixels to cast.
-
-    Args:
-        inside: [h,w] bool silhouette crop (ignored without ``silhouettes``).
-        boxes: [P,4] int64 each person's box in crop coordinates (x0, y0, x1, y1), x1 < 0
-            for a person not in view.
-
-    Returns crops [P,h,w] uint8 (1 = the pixel lies in that person's box only, inside the
-    silhouette; none without silhouettes) and px [K,2] int64 (x, y) of the silhouette
-    pixels in two or more boxes (without silhouettes: of every box pixel), row-major.
-    """
-    h, w = inside.shape
-    P = persons.shape[0]
-    cover = np.zeros((h, w), np.int32)
-    owner = np.full((h, w), -1, np.int64)
-    for k in range(P):
-        if boxes[k, 2] < 0:
-            continue
-        for y in range(boxes[k, 1], boxes[k, 3]):
-            for x in range(boxes[k, 0], boxes[k, 2]):
-                cover[y, x] += 1
-                owner[y, x] = k
-    crops = np.zeros((P, h, w), np.uint8)
-    count = 0
-    for y in range(h):
-        for x in range(w):
-            c = cover[y, x]
-            if silhouettes:
-                if inside[y, x]:
-                    if c == 1:
-                        crops[owner[y, x], y, x] = 1
-                    elif c > 1:
-                        count += 1
-            elif c > 0:
-                count += 1
-    px = np.empty((count, 2), np.int64)
-    r = 0
-    for y in range(h):
-        for x in range(w):
-            c = cover[y, x]
-            if (c > 1 and inside[y, x]) if silhouettes else c > 0:
-                px[r, 0] = x
-                px[r, 1] = y
-                r += 1
-    return crops, px
-
-
-@numba.njit(**_JIT)
-def missed(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
-    """int64 [K,2] (x, y), row-major: silhouette pixels inside [h,w] no crop [P,h,w] holds."""
-    h, w = inside.shape
-    flag = np.zeros((h, w), np.bool_)
-    count = 0
-    for y in range(h):
-        for x in range(w):
-            if inside[y, x]:
-                free = True
-                for k in range(crops.shape[0]):
-                    if crops[k, y, x]:
-                        free = False
-                        break
-                if free:
-                    flag[y, x] = True
-                    count += 1
-    px = np.empty((count, 2), np.int64)
-    r = 0
-    for y in range(h):
-        for x in range(w):
-            if flag[y, x]:
-                px[r, 0] = x
-                px[r, 1] = y
-                r += 1
-    return px
-
-
-@numba.njit(**_JIT)
-def labels_present(ambiguous: np.ndarray) -> np.ndarray:
-    """int64 [L]: the distinct positive values of ambiguous [h,w] int16, ascending."""
-    seen = np.zeros(1 << 15, np.bool_)
-    for y in range(ambiguous.shape[0]):
-        for x in range(ambiguous.shape[1]):
-            if ambiguous[y, x] > 0:
-                seen[ambiguous[y, x]] = True
-    return np.flatnonzero(seen)
-
-
-@numba.njit(**_JIT)
-def crossed_count(ambiguous: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
-    """int64 [n]: ``np.bincount(ambiguous[mask], minlength=n)`` (values < n)."""
-    out = np.zeros(n, np.int64)
-    for y in range(mask.shape[0]):
-        for x in range(mask.shape[1]):
-            if mask[y, x]:
-                out[ambiguous[y, x]] += 1
-    return out
-
-
-@numba.njit(**_JIT)
-def refine_band(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: np.ndarray,
-                dist_a: np.ndarray, dist_b: np.ndarray, ambiguous: np.ndarray, a: int, b: int,
-                band_px: float) -> tuple[np.ndarray, int, int, int, int]:
-    """The pixels ``Visible._refine`` may relabel between persons a and b: bool [h,w]
-    ((own pixels of a or b near both, or crossing a or b behind) or claimed by both), and
-    its box (r0, r1, c0, c1), r1 exclusive; r1 = 0 when empty."""
-    h, w = ma.shape
-    band = np.zeros((h, w), np.bool_)
-    r0, r1, c0, c1 = h, 0, w, 0
-    for y in range(h):
-        for x in range(w):
-            dual = crop_a[y, x] != 0 and crop_b[y, x] != 0
-            own = ma[y, x] or mb[y, x]
-            near = dist_a[y, x] <= band_px and dist_b[y, x] <= band_px
-            amb = ambiguous[y, x] == a or ambiguous[y, x] == b
-            if (own and (near or amb)) or dual:
-                band[y, x] = True
-                r0, r1 = min(r0, y), max(r1, y + 1)
-                c0, c1 = min(c0, x), max(c1, x + 1)
-    return band, r0, r1, c0, c1
 
 
 @numba.njit(**_JIT)
@@ -566,71 +428,6 @@ def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np
                 to_a = sink[y, x]
                 crop_a[r0 + y, c0 + x] = 1 if to_a else 0
                 crop_b[r0 + y, c0 + x] = 0 if to_a else 1
-
-
-@numba.njit(**_JIT)
-def owners(crops: np.ndarray, ambiguous: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One pass over a view crop: single [P,h,w] bool (``single_owner``), boxes [P,4]
-    int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 = no pixel) of each person's own pixels,
-    and the distinct positive labels of ambiguous [h,w] int16, ascending
-    (``labels_present``). (The distance transform's input, 0 at a person's own pixels,
-    is ``~single[k]`` on its window: no crop-sized complement is written.)"""
-    P, h, w = crops.shape
-    single = np.zeros((P, h, w), np.bool_)
-    boxes = np.zeros((P, 4), np.int64)
-    boxes[:, 0] = h
-    boxes[:, 2] = w
-    top = 0
-    for y in range(h):
-        for x in range(w):
-            a = ambiguous[y, x]
-            if a > top:
-                top = a
-            count = 0
-            last = 0
-            for k in range(P):
-                if crops[k, y, x]:
-                    count += 1
-                    last = k
-            if count == 1:
-                single[last, y, x] = True
-                boxes[last, 0] = min(boxes[last, 0], y)
-                boxes[last, 1] = max(boxes[last, 1], y + 1)
-                boxes[last, 2] = min(boxes[last, 2], x)
-                boxes[last, 3] = max(boxes[last, 3], x + 1)
-    seen = np.zeros(top + 1, np.bool_)
-    if top > 0:
-        for y in range(h):
-            for x in range(w):
-                seen[ambiguous[y, x]] = True
-    seen[0] = False
-    return single, boxes, np.flatnonzero(seen)
-
-
-@numba.njit(**_JIT)
-def sure_hists(rgb: np.ndarray, single: np.ndarray, ambiguous: np.ndarray, dist: np.ndarray,
-               present: np.ndarray, band: float, bins: int, hist: np.ndarray) -> None:
-    """``colour_hist`` of every present person's sure pixels in one pass (hist [P,bins^3]):
-    pixels person k holds alone (single [P,h,w]), whose rays cross nobody behind
-    (ambiguous [h,w] == 0) and farther than ``band`` from every other present person's own
-    pixels (dist [P,h,w] float32, present [P] bool). Person by person (contiguous planes;
-    a pixel has one sole holder, and counts add exactly in any order)."""
-    P, h, w = single.shape
-    for k in range(P):
-        if not present[k]:
-            continue
-        for y in range(h):
-            for x in range(w):
-                if not single[k, y, x] or ambiguous[y, x] != 0:
-                    continue
-                ok = True
-                for j in range(P):
-                    if j != k and present[j] and not dist[j, y, x] > band:
-                        ok = False
-                        break
-                if ok:
-                    hist[k, colour_bin(rgb, y, x, bins)] += 1.0
 
 
 @numba.njit(**_JIT)
@@ -760,19 +557,30 @@ def camera_view_pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, width: i
     return px, ok, near
 
 
-# Row kernels: the same outputs as ``crop_labels``, ``missed``, ``owners``, ``sure_hists``,
-# ``refine_band`` and ``crossed_count`` above (kept as their references, tests compare
-# them bit for bit), computed row by row on row slices whose loops start at 0 (so LLVM
-# drops numba's negative-index wraparound and vectorises the byte loops) and only over
-# the boxes where their pixels can lie.
+# Row kernels: per-pixel steps of a view crop computed row by row on row slices whose
+# loops start at 0 (so LLVM drops numba's negative-index wraparound and vectorises the
+# byte loops) and only over the boxes where their pixels can lie.
 
 
 @numba.njit(**_JIT)
 def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
                      persons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``crop_labels``, row by row: a one-row count of the boxes over the row, each box's
-    row of its plane set where the count is 1 (inside the silhouette), and the pixels
-    counted twice or more collected from the span where two boxes meet."""
+    """The wholesale labels of one view crop and the pixels to cast.
+
+    Args:
+        inside: [h,w] bool silhouette crop (ignored without ``silhouettes``).
+        boxes: [P,4] int64 each person's box in crop coordinates (x0, y0, x1, y1), x1 < 0
+            for a person not in view.
+        persons: [P] int64.
+
+    Returns crops [P,h,w] uint8 (1 = the pixel lies in that person's box only, inside the
+    silhouette; none without silhouettes) and px [K,2] int64 (x, y) of the silhouette
+    pixels in two or more boxes (without silhouettes: of every box pixel), row-major.
+
+    Row by row: a one-row count of the boxes over the row, each box's row of its plane
+    set where the count is 1 (inside the silhouette), and the pixels counted twice or
+    more collected from the span where two boxes meet.
+    """
     h, w = inside.shape
     P = persons.shape[0]
     crops = np.zeros((P, h, w), np.uint8)
@@ -863,7 +671,8 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
 
 @numba.njit(**_JIT)
 def missed_rows(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
-    """``missed``: a one-row count of the holders, then the free silhouette pixels."""
+    """int64 [K,2] (x, y), row-major: silhouette pixels inside [h,w] no crop [P,h,w] holds
+    (per row a one-row count of the holders, then the free pixels)."""
     P, h, w = crops.shape
     cnt = np.empty(w, np.int32)
     free = np.empty(w, np.bool_)
@@ -907,8 +716,13 @@ def missed_rows(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
 @numba.njit(**_JIT)
 def owners_rows(crops: np.ndarray, ambiguous: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``owners``: per row, the holder count, then each person's sole pixels and their
-    first and last column."""
+    """One pass over a view crop crops [P,h,w] uint8: single [P,h,w] bool (the pixels
+    exactly one person holds), boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 =
+    no pixel) of each person's own pixels, and the distinct positive labels of
+    ambiguous [h,w] int16, ascending. (The distance transform's input, 0 at a person's
+    own pixels, is ``~single[k]`` on its window: no crop-sized complement is written.)
+    Per row, the holder count, then each person's sole pixels and their first and last
+    column."""
     P, h, w = crops.shape
     single = np.empty((P, h, w), np.bool_)
     boxes = np.zeros((P, 4), np.int64)
@@ -955,12 +769,18 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
                     ambiguous: np.ndarray, dist: np.ndarray, windows: np.ndarray,
                     present: np.ndarray, boxes: np.ndarray, band: float, bins: int,
                     hist: np.ndarray) -> None:
-    """``sure_hists`` of the crop at (y0, x0) of image [H,W,3] uint8, over each present
-    person's own-pixel box only (boxes [P,4] r0, r1, c0, c1 of ``owners``: no pixel of
-    ``single[k]`` lies outside it), reading dist[j] only inside person j's window
-    (windows [P,4] r0, r1, c0, c1, crop coordinates: dist is inf outside it, farther than
-    any finite ``band``). The sure test of a row goes into a one-row buffer, then the
-    sure pixels' bins are counted, by per-channel tables of ``colour_bin``'s terms."""
+    """Add to hist [P,bins^3] the ``colour_hist`` of every present person's sure pixels
+    in the crop at (y0, x0) of image [H,W,3] uint8: pixels person k holds alone (single
+    [P,h,w]), whose rays cross nobody behind (ambiguous [h,w] == 0) and farther than
+    ``band`` from every other present person's own pixels (dist [P,h,w] float32,
+    present [P] bool). Counts add exactly in any order.
+
+    Over each present person's own-pixel box only (boxes [P,4] r0, r1, c0, c1 of
+    ``owners_rows``: no pixel of ``single[k]`` lies outside it), reading dist[j] only
+    inside person j's window (windows [P,4] r0, r1, c0, c1, crop coordinates: dist is
+    taken as inf outside it, farther than any finite ``band``). The sure test of a row
+    goes into a one-row buffer, then the sure pixels' bins are counted, by per-channel
+    tables of ``colour_bin``'s terms."""
     P = single.shape[0]
     ok = np.empty(single.shape[2], np.bool_)
     lut = np.empty((3, 256), np.int64)
@@ -1008,9 +828,15 @@ def refine_band_win(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: 
                     dist_a: np.ndarray, dist_b: np.ndarray, win_a: np.ndarray,
                     win_b: np.ndarray, ambiguous: np.ndarray, a: int, b: int,
                     band_px: float) -> tuple[np.ndarray, int, int, int, int]:
-    """``refine_band`` with dist_a, dist_b read only inside the windows win_a, win_b [4]
-    (r0, r1, c0, c1; ``_distances``: inf outside them, farther than any finite
-    ``band_px``, so no pixel outside both is near both; their values there are not read)."""
+    """The pixels ``Visible._refine`` may relabel between persons a and b: bool [h,w],
+    the own pixels of a or b (ma, mb [h,w] bool) that lie near both or whose rays cross
+    a or b behind (ambiguous [h,w] int16), and the pixels both crops (crop_a, crop_b
+    [h,w] uint8) claim; and its box (r0, r1, c0, c1), r1 exclusive; r1 = 0 when empty.
+
+    "Near both": dist_a, dist_b [h,w] float32 <= ``band_px``, read only inside the
+    windows win_a, win_b [4] (r0, r1, c0, c1; ``_distances``: inf outside them, farther
+    than any finite ``band_px``, so no pixel outside both is near both; their values
+    there are not read)."""
     h, w = ma.shape
     band = np.empty((h, w), np.bool_)
     r0, r1, c0, c1 = h, 0, w, 0
@@ -1041,7 +867,8 @@ def refine_band_win(crop_a: np.ndarray, crop_b: np.ndarray, ma: np.ndarray, mb: 
 @numba.njit(**_JIT)
 def crossed_count_box(ambiguous: np.ndarray, mask: np.ndarray, n: int, box: np.ndarray
                       ) -> np.ndarray:
-    """``crossed_count`` where ``mask`` is set only inside box [4] (r0, r1, c0, c1)."""
+    """int64 [n]: ``np.bincount(ambiguous[mask], minlength=n)`` (values < n) for a mask
+    [h,w] bool set only inside box [4] (r0, r1, c0, c1), which alone is read."""
     out = np.zeros(n, np.int64)
     r0, r1, c0, c1 = box[0], box[1], box[2], box[3]
     for y in range(r0, r1):
