@@ -661,6 +661,42 @@ def plate_anomaly(plate: np.ndarray, inside: np.ndarray, bins: int = 32,
     return (share < rare) & inside
 
 
+def _floor_points(cam, px: np.ndarray, floor_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the rays of pixels px [M,2] float64 (x, y; ``cam``'s full-size pixels) meet
+    the floor plane z = ``floor_z``: points [M,3] (metres; the camera centre where they
+    do not) and hit [M] bool (in front of the camera, within 100 m)."""
+    origin, dirs = cam.ray(px)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (floor_z - origin[2]) / dirs[:, 2]
+    hit = np.isfinite(t) & (t > 0) & (t < 100.0)  # rays near the horizon: no floor
+    return origin + np.where(hit, t, 0.0)[:, None] * dirs, hit
+
+
+def _plate_colours(cam, plate: np.ndarray, pts: np.ndarray, working: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The colours of plate [h,w,3] float32 of camera ``cam`` where it sees world points
+    pts [M,3] (metres): val [M,3] (meaningful where ok), ok [M] bool (in front of the
+    camera, in the image) and the pixel read, qy, qx [M] int64 (clipped into the plate).
+
+    ``working``: the plate is at a working size (``work_shape``), its pixel the rounded
+    projection scaled by (w / cam.width, h / cam.height), in the image when that pixel
+    is; else at the camera's size, in the image by ``Camera.in_image``."""
+    h, w = plate.shape[:2] if working else (cam.height, cam.width)
+    uv, depth = cam.project_with_depth(pts)
+    # NaN / far-off pixels are not ok; clip before the cast (no overflow)
+    fin = np.clip(np.nan_to_num(uv, nan=-1.0, posinf=-1.0, neginf=-1.0), -1.0,
+                  float(max(cam.width, cam.height)) + 1.0)
+    x, y = fin[:, 0], fin[:, 1]
+    if working:
+        x, y = x * w / cam.width, y * h / cam.height
+    qx, qy = np.round(x).astype(np.int64), np.round(y).astype(np.int64)
+    ok = (depth > 0) & (qx >= 0) & (qx < w) & (qy >= 0) & (qy < h)
+    if not working:  # in_image implies the rounded test, which alone would also take
+        ok &= cam.in_image(uv)  # x = w - 0.5 for an odd w (round half to even)
+    qx, qy = np.clip(qx, 0, w - 1), np.clip(qy, 0, h - 1)
+    return plate[qy, qx], ok, qy, qx
+
+
 def floor_anomaly(smalls: Sequence[np.ndarray], cams: Sequence, bounds: np.ndarray,
                   agree_tol: float = 20.0, differ_tol: float = 40.0, margin: float = 10.0,
                   min_px: int = 12, min_agree: float = 0.75) -> list[np.ndarray]:
@@ -693,11 +729,7 @@ def floor_anomaly(smalls: Sequence[np.ndarray], cams: Sequence, bounds: np.ndarr
         rr, cc = rr.ravel(), cc.ravel()
         cam = cams[v]
         px = np.stack([cc * cam.width / w, rr * cam.height / h], axis=1).astype(np.float64)
-        origin, dirs = cam.ray(px)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (floor_z - origin[2]) / dirs[:, 2]
-        hit = np.isfinite(t) & (t > 0) & (t < 100.0)  # rays near the horizon: no floor
-        pts = origin + np.where(hit, t, 0.0)[:, None] * dirs
+        pts, hit = _floor_points(cam, px, floor_z)
         hit &= np.all((pts[:, :2] >= lo) & (pts[:, :2] <= hi), axis=1)
         sel = np.nonzero(hit)[0]
         if sel.size == 0 or n < 3:
@@ -708,15 +740,7 @@ def floor_anomaly(smalls: Sequence[np.ndarray], cams: Sequence, bounds: np.ndarr
         for u in range(n):
             if u == v:
                 continue
-            hu, wu = plates[u].shape[:2]
-            uv, depth = cams[u].project_with_depth(pts)
-            # NaN / far-off pixels are not ok; clip before the cast (no overflow)
-            fin = np.clip(np.nan_to_num(uv, nan=-1.0, posinf=-1.0, neginf=-1.0), -1.0,
-                          float(max(cams[u].width, cams[u].height)) + 1.0)
-            qx = np.round(fin[:, 0] * wu / cams[u].width).astype(np.int64)
-            qy = np.round(fin[:, 1] * hu / cams[u].height).astype(np.int64)
-            ok = (depth > 0) & (qx >= 0) & (qx < wu) & (qy >= 0) & (qy < hu)
-            val = plates[u][np.clip(qy, 0, hu - 1), np.clip(qx, 0, wu - 1)]
+            val, ok, _, _ = _plate_colours(cams[u], plates[u], pts, working=True)
             if ok.sum() < 50:
                 continue
             val = val * np.median((own[ok] + 1.0) / (val[ok] + 1.0), axis=0)
@@ -726,7 +750,10 @@ def floor_anomaly(smalls: Sequence[np.ndarray], cams: Sequence, bounds: np.ndarr
             continue
         c = np.stack(vals)  # [U,M,3]
         with np.errstate(invalid="ignore"):
-            agree = np.linalg.norm(c[:, None] - c[None], axis=3) <= agree_tol  # [U,U,M]
+            # one view against all at a time: [U,M,3] temporaries, not [U,U,M,3] (about
+            # 200 MB at 15 views of 320x240); the same differences and norms
+            agree = np.stack([np.linalg.norm(ci[None] - c, axis=2) <= agree_tol
+                              for ci in c])  # [U,U,M]
         support = agree.sum(axis=1)  # [U,M], a view agrees with itself when it sees X
         best = np.argmax(support, axis=0)
         members = agree[best, :, np.arange(len(sel))].T  # [U,M]
@@ -872,26 +899,17 @@ def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
         g8 = e.guessed.astype(np.uint8)
         ring = (cv2.dilate(g8, _disc(ring_px)) > 0) & ~e.guessed
         rr, cc = np.nonzero(e.guessed | ring)
-        origin, dirs = cam.ray(np.stack([cc, rr], axis=1).astype(np.float64))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (floor_z - origin[2]) / dirs[:, 2]
-        hit = np.isfinite(t) & (t > 0) & (t < 100.0)  # rays near the horizon: no floor
-        pts = origin + np.where(hit, t, 0.0)[:, None] * dirs
+        pts, hit = _floor_points(cam, np.stack([cc, rr], axis=1).astype(np.float64), floor_z)
         is_ring = ring[rr, cc]
         own = plates[v][rr, cc]
         cands = []
         for u in range(n):
             if u == v:
                 continue
-            uv, depth = cams[u].project_with_depth(pts)
-            ok = hit & (depth > 0) & cams[u].in_image(uv)
-            # NaN / far-off pixels are not ok; clip before the cast (no overflow)
-            fin = np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
-            qx = np.round(np.clip(fin[:, 0], 0, cams[u].width - 1)).astype(np.int64)
-            qy = np.round(np.clip(fin[:, 1], 0, cams[u].height - 1)).astype(np.int64)
+            val, ok, qy, qx = _plate_colours(cams[u], plates[u], pts, working=False)
+            ok &= hit
             if ests[u].guessed is not None:
                 ok &= ~ests[u].guessed[qy, qx]
-            val = plates[u][qy, qx]
             r = ok & is_ring
             if r.sum() < min_ring:
                 continue
