@@ -321,6 +321,33 @@ def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray) -> dict[s
     return out
 
 
+FEET_GAP = 0.1
+"""Metres: predicted feet farther apart than this can be told apart by a blob."""
+
+
+def drop_between_feet(blobs: dict[str, np.ndarray], predicted: np.ndarray
+                      ) -> dict[str, np.ndarray]:
+    """Drop the one foot blob of a person whose other foot is unseen when it lies between
+    the predicted feet (horizontally nearer their midpoint than half its distance to
+    the nearer foot): two shoes side by side make one colour blob in most views, which
+    triangulates midway between them, and pulling one foot onto it crosses the legs.
+    ``predicted`` [5,3] the limb ends in ``PARTS`` order."""
+    feet = [f for f in ("right_foot", "left_foot") if f in blobs]
+    if len(feet) != 1:
+        return blobs
+    pr, pl = predicted[PARTS.index("right_foot")], predicted[PARTS.index("left_foot")]
+    if np.linalg.norm((pr - pl)[:2]) <= FEET_GAP:
+        return blobs
+    b = blobs[feet[0]]
+    mid = np.linalg.norm((b - 0.5 * (pr + pl))[:2])
+    near = min(np.linalg.norm((b - pr)[:2]), np.linalg.norm((b - pl)[:2]))
+    if mid >= 0.5 * near:
+        return blobs
+    out = dict(blobs)
+    del out[feet[0]]
+    return out
+
+
 MaskCrop = Callable[[int, slice, slice], np.ndarray]
 """``crop(view, rows, cols)`` -> bool [h,w]: the window ``masks[view, rows, cols]`` of a
 person's masks (e.g. ``AmodalWindows.crop`` bound to the person)."""

@@ -9,7 +9,9 @@ Per person and frame:
    scored on the torso/girdle/neck/head bones and the face blob;
 3. arms, then legs: each limb (5 DOFs) from the shoulder / hip just found, scored on its
    own bones and pulled toward its hand / foot blob (a right/left blob pair is swapped
-   first when the swapped labels fit the predicted limb ends better). The two arms (and
+   first when the swapped labels fit the predicted limb ends better; a lone foot blob
+   midway between the predicted feet is two shoes side by side and pulls neither,
+   ``cues.drop_between_feet``). The two arms (and
    the two legs) share one batch of forward kinematics but keep separate weights and are
    resampled independently, which is the same as filtering them one after the other.
    Given the torso the arms do not interact with the legs either, so with ``fuse_limbs``
@@ -131,6 +133,7 @@ from plugins.pose.body_model import (
 from plugins.pose.cues import (
     PersonCues,
     add_refined_head,
+    drop_between_feet,
     person_cues,
     resolve_sides,
 )
@@ -609,9 +612,11 @@ class ParticleFilterPose(PersonPoseStage):
                 frames = self._frames(st, base)
                 if not init:
                     # label the hand/foot blobs by the limbs they fit best (not when
-                    # initialising: the labels are what tells front from back)
-                    cues = replace(cues, blobs=resolve_sides(
-                        cues.blobs, st.sk.blob_points(base, frames)))
+                    # initialising: the labels are what tells front from back), and drop
+                    # a lone foot blob that two shoes side by side made
+                    ends = st.sk.blob_points(base, frames)
+                    cues = replace(cues, blobs=drop_between_feet(
+                        resolve_sides(cues.blobs, ends), ends))
             groups = [g for level in levels for g in st.groups[level]]
             base, cost, shape = self._search(st, cues, base, groups, levels[0], init, frames)
             total += float(np.sum(cost))
