@@ -278,3 +278,55 @@ def test_amodal_windows_equal_full_masks(studio, compiled):
                 heads += 1
                 np.testing.assert_array_equal(a.blobs["head"], b.blobs["head"])
     assert heads > 0 and drawn > 0  # masks were drawn and the refinement ran
+
+
+def test_opencv_single_thread_keeps_results_and_restores(studio):
+    """``opencv_single_thread`` nests and restores OpenCV's thread count, and
+    ``cv2.HoughCircles`` finds the same circles on one thread as on OpenCV's pool, in the
+    head refinement's windows (blurred amodal masks around each person's face blob)."""
+    import cv2
+
+    from plugins.pose.cues import opencv_single_thread
+    from plugins.projection.amodal import project_person_masks
+
+    results, rig, _ = studio
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        with opencv_single_thread():
+            with opencv_single_thread():
+                assert cv2.getNumThreads() == 1
+            assert cv2.getNumThreads() == 1
+        assert cv2.getNumThreads() == 2
+        windows = []
+        for r in results:
+            full = project_person_masks(rig, r.volume, r.segmentation, r.silhouettes)
+            for p, m in full.items():
+                face = person_cues(r, p, False, False).blobs.get("face")
+                if face is None:
+                    continue
+                uv, depth = rig.project_with_depth(face[None])
+                for v, cam in enumerate(rig):
+                    rad = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * 0.11 / depth[v, 0]
+                    w = int(np.ceil(2.5 * rad))
+                    x, y = (int(round(c)) for c in uv[v, 0])
+                    crop = m[v, max(y - w, 0):y + w + 1, max(x - w, 0):x + w + 1]
+                    if crop.any():
+                        windows.append((cv2.GaussianBlur(crop.astype(np.uint8) * 255, (5, 5),
+                                                         1.5), rad))
+
+        def hough(img, rad):
+            return cv2.HoughCircles(img, cv2.HOUGH_GRADIENT, dp=1, minDist=max(rad, 1.0),
+                                    param1=100, param2=max(4, int(0.5 * rad)),
+                                    minRadius=int(0.7 * rad), maxRadius=int(np.ceil(1.4 * rad)))
+
+        pool = [hough(*w) for w in windows]
+        with opencv_single_thread():
+            single = [hough(*w) for w in windows]
+        assert sum(c is not None for c in pool) > 0
+        for a, b in zip(pool, single, strict=True):
+            assert (a is None) == (b is None)
+            if a is not None:
+                np.testing.assert_array_equal(a, b)
+    finally:
+        cv2.setNumThreads(before)

@@ -17,7 +17,9 @@ bit-identical results to the straightforward version (tests/test_pose.py).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -348,6 +350,38 @@ def drop_between_feet(blobs: dict[str, np.ndarray], predicted: np.ndarray
     return out
 
 
+_CV_LOCK = threading.Lock()
+_cv_state = {"depth": 0, "threads": 1}  # open blocks, OpenCV's thread count before them
+
+
+@contextmanager
+def opencv_single_thread() -> Iterator[None]:
+    """OpenCV on the calling thread only inside the block; its thread count is restored
+    when the last open block (of any thread: blocks nest and overlap) closes.
+
+    Why: the head refinement's OpenCV calls are small (one ~70x70 window per view), and
+    ``cv2.HoughCircles`` splits each across OpenCV's worker threads, which then spin
+    (active wait) after every call: on 2 cores that nearly doubled the cues step's CPU
+    time for no wall-clock gain. Results do not depend on the thread count (the votes are
+    integer counts summed over the threads' accumulators, the circles sorted by a total
+    order; tests/test_pose_kernels.py compares). Switching costs a worker thread's stop
+    and restart, so callers open one block per frame rather than one per call.
+    """
+    with _CV_LOCK:
+        if _cv_state["depth"] == 0:
+            _cv_state["threads"] = cv2.getNumThreads()
+            if _cv_state["threads"] != 1:
+                cv2.setNumThreads(1)
+        _cv_state["depth"] += 1
+    try:
+        yield
+    finally:
+        with _CV_LOCK:
+            _cv_state["depth"] -= 1
+            if _cv_state["depth"] == 0 and _cv_state["threads"] != 1:
+                cv2.setNumThreads(_cv_state["threads"])
+
+
 MaskCrop = Callable[[int, slice, slice], np.ndarray]
 """``crop(view, rows, cols)`` -> bool [h,w]: the window ``masks[view, rows, cols]`` of a
 person's masks (e.g. ``AmodalWindows.crop`` bound to the person)."""
@@ -370,31 +404,32 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
     lazy = callable(masks)
     if not lazy and len(masks) != len(rig):
         raise ValueError(f"{len(masks)} masks for {len(rig)} views")
-    for v, (cam, (u, vv), depth) in enumerate(zip(rig, uvs[:, 0].tolist(),
-                                                  depths[:, 0].tolist(), strict=True)):
-        if not (depth > 0 and math.isfinite(u) and math.isfinite(vv)):
-            continue
-        r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
-        w = int(np.ceil(2.5 * r))
-        x0, y0 = int(round(u)) - w, int(round(vv)) - w
-        xc, yc = max(x0, 0), max(y0, 0)
-        rows, cols = slice(yc, y0 + 2 * w + 1), slice(xc, x0 + 2 * w + 1)
-        crop = masks(v, rows, cols) if lazy else masks[v][rows, cols]
-        if crop.size == 0 or not crop.any():
-            continue
-        img = cv2.GaussianBlur(crop.astype(np.uint8) * 255, (5, 5), 1.5)
-        circles = cv2.HoughCircles(img, cv2.HOUGH_GRADIENT, dp=1, minDist=max(r, 1.0),
-                                   param1=100, param2=max(4, int(0.5 * r)),
-                                   minRadius=int(0.7 * r), maxRadius=int(np.ceil(1.4 * r)))
-        if circles is None:
-            continue
-        c = (circles[0, :, :2] + np.array([xc, yc])).tolist()
-        gap, k = min((math.hypot(cu - u, cv - vv), i) for i, (cu, cv) in enumerate(c))
-        if gap > r:
-            continue
-        o, d = cam.ray(np.array(c[k])[None])
-        origins.append(o)
-        dirs.append(d[0])
+    with opencv_single_thread():  # small calls: no worker threads (see there)
+        for v, (cam, (u, vv), depth) in enumerate(zip(rig, uvs[:, 0].tolist(),
+                                                      depths[:, 0].tolist(), strict=True)):
+            if not (depth > 0 and math.isfinite(u) and math.isfinite(vv)):
+                continue
+            r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
+            w = int(np.ceil(2.5 * r))
+            x0, y0 = int(round(u)) - w, int(round(vv)) - w
+            xc, yc = max(x0, 0), max(y0, 0)
+            rows, cols = slice(yc, y0 + 2 * w + 1), slice(xc, x0 + 2 * w + 1)
+            crop = masks(v, rows, cols) if lazy else masks[v][rows, cols]
+            if crop.size == 0 or not crop.any():
+                continue
+            img = cv2.GaussianBlur(crop.astype(np.uint8) * 255, (5, 5), 1.5)
+            circles = cv2.HoughCircles(img, cv2.HOUGH_GRADIENT, dp=1, minDist=max(r, 1.0),
+                                       param1=100, param2=max(4, int(0.5 * r)),
+                                       minRadius=int(0.7 * r), maxRadius=int(np.ceil(1.4 * r)))
+            if circles is None:
+                continue
+            c = (circles[0, :, :2] + np.array([xc, yc])).tolist()
+            gap, k = min((math.hypot(cu - u, cv - vv), i) for i, (cu, cv) in enumerate(c))
+            if gap > r:
+                continue
+            o, d = cam.ray(np.array(c[k])[None])
+            origins.append(o)
+            dirs.append(d[0])
     if len(dirs) < min_views:
         return None
     # least-squares intersection of the rays: sum_i (I - d d^T)(x - o_i) = 0

@@ -99,6 +99,7 @@ import threading
 import time
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -134,6 +135,7 @@ from plugins.pose.cues import (
     PersonCues,
     add_refined_head,
     drop_between_feet,
+    opencv_single_thread,
     person_cues,
     resolve_sides,
 )
@@ -438,14 +440,18 @@ class ParticleFilterPose(PersonPoseStage):
         self._reinit_frame = {}
         self.keypoint_term.assign(result, self.states, self.rig, persons)  # keypoint term
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
-        if self.threads > 1 and len(persons) > 1:
-            # persons side by side: each has its own random streams (``_state``) and
-            # timings; the kernels, OpenCV and most numpy calls release the GIL
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="pose")
-            done = list(self._pool.map(lambda p: self._person(result, p, masks), persons))
-        else:
-            done = [self._person(result, p, masks) for p in persons]
+        # the head refinements' small OpenCV calls on their own threads, with one switch
+        # of OpenCV's thread count per frame (``opencv_single_thread``: the same results)
+        with opencv_single_thread() if self.head_refine else nullcontext():
+            if self.threads > 1 and len(persons) > 1:
+                # persons side by side: each has its own random streams (``_state``) and
+                # timings; the kernels, OpenCV and most numpy calls release the GIL
+                if self._pool is None:
+                    self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="pose")
+                done = list(self._pool.map(lambda p: self._person(result, p, masks),
+                                           persons))
+            else:
+                done = [self._person(result, p, masks) for p in persons]
         out = []
         for pose, timings in done:
             out.append(pose)
