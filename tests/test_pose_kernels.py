@@ -122,12 +122,15 @@ def test_sdf_lookup_equals_distance_field(tracked):
 
 def test_signed_distance_equals_edt_field(studio):
     """The compiled field build against the numpy/OpenCV one (exact_edt), random boxes
-    and both persons of a studio frame."""
+    (both kinds of pass: direct minima and envelopes) and both persons of a studio frame."""
     from plugins.pose.cues import exact_edt, surface_voxels
 
     rng = np.random.default_rng(6)
-    for _ in range(20):
-        occ = rng.random(tuple(rng.integers(1, 14, 3))) < rng.uniform(0.05, 0.95)
+    shapes = [tuple(rng.integers(1, 14, 3)) for _ in range(40)]
+    # axes past _DIRECT_MAX (the envelope passes), flat and one-cell boxes
+    shapes += [(70, 5, 9), (3, 80, 4), (90, 70, 3), (1, 1, 1), (1, 6, 1), (5, 1, 2)]
+    for shape in shapes:
+        occ = rng.random(shape) < rng.uniform(0.01, 0.95)
         if occ.any():
             d = exact_edt(surface_voxels(occ))
             ref = (np.where(occ, -d - 0.5, d - 0.5) * 0.03).astype(np.float32)

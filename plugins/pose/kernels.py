@@ -14,8 +14,9 @@ small numpy operations (the numpy path is bound by per-call overhead on ~100 par
   the same bits), the Huber blob term and the capsule collision verdicts;
 * :func:`annealing_weights`, :func:`anneal_resample`, :func:`perturb`, :func:`clip_rows`:
   the rest of a round (the random draws stay numpy Generators, consumed in the same order);
-* :func:`signed_distance`: the person's distance field (exact EDT, Felzenszwalb &
-  Huttenlocher) in one call; :func:`joint_frames`: one pose's joint frames (IK, sides).
+* :func:`signed_distance`: the person's distance field (exact EDT in int32: a sweep along
+  z, vectorised minima along y and x) in one call; :func:`joint_frames`: one pose's joint
+  frames (IK, sides).
 
 Not compiled: ``limb_ik`` (its 3x3 products go through BLAS, whose summation order a
 kernel cannot promise to match) and the Hough head refinement (OpenCV). The amodal masks
@@ -332,6 +333,52 @@ def _edt_line(f: np.ndarray, n: int, out: np.ndarray, v: np.ndarray, z: np.ndarr
         out[q] = d * d + f[v[k]]
 
 
+# squared distances are exact small integers (int32); "no feature on this line / plane"
+# is a sentinel far above any real one (a box's squared diagonal) that sums cannot overflow
+_NO_FEATURE = 1 << 29
+# passes along axes up to this long take the direct minimum over the axis (n^2 per line,
+# in contiguous loops LLVM vectorises); longer ones the lower envelope (n per line)
+_DIRECT_MAX = 64
+
+
+@numba.njit(**_JIT)
+def _min_pass(g: np.ndarray, out: np.ndarray) -> None:
+    """``out[q, j] = min_p g[p, j] + (q - p)^2`` for g, out [n, m] int32 (one exact EDT
+    pass along axis 0, every column j at once: the inner loops run along contiguous j)."""
+    n, m = g.shape
+    for q in range(n):
+        o = out[q]
+        g0 = g[0]
+        d0 = np.int32(q * q)
+        for j in range(m):
+            o[j] = g0[j] + d0
+        for p in range(1, n):
+            gp = g[p]
+            d = np.int32((q - p) * (q - p))
+            for j in range(m):
+                # int32 throughout (numba would widen the sum to int64) and a select, not
+                # a branch: LLVM vectorises this loop (8 lanes)
+                c = np.int32(gp[j] + d)
+                oj = o[j]
+                o[j] = c if c < oj else oj
+
+
+@numba.njit(**_JIT)
+def _envelope_pass(g: np.ndarray, out: np.ndarray) -> None:
+    """``_min_pass`` by ``_edt_line`` per column (long axes: linear in n)."""
+    n, m = g.shape
+    f = np.empty(n)
+    line = np.empty(n)
+    v = np.empty(n, dtype=np.int64)
+    z = np.empty(n + 1)
+    for j in range(m):
+        for i in range(n):
+            f[i] = np.inf if g[i, j] >= _NO_FEATURE else np.float64(g[i, j])
+        _edt_line(f, n, line, v, z)
+        for i in range(n):
+            out[i, j] = _NO_FEATURE if line[i] == np.inf else np.int32(line[i])
+
+
 @numba.njit(**_JIT)
 def signed_distance(occ: np.ndarray, voxel: float) -> np.ndarray:
     """``DistanceField.from_indices``' field of an occupancy box ``occ`` [X,Y,Z] bool:
@@ -339,53 +386,71 @@ def signed_distance(occ: np.ndarray, voxel: float) -> np.ndarray:
     the nearest surface voxel (occupied with an empty or out-of-box 6-neighbour), then
     ``-(d + 0.5)`` inside and ``d - 0.5`` outside, times ``voxel``. ``occ`` must hold an
     occupied cell. Equal, bit for bit, to ``exact_edt(surface_voxels(occ))`` and the
-    reference's arithmetic (tests/test_pose_kernels.py)."""
+    reference's arithmetic (tests/test_pose_kernels.py).
+
+    The squared distances are exact integers whatever the algorithm, so it is chosen for
+    speed: along z (the features are 0/1) the distance to the nearest surface cell by a
+    forward and a backward sweep; along y and x the minimum over the axis of
+    ``g + (q - p)^2`` taken for a whole plane (or row block) at once in int32 (contiguous,
+    vectorised), or Felzenszwalb & Huttenlocher's envelope (``_edt_line``) on axes longer
+    than ``_DIRECT_MAX``. Only the root ``sqrt(float64(d2))`` and the signed scaling are
+    floating point, the reference's operations."""
     nx, ny, nz = occ.shape
-    g = np.empty((nx, ny, nz))
+    o8 = np.ascontiguousarray(occ).view(np.uint8)
+    # surface cells, a z-row at a time (the six-neighbour AND; the box's faces are surface)
+    surf = np.empty((nx, ny, nz), np.uint8)
     for x in range(nx):
         for y in range(ny):
-            for zz in range(nz):
-                surf = False
-                if occ[x, y, zz]:
-                    if x == 0 or x == nx - 1 or y == 0 or y == ny - 1 or zz == 0 \
-                            or zz == nz - 1:
-                        surf = True
-                    elif not (occ[x - 1, y, zz] and occ[x + 1, y, zz] and occ[x, y - 1, zz]
-                              and occ[x, y + 1, zz] and occ[x, y, zz - 1]
-                              and occ[x, y, zz + 1]):
-                        surf = True
-                g[x, y, zz] = 0.0 if surf else np.inf
-    m = max(nx, ny, nz)
-    f = np.empty(m)
-    out = np.empty(m)
-    v = np.empty(m, dtype=np.int64)
-    z = np.empty(m + 1)
-    for x in range(nx):  # along z
+            o = o8[x, y]
+            sl = surf[x, y]
+            if x == 0 or x == nx - 1 or y == 0 or y == ny - 1 or nz < 3:
+                for zz in range(nz):
+                    sl[zz] = o[zz]
+                continue
+            a, b, c, e = o8[x - 1, y], o8[x + 1, y], o8[x, y - 1], o8[x, y + 1]
+            sl[0], sl[nz - 1] = o[0], o[nz - 1]
+            for zz in range(1, nz - 1):
+                inner = o[zz - 1] & o[zz + 1] & a[zz] & b[zz] & c[zz] & e[zz]
+                sl[zz] = o[zz] & (inner ^ np.uint8(1))
+    g = np.empty((nx, ny, nz), np.int32)
+    big = nx + ny + nz + 1  # "no surface cell yet" along a line (beyond any distance)
+    for x in range(nx):
         for y in range(ny):
-            for i in range(nz):
-                f[i] = g[x, y, i]
-            _edt_line(f, nz, out, v, z)
-            for i in range(nz):
-                g[x, y, i] = out[i]
-    for x in range(nx):  # along y
-        for zz in range(nz):
-            for i in range(ny):
-                f[i] = g[x, i, zz]
-            _edt_line(f, ny, out, v, z)
-            for i in range(ny):
-                g[x, i, zz] = out[i]
+            sl = surf[x, y]
+            gl = g[x, y]
+            d = big
+            for zz in range(nz):  # forward: the distance to the last surface cell
+                d = 0 if sl[zz] else min(d + 1, big)
+                gl[zz] = d
+            d = big
+            for zz in range(nz - 1, -1, -1):  # backward, and squared
+                d = min(gl[zz], min(d + 1, big))
+                gl[zz] = _NO_FEATURE if d >= big else d * d
+    h = np.empty((nx, ny, nz), np.int32)
+    for x in range(nx):  # along y: one x-plane [ny, nz] at a time
+        if ny <= _DIRECT_MAX:
+            _min_pass(g[x], h[x])
+        else:
+            _envelope_pass(g[x], h[x])
+    # along x: the box as [nx, ny * nz] (C order), into g (no longer needed)
+    hf = h.reshape(nx, ny * nz)
+    gf = g.reshape(nx, ny * nz)
+    if nx <= _DIRECT_MAX:
+        _min_pass(hf, gf)
+    else:
+        _envelope_pass(hf, gf)
     res = np.empty((nx, ny, nz), dtype=np.float32)
-    for y in range(ny):  # along x, then the signed field
-        for zz in range(nz):
-            for i in range(nx):
-                f[i] = g[i, y, zz]
-            _edt_line(f, nx, out, v, z)
-            for i in range(nx):
-                d = math.sqrt(out[i])
-                if occ[i, y, zz]:
-                    res[i, y, zz] = np.float32(-(d + 0.5) * voxel)
+    for x in range(nx):
+        for y in range(ny):
+            o = occ[x, y]
+            gl = g[x, y]
+            r = res[x, y]
+            for zz in range(nz):
+                d = math.sqrt(np.float64(gl[zz]))
+                if o[zz]:
+                    r[zz] = np.float32(-(d + 0.5) * voxel)
                 else:
-                    res[i, y, zz] = np.float32((d - 0.5) * voxel)
+                    r[zz] = np.float32((d - 0.5) * voxel)
     return res
 
 
