@@ -4,6 +4,7 @@ frames captured from one pipeline run of synthetic_handshake (issue 20).
 
     python experiments/speed_micro.py --rev main --ref /tmp/speed/ref2 [--reps 5] [--threads 1]
     python experiments/speed_micro.py --ref /tmp/speed/ref --profile new --what cues
+    python experiments/speed_micro.py --ref /tmp/speed/ref --what cues --only old  # one side
 """
 
 from __future__ import annotations
@@ -32,16 +33,20 @@ def make_ref(ref: Path, rev: str) -> None:
     pkg.mkdir(parents=True, exist_ok=True)
     (pkg / "__init__.py").write_text("")
     root = Path(__file__).resolve().parents[1]
+    # the pose kernels (the cues' distance field) as oldproj.pose_kernels
+    names = {"plugins/pose/kernels.py": "pose_kernels.py"}
     for src in ("plugins/projection/visible.py", "plugins/projection/kernels.py",
-                "plugins/projection/amodal.py", "plugins/pose/cues.py"):
+                "plugins/projection/amodal.py", "plugins/pose/cues.py",
+                "plugins/pose/kernels.py"):
         text = subprocess.run(["git", "show", f"{rev}:{src}"], cwd=root, check=True,
                               capture_output=True, text=True).stdout
         text = (text.replace("from plugins.projection import kernels as kern",
                              "from oldproj import kernels as kern")
                 .replace("from plugins.projection.amodal import", "from oldproj.amodal import")
                 .replace("from plugins.projection.kernels import",
-                         "from oldproj.kernels import"))
-        (pkg / Path(src).name).write_text(text)
+                         "from oldproj.kernels import")
+                .replace("from plugins.pose.kernels import", "from oldproj.pose_kernels import"))
+        (pkg / names.get(src, Path(src).name)).write_text(text)
 
 
 def capture(frames: int, path: Path) -> dict:
@@ -159,6 +164,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None, help="projection.threads")
     ap.add_argument("--rev", default=None, help="write --ref from this git revision first")
     ap.add_argument("--steps", action="store_true", help="also per-step projection ratios")
+    ap.add_argument("--only", choices=["old", "new"],
+                    help="time only this side (after the equality check): one side's OpenCV "
+                         "thread switches change the other's OpenCV pool when interleaved")
     a = ap.parse_args()
     if a.rev:
         make_ref(Path(a.ref), a.rev)
@@ -204,11 +212,13 @@ def main() -> None:
         return
     if a.steps:
         steps({k: f for k, f in fns.items() if k.startswith("projection")}, frames, a.reps)
+    if a.only:
+        fns = {k: f for k, f in fns.items() if k.endswith(a.only)}
     med = alternate(fns, frames, a.reps)
     for k, v in med.items():
         print(f"{k:18s} {v:7.2f} ms")
     for s in ("projection", "cues"):
-        if f"{s}.old" in med:
+        if f"{s}.old" in med and f"{s}.new" in med:
             print(f"{s}: old/new = {med[s + '.old'] / med[s + '.new']:.2f}x wall, "
                   f"{med[s + '.old.cpu'] / med[s + '.new.cpu']:.2f}x cpu")
 
