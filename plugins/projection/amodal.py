@@ -110,14 +110,14 @@ class AmodalWindows:
             self._centers = self.volume.centers
         cam = self.rig[v]
         if self.compiled:
-            from plugins.projection.kernels import camera_view_pixels
+            from plugins.projection.kernels import rotated_view_pixels
 
-            # the camera-frame points by numpy (the reference's matrix product), then the
+            # the rotation by numpy (``Camera.to_camera``'s matrix product), then + t, the
             # pixels, in_image, rint and the nearest in-image depth in one pass (the same
             # float64 operations in the same order: the same values)
-            px, ok, near = camera_view_pixels(cam.to_camera(self._centers), cam.K,
-                                              np.ascontiguousarray(cam.dist, np.float64),
-                                              cam.width, cam.height)
+            px, ok, near = rotated_view_pixels(self._centers @ cam.R.T, cam.t, cam.K,
+                                               np.ascontiguousarray(cam.dist, np.float64),
+                                               cam.width, cam.height)
         else:
             uv, depth = cam.project_with_depth(self._centers)
             ok = cam.in_image(uv)
