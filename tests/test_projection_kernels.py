@@ -308,14 +308,14 @@ def test_camera_view_pixels_equal_camera_pixels(distortion):
         assert rnear == near
 
 
+@pytest.mark.parametrize("r", [0, 1, 3, 6])
 @pytest.mark.parametrize("element", ["ellipse", "random"])
-def test_disc_window_equals_cv2_dilate(element):
-    """``disc_window`` (rows of ones stamped as runs, other rows cell by cell) gives the
-    window of ``cv2.dilate`` of the voxel pixels, clipped to the silhouette."""
+def test_disc_window_equals_cv2_dilate(element, r):
+    """``disc_window`` (rows of ones summed as runs, other rows cell by cell) gives the
+    window of ``cv2.dilate`` of the voxel pixels, clipped to the silhouette (or not)."""
     import cv2
 
-    rng = np.random.default_rng(11)
-    r = 3
+    rng = np.random.default_rng(11 + r)
     disc = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
             if element == "ellipse" else (rng.random((2 * r + 1, 2 * r + 1)) < 0.6))
     disc = disc.astype(np.uint8)
@@ -328,11 +328,14 @@ def test_disc_window_equals_cv2_dilate(element):
     sel = mine[ok[mine]]
     img[px[sel, 1], px[sel, 0]] = 1
     full = cv2.dilate(img, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-    for y0, x0, h, w in ((10, 15, 30, 40), (0, 0, H, W), (45, 60, 15, 20)):
-        got = kern.disc_window(px, ok, mine, y0, x0, h, w, disc, sil[y0:y0 + h, x0:x0 + w],
-                               True)
-        np.testing.assert_array_equal(got, full[y0:y0 + h, x0:x0 + w] & sil[y0:y0 + h,
-                                                                            x0:x0 + w])
+    for y0, x0, h, w in ((10, 15, 30, 40), (0, 0, H, W), (45, 60, 15, 20), (59, 0, 1, W),
+                         (0, 79, H, 1), (20, 30, 1, 1)):
+        win = (slice(y0, y0 + h), slice(x0, x0 + w))
+        got = kern.disc_window(px, ok, mine, y0, x0, h, w, disc, sil[win], True)
+        np.testing.assert_array_equal(got, full[win] & sil[win])
+        got = kern.disc_window(px, ok, mine, y0, x0, h, w, disc, np.zeros((0, 0), bool),
+                               False)
+        np.testing.assert_array_equal(got, full[win])
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -436,7 +436,9 @@ def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: i
     """bool [h,w]: the window at (y0, x0) of one person's amodal mask in one view
     (``amodal.project_person_masks``: ``cv2.dilate`` of the voxel pixels by ``disc``,
     clipped to the silhouette) by stamping the disc at each of the person's voxel pixels
-    that can reach the window.
+    that can reach the window: each element row that is a run of ones adds its run's two
+    ends to a per-row difference array (the discs overlap a lot: two writes instead of
+    the run's cells), summed along the row once at the end.
 
     Args:
         px: [M,2] int64 (x, y) pixels of the voxels (rounded projections; ``view_pixels``).
@@ -462,6 +464,9 @@ def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: i
                 ones += 1
         if ones > 0 and ones == last - first + 1:
             lo[oy], hi[oy] = first, last
+    # runs[qy * (w + 1) + qx]: runs starting at qx minus runs ending before qx, in output
+    # row qy (flat: one index computation per write)
+    runs = np.zeros(h * (w + 1), np.int32)
     for i in range(mine.shape[0]):
         m = mine[i]
         if not ok[m]:
@@ -469,16 +474,17 @@ def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: i
         x, y = px[m, 0], px[m, 1]
         if x < x0 - r or x >= x0 + w + r or y < y0 - r or y >= y0 + h + r:
             continue
-        # dst(q) = max over element offsets o of src(q + o - r): q = p - o + r
-        for oy in range(n):
+        # dst(q) = max over element offsets o of src(q + o - r): q = p - o + r; the element
+        # rows whose output row qy = y - oy + r - y0 lies in the window
+        for oy in range(max(y + r - y0 - h + 1, 0), min(y + r - y0, n - 1) + 1):
             qy = y - oy + r - y0
-            if qy < 0 or qy >= h:
-                continue
             if lo[oy] < n:  # the run: q from p - hi + r to p - lo + r
                 qa = max(x - hi[oy] + r - x0, 0)
                 qb = min(x - lo[oy] + r - x0, w - 1)
-                for qx in range(qa, qb + 1):
-                    out[qy, qx] = True
+                if qa <= qb:
+                    base = qy * (w + 1)
+                    runs[base + qa] += 1
+                    runs[base + qb + 1] -= 1
                 continue
             for ox in range(n):
                 if disc[oy, ox] == 0:
@@ -486,11 +492,13 @@ def disc_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: i
                 qx = x - ox + r - x0
                 if 0 <= qx < w:
                     out[qy, qx] = True
-    if clip:
-        for yy in range(h):
-            for xx in range(w):
-                if out[yy, xx] and not sil[yy, xx]:
-                    out[yy, xx] = False
+    for yy in range(h):
+        row, rr = out[yy], runs[yy * (w + 1):(yy + 1) * (w + 1)]
+        cover = 0  # runs covering xx
+        for xx in range(w):
+            cover += rr[xx]
+            on = row[xx] or cover > 0
+            row[xx] = on and sil[yy, xx] if clip else on
     return out
 
 
