@@ -137,10 +137,33 @@ def test_signed_distance_equals_edt_field(studio):
             np.testing.assert_array_equal(K.signed_distance(occ, 0.03), ref)
     results = studio[0]
     for p in (1, 2):
-        a = person_cues(results[3], p, True, False, 3).field
-        b = person_cues(results[3], p, True, False, 3, compiled=True).field
+        ca = person_cues(results[3], p, True, False, 3)
+        cb = person_cues(results[3], p, True, False, 3, compiled=True)
+        a, b = ca.field, cb.field
         np.testing.assert_array_equal(a.sdf, b.sdf)
         np.testing.assert_array_equal(a.origin, b.origin)
+        # the compiled voxel selection (person_voxels): the same voxel centres and top
+        assert cb.centers.dtype == ca.centers.dtype and len(ca.centers) > 0
+        np.testing.assert_array_equal(ca.centers, cb.centers)
+        assert ca.top == cb.top
+    for compiled in (False, True):  # a person with no voxel
+        c = person_cues(results[3], 99, True, False, 3, compiled=compiled)
+        assert c.empty and c.field is None and np.isnan(c.top)
+    vol = results[3].volume
+    sel = np.random.default_rng(2).random(len(vol)) < 0.3
+    idx, centers, top = K.person_voxels(vol.indices, sel, vol.origin, float(vol.voxel_size))
+    np.testing.assert_array_equal(idx, vol.indices[sel])
+    np.testing.assert_array_equal(centers, vol.origin + (vol.indices[sel] + 0.5)
+                                  * vol.voxel_size)
+    assert top == centers[:, 2].max()
+    lo, occ = K.occupancy_box(idx, 2)
+    from framework.data import index_box
+
+    want_lo, want_hi = index_box(idx)
+    np.testing.assert_array_equal(lo, want_lo - 2)
+    ref = np.zeros(tuple(want_hi - want_lo + 4), bool)
+    ref[tuple((idx - lo).T)] = True
+    np.testing.assert_array_equal(occ, ref)
 
 
 @pytest.mark.parametrize("level", ["torso", "arms", "legs", "fused"])

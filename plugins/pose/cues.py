@@ -127,16 +127,19 @@ class DistanceField:
 
         ``compiled``: by ``plugins.pose.kernels.signed_distance`` (one kernel call, the
         same field bit for bit) instead of the numpy/OpenCV steps below."""
+        if compiled:
+            from plugins.pose.kernels import occupancy_box, signed_distance
+
+            # the box and its occupancy in one pass (the same lo and cells)
+            lo, occ = occupancy_box(indices, margin)
+            origin = volume.origin + (lo + 0.5) * volume.voxel_size
+            return cls(origin, float(volume.voxel_size),
+                       signed_distance(occ, float(volume.voxel_size)))
         lo, hi = index_box(indices)
         lo, hi = lo - margin, hi + margin
         occ = np.zeros(tuple(hi - lo), dtype=bool)
         occ[tuple((indices - lo).T)] = True
         origin = volume.origin + (lo + 0.5) * volume.voxel_size
-        if compiled:
-            from plugins.pose.kernels import signed_distance
-
-            return cls(origin, float(volume.voxel_size),
-                       signed_distance(occ, float(volume.voxel_size)))
         # One EDT to the surface voxels (occupied with an empty 6-neighbour) instead of two
         # (outside and inside): outside, the nearest occupied voxel is a surface voxel;
         # inside, the nearest empty cell lies one step beyond the nearest surface voxel.
@@ -287,13 +290,21 @@ def person_cues(result: FrameResult, person: int, need_field: bool, need_silhoue
                 compiled: bool = False) -> PersonCues:
     """Build the cues of ``person`` from a FrameResult's volume, segmentation and blobs,
     and ``masks`` ({person: [N,H,W] bool}; default ``result.masks``) for the silhouette
-    field. ``compiled``: the distance field by the compiled kernel (the same field)."""
+    field. ``compiled``: the voxel selection and the distance field by the compiled
+    kernels (the same values)."""
     vol, seg = result.volume, result.segmentation
     sel = seg.members(person)
     if len(sel) != len(vol):
         raise ConfigError(f"segmentation has {len(sel)} labels for {len(vol)} voxels")
-    idx = vol.indices[sel]
-    centers = vol.origin + (idx + 0.5) * vol.voxel_size
+    if compiled:  # selection, centres and top in one pass (the same values)
+        from plugins.pose.kernels import person_voxels
+
+        idx, centers, zmax = person_voxels(vol.indices, sel, vol.origin,
+                                           float(vol.voxel_size))
+    else:
+        idx = vol.indices[sel]
+        centers = vol.origin + (idx + 0.5) * vol.voxel_size
+        zmax = centers[:, 2].max() if len(idx) else np.nan
     fld = DistanceField.from_indices(idx, vol, margin, compiled) \
         if (need_field and len(idx)) else None
     sil = None
@@ -304,7 +315,7 @@ def person_cues(result: FrameResult, person: int, need_field: bool, need_silhoue
                             "likelihood needs the projection stage's or the amodal masks")
         sil = SilhouetteField.from_masks(mine)
     blobs = person_blobs(result.blobs.blobs3d if result.blobs is not None else None, person)
-    top = float(centers[:, 2].max() + 0.5 * vol.voxel_size) if len(idx) else float("nan")
+    top = float(zmax + 0.5 * vol.voxel_size) if len(idx) else float("nan")
     return PersonCues(person, centers, fld, sil, blobs, top)
 
 
@@ -409,18 +420,21 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
                                                       depths[:, 0].tolist(), strict=True)):
             if not (depth > 0 and math.isfinite(u) and math.isfinite(vv)):
                 continue
-            r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
-            w = int(np.ceil(2.5 * r))
+            # Python floats and math.ceil: the same IEEE operations as on numpy scalars
+            r = 0.5 * (float(cam.K[0, 0]) + float(cam.K[1, 1])) * radius / depth
+            w = math.ceil(2.5 * r)
             x0, y0 = int(round(u)) - w, int(round(vv)) - w
             xc, yc = max(x0, 0), max(y0, 0)
             rows, cols = slice(yc, y0 + 2 * w + 1), slice(xc, x0 + 2 * w + 1)
             crop = masks(v, rows, cols) if lazy else masks[v][rows, cols]
             if crop.size == 0 or not crop.any():
                 continue
-            img = cv2.GaussianBlur(crop.astype(np.uint8) * 255, (5, 5), 1.5)
+            # a bool window read as uint8 (0/1, no copy), times 255
+            u8 = crop.view(np.uint8) if crop.dtype == np.bool_ else crop.astype(np.uint8)
+            img = cv2.GaussianBlur(u8 * np.uint8(255), (5, 5), 1.5)
             circles = cv2.HoughCircles(img, cv2.HOUGH_GRADIENT, dp=1, minDist=max(r, 1.0),
                                        param1=100, param2=max(4, int(0.5 * r)),
-                                       minRadius=int(0.7 * r), maxRadius=int(np.ceil(1.4 * r)))
+                                       minRadius=int(0.7 * r), maxRadius=math.ceil(1.4 * r))
             if circles is None:
                 continue
             c = (circles[0, :, :2] + np.array([xc, yc])).tolist()

@@ -454,6 +454,56 @@ def signed_distance(occ: np.ndarray, voxel: float) -> np.ndarray:
     return res
 
 
+@numba.njit(**_JIT)
+def person_voxels(indices: np.ndarray, sel: np.ndarray, origin: np.ndarray, voxel: float
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The selected voxels of a volume in one pass: ``indices[sel]`` (int [K,3]), their
+    centres ``origin + (idx + 0.5) * voxel`` [K,3] metres (float64: the same IEEE
+    operations in the same order as numpy's broadcast expression, whose inner loop of 3
+    is slow) and the highest centre z (-inf for none). ``indices`` [M,3], ``sel`` [M]
+    bool."""
+    k = 0
+    for m in range(sel.shape[0]):
+        if sel[m]:
+            k += 1
+    idx = np.empty((k, 3), indices.dtype)
+    centers = np.empty((k, 3))
+    top = -np.inf
+    i = 0
+    for m in range(sel.shape[0]):
+        if not sel[m]:
+            continue
+        for a in range(3):
+            idx[i, a] = indices[m, a]
+            centers[i, a] = origin[a] + (np.float64(indices[m, a]) + 0.5) * voxel
+        top = max(top, centers[i, 2])
+        i += 1
+    return idx, centers, top
+
+
+@numba.njit(**_JIT)
+def occupancy_box(indices: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lo [3] int64, occ bool [X,Y,Z]): the box of the voxels ``indices`` [M,3] (M >= 1)
+    grown by ``margin`` empty cells per side (lo its first cell) and their occupancy,
+    as ``DistanceField.from_indices`` builds them with ``index_box`` and a scatter."""
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    for a in range(3):
+        lo[a] = indices[0, a]
+        hi[a] = indices[0, a]
+    for m in range(indices.shape[0]):
+        for a in range(3):
+            lo[a] = min(lo[a], indices[m, a])
+            hi[a] = max(hi[a], indices[m, a])
+    for a in range(3):
+        lo[a] -= margin
+        hi[a] += margin + 1
+    occ = np.zeros((hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]), np.bool_)
+    for m in range(indices.shape[0]):
+        occ[indices[m, 0] - lo[0], indices[m, 1] - lo[1], indices[m, 2] - lo[2]] = True
+    return lo, occ
+
+
 # ----------------------------------------------------------------------- group costs
 @numba.njit(**_JIT, inline="always")
 def _capsule_distance(att: np.ndarray, p: int, ia0: int, ia1: int, ib0: int, ib1: int,
@@ -709,6 +759,9 @@ def warm_up() -> None:
     occ = np.zeros((3, 3, 3), np.bool_)
     occ[1, 1, 1] = True
     signed_distance(occ, 0.1)
+    ind = np.zeros((1, 3), np.int32)
+    occupancy_box(ind, 3)
+    person_voxels(ind, np.ones(1, np.bool_), np.zeros(3), 0.1)
     e = np.zeros(0, np.int64)
     group_costs(per, np.zeros(1, np.int64), np.ones(1, np.int64), att,
                 np.full(1, -1, np.int64), np.zeros((1, 3)), 0.05, 1.0, 3.0, e, e, e, e,
