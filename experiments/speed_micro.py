@@ -154,6 +154,23 @@ def alternate(fns: dict, frames: list, reps: int) -> dict:
     return out
 
 
+def check(fns: dict, frames: list, what: list[str]) -> None:
+    """Old and new give the same masks / cues on every frame (assert), and say so."""
+    # same results
+    for fr in frames:
+        if "projection" in what:
+            a_, b_ = fns["projection.old"](fr), fns["projection.new"](fr)
+            assert a_.keys() == b_.keys() and all(np.array_equal(a_[p], b_[p]) for p in a_), \
+                "projection masks differ"
+        if "cues" in what:
+            a_, b_ = fns["cues.old"](fr), fns["cues.new"](fr)
+            for p in a_:
+                assert a_[p].blobs.keys() == b_[p].blobs.keys(), "cue blobs differ"
+                assert all(np.array_equal(a_[p].blobs[k], b_[p].blobs[k]) for k in a_[p].blobs)
+                assert np.array_equal(a_[p].field.sdf, b_[p].field.sdf)
+    print("same results: ok")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ref", default="/tmp/speed/ref")
@@ -165,7 +182,7 @@ def main() -> None:
     ap.add_argument("--rev", default=None, help="write --ref from this git revision first")
     ap.add_argument("--steps", action="store_true", help="also per-step projection ratios")
     ap.add_argument("--only", choices=["old", "new"],
-                    help="time only this side (after the equality check): one side's OpenCV "
+                    help="time only this side, before the equality check: one side's OpenCV "
                          "thread switches change the other's OpenCV pool when interleaved")
     a = ap.parse_args()
     if a.rev:
@@ -184,21 +201,20 @@ def main() -> None:
     if "cues" in what:
         fns["cues.old"] = cues_fn(data, old_cues)
         fns["cues.new"] = cues_fn(data, new_cues)
+    if a.only:
+        # this side alone, timed before the other side has run in the process (its
+        # OpenCV thread switches would change this side's OpenCV pool); checked after
+        timed = {k: f for k, f in fns.items() if k.endswith(a.only)}
+        for f in timed.values():
+            f(frames[0])
+        med = alternate(timed, frames, a.reps)
     for f in fns.values():  # compile / warm
         f(frames[0])
-    # same results
-    for fr in frames:
-        if "projection" in what:
-            a_, b_ = fns["projection.old"](fr), fns["projection.new"](fr)
-            assert a_.keys() == b_.keys() and all(np.array_equal(a_[p], b_[p]) for p in a_), \
-                "projection masks differ"
-        if "cues" in what:
-            a_, b_ = fns["cues.old"](fr), fns["cues.new"](fr)
-            for p in a_:
-                assert a_[p].blobs.keys() == b_[p].blobs.keys(), "cue blobs differ"
-                assert all(np.array_equal(a_[p].blobs[k], b_[p].blobs[k]) for k in a_[p].blobs)
-                assert np.array_equal(a_[p].field.sdf, b_[p].field.sdf)
-    print("same results: ok")
+    check(fns, frames, what)
+    if a.only:
+        for k, v in med.items():
+            print(f"{k:18s} {v:7.2f} ms")
+        return
     if a.profile:
         pr = cProfile.Profile()
         sel = {k: f for k, f in fns.items() if k.endswith(a.profile)}
@@ -212,8 +228,6 @@ def main() -> None:
         return
     if a.steps:
         steps({k: f for k, f in fns.items() if k.startswith("projection")}, frames, a.reps)
-    if a.only:
-        fns = {k: f for k, f in fns.items() if k.endswith(a.only)}
     med = alternate(fns, frames, a.reps)
     for k, v in med.items():
         print(f"{k:18s} {v:7.2f} ms")
