@@ -282,10 +282,10 @@ def test_kernel_masks_equal_the_reference_on_a_studio_frame(studio_frame):
 
 
 @pytest.mark.parametrize("distortion", [False, True])
-def test_camera_view_pixels_equal_camera_pixels(distortion):
-    """``camera_view_pixels`` gives the bits of ``camera_pixels`` + ``in_image`` + rint +
-    the nearest in-image depth (``AmodalWindows``' view), points behind and off the image
-    among them; ``rotated_view_pixels`` (the translation added in the kernel) the same."""
+def test_rotated_view_pixels_equal_camera_pixels(distortion):
+    """``rotated_view_pixels`` (the translation added in the kernel) gives the bits of
+    ``to_camera`` + ``camera_pixels`` + ``in_image`` + rint + the nearest in-image depth
+    (``AmodalWindows``' view), points behind and off the image among them."""
     rng = np.random.default_rng(7)
     dist = (-0.12, 0.03, 0.001, -0.001, 0.002) if distortion else (0, 0, 0, 0, 0)
     rig = ring_cameras(n=4, size=(160, 120), focal=150.0, dist=dist)
@@ -293,19 +293,13 @@ def test_camera_view_pixels_equal_camera_pixels(distortion):
     for cam in rig:
         uv, depth = cam.project_with_depth(pts)
         ok = cam.in_image(uv)
-        px, got_ok, near = kern.camera_view_pixels(cam.to_camera(pts), cam.K, cam.dist,
-                                                   cam.width, cam.height)
+        px, got_ok, near = kern.rotated_view_pixels(pts @ cam.R.T, cam.t, cam.K, cam.dist,
+                                                    cam.width, cam.height)
         assert 0 < ok.sum() < len(pts) and np.any(depth <= 0)
         np.testing.assert_array_equal(got_ok, ok)
         np.testing.assert_array_equal(px[ok], np.rint(uv[ok]).astype(np.int64))
         assert not px[~ok].any()
         assert near == depth[ok].min()
-        # the translation added in the kernel (AmodalWindows' view): the same outputs
-        rpx, rok, rnear = kern.rotated_view_pixels(pts @ cam.R.T, cam.t, cam.K, cam.dist,
-                                                   cam.width, cam.height)
-        np.testing.assert_array_equal(rpx, px)
-        np.testing.assert_array_equal(rok, got_ok)
-        assert rnear == near
 
 
 @pytest.mark.parametrize("r", [0, 1, 3, 6])

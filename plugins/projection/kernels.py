@@ -525,53 +525,32 @@ def view_pixels(uv: np.ndarray, depth: np.ndarray, width: int, height: int
 
 
 @numba.njit(**_JIT)
-def camera_view_pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, width: int,
-                       height: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """``view_pixels`` of ``framework.geometry.camera_pixels(pc, K, dist)`` in one pass:
-    camera-frame points pc [M,3] (metres) -> rounded pixels px [M,2] int64 (0 off the
-    image), ok [M] bool (in the image, in front of the camera) and the smallest depth of
-    an in-image point (inf: none).
-
-    The same float64 operations in the same order as ``camera_pixels``' numpy
-    expressions (elementwise IEEE arithmetic, no fastmath, so no fused multiply-adds):
-    the same bits, without its dozen [M] temporaries. Points with z <= 1e-9 are the
-    reference's NaN pixels (never in the image)."""
-    return _view_pixels(pc, np.zeros(3), False, K, dist, width, height)
-
-
-@numba.njit(**_JIT)
 def rotated_view_pixels(rot: np.ndarray, t: np.ndarray, K: np.ndarray, dist: np.ndarray,
                         width: int, height: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """``camera_view_pixels(rot + t, ...)``: ``rot`` [M,3] the rotated points
+    """``framework.geometry.camera_pixels(rot + t, K, dist)`` with ``Camera.in_image``,
+    rint and the nearest in-image depth, in one pass: ``rot`` [M,3] the rotated points
     ``points @ R.T`` (numpy's product, as in ``Camera.to_camera``), ``t`` [3] the
-    translation, added here point by point (the same IEEE additions as numpy's broadcast
-    ``+ t``, whose inner loop of 3 cost more than the matrix product)."""
-    return _view_pixels(rot, t, True, K, dist, width, height)
+    translation (metres), added here point by point (numpy's broadcast ``+ t`` has an
+    inner loop of 3 that cost more than the matrix product) -> rounded pixels px [M,2]
+    int64 (0 off the image), ok [M] bool (in the image, in front of the camera) and the
+    smallest depth of an in-image point (inf: none).
 
-
-@numba.njit(**_JIT)
-def _view_pixels(pc: np.ndarray, t: np.ndarray, shift: bool, K: np.ndarray, dist: np.ndarray,
-                 width: int, height: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """``camera_view_pixels`` of pc (+ t when ``shift``)."""
-    n = pc.shape[0]
+    The same float64 operations in the same order as ``to_camera``'s ``+ t`` and
+    ``camera_pixels``' numpy expressions (elementwise IEEE arithmetic, no fastmath, so no
+    fused multiply-adds): the same bits, without their dozen [M] temporaries. Points with
+    z <= 1e-9 are the reference's NaN pixels (never in the image)."""
+    n = rot.shape[0]
     px = np.zeros((n, 2), np.int64)
     ok = np.zeros(n, np.bool_)
     near = np.inf
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
     for m in range(n):
-        if shift:
-            z = pc[m, 2] + t[2]
-            if not z > 1e-9:
-                continue
-            x = (pc[m, 0] + t[0]) / z
-            y = (pc[m, 1] + t[1]) / z
-        else:
-            z = pc[m, 2]
-            if not z > 1e-9:
-                continue
-            x = pc[m, 0] / z
-            y = pc[m, 1] / z
+        z = rot[m, 2] + t[2]
+        if not z > 1e-9:
+            continue
+        x = (rot[m, 0] + t[0]) / z
+        y = (rot[m, 1] + t[1]) / z
         if distorted:
             r2 = x * x + y * y
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
