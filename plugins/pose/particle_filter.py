@@ -440,8 +440,9 @@ class ParticleFilterPose(PersonPoseStage):
         self._reinit_frame = {}
         self.keypoint_term.assign(result, self.states, self.rig, persons)  # keypoint term
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
-        # the head refinements' small OpenCV calls on their own threads, with one switch
-        # of OpenCV's thread count per frame (``opencv_single_thread``: the same results)
+        # the head refinements' small OpenCV calls on the calling threads (no OpenCV
+        # worker threads), with one switch of OpenCV's thread count per frame rather than
+        # one per call (``opencv_single_thread``: the same results)
         with opencv_single_thread() if self.head_refine else nullcontext():
             if self.threads > 1 and len(persons) > 1:
                 # persons side by side: each has its own random streams (``_state``) and
