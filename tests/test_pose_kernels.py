@@ -236,18 +236,112 @@ def test_perturb_and_clip_equal_numpy():
     _same(P, ref)
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_numba_and_numpy_pipelines_give_the_same_poses(studio, threads):
+def test_mt_first_double_is_randomstates_first_draw():
+    legacy = np.random.RandomState(0)
+    seeds = [0, 1, 2**32 - 2, 5489] + np.random.default_rng(8).integers(2**32 - 1, size=300
+                                                                        ).tolist()
+    for seed in seeds:
+        legacy.seed(seed)
+        assert K.mt_first_double(seed) == legacy.random_sample()
+    rng_a, rng_b = np.random.default_rng(9), np.random.default_rng(9)
+    assert K.mt_first_double(int(rng_a.integers(2**32 - 1))) == systematic_offset(rng_b)
+
+
+def test_argmin_is_numpys():
+    rng = np.random.default_rng(10)
+    for n in (1, 2, 7, 100):
+        for _ in range(30):
+            c = rng.choice([0.0, 1.0, 2.0, np.inf, -np.inf, np.nan], n,
+                           p=[0.3, 0.3, 0.2, 0.1, 0.05, 0.05])
+            assert K.argmin(c) == np.argmin(c)
+    c = rng.standard_normal(50)
+    assert K.argmin(c) == np.argmin(c)
+
+
+def test_perturb_groups_equal_perturb():
+    """One draw for every group of a level = one draw per group, in turn."""
+    rng = np.random.default_rng(11)
+    n = 20
+    dofs = [np.array([3, 4, 9]), np.array([20, 21, 22, 23, 24]), np.array([0])]
+    std = [rng.random(len(d)) for d in dofs]
+    best = [rng.random(len(d)) for d in dofs]
+    P = rng.standard_normal((n, N_DOF))
+    ref = P.copy()
+    r1, r2 = np.random.default_rng(12), np.random.default_rng(12)
+    for d, sd, b in zip(dofs, std, best, strict=True):
+        K.perturb(ref, r1.standard_normal((n - 1, len(d))), d, sd, 0.7, 4, 3.0, b)
+    ptr = np.cumsum([0] + [len(d) for d in dofs]).astype(np.int64)
+    K.perturb_groups(P, r2.standard_normal((n - 1) * ptr[-1]), np.concatenate(dofs), ptr,
+                     np.concatenate(std), 0.7, 4, 3.0, np.concatenate(best))
+    np.testing.assert_array_equal(P, ref)
+
+
+@pytest.mark.parametrize("level", ["torso", "arms", "legs"])
+@pytest.mark.parametrize("last", [False, True])
+def test_level_round_equals_numpy(tracked, level, last):
+    """A fused round (clip, costs, best particle, resampling) against the numpy path's
+    steps of ``_search`` (kernels=numpy costs, np.argmin, filterpy-rule systematic)."""
+    st, ps, make_cues = tracked
+    cues = make_cues()
+    ps.targets = None
+    groups = ps.groups[level]
+    rng = np.random.default_rng(13)
+    P = _particles(ps, groups, 60, rng, spread=1.2)
+    P[1:, :3] += 0.02  # the clip has something to do on the limb levels too
+    P[5] = np.where(np.isfinite(ps.sk.upper), ps.sk.upper + 1.0, P[5])  # beyond the limits
+    tab, blob_att, targets = st._level_tables(ps, cues, groups)
+    best0 = rng.standard_normal(len(tab.dof_flat))
+    cost0 = np.array([np.inf] + [-np.inf] * (len(groups) - 1))  # group 1+: never better
+    seeds = None if last else np.array([rng.integers(2**32 - 1) for _ in groups])
+    # reference
+    ref = np.clip(P, ps.sk.lower, ps.sk.upper)
+    st.kernels, reach, st.reach = "numpy", st.reach, 0.0  # the fused rounds' costs
+    costs, shapes, gaps = st._costs(ps, cues, ref, groups)
+    st.kernels, st.reach = "numba", reach
+    ref_best, ref_cost, ref_shape = best0.copy(), cost0.copy(), np.full(len(groups), np.inf)
+    for gi, g in enumerate(groups):
+        c = costs[gi]
+        k = int(np.argmin(c))
+        sl = slice(tab.dof_ptr[gi], tab.dof_ptr[gi + 1])
+        if c[k] < ref_cost[gi]:
+            ref_cost[gi], ref_shape[gi] = c[k], shapes[gi][k]
+            ref_best[sl] = ref[k, g.dofs]
+        if seeds is not None:
+            legacy = np.random.RandomState(int(seeds[gi]))
+            w = annealing_weights(c, st.survival)
+            pos = (legacy.random_sample() + np.arange(len(w))) / len(w)
+            idx = np.minimum(np.searchsorted(np.cumsum(w / w.sum()), pos, side="right"),
+                             len(w) - 1)
+            ref[:, g.dofs] = ref[np.ix_(idx, g.dofs)]
+    best, cost, shape = best0.copy(), cost0.copy(), np.full(len(groups), np.inf)
+    got_gaps = tab.round(P, ps.sk.lower, ps.sk.upper, cues.field, blob_att, targets,
+                         st.blob_sigma, st.blob_weight, st.blob_cap, best, cost, shape,
+                         st.survival, _BETAS, seeds)
+    _same(P, ref)
+    _same(best, ref_best)
+    _same(cost, ref_cost)
+    _same(shape, ref_shape)
+    for gi, g in enumerate(gaps):
+        if g is None:
+            assert np.isnan(got_gaps[gi]).all()
+        else:
+            _same(got_gaps[gi], g)
+    ps.targets = None
+
+
+@pytest.mark.parametrize(("threads", "reach"), [(1, "auto"), (2, "auto"), (2, 0)])
+def test_numba_and_numpy_pipelines_give_the_same_poses(studio, threads, reach):
     """Both kernels over three studio frames (initialisation, calibration, tracking):
     the same poses (bit for bit here; 1e-9 rad / m stated where the transcendentals
     differ). With 2 threads each person has their own streams: the same again, and the
-    same in a second run (the threads' timing does not matter)."""
+    same in a second run (the threads' timing does not matter). ``reach`` 0: the fused
+    rounds (``_search_fused``; the four cameras' ``auto`` reach keeps the round loop)."""
     results, rig, info = studio
     runs = {}
     names = ("numba", "numpy", "again") if threads > 1 else ("numba", "numpy")
     for name in names:
         st = _stage(rig, info, kernels="numpy" if name == "numpy" else "numba",
-                    threads=threads)
+                    threads=threads, reach=reach)
         runs[name] = np.stack([np.stack([p.params for p in st(r)]) for r in results[:3]])
     assert np.isfinite(runs["numpy"]).any()
     if EXACT:

@@ -714,7 +714,128 @@ def clip_rows(P: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
             P[i, k] = min(max(P[i, k], lo[k]), hi[k])
 
 
+# ----------------------------------------------------------------------- fused rounds
+_MT_N, _MT_M = 624, 397
+
+
+@numba.njit(**_JIT)
+def mt_first_double(seed: int) -> float:
+    """The first ``random_sample()`` in [0, 1) of ``np.random.RandomState(seed)`` (legacy
+    MT19937, ``0 <= seed < 2**32``): ``annealing.systematic_offset``'s draw without the
+    RandomState's seeding (624 words in Python-level calls, most of that function's time).
+
+    MT19937's ``init_genrand``, the twist of the first two words (only words 0-2, 397 and
+    398 are read) and the 53-bit double of two tempered outputs: integer arithmetic, so
+    numpy's bits."""
+    key = np.empty(_MT_M + 2, np.int64)
+    x = seed & 0xFFFFFFFF
+    for i in range(_MT_M + 2):
+        key[i] = x
+        x = (1812433253 * (x ^ (x >> 30)) + i + 1) & 0xFFFFFFFF
+    out = np.empty(2, np.int64)
+    for i in range(2):
+        y = (key[i] & 0x80000000) | (key[i + 1] & 0x7FFFFFFF)
+        v = key[i + _MT_M] ^ (y >> 1)
+        if y & 1:
+            v ^= 0x9908B0DF
+        v ^= v >> 11
+        v ^= (v << 7) & 0x9D2C5680
+        v ^= (v << 15) & 0xEFC60000
+        v ^= v >> 18
+        out[i] = v & 0xFFFFFFFF
+    return ((out[0] >> 5) * 67108864.0 + (out[1] >> 6)) / 9007199254740992.0
+
+
+@numba.njit(**_JIT)
+def argmin(c: np.ndarray) -> int:
+    """``np.argmin`` of c [n] (n >= 1): the index of the first NaN, else of the first
+    minimum."""
+    k = 0
+    for i in range(1, c.shape[0]):
+        if math.isnan(c[k]):
+            break
+        if c[i] < c[k] or math.isnan(c[i]):
+            k = i
+    return k
+
+
+@numba.njit(**_JIT)
+def perturb_groups(P: np.ndarray, z: np.ndarray, dof_flat: np.ndarray, dof_ptr: np.ndarray,
+                   std_flat: np.ndarray, scale: float, n_wide: int, wide: float,
+                   best_flat: np.ndarray) -> None:
+    """:func:`perturb` of every group of a level in one call, in place on ``P`` [n,33].
+
+    Group g owns ``dof_flat[dof_ptr[g]:dof_ptr[g + 1]]`` (D_g DOFs, their ``std_flat`` and
+    best so far ``best_flat`` alike); ``z`` [(n-1) * sum D_g] is one standard normal draw,
+    group g's [n-1, D_g] block starting at ``(n - 1) * dof_ptr[g]``: the same numbers as
+    one ``standard_normal((n - 1, D_g))`` per group in turn (a Generator fills in order)."""
+    m = P.shape[0] - 1
+    for g in range(dof_ptr.shape[0] - 1):
+        d0, d1 = dof_ptr[g], dof_ptr[g + 1]
+        nd = d1 - d0
+        z0 = m * d0
+        for i in range(m):
+            for k in range(nd):
+                step = z[z0 + i * nd + k] * (std_flat[d0 + k] * scale)
+                if i < n_wide:
+                    step = step * wide
+                P[i + 1, dof_flat[d0 + k]] += step
+        for k in range(nd):
+            P[0, dof_flat[d0 + k]] = best_flat[d0 + k]
+
+
+@numba.njit(**_JIT)
+def level_round(P: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                dof_sign: np.ndarray, parents: np.ndarray, offsets: np.ndarray,
+                dof_ptr_j: np.ndarray, dof_idx: np.ndarray, dof_axis: np.ndarray,
+                chain: np.ndarray, joints: np.ndarray, pt_frames: np.ndarray,
+                pt_locs: np.ndarray, bone_a: np.ndarray, bone_b: np.ndarray,
+                bone_t: np.ndarray, sdf: np.ndarray, origin: np.ndarray, voxel: float,
+                box_hi: np.ndarray, depth_cap: np.ndarray, starts: np.ndarray,
+                counts: np.ndarray, blob_att: np.ndarray, targets: np.ndarray,
+                blob_sigma: float, blob_weight: float, blob_cap: float,
+                pair_a0: np.ndarray, pair_a1: np.ndarray, pair_b0: np.ndarray,
+                pair_b1: np.ndarray, pair_skip: np.ndarray, pair_clear: np.ndarray,
+                group_pairs: np.ndarray, dof_flat: np.ndarray, dof_ptr: np.ndarray,
+                best_flat: np.ndarray, best_cost: np.ndarray, best_shape: np.ndarray,
+                resample: bool, survival: float, betas: np.ndarray,
+                seeds: np.ndarray) -> np.ndarray:
+    """The rest of one annealing round of a level after its perturbation (and IK
+    proposals), in place: ``ParticleFilterPose._search``'s voxel-only path in one call.
+
+    Clip ``P`` [n,33] to ``lo``/``hi`` [33]; :func:`body_points`, :func:`voxel_point_costs`
+    and :func:`group_costs` (their tables: :class:`KinematicTables`, :class:`LevelTables`;
+    ``box_hi`` the field's ``_hi``); per group g (DOFs as in :func:`perturb_groups`) the
+    best particle (``np.argmin``'s: the first minimum, or the first NaN) replaces
+    ``best_flat``'s block, ``best_cost[g]`` and ``best_shape[g]`` when its cost is lower;
+    with ``resample``, :func:`anneal_resample` of the group with the offset
+    :func:`mt_first_double` of ``seeds[g]`` (``systematic_offset``'s integer draw).
+    Returns the blob distances [G,n] (metres; NaN: no observed blob)."""
+    clip_rows(P, lo, hi)
+    att, pts = body_points(P, dof_sign, parents, offsets, dof_ptr_j, dof_idx, dof_axis,
+                           chain, joints, pt_frames, pt_locs, bone_a, bone_b, bone_t)
+    per_point = voxel_point_costs(pts, sdf, origin, voxel, box_hi, depth_cap)
+    costs, shapes, gaps = group_costs(per_point, starts, counts, att, blob_att, targets,
+                                      blob_sigma, blob_weight, blob_cap, pair_a0, pair_a1,
+                                      pair_b0, pair_b1, pair_skip, pair_clear, group_pairs)
+    for g in range(costs.shape[0]):
+        c = costs[g]
+        k = argmin(c)
+        d0, d1 = dof_ptr[g], dof_ptr[g + 1]
+        if c[k] < best_cost[g]:
+            best_cost[g], best_shape[g] = c[k], shapes[g, k]
+            for q in range(d0, d1):
+                best_flat[q] = P[k, dof_flat[q]]
+        if resample:
+            anneal_resample(P, c, dof_flat[d0:d1], survival, betas,
+                            mt_first_double(seeds[g]))
+    return gaps
+
+
 # ----------------------------------------------------------------------- tables
+_NO_SEEDS = np.zeros(0, np.int64)
+
+
 class KinematicTables:
     """The skeleton's forward-kinematics tables in the flat form :func:`body_points` takes."""
 
@@ -773,6 +894,20 @@ def warm_up() -> None:
     anneal_resample(P, np.arange(3.0), dofs, 0.4, betas, 0.5)
     perturb(P, np.zeros((2, 2)), dofs, np.ones(2), 1.0, 1, 2.0, np.zeros(2))
     clip_rows(P, np.full(33, -1.0), np.full(33, 1.0))
+    mt_first_double(1)
+    argmin(np.zeros(3))
+    ptr = np.array([0, 2], np.int64)
+    perturb_groups(P, np.zeros(4), dofs, ptr, np.ones(2), 1.0, 1, 2.0, np.zeros(2))
+    for seeds in (np.ones(1, np.int64), np.zeros(0, np.int64)):
+        level_round(P, np.full(33, -1.0), np.full(33, 1.0), tab.dof_sign, tab.parents,
+                    tab.offsets, tab.dof_ptr, tab.dof_idx, tab.dof_axis, tab.chain,
+                    np.arange(nj, dtype=np.int64), np.zeros(2, np.int64), np.zeros((2, 3)),
+                    np.zeros(1, np.int64), np.ones(1, np.int64), np.full(1, 0.5), sdf,
+                    np.zeros(3), 0.1, hi, np.full(1, np.inf), np.zeros(1, np.int64),
+                    np.ones(1, np.int64), np.full(1, -1, np.int64), np.zeros((1, 3)), 0.05,
+                    1.0, 3.0, e, e, e, e, np.zeros(0), np.zeros(0),
+                    np.zeros((1, 0), np.bool_), dofs, ptr, np.zeros(2), np.full(1, np.inf),
+                    np.full(1, np.inf), len(seeds) > 0, 0.4, betas, seeds)
 
 
 def forward_frames(tab: KinematicTables, params: np.ndarray
@@ -849,6 +984,29 @@ class LevelTables:
                 for pr in LIMB_COLLISIONS[g.limb]:
                     self.group_pairs[gi, pairs.index(pr)] = True
         self.kin = KinematicTables(body.sk.offsets, body._dof_sign)
+        # the groups' DOFs and noise stds, flat (:func:`perturb_groups`, :func:`level_round`)
+        self.dof_flat = np.concatenate([np.asarray(g.dofs, dtype=np.int64) for g in groups])
+        self.dof_ptr = np.cumsum([0] + [len(g.dofs) for g in groups]).astype(np.int64)
+        self.std_flat = np.concatenate([np.asarray(g.std, dtype=float) for g in groups])
+
+    def round(self, P: np.ndarray, lo: np.ndarray, hi: np.ndarray, field,
+              blob_att: np.ndarray, targets: np.ndarray, blob_sigma: float,
+              blob_weight: float, blob_cap: float, best_flat: np.ndarray,
+              best_cost: np.ndarray, best_shape: np.ndarray, survival: float,
+              betas: np.ndarray, seeds: np.ndarray | None) -> np.ndarray:
+        """:func:`level_round` with these tables and the person's ``DistanceField``;
+        ``seeds`` None: the last round (no resampling). Returns the blob distances [G,n]."""
+        k = self.kin
+        return level_round(P, lo, hi, k.dof_sign, k.parents, k.offsets, k.dof_ptr,
+                           k.dof_idx, k.dof_axis, k.chain, self.joints, self.pt_frames,
+                           self.pt_locs, self.bone_a, self.bone_b, self.bone_t, field.sdf,
+                           field.origin, field.voxel_size, field._hi, self.depth_cap,
+                           self.starts, self.counts, blob_att, targets, blob_sigma,
+                           blob_weight, blob_cap, self.pair_a0, self.pair_a1, self.pair_b0,
+                           self.pair_b1, self.pair_skip, self.pair_clear, self.group_pairs,
+                           self.dof_flat, self.dof_ptr, best_flat, best_cost, best_shape,
+                           seeds is not None, survival, betas,
+                           _NO_SEEDS if seeds is None else seeds)
 
     def points(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`body_points` of params [n,33]: attached points [n,M,3], bone points

@@ -355,6 +355,10 @@ class KeypointTerm:
         rho = np.where(r <= HUBER_K, r * r, HUBER_K * HUBER_K + 2.0 * HUBER_K * (r - HUBER_K))
         return self.weight * np.einsum("vnj,vj->n", rho, w)
 
+    def applies(self, person: int, group: str) -> bool:
+        """Whether :meth:`add` changes ``group``'s costs of ``person`` this frame."""
+        return self.active and self._views(person, group) is not None
+
     def add(self, cost: np.ndarray, person: int, body: Any, params: np.ndarray,
             group: str) -> np.ndarray:
         """``cost`` [n] plus the term (the same array, untouched, when it does not apply)."""

@@ -670,6 +670,11 @@ class ParticleFilterPose(PersonPoseStage):
         far: list[int] = [gi for gi, g in enumerate(groups) if g.limb is not None
                           and PARTS[g.part] in cues.blobs] if always else []
         ik_round = 0 if always else 1
+        if fast and self.resampler == "systematic" and self._voxel_only and not self.reach \
+                and not any(self.keypoint_term.applies(cues.person, g.name) for g in groups):
+            # every term of this level in the fused kernels: two kernel calls a round
+            return self._search_fused(st, cues, P, groups, rounds, scale0, n_wide, n_ik,
+                                      init, always, far, ik_round, frames, rng)
         for r in range(rounds):
             s = scale0 * self.anneal_decay ** r
             wide = n_wide if r == 0 and not init else 0  # a few broad guesses: recovery
@@ -722,6 +727,68 @@ class ParticleFilterPose(PersonPoseStage):
         for g, b in zip(groups, best, strict=True):
             est[g.dofs] = b
         return est, best_cost, float(best_shape[0])
+
+    def _search_fused(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
+                      groups: list[_Group], rounds: int, scale0: float, n_wide: int,
+                      n_ik: int, init: bool, always: bool, far: list[int], ik_round: int,
+                      frames: tuple[np.ndarray, np.ndarray] | None, rng: np.random.Generator
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+        """:meth:`_search`'s rounds (its arguments and return) by the fused kernels, for the
+        voxel term alone (no reach, keypoint or silhouette term) and the ``systematic``
+        resampler: per round one normal draw and :func:`~plugins.pose.kernels.perturb_groups`,
+        the IK proposals (numpy), then :meth:`~plugins.pose.kernels.LevelTables.round`.
+
+        The same numbers as the loop of :meth:`_search`: the random draws are taken in the
+        same order (every group's normals, the IK swivels, then per group the resampling
+        offset's integer), and the kernels do that loop's arithmetic."""
+        n = P.shape[0]
+        tab, blob_att, targets = self._level_tables(st, cues, groups)
+        base = P[0].copy()
+        best_flat = base[tab.dof_flat]
+        best_cost = np.full(len(groups), np.inf)
+        best_shape = np.full(len(groups), np.inf)
+        n_draw = (n - 1) * len(tab.dof_flat)
+        lo, hi = st.sk.lower, st.sk.upper
+        for r in range(rounds):
+            s = scale0 * self.anneal_decay ** r
+            wide = n_wide if r == 0 and not init else 0  # a few broad guesses: recovery
+            compiled.perturb_groups(P, rng.standard_normal(n_draw), tab.dof_flat,
+                                    tab.dof_ptr, tab.std_flat, s, wide, self.init_noise,
+                                    best_flat)
+            if r == ik_round and far:  # as in _search
+                if frames is None:
+                    frames = self._frames(st, base)
+                for gi in far:
+                    g = groups[gi]
+                    sw = rng.uniform(-np.pi, np.pi, n_ik)
+                    P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
+                                                    cues.blobs[PARTS[g.part]], sw,
+                                                    frames)[:, g.dofs]
+            # systematic_offset's integer draws, one per group, after the swivels
+            seeds = np.array([rng.integers(2**32 - 1) for _ in groups], dtype=np.int64) \
+                if r + 1 < rounds else None
+            gaps = tab.round(P, lo, hi, cues.field, blob_att, targets, self.blob_sigma,
+                             self.blob_weight, self.blob_cap, best_flat, best_cost,
+                             best_shape, self.survival, _BETAS, seeds)
+            if r == 0 and n_ik and not always:  # particle 0 is the base pose
+                far = [gi for gi, g in enumerate(groups) if g.limb is not None
+                       and blob_att[gi] >= 0 and gaps[gi, 0] > self.ik_gate]
+        est = base.copy()
+        est[tab.dof_flat] = best_flat
+        return est, best_cost, float(best_shape[0])
+
+    def _level_tables(self, st: _PersonState, cues: PersonCues, groups: list[_Group]
+                      ) -> tuple[compiled.LevelTables, np.ndarray, np.ndarray]:
+        """The level's :class:`~plugins.pose.kernels.LevelTables` (built once per skeleton
+        and level) and its blob targets this frame (att indices [G], positions [G,3])."""
+        key = tuple(g.name for g in groups)
+        tab = st.tables.get(key)
+        if tab is None:
+            tab = st.tables[key] = compiled.LevelTables(st.body, groups)
+        # this level's blob targets, once per level (the rounds share the cues)
+        if st.targets is None or st.targets[0] is not cues.blobs or st.targets[1] != key:
+            st.targets = (cues.blobs, key, *tab.blob_targets(groups, cues.blobs))
+        return tab, st.targets[2], st.targets[3]
 
     def _costs(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
                groups: list[_Group]
@@ -819,14 +886,7 @@ class ParticleFilterPose(PersonPoseStage):
                         ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
         """:meth:`_costs` by the compiled kernels (``plugins.pose.kernels``): the same
         numbers in three kernel calls (the silhouette term, when weighted, stays numpy)."""
-        key = tuple(g.name for g in groups)
-        tab = st.tables.get(key)
-        if tab is None:
-            tab = st.tables[key] = compiled.LevelTables(st.body, groups)
-        # this level's blob targets, once per level (the rounds share the cues)
-        if st.targets is None or st.targets[0] is not cues.blobs or st.targets[1] != key:
-            st.targets = (cues.blobs, key, *tab.blob_targets(groups, cues.blobs))
-        _, _, blob_att, targets = st.targets
+        tab, blob_att, targets = self._level_tables(st, cues, groups)
         att, pts = tab.points(P)
         if self._voxel_only:
             fld = cues.field
