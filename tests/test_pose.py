@@ -432,6 +432,34 @@ def test_limb_ik_puts_the_limb_end_on_the_target():
         assert down[2] > np.cos(np.deg2rad(3.0)) and root[2] - end[2] > 0.5
 
 
+def test_ik_helpers_equal_their_numpy_forms():
+    """limb_ik's Python-float cross product, Rodrigues matrices and Euler angles (speed,
+    issue 20) give numpy's bits: np.cross, the eye + sin K + (1 - cos) K^2 broadcast, and
+    the stacked arctan/arcsin form."""
+    from framework.skeleton import JOINT_DOFS
+    from plugins.pose.ik import _cross, _euler, _rodrigues_batch
+
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        u, v = rng.standard_normal(3), rng.standard_normal(3) * 10.0 ** rng.integers(-6, 3)
+        np.testing.assert_array_equal(_cross(u, v), np.cross(u, v))
+    axis = rng.standard_normal(3)
+    axis /= np.linalg.norm(axis)
+    ang = rng.uniform(-np.pi, np.pi, 17)
+    Kx = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    ref = np.eye(3)[None] + np.sin(ang)[:, None, None] * Kx[None] + (
+        1.0 - np.cos(ang)[:, None, None]) * (Kx @ Kx)[None]
+    np.testing.assert_array_equal(_rodrigues_batch(axis, ang), ref)
+    M = ref @ _rodrigues_batch(np.array([0.0, 0.6, 0.8]), ang[:1])[0]
+    for j in (Skeleton.joint_index("right_shoulder"), Skeleton.joint_index("left_hip")):
+        (_, a, s0), (_, b, s1), (_, c, s2) = JOINT_DOFS[j]
+        e = 1.0 if (b - a) % 3 == 1 else -1.0
+        want = np.stack([np.arctan2(-e * M[:, b, c], M[:, c, c]) / s0,
+                         np.arcsin(np.clip(e * M[:, a, c], -1.0, 1.0)) / s1,
+                         np.arctan2(-e * M[:, a, b], M[:, a, a]) / s2], axis=1)
+        np.testing.assert_array_equal(_euler(M, JOINT_DOFS[j]), want)
+
+
 def test_body_calibration_recovers_proportions():
     """A person with a short spine and long shins, voxelised: fitting the proportions from
     the textbook skeleton (at the true pose) moves every fitted scale toward the truth and

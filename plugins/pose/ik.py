@@ -12,7 +12,7 @@ import numpy as np
 from framework.data import PARTS
 from framework.skeleton import JOINT_DOFS, JOINT_PARENTS
 from plugins.pose.body_model import LIMB_PART
-from plugins.pose.kinematics import Skeleton, axis_rotation
+from plugins.pose.kinematics import Skeleton, axis_rotation, frame_points
 
 # per limb: (root joint, middle joint, end joint); the limb's part point hangs below the end
 LIMB_JOINTS = {
@@ -21,6 +21,11 @@ LIMB_JOINTS = {
     "right_leg": ("right_hip", "right_knee", "right_ankle"),
     "left_leg": ("left_hip", "left_knee", "left_ankle"),
 }
+
+
+_LIMB_INDEX = {limb: tuple(Skeleton.joint_index(j) for j in js) for limb, js in LIMB_JOINTS.items()}
+_PART_INDEX = {limb: PARTS.index(LIMB_PART[limb]) for limb in LIMB_JOINTS}
+_EYE3 = np.eye(3)
 
 
 def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
@@ -37,9 +42,12 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     the joint limits, so an unreachable target gives the nearest reachable pose.
     ``frames``: ``sk.forward_frames(base)`` if already at hand (one per level).
     """
-    root, mid, _ = (Skeleton.joint_index(j) for j in LIMB_JOINTS[limb])
+    root, mid, _ = _LIMB_INDEX[limb]
     rot, pos = frames if frames is not None else sk.forward_frames(base)
-    part = sk.blob_points(base, (rot, pos))[PARTS.index(LIMB_PART[limb])]
+    # the limb's blob point alone (``sk.blob_points``' arithmetic for one point)
+    k_part = _PART_INDEX[limb]
+    f = sk.blob_frames[k_part]
+    part = frame_points(rot[f], pos[f], sk.blob_local[k_part])
     # the link vectors: root -> mid in the root's (rotated) frame, mid -> part point in
     # the mid joint's (rotated) frame; both fixed while the end joint's DOFs are
     a = sk.offsets[mid]
@@ -61,12 +69,13 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     # two flexions reach the distance; keep the one inside the joint's range
     cands = [(psi + ac) / m_sign, (psi - ac) / m_sign]
     cands = [((c + np.pi) % (2 * np.pi)) - np.pi for c in cands]
-    flex = min(cands, key=lambda c: abs(np.clip(c, lo, hi) - c))
+    # np.clip of a float, in Python (the same value up to the sign of a zero, which abs drops)
+    flex = min(cands, key=lambda c: abs(min(max(c, lo), hi) - c))
     flex = float(np.clip(flex, lo, hi))
     w = a + axis_rotation(m_axis, m_sign * flex) @ q  # root -> part point
     # the minimal rotation taking w onto the target direction, then the swivel about it
     u, v = w / np.linalg.norm(w), t_loc / max(d, 1e-9)
-    axis = np.cross(u, v)
+    axis = _cross(u, v)
     sn, cs = float(np.linalg.norm(axis)), float(u @ v)
     if sn < 1e-9:
         R0 = np.eye(3) if cs > 0 else _rodrigues(_perpendicular(u), np.pi)
@@ -82,6 +91,14 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     return out
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors (its products and differences, in Python floats:
+    the same bits without its ~20 us of array handling)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _perpendicular(u: np.ndarray) -> np.ndarray:
     """A unit vector [3] perpendicular to the unit vector ``u`` [3]."""
     p = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -95,10 +112,10 @@ def _rodrigues(axis: np.ndarray, angle: float) -> np.ndarray:
 
 def _rodrigues_batch(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """[K,3,3] rotations by ``angle`` [K] about the unit ``axis`` [3]."""
-    Kx = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                   [-axis[1], axis[0], 0.0]])
+    x, y, z = axis.tolist()
+    Kx = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3)[None] + s * Kx[None] + (1.0 - c) * (Kx @ Kx)[None]
+    return _EYE3 + s * Kx + (1.0 - c) * (Kx @ Kx)
 
 
 def _root_dofs(joint: int) -> list[int]:
@@ -114,8 +131,10 @@ def _euler(M: np.ndarray, dofs: tuple[tuple[int, int, int], ...]) -> np.ndarray:
         raise ValueError("limb_ik needs a limb root with three distinct rotation axes")
     # R_a R_b R_c with (a, b, c) a permutation: e = +1 for a cyclic order, -1 otherwise
     e = 1.0 if (b - a) % 3 == 1 else -1.0
+    out = np.empty((M.shape[0], 3))
     th1 = np.arcsin(np.clip(e * M[:, a, c], -1.0, 1.0))
-    th0 = np.arctan2(-e * M[:, b, c], M[:, c, c])
-    th2 = np.arctan2(-e * M[:, a, b], M[:, a, a])
-    return np.stack([th0 / s0, th1 / s1, th2 / s2], axis=1)
+    np.divide(np.arctan2(-e * M[:, b, c], M[:, c, c]), s0, out=out[:, 0])
+    np.divide(th1, s1, out=out[:, 1])
+    np.divide(np.arctan2(-e * M[:, a, b], M[:, a, a]), s2, out=out[:, 2])
+    return out
 

@@ -110,7 +110,7 @@ from framework.config_check import PositiveInt
 from framework.data import PARTS, PersonPose
 from framework.errors import ConfigError
 from framework.registry import hookimpl
-from framework.skeleton import DOF_GROUPS
+from framework.skeleton import DOF_GROUPS, EVAL_INDEX
 from framework.stages import FrameResult
 from plugins.pose import kernels as compiled
 from plugins.pose.annealing import (
@@ -600,7 +600,14 @@ class ParticleFilterPose(PersonPoseStage):
         st.params = est
         st.history.append(est.copy())
         st.present.append(True)
-        return PersonPose(p, est.copy(), st.sk.eval_joints(est), -total)
+        return PersonPose(p, est.copy(), self._eval_joints(st, est), -total)
+
+    def _eval_joints(self, st: _PersonState, params: np.ndarray) -> np.ndarray:
+        """``st.sk.eval_joints(params)`` [15,3] of one pose [33], metres (compiled with
+        ``kernels``: the same arithmetic, a tenth of the numpy path's time)."""
+        if self.kernels != "numba":
+            return st.sk.eval_joints(params)
+        return self._frames(st, params)[1][EVAL_INDEX]
 
     def _levels(self, st: _PersonState, cues: PersonCues, base: np.ndarray, init: bool
                 ) -> tuple[np.ndarray, float, float]:
