@@ -437,12 +437,21 @@ def test_ik_helpers_equal_their_numpy_forms():
     issue 20) give numpy's bits: np.cross, the eye + sin K + (1 - cos) K^2 broadcast, and
     the stacked arctan/arcsin form."""
     from framework.skeleton import JOINT_DOFS
-    from plugins.pose.ik import _cross, _euler, _rodrigues_batch
+    from plugins.pose.ik import _clip, _cross, _euler, _norm, _rodrigues_batch
 
     rng = np.random.default_rng(4)
     for _ in range(200):
         u, v = rng.standard_normal(3), rng.standard_normal(3) * 10.0 ** rng.integers(-6, 3)
         np.testing.assert_array_equal(_cross(u, v), np.cross(u, v))
+        assert _norm(v) == np.linalg.norm(v)
+    vals = [-0.0, 0.0, -1.0, 1.0, 0.3, -2.5, np.inf, -np.inf, np.nan]
+    for x in vals:
+        for lo in vals[:6]:
+            for hi in vals[:6]:
+                want = np.clip(x, lo, hi)
+                got = _clip(x, lo, hi)
+                assert (np.isnan(want) and np.isnan(got)) or (
+                    got == want and np.copysign(1, got) == np.copysign(1, want)), (x, lo, hi)
     axis = rng.standard_normal(3)
     axis /= np.linalg.norm(axis)
     ang = rng.uniform(-np.pi, np.pi, 17)

@@ -7,6 +7,8 @@ quaternions and rounds differently, which would change the proposals and so the 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from framework.data import PARTS
@@ -55,7 +57,7 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     (m_idx, m_axis, m_sign), = JOINT_DOFS[mid]
     # |a + R_axis(theta) q| = d: a . (R q) is linear in (cos theta, sin theta)
     t_loc = rot[JOINT_PARENTS[root]].T @ (np.asarray(target, dtype=float) - pos[root])
-    d = float(np.linalg.norm(t_loc))
+    d = _norm(t_loc)
     i, j = (m_axis + 1) % 3, (m_axis + 2) % 3
     # R q: q_i' = c q_i - s q_j ; q_j' = s q_i + c q_j (rotation about m_axis)
     # a . R q = cos * (a_i q_i + a_j q_j) + sin * (a_j q_i - a_i q_j) + a_ax q_ax
@@ -64,19 +66,19 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     k = 0.5 * (d * d - a @ a - q @ q) - a[m_axis] * q[m_axis]
     rho = float(np.hypot(cc, ss))
     psi = float(np.arctan2(ss, cc))
-    ac = float(np.arccos(np.clip(k / rho, -1.0, 1.0))) if rho > 1e-9 else 0.0
+    ac = float(np.arccos(_clip(k / rho, -1.0, 1.0))) if rho > 1e-9 else 0.0
     lo, hi = sk.lower[m_idx], sk.upper[m_idx]
     # two flexions reach the distance; keep the one inside the joint's range
     cands = [(psi + ac) / m_sign, (psi - ac) / m_sign]
     cands = [((c + np.pi) % (2 * np.pi)) - np.pi for c in cands]
     # np.clip of a float, in Python (the same value up to the sign of a zero, which abs drops)
     flex = min(cands, key=lambda c: abs(min(max(c, lo), hi) - c))
-    flex = float(np.clip(flex, lo, hi))
+    flex = _clip(flex, lo, hi)
     w = a + axis_rotation(m_axis, m_sign * flex) @ q  # root -> part point
     # the minimal rotation taking w onto the target direction, then the swivel about it
-    u, v = w / np.linalg.norm(w), t_loc / max(d, 1e-9)
+    u, v = w / _norm(w), t_loc / max(d, 1e-9)
     axis = _cross(u, v)
-    sn, cs = float(np.linalg.norm(axis)), float(u @ v)
+    sn, cs = _norm(axis), float(u @ v)
     if sn < 1e-9:
         R0 = np.eye(3) if cs > 0 else _rodrigues(_perpendicular(u), np.pi)
     else:
@@ -89,6 +91,22 @@ def limb_ik(sk: Skeleton, base: np.ndarray, limb: str, target: np.ndarray,
     out[:, m_idx] = flex
     np.clip(out, sk.lower, sk.upper, out=out)
     return out
+
+
+def _norm(x: np.ndarray) -> float:
+    """``np.linalg.norm`` of a 1-D float vector: its ``sqrt(x.dot(x))`` (the same BLAS dot
+    and a correctly rounded square root) without the wrapper's checks."""
+    return math.sqrt(x.dot(x))
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float by numbers ``lo``, ``hi`` (not NaN), numpy's rule: NaN
+    passes, else ``x >= lo ? x : lo``, then ``x <= hi ? x : hi`` (so the sign of a zero is
+    numpy's too; tests/test_pose.py checks every sign of zero and infinity)."""
+    if x == x:
+        x = x if x >= lo else lo
+        x = x if x <= hi else hi
+    return float(x)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
