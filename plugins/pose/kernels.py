@@ -14,6 +14,11 @@ small numpy operations (the numpy path is bound by per-call overhead on ~100 par
   the same bits), the Huber blob term and the capsule collision verdicts;
 * :func:`annealing_weights`, :func:`anneal_resample`, :func:`perturb`, :func:`clip_rows`:
   the rest of a round (the random draws stay numpy Generators, consumed in the same order);
+* :func:`perturb_groups` and :func:`level_round`: a whole round of a voxel-only level in
+  two calls (every group's random walk; then clip, the three cost kernels, the best
+  particle, resampling with :func:`mt_first_double`, the systematic offset without
+  reseeding a RandomState), so that the Python between the kernels is a few draws a round
+  (``ParticleFilterPose._search_fused``; other terms keep the per-step calls);
 * :func:`signed_distance`: the person's distance field (exact EDT in int32: a sweep along
   z, vectorised minima along y and x) in one call; :func:`joint_frames`: one pose's joint
   frames (IK, sides).

@@ -70,7 +70,9 @@ the ``pose.reinit`` metric reads (``plugins.pose.terms``).
 Speed: ``kernels: numba`` (default) runs a round's perturbation, costs (forward kinematics,
 bone points, SDF look-ups, blob terms, collisions), annealing weights and resampling in
 compiled kernels (``plugins.pose.kernels``), the same numbers bit for bit as ``kernels:
-numpy``, the vectorised reference. ``threads`` > 1 searches the persons side by side, each
+numpy``, the vectorised reference; with the voxel term alone (no reach, keypoint or
+silhouette term) a round is two fused kernel calls (:meth:`ParticleFilterPose._search_fused`).
+``threads`` > 1 searches the persons side by side, each
 with their own random streams (see ``threads`` below).
 
 Shape-cost terms: ``plugins.pose.terms`` (a weighted list; ``silhouette_weight`` adds the
