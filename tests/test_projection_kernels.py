@@ -454,3 +454,39 @@ def test_pixel_directions_equal_the_numpy_directions():
             got = st._directions_crop(v, local, x0, y0)
             assert got.dtype == want.dtype == np.float32
             assert np.array_equal(got, want), v
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_cut_equals_the_grid_graph_cut(seed):
+    """``_refine_compiled`` (``kern.graph_arrays``' graph: no isolated nodes, no edges
+    without capacity, no deep fixed pixels) relabels a view crop exactly as ``_refine``'s
+    full grid graph, on random overlapping people (discs) with noisy colours, pixels
+    both claim and rays crossing the other person."""
+    import cv2
+
+    rng = np.random.default_rng(300 + seed)
+    h, w, P = 90, 120, 2
+    yy, xx = np.mgrid[:h, :w]
+    crops = np.zeros((P, h, w), np.uint8)
+    for k in range(P):
+        for _ in range(3):
+            cy, cx, r = rng.integers(15, h - 15), rng.integers(20, w - 20), rng.integers(8, 25)
+            crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] = 1
+    amb = np.where(rng.random((h, w)) < 0.03, rng.integers(1, P + 1, (h, w)), 0).astype(np.int16)
+    rgb = np.clip(np.where(crops[0, ..., None] > 0, (180, 70, 50), (60, 160, 80))
+                  + rng.normal(0, 25, (h, w, 3)), 0, 255).astype(np.uint8)
+    st = Visible(band_px=int(rng.integers(4, 12)), bins=8)
+    nll = -np.log(rng.uniform(0.2, 1.0, (P, 8 ** 3)) / 300.0)
+    persons = (1, 2)
+    single, own, _ = kern.owners_rows(crops, amb)
+    dist, windows = st._distances(single, own, own[:, 1] > 0)
+    want = {p: crops[k].copy() for k, p in enumerate(persons)}
+    sd = {p: single[k] for k, p in enumerate(persons)}
+    dd = {p: cv2.distanceTransform(np.logical_not(single[k]).view(np.uint8), cv2.DIST_L2, 3)
+          for k, p in enumerate(persons)}
+    st._refine(want, sd, dd, amb, rgb, dict(zip(persons, nll, strict=True)), persons)
+    got = crops.copy()
+    st._refine_compiled(got, single, dist, amb, rgb, nll, persons, persons, own, windows)
+    assert any(not np.array_equal(want[p], crops[k]) for k, p in enumerate(persons))
+    for k, p in enumerate(persons):
+        np.testing.assert_array_equal(got[k], want[p])

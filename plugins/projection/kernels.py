@@ -13,6 +13,8 @@ on two threads:
   compares the two). An inset face lies inside its own cell, so the first cell along the
   ray with a hit holds the first hit.
 - ``colour_hist``: colour histograms of masked pixels (``np.bincount(_codes(...))``).
+- ``graph_arrays``, ``apply_cut_nodes``: the refinement's graph cut (``_refine``'s grid
+  graph less the nodes and edges its max flow never reads) and writing its result.
 - ``*_rows``, ``crossed_count_box``, ``refine_band_win``: a view crop's wholesale labels,
   missed pixels, sole holders, sure-pixel histograms, refinement band and crossed
   labels (the numpy steps of ``_masks_reference`` / ``_refine_all`` / ``_refine``; the
@@ -358,76 +360,163 @@ def colour_hist(rgb: np.ndarray, mask: np.ndarray, bins: int, hist: np.ndarray) 
 
 
 @numba.njit(**_JIT)
-def graph_terms(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarray,
-                nll_a: np.ndarray, nll_b: np.ndarray, bins: int, colour_weight: float,
-                prior_weight: float, big: float
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                           np.ndarray]:
-    """The terms of ``Visible._refine``'s graph on one sub-crop (rgb [h,w,3] uint8; band,
-    ma, mb [h,w] bool; nll_a/b [bins^3] float64).
+def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                 r0: int, r1: int, c0: int, c1: int, nll_a: np.ndarray, nll_b: np.ndarray,
+                 bins: int, colour_weight: float, prior_weight: float, big: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                            np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The nodes and terms of ``Visible._refine``'s graph on the sub-crop rows r0:r1,
+    columns c0:c1 of one view crop (rgb [h,w,3] uint8; band, ma, mb [h,w] bool; nll_a/b
+    [bins^3] float64), without the nodes and edges its max flow never reads.
 
-    Returns cost_a, cost_b [h,w] float64 (terminal costs; ``big`` outside the band where
-    the label is fixed, 0 off both people), keep [h,w] bool (pixels of the two people),
-    diff2 [2,h,w] float32 (squared colour difference to the right and lower neighbour, 0
-    on the last column / row), and the values of diff2[0], diff2[1] at keep [n] float32
-    each, in row-major order (for the contrast's mean, taken by numpy as the reference).
+    ``_refine``'s grid graph has a node per sub-crop pixel and an edge from each pixel to
+    its right and lower neighbour, weighted by ``keep`` (the pixels of the two people) at
+    the tail; a pixel off ``keep`` has no terminal cost. Boykov-Kolmogorov (the maxflow
+    library) visits only nodes with a terminal capacity or reached through an arc with
+    residual capacity, so it never reads:
+
+    - an edge from a pixel off ``keep`` (no capacity either way), nor a node off ``keep``
+      that heads no edge from a ``keep`` pixel (isolated);
+    - a *deep* fixed pixel: one outside the band, of one person (terminal capacity
+      ``big`` minus a cost, far above any flow the edges can carry: it joins that side's
+      tree at the start and is never cut from it), all of whose graph neighbours are
+      fixed to the same side. Processing it finds no free neighbour, no other tree and
+      no shorter path (they all hang on the terminal too), and no node ever takes it
+      as parent, so it and its edges are inert.
+
+    What is kept keeps the grid's relative order (nodes in C order; the right edges,
+    then the lower ones, each by tail in C order), so the library's trees grow, and its
+    float sums round, as on the full grid: the same cut.
+
+    Returns, node ids 0..n-1 being the kept pixels in C order:
+        tails, heads [E] int64 and diff2 [E] float32 (squared colour difference along the
+        edge, in float32 as ``_refine``'s einsum): the right edges, then the lower ones;
+        tnodes [K] int64, cost_a, cost_b [K] float64: the kept ``keep`` nodes and their
+        terminal costs (``big`` outside the band, against the pixel's own person);
+        vals0, vals1 [V] float32: the squared differences to the right / lower neighbour
+        at every ``keep`` pixel, in C order (0 on the sub-crop's last column / row),
+        whose means set the contrast; bnodes [B] int64: the band pixels' nodes, in C
+        order; and n.
     """
-    h, w = band.shape
-    cost_a = np.zeros((h, w))
-    cost_b = np.zeros((h, w))
-    keep = np.zeros((h, w), np.bool_)
-    diff2 = np.zeros((2, h, w), np.float32)
+    h, w = r1 - r0, c1 - c0
+    # per pixel: 0 off keep, 1 in the band, 2 fixed to b (source side), 3 fixed to a
+    cls = np.zeros((h, w), np.uint8)
+    V = 0
+    B = 0
+    for y in range(h):
+        bs, sa, sb = band[r0 + y, c0:c1], ma[r0 + y, c0:c1], mb[r0 + y, c0:c1]
+        cr = cls[y]
+        for x in range(w):
+            c = 1 if bs[x] else (2 if sb[x] else (3 if sa[x] else 0))
+            cr[x] = c
+            V += c != 0
+            B += c == 1
+    nid = np.full((h, w), -1, np.int64)
     n = 0
+    K = 0
+    E0 = 0
+    E1 = 0
     for y in range(h):
         for x in range(w):
-            bs, sa, sb = band[y, x], ma[y, x], mb[y, x]
-            kp = bs or sa or sb
-            keep[y, x] = kp
-            if kp:
-                n += 1
-                qr = (np.int64(rgb[y, x, 0]) * bins) >> 8
-                qg = (np.int64(rgb[y, x, 1]) * bins) >> 8
-                qb = (np.int64(rgb[y, x, 2]) * bins) >> 8
-                code = (qr * bins + qg) * bins + qb
-                ca = colour_weight * nll_a[code] + prior_weight * (1.0 if sb else 0.0)
-                cb = colour_weight * nll_b[code] + prior_weight * (1.0 if sa else 0.0)
-                if not bs and sb:
-                    ca = big
-                if not bs and sa:
-                    cb = big
-                cost_a[y, x] = ca
-                cost_b[y, x] = cb
-            for e in range(2):
-                yy, xx = y + e, x + 1 - e
-                if yy < h and xx < w:
-                    s = np.float32(0.0)
-                    for c in range(3):
-                        dv = np.float32(rgb[yy, xx, c]) - np.float32(rgb[y, x, c])
-                        s += dv * dv
-                    diff2[e, y, x] = s
-    vals0 = np.empty(n, np.float32)
-    vals1 = np.empty(n, np.float32)
-    r = 0
+            c = cls[y, x]
+            if c == 0:
+                # a node only when it heads an edge of a kept tail (a deep tail's
+                # neighbours are all fixed)
+                if (x > 0 and cls[y, x - 1] != 0) or (y > 0 and cls[y - 1, x] != 0):
+                    nid[y, x] = n
+                    n += 1
+                continue
+            if c >= 2:
+                deep = ((x + 1 >= w or cls[y, x + 1] == c)
+                        and (y + 1 >= h or cls[y + 1, x] == c)
+                        and (x == 0 or cls[y, x - 1] == c or cls[y, x - 1] == 0)
+                        and (y == 0 or cls[y - 1, x] == c or cls[y - 1, x] == 0))
+                if deep:
+                    continue
+            nid[y, x] = n
+            n += 1
+            K += 1
+    # edges from kept tails to kept heads (a deep head's kept tails are fixed alike)
     for y in range(h):
         for x in range(w):
-            if keep[y, x]:
-                vals0[r] = diff2[0, y, x]
-                vals1[r] = diff2[1, y, x]
-                r += 1
-    return cost_a, cost_b, keep, diff2, vals0, vals1
+            if cls[y, x] != 0 and nid[y, x] >= 0:
+                E0 += x + 1 < w and nid[y, x + 1] >= 0
+                E1 += y + 1 < h and nid[y + 1, x] >= 0
+    tails = np.empty(E0 + E1, np.int64)
+    heads = np.empty(E0 + E1, np.int64)
+    diff2 = np.empty(E0 + E1, np.float32)
+    tnodes = np.empty(K, np.int64)
+    cost_a = np.empty(K)
+    cost_b = np.empty(K)
+    vals0 = np.empty(V, np.float32)
+    vals1 = np.empty(V, np.float32)
+    bnodes = np.empty(B, np.int64)
+    e0, e1, k, v, b = 0, E0, 0, 0, 0
+    for y in range(h):
+        yy = r0 + y
+        for x in range(w):
+            c = cls[y, x]
+            if c == 0:
+                continue
+            xx = c0 + x
+            # squared colour difference to the right and lower neighbour (float32)
+            s0 = np.float32(0.0)
+            s1 = np.float32(0.0)
+            if x + 1 < w:
+                for ch in range(3):
+                    dv = np.float32(rgb[yy, xx + 1, ch]) - np.float32(rgb[yy, xx, ch])
+                    s0 += dv * dv
+            if y + 1 < h:
+                for ch in range(3):
+                    dv = np.float32(rgb[yy + 1, xx, ch]) - np.float32(rgb[yy, xx, ch])
+                    s1 += dv * dv
+            vals0[v] = s0
+            vals1[v] = s1
+            v += 1
+            me = nid[y, x]
+            if me < 0:  # deep
+                continue
+            if x + 1 < w and nid[y, x + 1] >= 0:
+                tails[e0], heads[e0], diff2[e0] = me, nid[y, x + 1], s0
+                e0 += 1
+            if y + 1 < h and nid[y + 1, x] >= 0:
+                tails[e1], heads[e1], diff2[e1] = me, nid[y + 1, x], s1
+                e1 += 1
+            sa, sb = ma[yy, xx], mb[yy, xx]
+            qr = (np.int64(rgb[yy, xx, 0]) * bins) >> 8
+            qg = (np.int64(rgb[yy, xx, 1]) * bins) >> 8
+            qb = (np.int64(rgb[yy, xx, 2]) * bins) >> 8
+            code = (qr * bins + qg) * bins + qb
+            ca = colour_weight * nll_a[code] + prior_weight * (1.0 if sb else 0.0)
+            cb = colour_weight * nll_b[code] + prior_weight * (1.0 if sa else 0.0)
+            if c == 2:  # outside the band the label is fixed
+                ca = big
+            if c == 3:
+                cb = big
+            tnodes[k] = me
+            cost_a[k] = ca
+            cost_b[k] = cb
+            k += 1
+            if c == 1:
+                bnodes[b] = me
+                b += 1
+    return tails, heads, diff2, tnodes, cost_a, cost_b, vals0, vals1, bnodes, n
 
 
 @numba.njit(**_JIT)
-def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np.ndarray,
-              r0: int, c0: int) -> None:
-    """Write the cut into crops a, b [h,w] uint8: band pixels of the sub-crop at (r0, c0)
-    on the sink side (sink [h',w'] bool) become a's, the other band pixels b's."""
-    for y in range(sink.shape[0]):
-        for x in range(sink.shape[1]):
+def apply_cut_nodes(crop_a: np.ndarray, crop_b: np.ndarray, band: np.ndarray,
+                    sink: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> None:
+    """Write the cut into crops a, b [h,w] uint8: the band pixels (band [h,w] bool) of
+    rows r0:r1, columns c0:c1, in C order, take sink [B] bool (``graph_arrays``' band
+    nodes on the sink side) and become a's where it is set, b's elsewhere."""
+    i = 0
+    for y in range(r0, r1):
+        for x in range(c0, c1):
             if band[y, x]:
-                to_a = sink[y, x]
-                crop_a[r0 + y, c0 + x] = 1 if to_a else 0
-                crop_b[r0 + y, c0 + x] = 0 if to_a else 1
+                to_a = sink[i]
+                crop_a[y, x] = 1 if to_a else 0
+                crop_b[y, x] = 0 if to_a else 1
+                i += 1
 
 
 @numba.njit(**_JIT)

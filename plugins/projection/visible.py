@@ -510,8 +510,9 @@ class Visible(ProjectionStage):
         single [P,h,w] bool, dist [P,h,w] float32, nll [P,bins^3] (rows in ``persons``
         order); ``order`` = the persons in play in the reference's order; own [P,4] the
         persons' own-pixel boxes (``kern.owners_rows``) and windows [P,4] those of dist
-        (``_distances``: dist is read only inside them). The same graph, built by
-        the same maxflow calls, from terms computed in ``kern``."""
+        (``_distances``: dist is read only inside them). The same graph but for the
+        nodes and edges the max flow never reads (``kern.graph_arrays``), the same
+        cut."""
         import maxflow
 
         index = {p: k for k, p in enumerate(persons)}
@@ -534,28 +535,22 @@ class Visible(ProjectionStage):
         pad = self.band_px + 1
         r0, r1 = max(r0 - pad, 0), r1 - 1 + pad + 1
         c0, c1 = max(c0 - pad, 0), c1 - 1 + pad + 1
-        sub = (slice(r0, r1), slice(c0, c1))
-        bsub = np.ascontiguousarray(band[sub])
-        cost_a, cost_b, keep, diff2, v0, v1 = kern.graph_terms(
-            np.ascontiguousarray(rgb[sub]), bsub, np.ascontiguousarray(single[ka][sub]),
-            np.ascontiguousarray(single[kb][sub]), nll[ka], nll[kb], self.bins,
-            self.colour_weight, self.prior_weight, 1e6)
+        r1, c1 = min(r1, band.shape[0]), min(c1, band.shape[1])
+        # ``_refine``'s grid graph without its inert nodes and edges (``kern.graph_arrays``)
+        tails, heads, diff2, tnodes, cost_a, cost_b, v0, v1, bnodes, nodes = \
+            kern.graph_arrays(rgb, band, single[ka], single[kb], r0, r1, c0, c1, nll[ka],
+                              nll[kb], self.bins, self.colour_weight, self.prior_weight, 1e6)
         beta = 1.0 / (2.0 * max(float(np.mean([v0.mean(), v1.mean()])), 1e-6))
-        h, w = bsub.shape
-        # the graph of ``_refine``'s add_grid_edges, its edges added in the same order
-        # (node by node in C order, right neighbours, then lower ones) in two vectorised
-        # calls into storage reserved up front: the same graph, several times faster
-        g = maxflow.Graph[float](h * w, 2 * h * w)
-        ids = g.add_grid_nodes((h, w))
-        for d, tail, head in ((diff2[0], np.s_[:, :-1], np.s_[:, 1:]),
-                              (diff2[1], np.s_[:-1], np.s_[1:])):
-            weight = (self.smooth * np.exp(-beta * d) * keep)[tail]
-            if weight.size:
-                cap = weight.astype(np.float64).ravel()
-                g.add_edges(ids[tail].ravel(), ids[head].ravel(), cap, cap)
-        g.add_grid_tedges(ids, cost_a, cost_b)  # sink side = label a (``_refine``)
+        # the edge weights by numpy's float32 exp, as ``_refine``'s (``* keep`` is 1 here)
+        cap = (self.smooth * np.exp(-beta * diff2)).astype(np.float64)
+        g = maxflow.Graph[float](nodes, len(tails))
+        g.add_nodes(nodes)
+        if len(tails):
+            g.add_edges(tails, heads, cap, cap)
+        g.add_grid_tedges(tnodes, cost_a, cost_b)  # sink side = label a (``_refine``)
         g.maxflow()
-        kern.apply_cut(crops[ka], crops[kb], g.get_grid_segments(ids), bsub, r0, c0)
+        kern.apply_cut_nodes(crops[ka], crops[kb], band, g.get_grid_segments(bnodes),
+                             r0, r1, c0, c1)
 
     def _codes(self, rgb: np.ndarray) -> np.ndarray:
         """Colour histogram bin of each pixel of rgb [...,3] uint8 (``bins`` per channel)."""
