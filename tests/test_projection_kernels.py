@@ -82,10 +82,11 @@ def _assert_same(a: dict, b: dict, share: float = 0.0) -> None:
 
 
 def _np_crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, P: int
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """crops [P,h,w] uint8 and px [K,2] (x, y) of ``crop_labels_rows``: the boxes covering
-    each pixel; a pixel of one box inside the silhouette is that box's, the silhouette
-    pixels of two or more boxes (every box pixel without silhouettes) are cast."""
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """crops [P,h,w] uint8, px [K,2] and free [F,2] (x, y) of ``crop_labels_rows``: the
+    boxes covering each pixel; a pixel of one box inside the silhouette is that box's,
+    the silhouette pixels of two or more boxes (every box pixel without silhouettes) are
+    cast, those of no box are free (none without silhouettes)."""
     cover = np.zeros(inside.shape, np.int32)
     lab = np.full(inside.shape, -1)
     for k, (x0, y0, x1, y1) in enumerate(boxes.tolist()):
@@ -95,11 +96,14 @@ def _np_crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, P:
     if silhouettes:
         lab[~inside | (cover != 1)] = -1
         cast = inside & (cover > 1)
+        fy, fx = np.nonzero(inside & (cover == 0))
     else:
         lab[:] = -1
         cast = cover > 0
+        fy = fx = np.zeros(0, np.int64)
     yy, xx = np.nonzero(cast)
-    return (lab == np.arange(P)[:, None, None]).astype(np.uint8), np.stack([xx, yy], 1)
+    return ((lab == np.arange(P)[:, None, None]).astype(np.uint8), np.stack([xx, yy], 1),
+            np.stack([fx, fy], 1))
 
 
 def _np_owners(crops: np.ndarray, amb: np.ndarray
@@ -351,10 +355,19 @@ def test_row_kernels_equal_numpy(seed):
             want = _np_crop_labels(inside, sil, boxes, P)
             got = kern.crop_labels_rows(inside, sil, boxes, pers)
             assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+    # scatter_hits: the cast pixels no hit label gives to a person are returned
+    crops, px, _ = kern.crop_labels_rows(inside, True, boxes, pers)
+    if len(px):
+        prim = rng.choice(np.array([0, 1, 2, 5, 7], np.int16), len(px))
+        sec = np.where(rng.random(len(px)) < 0.2, 5, 0).astype(np.int16)
+        missed = kern.scatter_hits(crops, px, prim, sec, np.zeros(len(px), np.int16),
+                                   np.zeros((h, w), np.int16), pers)
+        hit = np.isin(prim, pers) | np.isin(sec, pers)
+        assert np.array_equal(missed, px[~hit])
+        assert not crops[:, px[~hit, 1], px[~hit, 0]].any()
+        assert crops[:, px[hit, 1], px[hit, 0]].any(axis=0).all()
     crops = (rng.random((P, h, w)) < 0.3).astype(np.uint8)
     crops[:, : h // 3] = 0  # empty rows
-    yy, xx = np.nonzero(inside & ~crops.any(0))
-    assert np.array_equal(kern.missed_rows(inside, crops), np.stack([xx, yy], 1))
     amb = np.where(rng.random((h, w)) < 0.1, rng.choice(pers, (h, w)), 0).astype(np.int16)
     got = kern.owners_rows(crops, amb)
     assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops, amb), got, strict=True))

@@ -15,8 +15,9 @@ on two threads:
 - ``colour_hist``: colour histograms of masked pixels (``np.bincount(_codes(...))``).
 - ``graph_arrays``, ``apply_cut_nodes``: the refinement's graph cut (``_refine``'s grid
   graph less the nodes and edges its max flow never reads) and writing its result.
-- ``*_rows``, ``crossed_count_box``, ``refine_band_win``: a view crop's wholesale labels,
-  missed pixels, sole holders, sure-pixel histograms, refinement band and crossed
+- ``*_rows``, ``crossed_count_box``, ``refine_band_win``: a view crop's wholesale labels
+  and the silhouette pixels off the boxes (with ``scatter_hits``' unlabelled cast pixels,
+  the missed pixels), sole holders, sure-pixel histograms, refinement band and crossed
   labels (the numpy steps of ``_masks_reference`` / ``_refine_all`` / ``_refine``; the
   tests compare them with those steps bit for bit), row by row over the boxes and
   windows where their pixels lie.
@@ -327,15 +328,33 @@ def face_grid(local: np.ndarray, faces: np.ndarray, shape: tuple) -> np.ndarray:
 
 @numba.njit(**_JIT)
 def scatter_hits(crops: np.ndarray, px: np.ndarray, prim: np.ndarray, sec: np.ndarray,
-                 amb: np.ndarray, ambiguous: np.ndarray, persons: np.ndarray) -> None:
+                 amb: np.ndarray, ambiguous: np.ndarray, persons: np.ndarray) -> np.ndarray:
     """Set crops [P,h,w] uint8 at the cast pixels px [K,2] (x, y) to 1 for the persons
-    of their hit labels ``prim``/``sec`` [K], and ambiguous [h,w] to ``amb`` [K]."""
+    of their hit labels ``prim``/``sec`` [K], and ambiguous [h,w] to ``amb`` [K].
+
+    Returns the rows of px [K',2] that no person took (their rays missed): with the
+    silhouette pixels in no box (``crop_labels_rows``), the missed pixels of the crop
+    (a cast pixel is held by nobody before: ``crop_labels_rows`` labels only pixels of
+    one box)."""
+    miss = np.empty(px.shape[0], np.bool_)
+    nm = 0
     for r in range(px.shape[0]):
         x, y = px[r, 0], px[r, 1]
         ambiguous[y, x] = amb[r]
+        taken = False
         for k in range(persons.shape[0]):
             if prim[r] == persons[k] or sec[r] == persons[k]:
                 crops[k, y, x] = 1
+                taken = True
+        miss[r] = not taken
+        nm += not taken
+    out = np.empty((nm, 2), np.int64)
+    i = 0
+    for r in range(px.shape[0]):
+        if miss[r]:
+            out[i, 0], out[i, 1] = px[r, 0], px[r, 1]
+            i += 1
+    return out
 
 
 @numba.njit(**_JIT, inline="always")
@@ -664,7 +683,7 @@ def rotated_view_pixels(rot: np.ndarray, t: np.ndarray, K: np.ndarray, dist: np.
 
 @numba.njit(**_JIT)
 def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
-                     persons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                     persons: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The wholesale labels of one view crop and the pixels to cast.
 
     Args:
@@ -674,12 +693,16 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
         persons: [P] int64.
 
     Returns crops [P,h,w] uint8 (1 = the pixel lies in that person's box only, inside the
-    silhouette; none without silhouettes) and px [K,2] int64 (x, y) of the silhouette
-    pixels in two or more boxes (without silhouettes: of every box pixel), row-major.
+    silhouette; none without silhouettes), px [K,2] int64 (x, y) of the silhouette
+    pixels in two or more boxes (without silhouettes: of every box pixel), row-major,
+    and free [F,2] int64 (x, y) of the silhouette pixels in no box (none without
+    silhouettes), row-major: with the cast pixels no ray labels (``scatter_hits``), the
+    pixels the fill looks at.
 
     Row by row: a one-row count of the boxes over the row, each box's row of its plane
-    set where the count is 1 (inside the silhouette), and the pixels counted twice or
-    more collected from the span where two boxes meet.
+    set where the count is 1 (inside the silhouette), the pixels counted twice or more
+    collected from the span where two boxes meet, and the silhouette pixels off the
+    boxes collected outside the boxes' span (and inside it where the count is 0).
     """
     h, w = inside.shape
     P = persons.shape[0]
@@ -702,6 +725,8 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
     px = np.empty((bound, 2), np.int64)
     cover = np.zeros(w, np.int32)
     r = 0
+    free = np.empty((16, 2), np.int64)  # grown by doubling: usually few pixels
+    nf = 0
     for y in range(h):
         lo, hi, nk = w, 0, 0
         # where two boxes of this row meet: from the lowest pairwise start to the
@@ -717,6 +742,15 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
                         a1 = min(boxes[k, 2], boxes[j, 2])
                         if a0 < a1:
                             mlo, mhi = min(mlo, a0), max(mhi, a1)
+        # silhouette pixels off the boxes: left of their span [lo, hi), then (below)
+        # between boxes apart and right of it; counted first (few have any)
+        row_in = inside[y]
+        if silhouettes:
+            n = 0
+            for x in range(min(lo, w)):
+                n += row_in[x]
+            if n:
+                free, nf = _collect_free(row_in, cover, 0, min(lo, w), False, y, free, nf)
         if nk == 0:
             continue
         if not silhouettes:
@@ -741,6 +775,11 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
                     ins = inside[y, x0:x1]
                     for x in range(c.shape[0]):
                         c[x] = ins[x]
+            n = 0
+            for x in range(hi, w):
+                n += row_in[x]
+            if n:
+                free, nf = _collect_free(row_in, cover, hi, w, False, y, free, nf)
             continue
         cv = cover[lo:hi]
         for x in range(cv.shape[0]):
@@ -766,51 +805,35 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
                     px[r, 0] = mlo + x
                     px[r, 1] = y
                     r += 1
-    return crops, px[:r]
+        if not (nk == 2 and mlo < mhi):  # boxes apart in this row: pixels between them
+            n = 0
+            for x in range(lo, hi):
+                n += row_in[x] & (cover[x] == 0)
+            if n:
+                free, nf = _collect_free(row_in, cover, lo, hi, True, y, free, nf)
+        n = 0
+        for x in range(hi, w):
+            n += row_in[x]
+        if n:
+            free, nf = _collect_free(row_in, cover, hi, w, False, y, free, nf)
+    return crops, px[:r], free[:nf]
 
 
 @numba.njit(**_JIT)
-def missed_rows(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
-    """int64 [K,2] (x, y), row-major: silhouette pixels inside [h,w] no crop [P,h,w] holds
-    (per row a one-row count of the holders, then the free pixels)."""
-    P, h, w = crops.shape
-    cnt = np.empty(w, np.int32)
-    free = np.empty(w, np.bool_)
-    total = 0
-    for y in range(h):  # first pass: how many
-        ins = inside[y]
-        for x in range(w):
-            cnt[x] = 0
-        for k in range(P):
-            c = crops[k, y]
-            for x in range(w):
-                cnt[x] += c[x] != 0
-        for x in range(w):
-            total += ins[x] & (cnt[x] == 0)
-    px = np.empty((total, 2), np.int64)
-    if total == 0:
-        return px
-    r = 0
-    for y in range(h):
-        ins = inside[y]
-        for x in range(w):
-            cnt[x] = 0
-        for k in range(P):
-            c = crops[k, y]
-            for x in range(w):
-                cnt[x] += c[x] != 0
-        any_ = False
-        for x in range(w):
-            f = ins[x] & (cnt[x] == 0)
-            free[x] = f
-            any_ |= f
-        if any_:
-            for x in range(w):
-                if free[x]:
-                    px[r, 0] = x
-                    px[r, 1] = y
-                    r += 1
-    return px
+def _collect_free(ins: np.ndarray, cover: np.ndarray, x0: int, x1: int, uncovered: bool,
+                  y: int, free: np.ndarray, nf: int) -> tuple[np.ndarray, int]:
+    """Append to free [n,2] (x, y; nf rows used, doubled when full) the pixels x0 <= x <
+    x1 of row y set in ins [w] bool (and with ``uncovered``, 0 in cover [w])."""
+    for x in range(x0, x1):
+        if ins[x] and (not uncovered or cover[x] == 0):
+            if nf == free.shape[0]:
+                grown = np.empty((2 * nf, 2), np.int64)
+                grown[:nf] = free
+                free = grown
+            free[nf, 0] = x
+            free[nf, 1] = y
+            nf += 1
+    return free, nf
 
 
 @numba.njit(**_JIT)

@@ -416,17 +416,18 @@ class Visible(ProjectionStage):
         local[~inview] = -1
         inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
                   else silhouettes[v, y0:y1, x0:x1])
-        crops, px = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
+        crops, px, miss = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
         amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
         if len(px):
             dirs = self._directions_crop(v, px, x0, y0)
             prim, sec, crossed = kern.cast_rays_grid(
                 cam.center.astype(np.float32), dirs, grid_origin, size,
                 rows, fgrid, labels, secondary, pers, boxes3d, self.inset, crossing)
-            kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
+            missed = kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
+            if len(missed):  # the missed pixels: off the boxes, and cast but not hit
+                miss = np.concatenate([miss, missed])
         if silhouettes is not None and self.fill_px > 0:
-            self._fill(dict(zip(pers.tolist(), crops, strict=True)),
-                       kern.missed_rows(inside, crops),
+            self._fill(dict(zip(pers.tolist(), crops, strict=True)), miss,
                        tuple(pers.tolist()))
         return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
 
