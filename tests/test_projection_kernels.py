@@ -106,10 +106,9 @@ def _np_crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, P:
             np.stack([fx, fy], 1))
 
 
-def _np_owners(crops: np.ndarray, amb: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``owners_rows``: ``Visible._single``, each person's box (r0, r1, c0, c1) of its own
-    pixels ((h, 0, w, 0) for none) and the distinct positive labels of amb."""
+def _np_owners(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``owners_rows``: ``Visible._single`` and each person's box (r0, r1, c0, c1) of its
+    own pixels ((h, 0, w, 0) for none)."""
     P, h, w = crops.shape
     one = Visible._single(dict(enumerate(crops)), tuple(range(P)))
     single = np.stack([one[k] for k in range(P)])
@@ -118,7 +117,7 @@ def _np_owners(crops: np.ndarray, amb: np.ndarray
         ys, xs = np.nonzero(single[k])
         if len(ys):
             boxes[k] = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    return single, boxes, np.unique(amb[amb > 0])
+    return single, boxes
 
 
 def _np_sure_hists(rgb: np.ndarray, single: np.ndarray, amb: np.ndarray, dist: np.ndarray,
@@ -369,9 +368,9 @@ def test_row_kernels_equal_numpy(seed):
     crops = (rng.random((P, h, w)) < 0.3).astype(np.uint8)
     crops[:, : h // 3] = 0  # empty rows
     amb = np.where(rng.random((h, w)) < 0.1, rng.choice(pers, (h, w)), 0).astype(np.int16)
-    got = kern.owners_rows(crops, amb)
-    assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops, amb), got, strict=True))
-    single, own, _ = got
+    got = kern.owners_rows(crops)
+    assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops), got, strict=True))
+    single, own = got
     has = own[:, 1] > 0
     # distances finite in a window per person, inf elsewhere (``_distances``)
     dist = np.full((P, h, w), np.inf, np.float32)
@@ -412,7 +411,7 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
             cy, cx, r = rng.integers(20, h - 20), rng.integers(20, w - 20), rng.integers(6, 30)
             crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] = 1
     amb = np.where(rng.random((h, w)) < 0.05, rng.integers(1, P + 1, (h, w)), 0).astype(np.int16)
-    single, own, _ = kern.owners_rows(crops, amb)
+    single, own = kern.owners_rows(crops)
     has = own[:, 1] > 0
     st = Visible(band_px=int(rng.integers(3, 25)))
     dist, windows = st._distances(single, own, has)
@@ -491,7 +490,7 @@ def test_compiled_cut_equals_the_grid_graph_cut(seed):
     st = Visible(band_px=int(rng.integers(4, 12)), bins=8)
     nll = -np.log(rng.uniform(0.2, 1.0, (P, 8 ** 3)) / 300.0)
     persons = (1, 2)
-    single, own, _ = kern.owners_rows(crops, amb)
+    single, own = kern.owners_rows(crops)
     dist, windows = st._distances(single, own, own[:, 1] > 0)
     want = {p: crops[k].copy() for k, p in enumerate(persons)}
     sd = {p: single[k] for k, p in enumerate(persons)}

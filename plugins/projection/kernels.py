@@ -837,26 +837,20 @@ def _collect_free(ins: np.ndarray, cover: np.ndarray, x0: int, x1: int, uncovere
 
 
 @numba.njit(**_JIT)
-def owners_rows(crops: np.ndarray, ambiguous: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One pass over a view crop crops [P,h,w] uint8: single [P,h,w] bool (the pixels
-    exactly one person holds), boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 =
-    no pixel) of each person's own pixels, and the distinct positive labels of
-    ambiguous [h,w] int16, ascending. (The distance transform's input, 0 at a person's
-    own pixels, is ``~single[k]`` on its window: no crop-sized complement is written.)
-    Per row, the holder count, then each person's sole pixels and their first and last
-    column."""
+    exactly one person holds) and boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0
+    = no pixel) of each person's own pixels. (The distance transform's input, 0 at a
+    person's own pixels, is ``~single[k]`` on its window: no crop-sized complement is
+    written.) Per row, the holder count, then each person's sole pixels and their first
+    and last column."""
     P, h, w = crops.shape
     single = np.empty((P, h, w), np.bool_)
     boxes = np.zeros((P, 4), np.int64)
     boxes[:, 0] = h
     boxes[:, 2] = w
     cnt = np.empty(w, np.int32)
-    top = 0
     for y in range(h):
-        a = ambiguous[y]
-        for x in range(w):
-            top = max(top, np.int64(a[x]))
         for x in range(w):
             cnt[x] = 0
         for k in range(P):
@@ -877,14 +871,7 @@ def owners_rows(crops: np.ndarray, ambiguous: np.ndarray
                 boxes[k, 1] = max(boxes[k, 1], y + 1)
                 boxes[k, 2] = min(boxes[k, 2], first)
                 boxes[k, 3] = max(boxes[k, 3], last + 1)
-    seen = np.zeros(top + 1, np.bool_)
-    if top > 0:
-        for y in range(h):
-            a = ambiguous[y]
-            for x in range(w):
-                seen[a[x]] = True
-    seen[0] = False
-    return single, boxes, np.flatnonzero(seen)
+    return single, boxes
 
 
 @numba.njit(**_JIT)

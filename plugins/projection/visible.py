@@ -376,7 +376,7 @@ class Visible(ProjectionStage):
                                                        dc[0][1][0]:dc[0][1][2]],
                 nll, persons, *dc[1][2:]), cuts)
         t4 = time.perf_counter()
-        for v, (x0, y0, x1, y1), crops, _, _ in done:
+        for v, (x0, y0, x1, y1), crops, _, _, _ in done:
             for k, p in enumerate(persons):
                 out[p][v, y0:y1, x0:x1] = crops[k].view(np.bool_)  # 0/1 only: no copy
         t5 = time.perf_counter()
@@ -402,7 +402,8 @@ class Visible(ProjectionStage):
     def _view_compiled(self, v: int, scene: tuple, silhouettes: np.ndarray | None,
                        crossing: bool) -> tuple | None:
         """One view of ``_masks_compiled``: (view, box, crops [P,h,w] uint8, any ray cast,
-        ambiguous [h,w] int16) after the rays and the fill; None when nobody is in view."""
+        ambiguous [h,w] int16, its distinct positive labels ascending) after the rays and
+        the fill; None when nobody is in view."""
         centers, labels, secondary, pers, rows, fgrid, boxes3d, grid_origin, size = scene
         cam = self.rig[v]
         boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
@@ -426,10 +427,14 @@ class Visible(ProjectionStage):
             missed = kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
             if len(missed):  # the missed pixels: off the boxes, and cast but not hit
                 miss = np.concatenate([miss, missed])
+            # the persons crossed behind: the distinct labels of amb, which only rays set
+            behind = np.unique(crossed[crossed > 0])
+        else:
+            behind = np.zeros(0, np.int16)
         if silhouettes is not None and self.fill_px > 0:
             self._fill(dict(zip(pers.tolist(), crops, strict=True)), miss,
                        tuple(pers.tolist()))
-        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
+        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb, behind
 
     def _colours_compiled(self, view: tuple, images: np.ndarray, persons: tuple[int, ...]
                           ) -> tuple[np.ndarray, tuple | None]:
@@ -437,10 +442,10 @@ class Visible(ProjectionStage):
         share of every person's colour histogram (hist [P,bins^3], counts) and, where two
         people meet, (single [P,h,w], dist [P,h,w], the persons in play in the
         reference's order) for ``_refine_compiled``; else None."""
-        v, (x0, y0, x1, y1), crops, _, amb = view
+        v, (x0, y0, x1, y1), crops, _, amb, crossed = view
         P = len(persons)
         hist = np.zeros((P, self.bins ** 3))
-        single, own, crossed = kern.owners_rows(crops, amb)
+        single, own = kern.owners_rows(crops)
         has = own[:, 1] > 0
         present = [p for k, p in enumerate(persons) if has[k]]
         behind = [int(p) for p in crossed if p not in present]
