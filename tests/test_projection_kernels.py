@@ -468,12 +468,14 @@ def test_pixel_directions_equal_the_numpy_directions():
             assert np.array_equal(got, want), v
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_compiled_cut_equals_the_grid_graph_cut(seed):
+@pytest.mark.parametrize(("seed", "smooth"), [(0, 4.0), (1, 4.0), (2, 4.0), (3, 4.0),
+                                              (4, 2e5)])
+def test_compiled_cut_equals_the_grid_graph_cut(seed, smooth):
     """``_refine_compiled`` (``kern.graph_arrays``' graph: no isolated nodes, no edges
-    without capacity, no deep fixed pixels) relabels a view crop exactly as ``_refine``'s
-    full grid graph, on random overlapping people (discs) with noisy colours, pixels
-    both claim and rays crossing the other person."""
+    without capacity, no deep fixed pixels unless the edges could drain them: smooth
+    2e5) relabels a view crop exactly as ``_refine``'s full grid graph, on random
+    overlapping people (discs) with noisy colours, pixels both claim and rays crossing
+    the other person."""
     import cv2
 
     rng = np.random.default_rng(300 + seed)
@@ -487,7 +489,7 @@ def test_compiled_cut_equals_the_grid_graph_cut(seed):
     amb = np.where(rng.random((h, w)) < 0.03, rng.integers(1, P + 1, (h, w)), 0).astype(np.int16)
     rgb = np.clip(np.where(crops[0, ..., None] > 0, (180, 70, 50), (60, 160, 80))
                   + rng.normal(0, 25, (h, w, 3)), 0, 255).astype(np.uint8)
-    st = Visible(band_px=int(rng.integers(4, 12)), bins=8)
+    st = Visible(band_px=int(rng.integers(4, 12)), bins=8, smooth=smooth)
     nll = -np.log(rng.uniform(0.2, 1.0, (P, 8 ** 3)) / 300.0)
     persons = (1, 2)
     single, own = kern.owners_rows(crops)
@@ -499,6 +501,7 @@ def test_compiled_cut_equals_the_grid_graph_cut(seed):
     st._refine(want, sd, dd, amb, rgb, dict(zip(persons, nll, strict=True)), persons)
     got = crops.copy()
     st._refine_compiled(got, single, dist, amb, rgb, nll, persons, persons, own, windows)
-    assert any(not np.array_equal(want[p], crops[k]) for k, p in enumerate(persons))
+    assert smooth > 4 or any(not np.array_equal(want[p], crops[k])
+                             for k, p in enumerate(persons))
     for k, p in enumerate(persons):
         np.testing.assert_array_equal(got[k], want[p])

@@ -381,9 +381,10 @@ def colour_hist(rgb: np.ndarray, mask: np.ndarray, bins: int, hist: np.ndarray) 
 @numba.njit(**_JIT)
 def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarray,
                  r0: int, r1: int, c0: int, c1: int, nll_a: np.ndarray, nll_b: np.ndarray,
-                 bins: int, colour_weight: float, prior_weight: float, big: float
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                            np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+                 bins: int, colour_weight: float, prior_weight: float, big: float,
+                 prune: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                       np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                       np.ndarray, int]:
     """The nodes and terms of ``Visible._refine``'s graph on the sub-crop rows r0:r1,
     columns c0:c1 of one view crop (rgb [h,w,3] uint8; band, ma, mb [h,w] bool; nll_a/b
     [bins^3] float64), without the nodes and edges its max flow never reads.
@@ -396,12 +397,14 @@ def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarr
 
     - an edge from a pixel off ``keep`` (no capacity either way), nor a node off ``keep``
       that heads no edge from a ``keep`` pixel (isolated);
-    - a *deep* fixed pixel: one outside the band, of one person (terminal capacity
-      ``big`` minus a cost, far above any flow the edges can carry: it joins that side's
-      tree at the start and is never cut from it), all of whose graph neighbours are
-      fixed to the same side. Processing it finds no free neighbour, no other tree and
-      no shorter path (they all hang on the terminal too), and no node ever takes it
-      as parent, so it and its edges are inert.
+    - with ``prune``, a *deep* fixed pixel: one outside the band, of one person, all of
+      whose graph neighbours are fixed to the same side. A fixed pixel's terminal
+      capacity (``big`` minus a cost) exceeds the net flow its four edges can carry
+      (``prune`` is the caller's check of that), so it hangs on its terminal with
+      distance 1 from the start and is never orphaned. Processing a deep pixel then
+      finds no free neighbour, no other tree and no shorter path, and no node ever
+      takes it as parent: it and its edges only advance the library's time stamp
+      counter, whose order relations stay the same, so they are inert.
 
     What is kept keeps the grid's relative order (nodes in C order; the right edges,
     then the lower ones, each by tail in C order), so the library's trees grow, and its
@@ -445,7 +448,7 @@ def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarr
                     nid[y, x] = n
                     n += 1
                 continue
-            if c >= 2:
+            if c >= 2 and prune:
                 deep = ((x + 1 >= w or cls[y, x + 1] == c)
                         and (y + 1 >= h or cls[y + 1, x] == c)
                         and (x == 0 or cls[y, x - 1] == c or cls[y, x - 1] == 0)

@@ -543,9 +543,16 @@ class Visible(ProjectionStage):
         c0, c1 = max(c0 - pad, 0), c1 - 1 + pad + 1
         r1, c1 = min(r1, band.shape[0]), min(c1, band.shape[1])
         # ``_refine``'s grid graph without its inert nodes and edges (``kern.graph_arrays``)
+        big = 1e6
+        # fixed pixels far inside a person drop out of the graph when no flow through
+        # their four edges (each <= smooth) can drain their terminal capacity (>= big
+        # less the largest colour cost), with a factor 2 to spare for rounding
+        worst = abs(self.colour_weight) * max(float(nll[ka].max()), float(nll[kb].max()))
+        prune = 0.0 <= 8.0 * self.smooth < big - worst
         tails, heads, diff2, tnodes, cost_a, cost_b, v0, v1, bnodes, nodes = \
             kern.graph_arrays(rgb, band, single[ka], single[kb], r0, r1, c0, c1, nll[ka],
-                              nll[kb], self.bins, self.colour_weight, self.prior_weight, 1e6)
+                              nll[kb], self.bins, self.colour_weight, self.prior_weight, big,
+                              prune)
         beta = 1.0 / (2.0 * max(float(np.mean([v0.mean(), v1.mean()])), 1e-6))
         # the edge weights by numpy's float32 exp, as ``_refine``'s (``* keep`` is 1 here)
         cap = (self.smooth * np.exp(-beta * diff2)).astype(np.float64)
