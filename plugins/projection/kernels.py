@@ -386,8 +386,9 @@ def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarr
                                        np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                        np.ndarray, int]:
     """The nodes and terms of ``Visible._refine``'s graph on the sub-crop rows r0:r1,
-    columns c0:c1 of one view crop (rgb [h,w,3] uint8; band, ma, mb [h,w] bool; nll_a/b
-    [bins^3] float64), without the nodes and edges its max flow never reads.
+    columns c0:c1 of one view crop (band, ma, mb [h,w] bool; rgb [r1-r0,c1-c0,3] uint8
+    the sub-crop's colours; nll_a/b [bins^3] float64), without the nodes and edges its
+    max flow never reads.
 
     ``_refine``'s grid graph has a node per sub-crop pixel and an edge from each pixel to
     its right and lower neighbour, weighted by ``keep`` (the pixels of the two people) at
@@ -486,11 +487,11 @@ def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarr
             s1 = np.float32(0.0)
             if x + 1 < w:
                 for ch in range(3):
-                    dv = np.float32(rgb[yy, xx + 1, ch]) - np.float32(rgb[yy, xx, ch])
+                    dv = np.float32(rgb[y, x + 1, ch]) - np.float32(rgb[y, x, ch])
                     s0 += dv * dv
             if y + 1 < h:
                 for ch in range(3):
-                    dv = np.float32(rgb[yy + 1, xx, ch]) - np.float32(rgb[yy, xx, ch])
+                    dv = np.float32(rgb[y + 1, x, ch]) - np.float32(rgb[y, x, ch])
                     s1 += dv * dv
             vals0[v] = s0
             vals1[v] = s1
@@ -505,9 +506,9 @@ def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarr
                 tails[e1], heads[e1], diff2[e1] = me, nid[y + 1, x], s1
                 e1 += 1
             sa, sb = ma[yy, xx], mb[yy, xx]
-            qr = (np.int64(rgb[yy, xx, 0]) * bins) >> 8
-            qg = (np.int64(rgb[yy, xx, 1]) * bins) >> 8
-            qb = (np.int64(rgb[yy, xx, 2]) * bins) >> 8
+            qr = (np.int64(rgb[y, x, 0]) * bins) >> 8
+            qg = (np.int64(rgb[y, x, 1]) * bins) >> 8
+            qb = (np.int64(rgb[y, x, 2]) * bins) >> 8
             code = (qr * bins + qg) * bins + qb
             ca = colour_weight * nll_a[code] + prior_weight * (1.0 if sb else 0.0)
             cb = colour_weight * nll_b[code] + prior_weight * (1.0 if sa else 0.0)

@@ -415,8 +415,10 @@ class Visible(ProjectionStage):
         x1, y1 = boxes[inview, 2:].max(axis=0)
         local = boxes - (x0, y0, x0, y0)
         local[~inview] = -1
+        # contiguous, so that the row kernel's byte loops vectorise (a crop of the
+        # [N,H,W] silhouettes has rows of unknown stride to numba)
         inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
-                  else silhouettes[v, y0:y1, x0:x1])
+                  else np.ascontiguousarray(silhouettes[v, y0:y1, x0:x1]))
         crops, px, miss = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
         amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
         if len(px):
@@ -550,7 +552,8 @@ class Visible(ProjectionStage):
         worst = abs(self.colour_weight) * max(float(nll[ka].max()), float(nll[kb].max()))
         prune = 0.0 <= 8.0 * self.smooth < big - worst
         tails, heads, diff2, tnodes, cost_a, cost_b, v0, v1, bnodes, nodes = \
-            kern.graph_arrays(rgb, band, single[ka], single[kb], r0, r1, c0, c1, nll[ka],
+            kern.graph_arrays(np.ascontiguousarray(rgb[r0:r1, c0:c1]), band, single[ka],
+                              single[kb], r0, r1, c0, c1, nll[ka],
                               nll[kb], self.bins, self.colour_weight, self.prior_weight, big,
                               prune)
         beta = 1.0 / (2.0 * max(float(np.mean([v0.mean(), v1.mean()])), 1e-6))
