@@ -106,9 +106,10 @@ def _np_crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, P:
             np.stack([fx, fy], 1))
 
 
-def _np_owners(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``owners_rows``: ``Visible._single`` and each person's box (r0, r1, c0, c1) of its
-    own pixels ((h, 0, w, 0) for none)."""
+def _np_owners(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``owners_rows``: ``Visible._single``, each person's box (r0, r1, c0, c1) of its
+    own pixels ((h, 0, w, 0) for none) and each row's span (c0, c1) of them ((0, 0) for
+    none)."""
     P, h, w = crops.shape
     one = Visible._single(dict(enumerate(crops)), tuple(range(P)))
     single = np.stack([one[k] for k in range(P)])
@@ -117,7 +118,11 @@ def _np_owners(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ys, xs = np.nonzero(single[k])
         if len(ys):
             boxes[k] = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    return single, boxes
+    spans = np.zeros((P, h, 2), np.int64)
+    for k, y in zip(*np.nonzero(single.any(axis=2)), strict=True):
+        xs = np.flatnonzero(single[k, y])
+        spans[k, y] = xs[0], xs[-1] + 1
+    return single, boxes, spans
 
 
 def _np_sure_hists(rgb: np.ndarray, single: np.ndarray, amb: np.ndarray, dist: np.ndarray,
@@ -370,7 +375,7 @@ def test_row_kernels_equal_numpy(seed):
     amb = np.where(rng.random((h, w)) < 0.1, rng.choice(pers, (h, w)), 0).astype(np.int16)
     got = kern.owners_rows(crops)
     assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops), got, strict=True))
-    single, own = got
+    single, own, spans = got
     has = own[:, 1] > 0
     # distances finite in a window per person, inf elsewhere (``_distances``)
     dist = np.full((P, h, w), np.inf, np.float32)
@@ -386,8 +391,8 @@ def test_row_kernels_equal_numpy(seed):
         want = _np_sure_hists(image[y0:y0 + h, x0:x0 + w], single, amb, dist, present, 4.0,
                               8)
         got = np.zeros((P, 8 ** 3))
-        kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, present, own, 4.0, 8,
-                             got)
+        kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, present, own, spans,
+                             4.0, 8, got)
         assert want.sum() > 0 and np.array_equal(want, got)
     for ka in (0, 2):  # refine_band_win: test_distance_windows_give_the_full_crop_...
         assert np.array_equal(np.bincount(amb[single[ka]], minlength=6),
@@ -411,7 +416,7 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
             cy, cx, r = rng.integers(20, h - 20), rng.integers(20, w - 20), rng.integers(6, 30)
             crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] = 1
     amb = np.where(rng.random((h, w)) < 0.05, rng.integers(1, P + 1, (h, w)), 0).astype(np.int16)
-    single, own = kern.owners_rows(crops)
+    single, own, spans = kern.owners_rows(crops)
     has = own[:, 1] > 0
     st = Visible(band_px=int(rng.integers(3, 25)))
     dist, windows = st._distances(single, own, has)
@@ -426,7 +431,8 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
     band = float(st.band_px)
     want = _np_sure_hists(image, single, amb, full, has, band, 8)
     got = np.zeros((P, 8 ** 3))
-    kern.sure_hists_rows(image, 0, 0, single, amb, dist, windows, has, own, band, 8, got)
+    kern.sure_hists_rows(image, 0, 0, single, amb, dist, windows, has, own, spans, band, 8,
+                         got)
     assert want.sum() > 0 and np.array_equal(want, got)
     for ka in range(P):
         for kb in range(P):
@@ -492,7 +498,7 @@ def test_compiled_cut_equals_the_grid_graph_cut(seed, smooth):
     st = Visible(band_px=int(rng.integers(4, 12)), bins=8, smooth=smooth)
     nll = -np.log(rng.uniform(0.2, 1.0, (P, 8 ** 3)) / 300.0)
     persons = (1, 2)
-    single, own = kern.owners_rows(crops)
+    single, own, spans = kern.owners_rows(crops)
     dist, windows = st._distances(single, own, own[:, 1] > 0)
     want = {p: crops[k].copy() for k, p in enumerate(persons)}
     sd = {p: single[k] for k, p in enumerate(persons)}

@@ -841,18 +841,20 @@ def _collect_free(ins: np.ndarray, cover: np.ndarray, x0: int, x1: int, uncovere
 
 
 @numba.njit(**_JIT)
-def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pass over a view crop crops [P,h,w] uint8: single [P,h,w] bool (the pixels
-    exactly one person holds) and boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0
-    = no pixel) of each person's own pixels. (The distance transform's input, 0 at a
-    person's own pixels, is ``~single[k]`` on its window: no crop-sized complement is
-    written.) Per row, the holder count, then each person's sole pixels and their first
-    and last column."""
+    exactly one person holds), boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0
+    = no pixel) of each person's own pixels and spans [P,h,2] int64 (c0, c1: the
+    columns of each row's own pixels, c1 exclusive; 0, 0 = none). (The distance
+    transform's input, 0 at a person's own pixels, is ``~single[k]`` on its window: no
+    crop-sized complement is written.) Per row, the holder count, then each person's
+    sole pixels and their first and last column."""
     P, h, w = crops.shape
     single = np.empty((P, h, w), np.bool_)
     boxes = np.zeros((P, 4), np.int64)
     boxes[:, 0] = h
     boxes[:, 2] = w
+    spans = np.zeros((P, h, 2), np.int64)
     cnt = np.empty(w, np.int32)
     for y in range(h):
         for x in range(w):
@@ -875,24 +877,28 @@ def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 boxes[k, 1] = max(boxes[k, 1], y + 1)
                 boxes[k, 2] = min(boxes[k, 2], first)
                 boxes[k, 3] = max(boxes[k, 3], last + 1)
-    return single, boxes
+                spans[k, y, 0] = first
+                spans[k, y, 1] = last + 1
+    return single, boxes, spans
 
 
 @numba.njit(**_JIT)
 def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
                     ambiguous: np.ndarray, dist: np.ndarray, windows: np.ndarray,
-                    present: np.ndarray, boxes: np.ndarray, band: float, bins: int,
-                    hist: np.ndarray) -> None:
+                    present: np.ndarray, boxes: np.ndarray, spans: np.ndarray,
+                    band: float, bins: int, hist: np.ndarray) -> None:
     """Add to hist [P,bins^3] the ``colour_hist`` of every present person's sure pixels
     in the crop at (y0, x0) of image [H,W,3] uint8: pixels person k holds alone (single
     [P,h,w]), whose rays cross nobody behind (ambiguous [h,w] == 0) and farther than
     ``band`` from every other present person's own pixels (dist [P,h,w] float32,
     present [P] bool). Counts add exactly in any order.
 
-    Over each present person's own-pixel box only (boxes [P,4] r0, r1, c0, c1 of
-    ``owners_rows``: no pixel of ``single[k]`` lies outside it), reading dist[j] only
-    inside person j's window (windows [P,4] r0, r1, c0, c1, crop coordinates: dist is
-    taken as inf outside it, farther than any finite ``band``). The sure test of a row
+    Over each present person's own-pixel box only, each row over its own pixels' span
+    (boxes [P,4] r0, r1, c0, c1 and spans [P,h,2] c0, c1 of ``owners_rows``: no pixel of
+    ``single[k]`` lies outside them; the spans cover about half the boxes), reading
+    dist[j] only inside person j's window (windows [P,4] r0, r1, c0, c1, crop
+    coordinates: dist is taken as inf outside it, farther than any finite ``band``).
+    The sure test of a row
     goes into a one-row buffer, then the sure pixels' bins are counted, by per-channel
     tables of ``colour_bin``'s terms."""
     P = single.shape[0]
@@ -906,13 +912,16 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
     for k in range(P):
         if not present[k]:
             continue
-        r0, r1, c0, c1 = boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3]
+        r0, r1 = boxes[k, 0], boxes[k, 1]
         if r1 <= r0:
             continue
-        n = c1 - c0
-        okv = ok[:n]
         hk = hist[k]
         for y in range(r0, r1):
+            c0, c1 = spans[k, y, 0], spans[k, y, 1]
+            n = c1 - c0
+            if n <= 0:
+                continue
+            okv = ok[:n]
             s = single[k, y, c0:c1]
             a = ambiguous[y, c0:c1]
             for x in range(n):

@@ -447,7 +447,7 @@ class Visible(ProjectionStage):
         v, (x0, y0, x1, y1), crops, _, amb, crossed = view
         P = len(persons)
         hist = np.zeros((P, self.bins ** 3))
-        single, own = kern.owners_rows(crops)
+        single, own, spans = kern.owners_rows(crops)
         has = own[:, 1] > 0
         present = [p for k, p in enumerate(persons) if has[k]]
         behind = [int(p) for p in crossed if p not in present]
@@ -460,7 +460,7 @@ class Visible(ProjectionStage):
             return hist, None
         dist, windows = self._distances(single, own, has)
         kern.sure_hists_rows(images[v], int(y0), int(x0), single, amb, dist, windows, has,
-                             own, float(self.band_px), self.bins, hist)
+                             own, spans, float(self.band_px), self.bins, hist)
         return hist, (single, dist, tuple(present + behind), own, windows)
 
     def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray
