@@ -82,10 +82,11 @@ def _assert_same(a: dict, b: dict, share: float = 0.0) -> None:
 
 
 def _np_crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, P: int
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """crops [P,h,w] uint8 and px [K,2] (x, y) of ``crop_labels_rows``: the boxes covering
-    each pixel; a pixel of one box inside the silhouette is that box's, the silhouette
-    pixels of two or more boxes (every box pixel without silhouettes) are cast."""
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """crops [P,h,w] uint8, px [K,2] and free [F,2] (x, y) of ``crop_labels_rows``: the
+    boxes covering each pixel; a pixel of one box inside the silhouette is that box's,
+    the silhouette pixels of two or more boxes (every box pixel without silhouettes) are
+    cast, those of no box are free (none without silhouettes)."""
     cover = np.zeros(inside.shape, np.int32)
     lab = np.full(inside.shape, -1)
     for k, (x0, y0, x1, y1) in enumerate(boxes.tolist()):
@@ -95,17 +96,20 @@ def _np_crop_labels(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray, P:
     if silhouettes:
         lab[~inside | (cover != 1)] = -1
         cast = inside & (cover > 1)
+        fy, fx = np.nonzero(inside & (cover == 0))
     else:
         lab[:] = -1
         cast = cover > 0
+        fy = fx = np.zeros(0, np.int64)
     yy, xx = np.nonzero(cast)
-    return (lab == np.arange(P)[:, None, None]).astype(np.uint8), np.stack([xx, yy], 1)
+    return ((lab == np.arange(P)[:, None, None]).astype(np.uint8), np.stack([xx, yy], 1),
+            np.stack([fx, fy], 1))
 
 
-def _np_owners(crops: np.ndarray, amb: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``owners_rows``: ``Visible._single``, each person's box (r0, r1, c0, c1) of its own
-    pixels ((h, 0, w, 0) for none) and the distinct positive labels of amb."""
+def _np_owners(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``owners_rows``: ``Visible._single``, each person's box (r0, r1, c0, c1) of its
+    own pixels ((h, 0, w, 0) for none) and each row's span (c0, c1) of them ((0, 0) for
+    none)."""
     P, h, w = crops.shape
     one = Visible._single(dict(enumerate(crops)), tuple(range(P)))
     single = np.stack([one[k] for k in range(P)])
@@ -114,7 +118,11 @@ def _np_owners(crops: np.ndarray, amb: np.ndarray
         ys, xs = np.nonzero(single[k])
         if len(ys):
             boxes[k] = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    return single, boxes, np.unique(amb[amb > 0])
+    spans = np.zeros((P, h, 2), np.int64)
+    for k, y in zip(*np.nonzero(single.any(axis=2)), strict=True):
+        xs = np.flatnonzero(single[k, y])
+        spans[k, y] = xs[0], xs[-1] + 1
+    return single, boxes, spans
 
 
 def _np_sure_hists(rgb: np.ndarray, single: np.ndarray, amb: np.ndarray, dist: np.ndarray,
@@ -351,14 +359,23 @@ def test_row_kernels_equal_numpy(seed):
             want = _np_crop_labels(inside, sil, boxes, P)
             got = kern.crop_labels_rows(inside, sil, boxes, pers)
             assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+    # scatter_hits: the cast pixels no hit label gives to a person are returned
+    crops, px, _ = kern.crop_labels_rows(inside, True, boxes, pers)
+    if len(px):
+        prim = rng.choice(np.array([0, 1, 2, 5, 7], np.int16), len(px))
+        sec = np.where(rng.random(len(px)) < 0.2, 5, 0).astype(np.int16)
+        missed = kern.scatter_hits(crops, px, prim, sec, np.zeros(len(px), np.int16),
+                                   np.zeros((h, w), np.int16), pers)
+        hit = np.isin(prim, pers) | np.isin(sec, pers)
+        assert np.array_equal(missed, px[~hit])
+        assert not crops[:, px[~hit, 1], px[~hit, 0]].any()
+        assert crops[:, px[hit, 1], px[hit, 0]].any(axis=0).all()
     crops = (rng.random((P, h, w)) < 0.3).astype(np.uint8)
     crops[:, : h // 3] = 0  # empty rows
-    yy, xx = np.nonzero(inside & ~crops.any(0))
-    assert np.array_equal(kern.missed_rows(inside, crops), np.stack([xx, yy], 1))
     amb = np.where(rng.random((h, w)) < 0.1, rng.choice(pers, (h, w)), 0).astype(np.int16)
-    got = kern.owners_rows(crops, amb)
-    assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops, amb), got, strict=True))
-    single, own, _ = got
+    got = kern.owners_rows(crops)
+    assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops), got, strict=True))
+    single, own, spans = got
     has = own[:, 1] > 0
     # distances finite in a window per person, inf elsewhere (``_distances``)
     dist = np.full((P, h, w), np.inf, np.float32)
@@ -374,8 +391,8 @@ def test_row_kernels_equal_numpy(seed):
         want = _np_sure_hists(image[y0:y0 + h, x0:x0 + w], single, amb, dist, present, 4.0,
                               8)
         got = np.zeros((P, 8 ** 3))
-        kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, present, own, 4.0, 8,
-                             got)
+        kern.sure_hists_rows(image, y0, x0, single, amb, dist, windows, present, own, spans,
+                             4.0, 8, got)
         assert want.sum() > 0 and np.array_equal(want, got)
     for ka in (0, 2):  # refine_band_win: test_distance_windows_give_the_full_crop_...
         assert np.array_equal(np.bincount(amb[single[ka]], minlength=6),
@@ -399,7 +416,7 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
             cy, cx, r = rng.integers(20, h - 20), rng.integers(20, w - 20), rng.integers(6, 30)
             crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] = 1
     amb = np.where(rng.random((h, w)) < 0.05, rng.integers(1, P + 1, (h, w)), 0).astype(np.int16)
-    single, own, _ = kern.owners_rows(crops, amb)
+    single, own, spans = kern.owners_rows(crops)
     has = own[:, 1] > 0
     st = Visible(band_px=int(rng.integers(3, 25)))
     dist, windows = st._distances(single, own, has)
@@ -414,7 +431,8 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
     band = float(st.band_px)
     want = _np_sure_hists(image, single, amb, full, has, band, 8)
     got = np.zeros((P, 8 ** 3))
-    kern.sure_hists_rows(image, 0, 0, single, amb, dist, windows, has, own, band, 8, got)
+    kern.sure_hists_rows(image, 0, 0, single, amb, dist, windows, has, own, spans, band, 8,
+                         got)
     assert want.sum() > 0 and np.array_equal(want, got)
     for ka in range(P):
         for kb in range(P):
@@ -454,3 +472,42 @@ def test_pixel_directions_equal_the_numpy_directions():
             got = st._directions_crop(v, local, x0, y0)
             assert got.dtype == want.dtype == np.float32
             assert np.array_equal(got, want), v
+
+
+@pytest.mark.parametrize(("seed", "smooth"), [(0, 4.0), (1, 4.0), (2, 4.0), (3, 4.0),
+                                              (4, 2e5)])
+def test_compiled_cut_equals_the_grid_graph_cut(seed, smooth):
+    """``_refine_compiled`` (``kern.graph_arrays``' graph: no isolated nodes, no edges
+    without capacity, no deep fixed pixels unless the edges could drain them: smooth
+    2e5) relabels a view crop exactly as ``_refine``'s full grid graph, on random
+    overlapping people (discs) with noisy colours, pixels both claim and rays crossing
+    the other person."""
+    import cv2
+
+    rng = np.random.default_rng(300 + seed)
+    h, w, P = 90, 120, 2
+    yy, xx = np.mgrid[:h, :w]
+    crops = np.zeros((P, h, w), np.uint8)
+    for k in range(P):
+        for _ in range(3):
+            cy, cx, r = rng.integers(15, h - 15), rng.integers(20, w - 20), rng.integers(8, 25)
+            crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] = 1
+    amb = np.where(rng.random((h, w)) < 0.03, rng.integers(1, P + 1, (h, w)), 0).astype(np.int16)
+    rgb = np.clip(np.where(crops[0, ..., None] > 0, (180, 70, 50), (60, 160, 80))
+                  + rng.normal(0, 25, (h, w, 3)), 0, 255).astype(np.uint8)
+    st = Visible(band_px=int(rng.integers(4, 12)), bins=8, smooth=smooth)
+    nll = -np.log(rng.uniform(0.2, 1.0, (P, 8 ** 3)) / 300.0)
+    persons = (1, 2)
+    single, own, spans = kern.owners_rows(crops)
+    dist, windows = st._distances(single, own, own[:, 1] > 0)
+    want = {p: crops[k].copy() for k, p in enumerate(persons)}
+    sd = {p: single[k] for k, p in enumerate(persons)}
+    dd = {p: cv2.distanceTransform(np.logical_not(single[k]).view(np.uint8), cv2.DIST_L2, 3)
+          for k, p in enumerate(persons)}
+    st._refine(want, sd, dd, amb, rgb, dict(zip(persons, nll, strict=True)), persons)
+    got = crops.copy()
+    st._refine_compiled(got, single, dist, amb, rgb, nll, persons, persons, own, windows)
+    assert smooth > 4 or any(not np.array_equal(want[p], crops[k])
+                             for k, p in enumerate(persons))
+    for k, p in enumerate(persons):
+        np.testing.assert_array_equal(got[k], want[p])

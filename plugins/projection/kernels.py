@@ -13,8 +13,11 @@ on two threads:
   compares the two). An inset face lies inside its own cell, so the first cell along the
   ray with a hit holds the first hit.
 - ``colour_hist``: colour histograms of masked pixels (``np.bincount(_codes(...))``).
-- ``*_rows``, ``crossed_count_box``, ``refine_band_win``: a view crop's wholesale labels,
-  missed pixels, sole holders, sure-pixel histograms, refinement band and crossed
+- ``graph_arrays``, ``apply_cut_nodes``: the refinement's graph cut (``_refine``'s grid
+  graph less the nodes and edges its max flow never reads) and writing its result.
+- ``*_rows``, ``crossed_count_box``, ``refine_band_win``: a view crop's wholesale labels
+  and the silhouette pixels off the boxes (with ``scatter_hits``' unlabelled cast pixels,
+  the missed pixels), sole holders, sure-pixel histograms, refinement band and crossed
   labels (the numpy steps of ``_masks_reference`` / ``_refine_all`` / ``_refine``; the
   tests compare them with those steps bit for bit), row by row over the boxes and
   windows where their pixels lie.
@@ -325,15 +328,33 @@ def face_grid(local: np.ndarray, faces: np.ndarray, shape: tuple) -> np.ndarray:
 
 @numba.njit(**_JIT)
 def scatter_hits(crops: np.ndarray, px: np.ndarray, prim: np.ndarray, sec: np.ndarray,
-                 amb: np.ndarray, ambiguous: np.ndarray, persons: np.ndarray) -> None:
+                 amb: np.ndarray, ambiguous: np.ndarray, persons: np.ndarray) -> np.ndarray:
     """Set crops [P,h,w] uint8 at the cast pixels px [K,2] (x, y) to 1 for the persons
-    of their hit labels ``prim``/``sec`` [K], and ambiguous [h,w] to ``amb`` [K]."""
+    of their hit labels ``prim``/``sec`` [K], and ambiguous [h,w] to ``amb`` [K].
+
+    Returns the rows of px [K',2] that no person took (their rays missed): with the
+    silhouette pixels in no box (``crop_labels_rows``), the missed pixels of the crop
+    (a cast pixel is held by nobody before: ``crop_labels_rows`` labels only pixels of
+    one box)."""
+    miss = np.empty(px.shape[0], np.bool_)
+    nm = 0
     for r in range(px.shape[0]):
         x, y = px[r, 0], px[r, 1]
         ambiguous[y, x] = amb[r]
+        taken = False
         for k in range(persons.shape[0]):
             if prim[r] == persons[k] or sec[r] == persons[k]:
                 crops[k, y, x] = 1
+                taken = True
+        miss[r] = not taken
+        nm += not taken
+    out = np.empty((nm, 2), np.int64)
+    i = 0
+    for r in range(px.shape[0]):
+        if miss[r]:
+            out[i, 0], out[i, 1] = px[r, 0], px[r, 1]
+            i += 1
+    return out
 
 
 @numba.njit(**_JIT, inline="always")
@@ -358,76 +379,167 @@ def colour_hist(rgb: np.ndarray, mask: np.ndarray, bins: int, hist: np.ndarray) 
 
 
 @numba.njit(**_JIT)
-def graph_terms(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarray,
-                nll_a: np.ndarray, nll_b: np.ndarray, bins: int, colour_weight: float,
-                prior_weight: float, big: float
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                           np.ndarray]:
-    """The terms of ``Visible._refine``'s graph on one sub-crop (rgb [h,w,3] uint8; band,
-    ma, mb [h,w] bool; nll_a/b [bins^3] float64).
+def graph_arrays(rgb: np.ndarray, band: np.ndarray, ma: np.ndarray, mb: np.ndarray,
+                 r0: int, r1: int, c0: int, c1: int, nll_a: np.ndarray, nll_b: np.ndarray,
+                 bins: int, colour_weight: float, prior_weight: float, big: float,
+                 prune: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                       np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                       np.ndarray, int]:
+    """The nodes and terms of ``Visible._refine``'s graph on the sub-crop rows r0:r1,
+    columns c0:c1 of one view crop (band, ma, mb [h,w] bool; rgb [r1-r0,c1-c0,3] uint8
+    the sub-crop's colours; nll_a/b [bins^3] float64), without the nodes and edges its
+    max flow never reads.
 
-    Returns cost_a, cost_b [h,w] float64 (terminal costs; ``big`` outside the band where
-    the label is fixed, 0 off both people), keep [h,w] bool (pixels of the two people),
-    diff2 [2,h,w] float32 (squared colour difference to the right and lower neighbour, 0
-    on the last column / row), and the values of diff2[0], diff2[1] at keep [n] float32
-    each, in row-major order (for the contrast's mean, taken by numpy as the reference).
+    ``_refine``'s grid graph has a node per sub-crop pixel and an edge from each pixel to
+    its right and lower neighbour, weighted by ``keep`` (the pixels of the two people) at
+    the tail; a pixel off ``keep`` has no terminal cost. Boykov-Kolmogorov (the maxflow
+    library) visits only nodes with a terminal capacity or reached through an arc with
+    residual capacity, so it never reads:
+
+    - an edge from a pixel off ``keep`` (no capacity either way), nor a node off ``keep``
+      that heads no edge from a ``keep`` pixel (isolated);
+    - with ``prune``, a *deep* fixed pixel: one outside the band, of one person, all of
+      whose graph neighbours are fixed to the same side. A fixed pixel's terminal
+      capacity (``big`` minus a cost) exceeds the net flow its four edges can carry
+      (``prune`` is the caller's check of that), so it hangs on its terminal with
+      distance 1 from the start and is never orphaned. Processing a deep pixel then
+      finds no free neighbour, no other tree and no shorter path, and no node ever
+      takes it as parent: it and its edges only advance the library's time stamp
+      counter, whose order relations stay the same, so they are inert.
+
+    What is kept keeps the grid's relative order (nodes in C order; the right edges,
+    then the lower ones, each by tail in C order), so the library's trees grow, and its
+    float sums round, as on the full grid: the same cut.
+
+    Returns, node ids 0..n-1 being the kept pixels in C order:
+        tails, heads [E] int64 and diff2 [E] float32 (squared colour difference along the
+        edge, in float32 as ``_refine``'s einsum): the right edges, then the lower ones;
+        tnodes [K] int64, cost_a, cost_b [K] float64: the kept ``keep`` nodes and their
+        terminal costs (``big`` outside the band, against the pixel's own person);
+        vals0, vals1 [V] float32: the squared differences to the right / lower neighbour
+        at every ``keep`` pixel, in C order (0 on the sub-crop's last column / row),
+        whose means set the contrast; bnodes [B] int64: the band pixels' nodes, in C
+        order; and n.
     """
-    h, w = band.shape
-    cost_a = np.zeros((h, w))
-    cost_b = np.zeros((h, w))
-    keep = np.zeros((h, w), np.bool_)
-    diff2 = np.zeros((2, h, w), np.float32)
+    h, w = r1 - r0, c1 - c0
+    # per pixel: 0 off keep, 1 in the band, 2 fixed to b (source side), 3 fixed to a
+    cls = np.zeros((h, w), np.uint8)
+    V = 0
+    B = 0
+    for y in range(h):
+        bs, sa, sb = band[r0 + y, c0:c1], ma[r0 + y, c0:c1], mb[r0 + y, c0:c1]
+        cr = cls[y]
+        for x in range(w):
+            c = 1 if bs[x] else (2 if sb[x] else (3 if sa[x] else 0))
+            cr[x] = c
+            V += c != 0
+            B += c == 1
+    nid = np.full((h, w), -1, np.int64)
     n = 0
+    K = 0
+    E0 = 0
+    E1 = 0
     for y in range(h):
         for x in range(w):
-            bs, sa, sb = band[y, x], ma[y, x], mb[y, x]
-            kp = bs or sa or sb
-            keep[y, x] = kp
-            if kp:
-                n += 1
-                qr = (np.int64(rgb[y, x, 0]) * bins) >> 8
-                qg = (np.int64(rgb[y, x, 1]) * bins) >> 8
-                qb = (np.int64(rgb[y, x, 2]) * bins) >> 8
-                code = (qr * bins + qg) * bins + qb
-                ca = colour_weight * nll_a[code] + prior_weight * (1.0 if sb else 0.0)
-                cb = colour_weight * nll_b[code] + prior_weight * (1.0 if sa else 0.0)
-                if not bs and sb:
-                    ca = big
-                if not bs and sa:
-                    cb = big
-                cost_a[y, x] = ca
-                cost_b[y, x] = cb
-            for e in range(2):
-                yy, xx = y + e, x + 1 - e
-                if yy < h and xx < w:
-                    s = np.float32(0.0)
-                    for c in range(3):
-                        dv = np.float32(rgb[yy, xx, c]) - np.float32(rgb[y, x, c])
-                        s += dv * dv
-                    diff2[e, y, x] = s
-    vals0 = np.empty(n, np.float32)
-    vals1 = np.empty(n, np.float32)
-    r = 0
+            c = cls[y, x]
+            if c == 0:
+                # a node only when it heads an edge of a kept tail (a deep tail's
+                # neighbours are all fixed)
+                if (x > 0 and cls[y, x - 1] != 0) or (y > 0 and cls[y - 1, x] != 0):
+                    nid[y, x] = n
+                    n += 1
+                continue
+            if c >= 2 and prune:
+                deep = ((x + 1 >= w or cls[y, x + 1] == c)
+                        and (y + 1 >= h or cls[y + 1, x] == c)
+                        and (x == 0 or cls[y, x - 1] == c or cls[y, x - 1] == 0)
+                        and (y == 0 or cls[y - 1, x] == c or cls[y - 1, x] == 0))
+                if deep:
+                    continue
+            nid[y, x] = n
+            n += 1
+            K += 1
+    # edges from kept tails to kept heads (a deep head's kept tails are fixed alike)
     for y in range(h):
         for x in range(w):
-            if keep[y, x]:
-                vals0[r] = diff2[0, y, x]
-                vals1[r] = diff2[1, y, x]
-                r += 1
-    return cost_a, cost_b, keep, diff2, vals0, vals1
+            if cls[y, x] != 0 and nid[y, x] >= 0:
+                E0 += x + 1 < w and nid[y, x + 1] >= 0
+                E1 += y + 1 < h and nid[y + 1, x] >= 0
+    tails = np.empty(E0 + E1, np.int64)
+    heads = np.empty(E0 + E1, np.int64)
+    diff2 = np.empty(E0 + E1, np.float32)
+    tnodes = np.empty(K, np.int64)
+    cost_a = np.empty(K)
+    cost_b = np.empty(K)
+    vals0 = np.empty(V, np.float32)
+    vals1 = np.empty(V, np.float32)
+    bnodes = np.empty(B, np.int64)
+    e0, e1, k, v, b = 0, E0, 0, 0, 0
+    for y in range(h):
+        yy = r0 + y
+        for x in range(w):
+            c = cls[y, x]
+            if c == 0:
+                continue
+            xx = c0 + x
+            # squared colour difference to the right and lower neighbour (float32)
+            s0 = np.float32(0.0)
+            s1 = np.float32(0.0)
+            if x + 1 < w:
+                for ch in range(3):
+                    dv = np.float32(rgb[y, x + 1, ch]) - np.float32(rgb[y, x, ch])
+                    s0 += dv * dv
+            if y + 1 < h:
+                for ch in range(3):
+                    dv = np.float32(rgb[y + 1, x, ch]) - np.float32(rgb[y, x, ch])
+                    s1 += dv * dv
+            vals0[v] = s0
+            vals1[v] = s1
+            v += 1
+            me = nid[y, x]
+            if me < 0:  # deep
+                continue
+            if x + 1 < w and nid[y, x + 1] >= 0:
+                tails[e0], heads[e0], diff2[e0] = me, nid[y, x + 1], s0
+                e0 += 1
+            if y + 1 < h and nid[y + 1, x] >= 0:
+                tails[e1], heads[e1], diff2[e1] = me, nid[y + 1, x], s1
+                e1 += 1
+            sa, sb = ma[yy, xx], mb[yy, xx]
+            qr = (np.int64(rgb[y, x, 0]) * bins) >> 8
+            qg = (np.int64(rgb[y, x, 1]) * bins) >> 8
+            qb = (np.int64(rgb[y, x, 2]) * bins) >> 8
+            code = (qr * bins + qg) * bins + qb
+            ca = colour_weight * nll_a[code] + prior_weight * (1.0 if sb else 0.0)
+            cb = colour_weight * nll_b[code] + prior_weight * (1.0 if sa else 0.0)
+            if c == 2:  # outside the band the label is fixed
+                ca = big
+            if c == 3:
+                cb = big
+            tnodes[k] = me
+            cost_a[k] = ca
+            cost_b[k] = cb
+            k += 1
+            if c == 1:
+                bnodes[b] = me
+                b += 1
+    return tails, heads, diff2, tnodes, cost_a, cost_b, vals0, vals1, bnodes, n
 
 
 @numba.njit(**_JIT)
-def apply_cut(crop_a: np.ndarray, crop_b: np.ndarray, sink: np.ndarray, band: np.ndarray,
-              r0: int, c0: int) -> None:
-    """Write the cut into crops a, b [h,w] uint8: band pixels of the sub-crop at (r0, c0)
-    on the sink side (sink [h',w'] bool) become a's, the other band pixels b's."""
-    for y in range(sink.shape[0]):
-        for x in range(sink.shape[1]):
+def apply_cut_nodes(crop_a: np.ndarray, crop_b: np.ndarray, band: np.ndarray,
+                    sink: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> None:
+    """Write the cut into crops a, b [h,w] uint8: the band pixels (band [h,w] bool) of
+    rows r0:r1, columns c0:c1, in C order, take sink [B] bool (``graph_arrays``' band
+    nodes on the sink side) and become a's where it is set, b's elsewhere."""
+    i = 0
+    for y in range(r0, r1):
+        for x in range(c0, c1):
             if band[y, x]:
-                to_a = sink[y, x]
-                crop_a[r0 + y, c0 + x] = 1 if to_a else 0
-                crop_b[r0 + y, c0 + x] = 0 if to_a else 1
+                to_a = sink[i]
+                crop_a[y, x] = 1 if to_a else 0
+                crop_b[y, x] = 0 if to_a else 1
+                i += 1
 
 
 @numba.njit(**_JIT)
@@ -575,7 +687,7 @@ def rotated_view_pixels(rot: np.ndarray, t: np.ndarray, K: np.ndarray, dist: np.
 
 @numba.njit(**_JIT)
 def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
-                     persons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                     persons: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The wholesale labels of one view crop and the pixels to cast.
 
     Args:
@@ -585,12 +697,16 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
         persons: [P] int64.
 
     Returns crops [P,h,w] uint8 (1 = the pixel lies in that person's box only, inside the
-    silhouette; none without silhouettes) and px [K,2] int64 (x, y) of the silhouette
-    pixels in two or more boxes (without silhouettes: of every box pixel), row-major.
+    silhouette; none without silhouettes), px [K,2] int64 (x, y) of the silhouette
+    pixels in two or more boxes (without silhouettes: of every box pixel), row-major,
+    and free [F,2] int64 (x, y) of the silhouette pixels in no box (none without
+    silhouettes), row-major: with the cast pixels no ray labels (``scatter_hits``), the
+    pixels the fill looks at.
 
     Row by row: a one-row count of the boxes over the row, each box's row of its plane
-    set where the count is 1 (inside the silhouette), and the pixels counted twice or
-    more collected from the span where two boxes meet.
+    set where the count is 1 (inside the silhouette), the pixels counted twice or more
+    collected from the span where two boxes meet, and the silhouette pixels off the
+    boxes collected outside the boxes' span (and inside it where the count is 0).
     """
     h, w = inside.shape
     P = persons.shape[0]
@@ -613,6 +729,8 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
     px = np.empty((bound, 2), np.int64)
     cover = np.zeros(w, np.int32)
     r = 0
+    free = np.empty((16, 2), np.int64)  # grown by doubling: usually few pixels
+    nf = 0
     for y in range(h):
         lo, hi, nk = w, 0, 0
         # where two boxes of this row meet: from the lowest pairwise start to the
@@ -628,6 +746,15 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
                         a1 = min(boxes[k, 2], boxes[j, 2])
                         if a0 < a1:
                             mlo, mhi = min(mlo, a0), max(mhi, a1)
+        # silhouette pixels off the boxes: left of their span [lo, hi), then (below)
+        # between boxes apart and right of it; counted first (few have any)
+        row_in = inside[y]
+        if silhouettes:
+            n = 0
+            for x in range(min(lo, w)):
+                n += row_in[x]
+            if n:
+                free, nf = _collect_free(row_in, cover, 0, min(lo, w), False, y, free, nf)
         if nk == 0:
             continue
         if not silhouettes:
@@ -652,6 +779,11 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
                     ins = inside[y, x0:x1]
                     for x in range(c.shape[0]):
                         c[x] = ins[x]
+            n = 0
+            for x in range(hi, w):
+                n += row_in[x]
+            if n:
+                free, nf = _collect_free(row_in, cover, hi, w, False, y, free, nf)
             continue
         cv = cover[lo:hi]
         for x in range(cv.shape[0]):
@@ -677,74 +809,54 @@ def crop_labels_rows(inside: np.ndarray, silhouettes: bool, boxes: np.ndarray,
                     px[r, 0] = mlo + x
                     px[r, 1] = y
                     r += 1
-    return crops, px[:r]
+        if not (nk == 2 and mlo < mhi):  # boxes apart in this row: pixels between them
+            n = 0
+            for x in range(lo, hi):
+                n += row_in[x] & (cover[x] == 0)
+            if n:
+                free, nf = _collect_free(row_in, cover, lo, hi, True, y, free, nf)
+        n = 0
+        for x in range(hi, w):
+            n += row_in[x]
+        if n:
+            free, nf = _collect_free(row_in, cover, hi, w, False, y, free, nf)
+    return crops, px[:r], free[:nf]
 
 
 @numba.njit(**_JIT)
-def missed_rows(inside: np.ndarray, crops: np.ndarray) -> np.ndarray:
-    """int64 [K,2] (x, y), row-major: silhouette pixels inside [h,w] no crop [P,h,w] holds
-    (per row a one-row count of the holders, then the free pixels)."""
-    P, h, w = crops.shape
-    cnt = np.empty(w, np.int32)
-    free = np.empty(w, np.bool_)
-    total = 0
-    for y in range(h):  # first pass: how many
-        ins = inside[y]
-        for x in range(w):
-            cnt[x] = 0
-        for k in range(P):
-            c = crops[k, y]
-            for x in range(w):
-                cnt[x] += c[x] != 0
-        for x in range(w):
-            total += ins[x] & (cnt[x] == 0)
-    px = np.empty((total, 2), np.int64)
-    if total == 0:
-        return px
-    r = 0
-    for y in range(h):
-        ins = inside[y]
-        for x in range(w):
-            cnt[x] = 0
-        for k in range(P):
-            c = crops[k, y]
-            for x in range(w):
-                cnt[x] += c[x] != 0
-        any_ = False
-        for x in range(w):
-            f = ins[x] & (cnt[x] == 0)
-            free[x] = f
-            any_ |= f
-        if any_:
-            for x in range(w):
-                if free[x]:
-                    px[r, 0] = x
-                    px[r, 1] = y
-                    r += 1
-    return px
+def _collect_free(ins: np.ndarray, cover: np.ndarray, x0: int, x1: int, uncovered: bool,
+                  y: int, free: np.ndarray, nf: int) -> tuple[np.ndarray, int]:
+    """Append to free [n,2] (x, y; nf rows used, doubled when full) the pixels x0 <= x <
+    x1 of row y set in ins [w] bool (and with ``uncovered``, 0 in cover [w])."""
+    for x in range(x0, x1):
+        if ins[x] and (not uncovered or cover[x] == 0):
+            if nf == free.shape[0]:
+                grown = np.empty((2 * nf, 2), np.int64)
+                grown[:nf] = free
+                free = grown
+            free[nf, 0] = x
+            free[nf, 1] = y
+            nf += 1
+    return free, nf
 
 
 @numba.njit(**_JIT)
-def owners_rows(crops: np.ndarray, ambiguous: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pass over a view crop crops [P,h,w] uint8: single [P,h,w] bool (the pixels
-    exactly one person holds), boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0 =
-    no pixel) of each person's own pixels, and the distinct positive labels of
-    ambiguous [h,w] int16, ascending. (The distance transform's input, 0 at a person's
-    own pixels, is ``~single[k]`` on its window: no crop-sized complement is written.)
-    Per row, the holder count, then each person's sole pixels and their first and last
-    column."""
+    exactly one person holds), boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0
+    = no pixel) of each person's own pixels and spans [P,h,2] int64 (c0, c1: the
+    columns of each row's own pixels, c1 exclusive; 0, 0 = none). (The distance
+    transform's input, 0 at a person's own pixels, is ``~single[k]`` on its window: no
+    crop-sized complement is written.) Per row, the holder count, then each person's
+    sole pixels and their first and last column."""
     P, h, w = crops.shape
     single = np.empty((P, h, w), np.bool_)
     boxes = np.zeros((P, 4), np.int64)
     boxes[:, 0] = h
     boxes[:, 2] = w
+    spans = np.zeros((P, h, 2), np.int64)
     cnt = np.empty(w, np.int32)
-    top = 0
     for y in range(h):
-        a = ambiguous[y]
-        for x in range(w):
-            top = max(top, np.int64(a[x]))
         for x in range(w):
             cnt[x] = 0
         for k in range(P):
@@ -765,31 +877,28 @@ def owners_rows(crops: np.ndarray, ambiguous: np.ndarray
                 boxes[k, 1] = max(boxes[k, 1], y + 1)
                 boxes[k, 2] = min(boxes[k, 2], first)
                 boxes[k, 3] = max(boxes[k, 3], last + 1)
-    seen = np.zeros(top + 1, np.bool_)
-    if top > 0:
-        for y in range(h):
-            a = ambiguous[y]
-            for x in range(w):
-                seen[a[x]] = True
-    seen[0] = False
-    return single, boxes, np.flatnonzero(seen)
+                spans[k, y, 0] = first
+                spans[k, y, 1] = last + 1
+    return single, boxes, spans
 
 
 @numba.njit(**_JIT)
 def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
                     ambiguous: np.ndarray, dist: np.ndarray, windows: np.ndarray,
-                    present: np.ndarray, boxes: np.ndarray, band: float, bins: int,
-                    hist: np.ndarray) -> None:
+                    present: np.ndarray, boxes: np.ndarray, spans: np.ndarray,
+                    band: float, bins: int, hist: np.ndarray) -> None:
     """Add to hist [P,bins^3] the ``colour_hist`` of every present person's sure pixels
     in the crop at (y0, x0) of image [H,W,3] uint8: pixels person k holds alone (single
     [P,h,w]), whose rays cross nobody behind (ambiguous [h,w] == 0) and farther than
     ``band`` from every other present person's own pixels (dist [P,h,w] float32,
     present [P] bool). Counts add exactly in any order.
 
-    Over each present person's own-pixel box only (boxes [P,4] r0, r1, c0, c1 of
-    ``owners_rows``: no pixel of ``single[k]`` lies outside it), reading dist[j] only
-    inside person j's window (windows [P,4] r0, r1, c0, c1, crop coordinates: dist is
-    taken as inf outside it, farther than any finite ``band``). The sure test of a row
+    Over each present person's own-pixel box only, each row over its own pixels' span
+    (boxes [P,4] r0, r1, c0, c1 and spans [P,h,2] c0, c1 of ``owners_rows``: no pixel of
+    ``single[k]`` lies outside them; the spans cover about half the boxes), reading
+    dist[j] only inside person j's window (windows [P,4] r0, r1, c0, c1, crop
+    coordinates: dist is taken as inf outside it, farther than any finite ``band``).
+    The sure test of a row
     goes into a one-row buffer, then the sure pixels' bins are counted, by per-channel
     tables of ``colour_bin``'s terms."""
     P = single.shape[0]
@@ -803,13 +912,16 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
     for k in range(P):
         if not present[k]:
             continue
-        r0, r1, c0, c1 = boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3]
+        r0, r1 = boxes[k, 0], boxes[k, 1]
         if r1 <= r0:
             continue
-        n = c1 - c0
-        okv = ok[:n]
         hk = hist[k]
         for y in range(r0, r1):
+            c0, c1 = spans[k, y, 0], spans[k, y, 1]
+            n = c1 - c0
+            if n <= 0:
+                continue
+            okv = ok[:n]
             s = single[k, y, c0:c1]
             a = ambiguous[y, c0:c1]
             for x in range(n):

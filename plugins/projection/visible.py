@@ -376,7 +376,7 @@ class Visible(ProjectionStage):
                                                        dc[0][1][0]:dc[0][1][2]],
                 nll, persons, *dc[1][2:]), cuts)
         t4 = time.perf_counter()
-        for v, (x0, y0, x1, y1), crops, _, _ in done:
+        for v, (x0, y0, x1, y1), crops, _, _, _ in done:
             for k, p in enumerate(persons):
                 out[p][v, y0:y1, x0:x1] = crops[k].view(np.bool_)  # 0/1 only: no copy
         t5 = time.perf_counter()
@@ -402,7 +402,8 @@ class Visible(ProjectionStage):
     def _view_compiled(self, v: int, scene: tuple, silhouettes: np.ndarray | None,
                        crossing: bool) -> tuple | None:
         """One view of ``_masks_compiled``: (view, box, crops [P,h,w] uint8, any ray cast,
-        ambiguous [h,w] int16) after the rays and the fill; None when nobody is in view."""
+        ambiguous [h,w] int16, its distinct positive labels ascending) after the rays and
+        the fill; None when nobody is in view."""
         centers, labels, secondary, pers, rows, fgrid, boxes3d, grid_origin, size = scene
         cam = self.rig[v]
         boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
@@ -414,21 +415,28 @@ class Visible(ProjectionStage):
         x1, y1 = boxes[inview, 2:].max(axis=0)
         local = boxes - (x0, y0, x0, y0)
         local[~inview] = -1
+        # contiguous, so that the row kernel's byte loops vectorise (a crop of the
+        # [N,H,W] silhouettes has rows of unknown stride to numba)
         inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
-                  else silhouettes[v, y0:y1, x0:x1])
-        crops, px = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
+                  else np.ascontiguousarray(silhouettes[v, y0:y1, x0:x1]))
+        crops, px, miss = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
         amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
         if len(px):
             dirs = self._directions_crop(v, px, x0, y0)
             prim, sec, crossed = kern.cast_rays_grid(
                 cam.center.astype(np.float32), dirs, grid_origin, size,
                 rows, fgrid, labels, secondary, pers, boxes3d, self.inset, crossing)
-            kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
+            missed = kern.scatter_hits(crops, px, prim, sec, crossed, amb, pers)
+            if len(missed):  # the missed pixels: off the boxes, and cast but not hit
+                miss = np.concatenate([miss, missed])
+            # the persons crossed behind: the distinct labels of amb, which only rays set
+            behind = np.unique(crossed[crossed > 0])
+        else:
+            behind = np.zeros(0, np.int16)
         if silhouettes is not None and self.fill_px > 0:
-            self._fill(dict(zip(pers.tolist(), crops, strict=True)),
-                       kern.missed_rows(inside, crops),
+            self._fill(dict(zip(pers.tolist(), crops, strict=True)), miss,
                        tuple(pers.tolist()))
-        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb
+        return v, (x0, y0, x1, y1), crops, len(px) > 0, amb, behind
 
     def _colours_compiled(self, view: tuple, images: np.ndarray, persons: tuple[int, ...]
                           ) -> tuple[np.ndarray, tuple | None]:
@@ -436,10 +444,10 @@ class Visible(ProjectionStage):
         share of every person's colour histogram (hist [P,bins^3], counts) and, where two
         people meet, (single [P,h,w], dist [P,h,w], the persons in play in the
         reference's order) for ``_refine_compiled``; else None."""
-        v, (x0, y0, x1, y1), crops, _, amb = view
+        v, (x0, y0, x1, y1), crops, _, amb, crossed = view
         P = len(persons)
         hist = np.zeros((P, self.bins ** 3))
-        single, own, crossed = kern.owners_rows(crops, amb)
+        single, own, spans = kern.owners_rows(crops)
         has = own[:, 1] > 0
         present = [p for k, p in enumerate(persons) if has[k]]
         behind = [int(p) for p in crossed if p not in present]
@@ -452,7 +460,7 @@ class Visible(ProjectionStage):
             return hist, None
         dist, windows = self._distances(single, own, has)
         kern.sure_hists_rows(images[v], int(y0), int(x0), single, amb, dist, windows, has,
-                             own, float(self.band_px), self.bins, hist)
+                             own, spans, float(self.band_px), self.bins, hist)
         return hist, (single, dist, tuple(present + behind), own, windows)
 
     def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray
@@ -510,8 +518,9 @@ class Visible(ProjectionStage):
         single [P,h,w] bool, dist [P,h,w] float32, nll [P,bins^3] (rows in ``persons``
         order); ``order`` = the persons in play in the reference's order; own [P,4] the
         persons' own-pixel boxes (``kern.owners_rows``) and windows [P,4] those of dist
-        (``_distances``: dist is read only inside them). The same graph, built by
-        the same maxflow calls, from terms computed in ``kern``."""
+        (``_distances``: dist is read only inside them). The same graph but for the
+        nodes and edges the max flow never reads (``kern.graph_arrays``), the same
+        cut."""
         import maxflow
 
         index = {p: k for k, p in enumerate(persons)}
@@ -534,28 +543,30 @@ class Visible(ProjectionStage):
         pad = self.band_px + 1
         r0, r1 = max(r0 - pad, 0), r1 - 1 + pad + 1
         c0, c1 = max(c0 - pad, 0), c1 - 1 + pad + 1
-        sub = (slice(r0, r1), slice(c0, c1))
-        bsub = np.ascontiguousarray(band[sub])
-        cost_a, cost_b, keep, diff2, v0, v1 = kern.graph_terms(
-            np.ascontiguousarray(rgb[sub]), bsub, np.ascontiguousarray(single[ka][sub]),
-            np.ascontiguousarray(single[kb][sub]), nll[ka], nll[kb], self.bins,
-            self.colour_weight, self.prior_weight, 1e6)
+        r1, c1 = min(r1, band.shape[0]), min(c1, band.shape[1])
+        # ``_refine``'s grid graph without its inert nodes and edges (``kern.graph_arrays``)
+        big = 1e6
+        # fixed pixels far inside a person drop out of the graph when no flow through
+        # their four edges (each <= smooth) can drain their terminal capacity (>= big
+        # less the largest colour cost), with a factor 2 to spare for rounding
+        worst = abs(self.colour_weight) * max(float(nll[ka].max()), float(nll[kb].max()))
+        prune = 0.0 <= 8.0 * self.smooth < big - worst
+        tails, heads, diff2, tnodes, cost_a, cost_b, v0, v1, bnodes, nodes = \
+            kern.graph_arrays(np.ascontiguousarray(rgb[r0:r1, c0:c1]), band, single[ka],
+                              single[kb], r0, r1, c0, c1, nll[ka],
+                              nll[kb], self.bins, self.colour_weight, self.prior_weight, big,
+                              prune)
         beta = 1.0 / (2.0 * max(float(np.mean([v0.mean(), v1.mean()])), 1e-6))
-        h, w = bsub.shape
-        # the graph of ``_refine``'s add_grid_edges, its edges added in the same order
-        # (node by node in C order, right neighbours, then lower ones) in two vectorised
-        # calls into storage reserved up front: the same graph, several times faster
-        g = maxflow.Graph[float](h * w, 2 * h * w)
-        ids = g.add_grid_nodes((h, w))
-        for d, tail, head in ((diff2[0], np.s_[:, :-1], np.s_[:, 1:]),
-                              (diff2[1], np.s_[:-1], np.s_[1:])):
-            weight = (self.smooth * np.exp(-beta * d) * keep)[tail]
-            if weight.size:
-                cap = weight.astype(np.float64).ravel()
-                g.add_edges(ids[tail].ravel(), ids[head].ravel(), cap, cap)
-        g.add_grid_tedges(ids, cost_a, cost_b)  # sink side = label a (``_refine``)
+        # the edge weights by numpy's float32 exp, as ``_refine``'s (``* keep`` is 1 here)
+        cap = (self.smooth * np.exp(-beta * diff2)).astype(np.float64)
+        g = maxflow.Graph[float](nodes, len(tails))
+        g.add_nodes(nodes)
+        if len(tails):
+            g.add_edges(tails, heads, cap, cap)
+        g.add_grid_tedges(tnodes, cost_a, cost_b)  # sink side = label a (``_refine``)
         g.maxflow()
-        kern.apply_cut(crops[ka], crops[kb], g.get_grid_segments(ids), bsub, r0, c0)
+        kern.apply_cut_nodes(crops[ka], crops[kb], band, g.get_grid_segments(bnodes),
+                             r0, r1, c0, c1)
 
     def _codes(self, rgb: np.ndarray) -> np.ndarray:
         """Colour histogram bin of each pixel of rgb [...,3] uint8 (``bins`` per channel)."""
