@@ -34,3 +34,65 @@ def test_foot_blobs_that_can_be_one_foot_are_kept():
     together[3, 1], together[4, 1] = -0.04, 0.04
     lone = {"right_foot": np.array([0.0, 0.0, 0.04])}
     assert drop_between_feet(lone, together) == lone
+
+
+def test_first_frame_tries_both_foot_labellings_of_a_stride():
+    """A person in a stride (right foot 0.3 m ahead, the feet nearly in line with his
+    facing) whose foot blobs come labelled the wrong way round, as a facing a few
+    degrees off makes them: on his first frame the filter fits both labellings and
+    keeps the one that fits the body, so the legs do not cross."""
+    from capsule_scenes import skeleton_blobs, voxelize_skeletons
+    from conftest import ring_cameras
+
+    from framework.data import BlobDetections, MultiViewFrame
+    from framework.skeleton import EVAL_JOINTS
+    from framework.stages import FrameResult, SequenceInfo
+    from plugins.pose.kinematics import Skeleton
+    from plugins.pose.particle_filter import ParticleFilterPose
+
+    bounds = np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
+    sk = Skeleton(height=1.75)
+    truth = sk.rest_params((0.0, 0.0), 0.0)  # facing +x
+    d = sk.dof_index
+    truth[d("right_hip_flexion")], truth[d("left_hip_flexion")] = 0.35, -0.35
+    vol, seg = voxelize_skeletons([sk], [truth], 0.03, bounds)
+    blobs = skeleton_blobs([sk], [truth])
+    feet = [b for b in blobs if b.part.endswith("foot")]
+    feet[0].part, feet[1].part = feet[1].part, feet[0].part
+    frame = FrameResult(frame=MultiViewFrame(0, 0.0, np.zeros((1, 4, 4, 3), np.uint8)),
+                        volume=vol, segmentation=seg, blobs=BlobDetections([[]], blobs))
+    pf = ParticleFilterPose(heights=[sk.height], face_target="face", head_refine=False,
+                            calibrate=False, seed=0)
+    pf.prepare(ring_cameras(8, radius=3.0, height=1.5), SequenceInfo("test", 1, 30.0, bounds))
+    pf.reset()
+    joints = pf(frame)[0].joints
+    want = sk.eval_joints(truth)
+    ankles = [EVAL_JOINTS.index("right_ankle"), EVAL_JOINTS.index("left_ankle")]
+    err = np.linalg.norm(joints[ankles] - want[ankles], axis=1)
+    assert np.all(err < 0.1), err
+
+
+def test_in_stride_only_for_feet_in_line_with_the_facing():
+    from plugins.pose.cues import in_stride
+
+    side = {"right_foot": np.array([0.0, -0.09, 0.04]), "left_foot": np.array([0.0, 0.09, 0.04])}
+    ahead = {"right_foot": np.array([0.27, -0.05, 0.04]), "left_foot": np.array([0.0, 0.1, 0.04])}
+    assert not in_stride(side, 0.0) and in_stride(ahead, 0.0)
+    assert in_stride(side, np.pi / 2)  # facing along the line between them
+    assert not in_stride({"right_foot": ahead["right_foot"]}, 0.0)
+
+
+def test_trunk_axis_is_the_chest_slices_minor_axis():
+    """An elliptical trunk 0.44 m wide and 0.24 m deep (facing x) with an arm reaching
+    forward at chest height: the axis is x; a round trunk shows none."""
+    from plugins.pose.initialisation import torso_axis
+
+    g = np.mgrid[-0.4:0.8:0.02, -0.4:0.4:0.02, 0.0:1.7:0.02].reshape(3, -1).T
+    x, y, z = g.T
+    trunk = ((x / 0.12) ** 2 + (y / 0.22) ** 2 <= 1) & (z > 0.8)
+    arm = (np.abs(y + 0.18) < 0.04) & (np.abs(z - 1.15) < 0.04) & (x > 0) & (x < 0.6)
+    legs = (np.hypot(x, np.abs(y) - 0.1) < 0.07) & (z <= 0.8)
+    ax = torso_axis(g[trunk | arm | legs])
+    assert ax is not None and abs(ax[0]) > 0.98
+    round_trunk = (np.hypot(x, y) < 0.15) & (z > 0.8)
+    assert torso_axis(g[round_trunk | legs]) is None

@@ -334,6 +334,26 @@ def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray) -> dict[s
     return out
 
 
+def swapped_feet(blobs: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+    """``blobs`` with the right and left foot blobs exchanged; None without both."""
+    if "right_foot" not in blobs or "left_foot" not in blobs:
+        return None
+    out = dict(blobs)
+    out["right_foot"], out["left_foot"] = blobs["left_foot"], blobs["right_foot"]
+    return out
+
+
+def in_stride(blobs: dict[str, np.ndarray], yaw: float) -> bool:
+    """Whether both foot blobs are there and the line between them is nearer the facing
+    ``yaw`` (rad) than the right-left axis: a stride, whose right and left a facing a few
+    tens of degrees off would tell wrongly."""
+    if "right_foot" not in blobs or "left_foot" not in blobs:
+        return False
+    d = (blobs["right_foot"] - blobs["left_foot"])[:2]
+    f = np.array([np.cos(yaw), np.sin(yaw)])
+    return abs(float(d @ f)) > abs(float(d[0] * f[1] - d[1] * f[0]))
+
+
 FEET_GAP = 0.1
 """Metres: predicted feet farther apart than this can be told apart by a blob."""
 

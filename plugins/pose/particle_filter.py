@@ -60,10 +60,16 @@ at the torso voxels' centroid with the feet on the floor, yaw from the face blob
 the head voxels and the left/right hand and foot blobs; then ``init_rounds`` rounds with
 ``init_noise`` times the noise, run twice through the whole hierarchy (facing the estimated
 direction and the opposite one: the trunk alone is nearly symmetric); the lower total cost
-wins. A person is re-initialised when the torso's shape cost exceeds ``lost_threshold`` on
-``reinit_patience`` frames in a row; with ``reinit_compare`` the fresh pose replaces the
-tracked one only if its total cost is lower (one ambiguous frame, as a fat hull of few
-cameras gives, must not throw a good track away). Re-initialisations of tracked persons
+wins. Further starts (``_other_starts``) may beat it: the foot blobs swapped when they lie
+in a stride (nearly in line with the facing, so the blob tracker's right and left are a
+guess; feet side by side keep their labels, which a fat hull's crossed legs could fit as
+well) and the yaw of the trunk's front-back axis (``initialisation.trunk_yaw``: a face
+blob a few centimetres off turns the face's yaw by tens of degrees); when none does, the
+random stream is put back and the run is the one without them. A person is re-initialised
+when the torso's shape cost exceeds ``lost_threshold`` on ``reinit_patience`` frames in a
+row; with ``reinit_compare`` the fresh pose replaces the tracked one only if its total cost
+is lower (one ambiguous frame, as a fat hull of few cameras gives, must not throw a good
+track away). Re-initialisations of tracked persons
 are counted: ``reinit_total``, and per frame ``FrameResult.extra["pose.reinit"]``, which
 the ``pose.reinit`` metric reads (``plugins.pose.terms``).
 
@@ -137,13 +143,20 @@ from plugins.pose.cues import (
     PersonCues,
     add_refined_head,
     drop_between_feet,
+    in_stride,
     opencv_single_thread,
     person_cues,
     resolve_sides,
+    swapped_feet,
 )
 from plugins.pose.export import write_sequence
 from plugins.pose.ik import limb_ik
-from plugins.pose.initialisation import estimate_height, initial_params, torso_centroid
+from plugins.pose.initialisation import (
+    estimate_height,
+    initial_params,
+    torso_centroid,
+    trunk_yaw,
+)
 from plugins.pose.keypoint_term import KeypointTerm  # keypoint term (issue 17)
 from plugins.pose.kinematics import Skeleton, point_segment_distance
 from plugins.pose.terms import (
@@ -577,6 +590,7 @@ class ParticleFilterPose(PersonPoseStage):
             flipped[3] += np.pi
             est, total, _ = min((self._levels(st, cues, b, True) for b in (base, flipped)),
                                 key=lambda r: r[1])
+            est, total, cues = self._other_starts(st, cues, base, est, total)
             if tracked is not None:
                 if self.reinit_compare and tracked[1] <= total:
                     est, total = tracked  # the fresh start explains the frame no better
@@ -610,6 +624,44 @@ class ParticleFilterPose(PersonPoseStage):
         if self.kernels != "numba":
             return st.sk.eval_joints(params)
         return self._frames(st, params)[1][EVAL_INDEX]
+
+    def _other_starts(self, st: _PersonState, cues: PersonCues, base: np.ndarray,
+                      est: np.ndarray, total: float
+                      ) -> tuple[np.ndarray, float, PersonCues]:
+        """The initialisation from further starts: the foot blobs swapped when they lie
+        in a stride (``in_stride``: the blob tracker's right and left come from its
+        facing, and in a stride the feet lie nearly in line with it) and the yaw of the
+        trunk's axis (``trunk_yaw``), each facing both ways. Returns (params [33], total
+        cost, cues) of the best of them and of ``est`` (cost ``total``, from ``base`` with
+        ``cues``). When none is better the random stream is put back, so the run is the
+        one without them."""
+        starts = []
+        swapped = swapped_feet(cues.blobs) if in_stride(cues.blobs, float(base[3])) else None
+        alt = None if swapped is None else replace(cues, blobs=swapped)
+        yaw = trunk_yaw(cues, float(base[3]))
+        if yaw is not None:
+            turned = base.copy()
+            turned[3] = yaw
+            starts += [(cues, turned)] + ([(alt, turned)] if alt is not None else [])
+        if alt is not None:
+            starts.append((alt, base))
+        if not starts:
+            return est, total, cues
+        rng = st.rng if st.rng is not None else self.rng
+        kept = rng.bit_generator.state
+        best = (est, total, cues)
+        for c, b in starts:
+            flipped = b.copy()
+            flipped[3] += np.pi
+            for start in (b, flipped):
+                e, t, _ = self._levels(st, c, start, True)
+                if t < best[1]:
+                    best, state = (e, t, c), rng.bit_generator.state
+        if best[2] is cues and best[0] is est:
+            rng.bit_generator.state = kept
+        else:
+            rng.bit_generator.state = state
+        return best
 
     def _levels(self, st: _PersonState, cues: PersonCues, base: np.ndarray, init: bool
                 ) -> tuple[np.ndarray, float, float]:
