@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-import framework.pipeline as fp
-from experiments.speed_profile import registry_with_cache, run
+from experiments.speed_profile import registry_with_cache, run_with_stages
 
 
 def make_ref(ref: Path, rev: str) -> None:
@@ -52,19 +51,7 @@ def capture(frames: int, path: Path, overrides: list[str]) -> dict:
     """FrameResults (pose field empty) of frames 0..frames-1, the pose config, rig, info."""
     if path.exists():
         return pickle.loads(path.read_bytes())
-    built = {}
-    orig = fp.build_frame_stages
-
-    def spy(cfg, registry):
-        out = orig(cfg, registry)
-        built.update({spec.name: obj for spec, obj in out})
-        built["cfg"] = dict(cfg)
-        return out
-
-    fp.build_frame_stages = spy
-    reg = registry_with_cache(frames)
-    _, _, summary = run(reg, overrides, keep=True, warmup=0)
-    fp.build_frame_stages = orig
+    built, summary = run_with_stages(registry_with_cache(frames), overrides, warmup=0)
     pose = built["pose"]
     pcfg = {k: v for k, v in dict(built["cfg"]["pose"]).items() if k != "name"}
     data = {"rig": pose.rig, "info": pose.info, "cfg": pcfg, "seed": pose.seed,

@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-import framework.pipeline as fp
-from experiments.speed_profile import registry_with_cache, run
+from experiments.speed_profile import registry_with_cache, run_with_stages
 
 
 def make_ref(ref: Path, rev: str) -> None:
@@ -52,18 +51,7 @@ def make_ref(ref: Path, rev: str) -> None:
 def capture(frames: int, path: Path) -> dict:
     if path.exists():
         return pickle.loads(path.read_bytes())
-    built = {}
-    orig = fp.build_frame_stages
-
-    def spy(cfg, registry):
-        out = orig(cfg, registry)
-        built.update({spec.name: obj for spec, obj in out})
-        return out
-
-    fp.build_frame_stages = spy
-    reg = registry_with_cache(frames)
-    _, _, summary = run(reg, [], keep=True)
-    fp.build_frame_stages = orig
+    built, summary = run_with_stages(registry_with_cache(frames), [])
     pose, proj = built["pose"], built["projection"]
     data = {
         "rig": proj.rig,

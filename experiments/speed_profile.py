@@ -44,6 +44,28 @@ def run(reg, overrides: list[str], keep: bool = False, warmup: int = 2):
     return med, acc, summary
 
 
+def run_with_stages(reg, overrides: list[str], warmup: int = 2) -> tuple[dict, object]:
+    """``run`` with the results kept, and the frame stages it built: ({stage name: stage
+    object, "cfg": the composed config}, summary)."""
+    import framework.pipeline as fp
+
+    built: dict = {}
+    orig = fp.build_frame_stages
+
+    def spy(cfg, registry):
+        out = orig(cfg, registry)
+        built.update({spec.name: obj for spec, obj in out})
+        built["cfg"] = dict(cfg)
+        return out
+
+    fp.build_frame_stages = spy
+    try:
+        _, _, summary = run(reg, overrides, keep=True, warmup=warmup)
+    finally:
+        fp.build_frame_stages = orig
+    return built, summary
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=16)

@@ -750,17 +750,7 @@ class ParticleFilterPose(PersonPoseStage):
                 P[1:, g.dofs] += step
                 P[0, g.dofs] = b
             if r == ik_round and far:
-                # proposals that put the limb's end on its observed blob, the elbow/knee
-                # swivel drawn at random: a limb that lost its way (a fast move, a hidden
-                # hand) is found again in one frame instead of crawling back
-                if frames is None:
-                    frames = self._frames(st, base)
-                for gi in far:
-                    g = groups[gi]
-                    sw = rng.uniform(-np.pi, np.pi, n_ik)
-                    P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
-                                                    cues.blobs[PARTS[g.part]], sw,
-                                                    frames)[:, g.dofs]
+                frames = self._ik_proposals(st, cues, P, groups, far, base, n_ik, frames, rng)
             if fast:
                 compiled.clip_rows(P, lo, hi)
             else:
@@ -817,14 +807,7 @@ class ParticleFilterPose(PersonPoseStage):
                                     tab.dof_ptr, tab.std_flat, s, wide, self.init_noise,
                                     best_flat)
             if r == ik_round and far:  # as in _search
-                if frames is None:
-                    frames = self._frames(st, base)
-                for gi in far:
-                    g = groups[gi]
-                    sw = rng.uniform(-np.pi, np.pi, n_ik)
-                    P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb,
-                                                    cues.blobs[PARTS[g.part]], sw,
-                                                    frames)[:, g.dofs]
+                frames = self._ik_proposals(st, cues, P, groups, far, base, n_ik, frames, rng)
             # systematic_offset's integer draws, one per group, after the swivels
             seeds = np.array([rng.integers(2**32 - 1) for _ in groups], dtype=np.int64) \
                 if r + 1 < rounds else None
@@ -837,6 +820,25 @@ class ParticleFilterPose(PersonPoseStage):
         est = base.copy()
         est[tab.dof_flat] = best_flat
         return est, best_cost, float(best_shape[0])
+
+    def _ik_proposals(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
+                      groups: list[_Group], far: list[int], base: np.ndarray, n_ik: int,
+                      frames: tuple[np.ndarray, np.ndarray] | None, rng: np.random.Generator
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Overwrite the last ``n_ik`` particles [n,33] of each limb group in ``far`` with
+        proposals that put the limb's end on its observed blob, the elbow/knee swivel
+        drawn at random: a limb that lost its way (a fast move, a hidden hand) is found
+        again in one frame instead of crawling back. Returns the base pose's joint frames
+        (``frames``, computed here when None)."""
+        if frames is None:
+            frames = self._frames(st, base)
+        n = P.shape[0]
+        for gi in far:
+            g = groups[gi]
+            sw = rng.uniform(-np.pi, np.pi, n_ik)
+            P[n - n_ik:, g.dofs] = limb_ik(st.sk, base, g.limb, cues.blobs[PARTS[g.part]],
+                                            sw, frames)[:, g.dofs]
+        return frames
 
     def _level_tables(self, st: _PersonState, cues: PersonCues, groups: list[_Group]
                       ) -> tuple[compiled.LevelTables, np.ndarray, np.ndarray]:
