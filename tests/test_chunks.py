@@ -69,7 +69,10 @@ def _check_joined(out: Path, n: int) -> dict:
 
 
 def test_chunked_run_joins_two_chunks_into_one_run(tmp_path):
-    cfg = compose(TINY)
+    # six cameras: at four this tiny grid's hull fuses the people at the cut, so chunk 1
+    # starts with half-swapped voxels (accuracy 0.55) and poses 350-700 mm off, too rough
+    # to tell who moves where
+    cfg = compose(TINY + ["dataset.num_cameras=6"])
     out = tmp_path / "joined"
     metrics, plan = run_chunked(cfg, out, chunks=2, workers=1, backend="serial")
     m = _check_joined(out, 6)
