@@ -60,7 +60,7 @@ at the torso voxels' centroid with the feet on the floor, yaw from the face blob
 the head voxels and the left/right hand and foot blobs; then ``init_rounds`` rounds with
 ``init_noise`` times the noise, run twice through the whole hierarchy (facing the estimated
 direction and the opposite one: the trunk alone is nearly symmetric); the lower total cost
-wins. Further starts (``_other_starts``) may beat it: the foot blobs swapped when they lie
+wins. Further starts (``_initialise``) may beat it: the foot blobs swapped when they lie
 in a stride (nearly in line with the facing, so the blob tracker's right and left are a
 guess; feet side by side keep their labels, which a fat hull's crossed legs could fit as
 well) and the yaw of the trunk's front-back axis (``initialisation.trunk_yaw``: a face
@@ -583,14 +583,8 @@ class ParticleFilterPose(PersonPoseStage):
             tracked = (est, total)
         st.centroid = centroid
         if lost:
-            # (re-)initialise; the trunk is nearly symmetric front to back, so both facing
-            # directions run through the whole hierarchy and the better one is kept
-            base = initial_params(st.sk, cues, use_face)
-            flipped = base.copy()
-            flipped[3] += np.pi
-            est, total, _ = min((self._levels(st, cues, b, True) for b in (base, flipped)),
-                                key=lambda r: r[1])
-            est, total, cues = self._other_starts(st, cues, base, est, total)
+            est, total, cues = self._initialise(st, cues, initial_params(st.sk, cues,
+                                                                          use_face))
             if tracked is not None:
                 if self.reinit_compare and tracked[1] <= total:
                     est, total = tracked  # the fresh start explains the frame no better
@@ -625,16 +619,24 @@ class ParticleFilterPose(PersonPoseStage):
             return st.sk.eval_joints(params)
         return self._frames(st, params)[1][EVAL_INDEX]
 
-    def _other_starts(self, st: _PersonState, cues: PersonCues, base: np.ndarray,
-                      est: np.ndarray, total: float
-                      ) -> tuple[np.ndarray, float, PersonCues]:
-        """The initialisation from further starts: the foot blobs swapped when they lie
-        in a stride (``in_stride``: the blob tracker's right and left come from its
-        facing, and in a stride the feet lie nearly in line with it) and the yaw of the
-        trunk's axis (``trunk_yaw``), each facing both ways. Returns (params [33], total
-        cost, cues) of the best of them and of ``est`` (cost ``total``, from ``base`` with
-        ``cues``). When none is better the random stream is put back, so the run is the
-        one without them."""
+    def _initialise(self, st: _PersonState, cues: PersonCues, base: np.ndarray
+                    ) -> tuple[np.ndarray, float, PersonCues]:
+        """A fresh fit from the start pose ``base`` [33]: (params [33], total cost, cues)
+        of the cheapest start.
+
+        The trunk is nearly symmetric front to back, so every start runs through the whole
+        hierarchy facing both ways. After ``base`` come further starts: the foot blobs
+        swapped when they lie in a stride (``in_stride``: the blob tracker's right and
+        left come from its facing, and in a stride the feet lie nearly in line with it)
+        and the yaw of the trunk's axis (``trunk_yaw``). When none beats ``base`` the
+        random stream is put back, so the run is the one without them."""
+        def both_ways(b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            flipped = b.copy()
+            flipped[3] += np.pi
+            return b, flipped
+
+        est, total, _ = min((self._levels(st, cues, b, True) for b in both_ways(base)),
+                            key=lambda r: r[1])
         starts = []
         swapped = swapped_feet(cues.blobs) if in_stride(cues.blobs, float(base[3])) else None
         alt = None if swapped is None else replace(cues, blobs=swapped)
@@ -648,19 +650,13 @@ class ParticleFilterPose(PersonPoseStage):
         if not starts:
             return est, total, cues
         rng = st.rng if st.rng is not None else self.rng
-        kept = rng.bit_generator.state
-        best = (est, total, cues)
+        best, state = (est, total, cues), rng.bit_generator.state
         for c, b in starts:
-            flipped = b.copy()
-            flipped[3] += np.pi
-            for start in (b, flipped):
+            for start in both_ways(b):
                 e, t, _ = self._levels(st, c, start, True)
                 if t < best[1]:
                     best, state = (e, t, c), rng.bit_generator.state
-        if best[2] is cues and best[0] is est:
-            rng.bit_generator.state = kept
-        else:
-            rng.bit_generator.state = state
+        rng.bit_generator.state = state  # as after the start that won
         return best
 
     def _levels(self, st: _PersonState, cues: PersonCues, base: np.ndarray, init: bool
