@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from framework.data import GroundTruth, MultiViewFrame, VoxelVolume
-from framework.errors import DataError
+from framework.errors import ConfigError, DataError
 from framework.geometry import Camera, CameraRig
 from framework.registry import default_registry
 from framework.stages import FrameResult, SequenceInfo
@@ -175,6 +175,51 @@ def test_min_views_and_missing_views(rig):
     skipped = run(strict, bad, valid=valid)
     others = build("visual_hull", rig.subset(range(1, len(rig))), resolution=32)
     assert np.array_equal(skipped.dense(), run(others, sil[1:]).dense())
+
+
+def test_tolerate_fills_holes_inside_a_views_outline(rig):
+    """A hole inside one view's silhouette (a person's colours matching the background
+    behind him) carves a tunnel through the strict hull; ``tolerate=1`` lets that view
+    miss voxels its outline encloses, not voxels outside it."""
+    c, r = SPHERE
+    sil = render(rig, lambda o, d: sphere_hit(o, d, c, r))
+    holed = sil.copy()
+    y0, x0 = np.nonzero(sil[0])
+    yy, xx = np.mgrid[:H, :W]
+    holed[0, (yy - int(y0.mean())) ** 2 + (xx - int(x0.mean())) ** 2 <= 36] = False  # enclosed
+    strict = build("visual_hull", rig, resolution=32)
+    full, tunnel = run(strict, sil), run(strict, holed)
+    assert len(tunnel) < len(full) - 20
+    for kernels in ("numba", "numpy"):
+        tol = build("visual_hull", rig, resolution=32, tolerate=1, kernels=kernels)
+        assert np.array_equal(run(tol, holed).dense(), full.dense()), kernels
+        assert np.array_equal(run(tol, sil).dense(), full.dense()), kernels  # convex: same
+    # a view that loses half the sphere (open to the background) is not forgiven
+    cut = sil.copy()
+    cut[0, :, : W // 2 + 10] = False
+    tol = build("visual_hull", rig, resolution=32, tolerate=1)
+    assert len(run(tol, cut)) < 0.8 * len(full)
+    # the hole in two views: one rejection is forgiven, two are not (tolerate=2 is)
+    yy4, xx4 = np.nonzero(sil[4])
+    holed[4, (yy - int(yy4.mean())) ** 2 + (xx - int(xx4.mean())) ** 2 <= 36] = False
+    assert len(run(tol, holed)) < len(full)
+    tol2 = build("visual_hull", rig, resolution=32, tolerate=2)
+    assert np.array_equal(run(tol2, holed).dense(), full.dense())
+
+
+def test_tolerate_auto_follows_the_silhouette_plugin(rig):
+    def tolerate(plugin: str, cams: CameraRig) -> int:
+        stage = default_registry().build("reconstruction",
+                                         {"name": "visual_hull", "tolerate": "auto"})
+        stage.prepare(cams, SequenceInfo("test", 1, 30.0, BOUNDS,
+                                         plugins={"silhouette": plugin}))
+        return stage.tolerate
+
+    assert tolerate("background", rig) == 1  # estimated masks, 8 cameras
+    assert tolerate("given", rig) == 0
+    assert tolerate("background", rig.subset(range(4))) == 0  # few views: fat already
+    with pytest.raises(ConfigError, match="tolerate"):
+        default_registry().build("reconstruction", {"name": "visual_hull", "tolerate": -1})
 
 
 def test_outside_reject_and_dilate(rig):

@@ -41,10 +41,12 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, ReconstructionStage, SequenceInfo
+from plugins.silhouette.background import clean_mask
 
 OUTSIDE_MODES = ("keep", "reject")
 _BOX2 = np.ones((2, 2), np.uint8)  # the 2x2 dilation of the bilinear test
 TESTS = ("center", "bilinear", "corners")
+AUTO_TOLERATE_VIEWS = 6  # tolerate="auto": cameras from which one view may miss a voxel
 
 
 def grid_shape(resolution: int | Sequence[int]) -> tuple[int, int, int]:
@@ -154,6 +156,30 @@ def pixel_lut(rig: CameraRig, points: np.ndarray, rounding: str = "nearest") -> 
 
 
 @numba.njit(cache=True, nogil=True)
+def keep_subset(flat: np.ndarray, views: np.ndarray, lut: np.ndarray, allowed: int,
+                ids: np.ndarray) -> np.ndarray:
+    """The ``ids`` (int64 [M], kept in order) that at most ``allowed`` of ``views``
+    reject in ``flat`` (``carve_lut``'s test, over a subset of the voxels)."""
+    sentinel = flat.shape[1] - 1
+    out = np.empty(ids.shape[0], dtype=np.int64)
+    n = 0
+    for j in range(ids.shape[0]):
+        i = ids[j]
+        r = 0
+        for k in range(views.shape[0]):
+            v = views[k]
+            p = lut[v, i]
+            if not flat[v, p if p >= 0 else sentinel]:
+                r += 1
+                if r > allowed:
+                    break
+        if r <= allowed:
+            out[n] = i
+            n += 1
+    return out[:n].copy()
+
+
+@numba.njit(cache=True, nogil=True)
 def carve_lut(flat: np.ndarray, views: np.ndarray, lut: np.ndarray, allowed: int,
               alive: np.ndarray) -> np.ndarray:
     """``VisualHull.carve``'s loop over the views, compiled: ascending flat ids (int64)
@@ -232,6 +258,14 @@ class VisualHull(ReconstructionStage):
         kernels: "numba" (``carve_lut``: the gathers of the center and bilinear tests
             and their compaction in one compiled pass per view; the same voxels) or
             "numpy" (the reference; the corners test always).
+        tolerate: views that may reject a voxel when their outline encloses it (the
+            mask closed by a disc of radius ``tolerate_close`` times the image diagonal
+            and its holes up to ``tolerate_holes`` of the image area filled): a person's
+            colours that match the background behind him leave holes in one view's mask
+            that would carve his body away; 0 = off (every rejection counts); "auto":
+            1 when the silhouettes are estimated (any silhouette plugin but ``given``)
+            and the rig has at least ``AUTO_TOLERATE_VIEWS`` cameras, else 0 (given
+            masks have no such holes; with fewer views the hull is fat already).
     """
 
     def __init__(
@@ -243,6 +277,9 @@ class VisualHull(ReconstructionStage):
         dilate_px: int = 0,
         test: Literal["center", "bilinear", "corners"] = "bilinear",
         kernels: Literal["numba", "numpy"] = "numba",
+        tolerate: int | Literal["auto"] = 0,
+        tolerate_close: float = 0.01,
+        tolerate_holes: float = 0.01,
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:
@@ -256,7 +293,18 @@ class VisualHull(ReconstructionStage):
             raise ConfigError(f"reconstruction.dilate_px must be >= 0, got {dilate_px}")
         if kernels not in ("numba", "numpy"):
             raise ConfigError(f"reconstruction.kernels must be numba or numpy, got {kernels!r}")
+        if tolerate != "auto" and (not isinstance(tolerate, (int, np.integer))
+                                   or int(tolerate) < 0):
+            raise ConfigError(f"reconstruction.tolerate must be an integer >= 0 or auto, "
+                              f"got {tolerate!r}")
+        if float(tolerate_close) < 0 or float(tolerate_holes) < 0:
+            raise ConfigError("reconstruction.tolerate_close and tolerate_holes must be "
+                              f">= 0, got {tolerate_close}, {tolerate_holes}")
         self.kernels = kernels
+        self.tolerate_config = tolerate
+        self.tolerate = 0 if tolerate == "auto" else int(tolerate)
+        self.tolerate_close = float(tolerate_close)
+        self.tolerate_holes = float(tolerate_holes)
         self.shape = grid_shape(resolution)
         self.bounds = None if bounds is None else np.asarray(bounds, dtype=np.float64)
         self.outside = outside
@@ -266,6 +314,9 @@ class VisualHull(ReconstructionStage):
 
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
+        if self.tolerate_config == "auto":
+            estimated = info.plugins.get("silhouette", "given") != "given"
+            self.tolerate = int(estimated and len(rig) >= AUTO_TOLERATE_VIEWS)
         bounds = self.bounds if self.bounds is not None else info.bounds
         self.origin, self.voxel_size, self.shape = grid_geometry(bounds, self.shape)
         # [V,3] int32 voxel indices in C order, so a flat voxel id indexes them directly
@@ -309,6 +360,32 @@ class VisualHull(ReconstructionStage):
         allowed = len(views) - need  # rejections a voxel may take
         if len(views) == 0:
             return np.zeros(0, dtype=np.int64)
+        if self.tolerate == 0:
+            return self._carve(silhouettes, views, allowed)
+        # a view may miss a voxel only where its outline encloses it: carve with the
+        # closed, hole-filled masks, then allow ``tolerate`` more rejections by the masks
+        ids = self._carve(np.stack([self._outline(silhouettes[v]) if valid[v] else
+                                    silhouettes[v] for v in range(len(silhouettes))]),
+                          views, allowed)
+        if ids.size == 0:
+            return ids
+        self._load(silhouettes, views)
+        if self.kernels == "numba" and self.test != "corners":
+            return keep_subset(self._flat, views, self.lut, allowed + self.tolerate, ids)
+        rejects = np.zeros(ids.size, dtype=np.int64)
+        for v in views:
+            rejects += ~self._accept(v, ids)
+        return ids[rejects <= allowed + self.tolerate]
+
+    def _outline(self, mask: np.ndarray) -> np.ndarray:
+        """[H,W] bool: ``mask`` closed and its holes filled (the ``tolerate`` sizes)."""
+        h, w = mask.shape
+        return clean_mask(mask, 0, max(1, round(self.tolerate_close * np.hypot(h, w))),
+                          max(1, round(self.tolerate_holes * h * w)), 0).astype(bool)
+
+    def _load(self, silhouettes: np.ndarray, views: np.ndarray) -> np.ndarray:
+        """Fill the test buffers ``_flat`` of ``views`` from ``silhouettes``; [K] the set
+        pixels of each."""
         hw = self._flat.shape[1] - 1
         compiled = self.kernels == "numba" and self.test != "corners"
         for v in views:
@@ -323,9 +400,14 @@ class VisualHull(ReconstructionStage):
                 # bilinear lookup > 0 <=> any of the 2x2 pixels right/below is set
                 m = cv2.dilate(m.view(np.uint8), _BOX2, anchor=(0, 0)).view(bool)
             self._flat[v, :hw] = m.reshape(-1)
-        area = np.array([np.count_nonzero(self._flat[v, :hw]) for v in views])
+        return np.array([np.count_nonzero(self._flat[v, :hw]) for v in views])
+
+    def _carve(self, silhouettes: np.ndarray, views: np.ndarray, allowed: int) -> np.ndarray:
+        """``carve`` of ``views`` (non-empty) with ``allowed`` rejections per voxel."""
+        area = self._load(silhouettes, views)
         if not area.any():
             return np.zeros(0, dtype=np.int64)  # nothing seen anywhere: nothing there
+        compiled = self.kernels == "numba" and self.test != "corners"
         # views with the smallest masks first: they reject the most voxels early
         views = views[np.argsort(area, kind="stable")]
         if compiled:
