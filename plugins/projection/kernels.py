@@ -1020,3 +1020,93 @@ def pixel_directions(px: np.ndarray, x0: int, y0: int, K: np.ndarray, R: np.ndar
         for c in range(3):
             d[r, c] = x * R[0, c] + y * R[1, c] + R[2, c]
     return d
+
+
+# cv2's 3x3 chamfer steps for DIST_L2 (0.955 along an axis, 1.3693 diagonally) in units
+# of 1e-4 px: exact integers
+CHAMFER_HV = 9550
+CHAMFER_DIAG = 13693
+# the largest integer band for which ``chamfer_windows``' exact distances and cv2's
+# float32 ones compare alike with the band: no sum of the two steps equals such a band,
+# and below it the nearest sum lies farther from the band than float32 rounding moves
+# cv2's sums (up to ~band/0.955 additions): checked for every band up to 65
+CHAMFER_EXACT_BAND = 64
+
+
+@numba.njit(**_JIT)
+def _chamfer_window(single: np.ndarray, r0: int, r1: int, c0: int, c1: int,
+                    temp: np.ndarray, out: np.ndarray) -> None:
+    """out[r0:r1, c0:c1] = the 3x3 chamfer distance (``CHAMFER_HV``, ``CHAMFER_DIAG``:
+    exact integers, then / 1e4 rounded to float32) of each pixel of that window of
+    single [h,w] bool to the nearest set pixel of single in the window (pixels beyond the
+    window count as infinitely far, as cv2's border), by Borgefors' two raster passes;
+    temp: an int32 scratch of at least (r1-r0+2) * (c1-c0+2) cells."""
+    h, w = r1 - r0, c1 - c0
+    W = w + 2
+    big = np.int32(1 << 29)
+    hv, dg = np.int32(CHAMFER_HV), np.int32(CHAMFER_DIAG)
+    for x in range(W):
+        temp[x] = big
+        temp[(h + 1) * W + x] = big
+    for y in range(h):  # forward: from the row above, then from the left
+        up = temp[y * W:(y + 1) * W]
+        row = temp[(y + 1) * W:(y + 2) * W]
+        s = single[r0 + y, c0:c1]
+        row[0] = big
+        row[W - 1] = big
+        for x in range(w):
+            t = min(up[x] + dg, up[x + 1] + hv, up[x + 2] + dg)
+            row[x + 1] = 0 if s[x] else t
+        for x in range(w):
+            row[x + 1] = min(row[x + 1], row[x] + hv)
+    for y in range(h - 1, -1, -1):  # backward: from the row below, then from the right
+        dn = temp[(y + 2) * W:(y + 3) * W]
+        row = temp[(y + 1) * W:(y + 2) * W]
+        for x in range(w):
+            row[x + 1] = min(row[x + 1], dn[x] + dg, dn[x + 1] + hv, dn[x + 2] + dg)
+        for x in range(w - 1, -1, -1):
+            row[x + 1] = min(row[x + 1], row[x + 2] + hv)
+        o = out[r0 + y, c0:c1]
+        for x in range(w):
+            o[x] = np.float32(row[x + 1] / 1e4)
+
+
+@numba.njit(**_JIT)
+def chamfer_windows(single: np.ndarray, own: np.ndarray, has: np.ndarray, reach: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``Visible._distances`` with the chamfer distance of ``_chamfer_window`` in place of
+    cv2's: dist [P,h,w] float32 (written only inside each person's window) and windows
+    [P,4] int64 (r0, r1, c0, c1; all 0 = none), for single [P,h,w] bool, own [P,4] the
+    own-pixel boxes (``owners_rows``), has [P] bool and ``reach`` (pixels).
+
+    The distances are cv2's (``DIST_L2``, mask 3) up to float32 rounding of cv2's sums;
+    compared with an integer band up to ``CHAMFER_EXACT_BAND`` they give the same
+    answers."""
+    P, h, w = single.shape
+    dist = np.empty((P, h, w), np.float32)
+    windows = np.zeros((P, 4), np.int64)
+    temp = np.empty(0, np.int32)
+    for k in range(P):
+        if not has[k]:
+            continue
+        lo0, hi0, lo1, hi1 = h, -1, w, -1  # hull of the others' boxes
+        rest = False
+        for j in range(P):
+            if j != k and has[j]:
+                rest = True
+                lo0, hi0 = min(lo0, own[j, 0]), max(hi0, own[j, 1])
+                lo1, hi1 = min(lo1, own[j, 2]), max(hi1, own[j, 3])
+        if not rest:
+            continue
+        r0 = max(max(own[k, 0] - reach, lo0) - reach, 0)
+        r1 = min(min(own[k, 1] + reach, hi0) + reach, h)
+        c0 = max(max(own[k, 2] - reach, lo1) - reach, 0)
+        c1 = min(min(own[k, 3] + reach, hi1) + reach, w)
+        if r0 >= r1 or c0 >= c1:
+            continue
+        need = (r1 - r0 + 2) * (c1 - c0 + 2)
+        if temp.shape[0] < need:
+            temp = np.empty(need, np.int32)
+        _chamfer_window(single[k], r0, r1, c0, c1, temp, dist[k])
+        windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3] = r0, r1, c0, c1
+    return dist, windows

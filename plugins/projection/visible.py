@@ -485,6 +485,10 @@ class Visible(ProjectionStage):
         """
         P, h, w = single.shape
         reach = int(self.band_px / 0.955) + 2
+        if self.band_px <= kern.CHAMFER_EXACT_BAND:
+            # the same windows, cv2's chamfer in exact integers in one kernel: the same
+            # comparisons with band_px (``kern.chamfer_windows``)
+            return kern.chamfer_windows(single, own, has, reach)
         boxes = own.tolist()  # (r0, r1, c0, c1) of each person's own pixels
         # read only inside the windows (``kern.sure_hists_rows``,
         # ``kern.refine_band_win``): outside, inf, left unwritten
