@@ -221,6 +221,8 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
     sec = np.zeros(n, np.int16)
     amb = np.zeros(n, np.int16)
     nx, ny, nz = rows.shape
+    fflat = fgrid.ravel()
+    rflat = rows.ravel()
     q = np.empty(3)
     d = np.empty(3)
     for a in range(3):
@@ -255,10 +257,12 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
             ddy = abs(1.0 / dy) if sj != 0 else np.inf
             ddz = abs(1.0 / dz) if sk != 0 else np.inf
             restart = False
+            flat = (i * ny + j) * nz + k  # of (i, j, k) in the flat grids
+            fsi, fsj, fsk = si * ny * nz, sj * nz, sk
             while True:
-                fb = fgrid[i, j, k]
+                fb = fflat[flat]
                 if fb != 0:
-                    row = rows[i, j, k]
+                    row = rflat[flat]
                     t = _cell_hit(qx, qy, qz, dx, dy, dz, i, j, k, fb, inset)
                     if t < np.inf:
                         if first < 0:
@@ -292,6 +296,7 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
                     i += si
                     if i < 1 or i > nx - 2:
                         break
+                    flat += fsi
                     tx += ddx
                 elif ty <= tz:
                     if ty > t_stop:
@@ -299,6 +304,7 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
                     j += sj
                     if j < 1 or j > ny - 2:
                         break
+                    flat += fsj
                     ty += ddy
                 else:
                     if tz > t_stop:
@@ -306,6 +312,7 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
                     k += sk
                     if k < 1 or k > nz - 2:
                         break
+                    flat += fsk
                     tz += ddz
             if not restart:
                 break
