@@ -1064,18 +1064,24 @@ def _chamfer_window(single: np.ndarray, r0: int, r1: int, c0: int, c1: int,
         for x in range(w):
             t = min(up[x] + dg, up[x + 1] + hv, up[x + 2] + dg)
             row[x + 1] = 0 if s[x] else t
+        run = big  # the running value in a register: no store-to-load chain
         for x in range(w):
-            row[x + 1] = min(row[x + 1], row[x] + hv)
+            run = min(row[x + 1], run + hv)
+            row[x + 1] = run
     for y in range(h - 1, -1, -1):  # backward: from the row below, then from the right
         dn = temp[(y + 2) * W:(y + 3) * W]
         row = temp[(y + 1) * W:(y + 2) * W]
         for x in range(w):
             row[x + 1] = min(row[x + 1], dn[x] + dg, dn[x + 1] + hv, dn[x + 2] + dg)
-        for x in range(w - 1, -1, -1):
-            row[x + 1] = min(row[x + 1], row[x + 2] + hv)
+        run = big
+        for x in range(w, 0, -1):
+            run = min(row[x], run + hv)
+            row[x] = run
         o = out[r0 + y, c0:c1]
         for x in range(w):
-            o[x] = np.float32(row[x + 1] / 1e4)
+            # x * 1e-4 is monotone and gives an integer band exactly: the comparisons
+            # with it are the integers'
+            o[x] = np.float32(row[x + 1] * 1e-4)
 
 
 @numba.njit(**_JIT)
