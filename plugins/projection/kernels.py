@@ -907,7 +907,8 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
     coordinates: dist is taken as inf outside it, farther than any finite ``band``).
     The sure test of a row
     goes into a one-row buffer, then the sure pixels' bins are counted, by per-channel
-    tables of ``colour_bin``'s terms."""
+    tables of ``colour_bin``'s terms, into int32 counts by column parity (added to hist
+    at the end: exact)."""
     P = single.shape[0]
     ok = np.empty(single.shape[2], np.bool_)
     lut = np.empty((3, 256), np.int64)
@@ -923,6 +924,9 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
         if r1 <= r0:
             continue
         hk = hist[k]
+        # counts by column parity, added unconditionally (0 or 1): no branch on the sure
+        # test and no chain of loads and stores to one cell when neighbours share a bin
+        loc = np.zeros((2, hk.shape[0]), np.int32)
         for y in range(r0, r1):
             c0, c1 = spans[k, y, 0], spans[k, y, 1]
             n = c1 - c0
@@ -948,9 +952,10 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
             row = image[y0 + y]
             xs = x0 + c0
             for x in range(n):
-                if okv[x]:
-                    hk[lut[0, row[xs + x, 0]] + lut[1, row[xs + x, 1]]
-                       + lut[2, row[xs + x, 2]]] += 1.0
+                code = lut[0, row[xs + x, 0]] + lut[1, row[xs + x, 1]] + lut[2, row[xs + x, 2]]
+                loc[x & 1, code] += okv[x]
+        for b in range(hk.shape[0]):
+            hk[b] += loc[0, b] + loc[1, b]
 
 
 @numba.njit(**_JIT)
