@@ -94,3 +94,71 @@ def test_chamfer_windows_equal_the_cv2_windows():
             r0, r1, c0, c1 = windows[k]
             a, b = dist[k, r0:r1, c0:c1], ref[k, r0:r1, c0:c1]
             assert np.array_equal(a <= 20, b <= 20)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_fill_equals_fill(seed):
+    """``Visible._fill_compiled`` (``kern.fill_sources`` + cv2 + ``kern.fill_apply``)
+    gives the crops of ``Visible._fill``: ties to all nearest persons, nothing beyond
+    ``fill_px``."""
+    from plugins.projection.visible import Visible
+
+    rng = np.random.default_rng(30 + seed)
+    h, w, P = 90, 120, 3
+    for trial in range(10):
+        crops = (rng.random((P, h, w)) < rng.choice([0.002, 0.01, 0.05])).astype(np.uint8)
+        if trial == 0:
+            crops[1] = crops[0]  # ties everywhere
+        free = np.argwhere(crops.sum(axis=0) == 0)[:, ::-1]  # (x, y)
+        miss = free[rng.random(len(free)) < rng.choice([0.001, 0.02, 0.3])]
+        if trial == 1:
+            miss = miss[:1]
+        if not len(miss):
+            continue
+        st = Visible(fill_px=float(rng.choice([1.0, 2.5, 8.0])))
+        want = {p: crops[k].copy() for k, p in enumerate((1, 2, 5))}
+        st._fill(want, miss.copy(), (1, 2, 5))
+        got = crops.copy()
+        st._fill_compiled(got, np.ascontiguousarray(miss))
+        for k, p in enumerate((1, 2, 5)):
+            assert np.array_equal(got[k], want[p]), (trial, p)
+
+
+@pytest.mark.parametrize(("dual", "distortion"), [(False, False), (True, True)])
+def test_view_crop_equals_the_boxes_and_row_labels(dual, distortion):
+    """``kern.view_crop``: ``_person_boxes`` of every person, the crop spanning them and
+    ``crop_labels_rows`` on its silhouettes (and without silhouettes), on random scenes."""
+    from plugins.projection.visible import _person_boxes
+    from tests.test_projection_kernels import _random_scene
+
+    rig, volume, seg, silhouettes, _ = _random_scene(3, dual=dual, distortion=distortion)
+    member = {p: seg.members(p) for p in seg.persons}
+    pers = np.array(seg.persons, np.int64)
+    secondary = (np.zeros_like(seg.labels) if seg.secondary is None
+                 else seg.secondary.astype(np.int16))
+    seen = 0
+    for v, cam in enumerate(rig):
+        want = _person_boxes(cam, volume.centers, member, 2)
+        for use in (True, False):
+            box, crops, px, miss, amb = kern.view_crop(
+                volume.centers, seg.labels, secondary, pers, cam.R, cam.t, cam.K,
+                cam.dist, cam.width, cam.height, 2, silhouettes, v, use)
+            if not want:
+                assert box[2] < 0
+                continue
+            b = np.array(list(want.values()))
+            x0, y0 = b[:, :2].min(axis=0)
+            x1, y1 = b[:, 2:].max(axis=0)
+            assert box.tolist() == [x0, y0, x1, y1]
+            local = np.full((len(pers), 4), -1, np.int64)
+            for k, p in enumerate(seg.persons):
+                if p in want:
+                    local[k] = np.array(want[p]) - (x0, y0, x0, y0)
+            inside = (np.ascontiguousarray(silhouettes[v, y0:y1, x0:x1]) if use
+                      else np.zeros((y1 - y0, x1 - x0), bool))
+            ref = kern.crop_labels_rows(inside, use, local, pers)
+            assert all(np.array_equal(a, c) for a, c in zip(ref, (crops, px, miss),
+                                                             strict=True))
+            assert amb.shape == inside.shape and not amb.any()
+            seen += 1
+    assert seen >= 4

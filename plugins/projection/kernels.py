@@ -1128,3 +1128,91 @@ def chamfer_windows(single: np.ndarray, own: np.ndarray, has: np.ndarray, reach:
         _chamfer_window(single[k], r0, r1, c0, c1, temp, dist[k])
         windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3] = r0, r1, c0, c1
     return dist, windows
+
+
+@numba.njit(**_JIT)
+def fill_sources(crops: np.ndarray, miss: np.ndarray, pad: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The inputs of ``Visible._fill``'s distance transforms: the box (r0, r1, c0, c1)
+    [4] int64 of the missed pixels miss [K,2] (x, y; K >= 1) grown by ``pad`` and
+    clipped to the crop, and src [P,r1-r0,c1-c0] uint8 = 1 - crops [P,h,w] there (0 at
+    each person's hits)."""
+    P, h, w = crops.shape
+    r0, r1, c0, c1 = h, -1, w, -1
+    for i in range(miss.shape[0]):
+        r0, r1 = min(r0, miss[i, 1]), max(r1, miss[i, 1])
+        c0, c1 = min(c0, miss[i, 0]), max(c1, miss[i, 0])
+    box = np.empty(4, np.int64)
+    box[0], box[1] = max(r0 - pad, 0), min(r1 + pad + 1, h)
+    box[2], box[3] = max(c0 - pad, 0), min(c1 + pad + 1, w)
+    src = np.empty((P, box[1] - box[0], box[3] - box[2]), np.uint8)
+    for k in range(P):
+        for y in range(box[1] - box[0]):
+            s = src[k, y]
+            c = crops[k, box[0] + y, box[2]:box[3]]
+            for x in range(s.shape[0]):
+                s[x] = 1 - c[x]
+    return box, src
+
+
+@numba.njit(**_JIT)
+def fill_apply(crops: np.ndarray, miss: np.ndarray, box: np.ndarray, dist: np.ndarray,
+               fill_px: float) -> None:
+    """The end of ``Visible._fill``: each missed pixel miss [K,2] (x, y) whose nearest
+    hit lies within ``fill_px`` (dist [P,r1-r0,c1-c0] float32: each person's distance
+    transform over ``fill_sources``' box) goes to every person at that least distance
+    (crops [P,h,w] uint8 set to 1). The reference's comparisons, pixel by pixel."""
+    P = crops.shape[0]
+    r0, c0 = box[0], box[2]
+    for i in range(miss.shape[0]):
+        x, y = miss[i, 0], miss[i, 1]
+        best = dist[0, y - r0, x - c0]
+        for k in range(1, P):
+            best = min(best, dist[k, y - r0, x - c0])
+        if best <= fill_px:
+            for k in range(P):
+                if dist[k, y - r0, x - c0] <= best:
+                    crops[k, y, x] = 1
+
+
+@numba.njit(**_JIT)
+def view_crop(centers: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
+              persons: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
+              dist: np.ndarray, width: int, height: int, pad: int,
+              silhouettes: np.ndarray, v: int, use_silhouettes: bool
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The start of a view of ``Visible._view_compiled`` in one call: ``person_boxes``,
+    the crop (x0, y0, x1, y1) spanning the boxes of the persons in view, their boxes in
+    crop coordinates, and ``crop_labels_rows`` on a contiguous copy of view v's
+    silhouette crop (silhouettes [N,H,W] bool, read only with ``use_silhouettes``).
+
+    Returns box [4] int64 (x0, y0, x1, y1; x1 = -1 when nobody is in view, the rest then
+    empty), crops, px and miss of ``crop_labels_rows``, and a zero ambiguous map [h,w]
+    int16."""
+    boxes = person_boxes(centers, labels, secondary, persons, R, t, K, dist, width,
+                         height, pad)
+    P = persons.shape[0]
+    box = np.full(4, -1, np.int64)
+    x0, y0, x1, y1 = width, height, -1, -1
+    for k in range(P):
+        if boxes[k, 2] >= 0:
+            x0, y0 = min(x0, boxes[k, 0]), min(y0, boxes[k, 1])
+            x1, y1 = max(x1, boxes[k, 2]), max(y1, boxes[k, 3])
+    if x1 < 0:
+        return (box, np.zeros((P, 0, 0), np.uint8), np.zeros((0, 2), np.int64),
+                np.zeros((0, 2), np.int64), np.zeros((0, 0), np.int16))
+    box[0], box[1], box[2], box[3] = x0, y0, x1, y1
+    local = np.full((P, 4), -1, np.int64)
+    for k in range(P):
+        if boxes[k, 2] >= 0:
+            local[k, 0], local[k, 1] = boxes[k, 0] - x0, boxes[k, 1] - y0
+            local[k, 2], local[k, 3] = boxes[k, 2] - x0, boxes[k, 3] - y0
+    inside = np.zeros((y1 - y0, x1 - x0), np.bool_)
+    if use_silhouettes:
+        for y in range(y1 - y0):
+            dst = inside[y]
+            src = silhouettes[v, y0 + y, x0:x1]
+            for x in range(x1 - x0):
+                dst[x] = src[x]
+    crops, px, miss = crop_labels_rows(inside, use_silhouettes, local, persons)
+    return box, crops, px, miss, np.zeros((y1 - y0, x1 - x0), np.int16)

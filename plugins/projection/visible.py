@@ -30,6 +30,9 @@ from framework.registry import hookimpl
 from framework.stages import FrameResult, ProjectionStage, SequenceInfo
 from plugins.projection import kernels as kern
 
+# ``kern.view_crop``'s silhouettes argument when there are none (not read)
+_NO_SILHOUETTES = np.zeros((1, 1, 1), dtype=bool)
+
 # (axis, side) of the six faces of a voxel; each face's four corners as offsets on the
 # voxel-corner lattice, in order around the face
 _FACES: tuple[tuple[int, int, np.ndarray], ...] = tuple(
@@ -406,21 +409,16 @@ class Visible(ProjectionStage):
         the fill; None when nobody is in view."""
         centers, labels, secondary, pers, rows, fgrid, boxes3d, grid_origin, size = scene
         cam = self.rig[v]
-        boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
-                                  cam.dist, cam.width, cam.height, 2)
-        inview = boxes[:, 2] >= 0
-        if not inview.any():
+        # the persons' boxes, the crop spanning them, its wholesale labels and the pixels
+        # to cast (``kern.view_crop``: the silhouette crop copied contiguous, so that the
+        # row kernel's byte loops vectorise); amb: the person crossed behind the first
+        box, crops, px, miss, amb = kern.view_crop(
+            centers, labels, secondary, pers, cam.R, cam.t, cam.K, cam.dist, cam.width,
+            cam.height, 2, _NO_SILHOUETTES if silhouettes is None else silhouettes, v,
+            silhouettes is not None)
+        if box[2] < 0:
             return None
-        x0, y0 = boxes[inview, :2].min(axis=0)
-        x1, y1 = boxes[inview, 2:].max(axis=0)
-        local = boxes - (x0, y0, x0, y0)
-        local[~inview] = -1
-        # contiguous, so that the row kernel's byte loops vectorise (a crop of the
-        # [N,H,W] silhouettes has rows of unknown stride to numba)
-        inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
-                  else np.ascontiguousarray(silhouettes[v, y0:y1, x0:x1]))
-        crops, px, miss = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
-        amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
+        x0, y0, x1, y1 = box.tolist()
         if len(px):
             dirs = self._directions_crop(v, px, x0, y0)
             prim, sec, crossed = kern.cast_rays_grid(
@@ -433,10 +431,19 @@ class Visible(ProjectionStage):
             behind = np.unique(crossed[crossed > 0])
         else:
             behind = np.zeros(0, np.int16)
-        if silhouettes is not None and self.fill_px > 0:
-            self._fill(dict(zip(pers.tolist(), crops, strict=True)), miss,
-                       tuple(pers.tolist()))
+        if silhouettes is not None and self.fill_px > 0 and len(miss):
+            self._fill_compiled(crops, miss)
         return v, (x0, y0, x1, y1), crops, len(px) > 0, amb, behind
+
+    def _fill_compiled(self, crops: np.ndarray, miss: np.ndarray) -> None:
+        """``_fill`` on stacked crops [P,h,w] uint8 (miss [K,2], K >= 1): the same box,
+        the same cv2 distance transforms (written into one [P,...] array), the same
+        comparisons (``kern.fill_sources``, ``kern.fill_apply``)."""
+        box, src = kern.fill_sources(crops, miss, int(np.ceil(self.fill_px)) + 1)
+        dist = np.empty(src.shape, np.float32)
+        for k in range(len(src)):
+            cv2.distanceTransform(src[k], cv2.DIST_L2, 3, dst=dist[k])
+        kern.fill_apply(crops, miss, box, dist, self.fill_px)
 
     def _colours_compiled(self, view: tuple, images: np.ndarray, persons: tuple[int, ...]
                           ) -> tuple[np.ndarray, tuple | None]:
