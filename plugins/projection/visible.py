@@ -362,14 +362,24 @@ class Visible(ProjectionStage):
                  kern.label_boxes(local, segmentation.labels, pers),
                  volume.origin + (lo - 1) * volume.voxel_size,
                  float(volume.voxel_size))
-        jobs = [(v, scene, silhouettes, refine) for v in range(n)]
+        colour = refine and len(persons) > 1
+
+        def view(v: int) -> tuple | None:
+            # a view's rays and fill, then (while its crops are in cache) its share of
+            # the colour histograms (``_colours_compiled``)
+            d = self._view_compiled(v, scene, silhouettes, refine)
+            if d is None:
+                return None
+            return d, (self._colours_compiled(d, images, persons) if colour else None)
+
         t1 = time.perf_counter()
-        done = [d for d in self._map(lambda a: self._view_compiled(*a), jobs) if d is not None]
+        both = [dc for dc in self._map(view, list(range(n))) if dc is not None]
+        done = [d for d, _ in both]
         t2 = t3 = time.perf_counter()
-        if refine and len(persons) > 1:
+        if colour:
             # histograms pooled over all views (sums of counts: exact in any order), then
-            # each view's graph cut; both per view, on ``threads`` threads
-            colours = self._map(lambda d: self._colours_compiled(d, images, persons), done)
+            # each view's graph cut on ``threads`` threads
+            colours = [c for _, c in both]
             hist = 1.0 + sum(h for h, _ in colours)
             nll = -np.log(hist / hist.sum(axis=1, keepdims=True))
             cuts = [(d, c) for d, (_, c) in zip(done, colours, strict=True) if d[3] and c]
@@ -383,7 +393,8 @@ class Visible(ProjectionStage):
             for k, p in enumerate(persons):
                 out[p][v, y0:y1, x0:x1] = crops[k].view(np.bool_)  # 0/1 only: no copy
         t5 = time.perf_counter()
-        # ms per step (wall clock: the views' steps run on ``threads`` threads)
+        # ms per step (wall clock: the views' steps run on ``threads`` threads; "rays"
+        # includes each view's colour histograms, "colours" is their pooling)
         self.timings = {"setup": (t1 - t0) * 1e3, "rays": (t2 - t1) * 1e3,
                         "colours": (t3 - t2) * 1e3, "cut": (t4 - t3) * 1e3,
                         "write": (t5 - t4) * 1e3}
