@@ -38,7 +38,7 @@ import numpy as np
 _JIT = {"cache": True, "nogil": True}
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_JIT, error_model="numpy")  # a division by z = 0 gives inf, no raise
 def person_boxes(centers: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
                  persons: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
                  dist: np.ndarray, width: int, height: int, pad: int) -> np.ndarray:
@@ -47,38 +47,56 @@ def person_boxes(centers: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
     voxel in the image gets x1 = -1. ``labels``/``secondary`` [M] int16 (secondary all 0
     when there is none), ``persons`` [P] int64. Same formula as ``camera_pixels``."""
     P = persons.shape[0]
-    lo = np.full((P, 2), np.inf)
-    hi = np.full((P, 2), -np.inf)
+    M = centers.shape[0]
     distorted = False
     for i in range(5):
         if dist[i] != 0.0:
             distorted = True
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
-    for m in range(centers.shape[0]):
+    # pass 1, per voxel without branches on the data (so it vectorises): its pixel, or
+    # NaN when behind the camera or off the image (then no comparison below holds)
+    uu = np.empty(M)
+    vv = np.empty(M)
+    r00, r01, r02, r10, r11, r12 = R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2]
+    r20, r21, r22, t0, t1, t2 = R[2, 0], R[2, 1], R[2, 2], t[0], t[1], t[2]
+    f0, s01, e0, f1, e1 = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    for m in range(M):
         c0, c1, c2 = centers[m, 0], centers[m, 1], centers[m, 2]
-        pc0 = c0 * R[0, 0] + c1 * R[0, 1] + c2 * R[0, 2] + t[0]
-        pc1 = c0 * R[1, 0] + c1 * R[1, 1] + c2 * R[1, 2] + t[1]
-        z = c0 * R[2, 0] + c1 * R[2, 1] + c2 * R[2, 2] + t[2]
-        if z <= 1e-9:  # behind the camera: NaN pixel, never in the image
-            continue
-        x = pc0 / z
-        y = pc1 / z
-        if distorted:
+        pc0 = c0 * r00 + c1 * r01 + c2 * r02 + t0
+        pc1 = c0 * r10 + c1 * r11 + c2 * r12 + t1
+        z = c0 * r20 + c1 * r21 + c2 * r22 + t2
+        uu[m] = pc0 / z
+        vv[m] = pc1 / z
+        ok = z > 1e-9
+        uu[m] = uu[m] if ok else np.nan
+    if distorted:
+        for m in range(M):
+            x, y = uu[m], vv[m]
             r2 = x * x + y * y
             radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-            yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-            x, y = xd, yd
-        u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
-        v = K[1, 1] * y + K[1, 2]
-        if not (u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5):
-            continue
-        for k in range(P):
-            if labels[m] == persons[k] or secondary[m] == persons[k]:
-                lo[k, 0] = min(lo[k, 0], u)
-                lo[k, 1] = min(lo[k, 1], v)
-                hi[k, 0] = max(hi[k, 0], u)
-                hi[k, 1] = max(hi[k, 1], v)
+            uu[m] = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+            vv[m] = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    for m in range(M):
+        x, y = uu[m], vv[m]
+        u = f0 * x + s01 * y + e0
+        v = f1 * y + e1
+        ok = (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+        uu[m] = u if ok else np.nan
+        vv[m] = v if ok else np.nan
+    # pass 2, per person: the extremes of its voxels' pixels (NaN never wins a comparison)
+    lo = np.full((P, 2), np.inf)
+    hi = np.full((P, 2), -np.inf)
+    for k in range(P):
+        pk = persons[k]
+        a0, a1, b0, b1 = np.inf, np.inf, -np.inf, -np.inf
+        for m in range(M):
+            if labels[m] == pk or secondary[m] == pk:
+                u, v = uu[m], vv[m]
+                a0 = u if u < a0 else a0
+                a1 = v if v < a1 else a1
+                b0 = u if u > b0 else b0
+                b1 = v if v > b1 else b1
+        lo[k, 0], lo[k, 1], hi[k, 0], hi[k, 1] = a0, a1, b0, b1
     out = np.full((P, 4), -1, np.int64)
     for k in range(P):
         if lo[k, 0] == np.inf:
