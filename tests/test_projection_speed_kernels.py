@@ -1,6 +1,9 @@
 """The projection's speed kernels equal what they replace: the exact-integer chamfer
 distance (``kern.chamfer_windows``) compares with every integer band up to
-``CHAMFER_EXACT_BAND`` as cv2's 3x3 ``DIST_L2`` distance does, on random masks."""
+``CHAMFER_EXACT_BAND`` as cv2's 3x3 ``DIST_L2`` distance does, on random masks; the
+compiled fill equals ``Visible._fill``; ``kern.view_crop`` equals the person boxes and
+row labels it strings together. (The whole stage against the numpy reference, on random
+scenes and a studio frame: ``test_projection_kernels.py``.)"""
 
 from __future__ import annotations
 

@@ -22,6 +22,11 @@ on two threads:
   tests compare them with those steps bit for bit), row by row over the boxes and
   windows where their pixels lie.
 - ``pixel_directions``: the undistorted ray directions of ``Visible._directions``.
+- ``view_crop``: a view's person boxes, crop and row labels in one call; ``fill_sources``,
+  ``fill_apply``: ``Visible._fill`` around cv2's distance transforms.
+- ``chamfer_windows``: ``Visible._distances``' windowed 3x3 chamfer distances in exact
+  integers (the same comparisons with an integer band up to ``CHAMFER_EXACT_BAND`` as
+  cv2's float32 ones).
 
 Arithmetic: the boxes repeat ``Camera.project_with_depth``'s formula in float64 (the
 numpy matrix product may sum in another order, so a box edge can move only where a
