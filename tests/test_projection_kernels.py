@@ -419,7 +419,7 @@ def test_distance_windows_give_the_full_crop_comparisons(seed):
     single, own, spans = kern.owners_rows(crops)
     has = own[:, 1] > 0
     st = Visible(band_px=int(rng.integers(3, 25)))
-    dist, windows = st._distances(single, own, has)
+    dist, windows = st._distances(single, own, has, spans)
     for k in range(P):  # outside its window a distance is never read: make it NaN
         r0, r1, c0, c1 = windows[k]
         inner = dist[k, r0:r1, c0:c1].copy()
@@ -499,7 +499,7 @@ def test_compiled_cut_equals_the_grid_graph_cut(seed, smooth):
     nll = -np.log(rng.uniform(0.2, 1.0, (P, 8 ** 3)) / 300.0)
     persons = (1, 2)
     single, own, spans = kern.owners_rows(crops)
-    dist, windows = st._distances(single, own, own[:, 1] > 0)
+    dist, windows = st._distances(single, own, own[:, 1] > 0, spans)
     want = {p: crops[k].copy() for k, p in enumerate(persons)}
     sd = {p: single[k] for k, p in enumerate(persons)}
     dd = {p: cv2.distanceTransform(np.logical_not(single[k]).view(np.uint8), cv2.DIST_L2, 3)

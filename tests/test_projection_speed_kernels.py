@@ -40,7 +40,8 @@ def test_chamfer_window_compares_with_bands_as_cv2(seed):
         ref = cv2.distanceTransform(np.logical_not(single[r0:r1, c0:c1]).view(np.uint8),
                                     cv2.DIST_L2, 3)
         out = np.full((h, w), np.nan, np.float32)
-        kern._chamfer_window(single, r0, r1, c0, c1,
+        kern._chamfer_window(single, r0, r1, c0, c1, np.zeros(r1 - r0, np.int64),
+                             np.full(r1 - r0, c1 - c0, np.int64),
                              np.empty((r1 - r0 + 2) * (c1 - c0 + 2), np.int32), out)
         got = out[r0:r1, c0:c1]
         rest = np.ones((h, w), bool)
@@ -67,36 +68,52 @@ def test_exact_band_has_no_ties():
         assert gap * 1e-4 > err, band
 
 
-def test_chamfer_windows_equal_the_cv2_windows():
-    """``chamfer_windows``: the windows of ``Visible._distances``' cv2 path (its code for
-    bands above ``CHAMFER_EXACT_BAND``, run here at band 20) and, inside them, the same
-    comparisons with the band."""
+@pytest.mark.parametrize("band", [3, 8, 20, 64])
+def test_chamfer_windows_answer_the_band_as_cv2_at_the_others_pixels(band):
+    """``chamfer_windows`` (windows of ``Visible._distances``' cv2 path, transforms over
+    the pixels near two persons): at every pixel of another person, where its distances
+    are read, "within the band" as cv2's transform of the whole crop says (outside the
+    window: never within); the windows are the cv2 path's."""
     from plugins.projection.visible import Visible
 
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(band)
     h, w, P = 140, 170, 3
     yy, xx = np.mgrid[:h, :w]
-    for _ in range(4):
+    for trial in range(6):
         crops = np.zeros((P, h, w), np.uint8)
-        for k in range(P):
+        for k in range(P):  # a few discs and bars each, near, touching or overlapping
             for _ in range(3):
-                cy, cx = rng.integers(15, h - 15), rng.integers(15, w - 15)
-                crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= rng.integers(5, 30) ** 2] = 1
-        single, own, _ = kern.owners_rows(crops)
+                cy, cx = rng.integers(10, h - 10), rng.integers(10, w - 10)
+                if rng.random() < 0.7:
+                    crops[k][(yy - cy) ** 2 + (xx - cx) ** 2 <= rng.integers(4, 35) ** 2] = 1
+                else:
+                    crops[k][cy:cy + rng.integers(2, 60), cx:cx + rng.integers(2, 9)] = 1
+        if trial == 0:
+            crops[2] = 0  # two persons
+        single, own, spans = kern.owners_rows(crops)
         has = own[:, 1] > 0
-        st = Visible(band_px=20)
-        dist, windows = st._distances(single, own, has)
+        st = Visible(band_px=band)
+        reach = int(band / 0.955) + 2
+        dist, windows = kern.chamfer_windows(single, own, spans, has, reach)
         old = kern.CHAMFER_EXACT_BAND
         try:  # the cv2 path of ``_distances``
             kern.CHAMFER_EXACT_BAND = 0
-            ref, ref_windows = st._distances(single, own, has)
+            _, ref_windows = st._distances(single, own, has, spans)
         finally:
             kern.CHAMFER_EXACT_BAND = old
-        assert np.array_equal(windows, ref_windows) and windows.any()
-        for k in range(P):
+        assert np.array_equal(windows, ref_windows)
+        read = 0
+        for k in np.flatnonzero(has):
+            full = cv2.distanceTransform(np.logical_not(single[k]).view(np.uint8),
+                                         cv2.DIST_L2, 3)
+            others = single[[j for j in range(P) if j != k]].any(axis=0)
             r0, r1, c0, c1 = windows[k]
-            a, b = dist[k, r0:r1, c0:c1], ref[k, r0:r1, c0:c1]
-            assert np.array_equal(a <= 20, b <= 20)
+            inwin = np.zeros((h, w), bool)
+            inwin[r0:r1, c0:c1] = True
+            got = inwin & (np.where(inwin, dist[k], np.inf) <= band)
+            assert np.array_equal(got[others], (full <= band)[others]), (trial, k)
+            read += int((full[others] <= band).sum())
+        assert trial == 0 or read > 0
 
 
 @pytest.mark.parametrize("seed", range(4))

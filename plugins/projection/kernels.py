@@ -1070,12 +1070,21 @@ CHAMFER_EXACT_BAND = 64
 
 @numba.njit(**_JIT)
 def _chamfer_window(single: np.ndarray, r0: int, r1: int, c0: int, c1: int,
-                    temp: np.ndarray, out: np.ndarray) -> None:
+                    dlo: np.ndarray, dhi: np.ndarray, temp: np.ndarray,
+                    out: np.ndarray) -> None:
     """out[r0:r1, c0:c1] = the 3x3 chamfer distance (``CHAMFER_HV``, ``CHAMFER_DIAG``:
-    exact integers, then / 1e4 rounded to float32) of each pixel of that window of
-    single [h,w] bool to the nearest set pixel of single in the window (pixels beyond the
-    window count as infinitely far, as cv2's border), by Borgefors' two raster passes;
-    temp: an int32 scratch of at least (r1-r0+2) * (c1-c0+2) cells."""
+    exact integers, then * 1e-4 rounded to float32) of each pixel of that window of
+    single [h,w] bool to the nearest set pixel of single, by Borgefors' two raster
+    passes over the domain that is, in window row y, the columns dlo[y] <= x < dhi[y]
+    (window coordinates; [r1-r0] int64 each): pixels off it count as infinitely far,
+    as cv2's border does beyond the window, and take 2^29 * 1e-4 (over 53000) px;
+    temp: an int32 scratch of at least (r1-r0+2) * (c1-c0+2) cells.
+
+    On the whole window (dlo 0, dhi c1-c0) that is cv2's transform of the window. On a
+    smaller domain it is the distance along paths inside it, which is the window's at
+    every pixel p whose nearest set pixel q has an optimal path inside it: Borgefors'
+    passes take an optimal chamfer path that stays in the bounding box of p and q (one
+    kind of step done by one pass, then the other kind by the other pass)."""
     h, w = r1 - r0, c1 - c0
     W = w + 2
     big = np.int32(1 << 29)
@@ -1086,25 +1095,33 @@ def _chamfer_window(single: np.ndarray, r0: int, r1: int, c0: int, c1: int,
     for y in range(h):  # forward: from the row above, then from the left
         up = temp[y * W:(y + 1) * W]
         row = temp[(y + 1) * W:(y + 2) * W]
-        s = single[r0 + y, c0:c1]
-        row[0] = big
-        row[W - 1] = big
-        for x in range(w):
-            t = min(up[x] + dg, up[x + 1] + hv, up[x + 2] + dg)
-            row[x + 1] = 0 if s[x] else t
+        for x in range(W):
+            row[x] = big
+        a, b = max(dlo[y], 0), min(dhi[y], w)
+        if a >= b:
+            continue
+        s = single[r0 + y, c0 + a:c0 + b]
+        ur = up[a:b + 2]
+        rr = row[a + 1:b + 1]
+        for x in range(b - a):
+            t = min(ur[x] + dg, ur[x + 1] + hv, ur[x + 2] + dg)
+            rr[x] = 0 if s[x] else t
         run = big  # the running value in a register: no store-to-load chain
-        for x in range(w):
-            run = min(row[x + 1], run + hv)
-            row[x + 1] = run
+        for x in range(b - a):
+            run = min(rr[x], run + hv)
+            rr[x] = run
     for y in range(h - 1, -1, -1):  # backward: from the row below, then from the right
-        dn = temp[(y + 2) * W:(y + 3) * W]
         row = temp[(y + 1) * W:(y + 2) * W]
-        for x in range(w):
-            row[x + 1] = min(row[x + 1], dn[x] + dg, dn[x + 1] + hv, dn[x + 2] + dg)
-        run = big
-        for x in range(w, 0, -1):
-            run = min(row[x], run + hv)
-            row[x] = run
+        a, b = max(dlo[y], 0), min(dhi[y], w)
+        if a < b:
+            dr = temp[(y + 2) * W + a:(y + 2) * W + b + 2]
+            rr = row[a + 1:b + 1]
+            for x in range(b - a):
+                rr[x] = min(rr[x], dr[x] + dg, dr[x + 1] + hv, dr[x + 2] + dg)
+            run = big
+            for x in range(b - a - 1, -1, -1):
+                run = min(rr[x], run + hv)
+                rr[x] = run
         o = out[r0 + y, c0:c1]
         for x in range(w):
             # x * 1e-4 is monotone and gives an integer band exactly: the comparisons
@@ -1113,16 +1130,65 @@ def _chamfer_window(single: np.ndarray, r0: int, r1: int, c0: int, c1: int,
 
 
 @numba.njit(**_JIT)
-def chamfer_windows(single: np.ndarray, own: np.ndarray, has: np.ndarray, reach: int
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def _near_rows(spans: np.ndarray, k: int, reach: int, r0: int, r1: int, lo: np.ndarray,
+               hi: np.ndarray) -> None:
+    """lo, hi [r1-r0] int64 (lo > hi: none), per crop row r0 <= y < r1: columns that hold
+    every pixel within ``reach`` (in each axis) of person k's own pixels, from their rows'
+    spans [P,h,2] (``owners_rows``): the least span start less ``reach`` and the largest
+    span end plus ``reach`` over (at least) rows y - reach .. y + reach, by running
+    extremes over blocks of 2 reach + 1 rows, forwards and backwards (van Herk /
+    Gil-Werman; near the crop's first and last rows the rows taken may be more: a wider
+    domain, as good for ``chamfer_windows``)."""
+    h = spans.shape[1]
+    none = 1 << 40
+    a0, a1 = max(r0 - reach, 0), min(r1 + reach, h)  # the rows read
+    n = a1 - a0
+    L = 2 * reach + 1
+    s0 = np.empty(n, np.int64)
+    s1 = np.empty(n, np.int64)
+    for y in range(n):
+        c0, c1 = spans[k, a0 + y, 0], spans[k, a0 + y, 1]
+        s0[y] = c0 if c1 > c0 else none
+        s1[y] = c1 if c1 > c0 else -none
+    f0 = np.empty(n, np.int64)  # extremes from each block's start to y
+    f1 = np.empty(n, np.int64)
+    b0 = np.empty(n, np.int64)  # extremes from y to its block's end
+    b1 = np.empty(n, np.int64)
+    for y in range(n):
+        if y % L == 0:
+            f0[y], f1[y] = s0[y], s1[y]
+        else:
+            f0[y], f1[y] = min(f0[y - 1], s0[y]), max(f1[y - 1], s1[y])
+    for y in range(n - 1, -1, -1):
+        if y == n - 1 or (y + 1) % L == 0:
+            b0[y], b1[y] = s0[y], s1[y]
+        else:
+            b0[y], b1[y] = min(b0[y + 1], s0[y]), max(b1[y + 1], s1[y])
+    for y in range(r0, r1):
+        u, v = max(y - reach, 0) - a0, min(y + reach, h - 1) - a0  # rows u..v
+        # u..v spans at most two blocks: the end of u's and the start of v's
+        lo[y - r0] = min(b0[u], f0[v]) - reach
+        hi[y - r0] = max(b1[u], f1[v]) + reach
+
+
+@numba.njit(**_JIT)
+def chamfer_windows(single: np.ndarray, own: np.ndarray, spans: np.ndarray,
+                    has: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
     """``Visible._distances`` with the chamfer distance of ``_chamfer_window`` in place of
     cv2's: dist [P,h,w] float32 (written only inside each person's window) and windows
     [P,4] int64 (r0, r1, c0, c1; all 0 = none), for single [P,h,w] bool, own [P,4] the
-    own-pixel boxes (``owners_rows``), has [P] bool and ``reach`` (pixels).
+    own-pixel boxes and spans [P,h,2] the rows' own-pixel spans (``owners_rows``), has
+    [P] bool and ``reach`` (pixels, > band_px / 0.955).
 
-    The distances are cv2's (``DIST_L2``, mask 3) up to float32 rounding of cv2's sums;
-    compared with an integer band up to ``CHAMFER_EXACT_BAND`` they give the same
-    answers."""
+    The distances are cv2's (``DIST_L2``, mask 3) up to float32 rounding of cv2's sums
+    wherever they are read, i.e. at a pixel of another person (``sure_hists_rows``,
+    ``refine_band_win``), and there compared with an integer band up to
+    ``CHAMFER_EXACT_BAND`` they give the same answers. Person k's transform runs only
+    over the window's pixels within ``reach`` of both k's own pixels and another
+    person's, row by row (``_near_rows``; elsewhere in the window it is over the band):
+    where k's distance at another's pixel p is at most the band, p's nearest pixel q of
+    k lies within ``reach`` of p, and so does the bounding box of p and q, in which an
+    optimal path runs (``_chamfer_window``); beyond, the distance stays over the band."""
     P, h, w = single.shape
     dist = np.empty((P, h, w), np.float32)
     windows = np.zeros((P, 4), np.int64)
@@ -1148,7 +1214,24 @@ def chamfer_windows(single: np.ndarray, own: np.ndarray, has: np.ndarray, reach:
         need = (r1 - r0 + 2) * (c1 - c0 + 2)
         if temp.shape[0] < need:
             temp = np.empty(need, np.int32)
-        _chamfer_window(single[k], r0, r1, c0, c1, temp, dist[k])
+        # the domain: near k's pixels and near another person's, in window columns
+        dlo = np.empty(r1 - r0, np.int64)
+        dhi = np.empty(r1 - r0, np.int64)
+        _near_rows(spans, k, reach, r0, r1, dlo, dhi)
+        olo = np.full(r1 - r0, 1 << 40, np.int64)
+        ohi = np.full(r1 - r0, -(1 << 40), np.int64)
+        jlo = np.empty(r1 - r0, np.int64)
+        jhi = np.empty(r1 - r0, np.int64)
+        for j in range(P):
+            if j != k and has[j]:
+                _near_rows(spans, j, reach, r0, r1, jlo, jhi)
+                for y in range(r1 - r0):
+                    olo[y] = min(olo[y], jlo[y])
+                    ohi[y] = max(ohi[y], jhi[y])
+        for y in range(r1 - r0):
+            dlo[y] = max(dlo[y], olo[y]) - c0
+            dhi[y] = min(dhi[y], ohi[y]) - c0
+        _chamfer_window(single[k], r0, r1, c0, c1, dlo, dhi, temp, dist[k])
         windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3] = r0, r1, c0, c1
     return dist, windows
 

@@ -476,13 +476,13 @@ class Visible(ProjectionStage):
                 kern.colour_hist(img[r0:r1, c0:c1], single[k, r0:r1, c0:c1], self.bins,
                                  hist[k])
             return hist, None
-        dist, windows = self._distances(single, own, has)
+        dist, windows = self._distances(single, own, has, spans)
         kern.sure_hists_rows(images[v], int(y0), int(x0), single, amb, dist, windows, has,
                              own, spans, float(self.band_px), self.bins, hist)
         return hist, (single, dist, tuple(present + behind), own, windows)
 
-    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray,
+                   spans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """dist [P,h,w] float32: per person, cv2's 3x3 chamfer distance to its own pixels
         (``single[k]``), computed only in the window where another person's pixels lie near
         that person's (inf elsewhere, where it is left unwritten: no reader reads it
@@ -506,7 +506,7 @@ class Visible(ProjectionStage):
         if self.band_px <= kern.CHAMFER_EXACT_BAND:
             # the same windows, cv2's chamfer in exact integers in one kernel: the same
             # comparisons with band_px (``kern.chamfer_windows``)
-            return kern.chamfer_windows(single, own, has, reach)
+            return kern.chamfer_windows(single, own, spans, has, reach)
         boxes = own.tolist()  # (r0, r1, c0, c1) of each person's own pixels
         # read only inside the windows (``kern.sure_hists_rows``,
         # ``kern.refine_band_win``): outside, inf, left unwritten
