@@ -182,3 +182,21 @@ def test_view_crop_equals_the_boxes_and_row_labels(dual, distortion):
             assert amb.shape == inside.shape and not amb.any()
             seen += 1
     assert seen >= 4
+
+
+def test_owners_rows_of_two_persons_equal_numpy():
+    """``owners_rows``' two-person pass: ``Visible._single``, the boxes and the row spans
+    of the numpy reference (``_np_owners``), as its general pass (three planes, one
+    empty)."""
+    from tests.test_projection_kernels import _np_owners
+
+    rng = np.random.default_rng(5)
+    for trial in range(6):
+        h, w = int(rng.integers(1, 60)), int(rng.integers(1, 80))
+        crops = (rng.random((2, h, w)) < rng.choice([0.0, 0.05, 0.4, 0.9])).astype(np.uint8)
+        if trial == 1:
+            crops[:, : h // 2] = 0  # empty rows
+        got = kern.owners_rows(crops)
+        assert all(np.array_equal(a, b) for a, b in zip(_np_owners(crops), got, strict=True))
+        general = kern.owners_rows(np.concatenate([crops, np.zeros((1, h, w), np.uint8)]))
+        assert all(np.array_equal(a[:2], b) for a, b in zip(general, got, strict=True))

@@ -885,6 +885,31 @@ def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     boxes[:, 0] = h
     boxes[:, 2] = w
     spans = np.zeros((P, h, 2), np.int64)
+    if P == 2:  # two persons (the usual case): each pixel's sole holder in one pass
+        for y in range(h):
+            ca, cb = crops[0, y], crops[1, y]
+            sa, sb = single[0, y], single[1, y]
+            fa, la, fb, lb = w, -1, w, -1
+            for x in range(w):
+                a = ca[x] != 0
+                b = cb[x] != 0
+                va = a & (not b)
+                vb = b & (not a)
+                sa[x] = va
+                sb[x] = vb
+                fa = min(fa, x if va else w)
+                la = max(la, x if va else -1)
+                fb = min(fb, x if vb else w)
+                lb = max(lb, x if vb else -1)
+            for k, first, last in ((0, fa, la), (1, fb, lb)):
+                if last >= 0:
+                    boxes[k, 0] = min(boxes[k, 0], y)
+                    boxes[k, 1] = max(boxes[k, 1], y + 1)
+                    boxes[k, 2] = min(boxes[k, 2], first)
+                    boxes[k, 3] = max(boxes[k, 3], last + 1)
+                    spans[k, y, 0] = first
+                    spans[k, y, 1] = last + 1
+        return single, boxes, spans
     cnt = np.empty(w, np.int32)
     for y in range(h):
         for x in range(w):
