@@ -22,6 +22,11 @@ on two threads:
   tests compare them with those steps bit for bit), row by row over the boxes and
   windows where their pixels lie.
 - ``pixel_directions``: the undistorted ray directions of ``Visible._directions``.
+- ``view_crop``: a view's person boxes, crop and row labels in one call; ``fill_sources``,
+  ``fill_apply``: ``Visible._fill`` around cv2's distance transforms.
+- ``chamfer_windows``: ``Visible._distances``' windowed 3x3 chamfer distances in exact
+  integers (the same comparisons with an integer band up to ``CHAMFER_EXACT_BAND`` as
+  cv2's float32 ones).
 
 Arithmetic: the boxes repeat ``Camera.project_with_depth``'s formula in float64 (the
 numpy matrix product may sum in another order, so a box edge can move only where a
@@ -38,7 +43,7 @@ import numpy as np
 _JIT = {"cache": True, "nogil": True}
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_JIT, error_model="numpy")  # a division by z = 0 gives inf, no raise
 def person_boxes(centers: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
                  persons: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
                  dist: np.ndarray, width: int, height: int, pad: int) -> np.ndarray:
@@ -47,38 +52,56 @@ def person_boxes(centers: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
     voxel in the image gets x1 = -1. ``labels``/``secondary`` [M] int16 (secondary all 0
     when there is none), ``persons`` [P] int64. Same formula as ``camera_pixels``."""
     P = persons.shape[0]
-    lo = np.full((P, 2), np.inf)
-    hi = np.full((P, 2), -np.inf)
+    M = centers.shape[0]
     distorted = False
     for i in range(5):
         if dist[i] != 0.0:
             distorted = True
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
-    for m in range(centers.shape[0]):
+    # pass 1, per voxel without branches on the data (so it vectorises): its pixel, or
+    # NaN when behind the camera or off the image (then no comparison below holds)
+    uu = np.empty(M)
+    vv = np.empty(M)
+    r00, r01, r02, r10, r11, r12 = R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2]
+    r20, r21, r22, t0, t1, t2 = R[2, 0], R[2, 1], R[2, 2], t[0], t[1], t[2]
+    f0, s01, e0, f1, e1 = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    for m in range(M):
         c0, c1, c2 = centers[m, 0], centers[m, 1], centers[m, 2]
-        pc0 = c0 * R[0, 0] + c1 * R[0, 1] + c2 * R[0, 2] + t[0]
-        pc1 = c0 * R[1, 0] + c1 * R[1, 1] + c2 * R[1, 2] + t[1]
-        z = c0 * R[2, 0] + c1 * R[2, 1] + c2 * R[2, 2] + t[2]
-        if z <= 1e-9:  # behind the camera: NaN pixel, never in the image
-            continue
-        x = pc0 / z
-        y = pc1 / z
-        if distorted:
+        pc0 = c0 * r00 + c1 * r01 + c2 * r02 + t0
+        pc1 = c0 * r10 + c1 * r11 + c2 * r12 + t1
+        z = c0 * r20 + c1 * r21 + c2 * r22 + t2
+        uu[m] = pc0 / z
+        vv[m] = pc1 / z
+        ok = z > 1e-9
+        uu[m] = uu[m] if ok else np.nan
+    if distorted:
+        for m in range(M):
+            x, y = uu[m], vv[m]
             r2 = x * x + y * y
             radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-            yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-            x, y = xd, yd
-        u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
-        v = K[1, 1] * y + K[1, 2]
-        if not (u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5):
-            continue
-        for k in range(P):
-            if labels[m] == persons[k] or secondary[m] == persons[k]:
-                lo[k, 0] = min(lo[k, 0], u)
-                lo[k, 1] = min(lo[k, 1], v)
-                hi[k, 0] = max(hi[k, 0], u)
-                hi[k, 1] = max(hi[k, 1], v)
+            uu[m] = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+            vv[m] = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    for m in range(M):
+        x, y = uu[m], vv[m]
+        u = f0 * x + s01 * y + e0
+        v = f1 * y + e1
+        ok = (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+        uu[m] = u if ok else np.nan
+        vv[m] = v if ok else np.nan
+    # pass 2, per person: the extremes of its voxels' pixels (NaN never wins a comparison)
+    lo = np.full((P, 2), np.inf)
+    hi = np.full((P, 2), -np.inf)
+    for k in range(P):
+        pk = persons[k]
+        a0, a1, b0, b1 = np.inf, np.inf, -np.inf, -np.inf
+        for m in range(M):
+            if labels[m] == pk or secondary[m] == pk:
+                u, v = uu[m], vv[m]
+                a0 = u if u < a0 else a0
+                a1 = v if v < a1 else a1
+                b0 = u if u > b0 else b0
+                b1 = v if v > b1 else b1
+        lo[k, 0], lo[k, 1], hi[k, 0], hi[k, 1] = a0, a1, b0, b1
     out = np.full((P, 4), -1, np.int64)
     for k in range(P):
         if lo[k, 0] == np.inf:
@@ -221,6 +244,8 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
     sec = np.zeros(n, np.int16)
     amb = np.zeros(n, np.int16)
     nx, ny, nz = rows.shape
+    fflat = fgrid.ravel()
+    rflat = rows.ravel()
     q = np.empty(3)
     d = np.empty(3)
     for a in range(3):
@@ -255,10 +280,12 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
             ddy = abs(1.0 / dy) if sj != 0 else np.inf
             ddz = abs(1.0 / dz) if sk != 0 else np.inf
             restart = False
+            flat = (i * ny + j) * nz + k  # of (i, j, k) in the flat grids
+            fsi, fsj, fsk = si * ny * nz, sj * nz, sk
             while True:
-                fb = fgrid[i, j, k]
+                fb = fflat[flat]
                 if fb != 0:
-                    row = rows[i, j, k]
+                    row = rflat[flat]
                     t = _cell_hit(qx, qy, qz, dx, dy, dz, i, j, k, fb, inset)
                     if t < np.inf:
                         if first < 0:
@@ -292,6 +319,7 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
                     i += si
                     if i < 1 or i > nx - 2:
                         break
+                    flat += fsi
                     tx += ddx
                 elif ty <= tz:
                     if ty > t_stop:
@@ -299,6 +327,7 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
                     j += sj
                     if j < 1 or j > ny - 2:
                         break
+                    flat += fsj
                     ty += ddy
                 else:
                     if tz > t_stop:
@@ -306,6 +335,7 @@ def cast_rays_grid(origin: np.ndarray, dirs: np.ndarray, grid_origin: np.ndarray
                     k += sk
                     if k < 1 or k > nz - 2:
                         break
+                    flat += fsk
                     tz += ddz
             if not restart:
                 break
@@ -855,6 +885,31 @@ def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     boxes[:, 0] = h
     boxes[:, 2] = w
     spans = np.zeros((P, h, 2), np.int64)
+    if P == 2:  # two persons (the usual case): each pixel's sole holder in one pass
+        for y in range(h):
+            ca, cb = crops[0, y], crops[1, y]
+            sa, sb = single[0, y], single[1, y]
+            fa, la, fb, lb = w, -1, w, -1
+            for x in range(w):
+                a = ca[x] != 0
+                b = cb[x] != 0
+                va = a & (not b)
+                vb = b & (not a)
+                sa[x] = va
+                sb[x] = vb
+                fa = min(fa, x if va else w)
+                la = max(la, x if va else -1)
+                fb = min(fb, x if vb else w)
+                lb = max(lb, x if vb else -1)
+            for k, first, last in ((0, fa, la), (1, fb, lb)):
+                if last >= 0:
+                    boxes[k, 0] = min(boxes[k, 0], y)
+                    boxes[k, 1] = max(boxes[k, 1], y + 1)
+                    boxes[k, 2] = min(boxes[k, 2], first)
+                    boxes[k, 3] = max(boxes[k, 3], last + 1)
+                    spans[k, y, 0] = first
+                    spans[k, y, 1] = last + 1
+        return single, boxes, spans
     cnt = np.empty(w, np.int32)
     for y in range(h):
         for x in range(w):
@@ -900,7 +955,8 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
     coordinates: dist is taken as inf outside it, farther than any finite ``band``).
     The sure test of a row
     goes into a one-row buffer, then the sure pixels' bins are counted, by per-channel
-    tables of ``colour_bin``'s terms."""
+    tables of ``colour_bin``'s terms, into int32 counts by column parity (added to hist
+    at the end: exact)."""
     P = single.shape[0]
     ok = np.empty(single.shape[2], np.bool_)
     lut = np.empty((3, 256), np.int64)
@@ -916,6 +972,9 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
         if r1 <= r0:
             continue
         hk = hist[k]
+        # counts by column parity, added unconditionally (0 or 1): no branch on the sure
+        # test and no chain of loads and stores to one cell when neighbours share a bin
+        loc = np.zeros((2, hk.shape[0]), np.int32)
         for y in range(r0, r1):
             c0, c1 = spans[k, y, 0], spans[k, y, 1]
             n = c1 - c0
@@ -941,9 +1000,10 @@ def sure_hists_rows(image: np.ndarray, y0: int, x0: int, single: np.ndarray,
             row = image[y0 + y]
             xs = x0 + c0
             for x in range(n):
-                if okv[x]:
-                    hk[lut[0, row[xs + x, 0]] + lut[1, row[xs + x, 1]]
-                       + lut[2, row[xs + x, 2]]] += 1.0
+                code = lut[0, row[xs + x, 0]] + lut[1, row[xs + x, 1]] + lut[2, row[xs + x, 2]]
+                loc[x & 1, code] += okv[x]
+        for b in range(hk.shape[0]):
+            hk[b] += loc[0, b] + loc[1, b]
 
 
 @numba.njit(**_JIT)
@@ -1020,3 +1080,270 @@ def pixel_directions(px: np.ndarray, x0: int, y0: int, K: np.ndarray, R: np.ndar
         for c in range(3):
             d[r, c] = x * R[0, c] + y * R[1, c] + R[2, c]
     return d
+
+
+# cv2's 3x3 chamfer steps for DIST_L2 (0.955 along an axis, 1.3693 diagonally) in units
+# of 1e-4 px: exact integers
+CHAMFER_HV = 9550
+CHAMFER_DIAG = 13693
+# the largest integer band for which ``chamfer_windows``' exact distances and cv2's
+# float32 ones compare alike with the band: no sum of the two steps equals such a band,
+# and below it the nearest sum lies farther from the band than float32 rounding moves
+# cv2's sums (up to ~band/0.955 additions): checked for every band up to 65
+CHAMFER_EXACT_BAND = 64
+
+
+@numba.njit(**_JIT)
+def _chamfer_window(single: np.ndarray, r0: int, r1: int, c0: int, c1: int,
+                    dlo: np.ndarray, dhi: np.ndarray, temp: np.ndarray,
+                    out: np.ndarray) -> None:
+    """out[r0:r1, c0:c1] = the 3x3 chamfer distance (``CHAMFER_HV``, ``CHAMFER_DIAG``:
+    exact integers, then * 1e-4 rounded to float32) of each pixel of that window of
+    single [h,w] bool to the nearest set pixel of single, by Borgefors' two raster
+    passes over the domain that is, in window row y, the columns dlo[y] <= x < dhi[y]
+    (window coordinates; [r1-r0] int64 each): pixels off it count as infinitely far,
+    as cv2's border does beyond the window, and take 2^29 * 1e-4 (over 53000) px;
+    temp: an int32 scratch of at least (r1-r0+2) * (c1-c0+2) cells.
+
+    On the whole window (dlo 0, dhi c1-c0) that is cv2's transform of the window. On a
+    smaller domain it is the distance along paths inside it, which is the window's at
+    every pixel p whose nearest set pixel q has an optimal path inside it: Borgefors'
+    passes take an optimal chamfer path that stays in the bounding box of p and q (one
+    kind of step done by one pass, then the other kind by the other pass)."""
+    h, w = r1 - r0, c1 - c0
+    W = w + 2
+    big = np.int32(1 << 29)
+    hv, dg = np.int32(CHAMFER_HV), np.int32(CHAMFER_DIAG)
+    for x in range(W):
+        temp[x] = big
+        temp[(h + 1) * W + x] = big
+    for y in range(h):  # forward: from the row above, then from the left
+        up = temp[y * W:(y + 1) * W]
+        row = temp[(y + 1) * W:(y + 2) * W]
+        for x in range(W):
+            row[x] = big
+        a, b = max(dlo[y], 0), min(dhi[y], w)
+        if a >= b:
+            continue
+        s = single[r0 + y, c0 + a:c0 + b]
+        ur = up[a:b + 2]
+        rr = row[a + 1:b + 1]
+        for x in range(b - a):
+            t = min(ur[x] + dg, ur[x + 1] + hv, ur[x + 2] + dg)
+            rr[x] = 0 if s[x] else t
+        run = big  # the running value in a register: no store-to-load chain
+        for x in range(b - a):
+            run = min(rr[x], run + hv)
+            rr[x] = run
+    for y in range(h - 1, -1, -1):  # backward: from the row below, then from the right
+        row = temp[(y + 1) * W:(y + 2) * W]
+        a, b = max(dlo[y], 0), min(dhi[y], w)
+        if a < b:
+            dr = temp[(y + 2) * W + a:(y + 2) * W + b + 2]
+            rr = row[a + 1:b + 1]
+            for x in range(b - a):
+                rr[x] = min(rr[x], dr[x] + dg, dr[x + 1] + hv, dr[x + 2] + dg)
+            run = big
+            for x in range(b - a - 1, -1, -1):
+                run = min(rr[x], run + hv)
+                rr[x] = run
+        o = out[r0 + y, c0:c1]
+        for x in range(w):
+            # x * 1e-4 is monotone and gives an integer band exactly: the comparisons
+            # with it are the integers'
+            o[x] = np.float32(row[x + 1] * 1e-4)
+
+
+@numba.njit(**_JIT)
+def _near_rows(spans: np.ndarray, k: int, reach: int, r0: int, r1: int, lo: np.ndarray,
+               hi: np.ndarray) -> None:
+    """lo, hi [r1-r0] int64 (lo > hi: none), per crop row r0 <= y < r1: columns that hold
+    every pixel within ``reach`` (in each axis) of person k's own pixels, from their rows'
+    spans [P,h,2] (``owners_rows``): the least span start less ``reach`` and the largest
+    span end plus ``reach`` over (at least) rows y - reach .. y + reach, by running
+    extremes over blocks of 2 reach + 1 rows, forwards and backwards (van Herk /
+    Gil-Werman; near the crop's first and last rows the rows taken may be more: a wider
+    domain, as good for ``chamfer_windows``)."""
+    h = spans.shape[1]
+    none = 1 << 40
+    a0, a1 = max(r0 - reach, 0), min(r1 + reach, h)  # the rows read
+    n = a1 - a0
+    L = 2 * reach + 1
+    s0 = np.empty(n, np.int64)
+    s1 = np.empty(n, np.int64)
+    for y in range(n):
+        c0, c1 = spans[k, a0 + y, 0], spans[k, a0 + y, 1]
+        s0[y] = c0 if c1 > c0 else none
+        s1[y] = c1 if c1 > c0 else -none
+    f0 = np.empty(n, np.int64)  # extremes from each block's start to y
+    f1 = np.empty(n, np.int64)
+    b0 = np.empty(n, np.int64)  # extremes from y to its block's end
+    b1 = np.empty(n, np.int64)
+    for y in range(n):
+        if y % L == 0:
+            f0[y], f1[y] = s0[y], s1[y]
+        else:
+            f0[y], f1[y] = min(f0[y - 1], s0[y]), max(f1[y - 1], s1[y])
+    for y in range(n - 1, -1, -1):
+        if y == n - 1 or (y + 1) % L == 0:
+            b0[y], b1[y] = s0[y], s1[y]
+        else:
+            b0[y], b1[y] = min(b0[y + 1], s0[y]), max(b1[y + 1], s1[y])
+    for y in range(r0, r1):
+        u, v = max(y - reach, 0) - a0, min(y + reach, h - 1) - a0  # rows u..v
+        # u..v spans at most two blocks: the end of u's and the start of v's
+        lo[y - r0] = min(b0[u], f0[v]) - reach
+        hi[y - r0] = max(b1[u], f1[v]) + reach
+
+
+@numba.njit(**_JIT)
+def chamfer_windows(single: np.ndarray, own: np.ndarray, spans: np.ndarray,
+                    has: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
+    """``Visible._distances`` with the chamfer distance of ``_chamfer_window`` in place of
+    cv2's: dist [P,h,w] float32 (written only inside each person's window) and windows
+    [P,4] int64 (r0, r1, c0, c1; all 0 = none), for single [P,h,w] bool, own [P,4] the
+    own-pixel boxes and spans [P,h,2] the rows' own-pixel spans (``owners_rows``), has
+    [P] bool and ``reach`` (pixels, > band_px / 0.955).
+
+    The distances are cv2's (``DIST_L2``, mask 3) up to float32 rounding of cv2's sums
+    wherever they are read, i.e. at a pixel of another person (``sure_hists_rows``,
+    ``refine_band_win``), and there compared with an integer band up to
+    ``CHAMFER_EXACT_BAND`` they give the same answers. Person k's transform runs only
+    over the window's pixels within ``reach`` of both k's own pixels and another
+    person's, row by row (``_near_rows``; elsewhere in the window it is over the band):
+    where k's distance at another's pixel p is at most the band, p's nearest pixel q of
+    k lies within ``reach`` of p, and so does the bounding box of p and q, in which an
+    optimal path runs (``_chamfer_window``); beyond, the distance stays over the band."""
+    P, h, w = single.shape
+    dist = np.empty((P, h, w), np.float32)
+    windows = np.zeros((P, 4), np.int64)
+    temp = np.empty(0, np.int32)
+    for k in range(P):
+        if not has[k]:
+            continue
+        lo0, hi0, lo1, hi1 = h, -1, w, -1  # hull of the others' boxes
+        rest = False
+        for j in range(P):
+            if j != k and has[j]:
+                rest = True
+                lo0, hi0 = min(lo0, own[j, 0]), max(hi0, own[j, 1])
+                lo1, hi1 = min(lo1, own[j, 2]), max(hi1, own[j, 3])
+        if not rest:
+            continue
+        r0 = max(max(own[k, 0] - reach, lo0) - reach, 0)
+        r1 = min(min(own[k, 1] + reach, hi0) + reach, h)
+        c0 = max(max(own[k, 2] - reach, lo1) - reach, 0)
+        c1 = min(min(own[k, 3] + reach, hi1) + reach, w)
+        if r0 >= r1 or c0 >= c1:
+            continue
+        need = (r1 - r0 + 2) * (c1 - c0 + 2)
+        if temp.shape[0] < need:
+            temp = np.empty(need, np.int32)
+        # the domain: near k's pixels and near another person's, in window columns
+        dlo = np.empty(r1 - r0, np.int64)
+        dhi = np.empty(r1 - r0, np.int64)
+        _near_rows(spans, k, reach, r0, r1, dlo, dhi)
+        olo = np.full(r1 - r0, 1 << 40, np.int64)
+        ohi = np.full(r1 - r0, -(1 << 40), np.int64)
+        jlo = np.empty(r1 - r0, np.int64)
+        jhi = np.empty(r1 - r0, np.int64)
+        for j in range(P):
+            if j != k and has[j]:
+                _near_rows(spans, j, reach, r0, r1, jlo, jhi)
+                for y in range(r1 - r0):
+                    olo[y] = min(olo[y], jlo[y])
+                    ohi[y] = max(ohi[y], jhi[y])
+        for y in range(r1 - r0):
+            dlo[y] = max(dlo[y], olo[y]) - c0
+            dhi[y] = min(dhi[y], ohi[y]) - c0
+        _chamfer_window(single[k], r0, r1, c0, c1, dlo, dhi, temp, dist[k])
+        windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3] = r0, r1, c0, c1
+    return dist, windows
+
+
+@numba.njit(**_JIT)
+def fill_sources(crops: np.ndarray, miss: np.ndarray, pad: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The inputs of ``Visible._fill``'s distance transforms: the box (r0, r1, c0, c1)
+    [4] int64 of the missed pixels miss [K,2] (x, y; K >= 1) grown by ``pad`` and
+    clipped to the crop, and src [P,r1-r0,c1-c0] uint8 = 1 - crops [P,h,w] there (0 at
+    each person's hits)."""
+    P, h, w = crops.shape
+    r0, r1, c0, c1 = h, -1, w, -1
+    for i in range(miss.shape[0]):
+        r0, r1 = min(r0, miss[i, 1]), max(r1, miss[i, 1])
+        c0, c1 = min(c0, miss[i, 0]), max(c1, miss[i, 0])
+    box = np.empty(4, np.int64)
+    box[0], box[1] = max(r0 - pad, 0), min(r1 + pad + 1, h)
+    box[2], box[3] = max(c0 - pad, 0), min(c1 + pad + 1, w)
+    src = np.empty((P, box[1] - box[0], box[3] - box[2]), np.uint8)
+    for k in range(P):
+        for y in range(box[1] - box[0]):
+            s = src[k, y]
+            c = crops[k, box[0] + y, box[2]:box[3]]
+            for x in range(s.shape[0]):
+                s[x] = 1 - c[x]
+    return box, src
+
+
+@numba.njit(**_JIT)
+def fill_apply(crops: np.ndarray, miss: np.ndarray, box: np.ndarray, dist: np.ndarray,
+               fill_px: float) -> None:
+    """The end of ``Visible._fill``: each missed pixel miss [K,2] (x, y) whose nearest
+    hit lies within ``fill_px`` (dist [P,r1-r0,c1-c0] float32: each person's distance
+    transform over ``fill_sources``' box) goes to every person at that least distance
+    (crops [P,h,w] uint8 set to 1). The reference's comparisons, pixel by pixel."""
+    P = crops.shape[0]
+    r0, c0 = box[0], box[2]
+    for i in range(miss.shape[0]):
+        x, y = miss[i, 0], miss[i, 1]
+        best = dist[0, y - r0, x - c0]
+        for k in range(1, P):
+            best = min(best, dist[k, y - r0, x - c0])
+        if best <= fill_px:
+            for k in range(P):
+                if dist[k, y - r0, x - c0] <= best:
+                    crops[k, y, x] = 1
+
+
+@numba.njit(**_JIT)
+def view_crop(centers: np.ndarray, labels: np.ndarray, secondary: np.ndarray,
+              persons: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
+              dist: np.ndarray, width: int, height: int, pad: int,
+              silhouettes: np.ndarray, v: int, use_silhouettes: bool
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The start of a view of ``Visible._view_compiled`` in one call: ``person_boxes``,
+    the crop (x0, y0, x1, y1) spanning the boxes of the persons in view, their boxes in
+    crop coordinates, and ``crop_labels_rows`` on a contiguous copy of view v's
+    silhouette crop (silhouettes [N,H,W] bool, read only with ``use_silhouettes``).
+
+    Returns box [4] int64 (x0, y0, x1, y1; x1 = -1 when nobody is in view, the rest then
+    empty), crops, px and miss of ``crop_labels_rows``, and a zero ambiguous map [h,w]
+    int16."""
+    boxes = person_boxes(centers, labels, secondary, persons, R, t, K, dist, width,
+                         height, pad)
+    P = persons.shape[0]
+    box = np.full(4, -1, np.int64)
+    x0, y0, x1, y1 = width, height, -1, -1
+    for k in range(P):
+        if boxes[k, 2] >= 0:
+            x0, y0 = min(x0, boxes[k, 0]), min(y0, boxes[k, 1])
+            x1, y1 = max(x1, boxes[k, 2]), max(y1, boxes[k, 3])
+    if x1 < 0:
+        return (box, np.zeros((P, 0, 0), np.uint8), np.zeros((0, 2), np.int64),
+                np.zeros((0, 2), np.int64), np.zeros((0, 0), np.int16))
+    box[0], box[1], box[2], box[3] = x0, y0, x1, y1
+    local = np.full((P, 4), -1, np.int64)
+    for k in range(P):
+        if boxes[k, 2] >= 0:
+            local[k, 0], local[k, 1] = boxes[k, 0] - x0, boxes[k, 1] - y0
+            local[k, 2], local[k, 3] = boxes[k, 2] - x0, boxes[k, 3] - y0
+    inside = np.zeros((y1 - y0, x1 - x0), np.bool_)
+    if use_silhouettes:
+        for y in range(y1 - y0):
+            dst = inside[y]
+            src = silhouettes[v, y0 + y, x0:x1]
+            for x in range(x1 - x0):
+                dst[x] = src[x]
+    crops, px, miss = crop_labels_rows(inside, use_silhouettes, local, persons)
+    return box, crops, px, miss, np.zeros((y1 - y0, x1 - x0), np.int16)

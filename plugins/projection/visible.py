@@ -30,6 +30,9 @@ from framework.registry import hookimpl
 from framework.stages import FrameResult, ProjectionStage, SequenceInfo
 from plugins.projection import kernels as kern
 
+# ``kern.view_crop``'s silhouettes argument when there are none (not read)
+_NO_SILHOUETTES = np.zeros((1, 1, 1), dtype=bool)
+
 # (axis, side) of the six faces of a voxel; each face's four corners as offsets on the
 # voxel-corner lattice, in order around the face
 _FACES: tuple[tuple[int, int, np.ndarray], ...] = tuple(
@@ -359,14 +362,24 @@ class Visible(ProjectionStage):
                  kern.label_boxes(local, segmentation.labels, pers),
                  volume.origin + (lo - 1) * volume.voxel_size,
                  float(volume.voxel_size))
-        jobs = [(v, scene, silhouettes, refine) for v in range(n)]
+        colour = refine and len(persons) > 1
+
+        def view(v: int) -> tuple | None:
+            # a view's rays and fill, then (while its crops are in cache) its share of
+            # the colour histograms (``_colours_compiled``)
+            d = self._view_compiled(v, scene, silhouettes, refine)
+            if d is None:
+                return None
+            return d, (self._colours_compiled(d, images, persons) if colour else None)
+
         t1 = time.perf_counter()
-        done = [d for d in self._map(lambda a: self._view_compiled(*a), jobs) if d is not None]
+        both = [dc for dc in self._map(view, list(range(n))) if dc is not None]
+        done = [d for d, _ in both]
         t2 = t3 = time.perf_counter()
-        if refine and len(persons) > 1:
+        if colour:
             # histograms pooled over all views (sums of counts: exact in any order), then
-            # each view's graph cut; both per view, on ``threads`` threads
-            colours = self._map(lambda d: self._colours_compiled(d, images, persons), done)
+            # each view's graph cut on ``threads`` threads
+            colours = [c for _, c in both]
             hist = 1.0 + sum(h for h, _ in colours)
             nll = -np.log(hist / hist.sum(axis=1, keepdims=True))
             cuts = [(d, c) for d, (_, c) in zip(done, colours, strict=True) if d[3] and c]
@@ -380,7 +393,8 @@ class Visible(ProjectionStage):
             for k, p in enumerate(persons):
                 out[p][v, y0:y1, x0:x1] = crops[k].view(np.bool_)  # 0/1 only: no copy
         t5 = time.perf_counter()
-        # ms per step (wall clock: the views' steps run on ``threads`` threads)
+        # ms per step (wall clock: the views' steps run on ``threads`` threads; "rays"
+        # includes each view's colour histograms, "colours" is their pooling)
         self.timings = {"setup": (t1 - t0) * 1e3, "rays": (t2 - t1) * 1e3,
                         "colours": (t3 - t2) * 1e3, "cut": (t4 - t3) * 1e3,
                         "write": (t5 - t4) * 1e3}
@@ -406,21 +420,16 @@ class Visible(ProjectionStage):
         the fill; None when nobody is in view."""
         centers, labels, secondary, pers, rows, fgrid, boxes3d, grid_origin, size = scene
         cam = self.rig[v]
-        boxes = kern.person_boxes(centers, labels, secondary, pers, cam.R, cam.t, cam.K,
-                                  cam.dist, cam.width, cam.height, 2)
-        inview = boxes[:, 2] >= 0
-        if not inview.any():
+        # the persons' boxes, the crop spanning them, its wholesale labels and the pixels
+        # to cast (``kern.view_crop``: the silhouette crop copied contiguous, so that the
+        # row kernel's byte loops vectorise); amb: the person crossed behind the first
+        box, crops, px, miss, amb = kern.view_crop(
+            centers, labels, secondary, pers, cam.R, cam.t, cam.K, cam.dist, cam.width,
+            cam.height, 2, _NO_SILHOUETTES if silhouettes is None else silhouettes, v,
+            silhouettes is not None)
+        if box[2] < 0:
             return None
-        x0, y0 = boxes[inview, :2].min(axis=0)
-        x1, y1 = boxes[inview, 2:].max(axis=0)
-        local = boxes - (x0, y0, x0, y0)
-        local[~inview] = -1
-        # contiguous, so that the row kernel's byte loops vectorise (a crop of the
-        # [N,H,W] silhouettes has rows of unknown stride to numba)
-        inside = (np.zeros((y1 - y0, x1 - x0), bool) if silhouettes is None
-                  else np.ascontiguousarray(silhouettes[v, y0:y1, x0:x1]))
-        crops, px, miss = kern.crop_labels_rows(inside, silhouettes is not None, local, pers)
-        amb = np.zeros(inside.shape, dtype=np.int16)  # person crossed behind the first
+        x0, y0, x1, y1 = box.tolist()
         if len(px):
             dirs = self._directions_crop(v, px, x0, y0)
             prim, sec, crossed = kern.cast_rays_grid(
@@ -433,10 +442,19 @@ class Visible(ProjectionStage):
             behind = np.unique(crossed[crossed > 0])
         else:
             behind = np.zeros(0, np.int16)
-        if silhouettes is not None and self.fill_px > 0:
-            self._fill(dict(zip(pers.tolist(), crops, strict=True)), miss,
-                       tuple(pers.tolist()))
+        if silhouettes is not None and self.fill_px > 0 and len(miss):
+            self._fill_compiled(crops, miss)
         return v, (x0, y0, x1, y1), crops, len(px) > 0, amb, behind
+
+    def _fill_compiled(self, crops: np.ndarray, miss: np.ndarray) -> None:
+        """``_fill`` on stacked crops [P,h,w] uint8 (miss [K,2], K >= 1): the same box,
+        the same cv2 distance transforms (written into one [P,...] array), the same
+        comparisons (``kern.fill_sources``, ``kern.fill_apply``)."""
+        box, src = kern.fill_sources(crops, miss, int(np.ceil(self.fill_px)) + 1)
+        dist = np.empty(src.shape, np.float32)
+        for k in range(len(src)):
+            cv2.distanceTransform(src[k], cv2.DIST_L2, 3, dst=dist[k])
+        kern.fill_apply(crops, miss, box, dist, self.fill_px)
 
     def _colours_compiled(self, view: tuple, images: np.ndarray, persons: tuple[int, ...]
                           ) -> tuple[np.ndarray, tuple | None]:
@@ -458,13 +476,13 @@ class Visible(ProjectionStage):
                 kern.colour_hist(img[r0:r1, c0:c1], single[k, r0:r1, c0:c1], self.bins,
                                  hist[k])
             return hist, None
-        dist, windows = self._distances(single, own, has)
+        dist, windows = self._distances(single, own, has, spans)
         kern.sure_hists_rows(images[v], int(y0), int(x0), single, amb, dist, windows, has,
                              own, spans, float(self.band_px), self.bins, hist)
         return hist, (single, dist, tuple(present + behind), own, windows)
 
-    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+    def _distances(self, single: np.ndarray, own: np.ndarray, has: np.ndarray,
+                   spans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """dist [P,h,w] float32: per person, cv2's 3x3 chamfer distance to its own pixels
         (``single[k]``), computed only in the window where another person's pixels lie near
         that person's (inf elsewhere, where it is left unwritten: no reader reads it
@@ -485,6 +503,10 @@ class Visible(ProjectionStage):
         """
         P, h, w = single.shape
         reach = int(self.band_px / 0.955) + 2
+        if self.band_px <= kern.CHAMFER_EXACT_BAND:
+            # the same windows, cv2's chamfer in exact integers in one kernel: the same
+            # comparisons with band_px (``kern.chamfer_windows``)
+            return kern.chamfer_windows(single, own, spans, has, reach)
         boxes = own.tolist()  # (r0, r1, c0, c1) of each person's own pixels
         # read only inside the windows (``kern.sure_hists_rows``,
         # ``kern.refine_band_win``): outside, inf, left unwritten
