@@ -19,15 +19,17 @@ small numpy operations (the numpy path is bound by per-call overhead on ~100 par
   particle, resampling with :func:`mt_first_double`, the systematic offset without
   reseeding a RandomState), so that the Python between the kernels is a few draws a round
   (``ParticleFilterPose._search_fused``; other terms keep the per-step calls);
-* :func:`signed_distance`: the person's distance field (exact EDT in int32: a sweep along
-  z, vectorised minima along y and x) in one call; :func:`joint_frames`: one pose's joint
+* :func:`signed_distance`: the person's distance field (exact EDT in int16 where the box's
+  squared distances fit, else int32: a sweep along z, vectorised minima along y and x) in
+  one call; :func:`joint_frames`: one pose's joint
   frames (IK, sides).
 
 Not compiled: ``limb_ik`` (its 3x3 products go through BLAS, whose summation order a
 kernel cannot promise to match) and the Hough head refinement (OpenCV). The amodal masks
-the head refinement reads are computed only in its windows (``AmodalWindows`` and the
-``disc_window`` / ``view_pixels`` kernels of ``plugins.projection``; the voxel projection
-stays numpy, whose matrix product a kernel cannot match bit for bit either).
+the head refinement reads are computed only in its windows (``AmodalWindows``, the
+``rotated_view_pixels`` kernel of ``plugins.projection`` and :func:`amodal_window` here,
+the dilation by shifted row ORs; :func:`voxel_centers` the volume's centres; the voxel
+rotation stays numpy, whose matrix product a kernel cannot match bit for bit either).
 
 Bit-identity: the elementary operations (and the summation order of numpy's reductions,
 :func:`pairwise_sum`) are the numpy path's, and numba is used without ``fastmath``, so the
@@ -386,6 +388,131 @@ def _envelope_pass(g: np.ndarray, out: np.ndarray) -> None:
 
 @numba.njit(**_JIT)
 def signed_distance(occ: np.ndarray, voxel: float) -> np.ndarray:
+    """``DistanceField.from_indices``' field of an occupancy box ``occ`` [X,Y,Z] bool
+    (float32 metres, negative inside; see :func:`_signed_distance32`), bit for bit.
+
+    Boxes whose squared distances (and the passes' sums) fit int16, with x and y no
+    longer than ``_DIRECT_MAX`` (a person's box: ~30 x 22 x 64 cells), take
+    :func:`_signed_distance16`: the same exact integers in half the bytes (16 SIMD lanes
+    instead of 8) and the y pass over whole [ny, nx * nz] planes rather than one short
+    [ny, nz] plane per x (~2.5x faster); the others the int32 kernel."""
+    nx, ny, nz = occ.shape
+    # the largest squared distance, the "no surface cell" value above it, and the largest
+    # sum a pass forms from it: all must fit int16
+    far = (nx - 1) ** 2 + (ny - 1) ** 2 + (nz - 1) ** 2
+    if nx <= _DIRECT_MAX and ny <= _DIRECT_MAX and far + 1 + max(nx - 1, ny - 1) ** 2 \
+            <= 32767 and nz >= 1:
+        return _signed_distance16(occ, voxel, np.int16(far + 1))
+    return _signed_distance32(occ, voxel)
+
+
+@numba.njit(**_JIT)
+def _signed_distance16(occ: np.ndarray, voxel: float, none: np.int16) -> np.ndarray:
+    """:func:`_signed_distance32` in int16 (``none``: the value of "no surface cell on
+    this line / plane", above every real squared distance; the caller checks that the
+    passes' sums fit): the surface cells and the z sweeps per (x, y) line, written
+    transposed as g [ny, nx, nz] so that the y pass is one direct minimum over
+    [ny, nx * nz]; its result transposed back to [nx, ny, nz] for the x pass over
+    [nx, ny * nz]. Only exact integers until the root: the same field, bit for bit.
+    Sentinel sums (``none`` + a square) only ever lose a minimum to a real distance,
+    and every cell has one (``occ`` holds an occupied cell, so a surface cell)."""
+    nx, ny, nz = occ.shape
+    o8 = np.ascontiguousarray(occ).view(np.uint8)
+    line = np.empty(nz, np.uint8)
+    g = np.empty((ny, nx, nz), np.int16)
+    # rows of the passes' inputs holding a real (not ``none``) value: the others are
+    # skipped as candidates (their sums are >= none: they cannot win a minimum)
+    yreal = np.zeros(ny, np.bool_)
+    xreal = np.zeros(nx, np.bool_)
+    big = nx + ny + nz + 1
+    for x in range(nx):
+        for y in range(ny):
+            o = o8[x, y]
+            gl = g[y, x]
+            hit = np.uint8(0)
+            if x == 0 or x == nx - 1 or y == 0 or y == ny - 1 or nz < 3:
+                for zz in range(nz):
+                    line[zz] = o[zz]
+                    hit |= o[zz]
+            else:
+                a, b, c, e = o8[x - 1, y], o8[x + 1, y], o8[x, y - 1], o8[x, y + 1]
+                line[0], line[nz - 1] = o[0], o[nz - 1]
+                hit = o[0] | o[nz - 1]
+                for zz in range(1, nz - 1):
+                    inner = o[zz - 1] & o[zz + 1] & a[zz] & b[zz] & c[zz] & e[zz]
+                    sv = o[zz] & (inner ^ np.uint8(1))
+                    line[zz] = sv
+                    hit |= sv
+            if hit == 0:  # no surface cell on the line (most of a box): all ``none``
+                for zz in range(nz):
+                    gl[zz] = none
+                continue
+            yreal[y] = True
+            xreal[x] = True
+            d = big
+            for zz in range(nz):  # forward: the distance to the last surface cell
+                d = 0 if line[zz] else min(d + 1, big)
+                gl[zz] = d
+            d = big
+            for zz in range(nz - 1, -1, -1):  # backward, and squared
+                d = min(np.int64(gl[zz]), min(d + 1, big))
+                gl[zz] = none if d >= big else np.int16(d * d)
+    h = np.empty((ny, nx, nz), np.int16)
+    _min_pass16(g.reshape(ny, nx * nz), h.reshape(ny, nx * nz), yreal)
+    t = np.empty((nx, ny, nz), np.int16)
+    for y in range(ny):
+        for x in range(nx):
+            src, dst = h[y, x], t[x, y]
+            for zz in range(nz):
+                dst[zz] = src[zz]
+    f = g.reshape(nx, ny, nz)  # g is free: the x pass' output
+    # an x row holds a real value after the y pass iff it held one before (a real value
+    # spreads along y only)
+    _min_pass16(t.reshape(nx, ny * nz), f.reshape(nx, ny * nz), xreal)
+    res = np.empty((nx, ny, nz), dtype=np.float32)
+    for x in range(nx):
+        for y in range(ny):
+            o = occ[x, y]
+            gl = f[x, y]
+            r = res[x, y]
+            for zz in range(nz):
+                d = math.sqrt(np.float64(gl[zz]))
+                if o[zz]:
+                    r[zz] = np.float32(-(d + 0.5) * voxel)
+                else:
+                    r[zz] = np.float32((d - 0.5) * voxel)
+    return res
+
+
+@numba.njit(**_JIT)
+def _min_pass16(g: np.ndarray, out: np.ndarray, real: np.ndarray) -> None:
+    """:func:`_min_pass` in int16 (16 lanes; the caller guarantees the sums fit), over
+    the candidate rows ``p`` with ``real[p]`` only (rows of sentinels are left out: the
+    sums they form are sentinels, which lose every minimum to a real value; at least one
+    row must be real)."""
+    n, m = g.shape
+    first = 0
+    while not real[first]:
+        first += 1
+    for q in range(n):
+        o = out[q]
+        g0 = g[first]
+        d0 = np.int16((q - first) * (q - first))
+        for j in range(m):
+            o[j] = g0[j] + d0
+        for p in range(first + 1, n):
+            if not real[p]:
+                continue
+            gp = g[p]
+            d = np.int16((q - p) * (q - p))
+            for j in range(m):
+                c = np.int16(gp[j] + d)
+                oj = o[j]
+                o[j] = c if c < oj else oj
+
+
+@numba.njit(**_JIT)
+def _signed_distance32(occ: np.ndarray, voxel: float) -> np.ndarray:
     """``DistanceField.from_indices``' field of an occupancy box ``occ`` [X,Y,Z] bool:
     float32 metres, negative inside; the exact Euclidean distance (cells) of every cell to
     the nearest surface voxel (occupied with an empty or out-of-box 6-neighbour), then
@@ -487,6 +614,21 @@ def person_voxels(indices: np.ndarray, sel: np.ndarray, origin: np.ndarray, voxe
 
 
 @numba.njit(**_JIT)
+def voxel_centers(indices: np.ndarray, origin: np.ndarray, voxel: float) -> np.ndarray:
+    """``VoxelVolume.centers``: ``origin + (indices + 0.5) * voxel`` [M,3] float64 for
+    ``indices`` [M,3] (the same IEEE operations in the same order as numpy's broadcast
+    expression, whose inner loop of 3 is slow; as :func:`person_voxels`)."""
+    n = indices.shape[0]
+    out = np.empty((n, 3))
+    o0, o1, o2 = origin[0], origin[1], origin[2]
+    for m in range(n):
+        out[m, 0] = o0 + (np.float64(indices[m, 0]) + 0.5) * voxel
+        out[m, 1] = o1 + (np.float64(indices[m, 1]) + 0.5) * voxel
+        out[m, 2] = o2 + (np.float64(indices[m, 2]) + 0.5) * voxel
+    return out
+
+
+@numba.njit(**_JIT)
 def occupancy_box(indices: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray]:
     """(lo [3] int64, occ bool [X,Y,Z]): the box of the voxels ``indices`` [M,3] (M >= 1)
     grown by ``margin`` empty cells per side (lo its first cell) and their occupancy,
@@ -507,6 +649,98 @@ def occupancy_box(indices: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndar
     for m in range(indices.shape[0]):
         occ[indices[m, 0] - lo[0], indices[m, 1] - lo[1], indices[m, 2] - lo[2]] = True
     return lo, occ
+
+
+@numba.njit(**_JIT)
+def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: int,
+                  h: int, w: int, disc: np.ndarray, sil: np.ndarray, clip: bool
+                  ) -> np.ndarray:
+    """bool [h,w]: the window at (y0, x0) of one person's amodal mask in one view, as
+    ``plugins.projection.kernels.disc_window`` (same arguments, the same pixels: the
+    ``cv2.dilate`` by ``disc`` of the person's voxel pixels, clipped to ``sil``), by
+    shifted ORs of byte rows instead of a stamp per voxel: the voxel pixels that can
+    reach the window are marked in a bitmap ``S`` of the window grown by the disc radius,
+    then ``dst[q] |= S[q + o]`` for every element offset ``o`` (OpenCV's dilation:
+    ``dst(q) = max_o src(q + o - anchor)``), whole window rows at a time (contiguous
+    byte loops starting at 0, which LLVM vectorises), rows of ``S`` with no pixel
+    skipped. Boolean ORs only: no rounding anywhere.
+
+    Args:
+        px: [M,2] int64 (x, y) rounded voxel pixels (0 off the image).
+        ok: [M] bool, the voxels in the image (the others are skipped).
+        mine: [K] int64 rows of the person's voxels.
+        disc: [2r+1,2r+1] uint8 structuring element (centre anchor).
+        sil: [h,w] bool silhouette window (read only with ``clip``).
+    """
+    n = disc.shape[0]
+    r = n // 2
+    gh, gw = h + 2 * r, w + 2 * r
+    S = np.zeros((gh, gw), np.uint8)
+    rows = np.zeros(gh, np.bool_)  # rows of S holding a pixel
+    for i in range(mine.shape[0]):
+        m = mine[i]
+        if not ok[m]:
+            continue
+        x, y = px[m, 0] - (x0 - r), px[m, 1] - (y0 - r)
+        if x < 0 or x >= gw or y < 0 or y >= gh:
+            continue
+        S[y, x] = 1
+        rows[y] = True
+    # the element's distinct rows (an ellipse has r + 1): each row's horizontal OR
+    # H[k][y, x] = OR_{ox in row k} S[y, x + ox] once, then dst[qy] |= H[k(oy)][qy + oy]
+    kind = np.full(n, -1, np.int64)
+    nk = 0
+    for oy in range(n):
+        for prev in range(oy):
+            same = True
+            for ox in range(n):
+                if (disc[oy, ox] != 0) != (disc[prev, ox] != 0):
+                    same = False
+                    break
+            if same:
+                kind[oy] = kind[prev]
+                break
+        if kind[oy] < 0:
+            kind[oy] = nk
+            nk += 1
+    H = np.zeros((nk, gh, w), np.uint8)
+    done = np.zeros(nk, np.bool_)
+    for oy in range(n):
+        k = kind[oy]
+        if done[k]:
+            continue
+        done[k] = True
+        for ox in range(n):
+            if disc[oy, ox] == 0:
+                continue
+            for y in range(gh):
+                if rows[y]:
+                    _or_row(H[k, y], S[y, ox:ox + w], w)
+    acc = np.zeros((h, w), np.uint8)
+    for oy in range(n):
+        k = kind[oy]
+        for qy in range(h):
+            if rows[qy + oy]:
+                _or_row(acc[qy], H[k, qy + oy], w)
+    out = np.empty((h, w), np.bool_)
+    for qy in range(h):
+        if clip:
+            _mask_row(out[qy], acc[qy], sil[qy], w)
+        else:
+            _mask_row(out[qy], acc[qy], acc[qy], w)
+    return out
+
+
+@numba.njit(**_JIT, inline="always")
+def _or_row(dst: np.ndarray, src: np.ndarray, w: int) -> None:
+    for x in range(w):
+        dst[x] |= src[x]
+
+
+@numba.njit(**_JIT, inline="always")
+def _mask_row(dst: np.ndarray, a: np.ndarray, b: np.ndarray, w: int) -> None:
+    for x in range(w):
+        dst[x] = (a[x] != 0) & b[x]
 
 
 # ----------------------------------------------------------------------- group costs
@@ -885,6 +1119,11 @@ def warm_up() -> None:
     occ = np.zeros((3, 3, 3), np.bool_)
     occ[1, 1, 1] = True
     signed_distance(occ, 0.1)
+    _signed_distance32(occ, 0.1)
+    pix = np.zeros((1, 2), np.int64)
+    amodal_window(pix, np.ones(1, np.bool_), np.zeros(1, np.int64), 0, 0, 2, 2,
+                  np.ones((3, 3), np.uint8), np.ones((2, 2), np.bool_), True)
+    voxel_centers(np.zeros((1, 3), np.int32), np.zeros(3), 0.1)
     ind = np.zeros((1, 3), np.int32)
     occupancy_box(ind, 3)
     person_voxels(ind, np.ones(1, np.bool_), np.zeros(3), 0.1)

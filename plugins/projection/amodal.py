@@ -18,6 +18,8 @@ from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, ProjectionStage
 
+_NO_SIL = np.zeros((0, 0), bool)  # the window kernels' "no silhouette" argument
+
 
 @lru_cache(maxsize=64)
 def _disc(radius: int) -> np.ndarray:
@@ -91,7 +93,7 @@ class AmodalWindows:
     def __init__(self, rig: CameraRig, volume: VoxelVolume, segmentation: Segmentation,
                  silhouettes: np.ndarray | None = None, compiled: bool = True) -> None:
         self.rig, self.volume, self.silhouettes = rig, volume, silhouettes
-        self.compiled = compiled  # the window by kernels.disc_window, else by cv2.dilate
+        self.compiled = compiled  # the window by a kernel, else by cv2.dilate
         n = len(rig)
         self.shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
         self.persons = tuple(segmentation.persons)
@@ -107,7 +109,13 @@ class AmodalWindows:
         if v in self._views:
             return self._views[v]
         if self._centers is None:
-            self._centers = self.volume.centers
+            if self.compiled:  # ``volume.centers`` by a kernel (the same values)
+                from plugins.pose.kernels import voxel_centers
+
+                self._centers = voxel_centers(self.volume.indices, self.volume.origin,
+                                              float(self.volume.voxel_size))
+            else:
+                self._centers = self.volume.centers
         cam = self.rig[v]
         if self.compiled:
             from plugins.projection.kernels import rotated_view_pixels
@@ -146,13 +154,16 @@ class AmodalWindows:
         px, ok, r = view
         sil = None if self.silhouettes is None else self.silhouettes[v, y0:y1, x0:x1]
         if self.compiled:
-            from plugins.projection.kernels import disc_window
+            # the dilation by shifted row ORs (``plugins.pose.kernels.amodal_window``: the
+            # same pixels as ``plugins.projection.kernels.disc_window``, in ~40 % of its
+            # time on the head windows)
+            from plugins.pose.kernels import amodal_window
 
             mine = self._rows.get(person)
             if mine is None:  # once per person, shared by the views
                 mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
-            return disc_window(px, ok, mine, y0, x0, h, w, _disc(r),
-                               np.zeros((0, 0), bool) if sil is None else sil, sil is not None)
+            return amodal_window(px, ok, mine, y0, x0, h, w, _disc(r),
+                                 _NO_SIL if sil is None else sil, sil is not None)
         out = np.zeros((h, w), dtype=bool)
         q = px[self._segmentation.members(person) & ok]
         # a pixel takes the disc of every voxel pixel within r of it (cv2.dilate is local:
