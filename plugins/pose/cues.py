@@ -28,7 +28,7 @@ import numpy as np
 
 from framework.data import PARTS, Blob3D, VoxelVolume, index_box
 from framework.errors import ConfigError, DataError
-from framework.geometry import CameraRig
+from framework.geometry import CameraRig, camera_pixels
 from framework.skeleton import CAPSULE_NAMES, SkeletonShape
 from framework.stages import FrameResult
 from plugins.projection.amodal import AmodalWindows
@@ -418,6 +418,55 @@ MaskCrop = Callable[[int, slice, slice], np.ndarray]
 person's masks (e.g. ``AmodalWindows.crop`` bound to the person)."""
 
 
+class _RigTables:
+    """What the head refinement reads of a rig, stacked or computed once instead of once
+    per call: ``CameraRig.project_with_depth``'s stacked R^T, t, K, dist (the same arrays,
+    so the same products), and per camera its centre (``Camera.center``), mean focal
+    length and matrices. Valid while the rig holds the same camera objects with the same
+    matrix objects (:func:`_rig_tables` checks by identity)."""
+
+    def __init__(self, rig: CameraRig) -> None:
+        self.rig = rig
+        cams = list(rig.cameras)
+        self.key = [(c, c.K, c.dist, c.R, c.t) for c in cams]
+        R = np.stack([c.R for c in cams])
+        t = np.stack([c.t for c in cams])
+        self.Rt, self.t = R.transpose(0, 2, 1), t[:, None]
+        self.K = np.stack([c.K for c in cams])
+        self.dist = np.stack([c.dist for c in cams])
+        # Python floats: the same IEEE operations as on numpy scalars
+        self.focal = [0.5 * (float(c.K[0, 0]) + float(c.K[1, 1])) for c in cams]
+        self.center = [c.center for c in cams]
+
+    def valid(self, rig: CameraRig) -> bool:
+        cams = rig.cameras
+        return self.rig is rig and len(cams) == len(self.key) and all(
+            c is k[0] and c.K is k[1] and c.dist is k[2] and c.R is k[3] and c.t is k[4]
+            for c, k in zip(cams, self.key, strict=True))
+
+    def project_with_depth(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``rig.project_with_depth(points)``: the same operations on the same arrays."""
+        pc = np.asarray(points, dtype=np.float64)[None] @ self.Rt + self.t
+        return camera_pixels(pc, self.K, self.dist)
+
+
+_RIG_TABLES: dict[int, _RigTables] = {}
+_RIG_LOCK = threading.Lock()
+
+
+def _rig_tables(rig: CameraRig) -> _RigTables:
+    """The (cached) :class:`_RigTables` of ``rig``; a few rigs are kept."""
+    tab = _RIG_TABLES.get(id(rig))
+    if tab is not None and tab.valid(rig):
+        return tab
+    tab = _RigTables(rig)
+    with _RIG_LOCK:
+        if len(_RIG_TABLES) >= 8:
+            _RIG_TABLES.clear()
+        _RIG_TABLES[id(rig)] = tab
+    return tab
+
+
 def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
                 radius: float, min_views: int = 2) -> np.ndarray | None:
     """Head centre [3] from circles in the person's masks around a guess (the face blob).
@@ -428,10 +477,16 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
     centres' rays are intersected in least squares. None when fewer than ``min_views``
     views found a circle. ``masks`` [N,H,W] bool, or a ``MaskCrop`` giving the same
     windows (only the windows are read); ``radius`` the head radius in metres.
+
+    Speed: the rig's stacked matrices, centres and focal lengths come from a cache
+    (:class:`_RigTables`), and the circle choice and rays are ``Camera.ray``'s and the
+    straightforward steps' operations on Python floats and the same small arrays: the
+    same bits with a fraction of the calls.
     """
     guess = np.asarray(guess, dtype=float)
     origins, dirs = [], []
-    uvs, depths = rig.project_with_depth(guess[None])  # every view in one batch
+    tab = _rig_tables(rig)
+    uvs, depths = tab.project_with_depth(guess[None])  # every view in one batch
     lazy = callable(masks)
     if not lazy and len(masks) != len(rig):
         raise ValueError(f"{len(masks)} masks for {len(rig)} views")
@@ -441,7 +496,7 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
             if not (depth > 0 and math.isfinite(u) and math.isfinite(vv)):
                 continue
             # Python floats and math.ceil: the same IEEE operations as on numpy scalars
-            r = 0.5 * (float(cam.K[0, 0]) + float(cam.K[1, 1])) * radius / depth
+            r = tab.focal[v] * radius / depth
             w = math.ceil(2.5 * r)
             x0, y0 = int(round(u)) - w, int(round(vv)) - w
             xc, yc = max(x0, 0), max(y0, 0)
@@ -457,13 +512,21 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
                                        minRadius=int(0.7 * r), maxRadius=math.ceil(1.4 * r))
             if circles is None:
                 continue
-            c = (circles[0, :, :2] + np.array([xc, yc])).tolist()
-            gap, k = min((math.hypot(cu - u, cv - vv), i) for i, (cu, cv) in enumerate(c))
-            if gap > r:
+            # the circle nearest the guess (the first of equals): float32 centre + the
+            # window's int corner in float64, as numpy's mixed sum
+            best, cu, cv = math.inf, 0.0, 0.0
+            for x, y, _ in circles[0].tolist():
+                x, y = x + xc, y + yc
+                g = math.hypot(x - u, y - vv)
+                if g < best:
+                    best, cu, cv = g, x, y
+            if best > r:
                 continue
-            o, d = cam.ray(np.array(c[k])[None])
-            origins.append(o)
-            dirs.append(d[0])
+            # Camera.ray of the pixel (its undistortion, product and norm)
+            und = cv2.undistortPoints(np.array([[[cu, cv]]]), cam.K, cam.dist)
+            d = np.array([[und[0, 0, 0], und[0, 0, 1], 1.0]]) @ cam.R
+            origins.append(tab.center[v])
+            dirs.append((d / np.linalg.norm(d, axis=1, keepdims=True))[0])
     if len(dirs) < min_views:
         return None
     # least-squares intersection of the rays: sum_i (I - d d^T)(x - o_i) = 0
