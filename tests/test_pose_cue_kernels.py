@@ -72,9 +72,14 @@ def test_amodal_window_equals_dilation_random():
         h, w = int(rng.integers(1, 50)), int(rng.integers(1, 50))
         y0, x0 = int(rng.integers(-10, 60)), int(rng.integers(-10, 80))
         sil = rng.random((h, w)) < 0.7 if trial % 2 else None
-        got = K.amodal_window(px, ok, mine, y0, x0, h, w, disc,
-                              none if sil is None else sil, sil is not None)
+        args = (px, ok, mine, y0, x0, h, w, disc, none if sil is None else sil,
+                sil is not None)
+        got, hit = K.amodal_window(*args, np.uint8(1))
+        img, hit255 = K.amodal_window(*args, np.uint8(255))
+        got = got.view(bool)
         np.testing.assert_array_equal(got, _dilated(px, ok, mine, y0, x0, h, w, disc, sil))
+        np.testing.assert_array_equal(img, got.astype(np.uint8) * np.uint8(255))
+        assert hit == hit255 == bool(got.any())
         np.testing.assert_array_equal(got, disc_window(px, ok, mine, y0, x0, h, w, disc,
                                                        none if sil is None else sil,
                                                        sil is not None))
@@ -109,9 +114,10 @@ def test_amodal_window_and_centres_on_studio_frames(studio):
                     y0, x0 = max(y0, 0), max(x0, 0)
                     h, w = min(h, rig[v].height - y0), min(w, rig[v].width - x0)
                     sil = r.silhouettes[v, y0:y0 + h, x0:x0 + w]
+                    got = K.amodal_window(px, ok, mine, y0, x0, h, w, _disc(rad), sil,
+                                          True, np.uint8(1))[0].view(bool)
                     np.testing.assert_array_equal(
-                        K.amodal_window(px, ok, mine, y0, x0, h, w, _disc(rad), sil, True),
-                        disc_window(px, ok, mine, y0, x0, h, w, _disc(rad), sil, True))
+                        got, disc_window(px, ok, mine, y0, x0, h, w, _disc(rad), sil, True))
 
 
 def _reference_field(occ: np.ndarray, voxel: float) -> np.ndarray:
@@ -150,3 +156,90 @@ def test_signed_distance_on_studio_persons(studio):
             _, occ = K.occupancy_box(idx, 3)
             np.testing.assert_array_equal(K.signed_distance(occ, float(vol.voxel_size)),
                                           _reference_field(occ, float(vol.voxel_size)))
+
+
+def _refine_head_reference(rig, masks, guess, radius, min_views=2):
+    """The head refinement as it was written before its speed-ups (main at 784465a): numpy
+    projections, ``Camera.ray`` per view, the full masks."""
+    import math
+
+    guess = np.asarray(guess, dtype=float)
+    origins, dirs = [], []
+    uvs, depths = rig.project_with_depth(guess[None])
+    for v, cam in enumerate(rig):
+        (u, vv), depth = uvs[v, 0], depths[v, 0]
+        if not (depth > 0 and np.isfinite(u) and np.isfinite(vv)):
+            continue
+        r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * radius / depth
+        w = int(np.ceil(2.5 * r))
+        x0, y0 = int(round(u)) - w, int(round(vv)) - w
+        xc, yc = max(x0, 0), max(y0, 0)
+        crop = masks[v][yc:y0 + 2 * w + 1, xc:x0 + 2 * w + 1]
+        if crop.size == 0 or not crop.any():
+            continue
+        img = cv2.GaussianBlur(crop.astype(np.uint8) * 255, (5, 5), 1.5)
+        circles = cv2.HoughCircles(img, cv2.HOUGH_GRADIENT, dp=1, minDist=max(r, 1.0),
+                                   param1=100, param2=max(4, int(0.5 * r)),
+                                   minRadius=int(0.7 * r), maxRadius=math.ceil(1.4 * r))
+        if circles is None:
+            continue
+        c = circles[0, :, :2] + np.array([xc, yc])
+        gaps = np.hypot(c[:, 0] - u, c[:, 1] - vv)
+        k = int(np.argmin(gaps))
+        if gaps[k] > r:
+            continue
+        o, d = cam.ray(c[k][None])
+        origins.append(o)
+        dirs.append(d[0])
+    if len(dirs) < min_views:
+        return None
+    proj = np.eye(3)[None] - np.einsum("ni,nj->nij", np.array(dirs), np.array(dirs))
+    return np.linalg.solve(proj.sum(axis=0), np.einsum("nij,nj->i", proj, np.array(origins)))
+
+
+@pytest.mark.parametrize("distorted", [False, True])
+def test_refine_head_equals_reference(studio, distorted):
+    """The head refinement (rig tables, Python-float projection and circle choice, one
+    norm call; from the full masks and from the windows' 0/255 images) gives the
+    straightforward version's head bit for bit, at the face blobs and at guesses moved
+    around them; with a lens distortion on one camera too (every view then takes the
+    distortion polynomial, as ``camera_pixels``)."""
+    from dataclasses import replace
+
+    from framework.geometry import CameraRig
+    from plugins.pose.cues import HeadImages, add_refined_head, person_cues, refine_head
+    from plugins.pose.kinematics import Skeleton
+    from plugins.projection.amodal import AmodalWindows, project_person_masks
+
+    results, rig = studio
+    if distorted:
+        cams = list(rig.cameras)
+        cams[1] = replace(cams[1], dist=np.array([-0.05, 0.01, 0.001, -0.001, 0.0]))
+        rig = CameraRig(cams)
+    rng = np.random.default_rng(4)
+    radius = float(Skeleton(height=1.75).radii[4])
+    found = 0
+    for r in results:
+        full = project_person_masks(rig, r.volume, r.segmentation, r.silhouettes)
+        win = AmodalWindows(rig, r.volume, r.segmentation, r.silhouettes)
+        for p, m in full.items():
+            face = person_cues(r, p, False, False).blobs.get("face")
+            if face is None:
+                continue
+            for guess in [face] + [face + rng.normal(0, 0.04, 3) for _ in range(4)]:
+                ref = _refine_head_reference(rig, m, guess, radius)
+                a = refine_head(rig, m, guess, radius)
+                b = refine_head(rig, HeadImages(win, p), guess, radius)
+                assert (ref is None) == (a is None) == (b is None)
+                if ref is not None:
+                    found += 1
+                    np.testing.assert_array_equal(a, ref)
+                    np.testing.assert_array_equal(b, ref)
+            sk = Skeleton(height=1.75)
+            c1, c2 = person_cues(r, p, False, False), person_cues(r, p, False, False)
+            add_refined_head(c1, rig, full, sk)
+            add_refined_head(c2, rig, win, sk)
+            assert c1.blobs.keys() == c2.blobs.keys()
+            if "head" in c1.blobs:
+                np.testing.assert_array_equal(c1.blobs["head"], c2.blobs["head"])
+    assert found > 0

@@ -21,14 +21,13 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from functools import partial
 
 import cv2
 import numpy as np
 
 from framework.data import PARTS, Blob3D, VoxelVolume, index_box
 from framework.errors import ConfigError, DataError
-from framework.geometry import CameraRig, camera_pixels
+from framework.geometry import CameraRig
 from framework.skeleton import CAPSULE_NAMES, SkeletonShape
 from framework.stages import FrameResult
 from plugins.projection.amodal import AmodalWindows
@@ -420,10 +419,12 @@ person's masks (e.g. ``AmodalWindows.crop`` bound to the person)."""
 
 class _RigTables:
     """What the head refinement reads of a rig, stacked or computed once instead of once
-    per call: ``CameraRig.project_with_depth``'s stacked R^T, t, K, dist (the same arrays,
-    so the same products), and per camera its centre (``Camera.center``), mean focal
-    length and matrices. Valid while the rig holds the same camera objects with the same
-    matrix objects (:func:`_rig_tables` checks by identity)."""
+    per call: ``CameraRig.project_with_depth``'s stacked R^T and t (the same arrays, so
+    the same products), its intrinsics and distortion as Python floats (the same IEEE
+    operations as ``camera_pixels``' numpy expressions, on 8 numbers instead of 8-element
+    arrays), and per camera its centre (``Camera.center``) and mean focal length. Valid
+    while the rig holds the same camera objects with the same matrix objects
+    (:func:`_rig_tables` checks by identity)."""
 
     def __init__(self, rig: CameraRig) -> None:
         self.rig = rig
@@ -432,8 +433,12 @@ class _RigTables:
         R = np.stack([c.R for c in cams])
         t = np.stack([c.t for c in cams])
         self.Rt, self.t = R.transpose(0, 2, 1), t[:, None]
-        self.K = np.stack([c.K for c in cams])
-        self.dist = np.stack([c.dist for c in cams])
+        # camera_pixels distorts every view when any view has distortion
+        self.distorted = bool(np.any(np.stack([c.dist for c in cams]) != 0))
+        self.intrinsics = [tuple(float(c.K[i, j]) for i, j in ((0, 0), (0, 1), (0, 2),
+                                                               (1, 1), (1, 2)))
+                           for c in cams]
+        self.dists = [tuple(float(d) for d in c.dist) for c in cams]
         # Python floats: the same IEEE operations as on numpy scalars
         self.focal = [0.5 * (float(c.K[0, 0]) + float(c.K[1, 1])) for c in cams]
         self.center = [c.center for c in cams]
@@ -444,10 +449,27 @@ class _RigTables:
             c is k[0] and c.K is k[1] and c.dist is k[2] and c.R is k[3] and c.t is k[4]
             for c, k in zip(cams, self.key, strict=True))
 
-    def project_with_depth(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``rig.project_with_depth(points)``: the same operations on the same arrays."""
-        pc = np.asarray(points, dtype=np.float64)[None] @ self.Rt + self.t
-        return camera_pixels(pc, self.K, self.dist)
+    def project_point(self, point: np.ndarray) -> list[tuple[float, float, float]]:
+        """``rig.project_with_depth(point[None])`` as (u, v, depth) per view (u, v NaN
+        behind the camera): the same stacked product, then ``camera_pixels``' arithmetic
+        in the same order on Python floats."""
+        pc = (np.asarray(point, dtype=np.float64)[None][None] @ self.Rt + self.t)[:, 0]
+        out = []
+        nan = math.nan
+        for (px, py, z), (k00, k01, k02, k11, k12), (k1, k2, p1, p2, k3) in zip(
+                pc.tolist(), self.intrinsics, self.dists, strict=True):
+            if not z > 1e-9:  # camera_pixels' NaN pixels (and its divisions skipped)
+                out.append((nan, nan, z))
+                continue
+            x, y = px / z, py / z
+            if self.distorted:
+                r2 = x * x + y * y
+                radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+                yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+                x, y = xd, yd
+            out.append((k00 * x + k01 * y + k02, k11 * y + k12, z))
+        return out
 
 
 _RIG_TABLES: dict[int, _RigTables] = {}
@@ -467,6 +489,26 @@ def _rig_tables(rig: CameraRig) -> _RigTables:
     return tab
 
 
+class HeadImages:
+    """One person's head-refinement images from :class:`AmodalWindows` (compiled): a
+    ``MaskCrop`` (``crop(view, rows, cols)``) that also gives the window as the 0/255
+    uint8 image the refinement blurs, written by the window kernel directly
+    (:meth:`AmodalWindows.image`), without the bool window, its ``any`` and the product."""
+
+    def __init__(self, windows: AmodalWindows, person: int) -> None:
+        self.windows, self.person = windows, person
+        self.height, self.width = windows.shape[1], windows.shape[2]
+
+    def __call__(self, v: int, rows: slice, cols: slice) -> np.ndarray:
+        return self.windows.crop(self.person, v, rows, cols)
+
+    def image(self, v: int, rows: slice, cols: slice) -> np.ndarray | None:
+        """uint8 0/255 window (``crop`` times 255), or None when it has no pixel set."""
+        y0, y1, _ = rows.indices(self.height)
+        x0, x1, _ = cols.indices(self.width)
+        return self.windows.image(self.person, v, y0, y1, x0, x1)
+
+
 def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
                 radius: float, min_views: int = 2) -> np.ndarray | None:
     """Head centre [3] from circles in the person's masks around a guess (the face blob).
@@ -476,23 +518,27 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
     and keep the one nearest the projected guess (within one radius); the kept circle
     centres' rays are intersected in least squares. None when fewer than ``min_views``
     views found a circle. ``masks`` [N,H,W] bool, or a ``MaskCrop`` giving the same
-    windows (only the windows are read); ``radius`` the head radius in metres.
+    windows (only the windows are read; a :class:`HeadImages` gives them as the 0/255
+    images directly); ``radius`` the head radius in metres.
 
-    Speed: the rig's stacked matrices, centres and focal lengths come from a cache
-    (:class:`_RigTables`), and the circle choice and rays are ``Camera.ray``'s and the
-    straightforward steps' operations on Python floats and the same small arrays: the
-    same bits with a fraction of the calls.
+    Speed: the projection of the guess, the circle choice and the rays are the
+    straightforward steps' operations (``rig.project_with_depth``, numpy's mixed sums,
+    ``Camera.ray``) on Python floats and the same small arrays, with the rig's stacked
+    matrices, centres and focal lengths from a cache (:class:`_RigTables`) and the rays'
+    norms in one call: the same bits with a fraction of the calls
+    (tests/test_pose_cue_kernels.py compares with the straightforward version).
     """
     guess = np.asarray(guess, dtype=float)
-    origins, dirs = [], []
+    origins, raw = [], []
     tab = _rig_tables(rig)
-    uvs, depths = tab.project_with_depth(guess[None])  # every view in one batch
     lazy = callable(masks)
+    images = masks.image if isinstance(masks, HeadImages) and masks.windows.compiled \
+        else None
     if not lazy and len(masks) != len(rig):
         raise ValueError(f"{len(masks)} masks for {len(rig)} views")
     with opencv_single_thread():  # small calls: no worker threads (see there)
-        for v, (cam, (u, vv), depth) in enumerate(zip(rig, uvs[:, 0].tolist(),
-                                                      depths[:, 0].tolist(), strict=True)):
+        for v, (cam, (u, vv, depth)) in enumerate(zip(rig, tab.project_point(guess),
+                                                      strict=True)):
             if not (depth > 0 and math.isfinite(u) and math.isfinite(vv)):
                 continue
             # Python floats and math.ceil: the same IEEE operations as on numpy scalars
@@ -501,12 +547,18 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
             x0, y0 = int(round(u)) - w, int(round(vv)) - w
             xc, yc = max(x0, 0), max(y0, 0)
             rows, cols = slice(yc, y0 + 2 * w + 1), slice(xc, x0 + 2 * w + 1)
-            crop = masks(v, rows, cols) if lazy else masks[v][rows, cols]
-            if crop.size == 0 or not crop.any():
-                continue
-            # a bool window read as uint8 (0/1, no copy), times 255
-            u8 = crop.view(np.uint8) if crop.dtype == np.bool_ else crop.astype(np.uint8)
-            img = cv2.GaussianBlur(u8 * np.uint8(255), (5, 5), 1.5)
+            if images is not None:
+                img = images(v, rows, cols)
+                if img is None:
+                    continue
+            else:
+                crop = masks(v, rows, cols) if lazy else masks[v][rows, cols]
+                if crop.size == 0 or not crop.any():
+                    continue
+                # a bool window read as uint8 (0/1, no copy), times 255
+                u8 = crop.view(np.uint8) if crop.dtype == np.bool_ else crop.astype(np.uint8)
+                img = u8 * np.uint8(255)
+            img = cv2.GaussianBlur(img, (5, 5), 1.5)
             circles = cv2.HoughCircles(img, cv2.HOUGH_GRADIENT, dp=1, minDist=max(r, 1.0),
                                        param1=100, param2=max(4, int(0.5 * r)),
                                        minRadius=int(0.7 * r), maxRadius=math.ceil(1.4 * r))
@@ -522,15 +574,16 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
                     best, cu, cv = g, x, y
             if best > r:
                 continue
-            # Camera.ray of the pixel (its undistortion, product and norm)
+            # Camera.ray of the pixel: its undistortion and product (the norms below)
             und = cv2.undistortPoints(np.array([[[cu, cv]]]), cam.K, cam.dist)
-            d = np.array([[und[0, 0, 0], und[0, 0, 1], 1.0]]) @ cam.R
+            raw.append(np.array([[und[0, 0, 0], und[0, 0, 1], 1.0]]) @ cam.R)
             origins.append(tab.center[v])
-            dirs.append((d / np.linalg.norm(d, axis=1, keepdims=True))[0])
-    if len(dirs) < min_views:
+    if len(raw) < min_views:
         return None
+    d = np.concatenate(raw)
+    dirs = d / np.linalg.norm(d, axis=1, keepdims=True)  # row by row, as Camera.ray
     # least-squares intersection of the rays: sum_i (I - d d^T)(x - o_i) = 0
-    proj = np.eye(3)[None] - np.einsum("ni,nj->nij", np.array(dirs), np.array(dirs))
+    proj = np.eye(3)[None] - np.einsum("ni,nj->nij", dirs, dirs)
     return np.linalg.solve(proj.sum(axis=0), np.einsum("nij,nj->i", proj, np.array(origins)))
 
 
@@ -544,7 +597,7 @@ def add_refined_head(cues: PersonCues, rig: CameraRig,
         windows = masks
         masks = None
         if cues.person in windows.persons:
-            masks = partial(windows.crop, cues.person)
+            masks = HeadImages(windows, cues.person)
     else:
         masks = (masks or {}).get(cues.person)
     if "face" not in cues.blobs or masks is None:

@@ -653,9 +653,11 @@ def occupancy_box(indices: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndar
 
 @numba.njit(**_JIT)
 def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: int,
-                  h: int, w: int, disc: np.ndarray, sil: np.ndarray, clip: bool
-                  ) -> np.ndarray:
-    """bool [h,w]: the window at (y0, x0) of one person's amodal mask in one view, as
+                  h: int, w: int, disc: np.ndarray, sil: np.ndarray, clip: bool,
+                  on: np.uint8) -> tuple[np.ndarray, bool]:
+    """(uint8 [h,w], any): the window at (y0, x0) of one person's amodal mask in one
+    view, ``on`` where the mask is set and 0 elsewhere (``on`` = 1: the bool window's
+    bytes; 255: the head refinement's image), and whether any pixel is set; the mask as
     ``plugins.projection.kernels.disc_window`` (same arguments, the same pixels: the
     ``cv2.dilate`` by ``disc`` of the person's voxel pixels, clipped to ``sil``), by
     shifted ORs of byte rows instead of a stamp per voxel: the voxel pixels that can
@@ -722,13 +724,14 @@ def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0:
         for qy in range(h):
             if rows[qy + oy]:
                 _or_row(acc[qy], H[k, qy + oy], w)
-    out = np.empty((h, w), np.bool_)
+    out = np.empty((h, w), np.uint8)
+    hit = np.uint8(0)
     for qy in range(h):
         if clip:
-            _mask_row(out[qy], acc[qy], sil[qy], w)
+            hit |= _mask_row(out[qy], acc[qy], sil[qy], w, on)
         else:
-            _mask_row(out[qy], acc[qy], acc[qy], w)
-    return out
+            hit |= _mask_row(out[qy], acc[qy], acc[qy] != 0, w, on)
+    return out, hit != 0
 
 
 @numba.njit(**_JIT, inline="always")
@@ -738,9 +741,15 @@ def _or_row(dst: np.ndarray, src: np.ndarray, w: int) -> None:
 
 
 @numba.njit(**_JIT, inline="always")
-def _mask_row(dst: np.ndarray, a: np.ndarray, b: np.ndarray, w: int) -> None:
+def _mask_row(dst: np.ndarray, a: np.ndarray, b: np.ndarray, w: int, on: np.uint8
+              ) -> np.uint8:
+    """dst = on where a != 0 and b, else 0; the OR of the row (nonzero: a pixel set)."""
+    hit = np.uint8(0)
     for x in range(w):
-        dst[x] = (a[x] != 0) & b[x]
+        v = on if (a[x] != 0) & b[x] else np.uint8(0)
+        dst[x] = v
+        hit |= v
+    return hit
 
 
 # ----------------------------------------------------------------------- group costs
@@ -1122,7 +1131,7 @@ def warm_up() -> None:
     _signed_distance32(occ, 0.1)
     pix = np.zeros((1, 2), np.int64)
     amodal_window(pix, np.ones(1, np.bool_), np.zeros(1, np.int64), 0, 0, 2, 2,
-                  np.ones((3, 3), np.uint8), np.ones((2, 2), np.bool_), True)
+                  np.ones((3, 3), np.uint8), np.ones((2, 2), np.bool_), True, np.uint8(1))
     voxel_centers(np.zeros((1, 3), np.int32), np.zeros(3), 0.1)
     ind = np.zeros((1, 3), np.int32)
     occupancy_box(ind, 3)

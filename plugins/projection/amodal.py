@@ -151,19 +151,10 @@ class AmodalWindows:
         view = self._view(v)
         if view is None:
             return np.zeros((h, w), dtype=bool)
+        if self.compiled:
+            return self._window(person, v, view, y0, x0, h, w, 1)[0].view(np.bool_)
         px, ok, r = view
         sil = None if self.silhouettes is None else self.silhouettes[v, y0:y1, x0:x1]
-        if self.compiled:
-            # the dilation by shifted row ORs (``plugins.pose.kernels.amodal_window``: the
-            # same pixels as ``plugins.projection.kernels.disc_window``, in ~40 % of its
-            # time on the head windows)
-            from plugins.pose.kernels import amodal_window
-
-            mine = self._rows.get(person)
-            if mine is None:  # once per person, shared by the views
-                mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
-            return amodal_window(px, ok, mine, y0, x0, h, w, _disc(r),
-                                 _NO_SIL if sil is None else sil, sil is not None)
         out = np.zeros((h, w), dtype=bool)
         q = px[self._segmentation.members(person) & ok]
         # a pixel takes the disc of every voxel pixel within r of it (cv2.dilate is local:
@@ -177,6 +168,37 @@ class AmodalWindows:
         img[q[:, 1] - (y0 - r), q[:, 0] - (x0 - r)] = 1
         m = cv2.dilate(img, _disc(r))[r:r + h, r:r + w].astype(bool)
         return m if sil is None else m & sil
+
+    def image(self, person: int, v: int, y0: int, y1: int, x0: int, x1: int
+              ) -> np.ndarray | None:
+        """uint8 [y1-y0, x1-x0]: 255 where ``crop(person, v, slice(y0, y1), slice(x0,
+        x1))`` is set, 0 elsewhere (the head refinement's image, written by the window
+        kernel directly), or None when no pixel is set or the window is empty. The bounds
+        must lie inside the image (0 <= y0, y1 <= height, ...). Compiled windows only."""
+        h, w = y1 - y0, x1 - x0
+        if h <= 0 or w <= 0 or len(self.volume) == 0 or person not in self.persons:
+            return None
+        view = self._view(v)
+        if view is None:
+            return None
+        img, hit = self._window(person, v, view, y0, x0, h, w, 255)
+        return img if hit else None
+
+    def _window(self, person: int, v: int, view: tuple[np.ndarray, np.ndarray, int],
+                y0: int, x0: int, h: int, w: int, on: int) -> tuple[np.ndarray, bool]:
+        # the dilation by shifted row ORs (``plugins.pose.kernels.amodal_window``: the
+        # same pixels as ``plugins.projection.kernels.disc_window``, in ~40 % of its
+        # time on the head windows), ``on`` where set
+        from plugins.pose.kernels import amodal_window
+
+        px, ok, r = view
+        mine = self._rows.get(person)
+        if mine is None:  # once per person, shared by the views
+            mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
+        sil = _NO_SIL if self.silhouettes is None \
+            else self.silhouettes[v, y0:y0 + h, x0:x0 + w]
+        return amodal_window(px, ok, mine, y0, x0, h, w, _disc(r), sil,
+                             self.silhouettes is not None, np.uint8(on))
 
 
 class Amodal(ProjectionStage):
