@@ -70,10 +70,15 @@ def test_amodal_window_equals_dilation_random():
         else:
             disc = _disc(r)
         h, w = int(rng.integers(1, 50)), int(rng.integers(1, 50))
-        y0, x0 = int(rng.integers(-10, 60)), int(rng.integers(-10, 80))
-        sil = rng.random((h, w)) < 0.7 if trial % 2 else None
-        args = (px, ok, mine, y0, x0, h, w, disc, none if sil is None else sil,
-                sil is not None)
+        if trial % 2:  # clipped: the window inside the silhouette plane
+            y0, x0 = int(rng.integers(0, 60)), int(rng.integers(0, 80))
+            plane = rng.random((y0 + h + int(rng.integers(0, 5)),
+                                x0 + w + int(rng.integers(0, 5)))) < 0.7
+            sil = plane[y0:y0 + h, x0:x0 + w]
+        else:  # the window anywhere, partly off the image too
+            y0, x0 = int(rng.integers(-10, 60)), int(rng.integers(-10, 80))
+            plane, sil = none, None
+        args = (px, ok, mine, y0, x0, h, w, disc, plane, sil is not None)
         got, hit = K.amodal_window(*args, np.uint8(1))
         img, hit255 = K.amodal_window(*args, np.uint8(255))
         got = got.view(bool)
@@ -114,8 +119,8 @@ def test_amodal_window_and_centres_on_studio_frames(studio):
                     y0, x0 = max(y0, 0), max(x0, 0)
                     h, w = min(h, rig[v].height - y0), min(w, rig[v].width - x0)
                     sil = r.silhouettes[v, y0:y0 + h, x0:x0 + w]
-                    got = K.amodal_window(px, ok, mine, y0, x0, h, w, _disc(rad), sil,
-                                          True, np.uint8(1))[0].view(bool)
+                    got = K.amodal_window(px, ok, mine, y0, x0, h, w, _disc(rad),
+                                          r.silhouettes[v], True, np.uint8(1))[0].view(bool)
                     np.testing.assert_array_equal(
                         got, disc_window(px, ok, mine, y0, x0, h, w, _disc(rad), sil, True))
 

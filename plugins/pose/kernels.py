@@ -651,6 +651,12 @@ def occupancy_box(indices: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndar
     return lo, occ
 
 
+# the 8 bits of every byte value as the 8 bytes (0/1, least significant first) of a
+# uint64: a bit row unpacked 8 pixels a store
+_BIT_BYTES = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1,
+                           bitorder="little").copy().view(np.uint64).ravel()
+
+
 @numba.njit(**_JIT)
 def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0: int,
                   h: int, w: int, disc: np.ndarray, sil: np.ndarray, clip: bool,
@@ -658,27 +664,32 @@ def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0:
     """(uint8 [h,w], any): the window at (y0, x0) of one person's amodal mask in one
     view, ``on`` where the mask is set and 0 elsewhere (``on`` = 1: the bool window's
     bytes; 255: the head refinement's image), and whether any pixel is set; the mask as
-    ``plugins.projection.kernels.disc_window`` (same arguments, the same pixels: the
-    ``cv2.dilate`` by ``disc`` of the person's voxel pixels, clipped to ``sil``), by
-    shifted ORs of byte rows instead of a stamp per voxel: the voxel pixels that can
-    reach the window are marked in a bitmap ``S`` of the window grown by the disc radius,
-    then ``dst[q] |= S[q + o]`` for every element offset ``o`` (OpenCV's dilation:
-    ``dst(q) = max_o src(q + o - anchor)``), whole window rows at a time (contiguous
-    byte loops starting at 0, which LLVM vectorises), rows of ``S`` with no pixel
-    skipped. Boolean ORs only: no rounding anywhere.
+    ``plugins.projection.kernels.disc_window`` (the same pixels: the ``cv2.dilate`` by
+    ``disc`` of the person's voxel pixels, clipped to the silhouette), by shifted ORs of
+    bit rows instead of a stamp per voxel: the voxel pixels that can reach the window
+    are set in a bitmap ``S`` of the window grown by the disc radius (64 pixels a word),
+    each distinct element row's horizontal OR ``H_k[y] = OR_{ox in row k} S[y] >> ox`` is
+    formed once, and an output row is ``OR_oy H_k(oy)[qy + oy]`` (OpenCV's dilation:
+    ``dst(q) = max_o src(q + o - anchor)``), unpacked 8 pixels a store and clipped in
+    contiguous byte loops; rows of ``S`` with no pixel are skipped. Boolean operations
+    only: no rounding.
 
     Args:
         px: [M,2] int64 (x, y) rounded voxel pixels (0 off the image).
         ok: [M] bool, the voxels in the image (the others are skipped).
         mine: [K] int64 rows of the person's voxels.
         disc: [2r+1,2r+1] uint8 structuring element (centre anchor).
-        sil: [h,w] bool silhouette window (read only with ``clip``).
+        sil: the view's whole silhouette [H,W] bool (C order), read at the window (which
+            must then lie inside it) only with ``clip``.
     """
     n = disc.shape[0]
     r = n // 2
     gh, gw = h + 2 * r, w + 2 * r
-    S = np.zeros((gh, gw), np.uint8)
+    ow = (w + 63) >> 6  # words of an output row
+    sw = ((gw + 63) >> 6) + 1  # words of a source row (+1: a shift reads one beyond)
+    S = np.zeros((gh, sw), np.uint64)
     rows = np.zeros(gh, np.bool_)  # rows of S holding a pixel
+    one = np.uint64(1)
     for i in range(mine.shape[0]):
         m = mine[i]
         if not ok[m]:
@@ -686,10 +697,9 @@ def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0:
         x, y = px[m, 0] - (x0 - r), px[m, 1] - (y0 - r)
         if x < 0 or x >= gw or y < 0 or y >= gh:
             continue
-        S[y, x] = 1
+        S[y, x >> 6] |= one << np.uint64(x & 63)
         rows[y] = True
-    # the element's distinct rows (an ellipse has r + 1): each row's horizontal OR
-    # H[k][y, x] = OR_{ox in row k} S[y, x + ox] once, then dst[qy] |= H[k(oy)][qy + oy]
+    # the element's distinct rows (an ellipse has r + 1)
     kind = np.full(n, -1, np.int64)
     nk = 0
     for oy in range(n):
@@ -705,7 +715,7 @@ def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0:
         if kind[oy] < 0:
             kind[oy] = nk
             nk += 1
-    H = np.zeros((nk, gh, w), np.uint8)
+    H = np.zeros((nk, gh, ow), np.uint64)
     done = np.zeros(nk, np.bool_)
     for oy in range(n):
         k = kind[oy]
@@ -715,41 +725,47 @@ def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0:
         for ox in range(n):
             if disc[oy, ox] == 0:
                 continue
+            wo, bo = ox >> 6, np.uint64(ox & 63)
+            back = np.uint64(64 - (ox & 63))
             for y in range(gh):
-                if rows[y]:
-                    _or_row(H[k, y], S[y, ox:ox + w], w)
-    acc = np.zeros((h, w), np.uint8)
+                if not rows[y]:
+                    continue
+                src, dst = S[y], H[k, y]
+                for j in range(ow):
+                    v = src[j + wo] >> bo
+                    if bo != 0:
+                        v |= src[j + wo + 1] << back
+                    dst[j] |= v
+    acc = np.zeros((h, ow), np.uint64)
     for oy in range(n):
         k = kind[oy]
         for qy in range(h):
             if rows[qy + oy]:
-                _or_row(acc[qy], H[k, qy + oy], w)
+                for j in range(ow):
+                    acc[qy, j] |= H[k, qy + oy, j]
     out = np.empty((h, w), np.uint8)
+    line = np.empty(ow * 64, np.uint8)
+    line64 = line.view(np.uint64)
     hit = np.uint8(0)
+    byte = np.uint64(255)
     for qy in range(h):
+        for j in range(ow):
+            word = acc[qy, j]
+            for g in range(8):
+                line64[8 * j + g] = _BIT_BYTES[(word >> np.uint64(8 * g)) & byte]
+        row = out[qy]
         if clip:
-            hit |= _mask_row(out[qy], acc[qy], sil[qy], w, on)
+            sr = sil[y0 + qy, x0:x0 + w].view(np.uint8)
+            for x in range(w):
+                v = np.uint8((line[x] & sr[x]) * on)
+                row[x] = v
+                hit |= v
         else:
-            hit |= _mask_row(out[qy], acc[qy], acc[qy] != 0, w, on)
+            for x in range(w):
+                v = np.uint8(line[x] * on)
+                row[x] = v
+                hit |= v
     return out, hit != 0
-
-
-@numba.njit(**_JIT, inline="always")
-def _or_row(dst: np.ndarray, src: np.ndarray, w: int) -> None:
-    for x in range(w):
-        dst[x] |= src[x]
-
-
-@numba.njit(**_JIT, inline="always")
-def _mask_row(dst: np.ndarray, a: np.ndarray, b: np.ndarray, w: int, on: np.uint8
-              ) -> np.uint8:
-    """dst = on where a != 0 and b, else 0; the OR of the row (nonzero: a pixel set)."""
-    hit = np.uint8(0)
-    for x in range(w):
-        v = on if (a[x] != 0) & b[x] else np.uint8(0)
-        dst[x] = v
-        hit |= v
-    return hit
 
 
 # ----------------------------------------------------------------------- group costs
@@ -1130,8 +1146,10 @@ def warm_up() -> None:
     signed_distance(occ, 0.1)
     _signed_distance32(occ, 0.1)
     pix = np.zeros((1, 2), np.int64)
-    amodal_window(pix, np.ones(1, np.bool_), np.zeros(1, np.int64), 0, 0, 2, 2,
-                  np.ones((3, 3), np.uint8), np.ones((2, 2), np.bool_), True, np.uint8(1))
+    for clip in (True, False):
+        amodal_window(pix, np.ones(1, np.bool_), np.zeros(1, np.int64), 0, 0, 2, 2,
+                      np.ones((3, 3), np.uint8), np.ones((2, 2), np.bool_), clip,
+                      np.uint8(1))
     voxel_centers(np.zeros((1, 3), np.int32), np.zeros(3), 0.1)
     ind = np.zeros((1, 3), np.int32)
     occupancy_box(ind, 3)

@@ -195,8 +195,9 @@ class AmodalWindows:
         mine = self._rows.get(person)
         if mine is None:  # once per person, shared by the views
             mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
+        # the view's whole silhouette (C order: the kernel's clip loops vectorise)
         sil = _NO_SIL if self.silhouettes is None \
-            else self.silhouettes[v, y0:y0 + h, x0:x0 + w]
+            else np.ascontiguousarray(self.silhouettes[v], dtype=bool)
         return amodal_window(px, ok, mine, y0, x0, h, w, _disc(r), sil,
                              self.silhouettes is not None, np.uint8(on))
 
