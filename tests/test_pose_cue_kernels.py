@@ -248,3 +248,13 @@ def test_refine_head_equals_reference(studio, distorted):
             if "head" in c1.blobs:
                 np.testing.assert_array_equal(c1.blobs["head"], c2.blobs["head"])
     assert found > 0
+
+
+def test_refine_head_empty_rig_and_mask_count():
+    """No cameras: no head; a mask count that is not the rig's: the error, as before."""
+    from framework.geometry import CameraRig
+    from plugins.pose.cues import refine_head
+
+    assert refine_head(CameraRig([]), np.zeros((0, 4, 4), bool), np.zeros(3), 0.1) is None
+    with pytest.raises(ValueError, match="masks"):
+        refine_head(CameraRig([]), np.zeros((1, 4, 4), bool), np.zeros(3), 0.1)

@@ -11,7 +11,10 @@
 
 Speed: :meth:`DistanceField.__call__` gathers the 8 cell corners at once, and
 :func:`exact_edt` / :func:`surface_voxels` replace scipy's EDT and erosion; each gives
-bit-identical results to the straightforward version (tests/test_pose.py).
+bit-identical results to the straightforward version (tests/test_pose.py). The head
+refinement reads its rig's matrices from a cache and does its per-view arithmetic on
+Python floats (the same operations), and from ``AmodalWindows`` takes the 0/255 images
+the window kernel writes (:class:`HeadImages`; tests/test_pose_cue_kernels.py).
 """
 
 from __future__ import annotations
@@ -530,12 +533,14 @@ def refine_head(rig: CameraRig, masks: np.ndarray | MaskCrop, guess: np.ndarray,
     """
     guess = np.asarray(guess, dtype=float)
     origins, raw = [], []
-    tab = _rig_tables(rig)
     lazy = callable(masks)
     images = masks.image if isinstance(masks, HeadImages) and masks.windows.compiled \
         else None
     if not lazy and len(masks) != len(rig):
         raise ValueError(f"{len(masks)} masks for {len(rig)} views")
+    if len(rig) == 0:
+        return None
+    tab = _rig_tables(rig)
     with opencv_single_thread():  # small calls: no worker threads (see there)
         for v, (cam, (u, vv, depth)) in enumerate(zip(rig, tab.project_point(guess),
                                                       strict=True)):
