@@ -279,7 +279,8 @@ def person_blobs(blobs3d: list[Blob3D] | None, person: int) -> dict[str, np.ndar
         if person not in b.persons or not b.observed or b.part not in PARTS:
             continue
         pos = np.asarray(b.position, dtype=float)
-        if not np.all(np.isfinite(pos)):
+        # the same test as np.all(np.isfinite(pos)), on Python floats (a few blobs a frame)
+        if not all(map(math.isfinite, pos.ravel().tolist())):
             continue
         if b.part not in out or (merged[b.part] and not b.merged):
             out[b.part] = pos
