@@ -19,6 +19,7 @@ from framework.registry import hookimpl
 from framework.stages import FrameResult, ProjectionStage
 
 _NO_SIL = np.zeros((0, 0), bool)  # the window kernels' "no silhouette" argument
+_ON = {1: np.uint8(1), 255: np.uint8(255)}  # the window kernel's "set" values
 
 
 @lru_cache(maxsize=64)
@@ -101,6 +102,7 @@ class AmodalWindows:
         self._rows: dict[int, np.ndarray] = {}  # person -> rows of their voxels
         self._centers: np.ndarray | None = None
         self._views: dict[int, tuple[np.ndarray, np.ndarray, int] | None] = {}
+        self._args: dict[int, tuple] = {}  # view -> the window kernel and its arguments
 
     def _view(self, v: int) -> tuple[np.ndarray, np.ndarray, int] | None:
         """(pixels [M,2] int64 of the voxels (rounded projections; 0 off the image), which
@@ -186,20 +188,25 @@ class AmodalWindows:
 
     def _window(self, person: int, v: int, view: tuple[np.ndarray, np.ndarray, int],
                 y0: int, x0: int, h: int, w: int, on: int) -> tuple[np.ndarray, bool]:
-        # the dilation by shifted row ORs (``plugins.pose.kernels.amodal_window``: the
-        # same pixels as ``plugins.projection.kernels.disc_window``, in ~40 % of its
-        # time on the head windows), ``on`` where set
-        from plugins.pose.kernels import amodal_window
+        # the dilation on bit rows (``plugins.pose.kernels.amodal_window``: the same pixels
+        # as ``plugins.projection.kernels.disc_window``, ~1.6x faster on head windows),
+        # ``on`` where set; a view's kernel arguments once per view, a person's voxel rows
+        # once per person
+        args = self._args.get(v)
+        if args is None:
+            from plugins.pose.kernels import amodal_window
 
-        px, ok, r = view
+            px, ok, r = view
+            # the view's whole silhouette (C order: the kernel's clip loops vectorise)
+            sil = _NO_SIL if self.silhouettes is None \
+                else np.ascontiguousarray(self.silhouettes[v], dtype=bool)
+            args = self._args[v] = (amodal_window, px, ok, _disc(r), sil)
+        kernel, px, ok, disc, sil = args
         mine = self._rows.get(person)
-        if mine is None:  # once per person, shared by the views
+        if mine is None:
             mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
-        # the view's whole silhouette (C order: the kernel's clip loops vectorise)
-        sil = _NO_SIL if self.silhouettes is None \
-            else np.ascontiguousarray(self.silhouettes[v], dtype=bool)
-        return amodal_window(px, ok, mine, y0, x0, h, w, _disc(r), sil,
-                             self.silhouettes is not None, np.uint8(on))
+        return kernel(px, ok, mine, y0, x0, h, w, disc, sil, self.silhouettes is not None,
+                      _ON[on])
 
 
 class Amodal(ProjectionStage):
