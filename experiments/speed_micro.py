@@ -5,6 +5,7 @@ frames captured from one pipeline run of synthetic_handshake (issue 20).
     python experiments/speed_micro.py --rev main --ref /tmp/speed/ref2 [--reps 5] [--threads 1]
     python experiments/speed_micro.py --ref /tmp/speed/ref --profile new --what cues
     python experiments/speed_micro.py --ref /tmp/speed/ref --what cues --only old  # one side
+    python experiments/speed_micro.py --ref /tmp/speed/ref --what cues --steps  # field, head
 """
 
 from __future__ import annotations
@@ -124,6 +125,59 @@ def cues_fn(data, cues_mod):
     return f
 
 
+def cue_steps_fns(data, cues_mod) -> dict:
+    """The cues step in two parts, each timed on its own: ``field`` (``person_cues``: the
+    voxel selection and the distance field, both persons) and ``head`` (the amodal
+    windows, the face gate and the head refinement, both persons, on cues made before the
+    clock starts)."""
+    from plugins.pose.terms import gate_face_blob
+    rig, pz = data["rig"], data["pose"]
+
+    def field(fr):
+        r = fr["result"]
+        for p in data["sk"]:
+            cues_mod.person_cues(r, p, pz["needs_field"], False, pz["margin"], None,
+                                 compiled=True)
+
+    def head(fr, made):
+        r = fr["result"]
+        masks = cues_mod.AmodalWindows(rig, r.volume, r.segmentation, r.silhouettes)
+        for p, sk in data["sk"].items():
+            c = made[p]
+            gate_face_blob(c, pz["face_gate"])
+            cues_mod.add_refined_head(c, rig, masks, sk)
+
+    def make(fr):
+        r = fr["result"]
+        return {p: cues_mod.person_cues(r, p, False, False, pz["margin"], None, compiled=True)
+                for p in data["sk"]}
+    return {"field": field, "head": head, "make": make}
+
+
+def cue_steps(data, frames: list, reps: int, old_cues, new_cues) -> None:
+    """Median CPU ms per frame of the cue sub-steps (``cue_steps_fns``), old and new
+    called alternately, and the old/new ratios."""
+    sides = {"old": cue_steps_fns(data, old_cues), "new": cue_steps_fns(data, new_cues)}
+    ms = {(k, s): [] for k in sides for s in ("field", "head")}
+    for f in sides.values():  # compile / warm
+        f["field"](frames[0])
+        f["head"](frames[0], f["make"](frames[0]))
+    for _ in range(reps):
+        for fr in frames:
+            for k, f in sides.items():
+                c0 = time.process_time()
+                f["field"](fr)
+                ms[(k, "field")].append((time.process_time() - c0) * 1e3)
+                made = f["make"](fr)
+                c0 = time.process_time()
+                f["head"](fr, made)
+                ms[(k, "head")].append((time.process_time() - c0) * 1e3)
+    for s in ("field", "head"):
+        a, b = float(np.median(ms[("old", s)])), float(np.median(ms[("new", s)]))
+        print(f"cues.{s:6s} old {a:6.2f} ms  new {b:6.2f} ms  old/new {a / max(b, 1e-9):5.2f}x"
+              " cpu")
+
+
 def alternate(fns: dict, frames: list, reps: int) -> dict:
     """Median ms per frame of each fn, calls interleaved (old, new, old, new...)."""
     ms = {k: [] for k in fns}
@@ -168,7 +222,9 @@ def main() -> None:
     ap.add_argument("--what", default="projection,cues")
     ap.add_argument("--threads", type=int, default=None, help="projection.threads")
     ap.add_argument("--rev", default=None, help="write --ref from this git revision first")
-    ap.add_argument("--steps", action="store_true", help="also per-step projection ratios")
+    ap.add_argument("--steps", action="store_true",
+                    help="also per-step ratios (projection: its timings; cues: the field "
+                         "and the head refinement)")
     ap.add_argument("--only", choices=["old", "new"],
                     help="time only this side, before the equality check: one side's OpenCV "
                          "thread switches change the other's OpenCV pool when interleaved")
@@ -214,8 +270,10 @@ def main() -> None:
         pr.disable()
         pstats.Stats(pr).sort_stats("tottime").print_stats(35)
         return
-    if a.steps:
+    if a.steps and "projection" in what:
         steps({k: f for k, f in fns.items() if k.startswith("projection")}, frames, a.reps)
+    if a.steps and "cues" in what:
+        cue_steps(data, frames, a.reps, old_cues, new_cues)
     med = alternate(fns, frames, a.reps)
     for k, v in med.items():
         print(f"{k:18s} {v:7.2f} ms")
