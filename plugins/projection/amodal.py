@@ -18,6 +18,9 @@ from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, ProjectionStage
 
+_NO_SIL = np.zeros((0, 0), bool)  # the window kernels' "no silhouette" argument
+_ON = {1: np.uint8(1), 255: np.uint8(255)}  # the window kernel's "set" values
+
 
 @lru_cache(maxsize=64)
 def _disc(radius: int) -> np.ndarray:
@@ -91,7 +94,7 @@ class AmodalWindows:
     def __init__(self, rig: CameraRig, volume: VoxelVolume, segmentation: Segmentation,
                  silhouettes: np.ndarray | None = None, compiled: bool = True) -> None:
         self.rig, self.volume, self.silhouettes = rig, volume, silhouettes
-        self.compiled = compiled  # the window by kernels.disc_window, else by cv2.dilate
+        self.compiled = compiled  # the window by a kernel, else by cv2.dilate
         n = len(rig)
         self.shape = (n, rig[0].height, rig[0].width) if n else (0, 0, 0)
         self.persons = tuple(segmentation.persons)
@@ -99,6 +102,7 @@ class AmodalWindows:
         self._rows: dict[int, np.ndarray] = {}  # person -> rows of their voxels
         self._centers: np.ndarray | None = None
         self._views: dict[int, tuple[np.ndarray, np.ndarray, int] | None] = {}
+        self._args: dict[int, tuple] = {}  # view -> the window kernel and its arguments
 
     def _view(self, v: int) -> tuple[np.ndarray, np.ndarray, int] | None:
         """(pixels [M,2] int64 of the voxels (rounded projections; 0 off the image), which
@@ -107,7 +111,13 @@ class AmodalWindows:
         if v in self._views:
             return self._views[v]
         if self._centers is None:
-            self._centers = self.volume.centers
+            if self.compiled:  # ``volume.centers`` by a kernel (the same values)
+                from plugins.pose.kernels import voxel_centers
+
+                self._centers = voxel_centers(self.volume.indices, self.volume.origin,
+                                              float(self.volume.voxel_size))
+            else:
+                self._centers = self.volume.centers
         cam = self.rig[v]
         if self.compiled:
             from plugins.projection.kernels import rotated_view_pixels
@@ -143,16 +153,10 @@ class AmodalWindows:
         view = self._view(v)
         if view is None:
             return np.zeros((h, w), dtype=bool)
+        if self.compiled:
+            return self._window(person, v, view, y0, x0, h, w, 1)[0].view(np.bool_)
         px, ok, r = view
         sil = None if self.silhouettes is None else self.silhouettes[v, y0:y1, x0:x1]
-        if self.compiled:
-            from plugins.projection.kernels import disc_window
-
-            mine = self._rows.get(person)
-            if mine is None:  # once per person, shared by the views
-                mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
-            return disc_window(px, ok, mine, y0, x0, h, w, _disc(r),
-                               np.zeros((0, 0), bool) if sil is None else sil, sil is not None)
         out = np.zeros((h, w), dtype=bool)
         q = px[self._segmentation.members(person) & ok]
         # a pixel takes the disc of every voxel pixel within r of it (cv2.dilate is local:
@@ -166,6 +170,43 @@ class AmodalWindows:
         img[q[:, 1] - (y0 - r), q[:, 0] - (x0 - r)] = 1
         m = cv2.dilate(img, _disc(r))[r:r + h, r:r + w].astype(bool)
         return m if sil is None else m & sil
+
+    def image(self, person: int, v: int, y0: int, y1: int, x0: int, x1: int
+              ) -> np.ndarray | None:
+        """uint8 [y1-y0, x1-x0]: 255 where ``crop(person, v, slice(y0, y1), slice(x0,
+        x1))`` is set, 0 elsewhere (the head refinement's image, written by the window
+        kernel directly), or None when no pixel is set or the window is empty. The bounds
+        must lie inside the image (0 <= y0, y1 <= height, ...). Compiled windows only."""
+        h, w = y1 - y0, x1 - x0
+        if h <= 0 or w <= 0 or len(self.volume) == 0 or person not in self.persons:
+            return None
+        view = self._view(v)
+        if view is None:
+            return None
+        img, hit = self._window(person, v, view, y0, x0, h, w, 255)
+        return img if hit else None
+
+    def _window(self, person: int, v: int, view: tuple[np.ndarray, np.ndarray, int],
+                y0: int, x0: int, h: int, w: int, on: int) -> tuple[np.ndarray, bool]:
+        # the dilation on bit rows (``plugins.pose.kernels.amodal_window``: the same pixels
+        # as ``plugins.projection.kernels.disc_window``, ~1.6x faster on head windows),
+        # ``on`` where set; a view's kernel arguments once per view, a person's voxel rows
+        # once per person
+        args = self._args.get(v)
+        if args is None:
+            from plugins.pose.kernels import amodal_window
+
+            px, ok, r = view
+            # the view's whole silhouette (C order: the kernel's clip loops vectorise)
+            sil = _NO_SIL if self.silhouettes is None \
+                else np.ascontiguousarray(self.silhouettes[v], dtype=bool)
+            args = self._args[v] = (amodal_window, px, ok, _disc(r), sil)
+        kernel, px, ok, disc, sil = args
+        mine = self._rows.get(person)
+        if mine is None:
+            mine = self._rows[person] = np.flatnonzero(self._segmentation.members(person))
+        return kernel(px, ok, mine, y0, x0, h, w, disc, sil, self.silhouettes is not None,
+                      _ON[on])
 
 
 class Amodal(ProjectionStage):
