@@ -11,7 +11,7 @@ import pytest
 from plugins.dataset import motions
 from plugins.dataset.synthetic import SyntheticStudio
 from plugins.pose.kinematics import Skeleton
-from plugins.silhouette.plates import estimate_plates, plate_anomaly
+from plugins.silhouette.plates import estimate_plates, person_columns, plate_anomaly
 
 F = 10
 
@@ -72,3 +72,25 @@ def test_plate_anomaly_marks_rare_colours_inside_the_volume_only():
     a = plate_anomaly(plate, inside, rare=1e-3)
     assert a[20:30, 30:40].all() and a.sum() == 100
     assert not plate_anomaly(plate, np.ones_like(inside)).any()  # no background to learn
+
+
+def test_person_columns_extend_leg_only_components_upward():
+    voxel = 0.05
+    shape = [40, 40, 44]  # 2.0 x 2.0 x 2.2 m
+    zs = (np.arange(shape[2]) + 0.5) * voxel
+    grid = np.zeros(shape, bool)
+    grid[8:10, 8:10, :18] = True  # legs to 0.9 m: two shins standing on the floor
+    grid[8:10, 12:14, :18] = True
+    grid[8:11, 9:13, 16:18] = True  # ... joined at the hips
+    grid[28:32, 28:32, :36] = True  # a whole person (to 1.8 m)
+    grid[28:31, 5:8, 10:20] = True  # something floating (0.5-1.0 m)
+    out = person_columns(grid.reshape(-1), shape, zs, voxel, 1.2, 1.9, 0.15).reshape(shape)
+    assert out[grid].all()  # nothing is taken away
+    column = (out & ~grid)[:, :, 30]  # added at 1.5 m: only above the legs
+    assert column[9, 11] and column[5:14, 5:17].sum() == column.sum()
+    assert column.sum() >= (10 - 8 + 6) * (14 - 8 + 6) - 20  # the footprint widened
+    assert np.array_equal(out[:, :, zs > 1.9], grid[:, :, zs > 1.9])  # up to 1.9 m
+    assert np.array_equal(out[20:, 20:], grid[20:, 20:])  # the whole person unchanged
+    assert np.array_equal(out[25:, :10], grid[25:, :10])  # the floating part unchanged
+    none = np.zeros(shape, bool).reshape(-1)
+    assert not person_columns(none, shape, zs, voxel, 1.2, 1.9, 0.15).any()

@@ -29,6 +29,7 @@ shadow_ncc: 0.6           # least texture correlation of a shadow with the plate
 texture_sigmas: 2.0       # with the hull refinement: a guessed plate may differ from the samples by this many local colour spreads more (tiled floors)
 static_objects: true      # with the hull refinement: remove from the plates what stood still in the capture volume all the take
 floor_consistency: true   # ... found also where the other views agree on the floor behind a plate pixel and it does not (no rare colour needed)
+still_columns: false      # with static_objects: a still object on the floor ending below 1.2 m (a still person's legs) is extended to a 1.9 m column whose plate is guessed again
 floor_transfer: true      # with the hull refinement: fill guessed floor from the other views through the floor plane
 online_every: 10          # online: a sample every this many frames (spacing doubles when plate_samples are full)
 online_min_samples: 4     # online: samples before the first plate estimate (MOG2 until then)

@@ -79,6 +79,8 @@ from plugins.silhouette.plates import PlateTest, estimate_plates
 from plugins.silhouette.regions import box_view_mask, keep_volume_regions
 
 METHODS = ("auto", "plate", "estimate", "mog2", "knn", "median", "online")
+# still_columns: (legs' highest top, the column's top, its widening), metres
+STILL_COLUMNS = (1.2, 1.9, 0.15)
 log = logging.getLogger(__name__)
 
 
@@ -191,6 +193,10 @@ class BackgroundSubtraction(SilhouetteStage):
             needed; silent where the views share no floor, a painted backdrop).
         floor_transfer: ... and guessed floor pixels are taken from the other views
             through the floor plane (``floor_transfer``).
+        still_columns: with ``static_objects``, a static object that stands on the
+            floor but ends below 1.2 m (a still person's legs, his upper body kept in
+            the plates by a wall of his colours) is extended to a column 1.9 m high and
+            0.15 m wider, whose plate is guessed again from around it.
         kernels: "numba" (compiled plate test and clean-up) or "numpy" (the reference
             code); the masks are the same, bit for bit.
     """
@@ -231,6 +237,7 @@ class BackgroundSubtraction(SilhouetteStage):
         static_objects: bool = True,
         floor_consistency: bool = True,
         floor_transfer: bool = True,
+        still_columns: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
         super().__init__()
@@ -283,6 +290,7 @@ class BackgroundSubtraction(SilhouetteStage):
                               f"{online_min_samples}")
         self.texture_sigmas = float(texture_sigmas)
         self.static_objects = bool(static_objects)
+        self.still_columns = bool(still_columns)
         self.floor_consistency = bool(floor_consistency)
         self.floor_transfer = bool(floor_transfer)
         self.online_every = int(online_every)
@@ -413,6 +421,7 @@ class BackgroundSubtraction(SilhouetteStage):
         on = passes > 0
         return dict(texture_sigmas=self.texture_sigmas if on else 0.0,
                     static_objects=self.static_objects and on,
+                    columns=STILL_COLUMNS if self.still_columns else None,
                     floor_consistency=self.floor_consistency,
                     floor=self.floor_transfer and on)
 

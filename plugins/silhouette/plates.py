@@ -502,8 +502,8 @@ def work_shape(height: int, width: int, work_size: int) -> tuple[int, int]:
 
 
 def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndarray,
-               voxel: float = 0.05, misses: int = 1, min_top: float | None = None
-               ) -> list[np.ndarray]:
+               voxel: float = 0.05, misses: int = 1, min_top: float | None = None,
+               columns: tuple[float, float, float] | None = None) -> list[np.ndarray]:
     """Per view [K,h,w] bool: where the visual hull of every sample projects.
 
     ``foreground`` holds per view the samples' foreground [K,h,w] (working size, any
@@ -515,6 +515,10 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
     once; each sample is a gather per view (vectorised over the grid). With ``min_top``
     (metres above ``bounds``' floor), occupied components (26-connected) whose top stays
     below it are dropped: nothing a person is (a patch of floor the views disagree on).
+    With ``columns`` = (legs_top, person_top, grow) in metres, a component standing on
+    the floor whose top stays below ``legs_top`` is a person's legs without the upper
+    body (``person_columns``): the prism over its footprint, widened by ``grow``, up to
+    ``person_top`` above the floor is occupied too.
     """
     lo, hi = np.asarray(bounds, dtype=np.float64)
     axes = [np.arange(a + voxel / 2, b, voxel) for a, b in zip(lo, hi, strict=True)]
@@ -541,6 +545,9 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
         occ = votes >= need
         if min_top is not None and occ.any():
             occ = _tall(occ, [len(a) for a in axes], axes[2], float(lo[2]) + min_top)
+        if columns is not None and occ.any():
+            occ = person_columns(occ, [len(a) for a in axes], axes[2] - float(lo[2]),
+                                 voxel, *columns)
         for v in range(n):
             h, w = out[v].shape[1:]
             m = np.zeros(h * w, np.uint8)
@@ -568,11 +575,44 @@ def _tall(occ: np.ndarray, shape: list[int], zs: np.ndarray, top: float) -> np.n
     return keep[lab].reshape(-1)
 
 
+def person_columns(occ: np.ndarray, shape: list[int], zs: np.ndarray, voxel: float,
+                   legs_top: float, person_top: float, grow: float) -> np.ndarray:
+    """``occ`` [X*Y*Z] bool (C order over ``shape``; ``zs`` [Z] voxel centre heights above
+    the floor, metres) with each leg-only component extended upward: a 26-connected
+    component that reaches the floor (its lowest centre within two voxels of it) and
+    whose top stays below ``legs_top`` is a still person's legs, his upper body in every
+    plate (no view told it from the wall behind); the prism over its footprint, dilated
+    by ``grow`` metres, from the floor up to ``person_top`` is occupied too, so that the
+    plates are re-guessed there from around it."""
+    import cc3d
+
+    grid = occ.reshape(shape)
+    lab, n = cc3d.connected_components(grid, connectivity=26, return_N=True)
+    if n == 0:
+        return occ
+    z = np.broadcast_to(zs[None, None, :], lab.shape)
+    high = np.full(n + 1, -np.inf)
+    low = np.full(n + 1, np.inf)
+    np.maximum.at(high, lab.ravel(), z.ravel())
+    np.minimum.at(low, lab.ravel(), z.ravel())
+    legs = (low <= 2 * voxel) & (high < legs_top)
+    legs[0] = False
+    if not legs.any():
+        return occ
+    foot = legs[lab].any(axis=2).astype(np.uint8)  # [X,Y] footprints of all leg parts
+    r = max(1, round(grow / voxel))
+    foot = cv2.dilate(foot, _disc(r)) > 0
+    out = grid.copy()
+    out[foot[:, :, None] & (zs <= person_top)[None, None, :]] = True
+    return out.reshape(-1)
+
+
 def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: int,
                     num_samples: int = 24, cams: Sequence | None = None,
                     bounds: np.ndarray | None = None, hull_passes: int = 1,
                     hull_voxel: float = 0.05, static_objects: bool = True,
-                    floor: bool = True, floor_consistency: bool = True, **params
+                    floor: bool = True, floor_consistency: bool = True,
+                    columns: tuple[float, float, float] | None = None, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
 
@@ -590,7 +630,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
             removes what a person covered in one view's samples but the others saw.
         hull_voxel: the hull grid's voxel size, metres.
         static_objects: with the hull refinement, also remove from the plates what
-            stood still in the capture volume for the whole take (``remove_static``).
+            stood still in the capture volume for the whole take (``remove_static``);
+            ``columns``: its columns above leg-only components (``hull_masks``).
         floor_consistency: ... found also where the other views agree on the floor behind
             it and the plate does not (``floor_anomaly``), not only by rare colours.
         floor: with the hull refinement, fill the plates' guessed floor pixels from the
@@ -625,7 +666,7 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
     if static_objects and use_hull and int(hull_passes) > 0:
         ests = remove_static(stacks, ests, cams, bounds, voxel=hull_voxel,
                              misses=1 if num_views >= 5 else 0, floor=floor_consistency,
-                             work_size=params.get("work_size", 320), **{
+                             columns=columns, work_size=params.get("work_size", 320), **{
                                  k: params[k] for k in _TEST_KEYS if k in params})
     if floor and use_hull and int(hull_passes) > 0:
         ests = floor_transfer(ests, cams, float(np.asarray(bounds)[0, 2]))
@@ -779,7 +820,8 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
                   brightness_threshold: float = 25.0, shadow_min: float = 0.4,
                   bright_max: float = 1.25, noise_sigmas: float = 3.0,
                   dilate_px: int = 2, grow_px: int = 8, dim_max: float | None = 0.8,
-                  shadow_ncc: float = 0.6, floor: bool = True, min_top: float = 0.5
+                  shadow_ncc: float = 0.6, floor: bool = True, min_top: float = 0.5,
+                  columns: tuple[float, float, float] | None = None
                   ) -> list[PlateEstimate]:
     """Plates without the static objects in the capture volume (a person who never
     moved: the take never showed the background behind him).
@@ -790,7 +832,8 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
     views (``hull_masks``, one view allowed to miss) is a static object inside the
     volume, seen by every camera (clutter beyond the volume, or a person-like
     distractor, is outside the hull; a component of it whose top stays under
-    ``min_top`` metres is no person). In
+    ``min_top`` metres is no person; with ``columns``, ``hull_masks``' columns above
+    leg-only components: the upper body of a still person against a wall). In
     its image in each view, where the plate differs from the background inpainted from
     around it (``PlateTest``) or has a rare colour, the plate is replaced: by the median
     of the samples that look like that guess there (the background showed), else by the
@@ -812,9 +855,10 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
     # a view whose samples mostly showed a person there (another one in front of the
     # static one) does not veto the hull; at least two views must see the rare colours
     loose = [(a | (e.covered > 0.5))[None] for a, e in zip(anomalies, ests, strict=True)]
-    hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses, min_top=min_top)
+    hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses, min_top=min_top,
+                       columns=columns)
     two = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
-                     misses=max(0, len(cams) - 2), min_top=min_top)
+                     misses=max(0, len(cams) - 2), min_top=min_top, columns=columns)
     hulls = [h & t for h, t in zip(hulls, two, strict=True)]
     out = []
     for e, stack, p, a, hull in zip(ests, stacks, smalls, anomalies, hulls, strict=True):
