@@ -28,7 +28,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["gain_medians", "keep_labels", "noise_median", "plate_test", "shadow_fill"]
+__all__ = ["gain_medians", "grey_terms", "keep_labels", "noise_median", "plate_test",
+           "shadow_fill"]
 
 _F32 = np.float32
 
@@ -120,30 +121,52 @@ def noise_median(image: np.ndarray, inv_gain: np.ndarray, normalise: bool,
     return _median32(d)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pixel(image: np.ndarray, y: int, x: int, inv_gain: np.ndarray, b: np.ndarray,
+           bb: np.ndarray, norm_b: np.ndarray, c2: float, t: float, bright32: bool,
+           smin: np.float32, bmax: np.float32, dmax: np.float32, use_dim: bool
+           ) -> tuple[bool, bool]:
+    """(foreground without the dim pixels, dim) of pixel (y, x): the reference's float
+    arithmetic (see ``plate_test``), without short-circuit branches so that the row
+    loops vectorise. ``inv_gain`` is 1 when not normalising (times 1 is exact)."""
+    i0 = _F32(image[y, x, 0]) * inv_gain[0]
+    i1 = _F32(image[y, x, 1]) * inv_gain[1]
+    i2 = _F32(image[y, x, 2]) * inv_gain[2]
+    ib = (i0 * b[y, x, 0] + i1 * b[y, x, 1]) + i2 * b[y, x, 2]
+    ii = (i0 * i0 + i1 * i1) + i2 * i2
+    q = bb[y, x]
+    chroma = np.float64(ii - ib * ib / q) > c2
+    oor = (ib < smin * q) | (ib > bmax * q)
+    if bright32:
+        rhs = np.float64(_F32(t) * norm_b[y, x])
+    else:
+        rhs = t * np.float64(norm_b[y, x])
+    differs = np.float64(abs(ib - q)) > rhs
+    f = chroma | (oor & differs)
+    d = use_dim & (not f) & differs & (ib < dmax * q)
+    return f, d
+
+
 @numba.njit(cache=True, nogil=True)
-def plate_test(image: np.ndarray, inv_gain: np.ndarray, normalise: bool, b: np.ndarray,
-               bb: np.ndarray, norm_b: np.ndarray, chroma2: np.ndarray,
-               bright: np.ndarray, bright32: bool, shadow_min: float, bright_max: float,
-               dim_max: float, fg: np.ndarray, dim: np.ndarray, gb: np.ndarray,
-               gi: np.ndarray, gi2: np.ndarray, gx: np.ndarray) -> int:
+def plate_test(image: np.ndarray, inv_gain: np.ndarray, b: np.ndarray, bb: np.ndarray,
+               norm_b: np.ndarray, chroma2: np.ndarray, bright: np.ndarray,
+               scalar: bool, bright32: bool, shadow_min: float, bright_max: float,
+               dim_max: float, fg: np.ndarray, dim: np.ndarray) -> int:
     """The per-pixel plate test, one pass (see ``PlateTest.__call__``).
 
     Args:
         image: [H,W,3] uint8 RGB.
-        inv_gain: [3] float32, 1 / gain (used when ``normalise``).
+        inv_gain: [3] float32, 1 / gain (ones when not normalising).
         b, bb, norm_b: the background + 1 [H,W,3], |B|^2 and |B| [H,W], float32.
         chroma2: [H,W] float64 squared chroma threshold, already rounded to the type the
-            reference compares in (a broadcast scalar is fine).
-        bright: [H,W] float64 brightness threshold (grey levels); ``bright32``: the
-            reference multiplies it by |B| in float32 (else in float64).
+            reference compares in; with ``scalar`` a [1,1] array, the same everywhere.
+        bright: [H,W] (or [1,1] with ``scalar``) float64 brightness threshold (grey
+            levels); ``bright32``: the reference multiplies it by |B| in float32 (else
+            in float64).
         shadow_min, bright_max, dim_max: shares of the background's brightness (dim_max
             0 = no dim test).
         fg, dim: [H,W] uint8 outputs: the foreground without the dim pixels, and the dim
             pixels that are foreground unless the background's texture shows through.
-        gb: [H,W] float32 grey background; gi, gi2, gx: [H,W] float32 outputs (with the
-            dim test only): the grey image, its square and its product with ``gb``, for
-            the box sums of ``texture_ncc`` (the grey image is the channel mean of the
-            normalised image, float32, as ``image.mean(axis=-1)``).
 
     Returns:
         the number of dim pixels.
@@ -154,37 +177,44 @@ def plate_test(image: np.ndarray, inv_gain: np.ndarray, normalise: bool, b: np.n
     dmax = _F32(dim_max)
     use_dim = dim_max > 0
     ndim = 0
+    if scalar:
+        c2 = chroma2[0, 0]
+        t = bright[0, 0]
+        for y in range(h):
+            for x in range(w):
+                f, d = _pixel(image, y, x, inv_gain, b, bb, norm_b, c2, t, bright32,
+                              smin, bmax, dmax, use_dim)
+                fg[y, x] = f
+                dim[y, x] = d
+                ndim += d
+    else:
+        for y in range(h):
+            for x in range(w):
+                f, d = _pixel(image, y, x, inv_gain, b, bb, norm_b, chroma2[y, x],
+                              bright[y, x], bright32, smin, bmax, dmax, use_dim)
+                fg[y, x] = f
+                dim[y, x] = d
+                ndim += d
+    return ndim
+
+
+@numba.njit(cache=True, nogil=True)
+def grey_terms(image: np.ndarray, inv_gain: np.ndarray, gb: np.ndarray, y0: int,
+               x0: int, gi: np.ndarray, gi2: np.ndarray, gx: np.ndarray) -> None:
+    """On the window of ``image`` [H,W,3] uint8 at (y0, x0) the size of the outputs
+    [h,w] float32: the grey image of the normalised image (channel mean, float32, as
+    ``image.mean(axis=-1)``), its square and its product with the grey background
+    ``gb`` [H,W] float32, for the box sums of ``texture_ncc``."""
+    h, w = gi.shape
     for y in range(h):
         for x in range(w):
-            i0 = _F32(image[y, x, 0])
-            i1 = _F32(image[y, x, 1])
-            i2 = _F32(image[y, x, 2])
-            if normalise:
-                i0 = i0 * inv_gain[0]
-                i1 = i1 * inv_gain[1]
-                i2 = i2 * inv_gain[2]
-            ib = (i0 * b[y, x, 0] + i1 * b[y, x, 1]) + i2 * b[y, x, 2]
-            ii = (i0 * i0 + i1 * i1) + i2 * i2
-            q = bb[y, x]
-            chroma = np.float64(ii - ib * ib / q) > chroma2[y, x]
-            oor = (ib < smin * q) or (ib > bmax * q)
-            t = bright[y, x]
-            if bright32:
-                rhs = np.float64(_F32(t) * norm_b[y, x])
-            else:
-                rhs = t * np.float64(norm_b[y, x])
-            differs = np.float64(abs(ib - q)) > rhs
-            f = chroma or (oor and differs)
-            fg[y, x] = f
-            d = use_dim and (not f) and differs and (ib < dmax * q)
-            dim[y, x] = d
-            ndim += d
-            if use_dim:
-                g = ((i0 + i1) + i2) / _F32(3.0)
-                gi[y, x] = g
-                gi2[y, x] = g * g
-                gx[y, x] = g * gb[y, x]
-    return ndim
+            i0 = _F32(image[y0 + y, x0 + x, 0]) * inv_gain[0]
+            i1 = _F32(image[y0 + y, x0 + x, 1]) * inv_gain[1]
+            i2 = _F32(image[y0 + y, x0 + x, 2]) * inv_gain[2]
+            g = ((i0 + i1) + i2) / _F32(3.0)
+            gi[y, x] = g
+            gi2[y, x] = g * g
+            gx[y, x] = g * gb[y0 + y, x0 + x]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -219,21 +219,29 @@ class PlateTest:
         use_dim = dim_max is not None and dim_max > shadow_min
         fg = np.empty((h, w), np.uint8)
         dim = np.empty((h, w), np.uint8)
-        r = 2  # texture_ncc's window radius
-        if use_dim:
-            self._ncc_background(r)
-            gi, gi2, gx = (np.empty((h, w), np.float32) for _ in range(3))
-        else:
-            gi = gi2 = gx = np.empty((1, 1), np.float32)
-        ndim = k.plate_test(image, inv, bool(normalise), self.b, self.bb, self.norm_b,
-                            np.broadcast_to(c2, (h, w)), np.broadcast_to(bright, (h, w)),
-                            bool(bright32), float(shadow_min), float(bright_max),
-                            float(dim_max) if use_dim else 0.0, fg, dim,
-                            self._gb if use_dim else gi, gi, gi2, gx)
+        scalar = c2.ndim == 0 and bright.ndim == 0
+        shape = (1, 1) if scalar else (h, w)
+        ndim = k.plate_test(image, inv, self.b, self.bb, self.norm_b,
+                            np.broadcast_to(c2, shape), np.broadcast_to(bright, shape),
+                            scalar, bool(bright32), float(shadow_min), float(bright_max),
+                            float(dim_max) if use_dim else 0.0, fg, dim)
         if ndim:  # the texture test, from OpenCV's box sums as texture_ncc has them
+            r = 2  # texture_ncc's window radius
+            self._ncc_background(r)
+            # only around the dim pixels: the correlation's 3x3 maximum there needs the
+            # box sums 1 pixel beyond them, each of which sees r pixels further; a window
+            # that far beyond the dim pixels (clipped to the image: there OpenCV's border
+            # rule is the whole image's) gives OpenCV's sums bit for bit (exact in float64)
+            x, y, bw, bh = cv2.boundingRect(dim)
+            y0, x0 = max(0, y - 1 - r), max(0, x - 1 - r)
+            y1, x1 = min(h, y + bh + 1 + r), min(w, x + bw + 1 + r)
+            gi, gi2, gx = (np.empty((y1 - y0, x1 - x0), np.float32) for _ in range(3))
+            k.grey_terms(image, inv, self._gb, y0, x0, gi, gi2, gx)
             box = (2 * r + 1,) * 2
-            k.shadow_fill(dim, cv2.blur(gi, box), cv2.blur(gi2, box), cv2.blur(gx, box),
-                          self._gb_mean, self._gb_var, 9.0, float(shadow_ncc), fg)
+            win = np.s_[y0:y1, x0:x1]
+            k.shadow_fill(dim[win], cv2.blur(gi, box), cv2.blur(gi2, box),
+                          cv2.blur(gx, box), self._gb_mean[win], self._gb_var[win], 9.0,
+                          float(shadow_ncc), fg[win])
         return fg.view(bool)
 
 
