@@ -74,7 +74,6 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, SequenceInfo, SilhouetteStage
-from plugins.silhouette.kernels import keep_labels
 from plugins.silhouette.plates import PlateTest, estimate_plates
 from plugins.silhouette.regions import box_view_mask, keep_volume_regions
 
@@ -103,13 +102,16 @@ def _set_components(m: np.ndarray, lab: np.ndarray, stats: np.ndarray, ids: np.n
 
 def clean_mask(
     mask: np.ndarray, open_px: int, close_px: int, fill_holes_area: int, min_area: int,
-    inside: np.ndarray | None = None, min_fraction: float = 0.0,
+    inside: np.ndarray | None = None, min_fraction: float = 0.0, kernels: str = "numpy",
 ) -> np.ndarray:
     """Morphological clean-up of one [H,W] bool mask (radii and areas in pixels).
 
     With ``inside`` [H,W] bool, the result is also ``keep_volume_regions(result,
     inside, min_fraction)``, from the labels of the small-region step (a compiled
-    kernel; the same mask as the two calls, with one labelling fewer)."""
+    kernel; the same mask as the two calls, with one labelling fewer). With ``inside``
+    or ``kernels="numba"``, the holes' and regions' areas come from compiled kernels on
+    OpenCV's labels (``fill_holes``, ``keep_regions``) instead of OpenCV's statistics
+    (the same mask: a component's pixels do not depend on how it is numbered)."""
     m = mask.astype(np.uint8)
     if open_px > 0:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
@@ -120,6 +122,19 @@ def clean_mask(
     # touches the box's edge touches the image's border, and the others are the holes
     x, y, w, h = cv2.boundingRect(m)
     box = m[y:y + h, x:x + w]  # a view: the clean-up below writes into m
+    if inside is not None or kernels == "numba":
+        from plugins.silhouette import kernels as k
+
+        if fill_holes_area > 0 and box.size:
+            n, lab = cv2.connectedComponents(1 - box, connectivity=4, ltype=cv2.CV_32S)
+            k.fill_holes(lab, int(n), int(fill_holes_area), box)
+        if (min_area > 0 or inside is not None) and box.size:
+            n, lab = cv2.connectedComponents(box, connectivity=8, ltype=cv2.CV_32S)
+            win = (np.ones((1, 1), bool) if inside is None
+                   else inside[y:y + h, x:x + w])
+            k.keep_regions(lab, int(n), int(min_area), win, inside is not None,
+                           float(min_fraction), box)
+        return m.view(bool)
     if fill_holes_area > 0 and box.size:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(1 - box, connectivity=4)
         x0, y0, bw, bh, area = stats.T
@@ -127,20 +142,11 @@ def clean_mask(
         hole = (area < fill_holes_area) & ~border
         hole[0] = False  # label 0 is the foreground itself here
         _set_components(box, lab, stats, np.flatnonzero(hole), 1)
-    if (min_area > 0 or inside is not None) and box.size:
+    if min_area > 0 and box.size:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(box, connectivity=8)
-        area = stats[:, cv2.CC_STAT_AREA]
-        if inside is None:
-            small = area < min_area
-            small[0] = False
-            _set_components(box, lab, stats, np.flatnonzero(small), 0)
-        else:
-            # removing whole components leaves the others as they are, so these labels
-            # are those keep_volume_regions would find again
-            keep = area >= min_area
-            keep[0] = False
-            keep_labels(lab, np.ascontiguousarray(area), keep, inside[y:y + h, x:x + w],
-                        float(min_fraction), box)
+        small = stats[:, cv2.CC_STAT_AREA] < min_area
+        small[0] = False
+        _set_components(box, lab, stats, np.flatnonzero(small), 0)
     return m.astype(bool)
 
 
@@ -517,7 +523,7 @@ class BackgroundSubtraction(SilhouetteStage):
         inside = self._inside[view]
         if self.kernels == "numba":
             return clean_mask(mask, **self._clean[view], inside=inside,
-                              min_fraction=self.volume_fraction)
+                              min_fraction=self.volume_fraction, kernels="numba")
         m = clean_mask(mask, **self._clean[view])
         if inside is not None and m.any():
             m = keep_volume_regions(m, inside, self.volume_fraction)

@@ -9,13 +9,15 @@ kernels compute the same masks in fewer passes over the image (``silhouette.kern
 - ``noise_median``: the median RGB distance of the normalised image to the background on
   the subsample (``PlateTest.noise``).
 - ``plate_test``: one pass per pixel: gain division, brightness I.B, |I|^2, the chroma
-  and brightness distortion tests, the dim-pixel candidates, and the grey images the
-  shadow's texture test needs (only when some pixel is dim).
+  and brightness distortion tests, and the dim-pixel candidates (branch-free).
+- ``grey_terms``: the grey images the shadow's texture test needs, only in a window
+  around the dim pixels (only when some pixel is dim).
 - ``shadow_fill``: at the dim pixels only, the texture correlation (``texture_ncc``) of
   the 3x3 neighbourhood from OpenCV's box sums, its maximum (``cv2.dilate``) and the
   foreground where it is below ``shadow_ncc``.
-- ``keep_labels``: the clean-up's last step (``keep_volume_regions``) on the labels of
-  the small-region step, so the image is labelled once instead of twice.
+- ``fill_holes``, ``keep_regions``: the clean-up's hole, small-region and volume steps
+  (``keep_volume_regions``) on OpenCV's labels (``connectedComponents``, without its
+  statistics, which cost several times the labelling), the last two in one pass.
 
 Every float operation is done in the type and order the numpy / OpenCV reference does it
 (float32 products summed channel 0, 1, 2; thresholds compared in the type numpy promotes
@@ -28,8 +30,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["gain_medians", "grey_terms", "keep_labels", "noise_median", "plate_test",
-           "shadow_fill"]
+__all__ = ["fill_holes", "gain_medians", "grey_terms", "keep_regions",
+           "noise_median", "plate_test", "shadow_fill"]
 
 _F32 = np.float32
 
@@ -256,21 +258,50 @@ def shadow_fill(dim: np.ndarray, mi: np.ndarray, s2: np.ndarray, sx: np.ndarray,
 
 
 @numba.njit(cache=True, nogil=True)
-def keep_labels(lab: np.ndarray, area: np.ndarray, keep_in: np.ndarray,
-                inside: np.ndarray, min_fraction: float, out: np.ndarray) -> None:
-    """out = keep[lab] with keep = keep_in & (hits >= min_fraction * area) (float64) and
-    hits the labels' pixels in ``inside`` [H,W] bool; lab [H,W] int32, area [n] int32,
-    keep_in [n] bool (label 0 is background), out [H,W] uint8 (same box as lab)."""
-    n = area.size
-    hits = np.zeros(n, np.int64)
+def fill_holes(lab: np.ndarray, n: int, max_area: int, out: np.ndarray) -> None:
+    """out[lab == c] = 1 for the labels c >= 1 of fewer than ``max_area`` pixels that
+    touch no edge of ``lab`` [H,W] int32 (n labels; the holes of the foreground that is
+    label 0: ``clean_mask``'s hole step from OpenCV's stats), in place; out [H,W] uint8."""
     h, w = lab.shape
+    area = np.zeros(n, np.int64)
     for y in range(h):
         for x in range(w):
-            if inside[y, x]:
-                hits[lab[y, x]] += 1
+            area[lab[y, x]] += 1
+    hole = np.zeros(n, np.uint8)
+    for c in range(1, n):
+        hole[c] = area[c] < max_area
+    for x in range(w):  # components on the edge are not holes
+        hole[lab[0, x]] = 0
+        hole[lab[h - 1, x]] = 0
+    for y in range(h):
+        hole[lab[y, 0]] = 0
+        hole[lab[y, w - 1]] = 0
+    hole[0] = 0
+    for y in range(h):
+        for x in range(w):
+            out[y, x] |= hole[lab[y, x]]
+
+
+@numba.njit(cache=True, nogil=True)
+def keep_regions(lab: np.ndarray, n: int, min_area: int, inside: np.ndarray,
+                 use_inside: bool, min_fraction: float, out: np.ndarray) -> None:
+    """out = keep[lab]: the labels c >= 1 of ``lab`` [H,W] int32 (n labels) with at least
+    ``min_area`` pixels and, with ``use_inside``, of which at least ``min_fraction``
+    (float64, ``hits >= min_fraction * area``) lie in ``inside`` [H,W] bool (the small
+    region and volume steps of the clean-up); out [H,W] uint8 (same box as lab)."""
+    h, w = lab.shape
+    area = np.zeros(n, np.int64)
+    hits = np.zeros(n, np.int64)
+    for y in range(h):
+        for x in range(w):
+            c = lab[y, x]
+            area[c] += 1
+            if use_inside:
+                hits[c] += inside[y, x]
     keep = np.zeros(n, np.uint8)
     for c in range(1, n):
-        keep[c] = keep_in[c] and np.float64(hits[c]) >= min_fraction * np.float64(area[c])
+        keep[c] = area[c] >= min_area and (
+            not use_inside or np.float64(hits[c]) >= min_fraction * np.float64(area[c]))
     for y in range(h):
         for x in range(w):
             out[y, x] = keep[lab[y, x]]
