@@ -123,80 +123,80 @@ def noise_median(image: np.ndarray, inv_gain: np.ndarray, normalise: bool,
     return _median32(d)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _pixel(image: np.ndarray, y: int, x: int, inv_gain: np.ndarray, b: np.ndarray,
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _pixel(r: np.ndarray, g: np.ndarray, bl: np.ndarray, p: int, g0: np.float32,
+           g1: np.float32, g2: np.float32, b0: np.ndarray, b1: np.ndarray, b2: np.ndarray,
            bb: np.ndarray, norm_b: np.ndarray, c2: float, t: float, bright32: bool,
            smin: np.float32, bmax: np.float32, dmax: np.float32, use_dim: bool
            ) -> tuple[bool, bool]:
-    """(foreground without the dim pixels, dim) of pixel (y, x): the reference's float
-    arithmetic (see ``plate_test``), without short-circuit branches so that the row
-    loops vectorise. ``inv_gain`` is 1 when not normalising (times 1 is exact)."""
-    i0 = _F32(image[y, x, 0]) * inv_gain[0]
-    i1 = _F32(image[y, x, 1]) * inv_gain[1]
-    i2 = _F32(image[y, x, 2]) * inv_gain[2]
-    ib = (i0 * b[y, x, 0] + i1 * b[y, x, 1]) + i2 * b[y, x, 2]
+    """(foreground without the dim pixels, dim) of pixel p: the reference's float
+    arithmetic (see ``plate_test``), without branches so that the loop vectorises.
+    The gains are 1 when not normalising (times 1 is exact)."""
+    i0 = _F32(r[p]) * g0
+    i1 = _F32(g[p]) * g1
+    i2 = _F32(bl[p]) * g2
+    ib = (i0 * b0[p] + i1 * b1[p]) + i2 * b2[p]
     ii = (i0 * i0 + i1 * i1) + i2 * i2
-    q = bb[y, x]
+    q = bb[p]
+    nb = norm_b[p]
     chroma = np.float64(ii - ib * ib / q) > c2
     oor = (ib < smin * q) | (ib > bmax * q)
-    if bright32:
-        rhs = np.float64(_F32(t) * norm_b[y, x])
-    else:
-        rhs = t * np.float64(norm_b[y, x])
-    differs = np.float64(abs(ib - q)) > rhs
+    dif = np.float64(abs(ib - q))
+    differs = ((bright32 & (dif > np.float64(_F32(t) * nb)))
+               | ((not bright32) & (dif > t * np.float64(nb))))
     f = chroma | (oor & differs)
     d = use_dim & (not f) & differs & (ib < dmax * q)
     return f, d
 
 
-@numba.njit(cache=True, nogil=True)
-def plate_test(image: np.ndarray, inv_gain: np.ndarray, b: np.ndarray, bb: np.ndarray,
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def plate_test(r: np.ndarray, g: np.ndarray, bl: np.ndarray, inv_gain: np.ndarray,
+               b0: np.ndarray, b1: np.ndarray, b2: np.ndarray, bb: np.ndarray,
                norm_b: np.ndarray, chroma2: np.ndarray, bright: np.ndarray,
-               scalar: bool, bright32: bool, shadow_min: float, bright_max: float,
-               dim_max: float, fg: np.ndarray, dim: np.ndarray) -> int:
-    """The per-pixel plate test, one pass (see ``PlateTest.__call__``).
+               bright32: bool, shadow_min: float, bright_max: float, dim_max: float,
+               fg: np.ndarray, dim: np.ndarray) -> int:
+    """The per-pixel plate test, one pass over flat planes (see ``PlateTest.__call__``).
 
     Args:
-        image: [H,W,3] uint8 RGB.
+        r, g, bl: [P] uint8, the image's channels (planar, ``cv2.split``).
         inv_gain: [3] float32, 1 / gain (ones when not normalising).
-        b, bb, norm_b: the background + 1 [H,W,3], |B|^2 and |B| [H,W], float32.
-        chroma2: [H,W] float64 squared chroma threshold, already rounded to the type the
-            reference compares in; with ``scalar`` a [1,1] array, the same everywhere.
-        bright: [H,W] (or [1,1] with ``scalar``) float64 brightness threshold (grey
-            levels); ``bright32``: the reference multiplies it by |B| in float32 (else
-            in float64).
+        b0, b1, b2: [P] float32, the background + 1 per channel; bb, norm_b: [P] its
+            |B|^2 and |B|, float32.
+        chroma2: [P] float64 squared chroma threshold, already rounded to the type the
+            reference compares in, or [1]: the same everywhere.
+        bright: [P] (or [1]) float64 brightness threshold (grey levels); ``bright32``:
+            the reference multiplies it by |B| in float32 (else in float64).
         shadow_min, bright_max, dim_max: shares of the background's brightness (dim_max
             0 = no dim test).
-        fg, dim: [H,W] uint8 outputs: the foreground without the dim pixels, and the dim
+        fg, dim: [P] uint8 outputs: the foreground without the dim pixels, and the dim
             pixels that are foreground unless the background's texture shows through.
 
     Returns:
         the number of dim pixels.
     """
-    h, w = image.shape[0], image.shape[1]
+    n = r.size
     smin = _F32(shadow_min)
     bmax = _F32(bright_max)
     dmax = _F32(dim_max)
     use_dim = dim_max > 0
+    g0, g1, g2 = inv_gain[0], inv_gain[1], inv_gain[2]
     ndim = 0
-    if scalar:
-        c2 = chroma2[0, 0]
-        t = bright[0, 0]
-        for y in range(h):
-            for x in range(w):
-                f, d = _pixel(image, y, x, inv_gain, b, bb, norm_b, c2, t, bright32,
-                              smin, bmax, dmax, use_dim)
-                fg[y, x] = f
-                dim[y, x] = d
-                ndim += d
+    if chroma2.size == 1 and bright.size == 1:  # scalar thresholds (the usual case)
+        c2 = chroma2[0]
+        t = bright[0]
+        for p in range(n):
+            f, d = _pixel(r, g, bl, p, g0, g1, g2, b0, b1, b2, bb, norm_b, c2, t,
+                          bright32, smin, bmax, dmax, use_dim)
+            fg[p] = f
+            dim[p] = d
+            ndim += d
     else:
-        for y in range(h):
-            for x in range(w):
-                f, d = _pixel(image, y, x, inv_gain, b, bb, norm_b, chroma2[y, x],
-                              bright[y, x], bright32, smin, bmax, dmax, use_dim)
-                fg[y, x] = f
-                dim[y, x] = d
-                ndim += d
+        for p in range(n):
+            f, d = _pixel(r, g, bl, p, g0, g1, g2, b0, b1, b2, bb, norm_b, chroma2[p],
+                          bright[p], bright32, smin, bmax, dmax, use_dim)
+            fg[p] = f
+            dim[p] = d
+            ndim += d
     return ndim
 
 

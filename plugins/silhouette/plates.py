@@ -219,12 +219,19 @@ class PlateTest:
         use_dim = dim_max is not None and dim_max > shadow_min
         fg = np.empty((h, w), np.uint8)
         dim = np.empty((h, w), np.uint8)
-        scalar = c2.ndim == 0 and bright.ndim == 0
-        shape = (1, 1) if scalar else (h, w)
-        ndim = k.plate_test(image, inv, self.b, self.bb, self.norm_b,
-                            np.broadcast_to(c2, shape), np.broadcast_to(bright, shape),
-                            scalar, bool(bright32), float(shadow_min), float(bright_max),
-                            float(dim_max) if use_dim else 0.0, fg, dim)
+        if c2.ndim or bright.ndim:  # threshold maps: one value per pixel
+            c2, bright = (np.ascontiguousarray(np.broadcast_to(a, (h, w))).ravel()
+                          for a in (c2, bright))
+        if getattr(self, "_planes", None) is None:  # planar: the test loop vectorises
+            self._planes = tuple(np.ascontiguousarray(self.b[..., c]).ravel()
+                                 for c in range(3)) + (
+                np.ascontiguousarray(self.bb).ravel(),
+                np.ascontiguousarray(self.norm_b).ravel())
+        ndim = k.plate_test(*(c.ravel() for c in cv2.split(np.ascontiguousarray(image))),
+                            inv, *self._planes,
+                            c2.reshape(-1), bright.reshape(-1), bool(bright32),
+                            float(shadow_min), float(bright_max),
+                            float(dim_max) if use_dim else 0.0, fg.ravel(), dim.ravel())
         if ndim:  # the texture test, from OpenCV's box sums as texture_ncc has them
             r = 2  # texture_ncc's window radius
             self._ncc_background(r)
