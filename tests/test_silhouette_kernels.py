@@ -86,6 +86,34 @@ def test_the_dim_branch_is_exercised():
     np.testing.assert_array_equal(with_dim, test(img, **kw, dim_max=0.8))
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_texture_window_at_the_image_edges(seed):
+    """The shadow's texture test runs only in a window around the dim pixels (box sums
+    clipped to the image there): dim patches, flat or textured, at the corners, along
+    the edges and inside (one pixel to a few tens) give the reference's mask."""
+    rng = np.random.default_rng(seed)
+    for _ in range(12):
+        plate = rng.uniform(60, 230, (H, W, 3)).astype(np.float32)
+        plate = cv2.GaussianBlur(plate, (0, 0), float(rng.uniform(0.5, 3)))
+        img = plate.copy()
+        for _ in range(rng.integers(1, 4)):
+            ph, pw = (int(v) for v in rng.integers(1, 30, 2))
+            y = int(rng.choice([0, H - ph, rng.integers(0, H - ph + 1)]))
+            x = int(rng.choice([0, W - pw, rng.integers(0, W - pw + 1)]))
+            patch = img[y:y + ph, x:x + pw]
+            if rng.random() < 0.5:  # flat: a dark shirt
+                patch[:] = 0.65 * patch.mean(axis=(0, 1))
+            else:  # the plate darkened: a shadow
+                patch *= 0.65
+        img = img + rng.normal(0, 2, img.shape)
+        plate, img = (np.clip(a, 0, 255).astype(np.uint8) for a in (plate, img))
+        test = PlateTest(plate)
+        kw = dict(chroma_threshold=8.0, brightness_threshold=12.0, shadow_min=0.4,
+                  bright_max=1.25, normalise=bool(rng.random() < 0.5), dim_max=0.8,
+                  shadow_ncc=0.6, noise_sigmas=float(rng.choice([0.0, 3.0])))
+        np.testing.assert_array_equal(test(img, **kw, kernels="numba"), test(img, **kw))
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 8, 101, 1000, 19200])
 def test_median_equals_numpy(n):
     rng = np.random.default_rng(n)
