@@ -117,13 +117,19 @@ def test_texture_window_at_the_image_edges(seed):
 @pytest.mark.parametrize("n", [1, 2, 3, 8, 101, 1000, 19200])
 def test_median_equals_numpy(n):
     rng = np.random.default_rng(n)
-    for t in range(6):
+    for t in range(12):
         x = rng.normal(size=n).astype(np.float32)
+        if t >= 6:  # positive, as the gain's ratios and the noise's distances
+            x = rng.uniform(0.0, 2.0, size=n).astype(np.float32) ** 3
         if t % 2:
             x = np.round(3 * x).astype(np.float32)  # ties
-        if t == 4:
+        if t in (4, 10):
             x.sort()
-        assert kernels._median32(x.copy()) == np.median(x)
+        y = x.copy()
+        got = kernels._median32(y)
+        np.testing.assert_array_equal(y, x)  # left as it was
+        assert np.float32(got).tobytes() == np.median(x).tobytes() or (
+            got == 0 and np.median(x) == 0)  # bit for bit (a zero may be -0 or +0)
 
 
 def test_fused_cleanup_equals_clean_then_keep_volume_regions():

@@ -37,47 +37,67 @@ _F32 = np.float32
 
 
 @numba.njit(cache=True, nogil=True)
-def _select(x: np.ndarray, k: int) -> np.float32:
-    """The k-th smallest value of a 1-D float array (no NaN), by quickselect (Hoare
-    partition, middle pivot); reorders ``x`` in place so that x[:k] <= x[k] <= x[k+1:]."""
-    lo, hi = 0, x.size - 1
-    while lo < hi:
-        pivot = x[(lo + hi) // 2]
-        i, j = lo, hi
-        while i <= j:
-            while x[i] < pivot:
-                i += 1
-            while x[j] > pivot:
-                j -= 1
-            if i <= j:
-                x[i], x[j] = x[j], x[i]
-                i += 1
-                j -= 1
-        if k <= j:
-            hi = j
-        elif k >= i:
-            lo = i
-        else:
-            break
-    return x[k]
+def _radix_select(keys: np.ndarray, k: int) -> np.int64:
+    """The k-th smallest of ``keys`` [n] int64 in [0, 2^32), by three histogram passes
+    over 11, 11 and 10 bits (branch-free, no reordering)."""
+    n = keys.size
+    prefix = np.int64(0)
+    mask = np.int64(0)
+    for shift, bits in ((21, 11), (10, 11), (0, 10)):
+        width = np.int64(1) << bits
+        hist = np.zeros(width + 1, np.int64)  # the last bin: keys off the prefix
+        for i in range(n):  # branch-free: whether a key is on the prefix is a coin toss
+            v = keys[i]
+            on = (v & mask) == prefix
+            hist[on * ((v >> shift) & (width - 1)) + (not on) * width] += 1
+        acc = 0
+        b = 0
+        while acc + hist[b] <= k:
+            acc += hist[b]
+            b += 1
+        k -= acc
+        prefix |= np.int64(b) << shift
+        mask |= (width - 1) << shift
+    return prefix
+
+
+@numba.njit(cache=True, nogil=True)
+def _from_key(key: np.int64) -> np.float32:
+    """The float32 of a ``_median32`` key (its bits, the sign's way flipped back)."""
+    bits = np.empty(1, np.uint32)
+    bits[0] = np.uint32(key ^ (0x80000000 if key >> 31 else 0xFFFFFFFF))
+    return bits.view(np.float32)[0]
 
 
 @numba.njit(cache=True, nogil=True)
 def _median32(x: np.ndarray) -> np.float32:
-    """Median of a 1-D float32 array as ``np.median`` gives it (the mean of the two middle
-    values, in float32, for an even count); reorders ``x`` in place."""
+    """Median of a 1-D float32 array (no NaN) as ``np.median`` gives it (the mean of the
+    two middle values, in float32, for an even count). The values are selected by their
+    bits' order (a float's bits, the sign's way flipped, sort as its value:
+    ``_radix_select``); ``x`` is left as it is."""
     n = x.size
-    hi = _select(x, n // 2)
+    u = x.view(np.uint32)
+    keys = np.empty(n, np.int64)
+    for i in range(n):
+        v = np.int64(u[i])
+        keys[i] = v ^ (((v >> 31) * 0x7FFFFFFF) | 0x80000000)
+    hk = _radix_select(keys, n // 2)
+    below = 0
+    lk = np.int64(0)
+    for i in range(n):  # how many keys lie below the upper middle one, and the largest
+        v = keys[i]
+        less = v < hk
+        below += less
+        lk = max(lk, less * v)
+    hi = _from_key(hk)
     if n % 2:
         return hi
-    lo = x[0]
-    for t in range(1, n // 2):  # the largest value left of the upper middle one
-        if x[t] > lo:
-            lo = x[t]
+    # the lower middle value is the largest below the upper one, or equals it
+    lo = _from_key(lk) if below >= n // 2 else hi
     return (lo + hi) / _F32(2.0)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def gain_medians(image: np.ndarray, b: np.ndarray, step: int) -> np.ndarray:
     """[3] float32 median over the subsample ``[::step, ::step]`` of (image + 1) / b per
     channel (``PlateTest.gain`` before its clipping); image [H,W,3] uint8, b [H,W,3]
