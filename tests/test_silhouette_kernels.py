@@ -154,11 +154,12 @@ def test_fused_cleanup_equals_clean_then_keep_volume_regions():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_compiled_cleanup_equals_the_opencv_statistics(seed):
-    """``clean_mask(kernels="numba")`` (holes and small regions from ``fill_holes`` /
-    ``keep_regions`` on OpenCV's labels) equals the reference from OpenCV's component
-    statistics, on random blobs with holes and specks, one touching the image border."""
+    """``clean_mask(kernels="numba")`` (opening and closing only near the foreground,
+    holes and small regions from ``fill_holes`` / ``keep_regions`` on OpenCV's labels)
+    equals the reference (whole-image morphology, OpenCV's component statistics), on
+    random blobs with holes and specks, one touching the image border."""
     rng = np.random.default_rng(seed)
-    for t in range(20):
+    for _ in range(20):
         mask = np.zeros((H, W), np.uint8)
         for _ in range(rng.integers(0, 12)):
             c = (int(rng.integers(0, W)), int(rng.integers(0, H)))
@@ -166,7 +167,7 @@ def test_compiled_cleanup_equals_the_opencv_statistics(seed):
             cv2.ellipse(mask, c, ax, float(rng.uniform(0, 180)), 0, 360, 1, -1)
         cv2.circle(mask, (0, H // 2), 15, 1, 3)  # a ring cut by the border
         mask = mask.astype(bool) ^ (rng.random((H, W)) < rng.choice([0.0, 0.03, 0.2]))
-        params = dict(open_px=int(t % 2), close_px=int(rng.integers(0, 3)),
+        params = dict(open_px=int(rng.integers(0, 3)), close_px=int(rng.integers(0, 4)),
                       fill_holes_area=int(rng.choice([0, 5, 40, 400])),
                       min_area=int(rng.choice([0, 1, 30])))
         ref = clean_mask(mask, **params)

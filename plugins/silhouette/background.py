@@ -100,6 +100,28 @@ def _set_components(m: np.ndarray, lab: np.ndarray, stats: np.ndarray, ids: np.n
         box[lab[y:y + h, x:x + w] == c] = value
 
 
+def _morphology_near(m: np.ndarray, open_px: int, close_px: int) -> np.ndarray:
+    """The opening and closing of m [H,W] uint8 0/1 (``clean_mask``), computed only in
+    the foreground's box grown by ``open_px + 2 close_px + 1``: the result is 0 beyond
+    it, and OpenCV's border rule at the window's edge (as if 1 beyond, for erosion; 0,
+    for dilation) changes nothing there, since the pixels that near the edge are 0 at
+    every step; where the window meets the image's edge it is the image's rule."""
+    x, y, w, h = cv2.boundingRect(m)
+    if w == 0:
+        return m  # all 0: so are its opening and closing
+    g = open_px + 2 * close_px + 1
+    y0, x0 = max(0, y - g), max(0, x - g)
+    y1, x1 = min(m.shape[0], y + h + g), min(m.shape[1], x + w + g)
+    sub = np.ascontiguousarray(m[y0:y1, x0:x1])
+    if open_px > 0:
+        sub = cv2.morphologyEx(sub, cv2.MORPH_OPEN, _disc(open_px))
+    if close_px > 0:
+        sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, _disc(close_px))
+    out = np.zeros_like(m)
+    out[y0:y1, x0:x1] = sub
+    return out
+
+
 def clean_mask(
     mask: np.ndarray, open_px: int, close_px: int, fill_holes_area: int, min_area: int,
     inside: np.ndarray | None = None, min_fraction: float = 0.0, kernels: str = "numpy",
@@ -109,20 +131,26 @@ def clean_mask(
     With ``inside`` [H,W] bool, the result is also ``keep_volume_regions(result,
     inside, min_fraction)``, from the labels of the small-region step (a compiled
     kernel; the same mask as the two calls, with one labelling fewer). With ``inside``
-    or ``kernels="numba"``, the holes' and regions' areas come from compiled kernels on
-    OpenCV's labels (``fill_holes``, ``keep_regions``) instead of OpenCV's statistics
-    (the same mask: a component's pixels do not depend on how it is numbered)."""
+    or ``kernels="numba"``, the opening and closing run only near the foreground
+    (``_morphology_near``), and the holes' and regions' areas come from compiled
+    kernels on OpenCV's labels (``fill_holes``, ``keep_regions``) instead of OpenCV's
+    statistics (the same mask: a component's pixels do not depend on how it is
+    numbered)."""
     m = mask.astype(np.uint8)
-    if open_px > 0:
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
-    if close_px > 0:
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(close_px))
+    compiled = inside is not None or kernels == "numba"
+    if compiled and (open_px > 0 or close_px > 0):
+        m = _morphology_near(m, open_px, close_px)
+    else:
+        if open_px > 0:
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
+        if close_px > 0:
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(close_px))
     # the components only inside the foreground's box: every pixel beyond it is
     # background joined to the image border, so a background component of the box that
     # touches the box's edge touches the image's border, and the others are the holes
     x, y, w, h = cv2.boundingRect(m)
     box = m[y:y + h, x:x + w]  # a view: the clean-up below writes into m
-    if inside is not None or kernels == "numba":
+    if compiled:
         from plugins.silhouette import kernels as k
 
         if fill_holes_area > 0 and box.size:
