@@ -72,6 +72,25 @@ def test_plate_test_kernel_equals_reference(thresholds, normalise, dim_max, nois
         np.testing.assert_array_equal(got, ref)
 
 
+@pytest.mark.parametrize("factor", [1 - 4e-16, 1 - 1e-16, 1.0, 1 + 1e-16, 1 + 4e-16])
+def test_chroma_thresholds_at_each_pixels_own_value(factor):
+    """A float64 threshold map set to each pixel's own chroma distortion (times 1 +- a
+    few float64 ulps, finer than float32): the kernel's float32 comparison (with the
+    largest float32 below the threshold) decides every pixel as the reference does."""
+    plate, img = scene(np.random.default_rng(11))
+    test = PlateTest(plate)
+    i = img.astype(np.float32)
+    ones = np.ones((1, 3), dtype=np.float32)
+    ib = cv2.transform(cv2.multiply(i, test.b), ones)
+    ii = cv2.transform(cv2.multiply(i, i), ones)
+    c = np.maximum(ii - ib * ib / test.bb, 1e-3).astype(np.float64)
+    kw = dict(chroma_threshold=np.sqrt(c) * factor, brightness_threshold=1e6,
+              shadow_min=0.4, bright_max=1.25)
+    ref = test(img, **kw)
+    assert 0 < ref.mean() < 1 or factor != 1.0
+    np.testing.assert_array_equal(test(img, **kw, kernels="numba"), ref)
+
+
 def test_the_dim_branch_is_exercised():
     """The dark flat patch is foreground only through the dim test (texture absent),
     the shadow stays background; the kernel agrees pixel for pixel."""

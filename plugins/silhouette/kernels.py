@@ -144,22 +144,24 @@ def noise_median(image: np.ndarray, inv_gain: np.ndarray, normalise: bool,
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _pixel(r: np.ndarray, g: np.ndarray, bl: np.ndarray, p: int, g0: np.float32,
+def _pixel(im: np.ndarray, p: int, g0: np.float32,
            g1: np.float32, g2: np.float32, b0: np.ndarray, b1: np.ndarray, b2: np.ndarray,
-           bb: np.ndarray, norm_b: np.ndarray, c2: float, t: float, bright32: bool,
+           bb: np.ndarray, norm_b: np.ndarray, c2: np.float32, t: float, bright32: bool,
            smin: np.float32, bmax: np.float32, dmax: np.float32, use_dim: bool
            ) -> tuple[bool, bool]:
     """(foreground without the dim pixels, dim) of pixel p: the reference's float
     arithmetic (see ``plate_test``), without branches so that the loop vectorises.
-    The gains are 1 when not normalising (times 1 is exact)."""
-    i0 = _F32(r[p]) * g0
-    i1 = _F32(g[p]) * g1
-    i2 = _F32(bl[p]) * g2
+    The gains are 1 when not normalising (times 1 is exact). ``c2`` is the largest
+    float32 <= the float64 squared chroma threshold: for a float32 x, x > c2 is then
+    float64(x) > the threshold, the reference's comparison."""
+    i0 = _F32(im[3 * p]) * g0
+    i1 = _F32(im[3 * p + 1]) * g1
+    i2 = _F32(im[3 * p + 2]) * g2
     ib = (i0 * b0[p] + i1 * b1[p]) + i2 * b2[p]
     ii = (i0 * i0 + i1 * i1) + i2 * i2
     q = bb[p]
     nb = norm_b[p]
-    chroma = np.float64(ii - ib * ib / q) > c2
+    chroma = (ii - ib * ib / q) > c2
     oor = (ib < smin * q) | (ib > bmax * q)
     dif = np.float64(abs(ib - q))
     differs = ((bright32 & (dif > np.float64(_F32(t) * nb)))
@@ -170,20 +172,22 @@ def _pixel(r: np.ndarray, g: np.ndarray, bl: np.ndarray, p: int, g0: np.float32,
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def plate_test(r: np.ndarray, g: np.ndarray, bl: np.ndarray, inv_gain: np.ndarray,
+def plate_test(im: np.ndarray, inv_gain: np.ndarray,
                b0: np.ndarray, b1: np.ndarray, b2: np.ndarray, bb: np.ndarray,
                norm_b: np.ndarray, chroma2: np.ndarray, bright: np.ndarray,
                bright32: bool, shadow_min: float, bright_max: float, dim_max: float,
                fg: np.ndarray, dim: np.ndarray) -> int:
-    """The per-pixel plate test, one pass over flat planes (see ``PlateTest.__call__``).
+    """The per-pixel plate test, one pass over the flat image (see
+    ``PlateTest.__call__``).
 
     Args:
-        r, g, bl: [P] uint8, the image's channels (planar, ``cv2.split``).
+        im: [3P] uint8, the image's RGB pixels (an [H,W,3] image flattened).
         inv_gain: [3] float32, 1 / gain (ones when not normalising).
         b0, b1, b2: [P] float32, the background + 1 per channel; bb, norm_b: [P] its
             |B|^2 and |B|, float32.
-        chroma2: [P] float64 squared chroma threshold, already rounded to the type the
-            reference compares in, or [1]: the same everywhere.
+        chroma2: [P] float32, the largest float32 <= the squared chroma threshold
+            (itself rounded to the type the reference compares in), or [1]: the same
+            everywhere.
         bright: [P] (or [1]) float64 brightness threshold (grey levels); ``bright32``:
             the reference multiplies it by |B| in float32 (else in float64).
         shadow_min, bright_max, dim_max: shares of the background's brightness (dim_max
@@ -194,7 +198,7 @@ def plate_test(r: np.ndarray, g: np.ndarray, bl: np.ndarray, inv_gain: np.ndarra
     Returns:
         the number of dim pixels.
     """
-    n = r.size
+    n = bb.size
     smin = _F32(shadow_min)
     bmax = _F32(bright_max)
     dmax = _F32(dim_max)
@@ -205,14 +209,14 @@ def plate_test(r: np.ndarray, g: np.ndarray, bl: np.ndarray, inv_gain: np.ndarra
         c2 = chroma2[0]
         t = bright[0]
         for p in range(n):
-            f, d = _pixel(r, g, bl, p, g0, g1, g2, b0, b1, b2, bb, norm_b, c2, t,
+            f, d = _pixel(im, p, g0, g1, g2, b0, b1, b2, bb, norm_b, c2, t,
                           bright32, smin, bmax, dmax, use_dim)
             fg[p] = f
             dim[p] = d
             ndim += d
     else:
         for p in range(n):
-            f, d = _pixel(r, g, bl, p, g0, g1, g2, b0, b1, b2, bb, norm_b, chroma2[p],
+            f, d = _pixel(im, p, g0, g1, g2, b0, b1, b2, bb, norm_b, chroma2[p],
                           bright[p], bright32, smin, bmax, dmax, use_dim)
             fg[p] = f
             dim[p] = d

@@ -222,14 +222,18 @@ class PlateTest:
         if c2.ndim or bright.ndim:  # threshold maps: one value per pixel
             c2, bright = (np.ascontiguousarray(np.broadcast_to(a, (h, w))).ravel()
                           for a in (c2, bright))
-        if getattr(self, "_planes", None) is None:  # planar: the test loop vectorises
+        if getattr(self, "_planes", None) is None:  # planes: the test loop vectorises
             self._planes = tuple(np.ascontiguousarray(self.b[..., c]).ravel()
                                  for c in range(3)) + (
                 np.ascontiguousarray(self.bb).ravel(),
                 np.ascontiguousarray(self.norm_b).ravel())
-        ndim = k.plate_test(*(c.ravel() for c in cv2.split(np.ascontiguousarray(image))),
-                            inv, *self._planes,
-                            c2.reshape(-1), bright.reshape(-1), bool(bright32),
+        # the kernel compares float32 with the largest float32 <= c2 (the same outcome)
+        c2 = np.asarray(c2)
+        c2_32 = c2.astype(np.float32)
+        c2_32 = np.where(c2_32.astype(np.float64) > c2,
+                         np.nextafter(c2_32, np.float32(-np.inf)), c2_32)
+        ndim = k.plate_test(np.ascontiguousarray(image).reshape(-1), inv, *self._planes,
+                            c2_32.reshape(-1), bright.reshape(-1), bool(bright32),
                             float(shadow_min), float(bright_max),
                             float(dim_max) if use_dim else 0.0, fg.ravel(), dim.ravel())
         if ndim:  # the texture test, from OpenCV's box sums as texture_ncc has them
