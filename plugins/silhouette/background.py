@@ -100,15 +100,17 @@ def _set_components(m: np.ndarray, lab: np.ndarray, stats: np.ndarray, ids: np.n
         box[lab[y:y + h, x:x + w] == c] = value
 
 
-def _morphology_near(m: np.ndarray, open_px: int, close_px: int) -> np.ndarray:
-    """The opening and closing of m [H,W] uint8 0/1 (``clean_mask``), computed only in
+def _morphology_near(m: np.ndarray, open_px: int, close_px: int
+                     ) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """The opening and closing of m [H,W] uint8 0/1 (``clean_mask``; a new array) and
+    its foreground's bounding box (x, y, w, h), computed only in
     the foreground's box grown by ``open_px + 2 close_px + 1``: the result is 0 beyond
     it, and OpenCV's border rule at the window's edge (as if 1 beyond, for erosion; 0,
     for dilation) changes nothing there, since the pixels that near the edge are 0 at
     every step; where the window meets the image's edge it is the image's rule."""
     x, y, w, h = cv2.boundingRect(m)
     if w == 0:
-        return m  # all 0: so are its opening and closing
+        return np.zeros_like(m), (0, 0, 0, 0)  # all 0: so are its opening and closing
     g = open_px + 2 * close_px + 1
     y0, x0 = max(0, y - g), max(0, x - g)
     y1, x1 = min(m.shape[0], y + h + g), min(m.shape[1], x + w + g)
@@ -119,7 +121,8 @@ def _morphology_near(m: np.ndarray, open_px: int, close_px: int) -> np.ndarray:
         sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, _disc(close_px))
     out = np.zeros_like(m)
     out[y0:y1, x0:x1] = sub
-    return out
+    x, y, w, h = cv2.boundingRect(sub)
+    return out, (x + x0 if w else 0, y + y0 if w else 0, w, h)
 
 
 def clean_mask(
@@ -136,11 +139,14 @@ def clean_mask(
     kernels on OpenCV's labels (``fill_holes``, ``keep_regions``) instead of OpenCV's
     statistics (the same mask: a component's pixels do not depend on how it is
     numbered)."""
-    m = mask.astype(np.uint8)
     compiled = inside is not None or kernels == "numba"
+    rect = None
     if compiled and (open_px > 0 or close_px > 0):
-        m = _morphology_near(m, open_px, close_px)
+        raw = np.ascontiguousarray(mask)
+        raw = raw.view(np.uint8) if raw.dtype == bool else raw.astype(np.uint8)
+        m, rect = _morphology_near(raw, open_px, close_px)
     else:
+        m = mask.astype(np.uint8)
         if open_px > 0:
             m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
         if close_px > 0:
@@ -148,7 +154,7 @@ def clean_mask(
     # the components only inside the foreground's box: every pixel beyond it is
     # background joined to the image border, so a background component of the box that
     # touches the box's edge touches the image's border, and the others are the holes
-    x, y, w, h = cv2.boundingRect(m)
+    x, y, w, h = cv2.boundingRect(m) if rect is None else rect
     box = m[y:y + h, x:x + w]  # a view: the clean-up below writes into m
     if compiled:
         from plugins.silhouette import kernels as k
