@@ -21,8 +21,11 @@ kernels compute the same masks in fewer passes over the image (``silhouette.kern
 
 Every float operation is done in the type and order the numpy / OpenCV reference does it
 (float32 products summed channel 0, 1, 2; thresholds compared in the type numpy promotes
-them to), so the masks are bit for bit the reference's. The kernels hold no GIL
-(``nogil``), so views can run on threads.
+them to, or, for the float64 chroma threshold, in float32 against the largest float32
+below it, which decides every float32 alike), so the masks are bit for bit the
+reference's. The kernels hold no GIL (``nogil``), so views can run on threads; the
+per-pixel loops are branch-free (numpy's error model: no division-by-zero test) so that
+LLVM vectorises them.
 """
 
 from __future__ import annotations
