@@ -72,6 +72,25 @@ def test_plate_test_kernel_equals_reference(thresholds, normalise, dim_max, nois
         np.testing.assert_array_equal(got, ref)
 
 
+@pytest.mark.parametrize("factor", [1 - 4e-16, 1 - 1e-16, 1.0, 1 + 1e-16, 1 + 4e-16])
+def test_chroma_thresholds_at_each_pixels_own_value(factor):
+    """A float64 threshold map set to each pixel's own chroma distortion (times 1 +- a
+    few float64 ulps, finer than float32): the kernel's float32 comparison (with the
+    largest float32 below the threshold) decides every pixel as the reference does."""
+    plate, img = scene(np.random.default_rng(11))
+    test = PlateTest(plate)
+    i = img.astype(np.float32)
+    ones = np.ones((1, 3), dtype=np.float32)
+    ib = cv2.transform(cv2.multiply(i, test.b), ones)
+    ii = cv2.transform(cv2.multiply(i, i), ones)
+    c = np.maximum(ii - ib * ib / test.bb, 1e-3).astype(np.float64)
+    kw = dict(chroma_threshold=np.sqrt(c) * factor, brightness_threshold=1e6,
+              shadow_min=0.4, bright_max=1.25)
+    ref = test(img, **kw)
+    assert 0 < ref.mean() < 1 or factor != 1.0
+    np.testing.assert_array_equal(test(img, **kw, kernels="numba"), ref)
+
+
 def test_the_dim_branch_is_exercised():
     """The dark flat patch is foreground only through the dim test (texture absent),
     the shadow stays background; the kernel agrees pixel for pixel."""
@@ -86,16 +105,50 @@ def test_the_dim_branch_is_exercised():
     np.testing.assert_array_equal(with_dim, test(img, **kw, dim_max=0.8))
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_texture_window_at_the_image_edges(seed):
+    """The shadow's texture test runs only in a window around the dim pixels (box sums
+    clipped to the image there): dim patches, flat or textured, at the corners, along
+    the edges and inside (one pixel to a few tens) give the reference's mask."""
+    rng = np.random.default_rng(seed)
+    for _ in range(12):
+        plate = rng.uniform(60, 230, (H, W, 3)).astype(np.float32)
+        plate = cv2.GaussianBlur(plate, (0, 0), float(rng.uniform(0.5, 3)))
+        img = plate.copy()
+        for _ in range(rng.integers(1, 4)):
+            ph, pw = (int(v) for v in rng.integers(1, 30, 2))
+            y = int(rng.choice([0, H - ph, rng.integers(0, H - ph + 1)]))
+            x = int(rng.choice([0, W - pw, rng.integers(0, W - pw + 1)]))
+            patch = img[y:y + ph, x:x + pw]
+            if rng.random() < 0.5:  # flat: a dark shirt
+                patch[:] = 0.65 * patch.mean(axis=(0, 1))
+            else:  # the plate darkened: a shadow
+                patch *= 0.65
+        img = img + rng.normal(0, 2, img.shape)
+        plate, img = (np.clip(a, 0, 255).astype(np.uint8) for a in (plate, img))
+        test = PlateTest(plate)
+        kw = dict(chroma_threshold=8.0, brightness_threshold=12.0, shadow_min=0.4,
+                  bright_max=1.25, normalise=bool(rng.random() < 0.5), dim_max=0.8,
+                  shadow_ncc=0.6, noise_sigmas=float(rng.choice([0.0, 3.0])))
+        np.testing.assert_array_equal(test(img, **kw, kernels="numba"), test(img, **kw))
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 8, 101, 1000, 19200])
 def test_median_equals_numpy(n):
     rng = np.random.default_rng(n)
-    for t in range(6):
+    for t in range(12):
         x = rng.normal(size=n).astype(np.float32)
+        if t >= 6:  # positive, as the gain's ratios and the noise's distances
+            x = rng.uniform(0.0, 2.0, size=n).astype(np.float32) ** 3
         if t % 2:
             x = np.round(3 * x).astype(np.float32)  # ties
-        if t == 4:
+        if t in (4, 10):
             x.sort()
-        assert kernels._median32(x.copy()) == np.median(x)
+        y = x.copy()
+        got = kernels._median32(y)
+        np.testing.assert_array_equal(y, x)  # left as it was
+        assert np.float32(got).tobytes() == np.median(x).tobytes() or (
+            got == 0 and np.median(x) == 0)  # bit for bit (a zero may be -0 or +0)
 
 
 def test_fused_cleanup_equals_clean_then_keep_volume_regions():
@@ -116,6 +169,30 @@ def test_fused_cleanup_equals_clean_then_keep_volume_regions():
             ref = keep_volume_regions(ref, inside, 0.5)
         got = clean_mask(mask, **params, inside=inside, min_fraction=0.5)
         np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_compiled_cleanup_equals_the_opencv_statistics(seed):
+    """``clean_mask(kernels="numba")`` (opening and closing only near the foreground,
+    holes and small regions from ``fill_holes`` / ``keep_regions`` on OpenCV's labels)
+    equals the reference (whole-image morphology, OpenCV's component statistics), on
+    random blobs with holes and specks, one touching the image border."""
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        mask = np.zeros((H, W), np.uint8)
+        for _ in range(rng.integers(0, 12)):
+            c = (int(rng.integers(0, W)), int(rng.integers(0, H)))
+            ax = (int(rng.integers(1, 30)), int(rng.integers(1, 30)))
+            cv2.ellipse(mask, c, ax, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        cv2.circle(mask, (0, H // 2), 15, 1, 3)  # a ring cut by the border
+        mask = mask.astype(bool) ^ (rng.random((H, W)) < rng.choice([0.0, 0.03, 0.2]))
+        params = dict(open_px=int(rng.integers(0, 3)), close_px=int(rng.integers(0, 4)),
+                      fill_holes_area=int(rng.choice([0, 5, 40, 400])),
+                      min_area=int(rng.choice([0, 1, 30])))
+        ref = clean_mask(mask, **params)
+        got = clean_mask(mask, **params, kernels="numba")
+        np.testing.assert_array_equal(got, ref, err_msg=str(params))
+    assert not clean_mask(np.zeros((H, W), bool), 1, 2, 400, 150, kernels="numba").any()
 
 
 @pytest.fixture(scope="module")

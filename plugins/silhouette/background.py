@@ -74,7 +74,6 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, SequenceInfo, SilhouetteStage
-from plugins.silhouette.kernels import keep_labels
 from plugins.silhouette.plates import PlateTest, estimate_plates
 from plugins.silhouette.regions import box_view_mask, keep_volume_regions
 
@@ -103,25 +102,75 @@ def _set_components(m: np.ndarray, lab: np.ndarray, stats: np.ndarray, ids: np.n
         box[lab[y:y + h, x:x + w] == c] = value
 
 
+def _morphology_near(m: np.ndarray, open_px: int, close_px: int
+                     ) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """The opening and closing of m [H,W] uint8 0/1 (``clean_mask``; a new array) and
+    its foreground's bounding box (x, y, w, h), computed only in
+    the foreground's box grown by ``open_px + 2 close_px + 1``: the result is 0 beyond
+    it, and OpenCV's border rule at the window's edge (as if 1 beyond, for erosion; 0,
+    for dilation) changes nothing there, since the pixels that near the edge are 0 at
+    every step; where the window meets the image's edge it is the image's rule."""
+    x, y, w, h = cv2.boundingRect(m)
+    if w == 0:
+        return np.zeros_like(m), (0, 0, 0, 0)  # all 0: so are its opening and closing
+    g = open_px + 2 * close_px + 1
+    y0, x0 = max(0, y - g), max(0, x - g)
+    y1, x1 = min(m.shape[0], y + h + g), min(m.shape[1], x + w + g)
+    sub = np.ascontiguousarray(m[y0:y1, x0:x1])
+    if open_px > 0:
+        sub = cv2.morphologyEx(sub, cv2.MORPH_OPEN, _disc(open_px))
+    if close_px > 0:
+        sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, _disc(close_px))
+    out = np.zeros_like(m)
+    out[y0:y1, x0:x1] = sub
+    x, y, w, h = cv2.boundingRect(sub)
+    return out, (x + x0 if w else 0, y + y0 if w else 0, w, h)
+
+
 def clean_mask(
     mask: np.ndarray, open_px: int, close_px: int, fill_holes_area: int, min_area: int,
-    inside: np.ndarray | None = None, min_fraction: float = 0.0,
+    inside: np.ndarray | None = None, min_fraction: float = 0.0, kernels: str = "numpy",
 ) -> np.ndarray:
     """Morphological clean-up of one [H,W] bool mask (radii and areas in pixels).
 
     With ``inside`` [H,W] bool, the result is also ``keep_volume_regions(result,
     inside, min_fraction)``, from the labels of the small-region step (a compiled
-    kernel; the same mask as the two calls, with one labelling fewer)."""
-    m = mask.astype(np.uint8)
-    if open_px > 0:
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
-    if close_px > 0:
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(close_px))
+    kernel; the same mask as the two calls, with one labelling fewer). With ``inside``
+    or ``kernels="numba"``, the opening and closing run only near the foreground
+    (``_morphology_near``), and the holes' and regions' areas come from compiled
+    kernels on OpenCV's labels (``fill_holes``, ``keep_regions``) instead of OpenCV's
+    statistics (the same mask: a component's pixels do not depend on how it is
+    numbered)."""
+    compiled = inside is not None or kernels == "numba"
+    rect = None
+    if compiled and (open_px > 0 or close_px > 0):
+        raw = np.ascontiguousarray(mask)
+        raw = raw.view(np.uint8) if raw.dtype == bool else raw.astype(np.uint8)
+        m, rect = _morphology_near(raw, open_px, close_px)
+    else:
+        m = mask.astype(np.uint8)
+        if open_px > 0:
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(open_px))
+        if close_px > 0:
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(close_px))
     # the components only inside the foreground's box: every pixel beyond it is
     # background joined to the image border, so a background component of the box that
     # touches the box's edge touches the image's border, and the others are the holes
-    x, y, w, h = cv2.boundingRect(m)
+    x, y, w, h = cv2.boundingRect(m) if rect is None else rect
     box = m[y:y + h, x:x + w]  # a view: the clean-up below writes into m
+    if compiled:
+        from plugins.silhouette import kernels as k
+
+        if fill_holes_area > 0 and box.size:
+            n, lab = cv2.connectedComponents(1 - box, connectivity=4, ltype=cv2.CV_32S)
+            k.fill_holes(lab, int(n), int(fill_holes_area), box)
+        if (min_area > 0 or inside is not None) and box.size:
+            n, lab = cv2.connectedComponents(box, connectivity=8, ltype=cv2.CV_32S)
+            win = (np.ones((1, 1), bool) if inside is None
+                   else inside[y:y + h, x:x + w])
+            k.keep_regions(lab, int(n), int(min_area), win, inside is not None,
+                           float(min_fraction), box)
+        return m.view(bool)
     if fill_holes_area > 0 and box.size:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(1 - box, connectivity=4)
         x0, y0, bw, bh, area = stats.T
@@ -129,20 +178,11 @@ def clean_mask(
         hole = (area < fill_holes_area) & ~border
         hole[0] = False  # label 0 is the foreground itself here
         _set_components(box, lab, stats, np.flatnonzero(hole), 1)
-    if (min_area > 0 or inside is not None) and box.size:
+    if min_area > 0 and box.size:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(box, connectivity=8)
-        area = stats[:, cv2.CC_STAT_AREA]
-        if inside is None:
-            small = area < min_area
-            small[0] = False
-            _set_components(box, lab, stats, np.flatnonzero(small), 0)
-        else:
-            # removing whole components leaves the others as they are, so these labels
-            # are those keep_volume_regions would find again
-            keep = area >= min_area
-            keep[0] = False
-            keep_labels(lab, np.ascontiguousarray(area), keep, inside[y:y + h, x:x + w],
-                        float(min_fraction), box)
+        small = stats[:, cv2.CC_STAT_AREA] < min_area
+        small[0] = False
+        _set_components(box, lab, stats, np.flatnonzero(small), 0)
     return m.astype(bool)
 
 
@@ -526,7 +566,7 @@ class BackgroundSubtraction(SilhouetteStage):
         inside = self._inside[view]
         if self.kernels == "numba":
             return clean_mask(mask, **self._clean[view], inside=inside,
-                              min_fraction=self.volume_fraction)
+                              min_fraction=self.volume_fraction, kernels="numba")
         m = clean_mask(mask, **self._clean[view])
         if inside is not None and m.any():
             m = keep_volume_regions(m, inside, self.volume_fraction)

@@ -219,21 +219,40 @@ class PlateTest:
         use_dim = dim_max is not None and dim_max > shadow_min
         fg = np.empty((h, w), np.uint8)
         dim = np.empty((h, w), np.uint8)
-        r = 2  # texture_ncc's window radius
-        if use_dim:
-            self._ncc_background(r)
-            gi, gi2, gx = (np.empty((h, w), np.float32) for _ in range(3))
-        else:
-            gi = gi2 = gx = np.empty((1, 1), np.float32)
-        ndim = k.plate_test(image, inv, bool(normalise), self.b, self.bb, self.norm_b,
-                            np.broadcast_to(c2, (h, w)), np.broadcast_to(bright, (h, w)),
-                            bool(bright32), float(shadow_min), float(bright_max),
-                            float(dim_max) if use_dim else 0.0, fg, dim,
-                            self._gb if use_dim else gi, gi, gi2, gx)
+        if c2.ndim or bright.ndim:  # threshold maps: one value per pixel
+            c2, bright = (np.ascontiguousarray(np.broadcast_to(a, (h, w))).ravel()
+                          for a in (c2, bright))
+        if getattr(self, "_planes", None) is None:  # planes: the test loop vectorises
+            self._planes = tuple(np.ascontiguousarray(self.b[..., c]).ravel()
+                                 for c in range(3)) + (
+                np.ascontiguousarray(self.bb).ravel(),
+                np.ascontiguousarray(self.norm_b).ravel())
+        # the kernel compares float32 with the largest float32 <= c2 (the same outcome)
+        c2 = np.asarray(c2)
+        c2_32 = c2.astype(np.float32)
+        c2_32 = np.where(c2_32.astype(np.float64) > c2,
+                         np.nextafter(c2_32, np.float32(-np.inf)), c2_32)
+        ndim = k.plate_test(np.ascontiguousarray(image).reshape(-1), inv, *self._planes,
+                            c2_32.reshape(-1), bright.reshape(-1), bool(bright32),
+                            float(shadow_min), float(bright_max),
+                            float(dim_max) if use_dim else 0.0, fg.ravel(), dim.ravel())
         if ndim:  # the texture test, from OpenCV's box sums as texture_ncc has them
+            r = 2  # texture_ncc's window radius
+            self._ncc_background(r)
+            # only around the dim pixels: the correlation's 3x3 maximum there needs the
+            # box sums 1 pixel beyond them, each of which sees r pixels further; a window
+            # that far beyond the dim pixels (clipped to the image: there OpenCV's border
+            # rule is the whole image's) gives OpenCV's sums bit for bit (exact in float64)
+            x, y, bw, bh = cv2.boundingRect(dim)
+            y0, x0 = max(0, y - 1 - r), max(0, x - 1 - r)
+            y1, x1 = min(h, y + bh + 1 + r), min(w, x + bw + 1 + r)
+            gi, gi2, gx = (np.empty((y1 - y0, x1 - x0), np.float32) for _ in range(3))
+            k.grey_terms(image, inv, self._gb, y0, x0, gi, gi2, gx)
             box = (2 * r + 1,) * 2
-            k.shadow_fill(dim, cv2.blur(gi, box), cv2.blur(gi2, box), cv2.blur(gx, box),
-                          self._gb_mean, self._gb_var, 9.0, float(shadow_ncc), fg)
+            win = np.s_[y0:y1, x0:x1]
+            k.shadow_fill(dim[win], cv2.blur(gi, box), cv2.blur(gi2, box),
+                          cv2.blur(gx, box), self._gb_mean[win], self._gb_var[win], 9.0,
+                          float(shadow_ncc), fg[win])
         return fg.view(bool)
 
 
