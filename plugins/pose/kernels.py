@@ -469,11 +469,20 @@ def _signed_distance16(occ: np.ndarray, voxel: float, none: np.int16) -> np.ndar
     # an x row holds a real value after the y pass iff it held one before (a real value
     # spreads along y only)
     _min_pass16(t.reshape(nx, ny * nz), f.reshape(nx, ny * nz), xreal)
+    return _signed_result(occ, f, voxel)
+
+
+@numba.njit(**_JIT)
+def _signed_result(occ: np.ndarray, sq: np.ndarray, voxel: float) -> np.ndarray:
+    """[X,Y,Z] float32 signed distance, metres, from the squared voxel distances ``sq``
+    to the nearest voxel of the other kind (negative inside ``occ``, half a voxel to
+    the surface)."""
+    nx, ny, nz = occ.shape
     res = np.empty((nx, ny, nz), dtype=np.float32)
     for x in range(nx):
         for y in range(ny):
             o = occ[x, y]
-            gl = f[x, y]
+            gl = sq[x, y]
             r = res[x, y]
             for zz in range(nz):
                 d = math.sqrt(np.float64(gl[zz]))
@@ -571,19 +580,7 @@ def _signed_distance32(occ: np.ndarray, voxel: float) -> np.ndarray:
         _min_pass(hf, gf)
     else:
         _envelope_pass(hf, gf)
-    res = np.empty((nx, ny, nz), dtype=np.float32)
-    for x in range(nx):
-        for y in range(ny):
-            o = occ[x, y]
-            gl = g[x, y]
-            r = res[x, y]
-            for zz in range(nz):
-                d = math.sqrt(np.float64(gl[zz]))
-                if o[zz]:
-                    r[zz] = np.float32(-(d + 0.5) * voxel)
-                else:
-                    r[zz] = np.float32((d - 0.5) * voxel)
-    return res
+    return _signed_result(occ, g, voxel)
 
 
 @numba.njit(**_JIT)

@@ -871,6 +871,19 @@ def _collect_free(ins: np.ndarray, cover: np.ndarray, x0: int, x1: int, uncovere
 
 
 @numba.njit(**_JIT)
+def _note_row(boxes: np.ndarray, spans: np.ndarray, k: int, y: int, first: int,
+              last: int) -> None:
+    """Person k's sole pixels of row y run from column ``first`` to ``last``: grow its
+    box [r0, r1, c0, c1] and record the row's span."""
+    boxes[k, 0] = min(boxes[k, 0], y)
+    boxes[k, 1] = max(boxes[k, 1], y + 1)
+    boxes[k, 2] = min(boxes[k, 2], first)
+    boxes[k, 3] = max(boxes[k, 3], last + 1)
+    spans[k, y, 0] = first
+    spans[k, y, 1] = last + 1
+
+
+@numba.njit(**_JIT)
 def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pass over a view crop crops [P,h,w] uint8: single [P,h,w] bool (the pixels
     exactly one person holds), boxes [P,4] int64 (r0, r1, c0, c1; r1 exclusive, r1 = 0
@@ -903,12 +916,7 @@ def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 lb = max(lb, x if vb else -1)
             for k, first, last in ((0, fa, la), (1, fb, lb)):
                 if last >= 0:
-                    boxes[k, 0] = min(boxes[k, 0], y)
-                    boxes[k, 1] = max(boxes[k, 1], y + 1)
-                    boxes[k, 2] = min(boxes[k, 2], first)
-                    boxes[k, 3] = max(boxes[k, 3], last + 1)
-                    spans[k, y, 0] = first
-                    spans[k, y, 1] = last + 1
+                    _note_row(boxes, spans, k, y, first, last)
         return single, boxes, spans
     cnt = np.empty(w, np.int32)
     for y in range(h):
@@ -928,12 +936,7 @@ def owners_rows(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 first = min(first, x if v else w)
                 last = max(last, x if v else -1)
             if last >= 0:
-                boxes[k, 0] = min(boxes[k, 0], y)
-                boxes[k, 1] = max(boxes[k, 1], y + 1)
-                boxes[k, 2] = min(boxes[k, 2], first)
-                boxes[k, 3] = max(boxes[k, 3], last + 1)
-                spans[k, y, 0] = first
-                spans[k, y, 1] = last + 1
+                _note_row(boxes, spans, k, y, first, last)
     return single, boxes, spans
 
 
