@@ -17,6 +17,27 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+def small_studio_until_pose(start: int, stop: int):
+    """Frames ``start``..``stop``-1 of a small studio handshake (4 cameras 160x120) through
+    the real stages up to the pose stage: (FrameResults, rig, sequence info with the
+    stages' plugin names)."""
+    from framework.cli import compose
+    from framework.pipeline import run_pipeline
+    from framework.registry import default_registry
+
+    over = ["dataset=synthetic_handshake", "dataset.num_cameras=4", "dataset.width=160",
+            "dataset.height=120", "dataset.focal=162.5", "pose=none",
+            f"frames.start={start}", f"frames.stop={stop}", "output.progress=false",
+            "output.artefacts=false"]
+    cfg = dict(compose(over))
+    summary = run_pipeline(cfg, None, progress=False, keep_results=True)
+    ds = default_registry().build("dataset", cfg["dataset"], seed=0)
+    info = ds.info(seed=0)
+    info.plugins = {k: str(cfg[k]["name"]) for k in
+                    ("silhouette", "reconstruction", "blobs", "segmentation", "projection")}
+    return summary.results, ds.rig, info
+
+
 def cli_env() -> dict[str, str]:
     """The environment of a ``mvmocap`` subprocess: this checkout on PYTHONPATH."""
     return {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -11,26 +11,18 @@ import cv2
 import numpy as np
 import pytest
 
-from framework.cli import compose
-from framework.pipeline import run_pipeline
 from plugins.pose import kernels as K
 from plugins.pose.cues import exact_edt, surface_voxels
 from plugins.projection.amodal import _disc
 from plugins.projection.kernels import disc_window
+from tests.conftest import small_studio_until_pose
 
 
 @pytest.fixture(scope="module")
 def studio():
     """Three frames of a small studio handshake (4 cameras 160x120) up to the pose stage."""
-    over = ["dataset=synthetic_handshake", "dataset.num_cameras=4", "dataset.width=160",
-            "dataset.height=120", "dataset.focal=162.5", "pose=none", "frames.start=6",
-            "frames.stop=9", "output.progress=false", "output.artefacts=false"]
-    cfg = dict(compose(over))
-    summary = run_pipeline(cfg, None, progress=False, keep_results=True)
-    from framework.registry import default_registry
-
-    ds = default_registry().build("dataset", cfg["dataset"], seed=0)
-    return summary.results, ds.rig
+    results, rig, _ = small_studio_until_pose(6, 9)
+    return results, rig
 
 
 def _dilated(px, ok, mine, y0, x0, h, w, disc, sil):

@@ -12,13 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from framework.cli import compose
-from framework.pipeline import run_pipeline
 from framework.skeleton import N_DOF
 from plugins.pose import kernels as K
 from plugins.pose.annealing import _BETAS, annealing_weights, resample, systematic_offset
 from plugins.pose.cues import DistanceField, person_cues
 from plugins.pose.particle_filter import ParticleFilterPose
+from tests.conftest import small_studio_until_pose
 
 _PROBE = np.random.default_rng(7).uniform(-30, 3, 2000)
 EXACT = all(np.array_equal(f(_PROBE), np.array([g(x) for x in _PROBE]))
@@ -38,18 +37,7 @@ def _same(a, b) -> None:
 def studio():
     """Four frames of a small studio handshake (4 cameras 160x120) through the real
     stages up to the pose stage: FrameResults, rig, sequence info."""
-    over = ["dataset=synthetic_handshake", "dataset.num_cameras=4", "dataset.width=160",
-            "dataset.height=120", "dataset.focal=162.5", "pose=none", "frames.start=6",
-            "frames.stop=10", "output.progress=false", "output.artefacts=false"]
-    cfg = dict(compose(over))
-    summary = run_pipeline(cfg, None, progress=False, keep_results=True)
-    from framework.registry import default_registry
-
-    ds = default_registry().build("dataset", cfg["dataset"], seed=0)
-    info = ds.info(seed=0)
-    info.plugins = {k: str(cfg[k]["name"]) for k in
-                    ("silhouette", "reconstruction", "blobs", "segmentation", "projection")}
-    return summary.results, ds.rig, info
+    return small_studio_until_pose(6, 10)
 
 
 def _stage(rig, info, **kw) -> ParticleFilterPose:
