@@ -312,6 +312,11 @@ class VisualHull(ReconstructionStage):
         self.dilate_px = int(dilate_px)
         self.test = test
 
+    @property
+    def _compiled(self) -> bool:
+        """The compiled kernels carve (they cover the center and bilinear tests)."""
+        return self.kernels == "numba" and self.test != "corners"
+
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
         if self.tolerate_config == "auto":
@@ -370,7 +375,7 @@ class VisualHull(ReconstructionStage):
         if ids.size == 0:
             return ids
         self._load(silhouettes, views)
-        if self.kernels == "numba" and self.test != "corners":
+        if self._compiled:
             return keep_subset(self._flat, views, self.lut, allowed + self.tolerate, ids)
         rejects = np.zeros(ids.size, dtype=np.int64)
         for v in views:
@@ -387,12 +392,11 @@ class VisualHull(ReconstructionStage):
         """Fill the test buffers ``_flat`` of ``views`` from ``silhouettes``; [K] the set
         pixels of each."""
         hw = self._flat.shape[1] - 1
-        compiled = self.kernels == "numba" and self.test != "corners"
         for v in views:
             m = silhouettes[v]
             if self._kernel is not None:
                 m = cv2.dilate(m.view(np.uint8), self._kernel).view(bool)
-            if compiled and self.test == "bilinear":  # straight into the test buffer
+            if self._compiled and self.test == "bilinear":  # straight into the buffer
                 cv2.dilate(m.view(np.uint8), _BOX2, anchor=(0, 0),
                            dst=self._flat[v, :hw].view(np.uint8).reshape(m.shape))
                 continue
@@ -407,10 +411,9 @@ class VisualHull(ReconstructionStage):
         area = self._load(silhouettes, views)
         if not area.any():
             return np.zeros(0, dtype=np.int64)  # nothing seen anywhere: nothing there
-        compiled = self.kernels == "numba" and self.test != "corners"
         # views with the smallest masks first: they reject the most voxels early
         views = views[np.argsort(area, kind="stable")]
-        if compiled:
+        if self._compiled:
             if self._alive is None:
                 self._alive = np.empty(self.lut.shape[1], dtype=np.int64)
             return carve_lut(self._flat, views, self.lut, int(allowed), self._alive)
