@@ -578,17 +578,31 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
     return out
 
 
-def _tall(occ: np.ndarray, shape: list[int], zs: np.ndarray, top: float) -> np.ndarray:
-    """``occ`` [X*Y*Z] bool (C order over ``shape``) without the 26-connected components
-    whose highest voxel centre (``zs`` [Z], metres) is below ``top``."""
+def _component_heights(grid: np.ndarray, zs: np.ndarray, lowest: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """26-connected labels of ``grid`` [X,Y,Z] bool (0 = empty) and per label (entry 0:
+    the empty space) the height of its highest voxel centre (at least 0), and with
+    ``lowest`` of its lowest (``zs`` [Z], metres)."""
     import cc3d
 
-    lab, n = cc3d.connected_components(occ.reshape(shape), connectivity=26, return_N=True)
-    if n == 0:
-        return occ
+    lab = cc3d.connected_components(grid, connectivity=26)
+    n = int(lab.max())
     z = np.broadcast_to(zs[None, None, :], lab.shape)
     high = np.zeros(n + 1, dtype=np.float64)
     np.maximum.at(high, lab.ravel(), z.ravel())
+    if not lowest:
+        return lab, high, None
+    low = np.full(n + 1, np.inf)
+    np.minimum.at(low, lab.ravel(), z.ravel())
+    return lab, high, low
+
+
+def _tall(occ: np.ndarray, shape: list[int], zs: np.ndarray, top: float) -> np.ndarray:
+    """``occ`` [X*Y*Z] bool (C order over ``shape``) without the 26-connected components
+    whose highest voxel centre (``zs`` [Z], metres) is below ``top``."""
+    lab, high, _ = _component_heights(occ.reshape(shape), zs)
+    if len(high) == 1:
+        return occ
     keep = high >= top
     keep[0] = False
     return keep[lab].reshape(-1)
@@ -603,17 +617,10 @@ def person_columns(occ: np.ndarray, shape: list[int], zs: np.ndarray, voxel: flo
     plate (no view told it from the wall behind); the prism over its footprint, dilated
     by ``grow`` metres, from the floor up to ``person_top`` is occupied too, so that the
     plates are re-guessed there from around it."""
-    import cc3d
-
     grid = occ.reshape(shape)
-    lab, n = cc3d.connected_components(grid, connectivity=26, return_N=True)
-    if n == 0:
+    lab, high, low = _component_heights(grid, zs, lowest=True)
+    if len(high) == 1:
         return occ
-    z = np.broadcast_to(zs[None, None, :], lab.shape)
-    high = np.full(n + 1, -np.inf)
-    low = np.full(n + 1, np.inf)
-    np.maximum.at(high, lab.ravel(), z.ravel())
-    np.minimum.at(low, lab.ravel(), z.ravel())
     legs = (low <= 2 * voxel) & (high < legs_top)
     legs[0] = False
     if not legs.any():
