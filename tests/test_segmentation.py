@@ -277,6 +277,54 @@ def test_connected_components_blobless_component_goes_whole_to_nearest_blob() ->
     assert np.all(seg.labels[x >= 20] == 2)
 
 
+def lone_face_scene() -> FrameResult:
+    """Two separate boxes: person 1 with five blobs at the far end of box 1, person 2
+    (box 2, tall) with only a face blob at his top."""
+    grid = boxes(((0, 6), (0, 6), (0, 12)), ((14, 20), (0, 6), (0, 12)))
+    blobs = far_end_blobs(1, 0) + [Blob3D(center(17, 2.5, 11), "face", {2})]
+    return result_of(grid, blobs)
+
+
+@pytest.mark.parametrize("kernels", ["numba", "numpy"])
+def test_sole_owner_keeps_a_separate_component_with_its_only_blob(kernels: str) -> None:
+    """The paper's term gives the lone face's legs to the person with five blobs far
+    away; with ``sole_owner`` each component goes to the one person whose blobs it
+    holds."""
+    res = lone_face_scene()
+    truth = 1 + (res.volume.indices[:, 0] >= 14)
+    plain = prepared(GraphCut(k=1.0, kernels=kernels), 2)(res)
+    assert np.mean(plain.labels[truth == 2] == 2) < 0.9  # the legs went to person 1
+    seg = prepared(GraphCut(k=1.0, kernels=kernels, sole_owner=True), 2)(res)
+    np.testing.assert_array_equal(seg.labels, truth)
+    # the hard term is never paid: the energy is the paper's for these labels
+    want = independent_energy(res.volume, seg.labels, res.blobs.blobs3d, 1.0, 0.02, 6)[0]
+    assert seg.energy == pytest.approx(want, rel=1e-9)
+
+
+def test_sole_owner_leaves_shared_components_and_coasted_blobs_to_the_cut() -> None:
+    # touching boxes: one component with both persons' blobs -> the same cut as without
+    grid = boxes(((2, 10), (0, 6), (0, 6)), ((10, 18), (0, 6), (0, 6)))
+    blobs = far_end_blobs(1, 2) + far_end_blobs(2, 17)
+    blobs[5].position = center(7, 2.5, 2.5)  # B's hand pressed into A's box
+    res = result_of(grid, blobs)
+    a = prepared(GraphCut(k=1.0), 2)(res)
+    b = prepared(GraphCut(k=1.0, sole_owner=True), 2)(res)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    assert a.energy == b.energy
+    # the lone face only coasted (last frame's position): no owner, the plain cut
+    res = lone_face_scene()
+    res.blobs.blobs3d[-1].observed = False
+    a = prepared(GraphCut(k=1.0), 2)(res)
+    b = prepared(GraphCut(k=1.0, sole_owner=True), 2)(res)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    # a merged blob (both persons) in box 2: shared, the plain cut there too
+    res = lone_face_scene()
+    res.blobs.blobs3d[-1].persons = {1, 2}
+    a = prepared(GraphCut(k=1.0), 2)(res)
+    b = prepared(GraphCut(k=1.0, sole_owner=True), 2)(res)
+    np.testing.assert_array_equal(a.labels, b.labels)
+
+
 # ------------------------------------------------------------------- temporal
 
 

@@ -21,6 +21,12 @@ shoulder touch's fat merged hull went to one person on five frames (voxel accura
 0.995 with the term), while 8 cameras separate the people without it
 (``experiments/results/few_cameras_temporal.md``).
 
+Sole owners (``sole_owner: true``): a 26-connected hull component whose observed blobs
+all belong to one person goes to that person whole (``blob_term.sole_owner_term``, a
+hard data term); components holding several persons' blobs, or none, are cut as above.
+The paper's term gives a person with few blobs (a face, the rest unseen) the legs of a
+far person with five blobs although nothing connects them.
+
 Edge cases: no voxels -> empty Segmentation; a person without blobs gets no voxels; no
 blobs at all -> every voxel to person 1 (energy 0).
 """
@@ -37,7 +43,11 @@ from framework.errors import ConfigError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, SequenceInfo
-from plugins.segmentation.blob_term import inverse_distance_term, secondary_near_merged
+from plugins.segmentation.blob_term import (
+    inverse_distance_term,
+    secondary_near_merged,
+    sole_owner_term,
+)
 from plugins.segmentation.inputs import blob_inputs
 from plugins.segmentation.potts import PottsStage, VoxelGrid, minimise_potts, potts_energy
 from plugins.segmentation.temporal import nearest_distance
@@ -58,6 +68,8 @@ class GraphCut(PottsStage):
         temporal_weight: weight of the previous frame's labels in the data term (0 =
             off); "auto": ``AUTO_TEMPORAL_WEIGHT`` on rigs of at most
             ``AUTO_TEMPORAL_CAMERAS`` cameras, else off (module doc).
+        sole_owner: a component whose observed blobs are all one person's goes to him
+            (module doc).
         k, eps, neighbourhood, max_sweeps, graph, kernels: the energy and its
             minimisation, see
             ``plugins.segmentation.potts.PottsStage``.
@@ -66,8 +78,10 @@ class GraphCut(PottsStage):
     plugin = "graph_cut"
 
     def __init__(self, use_unobserved: bool = True, merged_radius: float = 0.0,
-                 temporal_weight: float | str = "auto", **potts: Any) -> None:
+                 temporal_weight: float | str = "auto", sole_owner: bool = False,
+                 **potts: Any) -> None:
         super().__init__(**potts)  # k, eps, neighbourhood, max_sweeps, graph
+        self.sole_owner = bool(sole_owner)
         self.use_unobserved = bool(use_unobserved)
         self.merged_radius = float(merged_radius)
         self.auto_temporal = str(temporal_weight) == "auto"
@@ -124,6 +138,10 @@ class GraphCut(PottsStage):
             extra = self._temporal_term(centers, persons)
             if extra is not None:
                 unary = unary + self.temporal_weight * extra
+        if self.sole_owner:
+            hard = sole_owner_term(volume, result.blobs, persons)
+            if hard is not None:
+                unary = unary + hard
         t1 = time.perf_counter()
         grid = VoxelGrid.build(volume.indices, self.neighbourhood, self.kernels)
         t2 = time.perf_counter()
