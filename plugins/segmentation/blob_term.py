@@ -123,37 +123,38 @@ than any sum of inverse distances (at most 1/eps per blob), so the cut never pay
 
 
 def sole_owner_term(volume: VoxelVolume, blobs: BlobDetections, persons: Sequence[int],
-                    margin: int = 2) -> np.ndarray | None:
+                    near: float = 2.0, reach: float = 0.2) -> np.ndarray | None:
     """[M,P] extra data term: ``SOLE_OWNER_COST`` for every person but q at the voxels of
-    a 26-connected hull component whose observed blobs (within ``margin`` voxels of it)
-    all belong to one person q; 0 elsewhere. None when no component has a sole owner.
+    a 26-connected hull component whose observed blobs all belong to one person q; 0
+    elsewhere. None when no component has a sole owner.
 
-    The paper's term sums inverse distances to the other people's blobs; a person whose
-    blobs are few (one face, the hands unseen) then loses his own legs to a person with
-    five blobs far away, although the voxels between them are empty. Voxels in separate
-    components share no Potts edge, so the hard term decides only such components:
-    those holding blobs of several persons (people touching) or of none are cut as
-    before. Coasted blobs (``observed=False``) do not count: their positions are last
-    frame's."""
+    A blob is in the components of the voxels within ``near`` voxel sizes of it, and in
+    that of its nearest voxel when that is within ``reach`` metres (a face above a head
+    that one view carved away). The paper's term sums inverse distances to the other
+    people's blobs; a person whose blobs are few (one face, the rest unseen) then loses
+    his own legs to a person with five blobs far away, although the voxels between them
+    are empty. Voxels in separate components share no Potts edge, so the hard term
+    decides only such components: those holding blobs of several persons (people
+    touching) or of none are cut as before. Coasted blobs (``observed=False``) do not
+    count: their positions are last frame's."""
     from plugins.reconstruction.components import volume_components
 
     obs = [b for b in blobs.blobs3d if b.observed and b.persons]
     if len(volume) == 0 or not obs:
         return None
     comp = volume_components(volume, 26)
-    grid, lo = comp.grid, comp.lo
-    cell = np.floor((np.array([b.position for b in obs]) - volume.origin)
-                    / float(volume.voxel_size)).astype(np.int64) - lo  # [S,3] in the box
-    owners: dict[int, set[int]] = {}
-    shape = np.array(grid.shape)
-    for b, c in zip(obs, cell, strict=True):  # a few blobs: a window of the grid each
-        a, z = np.maximum(c - margin, 0), np.minimum(c + margin + 1, shape)
-        if np.any(z <= a):
-            continue
-        ids = np.unique(grid[a[0]:z[0], a[1]:z[1], a[2]:z[2]])
-        for i in ids[ids > 0].tolist():
-            owners.setdefault(i, set()).update(int(p) for p in b.persons)
+    pos = np.array([b.position for b in obs], dtype=np.float64)  # [S,3]
+    d = cdist(pos, volume.centers)  # [S,M] metres: a few blobs
+    vs = float(volume.voxel_size)
     col = {p: j for j, p in enumerate(persons)}
+    owners: dict[int, set[int]] = {}
+    for b, row in zip(obs, d, strict=True):
+        ids = set(comp.labels[row <= near * vs].tolist())
+        k = int(np.argmin(row))
+        if row[k] <= reach:
+            ids.add(int(comp.labels[k]))
+        for i in ids:
+            owners.setdefault(i, set()).update(int(p) for p in b.persons)
     sole = np.zeros(comp.count + 1, dtype=np.int64)  # component -> owner column + 1
     for i, who in owners.items():
         if len(who) == 1 and next(iter(who)) in col:
