@@ -31,8 +31,13 @@ output:
 
 # the frame loop (framework/pipeline.py)
 runner:
-  overlap: false      # true: frame t+1's read, silhouettes, hull and blobs on a second thread
-                      # while frame t's segmentation, projection and pose run (same results)
+  overlap: false      # true (= thread): frame t+1's read, silhouettes, hull and blobs on a
+                      # second thread while frame t's segmentation, projection and pose run;
+                      # process: the stages before overlap_split in a forked worker process
+                      # up to two frames ahead, the rest (pose, evaluation, artefacts) here;
+                      # the same results in every mode (Linux / macOS: fork; elsewhere
+                      # process falls back to thread with a warning)
+  overlap_split: null # process only: the first stage of the main process (null = pose)
 
 # gaps in a person's trajectory (absent: out of the capture volume, or not found), after
 # the last frame (framework/trajectory.py): a gap of at most max_frames processed frames

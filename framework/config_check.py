@@ -92,8 +92,16 @@ class OutputConfig:
     overwrite: bool = False
 
 
+@dataclass(frozen=True)
+class RunnerConfig:
+    """``runner``: the frame loop (``framework.pipeline.overlap_mode``)."""
+
+    overlap: bool | Literal["thread", "process"] = False
+    overlap_split: str | None = None
+
+
 TOP_LEVEL: dict[str, Any] = {"seed": NonNegativeInt, "frames": FramesConfig,
-                             "output": OutputConfig}
+                             "output": OutputConfig, "runner": RunnerConfig}
 """Declared types of the top-level keys of the run config (not the stage groups)."""
 
 _EMPTY = inspect.Parameter.empty

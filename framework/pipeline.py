@@ -56,13 +56,19 @@ are written into ``exports/`` (``framework.exports``).
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import csv
 import json
 import math
+import os
+import pickle
 import shutil
 import signal
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,6 +95,7 @@ from framework.stages import (
     StageSpec,
 )
 from framework.trajectory import TrajectoryRecorder, build_smoother, finish_trajectories
+from framework.transfer import SlotRing
 
 
 @dataclass
@@ -327,6 +334,7 @@ def run_pipeline(
     if out is not None:
         check_run_dir(out, bool((cfg.get("output") or {}).get("overwrite", False)))
     diag_config = DiagnosticsConfig.from_config(cfg.get("diagnostics"))
+    overlap, split = overlap_mode(cfg.get("runner"))
     dataset, stages = build_stages(cfg, registry)
     smoother = build_smoother(cfg, registry)
     exports = check_exports((cfg.get("output") or {}).get("exports"))
@@ -358,12 +366,15 @@ def run_pipeline(
         if on_frame is not None:
             on_frame(result)
 
+    finished_here: list[Stage] = []  # finished in the runner.overlap=process worker
     with _StopFlag() as stop:
         try:
+            # the images go to the main process only where the caller can see them
             _run_frames(dataset, stages, info, indices, registry, summary, stop, progress,
                         keep_results, out if save_artefacts else None, diag, record,
-                        overlap=bool((cfg.get("runner") or {}).get("overlap", False)),
-                        evaluate=evaluate)
+                        overlap=overlap, evaluate=evaluate, split=split,
+                        images=keep_results or on_frame is not None, finish_dir=out,
+                        finished_here=finished_here)
         except Exception as exc:
             error = exc
             summary.reason = str(exc).strip().splitlines()[0] if str(exc).strip() \
@@ -372,7 +383,7 @@ def run_pipeline(
             summary.reason = "interrupted"
         try:
             for _, obj in stages:
-                if out is not None:
+                if out is not None and not any(obj is f for f in finished_here):
                     obj.finish(out)
             if error is None and pose_stage is not None:
                 summary.rows = finish_trajectories(
@@ -395,7 +406,50 @@ def run_pipeline(
 
 
 UPSTREAM_FIELDS = ("silhouettes", "volume", "blobs")
-"""Fields of the stages that ``runner.overlap`` runs one frame ahead on a second thread."""
+"""Fields of the stages that ``runner.overlap=true`` (``thread``) runs one frame ahead on
+a second thread."""
+
+PROCESS_SPLIT = "pose"
+"""The first stage ``runner.overlap=process`` runs in the main process (unless
+``runner.overlap_split`` names another): every enabled stage before it in
+``STAGE_TABLE`` order runs in the worker process. Before the pose stage is the balanced
+split on the benchmark (silhouettes to projection ~16.6 ms, pose ~11.3 ms)."""
+
+OVERLAP_MODES = ("off", "thread", "process")
+"""What ``overlap_mode`` returns: the plain loop, ``_Ahead`` (thread), ``_AheadProcess``."""
+
+
+def overlap_mode(runner: Mapping[str, Any] | None) -> tuple[str, str | None]:
+    """(mode, split) of the config's ``runner`` block: mode one of ``OVERLAP_MODES``
+    (``runner.overlap``: false, true or ``thread``, ``process``), split the first stage
+    of the main process (``runner.overlap_split``; None: the mode's default). Anything
+    else is one ``ConfigError`` line."""
+    runner = runner or {}
+    value = runner.get("overlap", False)
+    if isinstance(value, bool | np.bool_):
+        mode = "thread" if value else "off"
+    elif value in ("thread", "process"):
+        mode = str(value)
+    else:
+        raise ConfigError(f"runner.overlap must be true, false, thread or process, got "
+                          f"{value!r}; e.g. runner.overlap=process")
+    split = runner.get("overlap_split")
+    names = [s.name for s in STAGE_TABLE[1:]]
+    if split is not None and split not in names:
+        raise ConfigError(f"runner.overlap_split must name a stage ({', '.join(names)}) "
+                          f"or be null, got {split!r}; e.g. runner.overlap_split=pose")
+    if split is not None and mode != "process":
+        raise ConfigError("runner.overlap_split applies to runner.overlap=process only, "
+                          f"got runner.overlap={value!r}")
+    return mode, split
+
+
+def _process_upstream(stages: list[tuple[StageSpec, Stage]], split: str | None) -> int:
+    """How many of ``stages`` (in table order) run in the worker process: those before
+    ``split`` (default ``PROCESS_SPLIT``) in ``STAGE_TABLE``."""
+    order = [s.name for s in STAGE_TABLE]
+    cut = order.index(split or PROCESS_SPLIT)
+    return sum(1 for spec, _ in stages if order.index(spec.name) < cut)
 
 
 def _call_stage(spec: StageSpec, obj: Stage, result: FrameResult, blank: bool,
@@ -414,9 +468,13 @@ def _call_stage(spec: StageSpec, obj: Stage, result: FrameResult, blank: bool,
 
 
 def _read_frame(dataset: Dataset, i: int) -> FrameResult:
+    # time.monotonic (CLOCK_MONOTONIC): one clock for the forked worker and the main
+    # process, so the latency can span both
+    started = time.monotonic()
     t0 = time.perf_counter()
     result = FrameResult(frame=dataset[i])
     result.times_ms["dataset"] = (time.perf_counter() - t0) * 1e3
+    result._read_at = started  # not a field: the runner's, for time_ms.latency
     return result
 
 
@@ -480,12 +538,208 @@ class _Ahead:
         self._thread.join()
 
 
+def _slot_bytes(dataset: Dataset, num_persons: int) -> int:
+    """A slot's capacity for one frame's results: per pixel of all views the images (3
+    bytes), the stage's and the frame's silhouettes, a mask per person, the ground-truth
+    label map and two spare; 64 MB for the rest (volume, labels, blobs). Only the pages
+    written are committed, so it may be generous."""
+    pixels = sum(int(c.width) * int(c.height) for c in dataset.rig.cameras)
+    return pixels * (3 + 2 + int(num_persons) + 1 + 2) + (64 << 20)
+
+
+def _portable_error(exc: BaseException) -> bytes:
+    """``exc`` pickled for the main process; an exception that does not survive the trip
+    becomes a RuntimeError with its type's name and message."""
+    try:
+        data = pickle.dumps(exc)
+        pickle.loads(data)
+        return data
+    except Exception:
+        return pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
+
+
+def _upstream_worker(conn: Any, ring: SlotRing, halt: Any, dataset: Dataset,
+                     stages: list[tuple[StageSpec, Stage]], indices: range,
+                     diag: RunDiagnostics, images: bool, finish_dir: Path | None,
+                     parent: int) -> None:
+    """The worker process of ``_AheadProcess`` (forked: the prepared stages and the dataset
+    are this process's copies). Sends ("frame", index, pack message, image shape, send
+    ms) per frame in order, then ("done", None), or ("error", pickled exception,
+    traceback) and stops."""
+    # Ctrl-C reaches the whole process group: the main process decides and stops us;
+    # the runner's SIGTERM handler (a flag) is the main loop's, here SIGTERM ends us
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        try:
+            for i in indices:
+                if halt.is_set():
+                    return
+                result = _read_frame(dataset, i)
+                for spec, obj in stages:
+                    _call_stage(spec, obj, result, False, 0)
+                    if spec.field == "volume" and result.volume is not None \
+                            and diag.hull_absurd(result.volume):
+                        break  # the guard: as in _Ahead
+                shape = None
+                if not images:  # nobody downstream looks at them: not sent
+                    frame = copy.copy(result.frame)
+                    shape = (frame.images.shape, frame.images.dtype.str)
+                    frame.images = None
+                    result.frame = frame
+                while not ring.acquire(timeout=0.1):  # a free slot, or stop
+                    if halt.is_set() or os.getppid() != parent:
+                        return
+                t0 = time.perf_counter()
+                try:
+                    message = ring.pack(result)
+                except Exception as exc:
+                    raise RuntimeError(
+                        f"runner.overlap=process: frame {i}'s results cannot be sent to "
+                        f"the main process ({type(exc).__name__}: {exc}); use "
+                        "runner.overlap=thread") from exc
+                conn.send(("frame", i, message, shape, (time.perf_counter() - t0) * 1e3))
+        finally:
+            if finish_dir is not None:  # this process's stage objects saw the frames
+                for _, obj in stages:
+                    obj.finish(finish_dir)
+        conn.send(("done", None, None))
+    except BaseException as exc:  # re-raised by the main process, in frame order
+        with contextlib.suppress(Exception):
+            conn.send(("error", _portable_error(exc), traceback.format_exc()))
+
+
+class _AheadProcess:
+    """Frames read and put through the upstream stages (those before
+    ``runner.overlap_split``, default ``PROCESS_SPLIT``) in a forked worker process, up
+    to ``depth`` frames ahead of the main process's stages.
+
+    The same results as the plain loop for the reason ``_Ahead`` gives (each stage object
+    lives in one process and sees the frames in order); the guard's skip is decided in
+    the worker with ``RunDiagnostics.hull_absurd``. A frame's results come back through
+    ``SlotRing`` (shared memory; ``time_ms.transfer`` = the worker's pickling and copy
+    plus the main process's copy out and unpickling, ``transfer.send`` / ``.receive``
+    each). Without ``images`` the frame's images stay in the worker and the main
+    process's ``frame.images`` is a read-only zero array of their shape (the runner
+    sends them when results are kept or ``on_frame`` is given: nothing else downstream
+    reads them). The upstream stages' ``finish`` runs in the worker, after its last
+    frame. A worker error is raised by ``next`` at its frame with the original message
+    (the worker's traceback as a note). ``close`` stops the worker after its current
+    frame, and terminates one that does not stop within ``grace`` seconds.
+    """
+
+    def __init__(self, dataset: Dataset, stages: list[tuple[StageSpec, Stage]],
+                 indices: range, diag: RunDiagnostics, num_persons: int, images: bool,
+                 finish_dir: Path | None, depth: int = 2, grace: float = 5.0) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        self.grace = grace
+        self._ring = SlotRing(depth, _slot_bytes(dataset, num_persons), ctx)
+        self._halt = ctx.Event()
+        self._conn, send = ctx.Pipe(duplex=False)
+        _widen_pipe(send)
+        for stream in (sys.stdout, sys.stderr):  # else the child flushes a copy at exit
+            with contextlib.suppress(Exception):
+                stream.flush()
+        self._proc = ctx.Process(
+            target=_upstream_worker, name="mvmocap-upstream", daemon=True,
+            args=(send, self._ring, self._halt, dataset, stages, indices, diag, images,
+                  finish_dir, os.getpid()))
+        self._proc.start()
+        send.close()  # the worker's end: EOF here once it is gone
+        self._left = len(indices)
+        self._ended = False  # the worker's last message ("done" / "error") was read
+
+    def _receive(self, stop: _StopFlag | None) -> tuple | None:
+        while not self._conn.poll(0.1):
+            if stop is not None and stop.set:
+                return None
+        try:
+            return self._conn.recv()
+        except EOFError:
+            self._proc.join(1.0)
+            self._ended = True
+            raise RuntimeError(f"runner.overlap=process: the upstream worker process "
+                               f"ended (exit code {self._proc.exitcode}) without sending "
+                               "its results") from None
+
+    def _raise(self, data: bytes, trace: str) -> None:
+        self._ended = True
+        exc = pickle.loads(data)
+        if hasattr(exc, "add_note"):  # Python >= 3.11
+            exc.add_note("in the runner.overlap=process worker:\n" + trace.rstrip())
+        raise exc
+
+    def next(self, stop: _StopFlag | None = None) -> FrameResult | None:
+        """The next frame's results in order; None when ``stop`` is set while waiting."""
+        message = self._receive(stop)
+        if message is None:
+            return None
+        if message[0] == "error":
+            self._raise(message[1], message[2])
+        _, _, packed, shape, send_ms = message
+        t0 = time.perf_counter()
+        result = self._ring.unpack(packed)
+        if shape is not None:  # a zero stand-in: the shape without the pixels
+            result.frame.images = np.broadcast_to(np.zeros((), np.dtype(shape[1])), shape[0])
+        receive_ms = (time.perf_counter() - t0) * 1e3
+        result.times_ms.update({"transfer": send_ms + receive_ms, "transfer.send": send_ms,
+                                "transfer.receive": receive_ms})
+        self._left -= 1
+        return result
+
+    def close(self, finished: bool = False) -> None:
+        """Join the worker. ``finished`` (every frame taken, no error): wait for its
+        ``finish`` and raise an error of it; else stop it (terminated after ``grace``)."""
+        try:
+            if finished and self._left == 0 and not self._ended:
+                message = self._receive(None)
+                self._ended = True
+                if message is not None and message[0] == "error":
+                    self._raise(message[1], message[2])
+        finally:
+            self._halt.set()
+            deadline = time.monotonic() + self.grace
+            while self._proc.is_alive() and time.monotonic() < deadline:
+                # drain: a worker blocked on a full pipe sees the halt
+                with contextlib.suppress(EOFError, OSError):
+                    if self._conn.poll(0.05):
+                        self._conn.recv_bytes()
+            for end in (self._proc.terminate, self._proc.kill):
+                if not self._proc.is_alive():
+                    break
+                end()
+                self._proc.join(1.0)
+            self._proc.join()
+            self._conn.close()
+            self._ring.close()
+
+
+def _widen_pipe(conn: Any) -> None:
+    """A 1 MB pipe buffer (Linux; default 64 KB), so that a frame's message does not wait
+    for the main process to read the previous one."""
+    with contextlib.suppress(Exception):
+        import fcntl
+
+        fcntl.fcntl(conn.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+
+
+def _fork_available() -> bool:
+    import multiprocessing
+
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
 def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: Any,
                 indices: range, registry: Registry, summary: RunSummary, stop: _StopFlag,
                 progress: bool, keep_results: bool, artefacts: Path | None,
                 diag: RunDiagnostics,
                 on_frame: Callable[[FrameResult], None] | None = None,
-                overlap: bool = False, evaluate: bool = True) -> None:
+                overlap: bool | str = False, evaluate: bool = True,
+                split: str | None = None, images: bool = True,
+                finish_dir: Path | None = None,
+                finished_here: list[Stage] | None = None) -> None:
     """The frame loop of ``run_pipeline``: appends to ``summary``; ends early on ``stop``.
 
     ``diag`` checks each stage's output. When it flags an absurd hull (the guard), the
@@ -493,16 +747,40 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
     except the pose stage, which is given ``blank_result`` (nobody seen) so that its
     sequence exports keep one entry per frame; its output is not stored.
 
-    ``overlap``: the upstream stages (those filling ``UPSTREAM_FIELDS``, which come first)
-    run one frame ahead on a worker thread (``_Ahead``); the same results. Each row gets
-    ``time_ms.wall``: the wall-clock time since the previous frame was done (since the
-    loop started for the first), which with ``overlap`` is below the sum of the stages.
+    ``overlap`` (``runner.overlap``, see ``overlap_mode``): true / ``"thread"``: the
+    upstream stages (those filling ``UPSTREAM_FIELDS``, which come first) run one frame
+    ahead on a worker thread (``_Ahead``); ``"process"``: the stages before ``split``
+    (default ``PROCESS_SPLIT``) run up to two frames ahead in a forked worker process
+    (``_AheadProcess``; ``images``: send the frames' images back, ``finish_dir``: where
+    the worker's stages ``finish``; their objects are appended to ``finished_here``, as
+    the caller must not finish them again). Without ``fork`` (not Linux / macOS) the
+    process variant falls back to the thread one with a warning line. The same results
+    in every mode. Each row gets ``time_ms.wall``: the wall-clock time since the previous
+    frame was done (since the loop started for the first), which with an overlap is
+    below the sum of the stages, and ``time_ms.latency``: from the start of the frame's
+    read to the end of its last stage (with an overlap above ``wall``).
     """
     names = [s.name for s, _ in stages]
+    mode = overlap if isinstance(overlap, str) else ("thread" if overlap else "off")
+    if mode == "process" and not _fork_available():
+        print("warning: runner.overlap=process needs the fork start method (Linux, "
+              "macOS); running runner.overlap=thread instead", file=sys.stderr)
+        mode = "thread"
     n_up = 0
-    while n_up < len(stages) and stages[n_up][0].field in UPSTREAM_FIELDS:
-        n_up += 1
-    ahead = _Ahead(dataset, stages[:n_up], indices, diag) if overlap and n_up else None
+    if mode == "thread":
+        while n_up < len(stages) and stages[n_up][0].field in UPSTREAM_FIELDS:
+            n_up += 1
+    elif mode == "process":
+        n_up = _process_upstream(stages, split)
+    ahead: _Ahead | _AheadProcess | None = None
+    if mode == "thread" and n_up:
+        ahead = _Ahead(dataset, stages[:n_up], indices, diag)
+    elif mode == "process":  # also with no upstream stage: the read alone goes ahead
+        ahead = _AheadProcess(dataset, stages[:n_up], indices, diag, info.num_persons,
+                              images, finish_dir)
+        if finished_here is not None and finish_dir is not None:
+            finished_here.extend(obj for _, obj in stages[:n_up])
+    done = False
     perm = None  # estimated -> ground-truth person ids, fixed on the first frame that tells
     bar = tqdm(indices, desc=f"{dataset.name}", unit="frame", disable=not progress)
     last = time.perf_counter()
@@ -510,7 +788,12 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
         for i in bar:
             if stop.set:
                 break
-            result = ahead.next() if ahead is not None else _read_frame(dataset, i)
+            if isinstance(ahead, _AheadProcess):
+                result = ahead.next(stop)
+                if result is None:  # stopped while waiting
+                    break
+            else:
+                result = ahead.next() if ahead is not None else _read_frame(dataset, i)
             diag.start_frame()
             skipped = False
             for k, (spec, obj) in enumerate(stages):
@@ -528,6 +811,9 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
                                               if e}
             now = time.perf_counter()
             result.times_ms["wall"] = (now - last) * 1e3
+            read_at = getattr(result, "_read_at", None)
+            if read_at is not None:
+                result.times_ms["latency"] = (time.monotonic() - read_at) * 1e3
             result.metrics = registry.evaluate(result) if evaluate else {}
             if perm is not None:
                 result.metrics["eval.ids_permuted"] = float(np.any(perm != np.arange(len(perm))))
@@ -548,10 +834,16 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
             # evaluation, artefacts and the callback are not the pipeline's: the next
             # frame's wall time starts here
             last = time.perf_counter()
+        else:
+            done = True
     finally:
-        if ahead is not None:
-            ahead.close()
-        bar.close()
+        try:
+            if isinstance(ahead, _AheadProcess):
+                ahead.close(finished=done)  # raises an error of the worker's finish
+            elif ahead is not None:
+                ahead.close()
+        finally:
+            bar.close()
 
 
 def presence_columns(result: FrameResult, num_persons: int) -> dict[str, float]:
