@@ -11,7 +11,11 @@ rendering (printed separately). Reported:
 
 1. per-stage and per-sub-step median ms, the share of the pipeline time each takes, the
    end-to-end frames per second (1000 / median of the per-frame sum of the stages) and the
-   95th-percentile frame time (a live system is judged by its slow frames);
+   95th-percentile frame time (a live system is judged by its slow frames), and the
+   same run's wall clock per frame (throughput) with ``runner.overlap=true`` (frame t+1's
+   upstream stages on a second thread) and with ``runner.overlap=process`` (every stage
+   before the pose stage in a forked worker process; also its transfer ms per frame and
+   latency, read start to pose done), with their MPJPE (equal: the same poses);
 2. the numpy reference peer: the same run with every stage that has compiled kernels set
    to ``kernels=numpy`` (the vectorised reference the tests compare the kernels with),
    per stage ms and the reference / kernel ratio, with both runs' accuracy;
@@ -261,6 +265,17 @@ def main(argv: list[str] | None = None) -> int:
                f"{other['total']:.1f} ms); MPJPE {other['mpjpe_mm']:.2f} mm.")
     print(ov_line)
     lines += ["", ov_line]
+    # the stages before the pose stage in a worker process, the pose stage here
+    proc = timed_run(registry, "base", base_ov + ["runner.overlap=process"])
+    same = "equal" if proc["mpjpe_mm"] == base["mpjpe_mm"] else "DIFFERENT"
+    proc_line = (f"With `runner.overlap=process`: wall clock {proc['wall']:.1f} ms median, "
+                 f"{proc['wall_p95']:.1f} ms 95th percentile (sum of the stages "
+                 f"{proc['total']:.1f} ms; transfer {proc.get('transfer', math.nan):.2f} ms "
+                 f"per frame; latency {proc.get('latency', math.nan):.1f} ms median, read "
+                 f"start to pose done); MPJPE {proc['mpjpe_mm']:.2f} mm ({same} to the plain "
+                 "loop's).")
+    print(proc_line)
+    lines += ["", proc_line]
 
     # 2. the numpy reference implementations of the compiled kernels
     ref_ov = reference_overrides(base_ov)

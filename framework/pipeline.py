@@ -415,6 +415,9 @@ PROCESS_SPLIT = "pose"
 ``STAGE_TABLE`` order runs in the worker process. Before the pose stage is the balanced
 split on the benchmark (silhouettes to projection ~16.6 ms, pose ~11.3 ms)."""
 
+PROCESS_GRACE_S = 5.0
+"""Seconds an early stop waits for the worker process to end before terminating it."""
+
 OVERLAP_MODES = ("off", "thread", "process")
 """What ``overlap_mode`` returns: the plain loop, ``_Ahead`` (thread), ``_AheadProcess``."""
 
@@ -625,16 +628,17 @@ class _AheadProcess:
     reads them). The upstream stages' ``finish`` runs in the worker, after its last
     frame. A worker error is raised by ``next`` at its frame with the original message
     (the worker's traceback as a note). ``close`` stops the worker after its current
-    frame, and terminates one that does not stop within ``grace`` seconds.
+    frame, and terminates one that does not stop within ``grace`` seconds (default
+    ``PROCESS_GRACE_S``).
     """
 
     def __init__(self, dataset: Dataset, stages: list[tuple[StageSpec, Stage]],
                  indices: range, diag: RunDiagnostics, num_persons: int, images: bool,
-                 finish_dir: Path | None, depth: int = 2, grace: float = 5.0) -> None:
+                 finish_dir: Path | None, depth: int = 2, grace: float | None = None) -> None:
         import multiprocessing
 
         ctx = multiprocessing.get_context("fork")
-        self.grace = grace
+        self.grace = PROCESS_GRACE_S if grace is None else grace
         self._ring = SlotRing(depth, _slot_bytes(dataset, num_persons), ctx)
         self._halt = ctx.Event()
         self._conn, send = ctx.Pipe(duplex=False)

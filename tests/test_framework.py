@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import sys
 
@@ -23,6 +24,10 @@ from framework.stages import (
 )
 from plugins.projection.amodal import Amodal
 from tests.conftest import ring_cameras
+
+
+def _sphere_labels(points: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
+    return (np.linalg.norm(points - center, axis=1) <= radius).astype(np.int16)
 
 
 class SphereDataset(Dataset):
@@ -54,9 +59,8 @@ class SphereDataset(Dataset):
         masks = np.stack(masks)
         images = np.where(masks[..., None], 200, 30).astype(np.uint8).repeat(3, -1)
 
-        def label(points, c=c):
-            return (np.linalg.norm(points - c, axis=1) <= self.radius).astype(np.int16)
-
+        # a partial, not a closure: picklable, as runner.overlap=process sends it
+        label = functools.partial(_sphere_labels, center=c, radius=self.radius)
         gt = GroundTruth(label_maps=masks.astype(np.uint8), touching=(i == 2), label_points=label)
         return MultiViewFrame(i, i / 30.0, images, masks, gt)
 

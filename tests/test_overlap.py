@@ -129,3 +129,171 @@ def test_an_upstream_error_reaches_the_caller_after_the_frames_before_it(registr
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["frames_done"] == 3 and not info["complete"]
     assert "hull broke at frame 3" in info["reason"]
+
+
+# --------------------------------------------------------------------------- process
+
+
+def _json(path):
+    import json
+
+    return json.loads(path.read_text())
+
+
+def test_process_overlap_gives_the_plain_loops_results_on_the_studio(tmp_path):
+    import multiprocessing
+
+    def run(overrides, out, keep):
+        return run_pipeline(compose(TINY + overrides), tmp_path / out, progress=False,
+                            keep_results=keep)
+
+    plain = run(["runner.overlap=false"], "plain", True)
+    ahead = run(["runner.overlap=process"], "process", True)  # images sent: kept results
+    blind = run(["runner.overlap=process"], "blind", False)  # images stay in the worker
+    assert multiprocessing.active_children() == []
+    assert len(plain.results) == len(ahead.results) == 4
+    for a, b in zip(plain.results, ahead.results, strict=True):
+        np.testing.assert_array_equal(a.frame.images, b.frame.images)
+        np.testing.assert_array_equal(a.silhouettes, b.silhouettes)
+        np.testing.assert_array_equal(a.volume.indices, b.volume.indices)
+        np.testing.assert_array_equal(a.segmentation.labels, b.segmentation.labels)
+        np.testing.assert_array_equal([x.position for x in a.blobs.blobs3d],
+                                      [x.position for x in b.blobs.blobs3d])
+        for p, q in zip(a.poses, b.poses, strict=True):
+            assert np.array_equal(p.params, q.params) and np.array_equal(p.joints, q.joints)
+        assert a.masks.keys() == b.masks.keys()
+        for k in a.masks:
+            np.testing.assert_array_equal(a.masks[k], b.masks[k])
+    keys = [k for k in plain.metrics if not k.startswith("time_ms")]
+    for other in (ahead, blind):
+        assert {k: plain.metrics[k] for k in keys} == {k: other.metrics[k] for k in keys}
+        assert all(r["time_ms.transfer"] > 0 and r["time_ms.wall"] > 0 for r in other.rows)
+    assert (tmp_path / "blind" / "poses.json").read_bytes() == \
+        (tmp_path / "plain" / "poses.json").read_bytes()
+    assert _json(tmp_path / "blind" / "run.json")["counts"] == \
+        _json(tmp_path / "plain" / "run.json")["counts"]
+    # the worker's stage timings are in the rows, as in the plain loop
+    assert all(r["time_ms.projection"] > 0 and r["time_ms.latency"] >= r["time_ms.pose"]
+               for r in blind.rows)
+
+
+class PidBlobs(CountingBlobs):
+    """Puts the process it runs in into its timings (``time_ms.blobs.pid``)."""
+
+    def __call__(self, result):
+        import os
+
+        out = super().__call__(result)
+        self.timings = {"pid": float(os.getpid())}
+        return out
+
+
+def test_process_overlap_runs_the_upstream_stages_in_the_worker_and_keeps_the_guard(registry):  # noqa: F811
+    import multiprocessing
+    import os
+
+    _register(registry, FullHull, PidBlobs)
+    plain = run_pipeline(_cfg(False, full=2), None, registry=registry, progress=False)
+    ahead = run_pipeline(_cfg("process", full=2), None, registry=registry, progress=False)
+    assert multiprocessing.active_children() == []
+    # frame 2's hull fills the grid: the guard skips its blobs in both loops
+    assert [r["diag.skipped"] for r in ahead.rows] == [r["diag.skipped"] for r in plain.rows] \
+        == [0, 0, 1, 0, 0]
+    assert ["time_ms.blobs" in r for r in ahead.rows] == [True, True, False, True, True]
+    pids = {r["time_ms.blobs.pid"] for r in ahead.rows if "time_ms.blobs.pid" in r}
+    assert len(pids) == 1 and pids != {float(os.getpid())}
+    assert [r["time_ms.blobs.pid"] for r in plain.rows if "time_ms.blobs.pid" in r] == \
+        [float(os.getpid())] * 4
+    ignore = ("time_ms", "frame")
+    for a, b in zip(plain.rows, ahead.rows, strict=True):
+        np.testing.assert_equal({k: v for k, v in a.items() if not k.startswith(ignore)},
+                                {k: v for k, v in b.items() if not k.startswith(ignore)})
+
+
+def test_process_overlap_reraises_a_worker_error_at_its_frame(registry, tmp_path):  # noqa: F811
+    import multiprocessing
+
+    _register(registry, FullHull, CountingBlobs)
+    with pytest.raises(RuntimeError, match="hull broke at frame 3"):
+        run_pipeline(_cfg("process", fail=3), tmp_path, registry=registry, progress=False)
+    assert multiprocessing.active_children() == []
+    info = _json(tmp_path / "run.json")
+    assert info["frames_done"] == 3 and not info["complete"]
+    assert "hull broke at frame 3" in info["reason"]
+
+
+class SlowHull(FullHull):
+    """Sleeps ``sleep`` seconds on frame ``slow`` (a stage the worker is stuck in)."""
+
+    def __init__(self, slow: int = -1, sleep: float = 0.0) -> None:
+        super().__init__()
+        self.slow, self.sleep = slow, sleep
+
+    def __call__(self, result):
+        import time
+
+        if int(result.frame.index) == self.slow:
+            time.sleep(self.sleep)
+        return super().__call__(result)
+
+
+@pytest.mark.parametrize("how", ["interrupt", "error"])
+def test_process_overlap_stops_its_worker_on_an_early_stop(registry, how, monkeypatch):  # noqa: F811
+    import multiprocessing
+    import os
+    import signal
+    import time
+
+    from framework import pipeline
+
+    monkeypatch.setattr(pipeline, "PROCESS_GRACE_S", 0.5)
+    _register(registry, SlowHull, CountingBlobs)
+    cfg = _cfg("process")
+    cfg["reconstruction"].update(slow=3, sleep=60.0)  # the worker is stuck when we stop
+    cfg["dataset"]["num_frames"] = 8
+
+    def on_frame(result):
+        if int(result.frame.index) == 1:
+            if how == "interrupt":
+                os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C does: the flag is set
+            else:
+                raise ValueError("callback broke")
+
+    t0 = time.monotonic()
+    if how == "interrupt":
+        summary = run_pipeline(cfg, None, registry=registry, progress=False,
+                               on_frame=on_frame)
+        assert summary.reason == "interrupted" and len(summary.rows) == 2
+    else:
+        with pytest.raises(ValueError, match="callback broke"):
+            run_pipeline(cfg, None, registry=registry, progress=False, on_frame=on_frame)
+    assert time.monotonic() - t0 < 20  # not the stuck stage's 60 s
+    assert multiprocessing.active_children() == []
+
+
+@pytest.mark.parametrize("runner", [{"overlap": "procss"}, {"overlap": 1},
+                                    {"overlap": "process", "overlap_split": "hull"},
+                                    {"overlap": True, "overlap_split": "pose"}])
+def test_an_invalid_overlap_is_one_config_error_line(registry, runner):  # noqa: F811
+    from framework.errors import ConfigError
+    from framework.pipeline import overlap_mode
+
+    with pytest.raises(ConfigError, match="runner.overlap") as err:
+        overlap_mode(runner)
+    assert "\n" not in str(err.value)
+    _register(registry, FullHull, CountingBlobs)
+    cfg = _cfg(False)
+    cfg["runner"] = runner
+    with pytest.raises(ConfigError, match="runner.overlap") as err:
+        run_pipeline(cfg, None, registry=registry, progress=False)
+    assert "\n" not in str(err.value)
+
+
+def test_overlap_modes():
+    from framework.pipeline import overlap_mode
+
+    assert overlap_mode(None) == ("off", None)
+    assert overlap_mode({"overlap": True}) == overlap_mode({"overlap": "thread"}) == \
+        ("thread", None)
+    assert overlap_mode({"overlap": "process", "overlap_split": "projection"}) == \
+        ("process", "projection")
