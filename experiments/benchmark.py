@@ -29,6 +29,7 @@ rendering (printed separately). Reported:
 
     python experiments/benchmark.py                 # ~5 min on 2 cores
     python experiments/benchmark.py --frames 4 --no-growth
+    mvmocap run runner.overlap=process     # a run with the process variant on its own
 
 Writes experiments/results/benchmark.md, benchmark_growth.csv and benchmark_growth.png.
 The machine is shared by whatever else runs: read the numbers as medians on a busy box.

@@ -47,6 +47,20 @@ again unless ``output.overwrite`` is true; then, once the stages are built, the 
 own files (``RUN_FILES``, ``*.bvh``, ``frames/``, ``render/``, ``exports/``) are deleted,
 not others.
 
+``runner.overlap`` (``overlap_mode``) overlaps frames: ``false`` is the plain loop;
+``true`` / ``thread`` runs frame t+1's read, silhouettes, hull and blobs on a worker thread
+(``_Ahead``) while frame t's later stages run; ``process`` runs the stages before
+``runner.overlap_split`` (default ``PROCESS_SPLIT``: the pose stage) in a forked worker
+process up to two frames ahead (``_AheadProcess``, results back through
+``framework.transfer.SlotRing``), and the rest, evaluation, artefacts and ``on_frame`` in
+this process in frame order. Each stage object runs in one thread / process on the frames
+in order, so every mode gives the plain loop's results. Rows get ``time_ms.wall`` (from
+one frame done to the next: the throughput), ``time_ms.latency`` (read start to last
+stage done) and with ``process`` ``time_ms.transfer`` (the results' pickling and copies,
+both sides; ``.send`` / ``.receive``). The process variant needs ``fork`` (elsewhere:
+the thread variant and a warning line) and results that pickle (else one error naming
+the frame); the upstream stages' ``finish`` runs in the worker.
+
 After the last frame (and the stages' ``finish``) the pose trajectories are
 post-processed (``framework.trajectory``): short gaps filled (``gaps.max_frames``) and
 smoothed (``smoothing``; then the ``pose.*`` metrics are those of the smoothed poses and
