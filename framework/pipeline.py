@@ -383,7 +383,8 @@ def run_pipeline(
     finished_here: list[Stage] = []  # finished in the runner.overlap=process worker
     with _StopFlag() as stop:
         try:
-            # the images go to the main process only where the caller can see them
+            # the images go to the main process only where the caller or a stage there
+            # sees them
             _run_frames(dataset, stages, info, indices, registry, summary, stop, progress,
                         keep_results, out if save_artefacts else None, diag, record,
                         overlap=overlap, evaluate=evaluate, split=split,
@@ -638,12 +639,12 @@ class _AheadProcess:
     plus the main process's copy out and unpickling, ``transfer.send`` / ``.receive``
     each). Without ``images`` the frame's images stay in the worker and the main
     process's ``frame.images`` is a read-only zero array of their shape (the runner
-    sends them when results are kept or ``on_frame`` is given: nothing else downstream
-    reads them). The upstream stages' ``finish`` runs in the worker, after its last
-    frame. A worker error is raised by ``next`` at its frame with the original message
-    (the worker's traceback as a note). ``close`` stops the worker after its current
-    frame, and terminates one that does not stop within ``grace`` seconds (default
-    ``PROCESS_GRACE_S``).
+    sends them when results are kept, ``on_frame`` is given or a main-process stage
+    does not declare ``Stage.reads_images`` False). The upstream stages' ``finish``
+    runs in the worker, after its last frame. A worker error is raised by ``next`` at
+    its frame with the original message (the worker's traceback as a note). ``close``
+    stops the worker after its current frame, and terminates one that does not stop
+    within ``grace`` seconds (default ``PROCESS_GRACE_S``).
     """
 
     def __init__(self, dataset: Dataset, stages: list[tuple[StageSpec, Stage]],
@@ -794,6 +795,8 @@ def _run_frames(dataset: Dataset, stages: list[tuple[StageSpec, Stage]], info: A
     if mode == "thread" and n_up:
         ahead = _Ahead(dataset, stages[:n_up], indices, diag)
     elif mode == "process":  # also with no upstream stage: the read alone goes ahead
+        # the images go back when a main-process stage reads them (Stage.reads_images)
+        images = images or any(getattr(obj, "reads_images", True) for _, obj in stages[n_up:])
         ahead = _AheadProcess(dataset, stages[:n_up], indices, diag, info.num_persons,
                               images, finish_dir)
         if finished_here is not None and finish_dir is not None:

@@ -125,10 +125,16 @@ class Stage(ABC):
         stage: the stage's name in ``STAGE_TABLE``.
         requires: ``FrameResult`` fields this plugin reads (checked when the pipeline is
             built); a plugin overrides its base's default where it needs more or less.
+        reads_images: whether the plugin reads ``frame.images``. With
+            ``runner.overlap=process`` the images go to the main process only when one
+            of its stages does (or the caller keeps the results); a plugin that never
+            looks at them sets False and saves the copy (about 7 MB a frame at 8 x
+            640x480).
     """
 
     stage: ClassVar[str] = ""
     requires: tuple[str, ...] = ()
+    reads_images: ClassVar[bool] = True
 
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}

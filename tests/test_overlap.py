@@ -188,6 +188,32 @@ class PidBlobs(CountingBlobs):
         return out
 
 
+def test_process_overlap_sends_the_images_to_a_main_process_stage_that_reads_them(tmp_path):
+    """A pose plugin that does not declare ``reads_images = False`` (a third party's
+    default) sees the real images in the main process; ours see none sent."""
+    from framework.registry import default_registry
+    from plugins.pose.particle_filter import ParticleFilterPose
+
+    seen: list[int] = []
+
+    class ImagePose(ParticleFilterPose):
+        reads_images = True
+
+        def __call__(self, result):
+            seen.append(int(result.frame.images.astype(np.int64).sum()))
+            return super().__call__(result)
+
+    assert ParticleFilterPose.reads_images is False
+    reg = default_registry()
+    reg.add("pose", "image_pose", ImagePose, "particle filter that reads the images")
+    cfg = TINY + ["pose.name=image_pose"]
+    run_pipeline(compose(cfg + ["runner.overlap=false"]), None, registry=reg, progress=False)
+    plain, seen[:] = list(seen), []
+    run_pipeline(compose(cfg + ["runner.overlap=process"]), tmp_path, registry=reg,
+                 progress=False)
+    assert len(plain) == 4 and min(plain) > 0 and seen == plain
+
+
 def test_process_overlap_runs_the_upstream_stages_in_the_worker_and_keeps_the_guard(registry):  # noqa: F811
     import multiprocessing
     import os

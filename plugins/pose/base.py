@@ -39,8 +39,11 @@ class PersonPoseStage(PoseStage):
         registry: the plugin registry (injected), to build the amodal projection.
 
     ``requires``: the volume, the segmentation and the blobs, and the projection stage's
-    masks when ``masks="projection"`` and a cue reads masks.
+    masks when ``masks="projection"`` and a cue reads masks. The estimators never read
+    ``frame.images`` (``reads_images``: their cues are voxels, masks, blobs, keypoints).
     """
+
+    reads_images = False
 
     def __init__(self, *, heights: Sequence[float | None] | None = None, field_margin: int = 3,
                  face_target: Literal["face", "head"] = "head", head_refine: bool = True,
