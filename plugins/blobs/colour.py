@@ -291,10 +291,9 @@ class ColourBlobStage(TrackedBlobStage):
         if dense is None:
             volume = None
         hull = self.fuser.hull(volume, dense)  # shared by both kinds
-        fused = []
-        for kind in KINDS:
-            obs = found[kind].obs if kind in found else Observations2D.empty(kind)
-            fused += self.fuser.fuse(obs, hull)
+        fused = [b for blobs, _ in self.fuser.fuse_many(
+            [found[kind].obs if kind in found else Observations2D.empty(kind)
+             for kind in KINDS], hull) for b in blobs]
         fused = self.sort_fused(fused, volume)
         t2 = time.perf_counter()
         blobs3d = self.tracker.update(fused, volume, dense)
