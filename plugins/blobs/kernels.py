@@ -174,6 +174,68 @@ def silhouette_box(sil: np.ndarray) -> tuple[int, int, int, int]:
 
 
 @numba.njit(cache=True, nogil=True)
+def _classify_pixels(image: np.ndarray, sil: np.ndarray, use_sil: bool, bx: int, by: int,
+                     bw: int, bh: int, m: int, stride: int, table: np.ndarray,
+                     coarse: np.ndarray, kinds: int, lists: np.ndarray, counts: np.ndarray
+                     ) -> None:
+    """``detect_view``'s class pixels per kind (local flat indices, raster order) into
+    ``lists[k, :counts[k]]``, pixel by pixel (any width; without a silhouette the whole
+    box)."""
+    for y in range(by, by + bh):
+        base = (y - by + m) * stride + m - bx
+        for x in range(bx, bx + bw):
+            if use_sil and not sil[y, x]:
+                continue
+            r = np.int64(image[y, x, 0])
+            g = np.int64(image[y, x, 1])
+            b = np.int64(image[y, x, 2])
+            code = coarse[((r >> 3) << 10) | ((g >> 3) << 5) | (b >> 3)]
+            if code == MIXED:
+                code = table[(r << 16) | (g << 8) | b]
+            if code != 0:
+                for k in range(kinds):
+                    if code & (1 << k):
+                        lists[k, counts[k]] = base + x
+                        counts[k] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _classify_words(img: np.ndarray, words: np.ndarray, w: int, bx: int, by: int, bw: int,
+                    bh: int, m: int, stride: int, table: np.ndarray, coarse: np.ndarray,
+                    kinds: int, lists: np.ndarray, counts: np.ndarray) -> None:
+    """``_classify_pixels`` of a silhouette whose rows are whole 64-bit words (w % 8 ==
+    0; ``img`` the flat RGB image, ``words`` the flat silhouette as words): the box's
+    words are read 8 pixels at a time and only the set bytes' pixels classified (every
+    set pixel lies in the box, the silhouette's bounding box: no test of x against it),
+    in the same raster order."""
+    nw = w // 8
+    w0, w1 = bx // 8, (bx + bw + 7) // 8
+    for y in range(by, by + bh):
+        base = (y - by + m) * stride + m - bx
+        row = y * nw
+        for i in range(w0, w1):
+            word = words[row + i]
+            if word == 0:
+                continue
+            for j in range(8):
+                if ((word >> np.uint64(8 * j)) & np.uint64(255)) == 0:
+                    continue
+                x = 8 * i + j
+                p = 3 * (y * w + x)
+                r = np.int64(img[p])
+                g = np.int64(img[p + 1])
+                b = np.int64(img[p + 2])
+                code = coarse[((r >> 3) << 10) | ((g >> 3) << 5) | (b >> 3)]
+                if code == MIXED:
+                    code = table[(r << 16) | (g << 8) | b]
+                if code != 0:
+                    for k in range(kinds):
+                        if code & (1 << k):
+                            lists[k, counts[k]] = base + x
+                            counts[k] += 1
+
+
+@numba.njit(cache=True, nogil=True)
 def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.ndarray,
                 coarse: np.ndarray, kinds: int, offs: np.ndarray, closing: bool,
                 min_area: float, max_area: float, mark: np.ndarray, label: np.ndarray,
@@ -227,34 +289,12 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
     _fill_margin(mark, bh, m, stride, 1)  # the margin is "set" for the closing
     # class pixels per kind, in raster order (local flat indices)
     counts = np.zeros(kinds, dtype=np.int64)
-    xe = bx + bw
-    aligned = use_sil and w % 8 == 0
-    words = sil.reshape(h * w).view(np.uint64) if aligned else np.zeros(1, np.uint64)
-    for y in range(by, by + bh):
-        base = (y - by + m) * stride + m - bx
-        x = bx
-        while x < xe:
-            if use_sil:
-                # 8 pixels at a time where the silhouette is empty (a word beyond the box
-                # holds no silhouette pixel: the box is the silhouette's bounding box)
-                if aligned and x % 8 == 0 and words[(y * w + x) // 8] == 0:
-                    x += 8
-                    continue
-                if not sil[y, x]:
-                    x += 1
-                    continue
-            r = np.int64(image[y, x, 0])
-            g = np.int64(image[y, x, 1])
-            b = np.int64(image[y, x, 2])
-            code = coarse[((r >> 3) << 10) | ((g >> 3) << 5) | (b >> 3)]
-            if code == MIXED:
-                code = table[(r << 16) | (g << 8) | b]
-            if code != 0:
-                for k in range(kinds):
-                    if code & (1 << k):
-                        lists[k, counts[k]] = base + x
-                        counts[k] += 1
-            x += 1
+    if use_sil and w % 8 == 0:
+        _classify_words(image.reshape(h * w * 3), sil.reshape(h * w).view(np.uint64), w,
+                        bx, by, bw, bh, m, stride, table, coarse, kinds, lists, counts)
+    else:
+        _classify_pixels(image, sil, use_sil, bx, by, bw, bh, m, stride, table, coarse,
+                         kinds, lists, counts)
     dil = lists[kinds]  # dilated pixels
     sy_ = lists[kinds + 1]  # flood-fill stack: flat index, y, x
     sty = lists[kinds + 2]
