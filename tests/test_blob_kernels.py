@@ -215,6 +215,43 @@ def test_blob_stage_kernels_equal_numpy_on_studio_frames() -> None:
         assert sum(b.observed for b in out["numba"].blobs3d) >= 6  # of 10, 4 cameras
 
 
+# ----------------------------------------------------------------------------- identity
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_identity_kernels_equal_numpy_on_random_inputs(seed: int) -> None:
+    """``point_components``, ``label_sums`` and ``head_band_mean`` against the numpy code
+    of the tracker (``kernels="numpy"``): the same labels and the same bits."""
+    from plugins.blobs.identity import IdentityTracker
+    from plugins.blobs.persons import refined_facing
+    from plugins.reconstruction.components import volume_components
+
+    rng = np.random.default_rng(seed)
+    grid = rng.random((24, 20, 30)) < 0.35
+    vol = VoxelVolume.from_dense(grid, np.array([-1.2, -1.0, 0.05]), 0.05)
+    comp = volume_components(vol, 26, vol.dense())
+    tr = {k: IdentityTracker(2, kernels=k) for k in ("numba", "numpy")}
+    lo, hi = vol.box()
+    q = vol.origin + rng.uniform(lo - 3, hi + 3, (200, 3)) * vol.voxel_size
+    got = {k: t._point_components(q, vol, comp.grid, comp.lo) for k, t in tr.items()}
+    assert got["numba"].dtype == got["numpy"].dtype
+    assert np.array_equal(got["numba"], got["numpy"]) and (got["numba"] > 0).sum() > 20
+    assert len(tr["numba"]._point_components(q[:0], vol, comp.grid, comp.lo)) == 0
+    c = vol.centers
+    sums = K.label_sums(comp.labels, c, comp.count + 1)
+    ref = np.stack([np.bincount(comp.labels, c[:, i], minlength=comp.count + 1)
+                    for i in range(3)], 1)
+    assert sums.tobytes() == ref.tobytes()
+    for _ in range(40):
+        face = c[rng.integers(len(c))] + rng.normal(0, 0.05, 3)
+        old = None if rng.random() < 0.5 else np.array([0.6, 0.8])
+        a = refined_facing(old, face, c, 0.0, compiled=True)
+        b = refined_facing(old, face, c, 0.0, compiled=False)
+        assert (a is None and b is None) or a.tobytes() == b.tobytes()
+    far = c.mean(0) + 10.0
+    assert refined_facing(None, far, c, 0.0, compiled=True) is None
+
+
 # ----------------------------------------------------------------------------- visual hull
 
 

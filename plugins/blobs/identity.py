@@ -83,6 +83,7 @@ from framework.data import PARTS, Blob3D, VoxelVolume
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.stages import BlobStage, SequenceInfo
+from plugins.blobs import kernels as K
 from plugins.blobs.arrays import norm, voxel_offsets
 from plugins.blobs.persons import (
     FACE_HEIGHT,
@@ -235,10 +236,12 @@ class IdentityTracker:
     """
 
     def __init__(self, num_persons: int, config: IdentityConfig = DEFAULT_IDENTITY,
-                 min_component_voxels: int = 20, bounds: np.ndarray | None = None) -> None:
+                 min_component_voxels: int = 20, bounds: np.ndarray | None = None,
+                 kernels: str = "numba") -> None:
         if num_persons < 1:
             raise DataError(f"blobs: the sequence must have >= 1 person, got {num_persons}")
         self.config = config
+        self.compiled = kernels == "numba"
         self.P = int(num_persons)
         self.max_jump = float(config.max_jump)
         self.merge_gate = float(config.merge_gate)
@@ -331,19 +334,24 @@ class IdentityTracker:
         if len(big) == 0:
             return None
         c = self._centers(volume)
-        cent = np.stack([np.bincount(lab, c[:, i], minlength=n + 1) for i in range(3)], 1)
+        if self.compiled:
+            cent = K.label_sums(lab, c, n + 1)
+        else:
+            cent = np.stack([np.bincount(lab, c[:, i], minlength=n + 1) for i in range(3)], 1)
         cent = cent[big] / sizes[big, None]
         return lab3, lo, big, cent, sizes[big]
 
-    @staticmethod
-    def _point_components(q: np.ndarray, volume: VoxelVolume, lab3: np.ndarray,
+    def _point_components(self, q: np.ndarray, volume: VoxelVolume, lab3: np.ndarray,
                           lo: np.ndarray, margin: int = 1) -> np.ndarray:
         """[Q] voxel component id of each point of q [Q,3] (most common non-empty label
         in the voxel neighbourhood of the point; 0 = none). ``lab3`` is the label box
-        whose min corner is voxel ``lo``."""
+        whose min corner is voxel ``lo``. Compiled: ``kernels.point_components``."""
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
         if len(q) == 0:
             return np.zeros(0, dtype=np.int64)
+        if self.compiled:
+            return K.point_components(q, volume.origin, float(volume.voxel_size), lab3,
+                                      np.asarray(lo, dtype=np.int64), voxel_offsets(margin))
         idx = np.floor((q - volume.origin) / volume.voxel_size).astype(np.int64) - lo
         nb = idx[:, None, :] + voxel_offsets(margin)[None]
         shape = np.asarray(lab3.shape)
@@ -466,7 +474,7 @@ class IdentityTracker:
                 continue
             p = keys[0][0]
             new = refined_facing(self.facing.get(p), blobs[i].position, centers,
-                                 self.face_offset_min)
+                                 self.face_offset_min, self.compiled)
             if new is not None:
                 self.facing[p] = new
 
@@ -847,7 +855,7 @@ class TrackedBlobStage(BlobStage):
         super().prepare(rig, info)
         self.fuser.prepare(rig)
         self.tracker = IdentityTracker(info.num_persons, self.identity_config,
-                                       bounds=info.bounds)
+                                       bounds=info.bounds, kernels=self.fuser.kernels)
 
     def reset(self) -> None:
         if hasattr(self, "tracker"):

@@ -859,3 +859,79 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
         for c in range(3):
             rgb[f, c] = wc[c] / ws
     return X, error_px, rgb, prob, sup_view, sup_src, sup_end
+
+
+# --------------------------------------------------------------------------- identity
+
+
+@numba.njit(cache=True, nogil=True)
+def point_components(q: np.ndarray, origin: np.ndarray, voxel_size: float, lab3: np.ndarray,
+                     lo: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``IdentityTracker._point_components`` (the numpy reference): [Q] int64 the most
+    common non-zero label of ``lab3`` [X,Y,Z] (min corner voxel ``lo`` [3]) among the
+    voxels at ``offsets`` [K,3] around the voxel of each point of q [Q,3] (the first
+    such label in ``offsets`` order on ties; 0 = none)."""
+    nq, nk = q.shape[0], offsets.shape[0]
+    sx, sy, sz = lab3.shape
+    out = np.zeros(nq, dtype=np.int64)
+    lab = np.empty(nk, dtype=np.int64)
+    idx = np.empty(3, dtype=np.int64)
+    for i in range(nq):
+        for a in range(3):
+            idx[a] = np.int64(np.floor((q[i, a] - origin[a]) / voxel_size)) - lo[a]
+        for k in range(nk):
+            x = idx[0] + offsets[k, 0]
+            y = idx[1] + offsets[k, 1]
+            z = idx[2] + offsets[k, 2]
+            if 0 <= x < sx and 0 <= y < sy and 0 <= z < sz:
+                lab[k] = lab3[x, y, z]
+            else:
+                lab[k] = 0
+        best, best_cnt = 0, 0
+        for k in range(nk):
+            if lab[k] <= 0:
+                continue
+            cnt = 0
+            for j in range(nk):
+                if lab[j] == lab[k]:
+                    cnt += 1
+            if cnt > best_cnt:
+                best, best_cnt = lab[k], cnt
+        out[i] = best
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def label_sums(labels: np.ndarray, points: np.ndarray, n: int) -> np.ndarray:
+    """[n,3] per label 0..n-1 the sum of the points [M,3] with that label (labels [M]),
+    added in point order: ``np.bincount(labels, points[:, a], minlength=n)`` per column,
+    the same bits."""
+    out = np.zeros((n, 3))
+    for i in range(labels.shape[0]):
+        c = labels[i]
+        for a in range(3):
+            out[c, a] += points[i, a]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def head_band_mean(centers: np.ndarray, face: np.ndarray, band: float, radius: float
+                   ) -> tuple[int, float, float]:
+    """``persons.refined_facing``'s head slice (the numpy reference): the count and the
+    mean (x, y) of the voxel centres [M,3] within ``band`` of the face's height and
+    within ``radius`` horizontally of the face [3], summed in point order (numpy's
+    column sums of the [k,2] slice)."""
+    n, sx, sy = 0, 0.0, 0.0
+    for i in range(centers.shape[0]):
+        if not abs(centers[i, 2] - face[2]) < band:
+            continue
+        dx = centers[i, 0] - face[0]
+        dy = centers[i, 1] - face[1]
+        if not np.sqrt(dx * dx + dy * dy) < radius:
+            continue
+        n += 1
+        sx += centers[i, 0]
+        sy += centers[i, 1]
+    if n == 0:
+        return 0, 0.0, 0.0
+    return n, sx / n, sy / n

@@ -129,16 +129,26 @@ def initial_facing(p: int, face: np.ndarray | None, lab: np.ndarray, pts: np.nda
 
 
 def refined_facing(old: np.ndarray | None, face: np.ndarray, centers: np.ndarray,
-                   face_offset_min: float) -> np.ndarray | None:
+                   face_offset_min: float, compiled: bool = False) -> np.ndarray | None:
     """[2] a person's facing after seeing its face blob at ``face`` [3] (m) among the
     occupied voxel centres [M,3]: the offset from the voxels at face height within
     ``HEAD_RADIUS``, smoothed into ``old`` [2]; None (keep ``old``) when there are no such
-    voxels or the offset is shorter than ``face_offset_min`` metres."""
-    band = centers[np.abs(centers[:, 2] - face[2]) < FACE_BAND, :2]  # face height
-    band = band[norm(band - face[:2], axis=1) < HEAD_RADIUS]
-    if not len(band):
-        return None
-    off = face[:2] - band.mean(0)
+    voxels or the offset is shorter than ``face_offset_min`` metres. ``compiled``: the
+    head slice's mean by ``kernels.head_band_mean`` (one pass, the same bits)."""
+    if compiled:
+        from plugins.blobs.kernels import head_band_mean
+
+        k, mx, my = head_band_mean(centers, np.asarray(face, dtype=np.float64), FACE_BAND,
+                                   HEAD_RADIUS)
+        if not k:
+            return None
+        off = face[:2] - np.array([mx, my])
+    else:
+        band = centers[np.abs(centers[:, 2] - face[2]) < FACE_BAND, :2]  # face height
+        band = band[norm(band - face[:2], axis=1) < HEAD_RADIUS]
+        if not len(band):
+            return None
+        off = face[:2] - band.mean(0)
     n = float(np.linalg.norm(off))
     if n < face_offset_min:
         return None
