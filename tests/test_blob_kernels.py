@@ -252,6 +252,24 @@ def test_identity_kernels_equal_numpy_on_random_inputs(seed: int) -> None:
     assert refined_facing(None, far, c, 0.0, compiled=True) is None
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_match_tables_kernel_equals_numpy(seed: int) -> None:
+    from plugins.blobs.identity import IdentityTracker
+
+    rng = np.random.default_rng(seed)
+    tr = {k: IdentityTracker(2, kernels=k) for k in ("numba", "numpy")}
+    for nt, nb in ((5, 7), (0, 3), (4, 0), (1, 1)):
+        T, B = rng.normal(0, 0.5, (nt, 3)), rng.normal(0, 0.5, (nb, 3))
+        Tc, Bc = rng.uniform(0, 255, (nt, 3)), rng.uniform(0, 255, (nb, 3))
+        pa = [None if rng.random() < 0.3 else rng.normal(0, 0.5, 2) for _ in range(nt)]
+        gate = rng.uniform(0.1, 0.5, (nt, 1))
+        tp = rng.integers(1, 3, (nt, 1))
+        bwho = rng.integers(0, 3, nb)
+        got = {k: t._tables(T, Tc, B, Bc, pa, gate, tp, bwho) for k, t in tr.items()}
+        for a, b in zip(got["numba"], got["numpy"], strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
 # ----------------------------------------------------------------------------- visual hull
 
 

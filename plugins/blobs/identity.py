@@ -539,19 +539,8 @@ class IdentityTracker:
             gate = np.array([self._gate(self.tracks[k]) for k in keys]).reshape(-1, 1)
             bwho = who[bi] if len(bi) else np.zeros(0, dtype=np.int64)
             tp = np.array([k[0] for k in keys], dtype=np.int64).reshape(-1, 1)
-            # a blob inside another person's voxel component is never this track's
-            allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
-            own = bwho[None, :] == tp  # the blob lies in this track's person
-            dist = norm(T[:, None] - B[None], axis=2)  # [T,B]
-            anc = np.zeros_like(dist)  # horizontal distance to each track's part anchor
             pa = [self._part_anchor(k[0], k[1], anchors[k[0]]) for k in keys]
-            rows_a = [r for r, a in enumerate(pa) if a is not None]
-            if rows_a:
-                A = np.array([pa[r] for r in rows_a])  # [T',2]
-                anc[rows_a] = norm(B[None, :, :2] - A[:, None, :], axis=2)
-            col = norm(Tc[:, None] - Bc[None], axis=2) / 255.0
-            cost = dist + self.anchor_weight * anc + self.color_weight * col
-            ok = allowed & (dist <= gate)
+            dist, anc, cost, allowed, own, ok = self._tables(T, Tc, B, Bc, pa, gate, tp, bwho)
             taken: dict[int, list[tuple[int, str]]] = {}
             free_t = set(range(len(keys)))
             free_b = set(range(len(bi)))
@@ -623,6 +612,34 @@ class IdentityTracker:
             for c, ks in taken.items():
                 owners[bi[c]] = ks
         return owners
+
+    def _tables(self, T: np.ndarray, Tc: np.ndarray, B: np.ndarray, Bc: np.ndarray,
+                pa: list[np.ndarray | None], gate: np.ndarray, tp: np.ndarray,
+                bwho: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``_match``'s [T,B] tables of one kind: (distance of each track's prediction T
+        [T,3] to each blob B [B,3], horizontal distance of each blob to the track's part
+        anchor ``pa`` (0 without one), matching cost with the colours Tc, Bc, whether
+        the blob may be the track's by its component's person ``bwho`` [B] against the
+        track's person ``tp`` [T,1], whether it lies in that person's component,
+        ``allowed & (dist <= gate)``). Compiled: ``kernels.match_tables`` (same bits)."""
+        if self.compiled:
+            has = np.array([a is not None for a in pa], dtype=bool)
+            A = np.array([a if a is not None else (0.0, 0.0) for a in pa]).reshape(-1, 2)
+            return K.match_tables(T, Tc, B, Bc, A, has, gate[:, 0], tp[:, 0], bwho,
+                                  self.anchor_weight, self.color_weight)
+        # a blob inside another person's voxel component is never this track's
+        allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
+        own = bwho[None, :] == tp  # the blob lies in this track's person
+        dist = norm(T[:, None] - B[None], axis=2)  # [T,B]
+        anc = np.zeros_like(dist)  # horizontal distance to each track's part anchor
+        rows_a = [r for r, a in enumerate(pa) if a is not None]
+        if rows_a:
+            A = np.array([pa[r] for r in rows_a])  # [T',2]
+            anc[rows_a] = norm(B[None, :, :2] - A[:, None, :], axis=2)
+        col = norm(Tc[:, None] - Bc[None], axis=2) / 255.0
+        cost = dist + self.anchor_weight * anc + self.color_weight * col
+        ok = allowed & (dist <= gate)
+        return dist, anc, cost, allowed, own, ok
 
     def _birth_part(self, p: int, b: Blob3D, kind: str, missing: list[str]) -> str | None:
         if kind == "skin" and "face" in missing:

@@ -935,3 +935,45 @@ def head_band_mean(centers: np.ndarray, face: np.ndarray, band: float, radius: f
     if n == 0:
         return 0, 0.0, 0.0
     return n, sx / n, sy / n
+
+
+@numba.njit(cache=True, nogil=True)
+def match_tables(T: np.ndarray, Tc: np.ndarray, B: np.ndarray, Bc: np.ndarray,
+                 A: np.ndarray, has_anchor: np.ndarray, gate: np.ndarray, tp: np.ndarray,
+                 bwho: np.ndarray, anchor_weight: float, color_weight: float):
+    """The [T,B] tables of ``IdentityTracker._match`` for one kind (its numpy code, the
+    same bits): distance of each track's prediction T [T,3] to each blob B [B,3], the
+    horizontal distance of each blob to the track's part anchor A [T,2] (0 where
+    ``has_anchor`` is False), the matching cost with the colour distance (Tc, Bc [.,3]
+    RGB), whether the blob may be the track's (its component's person bwho [B] is
+    nobody or the track's person tp [T]), whether it lies in the track's person's
+    component, and ``allowed & (dist <= gate)``. Returns (dist, anc, cost, allowed,
+    own, ok)."""
+    nt, nb = T.shape[0], B.shape[0]
+    dist = np.empty((nt, nb))
+    anc = np.zeros((nt, nb))
+    cost = np.empty((nt, nb))
+    allowed = np.empty((nt, nb), dtype=np.bool_)
+    own = np.empty((nt, nb), dtype=np.bool_)
+    ok = np.empty((nt, nb), dtype=np.bool_)
+    for t in range(nt):
+        for b in range(nb):
+            dx = T[t, 0] - B[b, 0]
+            dy = T[t, 1] - B[b, 1]
+            dz = T[t, 2] - B[b, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if has_anchor[t]:
+                ax = B[b, 0] - A[t, 0]
+                ay = B[b, 1] - A[t, 1]
+                anc[t, b] = np.sqrt(ax * ax + ay * ay)
+            cr = Tc[t, 0] - Bc[b, 0]
+            cg = Tc[t, 1] - Bc[b, 1]
+            cb = Tc[t, 2] - Bc[b, 2]
+            col = np.sqrt(cr * cr + cg * cg + cb * cb) / 255.0
+            dist[t, b] = d
+            cost[t, b] = d + anchor_weight * anc[t, b] + color_weight * col
+            mine = bwho[b] == tp[t]
+            allowed[t, b] = bwho[b] == 0 or mine
+            own[t, b] = mine
+            ok[t, b] = allowed[t, b] and d <= gate[t]
+    return dist, anc, cost, allowed, own, ok
