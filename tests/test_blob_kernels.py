@@ -87,6 +87,30 @@ def test_detection_kernel_equals_numpy_on_random_views(w: int, morph_close: int)
         ref.detect_kinds(imgs, empty) == {}
 
 
+def test_sort_rows_kernel_equals_kind_blobs() -> None:
+    """``kernels.sort_rows`` (the compiled detection's order and statistics) against
+    ``colour._kind_blobs`` on random rows with ties in every key."""
+    from plugins.blobs.colour import _kind_blobs, _sorted_kind_blobs
+
+    rng = np.random.default_rng(5)
+    kinds = ("skin", "shoe", "other")
+    for n in (0, 1, 7, 60):
+        found = []
+        for v in rng.permutation(5)[:4]:
+            rows = np.zeros((n, K.ROW), dtype=np.int64)
+            rows[:, K.KIND] = rng.integers(0, 3, n)
+            rows[:, K.COUNT] = rng.integers(1, 4, n)
+            rows[:, [K.SUM_X, K.SUM_Y]] = rng.integers(0, 9, (n, 2))
+            rows[:, [K.X0, K.Y0]] = rng.integers(0, 3, (n, 2))
+            rows[:, [K.X1, K.Y1]] = rows[:, [K.X0, K.Y0]] + rng.integers(0, 3, (n, 2))
+            rows[:, [K.SUM_R, K.SUM_G, K.SUM_B]] = rng.integers(0, 800, (n, 3))
+            found.append((int(v), rows))
+        ref = _kind_blobs(found, kinds)
+        rows = np.concatenate([r for _, r in found])
+        view = np.concatenate([np.full(len(r), v, dtype=np.int64) for v, r in found])
+        _same_kinds(_sorted_kind_blobs(*K.sort_rows(rows, view, len(kinds)), kinds), ref)
+
+
 def test_silhouette_box_is_opencv_bounding_rect() -> None:
     rng = np.random.default_rng(3)
     for w in (640, 77, 8, 13):

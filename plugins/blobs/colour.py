@@ -195,10 +195,24 @@ class ColourBlobStage(TrackedBlobStage):
         closing = self._kernel is not None
         no_sil = np.zeros((1, 1), dtype=np.uint8)
 
-        def run(part: int, vs: list[int]) -> list[tuple[int, np.ndarray]]:
+        def scratch(part: int) -> K.Scratch:
             sc = self._scratch.get(part)
             if sc is None or sc.shape != (h, w) or sc.lists.shape[0] != len(kinds) + 4:
                 sc = self._scratch[part] = K.Scratch(h, w, len(kinds), self.morph_close)
+            return sc
+
+        if self.threads == 1 or len(views) < 2:  # one call: detection and sorting
+            sc = scratch(0)
+            sils = (no_sil[None] if silhouettes is None
+                    else silhouettes.view(np.uint8))
+            any_box, *arrays = K.detect_frame(
+                images, sils, silhouettes is not None, np.array(views, dtype=np.int64),
+                table, coarse, len(kinds), self._offs, closing, lo, hi, sc.mark, sc.label,
+                sc.lists)
+            return _sorted_kind_blobs(*arrays, kinds) if any_box else {}
+
+        def run(part: int, vs: list[int]) -> list[tuple[int, np.ndarray]]:
+            sc = scratch(part)
             return [(v, K.detect_view(images[v], no_sil if silhouettes is None
                                       else silhouettes[v].view(np.uint8),
                                       silhouettes is not None, table, coarse, len(kinds),
@@ -206,17 +220,16 @@ class ColourBlobStage(TrackedBlobStage):
                                       closing, lo, hi, sc.mark, sc.label, sc.lists))
                     for v in vs]
 
-        if self.threads > 1 and len(views) > 1:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="blobs")
-            parts = list(self._pool.map(run, range(self.threads),
-                                        [views[i::self.threads] for i in range(self.threads)]))
-            found = [x for p in parts for x in p]
-        else:
-            found = run(0, views)
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="blobs")
+        parts = list(self._pool.map(run, range(self.threads),
+                                    [views[i::self.threads] for i in range(self.threads)]))
+        found = [x for p in parts for x in p]
         if not any(box for _, (_, box) in found):  # no silhouette anywhere: no kinds
             return {}
-        return _kind_blobs([(v, r) for v, (r, _) in found], kinds)
+        rows = np.concatenate([r for _, (r, _) in found])
+        view = np.concatenate([np.full(len(r), v, dtype=np.int64) for v, (r, _) in found])
+        return _sorted_kind_blobs(*K.sort_rows(rows, view, len(kinds)), kinds)
 
     def _detect_views(self, images: np.ndarray, silhouettes: np.ndarray | None,
                       views: list[int]) -> dict[str, KindBlobs]:
@@ -329,6 +342,18 @@ def _kind_blobs(found: list[tuple[int, np.ndarray]], kinds: tuple[str, ...]
         out[kind] = KindBlobs(Observations2D(kind, cent[order], vw[order],
                                              count[order].astype(np.float64), color[order]),
                               box[order])
+    return out
+
+
+def _sorted_kind_blobs(first: np.ndarray, cent: np.ndarray, view: np.ndarray,
+                       area: np.ndarray, color: np.ndarray, box: np.ndarray,
+                       kinds: tuple[str, ...]) -> dict[str, KindBlobs]:
+    """``KindBlobs`` per kind from ``kernels.sort_rows``' arrays (the kinds one after
+    the other from ``first``): what ``_kind_blobs`` (the reference) gives."""
+    out: dict[str, KindBlobs] = {}
+    for k, (a, b) in enumerate(zip(first[:-1].tolist(), first[1:].tolist(), strict=True)):
+        out[kinds[k]] = KindBlobs(Observations2D(kinds[k], cent[a:b], view[a:b], area[a:b],
+                                                 color[a:b]), box[a:b])
     return out
 
 

@@ -381,6 +381,102 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
     return out[:n_out], True
 
 
+@numba.njit(cache=True, nogil=True)
+def _row_before(cent: np.ndarray, rows: np.ndarray, view: np.ndarray, a: int, b: int
+                ) -> bool:
+    """Row a sorts strictly before row b: by kind, view, box top, box left, centroid y,
+    centroid x."""
+    if rows[a, KIND] != rows[b, KIND]:
+        return rows[a, KIND] < rows[b, KIND]
+    if view[a] != view[b]:
+        return view[a] < view[b]
+    if rows[a, Y0] != rows[b, Y0]:
+        return rows[a, Y0] < rows[b, Y0]
+    if rows[a, X0] != rows[b, X0]:
+        return rows[a, X0] < rows[b, X0]
+    if cent[a, 1] != cent[b, 1]:
+        return cent[a, 1] < cent[b, 1]
+    return cent[a, 0] < cent[b, 0]
+
+
+@numba.njit(cache=True, nogil=True)
+def sort_rows(rows: np.ndarray, view: np.ndarray, kinds: int):
+    """The blobs of ``detect_view``'s rows [R, ROW] of views ``view`` [R] as
+    ``ColourBlobStage``'s ``KindBlobs`` arrays, all kinds one after the other: (first
+    row of each kind [kinds + 1], centroids [R,2], views [R], areas [R] float64, mean
+    colours [R,3], boxes [R,4] int64 (x, y, w, h)). Per kind the order of
+    ``np.lexsort((cx, cy, box x, box y, view))`` (a stable insertion sort on the same
+    keys: the rows come nearly sorted), the centroids and colours the integer sums
+    divided once, as ``colour._kind_blobs`` computes them."""
+    n = rows.shape[0]
+    cent = np.empty((n, 2))
+    for i in range(n):
+        c = np.float64(rows[i, COUNT])
+        cent[i, 0] = np.float64(rows[i, SUM_X]) / c
+        cent[i, 1] = np.float64(rows[i, SUM_Y]) / c
+    order = np.arange(n)
+    for i in range(1, n):
+        j = i
+        cur = order[i]
+        while j > 0 and _row_before(cent, rows, view, cur, order[j - 1]):
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = cur
+    first = np.zeros(kinds + 1, dtype=np.int64)
+    oc = np.empty((n, 2))
+    ov = np.empty(n, dtype=np.int64)
+    oa = np.empty(n)
+    ocol = np.empty((n, 3))
+    obox = np.empty((n, 4), dtype=np.int64)
+    for i in range(n):
+        r = order[i]
+        first[rows[r, KIND] + 1] += 1
+        c = np.float64(rows[r, COUNT])
+        oc[i, 0], oc[i, 1] = cent[r, 0], cent[r, 1]
+        ov[i] = view[r]
+        oa[i] = c
+        ocol[i, 0] = np.float64(rows[r, SUM_R]) / c
+        ocol[i, 1] = np.float64(rows[r, SUM_G]) / c
+        ocol[i, 2] = np.float64(rows[r, SUM_B]) / c
+        obox[i, 0], obox[i, 1] = rows[r, X0], rows[r, Y0]
+        obox[i, 2] = rows[r, X1] + 1 - rows[r, X0]
+        obox[i, 3] = rows[r, Y1] + 1 - rows[r, Y0]
+    for k in range(kinds):
+        first[k + 1] += first[k]
+    return first, oc, ov, oa, ocol, obox
+
+
+@numba.njit(cache=True, nogil=True)
+def detect_frame(images: np.ndarray, sils: np.ndarray, use_sil: bool, views: np.ndarray,
+                 table: np.ndarray, coarse: np.ndarray, kinds: int, offs: np.ndarray,
+                 closing: bool, min_area: float, max_area: float, mark: np.ndarray,
+                 label: np.ndarray, lists: np.ndarray):
+    """``detect_view`` of each view in ``views`` of images [N,H,W,3] and silhouettes
+    sils [N,H,W] uint8 (read only when ``use_sil``) in one call, the rows through
+    ``sort_rows``: (whether any view's silhouette box is non-empty, and ``sort_rows``'
+    arrays)."""
+    parts = []
+    total = 0
+    any_box = False
+    for i in range(views.shape[0]):
+        v = views[i]
+        r, box = detect_view(images[v], sils[v if use_sil else 0], use_sil, table, coarse,
+                             kinds, offs, closing, min_area, max_area, mark, label, lists)
+        any_box = any_box or box
+        parts.append(r)
+        total += r.shape[0]
+    rows = np.empty((total, ROW), dtype=np.int64)
+    view = np.empty(total, dtype=np.int64)
+    a = 0
+    for i in range(views.shape[0]):
+        r = parts[i]
+        rows[a:a + r.shape[0]] = r
+        view[a:a + r.shape[0]] = views[i]
+        a += r.shape[0]
+    first, cent, vw, area, color, box = sort_rows(rows, view, kinds)
+    return any_box, first, cent, vw, area, color, box
+
+
 # --------------------------------------------------------------------------- fusion
 
 
