@@ -282,7 +282,7 @@ class IdentityTracker:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if self.bounds is None:
             return np.ones(len(points), dtype=bool)
-        return np.all((points >= self.bounds[0]) & (points <= self.bounds[1]), axis=1)
+        return ((points >= self.bounds[0]) & (points <= self.bounds[1])).all(axis=1)
 
     def _centers(self, volume: VoxelVolume) -> np.ndarray:
         """[M,3] ``volume.centers``, computed once per volume (i.e. per frame)."""
@@ -297,7 +297,15 @@ class IdentityTracker:
         keys = body or keys
         if not keys:
             return self.centroid[p][:2] if p in self.centroid else None
-        return np.mean([self.tracks[k].predict()[:2] for k in keys], axis=0)
+        # np.mean(predictions[:, :2], axis=0) in floats: the same sums in the same order
+        # (row after row), divided once
+        sx = sy = 0.0
+        for i, k in enumerate(keys):
+            t = self.tracks[k]
+            x = float(t.position[0]) + float(t.velocity[0])
+            y = float(t.position[1]) + float(t.velocity[1])
+            sx, sy = (x, y) if i == 0 else (sx + x, sy + y)
+        return np.array([sx / len(keys), sy / len(keys)])
 
     def _right(self, p: int) -> np.ndarray:
         """[2] horizontal unit right axis of person p (facing x up)."""
@@ -527,6 +535,7 @@ class IdentityTracker:
         person each blob's voxel component belongs to (0 = unknown)."""
         owners: Owners = {}
         anchors = {p: self._anchor(p) for p in range(1, self.P + 1)}
+        rights = {p: self._right(p) for p in range(1, self.P + 1)}
         for kind in KINDS:
             bi = [i for i, b in enumerate(blobs) if b.kind == kind]
             keys = [k for k, t in self.tracks.items() if t.kind == kind]
@@ -539,7 +548,9 @@ class IdentityTracker:
             gate = np.array([self._gate(self.tracks[k]) for k in keys]).reshape(-1, 1)
             bwho = who[bi] if len(bi) else np.zeros(0, dtype=np.int64)
             tp = np.array([k[0] for k in keys], dtype=np.int64).reshape(-1, 1)
-            pa = [self._part_anchor(k[0], k[1], anchors[k[0]]) for k in keys]
+            pa = [None if anchors[k[0]] is None else
+                  anchors[k[0]] + SIDE_OFFSET.get(k[1], 0.0) * rights[k[0]]
+                  for k in keys]  # _part_anchor, one right axis per person
             dist, anc, cost, allowed, own, ok = self._tables(T, Tc, B, Bc, pa, gate, tp, bwho)
             taken: dict[int, list[tuple[int, str]]] = {}
             free_t = set(range(len(keys)))

@@ -35,6 +35,7 @@ import numpy as np
 
 from framework.data import Blob3D, VoxelVolume
 from plugins.blobs.arrays import norm
+from plugins.blobs.kernels import head_band_mean
 from plugins.reconstruction.components import volume_components
 
 FACE_HEIGHT = 0.75
@@ -136,8 +137,6 @@ def refined_facing(old: np.ndarray | None, face: np.ndarray, centers: np.ndarray
     voxels or the offset is shorter than ``face_offset_min`` metres. ``compiled``: the
     head slice's mean by ``kernels.head_band_mean`` (one pass, the same bits)."""
     if compiled:
-        from plugins.blobs.kernels import head_band_mean
-
         k, mx, my = head_band_mean(centers, np.asarray(face, dtype=np.float64), FACE_BAND,
                                    HEAD_RADIUS)
         if not k:

@@ -615,13 +615,24 @@ class MultiViewFuser:
             return out
         probs = [problems[i] for i in batch]
         starts = np.array([0, *itertools.accumulate(len(p) for p in probs)], dtype=np.int64)
-        xns = [self.normalise(p.center, p.view) if p.xn is None else p.xn for p in probs]
         if len(probs) == 1:
-            xn, view, area, color = xns[0], probs[0].view, probs[0].area, probs[0].color
+            p = probs[0]
+            xn = self.normalise(p.center, p.view) if p.xn is None else p.xn
+            view, area, color = p.view, p.area, p.color
         else:
-            xn, view = np.concatenate(xns), np.concatenate([p.view for p in probs])
+            view = np.concatenate([p.view for p in probs])
             area = np.concatenate([p.area for p in probs])
             color = np.concatenate([p.color for p in probs])
+            if all(p.xn is None for p in probs):
+                # one undistortion call per view for all the problems (pointwise: the
+                # same bits as per problem)
+                center = np.concatenate([p.center for p in probs])
+                order = np.argsort(view, kind="stable")
+                xn = np.empty_like(center)
+                xn[order] = self.normalise(center[order], view[order])
+            else:
+                xn = np.concatenate([self.normalise(p.center, p.view) if p.xn is None
+                                     else p.xn for p in probs])
         if hull is None:
             pad, top, strides, shift = (np.zeros(1, dtype=bool),) + (np.zeros(3, np.int64),) * 3
             origin, size = np.zeros(3), 1.0
