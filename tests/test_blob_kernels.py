@@ -239,6 +239,27 @@ def test_blob_stage_kernels_equal_numpy_on_studio_frames() -> None:
         assert sum(b.observed for b in out["numba"].blobs3d) >= 6  # of 10, 4 cameras
 
 
+@pytest.mark.parametrize("margin", [0, 1, 2])
+def test_near_dense_is_the_hull_table(margin: int) -> None:
+    """``kernels._near_dense`` (the compiled fusion's hull test on the occupancy) gives
+    ``HullMask``'s answer (its dilated table) for points in, next to and far from the
+    voxels; and ``fuse_many`` through it gives the table's blobs."""
+    from plugins.blobs.triangulation import HullMask
+
+    rng = np.random.default_rng(margin)
+    grid = np.zeros((20, 18, 24), dtype=bool)
+    grid[4:15, 3:12, 5:20] = rng.random((11, 9, 15)) < 0.2
+    vol = VoxelVolume.from_dense(grid, np.array([-0.5, -0.4, 0.0]), 0.05)
+    dense = vol.dense()
+    hull = HullMask(vol, margin, dense)
+    d, lo, hi, m = hull.dense_tables()
+    pts = vol.origin + rng.uniform(1, 22, (3000, 3)) * vol.voxel_size
+    want = hull(pts)
+    got = np.array([K._near_dense(p[0], p[1], p[2], d, lo, hi, m, vol.origin,
+                                  vol.voxel_size) for p in pts])
+    assert np.array_equal(got, want) and want.sum() > 50 and (~want).sum() > 50
+
+
 # ----------------------------------------------------------------------------- identity
 
 

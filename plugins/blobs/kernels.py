@@ -536,10 +536,35 @@ def _refine(views: np.ndarray, blob: np.ndarray, rows: np.ndarray, far: np.ndarr
 
 
 @numba.njit(cache=True, nogil=True)
+def _near_dense(x: float, y: float, z: float, dense: np.ndarray, box_lo: np.ndarray,
+                box_hi: np.ndarray, margin: int, origin: np.ndarray, voxel_size: float
+                ) -> bool:
+    """``HullMask``'s test of the point (x, y, z) m without its table: the point's voxel
+    lies in the occupied index box box_lo..box_hi (exclusive) grown by ``margin`` and an
+    occupied voxel of dense [X,Y,Z] bool lies within ``margin`` of it (the table is that
+    box, the occupancy dilated by the (2m+1)^3 cube; the same voxel by the same
+    floor)."""
+    i = np.int64(np.floor((x - origin[0]) / voxel_size))
+    j = np.int64(np.floor((y - origin[1]) / voxel_size))
+    k = np.int64(np.floor((z - origin[2]) / voxel_size))
+    if not (box_lo[0] - margin <= i < box_hi[0] + margin
+            and box_lo[1] - margin <= j < box_hi[1] + margin
+            and box_lo[2] - margin <= k < box_hi[2] + margin):
+        return False
+    for a in range(max(i - margin, box_lo[0]), min(i + margin + 1, box_hi[0])):
+        for b in range(max(j - margin, box_lo[1]), min(j + margin + 1, box_hi[1])):
+            for c in range(max(k - margin, box_lo[2]), min(k + margin + 1, box_hi[2])):
+                if dense[a, b, c]:
+                    return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
 def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.ndarray,
                 far: np.ndarray, RT: np.ndarray, t: np.ndarray, focal: np.ndarray,
                 thr: float, min_views: int, has_hull: bool, grid: np.ndarray,
-                lo: np.ndarray, origin: np.ndarray, voxel_size: float):
+                lo: np.ndarray, origin: np.ndarray, voxel_size: float, lazy: bool,
+                dense: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray, margin: int):
     """One pass of ``MultiViewFuser.fuse``'s greedy triangulation (same arithmetic).
 
     Args:
@@ -551,6 +576,9 @@ def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.
         thr: max reprojection error, px; min_views: views a blob needs.
         has_hull, grid, lo, origin, voxel_size: ``HullMask.contains``'s grid, its min
             corner (voxel index) and the volume's origin (m) and voxel edge (m).
+        lazy, dense, box_lo, box_hi, margin: with ``lazy`` the hull test reads the
+            occupancy dense [X,Y,Z] around the point instead of ``grid``
+            (``_near_dense``, the same answer).
 
     Returns:
         X [F,3] metres, blob [F,N] int64 (-1: not a supporting view), err [F,N] px.
@@ -604,7 +632,11 @@ def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.
                                                    thr, min_views)
             if found2 and fv2.shape[0] >= fv.shape[0]:
                 X, fv, fb, fe = X2, fv2, fb2, fe2
-        if has_hull:  # HullMask.contains
+        if has_hull and lazy:
+            if not _near_dense(X[0], X[1], X[2], dense, box_lo, box_hi, margin, origin,
+                               voxel_size):
+                continue
+        elif has_hull:  # HullMask.contains
             inside = True
             idx = np.empty(3, dtype=np.int64)
             for a in range(3):
@@ -640,11 +672,14 @@ def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.
 def ray_candidates(views: np.ndarray, d: np.ndarray, o: np.ndarray, dots: np.ndarray,
                    reach: np.ndarray, center_gap2: np.ndarray, max_ray_dist2: float,
                    has_hull: bool, padded: np.ndarray, top: np.ndarray, strides: np.ndarray,
-                   shift: np.ndarray, origin: np.ndarray, voxel_size: float) -> np.ndarray:
+                   shift: np.ndarray, origin: np.ndarray, voxel_size: float,
+                   lazy: bool, dense: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray,
+                   margin: int) -> np.ndarray:
     """``MultiViewFuser._candidates`` after its matrix products (same arithmetic):
     midpoints [Q,3] (m) of the ray pairs i < j of different views that pass within
     ``max_ray_dist`` and, with a hull, lie in it (``HullMask.__call__``: ``padded`` flat
-    grid, ``top`` its last index per axis, ``strides``, ``shift`` = lo - 1).
+    grid, ``top`` its last index per axis, ``strides``, ``shift`` = lo - 1; with ``lazy``
+    the occupancy ``dense`` around the point instead, ``_near_dense``).
 
     Args:
         views: [K] view of each ray; d, o: [K,3] unit directions and origins.
@@ -673,7 +708,11 @@ def ray_candidates(views: np.ndarray, d: np.ndarray, o: np.ndarray, dots: np.nda
                 continue
             for a in range(3):
                 out[q, a] = 0.5 * ((o[i, a] + s * d[i, a]) + (o[j, a] + t * d[j, a]))
-            if has_hull:
+            if has_hull and lazy:
+                if not _near_dense(out[q, 0], out[q, 1], out[q, 2], dense, box_lo, box_hi,
+                                   margin, origin, voxel_size):
+                    continue
+            elif has_hull:
                 flat = 0
                 for a in range(3):
                     ix = np.int64(np.floor((out[q, a] - origin[a]) / voxel_size)) - shift[a]
@@ -802,7 +841,8 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
                   max_ray_dist2: float, max_reproj_px: float, min_views: int,
                   has_hull: bool, padded: np.ndarray, top: np.ndarray, strides: np.ndarray,
                   shift: np.ndarray, origin: np.ndarray, voxel_size: float,
-                  grid: np.ndarray, lo: np.ndarray):
+                  grid: np.ndarray, lo: np.ndarray, lazy: bool, dense: np.ndarray,
+                  box_lo: np.ndarray, box_hi: np.ndarray, margin: int):
     """``MultiViewFuser.fuse_sources`` (kernels "numba", same arithmetic and bits) of P
     independent observation sets ("problems") in one call: per problem the padding, the
     ray candidates, their nearest blobs once, then the strict and the full pass
@@ -820,7 +860,9 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
             [N,3,3] R^T, [N,3] t, [N,3] camera centres m, [N] focal px, [N,N] m^2).
         max_ray_dist2: squared ray gap, m^2; max_reproj_px: px; min_views.
         has_hull, padded, top, strides, shift, origin, voxel_size: ``ray_candidates``'s
-            hull table; grid, lo: ``greedy_fuse``'s (origin and voxel_size shared).
+            hull table; grid, lo: ``greedy_fuse``'s (origin and voxel_size shared);
+            lazy, dense, box_lo, box_hi, margin: the hull test on the occupancy itself
+            (``_near_dense``) instead of those tables.
 
     Returns:
         X [F,3] m, error_px [F] the mean error of the supporting views (their sum in
@@ -881,7 +923,8 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
         dots = np.ascontiguousarray(prod[:, :k])
         reach = np.ascontiguousarray(prod[:, k:])
         cand = ray_candidates(pv, d, o, dots, reach, center_gap2, max_ray_dist2, has_hull,
-                              padded, top, strides, shift, origin, voxel_size)
+                              padded, top, strides, shift, origin, voxel_size, lazy, dense,
+                              box_lo, box_hi, margin)
         n_cand = cand.shape[0]
         if n_cand == 0:
             continue
@@ -906,7 +949,8 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
                     err_c[q, v] = err[v, q]
             keep = distinct_candidates(near, err_c, bmax)
             X, blob, e = greedy_fuse(near[keep], err_c[keep], used, rows, far, RT, t, focal,
-                                     thr, min_views, has_hull, grid, lo, origin, voxel_size)
+                                     thr, min_views, has_hull, grid, lo, origin, voxel_size,
+                                     lazy, dense, box_lo, box_hi, margin)
             for f in range(X.shape[0]):
                 xs.append(X[f].copy())
                 bs.append(blob[f].copy())

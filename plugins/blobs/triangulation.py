@@ -183,10 +183,37 @@ class HullMask:
             the voxels).
     """
 
+    #: built on first use (``_build``): what the compiled fusion does not read
+    _LAZY = frozenset({"grid", "_shape", "_origin", "_flat", "_top", "_strides"})
+
     def __init__(self, volume: VoxelVolume, margin: int, dense: np.ndarray | None = None
                  ) -> None:
         self.origin = volume.origin
         self.voxel_size = float(volume.voxel_size)
+        self.margin = int(margin)
+        self._volume, self._dense = volume, dense
+        self.lo = (np.zeros(3, dtype=np.int64) if len(volume) == 0
+                   else volume.box()[0] - margin)
+
+    def __getattr__(self, name: str):
+        if name in HullMask._LAZY:
+            self._build()
+            return self.__dict__[name]
+        raise AttributeError(name)
+
+    def dense_tables(self) -> tuple | None:
+        """(dense [X,Y,Z] bool, occupied box lo [3], hi [3] int64, margin) for the
+        compiled fusion's test on the occupancy itself (``kernels._near_dense``, the
+        same answer as the table), or None (no dense grid: the table)."""
+        if self._dense is None or len(self._volume) == 0:
+            return None
+        lo, hi = self._volume.box()
+        return (self._dense, np.asarray(lo, np.int64), np.asarray(hi, np.int64),
+                self.margin)
+
+    def _build(self) -> None:
+        """The dilated table (see the class doc)."""
+        volume, dense, margin = self._volume, self._dense, self.margin
         if len(volume) == 0:
             self.lo = np.zeros(3, dtype=np.int64)
             self.grid = np.zeros((0, 0, 0), dtype=bool)
@@ -195,7 +222,6 @@ class HullMask:
             self._table()
             return
         lo, hi = volume.box()
-        self.lo = lo - margin
         grid = np.zeros(hi + margin - self.lo, dtype=bool)
         if dense is not None:
             grid[margin:-margin or None, margin:-margin or None, margin:-margin or None] = \
@@ -291,6 +317,11 @@ def _row_keys(near: np.ndarray, bmax: int) -> np.ndarray:
     weights = base ** np.arange(near.shape[1], dtype=np.int64)
     return (near.astype(np.int64) + 1) @ weights
 
+
+
+_NO_DENSE = (False, np.zeros((1, 1, 1), dtype=bool), np.zeros(3, np.int64),
+             np.zeros(3, np.int64), 0)
+"""The compiled fusion's ``lazy, dense, box_lo, box_hi, margin``: the hull's table."""
 
 
 @functools.cache
@@ -453,7 +484,7 @@ class MultiViewFuser:
                                   self.max_ray_dist ** 2, hull is not None, pad,
                                   np.asarray(top, np.int64), np.asarray(strides, np.int64),
                                   np.asarray(shift, np.int64),
-                                  np.asarray(origin, np.float64), float(size))
+                                  np.asarray(origin, np.float64), float(size), *_NO_DENSE)
         i, j = _pairs(len(views))
         keep = views[i] != views[j]
         i, j = i[keep], j[keep]
@@ -633,16 +664,22 @@ class MultiViewFuser:
             else:
                 xn = np.concatenate([self.normalise(p.center, p.view) if p.xn is None
                                      else p.xn for p in probs])
-        if hull is None:
+        dense = hull.dense_tables() if hull is not None else None
+        if hull is None or dense is not None:
             pad, top, strides, shift = (np.zeros(1, dtype=bool),) + (np.zeros(3, np.int64),) * 3
             origin, size = np.zeros(3), 1.0
             grid, lo = np.zeros((1, 1, 1), dtype=bool), np.zeros(3, dtype=np.int64)
+            if hull is not None:
+                origin, size = np.asarray(hull.origin, np.float64), float(hull.voxel_size)
         else:
             pad, top, strides, shift, origin, size, grid, lo = hull.kernel_tables()
+        # with a dense grid the hull test reads it around each point (no dilated table)
+        lazy = (True, *dense) if dense is not None else _NO_DENSE
         X, error_px, rgb, prob, sup_view, sup_src, sup_end = fuse_problems(
             xn, view, area, color, starts, self.Rt, self.RT, self.t, self.centers,
             self.focal, self.center_gap2, self.max_ray_dist ** 2, self.max_reproj_px,
-            self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo)
+            self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo,
+            *lazy)
         views_l, epx, ends = sup_view.tolist(), error_px.tolist(), sup_end.tolist()
         a = 0
         # list(X): the rows as views in one C loop
@@ -669,7 +706,7 @@ class MultiViewFuser:
             np.ascontiguousarray(near, dtype=np.int64), np.ascontiguousarray(err_c), used,
             vw.rows, vw.far, self.RT, self.t, self.focal, float(thr), self.min_views,
             hull is not None, grid, np.asarray(lo, dtype=np.int64), origin,
-            float(hull.voxel_size) if hull is not None else 1.0)
+            float(hull.voxel_size) if hull is not None else 1.0, *_NO_DENSE)
         out = []
         for f in range(len(X)):
             views = np.flatnonzero(blob[f] >= 0)
