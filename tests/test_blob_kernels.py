@@ -251,6 +251,8 @@ def test_near_dense_is_the_hull_table(margin: int) -> None:
     grid[4:15, 3:12, 5:20] = rng.random((11, 9, 15)) < 0.2
     vol = VoxelVolume.from_dense(grid, np.array([-0.5, -0.4, 0.0]), 0.05)
     dense = vol.dense()
+    fast = K.dense_grid(vol.indices, vol.shape)  # the stage's dense grid, compiled
+    assert fast.dtype == dense.dtype and fast.tobytes() == dense.tobytes()
     hull = HullMask(vol, margin, dense)
     d, lo, hi, m = hull.dense_tables()
     pts = vol.origin + rng.uniform(1, 22, (3000, 3)) * vol.voxel_size

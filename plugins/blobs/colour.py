@@ -300,7 +300,10 @@ class ColourBlobStage(TrackedBlobStage):
         blobs2d = _blobs2d(found, frame.images.shape[0])
         t1 = time.perf_counter()
         volume = result.volume
-        dense = volume.dense() if volume is not None and len(volume) else None
+        dense = None
+        if volume is not None and len(volume):
+            dense = (K.dense_grid(volume.indices, volume.shape) if self.kernels == "numba"
+                     else volume.dense())
         if dense is None:
             volume = None
         hull = self.fuser.hull(volume, dense)  # shared by both kinds
@@ -363,8 +366,9 @@ def _blobs2d(found: dict[str, KindBlobs], num_views: int) -> list[list[Blob2D]]:
     out: list[list[Blob2D]] = [[] for _ in range(num_views)]
     for kind, kb in found.items():
         o = kb.obs
-        for v, c, a, col, bb in zip(o.view.tolist(), o.center, o.area.tolist(), o.color,
-                                    kb.bbox.tolist(), strict=True):
-            out[v].append(Blob2D(view=v, kind=kind, center=c, area=a, color=col,
-                                 bbox=tuple(bb)))
+        # list(array): the rows as views in one C loop; Blob2D(view, kind, center, area,
+        # color, bbox) by position
+        for v, c, a, col, bb in zip(o.view.tolist(), list(o.center), o.area.tolist(),
+                                    list(o.color), kb.bbox.tolist(), strict=True):
+            out[v].append(Blob2D(v, kind, c, a, col, tuple(bb)))
     return out

@@ -1117,3 +1117,13 @@ def match_tables(T: np.ndarray, Tc: np.ndarray, B: np.ndarray, Bc: np.ndarray,
             own[t, b] = mine
             ok[t, b] = allowed[t, b] and d <= gate[t]
     return dist, anc, cost, allowed, own, ok
+
+
+@numba.njit(cache=True, nogil=True)
+def dense_grid(indices: np.ndarray, shape: tuple) -> np.ndarray:
+    """``VoxelVolume.dense()``: [X,Y,Z] bool occupancy of the voxels ``indices`` [M,3] in
+    a grid of ``shape``, by one loop."""
+    grid = np.zeros(shape, dtype=np.bool_)
+    for v in range(indices.shape[0]):
+        grid[indices[v, 0], indices[v, 1], indices[v, 2]] = True
+    return grid

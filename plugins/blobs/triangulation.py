@@ -681,14 +681,14 @@ class MultiViewFuser:
             self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo,
             *lazy)
         views_l, epx, ends = sup_view.tolist(), error_px.tolist(), sup_end.tolist()
+        kinds = [p.kind for p in probs]
         a = 0
-        # list(X): the rows as views in one C loop
-        for f, (q, x, c) in enumerate(zip(prob.tolist(), list(X), list(rgb), strict=True)):
+        # list(X): the rows as views in one C loop; Blob3D(position, part, persons, kind,
+        # views, error_px, observed, color) by position
+        for q, x, c, e, b in zip(prob.tolist(), list(X), list(rgb), epx, ends, strict=True):
             blobs, sources = out[batch[q]]
-            b = ends[f]
-            blobs.append(Blob3D(position=x, part="unknown", persons=set(),
-                                kind=probs[q].kind, views=tuple(views_l[a:b]),
-                                error_px=epx[f], observed=True, color=c))
+            blobs.append(Blob3D(x, "unknown", set(), kinds[q], tuple(views_l[a:b]), e, True,
+                                c))
             sources.append(sup_src[a:b].copy())
             a = b
         return out
