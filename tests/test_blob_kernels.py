@@ -285,6 +285,7 @@ def test_identity_kernels_equal_numpy_on_random_inputs(seed: int) -> None:
     assert np.array_equal(got["numba"], got["numpy"]) and (got["numba"] > 0).sum() > 20
     assert len(tr["numba"]._point_components(q[:0], vol, comp.grid, comp.lo)) == 0
     c = vol.centers
+    assert K.voxel_centers(vol.indices, vol.origin, vol.voxel_size).tobytes() == c.tobytes()
     sums = K.label_sums(comp.labels, c, comp.count + 1)
     ref = np.stack([np.bincount(comp.labels, c[:, i], minlength=comp.count + 1)
                     for i in range(3)], 1)

@@ -287,7 +287,10 @@ class IdentityTracker:
     def _centers(self, volume: VoxelVolume) -> np.ndarray:
         """[M,3] ``volume.centers``, computed once per volume (i.e. per frame)."""
         if self._centers_of is not volume:
-            self._centers_of, self._frame_centers = volume, volume.centers
+            self._centers_of = volume
+            self._frame_centers = (K.voxel_centers(volume.indices, volume.origin,
+                                                   float(volume.voxel_size))
+                                   if self.compiled else volume.centers)
         return self._frame_centers
 
     def _anchor(self, p: int) -> np.ndarray | None:

@@ -1127,3 +1127,14 @@ def dense_grid(indices: np.ndarray, shape: tuple) -> np.ndarray:
     for v in range(indices.shape[0]):
         grid[indices[v, 0], indices[v, 1], indices[v, 2]] = True
     return grid
+
+
+@numba.njit(cache=True, nogil=True)
+def voxel_centers(indices: np.ndarray, origin: np.ndarray, voxel_size: float) -> np.ndarray:
+    """``VoxelVolume.centers``: [M,3] origin + (indices + 0.5) * voxel_size, the same
+    operations per element (the same bits)."""
+    out = np.empty((indices.shape[0], 3))
+    for v in range(indices.shape[0]):
+        for a in range(3):
+            out[v, a] = origin[a] + (np.float64(indices[v, a]) + 0.5) * voxel_size
+    return out
