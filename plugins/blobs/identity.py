@@ -405,10 +405,13 @@ class IdentityTracker:
         pred = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
         where = self._point_components(pred, volume, lab3, lo)
         votes = np.zeros((self.P, self.P))
-        for k, c in zip(keys, where, strict=True):
-            hit = np.nonzero(big == c)[0]
-            if len(hit) and 1 <= k[0] <= self.P:
-                votes[hit[0], k[0] - 1] += 2.0 if k[1] == "face" else 1.0
+        row_of = {}  # component id -> its row in big (the first, as np.nonzero's [0])
+        for r, b in enumerate(big.tolist()):
+            row_of.setdefault(b, r)
+        for k, c in zip(keys, where.tolist(), strict=True):
+            r = row_of.get(c)
+            if r is not None and 1 <= k[0] <= self.P:
+                votes[r, k[0] - 1] += 2.0 if k[1] == "face" else 1.0
         rows, cols = linear_sum_assignment(votes, maximize=True)
         best = votes[rows, cols].sum()
         if best <= 0:
@@ -500,8 +503,8 @@ class IdentityTracker:
         """Track ``key`` observed at ``blob``: new position, velocity from the per-frame
         displacement since it was last seen."""
         t = self.tracks.get(key)
-        pos = np.asarray(blob.position, dtype=np.float64).copy()
-        color = np.asarray(blob.color, float).copy()
+        pos = np.array(blob.position, dtype=np.float64)  # copies
+        color = np.array(blob.color, dtype=np.float64)
         if t is None:
             self.tracks[key] = _Track(pos, color, blob.kind, True)
             return
