@@ -262,6 +262,26 @@ def test_near_dense_is_the_hull_table(margin: int) -> None:
     assert np.array_equal(got, want) and want.sum() > 50 and (~want).sum() > 50
 
 
+def test_pinhole_normalise_is_opencvs() -> None:
+    """On a distortion-free rig the compiled fuser undistorts by (u - cx) * (1 / fx)
+    (``triangulation._is_pinhole``): cv2.undistortPoints' bits; with distortion it
+    keeps cv2."""
+    rig = ring_cameras(4, size=(96, 64))
+    fast, ref = MultiViewFuser(kernels="numba"), MultiViewFuser(kernels="numpy")
+    fast.prepare(rig)
+    ref.prepare(rig)
+    assert fast._pinhole and not ref._pinhole
+    rng = np.random.default_rng(2)
+    view = np.sort(rng.integers(0, 4, 500))
+    pts = rng.uniform(-40, 140, (500, 2))
+    assert fast.normalise(pts, view).tobytes() == ref.normalise(pts, view).tobytes()
+    cam = rig[0]
+    cam.dist = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
+    from plugins.blobs.triangulation import _is_pinhole
+
+    assert not _is_pinhole(cam)
+
+
 # ----------------------------------------------------------------------------- identity
 
 

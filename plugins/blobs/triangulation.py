@@ -147,6 +147,22 @@ class Observations2D:
                    np.array([b.color for b in blobs], dtype=np.float64))
 
 
+def _is_pinhole(cam) -> bool:
+    """Whether ``cv2.undistortPoints`` of the camera is (u - cx) / fx, (v - cy) / fy as
+    (u - cx) * (1 / fx), ...: no distortion, no skew, and OpenCV's answer on a grid of
+    points has exactly those bits (checked, so the shortcut gives cv2's bits)."""
+    K = np.asarray(cam.K, dtype=np.float64)
+    if np.any(np.asarray(cam.dist) != 0) or K[0, 1] != 0 or K[2].tolist() != [0, 0, 1]:
+        return False
+    u = np.linspace(-0.5 * cam.width, 1.5 * cam.width, 37)
+    v = np.linspace(-0.5 * cam.height, 1.5 * cam.height, 29)
+    pts = np.stack(np.meshgrid(u, v), -1).reshape(-1, 1, 2) + 0.123
+    want = cv2.undistortPoints(pts, K, cam.dist).reshape(-1, 2)
+    got = np.stack([(pts[:, 0, 0] - K[0, 2]) * (1.0 / K[0, 0]),
+                    (pts[:, 0, 1] - K[1, 2]) * (1.0 / K[1, 1])], 1)
+    return want.tobytes() == got.tobytes()
+
+
 def dlt_rows(xn: np.ndarray, Rt: np.ndarray) -> np.ndarray:
     """[...,2,4] the two DLT equations (rows of A in A X = 0) of each observation: xn
     [...,2] normalised undistorted coordinates (x/z, y/z) seen by cameras with
@@ -366,6 +382,7 @@ class MultiViewFuser:
         self.max_reproj_px = float(config.max_reproj_px)
         self.min_views = 3 if config.min_views == "auto" else int(config.min_views)
         self.hull_margin = int(config.hull_margin)
+        self._pinhole = False  # normalise by cv2 (prepare may find the rig distortion-free)
 
     def prepare(self, rig: CameraRig) -> None:
         """Per-camera tables of the rig whose views ``Observations2D.view`` indexes; the
@@ -381,6 +398,12 @@ class MultiViewFuser:
         # squared distances between camera centres [N,N], m^2
         self.center_gap2 = ((self.centers[:, None] - self.centers[None]) ** 2).sum(2)
         self.focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in rig])  # px per unit
+        self._pinhole = self.kernels == "numba" and all(_is_pinhole(c) for c in rig)
+        if self._pinhole:  # cv2.undistortPoints' arithmetic without distortion
+            self._cx = np.array([c.K[0, 2] for c in rig])
+            self._cy = np.array([c.K[1, 2] for c in rig])
+            self._ifx = np.array([1.0 / c.K[0, 0] for c in rig])
+            self._ify = np.array([1.0 / c.K[1, 1] for c in rig])
 
     def hull(self, volume: VoxelVolume | None, dense: np.ndarray | None = None
              ) -> HullMask | None:
@@ -398,6 +421,11 @@ class MultiViewFuser:
         undistorted normalised camera coordinates [K,2]."""
         out = np.empty((len(view), 2))
         if not len(view):
+            return out
+        if self._pinhole:  # no distortion anywhere (kernels "numba"): _is_pinhole
+            pts = np.asarray(center, dtype=np.float64).reshape(-1, 2)
+            out[:, 0] = (pts[:, 0] - self._cx[view]) * self._ifx[view]
+            out[:, 1] = (pts[:, 1] - self._cy[view]) * self._ify[view]
             return out
         count = np.bincount(view, minlength=len(self.rig))
         first = np.cumsum(count) - count
