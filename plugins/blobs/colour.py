@@ -355,8 +355,8 @@ def _sorted_kind_blobs(first: np.ndarray, cent: np.ndarray, view: np.ndarray,
     the other from ``first``): what ``_kind_blobs`` (the reference) gives."""
     out: dict[str, KindBlobs] = {}
     for k, (a, b) in enumerate(zip(first[:-1].tolist(), first[1:].tolist(), strict=True)):
-        out[kinds[k]] = KindBlobs(Observations2D(kinds[k], cent[a:b], view[a:b], area[a:b],
-                                                 color[a:b]), box[a:b])
+        out[kinds[k]] = KindBlobs(Observations2D.trusted(kinds[k], cent[a:b], view[a:b],
+                                                         area[a:b], color[a:b]), box[a:b])
     return out
 
 

@@ -132,6 +132,18 @@ class Observations2D:
         return len(self.view)
 
     @classmethod
+    def trusted(cls, kind: str, center: np.ndarray, view: np.ndarray, area: np.ndarray,
+                color: np.ndarray) -> Observations2D:
+        """The observations of arrays already in the checked form (center [K,2], area
+        [K], color [K,3] float64, view [K] int64 non-decreasing: a compiled detector's),
+        without ``__post_init__``'s conversions and checks."""
+        obs = object.__new__(cls)
+        for name, value in (("kind", kind), ("center", center), ("view", view),
+                            ("area", area), ("color", color), ("xn", None)):
+            object.__setattr__(obs, name, value)
+        return obs
+
+    @classmethod
     def empty(cls, kind: str) -> Observations2D:
         """No observation of ``kind``."""
         return cls(kind, np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
