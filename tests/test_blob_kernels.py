@@ -87,6 +87,30 @@ def test_detection_kernel_equals_numpy_on_random_views(w: int, morph_close: int)
         ref.detect_kinds(imgs, empty) == {}
 
 
+def test_sort_rows_kernel_equals_kind_blobs() -> None:
+    """``kernels.sort_rows`` (the compiled detection's order and statistics) against
+    ``colour._kind_blobs`` on random rows with ties in every key."""
+    from plugins.blobs.colour import _kind_blobs, _sorted_kind_blobs
+
+    rng = np.random.default_rng(5)
+    kinds = ("skin", "shoe", "other")
+    for n in (0, 1, 7, 60):
+        found = []
+        for v in rng.permutation(5)[:4]:
+            rows = np.zeros((n, K.ROW), dtype=np.int64)
+            rows[:, K.KIND] = rng.integers(0, 3, n)
+            rows[:, K.COUNT] = rng.integers(1, 4, n)
+            rows[:, [K.SUM_X, K.SUM_Y]] = rng.integers(0, 9, (n, 2))
+            rows[:, [K.X0, K.Y0]] = rng.integers(0, 3, (n, 2))
+            rows[:, [K.X1, K.Y1]] = rows[:, [K.X0, K.Y0]] + rng.integers(0, 3, (n, 2))
+            rows[:, [K.SUM_R, K.SUM_G, K.SUM_B]] = rng.integers(0, 800, (n, 3))
+            found.append((int(v), rows))
+        ref = _kind_blobs(found, kinds)
+        rows = np.concatenate([r for _, r in found])
+        view = np.concatenate([np.full(len(r), v, dtype=np.int64) for v, r in found])
+        _same_kinds(_sorted_kind_blobs(*K.sort_rows(rows, view, len(kinds)), kinds), ref)
+
+
 def test_silhouette_box_is_opencv_bounding_rect() -> None:
     rng = np.random.default_rng(3)
     for w in (640, 77, 8, 13):
@@ -213,6 +237,105 @@ def test_blob_stage_kernels_equal_numpy_on_studio_frames() -> None:
             [[(b.kind, b.area, b.bbox, b.center.tobytes()) for b in v]
              for v in out["numpy"].blobs2d]
         assert sum(b.observed for b in out["numba"].blobs3d) >= 6  # of 10, 4 cameras
+
+
+@pytest.mark.parametrize("margin", [0, 1, 2])
+def test_near_dense_is_the_hull_table(margin: int) -> None:
+    """``kernels._near_dense`` (the compiled fusion's hull test on the occupancy) gives
+    ``HullMask``'s answer (its dilated table) for points in, next to and far from the
+    voxels; and ``fuse_many`` through it gives the table's blobs."""
+    from plugins.blobs.triangulation import HullMask
+
+    rng = np.random.default_rng(margin)
+    grid = np.zeros((20, 18, 24), dtype=bool)
+    grid[4:15, 3:12, 5:20] = rng.random((11, 9, 15)) < 0.2
+    vol = VoxelVolume.from_dense(grid, np.array([-0.5, -0.4, 0.0]), 0.05)
+    dense = vol.dense()
+    fast = K.dense_grid(vol.indices, vol.shape)  # the stage's dense grid, compiled
+    assert fast.dtype == dense.dtype and fast.tobytes() == dense.tobytes()
+    hull = HullMask(vol, margin, dense)
+    d, lo, hi, m = hull.dense_tables()
+    pts = vol.origin + rng.uniform(1, 22, (3000, 3)) * vol.voxel_size
+    want = hull(pts)
+    got = np.array([K._near_dense(p[0], p[1], p[2], d, lo, hi, m, vol.origin,
+                                  vol.voxel_size) for p in pts])
+    assert np.array_equal(got, want) and want.sum() > 50 and (~want).sum() > 50
+
+
+def test_pinhole_normalise_is_opencvs() -> None:
+    """On a distortion-free rig the compiled fuser undistorts by (u - cx) * (1 / fx)
+    (``triangulation._is_pinhole``): cv2.undistortPoints' bits; with distortion it
+    keeps cv2."""
+    rig = ring_cameras(4, size=(96, 64))
+    fast, ref = MultiViewFuser(kernels="numba"), MultiViewFuser(kernels="numpy")
+    fast.prepare(rig)
+    ref.prepare(rig)
+    assert fast._pinhole and not ref._pinhole
+    rng = np.random.default_rng(2)
+    view = np.sort(rng.integers(0, 4, 500))
+    pts = rng.uniform(-40, 140, (500, 2))
+    assert fast.normalise(pts, view).tobytes() == ref.normalise(pts, view).tobytes()
+    cam = rig[0]
+    cam.dist = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
+    from plugins.blobs.triangulation import _is_pinhole
+
+    assert not _is_pinhole(cam)
+
+
+# ----------------------------------------------------------------------------- identity
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_identity_kernels_equal_numpy_on_random_inputs(seed: int) -> None:
+    """``point_components``, ``label_sums`` and ``head_band_mean`` against the numpy code
+    of the tracker (``kernels="numpy"``): the same labels and the same bits."""
+    from plugins.blobs.identity import IdentityTracker
+    from plugins.blobs.persons import refined_facing
+    from plugins.reconstruction.components import volume_components
+
+    rng = np.random.default_rng(seed)
+    grid = rng.random((24, 20, 30)) < 0.35
+    vol = VoxelVolume.from_dense(grid, np.array([-1.2, -1.0, 0.05]), 0.05)
+    comp = volume_components(vol, 26, vol.dense())
+    tr = {k: IdentityTracker(2, kernels=k) for k in ("numba", "numpy")}
+    lo, hi = vol.box()
+    q = vol.origin + rng.uniform(lo - 3, hi + 3, (200, 3)) * vol.voxel_size
+    got = {k: t._point_components(q, vol, comp.grid, comp.lo) for k, t in tr.items()}
+    assert got["numba"].dtype == got["numpy"].dtype
+    assert np.array_equal(got["numba"], got["numpy"]) and (got["numba"] > 0).sum() > 20
+    assert len(tr["numba"]._point_components(q[:0], vol, comp.grid, comp.lo)) == 0
+    c = vol.centers
+    assert K.voxel_centers(vol.indices, vol.origin, vol.voxel_size).tobytes() == c.tobytes()
+    sums = K.label_sums(comp.labels, c, comp.count + 1)
+    ref = np.stack([np.bincount(comp.labels, c[:, i], minlength=comp.count + 1)
+                    for i in range(3)], 1)
+    assert sums.tobytes() == ref.tobytes()
+    for _ in range(40):
+        face = c[rng.integers(len(c))] + rng.normal(0, 0.05, 3)
+        old = None if rng.random() < 0.5 else np.array([0.6, 0.8])
+        a = refined_facing(old, face, c, 0.0, compiled=True)
+        b = refined_facing(old, face, c, 0.0, compiled=False)
+        assert (a is None and b is None) or a.tobytes() == b.tobytes()
+    far = c.mean(0) + 10.0
+    assert refined_facing(None, far, c, 0.0, compiled=True) is None
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_match_tables_kernel_equals_numpy(seed: int) -> None:
+    from plugins.blobs.identity import IdentityTracker
+
+    rng = np.random.default_rng(seed)
+    tr = {k: IdentityTracker(2, kernels=k) for k in ("numba", "numpy")}
+    for nt, nb in ((5, 7), (0, 3), (4, 0), (1, 1)):
+        T, B = rng.normal(0, 0.5, (nt, 3)), rng.normal(0, 0.5, (nb, 3))
+        Tc, Bc = rng.uniform(0, 255, (nt, 3)), rng.uniform(0, 255, (nb, 3))
+        pa = [None if rng.random() < 0.3 else rng.normal(0, 0.5, 2) for _ in range(nt)]
+        gate = rng.uniform(0.1, 0.5, (nt, 1))
+        tp = rng.integers(1, 3, (nt, 1))
+        bwho = rng.integers(0, 3, nb)
+        got = {k: t._tables(T, Tc, B, Bc, pa, gate, tp, bwho) for k, t in tr.items()}
+        for a, b in zip(got["numba"], got["numpy"], strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
 # ----------------------------------------------------------------------------- visual hull

@@ -83,6 +83,7 @@ from framework.data import PARTS, Blob3D, VoxelVolume
 from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.stages import BlobStage, SequenceInfo
+from plugins.blobs import kernels as K
 from plugins.blobs.arrays import norm, voxel_offsets
 from plugins.blobs.persons import (
     FACE_HEIGHT,
@@ -235,10 +236,12 @@ class IdentityTracker:
     """
 
     def __init__(self, num_persons: int, config: IdentityConfig = DEFAULT_IDENTITY,
-                 min_component_voxels: int = 20, bounds: np.ndarray | None = None) -> None:
+                 min_component_voxels: int = 20, bounds: np.ndarray | None = None,
+                 kernels: str = "numba") -> None:
         if num_persons < 1:
             raise DataError(f"blobs: the sequence must have >= 1 person, got {num_persons}")
         self.config = config
+        self.compiled = kernels == "numba"
         self.P = int(num_persons)
         self.max_jump = float(config.max_jump)
         self.merge_gate = float(config.merge_gate)
@@ -279,12 +282,15 @@ class IdentityTracker:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if self.bounds is None:
             return np.ones(len(points), dtype=bool)
-        return np.all((points >= self.bounds[0]) & (points <= self.bounds[1]), axis=1)
+        return ((points >= self.bounds[0]) & (points <= self.bounds[1])).all(axis=1)
 
     def _centers(self, volume: VoxelVolume) -> np.ndarray:
         """[M,3] ``volume.centers``, computed once per volume (i.e. per frame)."""
         if self._centers_of is not volume:
-            self._centers_of, self._frame_centers = volume, volume.centers
+            self._centers_of = volume
+            self._frame_centers = (K.voxel_centers(volume.indices, volume.origin,
+                                                   float(volume.voxel_size))
+                                   if self.compiled else volume.centers)
         return self._frame_centers
 
     def _anchor(self, p: int) -> np.ndarray | None:
@@ -294,7 +300,15 @@ class IdentityTracker:
         keys = body or keys
         if not keys:
             return self.centroid[p][:2] if p in self.centroid else None
-        return np.mean([self.tracks[k].predict()[:2] for k in keys], axis=0)
+        # np.mean(predictions[:, :2], axis=0) in floats: the same sums in the same order
+        # (row after row), divided once
+        sx = sy = 0.0
+        for i, k in enumerate(keys):
+            t = self.tracks[k]
+            x = float(t.position[0]) + float(t.velocity[0])
+            y = float(t.position[1]) + float(t.velocity[1])
+            sx, sy = (x, y) if i == 0 else (sx + x, sy + y)
+        return np.array([sx / len(keys), sy / len(keys)])
 
     def _right(self, p: int) -> np.ndarray:
         """[2] horizontal unit right axis of person p (facing x up)."""
@@ -331,19 +345,24 @@ class IdentityTracker:
         if len(big) == 0:
             return None
         c = self._centers(volume)
-        cent = np.stack([np.bincount(lab, c[:, i], minlength=n + 1) for i in range(3)], 1)
+        if self.compiled:
+            cent = K.label_sums(lab, c, n + 1)
+        else:
+            cent = np.stack([np.bincount(lab, c[:, i], minlength=n + 1) for i in range(3)], 1)
         cent = cent[big] / sizes[big, None]
         return lab3, lo, big, cent, sizes[big]
 
-    @staticmethod
-    def _point_components(q: np.ndarray, volume: VoxelVolume, lab3: np.ndarray,
+    def _point_components(self, q: np.ndarray, volume: VoxelVolume, lab3: np.ndarray,
                           lo: np.ndarray, margin: int = 1) -> np.ndarray:
         """[Q] voxel component id of each point of q [Q,3] (most common non-empty label
         in the voxel neighbourhood of the point; 0 = none). ``lab3`` is the label box
-        whose min corner is voxel ``lo``."""
+        whose min corner is voxel ``lo``. Compiled: ``kernels.point_components``."""
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
         if len(q) == 0:
             return np.zeros(0, dtype=np.int64)
+        if self.compiled:
+            return K.point_components(q, volume.origin, float(volume.voxel_size), lab3,
+                                      np.asarray(lo, dtype=np.int64), voxel_offsets(margin))
         idx = np.floor((q - volume.origin) / volume.voxel_size).astype(np.int64) - lo
         nb = idx[:, None, :] + voxel_offsets(margin)[None]
         shape = np.asarray(lab3.shape)
@@ -386,10 +405,13 @@ class IdentityTracker:
         pred = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
         where = self._point_components(pred, volume, lab3, lo)
         votes = np.zeros((self.P, self.P))
-        for k, c in zip(keys, where, strict=True):
-            hit = np.nonzero(big == c)[0]
-            if len(hit) and 1 <= k[0] <= self.P:
-                votes[hit[0], k[0] - 1] += 2.0 if k[1] == "face" else 1.0
+        row_of = {}  # component id -> its row in big (the first, as np.nonzero's [0])
+        for r, b in enumerate(big.tolist()):
+            row_of.setdefault(b, r)
+        for k, c in zip(keys, where.tolist(), strict=True):
+            r = row_of.get(c)
+            if r is not None and 1 <= k[0] <= self.P:
+                votes[r, k[0] - 1] += 2.0 if k[1] == "face" else 1.0
         rows, cols = linear_sum_assignment(votes, maximize=True)
         best = votes[rows, cols].sum()
         if best <= 0:
@@ -466,7 +488,7 @@ class IdentityTracker:
                 continue
             p = keys[0][0]
             new = refined_facing(self.facing.get(p), blobs[i].position, centers,
-                                 self.face_offset_min)
+                                 self.face_offset_min, self.compiled)
             if new is not None:
                 self.facing[p] = new
 
@@ -481,8 +503,8 @@ class IdentityTracker:
         """Track ``key`` observed at ``blob``: new position, velocity from the per-frame
         displacement since it was last seen."""
         t = self.tracks.get(key)
-        pos = np.asarray(blob.position, dtype=np.float64).copy()
-        color = np.asarray(blob.color, float).copy()
+        pos = np.array(blob.position, dtype=np.float64)  # copies
+        color = np.array(blob.color, dtype=np.float64)
         if t is None:
             self.tracks[key] = _Track(pos, color, blob.kind, True)
             return
@@ -519,6 +541,7 @@ class IdentityTracker:
         person each blob's voxel component belongs to (0 = unknown)."""
         owners: Owners = {}
         anchors = {p: self._anchor(p) for p in range(1, self.P + 1)}
+        rights = {p: self._right(p) for p in range(1, self.P + 1)}
         for kind in KINDS:
             bi = [i for i, b in enumerate(blobs) if b.kind == kind]
             keys = [k for k, t in self.tracks.items() if t.kind == kind]
@@ -531,19 +554,10 @@ class IdentityTracker:
             gate = np.array([self._gate(self.tracks[k]) for k in keys]).reshape(-1, 1)
             bwho = who[bi] if len(bi) else np.zeros(0, dtype=np.int64)
             tp = np.array([k[0] for k in keys], dtype=np.int64).reshape(-1, 1)
-            # a blob inside another person's voxel component is never this track's
-            allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
-            own = bwho[None, :] == tp  # the blob lies in this track's person
-            dist = norm(T[:, None] - B[None], axis=2)  # [T,B]
-            anc = np.zeros_like(dist)  # horizontal distance to each track's part anchor
-            pa = [self._part_anchor(k[0], k[1], anchors[k[0]]) for k in keys]
-            rows_a = [r for r, a in enumerate(pa) if a is not None]
-            if rows_a:
-                A = np.array([pa[r] for r in rows_a])  # [T',2]
-                anc[rows_a] = norm(B[None, :, :2] - A[:, None, :], axis=2)
-            col = norm(Tc[:, None] - Bc[None], axis=2) / 255.0
-            cost = dist + self.anchor_weight * anc + self.color_weight * col
-            ok = allowed & (dist <= gate)
+            pa = [None if anchors[k[0]] is None else
+                  anchors[k[0]] + SIDE_OFFSET.get(k[1], 0.0) * rights[k[0]]
+                  for k in keys]  # _part_anchor, one right axis per person
+            dist, anc, cost, allowed, own, ok = self._tables(T, Tc, B, Bc, pa, gate, tp, bwho)
             taken: dict[int, list[tuple[int, str]]] = {}
             free_t = set(range(len(keys)))
             free_b = set(range(len(bi)))
@@ -615,6 +629,34 @@ class IdentityTracker:
             for c, ks in taken.items():
                 owners[bi[c]] = ks
         return owners
+
+    def _tables(self, T: np.ndarray, Tc: np.ndarray, B: np.ndarray, Bc: np.ndarray,
+                pa: list[np.ndarray | None], gate: np.ndarray, tp: np.ndarray,
+                bwho: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``_match``'s [T,B] tables of one kind: (distance of each track's prediction T
+        [T,3] to each blob B [B,3], horizontal distance of each blob to the track's part
+        anchor ``pa`` (0 without one), matching cost with the colours Tc, Bc, whether
+        the blob may be the track's by its component's person ``bwho`` [B] against the
+        track's person ``tp`` [T,1], whether it lies in that person's component,
+        ``allowed & (dist <= gate)``). Compiled: ``kernels.match_tables`` (same bits)."""
+        if self.compiled:
+            has = np.array([a is not None for a in pa], dtype=bool)
+            A = np.array([a if a is not None else (0.0, 0.0) for a in pa]).reshape(-1, 2)
+            return K.match_tables(T, Tc, B, Bc, A, has, gate[:, 0], tp[:, 0], bwho,
+                                  self.anchor_weight, self.color_weight)
+        # a blob inside another person's voxel component is never this track's
+        allowed = (bwho[None, :] == 0) | (bwho[None, :] == tp)  # [T,B]
+        own = bwho[None, :] == tp  # the blob lies in this track's person
+        dist = norm(T[:, None] - B[None], axis=2)  # [T,B]
+        anc = np.zeros_like(dist)  # horizontal distance to each track's part anchor
+        rows_a = [r for r, a in enumerate(pa) if a is not None]
+        if rows_a:
+            A = np.array([pa[r] for r in rows_a])  # [T',2]
+            anc[rows_a] = norm(B[None, :, :2] - A[:, None, :], axis=2)
+        col = norm(Tc[:, None] - Bc[None], axis=2) / 255.0
+        cost = dist + self.anchor_weight * anc + self.color_weight * col
+        ok = allowed & (dist <= gate)
+        return dist, anc, cost, allowed, own, ok
 
     def _birth_part(self, p: int, b: Blob3D, kind: str, missing: list[str]) -> str | None:
         if kind == "skin" and "face" in missing:
@@ -847,7 +889,7 @@ class TrackedBlobStage(BlobStage):
         super().prepare(rig, info)
         self.fuser.prepare(rig)
         self.tracker = IdentityTracker(info.num_persons, self.identity_config,
-                                       bounds=info.bounds)
+                                       bounds=info.bounds, kernels=self.fuser.kernels)
 
     def reset(self) -> None:
         if hasattr(self, "tracker"):

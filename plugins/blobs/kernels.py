@@ -174,6 +174,68 @@ def silhouette_box(sil: np.ndarray) -> tuple[int, int, int, int]:
 
 
 @numba.njit(cache=True, nogil=True)
+def _classify_pixels(image: np.ndarray, sil: np.ndarray, use_sil: bool, bx: int, by: int,
+                     bw: int, bh: int, m: int, stride: int, table: np.ndarray,
+                     coarse: np.ndarray, kinds: int, lists: np.ndarray, counts: np.ndarray
+                     ) -> None:
+    """``detect_view``'s class pixels per kind (local flat indices, raster order) into
+    ``lists[k, :counts[k]]``, pixel by pixel (any width; without a silhouette the whole
+    box)."""
+    for y in range(by, by + bh):
+        base = (y - by + m) * stride + m - bx
+        for x in range(bx, bx + bw):
+            if use_sil and not sil[y, x]:
+                continue
+            r = np.int64(image[y, x, 0])
+            g = np.int64(image[y, x, 1])
+            b = np.int64(image[y, x, 2])
+            code = coarse[((r >> 3) << 10) | ((g >> 3) << 5) | (b >> 3)]
+            if code == MIXED:
+                code = table[(r << 16) | (g << 8) | b]
+            if code != 0:
+                for k in range(kinds):
+                    if code & (1 << k):
+                        lists[k, counts[k]] = base + x
+                        counts[k] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _classify_words(img: np.ndarray, words: np.ndarray, w: int, bx: int, by: int, bw: int,
+                    bh: int, m: int, stride: int, table: np.ndarray, coarse: np.ndarray,
+                    kinds: int, lists: np.ndarray, counts: np.ndarray) -> None:
+    """``_classify_pixels`` of a silhouette whose rows are whole 64-bit words (w % 8 ==
+    0; ``img`` the flat RGB image, ``words`` the flat silhouette as words): the box's
+    words are read 8 pixels at a time and only the set bytes' pixels classified (every
+    set pixel lies in the box, the silhouette's bounding box: no test of x against it),
+    in the same raster order."""
+    nw = w // 8
+    w0, w1 = bx // 8, (bx + bw + 7) // 8
+    for y in range(by, by + bh):
+        base = (y - by + m) * stride + m - bx
+        row = y * nw
+        for i in range(w0, w1):
+            word = words[row + i]
+            if word == 0:
+                continue
+            for j in range(8):
+                if ((word >> np.uint64(8 * j)) & np.uint64(255)) == 0:
+                    continue
+                x = 8 * i + j
+                p = 3 * (y * w + x)
+                r = np.int64(img[p])
+                g = np.int64(img[p + 1])
+                b = np.int64(img[p + 2])
+                code = coarse[((r >> 3) << 10) | ((g >> 3) << 5) | (b >> 3)]
+                if code == MIXED:
+                    code = table[(r << 16) | (g << 8) | b]
+                if code != 0:
+                    for k in range(kinds):
+                        if code & (1 << k):
+                            lists[k, counts[k]] = base + x
+                            counts[k] += 1
+
+
+@numba.njit(cache=True, nogil=True)
 def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.ndarray,
                 coarse: np.ndarray, kinds: int, offs: np.ndarray, closing: bool,
                 min_area: float, max_area: float, mark: np.ndarray, label: np.ndarray,
@@ -227,34 +289,12 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
     _fill_margin(mark, bh, m, stride, 1)  # the margin is "set" for the closing
     # class pixels per kind, in raster order (local flat indices)
     counts = np.zeros(kinds, dtype=np.int64)
-    xe = bx + bw
-    aligned = use_sil and w % 8 == 0
-    words = sil.reshape(h * w).view(np.uint64) if aligned else np.zeros(1, np.uint64)
-    for y in range(by, by + bh):
-        base = (y - by + m) * stride + m - bx
-        x = bx
-        while x < xe:
-            if use_sil:
-                # 8 pixels at a time where the silhouette is empty (a word beyond the box
-                # holds no silhouette pixel: the box is the silhouette's bounding box)
-                if aligned and x % 8 == 0 and words[(y * w + x) // 8] == 0:
-                    x += 8
-                    continue
-                if not sil[y, x]:
-                    x += 1
-                    continue
-            r = np.int64(image[y, x, 0])
-            g = np.int64(image[y, x, 1])
-            b = np.int64(image[y, x, 2])
-            code = coarse[((r >> 3) << 10) | ((g >> 3) << 5) | (b >> 3)]
-            if code == MIXED:
-                code = table[(r << 16) | (g << 8) | b]
-            if code != 0:
-                for k in range(kinds):
-                    if code & (1 << k):
-                        lists[k, counts[k]] = base + x
-                        counts[k] += 1
-            x += 1
+    if use_sil and w % 8 == 0:
+        _classify_words(image.reshape(h * w * 3), sil.reshape(h * w).view(np.uint64), w,
+                        bx, by, bw, bh, m, stride, table, coarse, kinds, lists, counts)
+    else:
+        _classify_pixels(image, sil, use_sil, bx, by, bw, bh, m, stride, table, coarse,
+                         kinds, lists, counts)
     dil = lists[kinds]  # dilated pixels
     sy_ = lists[kinds + 1]  # flood-fill stack: flat index, y, x
     sty = lists[kinds + 2]
@@ -341,6 +381,102 @@ def detect_view(image: np.ndarray, sil: np.ndarray, use_sil: bool, table: np.nda
     return out[:n_out], True
 
 
+@numba.njit(cache=True, nogil=True)
+def _row_before(cent: np.ndarray, rows: np.ndarray, view: np.ndarray, a: int, b: int
+                ) -> bool:
+    """Row a sorts strictly before row b: by kind, view, box top, box left, centroid y,
+    centroid x."""
+    if rows[a, KIND] != rows[b, KIND]:
+        return rows[a, KIND] < rows[b, KIND]
+    if view[a] != view[b]:
+        return view[a] < view[b]
+    if rows[a, Y0] != rows[b, Y0]:
+        return rows[a, Y0] < rows[b, Y0]
+    if rows[a, X0] != rows[b, X0]:
+        return rows[a, X0] < rows[b, X0]
+    if cent[a, 1] != cent[b, 1]:
+        return cent[a, 1] < cent[b, 1]
+    return cent[a, 0] < cent[b, 0]
+
+
+@numba.njit(cache=True, nogil=True)
+def sort_rows(rows: np.ndarray, view: np.ndarray, kinds: int):
+    """The blobs of ``detect_view``'s rows [R, ROW] of views ``view`` [R] as
+    ``ColourBlobStage``'s ``KindBlobs`` arrays, all kinds one after the other: (first
+    row of each kind [kinds + 1], centroids [R,2], views [R], areas [R] float64, mean
+    colours [R,3], boxes [R,4] int64 (x, y, w, h)). Per kind the order of
+    ``np.lexsort((cx, cy, box x, box y, view))`` (a stable insertion sort on the same
+    keys: the rows come nearly sorted), the centroids and colours the integer sums
+    divided once, as ``colour._kind_blobs`` computes them."""
+    n = rows.shape[0]
+    cent = np.empty((n, 2))
+    for i in range(n):
+        c = np.float64(rows[i, COUNT])
+        cent[i, 0] = np.float64(rows[i, SUM_X]) / c
+        cent[i, 1] = np.float64(rows[i, SUM_Y]) / c
+    order = np.arange(n)
+    for i in range(1, n):
+        j = i
+        cur = order[i]
+        while j > 0 and _row_before(cent, rows, view, cur, order[j - 1]):
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = cur
+    first = np.zeros(kinds + 1, dtype=np.int64)
+    oc = np.empty((n, 2))
+    ov = np.empty(n, dtype=np.int64)
+    oa = np.empty(n)
+    ocol = np.empty((n, 3))
+    obox = np.empty((n, 4), dtype=np.int64)
+    for i in range(n):
+        r = order[i]
+        first[rows[r, KIND] + 1] += 1
+        c = np.float64(rows[r, COUNT])
+        oc[i, 0], oc[i, 1] = cent[r, 0], cent[r, 1]
+        ov[i] = view[r]
+        oa[i] = c
+        ocol[i, 0] = np.float64(rows[r, SUM_R]) / c
+        ocol[i, 1] = np.float64(rows[r, SUM_G]) / c
+        ocol[i, 2] = np.float64(rows[r, SUM_B]) / c
+        obox[i, 0], obox[i, 1] = rows[r, X0], rows[r, Y0]
+        obox[i, 2] = rows[r, X1] + 1 - rows[r, X0]
+        obox[i, 3] = rows[r, Y1] + 1 - rows[r, Y0]
+    for k in range(kinds):
+        first[k + 1] += first[k]
+    return first, oc, ov, oa, ocol, obox
+
+
+@numba.njit(cache=True, nogil=True)
+def detect_frame(images: np.ndarray, sils: np.ndarray, use_sil: bool, views: np.ndarray,
+                 table: np.ndarray, coarse: np.ndarray, kinds: int, offs: np.ndarray,
+                 closing: bool, min_area: float, max_area: float, mark: np.ndarray,
+                 label: np.ndarray, lists: np.ndarray):
+    """``detect_view`` of each view in ``views`` of images [N,H,W,3] and silhouettes
+    sils [N,H,W] uint8 (read only when ``use_sil``) in one call, the rows through
+    ``sort_rows``: (whether any view's silhouette box is non-empty, and ``sort_rows``'
+    arrays)."""
+    parts = []
+    total = 0
+    any_box = False
+    for i in range(views.shape[0]):
+        v = views[i]
+        r, box = detect_view(images[v], sils[v if use_sil else 0], use_sil, table, coarse,
+                             kinds, offs, closing, min_area, max_area, mark, label, lists)
+        any_box = any_box or box
+        parts.append(r)
+        total += r.shape[0]
+    rows = np.empty((total, ROW), dtype=np.int64)
+    view = np.empty(total, dtype=np.int64)
+    a = 0
+    for i in range(views.shape[0]):
+        r = parts[i]
+        rows[a:a + r.shape[0]] = r
+        view[a:a + r.shape[0]] = views[i]
+        a += r.shape[0]
+    first, cent, vw, area, color, box = sort_rows(rows, view, kinds)
+    return any_box, first, cent, vw, area, color, box
+
+
 # --------------------------------------------------------------------------- fusion
 
 
@@ -400,10 +536,35 @@ def _refine(views: np.ndarray, blob: np.ndarray, rows: np.ndarray, far: np.ndarr
 
 
 @numba.njit(cache=True, nogil=True)
+def _near_dense(x: float, y: float, z: float, dense: np.ndarray, box_lo: np.ndarray,
+                box_hi: np.ndarray, margin: int, origin: np.ndarray, voxel_size: float
+                ) -> bool:
+    """``HullMask``'s test of the point (x, y, z) m without its table: the point's voxel
+    lies in the occupied index box box_lo..box_hi (exclusive) grown by ``margin`` and an
+    occupied voxel of dense [X,Y,Z] bool lies within ``margin`` of it (the table is that
+    box, the occupancy dilated by the (2m+1)^3 cube; the same voxel by the same
+    floor)."""
+    i = np.int64(np.floor((x - origin[0]) / voxel_size))
+    j = np.int64(np.floor((y - origin[1]) / voxel_size))
+    k = np.int64(np.floor((z - origin[2]) / voxel_size))
+    if not (box_lo[0] - margin <= i < box_hi[0] + margin
+            and box_lo[1] - margin <= j < box_hi[1] + margin
+            and box_lo[2] - margin <= k < box_hi[2] + margin):
+        return False
+    for a in range(max(i - margin, box_lo[0]), min(i + margin + 1, box_hi[0])):
+        for b in range(max(j - margin, box_lo[1]), min(j + margin + 1, box_hi[1])):
+            for c in range(max(k - margin, box_lo[2]), min(k + margin + 1, box_hi[2])):
+                if dense[a, b, c]:
+                    return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
 def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.ndarray,
                 far: np.ndarray, RT: np.ndarray, t: np.ndarray, focal: np.ndarray,
                 thr: float, min_views: int, has_hull: bool, grid: np.ndarray,
-                lo: np.ndarray, origin: np.ndarray, voxel_size: float):
+                lo: np.ndarray, origin: np.ndarray, voxel_size: float, lazy: bool,
+                dense: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray, margin: int):
     """One pass of ``MultiViewFuser.fuse``'s greedy triangulation (same arithmetic).
 
     Args:
@@ -415,6 +576,9 @@ def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.
         thr: max reprojection error, px; min_views: views a blob needs.
         has_hull, grid, lo, origin, voxel_size: ``HullMask.contains``'s grid, its min
             corner (voxel index) and the volume's origin (m) and voxel edge (m).
+        lazy, dense, box_lo, box_hi, margin: with ``lazy`` the hull test reads the
+            occupancy dense [X,Y,Z] around the point instead of ``grid``
+            (``_near_dense``, the same answer).
 
     Returns:
         X [F,3] metres, blob [F,N] int64 (-1: not a supporting view), err [F,N] px.
@@ -468,7 +632,11 @@ def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.
                                                    thr, min_views)
             if found2 and fv2.shape[0] >= fv.shape[0]:
                 X, fv, fb, fe = X2, fv2, fb2, fe2
-        if has_hull:  # HullMask.contains
+        if has_hull and lazy:
+            if not _near_dense(X[0], X[1], X[2], dense, box_lo, box_hi, margin, origin,
+                               voxel_size):
+                continue
+        elif has_hull:  # HullMask.contains
             inside = True
             idx = np.empty(3, dtype=np.int64)
             for a in range(3):
@@ -504,11 +672,14 @@ def greedy_fuse(near: np.ndarray, err_c: np.ndarray, used: np.ndarray, rows: np.
 def ray_candidates(views: np.ndarray, d: np.ndarray, o: np.ndarray, dots: np.ndarray,
                    reach: np.ndarray, center_gap2: np.ndarray, max_ray_dist2: float,
                    has_hull: bool, padded: np.ndarray, top: np.ndarray, strides: np.ndarray,
-                   shift: np.ndarray, origin: np.ndarray, voxel_size: float) -> np.ndarray:
+                   shift: np.ndarray, origin: np.ndarray, voxel_size: float,
+                   lazy: bool, dense: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray,
+                   margin: int) -> np.ndarray:
     """``MultiViewFuser._candidates`` after its matrix products (same arithmetic):
     midpoints [Q,3] (m) of the ray pairs i < j of different views that pass within
     ``max_ray_dist`` and, with a hull, lie in it (``HullMask.__call__``: ``padded`` flat
-    grid, ``top`` its last index per axis, ``strides``, ``shift`` = lo - 1).
+    grid, ``top`` its last index per axis, ``strides``, ``shift`` = lo - 1; with ``lazy``
+    the occupancy ``dense`` around the point instead, ``_near_dense``).
 
     Args:
         views: [K] view of each ray; d, o: [K,3] unit directions and origins.
@@ -537,7 +708,11 @@ def ray_candidates(views: np.ndarray, d: np.ndarray, o: np.ndarray, dots: np.nda
                 continue
             for a in range(3):
                 out[q, a] = 0.5 * ((o[i, a] + s * d[i, a]) + (o[j, a] + t * d[j, a]))
-            if has_hull:
+            if has_hull and lazy:
+                if not _near_dense(out[q, 0], out[q, 1], out[q, 2], dense, box_lo, box_hi,
+                                   margin, origin, voxel_size):
+                    continue
+            elif has_hull:
                 flat = 0
                 for a in range(3):
                     ix = np.int64(np.floor((out[q, a] - origin[a]) / voxel_size)) - shift[a]
@@ -666,7 +841,8 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
                   max_ray_dist2: float, max_reproj_px: float, min_views: int,
                   has_hull: bool, padded: np.ndarray, top: np.ndarray, strides: np.ndarray,
                   shift: np.ndarray, origin: np.ndarray, voxel_size: float,
-                  grid: np.ndarray, lo: np.ndarray):
+                  grid: np.ndarray, lo: np.ndarray, lazy: bool, dense: np.ndarray,
+                  box_lo: np.ndarray, box_hi: np.ndarray, margin: int):
     """``MultiViewFuser.fuse_sources`` (kernels "numba", same arithmetic and bits) of P
     independent observation sets ("problems") in one call: per problem the padding, the
     ray candidates, their nearest blobs once, then the strict and the full pass
@@ -684,7 +860,9 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
             [N,3,3] R^T, [N,3] t, [N,3] camera centres m, [N] focal px, [N,N] m^2).
         max_ray_dist2: squared ray gap, m^2; max_reproj_px: px; min_views.
         has_hull, padded, top, strides, shift, origin, voxel_size: ``ray_candidates``'s
-            hull table; grid, lo: ``greedy_fuse``'s (origin and voxel_size shared).
+            hull table; grid, lo: ``greedy_fuse``'s (origin and voxel_size shared);
+            lazy, dense, box_lo, box_hi, margin: the hull test on the occupancy itself
+            (``_near_dense``) instead of those tables.
 
     Returns:
         X [F,3] m, error_px [F] the mean error of the supporting views (their sum in
@@ -745,7 +923,8 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
         dots = np.ascontiguousarray(prod[:, :k])
         reach = np.ascontiguousarray(prod[:, k:])
         cand = ray_candidates(pv, d, o, dots, reach, center_gap2, max_ray_dist2, has_hull,
-                              padded, top, strides, shift, origin, voxel_size)
+                              padded, top, strides, shift, origin, voxel_size, lazy, dense,
+                              box_lo, box_hi, margin)
         n_cand = cand.shape[0]
         if n_cand == 0:
             continue
@@ -770,7 +949,8 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
                     err_c[q, v] = err[v, q]
             keep = distinct_candidates(near, err_c, bmax)
             X, blob, e = greedy_fuse(near[keep], err_c[keep], used, rows, far, RT, t, focal,
-                                     thr, min_views, has_hull, grid, lo, origin, voxel_size)
+                                     thr, min_views, has_hull, grid, lo, origin, voxel_size,
+                                     lazy, dense, box_lo, box_hi, margin)
             for f in range(X.shape[0]):
                 xs.append(X[f].copy())
                 bs.append(blob[f].copy())
@@ -819,3 +999,142 @@ def fuse_problems(xn: np.ndarray, views: np.ndarray, area: np.ndarray, color: np
         for c in range(3):
             rgb[f, c] = wc[c] / ws
     return X, error_px, rgb, prob, sup_view, sup_src, sup_end
+
+
+# --------------------------------------------------------------------------- identity
+
+
+@numba.njit(cache=True, nogil=True)
+def point_components(q: np.ndarray, origin: np.ndarray, voxel_size: float, lab3: np.ndarray,
+                     lo: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``IdentityTracker._point_components`` (the numpy reference): [Q] int64 the most
+    common non-zero label of ``lab3`` [X,Y,Z] (min corner voxel ``lo`` [3]) among the
+    voxels at ``offsets`` [K,3] around the voxel of each point of q [Q,3] (the first
+    such label in ``offsets`` order on ties; 0 = none)."""
+    nq, nk = q.shape[0], offsets.shape[0]
+    sx, sy, sz = lab3.shape
+    out = np.zeros(nq, dtype=np.int64)
+    lab = np.empty(nk, dtype=np.int64)
+    idx = np.empty(3, dtype=np.int64)
+    for i in range(nq):
+        for a in range(3):
+            idx[a] = np.int64(np.floor((q[i, a] - origin[a]) / voxel_size)) - lo[a]
+        for k in range(nk):
+            x = idx[0] + offsets[k, 0]
+            y = idx[1] + offsets[k, 1]
+            z = idx[2] + offsets[k, 2]
+            if 0 <= x < sx and 0 <= y < sy and 0 <= z < sz:
+                lab[k] = lab3[x, y, z]
+            else:
+                lab[k] = 0
+        best, best_cnt = 0, 0
+        for k in range(nk):
+            if lab[k] <= 0:
+                continue
+            cnt = 0
+            for j in range(nk):
+                if lab[j] == lab[k]:
+                    cnt += 1
+            if cnt > best_cnt:
+                best, best_cnt = lab[k], cnt
+        out[i] = best
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def label_sums(labels: np.ndarray, points: np.ndarray, n: int) -> np.ndarray:
+    """[n,3] per label 0..n-1 the sum of the points [M,3] with that label (labels [M]),
+    added in point order: ``np.bincount(labels, points[:, a], minlength=n)`` per column,
+    the same bits."""
+    out = np.zeros((n, 3))
+    for i in range(labels.shape[0]):
+        c = labels[i]
+        for a in range(3):
+            out[c, a] += points[i, a]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def head_band_mean(centers: np.ndarray, face: np.ndarray, band: float, radius: float
+                   ) -> tuple[int, float, float]:
+    """``persons.refined_facing``'s head slice (the numpy reference): the count and the
+    mean (x, y) of the voxel centres [M,3] within ``band`` of the face's height and
+    within ``radius`` horizontally of the face [3], summed in point order (numpy's
+    column sums of the [k,2] slice)."""
+    n, sx, sy = 0, 0.0, 0.0
+    for i in range(centers.shape[0]):
+        if not abs(centers[i, 2] - face[2]) < band:
+            continue
+        dx = centers[i, 0] - face[0]
+        dy = centers[i, 1] - face[1]
+        if not np.sqrt(dx * dx + dy * dy) < radius:
+            continue
+        n += 1
+        sx += centers[i, 0]
+        sy += centers[i, 1]
+    if n == 0:
+        return 0, 0.0, 0.0
+    return n, sx / n, sy / n
+
+
+@numba.njit(cache=True, nogil=True)
+def match_tables(T: np.ndarray, Tc: np.ndarray, B: np.ndarray, Bc: np.ndarray,
+                 A: np.ndarray, has_anchor: np.ndarray, gate: np.ndarray, tp: np.ndarray,
+                 bwho: np.ndarray, anchor_weight: float, color_weight: float):
+    """The [T,B] tables of ``IdentityTracker._match`` for one kind (its numpy code, the
+    same bits): distance of each track's prediction T [T,3] to each blob B [B,3], the
+    horizontal distance of each blob to the track's part anchor A [T,2] (0 where
+    ``has_anchor`` is False), the matching cost with the colour distance (Tc, Bc [.,3]
+    RGB), whether the blob may be the track's (its component's person bwho [B] is
+    nobody or the track's person tp [T]), whether it lies in the track's person's
+    component, and ``allowed & (dist <= gate)``. Returns (dist, anc, cost, allowed,
+    own, ok)."""
+    nt, nb = T.shape[0], B.shape[0]
+    dist = np.empty((nt, nb))
+    anc = np.zeros((nt, nb))
+    cost = np.empty((nt, nb))
+    allowed = np.empty((nt, nb), dtype=np.bool_)
+    own = np.empty((nt, nb), dtype=np.bool_)
+    ok = np.empty((nt, nb), dtype=np.bool_)
+    for t in range(nt):
+        for b in range(nb):
+            dx = T[t, 0] - B[b, 0]
+            dy = T[t, 1] - B[b, 1]
+            dz = T[t, 2] - B[b, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if has_anchor[t]:
+                ax = B[b, 0] - A[t, 0]
+                ay = B[b, 1] - A[t, 1]
+                anc[t, b] = np.sqrt(ax * ax + ay * ay)
+            cr = Tc[t, 0] - Bc[b, 0]
+            cg = Tc[t, 1] - Bc[b, 1]
+            cb = Tc[t, 2] - Bc[b, 2]
+            col = np.sqrt(cr * cr + cg * cg + cb * cb) / 255.0
+            dist[t, b] = d
+            cost[t, b] = d + anchor_weight * anc[t, b] + color_weight * col
+            mine = bwho[b] == tp[t]
+            allowed[t, b] = bwho[b] == 0 or mine
+            own[t, b] = mine
+            ok[t, b] = allowed[t, b] and d <= gate[t]
+    return dist, anc, cost, allowed, own, ok
+
+
+@numba.njit(cache=True, nogil=True)
+def dense_grid(indices: np.ndarray, shape: tuple) -> np.ndarray:
+    """``VoxelVolume.dense()``: [X,Y,Z] bool occupancy of the voxels ``indices`` [M,3] in
+    a grid of ``shape``, by one loop."""
+    grid = np.zeros(shape, dtype=np.bool_)
+    for v in range(indices.shape[0]):
+        grid[indices[v, 0], indices[v, 1], indices[v, 2]] = True
+    return grid
+
+
+@numba.njit(cache=True, nogil=True)
+def voxel_centers(indices: np.ndarray, origin: np.ndarray, voxel_size: float) -> np.ndarray:
+    """``VoxelVolume.centers``: [M,3] origin + (indices + 0.5) * voxel_size, the same
+    operations per element (the same bits)."""
+    out = np.empty((indices.shape[0], 3))
+    for v in range(indices.shape[0]):
+        for a in range(3):
+            out[v, a] = origin[a] + (np.float64(indices[v, a]) + 0.5) * voxel_size
+    return out

@@ -132,6 +132,18 @@ class Observations2D:
         return len(self.view)
 
     @classmethod
+    def trusted(cls, kind: str, center: np.ndarray, view: np.ndarray, area: np.ndarray,
+                color: np.ndarray) -> Observations2D:
+        """The observations of arrays already in the checked form (center [K,2], area
+        [K], color [K,3] float64, view [K] int64 non-decreasing: a compiled detector's),
+        without ``__post_init__``'s conversions and checks."""
+        obs = object.__new__(cls)
+        for name, value in (("kind", kind), ("center", center), ("view", view),
+                            ("area", area), ("color", color), ("xn", None)):
+            object.__setattr__(obs, name, value)
+        return obs
+
+    @classmethod
     def empty(cls, kind: str) -> Observations2D:
         """No observation of ``kind``."""
         return cls(kind, np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
@@ -145,6 +157,22 @@ class Observations2D:
                    np.array([b.view for b in blobs], dtype=np.int64),
                    np.array([b.area for b in blobs], dtype=np.float64),
                    np.array([b.color for b in blobs], dtype=np.float64))
+
+
+def _is_pinhole(cam) -> bool:
+    """Whether ``cv2.undistortPoints`` of the camera is (u - cx) / fx, (v - cy) / fy as
+    (u - cx) * (1 / fx), ...: no distortion, no skew, and OpenCV's answer on a grid of
+    points has exactly those bits (checked, so the shortcut gives cv2's bits)."""
+    K = np.asarray(cam.K, dtype=np.float64)
+    if np.any(np.asarray(cam.dist) != 0) or K[0, 1] != 0 or K[2].tolist() != [0, 0, 1]:
+        return False
+    u = np.linspace(-0.5 * cam.width, 1.5 * cam.width, 37)
+    v = np.linspace(-0.5 * cam.height, 1.5 * cam.height, 29)
+    pts = np.stack(np.meshgrid(u, v), -1).reshape(-1, 1, 2) + 0.123
+    want = cv2.undistortPoints(pts, K, cam.dist).reshape(-1, 2)
+    got = np.stack([(pts[:, 0, 0] - K[0, 2]) * (1.0 / K[0, 0]),
+                    (pts[:, 0, 1] - K[1, 2]) * (1.0 / K[1, 1])], 1)
+    return want.tobytes() == got.tobytes()
 
 
 def dlt_rows(xn: np.ndarray, Rt: np.ndarray) -> np.ndarray:
@@ -183,10 +211,37 @@ class HullMask:
             the voxels).
     """
 
+    #: built on first use (``_build``): what the compiled fusion does not read
+    _LAZY = frozenset({"grid", "_shape", "_origin", "_flat", "_top", "_strides"})
+
     def __init__(self, volume: VoxelVolume, margin: int, dense: np.ndarray | None = None
                  ) -> None:
         self.origin = volume.origin
         self.voxel_size = float(volume.voxel_size)
+        self.margin = int(margin)
+        self._volume, self._dense = volume, dense
+        self.lo = (np.zeros(3, dtype=np.int64) if len(volume) == 0
+                   else volume.box()[0] - margin)
+
+    def __getattr__(self, name: str):
+        if name in HullMask._LAZY:
+            self._build()
+            return self.__dict__[name]
+        raise AttributeError(name)
+
+    def dense_tables(self) -> tuple | None:
+        """(dense [X,Y,Z] bool, occupied box lo [3], hi [3] int64, margin) for the
+        compiled fusion's test on the occupancy itself (``kernels._near_dense``, the
+        same answer as the table), or None (no dense grid: the table)."""
+        if self._dense is None or len(self._volume) == 0:
+            return None
+        lo, hi = self._volume.box()
+        return (self._dense, np.asarray(lo, np.int64), np.asarray(hi, np.int64),
+                self.margin)
+
+    def _build(self) -> None:
+        """The dilated table (see the class doc)."""
+        volume, dense, margin = self._volume, self._dense, self.margin
         if len(volume) == 0:
             self.lo = np.zeros(3, dtype=np.int64)
             self.grid = np.zeros((0, 0, 0), dtype=bool)
@@ -195,7 +250,6 @@ class HullMask:
             self._table()
             return
         lo, hi = volume.box()
-        self.lo = lo - margin
         grid = np.zeros(hi + margin - self.lo, dtype=bool)
         if dense is not None:
             grid[margin:-margin or None, margin:-margin or None, margin:-margin or None] = \
@@ -293,6 +347,11 @@ def _row_keys(near: np.ndarray, bmax: int) -> np.ndarray:
 
 
 
+_NO_DENSE = (False, np.zeros((1, 1, 1), dtype=bool), np.zeros(3, np.int64),
+             np.zeros(3, np.int64), 0)
+"""The compiled fusion's ``lazy, dense, box_lo, box_hi, margin``: the hull's table."""
+
+
 @functools.cache
 def _fuse_problems():
     """``kernels.fuse_problems``, imported (and compiled) on first use and then kept: an
@@ -335,6 +394,7 @@ class MultiViewFuser:
         self.max_reproj_px = float(config.max_reproj_px)
         self.min_views = 3 if config.min_views == "auto" else int(config.min_views)
         self.hull_margin = int(config.hull_margin)
+        self._pinhole = False  # normalise by cv2 (prepare may find the rig distortion-free)
 
     def prepare(self, rig: CameraRig) -> None:
         """Per-camera tables of the rig whose views ``Observations2D.view`` indexes; the
@@ -350,6 +410,12 @@ class MultiViewFuser:
         # squared distances between camera centres [N,N], m^2
         self.center_gap2 = ((self.centers[:, None] - self.centers[None]) ** 2).sum(2)
         self.focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in rig])  # px per unit
+        self._pinhole = self.kernels == "numba" and all(_is_pinhole(c) for c in rig)
+        if self._pinhole:  # cv2.undistortPoints' arithmetic without distortion
+            self._cx = np.array([c.K[0, 2] for c in rig])
+            self._cy = np.array([c.K[1, 2] for c in rig])
+            self._ifx = np.array([1.0 / c.K[0, 0] for c in rig])
+            self._ify = np.array([1.0 / c.K[1, 1] for c in rig])
 
     def hull(self, volume: VoxelVolume | None, dense: np.ndarray | None = None
              ) -> HullMask | None:
@@ -367,6 +433,11 @@ class MultiViewFuser:
         undistorted normalised camera coordinates [K,2]."""
         out = np.empty((len(view), 2))
         if not len(view):
+            return out
+        if self._pinhole:  # no distortion anywhere (kernels "numba"): _is_pinhole
+            pts = np.asarray(center, dtype=np.float64).reshape(-1, 2)
+            out[:, 0] = (pts[:, 0] - self._cx[view]) * self._ifx[view]
+            out[:, 1] = (pts[:, 1] - self._cy[view]) * self._ify[view]
             return out
         count = np.bincount(view, minlength=len(self.rig))
         first = np.cumsum(count) - count
@@ -453,7 +524,7 @@ class MultiViewFuser:
                                   self.max_ray_dist ** 2, hull is not None, pad,
                                   np.asarray(top, np.int64), np.asarray(strides, np.int64),
                                   np.asarray(shift, np.int64),
-                                  np.asarray(origin, np.float64), float(size))
+                                  np.asarray(origin, np.float64), float(size), *_NO_DENSE)
         i, j = _pairs(len(views))
         keep = views[i] != views[j]
         i, j = i[keep], j[keep]
@@ -615,32 +686,49 @@ class MultiViewFuser:
             return out
         probs = [problems[i] for i in batch]
         starts = np.array([0, *itertools.accumulate(len(p) for p in probs)], dtype=np.int64)
-        xns = [self.normalise(p.center, p.view) if p.xn is None else p.xn for p in probs]
         if len(probs) == 1:
-            xn, view, area, color = xns[0], probs[0].view, probs[0].area, probs[0].color
+            p = probs[0]
+            xn = self.normalise(p.center, p.view) if p.xn is None else p.xn
+            view, area, color = p.view, p.area, p.color
         else:
-            xn, view = np.concatenate(xns), np.concatenate([p.view for p in probs])
+            view = np.concatenate([p.view for p in probs])
             area = np.concatenate([p.area for p in probs])
             color = np.concatenate([p.color for p in probs])
-        if hull is None:
+            if all(p.xn is None for p in probs):
+                # one undistortion call per view for all the problems (pointwise: the
+                # same bits as per problem)
+                center = np.concatenate([p.center for p in probs])
+                order = np.argsort(view, kind="stable")
+                xn = np.empty_like(center)
+                xn[order] = self.normalise(center[order], view[order])
+            else:
+                xn = np.concatenate([self.normalise(p.center, p.view) if p.xn is None
+                                     else p.xn for p in probs])
+        dense = hull.dense_tables() if hull is not None else None
+        if hull is None or dense is not None:
             pad, top, strides, shift = (np.zeros(1, dtype=bool),) + (np.zeros(3, np.int64),) * 3
             origin, size = np.zeros(3), 1.0
             grid, lo = np.zeros((1, 1, 1), dtype=bool), np.zeros(3, dtype=np.int64)
+            if hull is not None:
+                origin, size = np.asarray(hull.origin, np.float64), float(hull.voxel_size)
         else:
             pad, top, strides, shift, origin, size, grid, lo = hull.kernel_tables()
+        # with a dense grid the hull test reads it around each point (no dilated table)
+        lazy = (True, *dense) if dense is not None else _NO_DENSE
         X, error_px, rgb, prob, sup_view, sup_src, sup_end = fuse_problems(
             xn, view, area, color, starts, self.Rt, self.RT, self.t, self.centers,
             self.focal, self.center_gap2, self.max_ray_dist ** 2, self.max_reproj_px,
-            self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo)
+            self.min_views, hull is not None, pad, top, strides, shift, origin, size, grid, lo,
+            *lazy)
         views_l, epx, ends = sup_view.tolist(), error_px.tolist(), sup_end.tolist()
+        kinds = [p.kind for p in probs]
         a = 0
-        # list(X): the rows as views in one C loop
-        for f, (q, x, c) in enumerate(zip(prob.tolist(), list(X), list(rgb), strict=True)):
+        # list(X): the rows as views in one C loop; Blob3D(position, part, persons, kind,
+        # views, error_px, observed, color) by position
+        for q, x, c, e, b in zip(prob.tolist(), list(X), list(rgb), epx, ends, strict=True):
             blobs, sources = out[batch[q]]
-            b = ends[f]
-            blobs.append(Blob3D(position=x, part="unknown", persons=set(),
-                                kind=probs[q].kind, views=tuple(views_l[a:b]),
-                                error_px=epx[f], observed=True, color=c))
+            blobs.append(Blob3D(x, "unknown", set(), kinds[q], tuple(views_l[a:b]), e, True,
+                                c))
             sources.append(sup_src[a:b].copy())
             a = b
         return out
@@ -658,7 +746,7 @@ class MultiViewFuser:
             np.ascontiguousarray(near, dtype=np.int64), np.ascontiguousarray(err_c), used,
             vw.rows, vw.far, self.RT, self.t, self.focal, float(thr), self.min_views,
             hull is not None, grid, np.asarray(lo, dtype=np.int64), origin,
-            float(hull.voxel_size) if hull is not None else 1.0)
+            float(hull.voxel_size) if hull is not None else 1.0, *_NO_DENSE)
         out = []
         for f in range(len(X)):
             views = np.flatnonzero(blob[f] >= 0)
