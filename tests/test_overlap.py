@@ -323,3 +323,36 @@ def test_overlap_modes():
         ("thread", None)
     assert overlap_mode({"overlap": "process", "overlap_split": "projection"}) == \
         ("process", "projection")
+
+
+def test_slot_ring_round_trip():
+    """What the worker sends comes back equal and writable; an object too large for its
+    slot goes whole through the pipe."""
+    import multiprocessing
+
+    from framework.data import MultiViewFrame
+    from framework.stages import FrameResult
+    from framework.transfer import SlotRing
+
+    rng = np.random.default_rng(0)
+    sil = rng.random((3, 101, 333)) < 0.3
+    images = rng.integers(0, 255, (3, 101, 333, 3), dtype=np.uint8)
+    result = FrameResult(frame=MultiViewFrame(7, 0.25, images, silhouettes=sil),
+                         silhouettes=sil, masks={1: rng.random((3, 101, 333)) < 0.1})
+    ring = SlotRing(2, 4 << 20, multiprocessing.get_context())
+    try:
+        for _ in range(3):  # the slots are reused in turn
+            assert ring.acquire(1.0)
+            back = ring.unpack(ring.pack(result))
+            np.testing.assert_array_equal(back.silhouettes, sil)
+            assert back.frame.silhouettes is back.silhouettes  # one array, as sent
+            assert back.silhouettes.flags.writeable
+            np.testing.assert_array_equal(back.masks[1], result.masks[1])
+            np.testing.assert_array_equal(back.frame.images, images)
+        big = np.arange(5 << 20, dtype=np.uint8)  # above the slot: whole in the stream
+        assert ring.acquire(1.0)
+        message = ring.pack({"big": big})
+        assert message[2] is None
+        np.testing.assert_array_equal(ring.unpack(message)["big"], big)
+    finally:
+        ring.close()
