@@ -16,35 +16,24 @@ import cProfile
 import importlib
 import pickle
 import pstats
-import re
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from experiments.speed_profile import registry_with_cache, run_with_stages
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # as a script: the repo root
+
+from experiments.speed_profile import (  # noqa: E402
+    frozen_package,
+    registry_with_cache,
+    run_with_stages,
+)
 
 
 def make_ref(ref: Path, rev: str) -> None:
-    """Write package ``oldpose`` into ``ref``: every module of ``plugins/pose`` at git
-    revision ``rev``, its ``plugins.pose`` imports pointed at ``oldpose``."""
-    root = Path(__file__).resolve().parents[1]
-    pkg = ref / "oldpose"
-    pkg.mkdir(parents=True, exist_ok=True)
-    names = subprocess.run(["git", "ls-tree", "--name-only", rev, "plugins/pose/"], cwd=root,
-                           check=True, capture_output=True, text=True).stdout.split()
-    for src in names:
-        if not src.endswith(".py"):
-            continue
-        text = subprocess.run(["git", "show", f"{rev}:{src}"], cwd=root, check=True,
-                              capture_output=True, text=True).stdout
-        text = re.sub(r"\bplugins\.pose\b", "oldpose", text)
-        text = text.replace("from plugins.pose import", "from oldpose import")
-        if src.endswith("__init__.py"):
-            text = ""  # no plugin registration for the frozen copy
-        (pkg / Path(src).name).write_text(text)
+    """Write package ``oldpose`` into ``ref``: ``plugins/pose`` at git revision ``rev``."""
+    frozen_package(ref, rev, "plugins/pose", "oldpose")
 
 
 def capture(frames: int, path: Path, overrides: list[str]) -> dict:

@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.speed_profile import registry_with_cache, run_with_stages
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # as a script: the repo root
+
+from experiments.speed_profile import registry_with_cache, run_with_stages  # noqa: E402
 
 
 def make_ref(ref: Path, rev: str) -> None:

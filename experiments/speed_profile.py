@@ -10,13 +10,42 @@ import argparse
 import cProfile
 import math
 import pstats
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 
-from experiments.benchmark import _cached, cache
-from framework.cli import compose
-from framework.pipeline import run_pipeline
-from framework.registry import default_registry
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # as a script: the repo root
+
+from experiments.benchmark import _cached, cache  # noqa: E402
+from framework.cli import compose  # noqa: E402
+from framework.pipeline import run_pipeline  # noqa: E402
+from framework.registry import default_registry  # noqa: E402
+
+
+def frozen_package(ref: Path, rev: str, folder: str, name: str) -> None:
+    """Write package ``name`` into ``ref``: every module of ``folder`` (e.g.
+    ``plugins/pose``) at git revision ``rev``, its imports of that package pointed at
+    ``name`` and no plugin registration (an empty ``__init__``): the frozen 'old' side
+    of a same-process old-vs-new timing."""
+    root = Path(__file__).resolve().parents[1]
+    pkg = ref / name
+    pkg.mkdir(parents=True, exist_ok=True)
+    dotted = folder.replace("/", ".")
+    names = subprocess.run(["git", "ls-tree", "--name-only", rev, folder + "/"], cwd=root,
+                           check=True, capture_output=True, text=True).stdout.split()
+    for src in names:
+        if not src.endswith(".py"):
+            continue
+        text = subprocess.run(["git", "show", f"{rev}:{src}"], cwd=root, check=True,
+                              capture_output=True, text=True).stdout
+        text = re.sub(rf"\b{re.escape(dotted)}\b", name, text)
+        text = text.replace(f"from {dotted} import", f"from {name} import")
+        if src.endswith("__init__.py"):
+            text = ""
+        (pkg / Path(src).name).write_text(text)
 
 KEY = "speed_handshake"
 

@@ -496,6 +496,20 @@ def _read_frame(dataset: Dataset, i: int) -> FrameResult:
     return result
 
 
+def _upstream_frame(dataset: Dataset, i: int, stages: list[tuple[StageSpec, Stage]],
+                    diag: RunDiagnostics) -> FrameResult:
+    """Frame ``i`` read and put through the upstream ``stages`` of a ``runner.overlap``
+    worker; after an absurd hull (the guard, ``RunDiagnostics.hull_absurd``, the test
+    ``check`` applies) its later upstream stages are not called."""
+    result = _read_frame(dataset, i)
+    for spec, obj in stages:
+        _call_stage(spec, obj, result, False, 0)
+        if spec.field == "volume" and result.volume is not None \
+                and diag.hull_absurd(result.volume):
+            break
+    return result
+
+
 class _Ahead:
     """Frames read and put through the upstream stages (silhouette, reconstruction, blobs)
     on a worker thread, one frame ahead of the main thread's downstream stages.
@@ -534,12 +548,7 @@ class _Ahead:
             for i in indices:
                 if self._halt.is_set():
                     return
-                result = _read_frame(dataset, i)
-                for spec, obj in stages:
-                    _call_stage(spec, obj, result, False, 0)
-                    if spec.field == "volume" and result.volume is not None \
-                            and diag.hull_absurd(result.volume):
-                        break
+                result = _upstream_frame(dataset, i, stages, diag)
                 if not self._put((result, None)):
                     return
         except BaseException as exc:  # re-raised on the main thread, in frame order
@@ -593,12 +602,7 @@ def _upstream_worker(conn: Any, ring: SlotRing, halt: Any, dataset: Dataset,
             for i in indices:
                 if halt.is_set():
                     return
-                result = _read_frame(dataset, i)
-                for spec, obj in stages:
-                    _call_stage(spec, obj, result, False, 0)
-                    if spec.field == "volume" and result.volume is not None \
-                            and diag.hull_absurd(result.volume):
-                        break  # the guard: as in _Ahead
+                result = _upstream_frame(dataset, i, stages, diag)
                 shape = None
                 if not images:  # nobody downstream looks at them: not sent
                     frame = copy.copy(result.frame)
