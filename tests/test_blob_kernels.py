@@ -17,6 +17,7 @@ from framework.registry import default_registry
 from framework.stages import FrameResult, SequenceInfo
 from plugins.blobs import kernels as K
 from plugins.blobs.triangulation import FusionConfig, MultiViewFuser, Observations2D
+from plugins.pose import kernels as PK
 from tests.conftest import ring_cameras
 
 BOUNDS = np.array([[-1.5, -1.5, 0.0], [1.5, 1.5, 2.2]])
@@ -89,8 +90,9 @@ def test_detection_kernel_equals_numpy_on_random_views(w: int, morph_close: int)
 
 def test_sort_rows_kernel_equals_kind_blobs() -> None:
     """``kernels.sort_rows`` (the compiled detection's order and statistics) against
-    ``colour._kind_blobs`` on random rows with ties in every key."""
-    from plugins.blobs.colour import _kind_blobs, _sorted_kind_blobs
+    ``reference.kind_blobs_plain`` on random rows with ties in every key."""
+    from plugins.blobs.colour import _sorted_kind_blobs
+    from plugins.blobs.reference import kind_blobs_plain
 
     rng = np.random.default_rng(5)
     kinds = ("skin", "shoe", "other")
@@ -105,7 +107,7 @@ def test_sort_rows_kernel_equals_kind_blobs() -> None:
             rows[:, [K.X1, K.Y1]] = rows[:, [K.X0, K.Y0]] + rng.integers(0, 3, (n, 2))
             rows[:, [K.SUM_R, K.SUM_G, K.SUM_B]] = rng.integers(0, 800, (n, 3))
             found.append((int(v), rows))
-        ref = _kind_blobs(found, kinds)
+        ref = kind_blobs_plain(found, kinds)
         rows = np.concatenate([r for _, r in found])
         view = np.concatenate([np.full(len(r), v, dtype=np.int64) for v, r in found])
         _same_kinds(_sorted_kind_blobs(*K.sort_rows(rows, view, len(kinds)), kinds), ref)
@@ -305,7 +307,7 @@ def test_identity_kernels_equal_numpy_on_random_inputs(seed: int) -> None:
     assert np.array_equal(got["numba"], got["numpy"]) and (got["numba"] > 0).sum() > 20
     assert len(tr["numba"]._point_components(q[:0], vol, comp.grid, comp.lo)) == 0
     c = vol.centers
-    assert K.voxel_centers(vol.indices, vol.origin, vol.voxel_size).tobytes() == c.tobytes()
+    assert PK.voxel_centers(vol.indices, vol.origin, vol.voxel_size).tobytes() == c.tobytes()
     sums = K.label_sums(comp.labels, c, comp.count + 1)
     ref = np.stack([np.bincount(comp.labels, c[:, i], minlength=comp.count + 1)
                     for i in range(3)], 1)

@@ -10,7 +10,7 @@ import pytest
 from framework.data import VoxelVolume
 from framework.registry import default_registry
 from framework.stages import FrameResult
-from plugins.segmentation import kernels as SK
+from plugins.pose import kernels as PK
 from plugins.segmentation.blob_term import inverse_distance_term
 from plugins.segmentation.potts import VoxelGrid, potts_energy
 
@@ -39,7 +39,7 @@ def test_data_term_equals_numpy(seed: int) -> None:
 def test_voxel_centres_equal_numpy() -> None:
     rng = np.random.default_rng(1)
     vol = VoxelVolume(rng.normal(size=3), 0.047, (64, 64, 64), _random_voxels(rng, 2000))
-    got = SK.voxel_centers(vol.origin, vol.indices, float(vol.voxel_size))
+    got = PK.voxel_centers(vol.indices, vol.origin, float(vol.voxel_size))
     assert got.tobytes() == vol.centers.tobytes()
 
 

@@ -324,35 +324,11 @@ _TABLES: dict[tuple, tuple[tuple[str, ...], np.ndarray, np.ndarray]] = {}
 _TABLE_LOCK = threading.Lock()
 
 
-def _kind_blobs(found: list[tuple[int, np.ndarray]], kinds: tuple[str, ...]
-                ) -> dict[str, KindBlobs]:
-    """``KindBlobs`` per kind from ``kernels.detect_view``'s rows of each view: the
-    arithmetic and the order (view, box top, box left, centroid y, x) of
-    ``plugins.blobs.labelling.label_sparse``."""
-    rows = np.concatenate([r for _, r in found] + [np.zeros((0, K.ROW), np.int64)])
-    view = np.concatenate([np.full(len(r), v, dtype=np.int64) for v, r in found]
-                          + [np.zeros(0, np.int64)])
-    out: dict[str, KindBlobs] = {}
-    for k, kind in enumerate(kinds):
-        sel = rows[:, K.KIND] == k
-        r, vw = rows[sel], view[sel]
-        count = r[:, K.COUNT]
-        cent = r[:, [K.SUM_X, K.SUM_Y]].astype(np.float64) / count[:, None]
-        color = r[:, [K.SUM_R, K.SUM_G, K.SUM_B]].astype(np.float64) / count[:, None]
-        box = r[:, [K.X0, K.Y0, K.X1, K.Y1]].copy()
-        box[:, 2:] += 1 - box[:, :2]  # (x, y, w, h)
-        order = np.lexsort((cent[:, 0], cent[:, 1], box[:, 0], box[:, 1], vw))
-        out[kind] = KindBlobs(Observations2D(kind, cent[order], vw[order],
-                                             count[order].astype(np.float64), color[order]),
-                              box[order])
-    return out
-
-
 def _sorted_kind_blobs(first: np.ndarray, cent: np.ndarray, view: np.ndarray,
                        area: np.ndarray, color: np.ndarray, box: np.ndarray,
                        kinds: tuple[str, ...]) -> dict[str, KindBlobs]:
     """``KindBlobs`` per kind from ``kernels.sort_rows``' arrays (the kinds one after
-    the other from ``first``): what ``_kind_blobs`` (the reference) gives."""
+    the other from ``first``): what ``reference.kind_blobs_plain`` gives."""
     out: dict[str, KindBlobs] = {}
     for k, (a, b) in enumerate(zip(first[:-1].tolist(), first[1:].tolist(), strict=True)):
         out[kinds[k]] = KindBlobs(Observations2D.trusted(kinds[k], cent[a:b], view[a:b],

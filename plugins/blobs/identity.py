@@ -94,6 +94,7 @@ from plugins.blobs.persons import (
     right_axis,
     side_parts,
 )
+from plugins.pose.kernels import voxel_centers
 from plugins.reconstruction.components import volume_components
 
 KINDS: tuple[str, ...] = ("skin", "shoe")
@@ -288,8 +289,8 @@ class IdentityTracker:
         """[M,3] ``volume.centers``, computed once per volume (i.e. per frame)."""
         if self._centers_of is not volume:
             self._centers_of = volume
-            self._frame_centers = (K.voxel_centers(volume.indices, volume.origin,
-                                                   float(volume.voxel_size))
+            self._frame_centers = (voxel_centers(volume.indices, volume.origin,
+                                                 float(volume.voxel_size))
                                    if self.compiled else volume.centers)
         return self._frame_centers
 
@@ -304,9 +305,7 @@ class IdentityTracker:
         # (row after row), divided once
         sx = sy = 0.0
         for i, k in enumerate(keys):
-            t = self.tracks[k]
-            x = float(t.position[0]) + float(t.velocity[0])
-            y = float(t.position[1]) + float(t.velocity[1])
+            x, y = self.tracks[k].predict()[:2].tolist()
             sx, sy = (x, y) if i == 0 else (sx + x, sy + y)
         return np.array([sx / len(keys), sy / len(keys)])
 
@@ -314,11 +313,14 @@ class IdentityTracker:
         """[2] horizontal unit right axis of person p (facing x up)."""
         return right_axis(self.facing.get(p))
 
-    def _part_anchor(self, p: int, part: str, anchor: np.ndarray | None) -> np.ndarray | None:
-        """[2] where part of person p is expected horizontally: its side of the body."""
+    def _part_anchor(self, p: int, part: str, anchor: np.ndarray | None,
+                     right: np.ndarray | None = None) -> np.ndarray | None:
+        """[2] where part of person p is expected horizontally: its side of the body
+        (``right``: the person's right axis if at hand, else ``_right(p)``)."""
         if anchor is None:
             return None
-        return anchor + SIDE_OFFSET.get(part, 0.0) * self._right(p)
+        return anchor + SIDE_OFFSET.get(part, 0.0) * (self._right(p) if right is None
+                                                       else right)
 
     def _gate(self, t: _Track) -> float:
         """Matching gate of a track: tight at rest, wider when it moves (m)."""
@@ -554,9 +556,7 @@ class IdentityTracker:
             gate = np.array([self._gate(self.tracks[k]) for k in keys]).reshape(-1, 1)
             bwho = who[bi] if len(bi) else np.zeros(0, dtype=np.int64)
             tp = np.array([k[0] for k in keys], dtype=np.int64).reshape(-1, 1)
-            pa = [None if anchors[k[0]] is None else
-                  anchors[k[0]] + SIDE_OFFSET.get(k[1], 0.0) * rights[k[0]]
-                  for k in keys]  # _part_anchor, one right axis per person
+            pa = [self._part_anchor(k[0], k[1], anchors[k[0]], rights[k[0]]) for k in keys]
             dist, anc, cost, allowed, own, ok = self._tables(T, Tc, B, Bc, pa, gate, tp, bwho)
             taken: dict[int, list[tuple[int, str]]] = {}
             free_t = set(range(len(keys)))

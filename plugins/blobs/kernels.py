@@ -407,7 +407,7 @@ def sort_rows(rows: np.ndarray, view: np.ndarray, kinds: int):
     colours [R,3], boxes [R,4] int64 (x, y, w, h)). Per kind the order of
     ``np.lexsort((cx, cy, box x, box y, view))`` (a stable insertion sort on the same
     keys: the rows come nearly sorted), the centroids and colours the integer sums
-    divided once, as ``colour._kind_blobs`` computes them."""
+    divided once, as ``reference.kind_blobs_plain`` computes them."""
     n = rows.shape[0]
     cent = np.empty((n, 2))
     for i in range(n):
@@ -1127,14 +1127,3 @@ def dense_grid(indices: np.ndarray, shape: tuple) -> np.ndarray:
     for v in range(indices.shape[0]):
         grid[indices[v, 0], indices[v, 1], indices[v, 2]] = True
     return grid
-
-
-@numba.njit(cache=True, nogil=True)
-def voxel_centers(indices: np.ndarray, origin: np.ndarray, voxel_size: float) -> np.ndarray:
-    """``VoxelVolume.centers``: [M,3] origin + (indices + 0.5) * voxel_size, the same
-    operations per element (the same bits)."""
-    out = np.empty((indices.shape[0], 3))
-    for v in range(indices.shape[0]):
-        for a in range(3):
-            out[v, a] = origin[a] + (np.float64(indices[v, a]) + 0.5) * voxel_size
-    return out

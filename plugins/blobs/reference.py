@@ -7,8 +7,9 @@ import cv2
 import numpy as np
 
 from framework.data import Blob2D, VoxelVolume
-from plugins.blobs.colour import ColourBlobStage
-from plugins.blobs.triangulation import dlt_rows, triangulate_rows
+from plugins.blobs import kernels as K
+from plugins.blobs.colour import ColourBlobStage, KindBlobs
+from plugins.blobs.triangulation import Observations2D, dlt_rows, triangulate_rows
 
 
 def detect_plain(stage: ColourBlobStage, images: np.ndarray, silhouettes: np.ndarray | None
@@ -95,3 +96,28 @@ def near_hull(points: np.ndarray, volume: VoxelVolume | None, dense: np.ndarray 
     nb = np.clip(nb, 0, shape - 1)
     occ = dense[nb[..., 0], nb[..., 1], nb[..., 2]] & inside
     return occ.any(axis=1)
+
+
+def kind_blobs_plain(found: list[tuple[int, np.ndarray]], kinds: tuple[str, ...]
+                ) -> dict[str, KindBlobs]:
+    """``KindBlobs`` per kind from ``kernels.detect_view``'s rows of each view in numpy
+    (``kernels.sort_rows`` and ``colour._sorted_kind_blobs`` are the stage's): the
+    arithmetic and the order (view, box top, box left, centroid y, x) of
+    ``plugins.blobs.labelling.label_sparse``."""
+    rows = np.concatenate([r for _, r in found] + [np.zeros((0, K.ROW), np.int64)])
+    view = np.concatenate([np.full(len(r), v, dtype=np.int64) for v, r in found]
+                          + [np.zeros(0, np.int64)])
+    out: dict[str, KindBlobs] = {}
+    for k, kind in enumerate(kinds):
+        sel = rows[:, K.KIND] == k
+        r, vw = rows[sel], view[sel]
+        count = r[:, K.COUNT]
+        cent = r[:, [K.SUM_X, K.SUM_Y]].astype(np.float64) / count[:, None]
+        color = r[:, [K.SUM_R, K.SUM_G, K.SUM_B]].astype(np.float64) / count[:, None]
+        box = r[:, [K.X0, K.Y0, K.X1, K.Y1]].copy()
+        box[:, 2:] += 1 - box[:, :2]  # (x, y, w, h)
+        order = np.lexsort((cent[:, 0], cent[:, 1], box[:, 0], box[:, 1], vw))
+        out[kind] = KindBlobs(Observations2D(kind, cent[order], vw[order],
+                                             count[order].astype(np.float64), color[order]),
+                              box[order])
+    return out

@@ -122,13 +122,15 @@ SOLE_OWNER_COST = 1.0e6
 than any sum of inverse distances (at most 1/eps per blob), so the cut never pays it."""
 
 
-def sole_owner_term(volume: VoxelVolume, blobs: BlobDetections, persons: Sequence[int],
-                    near: float = 2.0, reach: float = 0.2) -> np.ndarray | None:
+def sole_owner_term(volume: VoxelVolume, centers: np.ndarray, blobs: BlobDetections,
+                    persons: Sequence[int], near: float = 2.0, reach: float = 0.2
+                    ) -> np.ndarray | None:
     """[M,P] extra data term: ``SOLE_OWNER_COST`` for every person but q at the voxels of
     a 26-connected hull component whose observed blobs all belong to one person q; 0
     elsewhere. None when no component has a sole owner.
 
-    A blob is in the components of the voxels within ``near`` voxel sizes of it, and in
+    ``centers``: [M,3] the volume's voxel centres (metres), as the caller has them. A
+    blob is in the components of the voxels within ``near`` voxel sizes of it, and in
     that of its nearest voxel when that is within ``reach`` metres (a face above a head
     that one view carved away). The paper's term sums inverse distances to the other
     people's blobs; a person whose blobs are few (one face, the rest unseen) then loses
@@ -144,7 +146,7 @@ def sole_owner_term(volume: VoxelVolume, blobs: BlobDetections, persons: Sequenc
         return None
     comp = volume_components(volume, 26)
     pos = np.array([b.position for b in obs], dtype=np.float64)  # [S,3]
-    d = cdist(pos, volume.centers)  # [S,M] metres: a few blobs
+    d = cdist(pos, centers)  # [S,M] metres: a few blobs
     vs = float(volume.voxel_size)
     col = {p: j for j, p in enumerate(persons)}
     owners: dict[int, set[int]] = {}

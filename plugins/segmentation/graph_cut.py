@@ -128,9 +128,9 @@ class GraphCut(PottsStage):
             return x
         volume, persons, pos, member, cols = x.volume, x.persons, x.pos, x.member, x.cols
         if self.kernels == "numba":
-            from plugins.segmentation.kernels import voxel_centers
+            from plugins.pose.kernels import voxel_centers
 
-            centers = voxel_centers(volume.origin, volume.indices, float(volume.voxel_size))
+            centers = voxel_centers(volume.indices, volume.origin, float(volume.voxel_size))
         else:
             centers = volume.centers
         unary = inverse_distance_term(centers, pos, member, self.eps, self.kernels)
@@ -139,7 +139,7 @@ class GraphCut(PottsStage):
             if extra is not None:
                 unary = unary + self.temporal_weight * extra
         if self.sole_owner:
-            hard = sole_owner_term(volume, result.blobs, persons)
+            hard = sole_owner_term(volume, centers, result.blobs, persons)
             if hard is not None:
                 unary = unary + hard
         t1 = time.perf_counter()

@@ -111,13 +111,3 @@ def potts_energy(pairs_u: np.ndarray, pairs_v: np.ndarray, pairs_w: np.ndarray,
             cut[n] = pairs_w[e]
             n += 1
     return k * pairwise_sum(data) + pairwise_sum(cut[:n])
-
-
-@numba.njit(cache=True, nogil=True)
-def voxel_centers(origin: np.ndarray, indices: np.ndarray, voxel_size: float) -> np.ndarray:
-    """``VoxelVolume.centers``: origin + (indices + 0.5) * voxel_size, [M,3] metres."""
-    out = np.empty((indices.shape[0], 3))
-    for i in range(indices.shape[0]):
-        for a in range(3):
-            out[i, a] = origin[a] + (indices[i, a] + 0.5) * voxel_size
-    return out
