@@ -227,6 +227,24 @@ def test_min_views_auto_fuses_a_face_two_of_four_cameras_see():
 # ----------------------------------------------------------------------------- 2D detection
 
 
+def test_min_view_share_raises_the_views_on_big_rigs():
+    """``min_view_share`` 0.3: 3 views up to 11 cameras, 4 at 12-14, 5 at 15-16; with
+    ``auto`` 2 at 4 cameras; a share outside [0, 1] is refused in one line."""
+    from framework.errors import ConfigError
+    from plugins.blobs.triangulation import required_views
+
+    share = FusionConfig(min_view_share=0.3)
+    got = {n: required_views(share, n) for n in (4, 8, 11, 12, 14, 15, 16)}
+    assert got == {4: 3, 8: 3, 11: 3, 12: 4, 14: 4, 15: 5, 16: 5}
+    assert required_views(FusionConfig(min_views="auto", min_view_share=0.3), 4) == 2
+    assert required_views(FusionConfig(), 16) == 3
+    fuser = MultiViewFuser(share)
+    fuser.prepare(ring_cameras(n=12))
+    assert fuser.min_views == 4
+    with pytest.raises(ConfigError, match="min_view_share"):
+        FusionConfig(min_view_share=1.5)
+
+
 def test_detection_finds_skin_and_shoe_discs():
     rig = ring_cameras(n=4, size=(160, 120), focal=150.0)
     spheres = [(np.array([0.0, 0.0, 1.2]), 0.12, SKIN), (np.array([0.3, -0.3, 0.7]), 0.1, SHOE),
@@ -630,6 +648,78 @@ def test_tracker_reacquires_far_hand_inside_own_component():
     assert hand.observed and hand.persons == {1}
     np.testing.assert_allclose(hand.position, knee)
     assert all(b.observed for b in out)
+
+
+def _head_on(face_seen: bool, twice: bool):
+    """Person 1 strides at 0.2 m per frame up to person 2, who stands; on the last frame
+    he has nearly stopped, arms joined (one voxel component), faces 0.21 m apart. With
+    ``twice`` person 2's face comes out as two triangulations 8.5 cm apart (half-hidden
+    behind person 1's head, merged with his face in some views); person 1's face is
+    seen only with ``face_seen``. Returns (the last frame's output blobs, truth)."""
+    from dataclasses import replace
+
+    from plugins.blobs.identity import IdentityTracker
+    from plugins.reconstruction.components import volume_components
+
+    tracker = IdentityTracker(2)
+    for x in (-1.05, -0.85, -0.65, -0.45):
+        vol, blobs, _ = walker_scene(x, 0.05, 0.15)
+        tracker.update(blobs, vol)
+    vol, blobs, truth = walker_scene(-0.40, 0.05, 0.015)
+    assert volume_components(vol, 26).count == 1
+    f1, f2 = truth[(1, "face")], truth[(2, "face")]
+    frame = [b for b in blobs if (face_seen or not np.allclose(b.position, f1))
+             and not (twice and np.allclose(b.position, f2))]
+    if twice:
+        two = next(b for b in blobs if np.allclose(b.position, f2))
+        frame += [replace(two, position=f2 + [0.0, 0.04, 0.0]),
+                  replace(two, position=f2 + [0.0, -0.045, 0.0])]
+    return tracker.update(frame, vol), truth
+
+
+def test_tracker_faces_in_a_head_on_meeting():
+    """Extrapolated at his walking speed, person 1's face would land on person 2's (seen
+    twice there) and take one triangulation of it, person 2's track the other: each
+    face goes to its own person (the prediction is held, and two faces within a head
+    are one)."""
+    out, truth = _head_on(face_seen=True, twice=True)
+    faces = {next(iter(b.persons)): b.position for b in out
+             if b.part == "face" and b.observed and not b.merged}
+    np.testing.assert_allclose(faces[1], truth[(1, "face")])
+    assert np.linalg.norm(faces[2] - truth[(2, "face")]) < 0.05
+    assert sum(b.part == "face" and b.observed for b in out) == 2
+
+
+def test_held_predictions_stop_at_the_other_head():
+    """The constant-velocity guess of a face that would come within 0.15 m of another
+    person's face is its last position; the other person's, the hands' and feet that
+    stay clear keep theirs."""
+    from plugins.blobs.identity import IdentityTracker
+
+    tracker = IdentityTracker(2)
+    for x in (-1.05, -0.85, -0.65, -0.45):
+        vol, blobs, _ = walker_scene(x, 0.05, 0.15)
+        tracker.update(blobs, vol)
+    keys = sorted(tracker.tracks)
+    T = np.array([tracker.tracks[k].predict() for k in keys])
+    held = tracker._held_predictions(keys, T)
+    face1 = keys.index((1, "face"))
+    assert np.linalg.norm(T[face1] - tracker.tracks[(2, "face")].position) < 0.15
+    np.testing.assert_allclose(held[face1], tracker.tracks[(1, "face")].position)
+    rest = [i for i in range(len(keys)) if i != face1]
+    np.testing.assert_array_equal(held[rest], T[rest])
+
+
+def test_tracker_two_faces_within_a_head_are_one():
+    """With person 1's face hidden, his track would take one of the two triangulations
+    of person 2's face: two people's faces 8.5 cm apart are one face, so it goes to the
+    person whose face was there, and person 1's face coasts."""
+    out, truth = _head_on(face_seen=False, twice=True)
+    mine = [b for b in out if b.part == "face" and 1 in b.persons]
+    assert len(mine) == 1 and not mine[0].observed
+    theirs = [b for b in out if b.part == "face" and b.observed]
+    assert len(theirs) == 1 and theirs[0].persons == {2}
+    assert np.linalg.norm(theirs[0].position - truth[(2, "face")]) < 0.05
 
 
 # ----------------------------------------------------------------- fast paths = reference

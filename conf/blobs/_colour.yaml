@@ -10,6 +10,7 @@ fusion:                    # multi-view triangulation (plugins/blobs/triangulati
   max_reproj_px: 6.0       # pixels: reprojection error of a supporting view
   min_views: 3             # views a 3D blob needs; auto = 2 on rigs of <= 4 cameras (a face faces 2 of 4: the studio's 4-ring 124 -> 45 mm), else 3
   hull_margin: 1           # voxels around the visual hull
+  min_view_share: 0.3      # and at least this share of the cameras (half up): 4 views at 12-14 cameras, 5 at 15-16, 3 below 12
 identity:                  # part and person ids over time (plugins/blobs/identity.py), metres unless noted
   max_jump: 0.35
   merge_gate: 0.2

@@ -118,6 +118,11 @@ REACQUIRE_SCALE = 2.0  # gate of a left-over track for free blobs, in units of i
 # closest centres of two distinct blobs, in units of resolve_dist: clasped hands touch
 # palm to palm (~4 cm), two shoes side by side are a shoe width apart (~9 cm)
 KIND_SCALE = {"skin": 1.0, "shoe": 2.0}
+FACE_SEPARATION = 0.15
+"""Metres: two people's faces are never this close. Two face blobs of different people
+this close are one face (``_one_face_per_head``); a face track whose prediction comes
+this close to another person's face, and closer than its own last position was, is not
+extrapolated (``_held_predictions``)."""
 MIN_PERSON_SHARE = 0.2  # a person's component has >= this share of the largest one's voxels
 # source groups (``SourceGroups``): a blob joins the seed whose 2D detections it shares in
 # at least GROUP_MIN_SHARED views and in GROUP_RATIO times as many as any other seed's (a
@@ -552,6 +557,7 @@ class IdentityTracker:
             B = np.array([blobs[i].position for i in bi]).reshape(-1, 3)
             Bc = np.array([blobs[i].color for i in bi]).reshape(-1, 3)
             T = np.array([self.tracks[k].predict() for k in keys]).reshape(-1, 3)
+            T = self._held_predictions(keys, T)
             Tc = np.array([self.tracks[k].color for k in keys]).reshape(-1, 3)
             gate = np.array([self._gate(self.tracks[k]) for k in keys]).reshape(-1, 1)
             bwho = who[bi] if len(bi) else np.zeros(0, dtype=np.int64)
@@ -568,6 +574,8 @@ class IdentityTracker:
                         taken.setdefault(c, []).append(keys[r])
                         free_t.discard(r)
                         free_b.discard(c)
+            if kind == "skin":
+                self._one_face_per_head(keys, B, taken, free_t)
             # merges: an unmatched track right next to a blob another person holds (only
             # where the people touch: the blob's component is nobody's alone)
             for r in sorted(free_t):
@@ -629,6 +637,59 @@ class IdentityTracker:
             for c, ks in taken.items():
                 owners[bi[c]] = ks
         return owners
+
+    def _held_predictions(self, keys: list[tuple[int, str]], T: np.ndarray) -> np.ndarray:
+        """The predictions T [T,3] (m) of the tracks ``keys``, with a face's held at its
+        last position where extrapolating would carry it to within ``FACE_SEPARATION``
+        of another person's face, nearer than its last position was: two people who
+        walk up to each other stop where they meet, and the constant-velocity guess
+        would then lie on the other's face and hand it to the wrong person (the
+        studio's shoulder touch at 12 cameras: a head-on approach, each face
+        half-hidden by the other head). Feet are not held: on the 6-camera shoulder
+        touch that moved its toe-to-toe shoes from one wrong person to the other."""
+        faces = [(r, k) for r, k in enumerate(keys) if k[1] == "face"]
+        if len(faces) < 2:
+            return T
+        out = T
+        for r, k in faces:
+            last = self.tracks[k].position
+            for _, k2 in faces:
+                if k2[0] == k[0]:
+                    continue
+                other = self.tracks[k2].position
+                ahead = float(np.linalg.norm(T[r] - other))
+                if ahead < FACE_SEPARATION and ahead < float(np.linalg.norm(last - other)):
+                    out = out.copy() if out is T else out
+                    out[r] = last
+                    break
+        return out
+
+    def _one_face_per_head(self, keys: list[tuple[int, str]], B: np.ndarray,
+                           taken: dict[int, list[tuple[int, str]]], free_t: set[int]) -> None:
+        """Two people's faces matched to blobs B [B,3] closer than ``FACE_SEPARATION`` are
+        two triangulations of one face (a face half-hidden by the other head, seen whole
+        in some views and merged with the other face in others): the track whose last
+        position is farther from its blob loses it (back to ``free_t``, so it may take
+        another blob; the blob is dropped as a duplicate). ``taken`` {blob: [keys]} is
+        changed in place."""
+        row = {k: r for r, k in enumerate(keys)}
+        while True:
+            faces = [(c, ks[0]) for c, ks in taken.items()
+                     if len(ks) == 1 and ks[0][1] == "face"]
+            worst = None
+            for (c1, k1), (c2, k2) in itertools.combinations(faces, 2):
+                if k1[0] == k2[0] or np.linalg.norm(B[c1] - B[c2]) >= FACE_SEPARATION:
+                    continue
+                d1 = float(np.linalg.norm(B[c1] - self.tracks[k1].position))
+                d2 = float(np.linalg.norm(B[c2] - self.tracks[k2].position))
+                lose = (c1, k1, d1) if d1 > d2 else (c2, k2, d2)
+                if worst is None or lose[2] > worst[2]:
+                    worst = lose
+            if worst is None:
+                return
+            c, k, _ = worst
+            del taken[c]
+            free_t.add(row[k])
 
     def _tables(self, T: np.ndarray, Tc: np.ndarray, B: np.ndarray, Bc: np.ndarray,
                 pa: list[np.ndarray | None], gate: np.ndarray, tp: np.ndarray,

@@ -50,8 +50,11 @@ class FusionConfig:
     Attributes:
         max_ray_dist: max distance between two back-projected rays of a match, metres.
         max_reproj_px: max reprojection error of a view that supports a 3D blob, pixels.
-        min_views: views a 3D blob needs (>= 2), or "auto": ``AUTO_MIN_VIEWS`` by the
+        min_views: views a 3D blob needs (>= 2), or "auto": ``auto_min_views`` by the
             rig's camera count.
+        min_view_share: a 3D blob also needs this share of the rig's cameras (rounded;
+            0 = off): on big rigs three views agree by chance more often (the studio's
+            shoulder touch at 12 cameras, seed 0: 35.8 mm with 3 views, 27.6 with 4).
         hull_margin: a 3D blob must lie within this many voxels of an occupied voxel.
     """
 
@@ -59,6 +62,7 @@ class FusionConfig:
     max_reproj_px: float = 6.0
     min_views: int | Literal["auto"] = 3
     hull_margin: int = 1
+    min_view_share: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_ray_dist <= 0 or self.max_reproj_px <= 0:
@@ -67,6 +71,9 @@ class FusionConfig:
                 self.min_views, int) or self.min_views < 2):
             raise ConfigError(f"blobs.fusion.min_views must be an integer >= 2 (two views "
                               f"to triangulate) or auto, got {self.min_views!r}")
+        if not 0.0 <= self.min_view_share <= 1.0:
+            raise ConfigError(f"blobs.fusion.min_view_share must be in [0, 1], got "
+                              f"{self.min_view_share!r}")
         if self.hull_margin < 0:
             raise ConfigError(f"blobs.fusion.hull_margin must be >= 0 voxels, got "
                               f"{self.hull_margin}")
@@ -83,6 +90,13 @@ def auto_min_views(num_cameras: int) -> int:
     recording, whose silhouettes hold clutter, two-view blobs pull the skeleton off the
     body (points inside the silhouettes 0.70-0.80 per view against 0.87-0.93)."""
     return 2 if num_cameras <= 4 else 3
+
+
+def required_views(config: FusionConfig, num_cameras: int) -> int:
+    """Views a 3D blob needs on a rig of ``num_cameras``: ``min_views`` (or its auto
+    value), and at least ``min_view_share`` of the cameras (half up)."""
+    base = auto_min_views(num_cameras) if config.min_views == "auto" else int(config.min_views)
+    return max(base, int(math.floor(config.min_view_share * num_cameras + 0.5)))
 
 
 @dataclass(frozen=True)
@@ -398,10 +412,9 @@ class MultiViewFuser:
 
     def prepare(self, rig: CameraRig) -> None:
         """Per-camera tables of the rig whose views ``Observations2D.view`` indexes; the
-        rig's ``min_views`` when it is auto."""
+        views a blob needs on it (``required_views``)."""
         self.rig = rig
-        if self.config.min_views == "auto":
-            self.min_views = auto_min_views(len(rig))
+        self.min_views = required_views(self.config, len(rig))
         self.R = np.stack([c.R for c in rig])  # [N,3,3]
         self.t = np.stack([c.t for c in rig])  # [N,3]
         self.Rt = np.concatenate([self.R, self.t[:, :, None]], axis=2)  # [N,3,4]
