@@ -24,7 +24,11 @@ frame:
    (+-0.2 m, the shoulders) and feet (+-0.1 m): when two clasped hands part, each goes to
    the body side it hangs from. The gate is adaptive: ``min(max_jump, min_jump +
    speed_gate * speed)`` around the prediction (a part at rest cannot take a ghost 0.15 m
-   away, a moving one is followed).
+   away, a moving one is followed). Faces are never within ``FACE_SEPARATION`` of each
+   other: a face whose prediction would run to within it of another person's face is
+   predicted at its last position (people who walk up to each other stop where they
+   meet), and two people's faces matched closer than that are one face, kept by the
+   person whose face was nearer to it.
 1b. *2D groups as identity* (a blob source that groups its points by person, e.g. a
    keypoint detector's people: ``SourceGroups``): where the components leave a blob's
    person unknown, a blob that shares most of its 2D detections with a seed (a face)
