@@ -17,6 +17,36 @@ def test_swapped_feet_are_relabelled():
     assert np.allclose(out["left_foot"], ENDS[4] + 0.01)
 
 
+# predicted hips (right, left) of a person facing +x: right is -y
+HIPS = np.array([[0.0, -0.1, 0.9], [0.0, 0.1, 0.9]])
+
+
+def test_feet_on_their_hips_sides_keep_labels_against_crossed_legs():
+    """A prediction with crossed legs (its right ankle on the left) would swap foot blobs
+    that lie on their hips' sides; with the hips they keep their labels, and a pair on
+    the wrong sides is still swapped."""
+    crossed = ENDS.copy()
+    crossed[[3, 4]] = ENDS[[4, 3]]
+    blobs = {"right_foot": ENDS[3], "left_foot": ENDS[4]}  # right foot at y = -0.09
+    assert np.allclose(resolve_sides(blobs, crossed)["right_foot"], ENDS[4])
+    kept = resolve_sides(blobs, crossed, HIPS)
+    assert np.allclose(kept["right_foot"], ENDS[3]) and np.allclose(kept["left_foot"], ENDS[4])
+    wrong = {"right_foot": ENDS[4], "left_foot": ENDS[3]}
+    fixed = resolve_sides(wrong, ENDS, HIPS)
+    assert np.allclose(fixed["right_foot"], ENDS[3]) and np.allclose(fixed["left_foot"], ENDS[4])
+
+
+def test_feet_in_a_stride_still_follow_the_prediction():
+    """Feet nearly in line along the facing (4 cm apart across the hips, less than
+    FEET_SIDE_MARGIN) go by the predicted feet, as without the hips."""
+    ends = ENDS.copy()
+    ends[3], ends[4] = [0.25, -0.02, 0.04], [-0.25, 0.02, 0.04]
+    blobs = {"right_foot": ends[4] + 0.01, "left_foot": ends[3] - 0.01}
+    out = resolve_sides(blobs, ends, HIPS)
+    assert np.allclose(out["right_foot"], ends[3] - 0.01)
+    assert np.allclose(out["left_foot"], ends[4] + 0.01)
+
+
 def test_a_lone_foot_blob_midway_between_the_feet_is_dropped():
     mid = {"right_foot": np.array([0.01, 0.005, 0.04]), "face": ENDS[0]}
     out = drop_between_feet(mid, ENDS)

@@ -322,19 +322,40 @@ def person_cues(result: FrameResult, person: int, need_field: bool, need_silhoue
     return PersonCues(person, centers, fld, sil, blobs, top)
 
 
-def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray) -> dict[str, np.ndarray]:
+FEET_SIDE_MARGIN = 0.08
+"""Metres: foot blobs this far apart along the hips' axis, right one on the right, keep
+their labels whatever the predicted feet say (``resolve_sides``)."""
+
+
+def resolve_sides(blobs: dict[str, np.ndarray], predicted: np.ndarray,
+                  hips: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Swap a right/left hand (foot) blob pair when the swapped labels fit the predicted
     limb ends [5,3] (``PARTS`` order) better: blob trackers swap sides during contact and
-    crossings, and a swapped foot pair would cross the legs."""
+    crossings, and a swapped foot pair would cross the legs. With ``hips`` [2,3] (the
+    predicted right and left hip, m), a foot pair whose right blob lies at least
+    ``FEET_SIDE_MARGIN`` on the right of the left one along the hips' axis is kept: then
+    it is the prediction's legs that are crossed (the studio's handshake at 12 cameras,
+    seed 1: a fit with crossed legs swapped its correct foot blobs in every later
+    frame)."""
     out = dict(blobs)
     for r, left in (("right_hand", "left_hand"), ("right_foot", "left_foot")):
         if r in out and left in out:
             pr, pl = predicted[PARTS.index(r)], predicted[PARTS.index(left)]
             straight = np.linalg.norm(pr - out[r]) + np.linalg.norm(pl - out[left])
             swapped = np.linalg.norm(pr - out[left]) + np.linalg.norm(pl - out[r])
-            if swapped < straight:
+            if swapped < straight and not (r == "right_foot" and hips is not None
+                                           and _on_their_sides(out[r], out[left], hips)):
                 out[r], out[left] = out[left], out[r]
     return out
+
+
+def _on_their_sides(right: np.ndarray, left: np.ndarray, hips: np.ndarray) -> bool:
+    """Whether the right foot blob [3] lies ``FEET_SIDE_MARGIN`` or more on the right of
+    the left one [3] along the horizontal axis from the left hip to the right hip
+    (``hips`` [2,3]: right, left)."""
+    axis = (hips[0] - hips[1])[:2]
+    n = float(np.linalg.norm(axis))
+    return n > 1e-9 and float((right - left)[:2] @ axis) / n >= FEET_SIDE_MARGIN
 
 
 def swapped_feet(blobs: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:

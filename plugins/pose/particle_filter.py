@@ -180,6 +180,7 @@ HAND_PARTS = ("right_hand", "left_hand")
 #: costs, 31.1 / 58.0 / 32.5 / 41.2 with them; at six ring cameras (seed 0) they cost
 #: 30.4 -> 32.3 mm on the mean of the four, so they are off from six on.
 AUTO_REACH: dict[int, float] = {5: 1.0, 6: 0.0}
+HIPS = np.array([Skeleton.joint_index("right_hip"), Skeleton.joint_index("left_hip")])
 _HEAD_TOP = Skeleton.joint_index("head_top")  # its offset: head centre to head top
 LOW_VOXELS = 120  # low voxels the leg levels must explain (a fixed stride subsample)
 LEG_LIMBS = ("right_leg", "left_leg")
@@ -680,7 +681,7 @@ class ParticleFilterPose(PersonPoseStage):
                     # a lone foot blob that two shoes side by side made
                     ends = st.sk.blob_points(base, frames)
                     cues = replace(cues, blobs=drop_between_feet(
-                        resolve_sides(cues.blobs, ends), ends))
+                        resolve_sides(cues.blobs, ends, frames[1][HIPS]), ends))
             groups = [g for level in levels for g in st.groups[level]]
             base, cost, shape = self._search(st, cues, base, groups, levels[0], init, frames)
             total += float(np.sum(cost))
