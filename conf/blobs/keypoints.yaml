@@ -15,6 +15,7 @@ fusion:                    # multi-view triangulation (plugins/blobs/triangulati
   max_reproj_px: 12.0      # pixels: reprojection error of a supporting view (6 with 3 px noise loses views: 19 mm vs 16 mm)
   min_views: 3
   hull_margin: 1           # voxels around the visual hull
+  min_view_share: 0.0      # share of the cameras a blob also needs (0 = off; the colour plugins use 0.3; not measured with keypoints)
 identity:                  # part and person ids over time (plugins/blobs/identity.py), metres unless noted
   max_jump: 0.35
   merge_gate: 0.2
