@@ -650,6 +650,18 @@ def test_tracker_reacquires_far_hand_inside_own_component():
     assert all(b.observed for b in out)
 
 
+def _approach():
+    """A two-person tracker after person 1's four strides of 0.2 m towards person 2,
+    who stands at x = 0.05 (``walker_scene``, people apart)."""
+    from plugins.blobs.identity import IdentityTracker
+
+    tracker = IdentityTracker(2)
+    for x in (-1.05, -0.85, -0.65, -0.45):
+        vol, blobs, _ = walker_scene(x, 0.05, 0.15)
+        tracker.update(blobs, vol)
+    return tracker
+
+
 def _head_on(face_seen: bool, twice: bool):
     """Person 1 strides at 0.2 m per frame up to person 2, who stands; on the last frame
     he has nearly stopped, arms joined (one voxel component), faces 0.21 m apart. With
@@ -658,13 +670,9 @@ def _head_on(face_seen: bool, twice: bool):
     seen only with ``face_seen``. Returns (the last frame's output blobs, truth)."""
     from dataclasses import replace
 
-    from plugins.blobs.identity import IdentityTracker
     from plugins.reconstruction.components import volume_components
 
-    tracker = IdentityTracker(2)
-    for x in (-1.05, -0.85, -0.65, -0.45):
-        vol, blobs, _ = walker_scene(x, 0.05, 0.15)
-        tracker.update(blobs, vol)
+    tracker = _approach()
     vol, blobs, truth = walker_scene(-0.40, 0.05, 0.015)
     assert volume_components(vol, 26).count == 1
     f1, f2 = truth[(1, "face")], truth[(2, "face")]
@@ -694,12 +702,7 @@ def test_held_predictions_stop_at_the_other_head():
     """The constant-velocity guess of a face that would come within 0.15 m of another
     person's face is its last position; the other person's, the hands' and feet that
     stay clear keep theirs."""
-    from plugins.blobs.identity import IdentityTracker
-
-    tracker = IdentityTracker(2)
-    for x in (-1.05, -0.85, -0.65, -0.45):
-        vol, blobs, _ = walker_scene(x, 0.05, 0.15)
-        tracker.update(blobs, vol)
+    tracker = _approach()
     keys = sorted(tracker.tracks)
     T = np.array([tracker.tracks[k].predict() for k in keys])
     held = tracker._held_predictions(keys, T)
