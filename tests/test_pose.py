@@ -16,6 +16,7 @@ from conftest import ROOT, ring_cameras
 
 from framework.bvh import bvh_joint_name, read_bvh
 from framework.data import BlobDetections, GroundTruth, MultiViewFrame, PersonPose
+from framework.errors import ConfigError
 from framework.registry import default_registry
 from framework.skeleton import JOINT_NAMES, N_DOF
 from framework.stages import FrameResult, SequenceInfo
@@ -495,6 +496,82 @@ def test_body_calibration_recovers_proportions():
     err1 = np.linalg.norm(sk.eval_joints(fitted) - sk_true.eval_joints(params), axis=1)
     assert err1.mean() < 0.5 * err0.mean(), (err0.mean(), err1.mean())
     assert np.all(sk.within_limits(fitted))
+
+
+def _stride_cues(sk: Skeleton, poses: list[np.ndarray], voxel: float = 0.03) -> list:
+    """The cues of one person with skeleton ``sk`` voxelised (``voxel`` metres) at each
+    pose [33]."""
+    out = []
+    for params in poses:
+        vol, seg = voxelize_skeletons([sk], [params], voxel, BOUNDS)
+        frame = MultiViewFrame(0, 0.0, np.zeros((1, 4, 4, 3), np.uint8))
+        res = FrameResult(frame=frame, volume=vol, segmentation=seg,
+                          blobs=BlobDetections([[]], skeleton_blobs([sk], [params])))
+        out.append(person_cues(res, 1, True, False))
+    return out
+
+
+def test_body_calibration_on_several_frames_beats_one():
+    """A short spine on long legs (the CMU subjects' build): standing, one frame cannot
+    tell it from textbook proportions with a low pelvis; fitted together with three
+    frames where the knees bend and the legs part, the spine, thigh and shin scales come
+    nearer the truth (at the same prior), and every fitted pose stays within limits."""
+    from plugins.pose.body_calibration import calibrate_frames, calibrate_skeleton
+
+    truth = {"spine": 0.86, "thigh": 1.07, "shin": 1.12}
+    sk_true = Skeleton(height=1.70, segment_scale=truth)
+    d = sk_true.dof_index
+    poses = []
+    for hip, knee in ((0.0, 0.0), (0.6, 0.9), (-0.3, 0.5), (0.9, 1.4)):
+        p = sk_true.rest_params((0.0, 0.0), 0.3)
+        p[d("right_hip_flexion")], p[d("right_knee_flexion")] = hip, knee
+        p[d("left_hip_flexion")], p[d("left_knee_flexion")] = -0.5 * hip, 0.3 * knee
+        p[2] = sk_true.rest_pelvis_height + 0.02
+        poses.append(p)
+    cues = _stride_cues(sk_true, poses)
+    textbook = Skeleton(height=1.70)
+    one, _ = calibrate_skeleton(textbook, poses[0], cues[0], face_target="face",
+                                prior_sigma=0.3)
+    joint, fitted = calibrate_frames(textbook, poses, cues, face_target="face",
+                                     prior_sigma=0.3)
+
+    def error(sk: Skeleton) -> np.ndarray:
+        return np.abs(np.log([sk.segment_scale[n] / truth[n] for n in truth]))
+
+    assert error(joint).sum() < 0.7 * error(one).sum(), (error(one), error(joint))
+    assert error(joint)[0] < 0.07  # the spine: 0.09 from one frame
+    assert len(fitted) == len(poses) and all(joint.within_limits(x).all() for x in fitted)
+    # one frame through the several-frame fit is the one-frame fit
+    same, _ = calibrate_frames(textbook, poses[:1], cues[:1], face_target="face",
+                               prior_sigma=0.3)
+    assert same.segment_scale == one.segment_scale
+
+
+@pytest.mark.parametrize("cls", [ParticleFilterPose, VoxelFitPose])
+def test_joint_calibration_runs_once_on_spaced_frames(cams, clip, cls):
+    """``calibrate_frames=3, calibrate_spacing=2``: the skeleton is fitted on the first
+    frame, then once more on frames 0, 2 and 4 together (at frame 4), and never again;
+    with ``calibrate_frames=1`` only the first frame's fit is made; ``auto`` is 1 below
+    six cameras and 4 from six on."""
+    changed = {}
+    for frames in (1, 3):
+        st = _stage(cls, cams, calibrate_frames=frames, calibrate_spacing=2,
+                    **({"reach": 0.0} if cls is ParticleFilterPose else {}))
+        skeletons = []
+        for r in clip:
+            st(r)
+            skeletons.append(st.person_skeletons()[1])
+        changed[frames] = [f for f in range(1, len(clip))
+                           if skeletons[f] is not skeletons[f - 1]]
+    assert changed == {1: [], 3: [4]}, changed
+    with pytest.raises(ConfigError, match="calibrate_frames"):
+        cls(calibrate_frames=0)
+    # auto: the joint fit from six cameras on (four make too fat a hull for it)
+    for n, frames in ((4, 1), (5, 1), (6, 4), (8, 4)):
+        st = cls(calibrate_frames="auto")
+        st.prepare(ring_cameras(n, radius=3.0, height=1.5, size=(64, 48), focal=60.0),
+                   _info())
+        assert st.calibrate_frames == frames, (n, st.calibrate_frames)
 
 
 def test_ik_proposals_recover_a_jumped_arm(cams):

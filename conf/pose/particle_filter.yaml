@@ -44,6 +44,15 @@ ik_fraction: 0.2          # share of a limb's particles drawn by IK onto its blo
 ik_gate: 0.0              # metres: only a hand/foot predicted this far off its blob gets IK proposals (0 = every limb, every frame)
 calibrate: true            # fit the person's segment proportions to their voxels on their first frame
 calibrate_prior: 0.1       # std of the log-scale prior of that fit (small = textbook proportions)
+calibrate_frames: auto     # then once more on this many tracked frames together (shared proportions, stature kept; 1 = first frame only); auto: 4 from 6 cameras on, else 1
+calibrate_spacing: 3       # frames apart, from the first (the joint fit at frame 9 of the person)
+calibrate_joint_prior:     # std of the log-scale prior of that joint fit, per segment (the arms' lengths trade against the shoulder width: kept near textbook)
+  spine: 0.3
+  thigh: 0.3
+  shin: 0.3
+  upper_arm: 0.1
+  forearm: 0.1
+  shoulder_width: 0.1
 kernels: numba             # numba (compiled kernels, plugins/pose/kernels.py) | numpy (the vectorised reference): the same poses
 threads: 1                 # persons searched side by side in threads (the kernels release the GIL); 1 = one after the other
 # 2D keypoint reprojection term (issue 17 item 5; plugins/pose/keypoint_term.py): where the

@@ -15,3 +15,12 @@ head_refine: true          # Hough-circle head centre from the masks around the 
 masks: amodal             # masks the head refinement and silhouette likelihood read: amodal (each person's full outline) | projection (the projection stage's)
 calibrate: true            # fit the person's segment proportions to their voxels on their first frame
 calibrate_prior: 0.1       # std of the log-scale prior of that fit (small = textbook proportions)
+calibrate_frames: auto     # then once more on this many tracked frames together (shared proportions, stature kept; 1 = first frame only); auto: 4 from 6 cameras on, else 1
+calibrate_spacing: 3       # frames apart, from the first (the joint fit at frame 9 of the person)
+calibrate_joint_prior:     # std of the log-scale prior of that joint fit, per segment (the arms' lengths trade against the shoulder width: kept near textbook)
+  spine: 0.3
+  thigh: 0.3
+  shin: 0.3
+  upper_arm: 0.1
+  forearm: 0.1
+  shoulder_width: 0.1

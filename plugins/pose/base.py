@@ -6,16 +6,37 @@ either of them rather than making one import the other.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
 
 from framework.errors import ConfigError
 from framework.stages import FrameResult, PoseStage
+from plugins.pose.body_calibration import SEGMENTS
 from plugins.pose.body_model import FACE_TARGETS
 
 MASK_SOURCES = ("amodal", "projection")
+# calibrate_joint_prior's default: the trunk and legs free to move (several frames show
+# where the hips are), the arms near textbook (their lengths trade against the shoulder
+# width: on the scripted studio they drift 5-7 % apart with a wide prior)
+AUTO_JOINT_FRAMES, AUTO_JOINT_CAMERAS = 4, 6  # calibrate_frames: auto
+JOINT_PRIOR = {"spine": 0.3, "thigh": 0.3, "shin": 0.3, "upper_arm": 0.1, "forearm": 0.1,
+               "shoulder_width": 0.1}
+
+
+def _joint_prior(value: Any) -> float | dict[str, float]:
+    """``calibrate_joint_prior`` checked: a std > 0, or one per calibrated segment."""
+    if isinstance(value, Mapping):
+        if set(value) != set(SEGMENTS):
+            raise ConfigError(f"pose.calibrate_joint_prior needs one std for each of "
+                              f"{', '.join(SEGMENTS)}; got {', '.join(map(str, value))}")
+        out = {str(k): float(v) for k, v in value.items()}
+    else:
+        out = float(value)
+    if min(out.values() if isinstance(out, dict) else [out]) <= 0:
+        raise ConfigError(f"pose.calibrate_joint_prior must be > 0, got {value}")
+    return out
 
 
 class PersonPoseStage(PoseStage):
@@ -30,6 +51,18 @@ class PersonPoseStage(PoseStage):
         calibrate: fit the person's segment proportions to their voxels on their first
             frame (``plugins.pose.body_calibration``); False = textbook proportions.
         calibrate_prior: std of the log-scale prior of that fit (small = stay textbook).
+        calibrate_frames: frames of the person in a second, joint fit of their
+            proportions (``calibrate_frames`` of ``plugins.pose.body_calibration``: shared
+            proportions, one pose per frame), made once that many frames are tracked,
+            ``calibrate_spacing`` frames apart from the first; 1 = the first frame's fit
+            only. ``auto``: ``AUTO_JOINT_FRAMES`` from ``AUTO_JOINT_CAMERAS`` cameras on,
+            else 1 (a hull carved by four or five cameras is too fat to tell the
+            proportions: the joint fit cost the 4-camera kick 40 -> 55 mm).
+        calibrate_spacing: frames between two of those frames.
+        calibrate_joint_prior: std of the log-scale prior of the joint fit (several
+            frames say more than one, so it may be wider than ``calibrate_prior``): one
+            number, or one per segment of ``plugins.pose.body_calibration.SEGMENTS``
+            (None: ``JOINT_PRIOR``).
         masks: the per-person masks the head refinement and the silhouette likelihood
             read: "amodal" (each person's whole projection, built here by the registry's
             ``amodal`` projection plugin, whatever the projection stage makes: these
@@ -48,6 +81,8 @@ class PersonPoseStage(PoseStage):
     def __init__(self, *, heights: Sequence[float | None] | None = None, field_margin: int = 3,
                  face_target: Literal["face", "head"] = "head", head_refine: bool = True,
                  calibrate: bool = True, calibrate_prior: float = 0.1,
+                 calibrate_frames: int | Literal["auto"] = "auto", calibrate_spacing: int = 3,
+                 calibrate_joint_prior: float | Mapping[str, float] | None = None,
                  masks: Literal["amodal", "projection"] = "amodal", seed: int = 0,
                  registry: Any = None) -> None:
         super().__init__()
@@ -68,7 +103,23 @@ class PersonPoseStage(PoseStage):
         self.calibrate_prior = float(calibrate_prior)
         if self.calibrate_prior <= 0:
             raise ConfigError(f"pose.calibrate_prior must be > 0, got {calibrate_prior}")
+        auto = calibrate_frames == "auto"
+        if (not auto and int(calibrate_frames) < 1) or int(calibrate_spacing) < 1:
+            raise ConfigError(f"pose.calibrate_frames (auto or >= 1) and "
+                              f"pose.calibrate_spacing (>= 1) are {calibrate_frames} and "
+                              f"{calibrate_spacing}")
+        self.calibrate_frames_setting = calibrate_frames
+        self.calibrate_frames = AUTO_JOINT_FRAMES if auto else int(calibrate_frames)
+        self.calibrate_joint_prior = _joint_prior(
+            JOINT_PRIOR if calibrate_joint_prior is None else calibrate_joint_prior)
+        self.calibrate_spacing = int(calibrate_spacing)
         self.seed = int(seed)
+
+    def prepare(self, rig, info) -> None:
+        super().prepare(rig, info)
+        if self.calibrate_frames_setting == "auto":
+            self.calibrate_frames = AUTO_JOINT_FRAMES if len(rig) >= AUTO_JOINT_CAMERAS \
+                else 1
 
     def set_requires(self, reads_masks: bool) -> None:
         """Declare what the plugin reads (``reads_masks``: a cue of its config reads

@@ -33,11 +33,19 @@ cameras, a background leaking into the silhouettes) would otherwise stretch the 
 and legs toward their bounds, a skeleton taller than the person, whose legs must then
 fold to stand in the hull.
 
+:func:`calibrate_frames` fits the same residuals on several frames of the person at
+once: the log-scales shared, one pose per frame. A standing frame cannot tell a short
+spine on long legs from textbook proportions with the pelvis a few centimetres low (the
+CMU subjects: the pelvis 5 cm low on every frame with one-frame proportions); frames where
+the knees bend and the legs part can.
+
 The Jacobian is a forward difference: the pose columns as one batch of poses through one
 skeleton, the scale columns one rebuilt skeleton each. About 0.2-0.5 s per person, once.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -59,7 +67,7 @@ class _Problem:
     """Residuals of one person's calibration frame (module docstring)."""
 
     def __init__(self, sk: Skeleton, cues: PersonCues, face_target: str, n_per_bone: int,
-                 blob_sigma: float, prior_sigma: float, params: np.ndarray | None = None,
+                 blob_sigma: float, params: np.ndarray | None = None,
                  gate: float = np.inf, stature: float | None = None) -> None:
         self.height, self.base_scale = sk.height, dict(sk.segment_scale)
         self.stature = None if stature is None else float(stature)
@@ -69,7 +77,7 @@ class _Problem:
         self.voxels = cues.centers[::stride]
         self.t = (np.arange(n_per_bone) + 0.5) / n_per_bone
         self.w_fill = 0.0
-        self.blob_sigma, self.prior_sigma = float(blob_sigma), float(prior_sigma)
+        self.blob_sigma = float(blob_sigma)
         self.targets = [(PARTS.index(p), cues.blobs[p]) for p in LIMB_PARTS if p in cues.blobs]
         self.head = cues.blobs.get("head")
         self.face = None
@@ -163,41 +171,88 @@ def calibrate_skeleton(sk: Skeleton, params: np.ndarray, cues: PersonCues,
     Returns:
         (the calibrated skeleton, the pose [33] fitted with it).
     """
-    if cues.field is None or cues.empty:
-        return sk, np.asarray(params, dtype=float).copy()
-    prob = _Problem(sk, cues, face_target, n_per_bone, blob_sigma, prior_sigma, params, gate,
-                    stature)
+    sk, poses = calibrate_frames(sk, [params], [cues], face_target, n_per_bone, blob_sigma,
+                                 prior_sigma, max_scale, max_nfev, gate, stature)
+    return sk, poses[0]
+
+
+def calibrate_frames(sk: Skeleton, params: Sequence[np.ndarray], cues: Sequence[PersonCues],
+                     face_target: str = "head", n_per_bone: int = 4,
+                     blob_sigma: float = 0.05,
+                     prior_sigma: float | Mapping[str, float] = 0.1,
+                     max_scale: float = 1.3, max_nfev: int = 40, gate: float = 0.3,
+                     stature: float | None = None) -> tuple[Skeleton, list[np.ndarray]]:
+    """Fit the proportions ``SEGMENTS`` of ``sk`` and F poses together on F frames of one
+    person (``calibrate_skeleton``'s arguments, one pose [33] and one cues per frame):
+    the proportions are shared, each frame keeps its own pose. One frame cannot tell a
+    long spine on short legs from the reverse when the legs stand together; frames
+    where the knees bend and the legs part can. Frames without a field are left out.
+    ``prior_sigma`` may be one std for all segments or one per ``SEGMENTS`` name.
+
+    Returns:
+        (the calibrated skeleton, the F poses [33] fitted with it; a frame left out keeps
+        its starting pose).
+    """
+    poses = [np.asarray(x, dtype=float).copy() for x in params]
+    used = [f for f, c in enumerate(cues) if c.field is not None and not c.empty]
+    if not used:
+        return sk, poses
+    # the stature residual once (it does not depend on the poses)
+    probs = [_Problem(sk, cues[f], face_target, n_per_bone, blob_sigma, poses[f], gate,
+                      stature if k == 0 else None) for k, f in enumerate(used)]
+    if isinstance(prior_sigma, Mapping):
+        sigma = np.array([float(prior_sigma[name]) for name in SEGMENTS])
+    else:
+        sigma = np.full(len(SEGMENTS), float(prior_sigma))
     n_inside = len(sk.radii) * n_per_bone
-    prob.w_fill = float(np.sqrt(n_inside / max(len(prob.voxels), 1)))
+    for prob in probs:
+        prob.w_fill = float(np.sqrt(n_inside / max(len(prob.voxels), 1)))
+    F, S = len(used), len(SEGMENTS)
     logs0 = np.log([float(sk.segment_scale.get(s, 1.0)) for s in SEGMENTS])
-    lo = np.concatenate([sk.lower, np.full(len(SEGMENTS), -np.log(max_scale))])
-    hi = np.concatenate([sk.upper, np.full(len(SEGMENTS), np.log(max_scale))])
+    lo = np.concatenate([np.tile(sk.lower, F), np.full(S, -np.log(max_scale))])
+    hi = np.concatenate([np.tile(sk.upper, F), np.full(S, np.log(max_scale))])
     # strictly inside the bounds (trf freezes a variable that starts on its bound)
     margin = np.minimum(0.02, 0.25 * (hi - lo))
-    z0 = np.clip(np.concatenate([params, logs0]), lo + margin, hi - margin)
+    z0 = np.clip(np.concatenate([poses[f] for f in used] + [logs0]), lo + margin, hi - margin)
     eps = 1e-3
+    pose_cols = [slice(f * N_DOF, (f + 1) * N_DOF) for f in range(F)]
+    logs_at = slice(F * N_DOF, None)
+
+    def residuals(sk_: Skeleton, z: np.ndarray) -> list[np.ndarray]:
+        return [prob.shape(sk_, z[None, cols])[0]
+                for prob, cols in zip(probs, pose_cols, strict=True)]
 
     def fun(z: np.ndarray) -> np.ndarray:
-        return np.concatenate([prob.shape(prob.skeleton(z[N_DOF:]), z[None, :N_DOF])[0],
-                               z[N_DOF:] / prob.prior_sigma])
+        return np.concatenate(residuals(probs[0].skeleton(z[logs_at]), z)
+                              + [z[logs_at] / sigma])
 
     def jac(z: np.ndarray) -> np.ndarray:
         step = np.where(z + eps <= hi, eps, -eps)
-        sk0 = prob.skeleton(z[N_DOF:])
-        X = np.repeat(z[None, :N_DOF], N_DOF + 1, axis=0)
-        X[1:] += np.diag(step[:N_DOF])
-        R = prob.shape(sk0, X)  # [34, R]
-        cols = [((R[1:] - R[0]) / step[:N_DOF, None]).T]
-        for s in range(len(SEGMENTS)):
-            logs = z[N_DOF:].copy()
-            logs[s] += step[N_DOF + s]
-            r = prob.shape(prob.skeleton(logs), z[None, :N_DOF])[0]
-            cols.append(((r - R[0]) / step[N_DOF + s])[:, None])
-        J = np.concatenate(cols, axis=1)
-        prior = np.zeros((len(SEGMENTS), len(z)))
-        prior[:, N_DOF:] = np.eye(len(SEGMENTS)) / prob.prior_sigma
-        return np.concatenate([J, prior], axis=0)
+        sk0 = probs[0].skeleton(z[logs_at])
+        base, blocks = [], []
+        for prob, cols in zip(probs, pose_cols, strict=True):
+            # the pose columns: one batch of poses through one skeleton
+            X = np.repeat(z[None, cols], N_DOF + 1, axis=0)
+            X[1:] += np.diag(step[cols])
+            R = prob.shape(sk0, X)  # [34, R]
+            base.append(R[0])
+            blocks.append(((R[1:] - R[0]) / step[cols, None]).T)
+        r0 = np.concatenate(base)
+        J = np.zeros((len(r0) + S, len(z)))
+        row = 0
+        for cols, block in zip(pose_cols, blocks, strict=True):
+            J[row:row + len(block), cols] = block
+            row += len(block)
+        for s in range(S):  # the scale columns: one rebuilt skeleton each
+            logs = z[logs_at].copy()
+            logs[s] += step[F * N_DOF + s]
+            r = np.concatenate(residuals(probs[0].skeleton(logs), z))
+            J[:row, F * N_DOF + s] = (r - r0) / step[F * N_DOF + s]
+        J[row:, F * N_DOF:] = np.diag(1.0 / sigma)
+        return J
 
     sol = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", loss="soft_l1",
                         f_scale=1.0, max_nfev=max_nfev)
-    return prob.skeleton(sol.x[N_DOF:]), np.clip(sol.x[:N_DOF], sk.lower, sk.upper)
+    for f, cols in zip(used, pose_cols, strict=True):
+        poses[f] = np.clip(sol.x[cols], sk.lower, sk.upper)
+    return probs[0].skeleton(sol.x[logs_at]), poses

@@ -88,9 +88,14 @@ Person heights: ``heights`` ([P] metres, entries may be null) or, by default, es
 the person's first frame as the top of their voxels. Proportions (``calibrate``, on by
 default): after the initialisation on the person's first frame, the spine, thigh, shin,
 upper-arm, forearm and shoulder-width scales are fitted together with the pose
-(``plugins.pose.body_calibration``, keeping the person's stature), the skeleton is
-rebuilt with them and the levels run
-once more; the person keeps that skeleton for the sequence (and its BVH export).
+(``plugins.pose.body_calibration``, keeping the person's stature where ``reach`` is on),
+the skeleton is rebuilt with them and the levels run once more. With ``calibrate_frames``
+N > 1, every ``calibrate_spacing``-th tracked frame after that is kept, and at the N-th
+the proportions are fitted once more on all N together (shared proportions, one pose
+per frame, keeping the stature; ``calibrate_joint_prior``): one standing frame cannot
+tell a short spine on long legs from a low pelvis, frames with bent knees and parted
+legs can. The person keeps the last skeleton for the rest of the sequence (and its BVH
+export; the frames before keep the poses they were given).
 
 Limb proposals (``ik_fraction``, ``ik_gate``): in the first round of every frame a share of
 each limb's particles is drawn by inverse kinematics (``limb_ik``): the hand or foot on its
@@ -130,7 +135,11 @@ from plugins.pose.annealing import (
     systematic_offset,
 )
 from plugins.pose.base import PersonPoseStage
-from plugins.pose.body_calibration import calibrate_skeleton, standing_height
+from plugins.pose.body_calibration import (
+    calibrate_frames,
+    calibrate_skeleton,
+    standing_height,
+)
 from plugins.pose.body_model import (
     HEAD,
     LIMB_CAPSULES,
@@ -210,6 +219,9 @@ class _PersonState:
     params: np.ndarray | None = None
     centroid: np.ndarray | None = None  # last frame's trunk voxel centroid [2]
     calibrated: bool = False  # proportions fitted (body_calibration)
+    joint_done: bool = False  # the several-frame fit made (calibrate_frames)
+    samples: list = field(default_factory=list)  # (cues, params) kept for that fit
+    since: int = 0  # tracked frames since the first calibration
     history: list[np.ndarray] = field(default_factory=list)
     tables: dict[tuple[str, ...], compiled.LevelTables] = field(default_factory=dict)
     targets: tuple | None = None  # (blobs, level key, blob att indices, targets) of a level
@@ -486,7 +498,8 @@ class ParticleFilterPose(PersonPoseStage):
         timings = {k: 0.0 for k in ("cues",) + LEVELS}
         t0 = time.perf_counter()
         # calibration (on the person's first frame) needs the field
-        first = self.calibrate and (p not in self.states or not self.states[p].calibrated)
+        first = self.calibrate and (p not in self.states or not self.states[p].calibrated
+                                    or self._joint_pending(self.states[p]))
         cues = person_cues(result, p, self.terms.needs_field or first,
                            self.terms.needs_silhouette, self.field_margin, masks,
                            compiled=self.kernels == "numba")
@@ -583,6 +596,7 @@ class ParticleFilterPose(PersonPoseStage):
             lost = st.bad >= self.reinit_patience
             tracked = (est, total)
         st.centroid = centroid
+        just_calibrated = False
         if lost:
             est, total, cues = self._initialise(st, cues, initial_params(st.sk, cues,
                                                                           use_face))
@@ -603,15 +617,51 @@ class ParticleFilterPose(PersonPoseStage):
                                              self.calibrate_prior,
                                              stature=standing_height(st.sk)
                                              if self.reach else None)
-                st.sk, st.calibrated = sk, True
-                st.body = BodyModel(sk, self.points_per_bone, self.face_target)
-                st.groups = self._groups(sk)
-                st.tables, st.kin = {}, None
-                est, total, _ = self._levels(st, cues, est, False)
+                st.calibrated = True
+                est, total = self._new_skeleton(st, sk, cues, est)
+                st.samples = [(cues, est)] if self._joint_pending(st) else []
+                st.since = 0
+                just_calibrated = True
+        if self._joint_pending(st) and not just_calibrated:
+            est, total = self._joint_calibration(st, cues, est, total)
         st.params = est
         st.history.append(est.copy())
         st.present.append(True)
         return PersonPose(p, est.copy(), self._eval_joints(st, est), -total)
+
+    def _new_skeleton(self, st: _PersonState, sk: Skeleton, cues: PersonCues,
+                      est: np.ndarray) -> tuple[np.ndarray, float]:
+        """Give the person skeleton ``sk`` and search this frame's levels again from
+        ``est`` [33] with it: (params [33], total cost)."""
+        st.sk = sk
+        st.body = BodyModel(sk, self.points_per_bone, self.face_target)
+        st.groups = self._groups(sk)
+        st.tables, st.kin = {}, None
+        est, total, _ = self._levels(st, cues, est, False)
+        return est, total
+
+    def _joint_pending(self, st: _PersonState) -> bool:
+        return self.calibrate and st.calibrated and not st.joint_done \
+            and self.calibrate_frames > 1
+
+    def _joint_calibration(self, st: _PersonState, cues: PersonCues, est: np.ndarray,
+                           total: float) -> tuple[np.ndarray, float]:
+        """Keep every ``calibrate_spacing``-th tracked frame after the first calibration;
+        with ``calibrate_frames`` of them, fit the proportions on all together
+        (``calibrate_frames``) and search this frame again with them."""
+        st.since += 1
+        if st.since % self.calibrate_spacing:
+            return est, total
+        st.samples.append((cues, est))
+        if len(st.samples) < self.calibrate_frames:
+            return est, total
+        frames, poses = zip(*st.samples, strict=True)
+        sk, fitted = calibrate_frames(st.sk, poses, frames, self.face_target,
+                                      self.points_per_bone, self.blob_sigma,
+                                      self.calibrate_joint_prior,
+                                      stature=standing_height(st.sk))
+        st.samples, st.joint_done = [], True
+        return self._new_skeleton(st, sk, cues, fitted[-1])
 
     def _eval_joints(self, st: _PersonState, params: np.ndarray) -> np.ndarray:
         """``st.sk.eval_joints(params)`` [15,3] of one pose [33], metres (compiled with
