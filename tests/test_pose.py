@@ -552,7 +552,7 @@ def test_joint_calibration_runs_once_on_spaced_frames(cams, clip, cls):
     """``calibrate_frames=3, calibrate_spacing=2``: the skeleton is fitted on the first
     frame, then once more on frames 0, 2 and 4 together (at frame 4), and never again;
     with ``calibrate_frames=1`` only the first frame's fit is made; ``auto`` is 1 below
-    six cameras and 4 from six on."""
+    six cameras or for a live source, and 4 from six cameras on."""
     changed = {}
     for frames in (1, 3):
         st = _stage(cls, cams, calibrate_frames=frames, calibrate_spacing=2,
@@ -566,12 +566,14 @@ def test_joint_calibration_runs_once_on_spaced_frames(cams, clip, cls):
     assert changed == {1: [], 3: [4]}, changed
     with pytest.raises(ConfigError, match="calibrate_frames"):
         cls(calibrate_frames=0)
-    # auto: the joint fit from six cameras on (four make too fat a hull for it)
-    for n, frames in ((4, 1), (5, 1), (6, 4), (8, 4)):
+    # auto: the joint fit from six cameras on (four make too fat a hull for it), offline
+    # only (a live source, without ``info.frame``, would stall for it)
+    offline = SequenceInfo("test", 1, 10.0, BOUNDS, num_frames=1, frame=lambda i: None)
+    for n, info, frames in ((4, offline, 1), (5, offline, 1), (6, offline, 4),
+                            (8, offline, 4), (8, _info(), 1)):
         st = cls(calibrate_frames="auto")
-        st.prepare(ring_cameras(n, radius=3.0, height=1.5, size=(64, 48), focal=60.0),
-                   _info())
-        assert st.calibrate_frames == frames, (n, st.calibrate_frames)
+        st.prepare(ring_cameras(n, radius=3.0, height=1.5, size=(64, 48), focal=60.0), info)
+        assert st.calibrate_frames == frames, (n, info.frame, st.calibrate_frames)
 
 
 def test_ik_proposals_recover_a_jumped_arm(cams):

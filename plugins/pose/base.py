@@ -57,7 +57,8 @@ class PersonPoseStage(PoseStage):
             ``calibrate_spacing`` frames apart from the first; 1 = the first frame's fit
             only. ``auto``: ``AUTO_JOINT_FRAMES`` from ``AUTO_JOINT_CAMERAS`` cameras on,
             else 1 (a hull carved by four or five cameras is too fat to tell the
-            proportions: the joint fit cost the 4-camera kick 40 -> 55 mm).
+            proportions: the joint fit cost the 4-camera kick 40 -> 55 mm); 1 for a live
+            source (the fit takes 4-7 s per person, which would stall the frame loop).
         calibrate_spacing: frames between two of those frames.
         calibrate_joint_prior: std of the log-scale prior of the joint fit (several
             frames say more than one, so it may be wider than ``calibrate_prior``): one
@@ -118,8 +119,11 @@ class PersonPoseStage(PoseStage):
     def prepare(self, rig, info) -> None:
         super().prepare(rig, info)
         if self.calibrate_frames_setting == "auto":
-            self.calibrate_frames = AUTO_JOINT_FRAMES if len(rig) >= AUTO_JOINT_CAMERAS \
-                else 1
+            # a live source (no look-ahead: ``info.frame`` None) would stall for the fit's
+            # seconds and drop the frames that arrive meanwhile
+            live = getattr(info, "frame", None) is None
+            self.calibrate_frames = AUTO_JOINT_FRAMES \
+                if len(rig) >= AUTO_JOINT_CAMERAS and not live else 1
 
     def set_requires(self, reads_masks: bool) -> None:
         """Declare what the plugin reads (``reads_masks``: a cue of its config reads
