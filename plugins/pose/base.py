@@ -7,14 +7,17 @@ either of them rather than making one import the other.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 
 from framework.errors import ConfigError
 from framework.stages import FrameResult, PoseStage
-from plugins.pose.body_calibration import SEGMENTS
+from plugins.pose.body_calibration import SEGMENTS, calibrate_frames, standing_height
 from plugins.pose.body_model import FACE_TARGETS
+from plugins.pose.cues import PersonCues
+from plugins.pose.kinematics import Skeleton
 
 MASK_SOURCES = ("amodal", "projection")
 # calibrate_joint_prior's default: the trunk and legs free to move (several frames show
@@ -37,6 +40,15 @@ def _joint_prior(value: Any) -> float | dict[str, float]:
     if min(out.values() if isinstance(out, dict) else [out]) <= 0:
         raise ConfigError(f"pose.calibrate_joint_prior must be > 0, got {value}")
     return out
+
+
+@dataclass
+class JointSamples:
+    """One person's frames kept for the joint proportion fit (``calibrate_frames``), from
+    their first calibration until that fit is made."""
+
+    frames: list[tuple[PersonCues, np.ndarray]] = field(default_factory=list)  # (cues, [33])
+    since: int = 0  # fitted frames since the first calibration
 
 
 class PersonPoseStage(PoseStage):
@@ -124,6 +136,30 @@ class PersonPoseStage(PoseStage):
             live = getattr(info, "frame", None) is None
             self.calibrate_frames = AUTO_JOINT_FRAMES \
                 if len(rig) >= AUTO_JOINT_CAMERAS and not live else 1
+
+    def _joint_start(self, cues: PersonCues, params: np.ndarray) -> JointSamples | None:
+        """The joint fit's samples after a person's first calibration, its frame kept
+        (None when ``calibrate_frames`` is 1: no joint fit)."""
+        return JointSamples([(cues, params)]) if self.calibrate_frames > 1 else None
+
+    def _joint_step(self, joint: JointSamples, sk: Skeleton, cues: PersonCues,
+                    params: np.ndarray) -> tuple[Skeleton, np.ndarray] | None:
+        """Count one more fitted frame (cues, pose [33] with skeleton ``sk``); keep every
+        ``calibrate_spacing``-th; once ``calibrate_frames`` are kept, fit the proportions
+        on all together (``calibrate_frames``, the stature kept) and return (the
+        skeleton, this frame's pose [33] fitted with it); else None."""
+        joint.since += 1
+        if joint.since % self.calibrate_spacing:
+            return None
+        joint.frames.append((cues, params))
+        if len(joint.frames) < self.calibrate_frames:
+            return None
+        frames, poses = zip(*joint.frames, strict=True)
+        sk, fitted = calibrate_frames(sk, poses, frames, self.face_target,
+                                      self.points_per_bone, self.blob_sigma,
+                                      self.calibrate_joint_prior,
+                                      stature=standing_height(sk))
+        return sk, fitted[-1]
 
     def set_requires(self, reads_masks: bool) -> None:
         """Declare what the plugin reads (``reads_masks``: a cue of its config reads

@@ -40,7 +40,9 @@ CMU subjects: the pelvis 5 cm low on every frame with one-frame proportions); fr
 the knees bend and the legs part can.
 
 The Jacobian is a forward difference: the pose columns as one batch of poses through one
-skeleton, the scale columns one rebuilt skeleton each. About 0.2-0.5 s per person, once.
+skeleton, the scale columns one rebuilt skeleton each. On this project's 2-core machine
+the one-frame fit takes 0.5-1.9 s per person and the four-frame fit 3.8-6.9 s, once each
+(mostly the trust-region solver's dense SVDs and the point-to-capsule distances).
 """
 
 from __future__ import annotations

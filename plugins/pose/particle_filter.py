@@ -134,12 +134,8 @@ from plugins.pose.annealing import (
     resample,
     systematic_offset,
 )
-from plugins.pose.base import PersonPoseStage
-from plugins.pose.body_calibration import (
-    calibrate_frames,
-    calibrate_skeleton,
-    standing_height,
-)
+from plugins.pose.base import JointSamples, PersonPoseStage
+from plugins.pose.body_calibration import calibrate_skeleton, standing_height
 from plugins.pose.body_model import (
     HEAD,
     LIMB_CAPSULES,
@@ -219,9 +215,7 @@ class _PersonState:
     params: np.ndarray | None = None
     centroid: np.ndarray | None = None  # last frame's trunk voxel centroid [2]
     calibrated: bool = False  # proportions fitted (body_calibration)
-    joint_done: bool = False  # the several-frame fit made (calibrate_frames)
-    samples: list = field(default_factory=list)  # (cues, params) kept for that fit
-    since: int = 0  # tracked frames since the first calibration
+    joint: JointSamples | None = None  # frames for the joint fit, until it is made
     history: list[np.ndarray] = field(default_factory=list)
     tables: dict[tuple[str, ...], compiled.LevelTables] = field(default_factory=dict)
     targets: tuple | None = None  # (blobs, level key, blob att indices, targets) of a level
@@ -499,7 +493,7 @@ class ParticleFilterPose(PersonPoseStage):
         t0 = time.perf_counter()
         # calibration (on the person's first frame) needs the field
         first = self.calibrate and (p not in self.states or not self.states[p].calibrated
-                                    or self._joint_pending(self.states[p]))
+                                    or self.states[p].joint is not None)
         cues = person_cues(result, p, self.terms.needs_field or first,
                            self.terms.needs_silhouette, self.field_margin, masks,
                            compiled=self.kernels == "numba")
@@ -619,11 +613,13 @@ class ParticleFilterPose(PersonPoseStage):
                                              if self.reach else None)
                 st.calibrated = True
                 est, total = self._new_skeleton(st, sk, cues, est)
-                st.samples = [(cues, est)] if self._joint_pending(st) else []
-                st.since = 0
+                st.joint = self._joint_start(cues, est)
                 just_calibrated = True
-        if self._joint_pending(st) and not just_calibrated:
-            est, total = self._joint_calibration(st, cues, est, total)
+        if st.joint is not None and not just_calibrated:
+            fit = self._joint_step(st.joint, st.sk, cues, est)
+            if fit is not None:  # the proportions from several frames: search again
+                st.joint = None
+                est, total = self._new_skeleton(st, fit[0], cues, fit[1])
         st.params = est
         st.history.append(est.copy())
         st.present.append(True)
@@ -639,29 +635,6 @@ class ParticleFilterPose(PersonPoseStage):
         st.tables, st.kin = {}, None
         est, total, _ = self._levels(st, cues, est, False)
         return est, total
-
-    def _joint_pending(self, st: _PersonState) -> bool:
-        return self.calibrate and st.calibrated and not st.joint_done \
-            and self.calibrate_frames > 1
-
-    def _joint_calibration(self, st: _PersonState, cues: PersonCues, est: np.ndarray,
-                           total: float) -> tuple[np.ndarray, float]:
-        """Keep every ``calibrate_spacing``-th tracked frame after the first calibration;
-        with ``calibrate_frames`` of them, fit the proportions on all together
-        (``calibrate_frames``) and search this frame again with them."""
-        st.since += 1
-        if st.since % self.calibrate_spacing:
-            return est, total
-        st.samples.append((cues, est))
-        if len(st.samples) < self.calibrate_frames:
-            return est, total
-        frames, poses = zip(*st.samples, strict=True)
-        sk, fitted = calibrate_frames(st.sk, poses, frames, self.face_target,
-                                      self.points_per_bone, self.blob_sigma,
-                                      self.calibrate_joint_prior,
-                                      stature=standing_height(st.sk))
-        st.samples, st.joint_done = [], True
-        return self._new_skeleton(st, sk, cues, fitted[-1])
 
     def _eval_joints(self, st: _PersonState, params: np.ndarray) -> np.ndarray:
         """``st.sk.eval_joints(params)`` [15,3] of one pose [33], metres (compiled with

@@ -36,12 +36,8 @@ from framework.errors import ConfigError
 from framework.registry import hookimpl
 from framework.skeleton import DOF_GROUPS, N_DOF
 from framework.stages import FrameResult
-from plugins.pose.base import PersonPoseStage
-from plugins.pose.body_calibration import (
-    calibrate_frames,
-    calibrate_skeleton,
-    standing_height,
-)
+from plugins.pose.base import JointSamples, PersonPoseStage
+from plugins.pose.body_calibration import calibrate_skeleton
 from plugins.pose.body_model import (
     HEAD,
     LIMB_CAPSULES,
@@ -104,9 +100,7 @@ class VoxelFitPose(PersonPoseStage):
     def reset(self) -> None:
         self.skeletons: dict[int, Skeleton] = {}
         self.calibrated: set[int] = set()  # persons whose proportions are fitted
-        self._joint_done: set[int] = set()  # ... and fitted on several frames
-        self._samples: dict[int, list] = {}  # (cues, params) kept for that joint fit
-        self._since: dict[int, int] = {}  # fitted frames since the first calibration
+        self._joint: dict[int, JointSamples] = {}  # frames for the joint fit, until made
         self.bodies: dict[int, BodyModel] = {}
         self.params: dict[int, np.ndarray | None] = {}
         self.centroids: dict[int, np.ndarray] = {}
@@ -122,7 +116,7 @@ class VoxelFitPose(PersonPoseStage):
         for p in range(1, int(self.info.num_persons) + 1):
             t0 = time.perf_counter()
             # calibration (on the person's first frame) needs the field
-            first = self.calibrate and (p not in self.calibrated or self._joint_pending(p))
+            first = self.calibrate and (p not in self.calibrated or p in self._joint)
             cues = person_cues(result, p, self.distance == "field" or first, False,
                                self.field_margin)
             if self.head_refine and p in self.skeletons:
@@ -194,41 +188,22 @@ class VoxelFitPose(PersonPoseStage):
                 self.calibrated.add(p)
                 self.bodies[p] = BodyModel(sk, self.points_per_bone, self.face_target)
                 x, cost = self._fit(p, cues, dist_fn, vs, x, x)
-                self._samples[p], self._since[p] = [(cues, x)], 0
+                joint = self._joint_start(cues, x)
+                if joint is not None:
+                    self._joint[p] = joint
         else:
             x, cost = self._fit(p, cues, dist_fn, vs, prev, prev)
-            if self._joint_pending(p):
-                sk, x, cost = self._joint_calibration(p, cues, dist_fn, vs, x, cost)
+            fit = self._joint_step(self._joint[p], sk, cues, x) if p in self._joint else None
+            if fit is not None:  # the proportions from several frames: fit again
+                del self._joint[p]
+                sk, x = fit
+                self.skeletons[p] = sk
+                self.bodies[p] = BodyModel(sk, self.points_per_bone, self.face_target)
+                x, cost = self._fit(p, cues, dist_fn, vs, x, x)
         self.params[p] = x
         self.history[p].append(x.copy())
         self.present_history[p].append(True)
         return PersonPose(p, x.copy(), sk.eval_joints(x), -cost)
-
-    def _joint_pending(self, p: int) -> bool:
-        return self.calibrate and self.calibrate_frames > 1 and p in self.calibrated \
-            and p not in self._joint_done
-
-    def _joint_calibration(self, p: int, cues: PersonCues, dist_fn, vs: float,
-                           x: np.ndarray, cost: float) -> tuple[Skeleton, np.ndarray, float]:
-        """Keep every ``calibrate_spacing``-th fitted frame after the first calibration;
-        with ``calibrate_frames`` of them, fit the proportions on all together and fit
-        this frame again with them: (skeleton, params [33], cost)."""
-        self._since[p] += 1
-        if self._since[p] % self.calibrate_spacing == 0:
-            self._samples[p].append((cues, x))
-        if len(self._samples[p]) < self.calibrate_frames:
-            return self.skeletons[p], x, cost
-        frames, poses = zip(*self._samples[p], strict=True)
-        sk, fitted = calibrate_frames(self.skeletons[p], poses, frames, self.face_target,
-                                      self.points_per_bone, self.blob_sigma,
-                                      self.calibrate_joint_prior,
-                                      stature=standing_height(self.skeletons[p]))
-        self._samples[p] = []
-        self._joint_done.add(p)
-        self.skeletons[p] = sk
-        self.bodies[p] = BodyModel(sk, self.points_per_bone, self.face_target)
-        x, cost = self._fit(p, cues, dist_fn, vs, fitted[-1], fitted[-1])
-        return sk, x, cost
 
     def _distance_fn(self, cues: PersonCues, result: FrameResult, p: int):
         """points [...,3] -> approximate signed distance [...] to the person's voxels, m."""
