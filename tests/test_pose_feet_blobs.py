@@ -1,9 +1,10 @@
-"""The limb-end blob rules of the pose cues: side labels (resolve_sides) and a foot blob
-that two shoes side by side made (drop_between_feet)."""
+"""The limb-end blob rules of the pose cues: side labels (resolve_sides), a foot blob
+that two shoes side by side made (drop_between_feet) and foot blobs that two people's
+shoes toe to toe made (drop_contested_feet)."""
 
 import numpy as np
 
-from plugins.pose.cues import drop_between_feet, resolve_sides
+from plugins.pose.cues import drop_between_feet, drop_contested_feet, resolve_sides
 
 # predicted limb ends in PARTS order: face, right hand, left hand, right foot, left foot
 ENDS = np.array([[0.0, 0.0, 1.6], [0.0, -0.2, 0.8], [0.0, 0.2, 0.8],
@@ -64,6 +65,49 @@ def test_foot_blobs_that_can_be_one_foot_are_kept():
     together[3, 1], together[4, 1] = -0.04, 0.04
     lone = {"right_foot": np.array([0.0, 0.0, 0.04])}
     assert drop_between_feet(lone, together) == lone
+
+
+def test_foot_blobs_next_to_another_persons_feet_are_dropped():
+    """Person 1 at x = 0 and person 2 at x = 0.24 toe to toe: the blob triangulated
+    between their shoes (x = 0.12) is dropped, so is one on his own foot that close to
+    the other's; a foot in the air (a kick), a foot blob 0.4 m from the other's feet,
+    the hands and no other person keep their blobs."""
+    others = np.array([[0.24, -0.09, 0.04], [0.24, 0.09, 0.04]])
+    ghost = {"right_foot": np.array([0.12, -0.08, 0.01]), "left_foot": ENDS[4],
+             "right_hand": ENDS[1]}
+    out = drop_contested_feet(ghost, others)
+    assert set(out) == {"right_hand"}
+    assert set(ghost) == {"right_foot", "left_foot", "right_hand"}  # input unchanged
+    kick = {"right_foot": np.array([0.15, -0.08, 0.45])}
+    assert drop_contested_feet(kick, others) == kick
+    apart = {"left_foot": ENDS[4]}
+    assert drop_contested_feet(apart, others + [0.4, 0.0, 0.0]) == apart
+    assert drop_contested_feet(ghost, None) is ghost
+    assert drop_contested_feet(ghost, np.zeros((0, 3))) is ghost
+    lifted = others + [0.0, 0.0, 0.3]  # the other person's feet in the air: no contest
+    assert drop_contested_feet(ghost, lifted) is ghost
+
+
+def test_the_filter_gives_each_person_the_others_last_feet():
+    """``ParticleFilterPose._share_feet``: each tracked person gets the last feet of the
+    others (not their own), a person away from the scene gives none."""
+    from framework.data import PARTS
+    from plugins.pose.particle_filter import ParticleFilterPose
+
+    pf = ParticleFilterPose(heights=[1.7, 1.8, 1.6])
+    pf.reset()
+    feet = [PARTS.index("right_foot"), PARTS.index("left_foot")]
+    for p, x in ((1, 0.0), (2, 0.5), (3, 1.0)):
+        st = pf._state(p, None)
+        st.params = np.zeros(33)
+        st.params[0] = x
+    pf.states[3].away = True
+    pf._share_feet()
+    mine = {p: st.sk.blob_points(st.params)[feet] for p, st in pf.states.items()}
+    assert np.allclose(pf.states[1].others, mine[2])
+    assert np.allclose(pf.states[2].others, mine[1])
+    assert np.allclose(pf.states[3].others, np.concatenate([mine[1], mine[2]]))
+    assert not np.allclose(mine[1], mine[2])
 
 
 def test_first_frame_tries_both_foot_labellings_of_a_stride():

@@ -405,6 +405,47 @@ def drop_between_feet(blobs: dict[str, np.ndarray], predicted: np.ndarray
     return out
 
 
+FLOOR_FOOT = 0.15
+"""Metres: a foot blob or predicted foot this low stands on the floor
+(``drop_contested_feet``)."""
+
+CONTESTED_FEET = 0.3
+"""Metres: a foot blob on the floor this near (horizontally) another person's predicted
+foot on the floor is contested (``drop_contested_feet``)."""
+
+
+def drop_contested_feet(blobs: dict[str, np.ndarray], others: np.ndarray | None
+                        ) -> dict[str, np.ndarray]:
+    """Drop the person's foot blobs on the floor that lie within ``CONTESTED_FEET``
+    (horizontally) of another person's predicted foot on the floor (all below
+    ``FLOOR_FOOT``); the legs then follow the person's own voxels. Two people standing
+    toe to toe make one colour blob of two or four shoes in most views; it triangulates
+    between the shoes and belongs to no one (the studio's shoulder touch: foot blobs
+    105-123 mm off both people's feet, pulling their legs toward each other). A foot in
+    the air (a kick) keeps its blob.
+
+    Args:
+        blobs: {part: [3] position} of the person's observed blobs, metres.
+        others: [K,3] the other people's predicted feet (None or K = 0: nothing to do).
+    """
+    if others is None or len(others) == 0:
+        return blobs
+    others = np.asarray(others, dtype=float)
+    ground = others[others[:, 2] < FLOOR_FOOT, :2]
+    if len(ground) == 0:
+        return blobs
+    out = blobs
+    for part in ("right_foot", "left_foot"):
+        b = blobs.get(part)
+        if b is None or b[2] >= FLOOR_FOOT:
+            continue
+        if float(np.min(np.linalg.norm(ground - b[:2], axis=1))) < CONTESTED_FEET:
+            if out is blobs:
+                out = dict(blobs)
+            del out[part]
+    return out
+
+
 _CV_LOCK = threading.Lock()
 _cv_state = {"depth": 0, "threads": 1}  # open blocks, OpenCV's thread count before them
 

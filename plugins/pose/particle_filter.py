@@ -11,7 +11,9 @@ Per person and frame:
    own bones and pulled toward its hand / foot blob (a right/left blob pair is swapped
    first when the swapped labels fit the predicted limb ends better; a lone foot blob
    midway between the predicted feet is two shoes side by side and pulls neither,
-   ``cues.drop_between_feet``). The two arms (and
+   ``cues.drop_between_feet``; a foot blob on the floor within 0.3 m of another person's
+   last foot on the floor is two people's shoes toe to toe and pulls neither,
+   ``cues.drop_contested_feet``). The two arms (and
    the two legs) share one batch of forward kinematics but keep separate weights and are
    resampled independently, which is the same as filtering them one after the other.
    Given the torso the arms do not interact with the legs either, so with ``fuse_limbs``
@@ -148,6 +150,7 @@ from plugins.pose.cues import (
     PersonCues,
     add_refined_head,
     drop_between_feet,
+    drop_contested_feet,
     in_stride,
     opencv_single_thread,
     person_cues,
@@ -228,6 +231,7 @@ class _PersonState:
     away: bool = False  # absent on the last frame: re-initialise when back
     bad: int = 0  # frames in a row whose torso shape cost exceeded lost_threshold
     reinits: int = 0  # re-initialisations while tracked
+    others: np.ndarray | None = None  # [K,3] the other tracked people's last feet
 
 
 class ParticleFilterPose(PersonPoseStage):
@@ -460,6 +464,7 @@ class ParticleFilterPose(PersonPoseStage):
         else:
             masks = self.person_masks(result) if self.head_refine or sil else None
         self._reinit_frame = {}
+        self._share_feet()
         self.keypoint_term.assign(result, self.states, self.rig, persons)  # keypoint term
         self.timings["cues"] += (time.perf_counter() - t0) * 1e3
         # the head refinements' small OpenCV calls on the calling threads (no OpenCV
@@ -484,6 +489,16 @@ class ParticleFilterPose(PersonPoseStage):
         if isinstance(getattr(result, "extra", None), dict):
             result.extra[REINIT_KEY] = dict(self._reinit_frame)
         return out
+
+    def _share_feet(self) -> None:
+        """Give every tracked person the other tracked people's last feet [K,3] (read
+        before any person moves this frame, so the threads' order cannot matter)."""
+        feet = {p: st.sk.blob_points(st.params)[[PARTS.index("right_foot"),
+                                                  PARTS.index("left_foot")]]
+                for p, st in self.states.items() if st.params is not None and not st.away}
+        for p, st in self.states.items():
+            rest = [f for q, f in feet.items() if q != p]
+            st.others = np.concatenate(rest) if rest else None
 
     def _person(self, result: FrameResult, p: int,
                 masks: dict[int, np.ndarray] | AmodalWindows | None
@@ -703,8 +718,9 @@ class ParticleFilterPose(PersonPoseStage):
                     # initialising: the labels are what tells front from back), and drop
                     # a lone foot blob that two shoes side by side made
                     ends = st.sk.blob_points(base, frames)
-                    cues = replace(cues, blobs=drop_between_feet(
-                        resolve_sides(cues.blobs, ends, frames[1][HIPS]), ends))
+                    cues = replace(cues, blobs=drop_contested_feet(drop_between_feet(
+                        resolve_sides(cues.blobs, ends, frames[1][HIPS]), ends),
+                        st.others))
             groups = [g for level in levels for g in st.groups[level]]
             base, cost, shape = self._search(st, cues, base, groups, levels[0], init, frames)
             total += float(np.sum(cost))
