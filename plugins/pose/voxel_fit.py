@@ -8,7 +8,8 @@ the joint limits) minimises, from the previous frame's pose:
   inside; or, with ``distance: kdtree``, the distance to the nearest voxel centre from
   ``VoxelVolume.nearest`` minus half a voxel), ``depth = depth_fraction * capsule radius``;
 * blob terms: ``sqrt(blob_weight) * (blob point - observed blob) / blob_sigma`` for the face,
-  hands and feet of the person's observed blobs;
+  hands and feet of the person's observed blobs (a foot blob on the floor within 0.3 m of
+  another person's last foot is dropped: ``cues.drop_contested_feet``);
 * a weak prior toward the previous frame: ``sqrt(prior_weight) * (theta - theta_prev)``.
 
 The Jacobian is a forward difference evaluated as one batch of 34 poses. The loss is
@@ -46,7 +47,13 @@ from plugins.pose.body_model import (
     BodyModel,
     capsule_indices,
 )
-from plugins.pose.cues import PersonCues, add_refined_head, person_cues, resolve_sides
+from plugins.pose.cues import (
+    PersonCues,
+    add_refined_head,
+    drop_contested_feet,
+    person_cues,
+    resolve_sides,
+)
 from plugins.pose.export import write_sequence
 from plugins.pose.initialisation import estimate_height, initial_params, torso_centroid
 from plugins.pose.kinematics import Skeleton
@@ -113,6 +120,9 @@ class VoxelFitPose(PersonPoseStage):
         self.timings = {"cues": 0.0, "fit": 0.0}
         out = []
         masks = self.person_masks(result) if self.head_refine else None
+        # the tracked people's feet of the last frame, read before anyone moves
+        feet = {p: self.skeletons[p].blob_points(x)[_FEET] for p, x in self.params.items()
+                if x is not None and p not in self.away}
         for p in range(1, int(self.info.num_persons) + 1):
             t0 = time.perf_counter()
             # calibration (on the person's first frame) needs the field
@@ -121,6 +131,10 @@ class VoxelFitPose(PersonPoseStage):
                                self.field_margin)
             if self.head_refine and p in self.skeletons:
                 add_refined_head(cues, self.rig, masks, self.skeletons[p])
+            rest = [f for q, f in feet.items() if q != p]
+            if rest:  # two people's shoes toe to toe make one blob that is neither's
+                cues = replace(cues, blobs=drop_contested_feet(cues.blobs,
+                                                               np.concatenate(rest)))
             t1 = time.perf_counter()
             out.append(self._track(p, cues, result, self.present(result, p, not cues.empty)))
             self.timings["cues"] += (t1 - t0) * 1e3
@@ -300,6 +314,7 @@ class VoxelFitPose(PersonPoseStage):
         return out, float(sol.cost)
 
 
+_FEET = [PARTS.index("right_foot"), PARTS.index("left_foot")]
 _LEVELS = [(np.arange(13), capsule_indices(TORSO_CAPSULES), 0, None)] + [
     (DOF_GROUPS[limb], capsule_indices(LIMB_CAPSULES[limb]), PARTS.index(LIMB_PART[limb]), limb)
     for limb in ("right_arm", "left_arm", "right_leg", "left_leg")
