@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -34,6 +35,9 @@ from framework.geometry import CameraRig
 from framework.skeleton import CAPSULE_NAMES, SkeletonShape
 from framework.stages import FrameResult
 from plugins.projection.amodal import AmodalWindows
+
+if TYPE_CHECKING:
+    from plugins.pose.kinematics import Skeleton
 
 _HEAD_CAPSULE = CAPSULE_NAMES.index("head")
 
@@ -412,6 +416,24 @@ FLOOR_FOOT = 0.15
 CONTESTED_FEET = 0.3
 """Metres: a foot blob on the floor this near (horizontally) another person's predicted
 foot on the floor is contested (``drop_contested_feet``)."""
+
+
+_FEET = [PARTS.index("right_foot"), PARTS.index("left_foot")]
+
+
+def other_people_feet(last: Mapping[int, tuple[Skeleton, np.ndarray]],
+                      persons: Iterable[int]) -> dict[int, np.ndarray | None]:
+    """Per person of ``persons``, the feet of the other people of ``last`` ({person:
+    (skeleton, last pose [33])}, the people tracked on the last frame): [K,3] metres,
+    None when there is no one else; what ``drop_contested_feet`` takes as ``others``.
+    Computed once per frame before anyone moves, so the order the people are searched
+    in cannot matter."""
+    feet = {p: sk.blob_points(x)[_FEET] for p, (sk, x) in last.items()}
+    out: dict[int, np.ndarray | None] = {}
+    for p in persons:
+        rest = [f for q, f in feet.items() if q != p]
+        out[p] = np.concatenate(rest) if rest else None
+    return out
 
 
 def drop_contested_feet(blobs: dict[str, np.ndarray], others: np.ndarray | None

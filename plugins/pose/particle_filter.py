@@ -153,6 +153,7 @@ from plugins.pose.cues import (
     drop_contested_feet,
     in_stride,
     opencv_single_thread,
+    other_people_feet,
     person_cues,
     resolve_sides,
     swapped_feet,
@@ -491,14 +492,12 @@ class ParticleFilterPose(PersonPoseStage):
         return out
 
     def _share_feet(self) -> None:
-        """Give every tracked person the other tracked people's last feet [K,3] (read
-        before any person moves this frame, so the threads' order cannot matter)."""
-        feet = {p: st.sk.blob_points(st.params)[[PARTS.index("right_foot"),
-                                                  PARTS.index("left_foot")]]
-                for p, st in self.states.items() if st.params is not None and not st.away}
+        """Give every person the other tracked people's last feet [K,3]
+        (``cues.other_people_feet``; None with no one else tracked)."""
+        others = other_people_feet({p: (st.sk, st.params) for p, st in self.states.items()
+                                    if st.params is not None and not st.away}, self.states)
         for p, st in self.states.items():
-            rest = [f for q, f in feet.items() if q != p]
-            st.others = np.concatenate(rest) if rest else None
+            st.others = others[p]
 
     def _person(self, result: FrameResult, p: int,
                 masks: dict[int, np.ndarray] | AmodalWindows | None

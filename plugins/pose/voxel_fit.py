@@ -51,6 +51,7 @@ from plugins.pose.cues import (
     PersonCues,
     add_refined_head,
     drop_contested_feet,
+    other_people_feet,
     person_cues,
     resolve_sides,
 )
@@ -120,10 +121,10 @@ class VoxelFitPose(PersonPoseStage):
         self.timings = {"cues": 0.0, "fit": 0.0}
         out = []
         masks = self.person_masks(result) if self.head_refine else None
-        # the tracked people's feet of the last frame, read before anyone moves
-        feet = {p: self.skeletons[p].blob_points(x)[_FEET] for p, x in self.params.items()
-                if x is not None and p not in self.away}
-        for p in range(1, int(self.info.num_persons) + 1):
+        persons = range(1, int(self.info.num_persons) + 1)
+        others = other_people_feet({p: (self.skeletons[p], x) for p, x in self.params.items()
+                                    if x is not None and p not in self.away}, persons)
+        for p in persons:
             t0 = time.perf_counter()
             # calibration (on the person's first frame) needs the field
             first = self.calibrate and (p not in self.calibrated or p in self._joint)
@@ -131,10 +132,8 @@ class VoxelFitPose(PersonPoseStage):
                                self.field_margin)
             if self.head_refine and p in self.skeletons:
                 add_refined_head(cues, self.rig, masks, self.skeletons[p])
-            rest = [f for q, f in feet.items() if q != p]
-            if rest:  # two people's shoes toe to toe make one blob that is neither's
-                cues = replace(cues, blobs=drop_contested_feet(cues.blobs,
-                                                               np.concatenate(rest)))
+            # two people's shoes toe to toe make one blob that is neither's
+            cues = replace(cues, blobs=drop_contested_feet(cues.blobs, others[p]))
             t1 = time.perf_counter()
             out.append(self._track(p, cues, result, self.present(result, p, not cues.empty)))
             self.timings["cues"] += (t1 - t0) * 1e3
@@ -314,7 +313,6 @@ class VoxelFitPose(PersonPoseStage):
         return out, float(sol.cost)
 
 
-_FEET = [PARTS.index("right_foot"), PARTS.index("left_foot")]
 _LEVELS = [(np.arange(13), capsule_indices(TORSO_CAPSULES), 0, None)] + [
     (DOF_GROUPS[limb], capsule_indices(LIMB_CAPSULES[limb]), PARTS.index(LIMB_PART[limb]), limb)
     for limb in ("right_arm", "left_arm", "right_leg", "left_leg")
