@@ -108,6 +108,39 @@ def test_sdf_lookup_equals_distance_field(tracked):
               np.maximum(fld(p3), -cap) / fld.voxel_size)
 
 
+def test_capsule_gaps_equal_point_segment_distance(tracked):
+    """The body calibration's *filled* distances: random bodies (one segment of zero
+    length) and the studio person's own voxels against a batch of their poses."""
+    from plugins.pose.kinematics import point_segment_distance
+
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(300, 3))
+    a, b = rng.normal(size=(7, 19, 3)), rng.normal(size=(7, 19, 3))
+    b[:, 4] = a[:, 4]
+    radii = rng.uniform(0.02, 0.1, 19)
+    _, ps, make_cues = tracked
+    P = _particles(ps, ps.groups["arms"], 9, rng)
+    a2, b2, r2, _ = ps.sk.capsules(P)
+    for pts, aa, bb, rr in ((q, a, b, radii), (make_cues().centers, a2, b2, r2)):
+        ref = (point_segment_distance(pts, aa, bb) - rr[None, None]).min(-1)
+        _same(K.capsule_gaps(pts, aa, bb, rr), ref)
+
+
+def test_body_calibration_equals_numpy(tracked):
+    """The joint proportion fit on two frames gives the same skeleton and poses with the
+    compiled residuals as with the numpy reference."""
+    from plugins.pose.body_calibration import calibrate_frames
+
+    st, ps, make_cues = tracked
+    cues = make_cues()
+    poses = [ps.params, ps.params + 0.02]
+    out = {k: calibrate_frames(ps.sk, poses, [cues, cues], max_nfev=6, stature=1.7,
+                               kernels=k) for k in ("numba", "numpy")}
+    assert out["numba"][0].segment_scale == out["numpy"][0].segment_scale
+    for x, y in zip(out["numba"][1], out["numpy"][1], strict=True):
+        _same(x, y)
+
+
 def test_signed_distance_equals_edt_field(studio):
     """The compiled field build against the numpy/OpenCV one (exact_edt), random boxes
     (both kinds of pass: direct minima and envelopes) and both persons of a studio frame."""

@@ -158,7 +158,8 @@ class PersonPoseStage(PoseStage):
         sk, fitted = calibrate_frames(sk, poses, frames, self.face_target,
                                       self.points_per_bone, self.blob_sigma,
                                       self.calibrate_joint_prior,
-                                      stature=standing_height(sk))
+                                      stature=standing_height(sk),
+                                      kernels=getattr(self, "kernels", "numba"))
         return sk, fitted[-1]
 
     def set_requires(self, reads_masks: bool) -> None:

@@ -40,9 +40,13 @@ CMU subjects: the pelvis 5 cm low on every frame with one-frame proportions); fr
 the knees bend and the legs part can.
 
 The Jacobian is a forward difference: the pose columns as one batch of poses through one
-skeleton, the scale columns one rebuilt skeleton each. On this project's 2-core machine
-the one-frame fit takes 0.5-1.9 s per person and the four-frame fit 3.8-6.9 s, once each
-(mostly the trust-region solver's dense SVDs and the point-to-capsule distances).
+skeleton, the scale columns one rebuilt skeleton each; one forward kinematics serves every
+residual of a batch, and with ``kernels="numba"`` the SDF look-ups and the voxel-to-capsule
+distances are compiled kernels (``sdf_lookup``, ``capsule_gaps``: the same bits as the
+numpy reference). On this project's 2-core machine the four-frame fit of the
+``synthetic_handshake`` people (8 cameras, frame 9) takes 1.4 and 1.9 s (numpy reference
+4.3 and 7.0 s), once each; about half of it is now the trust-region solver's dense SVDs
+(20 of a 2727 x 138 Jacobian, about 28 ms each).
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ from scipy.optimize import least_squares
 
 from framework.data import PARTS
 from framework.skeleton import N_DOF
+from plugins.pose import kernels as compiled
 from plugins.pose.cues import PersonCues
 from plugins.pose.kinematics import Skeleton, point_segment_distance
 
@@ -70,7 +75,9 @@ class _Problem:
 
     def __init__(self, sk: Skeleton, cues: PersonCues, face_target: str, n_per_bone: int,
                  blob_sigma: float, params: np.ndarray | None = None,
-                 gate: float = np.inf, stature: float | None = None) -> None:
+                 gate: float = np.inf, stature: float | None = None,
+                 kernels: str = "numba") -> None:
+        self.compiled = kernels == "numba"
         self.height, self.base_scale = sk.height, dict(sk.segment_scale)
         self.stature = None if stature is None else float(stature)
         self.cues = cues
@@ -120,21 +127,30 @@ class _Problem:
 
     def shape(self, sk: Skeleton, X: np.ndarray) -> np.ndarray:
         """[K,R] pose-dependent residuals of poses X [K,33] for skeleton sk."""
-        a, b, radii, _ = sk.capsules(X)
+        frames = sk.forward_frames(X)  # one forward kinematics for every residual
+        a, b, radii, _ = sk.capsules(X, frames)
         pts = a[:, :, None] + self.t[None, None, :, None] * (b - a)[:, :, None]  # [K,B,n,3]
         depth = np.repeat(0.5 * radii, len(self.t))
-        inside = np.maximum(self.cues.field(pts.reshape(len(X), -1, 3)) + depth, 0.0) / self.vs
-        d = (point_segment_distance(self.voxels, a, b) - radii[None, None]).min(-1)  # [K,M]
+        pts = pts.reshape(len(X), -1, 3)
+        if self.compiled:
+            field = self.cues.field
+            sdf = compiled.sdf_lookup(pts.reshape(-1, 3), field.sdf, field.origin,
+                                      float(field.voxel_size), field._hi).reshape(len(X), -1)
+            d = compiled.capsule_gaps(self.voxels, a, b, radii)  # [K,M]
+        else:
+            sdf = self.cues.field(pts)
+            d = (point_segment_distance(self.voxels, a, b) - radii[None, None]).min(-1)
+        inside = np.maximum(sdf + depth, 0.0) / self.vs
         filled = np.maximum(d, 0.0) / self.vs * self.w_fill
         res = [inside, filled]
         if self.targets or self.face is not None:
-            blobs = sk.blob_points(X)
+            blobs = sk.blob_points(X, frames)
             for k, obs in self.targets:
                 res.append((blobs[:, k] - obs) / self.blob_sigma)
             if self.face is not None:
                 res.append((blobs[:, 0] - self.face) / self.blob_sigma)
         if self.head is not None:
-            res.append((sk.forward(X)[:, self.head_joint] - self.head) / self.blob_sigma)
+            res.append((frames[1][:, self.head_joint] - self.head) / self.blob_sigma)
         if self.stature is not None:  # pose-independent: one column for every pose
             res.append(np.full((len(X), 1), (standing_height(sk) - self.stature)
                                / STATURE_SIGMA))
@@ -152,7 +168,8 @@ def calibrate_skeleton(sk: Skeleton, params: np.ndarray, cues: PersonCues,
                        face_target: str = "head", n_per_bone: int = 4,
                        blob_sigma: float = 0.05, prior_sigma: float = 0.1,
                        max_scale: float = 1.3, max_nfev: int = 40, gate: float = 0.3,
-                       stature: float | None = None) -> tuple[Skeleton, np.ndarray]:
+                       stature: float | None = None, kernels: str = "numba"
+                       ) -> tuple[Skeleton, np.ndarray]:
     """Fit the proportions ``SEGMENTS`` of ``sk`` and the pose together on one frame.
 
     Args:
@@ -169,12 +186,14 @@ def calibrate_skeleton(sk: Skeleton, params: np.ndarray, cues: PersonCues,
             inf = keep all).
         stature: metres; the fitted skeleton keeps this standing height (module
             docstring); None = free (the proportions change it).
+        kernels: ``numba`` (the residuals' distance look-ups by the compiled kernels of
+            ``plugins.pose.kernels``) or ``numpy`` (the reference); the same bits.
 
     Returns:
         (the calibrated skeleton, the pose [33] fitted with it).
     """
     sk, poses = calibrate_frames(sk, [params], [cues], face_target, n_per_bone, blob_sigma,
-                                 prior_sigma, max_scale, max_nfev, gate, stature)
+                                 prior_sigma, max_scale, max_nfev, gate, stature, kernels)
     return sk, poses[0]
 
 
@@ -183,7 +202,8 @@ def calibrate_frames(sk: Skeleton, params: Sequence[np.ndarray], cues: Sequence[
                      blob_sigma: float = 0.05,
                      prior_sigma: float | Mapping[str, float] = 0.1,
                      max_scale: float = 1.3, max_nfev: int = 40, gate: float = 0.3,
-                     stature: float | None = None) -> tuple[Skeleton, list[np.ndarray]]:
+                     stature: float | None = None, kernels: str = "numba"
+                     ) -> tuple[Skeleton, list[np.ndarray]]:
     """Fit the proportions ``SEGMENTS`` of ``sk`` and F poses together on F frames of one
     person (``calibrate_skeleton``'s arguments, one pose [33] and one cues per frame):
     the proportions are shared, each frame keeps its own pose. One frame cannot tell a
@@ -201,7 +221,7 @@ def calibrate_frames(sk: Skeleton, params: Sequence[np.ndarray], cues: Sequence[
         return sk, poses
     # the stature residual once (it does not depend on the poses)
     probs = [_Problem(sk, cues[f], face_target, n_per_bone, blob_sigma, poses[f], gate,
-                      stature if k == 0 else None) for k, f in enumerate(used)]
+                      stature if k == 0 else None, kernels) for k, f in enumerate(used)]
     if isinstance(prior_sigma, Mapping):
         sigma = np.array([float(prior_sigma[name]) for name in SEGMENTS])
     else:

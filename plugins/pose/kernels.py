@@ -765,6 +765,36 @@ def amodal_window(px: np.ndarray, ok: np.ndarray, mine: np.ndarray, y0: int, x0:
     return out, hit != 0
 
 
+# ----------------------------------------------------------------------- capsule gaps
+@numba.njit(**_JIT)
+def capsule_gaps(q: np.ndarray, a: np.ndarray, b: np.ndarray, radii: np.ndarray
+                 ) -> np.ndarray:
+    """Distance [K,M] from points q [M,3] to the nearest capsule surface of each of K
+    bodies (segments a, b [K,B,3], radii [B]; metres, negative inside), the arithmetic
+    of ``(kinematics.point_segment_distance(q, a, b) - radii).min(-1)`` (the body
+    calibration's *filled* term) without its [K,M,B,3] temporaries."""
+    n_k, n_b, n_m = a.shape[0], a.shape[1], q.shape[0]
+    out = np.empty((n_k, n_m))
+    for k in range(n_k):
+        for m in range(n_m):
+            best = np.inf
+            for j in range(n_b):
+                abx = b[k, j, 0] - a[k, j, 0]
+                aby = b[k, j, 1] - a[k, j, 1]
+                abz = b[k, j, 2] - a[k, j, 2]
+                den = max(abx * abx + aby * aby + abz * abz, 1e-12)
+                aqx = q[m, 0] - a[k, j, 0]
+                aqy = q[m, 1] - a[k, j, 1]
+                aqz = q[m, 2] - a[k, j, 2]
+                t = min(max((aqx * abx + aqy * aby + aqz * abz) / den, 0.0), 1.0)
+                dx, dy, dz = aqx - t * abx, aqy - t * aby, aqz - t * abz
+                d = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[j]
+                if d < best:
+                    best = d
+            out[k, m] = best
+    return out
+
+
 # ----------------------------------------------------------------------- group costs
 @numba.njit(**_JIT, inline="always")
 def _capsule_distance(att: np.ndarray, p: int, ia0: int, ia1: int, ib0: int, ib1: int,

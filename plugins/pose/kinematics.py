@@ -222,16 +222,18 @@ class Skeleton(SkeletonShape):
         out = self._points(rot, pos, self.blob_frames, self.blob_local)
         return out[0] if params.ndim == 1 else out
 
-    def capsules(self, params: np.ndarray
+    def capsules(self, params: np.ndarray,
+                 frames: tuple[np.ndarray, np.ndarray] | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
         """The body as capsules: ends a [P, B, 3], b [P, B, 3], radii [B] (metres), names [B].
 
         Torso (pelvis to upper chest), pelvis and shoulder girdles, neck, head, upper arms,
         forearms, hands, thighs, shins, feet (``CAPSULE_NAMES`` order). For params [33]
-        the P axis is dropped.
+        the P axis is dropped. ``frames``: the ``forward_frames`` of [P, 33] params if
+        already at hand.
         """
         params = np.asarray(params, dtype=float)
-        rot, pos = self.forward_frames(np.atleast_2d(params))
+        rot, pos = frames if frames is not None else self.forward_frames(np.atleast_2d(params))
         a = self._points(rot, pos, self.capsule_frames_a, self.capsule_local_a)
         b = self._points(rot, pos, self.capsule_frames_b, self.capsule_local_b)
         if params.ndim == 1:

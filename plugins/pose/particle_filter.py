@@ -624,7 +624,8 @@ class ParticleFilterPose(PersonPoseStage):
                                              self.points_per_bone, self.blob_sigma,
                                              self.calibrate_prior,
                                              stature=standing_height(st.sk)
-                                             if self.reach else None)
+                                             if self.reach else None,
+                                             kernels=self.kernels)
                 st.calibrated = True
                 est, total = self._new_skeleton(st, sk, cues, est)
                 st.joint = self._joint_start(cues, est)
