@@ -11,7 +11,8 @@ rendering (printed separately). Reported:
 
 1. per-stage and per-sub-step median ms, the share of the pipeline time each takes, the
    end-to-end frames per second (1000 / median of the per-frame sum of the stages) and the
-   95th-percentile frame time (a live system is judged by its slow frames), and the
+   95th-percentile frame time (a live system is judged by its slow frames; also without
+   the frames where people's proportions are fitted, which are counted), and the
    same run's wall clock per frame (throughput) with ``runner.overlap=true`` (frame t+1's
    upstream stages on a second thread) and with ``runner.overlap=process`` (every stage
    before the pose stage in a forked worker process; also its transfer ms per frame and
@@ -76,6 +77,10 @@ def cache(registry: Registry, key: str, overrides: list[str], positions: list[in
     return _CACHE[key].render_ms
 
 
+CALIBRATE_KEY = "time_ms.pose.calibrate"
+"""The particle filter's proportion-fit ms of a frame (0 on frames without one)."""
+
+
 def timed_run(registry: Registry, key: str, overrides: list[str],
               warmup: int = WARMUP) -> dict[str, float]:
     """Per-stage minimum over ``--passes`` runs of ``timed_pass`` without evaluation, and
@@ -114,6 +119,13 @@ def timed_pass(registry: Registry, key: str, overrides: list[str],
     # wall clock from one frame done to the next: with runner.overlap below the stage sum
     walls = [r["time_ms.wall"] for r in rows]
     out["wall"], out["wall_p95"] = float(np.median(walls)), float(np.percentile(walls, 95))
+    # the frames where a person's proportions are fitted (once or twice per person and
+    # take: plugins.pose.body_calibration) apart, and the p95 of the others
+    cal = [r.get(CALIBRATE_KEY, 0.0) for r in rows]
+    steady = [t for t, c in zip(totals, cal, strict=True) if not c > 0]
+    out["calibrate_frames"] = float(sum(c > 0 for c in cal))
+    out["calibrate_ms"] = float(max(cal, default=0.0))
+    out["steady_p95"] = float(np.percentile(steady, 95)) if steady else math.nan
     if not evaluate:
         return out
     out["voxels"] = float(np.median([r.get("reconstruction.voxels", math.nan) for r in rows]))
@@ -177,6 +189,19 @@ def reference_table(base: dict[str, float], ref: dict[str, float],
             f"{ref['mpjpe_mm']:.2f} mm (one seed, these frames; the three-seed comparison "
             "on all four sequences is in REPORT.md)."]
     return out
+
+
+def calibration_line(run: dict[str, float]) -> str:
+    """What the frames with a proportion fit cost and the p95 without them."""
+    n = int(run.get("calibrate_frames", 0))
+    if not n:
+        return "No proportion fit among the timed frames."
+    return (f"Among the timed frames, {n} fit people's proportions "
+            "(`plugins.pose.body_calibration`: from 6 cameras on, offline, the joint fit "
+            "of four frames at a person's 10th frame, once per person and take; "
+            f"{run['calibrate_ms']:.0f} ms of fitting in the slowest of them); the 95th "
+            f"percentile of the other frames: {run['steady_p95']:.1f} ms (sum of the "
+            "stages).")
 
 
 def growth_plot(rows: list[dict], path: Path) -> None:
@@ -248,11 +273,11 @@ def main(argv: list[str] | None = None) -> int:
               f"stages; wall clock {base['wall']:.1f} ms median, {base['wall_p95']:.1f} ms "
               "95th percentile) "
               f"(studio rendering excluded; rendering 8 views costs {render_ms:.0f} ms "
-              "per frame on top).", "",
+              "per frame on top).", "", calibration_line(base), "",
               "| stage / step | median ms | share of pipeline |", "|---|---:|---:|"]
     for stage in STAGES:
         for k in [stage] + sorted(k for k in base if k.startswith(stage + ".")):
-            if k in base:
+            if k in base and "time_ms." + k != CALIBRATE_KEY:  # its own line above
                 name = k if "." not in k else "&nbsp;&nbsp;" + k
                 lines.append(f"| {name} | {base[k]:.2f} | {100 * base[k] / total:.1f} % |")
     lines.append(f"| **total** | {total:.2f} | 100 % |")

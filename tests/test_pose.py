@@ -155,9 +155,14 @@ def test_joint_limits_and_collisions_rejected(cams, clip):
 def test_particle_filter_tracks_clip(cams, clip, likelihood):
     pf = _stage(ParticleFilterPose, cams, likelihood=likelihood, seed=3,
                 particles={"torso": 120, "arms": 80, "legs": 80})
-    errs = [_mpjpe(pf(r), _pose(f)) for f, r in enumerate(clip)]
+    errs, fitting = [], []
+    for f, r in enumerate(clip):
+        errs.append(_mpjpe(pf(r), _pose(f)))
+        fitting.append(pf.timings["calibrate"])
     assert max(errs) < 60.0, errs
-    assert set(pf.timings) == {"cues", "torso", "arms", "legs"}
+    assert set(pf.timings) == {"cues", "calibrate", "torso", "arms", "legs"}
+    # the proportions are fitted on the first frame only (6 frames: no joint fit yet)
+    assert fitting[0] > 0 and fitting[1:] == [0.0] * 5, fitting
 
 
 def test_voxel_fit_tracks_clip(cams, clip):
@@ -347,7 +352,7 @@ def test_fused_limb_levels_track_clip(cams, clip):
     for _ in range(2):
         pf = _stage(ParticleFilterPose, cams, **kw)
         runs.append([pf(r)[0].params for r in clip])
-        assert set(pf.timings) == {"cues", "torso", "arms", "legs"}
+        assert set(pf.timings) == {"cues", "calibrate", "torso", "arms", "legs"}
         assert pf.timings["arms"] == pf.timings["legs"]  # the fused batch, split evenly
     np.testing.assert_array_equal(np.stack(runs[0]), np.stack(runs[1]))
     errs = [_mpjpe([PersonPose(1, p, SK.eval_joints(p), 0.0)], _pose(f))

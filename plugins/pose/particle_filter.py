@@ -97,7 +97,9 @@ the proportions are fitted once more on all N together (shared proportions, one 
 per frame, keeping the stature; ``calibrate_joint_prior``): one standing frame cannot
 tell a short spine on long legs from a low pelvis, frames with bent knees and parted
 legs can. The person keeps the last skeleton for the rest of the sequence (and its BVH
-export; the frames before keep the poses they were given).
+export; the frames before keep the poses they were given). The fits' milliseconds are the
+``calibrate`` step of ``timings`` (0 on the other frames; ``experiments/benchmark.py``
+reports those frames apart).
 
 Limb proposals (``ik_fraction``, ``ik_gate``): in the first round of every frame a share of
 each limb's particles is drawn by inverse kinematics (``limb_ik``): the hand or foot on its
@@ -179,6 +181,9 @@ from plugins.pose.terms import (
 from plugins.projection.amodal import AmodalWindows
 
 LEVELS = ("torso", "arms", "legs")
+# sub-step timings per frame; calibrate: the proportion fits (a person's first frame and
+# the joint fit), 0 on every other frame
+STEPS = ("cues", "calibrate") + LEVELS
 _TORSO_CAPS = capsule_indices(("torso",))  # the collision partner of every limb
 _HEAD_CAP = int(capsule_indices(("head",))[0])
 assert TORSO_CAPSULES[-1] == "head"  # _reach reads the torso group's last points
@@ -233,6 +238,11 @@ class _PersonState:
     bad: int = 0  # frames in a row whose torso shape cost exceeded lost_threshold
     reinits: int = 0  # re-initialisations while tracked
     others: np.ndarray | None = None  # [K,3] the other tracked people's last feet
+
+
+def _add_ms(timings: dict[str, float], step: str, t0: float) -> None:
+    """Add the milliseconds since ``perf_counter()`` was ``t0`` to ``timings[step]``."""
+    timings[step] = timings.get(step, 0.0) + (time.perf_counter() - t0) * 1e3
 
 
 class ParticleFilterPose(PersonPoseStage):
@@ -452,7 +462,7 @@ class ParticleFilterPose(PersonPoseStage):
         self._reinit_frame: dict[int, int] = {}
 
     def __call__(self, result: FrameResult) -> list[PersonPose]:
-        self.timings = {k: 0.0 for k in ("cues",) + LEVELS}
+        self.timings = {k: 0.0 for k in STEPS}
         persons = range(1, int(self.info.num_persons) + 1)
         t0 = time.perf_counter()
         sil = self.terms.needs_silhouette
@@ -503,7 +513,7 @@ class ParticleFilterPose(PersonPoseStage):
                 masks: dict[int, np.ndarray] | AmodalWindows | None
                 ) -> tuple[PersonPose, dict[str, float]]:
         """Cues and pose of person ``p`` this frame, and the ms per step it took."""
-        timings = {k: 0.0 for k in ("cues",) + LEVELS}
+        timings = {k: 0.0 for k in STEPS}
         t0 = time.perf_counter()
         # calibration (on the person's first frame) needs the field
         first = self.calibrate and (p not in self.states or not self.states[p].calibrated
@@ -620,19 +630,23 @@ class ParticleFilterPose(PersonPoseStage):
             if self.calibrate and not st.calibrated:
                 # the person's proportions from this first view of them, then the levels
                 # once more with the calibrated skeleton
+                t0 = time.perf_counter()
                 sk, est = calibrate_skeleton(st.sk, est, cues, self.face_target,
                                              self.points_per_bone, self.blob_sigma,
                                              self.calibrate_prior,
                                              stature=standing_height(st.sk)
                                              if self.reach else None,
                                              kernels=self.kernels)
+                _add_ms(st.timings, "calibrate", t0)
                 st.calibrated = True
                 est, total = self._new_skeleton(st, sk, cues, est)
                 st.joint = self._joint_start(cues, est)
                 just_calibrated = True
         if st.joint is not None and not just_calibrated:
+            t0 = time.perf_counter()
             fit = self._joint_step(st.joint, st.sk, cues, est)
             if fit is not None:  # the proportions from several frames: search again
+                _add_ms(st.timings, "calibrate", t0)
                 st.joint = None
                 est, total = self._new_skeleton(st, fit[0], cues, fit[1])
         st.params = est
