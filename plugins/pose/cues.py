@@ -422,13 +422,17 @@ _FEET = [PARTS.index("right_foot"), PARTS.index("left_foot")]
 
 
 def other_people_feet(last: Mapping[int, tuple[Skeleton, np.ndarray]],
-                      persons: Iterable[int]) -> dict[int, np.ndarray | None]:
+                      persons: Iterable[int],
+                      frames: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None
+                      ) -> dict[int, np.ndarray | None]:
     """Per person of ``persons``, the feet of the other people of ``last`` ({person:
     (skeleton, last pose [33])}, the people tracked on the last frame): [K,3] metres,
     None when there is no one else; what ``drop_contested_feet`` takes as ``others``.
     Computed once per frame before anyone moves, so the order the people are searched
-    in cannot matter."""
-    feet = {p: sk.blob_points(x)[_FEET] for p, (sk, x) in last.items()}
+    in cannot matter. ``frames``: per person of ``last``, the ``forward_frames`` of the
+    pose if already at hand (the particle filter's compiled ones)."""
+    frames = frames or {}
+    feet = {p: sk.blob_points(x, frames.get(p))[_FEET] for p, (sk, x) in last.items()}
     out: dict[int, np.ndarray | None] = {}
     for p in persons:
         rest = [f for q, f in feet.items() if q != p]

@@ -504,8 +504,11 @@ class ParticleFilterPose(PersonPoseStage):
     def _share_feet(self) -> None:
         """Give every person the other tracked people's last feet [K,3]
         (``cues.other_people_feet``; None with no one else tracked)."""
-        others = other_people_feet({p: (st.sk, st.params) for p, st in self.states.items()
-                                    if st.params is not None and not st.away}, self.states)
+        last = {p: st for p, st in self.states.items()
+                if st.params is not None and not st.away}
+        others = other_people_feet({p: (st.sk, st.params) for p, st in last.items()},
+                                   self.states,
+                                   {p: self._frames(st, st.params) for p, st in last.items()})
         for p, st in self.states.items():
             st.others = others[p]
 
