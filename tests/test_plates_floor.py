@@ -3,7 +3,8 @@ in the floor's own colours (a white shirt and brown trousers on white and brown 
 is in every plate and has no rare colour; the other views show the floor behind him.
 Six ring cameras over an analytic scene: a tiled floor, grey walls, a standing cylinder.
 (What the cue does for the plates of the varied studio is measured by
-``experiments/generalisation.py``; tests/test_plates_static.py runs the whole removal.)"""
+``experiments/generalisation.py``; tests/test_plates_static.py runs the whole removal.)
+Last, ``floor_transfer`` filling a guessed floor from the one view that sees it."""
 
 from __future__ import annotations
 
@@ -115,3 +116,48 @@ def test_hull_masks_min_top_drops_low_components_only(scene):
     for b, t, c, p in zip(both, tall, col_px, patch_px, strict=True):
         assert b[0][p].mean() > 0.3 and t[0][p].mean() < 0.05  # the patch goes
         assert t[0][c].mean() > 0.8 and np.array_equal(t[0] & c, b[0] & c)  # the column stays
+
+
+def _floor_plate(cam) -> np.ndarray:
+    """[H,W,3] uint8: what ``cam`` sees of a floor of 0.25 m tiles at z = 0 (grey above
+    the horizon)."""
+    from plugins.silhouette.plates import _floor_points
+
+    yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+    pts, hit = _floor_points(cam, np.stack([xx.ravel(), yy.ravel()], 1).astype(float), 0.0)
+    tile = (np.floor(pts[:, 0] / 0.25) + np.floor(pts[:, 1] / 0.25)) % 2 > 0
+    col = np.where(tile[:, None], [200, 180, 160], [90, 70, 60])
+    col = np.where(hit[:, None], col, [120, 140, 160])
+    return col.reshape(cam.height, cam.width, 3).astype(np.uint8)
+
+
+def test_floor_transfer_takes_floor_that_one_other_view_alone_sees():
+    """View 0's plate has a smear (guessed) on the floor behind where someone stood;
+    view 1 sees that floor, view 2 lends nothing (all guessed). Two agreeing views are
+    needed by default, so the smear stays; with ``lone`` it takes view 1's floor."""
+    from plugins.silhouette.plates import PlateEstimate, floor_transfer
+    from tests.conftest import ring_cameras
+
+    cams = ring_cameras(3, radius=3.0, height=1.6, size=(160, 120), focal=120.0)
+    true = [_floor_plate(c) for c in cams]
+    u, v = np.rint(cams[0].project(np.zeros((1, 3)))[0]).astype(int)
+    hole = np.zeros((120, 160), bool)
+    hole[v - 12:v + 12, u - 10:u + 10] = True
+    smeared = true[0].copy()
+    smeared[hole] = (150, 125, 110)  # an inpainted blend of the tiles
+
+    def est(plate, guessed):
+        return PlateEstimate(plate=plate, foreground=np.zeros((1, 120, 160), bool),
+                             covered=np.zeros((120, 160)), filled=float(guessed.mean()),
+                             noise=1.0, guessed=guessed)
+
+    ests = [est(smeared, hole), est(true[1], np.zeros_like(hole)),
+            est(true[2], np.ones_like(hole))]
+    for lone, fixed in ((False, 0.0), (True, 0.9)):
+        out = floor_transfer(ests, cams, 0.0, lone=lone)
+        err = np.abs(out[0].plate.astype(int) - true[0].astype(int)).max(axis=-1)[hole]
+        assert np.mean(err <= 20) >= fixed and (lone or np.mean(err <= 20) < 0.7), lone
+        if not lone:
+            np.testing.assert_array_equal(out[0].plate, smeared)
+        else:
+            assert out[0].guessed[hole].mean() < 0.05  # no longer a guess

@@ -94,3 +94,4 @@ def test_person_columns_extend_leg_only_components_upward():
     assert np.array_equal(out[25:, :10], grid[25:, :10])  # the floating part unchanged
     none = np.zeros(shape, bool).reshape(-1)
     assert not person_columns(none, shape, zs, voxel, 1.2, 1.9, 0.15).any()
+

@@ -232,7 +232,8 @@ class BackgroundSubtraction(SilhouetteStage):
             behind a plate pixel and it does not (``floor_anomaly``; no rare colour
             needed; silent where the views share no floor, a painted backdrop).
         floor_transfer: ... and guessed floor pixels are taken from the other views
-            through the floor plane (``floor_transfer``).
+            through the floor plane (``floor_transfer``); ``floor_one_view``: also
+            where one other view alone sees that floor (else two must agree).
         still_columns: with ``static_objects``, a static object that stands on the
             floor but ends below 1.2 m (a still person's legs, his upper body kept in
             the plates by a wall of his colours) is extended to a column 1.9 m high and
@@ -277,6 +278,7 @@ class BackgroundSubtraction(SilhouetteStage):
         static_objects: bool = True,
         floor_consistency: bool = True,
         floor_transfer: bool = True,
+        floor_one_view: bool = False,
         still_columns: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
@@ -333,6 +335,7 @@ class BackgroundSubtraction(SilhouetteStage):
         self.still_columns = bool(still_columns)
         self.floor_consistency = bool(floor_consistency)
         self.floor_transfer = bool(floor_transfer)
+        self.floor_one_view = bool(floor_one_view)
         self.online_every = int(online_every)
         self.online_min_samples = int(online_min_samples)
         if kernels not in ("numba", "numpy"):
@@ -463,7 +466,8 @@ class BackgroundSubtraction(SilhouetteStage):
                     static_objects=self.static_objects and on,
                     columns=STILL_COLUMNS if self.still_columns else None,
                     floor_consistency=self.floor_consistency,
-                    floor=self.floor_transfer and on)
+                    floor=self.floor_transfer and on,
+                    floor_one_view=self.floor_one_view)
 
     def _online_step(self, images: np.ndarray) -> None:
         """Sample the frame when due; start / collect the plate estimate."""

@@ -58,7 +58,8 @@ in the same place):
    background inpainted around it, else by that guess.
 7. **Floor** (``floor_transfer``): guessed plate pixels on the floor (z = the volume's
    lowest z) are taken from the other views' plates through the floor plane, where at
-   least two views agree (a tiled floor inpainted is a smear).
+   least two views agree, or (``lone``) where one view alone sees that floor (a tiled
+   floor inpainted is a smear).
 
 The noise figure returned is 1.4826 times the median RGB distance between the background
 samples and the plate (over all pixels, grey levels); for Gaussian noise of std s per
@@ -638,7 +639,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                     bounds: np.ndarray | None = None, hull_passes: int = 1,
                     hull_voxel: float = 0.05, static_objects: bool = True,
                     floor: bool = True, floor_consistency: bool = True,
-                    columns: tuple[float, float, float] | None = None, **params
+                    columns: tuple[float, float, float] | None = None,
+                    floor_one_view: bool = False, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
 
@@ -662,7 +664,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
             it and the plate does not (``floor_anomaly``), not only by rare colours.
         floor: with the hull refinement, fill the plates' guessed floor pixels from the
             other views through the floor plane (the volume's lowest z;
-            ``floor_transfer``).
+            ``floor_transfer``); ``floor_one_view``: also where one other view alone
+            sees that floor (``floor_transfer``'s ``lone``).
         params: ``estimate_plate`` keywords.
 
     Returns:
@@ -695,7 +698,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                              columns=columns, work_size=params.get("work_size", 320), **{
                                  k: params[k] for k in _TEST_KEYS if k in params})
     if floor and use_hull and int(hull_passes) > 0:
-        ests = floor_transfer(ests, cams, float(np.asarray(bounds)[0, 2]))
+        ests = floor_transfer(ests, cams, float(np.asarray(bounds)[0, 2]),
+                              lone=floor_one_view)
     return ests, idx
 
 
@@ -946,8 +950,8 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
 
 
 def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
-                   ring_px: int = 6, tol: float = 20.0, min_ring: int = 50
-                   ) -> list[PlateEstimate]:
+                   ring_px: int = 6, tol: float = 20.0, min_ring: int = 50,
+                   lone: bool = False) -> list[PlateEstimate]:
     """Guessed plate pixels (``PlateEstimate.guessed``) that show the floor, taken
     from the other views' plates through the floor plane z = ``floor_z`` (metres).
 
@@ -958,7 +962,10 @@ def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
     transfer does not match the ring within ``tol`` grey levels, median RGB distance,
     are not used: the ring is no floor for them, or they see something else). A pixel
     takes the median of at least two agreeing views (within ``tol`` of that median);
-    elsewhere (a wall, a backdrop) the guess stays."""
+    with ``lone``, a pixel that one of those views alone sees takes its colour (the
+    floor behind a person who stood still is often in view of one other camera only,
+    the others' rays to it pass through him too or leave their image); elsewhere (a
+    wall, a backdrop) the guess stays."""
     n = len(ests)
     out = list(ests)
     plates = [e.plate.astype(np.float32) for e in ests]
@@ -988,14 +995,17 @@ def floor_transfer(ests: list[PlateEstimate], cams: Sequence, floor_z: float,
             if np.median(np.linalg.norm(val[r] - own[r], axis=1)) > tol:
                 continue
             cands.append(np.where(ok[:, None], val, np.nan))
-        if len(cands) < 2:
+        if len(cands) < (1 if lone else 2):
             continue
         c = np.stack(cands)  # [U,M,3]
         with warnings.catch_warnings():  # a pixel no view sees: NaN, never agrees
             warnings.simplefilter("ignore", RuntimeWarning)
             med = np.nanmedian(c, axis=0)
         agree = np.linalg.norm(c - med[None], axis=2) <= tol  # nan -> False
-        good = (agree.sum(axis=0) >= 2) & ~is_ring
+        need = 2
+        if lone:  # a pixel that one view alone sees takes that view's colour
+            need = np.where(np.isfinite(c[..., 0]).sum(axis=0) == 1, 1, 2)
+        good = (agree.sum(axis=0) >= need) & ~is_ring
         if not good.any():
             continue
         plate = e.plate.copy()
