@@ -31,7 +31,7 @@ static_objects: true      # with the hull refinement: remove from the plates wha
 floor_consistency: true   # ... found also where the other views agree on the floor behind a plate pixel and it does not (no rare colour needed)
 still_columns: false      # with static_objects: a still object on the floor ending below 1.2 m (a still person's legs) is extended to a 1.9 m column whose plate is guessed again
 floor_transfer: true      # with the hull refinement: fill guessed floor from the other views through the floor plane
-floor_one_view: false     # ... also where one other view alone sees that floor (else two must agree)
+floor_one_view: true      # ... also where one other view alone sees that floor (false: two must agree)
 online_every: 10          # online: a sample every this many frames (spacing doubles when plate_samples are full)
 online_min_samples: 4     # online: samples before the first plate estimate (MOG2 until then)
 kernels: numba            # numba: compiled plate test and clean-up | numpy: the reference code; the same masks

@@ -50,7 +50,8 @@ with at least ``hull_min_views`` cameras are refined with the other views
 (``hull_passes``: the visual hull of each sample's foreground is painted back into every
 view and excluded from its background, then the plates are estimated again; what stood
 still in the capture volume for the whole take is removed (``static_objects``), and
-floor the take never showed in one view is taken from the others, ``floor_transfer``).
+floor the take never showed in one view is taken from the others, ``floor_transfer``,
+from a single other view where only one sees it, ``floor_one_view``).
 
 Clean-up per view: opening (``open_px``), closing (``close_px``), filling holes smaller
 than ``fill_holes_area`` pixels, dropping components smaller than ``min_area`` pixels
@@ -233,7 +234,7 @@ class BackgroundSubtraction(SilhouetteStage):
             needed; silent where the views share no floor, a painted backdrop).
         floor_transfer: ... and guessed floor pixels are taken from the other views
             through the floor plane (``floor_transfer``); ``floor_one_view``: also
-            where one other view alone sees that floor (else two must agree).
+            where one other view alone sees that floor (false: two must agree).
         still_columns: with ``static_objects``, a static object that stands on the
             floor but ends below 1.2 m (a still person's legs, his upper body kept in
             the plates by a wall of his colours) is extended to a column 1.9 m high and
@@ -278,7 +279,7 @@ class BackgroundSubtraction(SilhouetteStage):
         static_objects: bool = True,
         floor_consistency: bool = True,
         floor_transfer: bool = True,
-        floor_one_view: bool = False,
+        floor_one_view: bool = True,
         still_columns: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:

@@ -640,7 +640,7 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
                     hull_voxel: float = 0.05, static_objects: bool = True,
                     floor: bool = True, floor_consistency: bool = True,
                     columns: tuple[float, float, float] | None = None,
-                    floor_one_view: bool = False, **params
+                    floor_one_view: bool = True, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
 
