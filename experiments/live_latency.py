@@ -325,8 +325,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="runs per mode, interleaved (the machine is shared)")
     ap.add_argument("--silhouettes", default="plate,online,mog2",
                     help="background methods to compare on the take ('' = skip)")
-    ap.add_argument("--out", type=Path, default=RESULTS / "live_latency.md")
+    ap.add_argument("--out", type=Path, default=RESULTS / "live_latency.md",
+                    help="the report's path, or a directory to write live_latency.md into")
     args = ap.parse_args(argv)
+    if args.out.is_dir() or not args.out.suffix:  # a folder, as the other scripts take
+        args.out = args.out / "live_latency.md"
+    if not args.out.parent.is_dir():
+        print(f"error: --out {args.out}: its folder {args.out.parent} does not exist; "
+              "create it or pass another path", file=sys.stderr)
+        return 2
     take = make_take(args.take, args.frames, args.fps)
     rows = {}
     modes = []
