@@ -90,6 +90,9 @@ class PersonPoseStage(PoseStage):
     """
 
     reads_images = False
+    # the body calibration's residual look-ups (``calibrate_frames``' ``kernels``); a
+    # plugin with a ``kernels`` option sets its own
+    kernels = "numba"
 
     def __init__(self, *, heights: Sequence[float | None] | None = None, field_margin: int = 3,
                  face_target: Literal["face", "head"] = "head", head_refine: bool = True,
@@ -159,7 +162,7 @@ class PersonPoseStage(PoseStage):
                                       self.points_per_bone, self.blob_sigma,
                                       self.calibrate_joint_prior,
                                       stature=standing_height(sk),
-                                      kernels=getattr(self, "kernels", "numba"))
+                                      kernels=self.kernels)
         return sk, fitted[-1]
 
     def set_requires(self, reads_masks: bool) -> None:
