@@ -126,6 +126,25 @@ def test_capsule_gaps_equal_point_segment_distance(tracked):
         _same(K.capsule_gaps(pts, aa, bb, rr), ref)
 
 
+def test_skeleton_frames_equal_forward_frames(tracked):
+    """The proportion fit's compiled forward kinematics, capsule ends and blob points: a
+    calibrated skeleton and one with other proportions, on random poses and on the
+    tracked pose."""
+    from plugins.pose.kinematics import Skeleton
+
+    _, ps, _ = tracked
+    rng = np.random.default_rng(5)
+    X = np.concatenate([ps.params[None], rng.uniform(-2.0, 2.0, (40, N_DOF))])
+    for sk in (ps.sk, Skeleton(height=1.9, segment_scale={"forearm": 1.2, "spine": 0.8})):
+        frames = K.skeleton_frames(sk, X)
+        for got, ref in zip(frames, sk.forward_frames(X), strict=True):
+            _same(got, ref)
+        a, b, _, _ = sk.capsules(X)
+        for got, ref in zip(K.skeleton_capsules(sk, frames), (a, b), strict=True):
+            _same(got, ref)
+        _same(K.skeleton_blobs(sk, frames), sk.blob_points(X))
+
+
 def test_body_calibration_equals_numpy(tracked):
     """The joint proportion fit on two frames gives the same skeleton and poses with the
     compiled residuals as with the numpy reference."""

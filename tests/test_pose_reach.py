@@ -75,7 +75,7 @@ def test_sunk_skeleton_wins_without_reach_and_loses_with_it(kernels):
     at the truth (the head reaches the top, the soles the bottom)."""
     cues = person_cues(_fat_frame(), 1, True, False)
     P = np.stack([TRUTH, SUNK])
-    off = _level_cost(_stage(reach=0.0, kernels=kernels), cues, P, "torso")
+    off = _level_cost(_stage(reach=0.0, head_reach=0.0, kernels=kernels), cues, P, "torso")
     on = _level_cost(_stage(kernels=kernels), cues, P, "torso")
     assert off[1] < off[0], off
     assert on[0] < on[1] - 3.0, on
@@ -83,7 +83,23 @@ def test_sunk_skeleton_wins_without_reach_and_loses_with_it(kernels):
     for level in ("torso", "legs"):
         np.testing.assert_array_equal(
             _level_cost(_stage(kernels=kernels), clean, TRUTH[None], level),
-            _level_cost(_stage(reach=0.0, kernels=kernels), clean, TRUTH[None], level))
+            _level_cost(_stage(reach=0.0, head_reach=0.0, kernels=kernels), clean,
+                        TRUTH[None], level))
+
+
+@pytest.mark.parametrize("kernels", ["numba", "numpy"])
+def test_head_reach_only_where_the_head_is_unseen(kernels):
+    """``head_reach`` (``reach`` off): on the fat hull without blobs the sunk torso is
+    dearer than the person's; with a face blob at the person's face the torso costs are
+    those without it, bit for bit (the blob says where the head is)."""
+    cues = person_cues(_fat_frame(), 1, True, False)
+    P = np.stack([TRUTH, SUNK])
+    on = _level_cost(_stage(reach=0.0, kernels=kernels), cues, P, "torso")
+    assert on[0] < on[1] - 3.0, on
+    cues.blobs["face"] = SK.blob_points(TRUTH)[0]
+    np.testing.assert_array_equal(
+        _level_cost(_stage(reach=0.0, kernels=kernels), cues, P, "torso"),
+        _level_cost(_stage(reach=0.0, head_reach=0.0, kernels=kernels), cues, P, "torso"))
 
 
 def test_folded_leg_pays_for_the_low_voxels_it_leaves():
@@ -107,20 +123,21 @@ def test_folded_leg_pays_for_the_low_voxels_it_leaves():
     assert right[0] == pytest.approx(right[1])
 
 
-@pytest.mark.parametrize("reach", [0.0, 1.0])
-def test_filter_stands_up_in_a_fat_hull(reach):
+@pytest.mark.parametrize(("reach", "head_reach"), [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)])
+def test_filter_stands_up_in_a_fat_hull(reach, head_reach):
     """From the initialisation on the fat hull: with the reach costs the head ends within
     12 cm of its height and both ankles within 20 cm of theirs (the slack is 3 voxels,
-    10 cm); without them the skeleton sinks into the ghost block (the head 30 cm or more
-    too low: 49 cm)."""
-    pf = _stage(reach=reach, calibrate=False, seed=0)
+    10 cm); with the head's alone (no head blob here) the head within 12 cm; without
+    them the skeleton sinks into the ghost block (the head 30 cm or more too low: 49 cm)."""
+    pf = _stage(reach=reach, head_reach=head_reach, calibrate=False, seed=0)
     joints = pf(_fat_frame())[0].joints
     want = SK.eval_joints(TRUTH)
     head_drop = want[0, 2] - joints[0, 2]
-    if reach:
+    if reach or head_reach:
         assert abs(head_drop) < 0.12, joints[:, 2]
+    if reach:
         assert np.all(np.abs(joints[[11, 14], 2] - want[[11, 14], 2]) < 0.2), joints[:, 2]
-    else:
+    if not (reach or head_reach):
         assert head_drop > 0.3, joints[:, 2]
 
 
@@ -137,6 +154,8 @@ def test_reach_helpers():
     np.testing.assert_allclose(reach_cost(np.array([0.06, 0.1]), 0.02, 3.0), [0.0, 2.0])
     with pytest.raises(ConfigError, match="reach"):
         ParticleFilterPose(reach=-1.0)
+    with pytest.raises(ConfigError, match="head_reach"):
+        ParticleFilterPose(head_reach=-1.0)
     with pytest.raises(ConfigError, match="reach_slack"):
         ParticleFilterPose(reach_slack=-1.0)
     with pytest.raises(ConfigError, match="points_per_bone"):

@@ -34,6 +34,7 @@ silhouette_weight: auto    # weight of the silhouette term added to the voxel te
 face_gate: 0.5             # metres: ignore a face blob this far below the top of the person's voxels (a hand, or a bare chest, the blob stage called the face); 0 = off
 reach: auto                # auto (by camera count: 1 at <= 5 cameras, 0 from 6 on) | weight >= 0 of the body-extent costs, voxels: head top to the top of the person's voxels (torso), lower sole to their bottom (legs); stops a skeleton sinking into a fat hull; where on, the calibration keeps the stature; 0 = off
 reach_slack: 1.0           # voxels of those gaps that cost nothing (a few-camera hull's top stands a little above the head)
+head_reach: 1.0            # where reach is 0: weight of the head top to the top of the person's voxels on frames without a head or face blob (an unseen head); 0 = off
 heights: null              # [P] statures in metres; null (or null entries) = estimate from voxels
 field_margin: 3            # empty voxels around a person's box in the distance field
 face_target: head         # face blob marks: head (centre; the studio paints the whole head skin) | face

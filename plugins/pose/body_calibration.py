@@ -127,8 +127,13 @@ class _Problem:
 
     def shape(self, sk: Skeleton, X: np.ndarray) -> np.ndarray:
         """[K,R] pose-dependent residuals of poses X [K,33] for skeleton sk."""
-        frames = sk.forward_frames(X)  # one forward kinematics for every residual
-        a, b, radii, _ = sk.capsules(X, frames)
+        # one forward kinematics for every residual
+        if self.compiled:
+            frames = compiled.skeleton_frames(sk, X)
+            (a, b), radii = compiled.skeleton_capsules(sk, frames), sk.radii
+        else:
+            frames = sk.forward_frames(X)
+            a, b, radii, _ = sk.capsules(X, frames)
         pts = a[:, :, None] + self.t[None, None, :, None] * (b - a)[:, :, None]  # [K,B,n,3]
         depth = np.repeat(0.5 * radii, len(self.t))
         pts = pts.reshape(len(X), -1, 3)
@@ -144,7 +149,8 @@ class _Problem:
         filled = np.maximum(d, 0.0) / self.vs * self.w_fill
         res = [inside, filled]
         if self.targets or self.face is not None:
-            blobs = sk.blob_points(X, frames)
+            blobs = compiled.skeleton_blobs(sk, frames) if self.compiled else \
+                sk.blob_points(X, frames)
             for k, obs in self.targets:
                 res.append((blobs[:, k] - obs) / self.blob_sigma)
             if self.face is not None:

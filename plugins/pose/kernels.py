@@ -21,8 +21,9 @@ small numpy operations (the numpy path is bound by per-call overhead on ~100 par
   (``ParticleFilterPose._search_fused``; other terms keep the per-step calls);
 * :func:`signed_distance`: the person's distance field (exact EDT in int16 where the box's
   squared distances fit, else int32: a sweep along z, vectorised minima along y and x) in
-  one call; :func:`joint_frames`: one pose's joint
-  frames (IK, sides).
+  one call; :func:`joint_frames`: one pose's joint frames (IK, sides),
+  :func:`joint_frames_batch` a few poses' and :func:`frame_points` their capsule ends and
+  blob points (the proportion fit).
 
 Not compiled: ``limb_ik`` (its 3x3 products go through BLAS, whose summation order a
 kernel cannot promise to match) and the Hough head refinement (OpenCV). The amodal masks
@@ -239,6 +240,41 @@ def joint_frames(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
         joint_step(rot, pos, j, parents[j], offsets, params, dof_ptr, dof_idx, dof_axis,
                    dof_sign)
     return rot, pos
+
+
+@numba.njit(**_JIT)
+def joint_frames_batch(params: np.ndarray, dof_sign: np.ndarray, parents: np.ndarray,
+                       offsets: np.ndarray, dof_ptr: np.ndarray, dof_idx: np.ndarray,
+                       dof_axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Skeleton.forward_frames`` of a batch of poses ``params`` [K,33]: world rotations
+    [K,J,3,3] and positions [K,J,3] (:func:`joint_frames` per pose: the same bits)."""
+    n = params.shape[0]
+    nj = parents.shape[0]
+    rot = np.zeros((n, nj, 3, 3))
+    pos = np.zeros((n, nj, 3))
+    for k in range(n):
+        for j in range(nj):
+            joint_step(rot[k], pos[k], j, parents[j], offsets, params[k], dof_ptr,
+                       dof_idx, dof_axis, dof_sign)
+    return rot, pos
+
+
+@numba.njit(**_JIT)
+def frame_points(rot: np.ndarray, pos: np.ndarray, frames: np.ndarray, local: np.ndarray
+                 ) -> np.ndarray:
+    """``kinematics.frame_points(rot[:, frames], pos[:, frames], local)``: points [K,M,3]
+    attached to joint frames ``frames`` [M] at offsets ``local`` [M,3] of poses with
+    frames rot [K,J,3,3], pos [K,J,3] (the same sums in the same order)."""
+    n, m = rot.shape[0], frames.shape[0]
+    out = np.empty((n, m, 3))
+    for k in range(n):
+        for i in range(m):
+            f = frames[i]
+            l0, l1, l2 = local[i, 0], local[i, 1], local[i, 2]
+            for r in range(3):
+                out[k, i, r] = pos[k, f, r] + (rot[k, f, r, 0] * l0 + rot[k, f, r, 1] * l1
+                                               + rot[k, f, r, 2] * l2)
+    return out
 
 
 # ----------------------------------------------------------------------- distance field
@@ -1164,6 +1200,9 @@ def warm_up() -> None:
                            np.ones(1, np.int64), np.full(1, 0.5))
     joint_frames(params[0], tab.dof_sign, tab.parents, tab.offsets, tab.dof_ptr, tab.dof_idx,
                  tab.dof_axis)
+    rot, pos = joint_frames_batch(params, tab.dof_sign, tab.parents, tab.offsets,
+                                  tab.dof_ptr, tab.dof_idx, tab.dof_axis)
+    frame_points(rot, pos, np.zeros(2, np.int64), np.zeros((2, 3)))
     sdf = np.zeros((3, 3, 3), np.float32)
     hi = np.full(3, 2 - 1e-6)
     per = voxel_point_costs(pts, sdf, np.zeros(3), 0.1, hi, np.full(1, np.inf))
@@ -1206,6 +1245,37 @@ def warm_up() -> None:
                     1.0, 3.0, e, e, e, e, np.zeros(0), np.zeros(0),
                     np.zeros((1, 0), np.bool_), dofs, ptr, np.zeros(2), np.full(1, np.inf),
                     np.full(1, np.inf), len(seeds) > 0, 0.4, betas, seeds)
+
+
+def skeleton_frames(sk, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sk.forward_frames(params)`` of a :class:`~plugins.pose.kinematics.Skeleton` and
+    poses [K,33], compiled (:func:`joint_frames_batch`): the same bits, without the numpy
+    path's per-joint calls (a few poses per call in ``body_calibration``'s residuals)."""
+    global _STATIC
+    if _STATIC is None:  # the skeleton-independent tables; offsets come from ``sk``
+        _STATIC = KinematicTables(np.zeros((len(JOINT_PARENTS), 3)), sk._dof_sign)
+    t = _STATIC
+    return joint_frames_batch(np.ascontiguousarray(params, dtype=float),
+                              np.ascontiguousarray(sk._dof_sign, dtype=float), t.parents,
+                              np.ascontiguousarray(sk.offsets, dtype=float), t.dof_ptr,
+                              t.dof_idx, t.dof_axis)
+
+
+_STATIC: KinematicTables | None = None
+
+
+def skeleton_capsules(sk, frames: tuple[np.ndarray, np.ndarray]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Capsule ends a, b [K,B,3] of ``sk.capsules(X, frames)`` from the joint frames of
+    poses X (:func:`skeleton_frames`), compiled: the same bits."""
+    rot, pos = frames
+    return (frame_points(rot, pos, sk.capsule_frames_a, sk.capsule_local_a),
+            frame_points(rot, pos, sk.capsule_frames_b, sk.capsule_local_b))
+
+
+def skeleton_blobs(sk, frames: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Blob points [K,5,3] of ``sk.blob_points(X, frames)``, compiled: the same bits."""
+    return frame_points(frames[0], frames[1], sk.blob_frames, sk.blob_local)
 
 
 def forward_frames(tab: KinematicTables, params: np.ndarray

@@ -298,6 +298,11 @@ class ParticleFilterPose(PersonPoseStage):
             (``calibrate_skeleton``'s ``stature``).
         reach_slack: voxels of those gaps that cost nothing (a few-camera hull's top
             stands above the head).
+        head_reach: weight >= 0 of the torso level's head-top cost on a frame where the
+            person has no head or face blob, where ``reach`` is 0 (from six cameras on);
+            0 = off. Nothing else says where an unseen head is: where a view's mask
+            misses the face (skin like the wall behind it) the hull is thin there and
+            the skeleton sinks until its head sits in the chest.
         reinit_patience: frames in a row with the torso shape cost above ``lost_threshold``
             before the person is re-initialised (1 = at the first such frame).
         reinit_compare: the re-initialised pose replaces the tracked one only when its
@@ -342,6 +347,7 @@ class ParticleFilterPose(PersonPoseStage):
         face_gate: float = 0.5,
         reach: str | float = "auto",
         reach_slack: float = 1.0,
+        head_reach: float = 1.0,
         reinit_patience: int = 1,
         reinit_compare: bool = False,
         kernels: Literal["numba", "numpy"] = "numba",
@@ -401,11 +407,15 @@ class ParticleFilterPose(PersonPoseStage):
         self.reach = max(AUTO_REACH.values()) if reach == "auto" else \
             weight_number(reach, "reach")
         self.reach_slack = float(reach_slack)
+        self.head_reach = float(head_reach)
+        if not self.head_reach >= 0:
+            raise ConfigError(f"pose.head_reach must be a number >= 0, got {head_reach}")
         if not self.reach_slack >= 0:
             raise ConfigError(f"pose.reach_slack must be >= 0, got {reach_slack}")
-        if self.reach > 0 and self.points_per_bone < 2:
-            raise ConfigError("pose.reach needs points_per_bone >= 2 (it finds the "
-                              "head's top from its bone points); set it to 0 or add points")
+        if (self.reach > 0 or self.head_reach > 0) and self.points_per_bone < 2:
+            raise ConfigError("pose.reach and pose.head_reach need points_per_bone >= 2 (they "
+                              "find the head's top from its bone points); set them to 0 or "
+                              "add points")
         self.reinit_patience = int(reinit_patience)
         if self.reinit_patience < 1:
             raise ConfigError(f"pose.reinit_patience must be >= 1, got {reinit_patience}")
@@ -784,7 +794,8 @@ class ParticleFilterPose(PersonPoseStage):
         far: list[int] = [gi for gi, g in enumerate(groups) if g.limb is not None
                           and PARTS[g.part] in cues.blobs] if always else []
         ik_round = 0 if always else 1
-        if fast and self.resampler == "systematic" and self._voxel_only and not self.reach \
+        if fast and self.resampler == "systematic" and self._voxel_only \
+                and not self._reach_on(cues, groups) \
                 and not any(self.keypoint_term.applies(cues.person, g.name) for g in groups):
             # every term of this level in the fused kernels: two kernel calls a round
             return self._search_fused(st, cues, P, groups, rounds, scale0, n_wide, n_ik,
@@ -940,7 +951,7 @@ class ParticleFilterPose(PersonPoseStage):
                 d = np.linalg.norm(blob[:, k] - cues.blobs[part], axis=1)
                 cost += self.blob_weight * huber(d / self.blob_sigma, self.blob_cap)
             if extra is not None:  # after the blob term: the compiled path's order
-                cost = cost + self.reach * extra
+                cost = cost + extra
             cost = self.keypoint_term.add(cost, cues.person, st.body, P, g.name)  # keypoints
             if g.limb is not None:
                 cost[hits[g.limb]] = np.inf
@@ -949,10 +960,23 @@ class ParticleFilterPose(PersonPoseStage):
             gaps.append(d)
         return costs, shapes, gaps
 
+    def _head_weight(self, cues: PersonCues) -> float:
+        """Weight of the torso level's head-top cost this frame: ``reach``, or where that
+        is off ``head_reach`` when the person has no head or face blob."""
+        if self.reach:
+            return self.reach
+        return self.head_reach if "head" not in cues.blobs and "face" not in cues.blobs \
+            else 0.0
+
+    def _reach_on(self, cues: PersonCues, groups: list[_Group]) -> bool:
+        """Whether this level's groups pay any body-extent cost this frame."""
+        return bool(self.reach) or (groups[0].limb is None and self._head_weight(cues) > 0)
+
     def _reach(self, st: _PersonState, cues: PersonCues, groups: list[_Group],
                points: list[np.ndarray]) -> list[np.ndarray | None]:
-        """Per group the body-extent cost [n] (None: none) of its particles, in voxels;
-        ``points``: per group its bone points [n,K,3] (its capsules' order).
+        """Per group the weighted body-extent cost [n] (None: none) of its particles, in
+        voxels; ``points``: per group its bone points [n,K,3] (its capsules' order). The
+        torso's is weighted by :meth:`_head_weight`, the legs' by ``reach``.
 
         The torso group: :func:`reach_cost` of the top of the head below the top of the
         person's voxels, except on a frame where an observed hand blob is higher than the
@@ -965,19 +989,20 @@ class ParticleFilterPose(PersonPoseStage):
         leaves its foot's voxels unexplained. No field (the silhouette likelihood): no
         voxel unit, no cost."""
         out: list[np.ndarray | None] = [None] * len(groups)
-        if not self.reach or cues.field is None or cues.empty:
+        if not self._reach_on(cues, groups) or cues.field is None or cues.empty:
             return out
+        head_w = self._head_weight(cues)
         vs, m, t = cues.field.voxel_size, st.body.n_per_bone, st.body.t
         soles, legs = {}, {}
         # a palm above the height the head centre has when the head is the top: that top
         # may be the hand's
         raised = cues.top - st.sk.offsets[_HEAD_TOP, 2]
         for gi, g in enumerate(groups):
-            if g.limb is None and not any(cues.blobs[h][2] > raised
-                                          for h in HAND_PARTS if h in cues.blobs):
+            if g.limb is None and head_w > 0 and not any(
+                    cues.blobs[h][2] > raised for h in HAND_PARTS if h in cues.blobs):
                 _, hi = capsule_z_range(points[gi][:, -m:], t, st.body.radii[_HEAD_CAP])
-                out[gi] = reach_cost(cues.top - hi, vs, self.reach_slack)
-            elif g.limb in LEG_LIMBS:  # the foot capsule is the leg's last
+                out[gi] = head_w * reach_cost(cues.top - hi, vs, self.reach_slack)
+            elif g.limb in LEG_LIMBS and self.reach:  # the foot capsule is the leg's last
                 soles[gi] = capsule_z_range(points[gi][:, -m:], t,
                                             st.body.radii[_FOOT_CAP[g.limb]])[0]
                 legs[gi] = g
@@ -989,12 +1014,13 @@ class ParticleFilterPose(PersonPoseStage):
             for gi, sole in soles.items():
                 others = [k for k in soles if k != gi]
                 other = min((soles[k][0] for k in others), default=np.inf)
-                out[gi] = reach_cost(np.minimum(sole, other) - bottom, vs, self.reach_slack)
+                cost = reach_cost(np.minimum(sole, other) - bottom, vs, self.reach_slack)
                 if len(low):  # the low voxels explained by this leg or the other's best
                     gap = gaps[gi]
                     for k in others:
                         gap = np.minimum(gap, gaps[k][:1])
-                    out[gi] = out[gi] + reach_cost(gap, vs, self.reach_slack).mean(axis=1)
+                    cost = cost + reach_cost(gap, vs, self.reach_slack).mean(axis=1)
+                out[gi] = self.reach * cost
         return out
 
     def _costs_compiled(self, st: _PersonState, cues: PersonCues, P: np.ndarray,
@@ -1012,10 +1038,10 @@ class ParticleFilterPose(PersonPoseStage):
             per_point = self.terms(cues, self.rig, pts, tab.depth_cap)
         costs, shapes, gaps = tab.costs(per_point, att, blob_att, targets, self.blob_sigma,
                                         self.blob_weight, self.blob_cap)
-        if self.reach:  # off (the default from 6 cameras on): no per-group slices
+        if self._reach_on(cues, groups):  # mostly off from 6 cameras on: no slices
             reach = self._reach(st, cues, groups, [pts[:, a:a + c] for a, c in
                                                    zip(tab.starts, tab.counts, strict=True)])
-            costs = [c if extra is None else c + self.reach * extra
+            costs = [c if extra is None else c + extra
                      for c, extra in zip(costs, reach, strict=True)]
         if self.keypoint_term.active:  # a collision's inf stays inf
             costs = [self.keypoint_term.add(c, cues.person, st.body, P, g.name)
