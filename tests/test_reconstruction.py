@@ -191,20 +191,60 @@ def test_tolerate_fills_holes_inside_a_views_outline(rig):
     full, tunnel = run(strict, sil), run(strict, holed)
     assert len(tunnel) < len(full) - 20
     for kernels in ("numba", "numpy"):
-        tol = build("visual_hull", rig, resolution=32, tolerate=1, kernels=kernels)
+        tol = build("visual_hull", rig, resolution=32, tolerate=1, kernels=kernels,
+                    tolerate_where="everywhere")
         assert np.array_equal(run(tol, holed).dense(), full.dense()), kernels
         assert np.array_equal(run(tol, sil).dense(), full.dense()), kernels  # convex: same
     # a view that loses half the sphere (open to the background) is not forgiven
     cut = sil.copy()
     cut[0, :, : W // 2 + 10] = False
-    tol = build("visual_hull", rig, resolution=32, tolerate=1)
+    tol = build("visual_hull", rig, resolution=32, tolerate=1, tolerate_where="everywhere")
     assert len(run(tol, cut)) < 0.8 * len(full)
     # the hole in two views: one rejection is forgiven, two are not (tolerate=2 is)
     yy4, xx4 = np.nonzero(sil[4])
     holed[4, (yy - int(yy4.mean())) ** 2 + (xx - int(xx4.mean())) ** 2 <= 36] = False
     assert len(run(tol, holed)) < len(full)
-    tol2 = build("visual_hull", rig, resolution=32, tolerate=2)
+    tol2 = build("visual_hull", rig, resolution=32, tolerate=2, tolerate_where="everywhere")
     assert np.array_equal(run(tol2, holed).dense(), full.dense())
+
+
+def test_tolerate_truncated_rejoins_a_body_cut_in_two(rig):
+    """A band across one view's mask of a standing body (a shirt like the wall behind it)
+    carves a slab out of the strict hull, cutting the body into an upper and a lower
+    part; ``tolerate_where=truncated`` takes the tolerant voxels there (those of
+    ``tolerate`` everywhere), but keeps the strict hull where one view's hole only
+    tunnels into it."""
+    lo, hi = np.array([-0.1, -0.1, 0.5]), np.array([0.1, 0.1, 1.5])
+    sil = render(rig, lambda o, d: box_hit(o, d, lo, hi))
+    strict = build("visual_hull", rig, resolution=32)
+    full = run(strict, sil)
+    ys, xs = np.nonzero(sil[0])
+    mid = (ys.min() + ys.max()) // 2
+    cut = sil.copy()
+    cut[0, mid - 1:mid + 2, :] = False  # three rows across the body
+    cut_strict = run(strict, cut)
+    assert len(cut_strict) < len(full) - 40
+    for kernels in ("numba", "numpy"):
+        trunc = build("visual_hull", rig, resolution=32, tolerate=1,
+                      tolerate_where="truncated", kernels=kernels)
+        everywhere = build("visual_hull", rig, resolution=32, tolerate=1, kernels=kernels,
+                    tolerate_where="everywhere")
+        rejoined = run(trunc, cut)
+        assert len(rejoined) > len(cut_strict) + 30, kernels
+        assert np.array_equal(rejoined.dense(), run(everywhere, cut).dense()), kernels
+    # a hole inside the outline that does not cut the body in two: the strict hull stays
+    holed = sil.copy()
+    yy, xx = np.mgrid[:H, :W]
+    holed[0, (yy - mid) ** 2 + (xx - int(xs.mean())) ** 2 <= 4] = False
+    tunnel = run(strict, holed)
+    assert len(tunnel) < len(full)
+    trunc = build("visual_hull", rig, resolution=32, tolerate=1, tolerate_where="truncated")
+    assert np.array_equal(run(trunc, holed).dense(), tunnel.dense())
+    everywhere = build("visual_hull", rig, resolution=32, tolerate=1, tolerate_where="everywhere")
+    assert np.array_equal(run(everywhere, holed).dense(), full.dense())
+    with pytest.raises(ConfigError, match="tolerate_where"):
+        default_registry().build("reconstruction", {"name": "visual_hull",
+                                                    "tolerate_where": "nowhere"})
 
 
 def test_tolerate_auto_follows_the_silhouette_plugin(rig):

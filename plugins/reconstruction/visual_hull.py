@@ -29,6 +29,7 @@ other reconstruction plugins so that every implementation uses the same grid.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from typing import Literal
 
@@ -47,6 +48,9 @@ OUTSIDE_MODES = ("keep", "reject")
 _BOX2 = np.ones((2, 2), np.uint8)  # the 2x2 dilation of the bilinear test
 TESTS = ("center", "bilinear", "corners")
 AUTO_TOLERATE_VIEWS = 6  # tolerate="auto": cameras from which one view may miss a voxel
+MIN_PART_VOXELS = 30  # tolerate_where="truncated": strict parts of a tolerant component ...
+STACKED_DZ = 0.3  # ... one of which starts this much higher (m) over the other's footprint
+TOLERATE_WHERE = ("everywhere", "truncated")
 
 
 def grid_shape(resolution: int | Sequence[int]) -> tuple[int, int, int]:
@@ -266,6 +270,12 @@ class VisualHull(ReconstructionStage):
             1 when the silhouettes are estimated (any silhouette plugin but ``given``)
             and the rig has at least ``AUTO_TOLERATE_VIEWS`` cameras, else 0 (given
             masks have no such holes; with fewer views the hull is fat already).
+        tolerate_where: ``everywhere`` (every voxel may take the ``tolerate`` misses) or
+            ``truncated``: a 26-connected component of the tolerant hull takes its
+            tolerant voxels only where the strict hull cuts it into parts (of at least
+            ``MIN_PART_VOXELS``) one above the other (over a common footprint, starting
+            ``STACKED_DZ`` apart): a body whose middle one view's holes carved away;
+            elsewhere the strict hull stays.
     """
 
     def __init__(
@@ -277,9 +287,10 @@ class VisualHull(ReconstructionStage):
         dilate_px: int = 0,
         test: Literal["center", "bilinear", "corners"] = "bilinear",
         kernels: Literal["numba", "numpy"] = "numba",
-        tolerate: int | Literal["auto"] = 0,
+        tolerate: int | Literal["auto"] = "auto",
         tolerate_close: float = 0.01,
         tolerate_holes: float = 0.01,
+        tolerate_where: Literal["everywhere", "truncated"] = "truncated",
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:
@@ -300,6 +311,10 @@ class VisualHull(ReconstructionStage):
         if float(tolerate_close) < 0 or float(tolerate_holes) < 0:
             raise ConfigError("reconstruction.tolerate_close and tolerate_holes must be "
                               f">= 0, got {tolerate_close}, {tolerate_holes}")
+        if tolerate_where not in TOLERATE_WHERE:
+            raise ConfigError(f"reconstruction.tolerate_where must be one of "
+                              f"{TOLERATE_WHERE}, got {tolerate_where!r}")
+        self.tolerate_where = tolerate_where
         self.kernels = kernels
         self.tolerate_config = tolerate
         self.tolerate = 0 if tolerate == "auto" else int(tolerate)
@@ -376,11 +391,54 @@ class VisualHull(ReconstructionStage):
             return ids
         self._load(silhouettes, views)
         if self._compiled:
-            return keep_subset(self._flat, views, self.lut, allowed + self.tolerate, ids)
-        rejects = np.zeros(ids.size, dtype=np.int64)
-        for v in views:
-            rejects += ~self._accept(v, ids)
-        return ids[rejects <= allowed + self.tolerate]
+            tol = keep_subset(self._flat, views, self.lut, allowed + self.tolerate, ids)
+            strict = None if self.tolerate_where == "everywhere" else \
+                keep_subset(self._flat, views, self.lut, allowed, tol)
+        else:
+            rejects = np.zeros(ids.size, dtype=np.int64)
+            for v in views:
+                rejects += ~self._accept(v, ids)
+            tol = ids[rejects <= allowed + self.tolerate]
+            strict = ids[rejects <= allowed]
+        if self.tolerate_where == "everywhere":
+            return tol
+        return self._truncated(strict, tol)
+
+    def _truncated(self, strict: np.ndarray, tol: np.ndarray) -> np.ndarray:
+        """Flat ids (ascending): ``strict`` [M] plus the voxels of each component of the
+        tolerant hull ``tol`` [K] (a superset) that the strict hull cuts in two, one part
+        above the other: a body whose middle one view's holes carved away (its upper
+        part, cut off from the legs, would go to whoever's blobs are nearest)."""
+        import cc3d
+
+        if tol.size == 0 or tol.size == strict.size:
+            return strict
+        grid = np.zeros(self.shape, dtype=np.uint8)
+        grid.reshape(-1)[tol] = 1
+        lab = cc3d.connected_components(grid, connectivity=26).reshape(-1)
+        grid[:] = 0
+        grid.reshape(-1)[strict] = 1
+        sub = cc3d.connected_components(grid, connectivity=26).reshape(-1)
+        ijk = self.ijk
+        rescue = set()
+        for comp in np.unique(lab[strict]):
+            parts = strict[lab[strict] == comp]
+            ids, counts = np.unique(sub[parts], return_counts=True)
+            big = ids[counts >= MIN_PART_VOXELS]
+            if len(big) < 2:
+                continue
+            boxes = []
+            for b in big:
+                q = ijk[parts[sub[parts] == b]]
+                boxes.append((q.min(0), q.max(0)))
+            for (lo_a, hi_a), (lo_b, hi_b) in itertools.combinations(boxes, 2):
+                overlap = np.all(lo_a[:2] <= hi_b[:2]) and np.all(lo_b[:2] <= hi_a[:2])
+                above = abs(int(lo_a[2]) - int(lo_b[2])) * self.voxel_size >= STACKED_DZ
+                if overlap and above:
+                    rescue.add(int(comp))
+        if not rescue:
+            return strict
+        return np.union1d(strict, tol[np.isin(lab[tol], list(rescue))])
 
     def _outline(self, mask: np.ndarray) -> np.ndarray:
         """[H,W] bool: ``mask`` closed and its holes filled (the ``tolerate`` sizes)."""
