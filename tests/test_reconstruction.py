@@ -248,16 +248,18 @@ def test_tolerate_truncated_rejoins_a_body_cut_in_two(rig):
 
 
 def test_tolerate_auto_follows_the_silhouette_plugin(rig):
-    def tolerate(plugin: str, cams: CameraRig) -> int:
+    def tolerate(plugin: str, cams: CameraRig, live: bool = False) -> int:
         stage = default_registry().build("reconstruction",
                                          {"name": "visual_hull", "tolerate": "auto"})
         stage.prepare(cams, SequenceInfo("test", 1, 30.0, BOUNDS,
-                                         plugins={"silhouette": plugin}))
+                                         plugins={"silhouette": plugin},
+                                         frame=None if live else (lambda i: None)))
         return stage.tolerate
 
-    assert tolerate("background", rig) == 1  # estimated masks, 8 cameras
+    assert tolerate("background", rig) == 1  # estimated masks, 8 cameras, a take
     assert tolerate("given", rig) == 0
     assert tolerate("background", rig.subset(range(4))) == 0  # few views: fat already
+    assert tolerate("background", rig, live=True) == 0  # a live source: no time for it
     with pytest.raises(ConfigError, match="tolerate"):
         default_registry().build("reconstruction", {"name": "visual_hull", "tolerate": -1})
 

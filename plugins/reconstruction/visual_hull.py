@@ -267,9 +267,10 @@ class VisualHull(ReconstructionStage):
             and its holes up to ``tolerate_holes`` of the image area filled): a person's
             colours that match the background behind him leave holes in one view's mask
             that would carve his body away; 0 = off (every rejection counts); "auto":
-            1 when the silhouettes are estimated (any silhouette plugin but ``given``)
-            and the rig has at least ``AUTO_TOLERATE_VIEWS`` cameras, else 0 (given
-            masks have no such holes; with fewer views the hull is fat already).
+            1 when the silhouettes are estimated (any silhouette plugin but ``given``),
+            the rig has at least ``AUTO_TOLERATE_VIEWS`` cameras and the source is a
+            take (offline), else 0 (given masks have no such holes; with fewer views
+            the hull is fat already; a live frame cannot spare the outlines' time).
         tolerate_where: ``everywhere`` (every voxel may take the ``tolerate`` misses) or
             ``truncated``: a 26-connected component of the tolerant hull takes its
             tolerant voxels only where the strict hull cuts it into parts (of at least
@@ -335,8 +336,11 @@ class VisualHull(ReconstructionStage):
     def prepare(self, rig: CameraRig, info: SequenceInfo) -> None:
         super().prepare(rig, info)
         if self.tolerate_config == "auto":
+            # offline only (``info.frame`` set): the outlines cost ~1.4 ms a view
+            # (640x480), more than a live frame can spare
             estimated = info.plugins.get("silhouette", "given") != "given"
-            self.tolerate = int(estimated and len(rig) >= AUTO_TOLERATE_VIEWS)
+            self.tolerate = int(estimated and len(rig) >= AUTO_TOLERATE_VIEWS
+                                and info.frame is not None)
         bounds = self.bounds if self.bounds is not None else info.bounds
         self.origin, self.voxel_size, self.shape = grid_geometry(bounds, self.shape)
         # [V,3] int32 voxel indices in C order, so a flat voxel id indexes them directly
@@ -443,8 +447,11 @@ class VisualHull(ReconstructionStage):
     def _outline(self, mask: np.ndarray) -> np.ndarray:
         """[H,W] bool: ``mask`` closed and its holes filled (the ``tolerate`` sizes)."""
         h, w = mask.shape
+        # kernels numba: the closing near the foreground only and the holes' areas by a
+        # compiled kernel (``clean_mask``'s compiled path: the same mask)
         return clean_mask(mask, 0, max(1, round(self.tolerate_close * np.hypot(h, w))),
-                          max(1, round(self.tolerate_holes * h * w)), 0).astype(bool)
+                          max(1, round(self.tolerate_holes * h * w)), 0,
+                          kernels=self.kernels).astype(bool)
 
     def _load(self, silhouettes: np.ndarray, views: np.ndarray) -> np.ndarray:
         """Fill the test buffers ``_flat`` of ``views`` from ``silhouettes``; [K] the set
