@@ -423,26 +423,24 @@ class VisualHull(ReconstructionStage):
         grid[:] = 0
         grid.reshape(-1)[strict] = 1
         sub = cc3d.connected_components(grid, connectivity=26).reshape(-1)
-        ijk = self.ijk
-        rescue = set()
-        for comp in np.unique(lab[strict]):
-            parts = strict[lab[strict] == comp]
-            ids, counts = np.unique(sub[parts], return_counts=True)
+        comp_of = lab[strict]  # the tolerant component of each strict voxel
+        rescue = []
+        for comp in np.unique(comp_of):
+            parts = strict[comp_of == comp]
+            part_of = sub[parts]
+            ids, counts = np.unique(part_of, return_counts=True)
             big = ids[counts >= MIN_PART_VOXELS]
             if len(big) < 2:
                 continue
-            boxes = []
-            for b in big:
-                q = ijk[parts[sub[parts] == b]]
-                boxes.append((q.min(0), q.max(0)))
-            for (lo_a, hi_a), (lo_b, hi_b) in itertools.combinations(boxes, 2):
-                overlap = np.all(lo_a[:2] <= hi_b[:2]) and np.all(lo_b[:2] <= hi_a[:2])
-                above = abs(int(lo_a[2]) - int(lo_b[2])) * self.voxel_size >= STACKED_DZ
-                if overlap and above:
-                    rescue.add(int(comp))
+            boxes = [(q.min(0), q.max(0))
+                     for q in (self.ijk[parts[part_of == b]] for b in big)]
+            if any(np.all(lo_a[:2] <= hi_b[:2]) and np.all(lo_b[:2] <= hi_a[:2])
+                   and abs(int(lo_a[2]) - int(lo_b[2])) * self.voxel_size >= STACKED_DZ
+                   for (lo_a, hi_a), (lo_b, hi_b) in itertools.combinations(boxes, 2)):
+                rescue.append(int(comp))
         if not rescue:
             return strict
-        return np.union1d(strict, tol[np.isin(lab[tol], list(rescue))])
+        return np.union1d(strict, tol[np.isin(lab[tol], rescue)])
 
     def _outline(self, mask: np.ndarray) -> np.ndarray:
         """[H,W] bool: ``mask`` closed and its holes filled (the ``tolerate`` sizes)."""
