@@ -619,6 +619,34 @@ def test_first_frame_never_takes_a_low_hand_for_an_unseen_face():
     assert {"face", "right_hand", "left_hand"} <= other
 
 
+def test_a_face_seen_split_in_two_gives_no_hand():
+    """Person 1's face comes out as two skin blobs 8.5 cm apart (face and neck) while his
+    left hand is not seen: on the first frame and on the frames after it the second blob
+    is no hand (no left hand is born at his head), the other parts keep theirs."""
+    from dataclasses import replace
+
+    from plugins.blobs.identity import IdentityTracker
+    from plugins.blobs.persons import FACE_SPLIT
+
+    tracker = IdentityTracker(2)
+    for i in range(3):
+        vol, blobs, truth = walker_scene(-0.7 + 0.01 * i, 0.7, 0.15)
+        face, lh = truth[(1, "face")], truth[(1, "left_hand")]
+        skin = next(b for b in blobs if np.allclose(b.position, face))
+        split = face + [0.01, -0.06, -0.06]
+        assert 0.06 < np.linalg.norm(split - face) < FACE_SPLIT
+        frame = [b for b in blobs if not np.allclose(b.position, lh)]
+        frame.append(replace(skin, position=split))
+        out = tracker.update(frame, vol)
+        mine = {b.part: b for b in out if b.persons == {1}}
+        assert "left_hand" not in mine or not mine["left_hand"].observed, i
+        np.testing.assert_allclose(mine["face"].position, face)
+        np.testing.assert_allclose(mine["right_hand"].position, truth[(1, "right_hand")])
+        assert not any(np.allclose(b.position, split) and b.part for b in out if b.persons)
+        assert {b.part for b in out if b.persons == {2} and b.observed} == {
+            "face", "right_hand", "left_hand", "right_foot", "left_foot"}
+
+
 def test_tracker_reacquires_far_hand_inside_own_component():
     """A hand hidden for a few frames while it drops from a reach to the knee (0.6 m from
     where its track coasted) is picked up again as soon as it is seen, because it lies in

@@ -91,6 +91,7 @@ from plugins.blobs import kernels as K
 from plugins.blobs.arrays import norm, voxel_offsets
 from plugins.blobs.persons import (
     FACE_HEIGHT,
+    FACE_SPLIT,
     Owners,
     first_frame,
     person_owners,
@@ -601,6 +602,13 @@ class IdentityTracker:
                 fb = sorted(free_b)
                 dd = norm(B[fb][:, None] - B[held][None], axis=2)
                 free_b -= {fb[i] for i in np.nonzero((dd < sep).any(1))[0]}
+            # ... and a free skin blob this close to a matched face is that face seen
+            # split in two (face and neck, an ear): no hand is born or found there
+            faces = [c for c in held if any(k[1] == "face" for k in taken[c])]
+            if kind == "skin" and faces and free_b:
+                fb = sorted(free_b)
+                dd = norm(B[fb][:, None] - B[faces][None], axis=2)
+                free_b -= {fb[i] for i in np.nonzero((dd < FACE_SPLIT).any(1))[0]}
             # re-acquisition by free blobs of tracks left over: twice the track's gate (a
             # part at rest stays near where it was hidden, a fast one may outrun its
             # prediction); inside the person's own voxel component, reacquire_gate

@@ -22,7 +22,8 @@ observed face blob (``refined_facing``: offset from the voxels at face height wi
 *A person who comes back* into the capture volume gets his parts by the same rules
 (``person_owners``, the per-person step of ``first_frame``), on the blobs of his voxel
 component. On both, a skin blob below ``FACE_HEIGHT`` of the person's height (from his
-lowest to his highest voxel) is never the face.
+lowest to his highest voxel) is never the face, and one within ``FACE_SPLIT`` of the face
+is no hand (the face seen split in two).
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ Owners = dict[int, list[tuple[int, str]]]
 FACING_SMOOTH = 0.3  # weight of a new face-offset measurement in a person's facing
 FACE_BAND = 0.12  # half height of the head slice around the face blob, metres
 HEAD_RADIUS = 0.2  # horizontal reach of that slice around the face (later frames), metres
+FACE_SPLIT = 0.12
+"""Metres: a skin blob this close to a person's face blob on the frame he is found is
+that face seen split in two (face and neck, or an ear), not a hand."""
 
 
 def kmeans_split(xy: np.ndarray, k: int, iters: int = 20) -> np.ndarray:
@@ -207,6 +211,9 @@ def person_owners(p: int, mine: list[int], blobs: list[Blob3D], lab: np.ndarray,
     shoe = [i for i in mine if blobs[i].kind == "shoe"]
     face = skin[0] if skin and blobs[skin[0]].position[2] >= face_min_z else None
     hands = skin[1:] if face is not None else skin
+    if face is not None:
+        hands = [i for i in hands if np.linalg.norm(blobs[i].position
+                                                    - blobs[face].position) >= FACE_SPLIT]
     facing = initial_facing(p, blobs[face].position if face is not None else None,
                             lab, pts, centroid, face_offset_min)
     if face is not None:

@@ -81,6 +81,8 @@ from plugins.silhouette.regions import box_view_mask, keep_volume_regions
 METHODS = ("auto", "plate", "estimate", "mog2", "knn", "median", "online")
 # still_columns: (legs' highest top, the column's top, its widening), metres
 STILL_COLUMNS = (1.2, 1.9, 0.15)
+# head_caps: (a still person's lowest and highest top, the cap's height, its widening), m
+HEAD_CAPS = (1.0, 1.9, 0.3, 0.05)
 log = logging.getLogger(__name__)
 
 
@@ -239,6 +241,10 @@ class BackgroundSubtraction(SilhouetteStage):
             floor but ends below 1.2 m (a still person's legs, his upper body kept in
             the plates by a wall of his colours) is extended to a column 1.9 m high and
             0.15 m wider, whose plate is guessed again from around it.
+        head_caps: with ``static_objects``, the space up to 0.3 m above a still
+            person whose top is between 1.0 and 1.9 m is tested too: where the plates
+            differ there from the background inpainted around it in all views but one,
+            a head that never moved is in the plates and is taken out of them.
         kernels: "numba" (compiled plate test and clean-up) or "numpy" (the reference
             code); the masks are the same, bit for bit.
     """
@@ -281,6 +287,7 @@ class BackgroundSubtraction(SilhouetteStage):
         floor_transfer: bool = True,
         floor_one_view: bool = True,
         still_columns: bool = False,
+        head_caps: bool = True,
         kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
         super().__init__()
@@ -334,6 +341,7 @@ class BackgroundSubtraction(SilhouetteStage):
         self.texture_sigmas = float(texture_sigmas)
         self.static_objects = bool(static_objects)
         self.still_columns = bool(still_columns)
+        self.head_caps = bool(head_caps)
         self.floor_consistency = bool(floor_consistency)
         self.floor_transfer = bool(floor_transfer)
         self.floor_one_view = bool(floor_one_view)
@@ -466,6 +474,7 @@ class BackgroundSubtraction(SilhouetteStage):
         return dict(texture_sigmas=self.texture_sigmas if on else 0.0,
                     static_objects=self.static_objects and on,
                     columns=STILL_COLUMNS if self.still_columns else None,
+                    caps=HEAD_CAPS if self.head_caps else None,
                     floor_consistency=self.floor_consistency,
                     floor=self.floor_transfer and on,
                     floor_one_view=self.floor_one_view)

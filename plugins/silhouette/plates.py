@@ -55,7 +55,11 @@ in the same place):
    (``plate_anomaly``), intersected over the views (the hull, one view allowed to miss,
    and a view whose samples mostly showed a person there does not veto), make a static
    object in the volume; its image is replaced by the samples that look like the
-   background inpainted around it, else by that guess.
+   background inpainted around it, else by that guess. With ``caps`` the space just
+   above each person's top is tested too (``cap_grid``): a head that never moved, in
+   front of a wall of its colours, has no rare colour, but its plate pixels differ from
+   the background inpainted over that space (the thresholds grown with the local
+   texture's spread) in the views, whose hull is then the head.
 7. **Floor** (``floor_transfer``): guessed plate pixels on the floor (z = the volume's
    lowest z) are taken from the other views' plates through the floor plane, where at
    least two views agree, or (``lone``) where one view alone sees that floor (a tiled
@@ -78,7 +82,7 @@ import numpy as np
 from plugins.silhouette.regions import box_view_mask
 
 __all__ = ["PlateEstimate", "PlateTest", "estimate_plate", "estimate_plates", "hull_masks",
-           "plate_anomaly", "remove_static", "sample_indices", "work_shape"]
+           "cap_grid", "plate_anomaly", "remove_static", "sample_indices", "work_shape"]
 
 
 class PlateTest:
@@ -540,13 +544,38 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
     body (``person_columns``): the prism over its footprint, widened by ``grow``, up to
     ``person_top`` above the floor is occupied too.
     """
+    lo = np.asarray(bounds, dtype=np.float64)[0]
+    axes, flat, inside, radius = _grid_views(cams, [fg.shape[1:] for fg in foreground],
+                                             bounds, voxel)
+    n = len(cams)
+    k = foreground[0].shape[0]
+    need = max(1, n - int(misses))
+    out = [np.zeros_like(np.asarray(fg, dtype=bool)) for fg in foreground]
+    for t in range(k):  # a loop over samples; each step is vectorised over the grid
+        occ = _occupied(foreground, t, flat, inside, need)
+        if min_top is not None and occ.any():
+            occ = _tall(occ, [len(a) for a in axes], axes[2], float(lo[2]) + min_top)
+        if columns is not None and occ.any():
+            occ = person_columns(occ, [len(a) for a in axes], axes[2] - float(lo[2]),
+                                 voxel, *columns)
+        for v in range(n):
+            out[v][t] = _paint(occ, flat[v], inside[v], radius[v], out[v].shape[1:])
+    return out
+
+
+def _grid_views(cams: Sequence, shapes: Sequence[tuple[int, int]], bounds: np.ndarray,
+                voxel: float) -> tuple[list[np.ndarray], list[np.ndarray],
+                                       list[np.ndarray], list[int]]:
+    """The grid of ``voxel`` metres over ``bounds`` [2,3] and its projections: axes (3
+    arrays of voxel centres, metres), per view the flat pixel index [P] of every grid
+    point in an image of ``shapes[v]`` = (h, w) (the calibration scaled), whether it
+    lies in front of the camera inside that image [P] bool, and a voxel's footprint
+    radius there (pixels, at the median depth)."""
     lo, hi = np.asarray(bounds, dtype=np.float64)
     axes = [np.arange(a + voxel / 2, b, voxel) for a, b in zip(lo, hi, strict=True)]
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    n = len(cams)
     flat, inside, radius = [], [], []
-    for cam, fg in zip(cams, foreground, strict=True):
-        h, w = fg.shape[1:]
+    for cam, (h, w) in zip(cams, shapes, strict=True):
         uv, depth = cam.project_with_depth(pts)
         u = np.round(uv[:, 0] * w / cam.width).astype(np.int64)
         r = np.round(uv[:, 1] * h / cam.height).astype(np.int64)
@@ -555,28 +584,30 @@ def hull_masks(cams: Sequence, foreground: Sequence[np.ndarray], bounds: np.ndar
         inside.append(ok)
         f = float(cam.K[0, 0]) * w / cam.width
         radius.append(int(np.ceil(0.7 * f * voxel / float(np.median(depth[depth > 0])))))
-    k = foreground[0].shape[0]
-    need = max(1, n - int(misses))
-    out = [np.zeros_like(np.asarray(fg, dtype=bool)) for fg in foreground]
-    for t in range(k):  # a loop over samples; each step is vectorised over the grid
-        votes = np.zeros(len(pts), np.int16)
-        for v in range(n):
-            votes += (foreground[v][t].reshape(-1)[flat[v]] | ~inside[v])
-        occ = votes >= need
-        if min_top is not None and occ.any():
-            occ = _tall(occ, [len(a) for a in axes], axes[2], float(lo[2]) + min_top)
-        if columns is not None and occ.any():
-            occ = person_columns(occ, [len(a) for a in axes], axes[2] - float(lo[2]),
-                                 voxel, *columns)
-        for v in range(n):
-            h, w = out[v].shape[1:]
-            m = np.zeros(h * w, np.uint8)
-            m[flat[v][occ & inside[v]]] = 1
-            m = m.reshape(h, w)
-            if radius[v] > 0:
-                m = cv2.dilate(m, _disc(radius[v]))
-            out[v][t] = m > 0
-    return out
+    return axes, flat, inside, radius
+
+
+def _occupied(foreground: Sequence[np.ndarray], t: int, flat: list[np.ndarray],
+              inside: list[np.ndarray], need: int) -> np.ndarray:
+    """[P] bool: grid points in sample ``t``'s foreground of at least ``need`` views
+    (outside a view's image counts as foreground)."""
+    votes = np.zeros(len(flat[0]), np.int16)
+    for v in range(len(flat)):
+        votes += (foreground[v][t].reshape(-1)[flat[v]] | ~inside[v])
+    return votes >= need
+
+
+def _paint(occ: np.ndarray, flat: np.ndarray, inside: np.ndarray, radius: int,
+           shape: tuple[int, int]) -> np.ndarray:
+    """[h,w] bool image of the occupied grid points ``occ`` [P] in one view, dilated by
+    the voxel's footprint ``radius`` (pixels)."""
+    h, w = shape
+    m = np.zeros(h * w, np.uint8)
+    m[flat[occ & inside]] = 1
+    m = m.reshape(h, w)
+    if radius > 0:
+        m = cv2.dilate(m, _disc(radius))
+    return m > 0
 
 
 def _component_heights(grid: np.ndarray, zs: np.ndarray, lowest: bool = False
@@ -634,12 +665,91 @@ def person_columns(occ: np.ndarray, shape: list[int], zs: np.ndarray, voxel: flo
     return out.reshape(-1)
 
 
+CAP_TEXTURE = 2.0  # cap test: threshold slack per grey level of the local colour spread
+
+
+def cap_grid(occ: np.ndarray, zs: np.ndarray, voxel: float,
+             caps: tuple[float, float, float, float], crown: float = 0.15) -> np.ndarray:
+    """[X,Y,Z] bool: the space just above each person's top in ``occ`` [X,Y,Z] bool (a
+    grid of ``voxel`` metres, ``zs`` [Z] its centres' heights above the floor), where a
+    plate may hold his head.
+
+    ``caps`` = (lowest top, highest top, height, grow), metres. Per floor column the top
+    of its points that stand on the floor (a run up from its first two voxels); a column
+    whose top is between the first two values and within ``crown`` of the highest top
+    around it (``crown`` metres, horizontally) is a person's crown: a person who may have
+    lost his head (a head that never moved, in front of a wall of its colours, is in
+    every plate). The space over the crowns, widened by ``grow``, from just above the
+    local top up to ``height`` higher. Columns, not components: the hull of people
+    standing close joins them."""
+    grounded = np.cumprod(occ | (zs <= 2 * voxel)[None, None, :], axis=2).astype(bool)
+    grounded &= occ & occ[:, :, :2].any(axis=2, keepdims=True)
+    # heights as voxel indices (exact comparisons): the top voxel of each column, -1: none
+    top = np.where(grounded.any(axis=2), grounded.sum(axis=2) - 1, -1).astype(np.int32)
+    top_lo, top_hi, height, grow = caps
+    z = np.arange(len(zs))
+    tall = (top >= 0) & (zs[np.maximum(top, 0)] >= top_lo) & (zs[np.maximum(top, 0)] < top_hi)
+    c = round(crown / voxel)
+    around = cv2.dilate(top.astype(np.float32), _disc(max(1, c)))
+    crowns = tall & (top >= around - c)
+    if not crowns.any():
+        return np.zeros_like(occ)
+    g = max(1, round(grow / voxel))
+    foot = cv2.dilate(crowns.astype(np.uint8), _disc(g)) > 0
+    base = cv2.dilate(np.where(crowns, top, -1).astype(np.float32), _disc(g)).astype(np.int32)
+    rise = max(1, round(height / voxel))
+    return (foot[:, :, None] & (z[None, None, :] > base[:, :, None])
+            & (z[None, None, :] <= base[:, :, None] + rise))
+
+
+def _cap_anomalies(cams: Sequence, ests: list, smalls: list[np.ndarray],
+                   anomalies: list[np.ndarray], loose: list[np.ndarray],
+                   bounds: np.ndarray, voxel: float, misses: int,
+                   caps: tuple[float, float, float, float], tests: Callable
+                   ) -> list[np.ndarray]:
+    """Per view [h,w] bool: the plate's pixels (``smalls``, working size) in the image of
+    the space above a person's top (``cap_grid``) that differ from the plate inpainted
+    over that image (``tests(e)``: the test's thresholds). The persons: the static
+    objects' hull (``loose``, all views but ``misses``, and ``anomalies`` of two views)
+    and what the samples' hull holds in at least half of them."""
+    lo = np.asarray(bounds, dtype=np.float64)[0]
+    shapes = [p.shape[:2] for p in smalls]
+    axes, flat, inside, radius = _grid_views(cams, shapes, bounds, voxel)
+    n = len(cams)
+    need = max(1, n - int(misses))
+    occ = (_occupied(loose, 0, flat, inside, need)
+           & _occupied([a[None] for a in anomalies], 0, flat, inside, min(2, n)))
+    fgs = [e.foreground for e in ests]
+    k = fgs[0].shape[0]
+    share = sum(_occupied(fgs, t, flat, inside, need).astype(np.int32) for t in range(k))
+    occ |= np.asarray(share) >= 0.5 * k
+    zs = axes[2] - float(lo[2])
+    cap = cap_grid(occ.reshape([len(a) for a in axes]), zs, voxel, caps).reshape(-1)
+    out = []
+    for v, (e, p) in enumerate(zip(ests, smalls, strict=True)):
+        img = _paint(cap, flat[v], inside[v], radius[v], shapes[v])
+        if not img.any():
+            out.append(img)
+            continue
+        hole = cv2.dilate(img.astype(np.uint8), _disc(2))
+        guess = cv2.inpaint(p, hole, 5, cv2.INPAINT_TELEA)
+        # an inpainted guess over a texture (floor tiles behind the head's space) lies
+        # between its colours: the thresholds grow with the surroundings' spread
+        slack = CAP_TEXTURE * _spread(p, hole)
+        thr = tests(e)
+        thr["chroma_threshold"] = thr["chroma_threshold"] + slack
+        thr["brightness_threshold"] = thr["brightness_threshold"] + slack
+        out.append(PlateTest(guess)(p, **thr) & img)
+    return out
+
+
 def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: int,
                     num_samples: int = 24, cams: Sequence | None = None,
                     bounds: np.ndarray | None = None, hull_passes: int = 1,
                     hull_voxel: float = 0.05, static_objects: bool = True,
                     floor: bool = True, floor_consistency: bool = True,
                     columns: tuple[float, float, float] | None = None,
+                    caps: tuple[float, float, float, float] | None = None,
                     floor_one_view: bool = True, **params
                     ) -> tuple[list[PlateEstimate], np.ndarray]:
     """Plates of every view from ``num_samples`` frames spread over the take.
@@ -659,7 +769,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
         hull_voxel: the hull grid's voxel size, metres.
         static_objects: with the hull refinement, also remove from the plates what
             stood still in the capture volume for the whole take (``remove_static``);
-            ``columns``: its columns above leg-only components (``hull_masks``).
+            ``columns``: its columns above leg-only components (``hull_masks``);
+            ``caps``: the space above still persons' tops is tested (``cap_grid``).
         floor_consistency: ... found also where the other views agree on the floor behind
             it and the plate does not (``floor_anomaly``), not only by rare colours.
         floor: with the hull refinement, fill the plates' guessed floor pixels from the
@@ -695,7 +806,8 @@ def estimate_plates(frame: Callable[[int], object], num_frames: int, num_views: 
     if static_objects and use_hull and int(hull_passes) > 0:
         ests = remove_static(stacks, ests, cams, bounds, voxel=hull_voxel,
                              misses=1 if num_views >= 5 else 0, floor=floor_consistency,
-                             columns=columns, work_size=params.get("work_size", 320), **{
+                             columns=columns, caps=caps,
+                             work_size=params.get("work_size", 320), **{
                                  k: params[k] for k in _TEST_KEYS if k in params})
     if floor and use_hull and int(hull_passes) > 0:
         ests = floor_transfer(ests, cams, float(np.asarray(bounds)[0, 2]),
@@ -851,7 +963,8 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
                   bright_max: float = 1.25, noise_sigmas: float = 3.0,
                   dilate_px: int = 2, grow_px: int = 8, dim_max: float | None = 0.8,
                   shadow_ncc: float = 0.6, floor: bool = True, min_top: float = 0.5,
-                  columns: tuple[float, float, float] | None = None
+                  columns: tuple[float, float, float] | None = None,
+                  caps: tuple[float, float, float, float] | None = None
                   ) -> list[PlateEstimate]:
     """Plates without the static objects in the capture volume (a person who never
     moved: the take never showed the background behind him).
@@ -863,7 +976,11 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
     volume, seen by every camera (clutter beyond the volume, or a person-like
     distractor, is outside the hull; a component of it whose top stays under
     ``min_top`` metres is no person; with ``columns``, ``hull_masks``' columns above
-    leg-only components: the upper body of a still person against a wall). In
+    leg-only components: the upper body of a still person against a wall). With
+    ``caps`` (``cap_grid``, ``_cap_anomalies``), also the pixels of the space just above each still
+    person's top where the plate differs from the background inpainted over that space:
+    a head that never moved, in front of a wall of its colours, is in every plate and
+    the hull ends at his chin. In
     its image in each view, where the plate differs from the background inpainted from
     around it (``PlateTest``) or has a rare colour, the plate is replaced: by the median
     of the samples that look like that guess there (the background showed), else by the
@@ -880,11 +997,29 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
     if floor:
         anomalies = [a | f for a, f in zip(anomalies, floor_anomaly(smalls, cams, bounds),
                                            strict=True)]
-    if not any(a.any() for a in anomalies):
+
+    def tests(e: PlateEstimate) -> dict:
+        # a dark object before a light background is no shadow (dim_max, as the
+        # plugin's test): the inpainted guess has no texture to show through it
+        return dict(chroma_threshold=max(chroma_threshold, noise_sigmas * e.noise),
+                    brightness_threshold=max(brightness_threshold, noise_sigmas * e.noise),
+                    shadow_min=shadow_min, bright_max=bright_max,
+                    dim_max=dim_max if dim_max and dim_max > shadow_min else None,
+                    shadow_ncc=shadow_ncc)
+
+    if caps is None and not any(a.any() for a in anomalies):
         return ests
     # a view whose samples mostly showed a person there (another one in front of the
     # static one) does not veto the hull; at least two views must see the rare colours
     loose = [(a | (e.covered > 0.5))[None] for a, e in zip(anomalies, ests, strict=True)]
+    if caps is not None:
+        extra = _cap_anomalies(cams, ests, smalls, anomalies, loose, bounds, voxel, misses,
+                               caps, tests)
+        anomalies = [a | c for a, c in zip(anomalies, extra, strict=True)]
+        loose = [(a | (e.covered > 0.5))[None]
+                 for a, e in zip(anomalies, ests, strict=True)]
+        if not any(a.any() for a in anomalies):
+            return ests
     hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses, min_top=min_top,
                        columns=columns)
     two = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
@@ -896,13 +1031,7 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
         if not region.any():
             out.append(e)
             continue
-        # a dark object before a light background is no shadow (dim_max, as the
-        # plugin's test): the inpainted guess has no texture to show through it
-        thr = dict(chroma_threshold=max(chroma_threshold, noise_sigmas * e.noise),
-                   brightness_threshold=max(brightness_threshold, noise_sigmas * e.noise),
-                   shadow_min=shadow_min, bright_max=bright_max,
-                   dim_max=dim_max if dim_max and dim_max > shadow_min else None,
-                   shadow_ncc=shadow_ncc)
+        thr = tests(e)
         # the object: the rare or not-background-like parts of the plate near the hull's
         # image that touch it (the hull of a few views is not the object's outline), then
         # the background guessed from around the whole object
