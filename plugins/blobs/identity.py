@@ -595,20 +595,17 @@ class IdentityTracker:
                     taken[c].append(keys[r])
                     free_t.discard(r)
             # a free blob closer to a matched blob of its kind than two such parts can be
-            # is a duplicate of it (a ghost of merged 2D blobs): it starts nothing
+            # is a duplicate of it (a ghost of merged 2D blobs): it starts nothing; a
+            # skin blob within FACE_SPLIT of a matched face is that face seen split in
+            # two (face and neck, an ear): no hand is born or found there
             sep = self.resolve_dist * KIND_SCALE[kind]
             held = sorted(taken)
             if held and free_b:
                 fb = sorted(free_b)
+                lim = np.array([max(sep, FACE_SPLIT) if kind == "skin" and any(
+                    k[1] == "face" for k in taken[c]) else sep for c in held])
                 dd = norm(B[fb][:, None] - B[held][None], axis=2)
-                free_b -= {fb[i] for i in np.nonzero((dd < sep).any(1))[0]}
-            # ... and a free skin blob this close to a matched face is that face seen
-            # split in two (face and neck, an ear): no hand is born or found there
-            faces = [c for c in held if any(k[1] == "face" for k in taken[c])]
-            if kind == "skin" and faces and free_b:
-                fb = sorted(free_b)
-                dd = norm(B[fb][:, None] - B[faces][None], axis=2)
-                free_b -= {fb[i] for i in np.nonzero((dd < FACE_SPLIT).any(1))[0]}
+                free_b -= {fb[i] for i in np.nonzero((dd < lim[None]).any(1))[0]}
             # re-acquisition by free blobs of tracks left over: twice the track's gate (a
             # part at rest stays near where it was hidden, a fast one may outrun its
             # prediction); inside the person's own voxel component, reacquire_gate

@@ -977,14 +977,14 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
     distractor, is outside the hull; a component of it whose top stays under
     ``min_top`` metres is no person; with ``columns``, ``hull_masks``' columns above
     leg-only components: the upper body of a still person against a wall). With
-    ``caps`` (``cap_grid``, ``_cap_anomalies``), also the pixels of the space just above each still
-    person's top where the plate differs from the background inpainted over that space:
-    a head that never moved, in front of a wall of its colours, is in every plate and
-    the hull ends at his chin. In
-    its image in each view, where the plate differs from the background inpainted from
-    around it (``PlateTest``) or has a rare colour, the plate is replaced: by the median
-    of the samples that look like that guess there (the background showed), else by the
-    guess. ``stacks`` holds per view the samples [K,H,W,3] uint8."""
+    ``caps`` (``cap_grid``, ``_cap_anomalies``), also the pixels of the space just
+    above each still person's top where the plate differs from the background inpainted
+    over that space: a head that never moved, in front of a wall of its colours, is in
+    every plate and the hull ends at his chin. In its image in each view, where the
+    plate differs from the background inpainted from around it (``PlateTest``) or has a
+    rare colour, the plate is replaced: by the median of the samples that look like that
+    guess there (the background showed), else by the guess. ``stacks`` holds per view
+    the samples [K,H,W,3] uint8."""
     smalls, anomalies = [], []
     for e, cam in zip(ests, cams, strict=True):
         h, w = work_shape(cam.height, cam.width, work_size)
@@ -1007,8 +1007,6 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
                     dim_max=dim_max if dim_max and dim_max > shadow_min else None,
                     shadow_ncc=shadow_ncc)
 
-    if caps is None and not any(a.any() for a in anomalies):
-        return ests
     # a view whose samples mostly showed a person there (another one in front of the
     # static one) does not veto the hull; at least two views must see the rare colours
     loose = [(a | (e.covered > 0.5))[None] for a, e in zip(anomalies, ests, strict=True)]
@@ -1016,10 +1014,9 @@ def remove_static(stacks: Sequence[np.ndarray], ests: list[PlateEstimate], cams:
         extra = _cap_anomalies(cams, ests, smalls, anomalies, loose, bounds, voxel, misses,
                                caps, tests)
         anomalies = [a | c for a, c in zip(anomalies, extra, strict=True)]
-        loose = [(a | (e.covered > 0.5))[None]
-                 for a, e in zip(anomalies, ests, strict=True)]
-        if not any(a.any() for a in anomalies):
-            return ests
+        loose = [lo | c[None] for lo, c in zip(loose, extra, strict=True)]
+    if not any(a.any() for a in anomalies):
+        return ests
     hulls = hull_masks(cams, loose, bounds, voxel=voxel, misses=misses, min_top=min_top,
                        columns=columns)
     two = hull_masks(cams, [a[None] for a in anomalies], bounds, voxel=voxel,
