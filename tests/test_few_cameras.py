@@ -309,6 +309,30 @@ def test_graph_cut_temporal_weight_auto_follows_the_camera_count():
         GraphCut(temporal_weight="often")
 
 
+def test_graph_cut_sole_owner_auto_follows_the_camera_count():
+    """``sole_owner: auto`` is on from ``AUTO_SOLE_OWNER_CAMERAS`` cameras (fewer views
+    leave ghost components), off without a rig; true / false are kept as given."""
+    from plugins.segmentation.graph_cut import AUTO_SOLE_OWNER_CAMERAS
+
+    reg = default_registry()
+    for cams, want in ((4, False), (AUTO_SOLE_OWNER_CAMERAS - 1, False),
+                       (AUTO_SOLE_OWNER_CAMERAS, True), (8, True)):
+        ds = reg.build("dataset", {"name": "synthetic_handshake", "num_frames": 4,
+                                   "num_cameras": cams, "width": 160, "height": 120})
+        seg = reg.build("segmentation", {"name": "graph_cut"})
+        seg.prepare(ds.rig, _info(ds.bounds()))
+        assert seg.sole_owner is want, cams
+        for fixed in (True, False):
+            st = reg.build("segmentation", {"name": "graph_cut", "sole_owner": fixed})
+            st.prepare(ds.rig, _info(ds.bounds()))
+            assert st.sole_owner is fixed
+    bare = GraphCut()
+    bare.prepare(None, _info(ds.bounds()))
+    assert bare.sole_owner is False
+    with pytest.raises(ConfigError, match="sole_owner must be true, false or auto"):
+        GraphCut(sole_owner="sometimes")
+
+
 def test_graph_cut_temporal_term_never_keeps_out_a_person_the_last_frame_lacked():
     """Last frame gave every voxel to person 1 (person 2's blobs unseen): the term is off
     this frame, so person 2 is not pushed out of his own voxels for good."""

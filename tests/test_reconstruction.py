@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import plugins.reconstruction.visual_hull as vh
 from framework.data import GroundTruth, MultiViewFrame, VoxelVolume
 from framework.errors import ConfigError, DataError
 from framework.geometry import Camera, CameraRig
@@ -245,6 +246,91 @@ def test_tolerate_truncated_rejoins_a_body_cut_in_two(rig):
     with pytest.raises(ConfigError, match="tolerate_where"):
         default_registry().build("reconstruction", {"name": "visual_hull",
                                                     "tolerate_where": "nowhere"})
+
+
+def test_tolerate_heads_restores_a_head_one_view_lost(rig):
+    """A standing body whose head one view misses (hair like the wall behind it) ends at
+    the chin in the strict hull, and its outline does not enclose the notch; with
+    ``tolerate_heads`` the space just above the body's top takes one miss from the raw
+    masks, so the head comes back. A body with its head, or a low box, gets nothing."""
+    floor = np.array([[-0.6, -0.6, 0.0], [0.6, 0.6, 2.0]])
+    lo, hi = np.array([-0.13, -0.1, 0.0]), np.array([0.13, 0.1, 1.55])
+    head_c, head_r = np.array([0.0, 0.0, 1.68]), 0.12
+
+    def body(o, d):
+        return box_hit(o, d, lo, hi) | sphere_hit(o, d, head_c, head_r)
+
+    def stage(**params):
+        st = default_registry().build("reconstruction", {"name": "visual_hull",
+                                                         "resolution": 64, **params})
+        st.prepare(rig, SequenceInfo("test", 1, 30.0, floor))
+        st.reset()
+        return st
+
+    def above(vol: VoxelVolume, z: float = hi[2] + 0.03) -> np.ndarray:
+        return vol.centers[:, 2] > z
+
+    sil = render(rig, body)
+    head_only = render(rig, lambda o, d: sphere_hit(o, d, head_c, head_r)
+                       & ~box_hit(o, d, lo, hi))
+    lost = sil.copy()
+    lost[0] &= ~head_only[0]
+    full = run(stage(), sil)
+    top = above(full)
+    assert top.sum() > 40
+    # the strict hull ends at the chin (but for what view 0 sees of the head over the box)
+    assert above(run(stage(), lost)).sum() < 0.25 * top.sum()
+    no_heads = stage(tolerate=1, tolerate_heads=False)
+    assert above(run(no_heads, lost)).sum() < 0.25 * top.sum()  # no outline encloses it
+    full_head = {tuple(i) for i in full.indices[top]}
+    box = render(rig, lambda o, d: box_hit(o, d, np.array([-0.2, -0.2, 0.0]),
+                                           np.array([0.2, 0.2, 0.6])))
+    for kernels in ("numba", "numpy"):
+        heads = stage(tolerate=1, kernels=kernels)
+        got = run(heads, lost)
+        got_head = {tuple(i) for i in got.indices[above(got)]}
+        assert len(full_head & got_head) >= 0.9 * len(full_head), kernels
+        assert len(got_head) <= 1.5 * len(full_head), kernels
+        assert np.array_equal(run(heads, sil).dense(), full.dense()), kernels  # nothing lost
+        assert np.array_equal(run(heads, box).dense(), run(stage(), box).dense()), kernels
+
+
+def test_tolerate_heads_stacks_caps_over_a_body_cut_in_slices(rig):
+    """A striped top that one view loses to the wall cuts the hull across at the waist
+    (var. 12 of the varied studio): the first cap, over the cut columns' tops, bridges
+    the cut; the next ones, from the new top, reach the chest and the head. Given that
+    cut hull without its head and masks that accept the whole body, ``_heads`` returns
+    the whole body (and a few voxels beside it that one view rejects: the caps take one
+    miss)."""
+    floor = np.array([[-0.6, -0.6, 0.0], [0.6, 0.6, 2.0]])
+    lo, hi = np.array([-0.13, -0.1, 0.0]), np.array([0.13, 0.1, 1.55])
+    head_c, head_r = np.array([0.0, 0.0, 1.68]), 0.12
+    sil = render(rig, lambda o, d: box_hit(o, d, lo, hi) | sphere_hit(o, d, head_c, head_r))
+    for kernels in ("numba", "numpy"):
+        st = default_registry().build("reconstruction", {"name": "visual_hull",
+                                                         "resolution": 64, "tolerate": 1,
+                                                         "kernels": kernels})
+        st.prepare(rig, SequenceInfo("test", 1, 30.0, floor))
+        st.reset()
+        full = run(st, sil)
+        ids = np.ravel_multi_index(full.indices.T, full.shape)
+        waist = np.abs(full.centers[:, 2] - 1.15) < 0.05
+        head = full.centers[:, 2] > 1.57
+        cut = np.sort(ids[~waist & ~head])  # cut at the waist, and the head lost
+        st._load(sil, np.arange(len(rig)))
+        views, allowed = np.arange(len(rig)), 0
+        whole = st._heads(cut, views, allowed)
+        assert np.isin(ids, whole).all() and len(whole) < 1.05 * len(ids), kernels
+        z = st.origin[2] + (np.unravel_index(whole, full.shape)[2] + 0.5) * st.voxel_size
+        passes = vh.HEAD_PASSES
+        try:
+            vh.HEAD_PASSES = 1  # one cap bridges the waist only: no head
+            one = st._heads(cut, views, allowed)
+        finally:
+            vh.HEAD_PASSES = passes
+        z1 = st.origin[2] + (np.unravel_index(one, full.shape)[2] + 0.5) * st.voxel_size
+        assert (z > 1.6).sum() > 40 and (z1 > 1.6).sum() == 0, kernels
+        assert np.isin(ids[waist], one).all(), kernels
 
 
 def test_tolerate_auto_follows_the_silhouette_plugin(rig):

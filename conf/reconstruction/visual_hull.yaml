@@ -10,3 +10,4 @@ tolerate: auto       # views that may reject a voxel inside their outline (mask 
 tolerate_close: 0.01 # ... closing disc radius, share of the image diagonal
 tolerate_holes: 0.01 # ... holes filled up to this share of the image area
 tolerate_where: truncated   # truncated: only where the strict hull cuts a tolerant component into parts one above the other (a body cut in two) | everywhere
+tolerate_heads: true        # ... and in the space just above each standing person's top (1.0-1.9 m), from the raw masks: a head one view lost to the wall behind it

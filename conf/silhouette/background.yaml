@@ -29,7 +29,7 @@ shadow_ncc: 0.6           # least texture correlation of a shadow with the plate
 texture_sigmas: 2.0       # with the hull refinement: a guessed plate may differ from the samples by this many local colour spreads more (tiled floors)
 static_objects: true      # with the hull refinement: remove from the plates what stood still in the capture volume all the take
 floor_consistency: true   # ... found also where the other views agree on the floor behind a plate pixel and it does not (no rare colour needed)
-still_columns: false      # with static_objects: a still object on the floor ending below 1.2 m (a still person's legs) is extended to a 1.9 m column whose plate is guessed again
+still_columns: true       # with static_objects: a still object on the floor ending below 1.2 m (a still person's legs) is extended to a 1.9 m column whose plate is guessed again
 head_caps: true           # with static_objects: the space up to 0.3 m above a still person (top 1.0-1.9 m) is tested for a head the plates hold
 floor_transfer: true      # with the hull refinement: fill guessed floor from the other views through the floor plane
 floor_one_view: true      # ... also where one other view alone sees that floor (false: two must agree)

@@ -42,7 +42,8 @@ from framework.errors import ConfigError, DataError
 from framework.geometry import CameraRig
 from framework.registry import hookimpl
 from framework.stages import FrameResult, ReconstructionStage, SequenceInfo
-from plugins.silhouette.background import clean_mask
+from plugins.silhouette.background import HEAD_CAPS, clean_mask
+from plugins.silhouette.plates import cap_grid
 
 OUTSIDE_MODES = ("keep", "reject")
 _BOX2 = np.ones((2, 2), np.uint8)  # the 2x2 dilation of the bilinear test
@@ -51,6 +52,8 @@ AUTO_TOLERATE_VIEWS = 6  # tolerate="auto": cameras from which one view may miss
 MIN_PART_VOXELS = 30  # tolerate_where="truncated": strict parts of a tolerant component ...
 STACKED_DZ = 0.3  # ... one of which starts this much higher (m) over the other's footprint
 TOLERATE_WHERE = ("everywhere", "truncated")
+HEAD_PASSES = 4  # tolerate_heads: caps stacked over a body cut in slices (``_heads``)
+HEAD_FOOTPRINT = 0.015  # ... least floor area (m^2) of a cap's added piece: a head or more
 
 
 def grid_shape(resolution: int | Sequence[int]) -> tuple[int, int, int]:
@@ -242,6 +245,23 @@ def carve_lut(flat: np.ndarray, views: np.ndarray, lut: np.ndarray, allowed: int
     return alive[:n].copy()
 
 
+def _broad(ids: np.ndarray, shape: tuple[int, int, int], voxel: float) -> np.ndarray:
+    """The ``ids`` (flat in a grid of ``shape``, ascending) in 26-connected pieces whose
+    footprint (the floor columns they occupy, ``voxel`` metres square) is at least
+    ``HEAD_FOOTPRINT`` square metres."""
+    import cc3d
+
+    if ids.size == 0:
+        return ids
+    grid = np.zeros(shape, dtype=np.uint8)
+    grid.reshape(-1)[ids] = 1
+    lab = cc3d.connected_components(grid, connectivity=26).reshape(-1)[ids].astype(np.int64)
+    columns = shape[0] * shape[1]
+    pairs = np.unique(lab * columns + ids // shape[2])  # C order: (i * Y + j) * Z + k
+    area = np.bincount(pairs // columns) * voxel ** 2
+    return ids[area[lab] >= HEAD_FOOTPRINT]
+
+
 class VisualHull(ReconstructionStage):
     """Shape from silhouettes by LUT gather (see the module docstring).
 
@@ -277,6 +297,9 @@ class VisualHull(ReconstructionStage):
             ``MIN_PART_VOXELS``) one above the other (over a common footprint, starting
             ``STACKED_DZ`` apart): a body whose middle one view's holes carved away;
             elsewhere the strict hull stays.
+        tolerate_heads: with ``tolerate_where: truncated``, also the space just above
+            each standing person's top (``_heads``) takes the ``tolerate`` misses, from
+            the raw masks (no outline needed): a head one view lost to the wall behind.
     """
 
     def __init__(
@@ -292,6 +315,7 @@ class VisualHull(ReconstructionStage):
         tolerate_close: float = 0.01,
         tolerate_holes: float = 0.01,
         tolerate_where: Literal["everywhere", "truncated"] = "truncated",
+        tolerate_heads: bool = True,
     ) -> None:
         super().__init__()
         if outside not in OUTSIDE_MODES:
@@ -316,6 +340,7 @@ class VisualHull(ReconstructionStage):
             raise ConfigError(f"reconstruction.tolerate_where must be one of "
                               f"{TOLERATE_WHERE}, got {tolerate_where!r}")
         self.tolerate_where = tolerate_where
+        self.tolerate_heads = bool(tolerate_heads)
         self.kernels = kernels
         self.tolerate_config = tolerate
         self.tolerate = 0 if tolerate == "auto" else int(tolerate)
@@ -406,7 +431,57 @@ class VisualHull(ReconstructionStage):
             strict = ids[rejects <= allowed]
         if self.tolerate_where == "everywhere":
             return tol
-        return self._truncated(strict, tol)
+        out = self._truncated(strict, tol)
+        return self._heads(out, views, allowed) if self.tolerate_heads else out
+
+    def _heads(self, ids: np.ndarray, views: np.ndarray, allowed: int) -> np.ndarray:
+        """Flat ids (ascending): ``ids`` plus the voxels of the space just above each
+        standing person's top (``plates.cap_grid``, ``HEAD_CAPS``) that at most
+        ``allowed + tolerate`` of the raw masks in ``_flat`` reject: a head whose colours
+        match the wall behind it in one view is a notch in that view's outline, which no
+        closing encloses, and the hull would end at the chin. Repeated from the new top
+        (at most ``HEAD_PASSES`` times) while it adds voxels: a striped top that matches
+        the wall in one view cuts the body in slices, and the first cap only bridges the
+        lowest gap. Each pass keeps the 26-connected pieces of what it adds whose
+        footprint is at least ``HEAD_FOOTPRINT``: a lost head, or a band of a torso; the
+        tolerance's slack around a head that is there (the hull of all views but one is
+        wider) comes as thin shells on its sides, which would shift the face."""
+        if ids.size == 0:
+            return ids
+        X, Y, Z = self.shape
+        zs = (np.arange(Z) + 0.5) * self.voxel_size  # origin z is the floor
+        # the floor columns around the hull only: caps reach ``grow`` beyond it
+        pad = round(HEAD_CAPS[3] / self.voxel_size) + 2
+        ij = self.ijk[ids, :2]
+        (i0, j0), (i1, j1) = np.maximum(ij.min(0) - pad, 0), np.minimum(ij.max(0) + pad + 1,
+                                                                        (X, Y))
+        sub = (int(i1 - i0), int(j1 - j0), Z)
+        glob = ((np.arange(i0, i1)[:, None, None] * Y + np.arange(j0, j1)[None, :, None]) * Z
+                + np.arange(Z)[None, None, :]).reshape(-1)  # sub-grid flat id -> flat id
+        grid = np.zeros(sub, dtype=bool)
+        i, j, k = self.ijk[ids].T
+        grid[i - i0, j - j0, k] = True
+        flat = grid.reshape(-1)
+        for _ in range(HEAD_PASSES):
+            cand = np.flatnonzero(cap_grid(grid, zs, self.voxel_size, HEAD_CAPS).reshape(-1)
+                                  & ~flat)
+            if cand.size == 0:
+                break
+            cand_ids = glob[cand]
+            if self._compiled:
+                ok = np.isin(cand_ids, keep_subset(self._flat, views, self.lut,
+                                                   allowed + self.tolerate, cand_ids))
+            else:
+                rejects = np.zeros(cand.size, dtype=np.int64)
+                for v in views:
+                    rejects += ~self._accept(v, cand_ids)
+                ok = rejects <= allowed + self.tolerate
+            head = _broad(cand[ok], sub, self.voxel_size)
+            if head.size == 0:
+                break
+            flat[head] = True
+        return np.sort(glob[np.flatnonzero(flat)])
+
 
     def _truncated(self, strict: np.ndarray, tol: np.ndarray) -> np.ndarray:
         """Flat ids (ascending): ``strict`` [M] plus the voxels of each component of the

@@ -25,7 +25,10 @@ Sole owners (``sole_owner: true``): a 26-connected hull component whose observed
 all belong to one person goes to that person whole (``blob_term.sole_owner_term``, a
 hard data term); components holding several persons' blobs, or none, are cut as above.
 The paper's term gives a person with few blobs (a face, the rest unseen) the legs of a
-far person with five blobs although nothing connects them.
+far person with five blobs although nothing connects them. ``sole_owner: auto`` (the
+default) is on for rigs of at least ``AUTO_SOLE_OWNER_CAMERAS`` cameras: fewer views
+leave ghost components beside the people, which a blob within reach would hand whole to
+one of them (the 4-camera ring's shoulder touch 46.9 -> 49.4 mm with it on).
 
 Edge cases: no voxels -> empty Segmentation; a person without blobs gets no voxels; no
 blobs at all -> every voxel to person 1 (energy 0).
@@ -56,6 +59,8 @@ AUTO_TEMPORAL_WEIGHT = 0.5
 """``temporal_weight: auto`` on small rigs (0.1 kept the shoulder touch's collapse)."""
 AUTO_TEMPORAL_CAMERAS = 6
 """``temporal_weight: auto`` is on for rigs of at most this many cameras."""
+AUTO_SOLE_OWNER_CAMERAS = 6
+"""``sole_owner: auto`` is on for rigs of at least this many cameras."""
 
 
 class GraphCut(PottsStage):
@@ -68,8 +73,8 @@ class GraphCut(PottsStage):
         temporal_weight: weight of the previous frame's labels in the data term (0 =
             off); "auto": ``AUTO_TEMPORAL_WEIGHT`` on rigs of at most
             ``AUTO_TEMPORAL_CAMERAS`` cameras, else off (module doc).
-        sole_owner: a component whose observed blobs are all one person's goes to him
-            (module doc).
+        sole_owner: a component whose observed blobs are all one person's goes to him;
+            "auto": on rigs of at least ``AUTO_SOLE_OWNER_CAMERAS`` cameras (module doc).
         k, eps, neighbourhood, max_sweeps, graph, kernels: the energy and its
             minimisation, see
             ``plugins.segmentation.potts.PottsStage``.
@@ -78,10 +83,14 @@ class GraphCut(PottsStage):
     plugin = "graph_cut"
 
     def __init__(self, use_unobserved: bool = True, merged_radius: float = 0.0,
-                 temporal_weight: float | str = "auto", sole_owner: bool = False,
+                 temporal_weight: float | str = "auto", sole_owner: bool | str = "auto",
                  **potts: Any) -> None:
         super().__init__(**potts)  # k, eps, neighbourhood, max_sweeps, graph
-        self.sole_owner = bool(sole_owner)
+        self.auto_sole = str(sole_owner) == "auto"
+        if not self.auto_sole and not isinstance(sole_owner, (bool, np.bool_)):
+            raise ConfigError(f"segmentation.sole_owner must be true, false or auto, got "
+                              f"{sole_owner!r}")
+        self.sole_owner = False if self.auto_sole else bool(sole_owner)
         self.use_unobserved = bool(use_unobserved)
         self.merged_radius = float(merged_radius)
         self.auto_temporal = str(temporal_weight) == "auto"
@@ -102,6 +111,8 @@ class GraphCut(PottsStage):
         if self.auto_temporal:  # no rig (a bare test of the cut): off
             few = rig is not None and len(rig) <= AUTO_TEMPORAL_CAMERAS
             self.temporal_weight = AUTO_TEMPORAL_WEIGHT if few else 0.0
+        if self.auto_sole:
+            self.sole_owner = rig is not None and len(rig) >= AUTO_SOLE_OWNER_CAMERAS
 
     def reset(self) -> None:
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # centres [M',3], ids [M']

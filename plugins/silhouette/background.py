@@ -286,7 +286,7 @@ class BackgroundSubtraction(SilhouetteStage):
         floor_consistency: bool = True,
         floor_transfer: bool = True,
         floor_one_view: bool = True,
-        still_columns: bool = False,
+        still_columns: bool = True,
         head_caps: bool = True,
         kernels: Literal["numba", "numpy"] = "numba",
     ) -> None:
