@@ -301,6 +301,37 @@ def test_sole_owner_keeps_a_separate_component_with_its_only_blob(kernels: str) 
     assert seg.energy == pytest.approx(want, rel=1e-9)
 
 
+def test_blob_components_kernel_equals_its_reference() -> None:
+    """The (blob, component) pairs of ``sole_owner_term``: the compiled kernel and the
+    numpy reference both equal a blob-by-blob search (the components of the voxels
+    within ``near``, and of the nearest voxel within ``reach``), for blobs inside,
+    beside and far outside the occupied voxels."""
+    from plugins.reconstruction.components import volume_components
+    from plugins.segmentation import kernels as K
+    from plugins.segmentation.blob_term import blob_components
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        occ = rng.random((14, 12, 16)) < rng.uniform(0.02, 0.3)
+        idx = np.argwhere(occ).astype(np.int32) + np.array([5, 2, 0], np.int32)
+        vol = VoxelVolume(np.array([-1.0, -0.5, 0.0]), 0.05, (32, 32, 32), idx)
+        comp = volume_components(vol, 26)
+        labels, c = comp.labels.astype(np.int64), vol.centers
+        pos = rng.uniform(c.min(0) - 0.15, c.max(0) + 0.15, size=(12, 3))
+        pos[0] = vol.origin + 10.0  # nowhere near
+        near, reach, n = 2.0 * 0.05, 0.2, comp.count
+        want = set()
+        for s, p in enumerate(pos):
+            d = np.linalg.norm(c - p, axis=1)
+            want |= {s * (n + 1) + int(q) for q in labels[d <= near]}
+            if d.min() <= reach:
+                want.add(s * (n + 1) + int(labels[np.argmin(d)]))
+        ref = blob_components(labels, c, pos, near, reach, n)
+        np.testing.assert_array_equal(ref, sorted(want), err_msg=str(trial))
+        np.testing.assert_array_equal(K.blob_components(labels, c, pos, near, reach, n),
+                                      ref, err_msg=str(trial))
+
+
 def test_sole_owner_leaves_shared_components_and_coasted_blobs_to_the_cut() -> None:
     # touching boxes: one component with both persons' blobs -> the same cut as without
     grid = boxes(((2, 10), (0, 6), (0, 6)), ((10, 18), (0, 6), (0, 6)))

@@ -482,7 +482,6 @@ class VisualHull(ReconstructionStage):
             flat[head] = True
         return np.sort(glob[np.flatnonzero(flat)])
 
-
     def _truncated(self, strict: np.ndarray, tol: np.ndarray) -> np.ndarray:
         """Flat ids (ascending): ``strict`` [M] plus the voxels of each component of the
         tolerant hull ``tol`` [K] (a superset) that the strict hull cuts in two, one part

@@ -122,9 +122,24 @@ SOLE_OWNER_COST = 1.0e6
 than any sum of inverse distances (at most 1/eps per blob), so the cut never pays it."""
 
 
+def blob_components(labels: np.ndarray, centers: np.ndarray, pos: np.ndarray,
+                    near: float, reach: float, count: int) -> np.ndarray:
+    """Sorted unique keys ``s * (count + 1) + label``: blob s of ``pos`` [S,3] with the
+    component labels (``labels`` [M], 1..count, of the voxels ``centers`` [M,3], metres)
+    of the voxels within ``near`` metres of it, and that of its nearest voxel when
+    within ``reach`` metres. The numpy reference of ``kernels.blob_components``."""
+    d = cdist(pos, centers)  # [S,M] metres: a few blobs
+    s, v = np.nonzero(d <= near)
+    keys = [s * (count + 1) + labels[v]]
+    k = np.argmin(d, axis=1)
+    rows = np.flatnonzero(d[np.arange(len(pos)), k] <= reach)
+    keys.append(rows * (count + 1) + labels[k[rows]])
+    return np.unique(np.concatenate(keys).astype(np.int64))
+
+
 def sole_owner_term(volume: VoxelVolume, centers: np.ndarray, blobs: BlobDetections,
-                    persons: Sequence[int], near: float = 2.0, reach: float = 0.2
-                    ) -> np.ndarray | None:
+                    persons: Sequence[int], near: float = 2.0, reach: float = 0.2,
+                    kernels: str = "numba") -> np.ndarray | None:
     """[M,P] extra data term: ``SOLE_OWNER_COST`` for every person but q at the voxels of
     a 26-connected hull component whose observed blobs all belong to one person q; 0
     elsewhere. None when no component has a sole owner.
@@ -138,7 +153,9 @@ def sole_owner_term(volume: VoxelVolume, centers: np.ndarray, blobs: BlobDetecti
     are empty. Voxels in separate components share no Potts edge, so the hard term
     decides only such components: those holding blobs of several persons (people
     touching) or of none are cut as before. Coasted blobs (``observed=False``) do not
-    count: their positions are last frame's."""
+    count: their positions are last frame's. ``kernels``: "numba" finds each blob's
+    components by ``kernels.blob_components`` (one pass over the voxels per blob, no
+    [S,M] matrix; the same pairs), "numpy" by ``blob_components``."""
     from plugins.reconstruction.components import volume_components
 
     obs = [b for b in blobs.blobs3d if b.observed and b.persons]
@@ -146,17 +163,20 @@ def sole_owner_term(volume: VoxelVolume, centers: np.ndarray, blobs: BlobDetecti
         return None
     comp = volume_components(volume, 26)
     pos = np.array([b.position for b in obs], dtype=np.float64)  # [S,3]
-    d = cdist(pos, centers)  # [S,M] metres: a few blobs
     vs = float(volume.voxel_size)
+    labels = comp.labels.astype(np.int64)
+    if kernels == "numba":
+        from plugins.segmentation.kernels import blob_components as compiled
+
+        keys = compiled(labels, np.ascontiguousarray(centers, dtype=np.float64), pos,
+                        near * vs, reach, comp.count)
+    else:
+        keys = blob_components(labels, centers, pos, near * vs, reach, comp.count)
     col = {p: j for j, p in enumerate(persons)}
     owners: dict[int, set[int]] = {}
-    for b, row in zip(obs, d, strict=True):
-        ids = set(comp.labels[row <= near * vs].tolist())
-        k = int(np.argmin(row))
-        if row[k] <= reach:
-            ids.add(int(comp.labels[k]))
-        for i in ids:
-            owners.setdefault(i, set()).update(int(p) for p in b.persons)
+    for key in keys.tolist():
+        owners.setdefault(key % (comp.count + 1), set()).update(
+            int(p) for p in obs[key // (comp.count + 1)].persons)
     sole = np.zeros(comp.count + 1, dtype=np.int64)  # component -> owner column + 1
     for i, who in owners.items():
         if len(who) == 1 and next(iter(who)) in col:

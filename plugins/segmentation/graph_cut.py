@@ -150,7 +150,8 @@ class GraphCut(PottsStage):
             if extra is not None:
                 unary = unary + self.temporal_weight * extra
         if self.sole_owner:
-            hard = sole_owner_term(volume, centers, result.blobs, persons)
+            hard = sole_owner_term(volume, centers, result.blobs, persons,
+                                   kernels=self.kernels)
             if hard is not None:
                 unary = unary + hard
         t1 = time.perf_counter()

@@ -1,7 +1,8 @@
 """Compiled (numba) kernels of the Potts segmenters: the blob data term, the voxel
 neighbour graph and the energy, each with the arithmetic (and so the bits) of its numpy
 reference (``blob_term.inverse_distance_term``, ``potts.VoxelGrid.build``,
-``potts.potts_energy``; ``tests/test_segmentation_kernels.py`` compares them).
+``potts.potts_energy``, ``blob_term.blob_components``; ``tests/test_segmentation_kernels.py``
+and ``tests/test_segmentation.py`` compare them).
 """
 
 from __future__ import annotations
@@ -111,3 +112,41 @@ def potts_energy(pairs_u: np.ndarray, pairs_v: np.ndarray, pairs_w: np.ndarray,
             cut[n] = pairs_w[e]
             n += 1
     return k * pairwise_sum(data) + pairwise_sum(cut[:n])
+
+
+@numba.njit(cache=True, nogil=True)
+def blob_components(labels: np.ndarray, centers: np.ndarray, pos: np.ndarray, near: float,
+                    reach: float, count: int) -> np.ndarray:
+    """``blob_term.blob_components``: sorted unique keys ``s * (count + 1) + label`` of
+    the component labels [M] (int64) within ``near`` metres of blob s of ``pos`` [S,3],
+    and of its nearest voxel (the first of equals, as ``np.argmin``) within ``reach``;
+    ``centers`` [M,3] metres. One pass over the voxels per blob, no [S,M] matrix, on
+    squared distances (the same pairs but for a distance within an ulp of a bound)."""
+    m, s_n = centers.shape[0], pos.shape[0]
+    cx = np.ascontiguousarray(centers[:, 0])
+    cy = np.ascontiguousarray(centers[:, 1])
+    cz = np.ascontiguousarray(centers[:, 2])
+    near2 = near * near
+    keys = np.empty(s_n * (count + 1), dtype=np.int64)
+    n = 0
+    seen = np.zeros(count + 1, dtype=np.bool_)
+    for s in range(s_n):
+        seen[:] = False
+        px, py, pz = pos[s, 0], pos[s, 1], pos[s, 2]
+        best, arg = np.inf, -1
+        for v in range(m):
+            dx = px - cx[v]
+            dy = py - cy[v]
+            dz = pz - cz[v]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 <= near2:
+                seen[labels[v]] = True
+            if d2 < best:
+                best, arg = d2, v
+        if arg >= 0 and np.sqrt(best) <= reach:
+            seen[labels[arg]] = True
+        for q in range(count + 1):
+            if seen[q]:
+                keys[n] = s * (count + 1) + q
+                n += 1
+    return keys[:n].copy()
