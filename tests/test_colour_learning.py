@@ -141,6 +141,36 @@ def test_auto_without_look_ahead_falls_back_to_the_sample_colours(rig) -> None:
     assert stage.classify(skin)["skin"].all()
 
 
+def test_a_head_cut_off_at_the_neck_is_no_speck() -> None:
+    """A hull piece below ``SPECK_SHARE`` of the largest is a ghost speck and its blobs
+    are dropped, unless it starts at most ``HEAD_GAP`` above the top of a body beneath
+    it (a head whose neck two views lost): the face blob on it stays; the same piece
+    1 m beside the body, or 0.5 m above it, goes."""
+    from framework.data import Blob3D, VoxelVolume
+    from plugins.blobs.example_based import ExampleBasedBlobs
+
+    ix, iy, iz = np.meshgrid(np.arange(6), np.arange(6), np.arange(26), indexing="ij")
+    body = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1)  # 0.3 x 0.3 x 1.3 m
+    hx, hy, hz = np.meshgrid(np.arange(2, 4), np.arange(2, 4), np.arange(3), indexing="ij")
+    head = np.stack([hx.ravel(), hy.ravel(), hz.ravel()], axis=1)  # 12 voxels < 2 %
+
+    def vol(offset) -> VoxelVolume:
+        return VoxelVolume(np.array([-0.15, -0.15, 0.0]), 0.05, (30, 6, 40),
+                           np.concatenate([body, head + np.asarray(offset)]))
+
+    def face(x: float, z: float) -> Blob3D:
+        return Blob3D(np.array([x, 0.0, z]), "unknown", set(), "skin", (0, 1))
+
+    stage = ExampleBasedBlobs(skin_geometry=True)
+    hand = face(0.0, 0.8)
+    on_neck = vol((0, 0, 28))  # starts 0.1 m over the body's top (1.275 -> 1.425)
+    assert len(stage.sort_fused([hand, face(0.0, 1.47)], on_neck)) == 2
+    beside = vol((20, 0, 28))  # the same piece 1 m away
+    assert stage.sort_fused([hand, face(1.0, 1.47)], beside) == [hand]
+    above = vol((0, 0, 36))  # 0.5 m over the body's top
+    assert stage.sort_fused([hand, face(0.0, 1.87)], above) == [hand]
+
+
 def test_skin_at_the_feet_becomes_a_foot() -> None:
     """Bare feet have the skin colour: with the position rules a fused skin blob low on
     its person (below ``foot_height`` of the voxels' height there) is a shoe blob, a

@@ -74,6 +74,7 @@ FOOT_RAISE = 0.3  # ... and no higher than this share of the height above the pe
 COLUMN_RADIUS = 0.4  # the person of a 3D blob: the voxels this close horizontally, m
 SAME_FOOT = 0.09  # a skin foot this close to a shoe blob is that shoe seen again, m
 SPECK_SHARE = 0.02  # a hull component under this share of the largest one is a ghost
+HEAD_GAP = 0.15  # ... unless it starts at most this high (m) over a body's top beneath it
 # speck (a static skin-coloured object seen by every camera), not a body
 
 SHADES = np.linspace(0.45, 1.1, 14)
@@ -324,19 +325,32 @@ class ExampleBasedBlobs(ColourBlobStage):
     @staticmethod
     def _on_bodies(fused: list[Blob3D], volume: VoxelVolume) -> list[Blob3D]:
         """The blobs whose nearest voxel lies in a body-sized hull component (at
-        least ``SPECK_SHARE`` of the largest): a skin-coloured object of the room that
-        every camera sees is carved into a speck of its own, and a blob there is no
-        face, hand or foot."""
+        least ``SPECK_SHARE`` of the largest), or in a smaller one that starts at most
+        ``HEAD_GAP`` above the top of a body-sized one beneath it (the voxels within
+        ``HEAD_GAP`` horizontally of its centre): a skin-coloured object of the room
+        that every camera sees is carved into a speck of its own, and a blob there is
+        no face, hand or foot; a head whose neck two views lost is such a piece too, but
+        it sits on its body."""
         from plugins.reconstruction.components import volume_components
 
         comp = volume_components(volume)
         if comp.count < 2:
             return fused
         sizes = np.bincount(comp.labels, minlength=comp.count + 1)
+        big = sizes >= SPECK_SHARE * sizes[1:].max()
+        big[0] = False
         pos = np.array([b.position for b in fused])  # [B,3]
         c = volume.centers
         near = np.argmin(((c[None] - pos[:, None]) ** 2).sum(-1), axis=1)  # [B]
-        body = sizes[comp.labels[near]] >= SPECK_SHARE * sizes[1:].max()
+        label = comp.labels[near]
+        body = big[label]
+        on_body = big[comp.labels]
+        for i in np.flatnonzero(~body):  # the few blobs on small pieces
+            piece = c[comp.labels == label[i]]
+            centre, low = piece[:, :2].mean(axis=0), float(piece[:, 2].min())
+            under = on_body & (np.linalg.norm(c[:, :2] - centre, axis=1) <= HEAD_GAP)
+            if under.any() and 0.0 <= low - float(c[under, 2].max()) <= HEAD_GAP:
+                body[i] = True
         return [b for b, ok in zip(fused, body.tolist(), strict=True) if ok]
 
     def detect_kinds(self, images: np.ndarray, silhouettes: np.ndarray | None,
