@@ -295,7 +295,7 @@ def test_tolerate_heads_restores_a_head_one_view_lost(rig):
         assert np.array_equal(run(heads, box).dense(), run(stage(), box).dense()), kernels
 
 
-def test_tolerate_heads_stacks_caps_over_a_body_cut_in_slices(rig):
+def test_tolerate_heads_stacks_caps_over_a_body_cut_in_slices(rig, monkeypatch):
     """A striped top that one view loses to the wall cuts the hull across at the waist
     (var. 12 of the varied studio): the first cap, over the cut columns' tops, bridges
     the cut; the next ones, from the new top, reach the chest and the head. Given that
@@ -322,12 +322,9 @@ def test_tolerate_heads_stacks_caps_over_a_body_cut_in_slices(rig):
         whole = st._heads(cut, views, allowed)
         assert np.isin(ids, whole).all() and len(whole) < 1.05 * len(ids), kernels
         z = st.origin[2] + (np.unravel_index(whole, full.shape)[2] + 0.5) * st.voxel_size
-        passes = vh.HEAD_PASSES
-        try:
-            vh.HEAD_PASSES = 1  # one cap bridges the waist only: no head
+        with monkeypatch.context() as m:
+            m.setattr(vh, "HEAD_PASSES", 1)  # one cap bridges the waist only: no head
             one = st._heads(cut, views, allowed)
-        finally:
-            vh.HEAD_PASSES = passes
         z1 = st.origin[2] + (np.unravel_index(one, full.shape)[2] + 0.5) * st.voxel_size
         assert (z > 1.6).sum() > 40 and (z1 > 1.6).sum() == 0, kernels
         assert np.isin(ids[waist], one).all(), kernels

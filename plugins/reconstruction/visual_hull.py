@@ -249,13 +249,13 @@ def _broad(ids: np.ndarray, shape: tuple[int, int, int], voxel: float) -> np.nda
     """The ``ids`` (flat in a grid of ``shape``, ascending) in 26-connected pieces whose
     footprint (the floor columns they occupy, ``voxel`` metres square) is at least
     ``HEAD_FOOTPRINT`` square metres."""
-    import cc3d
+    from plugins.reconstruction.components import label_grid
 
     if ids.size == 0:
         return ids
-    grid = np.zeros(shape, dtype=np.uint8)
-    grid.reshape(-1)[ids] = 1
-    lab = cc3d.connected_components(grid, connectivity=26).reshape(-1)[ids].astype(np.int64)
+    grid = np.zeros(shape, dtype=bool)
+    grid.reshape(-1)[ids] = True
+    lab = label_grid(grid, 26)[0].reshape(-1)[ids].astype(np.int64)
     columns = shape[0] * shape[1]
     pairs = np.unique(lab * columns + ids // shape[2])  # C order: (i * Y + j) * Z + k
     area = np.bincount(pairs // columns) * voxel ** 2
